@@ -1,0 +1,312 @@
+//! Fixed-size samples exchanged on the bus.
+//!
+//! Every type is `#[repr(C)]`, made only of 8-byte fields (or arrays of bytes whose length is a
+//! multiple of 8), so it has no padding: the compile-time assertions at the bottom check the size
+//! against the sum of the fields. Every sample carries the driver's tick `k` and time `t_k`.
+//!
+//! The type names carry a version (`r4.State.v1`): iceoryx2 compares name, size and alignment
+//! when a process opens a service, so a process built with another layout is refused.
+//! Bump the version whenever a field changes.
+
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Number of actuated joints (motors) of R4.
+pub const N_JOINTS: usize = 4;
+/// Number of Cartesian degrees of freedom of the travelling plate.
+pub const N_DOF: usize = 3;
+/// Room for a controller's on-line estimates in a [`Command`] (θ̂ of the adaptive laws).
+pub const MAX_ESTIMATES: usize = 12;
+/// Most controllers the driver tracks at once.
+pub const MAX_CONTROLLERS: usize = 8;
+/// Bytes of a controller name (UTF-8, zero padded).
+pub const NAME_LEN: usize = 32;
+
+/// A short UTF-8 name, zero padded, fixed size so it can travel in a sample.
+#[repr(C)]
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+pub struct Name(pub [u8; NAME_LEN]);
+
+impl Name {
+    /// The empty name: "no controller".
+    pub const NONE: Name = Name([0; NAME_LEN]);
+
+    /// Builds a name; `None` when `s` is empty, longer than [`NAME_LEN`] bytes or contains NUL.
+    pub fn new(s: &str) -> Option<Name> {
+        let b = s.as_bytes();
+        if b.is_empty() || b.len() > NAME_LEN || b.contains(&0) {
+            return None;
+        }
+        let mut n = [0u8; NAME_LEN];
+        n[..b.len()].copy_from_slice(b);
+        Some(Name(n))
+    }
+
+    pub fn is_none(&self) -> bool {
+        self.0[0] == 0
+    }
+
+    /// The name as text (lossy for invalid UTF-8 received from a foreign process).
+    pub fn as_str(&self) -> &str {
+        let len = self.0.iter().position(|&c| c == 0).unwrap_or(NAME_LEN);
+        std::str::from_utf8(&self.0[..len]).unwrap_or("<invalid utf-8>")
+    }
+}
+
+impl std::fmt::Debug for Name {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl std::fmt::Display for Name {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(if self.is_none() { "-" } else { self.as_str() })
+    }
+}
+
+/// Bits of [`State::driver_flags`].
+pub mod driver_flags {
+    /// The driver applies its built-in damped hold, not a controller's command.
+    pub const HOLD: u64 = 1 << 0;
+    /// The driver runs in lockstep (it waits for the active controller every tick).
+    pub const LOCKSTEP: u64 = 1 << 1;
+    /// The driver is blending from an outgoing to the active controller.
+    pub const BLENDING: u64 = 1 << 2;
+}
+
+/// State(k): what the driver measured at t_k, published at the start of tick k.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+#[cfg_attr(feature = "ipc", type_name("r4.State.v1"))]
+pub struct State {
+    pub tick: u64,
+    /// Driver time t_k = k·Δt, seconds.
+    pub t: f64,
+    /// Measured joint positions (encoder), rad.
+    pub q: [f64; N_JOINTS],
+    /// Joint velocities estimated by the driver from the encoder, rad/s.
+    pub q_dot: [f64; N_JOINTS],
+    /// Plate position from forward kinematics of `q`, m.
+    pub x: [f64; N_DOF],
+    /// Plate velocity H·q̇, m/s.
+    pub x_dot: [f64; N_DOF],
+    /// Torque applied over the previous interval [t_{k-1}, t_k), N·m.
+    pub torque_prev: [f64; N_JOINTS],
+    /// The controller whose Command(k) the driver will apply ([`Name::NONE`]: hold).
+    pub active: Name,
+    /// Tick at which `active` took over.
+    pub active_since: u64,
+    /// [`driver_flags`] bits.
+    pub driver_flags: u64,
+    /// Identifies this run of the driver, so a peer can tell a restarted driver.
+    pub driver_epoch: u64,
+}
+
+/// What a [`Reference`] sample marks for the gripper at its tick.
+pub mod gripper {
+    pub const NONE: u64 = 0;
+    /// Close the gripper: the payload is attached from this tick on.
+    pub const PICK: u64 = 1;
+    /// Open the gripper: the payload is released from this tick on.
+    pub const PLACE: u64 = 2;
+}
+
+/// Segment codes of [`Reference::segment`] besides the moves 1..=4 of a cycle.
+pub mod segment {
+    /// The slow approach from the measured position to the cycle's start point.
+    pub const APPROACH: u64 = 0;
+    /// Holding the last point after the plan ended (or while no plan runs).
+    pub const HOLD: u64 = 99;
+}
+
+/// Reference(k): the desired motion at t_k, published ahead of time by the trajectory generator.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+#[cfg_attr(feature = "ipc", type_name("r4.Reference.v1"))]
+pub struct Reference {
+    pub tick: u64,
+    pub t: f64,
+    /// Desired plate position, velocity and acceleration.
+    pub x_d: [f64; N_DOF],
+    pub x_dot_d: [f64; N_DOF],
+    pub x_ddot_d: [f64; N_DOF],
+    /// The same in joint space: q_d = IK(x_d), q̇_d = J_m ẋ_d, q̈_d = J_m ẍ_d + J̇_m ẋ_d.
+    pub q_d: [f64; N_JOINTS],
+    pub q_dot_d: [f64; N_JOINTS],
+    pub q_ddot_d: [f64; N_JOINTS],
+    /// [`segment`] code, or the move 1..=4 within a cycle.
+    pub segment: u64,
+    /// Cycle index from 0 (0 during the approach).
+    pub cycle: u64,
+    /// [`gripper`] event at this tick.
+    pub gripper: u64,
+    /// Identifies the plan (changes when a trajectory generator restarts and re-plans).
+    pub plan_epoch: u64,
+    /// Last tick of the plan; the reference holds its final point afterwards.
+    pub plan_end_tick: u64,
+}
+
+/// Bits of [`Command::flags`].
+pub mod command_flags {
+    /// The controller believed itself active when it computed this command.
+    pub const ACTIVE: u64 = 1 << 0;
+    /// No reference was available for this tick: the controller held its last reference point.
+    pub const REFERENCE_HELD: u64 = 1 << 1;
+}
+
+/// Command(k): one controller's torque for the interval [t_k, t_k+1).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+#[cfg_attr(feature = "ipc", type_name("r4.Command.v1"))]
+pub struct Command {
+    pub tick: u64,
+    /// t_k of the State this command answers.
+    pub t: f64,
+    /// Motor torques, N·m.
+    pub torque: [f64; N_JOINTS],
+    /// The controller instance that computed it.
+    pub controller: Name,
+    /// The controller's on-line estimates θ̂ (first `n_estimates` entries are valid).
+    pub estimates: [f64; MAX_ESTIMATES],
+    pub n_estimates: u64,
+    /// [`command_flags`] bits.
+    pub flags: u64,
+    /// Time the controller spent computing, ns (0 in lockstep studies where it is not measured).
+    pub compute_ns: u64,
+}
+
+/// Simulation truth, published by a simulated driver only: what no real sensor gives.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+#[cfg_attr(feature = "ipc", type_name("r4.Truth.v1"))]
+pub struct Truth {
+    pub tick: u64,
+    pub t: f64,
+    /// True plate position and velocity.
+    pub x: [f64; N_DOF],
+    pub x_dot: [f64; N_DOF],
+    /// True joint positions (before quantisation).
+    pub q: [f64; N_JOINTS],
+    /// True moving mass M_tot (plate, half forearms, payload if attached), kg.
+    pub m_tot: f64,
+    /// True I_tot, kg·m².
+    pub i_tot: f64,
+    /// Payload currently carried, kg.
+    pub payload: f64,
+}
+
+/// Health of one controller as the driver sees it.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+pub struct ControllerEntry {
+    pub name: Name,
+    /// [`controller_state`] code.
+    pub state: u64,
+    /// Valid commands received on time in a row.
+    pub consecutive_valid: u64,
+    /// Tick of the newest valid command.
+    pub last_tick: u64,
+    /// Commands of this controller rejected so far.
+    pub rejected: u64,
+}
+
+/// Codes of [`ControllerEntry::state`].
+pub mod controller_state {
+    pub const STANDBY: u64 = 0;
+    pub const ACTIVE: u64 = 1;
+    /// Not heard from within the driver's liveness window, or its process died.
+    pub const LOST: u64 = 2;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            STANDBY => "standby",
+            ACTIVE => "active",
+            LOST => "lost",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Codes of [`DriverStatus::mode`].
+pub mod driver_mode {
+    pub const LOCKSTEP: u64 = 0;
+    pub const REALTIME: u64 = 1;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            LOCKSTEP => "lockstep",
+            REALTIME => "realtime",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Codes of [`DriverStatus::fallback`].
+pub mod fallback {
+    /// A controller's commands are applied.
+    pub const NONE: u64 = 0;
+    /// No controller was ever active: holding.
+    pub const IDLE_HOLD: u64 = 1;
+    /// The active controller missed too many deadlines: holding.
+    pub const MISSED_DEADLINES: u64 = 2;
+    /// The active controller's process died: holding.
+    pub const CONTROLLER_DIED: u64 = 3;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            NONE => "none",
+            IDLE_HOLD => "hold (no controller)",
+            MISSED_DEADLINES => "hold (missed deadlines)",
+            CONTROLLER_DIED => "hold (controller died)",
+            _ => "unknown",
+        }
+    }
+}
+
+/// DriverStatus: the driver's counters and its view of the controllers, published at a low rate.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+#[cfg_attr(feature = "ipc", type_name("r4.DriverStatus.v1"))]
+pub struct DriverStatus {
+    pub tick: u64,
+    pub t: f64,
+    /// [`driver_mode`] code.
+    pub mode: u64,
+    pub active: Name,
+    /// [`fallback`] code.
+    pub fallback: u64,
+    pub missed_ticks: u64,
+    pub rejected_commands: u64,
+    pub saturated_commands: u64,
+    /// Tick jitter (wake-up minus deadline) over the last status period, ns.
+    pub jitter_p50_ns: u64,
+    pub jitter_p99_ns: u64,
+    pub jitter_max_ns: u64,
+    /// State(k) published → Command(k) received, over the last status period, ns.
+    pub latency_p50_ns: u64,
+    pub latency_p99_ns: u64,
+    pub latency_max_ns: u64,
+    pub driver_epoch: u64,
+    pub n_controllers: u64,
+    pub controllers: [ControllerEntry; MAX_CONTROLLERS],
+}
+
+// No padding anywhere: each size equals the sum of its fields.
+const _: () = assert!(std::mem::size_of::<Name>() == NAME_LEN);
+const _: () = assert!(std::mem::size_of::<State>() == 8 * (2 + 4 + 4 + 3 + 3 + 4 + 3) + NAME_LEN);
+const _: () = assert!(std::mem::size_of::<Reference>() == 8 * (2 + 3 * 3 + 4 * 3 + 5));
+const _: () = assert!(std::mem::size_of::<Command>() == 8 * (2 + 4 + MAX_ESTIMATES + 3) + NAME_LEN);
+const _: () = assert!(std::mem::size_of::<Truth>() == 8 * (2 + 3 + 3 + 4 + 3));
+const _: () = assert!(std::mem::size_of::<ControllerEntry>() == 8 * 4 + NAME_LEN);
+const _: () = assert!(
+    std::mem::size_of::<DriverStatus>()
+        == 8 * (2 + 1 + 1 + 3 + 6 + 2) + NAME_LEN + MAX_CONTROLLERS * (8 * 4 + NAME_LEN)
+);

@@ -1,0 +1,277 @@
+//! Kinematics of R4 (spec §1): legs at α_i = i·π/2, tangential motor axes, elbow-out branch.
+
+use nalgebra::{Matrix3, Matrix3x4, Matrix4x3, Vector3, Vector4};
+use serde::{Deserialize, Serialize};
+
+/// Geometry of the robot, metres.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Geometry {
+    /// Base radius to each actuator axis, r_b.
+    pub r_b: f64,
+    /// Plate radius to each forearm joint, r_tp.
+    pub r_tp: f64,
+    /// Arm length l.
+    pub l: f64,
+    /// Forearm length L.
+    pub forearm: f64,
+}
+
+impl Geometry {
+    /// The paper's R4 (l = 0.20 m is the spec's choice; the printed table lost it).
+    pub const PAPER: Geometry = Geometry { r_b: 0.135, r_tp: 0.05, l: 0.20, forearm: 0.53 };
+}
+
+/// Why a kinematic computation has no answer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum KinError {
+    /// Leg `leg` cannot reach the plate position `x`.
+    Unreachable { x: [f64; 3], leg: usize },
+    /// Arm and forearm of leg `leg` are (nearly) aligned at `x`: J_m is unbounded.
+    Singular { x: [f64; 3], leg: usize },
+    /// Forward kinematics did not converge from the given start.
+    FkDiverged { q: [f64; 4] },
+}
+
+impl std::fmt::Display for KinError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            KinError::Unreachable { x, leg } => write!(
+                f,
+                "point ({:.4}, {:.4}, {:.4}) m is unreachable: leg {leg} cannot reach it",
+                x[0], x[1], x[2]
+            ),
+            KinError::Singular { x, leg } => write!(
+                f,
+                "point ({:.4}, {:.4}, {:.4}) m is at a serial singularity of leg {leg} \
+                 (arm and forearm aligned)",
+                x[0], x[1], x[2]
+            ),
+            KinError::FkDiverged { q } => write!(
+                f,
+                "forward kinematics did not converge for q = ({:.6}, {:.6}, {:.6}, {:.6}) rad",
+                q[0], q[1], q[2], q[3]
+            ),
+        }
+    }
+}
+
+impl std::error::Error for KinError {}
+
+/// Everything the controllers need at one plate position: joints, J_m and H.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointPoint {
+    pub q: Vector4<f64>,
+    pub jm: Matrix4x3<f64>,
+    pub h: Matrix3x4<f64>,
+}
+
+/// The robot's kinematics with its leg frames precomputed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Robot {
+    pub geometry: Geometry,
+    /// u_i = (cos α_i, sin α_i, 0).
+    u: [Vector3<f64>; 4],
+}
+
+/// |s_i| = l·|n_i·w_i| below this fraction of l·L counts as singular.
+const SINGULAR_FRACTION: f64 = 1e-6;
+const FK_MAX_ITER: usize = 50;
+
+impl Robot {
+    pub fn new(geometry: Geometry) -> Robot {
+        let u = std::array::from_fn(|i| {
+            let a = i as f64 * std::f64::consts::FRAC_PI_2;
+            // Exact axes: cos(π/2) is 6e-17 in floating point, and the symmetric legs should be
+            // exactly symmetric so that round trips are not biased by that residue.
+            let (s, c) = match i {
+                0 => (0.0, 1.0),
+                1 => (1.0, 0.0),
+                2 => (0.0, -1.0),
+                3 => (-1.0, 0.0),
+                _ => a.sin_cos(),
+            };
+            Vector3::new(c, s, 0.0)
+        });
+        Robot { geometry, u }
+    }
+
+    pub fn paper() -> Robot {
+        Robot::new(Geometry::PAPER)
+    }
+
+    /// Leg direction u_i.
+    pub fn u(&self, i: usize) -> Vector3<f64> {
+        self.u[i]
+    }
+
+    /// Arm direction e_i(q_i) = cos q_i·u_i − sin q_i·z.
+    #[inline]
+    fn e(&self, i: usize, q: f64) -> Vector3<f64> {
+        let (s, c) = q.sin_cos();
+        Vector3::new(c * self.u[i].x, c * self.u[i].y, -s)
+    }
+
+    /// w_i = ∂e_i/∂q_i = −sin q_i·u_i − cos q_i·z.
+    #[inline]
+    fn w(&self, i: usize, q: f64) -> Vector3<f64> {
+        let (s, c) = q.sin_cos();
+        Vector3::new(-s * self.u[i].x, -s * self.u[i].y, -c)
+    }
+
+    /// Elbow B_i = A_i + l·e_i(q_i).
+    pub fn elbow(&self, i: usize, q: f64) -> Vector3<f64> {
+        self.u[i] * self.geometry.r_b + self.e(i, q) * self.geometry.l
+    }
+
+    /// Forearm vector n_i = C_i − B_i for plate position `x`.
+    #[inline]
+    fn forearm_vec(&self, i: usize, q: f64, x: &Vector3<f64>) -> Vector3<f64> {
+        x + self.u[i] * self.geometry.r_tp - self.elbow(i, q)
+    }
+
+    /// Inverse kinematics, closed form, working (elbow-out) branch.
+    pub fn ik(&self, x: &Vector3<f64>) -> Result<Vector4<f64>, KinError> {
+        let g = &self.geometry;
+        let mut q = Vector4::zeros();
+        for i in 0..4 {
+            let d = x - self.u[i] * (g.r_b - g.r_tp);
+            let a = d.dot(&self.u[i]);
+            let b = -d.z;
+            let k = (d.norm_squared() + g.l * g.l - g.forearm * g.forearm) / (2.0 * g.l);
+            let rho = (a * a + b * b).sqrt();
+            if !(k.abs() <= rho) {
+                return Err(KinError::Unreachable { x: (*x).into(), leg: i });
+            }
+            q[i] = b.atan2(a) - (k / rho).acos();
+        }
+        Ok(q)
+    }
+
+    /// Inverse Jacobian J_m at a consistent pair (q, x): row i is n_iᵀ / s_i, s_i = l·(n_i·w_i).
+    pub fn jm(&self, q: &Vector4<f64>, x: &Vector3<f64>) -> Result<Matrix4x3<f64>, KinError> {
+        let g = &self.geometry;
+        let mut jm = Matrix4x3::zeros();
+        for i in 0..4 {
+            let n = self.forearm_vec(i, q[i], x);
+            let s = g.l * n.dot(&self.w(i, q[i]));
+            if s.abs() < SINGULAR_FRACTION * g.l * g.forearm {
+                return Err(KinError::Singular { x: (*x).into(), leg: i });
+            }
+            jm.set_row(i, &(n.transpose() / s));
+        }
+        Ok(jm)
+    }
+
+    /// J̇_m at (q, x) moving with plate velocity ẋ (spec §1):
+    /// ṅ = ẋ − l·q̇·w, ẇ = −q̇·e, ṡ = l·(ṅ·w + n·ẇ), J̇_m[i] = ṅᵀ/s − nᵀ·ṡ/s².
+    pub fn jm_dot(
+        &self,
+        q: &Vector4<f64>,
+        x: &Vector3<f64>,
+        x_dot: &Vector3<f64>,
+    ) -> Result<Matrix4x3<f64>, KinError> {
+        let g = &self.geometry;
+        let mut out = Matrix4x3::zeros();
+        for i in 0..4 {
+            let n = self.forearm_vec(i, q[i], x);
+            let w = self.w(i, q[i]);
+            let s = g.l * n.dot(&w);
+            if s.abs() < SINGULAR_FRACTION * g.l * g.forearm {
+                return Err(KinError::Singular { x: (*x).into(), leg: i });
+            }
+            let q_dot = n.dot(x_dot) / s;
+            let n_dot = x_dot - w * (g.l * q_dot);
+            let w_dot = -self.e(i, q[i]) * q_dot;
+            let s_dot = g.l * (n_dot.dot(&w) + n.dot(&w_dot));
+            out.set_row(i, &(n_dot.transpose() / s - n.transpose() * (s_dot / (s * s))));
+        }
+        Ok(out)
+    }
+
+    /// H = J_m⁺ = (J_mᵀ J_m)⁻¹ J_mᵀ. J_m has full column rank away from singularities.
+    pub fn h(jm: &Matrix4x3<f64>) -> Matrix3x4<f64> {
+        let jtj: Matrix3<f64> = jm.transpose() * jm;
+        // jtj is symmetric positive definite wherever jm is defined; Cholesky is cheap and exact
+        // enough, with a general inverse as the fallback for badly conditioned poses.
+        match jtj.cholesky() {
+            Some(c) => c.inverse() * jm.transpose(),
+            None => jtj.try_inverse().unwrap_or_else(Matrix3::zeros) * jm.transpose(),
+        }
+    }
+
+    /// IK, J_m and H at a plate position.
+    pub fn joint_point(&self, x: &Vector3<f64>) -> Result<JointPoint, KinError> {
+        let q = self.ik(x)?;
+        let jm = self.jm(&q, x)?;
+        Ok(JointPoint { q, jm, h: Robot::h(&jm) })
+    }
+
+    /// Forward kinematics: Gauss–Newton on the four sphere equations ‖x − S_i‖² = L², with
+    /// S_i = B_i(q_i) − r_tp·u_i, started from `guess` (the previous sample when tracking).
+    /// With four legs and three unknowns the answer is the least-squares point, which is exact
+    /// for consistent joints.
+    pub fn fk(&self, q: &Vector4<f64>, guess: &Vector3<f64>) -> Result<Vector3<f64>, KinError> {
+        let g = &self.geometry;
+        let centres: [Vector3<f64>; 4] =
+            std::array::from_fn(|i| self.elbow(i, q[i]) - self.u[i] * g.r_tp);
+        let l2 = g.forearm * g.forearm;
+        let mut x = *guess;
+        for _ in 0..FK_MAX_ITER {
+            let mut jtj = Matrix3::<f64>::zeros();
+            let mut jtf = Vector3::<f64>::zeros();
+            for c in &centres {
+                let r = x - c;
+                let f = r.norm_squared() - l2;
+                let row = r * 2.0;
+                jtj += row * row.transpose();
+                jtf += row * f;
+            }
+            let Some(chol) = jtj.cholesky() else {
+                return Err(KinError::FkDiverged { q: (*q).into() });
+            };
+            let step = chol.solve(&jtf);
+            x -= step;
+            if !x.iter().all(|v| v.is_finite()) {
+                return Err(KinError::FkDiverged { q: (*q).into() });
+            }
+            // The step shrinks quadratically near the answer; below 1e-15 m it is rounding noise.
+            if step.amax() <= 1e-15 {
+                // The elbow-out branch puts the plate below the elbows; a start on the wrong side
+                // may converge to the mirror solution.
+                if x.z < 0.0 {
+                    return Ok(x);
+                }
+                return Err(KinError::FkDiverged { q: (*q).into() });
+            }
+        }
+        // Least-squares problems with inconsistent joints (quantised encoders) still converge
+        // to rounding noise above; a residual step larger than a nanometre means no convergence.
+        Err(KinError::FkDiverged { q: (*q).into() })
+    }
+
+    /// Is `x` reachable with every leg at least `margin` (0..1) away from its reach limit and
+    /// from the serial singularity? Returns the first failing leg's error.
+    pub fn check_reachable(&self, x: &Vector3<f64>, margin: f64) -> Result<(), KinError> {
+        let g = &self.geometry;
+        for i in 0..4 {
+            let d = x - self.u[i] * (g.r_b - g.r_tp);
+            let a = d.dot(&self.u[i]);
+            let b = -d.z;
+            let k = (d.norm_squared() + g.l * g.l - g.forearm * g.forearm) / (2.0 * g.l);
+            let rho = (a * a + b * b).sqrt();
+            if !(k.abs() <= rho * (1.0 - margin)) {
+                return Err(KinError::Unreachable { x: (*x).into(), leg: i });
+            }
+        }
+        let q = self.ik(x)?;
+        for i in 0..4 {
+            let n = self.forearm_vec(i, q[i], x);
+            let cos = n.dot(&self.w(i, q[i])) / g.forearm;
+            if cos.abs() < margin {
+                return Err(KinError::Singular { x: (*x).into(), leg: i });
+            }
+        }
+        Ok(())
+    }
+}
