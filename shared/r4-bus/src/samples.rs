@@ -99,6 +99,10 @@ pub struct State {
     pub active: Name,
     /// Tick at which `active` took over.
     pub active_since: u64,
+    /// A controller the driver will activate at `switch_tick` ([`Name::NONE`]: no swap pending).
+    /// It tells the candidate to get onto the critical path (poll) before its first active tick.
+    pub next_active: Name,
+    pub switch_tick: u64,
     /// [`driver_flags`] bits.
     pub driver_flags: u64,
     /// Identifies this run of the driver, so a peer can tell a restarted driver.
@@ -295,18 +299,28 @@ pub struct DriverStatus {
     pub latency_p99_ns: u64,
     pub latency_max_ns: u64,
     pub driver_epoch: u64,
+    /// The latest completed swap: tick, outgoing and incoming controller, and the largest
+    /// per-motor torque step |Γ(k) − Γ(k−1)| at the switch tick, N·m.
+    pub last_swap_tick: u64,
+    pub last_swap_from: Name,
+    pub last_swap_to: Name,
+    pub last_swap_step_nm: f64,
+    /// Largest per-motor tick-to-tick torque change seen so far outside swaps, N·m.
+    pub max_tracking_step_nm: f64,
+    /// Ticks from the active controller's loss (death or missed deadlines) to the hold.
+    pub last_loss_to_hold_ticks: u64,
     pub n_controllers: u64,
     pub controllers: [ControllerEntry; MAX_CONTROLLERS],
 }
 
 // No padding anywhere: each size equals the sum of its fields.
 const _: () = assert!(std::mem::size_of::<Name>() == NAME_LEN);
-const _: () = assert!(std::mem::size_of::<State>() == 8 * (2 + 4 + 4 + 3 + 3 + 4 + 3) + NAME_LEN);
+const _: () = assert!(std::mem::size_of::<State>() == 8 * (2 + 4 + 4 + 3 + 3 + 4 + 4) + 2 * NAME_LEN);
 const _: () = assert!(std::mem::size_of::<Reference>() == 8 * (2 + 3 * 3 + 4 * 3 + 5));
 const _: () = assert!(std::mem::size_of::<Command>() == 8 * (2 + 4 + MAX_ESTIMATES + 3) + NAME_LEN);
 const _: () = assert!(std::mem::size_of::<Truth>() == 8 * (2 + 3 + 3 + 4 + 3));
 const _: () = assert!(std::mem::size_of::<ControllerEntry>() == 8 * 4 + NAME_LEN);
 const _: () = assert!(
     std::mem::size_of::<DriverStatus>()
-        == 8 * (2 + 1 + 1 + 3 + 6 + 2) + NAME_LEN + MAX_CONTROLLERS * (8 * 4 + NAME_LEN)
+        == 8 * (2 + 1 + 1 + 3 + 6 + 2 + 4) + 3 * NAME_LEN + MAX_CONTROLLERS * (8 * 4 + NAME_LEN)
 );

@@ -1,0 +1,331 @@
+//! The robot as the driver sees it: [`Hardware`] reads the encoders and writes motor torques,
+//! like a ros2_control hardware interface. [`SimPlant`] is the simulated R4 that implements it
+//! with the true masses and the effects the controllers do not model (spec §2).
+//!
+//! Pure: no clock, no threads, no I/O. The simulator advances by exactly Δt per `write`.
+
+use r4_bus::{Truth, gripper};
+use r4_model::{direct_dynamics, KinError, MassModel, Robot, Vector3, Vector4};
+use serde::{Deserialize, Serialize};
+
+/// The read/write interface of a robot (simulated or a real drive).
+pub trait Hardware: Send {
+    /// Samples the encoders at t_k: measured joint positions, rad.
+    fn read(&mut self) -> Vector4<f64>;
+    /// Applies `torque` (already checked and saturated by the driver) over [t_k, t_k+1).
+    /// A simulator integrates the interval here; a real drive only writes the set-points.
+    fn write(&mut self, torque: &Vector4<f64>) -> Result<(), PlantError>;
+    /// What a simulator knows and a sensor does not (None for a real drive).
+    fn truth(&self) -> Option<Truth> {
+        None
+    }
+    /// A gripper event from the reference (PICK attaches the payload, PLACE releases it).
+    fn gripper(&mut self, _event: u64) {}
+    /// Sets the carried payload directly (operator command or scenario event), kg.
+    fn set_payload(&mut self, _kg: f64) -> Result<(), PlantError> {
+        Err(PlantError::Unsupported("this robot cannot change its payload on command"))
+    }
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum PlantError {
+    /// The simulated plate left the reachable workspace; the simulation stopped it there.
+    LeftWorkspace(KinError),
+    Unsupported(&'static str),
+    BadValue(String),
+}
+
+impl std::fmt::Display for PlantError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PlantError::LeftWorkspace(e) => write!(f, "the simulated robot left its workspace: {e}"),
+            PlantError::Unsupported(s) => f.write_str(s),
+            PlantError::BadValue(s) => f.write_str(s),
+        }
+    }
+}
+
+impl std::error::Error for PlantError {}
+
+/// Smoothed Coulomb plus viscous joint friction, per joint: F = F_c·tanh(q̇/ε) + F_v·q̇.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Friction {
+    pub enabled: bool,
+    /// F_c per joint, N·m.
+    pub coulomb_nm: [f64; 4],
+    /// ε of the tanh smoothing, rad/s.
+    pub coulomb_smoothing_rad_s: f64,
+    /// F_v per joint, N·m·s/rad.
+    pub viscous_nm_s_rad: [f64; 4],
+}
+
+impl Friction {
+    #[inline]
+    pub fn torque(&self, q_dot: &Vector4<f64>) -> Vector4<f64> {
+        if !self.enabled {
+            return Vector4::zeros();
+        }
+        Vector4::from_fn(|i, _| {
+            self.coulomb_nm[i] * (q_dot[i] / self.coulomb_smoothing_rad_s).tanh()
+                + self.viscous_nm_s_rad[i] * q_dot[i]
+        })
+    }
+}
+
+/// Everything that defines the simulated robot.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlantParams {
+    pub geometry: r4_model::Geometry,
+    /// True masses without payload.
+    pub mass: MassModel,
+    /// Payload carried at start, kg.
+    pub payload_kg: f64,
+    /// Payload that a PICK event attaches, kg.
+    pub gripper_payload_kg: f64,
+    pub friction: Friction,
+    /// Actuator saturation, N·m per motor (the physical limit, also enforced by the driver).
+    pub torque_limit_nm: f64,
+    /// Encoder counts per revolution; 0 means an ideal encoder.
+    pub encoder_counts_per_rev: u64,
+    /// Gravity on the plate (M_tot) and on the elbow half of each forearm.
+    pub gravity: bool,
+    pub gravity_mps2: f64,
+    /// Mass lumped at each elbow (half a forearm), used only for gravity, kg.
+    pub elbow_mass_kg: f64,
+    /// Control period Δt, s.
+    pub dt: f64,
+    /// Plate position at rest at t = 0, m.
+    pub initial_position: [f64; 3],
+}
+
+/// The simulated R4: direct dynamics (corrected eq. 1) with true masses, RK4 with the torque
+/// held over each Δt.
+#[derive(Clone, Debug)]
+pub struct SimPlant {
+    robot: Robot,
+    p: PlantParams,
+    payload: f64,
+    x: Vector3<f64>,
+    x_dot: Vector3<f64>,
+    q: Vector4<f64>,
+    tick: u64,
+    /// Encoder resolution, rad per count (0: ideal).
+    quantum: f64,
+}
+
+impl SimPlant {
+    pub fn new(p: PlantParams) -> Result<SimPlant, PlantError> {
+        let robot = Robot::new(p.geometry);
+        let x = Vector3::from(p.initial_position);
+        let q = robot.ik(&x).map_err(PlantError::LeftWorkspace)?;
+        let quantum = if p.encoder_counts_per_rev == 0 {
+            0.0
+        } else {
+            std::f64::consts::TAU / p.encoder_counts_per_rev as f64
+        };
+        Ok(SimPlant { robot, payload: p.payload_kg, p, x, x_dot: Vector3::zeros(), q, tick: 0, quantum })
+    }
+
+    pub fn params(&self) -> &PlantParams {
+        &self.p
+    }
+
+    /// True masses now (payload included).
+    pub fn true_mass(&self) -> MassModel {
+        MassModel { m_tot: self.p.mass.m_tot + self.payload, i_tot: self.p.mass.i_tot }
+    }
+
+    pub fn position(&self) -> Vector3<f64> {
+        self.x
+    }
+
+    pub fn velocity(&self) -> Vector3<f64> {
+        self.x_dot
+    }
+
+    /// Plate acceleration for state (x, ẋ) under motor torque Γ.
+    fn accel(&self, x: &Vector3<f64>, v: &Vector3<f64>, gamma: &Vector4<f64>) -> Result<Vector3<f64>, KinError> {
+        let q = self.robot.ik(x)?;
+        let jm = self.robot.jm(&q, x)?;
+        let jm_dot = self.robot.jm_dot(&q, x, v)?;
+        let mass = self.true_mass();
+        let q_dot = jm * v;
+        let mut g_eff = gamma - self.p.friction.torque(&q_dot);
+        let mut f_ext = Vector3::zeros();
+        if self.p.gravity {
+            f_ext.z = -mass.m_tot * self.p.gravity_mps2;
+            // Elbow mass at height −l·sin q: gravity's torque is m_e·g·l·cos q (drives q down).
+            for i in 0..4 {
+                g_eff[i] += self.p.elbow_mass_kg * self.p.gravity_mps2 * self.p.geometry.l * q[i].cos();
+            }
+        }
+        Ok(direct_dynamics(&mass, &jm, &jm_dot, v, &g_eff, &f_ext))
+    }
+
+    fn rk4(&self, gamma: &Vector4<f64>) -> Result<(Vector3<f64>, Vector3<f64>), KinError> {
+        let h = self.p.dt;
+        let (x0, v0) = (self.x, self.x_dot);
+        let a1 = self.accel(&x0, &v0, gamma)?;
+        let (x2, v2) = (x0 + v0 * (h / 2.0), v0 + a1 * (h / 2.0));
+        let a2 = self.accel(&x2, &v2, gamma)?;
+        let (x3, v3) = (x0 + v2 * (h / 2.0), v0 + a2 * (h / 2.0));
+        let a3 = self.accel(&x3, &v3, gamma)?;
+        let (x4, v4) = (x0 + v3 * h, v0 + a3 * h);
+        let a4 = self.accel(&x4, &v4, gamma)?;
+        let x = x0 + (v0 + v2 * 2.0 + v3 * 2.0 + v4) * (h / 6.0);
+        let v = v0 + (a1 + a2 * 2.0 + a3 * 2.0 + a4) * (h / 6.0);
+        Ok((x, v))
+    }
+}
+
+impl Hardware for SimPlant {
+    fn read(&mut self) -> Vector4<f64> {
+        if self.quantum == 0.0 {
+            return self.q;
+        }
+        self.q.map(|q| (q / self.quantum).round() * self.quantum)
+    }
+
+    fn write(&mut self, torque: &Vector4<f64>) -> Result<(), PlantError> {
+        let lim = self.p.torque_limit_nm;
+        let gamma = torque.map(|t| t.clamp(-lim, lim));
+        match self.rk4(&gamma).and_then(|(x, v)| Ok((x, v, self.robot.ik(&x)?))) {
+            Ok((x, v, q)) => {
+                self.x = x;
+                self.x_dot = v;
+                self.q = q;
+                self.tick += 1;
+                Ok(())
+            }
+            Err(e) => {
+                // A real robot would hit its mechanical limits: stop the plate where it was.
+                self.x_dot = Vector3::zeros();
+                self.tick += 1;
+                Err(PlantError::LeftWorkspace(e))
+            }
+        }
+    }
+
+    fn truth(&self) -> Option<Truth> {
+        let mass = self.true_mass();
+        Some(Truth {
+            tick: self.tick,
+            t: self.tick as f64 * self.p.dt,
+            x: self.x.into(),
+            x_dot: self.x_dot.into(),
+            q: self.q.into(),
+            m_tot: mass.m_tot,
+            i_tot: mass.i_tot,
+            payload: self.payload,
+        })
+    }
+
+    fn gripper(&mut self, event: u64) {
+        match event {
+            gripper::PICK => self.payload = self.p.gripper_payload_kg,
+            gripper::PLACE => self.payload = 0.0,
+            _ => {}
+        }
+    }
+
+    fn set_payload(&mut self, kg: f64) -> Result<(), PlantError> {
+        if !(kg.is_finite() && (0.0..=10.0).contains(&kg)) {
+            return Err(PlantError::BadValue(format!("payload {kg} kg is outside 0..=10 kg")));
+        }
+        self.payload = kg;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) fn ideal() -> PlantParams {
+        PlantParams {
+            geometry: r4_model::Geometry::PAPER,
+            mass: MassModel { m_tot: 0.625, i_tot: 0.012 },
+            payload_kg: 0.0,
+            gripper_payload_kg: 0.2,
+            friction: Friction {
+                enabled: false,
+                coulomb_nm: [1.0; 4],
+                coulomb_smoothing_rad_s: 0.01,
+                viscous_nm_s_rad: [0.05; 4],
+            },
+            torque_limit_nm: 127.0,
+            encoder_counts_per_rev: 0,
+            gravity: false,
+            gravity_mps2: 9.81,
+            elbow_mass_kg: 0.0,
+            dt: 1e-4,
+            initial_position: [0.0, 0.0, -0.55],
+        }
+    }
+
+    #[test]
+    fn rests_without_torque() {
+        let mut p = SimPlant::new(ideal()).unwrap();
+        for _ in 0..1000 {
+            p.write(&Vector4::zeros()).unwrap();
+        }
+        assert_eq!(p.position(), Vector3::new(0.0, 0.0, -0.55));
+    }
+
+    #[test]
+    fn inverse_dynamics_torque_produces_the_commanded_acceleration() {
+        // With the model's own masses and no unmodelled effects, eq. 2's torque held over one
+        // step accelerates the plate as asked (up to the O(Δt) change of the pose in the step).
+        let mut p = SimPlant::new(ideal()).unwrap();
+        let r = Robot::paper();
+        let x = p.position();
+        let jp = r.joint_point(&x).unwrap();
+        let a = Vector3::new(50.0, -20.0, 10.0);
+        let gamma = r4_model::inverse_dynamics(&p.true_mass(), &jp.jm, &jp.h, &r4_model::Matrix4x3::zeros(), &Vector3::zeros(), &a);
+        p.write(&gamma).unwrap();
+        let a_meas = p.velocity() / 1e-4;
+        assert!((a_meas - a).amax() < 1e-2 * a.amax(), "{a_meas:?}");
+    }
+
+    #[test]
+    fn encoder_quantises_to_its_resolution() {
+        let mut params = ideal();
+        params.encoder_counts_per_rev = 1 << 20;
+        params.initial_position = [0.0123, -0.0456, -0.5432];
+        let mut p = SimPlant::new(params).unwrap();
+        let q = p.read();
+        let quantum = std::f64::consts::TAU / (1u64 << 20) as f64;
+        for i in 0..4 {
+            let counts = q[i] / quantum;
+            assert!((counts - counts.round()).abs() < 1e-6);
+            assert!((q[i] - p.q[i]).abs() <= quantum / 2.0 + 1e-15);
+        }
+    }
+
+    #[test]
+    fn friction_opposes_motion() {
+        let f = Friction { enabled: true, coulomb_nm: [1.0; 4], coulomb_smoothing_rad_s: 0.01, viscous_nm_s_rad: [0.05; 4] };
+        let t = f.torque(&Vector4::new(1.0, -1.0, 0.0, 10.0));
+        assert!(t[0] > 1.0 && t[1] < -1.0 && t[2] == 0.0 && (t[3] - 1.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn torque_is_saturated_at_the_actuator() {
+        let mut a = SimPlant::new(ideal()).unwrap();
+        let mut b = SimPlant::new(ideal()).unwrap();
+        a.write(&Vector4::new(500.0, 0.0, 0.0, 0.0)).unwrap();
+        b.write(&Vector4::new(127.0, 0.0, 0.0, 0.0)).unwrap();
+        assert_eq!(a.position(), b.position());
+    }
+
+    #[test]
+    fn gripper_attaches_and_releases_the_payload() {
+        let mut p = SimPlant::new(ideal()).unwrap();
+        p.gripper(gripper::PICK);
+        assert!((p.true_mass().m_tot - 0.825).abs() < 1e-12);
+        p.gripper(gripper::PLACE);
+        assert!((p.true_mass().m_tot - 0.625).abs() < 1e-12);
+        assert!(p.set_payload(-1.0).is_err());
+    }
+}
