@@ -1,0 +1,84 @@
+//! A counting global allocator for test binaries: proves a tick loop performs no allocation.
+//!
+//! ```ignore
+//! #[global_allocator]
+//! static A: r4_rt::alloc_counter::CountingAlloc = r4_rt::alloc_counter::CountingAlloc::new();
+//!
+//! let before = r4_rt::alloc_counter::allocations_on_this_thread();
+//! tick();
+//! assert_eq!(r4_rt::alloc_counter::allocations_on_this_thread(), before);
+//! ```
+//!
+//! Counts are per thread, so other threads of the test harness do not disturb a measurement.
+//! The counter is a `thread_local!` with const initialisation holding a `Cell<u64>`: such a slot
+//! needs no lazy registration and no destructor, so touching it from inside the allocator cannot
+//! allocate (which would recurse) nor fail after thread teardown has begun.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+thread_local! {
+    static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+}
+
+#[inline]
+fn count_one() {
+    // `try_with` rather than `with`: an allocation during thread teardown must not panic
+    // inside the allocator; it is simply not counted.
+    let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+}
+
+/// Allocations (`alloc`, `alloc_zeroed`, `realloc`) made by the calling thread so far.
+pub fn allocations_on_this_thread() -> u64 {
+    ALLOCATIONS.try_with(Cell::get).unwrap_or(0)
+}
+
+/// Runs `f` and returns its result with the number of allocations it made on this thread.
+pub fn count_allocations<R>(f: impl FnOnce() -> R) -> (R, u64) {
+    let before = allocations_on_this_thread();
+    let r = f();
+    (r, allocations_on_this_thread() - before)
+}
+
+/// The system allocator, counting every allocation per thread. Frees are not counted: the
+/// question asked is "did this code ask the allocator for memory", and a free implies an
+/// earlier allocation anyway.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct CountingAlloc;
+
+impl CountingAlloc {
+    pub const fn new() -> Self {
+        Self
+    }
+}
+
+// SAFETY: every call is forwarded unchanged to `System`; the counting touches only a
+// thread-local `Cell`, which neither allocates nor unwinds.
+unsafe impl GlobalAlloc for CountingAlloc {
+    #[inline]
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count_one();
+        // SAFETY: same contract as ours, forwarded.
+        unsafe { System.alloc(layout) }
+    }
+
+    #[inline]
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        count_one();
+        // SAFETY: same contract as ours, forwarded.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+
+    #[inline]
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count_one();
+        // SAFETY: same contract as ours, forwarded.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+
+    #[inline]
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as ours, forwarded.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
