@@ -180,8 +180,11 @@ pub struct Command {
     pub n_estimates: u64,
     /// [`command_flags`] bits.
     pub flags: u64,
-    /// Time the controller spent computing, ns (0 in lockstep studies where it is not measured).
+    /// Time the controller spent computing, ns (0 where it is not measured).
     pub compute_ns: u64,
+    /// [`gripper`] action for this tick, forwarded from Reference(k); the driver acts on the
+    /// active controller's only.
+    pub gripper: u64,
 }
 
 /// Simulation truth, published by a simulated driver only: what no real sensor gives.
@@ -317,7 +320,7 @@ pub struct DriverStatus {
 const _: () = assert!(std::mem::size_of::<Name>() == NAME_LEN);
 const _: () = assert!(std::mem::size_of::<State>() == 8 * (2 + 4 + 4 + 3 + 3 + 4 + 4) + 2 * NAME_LEN);
 const _: () = assert!(std::mem::size_of::<Reference>() == 8 * (2 + 3 * 3 + 4 * 3 + 5));
-const _: () = assert!(std::mem::size_of::<Command>() == 8 * (2 + 4 + MAX_ESTIMATES + 3) + NAME_LEN);
+const _: () = assert!(std::mem::size_of::<Command>() == 8 * (2 + 4 + MAX_ESTIMATES + 4) + NAME_LEN);
 const _: () = assert!(std::mem::size_of::<Truth>() == 8 * (2 + 3 + 3 + 4 + 3));
 const _: () = assert!(std::mem::size_of::<ControllerEntry>() == 8 * 4 + NAME_LEN);
 const _: () = assert!(

@@ -1,0 +1,496 @@
+//! r4's configuration: the robot (`robot.toml`), one file per controller instance
+//! (`controllers/NAME.toml`, naming its law) and one per scenario (`scenarios/NAME.toml`).
+//!
+//! The files shipped in the repository's `config/` are embedded in every binary, so the tools
+//! run from any directory with no flags; `--config-dir DIR` (a folder of the same layout) or a
+//! path takes precedence. Parsing rejects unknown keys and wrong array lengths, and validation
+//! rejects non-physical values and unreachable trajectories; every error names the file, the key
+//! and the allowed range.
+
+use std::path::{Path, PathBuf};
+
+use r4_control::{AdaptiveParams, FeedforwardParams, HoldParams, ParamBounds};
+use r4_model::{Geometry, MassModel, Robot, Vector3};
+use r4_plant::{Friction, PlantParams};
+use r4_trajectory::{ApproachSpec, CycleSpec, Plan};
+use serde::Deserialize;
+
+mod embedded {
+    pub const ROBOT: &str = include_str!("../../../config/robot.toml");
+    pub const CONTROLLERS: &[(&str, &str)] = &[
+        ("feedforward", include_str!("../../../config/controllers/feedforward.toml")),
+        ("adaptive", include_str!("../../../config/controllers/adaptive.toml")),
+        ("adaptive-friction", include_str!("../../../config/controllers/adaptive-friction.toml")),
+    ];
+    pub const SCENARIOS: &[(&str, &str)] = &[
+        ("paper-20g-200g", include_str!("../../../config/scenarios/paper-20g-200g.toml")),
+        ("paper-30g-unloaded", include_str!("../../../config/scenarios/paper-30g-unloaded.toml")),
+        ("pick-place-alternating", include_str!("../../../config/scenarios/pick-place-alternating.toml")),
+    ];
+}
+
+/// The scenario run when none is named.
+pub const DEFAULT_SCENARIO: &str = "paper-20g-200g";
+/// The controller run when none is named.
+pub const DEFAULT_CONTROLLER: &str = "adaptive";
+
+/// A configuration error: which file, which key, what is wrong and what is allowed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConfigError {
+    pub file: String,
+    pub key: Option<String>,
+    pub message: String,
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.key {
+            Some(k) => write!(f, "{}: key `{}`: {}", self.file, k, self.message),
+            None => write!(f, "{}: {}", self.file, self.message),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+// ----- robot.toml -------------------------------------------------------------------------------
+
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Limits {
+    pub torque_nm: f64,
+    pub dt_s: f64,
+    pub reach_margin: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSection {
+    pub encoder_counts_per_rev: u64,
+    pub gravity: bool,
+    pub gravity_mps2: f64,
+    pub elbow_mass_kg: f64,
+    pub friction: Friction,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeSettings {
+    /// SCHED_FIFO priority of the control thread (1..=99); absent: normal scheduling.
+    pub sched_fifo_priority: Option<u8>,
+    /// CPU the control thread is pinned to; absent: no affinity.
+    pub cpu: Option<usize>,
+    pub lock_memory: bool,
+    pub dma_latency_zero: bool,
+    /// Spin this long before each deadline instead of sleeping, µs.
+    pub spin_us: u64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriverSettings {
+    pub velocity_filter_hz: f64,
+    pub min_healthy_ticks: u64,
+    pub swap_lead_ticks: u64,
+    pub default_blend_ticks: u64,
+    pub missed_ticks_to_hold: u64,
+    pub command_budget_us: u64,
+    pub poll_us: u64,
+    pub lockstep_timeout_ms: u64,
+    pub hold: HoldParams,
+    pub realtime: RealtimeSettings,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    pub geometry: Geometry,
+    pub mass: MassModel,
+    pub limits: Limits,
+    pub plant: PlantSection,
+    pub driver: DriverSettings,
+}
+
+impl RobotConfig {
+    pub fn robot(&self) -> Robot {
+        Robot::new(self.geometry)
+    }
+
+    pub fn dt(&self) -> f64 {
+        self.limits.dt_s
+    }
+}
+
+// ----- controllers/NAME.toml ---------------------------------------------------------------------
+
+/// A controller instance's configuration: its law and the law's parameters.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(tag = "law", rename_all = "kebab-case")]
+pub enum ControllerConfig {
+    Feedforward(FeedforwardParams),
+    Adaptive(AdaptiveParams),
+    AdaptiveFriction(AdaptiveParams),
+}
+
+impl ControllerConfig {
+    pub fn law(&self) -> &'static str {
+        match self {
+            ControllerConfig::Feedforward(_) => "feedforward",
+            ControllerConfig::Adaptive(_) => "adaptive",
+            ControllerConfig::AdaptiveFriction(_) => "adaptive-friction",
+        }
+    }
+
+    /// Builds the law for a robot and control period.
+    pub fn build(&self, robot: Robot, dt: f64) -> Box<dyn r4_control::Controller> {
+        match *self {
+            ControllerConfig::Feedforward(p) => Box::new(r4_control::Feedforward::new(robot, p, dt)),
+            ControllerConfig::Adaptive(p) | ControllerConfig::AdaptiveFriction(p) => {
+                Box::new(r4_control::Adaptive::new(robot, p, dt))
+            }
+        }
+    }
+}
+
+// ----- scenarios/NAME.toml -----------------------------------------------------------------------
+
+/// Something a scenario makes happen at a tick.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioEvent {
+    /// Tick at which the event takes effect (a swap switches at this tick boundary).
+    pub tick: u64,
+    /// Activate this controller instance.
+    pub swap_to: Option<String>,
+    /// Blend over this many ticks (absent: the driver's default).
+    pub blend_ticks: Option<u64>,
+    /// Set the true payload (the controllers are not told), kg.
+    pub payload_kg: Option<f64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    #[serde(skip)]
+    pub name: String,
+    pub description: String,
+    /// Payload carried from the start, kg.
+    pub payload_kg: f64,
+    /// When present, the gripper picks this payload at each pick point and releases it at each
+    /// place point; when absent the gripper events of the reference are not acted on.
+    pub gripper_payload_kg: Option<f64>,
+    pub initial_position: [f64; 3],
+    pub cycle: CycleSpec,
+    pub approach: ApproachSpec,
+    /// Extra ticks run after the plan's end (holding the final point).
+    #[serde(default)]
+    pub settle_ticks: u64,
+    #[serde(default)]
+    pub events: Vec<ScenarioEvent>,
+}
+
+impl Scenario {
+    /// The simulated plant of this scenario on this robot.
+    pub fn plant_params(&self, robot: &RobotConfig) -> PlantParams {
+        PlantParams {
+            geometry: robot.geometry,
+            mass: robot.mass,
+            payload_kg: self.payload_kg,
+            gripper_payload_kg: self.gripper_payload_kg.unwrap_or(0.0),
+            friction: robot.plant.friction,
+            torque_limit_nm: robot.limits.torque_nm,
+            encoder_counts_per_rev: robot.plant.encoder_counts_per_rev,
+            gravity: robot.plant.gravity,
+            gravity_mps2: robot.plant.gravity_mps2,
+            elbow_mass_kg: robot.plant.elbow_mass_kg,
+            dt: robot.limits.dt_s,
+            initial_position: self.initial_position,
+        }
+    }
+
+    pub fn uses_gripper(&self) -> bool {
+        self.gripper_payload_kg.is_some()
+    }
+}
+
+// ----- loading -----------------------------------------------------------------------------------
+
+/// Where configuration comes from: a directory laid out like the repository's `config/`, or the
+/// embedded defaults.
+#[derive(Clone, Debug, Default)]
+pub struct ConfigSource {
+    pub dir: Option<PathBuf>,
+}
+
+/// A loaded configuration text and where it came from (for messages).
+struct Text {
+    origin: String,
+    body: String,
+}
+
+impl ConfigSource {
+    pub fn new(dir: Option<PathBuf>) -> ConfigSource {
+        ConfigSource { dir }
+    }
+
+    fn read_file(path: &Path) -> Result<Text, ConfigError> {
+        let origin = path.display().to_string();
+        let body = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: origin.clone(),
+            key: None,
+            message: format!("cannot be read: {e}"),
+        })?;
+        Ok(Text { origin, body })
+    }
+
+    /// Finds `NAME` (or a path) in `kind/` of the directory, then among the embedded files.
+    fn find(&self, kind: &str, name_or_path: &str, builtin: &[(&str, &str)]) -> Result<(String, Text), ConfigError> {
+        let looks_like_path = name_or_path.contains('/') || name_or_path.ends_with(".toml");
+        if looks_like_path {
+            let p = Path::new(name_or_path);
+            let name = p.file_stem().and_then(|s| s.to_str()).unwrap_or(name_or_path).to_string();
+            return Ok((name, Self::read_file(p)?));
+        }
+        if let Some(dir) = &self.dir {
+            let p = dir.join(kind).join(format!("{name_or_path}.toml"));
+            if p.exists() {
+                return Ok((name_or_path.to_string(), Self::read_file(&p)?));
+            }
+        }
+        if let Some((_, body)) = builtin.iter().find(|(n, _)| *n == name_or_path) {
+            return Ok((
+                name_or_path.to_string(),
+                Text { origin: format!("built-in config/{kind}/{name_or_path}.toml"), body: body.to_string() },
+            ));
+        }
+        let known = self.names(kind, builtin).join(", ");
+        Err(ConfigError {
+            file: format!("{kind}/{name_or_path}.toml"),
+            key: None,
+            message: format!("no {kind} named `{name_or_path}` (known: {known})"),
+        })
+    }
+
+    fn names(&self, kind: &str, builtin: &[(&str, &str)]) -> Vec<String> {
+        let mut v: Vec<String> = builtin.iter().map(|(n, _)| n.to_string()).collect();
+        if let Some(dir) = &self.dir {
+            if let Ok(rd) = std::fs::read_dir(dir.join(kind)) {
+                for e in rd.flatten() {
+                    let p = e.path();
+                    if p.extension().is_some_and(|x| x == "toml") {
+                        if let Some(s) = p.file_stem().and_then(|s| s.to_str()) {
+                            v.push(s.to_string());
+                        }
+                    }
+                }
+            }
+        }
+        v.sort();
+        v.dedup();
+        v
+    }
+
+    pub fn scenario_names(&self) -> Vec<String> {
+        self.names("scenarios", embedded::SCENARIOS)
+    }
+
+    pub fn controller_names(&self) -> Vec<String> {
+        self.names("controllers", embedded::CONTROLLERS)
+    }
+
+    pub fn robot(&self) -> Result<RobotConfig, ConfigError> {
+        let text = match &self.dir {
+            Some(d) if d.join("robot.toml").exists() => Self::read_file(&d.join("robot.toml"))?,
+            _ => Text { origin: "built-in config/robot.toml".into(), body: embedded::ROBOT.into() },
+        };
+        let r: RobotConfig = parse(&text)?;
+        validate_robot(&r, &text.origin)?;
+        Ok(r)
+    }
+
+    /// Loads a controller instance by name (or path). Returns the instance name and its config.
+    pub fn controller(&self, name_or_path: &str) -> Result<(String, ControllerConfig), ConfigError> {
+        let (name, text) = self.find("controllers", name_or_path, embedded::CONTROLLERS)?;
+        let c: ControllerConfig = parse(&text)?;
+        validate_controller(&c, &text.origin)?;
+        Ok((name, c))
+    }
+
+    /// Loads a scenario by name (or path) and checks it against the robot: every point of its
+    /// plan must be reachable before any motion.
+    pub fn scenario(&self, name_or_path: &str, robot: &RobotConfig) -> Result<Scenario, ConfigError> {
+        let (name, text) = self.find("scenarios", name_or_path, embedded::SCENARIOS)?;
+        let mut s: Scenario = parse(&text)?;
+        s.name = name;
+        validate_scenario(&s, robot, &text.origin)?;
+        Ok(s)
+    }
+}
+
+fn parse<T: for<'de> Deserialize<'de>>(text: &Text) -> Result<T, ConfigError> {
+    toml::from_str(&text.body).map_err(|e| {
+        // toml's message names the key and shows the line; keep it, prefixed with the file.
+        ConfigError { file: text.origin.clone(), key: None, message: e.to_string().trim_end().to_string() }
+    })
+}
+
+/// Checks one value: `ok` must hold, else the error names the key and the allowed range.
+fn check(file: &str, key: &str, value: f64, ok: bool, allowed: &str) -> Result<(), ConfigError> {
+    if ok && value.is_finite() {
+        Ok(())
+    } else {
+        Err(ConfigError { file: file.into(), key: Some(key.into()), message: format!("{value} is out of range: {allowed}") })
+    }
+}
+
+fn positive(file: &str, key: &str, v: f64) -> Result<(), ConfigError> {
+    check(file, key, v, v > 0.0, "must be > 0")
+}
+
+fn non_negative(file: &str, key: &str, v: f64) -> Result<(), ConfigError> {
+    check(file, key, v, v >= 0.0, "must be ≥ 0")
+}
+
+fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
+    positive(f, "geometry.r_b", r.geometry.r_b)?;
+    non_negative(f, "geometry.r_tp", r.geometry.r_tp)?;
+    positive(f, "geometry.l", r.geometry.l)?;
+    positive(f, "geometry.forearm", r.geometry.forearm)?;
+    positive(f, "mass.m_tot", r.mass.m_tot)?;
+    positive(f, "mass.i_tot", r.mass.i_tot)?;
+    positive(f, "limits.torque_nm", r.limits.torque_nm)?;
+    let dt = r.limits.dt_s;
+    check(f, "limits.dt_s", dt, dt > 0.0 && dt <= 0.01, "must be in (0, 0.01] s")?;
+    let m = r.limits.reach_margin;
+    check(f, "limits.reach_margin", m, (0.0..0.5).contains(&m), "must be in [0, 0.5)")?;
+    non_negative(f, "plant.gravity_mps2", r.plant.gravity_mps2)?;
+    non_negative(f, "plant.elbow_mass_kg", r.plant.elbow_mass_kg)?;
+    let fr = &r.plant.friction;
+    for i in 0..4 {
+        non_negative(f, &format!("plant.friction.coulomb_nm[{i}]"), fr.coulomb_nm[i])?;
+        non_negative(f, &format!("plant.friction.viscous_nm_s_rad[{i}]"), fr.viscous_nm_s_rad[i])?;
+    }
+    positive(f, "plant.friction.coulomb_smoothing_rad_s", fr.coulomb_smoothing_rad_s)?;
+    let d = &r.driver;
+    non_negative(f, "driver.velocity_filter_hz", d.velocity_filter_hz)?;
+    check(f, "driver.min_healthy_ticks", d.min_healthy_ticks as f64, d.min_healthy_ticks >= 1, "must be ≥ 1")?;
+    check(f, "driver.missed_ticks_to_hold", d.missed_ticks_to_hold as f64, d.missed_ticks_to_hold >= 1, "must be ≥ 1")?;
+    let budget = d.command_budget_us as f64 * 1e-6;
+    check(f, "driver.command_budget_us", budget * 1e6, budget > 0.0 && budget < dt, "must be > 0 and below the control period")?;
+    positive(f, "driver.lockstep_timeout_ms", d.lockstep_timeout_ms as f64)?;
+    positive(f, "driver.hold.kp", d.hold.kp)?;
+    non_negative(f, "driver.hold.kd", d.hold.kd)?;
+    let hl = d.hold.torque_limit_nm;
+    check(f, "driver.hold.torque_limit_nm", hl, hl > 0.0 && hl <= r.limits.torque_nm, "must be in (0, limits.torque_nm]")?;
+    if let Some(p) = d.realtime.sched_fifo_priority {
+        check(f, "driver.realtime.sched_fifo_priority", p as f64, (1..=99).contains(&p), "must be in 1..=99")?;
+    }
+    let spin = d.realtime.spin_us as f64 * 1e-6;
+    check(f, "driver.realtime.spin_us", spin * 1e6, spin < dt, "must be below the control period")?;
+    Ok(())
+}
+
+fn validate_bounds(f: &str, key: &str, b: &ParamBounds) -> Result<(), ConfigError> {
+    non_negative(f, &format!("{key}.gamma"), b.gamma)?;
+    positive(f, &format!("{key}.delta"), b.delta)?;
+    if !(b.min < b.max) || !b.min.is_finite() || !b.max.is_finite() {
+        return Err(ConfigError {
+            file: f.into(),
+            key: Some(format!("{key}.min")),
+            message: format!("bounds [{}, {}] are empty: `min` must be below `max`", b.min, b.max),
+        });
+    }
+    let (lo, hi) = (b.min - b.delta, b.max + b.delta);
+    check(f, &format!("{key}.initial"), b.initial, (lo..=hi).contains(&b.initial), &format!("must be in [min − delta, max + delta] = [{lo}, {hi}]"))
+}
+
+fn validate_controller(c: &ControllerConfig, f: &str) -> Result<(), ConfigError> {
+    match c {
+        ControllerConfig::Feedforward(p) => {
+            non_negative(f, "kp", p.kp)?;
+            non_negative(f, "ki", p.ki)?;
+            non_negative(f, "kd", p.kd)?;
+            non_negative(f, "k_ffc", p.k_ffc)?;
+            non_negative(f, "k_ffj", p.k_ffj)?;
+            positive(f, "integral_limit_m_s", p.integral_limit_m_s)?;
+        }
+        ControllerConfig::Adaptive(p) | ControllerConfig::AdaptiveFriction(p) => {
+            non_negative(f, "kp", p.kp)?;
+            non_negative(f, "kd", p.kd)?;
+            non_negative(f, "lambda0", p.lambda0)?;
+            validate_bounds(f, "m_tot", &p.m_tot)?;
+            check(f, "m_tot.min", p.m_tot.min, p.m_tot.min - p.m_tot.delta > 0.0, "min − delta must stay > 0 (a mass)")?;
+            validate_bounds(f, "i_tot", &p.i_tot)?;
+            check(f, "i_tot.min", p.i_tot.min, p.i_tot.min - p.i_tot.delta > 0.0, "min − delta must stay > 0 (an inertia)")?;
+            match (c, &p.friction) {
+                (ControllerConfig::AdaptiveFriction(_), None) => {
+                    return Err(ConfigError {
+                        file: f.into(),
+                        key: Some("friction".into()),
+                        message: "law `adaptive-friction` needs a [friction] table".into(),
+                    });
+                }
+                (ControllerConfig::Adaptive(_), Some(_)) => {
+                    return Err(ConfigError {
+                        file: f.into(),
+                        key: Some("friction".into()),
+                        message: "law `adaptive` takes no [friction] table (use law = \"adaptive-friction\")".into(),
+                    });
+                }
+                (_, Some(fr)) => {
+                    positive(f, "friction.smoothing_rad_s", fr.smoothing_rad_s)?;
+                    validate_bounds(f, "friction.viscous", &fr.viscous)?;
+                    validate_bounds(f, "friction.coulomb", &fr.coulomb)?;
+                }
+                _ => {}
+            }
+        }
+    }
+    Ok(())
+}
+
+fn validate_scenario(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), ConfigError> {
+    non_negative(f, "payload_kg", s.payload_kg)?;
+    check(f, "payload_kg", s.payload_kg, s.payload_kg <= 10.0, "must be ≤ 10 kg")?;
+    if let Some(g) = s.gripper_payload_kg {
+        check(f, "gripper_payload_kg", g, (0.0..=10.0).contains(&g), "must be in [0, 10] kg")?;
+    }
+    positive(f, "cycle.move_time_s", s.cycle.move_time_s)?;
+    non_negative(f, "cycle.arch_height_m", s.cycle.arch_height_m)?;
+    check(f, "cycle.cycles", s.cycle.cycles as f64, s.cycle.cycles >= 1, "must be ≥ 1")?;
+    positive(f, "approach.max_accel_mps2", s.approach.max_accel_mps2)?;
+    non_negative(f, "approach.min_time_s", s.approach.min_time_s)?;
+    non_negative(f, "approach.skip_below_m", s.approach.skip_below_m)?;
+    for (i, e) in s.events.iter().enumerate() {
+        let key = format!("events[{i}]");
+        let n = e.swap_to.is_some() as u8 + e.payload_kg.is_some() as u8;
+        if n != 1 {
+            return Err(ConfigError { file: f.into(), key: Some(key), message: "an event sets exactly one of `swap_to` or `payload_kg`".into() });
+        }
+        if let Some(p) = e.payload_kg {
+            check(f, &format!("{key}.payload_kg"), p, (0.0..=10.0).contains(&p), "must be in [0, 10] kg")?;
+        }
+    }
+    let r = robot.robot();
+    let x0 = Vector3::from(s.initial_position);
+    r.check_reachable(&x0, robot.limits.reach_margin).map_err(|e| ConfigError {
+        file: f.into(),
+        key: Some("initial_position".into()),
+        message: format!("{e}; the workspace is about a cylinder r ≤ 0.3 m, z in [−0.60, −0.50] m"),
+    })?;
+    Plan::new(r, robot.limits.dt_s, s.cycle, s.approach, x0, 0, 0, robot.limits.reach_margin).map_err(|e| {
+        let key = match &e {
+            r4_trajectory::PlanError::Unreachable { what, .. } if what.starts_with("corner") => {
+                let i: usize = what.split(' ').nth(1).and_then(|n| n.parse().ok()).unwrap_or(1);
+                format!("cycle.corners_xy[{}]", i - 1)
+            }
+            r4_trajectory::PlanError::Unreachable { .. } => "cycle".to_string(),
+            r4_trajectory::PlanError::BadTiming(_) => "cycle.move_time_s".to_string(),
+        };
+        ConfigError { file: f.into(), key: Some(key), message: e.to_string() }
+    })?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests;
