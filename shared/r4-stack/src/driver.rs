@@ -1,0 +1,650 @@
+//! The driver's logic, one tick at a time: `begin_tick` → State(k); `offer` each Command(k)
+//! received; `finish_tick` applies the chosen torque for [t_k, t_k+1).
+
+use r4_bus::{
+    command_flags, controller_state, driver_flags, driver_mode, fallback, Command, ControllerEntry,
+    DriverStatus, Name, Reference, State, Truth, MAX_CONTROLLERS,
+};
+use r4_config::DriverSettings;
+use r4_control::{ControlInput, Controller, Hold};
+use r4_model::{Robot, Vector3, Vector4};
+use r4_plant::{Hardware, PlantError};
+
+/// Fixed settings of a driver.
+#[derive(Clone, Copy, Debug)]
+pub struct DriverOptions {
+    pub robot: Robot,
+    pub dt: f64,
+    pub torque_limit_nm: f64,
+    pub settings: DriverSettings,
+    /// Act on the active controller's gripper actions (simulated gripper scenarios).
+    pub gripper: bool,
+    /// [`driver_mode`] code, reported in State and DriverStatus.
+    pub mode: u64,
+    /// Identifies this driver run in every State.
+    pub epoch: u64,
+}
+
+/// What became of an offered command.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Offer {
+    Accepted,
+    /// Accepted, and at least one torque was beyond the limit (it will be saturated).
+    Saturated,
+    /// For another tick than the current one.
+    Stale,
+    Future,
+    /// NaN or infinity in the torque.
+    NotFinite,
+    /// Empty or invalid name, or no room for another controller.
+    UnknownController,
+    /// A second command of the same controller for this tick.
+    Duplicate,
+    /// A standby controller's command for the previous tick: not applied, counts for health.
+    Late,
+}
+
+impl Offer {
+    pub fn accepted(self) -> bool {
+        matches!(self, Offer::Accepted | Offer::Saturated)
+    }
+}
+
+/// Why a swap request was refused.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SwapRefusal {
+    UnknownController,
+    NotHealthy { valid: u64, needed: u64 },
+    AlreadyActive,
+    /// The robot faulted (left its workspace): only a restart clears it.
+    DriverFault,
+}
+
+impl std::fmt::Display for SwapRefusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SwapRefusal::UnknownController => f.write_str("unknown controller: no commands from it have reached the driver"),
+            SwapRefusal::NotHealthy { valid, needed } => {
+                write!(f, "not healthy: {valid} consecutive valid commands, {needed} needed")
+            }
+            SwapRefusal::AlreadyActive => f.write_str("already active"),
+            SwapRefusal::DriverFault => f.write_str("the driver is in fault"),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct Slot {
+    name: Name,
+    consecutive_valid: u64,
+    last_tick: u64,
+    rejected: u64,
+    seen: bool,
+    lost: bool,
+    /// Registered upfront: a lockstep driver waits for it every tick.
+    expected: bool,
+    /// Command received for the current tick.
+    cmd: Option<Command>,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Pending {
+    slot: usize,
+    at_tick: u64,
+    blend_ticks: u64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Blend {
+    from: usize,
+    start: u64,
+    ticks: u64,
+}
+
+/// A scheduled event (from a scenario or the command line).
+#[derive(Clone, Debug)]
+pub enum Scheduled {
+    Swap { tick: u64, to: Name, blend_ticks: Option<u64> },
+    Payload { tick: u64, kg: f64 },
+}
+
+impl Scheduled {
+    fn tick(&self) -> u64 {
+        match self {
+            Scheduled::Swap { tick, .. } | Scheduled::Payload { tick, .. } => *tick,
+        }
+    }
+}
+
+/// The driver's state machine. Generic over the robot so a real drive can replace the simulator.
+pub struct DriverCore<H: Hardware> {
+    hw: H,
+    o: DriverOptions,
+    tick: u64,
+    alpha: f64,
+    q_prev: Vector4<f64>,
+    q_dot: Vector4<f64>,
+    x: Vector3<f64>,
+    state: State,
+    slots: [Slot; MAX_CONTROLLERS],
+    active: Option<usize>,
+    active_since: u64,
+    pending: Option<Pending>,
+    blend: Option<Blend>,
+    hold: Hold,
+    holding: bool,
+    fallback: u64,
+    consecutive_missed: u64,
+    loss_tick: Option<u64>,
+    torque_prev: Vector4<f64>,
+    missed: u64,
+    rejected: u64,
+    saturated: u64,
+    fault: Option<PlantError>,
+    schedule: Vec<Scheduled>,
+    next_event: usize,
+    status: DriverStatus,
+    /// Ticks at which a swap or a hold transition happened (excluded from tracking steps).
+    transition_until: u64,
+}
+
+impl<H: Hardware> DriverCore<H> {
+    pub fn new(hw: H, o: DriverOptions, mut schedule: Vec<Scheduled>) -> DriverCore<H> {
+        let fc = o.settings.velocity_filter_hz;
+        let alpha = if fc > 0.0 { 1.0 - (-std::f64::consts::TAU * fc * o.dt).exp() } else { 1.0 };
+        schedule.sort_by_key(|e| e.tick());
+        let hold = Hold::new(o.robot, o.settings.hold);
+        DriverCore {
+            hw,
+            o,
+            tick: 0,
+            alpha,
+            q_prev: Vector4::zeros(),
+            q_dot: Vector4::zeros(),
+            x: Vector3::new(0.0, 0.0, -0.55),
+            state: State::default(),
+            slots: [Slot::default(); MAX_CONTROLLERS],
+            active: None,
+            active_since: 0,
+            pending: None,
+            blend: None,
+            hold,
+            holding: true,
+            fallback: fallback::IDLE_HOLD,
+            consecutive_missed: 0,
+            loss_tick: None,
+            torque_prev: Vector4::zeros(),
+            missed: 0,
+            rejected: 0,
+            saturated: 0,
+            fault: None,
+            schedule,
+            next_event: 0,
+            status: DriverStatus { mode: o.mode, driver_epoch: o.epoch, ..Default::default() },
+            transition_until: 0,
+        }
+    }
+
+    pub fn hardware(&self) -> &H {
+        &self.hw
+    }
+
+    pub fn hardware_mut(&mut self) -> &mut H {
+        &mut self.hw
+    }
+
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    pub fn options(&self) -> &DriverOptions {
+        &self.o
+    }
+
+    fn slot_of(&self, name: &Name) -> Option<usize> {
+        self.slots.iter().position(|s| s.seen && s.name == *name)
+    }
+
+    fn slot_or_register(&mut self, name: &Name) -> Option<usize> {
+        if let Some(i) = self.slot_of(name) {
+            return Some(i);
+        }
+        // Reuse a lost slot before giving up.
+        let free = self.slots.iter().position(|s| !s.seen).or_else(|| {
+            self.slots.iter().enumerate().position(|(i, s)| s.lost && Some(i) != self.active)
+        })?;
+        self.slots[free] = Slot { name: *name, seen: true, ..Default::default() };
+        Some(free)
+    }
+
+    /// Makes a controller known before it has sent anything. A lockstep driver waits for the
+    /// Command(k) of every controller registered this way (see [`DriverCore::has_needed`]), so
+    /// that standby controllers see every tick and the run stays deterministic.
+    pub fn register(&mut self, name: Name) -> bool {
+        if name.is_none() {
+            return false;
+        }
+        match self.slot_or_register(&name) {
+            Some(i) => {
+                self.slots[i].expected = true;
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Makes `name` active from tick 0 (before the first `begin_tick`), as a lockstep run or
+    /// the in-process simulation does.
+    pub fn activate_at_start(&mut self, name: Name) -> bool {
+        if self.tick != 0 || !self.register(name) {
+            return false;
+        }
+        self.active = self.slot_of(&name);
+        self.active_since = 0;
+        self.holding = false;
+        self.fallback = fallback::NONE;
+        true
+    }
+
+    /// Has every controller a lockstep driver waits for delivered Command(k)? Those are the
+    /// active one, the outgoing one while blending, the candidate of a pending swap, and every
+    /// registered one that is not lost.
+    pub fn has_needed(&self) -> bool {
+        let ok = |i: Option<usize>| i.is_none_or(|i| self.slots[i].cmd.is_some() || self.slots[i].lost);
+        ok(self.active)
+            && ok(self.blend.map(|b| b.from))
+            && ok(self.pending.map(|p| p.slot))
+            && self.slots.iter().all(|s| !s.expected || s.lost || s.cmd.is_some())
+    }
+
+    /// Has a (not lost) controller of this name delivered Command(k)?
+    pub fn has_command_from(&self, name: &Name) -> bool {
+        self.slot_of(name).is_some_and(|i| self.slots[i].cmd.is_some())
+    }
+
+    /// Is the active controller's Command(k) here?
+    pub fn active_has_command(&self) -> bool {
+        self.active.is_some_and(|i| self.slots[i].cmd.is_some())
+    }
+
+    pub fn active_name(&self) -> Name {
+        self.active.map_or(Name::NONE, |i| self.slots[i].name)
+    }
+
+    pub fn is_holding(&self) -> bool {
+        self.holding
+    }
+
+    pub fn fault(&self) -> Option<&PlantError> {
+        self.fault.as_ref()
+    }
+
+    /// Asks for a swap to `name` at the next tick boundary after the lead time.
+    /// Returns the tick at which it will switch.
+    pub fn request_swap(&mut self, name: &Name, blend_ticks: Option<u64>) -> Result<u64, SwapRefusal> {
+        self.request_swap_at(name, blend_ticks, self.tick + self.o.settings.swap_lead_ticks.max(1))
+    }
+
+    fn request_swap_at(&mut self, name: &Name, blend_ticks: Option<u64>, at_tick: u64) -> Result<u64, SwapRefusal> {
+        self.check_swap(name, true)?;
+        let slot = self.slot_of(name).ok_or(SwapRefusal::UnknownController)?;
+        let blend_ticks = blend_ticks.unwrap_or(self.o.settings.default_blend_ticks);
+        self.pending = Some(Pending { slot, at_tick, blend_ticks });
+        Ok(at_tick)
+    }
+
+    /// Would a swap to `name` be accepted now? (`health`: also require it healthy now.)
+    fn check_swap(&self, name: &Name, health: bool) -> Result<(), SwapRefusal> {
+        if self.fault.is_some() {
+            return Err(SwapRefusal::DriverFault);
+        }
+        let Some(i) = self.slot_of(name).filter(|&i| !self.slots[i].lost) else {
+            return Err(SwapRefusal::UnknownController);
+        };
+        if self.active == Some(i) {
+            return Err(SwapRefusal::AlreadyActive);
+        }
+        if health && !self.healthy(i) {
+            let needed = self.o.settings.min_healthy_ticks;
+            let valid = if self.recent(i) { self.slots[i].consecutive_valid } else { 0 };
+            return Err(SwapRefusal::NotHealthy { valid, needed });
+        }
+        Ok(())
+    }
+
+    /// Has slot i sent a command for one of the last two ticks?
+    fn recent(&self, i: usize) -> bool {
+        let s = &self.slots[i];
+        s.consecutive_valid > 0 && s.last_tick + 2 >= self.tick
+    }
+
+    /// Enough valid commands in a row, the newest recent.
+    fn healthy(&self, i: usize) -> bool {
+        self.recent(i) && self.slots[i].consecutive_valid >= self.o.settings.min_healthy_ticks
+    }
+
+    /// Enters the built-in hold now (operator request).
+    pub fn request_hold(&mut self) {
+        if !self.holding {
+            self.enter_hold(fallback::IDLE_HOLD);
+        }
+    }
+
+    /// Sets the simulated payload.
+    pub fn set_payload(&mut self, kg: f64) -> Result<(), PlantError> {
+        self.hw.set_payload(kg)
+    }
+
+    /// The active controller's process is gone (dead-node detection): hold from the next tick.
+    pub fn controller_died(&mut self, name: &Name) {
+        let Some(i) = self.slot_of(name) else { return };
+        self.slots[i].lost = true;
+        self.slots[i].consecutive_valid = 0;
+        if self.active == Some(i) {
+            self.loss_tick.get_or_insert(self.tick);
+            self.enter_hold(fallback::CONTROLLER_DIED);
+        }
+        if self.pending.is_some_and(|p| p.slot == i) {
+            self.pending = None;
+        }
+        if self.blend.is_some_and(|b| b.from == i) {
+            self.blend = None;
+        }
+    }
+
+    fn enter_hold(&mut self, why: u64) {
+        self.active = None;
+        self.blend = None;
+        self.holding = true;
+        self.fallback = why;
+        self.transition_until = self.tick + 1;
+        let input = ControlInput { state: &self.state, reference: &Reference::default() };
+        self.hold.activate(&input, &self.torque_prev);
+        if let Some(t) = self.loss_tick.take() {
+            self.status.last_loss_to_hold_ticks = self.tick.saturating_sub(t);
+        }
+    }
+
+    fn run_schedule(&mut self) {
+        while let Some(ev) = self.schedule.get(self.next_event) {
+            let lead = self.o.settings.swap_lead_ticks.max(1);
+            let due = match ev {
+                // A scheduled swap is announced `lead` ticks ahead so the candidate gets ready.
+                Scheduled::Swap { tick, .. } => tick.saturating_sub(lead),
+                Scheduled::Payload { tick, .. } => *tick,
+            };
+            if due > self.tick {
+                break;
+            }
+            match ev.clone() {
+                Scheduled::Swap { tick, to, blend_ticks } => {
+                    // Judged when it happens: the candidate may still be warming up now.
+                    if self.check_swap(&to, false).is_ok() {
+                        if let Some(slot) = self.slot_of(&to) {
+                            let blend_ticks = blend_ticks.unwrap_or(self.o.settings.default_blend_ticks);
+                            self.pending = Some(Pending { slot, at_tick: tick.max(self.tick), blend_ticks });
+                        }
+                    }
+                }
+                Scheduled::Payload { kg, .. } => {
+                    let _ = self.hw.set_payload(kg);
+                }
+            }
+            self.next_event += 1;
+        }
+    }
+
+    fn switch_if_due(&mut self) {
+        let Some(p) = self.pending else { return };
+        if p.at_tick > self.tick {
+            return;
+        }
+        self.pending = None;
+        if self.slots[p.slot].lost || !self.healthy(p.slot) || self.fault.is_some() {
+            return;
+        }
+        let slot = &self.slots[p.slot];
+        let from = self.active;
+        self.status.last_swap_tick = self.tick;
+        self.status.last_swap_from = from.map_or(Name::NONE, |i| self.slots[i].name);
+        self.status.last_swap_to = slot.name;
+        self.active = Some(p.slot);
+        self.active_since = self.tick;
+        self.holding = false;
+        self.fallback = fallback::NONE;
+        self.consecutive_missed = 0;
+        self.blend = match from {
+            Some(f) if p.blend_ticks > 0 => Some(Blend { from: f, start: self.tick, ticks: p.blend_ticks }),
+            _ => None,
+        };
+        self.transition_until = self.tick + 1 + self.blend.map_or(0, |b| b.ticks);
+    }
+
+    /// Starts tick k: scheduled events, a due swap, then the robot is sampled. Returns State(k).
+    pub fn begin_tick(&mut self) -> State {
+        self.run_schedule();
+        self.switch_if_due();
+        for s in self.slots.iter_mut() {
+            s.cmd = None;
+        }
+        let q = self.hw.read();
+        if self.tick == 0 {
+            self.q_prev = q;
+            if let Some(t) = self.hw.truth() {
+                self.x = Vector3::from(t.x);
+            }
+        }
+        let q_dot_raw = (q - self.q_prev) / self.o.dt;
+        self.q_dot += (q_dot_raw - self.q_dot) * self.alpha;
+        self.q_prev = q;
+        if let Ok(x) = self.o.robot.fk(&q, &self.x) {
+            self.x = x;
+        }
+        let x_dot = match self.o.robot.jm(&q, &self.x) {
+            Ok(jm) => Robot::h(&jm) * self.q_dot,
+            Err(_) => Vector3::zeros(),
+        };
+        let mut flags = 0;
+        if self.holding {
+            flags |= driver_flags::HOLD;
+        }
+        if self.o.mode == driver_mode::LOCKSTEP {
+            flags |= driver_flags::LOCKSTEP;
+        }
+        if self.blend.is_some() {
+            flags |= driver_flags::BLENDING;
+        }
+        let (next_active, switch_tick) = match self.pending {
+            Some(p) => (self.slots[p.slot].name, p.at_tick),
+            None => (Name::NONE, 0),
+        };
+        self.state = State {
+            tick: self.tick,
+            t: self.tick as f64 * self.o.dt,
+            q: q.into(),
+            q_dot: self.q_dot.into(),
+            x: self.x.into(),
+            x_dot: x_dot.into(),
+            torque_prev: self.torque_prev.into(),
+            active: self.active_name(),
+            active_since: self.active_since,
+            next_active,
+            switch_tick,
+            driver_flags: flags,
+            driver_epoch: self.o.epoch,
+        };
+        self.state
+    }
+
+    /// The State of the current tick (as returned by `begin_tick`).
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+
+    pub fn truth(&self) -> Option<Truth> {
+        self.hw.truth()
+    }
+
+    /// Offers a received command. Never trusts it: wrong tick, non-finite values and unknown
+    /// names are rejected and counted; over-limit torques are accepted and saturated later.
+    pub fn offer(&mut self, cmd: &Command) -> Offer {
+        let name_ok = !cmd.controller.is_none() && std::str::from_utf8(&cmd.controller.0).is_ok();
+        let slot = if name_ok { self.slot_or_register(&cmd.controller) } else { None };
+        let Some(i) = slot else {
+            self.rejected += 1;
+            return Offer::UnknownController;
+        };
+        let is_active = Some(i) == self.active;
+        let verdict = if cmd.tick + 1 == self.tick && !is_active && cmd.torque.iter().all(|t| t.is_finite()) {
+            // A standby controller (off the critical path, it only blocks) may answer after the
+            // driver moved on: not applied, but it proves the controller healthy.
+            self.credit(i, cmd.tick);
+            return Offer::Late;
+        } else if cmd.tick < self.tick {
+            Offer::Stale
+        } else if cmd.tick > self.tick {
+            Offer::Future
+        } else if !cmd.torque.iter().all(|t| t.is_finite()) {
+            Offer::NotFinite
+        } else if self.slots[i].cmd.is_some() {
+            Offer::Duplicate
+        } else if cmd.torque.iter().any(|t| t.abs() > self.o.torque_limit_nm) {
+            Offer::Saturated
+        } else {
+            Offer::Accepted
+        };
+        let s = &mut self.slots[i];
+        if s.lost {
+            // A restarted controller re-attaches in standby.
+            s.lost = false;
+            s.consecutive_valid = 0;
+        }
+        if verdict.accepted() {
+            s.cmd = Some(*cmd);
+            self.credit(i, cmd.tick);
+        } else {
+            s.rejected += 1;
+            s.consecutive_valid = 0;
+            self.rejected += 1;
+        }
+        verdict
+    }
+
+    fn credit(&mut self, i: usize, tick: u64) {
+        let s = &mut self.slots[i];
+        s.consecutive_valid = if s.consecutive_valid > 0 && tick == s.last_tick + 1 { s.consecutive_valid + 1 } else { 1 };
+        s.last_tick = tick;
+    }
+
+    /// Ends tick k: picks the torque (active command, blend, repeat, or hold), saturates it,
+    /// applies it to the robot for [t_k, t_k+1), and advances. Returns the applied torque.
+    pub fn finish_tick(&mut self) -> Result<[f64; 4], PlantError> {
+        let k = self.tick;
+        let mut gamma = self.torque_prev;
+        let mut gripper = r4_bus::gripper::NONE;
+        if let Some(a) = self.active {
+            match self.slots[a].cmd {
+                Some(c) => {
+                    self.consecutive_missed = 0;
+                    gamma = Vector4::from(c.torque);
+                    gripper = c.gripper;
+                    if c.torque.iter().any(|t| t.abs() > self.o.torque_limit_nm) {
+                        self.saturated += 1;
+                    }
+                    if let Some(b) = self.blend {
+                        match self.slots[b.from].cmd {
+                            Some(out) if k < b.start + b.ticks => {
+                                let alpha = (k - b.start + 1) as f64 / (b.ticks + 1) as f64;
+                                gamma = Vector4::from(out.torque) * (1.0 - alpha) + gamma * alpha;
+                            }
+                            _ => self.blend = None,
+                        }
+                    }
+                }
+                None => {
+                    // Missed: repeat the last torque (zero-order hold of the actuator set-point)
+                    // for a few ticks, then the damped hold.
+                    self.missed += 1;
+                    self.consecutive_missed += 1;
+                    self.loss_tick.get_or_insert(k);
+                    if self.consecutive_missed >= self.o.settings.missed_ticks_to_hold {
+                        self.enter_hold(fallback::MISSED_DEADLINES);
+                    }
+                }
+            }
+        }
+        if self.active.is_some_and(|a| self.slots[a].cmd.is_some()) {
+            self.loss_tick = None;
+        }
+        if self.holding {
+            let input = ControlInput { state: &self.state, reference: &Reference::default() };
+            gamma = self.hold.update(&input).unwrap_or_else(|_| Vector4::zeros());
+        }
+        let lim = self.o.torque_limit_nm;
+        let gamma = gamma.map(|t| t.clamp(-lim, lim));
+        let step = (gamma - self.torque_prev).amax();
+        if k == self.status.last_swap_tick && !self.status.last_swap_to.is_none() {
+            self.status.last_swap_step_nm = step;
+        } else if k >= self.transition_until && k > 0 && !self.holding {
+            self.status.max_tracking_step_nm = self.status.max_tracking_step_nm.max(step);
+        }
+        if self.o.gripper && !self.holding {
+            self.hw.gripper(gripper);
+        }
+        let result = self.hw.write(&gamma);
+        self.torque_prev = gamma;
+        self.tick += 1;
+        if let Err(e) = &result {
+            if self.fault.is_none() {
+                self.fault = Some(e.clone());
+                self.enter_hold(fallback::IDLE_HOLD);
+            }
+        }
+        result.map(|_| gamma.into())
+    }
+
+    /// The driver's counters and its view of the controllers.
+    pub fn status(&self) -> DriverStatus {
+        let mut s = self.status;
+        s.tick = self.tick;
+        s.t = self.tick as f64 * self.o.dt;
+        s.active = self.active_name();
+        s.fallback = if self.holding { self.fallback.max(fallback::IDLE_HOLD) } else { fallback::NONE };
+        s.missed_ticks = self.missed;
+        s.rejected_commands = self.rejected;
+        s.saturated_commands = self.saturated;
+        let mut n = 0;
+        for (i, slot) in self.slots.iter().enumerate().filter(|(_, s)| s.seen) {
+            s.controllers[n] = ControllerEntry {
+                name: slot.name,
+                state: if slot.lost {
+                    controller_state::LOST
+                } else if self.active == Some(i) {
+                    controller_state::ACTIVE
+                } else {
+                    controller_state::STANDBY
+                },
+                consecutive_valid: slot.consecutive_valid,
+                last_tick: slot.last_tick,
+                rejected: slot.rejected,
+            };
+            n += 1;
+        }
+        s.n_controllers = n as u64;
+        s
+    }
+
+    /// Marks controllers not heard from in `window` ticks as lost (real time, from the loop).
+    pub fn expire_silent(&mut self, window: u64) {
+        for s in self.slots.iter_mut().filter(|s| s.seen && !s.lost) {
+            if self.tick > s.last_tick + window && self.tick > window {
+                s.lost = true;
+            }
+        }
+    }
+}
+
+/// Was this command computed by a controller that believed itself active?
+pub fn believed_active(c: &Command) -> bool {
+    c.flags & command_flags::ACTIVE != 0
+}

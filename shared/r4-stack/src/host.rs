@@ -1,0 +1,140 @@
+//! The controller side of the tick: a [`ControllerHost`] runs one law on State(k) and
+//! Reference(k); a [`ReferenceWindow`] keeps the references published ahead of time.
+
+use r4_bus::{command_flags, Command, Name, Reference, State, MAX_ESTIMATES};
+use r4_control::{ControlInput, Controller};
+use r4_model::{Robot, Vector3, Vector4};
+use r4_trajectory::{fill_joint_space, held};
+
+/// Runs one controller instance. Knows from State(k) whether its output is applied and calls
+/// the law's `activate`/`deactivate` at the transitions, so a law takes over bumplessly.
+pub struct ControllerHost {
+    name: Name,
+    law: Box<dyn Controller>,
+    robot: Robot,
+    dt: f64,
+    active: bool,
+    last_reference: Option<Reference>,
+    held_ticks: u64,
+}
+
+impl ControllerHost {
+    pub fn new(name: Name, law: Box<dyn Controller>, robot: Robot, dt: f64) -> ControllerHost {
+        ControllerHost { name, law, robot, dt, active: false, last_reference: None, held_ticks: 0 }
+    }
+
+    pub fn name(&self) -> Name {
+        self.name
+    }
+
+    pub fn law(&self) -> &dyn Controller {
+        self.law.as_ref()
+    }
+
+    pub fn is_active(&self) -> bool {
+        self.active
+    }
+
+    /// Ticks so far for which no reference was available (the last point was held).
+    pub fn held_ticks(&self) -> u64 {
+        self.held_ticks
+    }
+
+    /// Computes Command(k). `reference` is Reference(k) if it arrived; without it the host holds
+    /// the last reference point at rest (or the measured position, before any reference).
+    /// `None` when the law has no answer (the measured pose is singular): send nothing.
+    pub fn step(&mut self, state: &State, reference: Option<&Reference>) -> Option<Command> {
+        let mut flags = 0;
+        let r = match reference.filter(|r| r.tick == state.tick) {
+            Some(r) => {
+                self.last_reference = Some(*r);
+                *r
+            }
+            None => {
+                flags |= command_flags::REFERENCE_HELD;
+                self.held_ticks += 1;
+                let base = *self.last_reference.get_or_insert_with(|| {
+                    let mut r = Reference { x_d: state.x, ..Default::default() };
+                    fill_joint_space(&self.robot, &mut r);
+                    r
+                });
+                let h = held(&self.robot, &base, state.tick, self.dt);
+                self.last_reference = Some(h);
+                h
+            }
+        };
+        let input = ControlInput { state, reference: &r };
+        let now_active = state.active == self.name;
+        if now_active && !self.active {
+            self.law.activate(&input, &Vector4::from(state.torque_prev));
+        } else if !now_active && self.active {
+            self.law.deactivate();
+        }
+        self.active = now_active;
+        if now_active {
+            flags |= command_flags::ACTIVE;
+        }
+        let torque = self.law.update(&input).ok()?;
+        let est = self.law.estimates();
+        let mut estimates = [0.0; MAX_ESTIMATES];
+        let n = est.len().min(MAX_ESTIMATES);
+        estimates[..n].copy_from_slice(&est[..n]);
+        Some(Command {
+            tick: state.tick,
+            t: state.t,
+            torque: torque.into(),
+            controller: self.name,
+            estimates,
+            n_estimates: n as u64,
+            flags,
+            compute_ns: 0,
+            gripper: r.gripper,
+        })
+    }
+
+    /// The held reference a host would use now (for tests and diagnostics).
+    pub fn last_reference(&self) -> Option<Reference> {
+        self.last_reference
+    }
+}
+
+/// The references a controller has received, by tick, in a fixed ring: the trajectory
+/// generator publishes ahead of the driver, so a controller looks Reference(k) up when State(k)
+/// arrives. A newer plan (restarted generator) replaces an older one tick by tick.
+pub struct ReferenceWindow {
+    ring: Box<[Reference]>,
+    valid: Box<[bool]>,
+}
+
+impl ReferenceWindow {
+    /// `capacity` must exceed the generator's look-ahead window.
+    pub fn new(capacity: usize) -> ReferenceWindow {
+        ReferenceWindow {
+            ring: vec![Reference::default(); capacity.max(1)].into_boxed_slice(),
+            valid: vec![false; capacity.max(1)].into_boxed_slice(),
+        }
+    }
+
+    #[inline]
+    pub fn insert(&mut self, r: &Reference) {
+        let i = (r.tick % self.ring.len() as u64) as usize;
+        let old = &self.ring[i];
+        // Keep a newer plan's reference over an older plan's for the same tick.
+        if self.valid[i] && old.tick == r.tick && old.plan_epoch > r.plan_epoch {
+            return;
+        }
+        self.ring[i] = *r;
+        self.valid[i] = true;
+    }
+
+    #[inline]
+    pub fn get(&self, tick: u64) -> Option<&Reference> {
+        let i = (tick % self.ring.len() as u64) as usize;
+        (self.valid[i] && self.ring[i].tick == tick).then(|| &self.ring[i])
+    }
+}
+
+/// Where the reference would hold: x_d of the reference, as a vector.
+pub fn reference_point(r: &Reference) -> Vector3<f64> {
+    Vector3::from(r.x_d)
+}

@@ -1,0 +1,18 @@
+//! The tick protocol of r4 as pure state machines, shared by the daemons and the in-process
+//! simulation so that both compute bit-identical traces:
+//!
+//! - [`DriverCore`]: samples the robot into State(k), checks and applies Command(k), owns the
+//!   active controller, swaps (make before break, blended), and the safety fallback (hold).
+//! - [`ControllerHost`]: runs one [`r4_control::Controller`] on State(k) and Reference(k),
+//!   knows whether it is active from the State, and calls `activate`/`deactivate`.
+//! - [`ReferenceWindow`]: the controller side's buffer of references published ahead.
+//! - [`sim`]: the whole experiment in one process, the reference the stack is compared with.
+//!
+//! Pure: no IPC, no clock, no threads, no files. Nothing here allocates per tick.
+
+pub mod driver;
+pub mod host;
+pub mod sim;
+
+pub use driver::{DriverCore, DriverOptions, Offer, SwapRefusal};
+pub use host::{ControllerHost, ReferenceWindow};

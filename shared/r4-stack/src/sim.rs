@@ -1,0 +1,216 @@
+//! The whole experiment in one process: the reference against which the multi-process stack is
+//! compared bit for bit. Each tick runs exactly what the processes run, in the same order:
+//! the driver's `begin_tick` → State(k); the plan's Reference(k); every controller host's
+//! Command(k) (active and standby alike); the driver's `finish_tick`.
+
+use r4_bus::{Command, DriverStatus, Name, Reference, State, Truth};
+use r4_config::{ControllerConfig, RobotConfig, Scenario};
+use r4_metrics::{Metrics, Report, TickSample};
+use r4_plant::SimPlant;
+use r4_trajectory::Plan;
+
+use crate::driver::{DriverCore, DriverOptions, Scheduled};
+use crate::host::ControllerHost;
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct SimSpec {
+    pub robot: RobotConfig,
+    pub scenario: Scenario,
+    /// Controller instances (name, configuration); the first is active from tick 0, the others
+    /// run in standby.
+    pub controllers: Vec<(String, ControllerConfig)>,
+    /// Swaps at ticks besides the scenario's events: (tick, instance name, blend ticks).
+    pub swaps: Vec<(u64, String, Option<u64>)>,
+    /// Overrides the scenario's number of cycles.
+    pub cycles: Option<u64>,
+}
+
+#[derive(Debug)]
+pub struct SimOutcome {
+    pub report: Report,
+    pub status: DriverStatus,
+}
+
+/// Builds the driver's schedule from a scenario's events and extra swaps.
+pub fn schedule(scenario: &Scenario, swaps: &[(u64, String, Option<u64>)]) -> Result<Vec<Scheduled>, String> {
+    let mut out = Vec::new();
+    let name = |s: &str| Name::new(s).ok_or_else(|| format!("`{s}` is not a valid controller name (1 to 32 bytes)"));
+    for e in &scenario.events {
+        if let Some(to) = &e.swap_to {
+            out.push(Scheduled::Swap { tick: e.tick, to: name(to)?, blend_ticks: e.blend_ticks });
+        }
+        if let Some(kg) = e.payload_kg {
+            out.push(Scheduled::Payload { tick: e.tick, kg });
+        }
+    }
+    for (tick, to, blend) in swaps {
+        out.push(Scheduled::Swap { tick: *tick, to: name(to)?, blend_ticks: *blend });
+    }
+    Ok(out)
+}
+
+/// The driver options of a scenario on a robot.
+pub fn driver_options(robot: &RobotConfig, scenario: &Scenario, mode: u64, epoch: u64) -> DriverOptions {
+    DriverOptions {
+        robot: robot.robot(),
+        dt: robot.dt(),
+        torque_limit_nm: robot.limits.torque_nm,
+        settings: robot.driver,
+        gripper: scenario.uses_gripper(),
+        mode,
+        epoch,
+    }
+}
+
+/// The scenario with the cycle override applied.
+pub fn with_cycles(scenario: &Scenario, cycles: Option<u64>) -> Scenario {
+    let mut s = scenario.clone();
+    if let Some(c) = cycles {
+        s.cycle.cycles = c;
+    }
+    s
+}
+
+/// The plan a trajectory generator makes when it first sees State(k).
+pub fn plan_from(robot: &RobotConfig, scenario: &Scenario, state: &State, epoch: u64) -> Result<Plan, String> {
+    Plan::new(
+        robot.robot(),
+        robot.dt(),
+        scenario.cycle,
+        scenario.approach,
+        r4_model::Vector3::from(state.x),
+        state.tick,
+        epoch,
+        robot.limits.reach_margin,
+    )
+    .map_err(|e| e.to_string())
+}
+
+/// Number of ticks a run of this plan lasts: through the plan's final point, plus settling.
+pub fn run_ticks(plan: &Plan, scenario: &Scenario) -> u64 {
+    plan.end_tick() + 1 + scenario.settle_ticks
+}
+
+/// Turns ticks into metrics the same way wherever they come from.
+pub struct RunRecorder {
+    metrics: Metrics,
+}
+
+impl RunRecorder {
+    pub fn new(scenario: &Scenario, dt: f64) -> RunRecorder {
+        RunRecorder { metrics: Metrics::new(scenario.cycle.cycles, dt) }
+    }
+
+    /// One tick: its State, Reference, the torque applied over it, the active controller's
+    /// command (for its M̂_tot, estimate 0 by convention) and the simulation truth.
+    #[inline]
+    pub fn record(&mut self, state: &State, reference: &Reference, applied: &[f64; 4], active: Option<&Command>, truth: Option<&Truth>) {
+        let m_hat = active.filter(|c| c.n_estimates > 0).map(|c| c.estimates[0]);
+        self.metrics.record(&TickSample { state, reference, applied, m_hat, m_true: truth.map(|t| t.m_tot) });
+    }
+
+    pub fn finish(self, scenario: &str, controller: &str, peak_accel: f64) -> Report {
+        self.metrics.finish(scenario, controller, peak_accel)
+    }
+}
+
+/// A running in-process experiment. Built once (all allocation happens here), then stepped.
+pub struct Simulation {
+    driver: DriverCore<SimPlant>,
+    hosts: Vec<ControllerHost>,
+    commands: Vec<Option<Command>>,
+    plan: Plan,
+    rec: RunRecorder,
+    state: State,
+    k: u64,
+    ticks: u64,
+    scenario: Scenario,
+    controller: String,
+}
+
+impl Simulation {
+    pub fn new(spec: &SimSpec) -> Result<Simulation, String> {
+        let robot = &spec.robot;
+        let scenario = with_cycles(&spec.scenario, spec.cycles);
+        let dt = robot.dt();
+        let plant = SimPlant::new(scenario.plant_params(robot)).map_err(|e| e.to_string())?;
+        let sched = schedule(&scenario, &spec.swaps)?;
+        let mut driver = DriverCore::new(plant, driver_options(robot, &scenario, r4_bus::driver_mode::LOCKSTEP, 1), sched);
+        let mut hosts = Vec::with_capacity(spec.controllers.len());
+        for (name, cfg) in &spec.controllers {
+            let n = Name::new(name).ok_or_else(|| format!("`{name}` is not a valid controller name"))?;
+            driver.register(n);
+            hosts.push(ControllerHost::new(n, cfg.build(robot.robot(), dt), robot.robot(), dt));
+        }
+        let first = hosts.first().ok_or("no controller to run")?.name();
+        driver.activate_at_start(first);
+        let state = driver.begin_tick();
+        let plan = plan_from(robot, &scenario, &state, 1)?;
+        let ticks = run_ticks(&plan, &scenario);
+        Ok(Simulation {
+            commands: vec![None; hosts.len()],
+            rec: RunRecorder::new(&scenario, dt),
+            driver,
+            hosts,
+            plan,
+            state,
+            k: 0,
+            ticks,
+            scenario,
+            controller: spec.controllers[0].0.clone(),
+        })
+    }
+
+    /// Ticks the run lasts.
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+
+    pub fn done(&self) -> bool {
+        self.k >= self.ticks
+    }
+
+    pub fn driver(&self) -> &DriverCore<SimPlant> {
+        &self.driver
+    }
+
+    pub fn hosts(&self) -> &[ControllerHost] {
+        &self.hosts
+    }
+
+    /// Runs one tick; returns the applied torque.
+    pub fn step(&mut self) -> Result<[f64; 4], String> {
+        let k = self.k;
+        if k > 0 {
+            self.state = self.driver.begin_tick();
+        }
+        let reference = self.plan.reference(k);
+        for (h, slot) in self.hosts.iter_mut().zip(self.commands.iter_mut()) {
+            *slot = h.step(&self.state, Some(&reference));
+            if let Some(c) = slot {
+                self.driver.offer(c);
+            }
+        }
+        let truth = self.driver.truth();
+        let applied = self.driver.finish_tick().map_err(|e| format!("tick {k}: {e}"))?;
+        let active = self.commands.iter().flatten().find(|c| c.controller == self.state.active);
+        self.rec.record(&self.state, &reference, &applied, active, truth.as_ref());
+        self.k += 1;
+        Ok(applied)
+    }
+
+    pub fn finish(self) -> SimOutcome {
+        let report = self.rec.finish(&self.scenario.name, &self.controller, self.plan.peak_accel());
+        SimOutcome { report, status: self.driver.status() }
+    }
+}
+
+/// Runs the whole experiment in this process.
+pub fn run(spec: &SimSpec) -> Result<SimOutcome, String> {
+    let mut sim = Simulation::new(spec)?;
+    while !sim.done() {
+        sim.step()?;
+    }
+    Ok(sim.finish())
+}

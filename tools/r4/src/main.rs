@@ -1,0 +1,48 @@
+//! `r4`: the user's entry point. Thin: it parses arguments and wires the shared crates together.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+mod kin;
+mod sim;
+
+#[derive(Parser)]
+#[command(name = "r4", version, about = "r4: a real-time control stack for the R4 parallel robot")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+/// Options shared by every command that loads configuration.
+#[derive(Args, Clone, Debug)]
+pub struct ConfigArgs {
+    /// A folder laid out like the repository's config/ (robot.toml, controllers/, scenarios/);
+    /// without it the built-in defaults are used.
+    #[arg(long, env = "R4_CONFIG_DIR", global = true)]
+    pub config_dir: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run a scenario in one process (the reference simulation) and print its metrics.
+    Sim(sim::SimArgs),
+    /// Kinematics of R4: inverse, forward, and the inverse Jacobian.
+    Kin(kin::KinArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.cmd {
+        Cmd::Sim(a) => sim::main(a),
+        Cmd::Kin(a) => kin::main(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("r4: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

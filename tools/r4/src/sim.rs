@@ -1,0 +1,115 @@
+//! `r4 sim`: one scenario, computed in this process.
+
+use clap::Args;
+use r4_config::{ConfigSource, DEFAULT_CONTROLLER, DEFAULT_SCENARIO};
+use r4_metrics::Report;
+use r4_stack::sim::{run, SimSpec};
+
+use crate::ConfigArgs;
+
+#[derive(Args, Clone, Debug)]
+pub struct ScenarioArgs {
+    /// Scenario name (from the config) or path to a scenario file.
+    #[arg(long, default_value = DEFAULT_SCENARIO)]
+    pub scenario: String,
+    /// Controller instance name (controllers/NAME.toml) or path.
+    #[arg(long, default_value = DEFAULT_CONTROLLER)]
+    pub controller: String,
+    /// Number of cycles (overrides the scenario's).
+    #[arg(long)]
+    pub cycles: Option<u64>,
+    /// Second controller: runs in standby from tick 0 and takes over at --swap-at-tick.
+    #[arg(long, requires = "swap_at_tick")]
+    pub swap_to: Option<String>,
+    #[arg(long, requires = "swap_to")]
+    pub swap_at_tick: Option<u64>,
+    /// Blend from the outgoing to the incoming command over this many ticks (default: robot.toml).
+    #[arg(long)]
+    pub blend_ticks: Option<u64>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+}
+
+#[derive(Args)]
+pub struct SimArgs {
+    #[command(flatten)]
+    pub s: ScenarioArgs,
+}
+
+/// Loads everything a scenario run needs: the spec and the controller instance names.
+pub fn load_spec(a: &ScenarioArgs) -> Result<SimSpec, String> {
+    let src = ConfigSource::new(a.config.config_dir.clone());
+    let robot = src.robot().map_err(|e| e.to_string())?;
+    let scenario = src.scenario(&a.scenario, &robot).map_err(|e| e.to_string())?;
+    if a.cycles == Some(0) {
+        return Err("--cycles must be at least 1 for a run that ends".into());
+    }
+    let mut controllers = vec![src.controller(&a.controller).map_err(|e| e.to_string())?];
+    let mut swaps = Vec::new();
+    if let (Some(to), Some(tick)) = (&a.swap_to, a.swap_at_tick) {
+        let c = src.controller(to).map_err(|e| e.to_string())?;
+        if c.0 == controllers[0].0 {
+            return Err(format!("--swap-to {to} names the controller that is already active"));
+        }
+        swaps.push((tick, c.0.clone(), a.blend_ticks));
+        controllers.push(c);
+    }
+    for e in &scenario.events {
+        if let Some(to) = &e.swap_to {
+            if !controllers.iter().any(|(n, _)| n == to) {
+                controllers.push(src.controller(to).map_err(|e| e.to_string())?);
+            }
+        }
+    }
+    Ok(SimSpec { robot, scenario, controllers, swaps, cycles: a.cycles })
+}
+
+pub fn main(a: SimArgs) -> Result<(), String> {
+    let spec = load_spec(&a.s)?;
+    let out = run(&spec)?;
+    if a.s.json {
+        println!("{}", serde_json::to_string(&report_json(&out.report, &spec)).map_err(|e| e.to_string())?);
+    } else {
+        print_table(&out.report, &spec);
+    }
+    Ok(())
+}
+
+/// The JSON object of a run: the report without its per-move detail unless asked.
+pub fn report_json(r: &Report, spec: &SimSpec) -> serde_json::Value {
+    let mut v = serde_json::to_value(r).unwrap_or_default();
+    if let Some(o) = v.as_object_mut() {
+        o.insert("swap_to".into(), spec.swaps.first().map(|s| s.1.clone()).into());
+        o.insert("swap_at_tick".into(), spec.swaps.first().map(|s| s.0).into());
+    }
+    v
+}
+
+fn mm(v: f64) -> String {
+    format!("{:.4}", v * 1e3)
+}
+
+pub fn print_table(r: &Report, spec: &SimSpec) {
+    let swap = spec.swaps.first().map(|(t, n, _)| format!(" → {n} at tick {t}")).unwrap_or_default();
+    println!("scenario   {}  ({})", r.scenario, spec.scenario.description);
+    println!("controller {}{swap}", r.controller);
+    println!("ticks      {} ({} tracked), peak reference acceleration {:.1} m/s² ({:.1} G)", r.ticks, r.tracked_ticks, r.peak_accel_mps2, r.peak_accel_mps2 / 9.81);
+    println!();
+    println!("tracking error x_d − x     x        y        z     total (eq. 10)");
+    println!("  RMSE [mm]           {:>8} {:>8} {:>8} {:>8}", mm(r.rmse_m.x), mm(r.rmse_m.y), mm(r.rmse_m.z), mm(r.rmse_m.total.unwrap_or(0.0)));
+    println!("  peak-to-peak [mm]   {:>8} {:>8} {:>8}", mm(r.p2p_m.x), mm(r.p2p_m.y), mm(r.p2p_m.z));
+    println!();
+    println!("peak torque          {:.2} N·m", r.peak_torque_nm);
+    match (r.m_hat_final_kg, r.m_hat_last_cycle_mean_kg) {
+        (Some(f), Some(m)) => println!("M̂_tot                final {f:.4} kg, last-cycle mean {m:.4} kg"),
+        _ => println!("M̂_tot                - (no estimate)"),
+    }
+    if let (Some(l), Some(e)) = (&r.loaded_moves, &r.empty_moves) {
+        println!("loaded moves         RMSE total {} mm over {} moves", mm(l.rmse_m.total.unwrap_or(0.0)), l.moves);
+        println!("empty moves          RMSE total {} mm over {} moves", mm(e.rmse_m.total.unwrap_or(0.0)), e.moves);
+    }
+    println!("trace sha256         {}", r.trace_sha256);
+}
