@@ -288,6 +288,10 @@ impl<H: Hardware> DriverCore<H> {
     fn request_swap_at(&mut self, name: &Name, blend_ticks: Option<u64>, at_tick: u64) -> Result<u64, SwapRefusal> {
         self.check_swap(name, true)?;
         let slot = self.slot_of(name).ok_or(SwapRefusal::UnknownController)?;
+        if let Some(p) = self.pending.filter(|p| p.slot == slot) {
+            // Asking again does not postpone the switch.
+            return Ok(p.at_tick);
+        }
         let blend_ticks = blend_ticks.unwrap_or(self.o.settings.default_blend_ticks);
         self.pending = Some(Pending { slot, at_tick, blend_ticks });
         Ok(at_tick)

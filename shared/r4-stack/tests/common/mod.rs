@@ -1,0 +1,44 @@
+#![allow(dead_code)]
+use r4_config::{ConfigSource, ControllerConfig, RobotConfig, Scenario};
+use r4_stack::sim::SimSpec;
+
+pub fn src() -> ConfigSource {
+    ConfigSource::default()
+}
+
+pub fn robot() -> RobotConfig {
+    src().robot().unwrap()
+}
+
+/// The robot without the unmodelled effects: the controllers' model is then exact.
+pub fn ideal_robot() -> RobotConfig {
+    let mut r = robot();
+    r.plant.friction.enabled = false;
+    r.plant.encoder_counts_per_rev = 0;
+    r
+}
+
+pub fn scenario(name: &str, robot: &RobotConfig) -> Scenario {
+    src().scenario(name, robot).unwrap()
+}
+
+pub fn controller(name: &str) -> (String, ControllerConfig) {
+    src().controller(name).unwrap()
+}
+
+pub fn spec(robot: RobotConfig, scenario_name: &str, controllers: &[&str]) -> SimSpec {
+    let scenario = scenario(scenario_name, &robot);
+    SimSpec { robot, scenario, controllers: controllers.iter().map(|c| controller(c)).collect(), swaps: vec![], cycles: None }
+}
+
+/// The adaptive configuration with θ̂₁(0) changed.
+pub fn adaptive_from(m0: f64) -> (String, ControllerConfig) {
+    let (n, c) = controller("adaptive");
+    match c {
+        ControllerConfig::Adaptive(mut p) => {
+            p.m_tot.initial = m0;
+            (n, ControllerConfig::Adaptive(p))
+        }
+        _ => unreachable!(),
+    }
+}

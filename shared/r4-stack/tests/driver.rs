@@ -1,0 +1,130 @@
+//! The driver never trusts a command, and holds when its controller goes away.
+
+mod common;
+use common::*;
+use r4_bus::{fallback, Command, Name};
+use r4_plant::SimPlant;
+use r4_stack::driver::{DriverCore, Offer};
+use r4_stack::sim::driver_options;
+
+fn driver() -> DriverCore<SimPlant> {
+    let robot = robot();
+    let sc = scenario("paper-20g-200g", &robot);
+    let plant = SimPlant::new(sc.plant_params(&robot)).unwrap();
+    DriverCore::new(plant, driver_options(&robot, &sc, r4_bus::driver_mode::REALTIME, 7), vec![])
+}
+
+fn cmd(name: &str, tick: u64, torque: [f64; 4]) -> Command {
+    Command { tick, torque, controller: Name::new(name).unwrap(), ..Default::default() }
+}
+
+#[test]
+fn bad_commands_are_rejected_or_saturated_and_counted() {
+    let mut d = driver();
+    assert!(d.activate_at_start(Name::new("ctl").unwrap()));
+    let s = d.begin_tick();
+    assert_eq!(s.active.as_str(), "ctl");
+    assert_eq!(d.offer(&cmd("ctl", 0, [f64::NAN, 0.0, 0.0, 0.0])), Offer::NotFinite);
+    assert_eq!(d.offer(&cmd("ctl", 0, [0.0, f64::INFINITY, 0.0, 0.0])), Offer::NotFinite);
+    assert_eq!(d.offer(&cmd("ctl", 5, [0.0; 4])), Offer::Future);
+    assert_eq!(d.offer(&Command { controller: Name::NONE, ..cmd("x", 0, [0.0; 4]) }), Offer::UnknownController);
+    assert_eq!(d.offer(&cmd("ctl", 0, [500.0, -500.0, 1.0, 2.0])), Offer::Saturated);
+    assert_eq!(d.offer(&cmd("ctl", 0, [1.0; 4])), Offer::Duplicate);
+    let applied = d.finish_tick().unwrap();
+    assert_eq!(applied, [127.0, -127.0, 1.0, 2.0], "saturated, never raw");
+    let st = d.status();
+    assert_eq!(st.rejected_commands, 5);
+    assert_eq!(st.saturated_commands, 1);
+    // A stale command of the active controller is rejected too.
+    d.begin_tick();
+    assert_eq!(d.offer(&cmd("ctl", 0, [0.0; 4])), Offer::Stale);
+    assert_eq!(d.status().rejected_commands, 6);
+}
+
+#[test]
+fn missed_deadlines_lead_to_the_hold_within_the_configured_bound() {
+    let mut d = driver();
+    let n = d.options().settings.missed_ticks_to_hold;
+    d.activate_at_start(Name::new("ctl").unwrap());
+    for k in 0..10 {
+        d.begin_tick();
+        d.offer(&cmd("ctl", k, [0.5; 4]));
+        d.finish_tick().unwrap();
+    }
+    let mut ticks = 0;
+    while !d.is_holding() {
+        d.begin_tick();
+        let applied = d.finish_tick().unwrap();
+        ticks += 1;
+        if !d.is_holding() {
+            // Until the hold, the last valid torque is repeated (actuator zero-order hold).
+            assert_eq!(applied, [0.5; 4]);
+        }
+        assert!(ticks <= n);
+    }
+    assert_eq!(ticks, n);
+    let st = d.status();
+    assert_eq!(st.fallback, fallback::MISSED_DEADLINES);
+    assert_eq!(st.missed_ticks, n);
+    assert!(st.active.is_none());
+    assert_eq!(st.last_loss_to_hold_ticks, n - 1);
+}
+
+#[test]
+fn a_dead_controller_means_hold_and_a_restarted_one_can_be_activated_again() {
+    let mut d = driver();
+    let ctl = Name::new("ctl").unwrap();
+    d.activate_at_start(ctl);
+    for k in 0..30 {
+        d.begin_tick();
+        d.offer(&cmd("ctl", k, [0.1; 4]));
+        d.finish_tick().unwrap();
+    }
+    d.controller_died(&ctl);
+    assert!(d.is_holding());
+    assert_eq!(d.status().fallback, fallback::CONTROLLER_DIED);
+    assert_eq!(d.status().controllers[0].state, r4_bus::controller_state::LOST);
+    // The hold keeps the plate still: a damped hold of the current position.
+    let x0 = d.state().x;
+    for _ in 0..2000 {
+        d.begin_tick();
+        d.finish_tick().unwrap();
+    }
+    let x1 = d.state().x;
+    let drift = (0..3).map(|i| (x1[i] - x0[i]).abs()).fold(0.0, f64::max);
+    assert!(drift < 1e-3, "hold drifted {drift} m");
+    // Restarted: it re-attaches in standby, becomes healthy, and a swap activates it.
+    assert!(d.request_swap(&ctl, None).is_err(), "a lost controller cannot be activated");
+    let mut k = d.tick();
+    let mut switched = None;
+    for _ in 0..200 {
+        let s = d.begin_tick();
+        if s.active == ctl {
+            switched.get_or_insert(k);
+        }
+        d.offer(&cmd("ctl", k, [0.0; 4]));
+        if k == d.tick() && switched.is_none() && d.status().controllers[0].consecutive_valid >= 25 {
+            d.request_swap(&ctl, Some(0)).unwrap();
+        }
+        d.finish_tick().unwrap();
+        k += 1;
+    }
+    assert!(switched.is_some(), "never re-activated");
+    assert!(!d.is_holding());
+}
+
+#[test]
+fn swaps_are_refused_with_reasons() {
+    let mut d = driver();
+    d.activate_at_start(Name::new("a").unwrap());
+    d.begin_tick();
+    d.offer(&cmd("a", 0, [0.0; 4]));
+    d.offer(&cmd("b", 0, [0.0; 4]));
+    d.finish_tick().unwrap();
+    let unknown = d.request_swap(&Name::new("zzz").unwrap(), None).unwrap_err();
+    assert!(unknown.to_string().contains("unknown"));
+    let active = d.request_swap(&Name::new("a").unwrap(), None).unwrap_err();
+    assert!(active.to_string().contains("already active"));
+    let weak = d.request_swap(&Name::new("b").unwrap(), None).unwrap_err();
+    assert!(weak.to_string().contains("not healthy"), "{weak}");
+}

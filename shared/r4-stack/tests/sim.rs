@@ -1,0 +1,97 @@
+//! The in-process reference simulation as a specification: determinism, adaptation, swaps.
+
+mod common;
+use common::*;
+use r4_stack::sim::{run, Simulation};
+
+#[test]
+fn simulation_is_bit_identical_from_run_to_run() {
+    let s = spec(robot(), "paper-20g-200g", &["adaptive", "feedforward"]);
+    let a = run(&s).unwrap().report;
+    let b = run(&s).unwrap().report;
+    assert_eq!(a.trace_sha256, b.trace_sha256);
+    assert_eq!(a, b);
+    assert_eq!(a.ticks, 8001);
+}
+
+#[test]
+fn standby_controllers_do_not_change_the_trace() {
+    // A standby controller computes every tick but is never applied.
+    let alone = run(&spec(robot(), "paper-30g-unloaded", &["feedforward"])).unwrap().report;
+    let with_standby = run(&spec(robot(), "paper-30g-unloaded", &["feedforward", "adaptive"])).unwrap().report;
+    assert_eq!(alone.trace_sha256, with_standby.trace_sha256);
+}
+
+fn m_hat_after(robot: r4_config::RobotConfig, scenario: &str, m0: f64, cycles: u64) -> f64 {
+    let mut s = spec(robot, scenario, &[]);
+    s.controllers = vec![adaptive_from(m0)];
+    s.cycles = Some(cycles);
+    run(&s).unwrap().report.m_hat_last_cycle_mean_kg.unwrap()
+}
+
+#[test]
+fn adaptive_estimate_moves_toward_the_true_mass_from_below_and_from_above() {
+    // True M_tot: 0.825 kg loaded, 0.625 kg unloaded; exact model, so the estimate converges.
+    let below = m_hat_after(ideal_robot(), "paper-20g-200g", 0.55, 6);
+    assert!((below - 0.825).abs() < 0.02, "from 0.55 kg toward 0.825 kg: {below}");
+    let above = m_hat_after(ideal_robot(), "paper-30g-unloaded", 0.98, 6);
+    assert!((above - 0.625).abs() < 0.02, "from 0.98 kg toward 0.625 kg: {above}");
+    // With the unmodelled effects it still moves the right way from both sides.
+    let below = m_hat_after(robot(), "paper-20g-200g", 0.55, 6);
+    assert!(below > 0.55 + 0.5 * (0.825 - 0.55), "{below}");
+    let above = m_hat_after(robot(), "paper-30g-unloaded", 0.98, 6);
+    assert!(above < 0.98 - 0.5 * (0.98 - 0.625), "{above}");
+}
+
+#[test]
+fn projection_keeps_the_estimate_inside_its_band_when_the_truth_is_outside() {
+    // 1 kg of payload: true M_tot = 1.625 kg, beyond b₁ = 1.0; the band ends at b₁ + δ₁ = 1.05.
+    let robot = ideal_robot();
+    let mut s = spec(robot, "paper-20g-200g", &[]);
+    s.scenario.payload_kg = 1.0;
+    s.controllers = vec![adaptive_from(0.9)];
+    let mut sim = Simulation::new(&s).unwrap();
+    let mut max: f64 = 0.0;
+    while !sim.done() {
+        sim.step().unwrap();
+        max = max.max(sim.hosts()[0].law().estimates()[0]);
+    }
+    assert!(max <= 1.05 + 1e-12, "M̂ left the band: {max}");
+    assert!(max > 1.0, "M̂ should press against the upper bound: {max}");
+}
+
+#[test]
+fn swap_is_bumpless() {
+    // Feedforward → adaptive in the middle of move 2 (a fast part of the cycle).
+    let mut s = spec(robot(), "paper-20g-200g", &["feedforward", "adaptive"]);
+    let k = 1500;
+    s.swaps = vec![(k, "adaptive".into(), None)];
+    let out = run(&s).unwrap();
+    let st = out.status;
+    assert_eq!(st.last_swap_tick, k);
+    assert_eq!(st.missed_ticks, 0);
+    assert_eq!(st.active.as_str(), "adaptive");
+    assert!(st.max_tracking_step_nm > 0.0);
+    assert!(
+        st.last_swap_step_nm <= st.max_tracking_step_nm,
+        "torque step at the switch {} N·m > largest tick-to-tick change in tracking {} N·m",
+        st.last_swap_step_nm,
+        st.max_tracking_step_nm
+    );
+    // Deterministic too.
+    assert_eq!(run(&s).unwrap().report.trace_sha256, out.report.trace_sha256);
+    // Without the blend the step is larger: the blend is what makes it bumpless.
+    s.swaps = vec![(k, "adaptive".into(), Some(0))];
+    let hard = run(&s).unwrap().status;
+    assert!(hard.last_swap_step_nm > st.last_swap_step_nm, "{} vs {}", hard.last_swap_step_nm, st.last_swap_step_nm);
+}
+
+#[test]
+fn payload_events_change_the_truth_but_not_the_controllers_view() {
+    let mut s = spec(ideal_robot(), "paper-30g-unloaded", &[]);
+    s.controllers = vec![adaptive_from(0.625)];
+    s.cycles = Some(6);
+    s.scenario.events.push(r4_config::ScenarioEvent { tick: 100, swap_to: None, blend_ticks: None, payload_kg: Some(0.2) });
+    let rep = run(&s).unwrap().report;
+    assert!((rep.m_hat_last_cycle_mean_kg.unwrap() - 0.825).abs() < 0.03, "{:?}", rep.m_hat_last_cycle_mean_kg);
+}
