@@ -66,6 +66,58 @@ pub struct JointPoint {
     pub h: Matrix3x4<f64>,
 }
 
+/// The legs' geometry at one plate position, computed once and shared by J_m, J̇_m and q.
+///
+/// IK gives cos q_i and sin q_i with square roots only: with φ = atan2(b, a) and
+/// ψ = acos(K/ρ), q = φ − ψ, so cos q = (aK + b·√(ρ² − K²))/ρ² and sin q = (bK − a·√(ρ² − K²))/ρ².
+/// The simulator's RK4 needs J_m and J̇_m four times per tick but q itself only once.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pose {
+    pub x: Vector3<f64>,
+    sin_q: [f64; 4],
+    cos_q: [f64; 4],
+    /// Forearm vectors n_i = C_i − B_i.
+    n: [Vector3<f64>; 4],
+    /// Arm directions e_i and their derivatives w_i = ∂e_i/∂q_i.
+    e: [Vector3<f64>; 4],
+    w: [Vector3<f64>; 4],
+    /// s_i = l·(n_i·w_i).
+    s: [f64; 4],
+    l: f64,
+}
+
+impl Pose {
+    /// Joint positions (one atan2 per leg).
+    pub fn q(&self) -> Vector4<f64> {
+        Vector4::from_fn(|i, _| self.sin_q[i].atan2(self.cos_q[i]))
+    }
+
+    /// J_m: row i is n_iᵀ / s_i.
+    #[inline]
+    pub fn jm(&self) -> Matrix4x3<f64> {
+        let mut jm = Matrix4x3::zeros();
+        for i in 0..4 {
+            jm.set_row(i, &(self.n[i].transpose() / self.s[i]));
+        }
+        jm
+    }
+
+    /// J̇_m for plate velocity ẋ (the formula of [`Robot::jm_dot`]).
+    #[inline]
+    pub fn jm_dot(&self, x_dot: &Vector3<f64>) -> Matrix4x3<f64> {
+        let mut out = Matrix4x3::zeros();
+        for i in 0..4 {
+            let (n, w, s) = (self.n[i], self.w[i], self.s[i]);
+            let q_dot = n.dot(x_dot) / s;
+            let n_dot = x_dot - w * (self.l * q_dot);
+            // ẇ = −q̇·e
+            let s_dot = self.l * (n_dot.dot(&w) - q_dot * n.dot(&self.e[i]));
+            out.set_row(i, &(n_dot.transpose() / s - n.transpose() * (s_dot / (s * s))));
+        }
+        out
+    }
+}
+
 /// The robot's kinematics with its leg frames precomputed.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Robot {
@@ -146,6 +198,49 @@ impl Robot {
             q[i] = b.atan2(a) - (k / rho).acos();
         }
         Ok(q)
+    }
+
+    /// IK (as sines and cosines), forearm vectors and s_i at `x`, for J_m and J̇_m.
+    pub fn pose(&self, x: &Vector3<f64>) -> Result<Pose, KinError> {
+        let g = &self.geometry;
+        let mut p = Pose {
+            x: *x,
+            sin_q: [0.0; 4],
+            cos_q: [0.0; 4],
+            n: [Vector3::zeros(); 4],
+            e: [Vector3::zeros(); 4],
+            w: [Vector3::zeros(); 4],
+            s: [0.0; 4],
+            l: g.l,
+        };
+        for i in 0..4 {
+            let u = self.u[i];
+            let d = x - u * (g.r_b - g.r_tp);
+            let a = d.dot(&u);
+            let b = -d.z;
+            let k = (d.norm_squared() + g.l * g.l - g.forearm * g.forearm) / (2.0 * g.l);
+            let rho2 = a * a + b * b;
+            let disc = rho2 - k * k;
+            if !(disc >= 0.0) {
+                return Err(KinError::Unreachable { x: (*x).into(), leg: i });
+            }
+            let r = disc.sqrt();
+            let (c, sn) = ((a * k + b * r) / rho2, (b * k - a * r) / rho2);
+            let e = Vector3::new(c * u.x, c * u.y, -sn);
+            let w = Vector3::new(-sn * u.x, -sn * u.y, -c);
+            let n = d - e * g.l;
+            let s = g.l * n.dot(&w);
+            if s.abs() < SINGULAR_FRACTION * g.l * g.forearm {
+                return Err(KinError::Singular { x: (*x).into(), leg: i });
+            }
+            p.sin_q[i] = sn;
+            p.cos_q[i] = c;
+            p.n[i] = n;
+            p.e[i] = e;
+            p.w[i] = w;
+            p.s[i] = s;
+        }
+        Ok(p)
     }
 
     /// Inverse Jacobian J_m at a consistent pair (q, x): row i is n_iᵀ / s_i, s_i = l·(n_i·w_i).
@@ -235,8 +330,9 @@ impl Robot {
             if !x.iter().all(|v| v.is_finite()) {
                 return Err(KinError::FkDiverged { q: (*q).into() });
             }
-            // The step shrinks quadratically near the answer; below 1e-15 m it is rounding noise.
-            if step.amax() <= 1e-15 {
+            // Gauss–Newton converges quadratically on this (near) zero-residual problem: after a
+            // step of 1e-10 m the remaining error is of order 1e-20 m, far below rounding.
+            if step.amax() <= 1e-10 {
                 // The elbow-out branch puts the plate below the elbows; a start on the wrong side
                 // may converge to the mirror solution.
                 if x.z < 0.0 {

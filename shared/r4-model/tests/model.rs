@@ -139,3 +139,17 @@ fn reachability_check_flags_edges() {
     assert!(r.check_reachable(&Vector3::new(0.0, 0.0, -0.55), 0.02).is_ok());
     assert!(r.check_reachable(&Vector3::new(0.0, 0.0, -0.9), 0.02).is_err());
 }
+
+#[test]
+fn pose_agrees_with_ik_jm_and_jm_dot() {
+    let r = Robot::paper();
+    let v = Vector3::new(-0.9, 1.7, 0.6);
+    for p in workspace_grid() {
+        let pose = r.pose(&p).unwrap();
+        let q = r.ik(&p).unwrap();
+        assert!((pose.q() - q).amax() < 1e-12, "q at {p:?}");
+        assert!((pose.jm() - r.jm(&q, &p).unwrap()).amax() < 1e-10, "J_m at {p:?}");
+        assert!((pose.jm_dot(&v) - r.jm_dot(&q, &p, &v).unwrap()).amax() < 1e-9, "J̇_m at {p:?}");
+    }
+    assert!(matches!(r.pose(&Vector3::new(0.0, 0.0, -0.95)), Err(KinError::Unreachable { .. })));
+}

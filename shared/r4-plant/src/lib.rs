@@ -146,9 +146,9 @@ impl SimPlant {
 
     /// Plate acceleration for state (x, ẋ) under motor torque Γ.
     fn accel(&self, x: &Vector3<f64>, v: &Vector3<f64>, gamma: &Vector4<f64>) -> Result<Vector3<f64>, KinError> {
-        let q = self.robot.ik(x)?;
-        let jm = self.robot.jm(&q, x)?;
-        let jm_dot = self.robot.jm_dot(&q, x, v)?;
+        let pose = self.robot.pose(x)?;
+        let jm = pose.jm();
+        let jm_dot = pose.jm_dot(v);
         let mass = self.true_mass();
         let q_dot = jm * v;
         let mut g_eff = gamma - self.p.friction.torque(&q_dot);
@@ -156,6 +156,7 @@ impl SimPlant {
         if self.p.gravity {
             f_ext.z = -mass.m_tot * self.p.gravity_mps2;
             // Elbow mass at height −l·sin q: gravity's torque is m_e·g·l·cos q (drives q down).
+            let q = pose.q();
             for i in 0..4 {
                 g_eff[i] += self.p.elbow_mass_kg * self.p.gravity_mps2 * self.p.geometry.l * q[i].cos();
             }
@@ -190,7 +191,7 @@ impl Hardware for SimPlant {
     fn write(&mut self, torque: &Vector4<f64>) -> Result<(), PlantError> {
         let lim = self.p.torque_limit_nm;
         let gamma = torque.map(|t| t.clamp(-lim, lim));
-        match self.rk4(&gamma).and_then(|(x, v)| Ok((x, v, self.robot.ik(&x)?))) {
+        match self.rk4(&gamma).and_then(|(x, v)| Ok((x, v, self.robot.pose(&x)?.q()))) {
             Ok((x, v, q)) => {
                 self.x = x;
                 self.x_dot = v;

@@ -52,6 +52,8 @@ pub struct ApproachSpec {
     pub max_accel_mps2: f64,
     /// Shortest approach, s.
     pub min_time_s: f64,
+    /// A robot closer than this to the start point starts the cycle directly, m.
+    pub skip_below_m: f64,
 }
 
 /// Why a plan cannot be made.
@@ -148,8 +150,7 @@ impl Plan {
         }
         let start = Vector3::new(cycle.corners_xy[0][0], cycle.corners_xy[0][1], cycle.z);
         let d = (start - x0).norm();
-        // Below a micrometre (encoder resolution at the plate) there is nothing to approach.
-        let approach_move = if d > 1e-6 {
+        let approach_move = if d > approach.skip_below_m {
             let t = approach.min_time_s.max((10.0 / 3f64.sqrt() * d / approach.max_accel_mps2).sqrt());
             let ticks = ((t / dt).ceil() as u64).max(2);
             Some(Move { from: x0, to: start, start_tick, ticks, arch: 0.0 })
@@ -304,9 +305,9 @@ pub fn fill_joint_space(robot: &Robot, r: &mut Reference) {
     let x = Vector3::from(r.x_d);
     let v = Vector3::from(r.x_dot_d);
     let a = Vector3::from(r.x_ddot_d);
-    let Ok(q) = robot.ik(&x) else { return };
-    let (Ok(jm), Ok(jd)) = (robot.jm(&q, &x), robot.jm_dot(&q, &x, &v)) else { return };
-    r.q_d = q.into();
+    let Ok(pose) = robot.pose(&x) else { return };
+    let (jm, jd) = (pose.jm(), pose.jm_dot(&v));
+    r.q_d = pose.q().into();
     r.q_dot_d = (jm * v).into();
     r.q_ddot_d = (jm * a + jd * v).into();
 }
@@ -341,7 +342,7 @@ mod tests {
         }
     }
 
-    const APPROACH: ApproachSpec = ApproachSpec { max_accel_mps2: 2.0, min_time_s: 0.2 };
+    const APPROACH: ApproachSpec = ApproachSpec { max_accel_mps2: 2.0, min_time_s: 0.2, skip_below_m: 1e-5 };
 
     #[test]
     fn quintic_peak_acceleration_is_ten_over_root_three_d_over_t_squared() {
@@ -395,7 +396,9 @@ mod tests {
         let r = plan.reference(plan.cycles_start_tick() + 300);
         let x = Vector3::from(r.x_d);
         let q = Robot::paper().ik(&x).unwrap();
-        assert_eq!(Vector4Like(r.q_d), Vector4Like(q.into()));
+        for i in 0..4 {
+            assert!((r.q_d[i] - q[i]).abs() < 1e-12);
+        }
         // q̇_d by central difference of q_d over one tick.
         let (a, b) = (plan.reference(r.tick - 1), plan.reference(r.tick + 1));
         for i in 0..4 {
@@ -405,9 +408,6 @@ mod tests {
             assert!((fdd - r.q_ddot_d[i]).abs() < 1e-2 * (1.0 + fdd.abs()), "{fdd} vs {}", r.q_ddot_d[i]);
         }
     }
-
-    #[derive(PartialEq, Debug)]
-    struct Vector4Like([f64; 4]);
 
     #[test]
     fn gripper_picks_at_picks_and_places_at_places() {
