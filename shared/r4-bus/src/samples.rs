@@ -293,14 +293,18 @@ pub struct DriverStatus {
     pub missed_ticks: u64,
     pub rejected_commands: u64,
     pub saturated_commands: u64,
-    /// Tick jitter (wake-up minus deadline) over the last status period, ns.
+    /// Tick jitter (wake-up minus deadline) since the driver started, ns (real time only).
     pub jitter_p50_ns: u64,
     pub jitter_p99_ns: u64,
+    pub jitter_p999_ns: u64,
     pub jitter_max_ns: u64,
-    /// State(k) published → Command(k) received, over the last status period, ns.
+    /// State(k) published → the active Command(k) received, since the driver started, ns.
     pub latency_p50_ns: u64,
     pub latency_p99_ns: u64,
+    pub latency_p999_ns: u64,
     pub latency_max_ns: u64,
+    /// Ticks the driver itself overran (its own deadline passed before it woke).
+    pub overruns: u64,
     pub driver_epoch: u64,
     /// The latest completed swap: tick, outgoing and incoming controller, and the largest
     /// per-motor torque step |Γ(k) − Γ(k−1)| at the switch tick, N·m.
@@ -325,5 +329,5 @@ const _: () = assert!(std::mem::size_of::<Truth>() == 8 * (2 + 3 + 3 + 4 + 3));
 const _: () = assert!(std::mem::size_of::<ControllerEntry>() == 8 * 4 + NAME_LEN);
 const _: () = assert!(
     std::mem::size_of::<DriverStatus>()
-        == 8 * (2 + 1 + 1 + 3 + 6 + 2 + 4) + 3 * NAME_LEN + MAX_CONTROLLERS * (8 * 4 + NAME_LEN)
+        == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4) + 3 * NAME_LEN + MAX_CONTROLLERS * (8 * 4 + NAME_LEN)
 );

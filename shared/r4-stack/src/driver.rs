@@ -254,7 +254,23 @@ impl<H: Hardware> DriverCore<H> {
         ok(self.active)
             && ok(self.blend.map(|b| b.from))
             && ok(self.pending.map(|p| p.slot))
-            && self.slots.iter().all(|s| !s.expected || s.lost || s.cmd.is_some())
+            && (self.o.mode != driver_mode::LOCKSTEP || self.slots.iter().all(|s| !s.expected || s.lost || s.cmd.is_some()))
+    }
+
+    /// Does a lockstep driver wait for this controller's Command(k)?
+    pub fn is_needed(&self, name: &Name) -> bool {
+        let Some(i) = self.slot_of(name) else { return false };
+        let s = &self.slots[i];
+        !s.lost
+            && (s.expected
+                || self.active == Some(i)
+                || self.blend.is_some_and(|b| b.from == i)
+                || self.pending.is_some_and(|p| p.slot == i))
+    }
+
+    /// Counts ticks the driver itself could not run on time (real time overruns).
+    pub fn add_missed(&mut self, n: u64) {
+        self.missed += n;
     }
 
     /// Has a (not lost) controller of this name delivered Command(k)?

@@ -16,11 +16,13 @@ pub struct ControllerHost {
     active: bool,
     last_reference: Option<Reference>,
     held_ticks: u64,
+    /// Tick at which this controller last stopped being active.
+    deactivated_at: Option<u64>,
 }
 
 impl ControllerHost {
     pub fn new(name: Name, law: Box<dyn Controller>, robot: Robot, dt: f64) -> ControllerHost {
-        ControllerHost { name, law, robot, dt, active: false, last_reference: None, held_ticks: 0 }
+        ControllerHost { name, law, robot, dt, active: false, last_reference: None, held_ticks: 0, deactivated_at: None }
     }
 
     pub fn name(&self) -> Name {
@@ -33,6 +35,19 @@ impl ControllerHost {
 
     pub fn is_active(&self) -> bool {
         self.active
+    }
+
+    /// Was this controller active until a recent swap (it is then blended from)?
+    pub fn was_active_recently(&self) -> bool {
+        self.active || self.deactivated_at.is_some()
+    }
+
+    /// Back to the law's initial state (a restarted driver is a new run).
+    pub fn reset(&mut self) {
+        self.law.reset();
+        self.active = false;
+        self.last_reference = None;
+        self.deactivated_at = None;
     }
 
     /// Ticks so far for which no reference was available (the last point was held).
@@ -67,8 +82,12 @@ impl ControllerHost {
         let now_active = state.active == self.name;
         if now_active && !self.active {
             self.law.activate(&input, &Vector4::from(state.torque_prev));
+            self.deactivated_at = None;
         } else if !now_active && self.active {
             self.law.deactivate();
+            self.deactivated_at = Some(state.tick);
+        } else if !now_active && state.driver_flags & r4_bus::driver_flags::BLENDING == 0 {
+            self.deactivated_at = None;
         }
         self.active = now_active;
         if now_active {

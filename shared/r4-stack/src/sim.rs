@@ -162,6 +162,11 @@ impl Simulation {
         })
     }
 
+    /// Peak reference acceleration of the plan, m/s².
+    pub fn peak_accel(&self) -> f64 {
+        self.plan.peak_accel()
+    }
+
     /// Ticks the run lasts.
     pub fn ticks(&self) -> u64 {
         self.ticks

@@ -6,6 +6,8 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 
 mod kin;
+mod recorder;
+mod run;
 mod sim;
 
 #[derive(Parser)]
@@ -30,6 +32,8 @@ enum Cmd {
     Sim(sim::SimArgs),
     /// Kinematics of R4: inverse, forward, and the inverse Jacobian.
     Kin(kin::KinArgs),
+    /// Run a scenario on the multi-process stack (driver, trajectory generator, controllers).
+    Run(run::RunArgs),
 }
 
 fn main() -> ExitCode {
@@ -37,6 +41,7 @@ fn main() -> ExitCode {
     let result = match cli.cmd {
         Cmd::Sim(a) => sim::main(a),
         Cmd::Kin(a) => kin::main(a),
+        Cmd::Run(a) => run::main(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

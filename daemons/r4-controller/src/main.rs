@@ -1,0 +1,118 @@
+//! `r4-controller --name NAME`: one controller instance. It loads `controllers/NAME.toml`
+//! (which names the law), then for every State(k) computes Command(k) through the core's
+//! `Controller` trait, active or in standby. It learns from the State whether it is active,
+//! about to become active, or blending out; only then is it on the critical path and polls
+//! before blocking. A standby instance only blocks and may answer late.
+
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use r4_bus::{driver_flags, Bus, Command, Event, Flow, Name, Reference, State};
+use r4_daemon::{stop_requested, CommonArgs};
+use r4_stack::{ControllerHost, ReferenceWindow};
+use tracing::{info, warn};
+
+#[derive(Parser)]
+#[command(name = "r4-controller", version, about = "One r4 controller instance")]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// Controller instance: controllers/NAME.toml (or a path to a controller file).
+    #[arg(long)]
+    name: String,
+    /// Poll this long before blocking while on the critical path, µs (default: robot.toml's).
+    #[arg(long)]
+    poll_us: Option<u64>,
+    /// Take SCHED_FIFO at this priority on the control thread (refusals warn and go on).
+    #[arg(long)]
+    rt_priority: Option<u8>,
+    /// Pin the control thread to this CPU.
+    #[arg(long)]
+    cpu: Option<usize>,
+}
+
+/// Room for the generator's look-ahead window (it publishes ≤ 2000 ticks ahead).
+const REFERENCE_WINDOW: usize = 8192;
+/// States a standby instance may have queued when it wakes.
+const STATE_BUFFER: usize = 512;
+
+fn main() -> std::process::ExitCode {
+    r4_daemon::run("r4-controller", || run(Args::parse()))
+}
+
+fn run(a: Args) -> Result<(), String> {
+    let (robot, _scenario) = a.common.load()?;
+    let (name, cfg) = a.common.source().controller(&a.name).map_err(|e| e.to_string())?;
+    let bus_name = Name::new(&name).ok_or_else(|| format!("controller name `{name}` must be 1 to 32 bytes"))?;
+    let dt = robot.dt();
+    let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.poll_us));
+    let lockstep_timeout = Duration::from_millis(robot.driver.lockstep_timeout_ms);
+
+    let bus = Bus::open(&a.common.namespace, &format!("controller/{name}")).map_err(|e| e.to_string())?;
+    let mut states = bus.waiter::<State>(STATE_BUFFER, Duration::ZERO).map_err(|e| e.to_string())?;
+    let mut refs = bus.waiter::<Reference>(r4_bus::services::DEEP_BUFFER, Duration::ZERO).map_err(|e| e.to_string())?;
+    let mut commands = bus.publisher::<Command>().map_err(|e| e.to_string())?;
+    let ready = bus.notifier(Event::COMMAND_READY).map_err(|e| e.to_string())?;
+    let mut host = ControllerHost::new(bus_name, cfg.build(robot.robot(), dt), robot.robot(), dt);
+    let mut window = ReferenceWindow::new(REFERENCE_WINDOW);
+
+    if a.rt_priority.is_some() || a.cpu.is_some() {
+        let rt = r4_rt::RtSetup::apply(&r4_rt::RtConfig {
+            sched_fifo_priority: a.rt_priority,
+            cpu: a.cpu,
+            lock_memory: true,
+            dma_latency_zero: false,
+            prefault_stack_kb: 256,
+        });
+        for (what, why) in rt.report().refusals() {
+            warn!("real-time setting refused ({what}): {why}");
+        }
+        std::mem::forget(rt);
+    }
+    info!(law = cfg.law(), namespace = %a.common.namespace, "controller {name} up, standby until the driver activates it");
+
+    let mut epoch = 0;
+    let mut was_active = false;
+    while !stop_requested() {
+        let Some(state) = r4_daemon::unless_stopping(states.next(Duration::from_millis(50)))? else {
+            continue;
+        };
+        if state.driver_epoch != epoch {
+            if epoch != 0 {
+                info!("the driver restarted: controller state reset");
+                host.reset();
+            }
+            epoch = state.driver_epoch;
+        }
+        let k = state.tick;
+        refs.subscriber().drain(|r| window.insert(r)).map_err(|e| e.to_string())?;
+        if state.driver_flags & driver_flags::LOCKSTEP != 0 && window.get(k).is_none() {
+            // Lockstep: results must not depend on timing, so wait for Reference(k); a
+            // generator gone for longer than the timeout means holding the last point.
+            let deadline = Instant::now() + lockstep_timeout;
+            let waited = refs.wait_until(deadline, |r| {
+                window.insert(r);
+                if r.tick >= k { Flow::Done } else { Flow::Continue }
+            });
+            r4_daemon::tolerate_stop(waited, r4_bus::Waited::TimedOut)?;
+        }
+        let t0 = r4_rt::clock::now_ns();
+        let Some(mut cmd) = host.step(&state, window.get(k)) else {
+            continue;
+        };
+        cmd.compute_ns = r4_rt::clock::now_ns().saturating_sub(t0);
+        commands.send(&cmd).map_err(|e| e.to_string())?;
+        ready.notify().map_err(|e| e.to_string())?;
+
+        let active = state.active == bus_name;
+        if active != was_active {
+            info!(tick = k, "controller {name} is now {}", if active { "active" } else { "standby" });
+            was_active = active;
+        }
+        // On the critical path: active, about to be, or still blended from.
+        let critical = active || state.next_active == bus_name || (host.was_active_recently() && state.driver_flags & driver_flags::BLENDING != 0);
+        states.set_poll(if critical { poll } else { Duration::ZERO });
+    }
+    info!("controller {name} stopping");
+    Ok(())
+}

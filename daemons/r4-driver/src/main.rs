@@ -1,0 +1,365 @@
+//! `r4-driver`: the only process whose death stops motion. It owns the clock (tick k at
+//! t_k = t₀ + k·Δt), the robot (the simulated R4 behind the `Hardware` trait), and safety.
+//!
+//! Per tick: publish State(k); collect Command(k) (poll, then block); apply the active
+//! controller's (checked, blended, saturated) or the built-in hold; then, off the tick's
+//! critical stretch, answer control requests and publish DriverStatus every `status_every`
+//! ticks. Two modes, one protocol: `lockstep` waits for the commands it needs (deterministic),
+//! `realtime` wakes at absolute deadlines and counts every miss.
+
+mod watch;
+
+use std::time::{Duration, Instant};
+
+use clap::{Parser, ValueEnum};
+use r4_bus::{
+    driver_mode, refusal, request_kind, Bus, Command, ControlResponse, DriverStatus, Event, Flow, Name, Request, State, Truth,
+};
+use r4_daemon::{epoch_now, stop_requested, CommonArgs};
+use r4_plant::SimPlant;
+use r4_rt::{LatencyHistogram, Pacer};
+use r4_stack::driver::{DriverCore, SwapRefusal};
+use r4_stack::sim::{driver_options, schedule};
+use tracing::{info, warn};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Mode {
+    /// Advance only when the needed commands have arrived: results independent of timing.
+    Lockstep,
+    /// Wake at absolute deadlines on CLOCK_MONOTONIC; a late command is a counted miss.
+    Realtime,
+}
+
+#[derive(Parser)]
+#[command(name = "r4-driver", version, about = "r4 driver: clock, robot, safety")]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    #[arg(long, value_enum, default_value_t = Mode::Realtime)]
+    mode: Mode,
+    /// Stop after this many ticks (publishing State(N) last); default: run until SIGTERM.
+    #[arg(long)]
+    ticks: Option<u64>,
+    /// Controller active from tick 0 (lockstep runs); it is also expected.
+    #[arg(long)]
+    activate: Option<String>,
+    /// Controllers a lockstep driver waits for every tick (comma separated).
+    #[arg(long, value_delimiter = ',')]
+    expect: Vec<String>,
+    /// Activate this controller as soon as it is healthy while none is active (systemd start).
+    #[arg(long, env = "R4_DEFAULT_CONTROLLER")]
+    auto_activate: Option<String>,
+    /// Swap to this controller at --swap-at-tick.
+    #[arg(long, requires = "swap_at_tick")]
+    swap_to: Option<String>,
+    #[arg(long, requires = "swap_to")]
+    swap_at_tick: Option<u64>,
+    #[arg(long)]
+    blend_ticks: Option<u64>,
+    /// Poll for commands this long before blocking, µs (default: robot.toml's).
+    #[arg(long)]
+    poll_us: Option<u64>,
+    /// Publish DriverStatus and answer control requests every N ticks.
+    #[arg(long, default_value_t = 100)]
+    status_every: u64,
+    /// Lockstep: how long to wait for the first commands and references of a run, s.
+    #[arg(long, default_value_t = 30)]
+    startup_timeout_s: u64,
+    /// Skip the real-time settings of robot.toml (SCHED_FIFO, affinity, mlockall, DMA latency).
+    #[arg(long)]
+    no_rt: bool,
+}
+
+fn main() -> std::process::ExitCode {
+    r4_daemon::run("r4-driver", || run(Args::parse()))
+}
+
+fn name(s: &str) -> Result<Name, String> {
+    Name::new(s).ok_or_else(|| format!("`{s}` is not a valid controller name (1 to 32 bytes)"))
+}
+
+/// Everything the loop touches, built before the first tick.
+struct Driver {
+    core: DriverCore<SimPlant>,
+    states: r4_bus::Publisher<State>,
+    truths: r4_bus::Publisher<Truth>,
+    statuses: r4_bus::Publisher<DriverStatus>,
+    state_ready: r4_bus::Notifier,
+    commands: r4_bus::Waiter<Command>,
+    control: r4_bus::ControlServer,
+    dead: std::sync::mpsc::Receiver<Name>,
+    jitter: LatencyHistogram,
+    latency: LatencyHistogram,
+    overruns: u64,
+    auto_activate: Option<Name>,
+    status_every: u64,
+    heartbeat: &'static r4_rt::Heartbeat,
+}
+
+pub static HEARTBEAT: r4_rt::Heartbeat = r4_rt::Heartbeat::new();
+
+fn run(a: Args) -> Result<(), String> {
+    let (robot, scenario) = a.common.load()?;
+    let mut swaps = Vec::new();
+    if let (Some(to), Some(t)) = (&a.swap_to, a.swap_at_tick) {
+        swaps.push((t, to.clone(), a.blend_ticks));
+    }
+    // In real time a controller named to start active is announced and activated at the first
+    // tick it can be healthy at, so it is polling (on the critical path) when it takes over.
+    if let (Mode::Realtime, Some(n)) = (a.mode, &a.activate) {
+        let at = robot.driver.swap_lead_ticks.max(robot.driver.min_healthy_ticks);
+        swaps.insert(0, (at, n.clone(), Some(0)));
+    }
+    let sched = schedule(&scenario, &swaps)?;
+    let plant = SimPlant::new(scenario.plant_params(&robot)).map_err(|e| e.to_string())?;
+    let mode = match a.mode {
+        Mode::Lockstep => driver_mode::LOCKSTEP,
+        Mode::Realtime => driver_mode::REALTIME,
+    };
+    let mut core = DriverCore::new(plant, driver_options(&robot, &scenario, mode, epoch_now()), sched);
+    for e in &a.expect {
+        core.register(name(e)?);
+    }
+    match (a.mode, &a.activate) {
+        (Mode::Lockstep, Some(n)) => {
+            core.activate_at_start(name(n)?);
+        }
+        (Mode::Realtime, Some(n)) => {
+            core.register(name(n)?);
+        }
+        _ => {}
+    }
+
+    let bus = Bus::open(&a.common.namespace, "driver").map_err(|e| e.to_string())?;
+    if bus.stale_nodes_removed() > 0 {
+        info!("removed the resources of {} dead process(es)", bus.stale_nodes_removed());
+    }
+    let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.poll_us));
+    let mut d = Driver {
+        core,
+        states: bus.publisher::<State>().map_err(|e| e.to_string())?,
+        truths: bus.publisher::<Truth>().map_err(|e| e.to_string())?,
+        statuses: bus.publisher::<DriverStatus>().map_err(|e| e.to_string())?,
+        state_ready: bus.notifier(Event::STATE_READY).map_err(|e| e.to_string())?,
+        commands: bus.waiter::<Command>(r4_bus::services::DEEP_BUFFER, poll).map_err(|e| e.to_string())?,
+        control: bus.control_server().map_err(|e| e.to_string())?,
+        dead: watch::spawn(a.common.namespace.clone())?,
+        jitter: LatencyHistogram::new(),
+        latency: LatencyHistogram::new(),
+        overruns: 0,
+        auto_activate: a.auto_activate.as_deref().map(name).transpose()?,
+        status_every: a.status_every.max(1),
+        heartbeat: &HEARTBEAT,
+    };
+    info!(
+        mode = ?a.mode,
+        scenario = %scenario.name,
+        namespace = %a.common.namespace,
+        active = %d.core.active_name(),
+        "driver up"
+    );
+    let result = match a.mode {
+        Mode::Lockstep => lockstep(&mut d, a.ticks, &robot, Duration::from_secs(a.startup_timeout_s)),
+        Mode::Realtime => realtime(&mut d, a.ticks, &robot, a.no_rt),
+    };
+    // Publish the final state and status, so a recorder sees the last applied torque.
+    if result.is_ok() && a.ticks.is_some() {
+        let s = d.core.begin_tick();
+        publish_tick(&mut d, &s)?;
+    }
+    publish_status(&mut d)?;
+    let st = d.core.status();
+    info!(
+        tick = st.tick,
+        missed = st.missed_ticks,
+        rejected = st.rejected_commands,
+        saturated = st.saturated_commands,
+        overruns = d.overruns,
+        "driver stopping"
+    );
+    result
+}
+
+fn publish_tick(d: &mut Driver, s: &State) -> Result<(), String> {
+    d.states.send(s).map_err(|e| e.to_string())?;
+    if let Some(t) = d.core.truth() {
+        d.truths.send(&t).map_err(|e| e.to_string())?;
+    }
+    d.state_ready.notify().map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+fn status(d: &Driver) -> DriverStatus {
+    let mut s = d.core.status();
+    s.jitter_p50_ns = d.jitter.percentile(50.0);
+    s.jitter_p99_ns = d.jitter.percentile(99.0);
+    s.jitter_p999_ns = d.jitter.percentile(99.9);
+    s.jitter_max_ns = d.jitter.max();
+    s.latency_p50_ns = d.latency.percentile(50.0);
+    s.latency_p99_ns = d.latency.percentile(99.0);
+    s.latency_p999_ns = d.latency.percentile(99.9);
+    s.latency_max_ns = d.latency.max();
+    s.overruns = d.overruns;
+    s
+}
+
+fn publish_status(d: &mut Driver) -> Result<(), String> {
+    let s = status(d);
+    d.statuses.send(&s).map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+/// Between ticks, every `status_every`: control requests, dead controllers, auto-activation,
+/// status. Nothing here blocks.
+fn housekeeping(d: &mut Driver, realtime: bool) -> Result<(), String> {
+    while let Ok(n) = d.dead.try_recv() {
+        if d.core.active_name() == n {
+            warn!(tick = d.core.tick(), "active controller {n} died: holding");
+        } else {
+            info!("controller {n} is gone");
+        }
+        d.core.controller_died(&n);
+    }
+    if realtime {
+        // A controller silent for 100 ms is lost (its process may hang without dying).
+        d.core.expire_silent(1000);
+    }
+    if let Some(n) = d.auto_activate {
+        if d.core.active_name().is_none() && d.core.request_swap(&n, None).is_ok() {
+            info!("auto-activating {n}");
+        }
+    }
+    let st = status(d);
+    let core = &mut d.core;
+    d.control
+        .poll(|req| answer(core, &st, req))
+        .map_err(|e| e.to_string())?;
+    publish_status(d)
+}
+
+fn answer(core: &mut DriverCore<SimPlant>, st: &DriverStatus, req: Request) -> ControlResponse {
+    match req {
+        Request::Status => ControlResponse::accepted(request_kind::STATUS, st, "ok"),
+        Request::Swap { name, blend_ticks } => {
+            let blend = (blend_ticks != Request::DEFAULT_BLEND).then_some(blend_ticks);
+            match core.request_swap(&name, blend) {
+                Ok(at) => {
+                    let mut r = ControlResponse::accepted(request_kind::SWAP, &core.status(), &format!("switching to {name} at tick {at}"));
+                    r.switch_tick = at;
+                    r
+                }
+                Err(why) => {
+                    let code = match why {
+                        SwapRefusal::UnknownController => refusal::UNKNOWN_CONTROLLER,
+                        SwapRefusal::NotHealthy { .. } => refusal::NOT_HEALTHY,
+                        SwapRefusal::AlreadyActive => refusal::ALREADY_ACTIVE,
+                        SwapRefusal::DriverFault => refusal::DRIVER_FAULT,
+                    };
+                    ControlResponse::refused(request_kind::SWAP, code, st, &format!("{name}: {why}"))
+                }
+            }
+        }
+        Request::Hold => {
+            core.request_hold();
+            ControlResponse::accepted(request_kind::HOLD, &core.status(), "holding")
+        }
+        Request::SetPayload { kg } => match core.set_payload(kg) {
+            Ok(()) => ControlResponse::accepted(request_kind::SET_PAYLOAD, st, &format!("payload {kg} kg")),
+            Err(e) => ControlResponse::refused(request_kind::SET_PAYLOAD, refusal::BAD_REQUEST, st, &e.to_string()),
+        },
+    }
+}
+
+fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, startup: Duration) -> Result<(), String> {
+    let timeout = Duration::from_millis(robot.driver.lockstep_timeout_ms);
+    while !stop_requested() && ticks.is_none_or(|n| d.core.tick() < n) {
+        let s = d.core.begin_tick();
+        publish_tick(d, &s)?;
+        let k = s.tick;
+        let wait = if k == 0 { startup } else { timeout };
+        let needs_any = !d.core.has_needed() || d.core.active_name() != Name::NONE;
+        let deadline = Instant::now() + if needs_any { wait } else { Duration::from_millis(1) };
+        let core = &mut d.core;
+        let waited = d.commands.wait_until(deadline, |c| {
+            core.offer(c);
+            if core.has_needed() && needs_any { Flow::Done } else { Flow::Continue }
+        });
+        let waited = r4_daemon::tolerate_stop(waited, r4_bus::Waited::Done)?;
+        if waited == r4_bus::Waited::TimedOut && !d.core.has_needed() {
+            // Whoever did not answer in time is taken as gone (its process may hang).
+            for n in missing(&d.core) {
+                warn!(tick = k, "no Command({k}) from {n} within {wait:?}: taken as lost");
+                d.core.controller_died(&n);
+            }
+        }
+        if let Err(e) = d.core.finish_tick() {
+            warn!(tick = k, "{e}");
+        }
+        d.heartbeat.beat();
+        if k % d.status_every == 0 {
+            housekeeping(d, false)?;
+        }
+    }
+    Ok(())
+}
+
+/// Controllers the core still waits for.
+fn missing(core: &DriverCore<SimPlant>) -> Vec<Name> {
+    core.status().controllers[..core.status().n_controllers as usize]
+        .iter()
+        .map(|c| c.name)
+        .filter(|n| !core.has_command_from(n) && core.is_needed(n))
+        .collect()
+}
+
+fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, no_rt: bool) -> Result<(), String> {
+    let rt = &robot.driver.realtime;
+    let _rt = (!no_rt).then(|| {
+        let setup = r4_rt::RtSetup::apply(&r4_rt::RtConfig {
+            sched_fifo_priority: rt.sched_fifo_priority,
+            cpu: rt.cpu.filter(|&c| c < std::thread::available_parallelism().map_or(1, |n| n.get())),
+            lock_memory: rt.lock_memory,
+            dma_latency_zero: rt.dma_latency_zero,
+            prefault_stack_kb: 256,
+        });
+        for (what, why) in setup.report().refusals() {
+            warn!("real-time setting refused ({what}): {why}; going on without it");
+        }
+        info!("real time: {}", setup.report());
+        setup
+    });
+    let period_ns = (robot.dt() * 1e9).round() as u64;
+    let budget_ns = robot.driver.command_budget_us * 1000;
+    let mut pacer = Pacer::new(period_ns, rt.spin_us * 1000);
+    while !stop_requested() && ticks.is_none_or(|n| d.core.tick() < n) {
+        let wake = pacer.wait_next();
+        d.jitter.record(wake.late_ns);
+        if wake.skipped > 0 {
+            d.overruns += wake.skipped;
+            d.core.add_missed(wake.skipped);
+        }
+        let s = d.core.begin_tick();
+        let t_pub = r4_rt::clock::now_ns();
+        publish_tick(d, &s)?;
+        let deadline = Instant::now() + Duration::from_nanos((wake.deadline_ns + budget_ns).saturating_sub(r4_rt::clock::now_ns()));
+        let core = &mut d.core;
+        let latency = &mut d.latency;
+        let active = s.active;
+        let waited = d.commands.wait_until(deadline, |c| {
+            let verdict = core.offer(c);
+            if c.controller == active && verdict.accepted() {
+                latency.record(r4_rt::clock::now_ns().saturating_sub(t_pub));
+            }
+            if core.has_needed() { Flow::Done } else { Flow::Continue }
+        });
+        r4_daemon::tolerate_stop(waited, r4_bus::Waited::Done)?;
+        if let Err(e) = d.core.finish_tick() {
+            warn!(tick = s.tick, "{e}");
+        }
+        d.heartbeat.beat();
+        if s.tick % d.status_every == 0 {
+            housekeeping(d, true)?;
+        }
+    }
+    Ok(())
+}

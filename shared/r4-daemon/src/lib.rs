@@ -1,0 +1,97 @@
+//! What every r4 daemon shares: the common arguments (`--namespace`, `--scenario`,
+//! `--config-dir`), configuration loading with errors that name the file, logging through
+//! `tracing` (RUST_LOG), and the SIGTERM/SIGINT stop flag.
+//!
+//! Logging is for setup, state changes and shutdown only: never on the per-tick path.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use r4_config::{ConfigSource, RobotConfig, Scenario, DEFAULT_SCENARIO};
+
+/// Arguments every daemon takes.
+#[derive(Args, Clone, Debug)]
+pub struct CommonArgs {
+    /// Prefix of every service name, so two stacks on one machine never cross.
+    #[arg(long, env = "R4_NAMESPACE", default_value = "r4")]
+    pub namespace: String,
+    /// Scenario name (from the config) or path to a scenario file.
+    #[arg(long, default_value = DEFAULT_SCENARIO)]
+    pub scenario: String,
+    /// A folder laid out like the repository's config/; without it the built-in defaults.
+    #[arg(long, env = "R4_CONFIG_DIR")]
+    pub config_dir: Option<PathBuf>,
+}
+
+impl CommonArgs {
+    pub fn source(&self) -> ConfigSource {
+        ConfigSource::new(self.config_dir.clone())
+    }
+
+    /// The robot and the scenario, validated.
+    pub fn load(&self) -> Result<(RobotConfig, Scenario), String> {
+        let src = self.source();
+        let robot = src.robot().map_err(|e| e.to_string())?;
+        let scenario = src.scenario(&self.scenario, &robot).map_err(|e| e.to_string())?;
+        Ok((robot, scenario))
+    }
+}
+
+/// Starts logging to stderr (journald captures it under systemd). RUST_LOG filters, default
+/// `info`.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+}
+
+/// Installs the SIGTERM/SIGINT handler; the loop polls [`stop_requested`].
+pub fn install_signals() -> Result<(), String> {
+    r4_rt::signals::install()
+}
+
+#[inline]
+pub fn stop_requested() -> bool {
+    r4_rt::signals::stop_requested()
+}
+
+/// Runs a daemon's `main`, printing its error as one sentence and exiting non-zero.
+pub fn run(name: &str, main: impl FnOnce() -> Result<(), String>) -> std::process::ExitCode {
+    init_logging();
+    if let Err(e) = install_signals() {
+        eprintln!("{name}: {e}");
+        return std::process::ExitCode::FAILURE;
+    }
+    match main() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e}");
+            eprintln!("{name}: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// A run id that differs between runs (driver epochs, plan epochs): nanoseconds of wall time.
+pub fn epoch_now() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1)
+}
+
+/// A blocking wait's result, where an error caused by the stop signal (EINTR) is a plain
+/// wake-up: `Ok(None)`, and the caller's loop sees the stop flag.
+pub fn unless_stopping<T>(r: Result<Option<T>, impl std::fmt::Display>) -> Result<Option<T>, String> {
+    match r {
+        Ok(v) => Ok(v),
+        Err(_) if stop_requested() => Ok(None),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// Like [`unless_stopping`] for any wait: an error while stopping becomes `on_stop`.
+pub fn tolerate_stop<T>(r: Result<T, impl std::fmt::Display>, on_stop: T) -> Result<T, String> {
+    match r {
+        Ok(v) => Ok(v),
+        Err(_) if stop_requested() => Ok(on_stop),
+        Err(e) => Err(e.to_string()),
+    }
+}

@@ -1,0 +1,266 @@
+//! `r4 run`: the one-command demo. Starts the daemons as child processes (from the directory of
+//! this binary), records the run from the bus, prints the metrics of `r4 sim` (the same trace
+//! hash in lockstep) plus the stack's own counters, stops the children with SIGTERM.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command as Proc, Stdio};
+use std::time::{Duration, Instant};
+
+use clap::{Args, ValueEnum};
+use r4_bus::Bus;
+use r4_stack::sim::{RunRecorder, Simulation};
+
+use crate::recorder::Recorder;
+use crate::sim::{load_spec, print_table, report_json, ScenarioArgs};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Mode {
+    Lockstep,
+    Realtime,
+}
+
+#[derive(Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub s: ScenarioArgs,
+    #[arg(long, value_enum, default_value_t = Mode::Lockstep)]
+    pub mode: Mode,
+    /// Prefix of every service name of this stack.
+    #[arg(long, env = "R4_NAMESPACE", default_value = "r4")]
+    pub namespace: String,
+    /// Give up when the run has not finished after this long, s.
+    #[arg(long, default_value_t = 600)]
+    pub timeout_s: u64,
+}
+
+/// A child daemon, named for messages.
+struct Daemon {
+    label: String,
+    child: Child,
+}
+
+fn bin_dir() -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| format!("cannot find the r4 binary: {e}"))?;
+    exe.parent().map(Path::to_path_buf).ok_or_else(|| "the r4 binary has no directory".into())
+}
+
+fn spawn(dir: &Path, bin: &str, label: String, args: &[String]) -> Result<Daemon, String> {
+    let path = dir.join(bin);
+    let mut cmd = Proc::new(&path);
+    cmd.args(args).stdin(Stdio::null()).stdout(Stdio::null());
+    if std::env::var_os("RUST_LOG").is_none() {
+        // The children's progress logs would drown the table; warnings and errors still show.
+        cmd.env("RUST_LOG", "warn");
+    }
+    let child = cmd.spawn().map_err(|e| format!("cannot start {label} ({}): {e}", path.display()))?;
+    Ok(Daemon { label, child })
+}
+
+/// SIGTERM everyone, wait a little, then SIGKILL stragglers. Returns the failures.
+fn stop_all(daemons: &mut [Daemon]) -> Vec<String> {
+    for d in daemons.iter() {
+        // SAFETY: kill(2) on our own child's pid, which cannot be reused before we reap it.
+        unsafe { libc::kill(d.child.id() as libc::pid_t, libc::SIGTERM) };
+    }
+    let deadline = Instant::now() + Duration::from_secs(5);
+    let mut failures = Vec::new();
+    for d in daemons.iter_mut() {
+        loop {
+            match d.child.try_wait() {
+                Ok(Some(st)) => {
+                    if !st.success() {
+                        failures.push(format!("{} exited with {st}", d.label));
+                    }
+                    break;
+                }
+                Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(10)),
+                _ => {
+                    let _ = d.child.kill();
+                    let _ = d.child.wait();
+                    failures.push(format!("{} did not stop on SIGTERM and was killed", d.label));
+                    break;
+                }
+            }
+        }
+    }
+    failures
+}
+
+pub fn main(a: RunArgs) -> Result<(), String> {
+    let spec = load_spec(&a.s)?;
+    // The run's length and peak acceleration, exactly as the driver and generator will plan.
+    let sim = Simulation::new(&spec)?;
+    let ticks = sim.ticks();
+    let peak_accel = sim.peak_accel();
+    drop(sim);
+    r4_rt::signals::install()?;
+
+    let bus = Bus::open(&a.namespace, "r4-run").map_err(|e| e.to_string())?;
+    let mut rec = Recorder::new(&bus, RunRecorder::new(&r4_stack::sim::with_cycles(&spec.scenario, spec.cycles), spec.robot.dt()))?;
+
+    let dir = bin_dir()?;
+    let mut common = vec!["--namespace".to_string(), a.namespace.clone(), "--scenario".into(), a.s.scenario.clone()];
+    if let Some(d) = &a.s.config.config_dir {
+        common.push("--config-dir".into());
+        common.push(d.display().to_string());
+    }
+    let names: Vec<String> = spec.controllers.iter().map(|(n, _)| n.clone()).collect();
+    let mut daemons = Vec::new();
+    let started = (|| -> Result<(), String> {
+        for (n, _) in &spec.controllers {
+            let mut args = common.clone();
+            args.extend(["--name".into(), controller_arg(&a.s, n)]);
+            daemons.push(spawn(&dir, "r4-controller", format!("r4-controller ({n})"), &args)?);
+        }
+        let mut args = common.clone();
+        if let Some(c) = spec.cycles {
+            args.extend(["--cycles".into(), c.to_string()]);
+        }
+        daemons.push(spawn(&dir, "r4-trajgen", "r4-trajgen".into(), &args)?);
+        let mut args = common.clone();
+        let mode = match a.mode {
+            Mode::Lockstep => "lockstep",
+            Mode::Realtime => "realtime",
+        };
+        args.extend(["--mode".into(), mode.into(), "--ticks".into(), ticks.to_string(), "--activate".into(), names[0].clone()]);
+        if a.mode == Mode::Lockstep {
+            args.extend(["--expect".into(), names.join(",")]);
+        }
+        for (tick, to, blend) in &spec.swaps {
+            args.extend(["--swap-to".into(), to.clone(), "--swap-at-tick".into(), tick.to_string()]);
+            if let Some(b) = blend {
+                args.extend(["--blend-ticks".into(), b.to_string()]);
+            }
+        }
+        if a.mode == Mode::Realtime {
+            // Give the controllers and the generator time to subscribe before the clock starts.
+            wait_for_nodes(&bus, &names, Duration::from_secs(30))?;
+        }
+        daemons.push(spawn(&dir, "r4-driver", "r4-driver".into(), &args)?);
+        Ok(())
+    })();
+    if let Err(e) = started {
+        stop_all(&mut daemons);
+        return Err(e);
+    }
+
+    let t0 = Instant::now();
+    let progress = std::io::stderr().is_terminal();
+    let mut last_print = Instant::now();
+    let mut failure = None;
+    while rec.ticks() < ticks {
+        if r4_rt::signals::stop_requested() {
+            failure = Some("interrupted".to_string());
+            break;
+        }
+        rec.pump(Duration::from_millis(20))?;
+        if let Some(d) = daemons.iter_mut().find_map(|d| match d.child.try_wait() {
+            Ok(Some(st)) => Some(format!("{} exited with {st} before the run ended", d.label)),
+            _ => None,
+        }) {
+            // The driver exits on its own after the last tick; let the recorder catch up first.
+            if !(d.starts_with("r4-driver") && d.contains("exit status: 0")) {
+                failure = Some(d);
+                break;
+            }
+            for _ in 0..50 {
+                rec.pump(Duration::from_millis(10))?;
+            }
+            if rec.ticks() < ticks {
+                failure = Some(format!("the driver ended at tick {} of {ticks}", rec.ticks()));
+            }
+            break;
+        }
+        if t0.elapsed() > Duration::from_secs(a.timeout_s) {
+            failure = Some(format!("the run did not finish within {} s (tick {} of {ticks})", a.timeout_s, rec.ticks()));
+            break;
+        }
+        if progress && t0.elapsed() > Duration::from_secs(1) && last_print.elapsed() > Duration::from_millis(200) {
+            last_print = Instant::now();
+            eprint!("\r  tick {}/{ticks} ({:.0} %)  ", rec.ticks(), 100.0 * rec.ticks() as f64 / ticks as f64);
+            let _ = std::io::stderr().flush();
+        }
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    if progress && wall > 1.0 {
+        eprint!("\r{:40}\r", "");
+    }
+    // The driver's final status comes with its last State.
+    for _ in 0..20 {
+        rec.pump(Duration::from_millis(5))?;
+    }
+    let failures = stop_all(&mut daemons);
+    if let Some(f) = failure {
+        let others = if failures.is_empty() { String::new() } else { format!("; also: {}", failures.join("; ")) };
+        return Err(format!("{f}{others}"));
+    }
+    if !failures.is_empty() {
+        return Err(failures.join("; "));
+    }
+    if rec.gaps > 0 {
+        return Err(format!("the recorder lost {} State samples: the metrics would be wrong", rec.gaps));
+    }
+    let scenario = &spec.scenario.name;
+    let report = rec.finish(scenario, &names[0], peak_accel).ok_or("nothing recorded")?;
+    let st = rec.last_status.unwrap_or_default();
+    if a.s.json {
+        let mut v = report_json(&report, &spec);
+        if let Some(o) = v.as_object_mut() {
+            o.insert("mode".into(), format!("{:?}", a.mode).to_lowercase().into());
+            o.insert("missed_ticks".into(), st.missed_ticks.into());
+            o.insert("rejected_commands".into(), st.rejected_commands.into());
+            o.insert("saturated_commands".into(), st.saturated_commands.into());
+            o.insert("wall_s".into(), wall.into());
+            o.insert("ticks_per_s".into(), (ticks as f64 / wall).into());
+            o.insert("lost_samples".into(), rec.gaps.into());
+            o.insert("missing_references".into(), rec.missing_references.into());
+            o.insert("last_swap_step_nm".into(), st.last_swap_step_nm.into());
+            o.insert("max_tracking_step_nm".into(), st.max_tracking_step_nm.into());
+            o.insert("jitter_ns".into(), serde_json::json!({"p50": st.jitter_p50_ns, "p99": st.jitter_p99_ns, "p999": st.jitter_p999_ns, "max": st.jitter_max_ns}));
+            o.insert("latency_ns".into(), serde_json::json!({"p50": st.latency_p50_ns, "p99": st.latency_p99_ns, "p999": st.latency_p999_ns, "max": st.latency_max_ns}));
+            o.insert("overruns".into(), st.overruns.into());
+        }
+        println!("{}", serde_json::to_string(&v).map_err(|e| e.to_string())?);
+    } else {
+        print_table(&report, &spec);
+        println!();
+        println!("stack ({:?}): {} ticks in {wall:.2} s = {:.0} ticks/s; missed {}, rejected {}, saturated {}", a.mode, ticks, ticks as f64 / wall, st.missed_ticks, st.rejected_commands, st.saturated_commands);
+        if a.mode == Mode::Realtime {
+            let us = |ns: u64| ns as f64 / 1e3;
+            println!(
+                "  tick jitter µs p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}; state→command µs p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}; overruns {}",
+                us(st.jitter_p50_ns), us(st.jitter_p99_ns), us(st.jitter_p999_ns), us(st.jitter_max_ns),
+                us(st.latency_p50_ns), us(st.latency_p99_ns), us(st.latency_p999_ns), us(st.latency_max_ns), st.overruns
+            );
+        }
+    }
+    Ok(())
+}
+
+/// What to pass as `--name`: the instance name, or the path the user gave for the first one.
+fn controller_arg(a: &ScenarioArgs, name: &str) -> String {
+    let looks_like_path = a.controller.contains('/') || a.controller.ends_with(".toml");
+    if looks_like_path && Path::new(&a.controller).file_stem().and_then(|s| s.to_str()) == Some(name) {
+        a.controller.clone()
+    } else {
+        name.to_string()
+    }
+}
+
+fn wait_for_nodes(bus: &Bus, names: &[String], timeout: Duration) -> Result<(), String> {
+    let t0 = Instant::now();
+    loop {
+        let ready = names.iter().all(|n| bus.is_alive(&format!("controller/{n}")).unwrap_or(false))
+            && bus.is_alive("trajgen").unwrap_or(false);
+        if ready {
+            // Nodes exist before their ports: leave them a moment to subscribe.
+            std::thread::sleep(Duration::from_millis(200));
+            return Ok(());
+        }
+        if t0.elapsed() > timeout {
+            return Err("the controllers and the trajectory generator did not come up in time".into());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
