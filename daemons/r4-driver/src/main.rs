@@ -104,12 +104,6 @@ fn run(a: Args) -> Result<(), String> {
     if let (Some(to), Some(t)) = (&a.swap_to, a.swap_at_tick) {
         swaps.push((t, to.clone(), a.blend_ticks));
     }
-    // In real time a controller named to start active is announced and activated at the first
-    // tick it can be healthy at, so it is polling (on the critical path) when it takes over.
-    if let (Mode::Realtime, Some(n)) = (a.mode, &a.activate) {
-        let at = robot.driver.swap_lead_ticks.max(robot.driver.min_healthy_ticks);
-        swaps.insert(0, (at, n.clone(), Some(0)));
-    }
     let sched = schedule(&scenario, &swaps)?;
     let plant = SimPlant::new(scenario.plant_params(&robot)).map_err(|e| e.to_string())?;
     let mode = match a.mode {
@@ -125,6 +119,8 @@ fn run(a: Args) -> Result<(), String> {
             core.activate_at_start(name(n)?);
         }
         (Mode::Realtime, Some(n)) => {
+            // In real time the controller takes over once it is healthy, announced ahead
+            // so that it is polling (on the critical path) when its first command counts.
             core.register(name(n)?);
         }
         _ => {}
@@ -147,7 +143,10 @@ fn run(a: Args) -> Result<(), String> {
         jitter: LatencyHistogram::new(),
         latency: LatencyHistogram::new(),
         overruns: 0,
-        auto_activate: a.auto_activate.as_deref().map(name).transpose()?,
+        auto_activate: match (a.mode, &a.activate) {
+            (Mode::Realtime, Some(n)) => Some(name(n)?),
+            _ => a.auto_activate.as_deref().map(name).transpose()?,
+        },
         status_every: a.status_every.max(1),
         heartbeat: &HEARTBEAT,
     };
@@ -224,9 +223,15 @@ fn housekeeping(d: &mut Driver, realtime: bool) -> Result<(), String> {
         // A controller silent for 100 ms is lost (its process may hang without dying).
         d.core.expire_silent(1000);
     }
+    // Only at start-up: after a controller died the driver holds until an operator swaps,
+    // never re-activating on its own.
     if let Some(n) = d.auto_activate {
-        if d.core.active_name().is_none() && d.core.request_swap(&n, None).is_ok() {
-            info!("auto-activating {n}");
+        let never_active = d.core.status().last_swap_to.is_none() && d.core.status().fallback == r4_bus::fallback::IDLE_HOLD;
+        if never_active && d.core.active_name().is_none() {
+            if let Ok(at) = d.core.request_swap(&n, None) {
+                info!("auto-activating {n} at tick {at}");
+                d.auto_activate = None;
+            }
         }
     }
     let st = status(d);

@@ -10,6 +10,7 @@ use clap::Parser;
 use r4_bus::{Bus, Event, Reference, State};
 use r4_daemon::{epoch_now, stop_requested, CommonArgs};
 use r4_stack::sim::{plan_from, with_cycles};
+use r4_trajectory::{held, Plan};
 use tracing::info;
 
 #[derive(Parser)]
@@ -29,6 +30,76 @@ fn main() -> std::process::ExitCode {
     r4_daemon::run("r4-trajgen", || run(Args::parse()))
 }
 
+/// The generator's state between wake-ups.
+struct Generator {
+    plan: Option<Plan>,
+    /// Next tick to publish.
+    next: u64,
+    /// The newest reference published.
+    last: Option<Reference>,
+    /// While the driver holds: the point the references hold at.
+    hold_at: Option<[f64; 3]>,
+    driver_epoch: u64,
+}
+
+impl Generator {
+    /// Follows the driver: a new driver run starts afresh; while the driver holds (no active
+    /// controller) the plan is dropped and the references hold where the robot stopped; when a
+    /// controller is active again, a new plan starts from the held point.
+    fn follow(&mut self, state: &State, robot: &r4_config::RobotConfig, scenario: &r4_config::Scenario) -> Result<(), String> {
+        if state.driver_epoch != self.driver_epoch {
+            *self = Generator { plan: None, next: state.tick, last: None, hold_at: None, driver_epoch: state.driver_epoch };
+        }
+        self.next = self.next.max(state.tick);
+        if state.active.is_none() {
+            if self.plan.take().is_some() || self.hold_at.is_none() {
+                let at = self.last.map_or(state.x, |r| r.x_d);
+                info!(tick = state.tick, at = ?at, "the driver holds: references hold too");
+                self.hold_at = Some(at);
+            }
+            return Ok(());
+        }
+        if self.plan.is_none() {
+            // From the held point (or, at start, the measured position), at the first tick
+            // not yet published: the reference never jumps.
+            let from = match (self.hold_at, self.last) {
+                (Some(h), _) => h,
+                (None, Some(r)) => r.x_d,
+                (None, None) => state.x,
+            };
+            let start = State { tick: self.next, x: from, ..*state };
+            let p = plan_from(robot, scenario, &start, epoch_now())?;
+            info!(
+                tick = self.next,
+                from = ?from,
+                approach_ticks = p.cycles_start_tick() - p.start_tick(),
+                end_tick = p.end_tick(),
+                peak_accel_mps2 = p.peak_accel(),
+                "planned from the robot's position"
+            );
+            self.plan = Some(p);
+            self.hold_at = None;
+        }
+        Ok(())
+    }
+
+    /// Reference(next), then advances.
+    fn reference(&mut self, robot: &r4_config::RobotConfig) -> Reference {
+        let k = self.next;
+        let r = match (&self.plan, self.hold_at) {
+            (Some(p), _) => p.reference(k),
+            (None, Some(at)) => {
+                let base = Reference { x_d: at, plan_epoch: self.last.map_or(0, |l| l.plan_epoch), ..Default::default() };
+                held(&robot.robot(), &base, k, robot.dt())
+            }
+            (None, None) => Reference { tick: k, ..Default::default() },
+        };
+        self.last = Some(r);
+        self.next += 1;
+        r
+    }
+}
+
 fn run(a: Args) -> Result<(), String> {
     let (robot, scenario) = a.common.load()?;
     let scenario = with_cycles(&scenario, a.cycles);
@@ -38,35 +109,19 @@ fn run(a: Args) -> Result<(), String> {
     let ready = bus.notifier(Event::REFERENCE_READY).map_err(|e| e.to_string())?;
     info!(scenario = %scenario.name, cycles = scenario.cycle.cycles, "trajectory generator up, waiting for the driver");
 
-    let mut plan = None;
-    let mut driver_epoch = 0;
-    let mut next = 0u64;
+    let mut generator = Generator { plan: None, next: 0, last: None, hold_at: None, driver_epoch: 0 };
     while !stop_requested() {
         // Wake on a State, then take every queued one: only the newest matters here.
         let Some(mut state) = r4_daemon::unless_stopping(states.next(Duration::from_millis(50)))? else {
             continue;
         };
         states.subscriber().drain(|s| state = *s).map_err(|e| e.to_string())?;
-        if plan.is_none() || state.driver_epoch != driver_epoch {
-            let p = plan_from(&robot, &scenario, &state, epoch_now())?;
-            info!(
-                tick = state.tick,
-                from = ?state.x,
-                approach_ticks = p.cycles_start_tick() - p.start_tick(),
-                end_tick = p.end_tick(),
-                peak_accel_mps2 = p.peak_accel(),
-                "planned from the measured position"
-            );
-            next = state.tick;
-            driver_epoch = state.driver_epoch;
-            plan = Some(p);
-        }
-        let Some(p) = &plan else { continue };
         let until = state.tick + a.window;
         let mut sent = false;
-        while next <= until {
-            refs.send(&p.reference(next)).map_err(|e| e.to_string())?;
-            next += 1;
+        generator.follow(&state, &robot, &scenario)?;
+        while generator.next <= until {
+            let r = generator.reference(&robot);
+            refs.send(&r).map_err(|e| e.to_string())?;
             sent = true;
         }
         if sent {

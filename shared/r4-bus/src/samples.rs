@@ -222,6 +222,35 @@ pub struct ControllerEntry {
     pub last_tick: u64,
     /// Commands of this controller rejected so far.
     pub rejected: u64,
+    /// Why the newest rejected command was rejected ([`reject_reason`] code).
+    pub last_reject: u64,
+}
+
+/// Codes of [`ControllerEntry::last_reject`].
+pub mod reject_reason {
+    pub const NONE: u64 = 0;
+    /// For a tick already finished (and too old to count for a standby controller's health).
+    pub const STALE: u64 = 1;
+    /// For a tick that has not started.
+    pub const FUTURE: u64 = 2;
+    /// NaN or infinity in the torque.
+    pub const NOT_FINITE: u64 = 3;
+    /// A second command for the same tick.
+    pub const DUPLICATE: u64 = 4;
+    /// Empty or invalid name, or no room for another controller.
+    pub const UNKNOWN: u64 = 5;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            NONE => "-",
+            STALE => "stale tick",
+            FUTURE => "future tick",
+            NOT_FINITE => "not finite",
+            DUPLICATE => "duplicate",
+            UNKNOWN => "unknown controller",
+            _ => "unknown",
+        }
+    }
 }
 
 /// Codes of [`ControllerEntry::state`].
@@ -326,8 +355,8 @@ const _: () = assert!(std::mem::size_of::<State>() == 8 * (2 + 4 + 4 + 3 + 3 + 4
 const _: () = assert!(std::mem::size_of::<Reference>() == 8 * (2 + 3 * 3 + 4 * 3 + 5));
 const _: () = assert!(std::mem::size_of::<Command>() == 8 * (2 + 4 + MAX_ESTIMATES + 4) + NAME_LEN);
 const _: () = assert!(std::mem::size_of::<Truth>() == 8 * (2 + 3 + 3 + 4 + 3));
-const _: () = assert!(std::mem::size_of::<ControllerEntry>() == 8 * 4 + NAME_LEN);
+const _: () = assert!(std::mem::size_of::<ControllerEntry>() == 8 * 5 + NAME_LEN);
 const _: () = assert!(
     std::mem::size_of::<DriverStatus>()
-        == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4) + 3 * NAME_LEN + MAX_CONTROLLERS * (8 * 4 + NAME_LEN)
+        == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4) + 3 * NAME_LEN + MAX_CONTROLLERS * (8 * 5 + NAME_LEN)
 );

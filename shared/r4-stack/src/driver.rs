@@ -10,6 +10,10 @@ use r4_control::{ControlInput, Controller, Hold};
 use r4_model::{Robot, Vector3, Vector4};
 use r4_plant::{Hardware, PlantError};
 
+/// How many ticks late a standby controller's command may be and still count for its health
+/// (10 ms: a blocked process's wake-up on a loaded machine).
+pub const STANDBY_LATE_TICKS: u64 = 100;
+
 /// Fixed settings of a driver.
 #[derive(Clone, Copy, Debug)]
 pub struct DriverOptions {
@@ -40,13 +44,26 @@ pub enum Offer {
     UnknownController,
     /// A second command of the same controller for this tick.
     Duplicate,
-    /// A standby controller's command for the previous tick: not applied, counts for health.
+    /// A standby controller's command for a recent past tick: not applied, counts for health.
     Late,
 }
 
 impl Offer {
     pub fn accepted(self) -> bool {
         matches!(self, Offer::Accepted | Offer::Saturated)
+    }
+
+    /// The bus code of a rejection ([`r4_bus::reject_reason`]).
+    pub fn reason(self) -> u64 {
+        use r4_bus::reject_reason as r;
+        match self {
+            Offer::Accepted | Offer::Saturated | Offer::Late => r::NONE,
+            Offer::Stale => r::STALE,
+            Offer::Future => r::FUTURE,
+            Offer::NotFinite => r::NOT_FINITE,
+            Offer::UnknownController => r::UNKNOWN,
+            Offer::Duplicate => r::DUPLICATE,
+        }
     }
 }
 
@@ -79,6 +96,7 @@ struct Slot {
     consecutive_valid: u64,
     last_tick: u64,
     rejected: u64,
+    last_reject: u64,
     seen: bool,
     lost: bool,
     /// Registered upfront: a lockstep driver waits for it every tick.
@@ -96,7 +114,8 @@ struct Pending {
 
 #[derive(Clone, Copy, Debug)]
 struct Blend {
-    from: usize,
+    /// The outgoing controller's slot; `None`: blending out of the built-in hold.
+    from: Option<usize>,
     start: u64,
     ticks: u64,
 }
@@ -252,7 +271,7 @@ impl<H: Hardware> DriverCore<H> {
     pub fn has_needed(&self) -> bool {
         let ok = |i: Option<usize>| i.is_none_or(|i| self.slots[i].cmd.is_some() || self.slots[i].lost);
         ok(self.active)
-            && ok(self.blend.map(|b| b.from))
+            && ok(self.blend.and_then(|b| b.from))
             && ok(self.pending.map(|p| p.slot))
             && (self.o.mode != driver_mode::LOCKSTEP || self.slots.iter().all(|s| !s.expected || s.lost || s.cmd.is_some()))
     }
@@ -264,7 +283,7 @@ impl<H: Hardware> DriverCore<H> {
         !s.lost
             && (s.expected
                 || self.active == Some(i)
-                || self.blend.is_some_and(|b| b.from == i)
+                || self.blend.is_some_and(|b| b.from == Some(i))
                 || self.pending.is_some_and(|p| p.slot == i))
     }
 
@@ -332,10 +351,10 @@ impl<H: Hardware> DriverCore<H> {
         Ok(())
     }
 
-    /// Has slot i sent a command for one of the last two ticks?
+    /// Has slot i sent a command for a tick within the standby lateness window?
     fn recent(&self, i: usize) -> bool {
         let s = &self.slots[i];
-        s.consecutive_valid > 0 && s.last_tick + 2 >= self.tick
+        s.consecutive_valid > 0 && s.last_tick + STANDBY_LATE_TICKS >= self.tick
     }
 
     /// Enough valid commands in a row, the newest recent.
@@ -367,7 +386,7 @@ impl<H: Hardware> DriverCore<H> {
         if self.pending.is_some_and(|p| p.slot == i) {
             self.pending = None;
         }
-        if self.blend.is_some_and(|b| b.from == i) {
+        if self.blend.is_some_and(|b| b.from == Some(i)) {
             self.blend = None;
         }
     }
@@ -433,10 +452,8 @@ impl<H: Hardware> DriverCore<H> {
         self.holding = false;
         self.fallback = fallback::NONE;
         self.consecutive_missed = 0;
-        self.blend = match from {
-            Some(f) if p.blend_ticks > 0 => Some(Blend { from: f, start: self.tick, ticks: p.blend_ticks }),
-            _ => None,
-        };
+        // Out of a controller or out of the hold alike: blend from what was applied.
+        self.blend = (p.blend_ticks > 0).then_some(Blend { from, start: self.tick, ticks: p.blend_ticks });
         self.transition_until = self.tick + 1 + self.blend.map_or(0, |b| b.ticks);
     }
 
@@ -515,9 +532,13 @@ impl<H: Hardware> DriverCore<H> {
             return Offer::UnknownController;
         };
         let is_active = Some(i) == self.active;
-        let verdict = if cmd.tick + 1 == self.tick && !is_active && cmd.torque.iter().all(|t| t.is_finite()) {
+        let verdict = if cmd.tick < self.tick
+            && cmd.tick + STANDBY_LATE_TICKS >= self.tick
+            && !is_active
+            && cmd.torque.iter().all(|t| t.is_finite())
+        {
             // A standby controller (off the critical path, it only blocks) may answer after the
-            // driver moved on: not applied, but it proves the controller healthy.
+            // driver moved on: not applied, but an unbroken run of ticks proves it healthy.
             self.credit(i, cmd.tick);
             return Offer::Late;
         } else if cmd.tick < self.tick {
@@ -544,6 +565,7 @@ impl<H: Hardware> DriverCore<H> {
             self.credit(i, cmd.tick);
         } else {
             s.rejected += 1;
+            s.last_reject = verdict.reason();
             s.consecutive_valid = 0;
             self.rejected += 1;
         }
@@ -572,10 +594,17 @@ impl<H: Hardware> DriverCore<H> {
                         self.saturated += 1;
                     }
                     if let Some(b) = self.blend {
-                        match self.slots[b.from].cmd {
+                        let outgoing = match b.from {
+                            Some(f) => self.slots[f].cmd.map(|c| Vector4::from(c.torque)),
+                            None => {
+                                let input = ControlInput { state: &self.state, reference: &Reference::default() };
+                                self.hold.update(&input).ok()
+                            }
+                        };
+                        match outgoing {
                             Some(out) if k < b.start + b.ticks => {
                                 let alpha = (k - b.start + 1) as f64 / (b.ticks + 1) as f64;
-                                gamma = Vector4::from(out.torque) * (1.0 - alpha) + gamma * alpha;
+                                gamma = out * (1.0 - alpha) + gamma * alpha;
                             }
                             _ => self.blend = None,
                         }
@@ -647,6 +676,7 @@ impl<H: Hardware> DriverCore<H> {
                 consecutive_valid: slot.consecutive_valid,
                 last_tick: slot.last_tick,
                 rejected: slot.rejected,
+                last_reject: slot.last_reject,
             };
             n += 1;
         }

@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 
 mod kin;
+mod ops;
 mod recorder;
 mod run;
 mod sim;
@@ -34,6 +35,10 @@ enum Cmd {
     Kin(kin::KinArgs),
     /// Run a scenario on the multi-process stack (driver, trajectory generator, controllers).
     Run(run::RunArgs),
+    /// The running driver's state, counters and controllers.
+    Status(ops::StatusArgs),
+    /// Activate a standby controller at the next tick boundary (make before break).
+    Swap(ops::SwapArgs),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +47,8 @@ fn main() -> ExitCode {
         Cmd::Sim(a) => sim::main(a),
         Cmd::Kin(a) => kin::main(a),
         Cmd::Run(a) => run::main(a),
+        Cmd::Status(a) => ops::status(a),
+        Cmd::Swap(a) => ops::swap(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

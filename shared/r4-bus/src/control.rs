@@ -1,0 +1,262 @@
+//! The driver's control interface: what the `r4` tool (or a scenario) asks the driver, and what
+//! the driver answers.
+//!
+//! Both types travel over iceoryx2 request-response (service `{ns}/control`, see
+//! [`crate::ipc::Bus::control_server`]), so they follow the rules of [`crate::samples`]:
+//! `#[repr(C)]`, 8-byte fields only (no padding, checked at compile time), a versioned type
+//! name. They are plain data and compile without iceoryx2, so the driver's core can build
+//! responses without the `ipc` feature.
+//!
+//! On the Rust side a request is the enum [`Request`]; [`ControlRequest`] is its wire form.
+
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::samples::{DriverStatus, N_JOINTS, Name};
+
+/// Bytes of [`ControlResponse::message`] (UTF-8, zero padded).
+pub const MESSAGE_LEN: usize = 96;
+
+/// Codes of [`ControlRequest::kind`].
+pub mod request_kind {
+    /// Activate a standby controller (make before break).
+    pub const SWAP: u64 = 1;
+    /// Report the driver's status; changes nothing.
+    pub const STATUS: u64 = 2;
+    /// Enter the driver's built-in damped hold.
+    pub const HOLD: u64 = 3;
+    /// Change the simulated payload (simulated driver only).
+    pub const SET_PAYLOAD: u64 = 4;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            SWAP => "swap",
+            STATUS => "status",
+            HOLD => "hold",
+            SET_PAYLOAD => "set-payload",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Codes of [`ControlResponse::refusal`].
+pub mod refusal {
+    /// Accepted.
+    pub const NONE: u64 = 0;
+    /// No controller of that name is connected.
+    pub const UNKNOWN_CONTROLLER: u64 = 1;
+    /// The candidate has not delivered enough consecutive valid commands yet.
+    pub const NOT_HEALTHY: u64 = 2;
+    /// The candidate is already the active controller.
+    pub const ALREADY_ACTIVE: u64 = 3;
+    /// The driver is in a fault state and accepts no swap.
+    pub const DRIVER_FAULT: u64 = 4;
+    /// The request could not be decoded (unknown kind, empty name, NaN payload...).
+    pub const BAD_REQUEST: u64 = 5;
+    /// This driver does not support the request (e.g. a payload change on real hardware).
+    pub const UNSUPPORTED: u64 = 6;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            NONE => "accepted",
+            UNKNOWN_CONTROLLER => "unknown controller",
+            NOT_HEALTHY => "controller not healthy",
+            ALREADY_ACTIVE => "controller already active",
+            DRIVER_FAULT => "driver in fault",
+            BAD_REQUEST => "bad request",
+            UNSUPPORTED => "unsupported",
+            _ => "unknown refusal",
+        }
+    }
+}
+
+/// A control request, as the Rust code sees it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Request {
+    /// Activate controller `name`, blending over `blend_ticks` ticks
+    /// ([`Request::DEFAULT_BLEND`]: the driver's configured default).
+    Swap { name: Name, blend_ticks: u64 },
+    Status,
+    Hold,
+    /// Set the simulated payload, kg.
+    SetPayload { kg: f64 },
+}
+
+impl Request {
+    /// `blend_ticks` meaning "use the driver's default".
+    pub const DEFAULT_BLEND: u64 = u64::MAX;
+}
+
+/// The wire form of a [`Request`].
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+#[cfg_attr(feature = "ipc", type_name("r4.ControlRequest.v1"))]
+pub struct ControlRequest {
+    /// [`request_kind`] code.
+    pub kind: u64,
+    /// Swap: the controller to activate.
+    pub name: Name,
+    /// Swap: blend length in ticks, `u64::MAX` = driver default.
+    pub blend_ticks: u64,
+    /// SetPayload: kg.
+    pub payload_kg: f64,
+}
+
+impl From<Request> for ControlRequest {
+    fn from(r: Request) -> Self {
+        let mut w = ControlRequest::default();
+        match r {
+            Request::Swap { name, blend_ticks } => {
+                w.kind = request_kind::SWAP;
+                w.name = name;
+                w.blend_ticks = blend_ticks;
+            }
+            Request::Status => w.kind = request_kind::STATUS,
+            Request::Hold => w.kind = request_kind::HOLD,
+            Request::SetPayload { kg } => {
+                w.kind = request_kind::SET_PAYLOAD;
+                w.payload_kg = kg;
+            }
+        }
+        w
+    }
+}
+
+impl ControlRequest {
+    /// Decodes the wire form; `Err` carries the reason as a [`refusal::BAD_REQUEST`] response
+    /// text. Never trusts a foreign process: unknown kinds, empty names and non-finite or
+    /// negative payloads are refused.
+    pub fn decode(&self) -> Result<Request, &'static str> {
+        match self.kind {
+            request_kind::SWAP if self.name.is_none() => Err("swap names no controller"),
+            request_kind::SWAP => Ok(Request::Swap { name: self.name, blend_ticks: self.blend_ticks }),
+            request_kind::STATUS => Ok(Request::Status),
+            request_kind::HOLD => Ok(Request::Hold),
+            request_kind::SET_PAYLOAD if !(self.payload_kg.is_finite() && self.payload_kg >= 0.0) => {
+                Err("payload must be a finite mass >= 0 kg")
+            }
+            request_kind::SET_PAYLOAD => Ok(Request::SetPayload { kg: self.payload_kg }),
+            _ => Err("unknown request kind (is the tool newer than the driver?)"),
+        }
+    }
+}
+
+/// The driver's answer to a [`ControlRequest`].
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+#[cfg_attr(feature = "ipc", type_name("r4.ControlResponse.v1"))]
+pub struct ControlResponse {
+    /// 1 when the request was carried out, 0 when refused.
+    pub ok: u64,
+    /// [`refusal`] code ([`refusal::NONE`] when `ok`).
+    pub refusal: u64,
+    /// The [`request_kind`] this answers.
+    pub kind: u64,
+    /// Swap: the tick at which the new controller took over (its Command(k) applied from k on).
+    pub switch_tick: u64,
+    /// Swap: max |τ_after − τ_before| over the joints at the switch, N·m.
+    pub torque_step_max_abs: f64,
+    /// Swap: τ_after − τ_before per joint at the switch, N·m.
+    pub torque_step: [f64; N_JOINTS],
+    /// A short sentence for people (UTF-8, zero padded).
+    pub message: [u8; MESSAGE_LEN],
+    /// The driver's status right after handling the request.
+    pub status: DriverStatus,
+}
+
+impl Default for ControlResponse {
+    fn default() -> Self {
+        ControlResponse {
+            ok: 0,
+            refusal: refusal::NONE,
+            kind: 0,
+            switch_tick: 0,
+            torque_step_max_abs: 0.0,
+            torque_step: [0.0; N_JOINTS],
+            message: [0; MESSAGE_LEN],
+            status: DriverStatus::default(),
+        }
+    }
+}
+
+impl ControlResponse {
+    /// An accepted request.
+    pub fn accepted(kind: u64, status: &DriverStatus, message: &str) -> Self {
+        let mut r = ControlResponse { ok: 1, kind, status: *status, ..Default::default() };
+        r.set_message(message);
+        r
+    }
+
+    /// A refused request with a [`refusal`] code and a sentence saying why.
+    pub fn refused(kind: u64, code: u64, status: &DriverStatus, message: &str) -> Self {
+        let mut r = ControlResponse { ok: 0, refusal: code, kind, status: *status, ..Default::default() };
+        r.set_message(message);
+        r
+    }
+
+    pub fn is_ok(&self) -> bool {
+        self.ok == 1
+    }
+
+    /// Sets the message, cut at a character boundary to fit [`MESSAGE_LEN`] bytes.
+    pub fn set_message(&mut self, text: &str) {
+        let mut len = text.len().min(MESSAGE_LEN);
+        while !text.is_char_boundary(len) {
+            len -= 1;
+        }
+        self.message = [0; MESSAGE_LEN];
+        self.message[..len].copy_from_slice(&text.as_bytes()[..len]);
+    }
+
+    /// The message as text (lossy for invalid UTF-8 received from a foreign process).
+    pub fn message(&self) -> &str {
+        let len = self.message.iter().position(|&c| c == 0).unwrap_or(MESSAGE_LEN);
+        std::str::from_utf8(&self.message[..len]).unwrap_or("<invalid utf-8>")
+    }
+}
+
+// No padding anywhere: each size equals the sum of its fields.
+const _: () = assert!(std::mem::size_of::<ControlRequest>() == 8 * 3 + crate::samples::NAME_LEN);
+const _: () = assert!(
+    std::mem::size_of::<ControlResponse>()
+        == 8 * (5 + N_JOINTS) + MESSAGE_LEN + std::mem::size_of::<DriverStatus>()
+);
+const _: () = assert!(MESSAGE_LEN % 8 == 0);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn requests_survive_the_wire_form() {
+        let name = Name::new("adaptive").unwrap();
+        for r in [
+            Request::Swap { name, blend_ticks: Request::DEFAULT_BLEND },
+            Request::Status,
+            Request::Hold,
+            Request::SetPayload { kg: 0.5 },
+        ] {
+            assert_eq!(ControlRequest::from(r).decode(), Ok(r));
+        }
+    }
+
+    #[test]
+    fn undecodable_requests_are_refused() {
+        assert!(ControlRequest { kind: 77, ..Default::default() }.decode().is_err());
+        assert!(ControlRequest { kind: request_kind::SWAP, ..Default::default() }.decode().is_err());
+        let nan = ControlRequest::from(Request::SetPayload { kg: f64::NAN });
+        assert!(nan.decode().is_err());
+    }
+
+    #[test]
+    fn message_is_cut_at_a_character_boundary() {
+        let mut r = ControlResponse::default();
+        let long = "é".repeat(60); // 120 bytes
+        r.set_message(&long);
+        assert_eq!(r.message(), "é".repeat(48));
+        r.set_message("ok");
+        assert_eq!(r.message(), "ok");
+    }
+}

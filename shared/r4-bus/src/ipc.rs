@@ -1,0 +1,719 @@
+//! The iceoryx2 layer: one [`Bus`] per process, typed ports over it.
+//!
+//! [`Bus::open`] removes what dead processes left behind, then creates the process's iceoryx2
+//! node `{namespace}/{role}`. Ports are created from the bus with the settings of
+//! [`crate::services`] and wrap iceoryx2's ports so that the per-sample calls
+//! ([`Publisher::send`], [`Subscriber::receive`], [`Notifier::notify`],
+//! [`Listener::timed_wait`]) never allocate and report failures as [`BusError`]s that name the
+//! service.
+//!
+//! Ports of iceoryx2's `ipc` service variant are single-threaded (`!Send`): create them on the
+//! thread that uses them.
+
+use std::sync::{Arc, Once};
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::NodeView;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::{EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::builder::request_response::{
+    RequestResponseOpenError, RequestResponseOpenOrCreateError,
+};
+use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as StaticPattern;
+
+use crate::control::{ControlRequest, ControlResponse, Request, refusal};
+use crate::error::{BusError, IoFailure, PortKind};
+use crate::samples::DriverStatus;
+use crate::services::{
+    CONTROL_SUFFIX, Event, Namespace, PUBLISHER_MAX_LOANED, SUBSCRIBER_MAX_BORROWED, Topic,
+    control_qos, validate_role,
+};
+use crate::wait::Waiter;
+
+/// Environment variable that sets iceoryx2's own log level: `error` (default), `warn`, `info`,
+/// `debug`, `trace` or `fatal`.
+pub const LOG_ENV: &str = "R4_IOX_LOG";
+
+static LOG_INIT: Once = Once::new();
+
+/// Sets iceoryx2's log level once per process: `Error` unless [`LOG_ENV`] says otherwise.
+///
+/// Without it iceoryx2 prints a warning at start when it finds no config file, and warnings
+/// about expected events (a subscriber that went away). [`Bus::open`] calls it; call it earlier
+/// only if the process uses iceoryx2 before opening the bus.
+pub fn init_iceoryx_logging() {
+    LOG_INIT.call_once(|| {
+        let level = match std::env::var(LOG_ENV).as_deref().map(str::to_ascii_lowercase).as_deref() {
+            Ok("trace") => LogLevel::Trace,
+            Ok("debug") => LogLevel::Debug,
+            Ok("info") => LogLevel::Info,
+            Ok("warn") | Ok("warning") => LogLevel::Warn,
+            Ok("fatal") | Ok("off") => LogLevel::Fatal,
+            _ => LogLevel::Error,
+        };
+        set_log_level(level);
+    });
+}
+
+/// One process's connection to the bus of one namespace.
+pub struct Bus {
+    node: Node<ipc::Service>,
+    namespace: Namespace,
+    /// Shared with every port's errors, so building an error never allocates.
+    namespace_arc: Arc<str>,
+    role: String,
+    stale_removed: u64,
+}
+
+/// A node seen on the bus (see [`Bus::nodes`]).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct NodeInfo {
+    /// The node's role within the namespace ("driver", "controller/adaptive").
+    pub role: String,
+    /// iceoryx2's id of the node (names its files under /tmp/iceoryx2/nodes).
+    pub id: u128,
+    pub pid: i32,
+    /// False when the process died and its resources are not yet removed.
+    pub alive: bool,
+}
+
+impl Bus {
+    /// Opens the bus of `namespace` for a process in role `role` ("driver",
+    /// "controller/adaptive"). Removes the resources of dead processes first (of every
+    /// namespace: a crash never requires deleting files by hand), then creates the iceoryx2
+    /// node `{namespace}/{role}`.
+    pub fn open(namespace: &str, role: &str) -> Result<Bus, BusError> {
+        init_iceoryx_logging();
+        let namespace = Namespace::new(namespace)?;
+        validate_role(role)?;
+        let stale_removed = remove_dead_nodes(Config::global_config())?;
+
+        let node_name = format!("{namespace}/{role}");
+        let name = NodeName::new(&node_name)
+            .map_err(|e| BusError::Node { node: node_name.clone(), cause: format!("{e:?}") })?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            // iceoryx2 would otherwise catch SIGINT/SIGTERM for `Node::wait`, which r4 does
+            // not use: signals stay the process's business.
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .map_err(|e| BusError::Node { node: node_name.clone(), cause: format!("{e:?}") })?;
+        Ok(Bus {
+            node,
+            namespace_arc: Arc::from(namespace.as_str()),
+            namespace,
+            role: role.to_string(),
+            stale_removed,
+        })
+    }
+
+    pub fn namespace(&self) -> &Namespace {
+        &self.namespace
+    }
+
+    /// This process's role within the namespace.
+    pub fn role(&self) -> &str {
+        &self.role
+    }
+
+    /// iceoryx2's id of this process's node.
+    pub fn node_id(&self) -> u128 {
+        self.node.id().value()
+    }
+
+    /// Dead nodes whose resources [`Bus::open`] removed.
+    pub fn stale_nodes_removed(&self) -> u64 {
+        self.stale_removed
+    }
+
+    /// Publisher of `T` on `{ns}/{T::SUFFIX}`.
+    pub fn publisher<T: Topic>(&self) -> Result<Publisher<T>, BusError> {
+        let (service, factory) = self.pubsub::<T>()?;
+        let port = factory
+            .publisher_builder()
+            .max_loaned_samples(PUBLISHER_MAX_LOANED)
+            .create()
+            .map_err(|e| {
+                use iceoryx2::port::publisher::PublisherCreateError as E;
+                match e {
+                    E::ExceedsMaxSupportedPublishers => self.too_many(&service, PortKind::Publisher, T::QOS.max_publishers),
+                    e => port_error(&service, PortKind::Publisher, e),
+                }
+            })?;
+        Ok(Publisher { port, service: Arc::from(service.as_str()) })
+    }
+
+    /// Subscriber of `T` with a queue of `buffer` samples per publisher (at most
+    /// `T::QOS.subscriber_max_buffer_size`). A subscriber of a topic with history receives
+    /// up to `min(history, buffer)` samples already published, at the publisher's next send.
+    pub fn subscriber<T: Topic>(&self, buffer: usize) -> Result<Subscriber<T>, BusError> {
+        let (service, factory) = self.pubsub::<T>()?;
+        let max = T::QOS.subscriber_max_buffer_size;
+        if buffer > max {
+            return Err(BusError::BufferTooLarge { service, asked: buffer, max });
+        }
+        let port = factory.subscriber_builder().buffer_size(buffer.max(1)).create().map_err(|e| {
+            use iceoryx2::port::subscriber::SubscriberCreateError as E;
+            match e {
+                E::ExceedsMaxSupportedSubscribers => self.too_many(&service, PortKind::Subscriber, T::QOS.max_subscribers),
+                e => port_error(&service, PortKind::Subscriber, e),
+            }
+        })?;
+        Ok(Subscriber { port, service: Arc::from(service.as_str()) })
+    }
+
+    /// Notifier of `event`.
+    pub fn notifier(&self, event: Event) -> Result<Notifier, BusError> {
+        let (service, factory) = self.event(event)?;
+        let port = factory.notifier_builder().create().map_err(|e| {
+            use iceoryx2::port::notifier::NotifierCreateError as E;
+            match e {
+                E::ExceedsMaxSupportedNotifiers => self.too_many(&service, PortKind::Notifier, event.qos.max_notifiers),
+                e => port_error(&service, PortKind::Notifier, e),
+            }
+        })?;
+        Ok(Notifier { port, service: Arc::from(service.as_str()) })
+    }
+
+    /// Listener of `event`.
+    pub fn listener(&self, event: Event) -> Result<Listener, BusError> {
+        let (service, factory) = self.event(event)?;
+        let port = factory.listener_builder().create().map_err(|e| {
+            use iceoryx2::port::listener::ListenerCreateError as E;
+            match e {
+                E::ExceedsMaxSupportedListeners => self.too_many(&service, PortKind::Listener, event.qos.max_listeners),
+                e => port_error(&service, PortKind::Listener, e),
+            }
+        })?;
+        Ok(Listener { port, service: Arc::from(service.as_str()) })
+    }
+
+    /// A subscriber of `T` and a listener of its ready event, for the poll-then-block wait of
+    /// [`crate::wait`]. `poll` is the spin window before blocking (zero: block only).
+    pub fn waiter<T: Topic>(&self, buffer: usize, poll: Duration) -> Result<Waiter<T>, BusError> {
+        let Some(event) = T::READY else {
+            return Err(BusError::Open {
+                service: self.namespace.service(T::SUFFIX),
+                cause: "this topic has no ready event to block on; poll its subscriber instead".into(),
+            });
+        };
+        Ok(Waiter::new(self.subscriber::<T>(buffer)?, self.listener(event)?, poll))
+    }
+
+    /// The driver's side of `{ns}/control`. Only one per namespace.
+    pub fn control_server(&self) -> Result<ControlServer, BusError> {
+        let (service, factory) = self.control()?;
+        let port = factory.server_builder().create().map_err(|e| {
+            use iceoryx2::service::port_factory::server::ServerCreateError as E;
+            match e {
+                E::ExceedsMaxSupportedServers => self.too_many(&service, PortKind::Server, control_qos::MAX_SERVERS),
+                e => port_error(&service, PortKind::Server, e),
+            }
+        })?;
+        Ok(ControlServer { port, service: Arc::from(service.as_str()), last_status: DriverStatus::default() })
+    }
+
+    /// A client of `{ns}/control` (the `r4` tool, a scenario runner).
+    pub fn control_client(&self) -> Result<ControlClient, BusError> {
+        let (service, factory) = self.control()?;
+        let port = factory.client_builder().create().map_err(|e| {
+            use iceoryx2::service::port_factory::client::ClientCreateError as E;
+            match e {
+                E::ExceedsMaxSupportedClients => self.too_many(&service, PortKind::Client, control_qos::MAX_CLIENTS),
+                e => port_error(&service, PortKind::Client, e),
+            }
+        })?;
+        Ok(ControlClient {
+            port,
+            service: Arc::from(service.as_str()),
+            namespace: self.namespace_arc.clone(),
+        })
+    }
+
+    /// Every node of this namespace, alive or dead, including this process's own. A process
+    /// whose node is absent or not alive has died (its node disappears once its resources are
+    /// removed). Allocates and reads files: call it from a non-real-time thread.
+    pub fn nodes(&self) -> Result<Vec<NodeInfo>, BusError> {
+        self.nodes_with_prefix("")
+    }
+
+    /// The nodes of this namespace whose role starts with `prefix` (e.g. `"controller/"`).
+    pub fn nodes_with_prefix(&self, prefix: &str) -> Result<Vec<NodeInfo>, BusError> {
+        let full_prefix = format!("{}/{}", self.namespace, prefix);
+        let ns_len = self.namespace.as_str().len() + 1;
+        let mut found = Vec::new();
+        Node::<ipc::Service>::list(self.node.config(), |state| {
+            let (view_details, id, alive) = match &state {
+                NodeState::Alive(v) => (v.details().clone(), v.id().value(), true),
+                NodeState::Dead(v) => (v.details().clone(), v.id().value(), false),
+                // no readable details: not ours to judge
+                NodeState::Inaccessible(_) | NodeState::Undefined(_) => return CallbackProgression::Continue,
+            };
+            if let Some(d) = view_details {
+                let name = d.name().as_str();
+                if name.starts_with(&full_prefix) {
+                    found.push(NodeInfo {
+                        role: name[ns_len..].to_string(),
+                        id,
+                        pid: d.process_id().value(),
+                        alive,
+                    });
+                }
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| BusError::NodeList { cause: format!("{e:?}") })?;
+        Ok(found)
+    }
+
+    /// True when a live node of this namespace has exactly this role.
+    pub fn is_alive(&self, role: &str) -> Result<bool, BusError> {
+        Ok(self.nodes_with_prefix(role)?.iter().any(|n| n.alive && n.role == role))
+    }
+
+    /// Removes the resources of every dead node (of any namespace). Returns how many.
+    pub fn cleanup_dead_nodes(&self) -> Result<u64, BusError> {
+        remove_dead_nodes(self.node.config())
+    }
+
+    fn too_many(&self, service: &str, kind: PortKind, max: usize) -> BusError {
+        BusError::TooManyPorts {
+            service: service.to_string(),
+            kind,
+            max,
+            namespace: self.namespace.to_string(),
+        }
+    }
+
+    fn service_name(&self, suffix: &str) -> Result<(String, ServiceName), BusError> {
+        let service = self.namespace.service(suffix);
+        let name = ServiceName::new(&service)
+            .map_err(|e| BusError::Open { service: service.clone(), cause: format!("invalid service name: {e:?}") })?;
+        Ok((service, name))
+    }
+
+    fn pubsub<T: Topic>(
+        &self,
+    ) -> Result<(String, iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>), BusError> {
+        let (service, name) = self.service_name(T::SUFFIX)?;
+        let q = T::QOS;
+        let factory = self
+            .node
+            .service_builder(&name)
+            .publish_subscribe::<T>()
+            .history_size(q.history_size)
+            .subscriber_max_buffer_size(q.subscriber_max_buffer_size)
+            .subscriber_max_borrowed_samples(SUBSCRIBER_MAX_BORROWED)
+            .max_publishers(q.max_publishers)
+            .max_subscribers(q.max_subscribers)
+            .max_nodes(q.max_nodes)
+            // a slow reader loses its oldest samples; it never blocks a publisher
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(|e| self.pubsub_error::<T>(&service, &name, e))?;
+        Ok((service, factory))
+    }
+
+    fn pubsub_error<T: Topic>(&self, service: &str, name: &ServiceName, e: PublishSubscribeOpenOrCreateError) -> BusError {
+        use PublishSubscribeOpenError as O;
+        let open = match e {
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(o) => o,
+            other => return BusError::Open { service: service.to_string(), cause: format!("{other:?}") },
+        };
+        let what = match open {
+            O::IncompatibleTypes => {
+                return BusError::IncompatibleLayout {
+                    service: service.to_string(),
+                    ours: T::layout_name(),
+                    ours_size: std::mem::size_of::<T>(),
+                    theirs: self.existing_payload(name),
+                };
+            }
+            O::DoesNotSupportRequestedMinBufferSize => "a smaller subscriber buffer",
+            O::DoesNotSupportRequestedMinHistorySize => "a shorter history",
+            O::DoesNotSupportRequestedAmountOfPublishers => "fewer publishers",
+            O::DoesNotSupportRequestedAmountOfSubscribers => "fewer subscribers",
+            O::DoesNotSupportRequestedAmountOfNodes => "fewer nodes",
+            O::DoesNotSupportRequestedMinSubscriberBorrowedSamples => "fewer borrowed samples",
+            O::IncompatibleOverflowBehavior => "another overflow behaviour",
+            O::IncompatibleMessagingPattern => "another messaging pattern",
+            O::VersionMismatch => "another iceoryx2 version",
+            O::ExceedsMaxNumberOfNodes => {
+                return BusError::Open {
+                    service: service.to_string(),
+                    cause: format!("it is already open in the {} processes it allows", T::QOS.max_nodes),
+                };
+            }
+            other => return BusError::Open { service: service.to_string(), cause: format!("{other:?}") },
+        };
+        BusError::IncompatibleSettings { service: service.to_string(), what }
+    }
+
+    /// The payload type name and size of an existing publish-subscribe service, for messages.
+    fn existing_payload(&self, name: &ServiceName) -> Option<(String, usize)> {
+        let details = <ipc::Service as iceoryx2::service::Service>::details(
+            name,
+            self.node.config(),
+            MessagingPattern::PublishSubscribe,
+        )
+        .ok()??;
+        match details.static_details.messaging_pattern() {
+            StaticPattern::PublishSubscribe(cfg) => {
+                let p = &cfg.message_type_details().payload;
+                Some((p.type_name().to_string(), p.size()))
+            }
+            _ => None,
+        }
+    }
+
+    fn event(&self, event: Event) -> Result<(String, iceoryx2::service::port_factory::event::PortFactory<ipc::Service>), BusError> {
+        let (service, name) = self.service_name(event.suffix)?;
+        let factory = self
+            .node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(event.qos.max_notifiers)
+            .max_listeners(event.qos.max_listeners)
+            .max_nodes(event.qos.max_nodes)
+            .open_or_create()
+            .map_err(|e| {
+                use EventOpenError as O;
+                let what = match e {
+                    EventOpenOrCreateError::EventOpenError(O::DoesNotSupportRequestedAmountOfNotifiers) => "fewer notifiers",
+                    EventOpenOrCreateError::EventOpenError(O::DoesNotSupportRequestedAmountOfListeners) => "fewer listeners",
+                    EventOpenOrCreateError::EventOpenError(O::DoesNotSupportRequestedAmountOfNodes) => "fewer nodes",
+                    EventOpenOrCreateError::EventOpenError(O::IncompatibleMessagingPattern) => "another messaging pattern",
+                    EventOpenOrCreateError::EventOpenError(O::VersionMismatch) => "another iceoryx2 version",
+                    other => return BusError::Open { service: service.clone(), cause: format!("{other:?}") },
+                };
+                BusError::IncompatibleSettings { service: service.clone(), what }
+            })?;
+        Ok((service, factory))
+    }
+
+    fn control(
+        &self,
+    ) -> Result<
+        (String, iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, ControlRequest, (), ControlResponse, ()>),
+        BusError,
+    > {
+        let (service, name) = self.service_name(CONTROL_SUFFIX)?;
+        let factory = self
+            .node
+            .service_builder(&name)
+            .request_response::<ControlRequest, ControlResponse>()
+            .max_servers(control_qos::MAX_SERVERS)
+            .max_clients(control_qos::MAX_CLIENTS)
+            .max_nodes(control_qos::MAX_NODES)
+            .max_active_requests_per_client(control_qos::MAX_ACTIVE_REQUESTS_PER_CLIENT)
+            .max_response_buffer_size(control_qos::MAX_RESPONSE_BUFFER)
+            .enable_safe_overflow_for_requests(true)
+            .enable_safe_overflow_for_responses(true)
+            .open_or_create()
+            .map_err(|e| {
+                use RequestResponseOpenError as O;
+                let what = match e {
+                    RequestResponseOpenOrCreateError::RequestResponseOpenError(O::IncompatibleRequestOrResponseType) => {
+                        return BusError::IncompatibleLayout {
+                            service: service.clone(),
+                            ours: <ControlRequest as Topicless>::layout_name(),
+                            ours_size: std::mem::size_of::<ControlRequest>(),
+                            theirs: None,
+                        };
+                    }
+                    RequestResponseOpenOrCreateError::RequestResponseOpenError(O::VersionMismatch) => "another iceoryx2 version",
+                    RequestResponseOpenOrCreateError::RequestResponseOpenError(O::IncompatibleMessagingPattern) => "another messaging pattern",
+                    RequestResponseOpenOrCreateError::RequestResponseOpenError(
+                        O::DoesNotSupportRequestedAmountOfServers
+                        | O::DoesNotSupportRequestedAmountOfClients
+                        | O::DoesNotSupportRequestedAmountOfNodes
+                        | O::DoesNotSupportRequestedResponseBufferSize
+                        | O::DoesNotSupportRequestedAmountOfActiveRequestsPerClient,
+                    ) => "smaller limits",
+                    other => return BusError::Open { service: service.clone(), cause: format!("{other:?}") },
+                };
+                BusError::IncompatibleSettings { service: service.clone(), what }
+            })?;
+        Ok((service, factory))
+    }
+}
+
+/// Type names of wire types that are not topics (the control request).
+trait Topicless: ZeroCopySend {
+    fn layout_name() -> &'static str {
+        // SAFETY: reading the name has no precondition (see `Topic::type_name`).
+        unsafe { <Self as ZeroCopySend>::type_name() }
+    }
+}
+impl Topicless for ControlRequest {}
+
+fn port_error(service: &str, kind: PortKind, e: impl std::fmt::Debug) -> BusError {
+    BusError::Port { service: service.to_string(), kind, cause: format!("{e:?}") }
+}
+
+/// Removes the resources of every dead node; a node another process is cleaning, or already
+/// cleaned, is not a failure.
+fn remove_dead_nodes(config: &Config) -> Result<u64, BusError> {
+    let mut dead = Vec::new();
+    Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| BusError::NodeList { cause: format!("{e:?}") })?;
+    let mut removed = 0;
+    for view in dead {
+        if view.try_remove_stale_resources().is_ok() {
+            removed += 1;
+        }
+        // Err: another process is removing it, or it is gone already, or it belongs to
+        // another user or iceoryx2 version: none of it stops this process.
+    }
+    Ok(removed)
+}
+
+/// Publishes samples of `T`.
+pub struct Publisher<T: Topic> {
+    port: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    service: Arc<str>,
+}
+
+impl<T: Topic> Publisher<T> {
+    /// Copies `sample` into shared memory and delivers it to every subscriber; returns how
+    /// many received it. No allocation (it connects newly appeared subscribers first, which
+    /// costs more on that call).
+    pub fn send(&mut self, sample: &T) -> Result<usize, BusError> {
+        let slot = self.port.loan_uninit().map_err(|e| self.io(IoFailure::Loan(e)))?;
+        slot.write_payload(*sample).send().map_err(|e| self.io(IoFailure::Send(e)))
+    }
+
+    /// Connects subscribers that appeared since the last send (and delivers them the history)
+    /// without sending.
+    pub fn update_connections(&self) -> Result<(), BusError> {
+        self.port
+            .update_connections()
+            .map_err(|e| self.io(IoFailure::Send(iceoryx2::port::SendError::ConnectionError(e))))
+    }
+
+    /// The service name, `{ns}/{suffix}`.
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    fn io(&self, failure: IoFailure) -> BusError {
+        BusError::Io { service: self.service.clone(), failure }
+    }
+}
+
+/// Receives samples of `T`.
+pub struct Subscriber<T: Topic> {
+    port: iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+    service: Arc<str>,
+}
+
+impl<T: Topic> Subscriber<T> {
+    /// The oldest sample not yet received, copied out; `None` when the queue is empty.
+    pub fn receive(&mut self) -> Result<Option<T>, BusError> {
+        match self.port.receive() {
+            Ok(Some(sample)) => Ok(Some(*sample.payload())),
+            Ok(None) => Ok(None),
+            Err(e) => Err(self.io(e)),
+        }
+    }
+
+    /// Hands every queued sample to `f`, oldest first; returns how many.
+    pub fn drain(&mut self, mut f: impl FnMut(&T)) -> Result<usize, BusError> {
+        let mut n = 0;
+        loop {
+            match self.port.receive() {
+                Ok(Some(sample)) => {
+                    f(sample.payload());
+                    n += 1;
+                }
+                Ok(None) => return Ok(n),
+                Err(e) => return Err(self.io(e)),
+            }
+        }
+    }
+
+    /// True when a sample is queued.
+    pub fn has_samples(&self) -> Result<bool, BusError> {
+        self.port.has_samples().map_err(|e| self.io(iceoryx2::port::ReceiveError::ConnectionFailure(e)))
+    }
+
+    /// The queue depth per publisher this subscriber got.
+    pub fn buffer_size(&self) -> usize {
+        self.port.buffer_size()
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    fn io(&self, e: iceoryx2::port::ReceiveError) -> BusError {
+        BusError::Io { service: self.service.clone(), failure: IoFailure::Receive(e) }
+    }
+}
+
+/// Wakes the listeners of an event.
+pub struct Notifier {
+    port: iceoryx2::port::notifier::Notifier<ipc::Service>,
+    service: Arc<str>,
+}
+
+impl Notifier {
+    /// Wakes every listener; returns how many were notified. A listener already woken and not
+    /// yet drained costs no system call.
+    pub fn notify(&self) -> Result<usize, BusError> {
+        self.port
+            .notify()
+            .map_err(|e| BusError::Io { service: self.service.clone(), failure: IoFailure::Notify(e) })
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+/// Sleeps until an event is notified.
+pub struct Listener {
+    port: iceoryx2::port::listener::Listener<ipc::Service>,
+    service: Arc<str>,
+}
+
+impl Listener {
+    /// Consumes every pending notification without blocking; returns how many.
+    pub fn try_wait_all(&self) -> Result<u64, BusError> {
+        self.port.try_wait(|_| {}).map_err(|e| self.io(e))
+    }
+
+    /// Blocks until a notification arrives or `timeout` passes, then consumes every pending
+    /// notification; returns how many (0: timed out).
+    ///
+    /// Waits with `ppoll` on the listener's socket rather than iceoryx2's `timed_wait`, whose
+    /// socket receive timeout is counted in scheduler ticks: a 50 µs timeout slept 6–10 ms
+    /// here. `ppoll` runs on high-resolution timers (plus the thread's timer slack, 50 µs by
+    /// default, 0 under SCHED_FIFO). This is the pattern of iceoryx2's own WaitSet: wait for
+    /// the descriptor, then `try_wait`. A notification pending before the call returns at once.
+    pub fn timed_wait(&self, timeout: Duration) -> Result<u64, BusError> {
+        // Consume first: it also resets iceoryx2's "notified" flag, after which every notify
+        // writes to the socket and so wakes the ppoll below.
+        let n = self.try_wait_all()?;
+        if n > 0 || timeout.is_zero() {
+            return Ok(n);
+        }
+        // SAFETY: the descriptor is owned by the listener port, which outlives this call.
+        let fd = unsafe { self.port.file_descriptor().native_handle() };
+        let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+        let ts = libc::timespec {
+            tv_sec: timeout.as_secs().min(i64::MAX as u64) as libc::time_t,
+            tv_nsec: timeout.subsec_nanos() as libc::c_long,
+        };
+        // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
+        let r = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
+        if r < 0 {
+            let interrupted = std::io::Error::last_os_error().raw_os_error() == Some(libc::EINTR);
+            return Err(self.io(if interrupted {
+                iceoryx2::port::listener::ListenerWaitError::InterruptSignal
+            } else {
+                iceoryx2::port::listener::ListenerWaitError::InternalFailure
+            }));
+        }
+        self.try_wait_all()
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    fn io(&self, e: iceoryx2::port::listener::ListenerWaitError) -> BusError {
+        BusError::Io { service: self.service.clone(), failure: IoFailure::Wait(e) }
+    }
+}
+
+/// The driver's side of the control service.
+pub struct ControlServer {
+    port: iceoryx2::port::server::Server<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+    service: Arc<str>,
+    /// Status of the newest answer, sent along with refusals of undecodable requests.
+    last_status: DriverStatus,
+}
+
+impl ControlServer {
+    /// Answers every pending request with `handle`'s response, without blocking; returns how
+    /// many were answered. Requests that do not decode are refused with
+    /// [`refusal::BAD_REQUEST`] without calling `handle`. Call it once per tick or less; it
+    /// allocates nothing.
+    pub fn poll(&mut self, mut handle: impl FnMut(Request) -> ControlResponse) -> Result<usize, BusError> {
+        let mut answered = 0;
+        loop {
+            let active = match self.port.receive() {
+                Ok(Some(a)) => a,
+                Ok(None) => return Ok(answered),
+                Err(e) => return Err(self.io(IoFailure::Receive(e))),
+            };
+            let request = *active.payload();
+            let response = match request.decode() {
+                Ok(r) => {
+                    let resp = handle(r);
+                    self.last_status = resp.status;
+                    resp
+                }
+                Err(why) => ControlResponse::refused(request.kind, refusal::BAD_REQUEST, &self.last_status, why),
+            };
+            let slot = active.loan_uninit().map_err(|e| self.io(IoFailure::Loan(e)))?;
+            // A client that gave up (timed out) is gone: its answer is lost, not an error.
+            let _ = slot.write_payload(response).send();
+            answered += 1;
+        }
+    }
+
+    fn io(&self, failure: IoFailure) -> BusError {
+        BusError::Io { service: self.service.clone(), failure }
+    }
+}
+
+/// A client of the control service.
+pub struct ControlClient {
+    port: iceoryx2::port::client::Client<ipc::Service, ControlRequest, (), ControlResponse, ()>,
+    service: Arc<str>,
+    namespace: Arc<str>,
+}
+
+impl ControlClient {
+    /// Sends `request` and waits up to `timeout` for the driver's answer. Fails at once with
+    /// [`BusError::NoDriver`] when no driver serves the namespace, and with
+    /// [`BusError::NoAnswer`] when the driver does not answer in time.
+    pub fn request(&mut self, request: Request, timeout: Duration) -> Result<ControlResponse, BusError> {
+        let slot = self.port.loan_uninit().map_err(|e| self.io(IoFailure::Loan(e)))?;
+        let pending = slot.write_payload(ControlRequest::from(request)).send().map_err(|e| match e {
+            iceoryx2::port::client::RequestSendError::SendError(s) => self.io(IoFailure::Send(s)),
+            other => BusError::Open { service: self.service.to_string(), cause: format!("{other:?}") },
+        })?;
+        if pending.number_of_server_connections() == 0 {
+            return Err(BusError::NoDriver { service: self.service.clone(), namespace: self.namespace.clone() });
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            match pending.receive() {
+                Ok(Some(response)) => return Ok(*response.payload()),
+                Ok(None) => {}
+                Err(e) => return Err(self.io(IoFailure::Receive(e))),
+            }
+            if Instant::now() >= deadline {
+                return Err(BusError::NoAnswer { service: self.service.clone(), timeout });
+            }
+            // the driver answers within a tick or a status period; no event needed here
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+
+    fn io(&self, failure: IoFailure) -> BusError {
+        BusError::Io { service: self.service.clone(), failure }
+    }
+}

@@ -1,0 +1,195 @@
+//! Dual-space adaptive controller, paper eqs. 6–9 with the spec's corrections (§5):
+//!
+//! Γ = Hᵀ (M̂_tot ẍ_d + K_p e_c + K_d ė_c) + Î_tot q̈_d,   e_c = x_d − x,  ė_c = ẋ_d − ẋ.
+//!
+//! Seen from the plate this is F = Y_r θ̂ + K_p e_c + K_d ė_c with Y_r = [ẍ_d, J_mᵀ q̈_d] and
+//! θ̂ = [M̂_tot, Î_tot]. Adaptation φ = +Y_rᵀ s with s = ė_c + λ e_c, λ = λ₀/(1 + ‖e_c‖) — the
+//! paper prints −, which drives both estimates to their lower bounds — and the smooth projection
+//! of eq. 9 with its lost φ_i factors restored.
+//!
+//! With [`FrictionAdaptation`] the regressor is extended by per-joint viscous and smoothed
+//! Coulomb friction (the paper's future work): the law adds Σ_i (F̂_v,i q̇_d,i +
+//! F̂_c,i tanh(q̇_d,i/ε)) at motor i, whose plate-space regressor columns are
+//! q̇_d,i J_m[i,:]ᵀ and tanh(q̇_d,i/ε) J_m[i,:]ᵀ, so φ for them is that column dotted with s.
+//! Every parameter is projected the same way, so all stay in [a − δ, b + δ].
+
+use crate::{measured_jacobians, ControlInput, Controller};
+use r4_model::{KinError, Robot, Vector3, Vector4};
+use serde::{Deserialize, Serialize};
+
+/// Gain, bounds and start value of one adapted parameter.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ParamBounds {
+    /// Adaptation gain γ_ii.
+    pub gamma: f64,
+    /// Projection bounds [a_i, b_i].
+    pub min: f64,
+    pub max: f64,
+    /// Width δ_i of the smooth projection band beyond each bound.
+    pub delta: f64,
+    /// θ̂_i(0).
+    pub initial: f64,
+}
+
+impl ParamBounds {
+    /// θ̂̇_i of eq. 9 (corrected): the plain gradient inside the bounds or moving inwards, scaled
+    /// down to zero across the band of width δ when moving outwards.
+    #[inline]
+    pub fn rate(&self, theta: f64, phi: f64) -> f64 {
+        let g = self.gamma * phi;
+        if theta >= self.max && phi > 0.0 {
+            g * (1.0 + (self.max - theta) / self.delta)
+        } else if theta <= self.min && phi < 0.0 {
+            g * (1.0 + (theta - self.min) / self.delta)
+        } else {
+            g
+        }
+    }
+
+    /// One Euler step of the projected adaptation. In continuous time the band stops θ̂ at
+    /// b + δ; a discrete step larger than δ could cross it, so the band's edge is enforced.
+    #[inline]
+    pub fn step(&self, theta: f64, phi: f64, dt: f64) -> f64 {
+        (theta + self.rate(theta, phi) * dt).clamp(self.min - self.delta, self.max + self.delta)
+    }
+}
+
+/// The friction extension of the regressor: one viscous and one Coulomb estimate per joint.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FrictionAdaptation {
+    /// ε of tanh(q̇_d/ε), rad/s.
+    pub smoothing_rad_s: f64,
+    /// F̂_v,i, N·m·s/rad.
+    pub viscous: ParamBounds,
+    /// F̂_c,i, N·m.
+    pub coulomb: ParamBounds,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdaptiveParams {
+    /// K_p, N/m.
+    pub kp: f64,
+    /// K_d, N·s/m.
+    pub kd: f64,
+    /// λ₀ of λ = λ₀/(1 + ‖e_c‖), 1/s.
+    pub lambda0: f64,
+    /// M̂_tot, kg.
+    pub m_tot: ParamBounds,
+    /// Î_tot, kg·m².
+    pub i_tot: ParamBounds,
+    /// Present for the `adaptive-friction` law.
+    pub friction: Option<FrictionAdaptation>,
+}
+
+/// Most estimates: M̂, Î, 4 viscous, 4 Coulomb.
+const MAX_THETA: usize = 10;
+
+#[derive(Clone, Debug)]
+pub struct Adaptive {
+    robot: Robot,
+    p: AdaptiveParams,
+    dt: f64,
+    theta: [f64; MAX_THETA],
+    n: usize,
+}
+
+const NAMES: [&str; MAX_THETA] = [
+    "m_tot_kg",
+    "i_tot_kgm2",
+    "fv0_nms",
+    "fv1_nms",
+    "fv2_nms",
+    "fv3_nms",
+    "fc0_nm",
+    "fc1_nm",
+    "fc2_nm",
+    "fc3_nm",
+];
+
+impl Adaptive {
+    pub fn new(robot: Robot, p: AdaptiveParams, dt: f64) -> Adaptive {
+        let n = if p.friction.is_some() { MAX_THETA } else { 2 };
+        let mut a = Adaptive { robot, p, dt, theta: [0.0; MAX_THETA], n };
+        a.reset();
+        a
+    }
+
+    fn bounds(&self, i: usize) -> ParamBounds {
+        match (i, &self.p.friction) {
+            (0, _) => self.p.m_tot,
+            (1, _) => self.p.i_tot,
+            (2..=5, Some(f)) => f.viscous,
+            (_, Some(f)) => f.coulomb,
+            (_, None) => self.p.i_tot,
+        }
+    }
+
+    /// M̂_tot, kg.
+    pub fn m_hat(&self) -> f64 {
+        self.theta[0]
+    }
+
+    pub fn params(&self) -> &AdaptiveParams {
+        &self.p
+    }
+}
+
+impl Controller for Adaptive {
+    fn law(&self) -> &'static str {
+        if self.p.friction.is_some() { "adaptive-friction" } else { "adaptive" }
+    }
+
+    fn reset(&mut self) {
+        for i in 0..self.n {
+            self.theta[i] = self.bounds(i).initial;
+        }
+    }
+
+    fn update(&mut self, input: &ControlInput<'_>) -> Result<Vector4<f64>, KinError> {
+        let (s, r) = (input.state, input.reference);
+        let (jm, h) = measured_jacobians(&self.robot, s)?;
+        let e_c = Vector3::from(r.x_d) - Vector3::from(s.x);
+        let e_c_dot = Vector3::from(r.x_dot_d) - Vector3::from(s.x_dot);
+        let x_ddot_d = Vector3::from(r.x_ddot_d);
+        let q_ddot_d = Vector4::from(r.q_ddot_d);
+        let q_dot_d = Vector4::from(r.q_dot_d);
+
+        // paper eq. 6 (with θ̂ of this tick)
+        let mut gamma = h.transpose() * (x_ddot_d * self.theta[0] + e_c * self.p.kp + e_c_dot * self.p.kd)
+            + q_ddot_d * self.theta[1];
+
+        // paper eq. 8, sign corrected: φ = +Y_rᵀ s.
+        let lambda = self.p.lambda0 / (1.0 + e_c.norm());
+        let sv = e_c_dot + e_c * lambda;
+        let mut phi = [0.0; MAX_THETA];
+        phi[0] = x_ddot_d.dot(&sv);
+        phi[1] = (jm.transpose() * q_ddot_d).dot(&sv);
+        if let Some(f) = &self.p.friction {
+            for i in 0..4 {
+                let v = q_dot_d[i];
+                let c = (v / f.smoothing_rad_s).tanh();
+                gamma[i] += self.theta[2 + i] * v + self.theta[6 + i] * c;
+                // J_m[i,:]·s: how motor i's torque acts along s at the plate.
+                let js = jm.row(i).transpose().dot(&sv);
+                phi[2 + i] = v * js;
+                phi[6 + i] = c * js;
+            }
+        }
+        // paper eq. 9, corrected projection.
+        for i in 0..self.n {
+            self.theta[i] = self.bounds(i).step(self.theta[i], phi[i], self.dt);
+        }
+        Ok(gamma)
+    }
+
+    fn estimates(&self) -> &[f64] {
+        &self.theta[..self.n]
+    }
+
+    fn estimate_names(&self) -> &'static [&'static str] {
+        &NAMES[..self.n]
+    }
+}

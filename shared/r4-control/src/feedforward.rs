@@ -1,0 +1,86 @@
+//! Dual-space feedforward controller, paper eq. 4:
+//! Γ = Hᵀ f + K_ffj q̈_d,  f = K_p e + K_i ∫e dt + K_d ė + K_ffc ẍ_d,  e = H (q_d − q_m).
+
+use crate::{measured_jacobians, ControlInput, Controller};
+use r4_model::{KinError, Robot, Vector3, Vector4};
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FeedforwardParams {
+    /// K_p, N/m.
+    pub kp: f64,
+    /// K_i, N/(m·s).
+    pub ki: f64,
+    /// K_d, N·s/m.
+    pub kd: f64,
+    /// K_ffc: the Cartesian feedforward gain (a mass), kg.
+    pub k_ffc: f64,
+    /// K_ffj: the joint feedforward gain (an inertia), kg·m².
+    pub k_ffj: f64,
+    /// Anti-windup: |∫e dt| per axis is kept below this, m·s.
+    pub integral_limit_m_s: f64,
+    /// On activation, set the integrator so that the first torque equals the outgoing one
+    /// (up to internal forces, which f cannot express).
+    pub match_integrator_on_activate: bool,
+}
+
+#[derive(Clone, Debug)]
+pub struct Feedforward {
+    robot: Robot,
+    p: FeedforwardParams,
+    dt: f64,
+    integral: Vector3<f64>,
+    /// Torque to match at the next update (set by `activate`).
+    handover: Option<Vector4<f64>>,
+}
+
+impl Feedforward {
+    pub fn new(robot: Robot, p: FeedforwardParams, dt: f64) -> Feedforward {
+        Feedforward { robot, p, dt, integral: Vector3::zeros(), handover: None }
+    }
+
+    pub fn integral(&self) -> Vector3<f64> {
+        self.integral
+    }
+}
+
+impl Controller for Feedforward {
+    fn law(&self) -> &'static str {
+        "feedforward"
+    }
+
+    fn reset(&mut self) {
+        self.integral = Vector3::zeros();
+        self.handover = None;
+    }
+
+    fn update(&mut self, input: &ControlInput<'_>) -> Result<Vector4<f64>, KinError> {
+        let (s, r) = (input.state, input.reference);
+        let (jm, h) = measured_jacobians(&self.robot, s)?;
+        // paper eq. 3: small Cartesian errors from joint errors, Δx ≈ H Δq.
+        let e = h * (Vector4::from(r.q_d) - Vector4::from(s.q));
+        let e_dot = h * (Vector4::from(r.q_dot_d) - Vector4::from(s.q_dot));
+        let lim = self.p.integral_limit_m_s;
+        self.integral = (self.integral + e * self.dt).map(|v| v.clamp(-lim, lim));
+        let x_ddot_d = Vector3::from(r.x_ddot_d);
+        let q_ddot_d = Vector4::from(r.q_ddot_d);
+        if let Some(gamma_out) = self.handover.take() {
+            if self.p.ki != 0.0 {
+                // Seen from the plate, J_mᵀ Γ = f + K_ffj J_mᵀ q̈_d (J_mᵀ Hᵀ = I): solve for ∫e.
+                let f_target = jm.transpose() * (gamma_out - q_ddot_d * self.p.k_ffj);
+                let rest = e * self.p.kp + e_dot * self.p.kd + x_ddot_d * self.p.k_ffc;
+                self.integral = ((f_target - rest) / self.p.ki).map(|v| v.clamp(-lim, lim));
+            }
+        }
+        // paper eq. 4
+        let f = e * self.p.kp + self.integral * self.p.ki + e_dot * self.p.kd + x_ddot_d * self.p.k_ffc;
+        Ok(h.transpose() * f + q_ddot_d * self.p.k_ffj)
+    }
+
+    fn activate(&mut self, _input: &ControlInput<'_>, outgoing: &Vector4<f64>) {
+        if self.p.match_integrator_on_activate {
+            self.handover = Some(*outgoing);
+        }
+    }
+}

@@ -1,0 +1,171 @@
+//! `r4 status` and `r4 swap`: talk to a running driver over its control service.
+
+use std::time::{Duration, Instant};
+
+use clap::Args;
+use r4_bus::{controller_state, driver_mode, fallback, Bus, ControlResponse, DriverStatus, Name, Request};
+
+#[derive(Args)]
+pub struct StatusArgs {
+    #[arg(long, env = "R4_NAMESPACE", default_value = "r4")]
+    pub namespace: String,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Args)]
+pub struct SwapArgs {
+    /// The controller instance to activate.
+    pub name: String,
+    /// Blend from the outgoing command over this many ticks (default: the driver's).
+    #[arg(long)]
+    pub blend_ticks: Option<u64>,
+    #[arg(long, env = "R4_NAMESPACE", default_value = "r4")]
+    pub namespace: String,
+    #[arg(long)]
+    pub json: bool,
+    /// Give up waiting for the switch after this long, s.
+    #[arg(long, default_value_t = 5.0)]
+    pub timeout_s: f64,
+}
+
+const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
+
+fn client(namespace: &str) -> Result<(Bus, r4_bus::ControlClient), String> {
+    let bus = Bus::open(namespace, &format!("tool-{}", std::process::id())).map_err(|e| e.to_string())?;
+    let c = bus.control_client().map_err(|e| e.to_string())?;
+    Ok((bus, c))
+}
+
+fn ask(c: &mut r4_bus::ControlClient, req: Request) -> Result<ControlResponse, String> {
+    c.request(req, ANSWER_TIMEOUT).map_err(|e| e.to_string())
+}
+
+pub fn status_json(s: &DriverStatus) -> serde_json::Value {
+    let ctl: Vec<_> = s.controllers[..s.n_controllers as usize]
+        .iter()
+        .map(|c| {
+            serde_json::json!({
+                "name": c.name.as_str(),
+                "state": controller_state::label(c.state),
+                "consecutive_valid": c.consecutive_valid,
+                "last_tick": c.last_tick,
+                "rejected": c.rejected,
+                "last_reject": r4_bus::reject_reason::label(c.last_reject),
+            })
+        })
+        .collect();
+    let active = (!s.active.is_none()).then(|| s.active.as_str().to_string());
+    serde_json::json!({
+        "driver": {
+            "tick": s.tick,
+            "t_s": s.t,
+            "mode": driver_mode::label(s.mode),
+            "active_controller": active,
+            "fallback": fallback::label(s.fallback),
+            "missed_ticks": s.missed_ticks,
+            "rejected_commands": s.rejected_commands,
+            "saturated_commands": s.saturated_commands,
+            "overruns": s.overruns,
+            "jitter_ns": {"p50": s.jitter_p50_ns, "p99": s.jitter_p99_ns, "p999": s.jitter_p999_ns, "max": s.jitter_max_ns},
+            "latency_ns": {"p50": s.latency_p50_ns, "p99": s.latency_p99_ns, "p999": s.latency_p999_ns, "max": s.latency_max_ns},
+            "last_swap": {"tick": s.last_swap_tick, "from": s.last_swap_from.to_string(), "to": s.last_swap_to.to_string(), "torque_step_nm": s.last_swap_step_nm},
+            "max_tracking_step_nm": s.max_tracking_step_nm,
+            "last_loss_to_hold_ticks": s.last_loss_to_hold_ticks,
+        },
+        "controllers": ctl,
+    })
+}
+
+pub fn print_status(s: &DriverStatus) {
+    println!(
+        "driver   tick {} ({:.3} s), {}, active: {}, fallback: {}",
+        s.tick,
+        s.t,
+        driver_mode::label(s.mode),
+        s.active,
+        fallback::label(s.fallback)
+    );
+    println!("         missed {}, rejected {}, saturated {}, overruns {}", s.missed_ticks, s.rejected_commands, s.saturated_commands, s.overruns);
+    if s.mode == driver_mode::REALTIME {
+        println!(
+            "         jitter µs p50 {:.1} p99 {:.1} max {:.1}; state→command µs p50 {:.1} p99 {:.1} max {:.1}",
+            s.jitter_p50_ns as f64 / 1e3,
+            s.jitter_p99_ns as f64 / 1e3,
+            s.jitter_max_ns as f64 / 1e3,
+            s.latency_p50_ns as f64 / 1e3,
+            s.latency_p99_ns as f64 / 1e3,
+            s.latency_max_ns as f64 / 1e3
+        );
+    }
+    println!("{:<24} {:<8} {:>12} {:>12} {:>9}  last rejection", "controller", "state", "valid in row", "last tick", "rejected");
+    for c in &s.controllers[..s.n_controllers as usize] {
+        println!(
+            "{:<24} {:<8} {:>12} {:>12} {:>9}  {}",
+            c.name.as_str(),
+            controller_state::label(c.state),
+            c.consecutive_valid,
+            c.last_tick,
+            c.rejected,
+            r4_bus::reject_reason::label(c.last_reject)
+        );
+    }
+}
+
+pub fn status(a: StatusArgs) -> Result<(), String> {
+    let (_bus, mut c) = client(&a.namespace)?;
+    let r = ask(&mut c, Request::Status)?;
+    if a.json {
+        println!("{}", status_json(&r.status));
+    } else {
+        print_status(&r.status);
+    }
+    Ok(())
+}
+
+pub fn swap(a: SwapArgs) -> Result<(), String> {
+    let name = Name::new(&a.name).ok_or_else(|| format!("`{}` is not a valid controller name", a.name))?;
+    let (_bus, mut c) = client(&a.namespace)?;
+    let t0 = Instant::now();
+    let r = ask(&mut c, Request::Swap { name, blend_ticks: a.blend_ticks.unwrap_or(Request::DEFAULT_BLEND) })?;
+    if r.ok == 0 {
+        return Err(format!("swap refused: {}", r.message()));
+    }
+    let at = r.switch_tick;
+    // The driver switches at a tick boundary after the lead time; watch its status for it.
+    let deadline = Instant::now() + Duration::from_secs_f64(a.timeout_s);
+    let st = loop {
+        let s = ask(&mut c, Request::Status)?.status;
+        if s.last_swap_tick == at && s.last_swap_to == name && s.active == name {
+            break s;
+        }
+        if s.tick > at + 2 {
+            return Err(format!(
+                "the driver did not switch to {name} at tick {at} (active: {}, fallback: {}); it refused the candidate at the boundary",
+                s.active,
+                fallback::label(s.fallback)
+            ));
+        }
+        if Instant::now() > deadline {
+            return Err(format!("no switch to {name} within {} s", a.timeout_s));
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    let latency_ms = t0.elapsed().as_secs_f64() * 1e3;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "switched": true, "to": name.as_str(), "from": st.last_swap_from.to_string(),
+                "switch_tick": at, "torque_step_nm": st.last_swap_step_nm,
+                "max_tracking_step_nm": st.max_tracking_step_nm, "request_to_switch_ms": latency_ms,
+            })
+        );
+    } else {
+        println!(
+            "switched {} → {name} at tick {at}; torque step at the switch {:.4} N·m (largest in tracking so far {:.4} N·m); {latency_ms:.1} ms from request",
+            st.last_swap_from, st.last_swap_step_nm, st.max_tracking_step_nm
+        );
+    }
+    Ok(())
+}
