@@ -141,26 +141,34 @@ pub fn status(namespace: &str) -> Option<serde_json::Value> {
     serde_json::from_slice(&out.stdout).ok()
 }
 
-/// Files of iceoryx2 (under /dev/shm and /tmp/iceoryx2) whose names mention `namespace`.
-pub fn iceoryx_files(namespace: &str) -> Vec<PathBuf> {
+/// What iceoryx2 still holds for a namespace: its nodes (alive or dead) and services, by name.
+/// iceoryx2 names its files by hashes, so this asks iceoryx2 itself; a service whose last
+/// user is gone is removed with its files, and a node's files go with the node.
+pub fn namespace_resources(namespace: &str) -> Vec<String> {
+    use iceoryx2::node::NodeView;
+    use iceoryx2::prelude::*;
+    r4_bus::ipc::init_iceoryx_logging();
+    let prefix = format!("{namespace}/");
     let mut found = Vec::new();
-    for root in ["/dev/shm", "/tmp/iceoryx2"] {
-        walk(PathBuf::from(root), &mut |p| {
-            if p.to_string_lossy().contains(namespace) {
-                found.push(p.to_path_buf());
+    let _ = Node::<ipc::Service>::list(Config::global_config(), |state| {
+        let details = match &state {
+            NodeState::Alive(v) => v.details().clone().map(|d| (d, "alive")),
+            NodeState::Dead(v) => v.details().clone().map(|d| (d, "dead")),
+            _ => None,
+        };
+        if let Some((d, how)) = details {
+            if d.name().as_str().starts_with(&prefix) {
+                found.push(format!("node {} ({how})", d.name().as_str()));
             }
-        });
-    }
-    found
-}
-
-fn walk(dir: PathBuf, f: &mut dyn FnMut(&std::path::Path)) {
-    let Ok(rd) = std::fs::read_dir(&dir) else { return };
-    for e in rd.flatten() {
-        let p = e.path();
-        f(&p);
-        if p.is_dir() {
-            walk(p, f);
         }
-    }
+        CallbackProgression::Continue
+    });
+    let _ = <ipc::Service as iceoryx2::service::Service>::list(Config::global_config(), |svc| {
+        let name = svc.static_details.name().as_str().to_string();
+        if name.starts_with(&prefix) {
+            found.push(format!("service {name}"));
+        }
+        CallbackProgression::Continue
+    });
+    found
 }

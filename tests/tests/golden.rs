@@ -24,7 +24,8 @@ fn golden(scenario: &str, controller: &str, extra: &[&str]) {
         assert_eq!(run["rejected_commands"], 0);
         assert_eq!(run["lost_samples"], 0);
         assert!(run["wall_s"].as_f64().unwrap() > 0.0 && run["ticks_per_s"].as_f64().unwrap() > 0.0);
-        assert!(iceoryx_files(&ns).is_empty(), "r4 run left iceoryx2 files behind: {:?}", iceoryx_files(&ns));
+        let left = namespace_resources(&ns);
+        assert!(left.is_empty(), "r4 run left iceoryx2 resources behind: {left:?}");
     }
 }
 

@@ -23,6 +23,9 @@ struct Args {
 enum Cmd {
     WrongLayout,
     BadCommands { name: String, #[arg(long, default_value_t = 200)] rounds: u64 },
+    /// As the active controller of a lockstep driver: every tick one bad command (NaN, inf,
+    /// stale, future, over-limit in turn), then a valid one; checks what the driver applied.
+    BadActive { name: String, #[arg(long, default_value_t = 500)] ticks: u64 },
 }
 
 /// What an out-of-date process would have: State with one field fewer, an older version.
@@ -84,5 +87,58 @@ fn main() -> std::process::ExitCode {
             println!("{{\"sent\": {sent}, \"last_tick\": {k_last}}}");
             std::process::ExitCode::SUCCESS
         }
+        Cmd::BadActive { name, ticks } => bad_active(&a.namespace, &name, ticks),
     }
+}
+
+fn bad_active(namespace: &str, name: &str, ticks: u64) -> std::process::ExitCode {
+    let bus = Bus::open(namespace, &format!("controller/{name}")).expect("bus");
+    let mut states = bus.waiter::<State>(64, Duration::from_micros(50)).expect("state");
+    let mut cmds = bus.publisher::<Command>().expect("commands");
+    let ready = bus.notifier(Event::COMMAND_READY).expect("notifier");
+    let mut control = bus.control_client().expect("control");
+    let n = Name::new(name).expect("name");
+    let (mut bad, mut nonfinite_applied, mut saturated_applied, mut max_abs) = (0u64, 0u64, 0u64, 0.0f64);
+    let mut over_limit_ticks = Vec::new();
+    while let Ok(Some(s)) = states.next(Duration::from_secs(10)) {
+        // What the driver applied over the previous tick.
+        if s.torque_prev.iter().any(|t| !t.is_finite()) {
+            nonfinite_applied += 1;
+        }
+        max_abs = s.torque_prev.iter().fold(max_abs, |m, t| m.max(t.abs()));
+        if over_limit_ticks.contains(&(s.tick.wrapping_sub(1))) && s.torque_prev[0] == 127.0 && s.torque_prev[1] == -127.0 {
+            saturated_applied += 1;
+        }
+        let k = s.tick;
+        if k >= ticks {
+            break;
+        }
+        let c = |tick: u64, torque: [f64; 4]| Command { tick, t: s.t, torque, controller: n, ..Default::default() };
+        let good = c(k, [0.0; 4]);
+        let (first, then_good) = match k % 5 {
+            0 => (c(k, [f64::NAN, 0.0, 0.0, 0.0]), true),
+            1 => (c(k, [0.0, f64::INFINITY, 0.0, f64::NEG_INFINITY]), true),
+            2 => (c(k.saturating_sub(500), [1.0; 4]), true),
+            3 => (c(k + 1000, [1.0; 4]), true),
+            _ => {
+                over_limit_ticks.push(k);
+                (c(k, [1e6, -1e6, 0.0, 0.0]), false)
+            }
+        };
+        cmds.send(&first).expect("send");
+        bad += 1;
+        if then_good {
+            cmds.send(&good).expect("send");
+        }
+        ready.notify().expect("notify");
+    }
+    let st = control.request(r4_bus::Request::Status, Duration::from_secs(2)).map(|r| r.status).unwrap_or_default();
+    println!(
+        "{{\"bad_sent\": {bad}, \"nonfinite_applied\": {nonfinite_applied}, \"saturated_applied\": {saturated_applied}, \"over_limit_sent\": {}, \"max_abs_applied\": {max_abs}, \"rejected\": {}, \"saturated\": {}, \"missed\": {}}}",
+        over_limit_ticks.len(),
+        st.rejected_commands,
+        st.saturated_commands,
+        st.missed_ticks
+    );
+    std::process::ExitCode::SUCCESS
 }

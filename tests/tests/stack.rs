@@ -1,0 +1,73 @@
+//! The stack's behaviour with real processes: layouts, real time, bad commands.
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use r4_system_tests::*;
+
+#[test]
+fn a_process_with_another_sample_layout_is_refused_and_the_stack_is_undisturbed() {
+    let ns = unique_namespace("layout");
+    let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
+    let _tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
+    let _drv = Daemon::start("r4-driver", &ns, &["--mode", "realtime", "--no-rt", "--activate", "adaptive"]);
+    let before = eventually(Duration::from_secs(20), || status(&ns).filter(|s| s["driver"]["tick"].as_u64() > Some(1000))).expect("stack runs");
+    let out = Command::new(bin("r4-test-peer")).args(["--namespace", &ns, "wrong-layout"]).stdin(Stdio::null()).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(3), "an old State layout must be refused: {text}");
+    assert!(text.contains("IncompatibleTypes") || text.contains("Incompatible"), "the refusal says why: {text}");
+    // The running stack goes on: ticks advance, same driver.
+    let after = eventually(Duration::from_secs(10), || {
+        status(&ns).filter(|s| s["driver"]["tick"].as_u64() > Some(before["driver"]["tick"].as_u64().unwrap() + 1000))
+    })
+    .expect("the stack keeps running");
+    assert_eq!(after["driver"]["mode"], "realtime");
+}
+
+#[test]
+fn a_daemon_with_a_bad_configuration_says_which_and_exits_non_zero() {
+    let ns = unique_namespace("msg");
+    let out = Command::new(bin("r4-driver")).args(["--namespace", &ns, "--scenario", "no-such-scenario"]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no scenarios named `no-such-scenario`"), "{err}");
+}
+
+#[test]
+fn realtime_mode_runs_counts_and_stops() {
+    let ns = unique_namespace("rt");
+    let v = r4_json(&["run", "--mode", "realtime", "--namespace", &ns, "--cycles", "1"]);
+    assert_eq!(v["mode"], "realtime");
+    assert_eq!(v["ticks"], 4001);
+    for k in ["missed_ticks", "rejected_commands", "overruns"] {
+        assert!(v[k].is_u64(), "{k}: {v}");
+    }
+    for k in ["p50", "p99", "p999", "max"] {
+        assert!(v["jitter_ns"][k].is_u64() && v["latency_ns"][k].is_u64(), "{k}: {v}");
+    }
+    // Behaviour only: latencies are reported, never asserted (this machine is shared).
+    assert!(v["jitter_ns"]["max"].as_u64().unwrap() >= v["jitter_ns"]["p50"].as_u64().unwrap());
+    let left = eventually(Duration::from_secs(5), || namespace_resources(&ns).is_empty().then_some(()));
+    assert!(left.is_some(), "{:?}", namespace_resources(&ns));
+}
+
+#[test]
+fn bad_commands_are_rejected_or_saturated_counted_and_never_applied_raw() {
+    // The peer is the active controller of a lockstep driver: each tick it sends one bad
+    // command (NaN, ±inf, a stale tick, a future tick, or ±1e6 N·m) and then a valid one.
+    let ns = unique_namespace("bad");
+    let _drv = Daemon::start("r4-driver", &ns, &["--mode", "lockstep", "--activate", "intruder", "--ticks", "100000"]);
+    let out = Command::new(bin("r4-test-peer")).args(["--namespace", &ns, "bad-active", "intruder", "--ticks", "500"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["bad_sent"], 500, "{v}");
+    assert_eq!(v["nonfinite_applied"], 0, "a NaN or inf reached the motors: {v}");
+    assert!(v["max_abs_applied"].as_f64().unwrap() <= 127.0, "beyond the torque limit: {v}");
+    // 100 over-limit commands were applied saturated (the last one's effect is after the end).
+    assert!(v["saturated_applied"].as_u64().unwrap() >= 99, "{v}");
+    assert!(v["saturated"].as_u64().unwrap() >= 99, "saturations counted: {v}");
+    // NaN, inf, stale and future: 400 rejections, plus the valid command that came after each
+    // over-limit one for the same tick (a duplicate).
+    assert!(v["rejected"].as_u64().unwrap() >= 400, "rejections counted: {v}");
+    assert_eq!(v["missed"], 0, "every tick still had a valid command: {v}");
+}
