@@ -45,7 +45,7 @@ fn run(a: Args) -> Result<(), String> {
     let (name, cfg) = a.common.source().controller(&a.name).map_err(|e| e.to_string())?;
     let bus_name = Name::new(&name).ok_or_else(|| format!("controller name `{name}` must be 1 to 32 bytes"))?;
     let dt = robot.dt();
-    let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.poll_us));
+    let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.controller_poll_us));
     let lockstep_timeout = Duration::from_millis(robot.driver.lockstep_timeout_ms);
 
     let bus = Bus::open(&a.common.namespace, &format!("controller/{name}")).map_err(|e| e.to_string())?;
@@ -73,44 +73,66 @@ fn run(a: Args) -> Result<(), String> {
 
     let mut epoch = 0;
     let mut was_active = false;
+    // States that queued up while this process was blocked (allocated once, here).
+    let mut batch: Vec<State> = Vec::with_capacity(STATE_BUFFER);
     while !stop_requested() {
-        let Some(state) = r4_daemon::unless_stopping(states.next(Duration::from_millis(50)))? else {
+        let Some(first) = r4_daemon::unless_stopping(states.next(Duration::from_millis(50)))? else {
             continue;
         };
-        if state.driver_epoch != epoch {
-            if epoch != 0 {
-                info!("the driver restarted: controller state reset");
-                host.reset();
+        batch.clear();
+        batch.push(first);
+        states.subscriber().drain(|s| {
+            if batch.len() < batch.capacity() {
+                batch.push(*s);
             }
-            epoch = state.driver_epoch;
+        })
+        .map_err(|e| e.to_string())?;
+        // Every queued State is computed, so integrators and estimates see every tick; only
+        // the newest command is worth sending (older ticks are over for the driver).
+        let mut newest = None;
+        for state in &batch {
+            if state.driver_epoch != epoch {
+                if epoch != 0 {
+                    info!("the driver restarted: controller state reset");
+                    host.reset();
+                }
+                epoch = state.driver_epoch;
+            }
+            let k = state.tick;
+            refs.subscriber().drain(|r| window.insert(r)).map_err(|e| e.to_string())?;
+            if state.driver_flags & driver_flags::LOCKSTEP != 0 && window.get(k).is_none() {
+                // Lockstep: results must not depend on timing, so wait for Reference(k); a
+                // generator gone for longer than the timeout means holding the last point.
+                let deadline = Instant::now() + lockstep_timeout;
+                let waited = refs.wait_until(deadline, |r| {
+                    window.insert(r);
+                    if r.tick >= k { Flow::Done } else { Flow::Continue }
+                });
+                r4_daemon::tolerate_stop(waited, r4_bus::Waited::TimedOut)?;
+            }
+            let t0 = r4_rt::clock::now_ns();
+            if let Some(mut cmd) = host.step(state, window.get(k)) {
+                cmd.compute_ns = r4_rt::clock::now_ns().saturating_sub(t0);
+                newest = Some(cmd);
+            }
         }
-        let k = state.tick;
-        refs.subscriber().drain(|r| window.insert(r)).map_err(|e| e.to_string())?;
-        if state.driver_flags & driver_flags::LOCKSTEP != 0 && window.get(k).is_none() {
-            // Lockstep: results must not depend on timing, so wait for Reference(k); a
-            // generator gone for longer than the timeout means holding the last point.
-            let deadline = Instant::now() + lockstep_timeout;
-            let waited = refs.wait_until(deadline, |r| {
-                window.insert(r);
-                if r.tick >= k { Flow::Done } else { Flow::Continue }
-            });
-            r4_daemon::tolerate_stop(waited, r4_bus::Waited::TimedOut)?;
-        }
-        let t0 = r4_rt::clock::now_ns();
-        let Some(mut cmd) = host.step(&state, window.get(k)) else {
-            continue;
-        };
-        cmd.compute_ns = r4_rt::clock::now_ns().saturating_sub(t0);
-        commands.send(&cmd).map_err(|e| e.to_string())?;
-        ready.notify().map_err(|e| e.to_string())?;
-
+        let Some(state) = batch.last().copied() else { continue };
         let active = state.active == bus_name;
+        // On the critical path: active, about to be, or still blended from.
+        let critical = active
+            || state.next_active == bus_name
+            || (host.was_active_recently() && state.driver_flags & driver_flags::BLENDING != 0);
+        if let Some(cmd) = newest.filter(|c| c.tick == state.tick) {
+            commands.send(&cmd).map_err(|e| e.to_string())?;
+            // Only the critical path wakes the driver; it drains standby commands every tick.
+            if critical || state.driver_flags & driver_flags::LOCKSTEP != 0 {
+                ready.notify().map_err(|e| e.to_string())?;
+            }
+        }
         if active != was_active {
-            info!(tick = k, "controller {name} is now {}", if active { "active" } else { "standby" });
+            info!(tick = state.tick, "controller {name} is now {}", if active { "active" } else { "standby" });
             was_active = active;
         }
-        // On the critical path: active, about to be, or still blended from.
-        let critical = active || state.next_active == bus_name || (host.was_active_recently() && state.driver_flags & driver_flags::BLENDING != 0);
         states.set_poll(if critical { poll } else { Duration::ZERO });
     }
     info!("controller {name} stopping");

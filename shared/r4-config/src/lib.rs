@@ -96,6 +96,7 @@ pub struct DriverSettings {
     pub missed_ticks_to_hold: u64,
     pub command_budget_us: u64,
     pub poll_us: u64,
+    pub controller_poll_us: u64,
     pub lockstep_timeout_ms: u64,
     pub hold: HoldParams,
     pub realtime: RealtimeSettings,

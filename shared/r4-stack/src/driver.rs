@@ -572,10 +572,17 @@ impl<H: Hardware> DriverCore<H> {
         verdict
     }
 
+    /// Counts a valid command for health: the ticks covered without a break. A standby
+    /// controller that woke late sends only its newest command, so a gap up to the standby
+    /// lateness window keeps the run unbroken; a longer one starts it again.
     fn credit(&mut self, i: usize, tick: u64) {
         let s = &mut self.slots[i];
-        s.consecutive_valid = if s.consecutive_valid > 0 && tick == s.last_tick + 1 { s.consecutive_valid + 1 } else { 1 };
-        s.last_tick = tick;
+        if s.consecutive_valid > 0 && tick > s.last_tick && tick - s.last_tick <= STANDBY_LATE_TICKS {
+            s.consecutive_valid += tick - s.last_tick;
+        } else if !(s.consecutive_valid > 0 && tick <= s.last_tick) {
+            s.consecutive_valid = 1;
+        }
+        s.last_tick = s.last_tick.max(tick);
     }
 
     /// Ends tick k: picks the torque (active command, blend, repeat, or hold), saturates it,
