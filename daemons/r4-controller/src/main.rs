@@ -70,21 +70,24 @@ fn run(a: Args) -> Result<(), String> {
         std::mem::forget(rt);
     }
     info!(law = cfg.law(), namespace = %a.common.namespace, "controller {name} up, standby until the driver activates it");
+    r4_daemon::notify::ready();
 
     let mut epoch = 0;
     let mut was_active = false;
     // States that queued up while this process was blocked (allocated once, here).
-    let mut batch: Vec<State> = Vec::with_capacity(STATE_BUFFER);
+    let mut batch: Vec<State> = Vec::with_capacity(STATE_BUFFER + 1);
     while !stop_requested() {
         let Some(first) = r4_daemon::unless_stopping(states.next(Duration::from_millis(50)))? else {
             continue;
         };
         batch.clear();
         batch.push(first);
+        // The subscriber holds at most STATE_BUFFER samples, so this never grows the batch.
         states.subscriber().drain(|s| {
-            if batch.len() < batch.capacity() {
-                batch.push(*s);
+            if batch.len() == batch.capacity() {
+                batch.remove(0);
             }
+            batch.push(*s);
         })
         .map_err(|e| e.to_string())?;
         // Every queued State is computed, so integrators and estimates see every tick; only
@@ -136,5 +139,6 @@ fn run(a: Args) -> Result<(), String> {
         states.set_poll(if critical { poll } else { Duration::ZERO });
     }
     info!("controller {name} stopping");
+    r4_daemon::notify::stopping();
     Ok(())
 }

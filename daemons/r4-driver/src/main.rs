@@ -150,6 +150,8 @@ fn run(a: Args) -> Result<(), String> {
         status_every: a.status_every.max(1),
         heartbeat: &HEARTBEAT,
     };
+    // Under systemd: READY after the first tick, and the watchdog fed while the loop advances.
+    r4_daemon::notify::spawn_watchdog(&HEARTBEAT)?;
     info!(
         mode = ?a.mode,
         scenario = %scenario.name,
@@ -161,6 +163,7 @@ fn run(a: Args) -> Result<(), String> {
         Mode::Lockstep => lockstep(&mut d, a.ticks, &robot, Duration::from_secs(a.startup_timeout_s)),
         Mode::Realtime => realtime(&mut d, a.ticks, &robot, a.no_rt),
     };
+    r4_daemon::notify::stopping();
     // Publish the final state and status, so a recorder sees the last applied torque.
     if result.is_ok() && a.ticks.is_some() {
         let s = d.core.begin_tick();
@@ -220,8 +223,8 @@ fn housekeeping(d: &mut Driver, realtime: bool) -> Result<(), String> {
         d.core.controller_died(&n);
     }
     if realtime {
-        // A controller silent for 100 ms is lost (its process may hang without dying).
-        d.core.expire_silent(1000);
+        // A controller silent for 0.5 s is lost (its process may hang without dying).
+        d.core.expire_silent(5000);
     }
     // Only at start-up: after a controller died the driver holds until an operator swaps,
     // never re-activating on its own.
@@ -277,6 +280,7 @@ fn answer(core: &mut DriverCore<SimPlant>, st: &DriverStatus, req: Request) -> C
 
 fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, startup: Duration) -> Result<(), String> {
     let timeout = Duration::from_millis(robot.driver.lockstep_timeout_ms);
+    let mut announced = false;
     while !stop_requested() && ticks.is_none_or(|n| d.core.tick() < n) {
         let s = d.core.begin_tick();
         publish_tick(d, &s)?;
@@ -299,6 +303,11 @@ fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         }
         if let Err(e) = d.core.finish_tick() {
             warn!(tick = k, "{e}");
+        }
+        if !announced {
+            // The first tick ran: tell systemd (from the notify thread, not from here).
+            r4_daemon::notify::ready_from_loop();
+            announced = true;
         }
         d.heartbeat.beat();
         if k % d.status_every == 0 {
@@ -336,6 +345,7 @@ fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
     let period_ns = (robot.dt() * 1e9).round() as u64;
     let budget_ns = robot.driver.command_budget_us * 1000;
     let mut pacer = Pacer::new(period_ns, rt.spin_us * 1000);
+    let mut announced = false;
     while !stop_requested() && ticks.is_none_or(|n| d.core.tick() < n) {
         let wake = pacer.wait_next();
         d.jitter.record(wake.late_ns);
@@ -360,6 +370,11 @@ fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         r4_daemon::tolerate_stop(waited, r4_bus::Waited::Done)?;
         if let Err(e) = d.core.finish_tick() {
             warn!(tick = s.tick, "{e}");
+        }
+        if !announced {
+            // The first tick ran: tell systemd (from the notify thread, not from here).
+            r4_daemon::notify::ready_from_loop();
+            announced = true;
         }
         d.heartbeat.beat();
         if s.tick % d.status_every == 0 {

@@ -83,6 +83,14 @@ impl Generator {
         Ok(())
     }
 
+    /// Continues after an earlier generator's newest reference `r`: the next plan starts where
+    /// that one's references end (or, if the controller already holds that point, now).
+    fn resume_after(&mut self, state: &State, r: Reference) {
+        self.driver_epoch = state.driver_epoch;
+        self.next = state.tick.max(r.tick + 1);
+        self.last = Some(r);
+    }
+
     /// Reference(next), then advances.
     fn reference(&mut self, robot: &r4_config::RobotConfig) -> Reference {
         let k = self.next;
@@ -107,7 +115,11 @@ fn run(a: Args) -> Result<(), String> {
     let mut states = bus.waiter::<State>(64, Duration::ZERO).map_err(|e| e.to_string())?;
     let mut refs = bus.publisher::<Reference>().map_err(|e| e.to_string())?;
     let ready = bus.notifier(Event::REFERENCE_READY).map_err(|e| e.to_string())?;
+    // What an earlier generator published (the service keeps a history): a restarted
+    // generator continues after it instead of overwriting references already in use.
+    let mut history = Some(bus.subscriber::<Reference>(r4_bus::services::DEEP_BUFFER).map_err(|e| e.to_string())?);
     info!(scenario = %scenario.name, cycles = scenario.cycle.cycles, "trajectory generator up, waiting for the driver");
+    r4_daemon::notify::ready();
 
     let mut generator = Generator { plan: None, next: 0, last: None, hold_at: None, driver_epoch: 0 };
     while !stop_requested() {
@@ -116,6 +128,21 @@ fn run(a: Args) -> Result<(), String> {
             continue;
         };
         states.subscriber().drain(|s| state = *s).map_err(|e| e.to_string())?;
+        if let Some(mut h) = history.take() {
+            let mut newest: Option<Reference> = None;
+            h.drain(|r| {
+                // Only references of this driver run can matter: near its current tick.
+                let near = r.tick + 4096 >= state.tick && r.tick <= state.tick + 4096;
+                if near && newest.is_none_or(|n| r.tick > n.tick) {
+                    newest = Some(*r);
+                }
+            })
+            .map_err(|e| e.to_string())?;
+            if let Some(r) = newest {
+                info!(last_tick = r.tick, at = ?r.x_d, "continuing after the references of an earlier generator");
+                generator.resume_after(&state, r);
+            }
+        }
         let until = state.tick + a.window;
         let mut sent = false;
         generator.follow(&state, &robot, &scenario)?;
@@ -129,5 +156,6 @@ fn run(a: Args) -> Result<(), String> {
         }
     }
     info!("trajectory generator stopping");
+    r4_daemon::notify::stopping();
     Ok(())
 }

@@ -15,9 +15,13 @@
 //! - Safe overflow everywhere: a full queue drops its oldest sample, so a slow reader loses
 //!   samples (the logger counts tick gaps) and never blocks or fails a publisher.
 //! - A publisher's data segment is sized for the worst case, `max_subscribers ×
-//!   (subscriber_max_buffer_size + 2) + history_size` samples, whatever the subscribers really
-//!   ask for. That is what drives memory, so `max_subscribers` is kept to the readers a topic
-//!   really has (see the table in `ARCHITECTURE.md` / the crate report).
+//!   (subscriber_max_buffer_size + 2) + history_size` samples of payload + 48 bytes of
+//!   header, whatever the subscribers really ask for. That drives memory, so `max_subscribers`
+//!   is kept to the readers a topic really has. Per publisher: State 80 MB, Reference 72 MB,
+//!   Truth 22 MB, Command 33 MB (each controller), DriverStatus 3 MB. Pages are touched
+//!   lazily (a stack with 8 controllers, a logger and a monitor mapped 464 MB and used 46 MB),
+//!   but `mlockall(MCL_CURRENT)` makes every mapped page resident: lock with `MCL_ONFAULT`.
+//!   Measure with `cargo run -p r4-bus --release --example shm_footprint`.
 //! - One publisher where a second one would be a bug (State, Truth, DriverStatus: one driver per
 //!   namespace; iceoryx2 then refuses a second driver). Two for Reference, so a restarted
 //!   trajectory generator can start while the old one is still shutting down. Sixteen for
@@ -31,7 +35,7 @@
 use core::fmt::Debug;
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::samples::{Command, DriverStatus, Reference, State, Truth};
+use crate::samples::{Command, DriverStatus, LoggerStatus, Reference, State, Truth};
 
 /// The namespace used when none is configured.
 pub const DEFAULT_NAMESPACE: &str = "r4";
@@ -97,7 +101,9 @@ pub trait Topic: Copy + Debug + ZeroCopySend + 'static {
 impl Topic for State {
     const SUFFIX: &'static str = "state";
     const QOS: Qos = Qos {
-        history_size: 0,
+        // A process that attaches late gets the newest State at once: a lockstep driver
+        // waiting for its first command would otherwise never publish another.
+        history_size: 1,
         subscriber_max_buffer_size: DEEP_BUFFER,
         max_publishers: 1,
         // trajectory generator, up to 8 controllers, logger, monitor, tools and tests
@@ -159,6 +165,22 @@ impl Topic for DriverStatus {
     const READY: Option<Event> = None;
 }
 
+impl Topic for LoggerStatus {
+    const SUFFIX: &'static str = "logger_status";
+    const QOS: Qos = Qos {
+        // the newest status, so `r4 status` and a monitor show the logger at once
+        history_size: 1,
+        // published at about 10 Hz: a few seconds of status
+        subscriber_max_buffer_size: 64,
+        // a logger, plus one starting while the previous one finishes its file
+        max_publishers: 2,
+        // r4 status, r4 run, monitors, tests
+        max_subscribers: 8,
+        max_nodes: 12,
+    };
+    const READY: Option<Event> = None;
+}
+
 /// Quality of service of one event service.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct EventQos {
@@ -179,17 +201,29 @@ impl Event {
     /// The driver published State(k).
     pub const STATE_READY: Event = Event {
         suffix: "state_ready",
-        qos: EventQos { max_notifiers: 2, max_listeners: 16, max_nodes: 20 },
+        qos: EventQos {
+            max_notifiers: 2,
+            max_listeners: 16,
+            max_nodes: 20,
+        },
     };
     /// A controller published Command(k).
     pub const COMMAND_READY: Event = Event {
         suffix: "command_ready",
-        qos: EventQos { max_notifiers: 16, max_listeners: 8, max_nodes: 26 },
+        qos: EventQos {
+            max_notifiers: 16,
+            max_listeners: 8,
+            max_nodes: 26,
+        },
     };
     /// The trajectory generator published references.
     pub const REFERENCE_READY: Event = Event {
         suffix: "reference_ready",
-        qos: EventQos { max_notifiers: 2, max_listeners: 16, max_nodes: 20 },
+        qos: EventQos {
+            max_notifiers: 2,
+            max_listeners: 16,
+            max_nodes: 20,
+        },
     };
 }
 
@@ -218,20 +252,31 @@ pub struct BadName {
 
 impl std::fmt::Display for BadName {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "the {} {:?} is not valid: {}", self.what, self.name, self.reason)
+        write!(
+            f,
+            "the {} {:?} is not valid: {}",
+            self.what, self.name, self.reason
+        )
     }
 }
 
 impl Namespace {
     pub fn new(name: &str) -> Result<Namespace, BadName> {
-        let bad = |reason| BadName { what: "namespace", name: name.to_string(), reason };
+        let bad = |reason| BadName {
+            what: "namespace",
+            name: name.to_string(),
+            reason,
+        };
         if name.is_empty() {
             return Err(bad("it is empty"));
         }
         if name.len() > MAX_NAMESPACE_LEN {
             return Err(bad("it is longer than 32 bytes"));
         }
-        if !name.bytes().all(|c| c.is_ascii_alphanumeric() || c == b'_' || c == b'-') {
+        if !name
+            .bytes()
+            .all(|c| c.is_ascii_alphanumeric() || c == b'_' || c == b'-')
+        {
             return Err(bad("only letters, digits, '_' and '-' are allowed"));
         }
         Ok(Namespace(name.to_string()))
@@ -262,7 +307,11 @@ impl std::fmt::Display for Namespace {
 /// Checks a node's role within its namespace: 1 to [`MAX_ROLE_LEN`] bytes of
 /// `[A-Za-z0-9_./-]`, not starting with '/'.
 pub fn validate_role(role: &str) -> Result<(), BadName> {
-    let bad = |reason| BadName { what: "node name", name: role.to_string(), reason };
+    let bad = |reason| BadName {
+        what: "node name",
+        name: role.to_string(),
+        reason,
+    };
     if role.is_empty() {
         return Err(bad("it is empty"));
     }
@@ -272,11 +321,23 @@ pub fn validate_role(role: &str) -> Result<(), BadName> {
     if role.starts_with('/') {
         return Err(bad("it must not start with '/'"));
     }
-    if !role.bytes().all(|c| c.is_ascii_alphanumeric() || b"_-./".contains(&c)) {
-        return Err(bad("only letters, digits, '_', '-', '.' and '/' are allowed"));
+    if !role
+        .bytes()
+        .all(|c| c.is_ascii_alphanumeric() || b"_-./".contains(&c))
+    {
+        return Err(bad(
+            "only letters, digits, '_', '-', '.' and '/' are allowed",
+        ));
     }
     Ok(())
 }
+
+// A logger buffers at least one second at 10 kHz; a late controller gets a 2048-tick window.
+const _: () = assert!(State::QOS.subscriber_max_buffer_size >= 10_000);
+const _: () = assert!(Command::QOS.subscriber_max_buffer_size >= 10_000);
+const _: () = assert!(Reference::QOS.subscriber_max_buffer_size >= 10_000);
+const _: () = assert!(Truth::QOS.subscriber_max_buffer_size >= 10_000);
+const _: () = assert!(Reference::QOS.history_size >= 2048);
 
 #[cfg(test)]
 mod tests {
@@ -303,7 +364,14 @@ mod tests {
 
     #[test]
     fn every_topic_has_its_own_service() {
-        let suffixes = [State::SUFFIX, Reference::SUFFIX, Command::SUFFIX, Truth::SUFFIX, DriverStatus::SUFFIX];
+        let suffixes = [
+            State::SUFFIX,
+            Reference::SUFFIX,
+            Command::SUFFIX,
+            Truth::SUFFIX,
+            DriverStatus::SUFFIX,
+            LoggerStatus::SUFFIX,
+        ];
         for (i, a) in suffixes.iter().enumerate() {
             assert!(suffixes[i + 1..].iter().all(|b| a != b));
         }
@@ -313,16 +381,18 @@ mod tests {
     fn qos_is_consistent() {
         fn check<T: Topic>() {
             let q = T::QOS;
-            assert!(q.subscriber_max_buffer_size >= q.history_size, "{}", T::SUFFIX);
-            assert!(q.max_nodes >= q.max_subscribers + 1, "{}", T::SUFFIX);
+            assert!(
+                q.subscriber_max_buffer_size >= q.history_size,
+                "{}",
+                T::SUFFIX
+            );
+            assert!(q.max_nodes > q.max_subscribers, "{}", T::SUFFIX);
         }
         check::<State>();
         check::<Reference>();
         check::<Command>();
         check::<Truth>();
         check::<DriverStatus>();
-        // a logger buffers at least one second at 10 kHz
-        assert!(State::QOS.subscriber_max_buffer_size >= 10_000);
-        assert!(Reference::QOS.history_size >= 2048);
+        check::<LoggerStatus>();
     }
 }

@@ -11,8 +11,8 @@ use r4_model::{Robot, Vector3, Vector4};
 use r4_plant::{Hardware, PlantError};
 
 /// How many ticks late a standby controller's command may be and still count for its health
-/// (10 ms: a blocked process's wake-up on a loaded machine).
-pub const STANDBY_LATE_TICKS: u64 = 100;
+/// (100 ms: a blocked process's wake-up on a loaded shared machine was seen to take tens of ms).
+pub const STANDBY_LATE_TICKS: u64 = 1000;
 
 /// Fixed settings of a driver.
 #[derive(Clone, Copy, Debug)]
