@@ -10,7 +10,7 @@
 //! [`TraceHash`] is the run's fingerprint: SHA-256 over, for every tick k in order, k (u64 LE),
 //! the four applied torques (f64 LE) and the four measured joint positions (f64 LE).
 
-use r4_bus::{gripper, segment, Reference, State};
+use r4_bus::{segment, Reference, State};
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
@@ -193,6 +193,7 @@ pub struct Metrics {
     m_empty: Option<f64>,
     recoveries: Vec<Recovery>,
     band_entry: Option<u64>,
+    prev_m_true: Option<f64>,
     dt: f64,
     last_cycle_index: u64,
 }
@@ -214,6 +215,7 @@ impl Metrics {
             m_empty: None,
             recoveries: Vec::with_capacity(2 * n_moves + 2),
             band_entry: None,
+            prev_m_true: None,
             dt,
             last_cycle_index: cycles.saturating_sub(1),
         }
@@ -254,25 +256,27 @@ impl Metrics {
         }
     }
 
+    /// A change of the true mass (a pick, a place, a payload event) starts a new recovery;
+    /// gripper marks alone do not, since a scenario may not act on them.
     fn track_recovery(&mut self, s: &TickSample<'_>) {
         let k = s.state.tick;
-        let ev = s.reference.gripper;
-        if (ev == gripper::PICK || ev == gripper::PLACE) && s.m_true.is_some() && s.m_hat.is_some() {
+        let (Some(m_true), Some(m_hat)) = (s.m_true, s.m_hat) else {
+            self.prev_m_true = s.m_true;
+            return;
+        };
+        if let Some(prev) = self.prev_m_true.filter(|p| (p - m_true).abs() > 1e-12) {
             self.finish_recovery();
             self.recoveries.push(Recovery {
                 tick: k,
-                event: if ev == gripper::PICK { "pick" } else { "place" },
-                true_mass_kg: 0.0,
+                event: if m_true > prev { "pick" } else { "place" },
+                true_mass_kg: m_true,
                 recovery_ms: None,
             });
             self.band_entry = None;
         }
-        let (Some(last), Some(m_hat), Some(m_true)) = (self.recoveries.last_mut(), s.m_hat, s.m_true) else {
+        self.prev_m_true = Some(m_true);
+        if self.recoveries.is_empty() {
             return;
-        };
-        // The event acts from its tick on; the true mass seen at that tick is the new one.
-        if k == last.tick || last.true_mass_kg == 0.0 {
-            last.true_mass_kg = m_true;
         }
         let inside = (m_hat - m_true).abs() <= 0.1 * m_true;
         match (inside, self.band_entry) {
@@ -404,11 +408,11 @@ mod tests {
     #[test]
     fn recovery_is_measured_from_each_gripper_event() {
         let mut m = Metrics::new(1, 1e-3);
-        // Empty 0.6 kg; a pick at tick 1 makes it 0.8 kg; M̂ enters ±10 % at tick 4.
+        // Empty 0.6 kg; the true mass is 0.8 kg from tick 1; M̂ enters ±10 % at tick 4.
         let m_hat = [0.6, 0.6, 0.65, 0.7, 0.75, 0.79, 0.8];
         for (k, mh) in m_hat.iter().enumerate() {
             let (s, mut r) = tick(k as u64, 1, 0, [0.0; 3]);
-            r.gripper = if k == 1 { gripper::PICK } else { gripper::NONE };
+            r.gripper = if k == 1 { r4_bus::gripper::PICK } else { r4_bus::gripper::NONE };
             let m_true = if k >= 1 { 0.8 } else { 0.6 };
             m.record(&TickSample { state: &s, reference: &r, applied: &[0.0; 4], m_hat: Some(*mh), m_true: Some(m_true) });
         }
