@@ -27,6 +27,10 @@ pub struct Recorder {
     pub gaps: u64,
     pub missing_references: u64,
     pub last_status: Option<DriverStatus>,
+    /// When the first and the newest State arrived: the stack's steady rate, start-up excluded.
+    pub first_state_at: Option<std::time::Instant>,
+    pub last_state_at: Option<std::time::Instant>,
+    pub states_seen: u64,
 }
 
 const DEEP: usize = r4_bus::services::DEEP_BUFFER;
@@ -50,6 +54,9 @@ impl Recorder {
             gaps: 0,
             missing_references: 0,
             last_status: None,
+            first_state_at: None,
+            last_state_at: None,
+            states_seen: 0,
         })
     }
 
@@ -76,6 +83,12 @@ impl Recorder {
         .map_err(|e| e.to_string())?;
         let last = &mut self.last_status;
         self.statuses.drain(|s| *last = Some(*s)).map_err(|e| e.to_string())?;
+        if !new_states.is_empty() {
+            let now = std::time::Instant::now();
+            self.first_state_at.get_or_insert(now);
+            self.last_state_at = Some(now);
+            self.states_seen += new_states.len() as u64;
+        }
         for s in new_states {
             if let Some(prev) = self.pending.back() {
                 if s.tick != prev.tick + 1 {
@@ -116,5 +129,14 @@ impl Recorder {
 
     pub fn finish(&mut self, scenario: &str, controller: &str, peak_accel: f64) -> Option<Report> {
         self.rec.take().map(|r| r.finish(scenario, controller, peak_accel))
+    }
+}
+
+impl Recorder {
+    /// Ticks per second between the first and the newest State seen.
+    pub fn steady_ticks_per_s(&self) -> Option<f64> {
+        let (a, b) = (self.first_state_at?, self.last_state_at?);
+        let dt = b.duration_since(a).as_secs_f64();
+        (dt > 0.0 && self.states_seen > 1).then(|| (self.states_seen - 1) as f64 / dt)
     }
 }

@@ -149,7 +149,14 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     let progress = std::io::stderr().is_terminal();
     let mut last_print = Instant::now();
     let mut failure = None;
+    let mut usage: Vec<Usage> = Vec::new();
+    let mut last_usage = Instant::now();
     while rec.ticks() < ticks {
+        if last_usage.elapsed() > Duration::from_millis(100) {
+            // The driver exits right after its last tick: keep its newest reading.
+            sample_usage(&daemons, &mut usage);
+            last_usage = Instant::now();
+        }
         if r4_rt::signals::stop_requested() {
             failure = Some("interrupted".to_string());
             break;
@@ -190,6 +197,8 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     for _ in 0..20 {
         rec.pump(Duration::from_millis(5))?;
     }
+    sample_usage(&daemons, &mut usage);
+    let usage: Vec<serde_json::Value> = usage.iter().map(|u| u.json(wall)).collect();
     let failures = stop_all(&mut daemons);
     if let Some(f) = failure {
         let others = if failures.is_empty() { String::new() } else { format!("; also: {}", failures.join("; ")) };
@@ -213,6 +222,8 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             o.insert("saturated_commands".into(), st.saturated_commands.into());
             o.insert("wall_s".into(), wall.into());
             o.insert("ticks_per_s".into(), (ticks as f64 / wall).into());
+            o.insert("steady_ticks_per_s".into(), rec.steady_ticks_per_s().into());
+            o.insert("processes".into(), usage.clone().into());
             o.insert("lost_samples".into(), rec.gaps.into());
             o.insert("missing_references".into(), rec.missing_references.into());
             o.insert("last_swap_step_nm".into(), st.last_swap_step_nm.into());
@@ -262,5 +273,52 @@ fn wait_for_nodes(bus: &Bus, names: &[String], timeout: Duration) -> Result<(), 
             return Err("the controllers and the trajectory generator did not come up in time".into());
         }
         std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Peak resident memory and CPU time of a child, as last read from /proc.
+struct Usage {
+    label: String,
+    peak_rss_kb: Option<u64>,
+    cpu_s: Option<f64>,
+}
+
+impl Usage {
+    fn json(&self, wall_s: f64) -> serde_json::Value {
+        serde_json::json!({
+            "name": self.label,
+            "peak_rss_kb": self.peak_rss_kb,
+            "cpu_s": self.cpu_s,
+            "cpu_share": self.cpu_s.map(|c| c / wall_s.max(1e-9)),
+        })
+    }
+}
+
+fn sample_usage(daemons: &[Daemon], usage: &mut Vec<Usage>) {
+    for d in daemons {
+        let pid = d.child.id();
+        let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+        let peak_rss_kb: Option<u64> = status
+            .lines()
+            .find_map(|l| l.strip_prefix("VmHWM:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok());
+        // Fields 14 and 15 of /proc/PID/stat (after the parenthesised name): utime, stime.
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        let cpu_s = stat.rsplit_once(')').and_then(|(_, rest)| {
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            // SAFETY: sysconf has no preconditions.
+            let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / hz)
+        });
+        if peak_rss_kb.is_none() {
+            continue; // gone already: keep the last reading
+        }
+        match usage.iter_mut().find(|u| u.label == d.label) {
+            Some(u) => {
+                u.peak_rss_kb = peak_rss_kb;
+                u.cpu_s = cpu_s;
+            }
+            None => usage.push(Usage { label: d.label.clone(), peak_rss_kb, cpu_s }),
+        }
     }
 }
