@@ -75,19 +75,19 @@ fn run(a: Args) -> Result<(), String> {
     let mut epoch = 0;
     let mut was_active = false;
     // States that queued up while this process was blocked (allocated once, here).
-    let mut batch: Vec<State> = Vec::with_capacity(STATE_BUFFER + 1);
+    let mut batch: std::collections::VecDeque<State> = std::collections::VecDeque::with_capacity(STATE_BUFFER + 1);
     while !stop_requested() {
         let Some(first) = r4_daemon::unless_stopping(states.next(Duration::from_millis(50)))? else {
             continue;
         };
         batch.clear();
-        batch.push(first);
-        // The subscriber holds at most STATE_BUFFER samples, so this never grows the batch.
+        batch.push_back(first);
+        // Keep the newest STATE_BUFFER: a backlog older than that is dropped, never grown.
         states.subscriber().drain(|s| {
-            if batch.len() == batch.capacity() {
-                batch.remove(0);
+            if batch.len() > STATE_BUFFER {
+                batch.pop_front();
             }
-            batch.push(*s);
+            batch.push_back(*s);
         })
         .map_err(|e| e.to_string())?;
         // Every queued State is computed, so integrators and estimates see every tick; only
@@ -119,7 +119,7 @@ fn run(a: Args) -> Result<(), String> {
                 newest = Some(cmd);
             }
         }
-        let Some(state) = batch.last().copied() else { continue };
+        let Some(state) = batch.back().copied() else { continue };
         let active = state.active == bus_name;
         // On the critical path: active, about to be, or still blended from.
         let critical = active
