@@ -75,11 +75,16 @@ pub mod refusal {
 pub enum Request {
     /// Activate controller `name`, blending over `blend_ticks` ticks
     /// ([`Request::DEFAULT_BLEND`]: the driver's configured default).
-    Swap { name: Name, blend_ticks: u64 },
+    Swap {
+        name: Name,
+        blend_ticks: u64,
+    },
     Status,
     Hold,
     /// Set the simulated payload, kg.
-    SetPayload { kg: f64 },
+    SetPayload {
+        kg: f64,
+    },
 }
 
 impl Request {
@@ -130,13 +135,20 @@ impl ControlRequest {
     pub fn decode(&self) -> Result<Request, &'static str> {
         match self.kind {
             request_kind::SWAP if self.name.is_none() => Err("swap names no controller"),
-            request_kind::SWAP => Ok(Request::Swap { name: self.name, blend_ticks: self.blend_ticks }),
+            request_kind::SWAP => Ok(Request::Swap {
+                name: self.name,
+                blend_ticks: self.blend_ticks,
+            }),
             request_kind::STATUS => Ok(Request::Status),
             request_kind::HOLD => Ok(Request::Hold),
-            request_kind::SET_PAYLOAD if !(self.payload_kg.is_finite() && self.payload_kg >= 0.0) => {
+            request_kind::SET_PAYLOAD
+                if !(self.payload_kg.is_finite() && self.payload_kg >= 0.0) =>
+            {
                 Err("payload must be a finite mass >= 0 kg")
             }
-            request_kind::SET_PAYLOAD => Ok(Request::SetPayload { kg: self.payload_kg }),
+            request_kind::SET_PAYLOAD => Ok(Request::SetPayload {
+                kg: self.payload_kg,
+            }),
             _ => Err("unknown request kind (is the tool newer than the driver?)"),
         }
     }
@@ -184,14 +196,25 @@ impl Default for ControlResponse {
 impl ControlResponse {
     /// An accepted request.
     pub fn accepted(kind: u64, status: &DriverStatus, message: &str) -> Self {
-        let mut r = ControlResponse { ok: 1, kind, status: *status, ..Default::default() };
+        let mut r = ControlResponse {
+            ok: 1,
+            kind,
+            status: *status,
+            ..Default::default()
+        };
         r.set_message(message);
         r
     }
 
     /// A refused request with a [`refusal`] code and a sentence saying why.
     pub fn refused(kind: u64, code: u64, status: &DriverStatus, message: &str) -> Self {
-        let mut r = ControlResponse { ok: 0, refusal: code, kind, status: *status, ..Default::default() };
+        let mut r = ControlResponse {
+            ok: 0,
+            refusal: code,
+            kind,
+            status: *status,
+            ..Default::default()
+        };
         r.set_message(message);
         r
     }
@@ -212,7 +235,11 @@ impl ControlResponse {
 
     /// The message as text (lossy for invalid UTF-8 received from a foreign process).
     pub fn message(&self) -> &str {
-        let len = self.message.iter().position(|&c| c == 0).unwrap_or(MESSAGE_LEN);
+        let len = self
+            .message
+            .iter()
+            .position(|&c| c == 0)
+            .unwrap_or(MESSAGE_LEN);
         std::str::from_utf8(&self.message[..len]).unwrap_or("<invalid utf-8>")
     }
 }
@@ -223,7 +250,7 @@ const _: () = assert!(
     std::mem::size_of::<ControlResponse>()
         == 8 * (5 + N_JOINTS) + MESSAGE_LEN + std::mem::size_of::<DriverStatus>()
 );
-const _: () = assert!(MESSAGE_LEN % 8 == 0);
+const _: () = assert!(MESSAGE_LEN.is_multiple_of(8));
 
 #[cfg(test)]
 mod tests {
@@ -233,7 +260,10 @@ mod tests {
     fn requests_survive_the_wire_form() {
         let name = Name::new("adaptive").unwrap();
         for r in [
-            Request::Swap { name, blend_ticks: Request::DEFAULT_BLEND },
+            Request::Swap {
+                name,
+                blend_ticks: Request::DEFAULT_BLEND,
+            },
             Request::Status,
             Request::Hold,
             Request::SetPayload { kg: 0.5 },
@@ -244,8 +274,22 @@ mod tests {
 
     #[test]
     fn undecodable_requests_are_refused() {
-        assert!(ControlRequest { kind: 77, ..Default::default() }.decode().is_err());
-        assert!(ControlRequest { kind: request_kind::SWAP, ..Default::default() }.decode().is_err());
+        assert!(
+            ControlRequest {
+                kind: 77,
+                ..Default::default()
+            }
+            .decode()
+            .is_err()
+        );
+        assert!(
+            ControlRequest {
+                kind: request_kind::SWAP,
+                ..Default::default()
+            }
+            .decode()
+            .is_err()
+        );
         let nan = ControlRequest::from(Request::SetPayload { kg: f64::NAN });
         assert!(nan.decode().is_err());
     }

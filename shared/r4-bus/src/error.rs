@@ -80,17 +80,39 @@ pub enum BusError {
     /// Opening or creating the service failed for another reason.
     Open { service: String, cause: String },
     /// The service already has as many ports of this kind as it allows.
-    TooManyPorts { service: String, kind: PortKind, max: usize, namespace: String },
+    TooManyPorts {
+        service: String,
+        kind: PortKind,
+        max: usize,
+        namespace: String,
+    },
     /// A subscriber asked for a deeper queue than the service allows.
-    BufferTooLarge { service: String, asked: usize, max: usize },
+    BufferTooLarge {
+        service: String,
+        asked: usize,
+        max: usize,
+    },
     /// Creating a port failed for another reason.
-    Port { service: String, kind: PortKind, cause: String },
+    Port {
+        service: String,
+        kind: PortKind,
+        cause: String,
+    },
     /// A send, receive, notify or wait failed.
-    Io { service: Arc<str>, failure: IoFailure },
+    Io {
+        service: Arc<str>,
+        failure: IoFailure,
+    },
     /// A control request found no driver serving the control service.
-    NoDriver { service: Arc<str>, namespace: Arc<str> },
+    NoDriver {
+        service: Arc<str>,
+        namespace: Arc<str>,
+    },
     /// The driver did not answer a control request in time.
-    NoAnswer { service: Arc<str>, timeout: Duration },
+    NoAnswer {
+        service: Arc<str>,
+        timeout: Duration,
+    },
 }
 
 impl std::error::Error for BusError {}
@@ -111,7 +133,12 @@ impl std::fmt::Display for BusError {
                  /tmp/iceoryx2 are writable by this user"
             ),
             BusError::NodeList { cause } => write!(f, "cannot list the iceoryx2 nodes ({cause})"),
-            BusError::IncompatibleLayout { service, ours, ours_size, theirs } => {
+            BusError::IncompatibleLayout {
+                service,
+                ours,
+                ours_size,
+                theirs,
+            } => {
                 write!(
                     f,
                     "service {service} carries another sample layout than this build's {ours} \
@@ -128,20 +155,43 @@ impl std::fmt::Display for BusError {
                  build asks for ({what}): the processes come from different versions of r4-bus; \
                  rebuild them"
             ),
-            BusError::Open { service, cause } => write!(f, "cannot open service {service} ({cause})"),
-            BusError::TooManyPorts { service, kind, max, namespace } => write!(
+            BusError::Open { service, cause } => {
+                write!(f, "cannot open service {service} ({cause})")
+            }
+            BusError::TooManyPorts {
+                service,
+                kind,
+                max,
+                namespace,
+            } => write!(
                 f,
                 "service {service} already has the {max} {} it allows: is another instance of \
                  this process running in namespace {namespace}?",
-                if *max == 1 { kind.singular() } else { kind.plural() }
+                if *max == 1 {
+                    kind.singular()
+                } else {
+                    kind.plural()
+                }
             ),
-            BusError::BufferTooLarge { service, asked, max } => write!(
+            BusError::BufferTooLarge {
+                service,
+                asked,
+                max,
+            } => write!(
                 f,
                 "a subscriber of {service} asks for a queue of {asked} samples but the service \
                  allows at most {max}"
             ),
-            BusError::Port { service, kind, cause } => {
-                write!(f, "cannot create a {} on service {service} ({cause})", kind.singular())
+            BusError::Port {
+                service,
+                kind,
+                cause,
+            } => {
+                write!(
+                    f,
+                    "cannot create a {} on service {service} ({cause})",
+                    kind.singular()
+                )
             }
             BusError::Io { service, failure } => match failure {
                 IoFailure::Loan(LoanError::OutOfMemory) => write!(
@@ -152,7 +202,9 @@ impl std::fmt::Display for BusError {
                 IoFailure::Loan(e) => write!(f, "cannot loan a sample on {service} ({e:?})"),
                 IoFailure::Send(e) => write!(f, "cannot send on {service} ({e:?})"),
                 IoFailure::Receive(e) => write!(f, "cannot receive from {service} ({e:?})"),
-                IoFailure::Notify(e) => write!(f, "cannot notify the listeners of {service} ({e:?})"),
+                IoFailure::Notify(e) => {
+                    write!(f, "cannot notify the listeners of {service} ({e:?})")
+                }
                 IoFailure::Wait(ListenerWaitError::InterruptSignal) => {
                     write!(f, "waiting on {service} was interrupted by a signal")
                 }
@@ -179,6 +231,12 @@ impl BusError {
 
     /// True when a wait was interrupted by a signal (the caller may retry or shut down).
     pub fn is_interrupt(&self) -> bool {
-        matches!(self, BusError::Io { failure: IoFailure::Wait(ListenerWaitError::InterruptSignal), .. })
+        matches!(
+            self,
+            BusError::Io {
+                failure: IoFailure::Wait(ListenerWaitError::InterruptSignal),
+                ..
+            }
+        )
     }
 }

@@ -4,8 +4,10 @@
 //! node `{namespace}/{role}`. Ports are created from the bus with the settings of
 //! [`crate::services`] and wrap iceoryx2's ports so that the per-sample calls
 //! ([`Publisher::send`], [`Subscriber::receive`], [`Notifier::notify`],
-//! [`Listener::timed_wait`]) never allocate and report failures as [`BusError`]s that name the
-//! service.
+//! [`Listener::timed_wait`]) allocate nothing of their own and report failures as
+//! [`BusError`]s that name the service. One exception sits inside iceoryx2 0.10: every loan
+//! (each `send`, and each request a [`ControlServer`] answers) heap-allocates a 48-byte `Rc`
+//! (upstream issue eclipse-iceoryx/iceoryx2#101); `tests/no_allocation.rs` pins that count.
 //!
 //! Ports of iceoryx2's `ipc` service variant are single-threaded (`!Send`): create them on the
 //! thread that uses them.
@@ -40,6 +42,14 @@ pub const LOG_ENV: &str = "R4_IOX_LOG";
 
 static LOG_INIT: Once = Once::new();
 
+/// Longest single sleep of a [`Listener`] wait; between sleeps the listener drains and looks
+/// again. It costs an idle waiter 100 wake-ups per second and bounds how late a rare lost
+/// wake-up is seen: iceoryx2's notifier writes to the listener's socket only while a shared
+/// flag says "idle", and a drain resets the flag. A notifier preempted between marking its
+/// event and writing can leave the flag "notified" with the socket already emptied; its next
+/// notify then writes nothing, and only the next drain sees the event.
+pub const WAIT_SLICE: Duration = Duration::from_millis(10);
+
 /// Sets iceoryx2's log level once per process: `Error` unless [`LOG_ENV`] says otherwise.
 ///
 /// Without it iceoryx2 prints a warning at start when it finds no config file, and warnings
@@ -47,7 +57,11 @@ static LOG_INIT: Once = Once::new();
 /// only if the process uses iceoryx2 before opening the bus.
 pub fn init_iceoryx_logging() {
     LOG_INIT.call_once(|| {
-        let level = match std::env::var(LOG_ENV).as_deref().map(str::to_ascii_lowercase).as_deref() {
+        let level = match std::env::var(LOG_ENV)
+            .as_deref()
+            .map(str::to_ascii_lowercase)
+            .as_deref()
+        {
             Ok("trace") => LogLevel::Trace,
             Ok("debug") => LogLevel::Debug,
             Ok("info") => LogLevel::Info,
@@ -63,7 +77,7 @@ pub fn init_iceoryx_logging() {
 pub struct Bus {
     node: Node<ipc::Service>,
     namespace: Namespace,
-    /// Shared with every port's errors, so building an error never allocates.
+    /// Shared with the control client's errors, so building one never allocates.
     namespace_arc: Arc<str>,
     role: String,
     stale_removed: u64,
@@ -93,15 +107,20 @@ impl Bus {
         let stale_removed = remove_dead_nodes(Config::global_config())?;
 
         let node_name = format!("{namespace}/{role}");
-        let name = NodeName::new(&node_name)
-            .map_err(|e| BusError::Node { node: node_name.clone(), cause: format!("{e:?}") })?;
+        let name = NodeName::new(&node_name).map_err(|e| BusError::Node {
+            node: node_name.clone(),
+            cause: format!("{e:?}"),
+        })?;
         let node = NodeBuilder::new()
             .name(&name)
             // iceoryx2 would otherwise catch SIGINT/SIGTERM for `Node::wait`, which r4 does
             // not use: signals stay the process's business.
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<ipc::Service>()
-            .map_err(|e| BusError::Node { node: node_name.clone(), cause: format!("{e:?}") })?;
+            .map_err(|e| BusError::Node {
+                node: node_name.clone(),
+                cause: format!("{e:?}"),
+            })?;
         Ok(Bus {
             node,
             namespace_arc: Arc::from(namespace.as_str()),
@@ -140,11 +159,16 @@ impl Bus {
             .map_err(|e| {
                 use iceoryx2::port::publisher::PublisherCreateError as E;
                 match e {
-                    E::ExceedsMaxSupportedPublishers => self.too_many(&service, PortKind::Publisher, T::QOS.max_publishers),
+                    E::ExceedsMaxSupportedPublishers => {
+                        self.too_many(&service, PortKind::Publisher, T::QOS.max_publishers)
+                    }
                     e => port_error(&service, PortKind::Publisher, e),
                 }
             })?;
-        Ok(Publisher { port, service: Arc::from(service.as_str()) })
+        Ok(Publisher {
+            port,
+            service: Arc::from(service.as_str()),
+        })
     }
 
     /// Subscriber of `T` with a queue of `buffer` samples per publisher (at most
@@ -154,16 +178,29 @@ impl Bus {
         let (service, factory) = self.pubsub::<T>()?;
         let max = T::QOS.subscriber_max_buffer_size;
         if buffer > max {
-            return Err(BusError::BufferTooLarge { service, asked: buffer, max });
+            return Err(BusError::BufferTooLarge {
+                service,
+                asked: buffer,
+                max,
+            });
         }
-        let port = factory.subscriber_builder().buffer_size(buffer.max(1)).create().map_err(|e| {
-            use iceoryx2::port::subscriber::SubscriberCreateError as E;
-            match e {
-                E::ExceedsMaxSupportedSubscribers => self.too_many(&service, PortKind::Subscriber, T::QOS.max_subscribers),
-                e => port_error(&service, PortKind::Subscriber, e),
-            }
-        })?;
-        Ok(Subscriber { port, service: Arc::from(service.as_str()) })
+        let port = factory
+            .subscriber_builder()
+            .buffer_size(buffer.max(1))
+            .create()
+            .map_err(|e| {
+                use iceoryx2::port::subscriber::SubscriberCreateError as E;
+                match e {
+                    E::ExceedsMaxSupportedSubscribers => {
+                        self.too_many(&service, PortKind::Subscriber, T::QOS.max_subscribers)
+                    }
+                    e => port_error(&service, PortKind::Subscriber, e),
+                }
+            })?;
+        Ok(Subscriber {
+            port,
+            service: Arc::from(service.as_str()),
+        })
     }
 
     /// Notifier of `event`.
@@ -172,11 +209,16 @@ impl Bus {
         let port = factory.notifier_builder().create().map_err(|e| {
             use iceoryx2::port::notifier::NotifierCreateError as E;
             match e {
-                E::ExceedsMaxSupportedNotifiers => self.too_many(&service, PortKind::Notifier, event.qos.max_notifiers),
+                E::ExceedsMaxSupportedNotifiers => {
+                    self.too_many(&service, PortKind::Notifier, event.qos.max_notifiers)
+                }
                 e => port_error(&service, PortKind::Notifier, e),
             }
         })?;
-        Ok(Notifier { port, service: Arc::from(service.as_str()) })
+        Ok(Notifier {
+            port,
+            service: Arc::from(service.as_str()),
+        })
     }
 
     /// Listener of `event`.
@@ -185,11 +227,16 @@ impl Bus {
         let port = factory.listener_builder().create().map_err(|e| {
             use iceoryx2::port::listener::ListenerCreateError as E;
             match e {
-                E::ExceedsMaxSupportedListeners => self.too_many(&service, PortKind::Listener, event.qos.max_listeners),
+                E::ExceedsMaxSupportedListeners => {
+                    self.too_many(&service, PortKind::Listener, event.qos.max_listeners)
+                }
                 e => port_error(&service, PortKind::Listener, e),
             }
         })?;
-        Ok(Listener { port, service: Arc::from(service.as_str()) })
+        Ok(Listener {
+            port,
+            service: Arc::from(service.as_str()),
+        })
     }
 
     /// A subscriber of `T` and a listener of its ready event, for the poll-then-block wait of
@@ -198,10 +245,15 @@ impl Bus {
         let Some(event) = T::READY else {
             return Err(BusError::Open {
                 service: self.namespace.service(T::SUFFIX),
-                cause: "this topic has no ready event to block on; poll its subscriber instead".into(),
+                cause: "this topic has no ready event to block on; poll its subscriber instead"
+                    .into(),
             });
         };
-        Ok(Waiter::new(self.subscriber::<T>(buffer)?, self.listener(event)?, poll))
+        Ok(Waiter::new(
+            self.subscriber::<T>(buffer)?,
+            self.listener(event)?,
+            poll,
+        ))
     }
 
     /// The driver's side of `{ns}/control`. Only one per namespace.
@@ -210,11 +262,17 @@ impl Bus {
         let port = factory.server_builder().create().map_err(|e| {
             use iceoryx2::service::port_factory::server::ServerCreateError as E;
             match e {
-                E::ExceedsMaxSupportedServers => self.too_many(&service, PortKind::Server, control_qos::MAX_SERVERS),
+                E::ExceedsMaxSupportedServers => {
+                    self.too_many(&service, PortKind::Server, control_qos::MAX_SERVERS)
+                }
                 e => port_error(&service, PortKind::Server, e),
             }
         })?;
-        Ok(ControlServer { port, service: Arc::from(service.as_str()), last_status: DriverStatus::default() })
+        Ok(ControlServer {
+            port,
+            service: Arc::from(service.as_str()),
+            last_status: DriverStatus::default(),
+        })
     }
 
     /// A client of `{ns}/control` (the `r4` tool, a scenario runner).
@@ -223,7 +281,9 @@ impl Bus {
         let port = factory.client_builder().create().map_err(|e| {
             use iceoryx2::service::port_factory::client::ClientCreateError as E;
             match e {
-                E::ExceedsMaxSupportedClients => self.too_many(&service, PortKind::Client, control_qos::MAX_CLIENTS),
+                E::ExceedsMaxSupportedClients => {
+                    self.too_many(&service, PortKind::Client, control_qos::MAX_CLIENTS)
+                }
                 e => port_error(&service, PortKind::Client, e),
             }
         })?;
@@ -251,7 +311,9 @@ impl Bus {
                 NodeState::Alive(v) => (v.details().clone(), v.id().value(), true),
                 NodeState::Dead(v) => (v.details().clone(), v.id().value(), false),
                 // no readable details: not ours to judge
-                NodeState::Inaccessible(_) | NodeState::Undefined(_) => return CallbackProgression::Continue,
+                NodeState::Inaccessible(_) | NodeState::Undefined(_) => {
+                    return CallbackProgression::Continue;
+                }
             };
             if let Some(d) = view_details {
                 let name = d.name().as_str();
@@ -266,13 +328,18 @@ impl Bus {
             }
             CallbackProgression::Continue
         })
-        .map_err(|e| BusError::NodeList { cause: format!("{e:?}") })?;
+        .map_err(|e| BusError::NodeList {
+            cause: format!("{e:?}"),
+        })?;
         Ok(found)
     }
 
     /// True when a live node of this namespace has exactly this role.
     pub fn is_alive(&self, role: &str) -> Result<bool, BusError> {
-        Ok(self.nodes_with_prefix(role)?.iter().any(|n| n.alive && n.role == role))
+        Ok(self
+            .nodes_with_prefix(role)?
+            .iter()
+            .any(|n| n.alive && n.role == role))
     }
 
     /// Removes the resources of every dead node (of any namespace). Returns how many.
@@ -291,14 +358,22 @@ impl Bus {
 
     fn service_name(&self, suffix: &str) -> Result<(String, ServiceName), BusError> {
         let service = self.namespace.service(suffix);
-        let name = ServiceName::new(&service)
-            .map_err(|e| BusError::Open { service: service.clone(), cause: format!("invalid service name: {e:?}") })?;
+        let name = ServiceName::new(&service).map_err(|e| BusError::Open {
+            service: service.clone(),
+            cause: format!("invalid service name: {e:?}"),
+        })?;
         Ok((service, name))
     }
 
     fn pubsub<T: Topic>(
         &self,
-    ) -> Result<(String, iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>), BusError> {
+    ) -> Result<
+        (
+            String,
+            iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        ),
+        BusError,
+    > {
         let (service, name) = self.service_name(T::SUFFIX)?;
         let q = T::QOS;
         let factory = self
@@ -318,11 +393,21 @@ impl Bus {
         Ok((service, factory))
     }
 
-    fn pubsub_error<T: Topic>(&self, service: &str, name: &ServiceName, e: PublishSubscribeOpenOrCreateError) -> BusError {
+    fn pubsub_error<T: Topic>(
+        &self,
+        service: &str,
+        name: &ServiceName,
+        e: PublishSubscribeOpenOrCreateError,
+    ) -> BusError {
         use PublishSubscribeOpenError as O;
         let open = match e {
             PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(o) => o,
-            other => return BusError::Open { service: service.to_string(), cause: format!("{other:?}") },
+            other => {
+                return BusError::Open {
+                    service: service.to_string(),
+                    cause: format!("{other:?}"),
+                };
+            }
         };
         let what = match open {
             O::IncompatibleTypes => {
@@ -345,12 +430,23 @@ impl Bus {
             O::ExceedsMaxNumberOfNodes => {
                 return BusError::Open {
                     service: service.to_string(),
-                    cause: format!("it is already open in the {} processes it allows", T::QOS.max_nodes),
+                    cause: format!(
+                        "it is already open in the {} processes it allows",
+                        T::QOS.max_nodes
+                    ),
                 };
             }
-            other => return BusError::Open { service: service.to_string(), cause: format!("{other:?}") },
+            other => {
+                return BusError::Open {
+                    service: service.to_string(),
+                    cause: format!("{other:?}"),
+                };
+            }
         };
-        BusError::IncompatibleSettings { service: service.to_string(), what }
+        BusError::IncompatibleSettings {
+            service: service.to_string(),
+            what,
+        }
     }
 
     /// The payload type name and size of an existing publish-subscribe service, for messages.
@@ -370,7 +466,16 @@ impl Bus {
         }
     }
 
-    fn event(&self, event: Event) -> Result<(String, iceoryx2::service::port_factory::event::PortFactory<ipc::Service>), BusError> {
+    fn event(
+        &self,
+        event: Event,
+    ) -> Result<
+        (
+            String,
+            iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+        ),
+        BusError,
+    > {
         let (service, name) = self.service_name(event.suffix)?;
         let factory = self
             .node
@@ -383,24 +488,37 @@ impl Bus {
             .map_err(|e| {
                 use EventOpenError as O;
                 let what = match e {
-                    EventOpenOrCreateError::EventOpenError(O::DoesNotSupportRequestedAmountOfNotifiers) => "fewer notifiers",
-                    EventOpenOrCreateError::EventOpenError(O::DoesNotSupportRequestedAmountOfListeners) => "fewer listeners",
-                    EventOpenOrCreateError::EventOpenError(O::DoesNotSupportRequestedAmountOfNodes) => "fewer nodes",
-                    EventOpenOrCreateError::EventOpenError(O::IncompatibleMessagingPattern) => "another messaging pattern",
-                    EventOpenOrCreateError::EventOpenError(O::VersionMismatch) => "another iceoryx2 version",
-                    other => return BusError::Open { service: service.clone(), cause: format!("{other:?}") },
+                    EventOpenOrCreateError::EventOpenError(
+                        O::DoesNotSupportRequestedAmountOfNotifiers,
+                    ) => "fewer notifiers",
+                    EventOpenOrCreateError::EventOpenError(
+                        O::DoesNotSupportRequestedAmountOfListeners,
+                    ) => "fewer listeners",
+                    EventOpenOrCreateError::EventOpenError(
+                        O::DoesNotSupportRequestedAmountOfNodes,
+                    ) => "fewer nodes",
+                    EventOpenOrCreateError::EventOpenError(O::IncompatibleMessagingPattern) => {
+                        "another messaging pattern"
+                    }
+                    EventOpenOrCreateError::EventOpenError(O::VersionMismatch) => {
+                        "another iceoryx2 version"
+                    }
+                    other => {
+                        return BusError::Open {
+                            service: service.clone(),
+                            cause: format!("{other:?}"),
+                        };
+                    }
                 };
-                BusError::IncompatibleSettings { service: service.clone(), what }
+                BusError::IncompatibleSettings {
+                    service: service.clone(),
+                    what,
+                }
             })?;
         Ok((service, factory))
     }
 
-    fn control(
-        &self,
-    ) -> Result<
-        (String, iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, ControlRequest, (), ControlResponse, ()>),
-        BusError,
-    > {
+    fn control(&self) -> Result<(String, ControlFactory), BusError> {
         let (service, name) = self.service_name(CONTROL_SUFFIX)?;
         let factory = self
             .node
@@ -417,7 +535,9 @@ impl Bus {
             .map_err(|e| {
                 use RequestResponseOpenError as O;
                 let what = match e {
-                    RequestResponseOpenOrCreateError::RequestResponseOpenError(O::IncompatibleRequestOrResponseType) => {
+                    RequestResponseOpenOrCreateError::RequestResponseOpenError(
+                        O::IncompatibleRequestOrResponseType,
+                    ) => {
                         return BusError::IncompatibleLayout {
                             service: service.clone(),
                             ours: <ControlRequest as Topicless>::layout_name(),
@@ -425,8 +545,12 @@ impl Bus {
                             theirs: None,
                         };
                     }
-                    RequestResponseOpenOrCreateError::RequestResponseOpenError(O::VersionMismatch) => "another iceoryx2 version",
-                    RequestResponseOpenOrCreateError::RequestResponseOpenError(O::IncompatibleMessagingPattern) => "another messaging pattern",
+                    RequestResponseOpenOrCreateError::RequestResponseOpenError(
+                        O::VersionMismatch,
+                    ) => "another iceoryx2 version",
+                    RequestResponseOpenOrCreateError::RequestResponseOpenError(
+                        O::IncompatibleMessagingPattern,
+                    ) => "another messaging pattern",
                     RequestResponseOpenOrCreateError::RequestResponseOpenError(
                         O::DoesNotSupportRequestedAmountOfServers
                         | O::DoesNotSupportRequestedAmountOfClients
@@ -434,13 +558,29 @@ impl Bus {
                         | O::DoesNotSupportRequestedResponseBufferSize
                         | O::DoesNotSupportRequestedAmountOfActiveRequestsPerClient,
                     ) => "smaller limits",
-                    other => return BusError::Open { service: service.clone(), cause: format!("{other:?}") },
+                    other => {
+                        return BusError::Open {
+                            service: service.clone(),
+                            cause: format!("{other:?}"),
+                        };
+                    }
                 };
-                BusError::IncompatibleSettings { service: service.clone(), what }
+                BusError::IncompatibleSettings {
+                    service: service.clone(),
+                    what,
+                }
             })?;
         Ok((service, factory))
     }
 }
+
+type ControlFactory = iceoryx2::service::port_factory::request_response::PortFactory<
+    ipc::Service,
+    ControlRequest,
+    (),
+    ControlResponse,
+    (),
+>;
 
 /// Type names of wire types that are not topics (the control request).
 trait Topicless: ZeroCopySend {
@@ -452,7 +592,11 @@ trait Topicless: ZeroCopySend {
 impl Topicless for ControlRequest {}
 
 fn port_error(service: &str, kind: PortKind, e: impl std::fmt::Debug) -> BusError {
-    BusError::Port { service: service.to_string(), kind, cause: format!("{e:?}") }
+    BusError::Port {
+        service: service.to_string(),
+        kind,
+        cause: format!("{e:?}"),
+    }
 }
 
 /// Removes the resources of every dead node; a node another process is cleaning, or already
@@ -465,7 +609,12 @@ fn remove_dead_nodes(config: &Config) -> Result<u64, BusError> {
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| BusError::NodeList { cause: format!("{e:?}") })?;
+    .map_err(|e| BusError::NodeList {
+        cause: match e {
+            iceoryx2::node::NodeListFailure::InsufficientPermissions => access_denied(config),
+            e => format!("{e:?}"),
+        },
+    })?;
     let mut removed = 0;
     for view in dead {
         if view.try_remove_stale_resources().is_ok() {
@@ -477,6 +626,35 @@ fn remove_dead_nodes(config: &Config) -> Result<u64, BusError> {
     Ok(removed)
 }
 
+/// Why another user cannot use the bus, naming its owner. iceoryx2 0.10 creates its
+/// directories 0750 and every file, shared memory segment and socket 0600 (0400 when
+/// read-only) for the creating user, and has no group setting (only the `dev_permissions`
+/// feature, which opens everything to everyone): one user owns a stack.
+fn access_denied(config: &Config) -> String {
+    use std::os::unix::fs::MetadataExt;
+    let root = config.global.root_path().to_string();
+    let owner = std::fs::metadata(&root).ok().map(|m| m.uid()).map(|uid| {
+        // /etc/passwd is enough to name a local system user; the uid otherwise.
+        std::fs::read_to_string("/etc/passwd")
+            .ok()
+            .and_then(|p| {
+                p.lines().find_map(|l| {
+                    let f: Vec<&str> = l.split(':').collect();
+                    (f.len() > 2 && f[2] == uid.to_string()).then(|| f[0].to_string())
+                })
+            })
+            .unwrap_or_else(|| format!("uid {uid}"))
+    });
+    match owner {
+        Some(owner) => format!(
+            "permission denied: the stack's shared memory and {root} belong to user {owner}, and only \
+             that user may read its samples or send it requests; run this as {owner} \
+             (e.g. sudo -u {owner} r4 status)"
+        ),
+        None => format!("permission denied on {root}: the stack belongs to another user"),
+    }
+}
+
 /// Publishes samples of `T`.
 pub struct Publisher<T: Topic> {
     port: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
@@ -485,19 +663,27 @@ pub struct Publisher<T: Topic> {
 
 impl<T: Topic> Publisher<T> {
     /// Copies `sample` into shared memory and delivers it to every subscriber; returns how
-    /// many received it. No allocation (it connects newly appeared subscribers first, which
-    /// costs more on that call).
+    /// many received it. Connects newly appeared subscribers first (that call costs more).
+    /// Allocates nothing of its own; iceoryx2's loan allocates one 48-byte `Rc` (see the
+    /// module documentation).
     pub fn send(&mut self, sample: &T) -> Result<usize, BusError> {
-        let slot = self.port.loan_uninit().map_err(|e| self.io(IoFailure::Loan(e)))?;
-        slot.write_payload(*sample).send().map_err(|e| self.io(IoFailure::Send(e)))
+        let slot = self
+            .port
+            .loan_uninit()
+            .map_err(|e| self.io(IoFailure::Loan(e)))?;
+        slot.write_payload(*sample)
+            .send()
+            .map_err(|e| self.io(IoFailure::Send(e)))
     }
 
     /// Connects subscribers that appeared since the last send (and delivers them the history)
     /// without sending.
     pub fn update_connections(&self) -> Result<(), BusError> {
-        self.port
-            .update_connections()
-            .map_err(|e| self.io(IoFailure::Send(iceoryx2::port::SendError::ConnectionError(e))))
+        self.port.update_connections().map_err(|e| {
+            self.io(IoFailure::Send(iceoryx2::port::SendError::ConnectionError(
+                e,
+            )))
+        })
     }
 
     /// The service name, `{ns}/{suffix}`.
@@ -506,7 +692,10 @@ impl<T: Topic> Publisher<T> {
     }
 
     fn io(&self, failure: IoFailure) -> BusError {
-        BusError::Io { service: self.service.clone(), failure }
+        BusError::Io {
+            service: self.service.clone(),
+            failure,
+        }
     }
 }
 
@@ -543,7 +732,9 @@ impl<T: Topic> Subscriber<T> {
 
     /// True when a sample is queued.
     pub fn has_samples(&self) -> Result<bool, BusError> {
-        self.port.has_samples().map_err(|e| self.io(iceoryx2::port::ReceiveError::ConnectionFailure(e)))
+        self.port
+            .has_samples()
+            .map_err(|e| self.io(iceoryx2::port::ReceiveError::ConnectionFailure(e)))
     }
 
     /// The queue depth per publisher this subscriber got.
@@ -556,7 +747,10 @@ impl<T: Topic> Subscriber<T> {
     }
 
     fn io(&self, e: iceoryx2::port::ReceiveError) -> BusError {
-        BusError::Io { service: self.service.clone(), failure: IoFailure::Receive(e) }
+        BusError::Io {
+            service: self.service.clone(),
+            failure: IoFailure::Receive(e),
+        }
     }
 }
 
@@ -570,9 +764,10 @@ impl Notifier {
     /// Wakes every listener; returns how many were notified. A listener already woken and not
     /// yet drained costs no system call.
     pub fn notify(&self) -> Result<usize, BusError> {
-        self.port
-            .notify()
-            .map_err(|e| BusError::Io { service: self.service.clone(), failure: IoFailure::Notify(e) })
+        self.port.notify().map_err(|e| BusError::Io {
+            service: self.service.clone(),
+            failure: IoFailure::Notify(e),
+        })
     }
 
     pub fn service(&self) -> &str {
@@ -593,38 +788,62 @@ impl Listener {
     }
 
     /// Blocks until a notification arrives or `timeout` passes, then consumes every pending
-    /// notification; returns how many (0: timed out).
+    /// notification; returns how many (0: timed out). A notification pending before the call
+    /// returns at once.
     ///
-    /// Waits with `ppoll` on the listener's socket rather than iceoryx2's `timed_wait`, whose
-    /// socket receive timeout is counted in scheduler ticks: a 50 µs timeout slept 6–10 ms
-    /// here. `ppoll` runs on high-resolution timers (plus the thread's timer slack, 50 µs by
-    /// default, 0 under SCHED_FIFO). This is the pattern of iceoryx2's own WaitSet: wait for
-    /// the descriptor, then `try_wait`. A notification pending before the call returns at once.
+    /// Waits with `ppoll` on the listener's socket, then consumes with `try_wait` (the pattern
+    /// of iceoryx2's WaitSet), rather than with iceoryx2's `timed_wait`, whose socket receive
+    /// timeout is counted in scheduler ticks: a 50 µs timeout slept 6–10 ms here, against
+    /// about 0.15 ms with `ppoll` (high-resolution timer plus the thread's timer slack, 50 µs
+    /// by default, 0 under SCHED_FIFO). Sleeps at most [`WAIT_SLICE`] at a time.
     pub fn timed_wait(&self, timeout: Duration) -> Result<u64, BusError> {
-        // Consume first: it also resets iceoryx2's "notified" flag, after which every notify
-        // writes to the socket and so wakes the ppoll below.
-        let n = self.try_wait_all()?;
-        if n > 0 || timeout.is_zero() {
-            return Ok(n);
+        let deadline = Instant::now() + timeout;
+        loop {
+            let n = self.try_wait_all()?;
+            if n > 0 {
+                return Ok(n);
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                return Ok(0);
+            }
+            self.wait_readable(deadline - now)?;
+        }
+    }
+
+    /// Sleeps until the listener's socket is readable or `timeout` (cut to [`WAIT_SLICE`],
+    /// whose documentation says why) passes; consumes nothing. Call
+    /// [`Listener::try_wait_all`] right before and after.
+    pub(crate) fn wait_readable(&self, timeout: Duration) -> Result<bool, BusError> {
+        let timeout = timeout.min(WAIT_SLICE);
+        if timeout.is_zero() {
+            return Ok(false);
         }
         // SAFETY: the descriptor is owned by the listener port, which outlives this call.
         let fd = unsafe { self.port.file_descriptor().native_handle() };
-        let mut pfd = libc::pollfd { fd, events: libc::POLLIN, revents: 0 };
+        let mut pfd = libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        };
         let ts = libc::timespec {
-            tv_sec: timeout.as_secs().min(i64::MAX as u64) as libc::time_t,
+            tv_sec: timeout.as_secs() as libc::time_t,
             tv_nsec: timeout.subsec_nanos() as libc::c_long,
         };
         // SAFETY: one valid pollfd, a valid timespec, no signal mask change.
-        let r = unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) };
-        if r < 0 {
-            let interrupted = std::io::Error::last_os_error().raw_os_error() == Some(libc::EINTR);
-            return Err(self.io(if interrupted {
-                iceoryx2::port::listener::ListenerWaitError::InterruptSignal
-            } else {
-                iceoryx2::port::listener::ListenerWaitError::InternalFailure
-            }));
+        match unsafe { libc::ppoll(&mut pfd, 1, &ts, std::ptr::null()) } {
+            0 => Ok(false),
+            r if r > 0 => Ok(true),
+            _ => {
+                let interrupted =
+                    std::io::Error::last_os_error().raw_os_error() == Some(libc::EINTR);
+                Err(self.io(if interrupted {
+                    iceoryx2::port::listener::ListenerWaitError::InterruptSignal
+                } else {
+                    iceoryx2::port::listener::ListenerWaitError::InternalFailure
+                }))
+            }
         }
-        self.try_wait_all()
     }
 
     pub fn service(&self) -> &str {
@@ -632,7 +851,10 @@ impl Listener {
     }
 
     fn io(&self, e: iceoryx2::port::listener::ListenerWaitError) -> BusError {
-        BusError::Io { service: self.service.clone(), failure: IoFailure::Wait(e) }
+        BusError::Io {
+            service: self.service.clone(),
+            failure: IoFailure::Wait(e),
+        }
     }
 }
 
@@ -648,8 +870,11 @@ impl ControlServer {
     /// Answers every pending request with `handle`'s response, without blocking; returns how
     /// many were answered. Requests that do not decode are refused with
     /// [`refusal::BAD_REQUEST`] without calling `handle`. Call it once per tick or less; it
-    /// allocates nothing.
-    pub fn poll(&mut self, mut handle: impl FnMut(Request) -> ControlResponse) -> Result<usize, BusError> {
+    /// allocates nothing of its own (iceoryx2 allocates two small `Rc`s per request answered).
+    pub fn poll(
+        &mut self,
+        mut handle: impl FnMut(Request) -> ControlResponse,
+    ) -> Result<usize, BusError> {
         let mut answered = 0;
         loop {
             let active = match self.port.receive() {
@@ -664,9 +889,16 @@ impl ControlServer {
                     self.last_status = resp.status;
                     resp
                 }
-                Err(why) => ControlResponse::refused(request.kind, refusal::BAD_REQUEST, &self.last_status, why),
+                Err(why) => ControlResponse::refused(
+                    request.kind,
+                    refusal::BAD_REQUEST,
+                    &self.last_status,
+                    why,
+                ),
             };
-            let slot = active.loan_uninit().map_err(|e| self.io(IoFailure::Loan(e)))?;
+            let slot = active
+                .loan_uninit()
+                .map_err(|e| self.io(IoFailure::Loan(e)))?;
             // A client that gave up (timed out) is gone: its answer is lost, not an error.
             let _ = slot.write_payload(response).send();
             answered += 1;
@@ -674,7 +906,10 @@ impl ControlServer {
     }
 
     fn io(&self, failure: IoFailure) -> BusError {
-        BusError::Io { service: self.service.clone(), failure }
+        BusError::Io {
+            service: self.service.clone(),
+            failure,
+        }
     }
 }
 
@@ -689,14 +924,32 @@ impl ControlClient {
     /// Sends `request` and waits up to `timeout` for the driver's answer. Fails at once with
     /// [`BusError::NoDriver`] when no driver serves the namespace, and with
     /// [`BusError::NoAnswer`] when the driver does not answer in time.
-    pub fn request(&mut self, request: Request, timeout: Duration) -> Result<ControlResponse, BusError> {
-        let slot = self.port.loan_uninit().map_err(|e| self.io(IoFailure::Loan(e)))?;
-        let pending = slot.write_payload(ControlRequest::from(request)).send().map_err(|e| match e {
-            iceoryx2::port::client::RequestSendError::SendError(s) => self.io(IoFailure::Send(s)),
-            other => BusError::Open { service: self.service.to_string(), cause: format!("{other:?}") },
-        })?;
+    pub fn request(
+        &mut self,
+        request: Request,
+        timeout: Duration,
+    ) -> Result<ControlResponse, BusError> {
+        let slot = self
+            .port
+            .loan_uninit()
+            .map_err(|e| self.io(IoFailure::Loan(e)))?;
+        let pending = slot
+            .write_payload(ControlRequest::from(request))
+            .send()
+            .map_err(|e| match e {
+                iceoryx2::port::client::RequestSendError::SendError(s) => {
+                    self.io(IoFailure::Send(s))
+                }
+                other => BusError::Open {
+                    service: self.service.to_string(),
+                    cause: format!("{other:?}"),
+                },
+            })?;
         if pending.number_of_server_connections() == 0 {
-            return Err(BusError::NoDriver { service: self.service.clone(), namespace: self.namespace.clone() });
+            return Err(BusError::NoDriver {
+                service: self.service.clone(),
+                namespace: self.namespace.clone(),
+            });
         }
         let deadline = Instant::now() + timeout;
         loop {
@@ -706,7 +959,10 @@ impl ControlClient {
                 Err(e) => return Err(self.io(IoFailure::Receive(e))),
             }
             if Instant::now() >= deadline {
-                return Err(BusError::NoAnswer { service: self.service.clone(), timeout });
+                return Err(BusError::NoAnswer {
+                    service: self.service.clone(),
+                    timeout,
+                });
             }
             // the driver answers within a tick or a status period; no event needed here
             std::thread::sleep(Duration::from_micros(200));
@@ -714,6 +970,9 @@ impl ControlClient {
     }
 
     fn io(&self, failure: IoFailure) -> BusError {
-        BusError::Io { service: self.service.clone(), failure }
+        BusError::Io {
+            service: self.service.clone(),
+            failure,
+        }
     }
 }

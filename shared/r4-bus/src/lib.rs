@@ -29,7 +29,9 @@ pub use samples::*;
 #[cfg(feature = "ipc")]
 pub use error::BusError;
 #[cfg(feature = "ipc")]
-pub use ipc::{Bus, ControlClient, ControlServer, Listener, NodeInfo, Notifier, Publisher, Subscriber};
+pub use ipc::{
+    Bus, ControlClient, ControlServer, Listener, NodeInfo, Notifier, Publisher, Subscriber,
+};
 #[cfg(feature = "ipc")]
 pub use services::{Event, Namespace, Qos, Topic};
 #[cfg(feature = "ipc")]

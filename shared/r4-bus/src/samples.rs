@@ -349,6 +349,45 @@ pub struct DriverStatus {
     pub controllers: [ControllerEntry; MAX_CONTROLLERS],
 }
 
+/// LoggerStatus: what the logger has written and lost, published about 10 times a second so
+/// `r4 status` and `r4 monitor` can show it. Counts are since the logger started.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+#[cfg_attr(feature = "ipc", type_name("r4.LoggerStatus.v1"))]
+pub struct LoggerStatus {
+    /// Newest State tick received (everything up to it will be in the file).
+    pub tick: u64,
+    /// t_k of `tick`, s.
+    pub t: f64,
+    /// First State tick the logger saw (it records from the moment it attaches).
+    pub started_tick: u64,
+    /// Messages handed to the MCAP writer, all topics.
+    pub samples_written: u64,
+    /// Samples lost on the way to the logger (tick gaps while its queue could have
+    /// overflowed), per topic; commands are counted per controller and summed here.
+    pub lost_state: u64,
+    pub lost_reference: u64,
+    pub lost_command: u64,
+    pub lost_truth: u64,
+    pub lost_driver_status: u64,
+    /// Sum of the five above.
+    pub lost_total: u64,
+    /// Tick gaps that are not losses: the publisher did not send those ticks (a standby
+    /// controller that only sends its newest command, a restarted peer).
+    pub skipped: u64,
+    /// Bytes of finished MCAP output so far (all files).
+    pub bytes_written: u64,
+    /// Index of the current file (0, then 1, 2, ... after each rotation).
+    pub file_index: u64,
+    /// FNV-1a 64 of the current file's name, so a watcher can tell files apart.
+    pub file_name_hash: u64,
+    /// Batches waiting for the writer thread (a growing backlog: the disk is too slow).
+    pub writer_backlog: u64,
+    /// Identifies this run of the logger.
+    pub logger_epoch: u64,
+}
+
 // No padding anywhere: each size equals the sum of its fields.
 const _: () = assert!(std::mem::size_of::<Name>() == NAME_LEN);
 const _: () = assert!(std::mem::size_of::<State>() == 8 * (2 + 4 + 4 + 3 + 3 + 4 + 4) + 2 * NAME_LEN);
@@ -360,3 +399,4 @@ const _: () = assert!(
     std::mem::size_of::<DriverStatus>()
         == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4) + 3 * NAME_LEN + MAX_CONTROLLERS * (8 * 5 + NAME_LEN)
 );
+const _: () = assert!(std::mem::size_of::<LoggerStatus>() == 8 * 16);

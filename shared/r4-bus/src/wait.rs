@@ -11,12 +11,14 @@
 //! notification and then checks the subscriber once more. A sample that arrived before that
 //! check is found by it; one that arrives after it comes with a notification the waiter has not
 //! consumed, so the block returns at once. A stale notification (its sample was already taken
-//! by polling) only costs one extra turn of the loop. Every block has a finite timeout, so a
-//! lost notification (a notifier that died between send and notify) delays, never hangs.
+//! by polling) only costs one extra turn of the loop. Every sleep is finite (at most
+//! [`crate::ipc::WAIT_SLICE`], then drain and look again), so a lost notification (a notifier
+//! that died between send and notify, or iceoryx2's rare skipped wake-up described there)
+//! delays by at most one slice, never hangs.
 //!
-//! The block's timeout is the kernel's socket timeout: it can overshoot by a scheduler tick. A
-//! process that must act at a sub-millisecond deadline sets [`Waiter::set_spin_tail`] so the
-//! last stretch before the deadline is spun, not slept.
+//! A sleep ends within the thread's timer slack after its deadline (50 µs by default, 0 under
+//! SCHED_FIFO) plus the wake-up latency. A process that must act at a tighter deadline sets
+//! [`Waiter::set_spin_tail`] so the last stretch before the deadline is spun, not slept.
 
 use std::time::{Duration, Instant};
 
@@ -49,7 +51,7 @@ pub struct WaitStats {
     pub by_poll: u64,
     /// Done after blocking on the event.
     pub by_block: u64,
-    /// Wake-ups that found nothing new (stale notification, timeout of a partial block).
+    /// Wake-ups that found nothing new (stale notification, another publisher's sample).
     pub empty_wakeups: u64,
     pub timeouts: u64,
 }
@@ -66,7 +68,13 @@ pub struct Waiter<T: Topic> {
 impl<T: Topic> Waiter<T> {
     /// `poll`: how long to spin before blocking (zero: block only).
     pub fn new(subscriber: Subscriber<T>, listener: Listener, poll: Duration) -> Self {
-        Waiter { subscriber, listener, poll, spin_tail: Duration::ZERO, stats: WaitStats::default() }
+        Waiter {
+            subscriber,
+            listener,
+            poll,
+            spin_tail: Duration::ZERO,
+            stats: WaitStats::default(),
+        }
     }
 
     pub fn poll(&self) -> Duration {
@@ -107,7 +115,11 @@ impl<T: Topic> Waiter<T> {
 
     /// Hands each sample, oldest first, to `on_sample` until it returns [`Flow::Done`] or
     /// `deadline` passes. Allocates nothing.
-    pub fn wait_until(&mut self, deadline: Instant, mut on_sample: impl FnMut(&T) -> Flow) -> Result<Waited, BusError> {
+    pub fn wait_until(
+        &mut self,
+        deadline: Instant,
+        mut on_sample: impl FnMut(&T) -> Flow,
+    ) -> Result<Waited, BusError> {
         if self.take(&mut on_sample)? {
             self.stats.immediate += 1;
             return Ok(Waited::Done);
@@ -129,12 +141,17 @@ impl<T: Topic> Waiter<T> {
         }
 
         // Block. Drop notifications of samples already taken, then look once more: whatever
-        // arrives after this look comes with a notification the block below sees.
-        self.listener.try_wait_all()?;
+        // arrives after this look comes with a notification that wakes the sleep below. Each
+        // pass drains again (see `ipc::WAIT_SLICE` on why sleeps are sliced).
+        let mut woken = false;
         loop {
+            self.listener.try_wait_all()?;
             if self.take(&mut on_sample)? {
                 self.stats.by_block += 1;
                 return Ok(Waited::Done);
+            }
+            if woken {
+                self.stats.empty_wakeups += 1;
             }
             let now = Instant::now();
             if now >= deadline {
@@ -146,16 +163,15 @@ impl<T: Topic> Waiter<T> {
                 return self.spin_until(deadline, &mut on_sample);
             }
             // Sleep no closer to the deadline than the spin tail, so the tail is spun.
-            self.listener.timed_wait(remaining - self.spin_tail)?;
-            if self.take(&mut on_sample)? {
-                self.stats.by_block += 1;
-                return Ok(Waited::Done);
-            }
-            self.stats.empty_wakeups += 1;
+            woken = self.listener.wait_readable(remaining - self.spin_tail)?;
         }
     }
 
-    fn spin_until(&mut self, deadline: Instant, on_sample: &mut impl FnMut(&T) -> Flow) -> Result<Waited, BusError> {
+    fn spin_until(
+        &mut self,
+        deadline: Instant,
+        on_sample: &mut impl FnMut(&T) -> Flow,
+    ) -> Result<Waited, BusError> {
         loop {
             if self.take(on_sample)? {
                 self.stats.by_poll += 1;

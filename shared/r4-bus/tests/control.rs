@@ -17,14 +17,22 @@ fn fake_driver(ns: &str, n: usize) -> std::thread::JoinHandle<Vec<Request>> {
         let mut server = bus.control_server().unwrap();
         ready_tx.send(()).unwrap();
         let mut seen = Vec::new();
-        let status = DriverStatus { tick: 1234, active: Name::new("feedforward").unwrap(), ..Default::default() };
+        let status = DriverStatus {
+            tick: 1234,
+            active: Name::new("feedforward").unwrap(),
+            ..Default::default()
+        };
         while seen.len() < n {
             server
                 .poll(|req| {
                     seen.push(req);
                     match req {
                         Request::Swap { name, .. } if name.as_str() == "adaptive" => {
-                            let mut r = ControlResponse::accepted(request_kind::SWAP, &status, "adaptive active from tick 1300");
+                            let mut r = ControlResponse::accepted(
+                                request_kind::SWAP,
+                                &status,
+                                "adaptive active from tick 1300",
+                            );
                             r.switch_tick = 1300;
                             r.torque_step = [0.1, -0.2, 0.05, 0.0];
                             r.torque_step_max_abs = 0.2;
@@ -36,7 +44,9 @@ fn fake_driver(ns: &str, n: usize) -> std::thread::JoinHandle<Vec<Request>> {
                             &status,
                             "no controller of that name is connected",
                         ),
-                        Request::Status => ControlResponse::accepted(request_kind::STATUS, &status, ""),
+                        Request::Status => {
+                            ControlResponse::accepted(request_kind::STATUS, &status, "")
+                        }
                         _ => ControlResponse::refused(0, refusal::UNSUPPORTED, &status, "not here"),
                     }
                 })
@@ -63,19 +73,44 @@ fn requests_reach_the_driver_and_its_answers_come_back() {
     assert_eq!(status.status.active.as_str(), "feedforward");
 
     let adaptive = Name::new("adaptive").unwrap();
-    let swap = client.request(Request::Swap { name: adaptive, blend_ticks: Request::DEFAULT_BLEND }, wait).unwrap();
+    let swap = client
+        .request(
+            Request::Swap {
+                name: adaptive,
+                blend_ticks: Request::DEFAULT_BLEND,
+            },
+            wait,
+        )
+        .unwrap();
     assert!(swap.is_ok());
-    assert_eq!((swap.kind, swap.switch_tick, swap.torque_step_max_abs), (request_kind::SWAP, 1300, 0.2));
+    assert_eq!(
+        (swap.kind, swap.switch_tick, swap.torque_step_max_abs),
+        (request_kind::SWAP, 1300, 0.2)
+    );
     assert_eq!(swap.torque_step, [0.1, -0.2, 0.05, 0.0]);
     assert_eq!(swap.message(), "adaptive active from tick 1300");
 
     let unknown = Name::new("nobody").unwrap();
-    let refused = client.request(Request::Swap { name: unknown, blend_ticks: 10 }, wait).unwrap();
+    let refused = client
+        .request(
+            Request::Swap {
+                name: unknown,
+                blend_ticks: 10,
+            },
+            wait,
+        )
+        .unwrap();
     assert!(!refused.is_ok());
     assert_eq!(refused.refusal, refusal::UNKNOWN_CONTROLLER);
 
     let seen = driver.join().unwrap();
-    assert_eq!(seen[1], Request::Swap { name: adaptive, blend_ticks: u64::MAX });
+    assert_eq!(
+        seen[1],
+        Request::Swap {
+            name: adaptive,
+            blend_ticks: u64::MAX
+        }
+    );
 }
 
 #[test]
@@ -83,9 +118,15 @@ fn a_request_without_a_driver_fails_at_once_with_a_sentence() {
     let ns = unique_ns("nodrv");
     let bus = Bus::open(&ns, "r4-tool").unwrap();
     let mut client = bus.control_client().unwrap();
-    let err = client.request(Request::Status, Duration::from_secs(30)).err().unwrap();
+    let err = client
+        .request(Request::Status, Duration::from_secs(30))
+        .err()
+        .unwrap();
     assert!(matches!(err, BusError::NoDriver { .. }));
-    assert_eq!(err.to_string(), format!("no driver serves {ns}/control: is the driver running in namespace {ns}?"));
+    assert_eq!(
+        err.to_string(),
+        format!("no driver serves {ns}/control: is the driver running in namespace {ns}?")
+    );
 }
 
 #[test]
@@ -95,8 +136,14 @@ fn a_driver_that_does_not_answer_times_out() {
     let _server = driver.control_server().unwrap(); // never polled
     let tool = Bus::open(&ns, "r4-tool").unwrap();
     let mut client = tool.control_client().unwrap();
-    let err = client.request(Request::Hold, Duration::from_millis(20)).err().unwrap();
-    assert_eq!(err.to_string(), format!("the driver serving {ns}/control did not answer within 20 ms"));
+    let err = client
+        .request(Request::Hold, Duration::from_millis(20))
+        .err()
+        .unwrap();
+    assert_eq!(
+        err.to_string(),
+        format!("the driver serving {ns}/control did not answer within 20 ms")
+    );
 }
 
 #[test]
@@ -105,5 +152,8 @@ fn only_one_driver_serves_a_namespace() {
     let a = Bus::open(&ns, "driver").unwrap();
     let b = Bus::open(&ns, "driver").unwrap();
     let _first = a.control_server().unwrap();
-    assert!(matches!(b.control_server(), Err(BusError::TooManyPorts { .. })));
+    assert!(matches!(
+        b.control_server(),
+        Err(BusError::TooManyPorts { .. })
+    ));
 }

@@ -25,7 +25,9 @@ const CHILD_ENV: &str = "R4_BUS_DEAD_NODE_CHILD";
 /// Runs only as the child: opens ports, reports its node id, then waits to be killed.
 #[test]
 fn child_entry() {
-    let Ok(ns) = std::env::var(CHILD_ENV) else { return };
+    let Ok(ns) = std::env::var(CHILD_ENV) else {
+        return;
+    };
     // never outlive the test that started us, even if it panics
     // SAFETY: prctl with PR_SET_PDEATHSIG takes a signal number, nothing else.
     unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) };
@@ -45,7 +47,9 @@ fn child_entry() {
 /// Every path under `dir` (recursively) whose file name contains one of `ids`.
 fn files_naming(dir: &Path, ids: &[String]) -> Vec<String> {
     let mut found = Vec::new();
-    let Ok(entries) = std::fs::read_dir(dir) else { return found };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return found;
+    };
     for entry in entries.flatten() {
         let path = entry.path();
         let name = entry.file_name().to_string_lossy().into_owned();
@@ -76,7 +80,10 @@ fn a_killed_process_leaves_nothing_behind_after_the_next_open() {
         .lines()
         .map_while(Result::ok)
         // libtest prints "test child_entry ... " before the child's own line
-        .find_map(|l| l.split_once("NODE_ID ").map(|(_, id)| id.trim().to_string()))
+        .find_map(|l| {
+            l.split_once("NODE_ID ")
+                .map(|(_, id)| id.trim().to_string())
+        })
         .expect("the child did not report its node id");
 
     // What the child owns: its node id and the ids of its ports (named by its port tags).
@@ -84,14 +91,28 @@ fn a_killed_process_leaves_nothing_behind_after_the_next_open() {
     let mut ids = vec![node_id.clone()];
     for entry in std::fs::read_dir(&node_dir).unwrap().flatten() {
         let name = entry.file_name().to_string_lossy().into_owned();
-        if let Some(port) = name.strip_prefix("iox2_").and_then(|n| n.strip_suffix(".port_tag")) {
+        if let Some(port) = name
+            .strip_prefix("iox2_")
+            .and_then(|n| n.strip_suffix(".port_tag"))
+        {
             ids.push(port.to_string());
         }
     }
-    assert_eq!(ids.len(), 1 + 4, "expected four port tags in {}", node_dir.display());
+    assert_eq!(
+        ids.len(),
+        1 + 4,
+        "expected four port tags in {}",
+        node_dir.display()
+    );
     let shm_before = files_naming(Path::new("/dev/shm"), &ids);
-    assert!(shm_before.iter().any(|f| f.ends_with(".data")), "no data segment found: {shm_before:?}");
-    assert!(shm_before.iter().any(|f| f.ends_with(".connection")), "no connection found: {shm_before:?}");
+    assert!(
+        shm_before.iter().any(|f| f.ends_with(".data")),
+        "no data segment found: {shm_before:?}"
+    );
+    assert!(
+        shm_before.iter().any(|f| f.ends_with(".connection")),
+        "no connection found: {shm_before:?}"
+    );
     assert!(!files_naming(Path::new("/tmp/iceoryx2"), &ids).is_empty());
 
     let observer = Bus::open(&ns, "driver").unwrap();
@@ -103,13 +124,26 @@ fn a_killed_process_leaves_nothing_behind_after_the_next_open() {
     assert!(!observer.is_alive("controller/doomed").unwrap());
 
     let restarted = Bus::open(&ns, "controller/doomed").unwrap();
-    assert!(restarted.nodes().unwrap().iter().all(|n| n.alive), "a dead node is still listed");
-    assert_eq!(files_naming(Path::new("/dev/shm"), &ids), Vec::<String>::new());
-    assert_eq!(files_naming(Path::new("/tmp/iceoryx2"), &ids), Vec::<String>::new());
+    assert!(
+        restarted.nodes().unwrap().iter().all(|n| n.alive),
+        "a dead node is still listed"
+    );
+    assert_eq!(
+        files_naming(Path::new("/dev/shm"), &ids),
+        Vec::<String>::new()
+    );
+    assert_eq!(
+        files_naming(Path::new("/tmp/iceoryx2"), &ids),
+        Vec::<String>::new()
+    );
     // its services had no other user: they are gone too
     for suffix in ["state", "state_ready"] {
         let name = ServiceName::new(&format!("{ns}/{suffix}")).unwrap();
-        let pattern = if suffix == "state" { MessagingPattern::PublishSubscribe } else { MessagingPattern::Event };
+        let pattern = if suffix == "state" {
+            MessagingPattern::PublishSubscribe
+        } else {
+            MessagingPattern::Event
+        };
         let exists = ipc::Service::does_exist(&name, Config::global_config(), pattern).unwrap();
         assert!(!exists, "service {ns}/{suffix} survived its only user");
     }

@@ -47,31 +47,53 @@ fn another_layout_is_refused_and_running_processes_keep_working() {
     let controller = Bus::open(&ns, "controller/a").unwrap();
     let mut publisher = driver.publisher::<State>().unwrap();
     let mut subscriber = controller.subscriber::<State>(16).unwrap();
-    publisher.send(&State { tick: 1, ..Default::default() }).unwrap();
+    publisher
+        .send(&State {
+            tick: 1,
+            ..Default::default()
+        })
+        .unwrap();
 
     // an out-of-date process arrives
+    let running = format!(
+        "(the running service carries {}, {} bytes)",
+        State::layout_name(),
+        std::mem::size_of::<State>()
+    );
     let stale = Bus::open(&ns, "logger").unwrap();
-    let err = stale.subscriber::<StateV0>(16).err().expect("a v0 subscriber was accepted");
+    let err = stale
+        .subscriber::<StateV0>(16)
+        .err()
+        .expect("a v0 subscriber was accepted");
     assert!(err.is_incompatible_layout());
     assert_eq!(
         err.to_string(),
         format!(
             "service {ns}/state carries another sample layout than this build's r4.State.v0 (48 bytes): \
-             the process is out of date; rebuild it (the running service carries r4.State.v1, 256 bytes)"
+             the process is out of date; rebuild it {running}"
         )
     );
-    let err = stale.publisher::<StateV1Grown>().err().expect("a grown v1 publisher was accepted");
+    let err = stale
+        .publisher::<StateV1Grown>()
+        .err()
+        .expect("a grown v1 publisher was accepted");
     assert_eq!(
         err.to_string(),
         format!(
-            "service {ns}/state carries another sample layout than this build's r4.State.v1 (264 bytes): \
-             the process is out of date; rebuild it (the running service carries r4.State.v1, 256 bytes)"
+            "service {ns}/state carries another sample layout than this build's r4.State.v1 ({} bytes): \
+             the process is out of date; rebuild it {running}",
+            std::mem::size_of::<StateV1Grown>()
         )
     );
 
     // the running pair is unaffected: samples still flow, in order
     for k in 2..=5 {
-        publisher.send(&State { tick: k, ..Default::default() }).unwrap();
+        publisher
+            .send(&State {
+                tick: k,
+                ..Default::default()
+            })
+            .unwrap();
     }
     let mut ticks = Vec::new();
     subscriber.drain(|s| ticks.push(s.tick)).unwrap();
@@ -86,7 +108,10 @@ fn other_qos_settings_are_refused_as_another_build() {
     struct SameState(State);
     impl Topic for SameState {
         const SUFFIX: &'static str = State::SUFFIX;
-        const QOS: Qos = Qos { subscriber_max_buffer_size: State::QOS.subscriber_max_buffer_size * 2, ..State::QOS };
+        const QOS: Qos = Qos {
+            subscriber_max_buffer_size: State::QOS.subscriber_max_buffer_size * 2,
+            ..State::QOS
+        };
         const READY: Option<Event> = None;
     }
     let ns = unique_ns("qos");

@@ -9,7 +9,12 @@ use r4_bus::services::Topic;
 use r4_bus::{Bus, Event, Flow, Reference, State, Waited};
 
 fn state(tick: u64) -> State {
-    State { tick, t: tick as f64 * 1e-4, q: [tick as f64, 1.0, 2.0, 3.0], ..Default::default() }
+    State {
+        tick,
+        t: tick as f64 * 1e-4,
+        q: [tick as f64, 1.0, 2.0, 3.0],
+        ..Default::default()
+    }
 }
 
 #[test]
@@ -51,7 +56,11 @@ fn namespaces_never_cross() {
     assert_eq!(sub_a.receive().unwrap(), None);
     assert_eq!(sub_b.receive().unwrap().map(|s| s.tick), Some(2));
     assert_eq!(sub_b.receive().unwrap(), None);
-    assert_eq!(listener_b.try_wait_all().unwrap(), 0, "a's notification woke b");
+    assert_eq!(
+        listener_b.try_wait_all().unwrap(),
+        0,
+        "a's notification woke b"
+    );
 
     // nodes are namespaced too
     let roles_a: Vec<_> = a.nodes().unwrap().into_iter().map(|n| n.role).collect();
@@ -70,7 +79,10 @@ fn a_second_driver_in_a_namespace_is_refused() {
     };
     assert_eq!(
         err,
-        format!("service {ns}/state already has the 1 publisher it allows: is another instance of this process running in namespace {ns}?")
+        format!(
+            "service {ns}/state already has the 1 publisher it allows: \
+             is another instance of this process running in namespace {ns}?"
+        )
     );
 }
 
@@ -95,7 +107,10 @@ fn too_deep_a_queue_is_refused_with_the_limit() {
     let err = bus.subscriber::<State>(max + 1).err().unwrap().to_string();
     assert_eq!(
         err,
-        format!("a subscriber of {ns}/state asks for a queue of {} samples but the service allows at most {max}", max + 1)
+        format!(
+            "a subscriber of {ns}/state asks for a queue of {} samples but the service allows at most {max}",
+            max + 1
+        )
     );
     assert!(bus.subscriber::<State>(max).is_ok());
 }
@@ -105,7 +120,12 @@ fn a_late_controller_receives_the_reference_window_already_published() {
     let bus = Bus::open(&unique_ns("hist"), "test").unwrap();
     let mut publisher = bus.publisher::<Reference>().unwrap();
     for k in 0..3000 {
-        publisher.send(&Reference { tick: k, ..Default::default() }).unwrap();
+        publisher
+            .send(&Reference {
+                tick: k,
+                ..Default::default()
+            })
+            .unwrap();
     }
     let mut late = bus.subscriber::<Reference>(4096).unwrap();
     publisher.update_connections().unwrap(); // what the next send would do
@@ -135,7 +155,9 @@ fn a_waiter_finds_a_sample_whether_it_polls_or_only_blocks() {
             }
         });
         let bus = Bus::open(&ns, "controller/test").unwrap();
-        let mut waiter = bus.waiter::<State>(State::QOS.subscriber_max_buffer_size, poll).unwrap();
+        let mut waiter = bus
+            .waiter::<State>(State::QOS.subscriber_max_buffer_size, poll)
+            .unwrap();
         ready_tx.send(()).unwrap();
         let mut expected = 0;
         while expected < 2000 {
@@ -147,7 +169,11 @@ fn a_waiter_finds_a_sample_whether_it_polls_or_only_blocks() {
                     Flow::Done
                 })
                 .unwrap();
-            assert_eq!(outcome, Waited::Done, "waited in vain for State({expected}) with poll {poll:?}");
+            assert_eq!(
+                outcome,
+                Waited::Done,
+                "waited in vain for State({expected}) with poll {poll:?}"
+            );
         }
         driver.join().unwrap();
         let stats = waiter.stats();
@@ -174,17 +200,28 @@ fn opening_the_bus_leaves_termination_signals_to_the_process() {
     let _s = bus.subscriber::<State>(4).unwrap();
     let _l = bus.listener(Event::STATE_READY).unwrap();
     let status = std::fs::read_to_string("/proc/self/status").unwrap();
-    let caught = status.lines().find_map(|l| l.strip_prefix("SigCgt:")).unwrap().trim();
+    let caught = status
+        .lines()
+        .find_map(|l| l.strip_prefix("SigCgt:"))
+        .unwrap()
+        .trim();
     let mask = u64::from_str_radix(caught, 16).unwrap();
     for sig in [libc::SIGINT, libc::SIGTERM] {
-        assert_eq!(mask & (1 << (sig - 1)), 0, "signal {sig} is caught after Bus::open");
+        assert_eq!(
+            mask & (1 << (sig - 1)),
+            0,
+            "signal {sig} is caught after Bus::open"
+        );
     }
 }
 
 #[test]
 fn bad_names_are_refused_with_a_reason() {
     let e = Bus::open("r4/evil", "test").err().unwrap().to_string();
-    assert_eq!(e, "the namespace \"r4/evil\" is not valid: only letters, digits, '_' and '-' are allowed");
+    assert_eq!(
+        e,
+        "the namespace \"r4/evil\" is not valid: only letters, digits, '_' and '-' are allowed"
+    );
     let e = Bus::open("r4ok", "").err().unwrap().to_string();
     assert_eq!(e, "the node name \"\" is not valid: it is empty");
 }

@@ -249,10 +249,13 @@ fn pin_to_cpu(cpu: usize) -> Outcome {
 }
 
 fn lock_memory() -> Outcome {
+    // MCL_ONFAULT: lock pages as they are touched, not every mapped page at once. iceoryx2
+    // maps each publisher's worst-case segment (hundreds of MB for the whole stack) but touches
+    // little of it; MCL_CURRENT alone made all 253 MB resident here, with ONFAULT 46 MB stayed.
     // SAFETY: mlockall takes only flags.
-    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) };
     if rc == 0 {
-        return Outcome::Granted("mlockall(MCL_CURRENT | MCL_FUTURE), process-wide".to_string());
+        return Outcome::Granted("mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT), process-wide".to_string());
     }
     let err = std::io::Error::last_os_error();
     let hint = match err.raw_os_error() {
