@@ -172,3 +172,86 @@ pub fn namespace_resources(namespace: &str) -> Vec<String> {
     });
     found
 }
+
+/// A temporary folder of its own for a test, removed when dropped (kept when the test fails,
+/// so its files can be looked at: set R4_KEEP_TEST_FILES=1 to keep it always).
+pub struct TempDir {
+    pub path: PathBuf,
+}
+
+impl TempDir {
+    pub fn new(tag: &str) -> TempDir {
+        static N: AtomicU32 = AtomicU32::new(0);
+        let path = std::env::temp_dir().join(format!("r4-test-{tag}-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed)));
+        let _ = std::fs::remove_dir_all(&path);
+        std::fs::create_dir_all(&path).unwrap_or_else(|e| panic!("create {}: {e}", path.display()));
+        TempDir { path }
+    }
+
+    pub fn join(&self, name: &str) -> PathBuf {
+        self.path.join(name)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        if !std::thread::panicking() && std::env::var_os("R4_KEEP_TEST_FILES").is_none() {
+            let _ = std::fs::remove_dir_all(&self.path);
+        }
+    }
+}
+
+/// The Python of a virtual environment with the independent MCAP readers (PyPI `mcap` and
+/// `mcap-ros2-support`), made once under the target directory and reused. Panics with a clear
+/// message when PyPI cannot be reached: these tests need it (CI has it).
+pub fn python_with_mcap() -> PathBuf {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = LOCK.lock().unwrap_or_else(|p| p.into_inner());
+    let target = bin_dir().parent().expect("target dir").to_path_buf();
+    let venv = target.join("python-mcap");
+    let python = venv.join("bin").join("python");
+    let works = |py: &PathBuf| {
+        Command::new(py).args(["-c", "import mcap, mcap_ros2.decoder"]).stdout(Stdio::null()).stderr(Stdio::null()).status().is_ok_and(|s| s.success())
+    };
+    if works(&python) {
+        return python;
+    }
+    // Built beside it, then renamed into place: a half-made environment is never reused.
+    let tmp = target.join(format!("python-mcap.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let out = Command::new("python3").args(["-m", "venv"]).arg(&tmp).output().expect("python3 must be installed to run the MCAP reader test");
+    assert!(out.status.success(), "python3 -m venv {} failed:\n{}", tmp.display(), String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(tmp.join("bin").join("python"))
+        .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "mcap", "mcap-ros2-support"])
+        .output()
+        .expect("run pip");
+    if !out.status.success() {
+        let _ = std::fs::remove_dir_all(&tmp);
+        panic!(
+            "pip could not install the Python MCAP readers (mcap, mcap-ros2-support) from PyPI; this test needs PyPI access:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let _ = std::fs::remove_dir_all(&venv);
+    std::fs::rename(&tmp, &venv).unwrap_or_else(|e| panic!("move {} to {}: {e}", tmp.display(), venv.display()));
+    assert!(works(&python), "the virtual environment {} cannot import mcap and mcap_ros2", venv.display());
+    python
+}
+
+/// Runs tests/python/check_mcap.py on a log; returns its JSON and whether its checks passed.
+pub fn check_mcap(file: &std::path::Path, namespace: &str) -> (serde_json::Value, bool) {
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python").join("check_mcap.py");
+    let out = Command::new(python_with_mcap()).arg(&script).arg(file).arg(namespace).output().expect("run check_mcap.py");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!("check_mcap.py printed no JSON ({e}); stderr:\n{}", String::from_utf8_lossy(&out.stderr))
+    });
+    (v, out.status.success())
+}
+
+/// `r4 report FILES --json`.
+pub fn report_json(files: &[&std::path::Path]) -> serde_json::Value {
+    let mut args: Vec<String> = vec!["report".into()];
+    args.extend(files.iter().map(|f| f.display().to_string()));
+    let a: Vec<&str> = args.iter().map(String::as_str).collect();
+    r4_json(&a)
+}

@@ -145,7 +145,15 @@ fn run(a: Args) -> Result<(), String> {
         overruns: 0,
         auto_activate: match (a.mode, &a.activate) {
             (Mode::Realtime, Some(n)) => Some(name(n)?),
-            _ => a.auto_activate.as_deref().map(name).transpose()?,
+            _ => match a.auto_activate.as_deref() {
+                // A restart after a crash or a watchdog kill comes back holding, as after any
+                // failure: only an operator's swap moves the robot again.
+                Some(n) if r4_daemon::notify::service_restarted() => {
+                    warn!("restarted by systemd: not auto-activating {n}; holding until `r4 swap {n}`");
+                    None
+                }
+                n => n.map(name).transpose()?,
+            },
         },
         status_every: a.status_every.max(1),
         heartbeat: &HEARTBEAT,

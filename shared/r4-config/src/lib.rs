@@ -29,6 +29,17 @@ mod embedded {
     ];
 }
 
+/// The shipped configuration embedded in the binaries, as (path relative to a config folder,
+/// text): `robot.toml`, `controllers/NAME.toml`, `scenarios/NAME.toml`. The installer writes
+/// them out as /etc/r4.
+pub fn embedded_files() -> Vec<(String, &'static str)> {
+    let mut files = vec![("robot.toml".to_string(), embedded::ROBOT)];
+    for (kind, list) in [("controllers", embedded::CONTROLLERS), ("scenarios", embedded::SCENARIOS)] {
+        files.extend(list.iter().map(|(name, text)| (format!("{kind}/{name}.toml"), *text)));
+    }
+    files
+}
+
 /// The scenario run when none is named.
 pub const DEFAULT_SCENARIO: &str = "paper-20g-200g";
 /// The controller run when none is named.

@@ -4,6 +4,8 @@
 //!
 //! Logging is for setup, state changes and shutdown only: never on the per-tick path.
 
+pub mod notify;
+
 use std::path::PathBuf;
 
 use clap::Args;
@@ -37,12 +39,31 @@ impl CommonArgs {
     }
 }
 
-/// Starts logging to stderr (journald captures it under systemd). RUST_LOG filters, default
-/// `info`.
+/// Starts logging: to journald when systemd connected stderr to the journal (`JOURNAL_STREAM`
+/// is set), with levels and fields kept as structured data; as text on stderr otherwise.
+/// RUST_LOG filters, default `info`.
 pub fn init_logging() {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    if stderr_is_journal()
+        && let Ok(journal) = tracing_journald::layer()
+    {
+        let _ = tracing_subscriber::registry().with(filter).with(journal).try_init();
+        return;
+    }
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+}
+
+/// True when stderr is the journal stream systemd gave this service. `JOURNAL_STREAM` is
+/// inherited by children whose stderr may be redirected elsewhere, so it must name stderr's
+/// own device and inode ("DEV:INODE"), as systemd.exec(5) recommends.
+fn stderr_is_journal() -> bool {
+    use std::os::unix::fs::MetadataExt;
+    let Some(stream) = std::env::var_os("JOURNAL_STREAM") else { return false };
+    let Ok(meta) = std::fs::metadata("/proc/self/fd/2") else { return false };
+    stream.to_str() == Some(format!("{}:{}", meta.dev(), meta.ino()).as_str())
 }
 
 /// Installs the SIGTERM/SIGINT handler; the loop polls [`stop_requested`].

@@ -5,9 +5,15 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
+mod bench;
+mod install;
 mod kin;
+mod logger_link;
+mod monitor;
 mod ops;
+mod plot;
 mod recorder;
+mod report;
 mod run;
 mod sim;
 
@@ -39,6 +45,18 @@ enum Cmd {
     Status(ops::StatusArgs),
     /// Activate a standby controller at the next tick boundary (make before break).
     Swap(ops::SwapArgs),
+    /// Install the stack as systemd services: binaries, units, /etc/r4, the user r4.
+    Install(install::InstallArgs),
+    /// Remove what `r4 install` installed (keeps /etc/r4, the logs and the user).
+    Uninstall(install::UninstallArgs),
+    /// Measure everything: in-process, transport, stack (lockstep, real time), swaps.
+    Bench(bench::BenchArgs),
+    /// The metrics of `r4 sim` recomputed from logs, per controller segment, side by side.
+    Report(report::ReportArgs),
+    /// PNG figures from logs: tracking errors, motor torques, M̂_tot (the paper's figures).
+    Plot(plot::PlotArgs),
+    /// Watch a running stack live (terminal UI, or one line per second with --plain).
+    Monitor(monitor::MonitorArgs),
 }
 
 fn main() -> ExitCode {
@@ -49,6 +67,12 @@ fn main() -> ExitCode {
         Cmd::Run(a) => run::main(a),
         Cmd::Status(a) => ops::status(a),
         Cmd::Swap(a) => ops::swap(a),
+        Cmd::Install(a) => install::install(a),
+        Cmd::Uninstall(a) => install::uninstall(a),
+        Cmd::Bench(a) => bench::main(a),
+        Cmd::Report(a) => report::main(a),
+        Cmd::Plot(a) => plot::main(a),
+        Cmd::Monitor(a) => monitor::main(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

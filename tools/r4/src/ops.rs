@@ -32,9 +32,40 @@ pub struct SwapArgs {
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
 
 fn client(namespace: &str) -> Result<(Bus, r4_bus::ControlClient), String> {
+    act_as_stack_owner()?;
     let bus = Bus::open(namespace, &format!("tool-{}", std::process::id())).map_err(|e| e.to_string())?;
     let c = bus.control_client().map_err(|e| e.to_string())?;
     Ok((bus, c))
+}
+
+/// iceoryx2's state directory (its default root path; r4 ships no iceoryx2 config).
+const ICEORYX_ROOT: &str = "/tmp/iceoryx2";
+
+/// Run by root against a stack that belongs to another user (the services' `r4`), become that
+/// user before touching the bus. iceoryx2 makes every file its creator's alone: a request
+/// written by root would be unreadable to the driver, which would never answer. Root may act
+/// as any user, so this grants nothing new; any other user stays who it is and is refused.
+fn act_as_stack_owner() -> Result<(), String> {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    if unsafe { libc::geteuid() } != 0 {
+        return Ok(());
+    }
+    let Ok(meta) = std::fs::metadata(ICEORYX_ROOT) else { return Ok(()) };
+    if meta.uid() == 0 {
+        return Ok(());
+    }
+    // SAFETY: plain system calls on integer ids; the order (groups, gid, then uid) is the one
+    // that leaves no privilege behind, and each result is checked.
+    let failed = unsafe { libc::setgroups(0, std::ptr::null()) != 0 || libc::setgid(meta.gid()) != 0 || libc::setuid(meta.uid()) != 0 };
+    if failed {
+        return Err(format!(
+            "cannot act as uid {}, the owner of {ICEORYX_ROOT} and of the running stack: {}",
+            meta.uid(),
+            std::io::Error::last_os_error()
+        ));
+    }
+    Ok(())
 }
 
 fn ask(c: &mut r4_bus::ControlClient, req: Request) -> Result<ControlResponse, String> {
@@ -113,12 +144,23 @@ pub fn print_status(s: &DriverStatus) {
 }
 
 pub fn status(a: StatusArgs) -> Result<(), String> {
-    let (_bus, mut c) = client(&a.namespace)?;
+    let (bus, mut c) = client(&a.namespace)?;
     let r = ask(&mut c, Request::Status)?;
+    // A logger publishes its status every 100 ms; none attached answers at once.
+    let logger = crate::logger_link::logger_status(&bus, Duration::from_millis(500))?;
     if a.json {
-        println!("{}", status_json(&r.status));
+        let mut v = status_json(&r.status);
+        v["logger"] = logger.as_ref().map_or(serde_json::Value::Null, crate::logger_link::status_json);
+        println!("{v}");
     } else {
         print_status(&r.status);
+        match logger {
+            Some(l) => println!(
+                "logger   tick {}, {} messages, {:.1} MB in file #{}; lost {} (state {}, reference {}, command {}, truth {}, status {})",
+                l.tick, l.samples_written, l.bytes_written as f64 / 1e6, l.file_index, l.lost_total, l.lost_state, l.lost_reference, l.lost_command, l.lost_truth, l.lost_driver_status
+            ),
+            None => println!("logger   none attached"),
+        }
     }
     Ok(())
 }

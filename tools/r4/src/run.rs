@@ -11,6 +11,7 @@ use clap::{Args, ValueEnum};
 use r4_bus::Bus;
 use r4_stack::sim::{RunRecorder, Simulation};
 
+use crate::logger_link::LoggerLink;
 use crate::recorder::Recorder;
 use crate::sim::{load_spec, print_table, report_json, ScenarioArgs};
 
@@ -32,6 +33,9 @@ pub struct RunArgs {
     /// Give up when the run has not finished after this long, s.
     #[arg(long, default_value_t = 600)]
     pub timeout_s: u64,
+    /// Record every topic to this MCAP file: starts r4-logger with the stack, before the driver.
+    #[arg(long)]
+    pub log: Option<PathBuf>,
 }
 
 /// A child daemon, named for messages.
@@ -107,7 +111,17 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     }
     let names: Vec<String> = spec.controllers.iter().map(|(n, _)| n.clone()).collect();
     let mut daemons = Vec::new();
+    let mut link = a.log.as_ref().map(|_| LoggerLink::new(&bus)).transpose()?;
     let started = (|| -> Result<(), String> {
+        if let (Some(file), Some(l)) = (&a.log, link.as_mut()) {
+            // Subscribed before State(0): its first status says so.
+            let mut args = common.clone();
+            args.extend(LoggerLink::logger_args(file));
+            daemons.push(spawn(&dir, "r4-logger", "r4-logger".into(), &args)?);
+            if l.wait_for(Duration::from_secs(30), |_| true)?.is_none() {
+                return Err("the logger did not come up within 30 s".into());
+            }
+        }
         for (n, _) in &spec.controllers {
             let mut args = common.clone();
             args.extend(["--name".into(), controller_arg(&a.s, n)]);
@@ -151,7 +165,15 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     let mut failure = None;
     let mut usage: Vec<Usage> = Vec::new();
     let mut last_usage = Instant::now();
+    // The stack's steady rate: from the first recorded tick to the last, start-up excluded.
+    let mut first_tick_at: Option<(Instant, u64)> = None;
+    let mut last_tick_at: Option<(Instant, u64)> = None;
     while rec.ticks() < ticks {
+        if rec.ticks() > 0 {
+            let now = (Instant::now(), rec.ticks());
+            first_tick_at.get_or_insert(now);
+            last_tick_at = Some(now);
+        }
         if last_usage.elapsed() > Duration::from_millis(100) {
             // The driver exits right after its last tick: keep its newest reading.
             sample_usage(&daemons, &mut usage);
@@ -199,6 +221,14 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     }
     sample_usage(&daemons, &mut usage);
     let usage: Vec<serde_json::Value> = usage.iter().map(|u| u.json(wall)).collect();
+    // The logger has every sample once it has the final State; SIGTERM then finishes its file.
+    let logged = match link.as_mut().filter(|_| failure.is_none()) {
+        Some(l) => l.wait_for(Duration::from_secs(30), |s| s.tick >= ticks)?,
+        None => None,
+    };
+    if link.is_some() && failure.is_none() && logged.is_none() {
+        failure = Some("the logger did not receive the final State within 30 s".into());
+    }
     let failures = stop_all(&mut daemons);
     if let Some(f) = failure {
         let others = if failures.is_empty() { String::new() } else { format!("; also: {}", failures.join("; ")) };
@@ -222,7 +252,11 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             o.insert("saturated_commands".into(), st.saturated_commands.into());
             o.insert("wall_s".into(), wall.into());
             o.insert("ticks_per_s".into(), (ticks as f64 / wall).into());
-            o.insert("steady_ticks_per_s".into(), rec.steady_ticks_per_s().into());
+            let steady = match (first_tick_at, last_tick_at) {
+                (Some((t0, k0)), Some((t1, k1))) if k1 > k0 => Some((k1 - k0) as f64 / t1.duration_since(t0).as_secs_f64()),
+                _ => None,
+            };
+            o.insert("steady_ticks_per_s".into(), steady.into());
             o.insert("processes".into(), usage.clone().into());
             o.insert("lost_samples".into(), rec.gaps.into());
             o.insert("missing_references".into(), rec.missing_references.into());
@@ -231,10 +265,16 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             o.insert("jitter_ns".into(), serde_json::json!({"p50": st.jitter_p50_ns, "p99": st.jitter_p99_ns, "p999": st.jitter_p999_ns, "max": st.jitter_max_ns}));
             o.insert("latency_ns".into(), serde_json::json!({"p50": st.latency_p50_ns, "p99": st.latency_p99_ns, "p999": st.latency_p999_ns, "max": st.latency_max_ns}));
             o.insert("overruns".into(), st.overruns.into());
+            if let (Some(f), Some(l)) = (&a.log, &logged) {
+                o.insert("log".into(), serde_json::json!({"file": f.display().to_string(), "lost_total": l.lost_total}));
+            }
         }
         println!("{}", serde_json::to_string(&v).map_err(|e| e.to_string())?);
     } else {
         print_table(&report, &spec);
+        if let (Some(f), Some(l)) = (&a.log, &logged) {
+            println!("log                  {} ({} lost)", f.display(), l.lost_total);
+        }
         println!();
         println!("stack ({:?}): {} ticks in {wall:.2} s = {:.0} ticks/s; missed {}, rejected {}, saturated {}", a.mode, ticks, ticks as f64 / wall, st.missed_ticks, st.rejected_commands, st.saturated_commands);
         if a.mode == Mode::Realtime {

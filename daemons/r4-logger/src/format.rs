@@ -1,0 +1,471 @@
+//! The MCAP format of r4 logs: one `ros2msg` schema per sample type and `cdr` messages, so
+//! Foxglove, PlotJuggler and the Python `mcap-ros2-support` decoder read them with no plug-in.
+//!
+//! # Why the CDR body is the sample's own bytes
+//!
+//! A CDR message is the 4-byte encapsulation header `00 01 00 00` (little-endian CDR) followed
+//! by the fields in order, each aligned to its own size counted from the byte after the header.
+//! Every r4 sample is `#[repr(C)]` with only 8-byte fields and byte arrays whose length is a
+//! multiple of 8 (`r4-bus` asserts the sizes at compile time), so every field already sits at
+//! an offset that is a multiple of its alignment and there is no padding: the CDR encoding is
+//! the header plus the struct's bytes, and decoding is the reverse. Fixed-size arrays carry no
+//! length prefix in CDR. The test `schemas_match_the_rust_layout` walks each schema with the
+//! CDR alignment rule and compares every field's offset and size with `offset_of!`.
+//!
+//! # One description per type
+//!
+//! [`msg_def!`] describes a sample once, as field names and Rust types. The compiler checks each
+//! declared type against the struct's field (a projection closure of that type must compile),
+//! offsets come from `offset_of!`, and the schema text, the CDR walk and the test all derive from
+//! that description.
+
+use std::collections::BTreeMap;
+use std::mem::{offset_of, size_of};
+
+use r4_bus::services::Topic;
+use r4_bus::{Command, ControllerEntry, DriverStatus, LoggerStatus, Name, Reference, State, Truth};
+
+#[cfg(not(target_endian = "little"))]
+compile_error!("r4 logs are little-endian CDR made of the samples' own bytes: a big-endian host would have to swap every field");
+
+/// The ROS package the schemas belong to (`r4_msgs/msg/State`).
+pub const PACKAGE: &str = "r4_msgs";
+pub const SCHEMA_ENCODING: &str = "ros2msg";
+pub const MESSAGE_ENCODING: &str = "cdr";
+/// CDR encapsulation: representation CDR_LE, options 0.
+pub const CDR_HEADER: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
+/// MCAP profile written in the header: the ROS 2 profile is what `ros2msg` + `cdr` imply.
+pub const PROFILE: &str = "ros2";
+/// Name of the metadata record written at the start of each file (what was logged).
+pub const META_LOG: &str = "r4_log";
+/// Name of the metadata record written when a file is closed (what was written and lost).
+pub const META_LOGGER: &str = "r4_logger";
+
+/// A primitive ROS 2 type.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Prim {
+    U8,
+    U64,
+    F64,
+}
+
+impl Prim {
+    pub fn ros_name(self) -> &'static str {
+        match self {
+            Prim::U8 => "uint8",
+            Prim::U64 => "uint64",
+            Prim::F64 => "float64",
+        }
+    }
+
+    pub fn size(self) -> usize {
+        match self {
+            Prim::U8 => 1,
+            Prim::U64 | Prim::F64 => 8,
+        }
+    }
+}
+
+/// What a field holds: a primitive, or a nested message type.
+#[derive(Clone, Copy, Debug)]
+pub enum Kind {
+    Prim(Prim),
+    Msg(fn() -> MsgDef),
+}
+
+/// One field of a message, with its place in the Rust struct.
+#[derive(Clone, Debug)]
+pub struct Field {
+    pub name: &'static str,
+    pub kind: Kind,
+    /// Fixed array length; `None` for a single value.
+    pub len: Option<usize>,
+    /// `offset_of!` in the Rust struct.
+    pub offset: usize,
+    /// `size_of` of the field's Rust type.
+    pub size: usize,
+}
+
+/// A message type: its short name (`State`), Rust size and fields in order.
+#[derive(Clone, Debug)]
+pub struct MsgDef {
+    pub name: &'static str,
+    pub size: usize,
+    pub fields: Vec<Field>,
+}
+
+/// How a Rust field type maps to ROS 2: element kind and array length.
+pub trait RosField {
+    const KIND: Kind;
+    const LEN: Option<usize>;
+}
+
+impl RosField for u64 {
+    const KIND: Kind = Kind::Prim(Prim::U64);
+    const LEN: Option<usize> = None;
+}
+impl RosField for f64 {
+    const KIND: Kind = Kind::Prim(Prim::F64);
+    const LEN: Option<usize> = None;
+}
+impl RosField for u8 {
+    const KIND: Kind = Kind::Prim(Prim::U8);
+    const LEN: Option<usize> = None;
+}
+/// A controller name travels as its 32 zero-padded bytes.
+impl RosField for Name {
+    const KIND: Kind = Kind::Prim(Prim::U8);
+    const LEN: Option<usize> = Some(r4_bus::NAME_LEN);
+}
+impl RosField for ControllerEntry {
+    const KIND: Kind = Kind::Msg(controller_entry);
+    const LEN: Option<usize> = None;
+}
+/// Arrays of scalars or of messages (no arrays of arrays: no sample has one).
+impl<T: RosField, const N: usize> RosField for [T; N] {
+    const KIND: Kind = T::KIND;
+    const LEN: Option<usize> = Some(N);
+}
+
+/// Describes a `#[repr(C)]` sample once: `msg_def!(fn_name, Type, "Name", { field: RustType, ... })`.
+macro_rules! msg_def {
+    ($fn_name:ident, $ty:ty, $name:literal, { $($field:ident : $fty:ty),* $(,)? }) => {
+        #[doc = concat!("The description of `", stringify!($ty), "` (ROS 2 `", $name, "`).")]
+        pub fn $fn_name() -> MsgDef {
+            // Each declared type must be the struct field's type, or this does not compile.
+            $( let _: fn(&$ty) -> &$fty = |s| &s.$field; )*
+            MsgDef {
+                name: $name,
+                size: size_of::<$ty>(),
+                fields: vec![$(Field {
+                    name: stringify!($field),
+                    kind: <$fty as RosField>::KIND,
+                    len: <$fty as RosField>::LEN,
+                    offset: offset_of!($ty, $field),
+                    size: size_of::<$fty>(),
+                }),*],
+            }
+        }
+    };
+}
+
+msg_def!(state, State, "State", {
+    tick: u64, t: f64, q: [f64; 4], q_dot: [f64; 4], x: [f64; 3], x_dot: [f64; 3],
+    torque_prev: [f64; 4], active: Name, active_since: u64, next_active: Name, switch_tick: u64,
+    driver_flags: u64, driver_epoch: u64,
+});
+
+msg_def!(reference, Reference, "Reference", {
+    tick: u64, t: f64, x_d: [f64; 3], x_dot_d: [f64; 3], x_ddot_d: [f64; 3], q_d: [f64; 4],
+    q_dot_d: [f64; 4], q_ddot_d: [f64; 4], segment: u64, cycle: u64, gripper: u64,
+    plan_epoch: u64, plan_end_tick: u64,
+});
+
+msg_def!(command, Command, "Command", {
+    tick: u64, t: f64, torque: [f64; 4], controller: Name, estimates: [f64; 12],
+    n_estimates: u64, flags: u64, compute_ns: u64, gripper: u64,
+});
+
+msg_def!(truth, Truth, "Truth", {
+    tick: u64, t: f64, x: [f64; 3], x_dot: [f64; 3], q: [f64; 4], m_tot: f64, i_tot: f64,
+    payload: f64,
+});
+
+msg_def!(controller_entry, ControllerEntry, "ControllerEntry", {
+    name: Name, state: u64, consecutive_valid: u64, last_tick: u64, rejected: u64,
+    last_reject: u64,
+});
+
+msg_def!(driver_status, DriverStatus, "DriverStatus", {
+    tick: u64, t: f64, mode: u64, active: Name, fallback: u64, missed_ticks: u64,
+    rejected_commands: u64, saturated_commands: u64, jitter_p50_ns: u64, jitter_p99_ns: u64,
+    jitter_p999_ns: u64, jitter_max_ns: u64, latency_p50_ns: u64, latency_p99_ns: u64,
+    latency_p999_ns: u64, latency_max_ns: u64, overruns: u64, driver_epoch: u64,
+    last_swap_tick: u64, last_swap_from: Name, last_swap_to: Name, last_swap_step_nm: f64,
+    max_tracking_step_nm: f64, last_loss_to_hold_ticks: u64, n_controllers: u64,
+    controllers: [ControllerEntry; 8],
+});
+
+msg_def!(logger_status, LoggerStatus, "LoggerStatus", {
+    tick: u64, t: f64, started_tick: u64, samples_written: u64, lost_state: u64,
+    lost_reference: u64, lost_command: u64, lost_truth: u64, lost_driver_status: u64,
+    lost_total: u64, skipped: u64, bytes_written: u64, file_index: u64, file_name_hash: u64,
+    writer_backlog: u64, logger_epoch: u64,
+});
+
+/// The full schema name of a message type (`r4_msgs/msg/State`).
+pub fn schema_name(def: &MsgDef) -> String {
+    format!("{PACKAGE}/msg/{}", def.name)
+}
+
+fn field_type(f: &Field) -> String {
+    let base = match f.kind {
+        Kind::Prim(p) => p.ros_name().to_string(),
+        Kind::Msg(d) => d().name.to_string(),
+    };
+    match f.len {
+        Some(n) => format!("{base}[{n}]"),
+        None => base,
+    }
+}
+
+fn push_fields(def: &MsgDef, out: &mut String) {
+    for f in &def.fields {
+        out.push_str(&field_type(f));
+        out.push(' ');
+        out.push_str(f.name);
+        out.push('\n');
+    }
+}
+
+fn nested(def: &MsgDef, found: &mut BTreeMap<&'static str, MsgDef>) {
+    for f in &def.fields {
+        if let Kind::Msg(d) = f.kind {
+            let d = d();
+            nested(&d, found);
+            found.entry(d.name).or_insert(d);
+        }
+    }
+}
+
+/// The `ros2msg` schema text: the fields, then each nested type after a line of 80 `=` and
+/// `MSG: r4_msgs/Type` (the layout rosbag2 writes and Foxglove and mcap-ros2-support parse).
+pub fn schema_text(def: &MsgDef) -> String {
+    let mut out = String::new();
+    push_fields(def, &mut out);
+    let mut found = BTreeMap::new();
+    nested(def, &mut found);
+    for d in found.values() {
+        out.push_str(&"=".repeat(80));
+        out.push('\n');
+        out.push_str(&format!("MSG: {PACKAGE}/{}\n", d.name));
+        push_fields(d, &mut out);
+    }
+    out
+}
+
+/// A sample type that is logged.
+///
+/// # Safety
+///
+/// Implementors are `#[repr(C)]`, have no padding, and every bit pattern is a valid value
+/// (only `u64`, `f64` and byte arrays, possibly nested): [`encode`] reads their bytes and
+/// [`decode`] builds them from arbitrary bytes.
+pub unsafe trait Sample: Topic + Default {
+    fn def() -> MsgDef;
+    /// The tick the sample belongs to (its log time is tick × Δt).
+    fn tick(&self) -> u64;
+}
+
+macro_rules! sample {
+    ($ty:ty, $def:ident) => {
+        // SAFETY: r4-bus declares these `#[repr(C)]` of u64/f64/byte arrays only and asserts
+        // at compile time that their size is the sum of their fields (no padding);
+        // `schemas_match_the_rust_layout` checks the field offsets.
+        unsafe impl Sample for $ty {
+            fn def() -> MsgDef {
+                $def()
+            }
+            fn tick(&self) -> u64 {
+                self.tick
+            }
+        }
+    };
+}
+sample!(State, state);
+sample!(Reference, reference);
+sample!(Command, command);
+sample!(Truth, truth);
+sample!(DriverStatus, driver_status);
+sample!(LoggerStatus, logger_status);
+
+/// The MCAP topic of a sample type in a namespace: `/{namespace}/{service suffix}`.
+pub fn topic<T: Topic>(namespace: &str) -> String {
+    format!("/{namespace}/{}", T::SUFFIX)
+}
+
+/// Appends the CDR message of `sample` (header, then the sample's bytes) to `out`.
+pub fn encode<T: Sample>(sample: &T, out: &mut Vec<u8>) {
+    out.extend_from_slice(&CDR_HEADER);
+    // SAFETY: `Sample` promises no padding, so all size_of::<T>() bytes are initialised.
+    let bytes = unsafe { std::slice::from_raw_parts((sample as *const T).cast::<u8>(), size_of::<T>()) };
+    out.extend_from_slice(bytes);
+}
+
+/// The sample in a CDR message written by [`encode`].
+pub fn decode<T: Sample>(data: &[u8]) -> Result<T, String> {
+    let want = CDR_HEADER.len() + size_of::<T>();
+    if data.len() != want {
+        return Err(format!("a {} message must be {want} bytes, this one is {}", T::def().name, data.len()));
+    }
+    if data[..4] != CDR_HEADER {
+        return Err(format!("a {} message does not start with the little-endian CDR header 00 01 00 00", T::def().name));
+    }
+    let mut value = T::default();
+    // SAFETY: `Sample` promises every bit pattern is valid; the length was checked.
+    unsafe {
+        std::ptr::copy_nonoverlapping(data[4..].as_ptr(), (&mut value as *mut T).cast::<u8>(), size_of::<T>());
+    }
+    Ok(value)
+}
+
+/// Any decoded r4 message.
+#[derive(Clone, Copy, Debug)]
+pub enum Decoded {
+    State(State),
+    Reference(Reference),
+    Command(Command),
+    Truth(Truth),
+    DriverStatus(DriverStatus),
+    LoggerStatus(LoggerStatus),
+}
+
+/// Decodes a message by its channel's schema name; `None` for a schema r4 does not know.
+pub fn decode_any(schema: &str, data: &[u8]) -> Option<Result<Decoded, String>> {
+    let short = schema.strip_prefix(PACKAGE)?.strip_prefix("/msg/")?;
+    Some(match short {
+        "State" => decode::<State>(data).map(Decoded::State),
+        "Reference" => decode::<Reference>(data).map(Decoded::Reference),
+        "Command" => decode::<Command>(data).map(Decoded::Command),
+        "Truth" => decode::<Truth>(data).map(Decoded::Truth),
+        "DriverStatus" => decode::<DriverStatus>(data).map(Decoded::DriverStatus),
+        "LoggerStatus" => decode::<LoggerStatus>(data).map(Decoded::LoggerStatus),
+        _ => return None,
+    })
+}
+
+/// Every logged message type, for tests and tools.
+pub fn all_defs() -> Vec<MsgDef> {
+    vec![state(), reference(), command(), truth(), driver_status(), logger_status()]
+}
+
+/// The CDR offset and size of every primitive (array) in a message, walking the schema with
+/// CDR's rule (each primitive aligned to its size, counted from after the header); paths
+/// name nested elements (`controllers[3].name`).
+pub fn cdr_layout(def: &MsgDef) -> Vec<(String, usize, usize)> {
+    fn walk(def: &MsgDef, prefix: &str, pos: &mut usize, out: &mut Vec<(String, usize, usize)>) {
+        for f in &def.fields {
+            let path = format!("{prefix}{}", f.name);
+            match f.kind {
+                Kind::Prim(p) => {
+                    *pos = pos.div_ceil(p.size()) * p.size();
+                    let size = p.size() * f.len.unwrap_or(1);
+                    out.push((path, *pos, size));
+                    *pos += size;
+                }
+                Kind::Msg(d) => {
+                    let d = d();
+                    match f.len {
+                        Some(n) => {
+                            for i in 0..n {
+                                walk(&d, &format!("{path}[{i}]."), pos, out);
+                            }
+                        }
+                        None => walk(&d, &format!("{path}."), pos, out),
+                    }
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    let mut pos = 0;
+    walk(def, "", &mut pos, &mut out);
+    out
+}
+
+/// The same list from the Rust layout (`offset_of!`), to compare with [`cdr_layout`].
+pub fn rust_layout(def: &MsgDef) -> Vec<(String, usize, usize)> {
+    fn walk(def: &MsgDef, prefix: &str, base: usize, out: &mut Vec<(String, usize, usize)>) {
+        for f in &def.fields {
+            let path = format!("{prefix}{}", f.name);
+            match f.kind {
+                Kind::Prim(_) => out.push((path, base + f.offset, f.size)),
+                Kind::Msg(d) => {
+                    let d = d();
+                    match f.len {
+                        Some(n) => {
+                            for i in 0..n {
+                                walk(&d, &format!("{path}[{i}]."), base + f.offset + i * d.size, out);
+                            }
+                        }
+                        None => walk(&d, &format!("{path}."), base + f.offset, out),
+                    }
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(def, "", 0, &mut out);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schemas_match_the_rust_layout() {
+        for def in all_defs() {
+            let cdr = cdr_layout(&def);
+            let rust = rust_layout(&def);
+            assert_eq!(cdr, rust, "{}: the CDR walk of the schema and the Rust layout differ", def.name);
+            // Contiguous from 0 to the struct's end: no padding, no field missing from the schema.
+            let mut end = 0;
+            for (path, off, size) in &rust {
+                assert_eq!(*off, end, "{}: a gap or overlap before {path}", def.name);
+                end = off + size;
+            }
+            assert_eq!(end, def.size, "{}: the schema covers {end} of {} bytes", def.name, def.size);
+            // Every field's size is its ROS type's size.
+            for f in &def.fields {
+                let elem = match f.kind {
+                    Kind::Prim(p) => p.size(),
+                    Kind::Msg(d) => d().size,
+                };
+                assert_eq!(f.size, elem * f.len.unwrap_or(1), "{}.{}", def.name, f.name);
+            }
+        }
+    }
+
+    #[test]
+    fn schema_text_is_ros2msg_with_the_nested_type_after_the_separator() {
+        let text = schema_text(&driver_status());
+        assert!(text.starts_with("uint64 tick\nfloat64 t\nuint64 mode\nuint8[32] active\n"), "{text}");
+        assert!(text.contains("\nControllerEntry[8] controllers\n"), "{text}");
+        let sep = format!("{}\nMSG: r4_msgs/ControllerEntry\nuint8[32] name\nuint64 state\n", "=".repeat(80));
+        assert!(text.contains(&sep), "{text}");
+        assert_eq!(schema_name(&state()), "r4_msgs/msg/State");
+        assert!(!schema_text(&state()).contains("MSG:"));
+    }
+
+    #[test]
+    fn encoding_is_the_header_and_the_bytes_and_decodes_back() {
+        let s = State { tick: 7, t: 7e-4, q: [1.0, -2.0, 3.5, 0.25], active: Name::new("adaptive").unwrap(), ..Default::default() };
+        let mut buf = Vec::new();
+        encode(&s, &mut buf);
+        assert_eq!(buf.len(), 4 + size_of::<State>());
+        assert_eq!(buf[..4], CDR_HEADER);
+        assert_eq!(buf[4..12], 7u64.to_le_bytes());
+        assert_eq!(buf[12..20], 7e-4f64.to_le_bytes());
+        let off = 4 + offset_of!(State, active);
+        assert_eq!(&buf[off..off + 8], b"adaptive");
+        assert_eq!(decode::<State>(&buf).unwrap(), s);
+        assert!(decode::<State>(&buf[..100]).is_err());
+        let mut d = DriverStatus { n_controllers: 1, ..Default::default() };
+        d.controllers[0].last_tick = 99;
+        buf.clear();
+        encode(&d, &mut buf);
+        match decode_any("r4_msgs/msg/DriverStatus", &buf) {
+            Some(Ok(Decoded::DriverStatus(back))) => assert_eq!(back, d),
+            other => panic!("{other:?}"),
+        }
+        assert!(decode_any("geometry_msgs/msg/Point", &buf).is_none());
+    }
+
+    #[test]
+    fn topics_follow_the_services() {
+        assert_eq!(topic::<State>("r4"), "/r4/state");
+        assert_eq!(topic::<DriverStatus>("lab"), "/lab/driver_status");
+        assert_eq!(topic::<LoggerStatus>("r4"), "/r4/logger_status");
+    }
+}

@@ -1,0 +1,613 @@
+//! `r4-logger`: records every topic of a stack (State, Reference, Command, Truth,
+//! DriverStatus) to MCAP, publishes its own LoggerStatus about 10 times a second, and finishes
+//! its file cleanly on SIGTERM/SIGINT.
+//!
+//! Off the critical path by construction: it only polls its subscribers (no listener on the
+//! driver's events, so the driver's notify costs nothing more), every subscriber has a deep
+//! queue (DEEP_BUFFER, 1.6 s at 10 kHz) with iceoryx2's safe overflow, so a stalled logger
+//! loses samples — counted from tick gaps — and never blocks or slows a publisher. Draining and
+//! writing are two threads joined by a queue: compression and disk stalls never delay draining.
+//!
+//! Messages are written per tick, in tick order: the drain thread holds each sample until the
+//! State of a later tick has arrived (every sample of tick k is published before State(k+1)),
+//! then releases State(k), Reference(k), the Commands of k, Truth(k) together. So a file read
+//! in order is read tick by tick, files rotate at tick boundaries, and log times (tick × Δt,
+//! the driver's time, never the receive time) only move forward within a file.
+
+use std::cmp::Reverse;
+use std::collections::{BTreeMap, BinaryHeap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{mpsc, Arc};
+use std::time::{Duration, Instant};
+
+use clap::{Parser, ValueEnum};
+use r4_bus::services::{Topic, DEEP_BUFFER};
+use r4_bus::{Bus, Command, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber, Truth};
+use r4_daemon::{epoch_now, stop_requested, CommonArgs};
+use r4_logger::format::{self, Decoded, Sample};
+use r4_logger::gaps::GapTracker;
+use r4_logger::writer::{Compression, FileNamer, LogWriter, TopicId, WriterOptions, N_TOPICS};
+use tracing::{info, warn};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum CompressionArg {
+    Zstd,
+    Lz4,
+    None,
+}
+
+impl From<CompressionArg> for Compression {
+    fn from(c: CompressionArg) -> Compression {
+        match c {
+            CompressionArg::Zstd => Compression::Zstd,
+            CompressionArg::Lz4 => Compression::Lz4,
+            CompressionArg::None => Compression::None,
+        }
+    }
+}
+
+#[derive(Parser)]
+#[command(name = "r4-logger", version, about = "r4 logger: every topic of a stack to MCAP (Foxglove-readable)")]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+    /// The log file (with rotation: FILE-000.mcap, FILE-001.mcap, ...).
+    #[arg(long, conflicts_with = "dir")]
+    out: Option<PathBuf>,
+    /// Folder for a log named r4-NAMESPACE-YYYYMMDDTHHMMSSZ.mcap (default: the current folder).
+    #[arg(long)]
+    dir: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = CompressionArg::Zstd)]
+    compression: CompressionArg,
+    /// Target uncompressed chunk size, bytes (default 1 MiB: about 0.1 s of a 10 kHz stack).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1024..))]
+    chunk_size: Option<u64>,
+    /// Start the next numbered file when the current one reaches N MB.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    rotate_mb: Option<u64>,
+    /// Start the next numbered file after N seconds.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    rotate_s: Option<u64>,
+    /// End the chunk and flush to disk every N seconds, so a crash loses at most that much.
+    #[arg(long, default_value_t = 1.0)]
+    flush_s: f64,
+    /// Measure instead of logging: rewrite the messages of this log with each compression and
+    /// print bytes and write time per message (JSON lines).
+    #[arg(long)]
+    bench_from: Option<PathBuf>,
+    /// With --bench-from: write the input this many times over (longer runs, steadier figures).
+    #[arg(long, default_value_t = 1, requires = "bench_from")]
+    bench_repeat: u64,
+}
+
+/// How long the drain thread sleeps between drains. 2 ms is 20 ticks: far below the queues'
+/// 16384, and few enough wake-ups (500/s) to stay out of the control processes' way.
+const DRAIN_PERIOD: Duration = Duration::from_millis(2);
+/// LoggerStatus period (about 10 Hz).
+const STATUS_PERIOD: Duration = Duration::from_millis(100);
+/// Without a new State for this long (driver stopped or gone), everything held is written.
+const IDLE_RELEASE: Duration = Duration::from_millis(500);
+/// Batches the writer may lag behind (one per drain: about 16 s at 2 ms); beyond that the
+/// drain thread waits for the writer and the subscribers' queues absorb the rest, then
+/// overflow — counted as lost, never blocking a publisher.
+const WRITER_BACKLOG: usize = 8192;
+
+fn main() -> std::process::ExitCode {
+    r4_daemon::run("r4-logger", || {
+        let a = Args::parse();
+        match &a.bench_from {
+            Some(input) => bench(&a, input),
+            None => run(a),
+        }
+    })
+}
+
+/// Messages for the writer thread: encoded bytes in one buffer, plus where each message is.
+#[derive(Default)]
+struct Batch {
+    buf: Vec<u8>,
+    msgs: Vec<(TopicId, u64, usize, usize)>,
+    /// The latest loss counters, for the closing metadata of the file.
+    meta: Option<BTreeMap<String, String>>,
+}
+
+/// What the writer thread tells the drain thread (for LoggerStatus).
+#[derive(Default)]
+struct WriterShared {
+    bytes: AtomicU64,
+    written: AtomicU64,
+    file_index: AtomicU64,
+    file_hash: AtomicU64,
+    backlog: AtomicU64,
+}
+
+/// A sample waiting for its tick to be complete, ordered by (driver run, tick, topic, arrival).
+struct Held {
+    key: (u64, u64, TopicId, u64),
+    data: Vec<u8>,
+}
+
+impl PartialEq for Held {
+    fn eq(&self, o: &Self) -> bool {
+        self.key == o.key
+    }
+}
+impl Eq for Held {}
+impl PartialOrd for Held {
+    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(o))
+    }
+}
+impl Ord for Held {
+    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+        self.key.cmp(&o.key)
+    }
+}
+
+/// Gap counters of every stream.
+#[derive(Default)]
+struct Losses {
+    state: GapTracker,
+    truth: GapTracker,
+    status: GapTracker,
+    /// Per plan: a new plan (or generator) starts its own tick sequence.
+    reference: HashMap<u64, GapTracker>,
+    /// Per controller.
+    command: HashMap<Name, GapTracker>,
+    /// Samples that arrived after their tick was already written (written late, not lost).
+    late: u64,
+}
+
+impl Losses {
+    fn new() -> Losses {
+        Losses { state: GapTracker::per_tick(), truth: GapTracker::per_tick(), status: GapTracker::periodic(), ..Default::default() }
+    }
+
+    fn lost_reference(&self) -> u64 {
+        self.reference.values().map(|g| g.lost).sum()
+    }
+    fn lost_command(&self) -> u64 {
+        self.command.values().map(|g| g.lost).sum()
+    }
+    fn lost_total(&self) -> u64 {
+        self.state.lost + self.truth.lost + self.status.lost + self.lost_reference() + self.lost_command()
+    }
+    fn skipped(&self) -> u64 {
+        self.state.skipped
+            + self.truth.skipped
+            + self.status.skipped
+            + self.reference.values().map(|g| g.skipped).sum::<u64>()
+            + self.command.values().map(|g| g.skipped).sum::<u64>()
+    }
+
+    fn meta(&self, started: Option<u64>, last: Option<u64>, epoch: u64) -> BTreeMap<String, String> {
+        let mut m = BTreeMap::new();
+        let mut put = |k: &str, v: String| {
+            m.insert(k.to_string(), v);
+        };
+        put("logger_epoch", epoch.to_string());
+        put("started_tick", started.map_or("none".into(), |t| t.to_string()));
+        put("last_tick", last.map_or("none".into(), |t| t.to_string()));
+        put("lost_state", self.state.lost.to_string());
+        put("lost_reference", self.lost_reference().to_string());
+        put("lost_command", self.lost_command().to_string());
+        put("lost_truth", self.truth.lost.to_string());
+        put("lost_driver_status", self.status.lost.to_string());
+        put("lost_total", self.lost_total().to_string());
+        put("skipped", self.skipped().to_string());
+        put("late", self.late.to_string());
+        let mut names: Vec<_> = self.command.iter().collect();
+        names.sort_by(|a, b| a.0.as_str().cmp(b.0.as_str()));
+        for (n, g) in names {
+            put(&format!("lost_command.{}", n.as_str()), g.lost.to_string());
+            put(&format!("skipped_command.{}", n.as_str()), g.skipped.to_string());
+        }
+        m
+    }
+
+    fn line(&self) -> String {
+        let mut per: Vec<String> = self.command.iter().map(|(n, g)| format!("{} {}", n.as_str(), g.lost)).collect();
+        per.sort();
+        format!(
+            "lost {} (state {}, reference {}, command {} [{}], truth {}, driver_status {}); skipped by publishers {}; late {}",
+            self.lost_total(),
+            self.state.lost,
+            self.lost_reference(),
+            self.lost_command(),
+            per.join(", "),
+            self.truth.lost,
+            self.status.lost,
+            self.skipped(),
+            self.late
+        )
+    }
+}
+
+struct Subs {
+    state: Subscriber<State>,
+    reference: Subscriber<Reference>,
+    command: Subscriber<Command>,
+    truth: Subscriber<Truth>,
+    status: Subscriber<DriverStatus>,
+}
+
+/// The drain thread's state.
+struct Logger {
+    subs: Subs,
+    held: BinaryHeap<Reverse<Held>>,
+    arrival: u64,
+    /// Driver runs seen (a new driver epoch starts a new run at tick 0).
+    run: u64,
+    /// Ticks of the current run below this are complete (State of a later tick received).
+    complete_below: u64,
+    latest_state: Option<State>,
+    started_tick: Option<u64>,
+    last_state_at: Instant,
+    losses: Losses,
+    epoch: u64,
+}
+
+impl Logger {
+    fn hold<T: Sample>(&mut self, topic: TopicId, s: &T) {
+        let mut data = Vec::with_capacity(4 + std::mem::size_of::<T>());
+        format::encode(s, &mut data);
+        if s.tick() < self.complete_below && topic != TopicId::LoggerStatus {
+            self.losses.late += 1;
+        }
+        self.arrival += 1;
+        self.held.push(Reverse(Held { key: (self.run, s.tick(), topic, self.arrival), data }));
+    }
+
+    /// Takes everything queued: States first, so every other sample of a tick before the
+    /// newest State is already queued when the others are drained.
+    fn drain(&mut self) -> Result<(), String> {
+        let e = |e: r4_bus::BusError| e.to_string();
+        let mut states = Vec::new();
+        let n = self.subs.state.drain(|s| states.push(*s)).map_err(e)?;
+        let full = n >= self.subs.state.buffer_size();
+        for s in &states {
+            if let Some(prev) = self.latest_state
+                && prev.driver_epoch != s.driver_epoch
+            {
+                // A new driver run starts afresh: its samples sort after the old run's.
+                info!(tick = s.tick, "a new driver run");
+                self.run += 1;
+                self.complete_below = 0;
+                self.losses.state = GapTracker::per_tick();
+                self.losses.truth = GapTracker::per_tick();
+                self.losses.status = GapTracker::periodic();
+            }
+            self.losses.state.see(s.tick, full);
+            self.started_tick.get_or_insert(s.tick);
+            self.latest_state = Some(*s);
+            self.last_state_at = Instant::now();
+            self.hold(TopicId::State, s);
+        }
+        let mut refs = Vec::new();
+        let n = self.subs.reference.drain(|r| refs.push(*r)).map_err(e)?;
+        let full = n >= self.subs.reference.buffer_size();
+        for r in &refs {
+            self.losses.reference.entry(r.plan_epoch).or_insert_with(GapTracker::per_tick).see(r.tick, full);
+            self.hold(TopicId::Reference, r);
+        }
+        if self.losses.reference.len() > 16 {
+            // Old plans are over; keep the counts, drop the trackers of finished plans.
+            let newest = refs.last().map(|r| r.plan_epoch);
+            let lost: u64 = self.losses.reference.iter().filter(|(k, _)| Some(**k) != newest).map(|(_, g)| g.lost).sum();
+            let skipped: u64 = self.losses.reference.iter().filter(|(k, _)| Some(**k) != newest).map(|(_, g)| g.skipped).sum();
+            self.losses.reference.retain(|k, _| Some(*k) == newest);
+            let old = self.losses.reference.entry(0).or_insert_with(GapTracker::per_tick);
+            old.lost += lost;
+            old.skipped += skipped;
+        }
+        let mut cmds = Vec::new();
+        let n = self.subs.command.drain(|c| cmds.push(*c)).map_err(e)?;
+        let full = n >= self.subs.command.buffer_size();
+        for c in &cmds {
+            self.losses.command.entry(c.controller).or_insert_with(GapTracker::per_tick).see(c.tick, full);
+            self.hold(TopicId::Command, c);
+        }
+        let mut truths = Vec::new();
+        let n = self.subs.truth.drain(|t| truths.push(*t)).map_err(e)?;
+        let full = n >= self.subs.truth.buffer_size();
+        for t in &truths {
+            self.losses.truth.see(t.tick, full);
+            self.hold(TopicId::Truth, t);
+        }
+        let mut statuses = Vec::new();
+        let n = self.subs.status.drain(|s| statuses.push(*s)).map_err(e)?;
+        let full = n >= self.subs.status.buffer_size();
+        for s in &statuses {
+            self.losses.status.see(s.tick, full);
+            self.hold(TopicId::DriverStatus, s);
+        }
+        if let Some(s) = self.latest_state {
+            // Tick k is complete once State(k+1) is here.
+            self.complete_below = self.complete_below.max(s.tick);
+        }
+        Ok(())
+    }
+
+    /// Moves every sample of a complete tick (with `all`: every sample) into `batch`, in
+    /// (run, tick, topic, arrival) order. Without a new State for a while (the driver stopped
+    /// or died) everything is complete.
+    fn release(&mut self, batch: &mut Batch, all: bool) {
+        let all = all || self.last_state_at.elapsed() > IDLE_RELEASE;
+        let bound = (self.run, self.complete_below);
+        while let Some(Reverse(h)) = self.held.peek() {
+            if !all && (h.key.0, h.key.1) >= bound {
+                break;
+            }
+            let Some(Reverse(h)) = self.held.pop() else { break };
+            let start = batch.buf.len();
+            batch.buf.extend_from_slice(&h.data);
+            batch.msgs.push((h.key.2, h.key.1, start, h.data.len()));
+        }
+    }
+
+    fn status(&self, shared: &WriterShared) -> LoggerStatus {
+        let tick = self.latest_state.map_or(0, |s| s.tick);
+        LoggerStatus {
+            tick,
+            t: self.latest_state.map_or(0.0, |s| s.t),
+            started_tick: self.started_tick.unwrap_or(0),
+            samples_written: shared.written.load(Ordering::Relaxed),
+            lost_state: self.losses.state.lost,
+            lost_reference: self.losses.lost_reference(),
+            lost_command: self.losses.lost_command(),
+            lost_truth: self.losses.truth.lost,
+            lost_driver_status: self.losses.status.lost,
+            lost_total: self.losses.lost_total(),
+            skipped: self.losses.skipped(),
+            bytes_written: shared.bytes.load(Ordering::Relaxed),
+            file_index: shared.file_index.load(Ordering::Relaxed),
+            file_name_hash: shared.file_hash.load(Ordering::Relaxed),
+            writer_backlog: shared.backlog.load(Ordering::Relaxed),
+            logger_epoch: self.epoch,
+        }
+    }
+}
+
+/// FNV-1a, 64 bits: a stable short identity for a file name.
+fn fnv1a(s: &str) -> u64 {
+    s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// `YYYYMMDDTHHMMSSZ` of now, UTC (civil-from-days, H. Hinnant's algorithm).
+fn utc_stamp() -> String {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!("{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z", rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+fn log_path(a: &Args) -> PathBuf {
+    match (&a.out, &a.dir) {
+        (Some(f), _) => f.clone(),
+        (None, dir) => dir.clone().unwrap_or_else(|| PathBuf::from(".")).join(format!("r4-{}-{}.mcap", a.common.namespace, utc_stamp())),
+    }
+}
+
+fn writer_options(a: &Args, scenario: &str, dt_ns: u64, compression: Compression, epoch: u64) -> WriterOptions {
+    let mut meta = BTreeMap::new();
+    // The scenario as the configuration names it (also when given as a path).
+    meta.insert("scenario".to_string(), scenario.to_string());
+    meta.insert("logger_epoch".to_string(), epoch.to_string());
+    meta.insert("started_unix_ns".to_string(), epoch_now().to_string());
+    meta.insert("r4_version".to_string(), env!("CARGO_PKG_VERSION").to_string());
+    WriterOptions {
+        compression,
+        chunk_size: a.chunk_size,
+        rotate_bytes: a.rotate_mb.map(|m| m * 1_000_000),
+        rotate_after: a.rotate_s.map(Duration::from_secs),
+        flush_every: (a.flush_s > 0.0).then(|| Duration::from_secs_f64(a.flush_s)),
+        dt_ns,
+        namespace: a.common.namespace.clone(),
+        meta,
+    }
+}
+
+/// Δt in integer nanoseconds (100 000 for 10 kHz: log times are exact tick multiples) and the
+/// scenario's name, from the configuration the stack uses.
+fn config(a: &Args) -> Result<(u64, String), String> {
+    let (robot, scenario) = a.common.load()?;
+    Ok(((robot.dt() * 1e9).round() as u64, scenario.name))
+}
+
+fn run(a: Args) -> Result<(), String> {
+    let (dt_ns, scenario) = config(&a)?;
+    let epoch = epoch_now();
+    // Subscribed first (the queues hold what arrives meanwhile), so a bus failure leaves no file.
+    let bus = Bus::open(&a.common.namespace, "logger").map_err(|e| e.to_string())?;
+    let e = |e: r4_bus::BusError| e.to_string();
+    let subs = Subs {
+        state: bus.subscriber::<State>(DEEP_BUFFER).map_err(e)?,
+        reference: bus.subscriber::<Reference>(DEEP_BUFFER).map_err(e)?,
+        command: bus.subscriber::<Command>(DEEP_BUFFER).map_err(e)?,
+        truth: bus.subscriber::<Truth>(DEEP_BUFFER).map_err(e)?,
+        status: bus.subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size).map_err(e)?,
+    };
+    let mut status_pub = bus.publisher::<LoggerStatus>().map_err(e)?;
+    let path = log_path(&a);
+    let numbered = a.rotate_mb.is_some() || a.rotate_s.is_some();
+    let writer = LogWriter::create(writer_options(&a, &scenario, dt_ns, a.compression.into(), epoch), FileNamer::new(path, numbered))?;
+    let first = writer.path().map(Path::to_path_buf).unwrap_or_default();
+
+    let shared = Arc::new(WriterShared::default());
+    let (tx, rx) = mpsc::sync_channel::<Batch>(WRITER_BACKLOG);
+    let writer_thread = {
+        let shared = shared.clone();
+        std::thread::Builder::new()
+            .name("mcap-writer".into())
+            .spawn(move || write_loop(writer, rx, &shared))
+            .map_err(|e| format!("cannot start the writer thread: {e}"))?
+    };
+
+    let mut lg = Logger {
+        subs,
+        held: BinaryHeap::new(),
+        arrival: 0,
+        run: 0,
+        complete_below: 0,
+        latest_state: None,
+        started_tick: None,
+        last_state_at: Instant::now(),
+        losses: Losses::new(),
+        epoch,
+    };
+    info!(namespace = %a.common.namespace, file = %first.display(), compression = ?a.compression, "logger up, recording");
+    // The first status says "subscribed": `r4 run --log` starts the driver after it.
+    status_pub.send(&lg.status(&shared)).map_err(e)?;
+    let mut last_status = Instant::now();
+    let mut result = Ok(());
+    loop {
+        // On a stop, samples published before it are in the queues: this last drain takes
+        // them all and everything held is written.
+        let stopping = stop_requested();
+        if let Err(err) = lg.drain() {
+            result = Err(err);
+        }
+        let last = stopping || result.is_err();
+        let mut batch = Batch::default();
+        let status_due = last_status.elapsed() >= STATUS_PERIOD || last;
+        if status_due {
+            let st = lg.status(&shared);
+            let tick = st.tick;
+            lg.hold(TopicId::LoggerStatus, &LoggerStatus { tick, ..st });
+            if let Err(err) = status_pub.send(&st) {
+                warn!("cannot publish the logger status: {err}");
+            }
+            batch.meta = Some(lg.losses.meta(lg.started_tick, lg.latest_state.map(|s| s.tick), lg.epoch));
+            last_status = Instant::now();
+        }
+        lg.release(&mut batch, last);
+        if !batch.msgs.is_empty() || batch.meta.is_some() {
+            shared.backlog.fetch_add(1, Ordering::Relaxed);
+            if tx.send(batch).is_err() {
+                // The writer thread ended: its error says why.
+                break;
+            }
+        }
+        if last {
+            break;
+        }
+        std::thread::sleep(DRAIN_PERIOD);
+    }
+    let final_status = lg.status(&shared);
+    drop(tx);
+    let written = match writer_thread.join() {
+        Ok(r) => r,
+        Err(_) => Err("the writer thread panicked".to_string()),
+    };
+    let files = match written {
+        Ok(f) => f,
+        Err(err) => return Err(result.err().map_or(err.clone(), |r| format!("{r}; also: {err}"))),
+    };
+    // The status after the file is complete (the last one r4 run or a monitor sees).
+    let _ = status_pub.send(&lg.status(&shared));
+    let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
+    info!(
+        messages = shared.written.load(Ordering::Relaxed),
+        bytes = shared.bytes.load(Ordering::Relaxed),
+        first_tick = final_status.started_tick,
+        last_tick = final_status.tick,
+        "logger stopping: wrote {}; {}",
+        names.join(", "),
+        lg.losses.line()
+    );
+    result
+}
+
+fn write_loop(mut w: LogWriter, rx: mpsc::Receiver<Batch>, shared: &WriterShared) -> Result<Vec<PathBuf>, String> {
+    let publish = |w: &LogWriter| {
+        shared.bytes.store(w.bytes(), Ordering::Relaxed);
+        shared.written.store(w.written.iter().sum(), Ordering::Relaxed);
+        shared.file_index.store(w.index(), Ordering::Relaxed);
+        let name = w.path().and_then(|p| p.file_name()).and_then(|n| n.to_str()).unwrap_or("");
+        shared.file_hash.store(fnv1a(name), Ordering::Relaxed);
+    };
+    publish(&w);
+    for batch in rx {
+        shared.backlog.fetch_sub(1, Ordering::Relaxed);
+        if let Some(m) = batch.meta {
+            w.closing_meta = m;
+        }
+        for &(topic, tick, start, len) in &batch.msgs {
+            w.write(topic, tick, &batch.buf[start..start + len])?;
+        }
+        w.maybe_flush()?;
+        publish(&w);
+    }
+    let files = w.finish()?;
+    let total: u64 = files.iter().filter_map(|p| std::fs::metadata(p).ok()).map(|m| m.len()).sum();
+    shared.bytes.store(total, Ordering::Relaxed);
+    Ok(files)
+}
+
+/// `--bench-from LOG`: the cost of writing real messages with each compression.
+fn bench(a: &Args, input: &Path) -> Result<(), String> {
+    let mut msgs: Vec<(TopicId, u64, Vec<u8>)> = Vec::new();
+    let info = r4_logger::read::read_log(input, |_, _, m| {
+        let mut data = Vec::new();
+        let (topic, tick) = match m {
+            Decoded::State(s) => (TopicId::State, { format::encode(s, &mut data); s.tick }),
+            Decoded::Reference(s) => (TopicId::Reference, { format::encode(s, &mut data); s.tick }),
+            Decoded::Command(s) => (TopicId::Command, { format::encode(s, &mut data); s.tick }),
+            Decoded::Truth(s) => (TopicId::Truth, { format::encode(s, &mut data); s.tick }),
+            Decoded::DriverStatus(s) => (TopicId::DriverStatus, { format::encode(s, &mut data); s.tick }),
+            Decoded::LoggerStatus(s) => (TopicId::LoggerStatus, { format::encode(s, &mut data); s.tick }),
+        };
+        msgs.push((topic, tick, data));
+    })?;
+    if msgs.is_empty() {
+        return Err(format!("{} holds no r4 messages to measure with", input.display()));
+    }
+    let dt_ns = info.meta(format::META_LOG).and_then(|m| m.get("dt_ns")).and_then(|v| v.parse().ok()).unwrap_or(100_000);
+    let span = msgs.iter().map(|m| m.1).max().unwrap_or(0) + 1;
+    let dir = a.dir.clone().unwrap_or_else(std::env::temp_dir);
+    for c in [Compression::Zstd, Compression::Lz4, Compression::None] {
+        let path = dir.join(format!("r4-logger-bench-{}-{}.mcap", std::process::id(), c.label()));
+        let mut o = writer_options(a, "bench", dt_ns, c, 0);
+        o.rotate_bytes = None;
+        o.rotate_after = None;
+        let t0 = Instant::now();
+        let mut w = LogWriter::create(o, FileNamer::new(path.clone(), false))?;
+        let mut n = 0u64;
+        for rep in 0..a.bench_repeat {
+            for (topic, tick, data) in &msgs {
+                w.write(*topic, tick + rep * span, data)?;
+                w.maybe_flush()?;
+                n += 1;
+            }
+        }
+        w.finish()?;
+        let wall = t0.elapsed();
+        let bytes = std::fs::metadata(&path).map_err(|e| format!("cannot measure {}: {e}", path.display()))?.len();
+        let _ = std::fs::remove_file(&path);
+        let payload: u64 = msgs.iter().map(|m| m.2.len() as u64).sum::<u64>() * a.bench_repeat;
+        println!(
+            "{}",
+            serde_json::json!({
+                "compression": c.label(),
+                "messages": n,
+                "payload_bytes_per_message": payload as f64 / n as f64,
+                "bytes_per_message": bytes as f64 / n as f64,
+                "write_ns_per_message": wall.as_nanos() as f64 / n as f64,
+                "file_bytes": bytes,
+                "wall_s": wall.as_secs_f64(),
+            })
+        );
+    }
+    Ok(())
+}
+
+const _: () = assert!(N_TOPICS == 6);

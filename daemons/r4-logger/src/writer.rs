@@ -1,0 +1,343 @@
+//! Writing r4 logs: MCAP files with one channel per topic, numbered files when rotating,
+//! periodic flushes at chunk boundaries, and metadata records saying what was logged (at the
+//! start of each file) and what was written and lost (when it is closed).
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use mcap::records::{MessageHeader, Metadata};
+use r4_bus::{Command, DriverStatus, LoggerStatus, Reference, State, Truth};
+
+use crate::format::{self, Sample};
+
+/// The topics of a log, in the order messages of one tick are written.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum TopicId {
+    State = 0,
+    Reference = 1,
+    Command = 2,
+    Truth = 3,
+    DriverStatus = 4,
+    LoggerStatus = 5,
+}
+
+pub const N_TOPICS: usize = 6;
+
+impl TopicId {
+    pub const ALL: [TopicId; N_TOPICS] =
+        [TopicId::State, TopicId::Reference, TopicId::Command, TopicId::Truth, TopicId::DriverStatus, TopicId::LoggerStatus];
+
+    /// The key used in metadata and JSON (the service suffix).
+    pub fn key(self) -> &'static str {
+        use r4_bus::services::Topic;
+        match self {
+            TopicId::State => State::SUFFIX,
+            TopicId::Reference => Reference::SUFFIX,
+            TopicId::Command => Command::SUFFIX,
+            TopicId::Truth => Truth::SUFFIX,
+            TopicId::DriverStatus => DriverStatus::SUFFIX,
+            TopicId::LoggerStatus => LoggerStatus::SUFFIX,
+        }
+    }
+
+    fn channel(self, namespace: &str) -> (String, format::MsgDef) {
+        match self {
+            TopicId::State => (format::topic::<State>(namespace), State::def()),
+            TopicId::Reference => (format::topic::<Reference>(namespace), Reference::def()),
+            TopicId::Command => (format::topic::<Command>(namespace), Command::def()),
+            TopicId::Truth => (format::topic::<Truth>(namespace), Truth::def()),
+            TopicId::DriverStatus => (format::topic::<DriverStatus>(namespace), DriverStatus::def()),
+            TopicId::LoggerStatus => (format::topic::<LoggerStatus>(namespace), LoggerStatus::def()),
+        }
+    }
+}
+
+/// `--compression`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Compression {
+    Zstd,
+    Lz4,
+    None,
+}
+
+impl Compression {
+    fn mcap(self) -> Option<mcap::Compression> {
+        match self {
+            Compression::Zstd => Some(mcap::Compression::Zstd),
+            Compression::Lz4 => Some(mcap::Compression::Lz4),
+            Compression::None => None,
+        }
+    }
+
+    pub fn label(self) -> &'static str {
+        match self {
+            Compression::Zstd => "zstd",
+            Compression::Lz4 => "lz4",
+            Compression::None => "none",
+        }
+    }
+}
+
+/// How files are written and when they are cut.
+#[derive(Clone, Debug)]
+pub struct WriterOptions {
+    pub compression: Compression,
+    /// Target uncompressed chunk size, bytes (`None`: the mcap crate's 1 MiB).
+    pub chunk_size: Option<u64>,
+    /// Start the next numbered file once the current one reaches this size.
+    pub rotate_bytes: Option<u64>,
+    /// ... or once it has been open this long.
+    pub rotate_after: Option<Duration>,
+    /// Finish the current chunk and flush to disk this often, so a crash loses little.
+    pub flush_every: Option<Duration>,
+    /// Δt in integer nanoseconds: a message's log time is its tick × this.
+    pub dt_ns: u64,
+    pub namespace: String,
+    /// Written into each file's `r4_log` metadata record.
+    pub meta: BTreeMap<String, String>,
+}
+
+/// File names: the given path, or `stem-000.ext`, `stem-001.ext`, ... when rotating.
+#[derive(Clone, Debug)]
+pub struct FileNamer {
+    base: PathBuf,
+    numbered: bool,
+}
+
+impl FileNamer {
+    pub fn new(base: PathBuf, numbered: bool) -> FileNamer {
+        FileNamer { base, numbered }
+    }
+
+    pub fn path(&self, index: u64) -> PathBuf {
+        if !self.numbered {
+            return self.base.clone();
+        }
+        let stem = self.base.file_stem().and_then(|s| s.to_str()).unwrap_or("r4");
+        let ext = self.base.extension().and_then(|s| s.to_str()).unwrap_or("mcap");
+        self.base.with_file_name(format!("{stem}-{index:03}.{ext}"))
+    }
+}
+
+/// A file that knows its size (the mcap writer seeks back to patch chunk lengths).
+struct Counting {
+    inner: BufWriter<File>,
+    pos: u64,
+    /// Shared with [`Open`]: the mcap writer owns the sink and does not lend it out.
+    end: Arc<AtomicU64>,
+}
+
+impl Counting {
+    fn grew(&mut self) {
+        if self.pos > self.end.load(Ordering::Relaxed) {
+            self.end.store(self.pos, Ordering::Relaxed);
+        }
+    }
+}
+
+impl Write for Counting {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.pos += n as u64;
+        self.grew();
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+impl Seek for Counting {
+    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
+        self.pos = self.inner.seek(to)?;
+        self.grew();
+        Ok(self.pos)
+    }
+}
+
+struct Open {
+    w: mcap::Writer<Counting>,
+    path: PathBuf,
+    channels: [u16; N_TOPICS],
+    opened: Instant,
+    messages: u64,
+    end: Arc<AtomicU64>,
+}
+
+/// Writes messages into the current file, rotating and flushing as configured.
+pub struct LogWriter {
+    o: WriterOptions,
+    namer: FileNamer,
+    open: Option<Open>,
+    index: u64,
+    last_flush: Instant,
+    bytes_closed: u64,
+    sequence: u32,
+    /// Messages written per topic, all files.
+    pub written: [u64; N_TOPICS],
+    /// Every file started so far, in order.
+    pub files: Vec<PathBuf>,
+    /// The latest counters of what was lost, written into each file's closing metadata.
+    pub closing_meta: BTreeMap<String, String>,
+}
+
+impl LogWriter {
+    /// Creates the first file.
+    pub fn create(o: WriterOptions, namer: FileNamer) -> Result<LogWriter, String> {
+        let mut w = LogWriter {
+            o,
+            namer,
+            open: None,
+            index: 0,
+            last_flush: Instant::now(),
+            bytes_closed: 0,
+            sequence: 0,
+            written: [0; N_TOPICS],
+            files: Vec::new(),
+            closing_meta: BTreeMap::new(),
+        };
+        w.open_file()?;
+        Ok(w)
+    }
+
+    fn open_file(&mut self) -> Result<(), String> {
+        let path = self.namer.path(self.index);
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| format!("Cannot create the log folder {}: {e}.", dir.display()))?;
+        }
+        let file = File::create(&path).map_err(|e| format!("Cannot create the log file {}: {e}.", path.display()))?;
+        let end = Arc::new(AtomicU64::new(0));
+        let sink = Counting { inner: BufWriter::with_capacity(1 << 20, file), pos: 0, end: end.clone() };
+        let err = |e: mcap::McapError| format!("Writing the log file {} failed: {e}.", path.display());
+        let mut w = mcap::WriteOptions::new()
+            .compression(self.o.compression.mcap())
+            .chunk_size(Some(self.o.chunk_size.unwrap_or(mcap::WriteOptions::DEFAULT_CHUNK_SIZE)))
+            .profile(format::PROFILE)
+            .library(concat!("r4-logger ", env!("CARGO_PKG_VERSION")))
+            // Inline on this (writer) thread: see the comment on `mcap` in Cargo.toml.
+            .compression_threads(0)
+            .create(sink)
+            .map_err(err)?;
+        let mut channels = [0u16; N_TOPICS];
+        for t in TopicId::ALL {
+            let (topic, def) = t.channel(&self.o.namespace);
+            let schema = w
+                .add_schema(&format::schema_name(&def), format::SCHEMA_ENCODING, format::schema_text(&def).as_bytes())
+                .map_err(err)?;
+            channels[t as usize] = w.add_channel(schema, &topic, format::MESSAGE_ENCODING, &BTreeMap::new()).map_err(err)?;
+        }
+        let mut meta = self.o.meta.clone();
+        meta.insert("namespace".into(), self.o.namespace.clone());
+        meta.insert("dt_ns".into(), self.o.dt_ns.to_string());
+        meta.insert("part".into(), self.index.to_string());
+        meta.insert("compression".into(), self.o.compression.label().into());
+        w.write_metadata(&Metadata { name: format::META_LOG.into(), metadata: meta }).map_err(err)?;
+        self.files.push(path.clone());
+        self.open = Some(Open { w, path, channels, opened: Instant::now(), messages: 0, end });
+        Ok(())
+    }
+
+    /// The current file.
+    pub fn path(&self) -> Option<&Path> {
+        self.open.as_ref().map(|o| o.path.as_path())
+    }
+
+    /// Index of the current file (0 until the first rotation).
+    pub fn index(&self) -> u64 {
+        self.index
+    }
+
+    /// Bytes written so far, all files.
+    pub fn bytes(&self) -> u64 {
+        self.bytes_closed + self.open.as_ref().map_or(0, |o| o.w_end())
+    }
+
+    /// Writes one encoded message (see [`format::encode`]) of `tick`. A State message may
+    /// first start the next file, so a file begins at a tick's first message.
+    pub fn write(&mut self, topic: TopicId, tick: u64, data: &[u8]) -> Result<(), String> {
+        if topic == TopicId::State && self.rotation_due() {
+            self.rotate()?;
+        }
+        let Some(open) = self.open.as_mut() else {
+            return Err("the log is already closed".into());
+        };
+        let t = tick.saturating_mul(self.o.dt_ns);
+        let header = MessageHeader { channel_id: open.channels[topic as usize], sequence: self.sequence, log_time: t, publish_time: t };
+        self.sequence = self.sequence.wrapping_add(1);
+        open.w
+            .write_to_known_channel(&header, data)
+            .map_err(|e| format!("Writing the log file {} failed: {e}.", open.path.display()))?;
+        open.messages += 1;
+        self.written[topic as usize] += 1;
+        Ok(())
+    }
+
+    fn rotation_due(&self) -> bool {
+        let Some(open) = &self.open else { return false };
+        if open.messages == 0 {
+            return false;
+        }
+        self.o.rotate_bytes.is_some_and(|b| open.w_end() >= b) || self.o.rotate_after.is_some_and(|d| open.opened.elapsed() >= d)
+    }
+
+    /// Closes the current file and starts the next numbered one.
+    pub fn rotate(&mut self) -> Result<(), String> {
+        self.close_current(false)?;
+        self.index += 1;
+        self.open_file()
+    }
+
+    /// Flushes (ends the chunk, writes it to disk) when the flush period has passed.
+    pub fn maybe_flush(&mut self) -> Result<(), String> {
+        let Some(every) = self.o.flush_every else { return Ok(()) };
+        if self.last_flush.elapsed() < every {
+            return Ok(());
+        }
+        self.last_flush = Instant::now();
+        if let Some(open) = self.open.as_mut() {
+            open.w.flush().map_err(|e| format!("Flushing the log file {} failed: {e}.", open.path.display()))?;
+        }
+        Ok(())
+    }
+
+    fn close_current(&mut self, last: bool) -> Result<(), String> {
+        let Some(mut open) = self.open.take() else { return Ok(()) };
+        let err = |e: mcap::McapError| format!("Finishing the log file {} failed: {e}.", open.path.display());
+        let mut meta = self.closing_meta.clone();
+        meta.insert("part".into(), self.index.to_string());
+        meta.insert("last_part".into(), last.to_string());
+        meta.insert("messages_in_file".into(), open.messages.to_string());
+        for t in TopicId::ALL {
+            meta.insert(format!("written_{}", t.key()), self.written[t as usize].to_string());
+        }
+        open.w.write_metadata(&Metadata { name: format::META_LOGGER.into(), metadata: meta }).map_err(err)?;
+        open.w.finish().map_err(err)?;
+        let end = open.w_end();
+        let mut sink = open.w.into_inner();
+        sink.flush().map_err(|e| format!("Finishing the log file {} failed: {e}.", open.path.display()))?;
+        sink.inner
+            .get_ref()
+            .sync_data()
+            .map_err(|e| format!("Syncing the log file {} to disk failed: {e}.", open.path.display()))?;
+        self.bytes_closed += end;
+        Ok(())
+    }
+
+    /// Finishes the last file (summary, indexes, closing metadata).
+    pub fn finish(mut self) -> Result<Vec<PathBuf>, String> {
+        self.close_current(true)?;
+        Ok(self.files)
+    }
+}
+
+impl Open {
+    /// Bytes of the file so far.
+    fn w_end(&self) -> u64 {
+        self.end.load(Ordering::Relaxed)
+    }
+}

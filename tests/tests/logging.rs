@@ -1,0 +1,129 @@
+//! Logs: what `r4 run --log` writes is read by independent readers and by `r4 report` with the
+//! run's own numbers; the logger and the monitor attach to and detach from a running stack.
+
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use r4_system_tests::*;
+
+fn rel_eq(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * a.abs().max(b.abs()).max(f64::MIN_POSITIVE)
+}
+
+#[test]
+fn a_logged_run_is_read_by_the_python_mcap_readers_with_the_runs_ticks_and_rmse() {
+    let ns = unique_namespace("pylog");
+    let dir = TempDir::new("pylog");
+    let file = dir.join("run.mcap");
+    let f = file.display().to_string();
+    let run = r4_json(&["run", "--namespace", &ns, "--cycles", "1", "--log", &f]);
+    assert_eq!(run["log"]["lost_total"], 0, "{run}");
+    let (v, ok) = check_mcap(&file, &ns);
+    println!("check_mcap.py: {v}");
+    assert!(ok, "the Python readers found problems: {}", v["failures"]);
+    let ticks = run["ticks"].as_u64().unwrap();
+    // States 0..=N: N ticks complete, the last State closes tick N-1.
+    assert_eq!(v["state_messages"].as_u64(), Some(ticks + 1), "{v}");
+    assert_eq!(v["first_tick"], 0);
+    assert_eq!(v["last_tick"].as_u64(), Some(ticks));
+    assert_eq!(v["tracked_ticks"], run["tracked_ticks"]);
+    for axis in ["x", "y", "z", "total"] {
+        let (a, b) = (v["rmse_m"][axis].as_f64().unwrap(), run["rmse_m"][axis].as_f64().unwrap());
+        assert!(rel_eq(a, b, 1e-12), "RMSE {axis}: Python {a} against the run's {b}");
+    }
+    assert_eq!(v["fields"][format!("/{ns}/command")]["controller"], "adaptive", "{v}");
+    assert_eq!(v["fields"][format!("/{ns}/driver_status")]["controllers0_name"], "adaptive", "{v}");
+}
+
+#[test]
+fn r4_report_on_a_log_gives_the_runs_metrics_and_two_segments_after_a_swap() {
+    let dir = TempDir::new("report");
+    for swap in [false, true] {
+        let ns = unique_namespace("report");
+        let file = dir.join(&format!("run-{swap}.mcap"));
+        let f = file.display().to_string();
+        let mut args = vec!["run", "--namespace", &ns, "--log", &f];
+        if swap {
+            args.extend(["--controller", "feedforward", "--swap-to", "adaptive", "--swap-at-tick", "1500"]);
+        } else {
+            args.extend(["--cycles", "1"]);
+        }
+        let run = r4_json(&args);
+        let rep = report_json(&[&file]);
+        for k in ["trace_sha256", "rmse_m", "p2p_m", "m_hat_final_kg", "m_hat_last_cycle_mean_kg", "ticks", "tracked_ticks", "peak_torque_nm", "controller", "scenario", "swap_to", "swap_at_tick"] {
+            assert_eq!(rep[k], run[k], "{k} differs between the log's report and the run");
+        }
+        let segs = rep["segments"].as_array().unwrap();
+        if swap {
+            assert_eq!(segs.len(), 2, "{rep}");
+            assert_eq!(segs[0]["controller"], "feedforward");
+            assert_eq!(segs[1]["controller"], "adaptive");
+            assert_eq!(segs[1]["first_tick"], 1500);
+            assert_eq!(segs[0]["ticks"].as_u64().unwrap() + segs[1]["ticks"].as_u64().unwrap(), run["ticks"].as_u64().unwrap());
+        } else {
+            assert_eq!(segs.len(), 1, "{rep}");
+            assert_eq!(segs[0]["trace_sha256"], run["trace_sha256"]);
+        }
+        assert_eq!(rep["logger_lost_samples"], 0);
+    }
+}
+
+/// Missed ticks, from `r4 status`.
+fn missed(ns: &str) -> u64 {
+    status(ns).and_then(|s| s["driver"]["missed_ticks"].as_u64()).unwrap_or(0)
+}
+
+fn tick(ns: &str) -> Option<u64> {
+    status(ns).and_then(|s| s["driver"]["tick"].as_u64())
+}
+
+#[test]
+fn the_logger_and_the_monitor_attach_and_detach_repeatedly_while_the_stack_runs() {
+    let ns = unique_namespace("attach");
+    let dir = TempDir::new("attach");
+    let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
+    let _tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
+    let mut drv = Daemon::start("r4-driver", &ns, &["--mode", "realtime", "--no-rt", "--activate", "adaptive"]);
+    eventually(Duration::from_secs(20), || tick(&ns).filter(|&t| t > 1000)).expect("the stack runs");
+    let missed_before = missed(&ns);
+    let mut files = Vec::new();
+    for i in 0..5 {
+        let file = dir.join(&format!("attach-{i}.mcap"));
+        let f = file.display().to_string();
+        let logger = Daemon::start("r4-logger", &ns, &["--out", &f]);
+        let seen = eventually(Duration::from_secs(10), || status(&ns).filter(|s| !s["logger"].is_null()));
+        assert!(seen.is_some(), "r4 status never showed the logger");
+        std::thread::sleep(Duration::from_millis(700));
+        assert!(logger.stop(), "the logger did not finish cleanly on SIGTERM");
+        files.push(file);
+
+        let out = Command::new(bin("r4"))
+            .args(["monitor", "--plain", "--namespace", &ns, "--duration-s", "1.5"])
+            .stdin(Stdio::null())
+            .output()
+            .expect("run r4 monitor");
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "r4 monitor --plain failed: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(text.lines().any(|l| l.contains("tick=") && l.contains("mode=realtime")), "r4 monitor --plain printed: {text}");
+        assert!(drv.is_running(), "the driver stopped after attach/detach round {i}");
+    }
+    let t = tick(&ns).expect("the driver still answers");
+    let after = eventually(Duration::from_secs(10), || tick(&ns).filter(|&n| n > t + 1000));
+    assert!(after.is_some(), "the driver's ticks stopped advancing");
+    let missed_after = missed(&ns);
+    // Reported, never asserted: this machine is shared and its timing is noise.
+    println!("missed ticks: {missed_before} before the 5 attach/detach rounds, {missed_after} after");
+    for f in &files {
+        let (v, ok) = check_mcap(f, &ns);
+        assert!(ok, "{} is not a valid log: {}", f.display(), v["failures"]);
+        let rep = report_json(&[f]);
+        println!(
+            "{}: {} State ticks from {}, logger lost {}",
+            f.display(),
+            v["state_messages"],
+            v["first_tick"],
+            rep["logger_lost_samples"]
+        );
+    }
+    assert!(drv.is_running());
+}

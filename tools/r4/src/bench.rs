@@ -1,0 +1,379 @@
+//! `r4 bench`: every performance figure of r4, measured side by side in one run on this
+//! machine. Noisy figures are repeated and given as median with min and max. Nothing here is
+//! configured: every number is measured.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command as Proc, Stdio};
+use std::time::{Duration, Instant};
+
+use clap::Args;
+use r4_bus::Name;
+use r4_config::ConfigSource;
+use r4_plant::Hardware;
+use r4_stack::sim::{SimSpec, Simulation};
+use r4_stack::ControllerHost;
+use serde_json::{json, Value};
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// A short run (under a minute here): fewer ticks, one repetition of the noisy figures.
+    #[arg(long)]
+    pub quick: bool,
+    #[arg(long)]
+    pub json: bool,
+    /// Repetitions of each noisy figure (default 3, or 1 with --quick).
+    #[arg(long)]
+    pub runs: Option<usize>,
+}
+
+/// median, min, max of a set of measurements.
+fn stats(v: &[f64]) -> Value {
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    s.sort_by(f64::total_cmp);
+    if s.is_empty() {
+        return json!(null);
+    }
+    json!({"median": s[s.len() / 2], "min": s[0], "max": s[s.len() - 1], "n": s.len()})
+}
+
+fn median(v: &Value) -> f64 {
+    v["median"].as_f64().unwrap_or(f64::NAN)
+}
+
+fn bin_dir() -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    exe.parent().map(Path::to_path_buf).ok_or_else(|| "the r4 binary has no directory".into())
+}
+
+fn run_json(bin: &Path, args: &[&str]) -> Result<Value, String> {
+    let out = Proc::new(bin).args(args).stdin(Stdio::null()).stderr(Stdio::piped()).output().map_err(|e| format!("{}: {e}", bin.display()))?;
+    if !out.status.success() {
+        return Err(format!("{} {} failed: {}", bin.display(), args.join(" "), String::from_utf8_lossy(&out.stderr).trim()));
+    }
+    serde_json::from_slice(&out.stdout).map_err(|e| format!("{} printed no JSON: {e}", bin.display()))
+}
+
+/// ns per call of `f`, timed over `n` calls.
+fn ns_per(n: u64, mut f: impl FnMut()) -> f64 {
+    for _ in 0..n / 10 {
+        f();
+    }
+    let t = Instant::now();
+    for _ in 0..n {
+        f();
+    }
+    t.elapsed().as_nanos() as f64 / n as f64
+}
+
+fn inprocess(quick: bool, runs: usize) -> Result<Value, String> {
+    let src = ConfigSource::default();
+    let robot = src.robot().map_err(|e| e.to_string())?;
+    let scenario = src.scenario("paper-20g-200g", &robot).map_err(|e| e.to_string())?;
+    let cycles = if quick { 5 } else { 25 };
+    let mut per_controller = serde_json::Map::new();
+    for name in ["feedforward", "adaptive", "adaptive-friction"] {
+        let spec = SimSpec {
+            robot,
+            scenario: scenario.clone(),
+            controllers: vec![src.controller(name).map_err(|e| e.to_string())?],
+            swaps: vec![],
+            cycles: Some(cycles),
+        };
+        let mut rates = Vec::new();
+        for _ in 0..runs {
+            let mut sim = Simulation::new(&spec)?;
+            let t = Instant::now();
+            while !sim.done() {
+                sim.step()?;
+            }
+            rates.push(sim.ticks() as f64 / t.elapsed().as_secs_f64());
+        }
+        per_controller.insert(name.into(), stats(&rates));
+    }
+    // Per-piece costs at a pose in the middle of a move.
+    let n = if quick { 50_000 } else { 500_000 };
+    let dt = robot.dt();
+    let r = robot.robot();
+    let mut plant = r4_plant::SimPlant::new(scenario.plant_params(&robot)).map_err(|e| e.to_string())?;
+    let plant_ns = ns_per(n, || {
+        let _ = plant.write(&r4_model::Vector4::new(0.2, -0.2, 0.1, -0.1));
+        let _ = std::hint::black_box(plant.read());
+    });
+    let state0 = r4_bus::State { x: scenario.initial_position, ..Default::default() };
+    let plan = r4_stack::sim::plan_from(&robot, &scenario, &state0, 1)?;
+    let k = plan.cycles_start_tick() + plan.move_ticks() / 3;
+    let reference = plan.reference(k);
+    let x = r4_model::Vector3::from(reference.x_d);
+    let q = r4_model::Vector4::from(reference.q_d);
+    let guess = x + r4_model::Vector3::new(2e-5, -1e-5, 1e-5);
+    let fk_ns = ns_per(n, || {
+        let _ = std::hint::black_box(r.fk(std::hint::black_box(&q), &guess));
+    });
+    let traj_ns = ns_per(n, || {
+        let _ = std::hint::black_box(plan.reference(std::hint::black_box(k)));
+    });
+    let state = r4_bus::State { tick: k, x: reference.x_d, q: reference.q_d, ..Default::default() };
+    let mut ctl = serde_json::Map::new();
+    for name in ["feedforward", "adaptive", "adaptive-friction"] {
+        let (_, cfg) = src.controller(name).map_err(|e| e.to_string())?;
+        let mut host = ControllerHost::new(Name::new(name).unwrap_or(Name::NONE), cfg.build(r, dt), r, dt);
+        ctl.insert(name.into(), json!(ns_per(n, || {
+            let _ = std::hint::black_box(host.step(&state, Some(&reference)));
+        })));
+    }
+    Ok(json!({
+        "scenario": "paper-20g-200g",
+        "ticks_per_s": per_controller,
+        "ns_per_tick": {"plant_rk4": plant_ns, "fk": fk_ns, "trajectory": traj_ns, "controller": ctl},
+    }))
+}
+
+fn pingpong(dir: &Path, quick: bool, runs: usize, dma: bool) -> Result<Value, String> {
+    let n = if quick { "20000" } else { "200000" };
+    let mut out = serde_json::Map::new();
+    let cases: [(&str, &[&str]); 4] = [
+        ("iox-block", &["iox-block"]),
+        ("iox-poll-20us", &["iox-poll", "--poll-us", "20"]),
+        ("iox-poll-100us", &["iox-poll", "--poll-us", "100"]),
+        ("uds", &["uds"]),
+    ];
+    for (label, args) in cases {
+        let mut rts = Vec::new();
+        let mut last = Value::Null;
+        for _ in 0..runs {
+            let mut a: Vec<&str> = args.to_vec();
+            a.extend(["-n", n, "--json"]);
+            if dma {
+                a.push("--dma-latency");
+            }
+            let v = run_json(&dir.join("r4-pingpong"), &a)?;
+            rts.push(v["rt_per_s"].as_f64().unwrap_or(f64::NAN));
+            last = v;
+        }
+        out.insert(label.into(), json!({"rt_per_s": stats(&rts), "last": last}));
+    }
+    Ok(Value::Object(out))
+}
+
+fn stack(dir: &Path, quick: bool, runs: usize, with_logger: bool) -> Result<Value, String> {
+    let cycles = if quick { "2" } else { "10" };
+    let mut rates = Vec::new();
+    let mut last = Value::Null;
+    let tmp = std::env::temp_dir().join(format!("r4-bench-{}.mcap", std::process::id()));
+    for i in 0..runs {
+        let ns = format!("bench{}-{i}{}", std::process::id(), if with_logger { "l" } else { "" });
+        let tmp_s = tmp.display().to_string();
+        let mut a = vec!["run", "--json", "--namespace", &ns, "--cycles", cycles];
+        if with_logger {
+            a.extend(["--log", &tmp_s]);
+        }
+        let v = run_json(&dir.join("r4"), &a)?;
+        rates.push(v["steady_ticks_per_s"].as_f64().unwrap_or(f64::NAN));
+        last = v;
+    }
+    let _ = std::fs::remove_file(&tmp);
+    Ok(json!({"steady_ticks_per_s": stats(&rates), "processes": last["processes"], "missed_ticks": last["missed_ticks"]}))
+}
+
+fn realtime(dir: &Path, quick: bool) -> Result<Value, String> {
+    let cycles = if quick { "1" } else { "10" };
+    let ns = format!("benchrt{}", std::process::id());
+    let v = run_json(&dir.join("r4"), &["run", "--json", "--mode", "realtime", "--namespace", &ns, "--cycles", cycles])?;
+    let loops = v["ticks"].as_u64().unwrap_or(0).to_string();
+    let cyclictest = Proc::new("cyclictest")
+        .args(["-m", "-p", "80", "-i", "100", "-l", &loops, "-q", "-h", "10000"])
+        .stdin(Stdio::null())
+        .output();
+    let ct = match cyclictest {
+        Ok(o) if o.status.success() => parse_cyclictest(&String::from_utf8_lossy(&o.stdout)),
+        Ok(o) => json!({"available": false, "why": String::from_utf8_lossy(&o.stderr).trim().to_string()}),
+        Err(e) => json!({"available": false, "why": format!("cyclictest not found ({e}); apt-get install rt-tests")}),
+    };
+    Ok(json!({
+        "ticks": v["ticks"], "missed_ticks": v["missed_ticks"], "overruns": v["overruns"],
+        "jitter_ns": v["jitter_ns"], "latency_ns": v["latency_ns"], "processes": v["processes"],
+        "cyclictest": ct,
+    }))
+}
+
+/// cyclictest -h: lines "NNNNN count" (µs bucket, count per thread), then summary lines.
+fn parse_cyclictest(out: &str) -> Value {
+    let mut hist: Vec<(u64, u64)> = Vec::new();
+    let mut max_us = None;
+    for l in out.lines() {
+        if let Some(m) = l.strip_prefix("# Max Latencies:") {
+            max_us = m.split_whitespace().filter_map(|x| x.parse::<u64>().ok()).max();
+        }
+        if l.starts_with('#') {
+            continue;
+        }
+        let mut f = l.split_whitespace();
+        if let (Some(a), Some(b)) = (f.next().and_then(|x| x.parse().ok()), f.next().and_then(|x| x.parse().ok())) {
+            hist.push((a, b));
+        }
+    }
+    let total: u64 = hist.iter().map(|h| h.1).sum();
+    let pct = |p: f64| {
+        let want = (p / 100.0 * total as f64).ceil() as u64;
+        let mut acc = 0;
+        for (us, c) in &hist {
+            acc += c;
+            if acc >= want.max(1) {
+                return Some(us * 1000);
+            }
+        }
+        None
+    };
+    json!({"available": true, "samples": total, "p50_ns": pct(50.0), "p99_ns": pct(99.0), "p999_ns": pct(99.9), "max_ns": max_us.map(|m| m * 1000)})
+}
+
+fn start(dir: &Path, ns: &str, bin: &str, args: &[&str]) -> Result<std::process::Child, String> {
+    Proc::new(dir.join(bin))
+        .args(args)
+        .env("R4_NAMESPACE", ns)
+        .env("RUST_LOG", "error")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .spawn()
+        .map_err(|e| format!("{bin}: {e}"))
+}
+
+fn status(dir: &Path, ns: &str) -> Option<Value> {
+    run_json(&dir.join("r4"), &["status", "--json", "--namespace", ns]).ok()
+}
+
+fn swaps(dir: &Path, quick: bool) -> Result<Value, String> {
+    let ns = format!("benchsw{}", std::process::id());
+    let mut kids = vec![
+        start(dir, &ns, "r4-controller", &["--name", "adaptive"])?,
+        start(dir, &ns, "r4-controller", &["--name", "feedforward"])?,
+        start(dir, &ns, "r4-trajgen", &["--cycles", "0"])?,
+    ];
+    kids.push(start(dir, &ns, "r4-driver", &["--mode", "realtime", "--activate", "adaptive"])?);
+    let result = (|| -> Result<Value, String> {
+        let t0 = Instant::now();
+        while status(dir, &ns).is_none_or(|s| s["driver"]["active_controller"] != "adaptive") {
+            if t0.elapsed() > Duration::from_secs(30) {
+                return Err("the real-time stack did not activate its controller".into());
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let n = if quick { 2 } else { 10 };
+        let (mut lat, mut step_blend, mut step_hard, mut refused) = (Vec::new(), Vec::new(), Vec::new(), 0);
+        for i in 0..2 * n {
+            let to = if i % 2 == 0 { "feedforward" } else { "adaptive" };
+            let hard = i >= n;
+            let mut a = vec!["swap", to, "--json", "--namespace", &ns];
+            if hard {
+                a.extend(["--blend-ticks", "0"]);
+            }
+            match run_json(&dir.join("r4"), &a) {
+                Ok(v) => {
+                    lat.push(v["request_to_switch_ms"].as_f64().unwrap_or(f64::NAN));
+                    let s = v["torque_step_nm"].as_f64().unwrap_or(f64::NAN);
+                    if hard { step_hard.push(s) } else { step_blend.push(s) }
+                }
+                Err(_) => refused += 1,
+            }
+        }
+        let tracking = status(dir, &ns).and_then(|s| s["driver"]["max_tracking_step_nm"].as_f64());
+        // Death of the active controller → hold.
+        let active = status(dir, &ns).and_then(|s| s["driver"]["active_controller"].as_str().map(String::from)).unwrap_or_default();
+        let idx = if active == "adaptive" { 0 } else { 1 };
+        let _ = kids[idx].kill();
+        let _ = kids[idx].wait();
+        let t0 = Instant::now();
+        let mut to_hold = None;
+        while t0.elapsed() < Duration::from_secs(5) {
+            if let Some(s) = status(dir, &ns).filter(|s| s["driver"]["active_controller"].is_null()) {
+                to_hold = s["driver"]["last_loss_to_hold_ticks"].as_u64();
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Ok(json!({
+            "swaps": 2 * n - refused, "refused_or_failed": refused,
+            "request_to_switch_ms": stats(&lat),
+            "torque_step_nm_blend_50": stats(&step_blend), "torque_step_nm_no_blend": stats(&step_hard),
+            "max_tracking_step_nm": tracking, "death_to_hold_ticks": to_hold,
+        }))
+    })();
+    for k in kids.iter_mut() {
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(k.id() as libc::pid_t, libc::SIGTERM) };
+    }
+    for mut k in kids {
+        let _ = k.wait();
+    }
+    result
+}
+
+pub fn main(a: BenchArgs) -> Result<(), String> {
+    let runs = a.runs.unwrap_or(if a.quick { 1 } else { 3 }).max(1);
+    let dir = bin_dir()?;
+    let has_logger = dir.join("r4-logger").exists();
+    let dma = r4_rt::DmaLatencyGuard::hold().is_ok();
+    // Hold the DMA latency for the whole run (and say so) so that every figure shares it.
+    let _dma = if dma { r4_rt::DmaLatencyGuard::hold().ok() } else { None };
+    let t0 = Instant::now();
+    // A failed section is reported as such; the others still run.
+    let section = |r: Result<Value, String>| r.unwrap_or_else(|e| json!({"error": e}));
+    let inproc = inprocess(a.quick, runs)?;
+    let pp = section(pingpong(&dir, a.quick, runs, dma));
+    let st = section(stack(&dir, a.quick, runs, false));
+    let st_log = if has_logger { section(stack(&dir, a.quick, runs, true)) } else { json!({"skipped": "r4-logger not built"}) };
+    let rt = section(realtime(&dir, a.quick));
+    let sw = section(swaps(&dir, a.quick));
+    // The goal: stack time per tick − in-process time per tick ≤ 2 × best round trip.
+    let inproc_tps = median(&inproc["ticks_per_s"]["adaptive"]);
+    let stack_tps = median(&st["steady_ticks_per_s"]);
+    let best_rt_s = ["iox-block", "iox-poll-20us", "iox-poll-100us", "uds"]
+        .iter()
+        .map(|k| 1.0 / median(&pp[*k]["rt_per_s"]))
+        .fold(f64::INFINITY, f64::min);
+    let overhead_s = 1.0 / stack_tps - 1.0 / inproc_tps;
+    let machine = json!({
+        "cores": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
+        "kernel": std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default().trim(),
+        "dma_latency_held": dma,
+    });
+    let v = json!({
+        "machine": machine, "quick": a.quick, "runs": runs, "elapsed_s": t0.elapsed().as_secs_f64(),
+        "inprocess": inproc, "pingpong": pp, "stack_lockstep": st, "stack_lockstep_with_logger": st_log,
+        "stack_realtime": rt, "swap": sw,
+        "goal_stack_overhead": {"overhead_us_per_tick": overhead_s * 1e6, "best_round_trip_us": best_rt_s * 1e6, "ratio_to_round_trip": overhead_s / best_rt_s, "met": overhead_s <= 2.0 * best_rt_s},
+    });
+    if a.json {
+        println!("{v}");
+    } else {
+        print_table(&v);
+    }
+    Ok(())
+}
+
+fn print_table(v: &Value) {
+    let f = |x: &Value| x.as_f64().map_or("-".into(), |x| format!("{x:.0}"));
+    let m = |x: &Value| format!("{} [{} – {}]", f(&x["median"]), f(&x["min"]), f(&x["max"]));
+    println!("machine: {}", v["machine"]);
+    println!("in-process simulation (ticks/s, median [min – max]):");
+    for c in ["feedforward", "adaptive", "adaptive-friction"] {
+        println!("  {c:<20} {}", m(&v["inprocess"]["ticks_per_s"][c]));
+    }
+    let ns = &v["inprocess"]["ns_per_tick"];
+    println!("  per tick, ns: plant {} fk {} trajectory {} controllers {}", f(&ns["plant_rk4"]), f(&ns["fk"]), f(&ns["trajectory"]), ns["controller"]);
+    println!("ping-pong between two processes (round trips/s):");
+    for (k, p) in v["pingpong"].as_object().into_iter().flatten() {
+        println!("  {k:<16} {}  p50 {} ns p99 {} ns", m(&p["rt_per_s"]), f(&p["last"]["p50_ns"]), f(&p["last"]["p99_ns"]));
+    }
+    println!("stack in lockstep (ticks/s): {}", m(&v["stack_lockstep"]["steady_ticks_per_s"]));
+    if v["stack_lockstep_with_logger"]["steady_ticks_per_s"].is_object() {
+        println!("  with the logger:           {}", m(&v["stack_lockstep_with_logger"]["steady_ticks_per_s"]));
+    }
+    let g = &v["goal_stack_overhead"];
+    println!("  overhead {:.2} µs/tick vs best round trip {:.2} µs: ratio {:.2} (goal ≤ 2: {})", g["overhead_us_per_tick"].as_f64().unwrap_or(0.0), g["best_round_trip_us"].as_f64().unwrap_or(0.0), g["ratio_to_round_trip"].as_f64().unwrap_or(0.0), g["met"]);
+    let rt = &v["stack_realtime"];
+    println!("stack in real time: {} ticks, missed {}, overruns {}", rt["ticks"], rt["missed_ticks"], rt["overruns"]);
+    println!("  jitter ns {}  state→command ns {}", rt["jitter_ns"], rt["latency_ns"]);
+    println!("  cyclictest: {}", rt["cyclictest"]);
+    println!("swap: {}", v["swap"]);
+}

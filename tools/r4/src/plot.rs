@@ -1,0 +1,276 @@
+//! `r4 plot FILE.mcap... --out DIR`: the paper's figures from logs, as PNG.
+//!
+//! Per scenario (the logs of one scenario share a figure, one line per log and controller):
+//! `tracking-error-SCENARIO.png` (x_d − x per axis over time; paper figs. 4 and 6),
+//! `torques-SCENARIO.png` (the four motor torques applied; figs. 5 and 7) and
+//! `m-hat-SCENARIO.png` (the active controller's M̂_tot against K_ffc and the true mass;
+//! figs. 8 and 9) when a log has an estimate. Ticks come from the same assembly as `r4 report`.
+//!
+//! Rendering is headless: plotters' bitmap backend with the ab_glyph rasteriser and DejaVu Sans
+//! bundled in the binary (assets/, with its licence), so no system font library is needed.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use clap::Args;
+use plotters::prelude::*;
+
+use crate::report::{group, scan, for_each_tick, HOLD};
+
+#[derive(Args)]
+pub struct PlotArgs {
+    /// Logs written by r4-logger (or `r4 run --log`); rotated parts of one run are joined.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Folder for the PNG files (created if missing).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// K_ffc drawn in the M̂_tot figure, kg (default: the feedforward controller's, 0.825 kg in
+    /// the shipped configuration).
+    #[arg(long)]
+    pub k_ffc: Option<f64>,
+}
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+const FAMILY: &str = "sans-serif";
+
+/// One log's time series (one figure line each).
+struct Series {
+    label: String,
+    t: Vec<f64>,
+    /// Tracking error per axis, mm.
+    e: [Vec<f64>; 3],
+    /// Applied motor torques, N·m.
+    torque: [Vec<f64>; 4],
+    /// M̂_tot of the active controller, kg (ticks where it estimates one).
+    m_hat: Vec<(f64, f64)>,
+    /// True M_tot (simulation), kg.
+    m_true: Vec<(f64, f64)>,
+}
+
+fn load(set: &crate::report::LogSet) -> Result<(String, Series), String> {
+    let sc = scan(set)?;
+    let mut s = Series { label: String::new(), t: Vec::new(), e: Default::default(), torque: Default::default(), m_hat: Vec::new(), m_true: Vec::new() };
+    let mut names: Vec<String> = Vec::new();
+    for_each_tick(set, |k| {
+        let t = k.state.tick as f64 * sc.dt;
+        s.t.push(t);
+        for i in 0..3 {
+            s.e[i].push((k.reference.x_d[i] - k.state.x[i]) * 1e3);
+        }
+        for i in 0..4 {
+            s.torque[i].push(k.applied[i]);
+        }
+        if let Some(c) = k.active.filter(|c| c.n_estimates > 0) {
+            s.m_hat.push((t, c.estimates[0]));
+        }
+        if let Some(tr) = k.truth {
+            s.m_true.push((t, tr.m_tot));
+        }
+        let name = if k.state.active.is_none() { HOLD.to_string() } else { k.state.active.as_str().to_string() };
+        if names.last() != Some(&name) {
+            names.push(name);
+        }
+    })?;
+    if s.t.is_empty() {
+        return Err(format!("{} holds no complete tick to plot.", set.label()));
+    }
+    names.retain(|n| n != HOLD);
+    s.label = if names.is_empty() { HOLD.to_string() } else { names.join(" → ") };
+    Ok((sc.scenario, s))
+}
+
+/// A colour per controller law, so a law keeps its colour across figures.
+fn colour(label: &str, i: usize) -> RGBColor {
+    let first = label.split(" → ").next().unwrap_or(label);
+    match first {
+        "feedforward" => RGBColor(31, 119, 180),
+        "adaptive" => RGBColor(214, 39, 40),
+        "adaptive-friction" => RGBColor(44, 160, 44),
+        _ => [RGBColor(148, 103, 189), RGBColor(255, 127, 14), RGBColor(23, 190, 207), RGBColor(140, 86, 75)][i % 4],
+    }
+}
+
+fn err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> String + '_ {
+    move |e| format!("Drawing {} failed: {e:?}.", path.display())
+}
+
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+
+/// The figure's title on the left of a top band and the legend (one entry per curve) on its
+/// right, so no legend hides a curve.
+fn title_band<'a>(root: &Area<'a>, path: &Path, title: &str, legend: &[(String, ShapeStyle)]) -> Result<Area<'a>, String> {
+    let e = err(path);
+    let (band, body) = root.split_vertically(64);
+    band.draw_text(title, &TextStyle::from((FAMILY, 28)).color(&BLACK), (24, 18)).map_err(&e)?;
+    let style = TextStyle::from((FAMILY, 19)).color(&BLACK);
+    let (w, _) = band.dim_in_pixel();
+    // The estimate runs a little short with this rasteriser: leave room at the edge.
+    let mut x = w as i32 - 40;
+    for (label, line) in legend.iter().rev() {
+        let (tw, _) = band.estimate_text_size(label, &style).map_err(&e)?;
+        x -= (tw as f64 * 1.1) as i32;
+        band.draw_text(label, &style, (x, 22)).map_err(&e)?;
+        x -= 40;
+        band.draw(&PathElement::new(vec![(x, 33), (x + 32, 33)], *line)).map_err(&e)?;
+        x -= 28;
+    }
+    Ok(body)
+}
+
+fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    if !lo.is_finite() || !hi.is_finite() {
+        return (-1.0, 1.0);
+    }
+    (lo, hi.max(lo + 1e-9))
+}
+
+fn padded((lo, hi): (f64, f64)) -> (f64, f64) {
+    let pad = ((hi - lo) * 0.08).max(1e-6);
+    (lo - pad, hi + pad)
+}
+
+/// One curve: its points and line style.
+type Curve = (Vec<(f64, f64)>, ShapeStyle);
+
+/// Stacked panels sharing the time axis: `panels[i]` is (y label, curves); one legend on top.
+fn stacked(path: &Path, title: &str, legend: &[(String, ShapeStyle)], panels: &[(String, Vec<Curve>)], height_per_panel: u32) -> Result<(), String> {
+    let e = err(path);
+    let h = 64 + 30 + height_per_panel * panels.len() as u32;
+    let root = BitMapBackend::new(path, (1400, h)).into_drawing_area();
+    root.fill(&WHITE).map_err(&e)?;
+    let body = title_band(&root, path, title, legend)?;
+    let (t0, t1) = range(panels.iter().flat_map(|p| p.1.iter().flat_map(|c| c.0.iter().map(|q| q.0))));
+    let areas = body.split_evenly((panels.len(), 1));
+    for (i, (area, (ylabel, curves))) in areas.iter().zip(panels).enumerate() {
+        let (y0, y1) = padded(range(curves.iter().flat_map(|c| c.0.iter().map(|q| q.1))));
+        let last = i + 1 == panels.len();
+        let mut chart = ChartBuilder::on(area)
+            .margin_left(15)
+            .margin_right(30)
+            .margin_top(6)
+            .margin_bottom(if last { 10 } else { 2 })
+            .x_label_area_size(if last { 60 } else { 30 })
+            .y_label_area_size(100)
+            .build_cartesian_2d(t0..t1, y0..y1)
+            .map_err(&e)?;
+        let mut mesh = chart.configure_mesh();
+        mesh.y_desc(ylabel.as_str())
+            .label_style((FAMILY, 17))
+            .axis_desc_style((FAMILY, 20))
+            .light_line_style(RGBColor(238, 238, 238))
+            .bold_line_style(RGBColor(208, 208, 208))
+            .y_labels(6)
+            .x_labels(12);
+        if last {
+            mesh.x_desc("t [s]");
+        }
+        mesh.draw().map_err(&e)?;
+        for (pts, style) in curves {
+            chart.draw_series(LineSeries::new(pts.iter().copied(), *style)).map_err(&e)?;
+        }
+    }
+    root.present().map_err(&e)?;
+    Ok(())
+}
+
+fn m_hat_figure(path: &Path, scenario: &str, logs: &[&Series], k_ffc: f64) -> Result<(), String> {
+    let e = err(path);
+    let root = BitMapBackend::new(path, (1400, 640)).into_drawing_area();
+    root.fill(&WHITE).map_err(&e)?;
+    let grey = RGBColor(70, 70, 70).stroke_width(2);
+    // The true mass is a wide pale band, so K_ffc's dashed line stays visible on top of it.
+    let truth_style = RGBColor(150, 210, 150).stroke_width(7);
+    let truth = logs.iter().map(|s| &s.m_true).find(|m| !m.is_empty());
+    let mut legend: Vec<(String, ShapeStyle)> = logs.iter().enumerate().map(|(i, s)| (format!("estimate, {}", s.label), colour(&s.label, i).stroke_width(3))).collect();
+    legend.push((format!("K_ffc = {k_ffc} kg"), grey));
+    if truth.is_some() {
+        legend.push(("true M_tot".into(), truth_style));
+    }
+    let body = title_band(&root, path, &format!("Moving mass estimate, {scenario}"), &legend)?;
+    let (t0, t1) = range(logs.iter().flat_map(|s| s.t.iter().copied()));
+    let values = logs.iter().flat_map(|s| s.m_hat.iter().chain(s.m_true.iter()).map(|p| p.1)).chain([k_ffc]);
+    let (y0, y1) = padded(range(values));
+    let mut chart = ChartBuilder::on(&body)
+        .margin_left(15)
+        .margin_right(30)
+        .margin_top(6)
+        .margin_bottom(10)
+        .x_label_area_size(60)
+        .y_label_area_size(100)
+        .build_cartesian_2d(t0..t1, y0..y1)
+        .map_err(&e)?;
+    chart
+        .configure_mesh()
+        .x_desc("t [s]")
+        .y_desc("M_tot [kg]")
+        .label_style((FAMILY, 17))
+        .axis_desc_style((FAMILY, 20))
+        .light_line_style(RGBColor(238, 238, 238))
+        .bold_line_style(RGBColor(208, 208, 208))
+        .x_labels(12)
+        .draw()
+        .map_err(&e)?;
+    if let Some(truth) = truth {
+        chart.draw_series(LineSeries::new(truth.iter().copied(), truth_style)).map_err(&e)?;
+    }
+    chart.draw_series(DashedLineSeries::new(vec![(t0, k_ffc), (t1, k_ffc)], 14, 8, grey)).map_err(&e)?;
+    for (i, s) in logs.iter().enumerate() {
+        chart.draw_series(LineSeries::new(s.m_hat.iter().copied(), colour(&s.label, i).stroke_width(2))).map_err(&e)?;
+    }
+    root.present().map_err(&e)?;
+    Ok(())
+}
+
+fn default_k_ffc() -> Result<f64, String> {
+    let (_, c) = r4_config::ConfigSource::new(None).controller("feedforward").map_err(|e| e.to_string())?;
+    match c {
+        r4_config::ControllerConfig::Feedforward(p) => Ok(p.k_ffc),
+        _ => Err("the shipped `feedforward` controller is not a feedforward law: give --k-ffc".into()),
+    }
+}
+
+pub fn main(a: PlotArgs) -> Result<(), String> {
+    // A font registered twice is only replaced: harmless.
+    plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).map_err(|_| "the bundled DejaVu Sans font does not load".to_string())?;
+    let k_ffc = match a.k_ffc {
+        Some(k) => k,
+        None => default_k_ffc()?,
+    };
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("Cannot create the figure folder {}: {e}.", a.out.display()))?;
+    let mut by_scenario: BTreeMap<String, Vec<Series>> = BTreeMap::new();
+    for set in group(&a.files)? {
+        let (scenario, s) = load(&set)?;
+        by_scenario.entry(scenario).or_default().push(s);
+    }
+    for (scenario, logs) in &by_scenario {
+        let legend: Vec<(String, ShapeStyle)> = logs.iter().enumerate().map(|(i, s)| (s.label.clone(), colour(&s.label, i).stroke_width(3))).collect();
+        let curves = |f: &dyn Fn(&Series) -> Vec<f64>| -> Vec<Curve> {
+            logs.iter()
+                .enumerate()
+                .map(|(i, s)| (s.t.iter().copied().zip(f(s)).collect(), colour(&s.label, i).stroke_width(2)))
+                .collect()
+        };
+        let panels: Vec<_> = ["x", "y", "z"]
+            .iter()
+            .enumerate()
+            .map(|(i, ax)| (format!("{ax}_d − {ax} [mm]"), curves(&|s| s.e[i].clone())))
+            .collect();
+        let p = a.out.join(format!("tracking-error-{scenario}.png"));
+        stacked(&p, &format!("Tracking error, {scenario}"), &legend, &panels, 290)?;
+        println!("{}", p.display());
+        let panels: Vec<_> = (0..4).map(|i| (format!("Γ{} [N·m]", i + 1), curves(&|s| s.torque[i].clone()))).collect();
+        let p = a.out.join(format!("torques-{scenario}.png"));
+        stacked(&p, &format!("Motor torques applied, {scenario}"), &legend, &panels, 240)?;
+        println!("{}", p.display());
+        let estimating: Vec<&Series> = logs.iter().filter(|s| !s.m_hat.is_empty()).collect();
+        if !estimating.is_empty() {
+            let p = a.out.join(format!("m-hat-{scenario}.png"));
+            m_hat_figure(&p, scenario, &estimating, k_ffc)?;
+            println!("{}", p.display());
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,354 @@
+//! `r4 report FILE.mcap...`: the metrics of `r4 sim` recomputed from logs.
+//!
+//! Each log's ticks are reassembled by the same [`TickAssembler`] that `r4 run` uses on the bus
+//! and fed to the same `RunRecorder`, so a complete lockstep log gives the run's numbers bit for
+//! bit, `trace_sha256` included. Per controller segment too: a segment ends where State.active
+//! changes (a swap, a hold). Rotated files of one logger run (same `logger_epoch`) are joined
+//! in part order. Several logs print side by side in the form of the paper's tables IV and V.
+
+use std::path::PathBuf;
+
+use clap::Args;
+use r4_bus::Name;
+use r4_logger::format::{self, Decoded};
+use r4_logger::read::{header_metadata, read_log, LogInfo};
+use r4_metrics::Report;
+use r4_stack::sim::{with_cycles, RunRecorder};
+
+use crate::recorder::{Tick, TickAssembler};
+
+#[derive(Args)]
+pub struct ReportArgs {
+    /// Logs written by r4-logger (or `r4 run --log`); rotated parts of one run are joined.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Print JSON: one object for one log (the fields of `r4 sim --json`, plus `segments`),
+    /// an array for several.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The files of one logger run, in part order.
+#[derive(Clone, Debug)]
+pub struct LogSet {
+    pub parts: Vec<PathBuf>,
+}
+
+impl LogSet {
+    /// A short label: the first part's file name without `.mcap`.
+    pub fn label(&self) -> String {
+        self.parts.first().and_then(|p| p.file_stem()).map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+    }
+}
+
+/// Groups files into logs: files of the same logger run (same `logger_epoch` in their `r4_log`
+/// record) become one log, ordered by `part`; order of first appearance otherwise.
+pub fn group(files: &[PathBuf]) -> Result<Vec<LogSet>, String> {
+    let mut sets: Vec<(Option<String>, Vec<(u64, PathBuf)>)> = Vec::new();
+    for f in files {
+        let meta = header_metadata(f)?;
+        let epoch = meta.as_ref().and_then(|m| m.get("logger_epoch").cloned());
+        let part = meta.as_ref().and_then(|m| m.get("part")).and_then(|p| p.parse().ok()).unwrap_or(0);
+        match sets.iter_mut().find(|(e, _)| e.is_some() && *e == epoch) {
+            Some((_, parts)) => parts.push((part, f.clone())),
+            None => sets.push((epoch, vec![(part, f.clone())])),
+        }
+    }
+    Ok(sets
+        .into_iter()
+        .map(|(_, mut parts)| {
+            parts.sort_by_key(|(p, _)| *p);
+            LogSet { parts: parts.into_iter().map(|(_, f)| f).collect() }
+        })
+        .collect())
+}
+
+/// What a first pass over a log finds out: what the metrics need before the first tick.
+#[derive(Clone, Debug)]
+pub struct Scan {
+    pub scenario: String,
+    pub namespace: String,
+    /// Control period, s.
+    pub dt: f64,
+    /// Cycles of the plan (the highest cycle index of a move, plus one).
+    pub cycles: u64,
+    /// Largest ‖ẍ_d‖ over the first cycle's moves, m/s² (as the plan computes it).
+    pub peak_accel: f64,
+    pub infos: Vec<LogInfo>,
+}
+
+impl Scan {
+    /// Samples the logger lost (its closing counts of the last part), if it said.
+    pub fn logger_lost(&self) -> Option<u64> {
+        self.infos.last()?.last_meta(format::META_LOGGER)?.get("lost_total")?.parse().ok()
+    }
+
+    pub fn cut_off(&self) -> Vec<String> {
+        self.infos.iter().filter_map(|i| i.cut_off.clone()).collect()
+    }
+}
+
+pub fn scan(set: &LogSet) -> Result<Scan, String> {
+    let mut cycles = 0u64;
+    let mut peak: f64 = 0.0;
+    let mut infos = Vec::new();
+    for p in &set.parts {
+        infos.push(read_log(p, |_, _, m| {
+            if let Decoded::Reference(r) = m
+                && (1..=4).contains(&r.segment)
+            {
+                cycles = cycles.max(r.cycle + 1);
+                if r.cycle == 0 {
+                    let a = r.x_ddot_d;
+                    peak = peak.max((a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt());
+                }
+            }
+        })?);
+    }
+    let head = infos.first().and_then(|i| i.meta(format::META_LOG)).cloned().unwrap_or_default();
+    let dt_ns: u64 = head.get("dt_ns").and_then(|v| v.parse().ok()).unwrap_or(100_000);
+    Ok(Scan {
+        scenario: head.get("scenario").cloned().unwrap_or_else(|| "unknown".into()),
+        namespace: head.get("namespace").cloned().unwrap_or_default(),
+        dt: dt_ns as f64 * 1e-9,
+        cycles: cycles.max(1),
+        peak_accel: peak,
+        infos,
+    })
+}
+
+/// Feeds every message of a log, part after part, through a [`TickAssembler`]; `on_tick` sees
+/// each complete tick in order. Returns the assembler (its gap counts).
+pub fn for_each_tick(set: &LogSet, mut on_tick: impl FnMut(&Tick<'_>)) -> Result<TickAssembler, String> {
+    let mut asm = TickAssembler::new();
+    for p in &set.parts {
+        read_log(p, |_, _, m| match m {
+            Decoded::State(s) => asm.state(s, &mut on_tick),
+            Decoded::Reference(r) => asm.reference(r),
+            Decoded::Command(c) => asm.command(c),
+            Decoded::Truth(t) => asm.truth(t),
+            Decoded::DriverStatus(_) | Decoded::LoggerStatus(_) => {}
+        })?;
+    }
+    Ok(asm)
+}
+
+/// A stretch of ticks with one active controller.
+#[derive(Clone, Debug)]
+pub struct Segment {
+    pub controller: String,
+    pub first_tick: u64,
+    pub last_tick: u64,
+    pub report: Report,
+}
+
+/// Everything `r4 report` says about one log.
+#[derive(Clone, Debug)]
+pub struct Analysis {
+    pub label: String,
+    pub files: Vec<PathBuf>,
+    pub scan: Scan,
+    pub whole: Report,
+    pub segments: Vec<Segment>,
+    pub state_gaps: u64,
+    pub missing_references: u64,
+}
+
+impl Analysis {
+    /// The first switch between two controllers: (incoming, tick).
+    pub fn swap(&self) -> Option<(String, u64)> {
+        self.segments.windows(2).find(|w| w[0].controller != HOLD && w[1].controller != HOLD).map(|w| (w[1].controller.clone(), w[1].first_tick))
+    }
+}
+
+/// The name of a segment in which no controller was active.
+pub const HOLD: &str = "hold";
+
+fn controller_label(n: &Name) -> String {
+    if n.is_none() { HOLD.to_string() } else { n.as_str().to_string() }
+}
+
+/// The scenario a `RunRecorder` is built from. It takes only the number of cycles from it (for
+/// the last-cycle mean of M̂), and that number comes from the log; the rest is the shipped
+/// scenario of the log's name, or the default one for a scenario the shipped config lacks.
+fn recorder_scenario(scan: &Scan) -> Result<r4_config::Scenario, String> {
+    let src = r4_config::ConfigSource::new(None);
+    let robot = src.robot().map_err(|e| e.to_string())?;
+    let base = src
+        .scenario(&scan.scenario, &robot)
+        .or_else(|_| src.scenario(r4_config::DEFAULT_SCENARIO, &robot))
+        .map_err(|e| e.to_string())?;
+    Ok(with_cycles(&base, Some(scan.cycles)))
+}
+
+pub fn analyse(set: &LogSet) -> Result<Analysis, String> {
+    let scan = scan(set)?;
+    let base = recorder_scenario(&scan)?;
+    let new_rec = || RunRecorder::new(&base, scan.dt);
+    let mut whole = new_rec();
+    let mut first_active: Option<String> = None;
+    let mut segs: Vec<(String, u64, u64, RunRecorder)> = Vec::new();
+    let asm = for_each_tick(set, |t| {
+        let name = controller_label(&t.state.active);
+        first_active.get_or_insert_with(|| name.clone());
+        whole.record(t.state, t.reference, t.applied, t.active, t.truth);
+        if segs.last().is_none_or(|s| s.0 != name) {
+            segs.push((name.clone(), t.state.tick, t.state.tick, new_rec()));
+        }
+        if let Some(s) = segs.last_mut() {
+            s.2 = t.state.tick;
+            s.3.record(t.state, t.reference, t.applied, t.active, t.truth);
+        }
+    })?;
+    let controller = first_active.unwrap_or_else(|| HOLD.to_string());
+    if asm.ticks() == 0 {
+        return Err(format!("{} holds no complete tick (a State and the next one): nothing to report.", set.label()));
+    }
+    let segments = segs
+        .into_iter()
+        .map(|(c, a, b, r)| Segment { report: r.finish(&scan.scenario, &c, scan.peak_accel), controller: c, first_tick: a, last_tick: b })
+        .collect();
+    Ok(Analysis {
+        label: set.label(),
+        files: set.parts.clone(),
+        whole: whole.finish(&scan.scenario, &controller, scan.peak_accel),
+        scan,
+        segments,
+        state_gaps: asm.gaps,
+        missing_references: asm.missing_references,
+    })
+}
+
+/// The JSON of a report: the fields of `r4 sim --json` (the report, `swap_to`, `swap_at_tick`).
+fn report_value(r: &Report, swap: Option<(String, u64)>) -> serde_json::Value {
+    let mut v = serde_json::to_value(r).unwrap_or_default();
+    if let Some(o) = v.as_object_mut() {
+        o.insert("swap_to".into(), swap.as_ref().map(|s| s.0.clone()).into());
+        o.insert("swap_at_tick".into(), swap.map(|s| s.1).into());
+    }
+    v
+}
+
+pub fn analysis_json(a: &Analysis) -> serde_json::Value {
+    let mut v = report_value(&a.whole, a.swap());
+    if let Some(o) = v.as_object_mut() {
+        o.insert("files".into(), a.files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().into());
+        o.insert("namespace".into(), a.scan.namespace.clone().into());
+        o.insert("logger_lost_samples".into(), a.scan.logger_lost().into());
+        o.insert("state_gaps".into(), a.state_gaps.into());
+        o.insert("missing_references".into(), a.missing_references.into());
+        o.insert("cut_off".into(), a.scan.cut_off().into());
+        let segs: Vec<_> = a
+            .segments
+            .iter()
+            .map(|s| {
+                let mut v = report_value(&s.report, None);
+                if let Some(o) = v.as_object_mut() {
+                    o.remove("swap_to");
+                    o.remove("swap_at_tick");
+                    o.insert("first_tick".into(), s.first_tick.into());
+                    o.insert("last_tick".into(), s.last_tick.into());
+                }
+                v
+            })
+            .collect();
+        o.insert("segments".into(), segs.into());
+    }
+    v
+}
+
+/// Columns a string takes in a terminal: combining marks (the hat of M̂) take none.
+fn width(s: &str) -> usize {
+    s.chars().filter(|c| !('\u{300}'..='\u{36f}').contains(c)).count()
+}
+
+fn mm(v: f64) -> String {
+    format!("{:.3}", v * 1e3)
+}
+
+/// Prints columns side by side: a header row per entry of `head`, then one row per metric.
+fn table(title: &str, head: &[(&str, Vec<String>)], cols: &[&Report]) {
+    let w = cols.iter().map(|_| 0).collect::<Vec<usize>>();
+    let mut rows: Vec<(String, Vec<String>)> = head.iter().map(|(k, v)| (k.to_string(), v.clone())).collect();
+    let add = |rows: &mut Vec<(String, Vec<String>)>, name: &str, f: &dyn Fn(&Report) -> String| {
+        rows.push((name.to_string(), cols.iter().map(|r| f(r)).collect()));
+    };
+    add(&mut rows, "RMSE x [mm]", &|r| mm(r.rmse_m.x));
+    add(&mut rows, "RMSE y [mm]", &|r| mm(r.rmse_m.y));
+    add(&mut rows, "RMSE z [mm]", &|r| mm(r.rmse_m.z));
+    add(&mut rows, "RMSE total, eq. 10 [mm]", &|r| mm(r.rmse_m.total.unwrap_or(0.0)));
+    add(&mut rows, "peak-to-peak x [mm]", &|r| mm(r.p2p_m.x));
+    add(&mut rows, "peak-to-peak y [mm]", &|r| mm(r.p2p_m.y));
+    add(&mut rows, "peak-to-peak z [mm]", &|r| mm(r.p2p_m.z));
+    add(&mut rows, "peak torque [N·m]", &|r| format!("{:.2}", r.peak_torque_nm));
+    add(&mut rows, "M̂_tot last-cycle mean [kg]", &|r| r.m_hat_last_cycle_mean_kg.map_or("-".into(), |m| format!("{m:.4}")));
+    add(&mut rows, "ticks (tracked)", &|r| format!("{} ({})", r.ticks, r.tracked_ticks));
+    add(&mut rows, "trace sha256", &|r| r.trace_sha256.chars().take(16).collect());
+    let mut widths = w;
+    for (_, vals) in &rows {
+        for (i, v) in vals.iter().enumerate() {
+            widths[i] = widths[i].max(width(v));
+        }
+    }
+    let label_w = rows.iter().map(|(k, _)| width(k)).max().unwrap_or(0);
+    println!("{title}");
+    for (k, vals) in &rows {
+        let cells: Vec<String> = vals.iter().zip(&widths).map(|(v, w)| format!("{}{v}", " ".repeat(w - width(v)))).collect();
+        println!("  {k}{}  {}", " ".repeat(label_w - width(k)), cells.join("  "));
+    }
+}
+
+pub fn main(a: ReportArgs) -> Result<(), String> {
+    let sets = group(&a.files)?;
+    let mut all = Vec::new();
+    for s in &sets {
+        all.push(analyse(s)?);
+    }
+    if a.json {
+        let vals: Vec<_> = all.iter().map(analysis_json).collect();
+        let out = if vals.len() == 1 { vals.into_iter().next().unwrap_or_default() } else { serde_json::Value::Array(vals) };
+        println!("{}", serde_json::to_string(&out).map_err(|e| e.to_string())?);
+        return Ok(());
+    }
+    let cols: Vec<&Report> = all.iter().map(|a| &a.whole).collect();
+    let head = vec![
+        ("log", all.iter().map(|a| a.label.clone()).collect()),
+        ("scenario", all.iter().map(|a| a.whole.scenario.clone()).collect()),
+        (
+            "controller",
+            all.iter()
+                .map(|a| match a.swap() {
+                    Some((to, at)) => format!("{} → {to} at {at}", a.whole.controller),
+                    None => a.whole.controller.clone(),
+                })
+                .collect(),
+        ),
+    ];
+    table("Tracking error x_d − x over the moves of the cycles (paper tables IV and V)", &head, &cols);
+    for a in &all {
+        let mut notes = Vec::new();
+        if let Some(l) = a.scan.logger_lost().filter(|&l| l > 0) {
+            notes.push(format!("the logger lost {l} samples"));
+        }
+        if a.state_gaps > 0 {
+            notes.push(format!("{} State ticks missing", a.state_gaps));
+        }
+        if a.missing_references > 0 {
+            notes.push(format!("{} ticks without a Reference", a.missing_references));
+        }
+        notes.extend(a.scan.cut_off());
+        if !notes.is_empty() {
+            println!("  note on {}: {}", a.label, notes.join("; "));
+        }
+    }
+    for a in all.iter().filter(|a| a.segments.len() > 1) {
+        println!();
+        let cols: Vec<&Report> = a.segments.iter().map(|s| &s.report).collect();
+        let head = vec![
+            ("controller", a.segments.iter().map(|s| s.controller.clone()).collect()),
+            ("ticks", a.segments.iter().map(|s| format!("{}..={}", s.first_tick, s.last_tick)).collect()),
+        ];
+        table(&format!("{}: per controller segment", a.label), &head, &cols);
+    }
+    Ok(())
+}
