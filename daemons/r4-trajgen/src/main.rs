@@ -26,6 +26,10 @@ struct Args {
     window: u64,
 }
 
+/// How often the generator wakes: the window (≤ 2000 ticks) stays full for a driver up to
+/// 1 000 000 ticks/s (lockstep), and in real time (10 000 ticks/s) it is 10 ticks per wake.
+const WAKE: Duration = Duration::from_millis(1);
+
 fn main() -> std::process::ExitCode {
     r4_daemon::run("r4-trajgen", || run(Args::parse()))
 }
@@ -112,7 +116,9 @@ fn run(a: Args) -> Result<(), String> {
     let (robot, scenario) = a.common.load()?;
     let scenario = with_cycles(&scenario, a.cycles);
     let bus = Bus::open(&a.common.namespace, "trajgen").map_err(|e| e.to_string())?;
-    let mut states = bus.waiter::<State>(64, Duration::ZERO).map_err(|e| e.to_string())?;
+    // No listener on the State event: every listener costs the driver a system call per tick.
+    // The generator wakes on its own every WAKE and takes the newest State.
+    let mut states = bus.subscriber::<State>(64).map_err(|e| e.to_string())?;
     let mut refs = bus.publisher::<Reference>().map_err(|e| e.to_string())?;
     let ready = bus.notifier(Event::REFERENCE_READY).map_err(|e| e.to_string())?;
     // What an earlier generator published (the service keeps a history): a restarted
@@ -123,11 +129,11 @@ fn run(a: Args) -> Result<(), String> {
 
     let mut generator = Generator { plan: None, next: 0, last: None, hold_at: None, driver_epoch: 0 };
     while !stop_requested() {
-        // Wake on a State, then take every queued one: only the newest matters here.
-        let Some(mut state) = r4_daemon::unless_stopping(states.next(Duration::from_millis(50)))? else {
-            continue;
-        };
-        states.subscriber().drain(|s| state = *s).map_err(|e| e.to_string())?;
+        std::thread::sleep(WAKE);
+        // Only the newest State matters here.
+        let mut newest = None;
+        states.drain(|s| newest = Some(*s)).map_err(|e| e.to_string())?;
+        let Some(state) = newest else { continue };
         if let Some(mut h) = history.take() {
             let mut newest: Option<Reference> = None;
             h.drain(|r| {
