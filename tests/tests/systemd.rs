@@ -537,7 +537,7 @@ fn active(s: &serde_json::Value) -> Option<&str> {
 /// is auto-activated), start a second controller and swap to it (make before break), stop the
 /// first, SIGKILL the active controller (systemd restarts it, the driver holds, and `r4 swap`
 /// recovers), SIGKILL the driver (systemd restarts it; it comes back holding, not
-/// auto-activating), refuse another user, and stop the target cleanly.
+/// auto-activating), refuse another user, stop the target cleanly, and `r4 uninstall`.
 ///
 /// The driver runs in lockstep here (a drop-in replaces ExecStart's `--mode realtime`): this
 /// machine shares two cores with other work and cannot hold 10 kHz deadlines, least of all
@@ -674,6 +674,11 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
             .unwrap_or_else(|| panic!("{unit} did not stop:\n{}", c.journal()));
         assert_eq!(c.prop(unit, "Result"), "success", "{unit} did not stop cleanly:\n{}", c.journal());
     }
+    // Uninstall on the live system: units and binaries gone, systemd reloaded.
+    let said = c.sh("r4 uninstall");
+    assert!(said.contains("daemon-reload"), "{said}");
+    assert_eq!(c.sh("systemctl list-unit-files --no-legend 'r4*' | wc -l"), "0", "units left after r4 uninstall:\n{said}");
+    assert_eq!(c.sh("ls /usr/local/bin | grep -c '^r4' || true"), "0", "binaries left after r4 uninstall:\n{said}");
     println!(
         "container test: root file system ready after {:.0} s, booted after {:.0} s, done after {:.0} s",
         t_rootfs.as_secs_f64(),

@@ -33,6 +33,8 @@ struct Args {
 
 /// Room for the generator's look-ahead window (it publishes ≤ 2000 ticks ahead).
 const REFERENCE_WINDOW: usize = 8192;
+/// Lockstep: how long to wait for the first reference of a run (the generator may start late).
+const STARTUP_WAIT: Duration = Duration::from_secs(30);
 /// States a standby instance may have queued when it wakes.
 const STATE_BUFFER: usize = 512;
 
@@ -106,12 +108,22 @@ fn run(a: Args) -> Result<(), String> {
             if state.driver_flags & driver_flags::LOCKSTEP != 0 && window.get(k).is_none() {
                 // Lockstep: results must not depend on timing, so wait for Reference(k); a
                 // generator gone for longer than the timeout means holding the last point.
-                let deadline = Instant::now() + lockstep_timeout;
-                let waited = refs.wait_until(deadline, |r| {
-                    window.insert(r);
-                    if r.tick >= k { Flow::Done } else { Flow::Continue }
-                });
-                r4_daemon::tolerate_stop(waited, r4_bus::Waited::TimedOut)?;
+                // Slices of 10 ms: a generator that died (no live node) ends the wait early.
+                let started = Instant::now();
+                let deadline = started + lockstep_timeout.max(STARTUP_WAIT);
+                while window.get(k).is_none() && Instant::now() < deadline && !stop_requested() {
+                    let slice_end = (Instant::now() + Duration::from_millis(10)).min(deadline);
+                    let waited = refs.wait_until(slice_end, |r| {
+                        window.insert(r);
+                        if r.tick >= k { Flow::Done } else { Flow::Continue }
+                    });
+                    r4_daemon::tolerate_stop(waited, r4_bus::Waited::TimedOut)?;
+                    let gone = started.elapsed() > Duration::from_millis(200) && !bus.is_alive("trajgen").unwrap_or(true);
+                    let late = window.last_tick().is_some() && started.elapsed() > lockstep_timeout;
+                    if gone || late {
+                        break;
+                    }
+                }
             }
             let t0 = r4_rt::clock::now_ns();
             if let Some(mut cmd) = host.step(state, window.get(k)) {

@@ -296,12 +296,27 @@ fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         let wait = if k == 0 { startup } else { timeout };
         let needs_any = !d.core.has_needed() || d.core.active_name() != Name::NONE;
         let deadline = Instant::now() + if needs_any { wait } else { Duration::from_millis(1) };
-        let core = &mut d.core;
-        let waited = d.commands.wait_until(deadline, |c| {
-            core.offer(c);
-            if core.has_needed() && needs_any { Flow::Done } else { Flow::Continue }
-        });
-        let waited = r4_daemon::tolerate_stop(waited, r4_bus::Waited::Done)?;
+        // Wait in slices: between them, a controller whose process died (the watch thread
+        // saw it) ends the wait at once; only a live but silent one costs the whole timeout.
+        let waited = loop {
+            let core = &mut d.core;
+            let slice_end = (Instant::now() + Duration::from_millis(10)).min(deadline);
+            let w = d.commands.wait_until(slice_end, |c| {
+                core.offer(c);
+                if core.has_needed() && needs_any { Flow::Done } else { Flow::Continue }
+            });
+            let w = r4_daemon::tolerate_stop(w, r4_bus::Waited::Done)?;
+            if w == r4_bus::Waited::Done || Instant::now() >= deadline || stop_requested() {
+                break w;
+            }
+            while let Ok(n) = d.dead.try_recv() {
+                warn!(tick = k, "controller {n} died");
+                d.core.controller_died(&n);
+            }
+            if needs_any && d.core.has_needed() {
+                break r4_bus::Waited::Done;
+            }
+        };
         if waited == r4_bus::Waited::TimedOut && !d.core.has_needed() {
             // Whoever did not answer in time is taken as gone (its process may hang).
             for n in missing(&d.core) {

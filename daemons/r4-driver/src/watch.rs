@@ -24,24 +24,41 @@ pub fn spawn(namespace: String) -> Result<mpsc::Receiver<Name>, String> {
                 return;
             }
         };
-        // node id → controller name, for the nodes seen alive
-        let mut alive: HashMap<u128, Name> = HashMap::new();
+        // node id → (controller name, pid), for the nodes seen alive
+        let mut alive: HashMap<u128, (Name, i32)> = HashMap::new();
         loop {
             std::thread::sleep(PERIOD);
             let Ok(nodes) = bus.nodes_with_prefix(PREFIX) else { continue };
-            let mut seen = HashMap::new();
             if nodes.iter().any(|n| !n.alive) {
                 // Free what the dead left behind now, not at the next process start.
                 let _ = bus.cleanup_dead_nodes();
             }
+            let mut seen = HashMap::new();
+            let mut listed_dead = Vec::new();
             for n in &nodes {
                 let Some(name) = n.role.strip_prefix(PREFIX).and_then(Name::new) else { continue };
                 if n.alive {
-                    seen.insert(n.id, name);
+                    seen.insert(n.id, (name, n.pid));
+                } else {
+                    listed_dead.push(n.id);
                 }
             }
-            for (id, name) in alive.iter() {
-                if !seen.contains_key(id) && tx.send(*name).is_err() {
+            for (id, (name, pid)) in alive.iter() {
+                if seen.contains_key(id) {
+                    continue;
+                }
+                if listed_dead.contains(id) {
+                    // iceoryx2 itself found the node dead (its owner lock is gone).
+                    if tx.send(*name).is_err() {
+                        return;
+                    }
+                    continue;
+                }
+                // A node can be missing from one listing while its files are being read or
+                // written; only a process that no longer exists has died.
+                if process_exists(*pid) {
+                    seen.insert(*id, (*name, *pid));
+                } else if tx.send(*name).is_err() {
                     return;
                 }
             }
@@ -50,4 +67,11 @@ pub fn spawn(namespace: String) -> Result<mpsc::Receiver<Name>, String> {
     })
     .map_err(|e| format!("cannot start the dead-controller watch: {e}"))?;
     Ok(rx)
+}
+
+/// Does process `pid` exist? (kill with signal 0 checks without sending anything.)
+fn process_exists(pid: i32) -> bool {
+    // SAFETY: signal 0 only checks for existence and permission.
+    let rc = unsafe { libc::kill(pid, 0) };
+    rc == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
 }

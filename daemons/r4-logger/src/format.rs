@@ -309,7 +309,9 @@ pub fn decode<T: Sample>(data: &[u8]) -> Result<T, String> {
     Ok(value)
 }
 
-/// Any decoded r4 message.
+/// Any decoded r4 message. Readers hand one at a time to a callback by reference, so the size
+/// of the largest variant (DriverStatus, 848 bytes) costs nothing worth a box.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug)]
 pub enum Decoded {
     State(State),

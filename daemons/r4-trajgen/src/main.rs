@@ -57,9 +57,13 @@ impl Generator {
         self.next = self.next.max(state.tick);
         if state.active.is_none() {
             if self.plan.take().is_some() || self.hold_at.is_none() {
-                let at = self.last.map_or(state.x, |r| r.x_d);
-                info!(tick = state.tick, at = ?at, "the driver holds: references hold too");
-                self.hold_at = Some(at);
+                // Hold where the robot is (the driver's hold keeps it there), from the next
+                // tick on: the references already published ahead belong to the dropped plan
+                // and are overwritten, so a controller activated during the hold never tracks
+                // a plan that moved on without the robot.
+                info!(tick = state.tick, at = ?state.x, "the driver holds: references hold too");
+                self.hold_at = Some(state.x);
+                self.next = state.tick + 1;
             }
             return Ok(());
         }

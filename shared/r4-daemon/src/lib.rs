@@ -1,6 +1,7 @@
 //! What every r4 daemon shares: the common arguments (`--namespace`, `--scenario`,
 //! `--config-dir`), configuration loading with errors that name the file, logging through
-//! `tracing` (RUST_LOG), and the SIGTERM/SIGINT stop flag.
+//! `tracing` (RUST_LOG; to journald under systemd), the SIGTERM/SIGINT stop flag, and
+//! systemd's notifications ([`notify`]).
 //!
 //! Logging is for setup, state changes and shutdown only: never on the per-tick path.
 

@@ -85,8 +85,8 @@ pub fn spawn_watchdog(heartbeat: &'static Heartbeat) -> Result<bool, String> {
         .name("sd-notify".into())
         .spawn(move || notify_thread(heartbeat, period))
         .map_err(|e| format!("Starting the systemd notify thread failed: {e}."))?;
-    // The thread parks until it is registered, so an early `ready_from_loop` is never lost:
-    // the flag is read after every wake-up and after every timeout.
+    // Registered before the control loop starts, so its `ready_from_loop` always finds the
+    // thread; an unpark that comes before the thread parks is kept (park returns at once).
     let _ = NOTIFY_THREAD.set(handle.thread().clone());
     match period {
         Some(p) => info!("systemd watchdog fed every {p:?} while the control loop advances"),

@@ -153,6 +153,8 @@ pub struct DriverCore<H: Hardware> {
     hold: Hold,
     holding: bool,
     fallback: u64,
+    /// The controller to resume once healthy after a missed-deadline hold.
+    resume: Option<usize>,
     consecutive_missed: u64,
     loss_tick: Option<u64>,
     torque_prev: Vector4<f64>,
@@ -190,6 +192,7 @@ impl<H: Hardware> DriverCore<H> {
             hold,
             holding: true,
             fallback: fallback::IDLE_HOLD,
+            resume: None,
             consecutive_missed: 0,
             loss_tick: None,
             torque_prev: Vector4::zeros(),
@@ -383,6 +386,11 @@ impl<H: Hardware> DriverCore<H> {
             self.loss_tick.get_or_insert(self.tick);
             self.enter_hold(fallback::CONTROLLER_DIED);
         }
+        if self.resume == Some(i) {
+            // Died after missing deadlines: the hold now waits for an operator.
+            self.resume = None;
+            self.fallback = fallback::CONTROLLER_DIED;
+        }
         if self.pending.is_some_and(|p| p.slot == i) {
             self.pending = None;
         }
@@ -392,6 +400,7 @@ impl<H: Hardware> DriverCore<H> {
     }
 
     fn enter_hold(&mut self, why: u64) {
+        self.resume = if why == fallback::MISSED_DEADLINES { self.active } else { None };
         self.active = None;
         self.blend = None;
         self.holding = true;
@@ -434,6 +443,14 @@ impl<H: Hardware> DriverCore<H> {
     }
 
     fn switch_if_due(&mut self) {
+        // A hold entered because the active controller missed deadlines (not because it died)
+        // ends by itself once that controller is healthy again: announced, then blended in.
+        if self.holding && self.fallback == fallback::MISSED_DEADLINES && self.pending.is_none() && self.fault.is_none() {
+            if let Some(i) = self.resume.filter(|&i| !self.slots[i].lost && self.healthy(i)) {
+                let at_tick = self.tick + self.o.settings.swap_lead_ticks.max(1);
+                self.pending = Some(Pending { slot: i, at_tick, blend_ticks: self.o.settings.default_blend_ticks });
+            }
+        }
         let Some(p) = self.pending else { return };
         if p.at_tick > self.tick {
             return;

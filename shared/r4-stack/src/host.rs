@@ -123,6 +123,7 @@ impl ControllerHost {
 pub struct ReferenceWindow {
     ring: Box<[Reference]>,
     valid: Box<[bool]>,
+    newest: Option<u64>,
 }
 
 impl ReferenceWindow {
@@ -131,6 +132,7 @@ impl ReferenceWindow {
         ReferenceWindow {
             ring: vec![Reference::default(); capacity.max(1)].into_boxed_slice(),
             valid: vec![false; capacity.max(1)].into_boxed_slice(),
+            newest: None,
         }
     }
 
@@ -144,6 +146,12 @@ impl ReferenceWindow {
         }
         self.ring[i] = *r;
         self.valid[i] = true;
+        self.newest = Some(self.newest.map_or(r.tick, |n| n.max(r.tick)));
+    }
+
+    /// The newest tick received so far (None before the first reference).
+    pub fn last_tick(&self) -> Option<u64> {
+        self.newest
     }
 
     #[inline]

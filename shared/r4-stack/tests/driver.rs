@@ -128,3 +128,39 @@ fn swaps_are_refused_with_reasons() {
     let weak = d.request_swap(&Name::new("b").unwrap(), None).unwrap_err();
     assert!(weak.to_string().contains("not healthy"), "{weak}");
 }
+
+#[test]
+fn a_hold_for_missed_deadlines_ends_when_the_controller_is_healthy_again() {
+    let mut d = driver();
+    let ctl = Name::new("ctl").unwrap();
+    d.activate_at_start(ctl);
+    let mut k = 0;
+    let mut step = |d: &mut DriverCore<SimPlant>, send: bool| {
+        d.begin_tick();
+        if send {
+            d.offer(&cmd("ctl", k, [0.0; 4]));
+        }
+        d.finish_tick().unwrap();
+        k += 1;
+    };
+    for _ in 0..10 {
+        step(&mut d, true);
+    }
+    for _ in 0..10 {
+        step(&mut d, false); // a stall of the controller's process, not its death
+    }
+    assert_eq!(d.status().fallback, fallback::MISSED_DEADLINES);
+    let mut resumed = None;
+    for i in 0..200 {
+        step(&mut d, true);
+        if resumed.is_none() && d.active_name() == ctl {
+            resumed = Some(i);
+        }
+    }
+    let after = resumed.expect("the controller was not resumed");
+    // healthy after min_healthy_ticks, then announced swap_lead_ticks ahead
+    let s = d.options().settings;
+    assert!(after as u64 >= s.min_healthy_ticks, "{after}");
+    assert!(after as u64 <= s.min_healthy_ticks + s.swap_lead_ticks + 2, "{after}");
+    assert_eq!(d.status().fallback, fallback::NONE);
+}

@@ -154,7 +154,7 @@ impl Feed {
             self.newest_command.clear();
         }
         self.model.state = Some(*s);
-        if s.tick % TORQUE_DECIMATION == 0 {
+        if s.tick.is_multiple_of(TORQUE_DECIMATION) {
             for (i, q) in self.torques.iter_mut().enumerate() {
                 q.push_back((s.t, s.torque_prev[i]));
                 while q.front().is_some_and(|p| p.0 < s.t - TORQUE_WINDOW_S) {
@@ -166,8 +166,8 @@ impl Feed {
         let err = [r.x_d[0] - s.x[0], r.x_d[1] - s.x[1], r.x_d[2] - s.x[2]];
         self.model.error = Some(err);
         if (1..=4).contains(&r.segment) {
-            for i in 0..3 {
-                self.sum_sq[i] += err[i] * err[i];
+            for (sum, e) in self.sum_sq.iter_mut().zip(err) {
+                *sum += e * e;
             }
             self.model.tracked_ticks += 1;
             let n = self.model.tracked_ticks as f64;
@@ -396,12 +396,12 @@ pub fn main(a: MonitorArgs) -> Result<(), String> {
         while !over(t0) {
             feed.update()?;
             terminal.draw(|f| draw(f, &feed.model)).map_err(|e| format!("cannot draw the monitor: {e}"))?;
-            if event::poll(Duration::from_millis(100)).map_err(|e| e.to_string())? {
-                if let Event::Key(k) = event::read().map_err(|e| e.to_string())? {
-                    let ctrl_c = k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
-                    if k.kind == KeyEventKind::Press && (ctrl_c || matches!(k.code, KeyCode::Char('q') | KeyCode::Esc)) {
-                        return Ok(());
-                    }
+            if event::poll(Duration::from_millis(100)).map_err(|e| e.to_string())?
+                && let Event::Key(k) = event::read().map_err(|e| e.to_string())?
+            {
+                let ctrl_c = k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+                if k.kind == KeyEventKind::Press && (ctrl_c || matches!(k.code, KeyCode::Char('q') | KeyCode::Esc)) {
+                    return Ok(());
                 }
             }
         }

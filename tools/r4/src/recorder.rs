@@ -79,10 +79,10 @@ impl TickAssembler {
 
     /// State(k): completes the tick before it (if its State is here) and hands it to `on_tick`.
     pub fn state(&mut self, s: &State, mut on_tick: impl FnMut(&Tick<'_>)) {
-        if let Some(prev) = self.pending.back() {
-            if s.tick != prev.tick + 1 {
-                self.gaps += s.tick.saturating_sub(prev.tick + 1).max(1);
-            }
+        if let Some(prev) = self.pending.back()
+            && s.tick != prev.tick + 1
+        {
+            self.gaps += s.tick.saturating_sub(prev.tick + 1).max(1);
         }
         self.pending.push_back(*s);
         while self.pending.len() >= 2 {

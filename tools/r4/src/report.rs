@@ -44,7 +44,9 @@ impl LogSet {
 /// Groups files into logs: files of the same logger run (same `logger_epoch` in their `r4_log`
 /// record) become one log, ordered by `part`; order of first appearance otherwise.
 pub fn group(files: &[PathBuf]) -> Result<Vec<LogSet>, String> {
-    let mut sets: Vec<(Option<String>, Vec<(u64, PathBuf)>)> = Vec::new();
+    /// A logger run's epoch (if the file says) and its (part, file)s.
+    type Run = (Option<String>, Vec<(u64, PathBuf)>);
+    let mut sets: Vec<Run> = Vec::new();
     for f in files {
         let meta = header_metadata(f)?;
         let epoch = meta.as_ref().and_then(|m| m.get("logger_epoch").cloned());
