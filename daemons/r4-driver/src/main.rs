@@ -309,10 +309,12 @@ fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
             if w == r4_bus::Waited::Done || Instant::now() >= deadline || stop_requested() {
                 break w;
             }
-            while let Ok(n) = d.dead.try_recv() {
-                warn!(tick = k, "controller {n} died");
-                d.core.controller_died(&n);
-            }
+            // A process that subscribed after State(k) was sent gets it (the service keeps a
+            // history of one) only when the publisher updates its connections.
+            let _ = d.states.update_connections();
+            // Dead controllers, control requests (`r4 status` answers while a lockstep driver
+            // waits), status.
+            housekeeping(d, false)?;
             if needs_any && d.core.has_needed() {
                 break r4_bus::Waited::Done;
             }
