@@ -182,15 +182,21 @@ impl Robot {
         x + self.u[i] * self.geometry.r_tp - self.elbow(i, q)
     }
 
+    /// Leg i's IK equation a·cos q + b·sin q = K at plate position x (spec §1):
+    /// d = x − (r_b − r_tp)·u_i, a = d·u_i, b = −d·z, K = (‖d‖² + l² − L²)/(2l). Returns (d, a, b, K).
+    #[inline]
+    fn leg_equation(&self, i: usize, x: &Vector3<f64>) -> (Vector3<f64>, f64, f64, f64) {
+        let g = &self.geometry;
+        let d = x - self.u[i] * (g.r_b - g.r_tp);
+        let k = (d.norm_squared() + g.l * g.l - g.forearm * g.forearm) / (2.0 * g.l);
+        (d, d.dot(&self.u[i]), -d.z, k)
+    }
+
     /// Inverse kinematics, closed form, working (elbow-out) branch.
     pub fn ik(&self, x: &Vector3<f64>) -> Result<Vector4<f64>, KinError> {
-        let g = &self.geometry;
         let mut q = Vector4::zeros();
         for i in 0..4 {
-            let d = x - self.u[i] * (g.r_b - g.r_tp);
-            let a = d.dot(&self.u[i]);
-            let b = -d.z;
-            let k = (d.norm_squared() + g.l * g.l - g.forearm * g.forearm) / (2.0 * g.l);
+            let (_, a, b, k) = self.leg_equation(i, x);
             let rho = (a * a + b * b).sqrt();
             if !(k.abs() <= rho) {
                 return Err(KinError::Unreachable { x: (*x).into(), leg: i });
@@ -215,10 +221,7 @@ impl Robot {
         };
         for i in 0..4 {
             let u = self.u[i];
-            let d = x - u * (g.r_b - g.r_tp);
-            let a = d.dot(&u);
-            let b = -d.z;
-            let k = (d.norm_squared() + g.l * g.l - g.forearm * g.forearm) / (2.0 * g.l);
+            let (d, a, b, k) = self.leg_equation(i, x);
             let rho2 = a * a + b * b;
             let disc = rho2 - k * k;
             if !(disc >= 0.0) {
@@ -351,10 +354,7 @@ impl Robot {
     pub fn check_reachable(&self, x: &Vector3<f64>, margin: f64) -> Result<(), KinError> {
         let g = &self.geometry;
         for i in 0..4 {
-            let d = x - self.u[i] * (g.r_b - g.r_tp);
-            let a = d.dot(&self.u[i]);
-            let b = -d.z;
-            let k = (d.norm_squared() + g.l * g.l - g.forearm * g.forearm) / (2.0 * g.l);
+            let (_, a, b, k) = self.leg_equation(i, x);
             let rho = (a * a + b * b).sqrt();
             if !(k.abs() <= rho * (1.0 - margin)) {
                 return Err(KinError::Unreachable { x: (*x).into(), leg: i });
