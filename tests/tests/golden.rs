@@ -54,3 +54,8 @@ fn lockstep_stack_equals_in_process_with_a_scheduled_swap() {
     // Feedforward → adaptive in the middle of move 2 of the first cycle.
     golden("paper-20g-200g", "feedforward", &["--swap-to", "adaptive", "--swap-at-tick", "1500"]);
 }
+
+#[test]
+fn lockstep_stack_equals_in_process_swapping_to_the_friction_adaptive_law_in_the_alternating_cell() {
+    golden("pick-place-alternating", "adaptive", &["--cycles", "2", "--swap-to", "adaptive-friction", "--swap-at-tick", "2500"]);
+}

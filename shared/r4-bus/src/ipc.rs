@@ -601,6 +601,16 @@ fn port_error(service: &str, kind: PortKind, e: impl std::fmt::Debug) -> BusErro
 
 /// Removes the resources of every dead node; a node another process is cleaning, or already
 /// cleaned, is not a failure.
+/// Does process `pid` exist (a zombie counts until its parent reaps it)?
+fn process_exists(pid: i32) -> bool {
+    if pid <= 0 {
+        return false;
+    }
+    // SAFETY: signal 0 only checks for existence and permission.
+    let rc = unsafe { libc::kill(pid, 0) };
+    rc == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+}
+
 fn remove_dead_nodes(config: &Config) -> Result<u64, BusError> {
     let mut dead = Vec::new();
     Node::<ipc::Service>::list(config, |state| {
@@ -617,6 +627,13 @@ fn remove_dead_nodes(config: &Config) -> Result<u64, BusError> {
     })?;
     let mut removed = 0;
     for view in dead {
+        // iceoryx2 judges a node dead when its owner lock is not held; a node that another
+        // process is creating at this very moment can look like that too. Its process exists:
+        // leave it (a dead process's node is removed by the next start, or the driver's watch).
+        let pid = view.details().as_ref().map(|d| d.process_id().value());
+        if pid.is_some_and(process_exists) {
+            continue;
+        }
         if view.try_remove_stale_resources().is_ok() {
             removed += 1;
         }
