@@ -199,8 +199,7 @@ fn driver_notifies_ready_feeds_the_watchdog_only_while_its_loop_advances_and_not
     let ns = unique_namespace("sdnotify");
     let dir = TempDir::new("sdnotify");
     let robot = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot.toml")).unwrap();
-    let stalled = robot.replace("lockstep_timeout_ms = 2000", "lockstep_timeout_ms = 600000");
-    assert_ne!(stalled, robot, "robot.toml no longer has `lockstep_timeout_ms = 2000`: update this test");
+    let stalled = set_lockstep_timeout(&robot, 600000);
     std::fs::write(dir.join("robot.toml"), stalled).unwrap();
     let cfg = dir.path.to_string_lossy().into_owned();
 
@@ -573,8 +572,7 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
     }
     let repo_config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
     let robot = std::fs::read_to_string(repo_config.join("robot.toml")).unwrap();
-    let shorter = robot.replace("lockstep_timeout_ms = 2000", "lockstep_timeout_ms = 500");
-    assert_ne!(shorter, robot, "robot.toml no longer has `lockstep_timeout_ms = 2000`: update this test");
+    let shorter = set_lockstep_timeout(&robot, 500);
     std::fs::write(cfg.join("robot.toml"), shorter).unwrap();
     for sub in ["controllers", "scenarios"] {
         for e in std::fs::read_dir(repo_config.join(sub)).unwrap().flatten() {
@@ -686,4 +684,22 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
         t0.elapsed().as_secs_f64()
     );
     let _ = std::io::stdout().flush();
+}
+
+/// robot.toml with `lockstep_timeout_ms` set to `ms`, whatever the shipped value.
+fn set_lockstep_timeout(robot: &str, ms: u64) -> String {
+    let mut found = false;
+    let out: Vec<String> = robot
+        .lines()
+        .map(|l| {
+            if l.trim_start().starts_with("lockstep_timeout_ms") {
+                found = true;
+                format!("lockstep_timeout_ms = {ms}")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect();
+    assert!(found, "robot.toml has no `lockstep_timeout_ms`: update this test");
+    out.join("\n") + "\n"
 }
