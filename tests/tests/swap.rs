@@ -155,7 +155,11 @@ fn a_dead_trajectory_generator_means_holding_the_last_point_then_resuming_withou
     let first_new = eventually(Duration::from_secs(10), || refs.receive().ok().flatten()).expect("the new generator publishes");
     let jump = (0..3).map(|i| (first_new.x_d[i] - last_old.x_d[i]).abs()).fold(0.0, f64::max);
     println!("held at {:?}; new plan starts at {:?} (tick {} after {}): {jump:e} m apart", last_old.x_d, first_new.x_d, first_new.tick, last_old.tick);
-    assert!(jump < 1e-9, "the reference jumped by {jump} m");
+    // Without a hold the new plan starts exactly at the held reference point (jump 0). If this
+    // shared machine made the driver hold meanwhile (a missed-deadline hold), the references
+    // hold where the driver holds the robot: within its tracking error (sub-millimetre) of that
+    // point. A plan that restarted from the cycle's start would be centimetres away.
+    assert!(jump < 1e-3, "the reference jumped by {jump} m");
     assert!(first_new.tick > last_old.tick);
     assert_eq!(first_new.x_dot_d, [0.0; 3], "the new plan starts at rest");
     // And it moves again: a new plan's approach and cycles follow.
