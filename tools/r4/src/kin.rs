@@ -13,19 +13,23 @@ pub struct KinArgs {
     config: ConfigArgs,
 }
 
+/// A plate position on the command line, metres.
+#[derive(Args)]
+struct Point {
+    #[arg(allow_negative_numbers = true)]
+    x: f64,
+    #[arg(allow_negative_numbers = true)]
+    y: f64,
+    #[arg(allow_negative_numbers = true)]
+    z: f64,
+    #[arg(long)]
+    json: bool,
+}
+
 #[derive(Subcommand)]
 enum KinCmd {
     /// Joint positions (rad) of a plate position (m).
-    Ik {
-        #[arg(allow_negative_numbers = true)]
-        x: f64,
-        #[arg(allow_negative_numbers = true)]
-        y: f64,
-        #[arg(allow_negative_numbers = true)]
-        z: f64,
-        #[arg(long)]
-        json: bool,
-    },
+    Ik(Point),
     /// Plate position (m) of joint positions (rad).
     Fk {
         #[arg(allow_negative_numbers = true)]
@@ -40,22 +44,13 @@ enum KinCmd {
         json: bool,
     },
     /// The inverse Jacobian J_m (4×3, q̇ = J_m ẋ) at a plate position.
-    Jacobian {
-        #[arg(allow_negative_numbers = true)]
-        x: f64,
-        #[arg(allow_negative_numbers = true)]
-        y: f64,
-        #[arg(allow_negative_numbers = true)]
-        z: f64,
-        #[arg(long)]
-        json: bool,
-    },
+    Jacobian(Point),
 }
 
 pub fn main(a: KinArgs) -> Result<(), String> {
     let robot = r4_config::ConfigSource::new(a.config.config_dir).robot().map_err(|e| e.to_string())?.robot();
     match a.cmd {
-        KinCmd::Ik { x, y, z, json } => {
+        KinCmd::Ik(Point { x, y, z, json }) => {
             let q = robot.ik(&Vector3::new(x, y, z)).map_err(|e| e.to_string())?;
             if json {
                 println!("{}", serde_json::json!({ "q": [q[0], q[1], q[2], q[3]] }));
@@ -73,7 +68,7 @@ pub fn main(a: KinArgs) -> Result<(), String> {
                 println!("x = [{:.12}, {:.12}, {:.12}] m", x[0], x[1], x[2]);
             }
         }
-        KinCmd::Jacobian { x, y, z, json } => {
+        KinCmd::Jacobian(Point { x, y, z, json }) => {
             let p = Vector3::new(x, y, z);
             let q = robot.ik(&p).map_err(|e| e.to_string())?;
             let jm = robot.jm(&q, &p).map_err(|e| e.to_string())?;
