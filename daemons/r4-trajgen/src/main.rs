@@ -163,6 +163,13 @@ fn run(a: Args) -> Result<(), String> {
         }
         if sent {
             ready.notify().map_err(|e| e.to_string())?;
+        } else {
+            // A controller that subscribed after the last send gets the references already
+            // published (the service's history) only when the publisher updates its
+            // connections: without this, a lockstep run whose controller came up late would
+            // wait for Reference(k) that was sent before it listened.
+            refs.update_connections().map_err(|e| e.to_string())?;
+            ready.notify().map_err(|e| e.to_string())?;
         }
     }
     info!("trajectory generator stopping");
