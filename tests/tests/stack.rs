@@ -71,3 +71,43 @@ fn bad_commands_are_rejected_or_saturated_counted_and_never_applied_raw() {
     assert!(v["rejected"].as_u64().unwrap() >= 400, "rejections counted: {v}");
     assert_eq!(v["missed"], 0, "every tick still had a valid command: {v}");
 }
+
+#[test]
+fn a_controller_that_starts_after_the_driver_and_the_generator_still_gets_every_reference() {
+    // Start order must not matter in lockstep: here the driver publishes State(0) and the
+    // generator its whole look-ahead window before the controller exists. Both stay waiting at
+    // tick 0, so the late subscriber gets State(0) and the references only from the services'
+    // histories — which the publishers hand out only when they update their connections.
+    let ns = unique_namespace("late");
+    let ticks = 3000;
+    let probe = r4_bus::Bus::open(&ns, "test-probe").unwrap();
+    let mut statuses = probe.subscriber::<r4_bus::DriverStatus>(256).unwrap();
+    let _tg = Daemon::start("r4-trajgen", &ns, &[]);
+    let mut drv = Daemon::start("r4-driver", &ns, &["--mode", "lockstep", "--activate", "feedforward", "--ticks", &ticks.to_string()]);
+    // A subscriber of our own that comes after the generator published its window: it sees
+    // the references although the driver is stuck at tick 0 (no State since).
+    eventually(Duration::from_secs(20), || status(&ns).filter(|s| s["driver"]["tick"] == 0)).expect("the driver waits at tick 0");
+    std::thread::sleep(Duration::from_millis(300));
+    let mut refs = probe.subscriber::<r4_bus::Reference>(r4_bus::services::DEEP_BUFFER).unwrap();
+    let mut got = Vec::new();
+    eventually(Duration::from_secs(10), || {
+        refs.drain(|r| got.push(r.tick)).unwrap();
+        (got.len() > 100).then_some(())
+    })
+    .unwrap_or_else(|| panic!("a late subscriber got {} references while the driver waits at tick 0", got.len()));
+    assert_eq!(got[0], 0, "the history starts at Reference(0)");
+    let _ctl = Daemon::start("r4-controller", &ns, &["--name", "feedforward"]);
+    // Read the driver's statuses while it runs (its samples go with it when it exits).
+    let mut last = None;
+    let exit = eventually(Duration::from_secs(120), || {
+        statuses.drain(|s| last = Some(*s)).unwrap();
+        drv.child.try_wait().unwrap()
+    })
+    .expect("the driver finishes its ticks");
+    assert!(exit.success(), "{exit}");
+    let last = last.expect("the driver published its status");
+    assert_eq!(last.tick, ticks);
+    assert_eq!(last.missed_ticks, 0);
+    let ff = last.controllers[..last.n_controllers as usize].iter().find(|c| c.name.to_string() == "feedforward").expect("feedforward known");
+    assert_eq!(ff.state, r4_bus::controller_state::ACTIVE, "the driver never gave up on the late controller");
+}

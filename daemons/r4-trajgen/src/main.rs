@@ -116,6 +116,14 @@ impl Generator {
     }
 }
 
+/// A controller that subscribed after the last send gets the references already published (the
+/// service's history) only when the publisher updates its connections: without this, a lockstep
+/// run whose controller came up late would wait for a Reference(k) sent before it listened.
+fn connect_late_subscribers(refs: &r4_bus::Publisher<Reference>, ready: &r4_bus::Notifier) -> Result<(), String> {
+    refs.update_connections().map_err(|e| e.to_string())?;
+    ready.notify().map(|_| ()).map_err(|e| e.to_string())
+}
+
 fn run(a: Args) -> Result<(), String> {
     let (robot, scenario) = a.common.load()?;
     let scenario = with_cycles(&scenario, a.cycles);
@@ -137,7 +145,13 @@ fn run(a: Args) -> Result<(), String> {
         // Only the newest State matters here.
         let mut newest = None;
         states.drain(|s| newest = Some(*s)).map_err(|e| e.to_string())?;
-        let Some(state) = newest else { continue };
+        let Some(state) = newest else {
+            // The driver is waiting (a lockstep tick whose commands have not all come, often
+            // tick 0 while a controller is still starting): a controller that subscribed after
+            // the last send must still get the references already published.
+            connect_late_subscribers(&refs, &ready)?;
+            continue;
+        };
         if let Some(mut h) = history.take() {
             let mut newest: Option<Reference> = None;
             h.drain(|r| {
@@ -164,12 +178,7 @@ fn run(a: Args) -> Result<(), String> {
         if sent {
             ready.notify().map_err(|e| e.to_string())?;
         } else {
-            // A controller that subscribed after the last send gets the references already
-            // published (the service's history) only when the publisher updates its
-            // connections: without this, a lockstep run whose controller came up late would
-            // wait for Reference(k) that was sent before it listened.
-            refs.update_connections().map_err(|e| e.to_string())?;
-            ready.notify().map_err(|e| e.to_string())?;
+            connect_late_subscribers(&refs, &ready)?;
         }
     }
     info!("trajectory generator stopping");
