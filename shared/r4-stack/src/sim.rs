@@ -50,6 +50,24 @@ pub fn schedule(scenario: &Scenario, swaps: &[(u64, String, Option<u64>)]) -> Re
     Ok(out)
 }
 
+/// Refuses, before anything moves, swaps that cannot happen in a run of `ticks` ticks: past its
+/// end, or before the candidate can have proven itself healthy (`min_healthy_ticks` commands).
+pub fn check_swap_ticks(scenario: &Scenario, swaps: &[(u64, String, Option<u64>)], ticks: u64, min_healthy_ticks: u64) -> Result<(), String> {
+    let from_events = scenario.events.iter().filter_map(|e| e.swap_to.as_ref().map(|to| (e.tick, to, "scenario event")));
+    for (tick, to, whose) in from_events.chain(swaps.iter().map(|(t, to, _)| (*t, to, "--swap-at-tick"))) {
+        if tick >= ticks {
+            return Err(format!("{whose}: the swap to {to} at tick {tick} is past the end of this run (ticks 0 to {}, scenario {})", ticks - 1, scenario.name));
+        }
+        if tick < min_healthy_ticks {
+            return Err(format!(
+                "{whose}: the swap to {to} at tick {tick} comes before {to} can have sent robot.toml driver.min_healthy_ticks = {min_healthy_ticks} commands; allowed ticks {min_healthy_ticks} to {}",
+                ticks - 1
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// The driver options of a scenario on a robot.
 pub fn driver_options(robot: &RobotConfig, scenario: &Scenario, mode: u64, epoch: u64) -> DriverOptions {
     DriverOptions {
@@ -148,6 +166,7 @@ impl Simulation {
         let state = driver.begin_tick();
         let plan = plan_from(robot, &scenario, &state, 1)?;
         let ticks = run_ticks(&plan, &scenario);
+        check_swap_ticks(&scenario, &spec.swaps, ticks, robot.driver.min_healthy_ticks)?;
         Ok(Simulation {
             commands: vec![None; hosts.len()],
             rec: RunRecorder::new(&scenario, dt),

@@ -95,3 +95,17 @@ fn payload_events_change_the_truth_but_not_the_controllers_view() {
     let rep = run(&s).unwrap().report;
     assert!((rep.m_hat_last_cycle_mean_kg.unwrap() - 0.825).abs() < 0.03, "{:?}", rep.m_hat_last_cycle_mean_kg);
 }
+
+#[test]
+fn a_swap_that_cannot_happen_is_refused_before_the_run() {
+    let with_swap = |tick: u64| {
+        let mut s = spec(robot(), "paper-20g-200g", &["feedforward", "adaptive"]);
+        s.swaps = vec![(tick, "adaptive".into(), None)];
+        Simulation::new(&s).err()
+    };
+    let past = with_swap(8001).expect("a swap after the last tick (8000) is refused");
+    assert!(past.contains("past the end") && past.contains("0 to 8000"), "{past}");
+    let early = with_swap(5).expect("a swap before the candidate can be healthy is refused");
+    assert!(early.contains("min_healthy_ticks = 20") && early.contains("allowed ticks 20 to 8000"), "{early}");
+    assert!(with_swap(20).is_none() && with_swap(8000).is_none(), "the bounds themselves are allowed");
+}

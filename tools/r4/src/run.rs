@@ -243,6 +243,7 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     let scenario = &spec.scenario.name;
     let report = rec.finish(scenario, &names[0], peak_accel).ok_or("nothing recorded")?;
     let st = rec.last_status.unwrap_or_default();
+    check_run(&st, &spec, a.mode)?;
     if a.s.json {
         let mut v = report_json(&report, &spec);
         if let Some(o) = v.as_object_mut() {
@@ -284,6 +285,30 @@ pub fn main(a: RunArgs) -> Result<(), String> {
                 us(st.jitter_p50_ns), us(st.jitter_p99_ns), us(st.jitter_p999_ns), us(st.jitter_max_ns),
                 us(st.latency_p50_ns), us(st.latency_p99_ns), us(st.latency_p999_ns), us(st.latency_max_ns), st.overruns
             );
+        }
+    }
+    Ok(())
+}
+
+/// Refuses results that are not the experiment asked for: a lockstep run in which the driver
+/// gave up waiting for a controller (it then held, and the numbers depend on timing), or a
+/// scheduled swap that did not take place.
+fn check_run(st: &r4_bus::DriverStatus, spec: &r4_stack::sim::SimSpec, mode: Mode) -> Result<(), String> {
+    let lost: Vec<String> = st.controllers[..st.n_controllers as usize]
+        .iter()
+        .filter(|c| c.state == r4_bus::controller_state::LOST)
+        .map(|c| c.name.to_string())
+        .collect();
+    if mode == Mode::Lockstep && !lost.is_empty() {
+        return Err(format!(
+            "the driver stopped waiting for {} (no command within robot.toml driver.lockstep_timeout_ms, or its process died): a lockstep run without every controller is not deterministic; see the warnings above",
+            lost.join(", ")
+        ));
+    }
+    if let Some((tick, to, _)) = spec.swaps.last() {
+        if st.last_swap_to.to_string() != *to || st.last_swap_tick != *tick {
+            let what = if st.last_swap_to.is_none() { "no swap took place".to_string() } else { format!("the last swap was to {} at tick {}", st.last_swap_to, st.last_swap_tick) };
+            return Err(format!("the swap to {to} at tick {tick} did not happen ({what}); the driver's warnings above say why"));
         }
     }
     Ok(())
