@@ -82,11 +82,8 @@ fn systemd_analyze_verify_prints_nothing_for_every_unit() {
         names.push(name);
     }
     names.sort();
-    for expected in ["r4-controller@.service", "r4-driver.service", "r4-trajgen.service", "r4.target"] {
+    for expected in ["r4-controller@.service", "r4-driver.service", "r4-logger.service", "r4-trajgen.service", "r4.target"] {
         assert!(names.iter().any(|n| n == expected), "r4 install did not install {expected}: {names:?}");
-    }
-    if !names.iter().any(|n| n == "r4-logger.service") {
-        println!("r4-logger is not built: its unit was not installed, nor verified");
     }
     // The shipped CPU drop-in, loaded as a real drop-in of the driver.
     std::fs::copy(units.join("r4-driver.service.d/cpu.conf.example"), checked.join("r4-driver.service.d/cpu.conf")).unwrap();
@@ -583,10 +580,6 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
     assert!(said.contains("useradd"), "r4 install did not create the user r4:\n{said}");
     let dropin = root.join("etc/systemd/system/r4-driver.service.d/test-lockstep.conf");
     std::fs::write(&dropin, "[Service]\nExecStart=\nExecStart=/usr/local/bin/r4-driver --mode lockstep\n").unwrap();
-    let logger = root.join("usr/local/bin/r4-logger").exists();
-    if !logger {
-        println!("r4-logger is not built: the container runs the stack without the logger");
-    }
 
     let c = Container::boot(&root, &work.join("console.log"));
     let t_boot = t0.elapsed();
@@ -597,6 +590,7 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
     assert_eq!(c.prop("r4-driver", "LimitMEMLOCK"), "infinity");
     assert_eq!(c.prop("r4-driver", "User"), "r4");
     assert_eq!(c.prop("r4-controller@feedforward", "Restart"), "on-failure");
+    assert_eq!(c.prop("r4-logger", "Type"), "notify");
 
     // Start: `systemctl start` returns once the driver sent READY=1 (Type=notify).
     c.sh("systemctl start r4.target");
@@ -605,9 +599,10 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
     }
     // The watchdog in force (systemd reports it for a running service).
     assert_eq!(c.prop("r4-driver", "WatchdogUSec"), "2s");
-    if logger {
-        assert_eq!(c.prop("r4-logger", "ActiveState"), "active", "r4-logger:\n{}", c.journal());
-    }
+    // The logger too (Type=notify: it said READY=1 once subscribed), and it says what it does.
+    assert_eq!(c.prop("r4-logger", "ActiveState"), "active", "r4-logger:\n{}", c.journal());
+    eventually(Duration::from_secs(30), || c.prop("r4-logger", "StatusText").contains("messages written").then_some(()))
+        .unwrap_or_else(|| panic!("r4-logger reports no status line: {:?}\n{}", c.prop("r4-logger", "StatusText"), c.journal()));
     let s = c.wait_status("the default controller active", |s| active(s) == Some("adaptive"));
     assert_eq!(s["driver"]["mode"], "lockstep");
     let journal = c.sh("journalctl -b -u r4-driver -o json --no-pager");
@@ -663,11 +658,7 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
 
     // Stop: everything goes down, each service exiting 0 on SIGTERM.
     c.sh("systemctl stop r4.target");
-    let mut units = vec!["r4-driver", "r4-trajgen", "r4-controller@feedforward"];
-    if logger {
-        units.push("r4-logger");
-    }
-    for unit in &units {
+    for unit in ["r4-driver", "r4-trajgen", "r4-controller@feedforward", "r4-logger"] {
         eventually(Duration::from_secs(60), || (c.prop(unit, "ActiveState") == "inactive").then_some(()))
             .unwrap_or_else(|| panic!("{unit} did not stop:\n{}", c.journal()));
         assert_eq!(c.prop(unit, "Result"), "success", "{unit} did not stop cleanly:\n{}", c.journal());

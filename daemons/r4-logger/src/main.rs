@@ -467,7 +467,10 @@ fn run(a: Args) -> Result<(), String> {
     info!(namespace = %a.common.namespace, file = %first.display(), compression = ?a.compression, "logger up, recording");
     // The first status says "subscribed": `r4 run --log` starts the driver after it.
     status_pub.send(&lg.status(&shared)).map_err(e)?;
+    // Subscribed and writing: systemd may start the driver (the unit orders it before).
+    r4_daemon::notify::ready();
     let mut last_status = Instant::now();
+    let mut statuses_sent = 0u64;
     let mut result = Ok(());
     loop {
         // On a stop, samples published before it are in the queues: this last drain takes
@@ -488,6 +491,12 @@ fn run(a: Args) -> Result<(), String> {
             }
             batch.meta = Some(lg.losses.meta(lg.started_tick, lg.latest_state.map(|s| s.tick), lg.epoch));
             last_status = Instant::now();
+            statuses_sent += 1;
+            if statuses_sent % 10 == 1 && r4_daemon::notify::enabled() {
+                // `systemctl status r4-logger`: what it writes and what it lost, once a second.
+                let written = shared.written.load(Ordering::Relaxed);
+                r4_daemon::notify::status(&format!("tick {tick}: {written} messages written; {}", lg.losses.line()));
+            }
         }
         lg.release(&mut batch, last);
         if !batch.msgs.is_empty() || batch.meta.is_some() {
@@ -502,6 +511,7 @@ fn run(a: Args) -> Result<(), String> {
         }
         std::thread::sleep(DRAIN_PERIOD);
     }
+    r4_daemon::notify::stopping();
     let final_status = lg.status(&shared);
     drop(tx);
     let written = match writer_thread.join() {
