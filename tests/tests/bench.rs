@@ -14,7 +14,9 @@ fn finite(v: &serde_json::Value, path: &str) {
 
 #[test]
 fn bench_quick_reports_every_figure() {
-    let v = r4_json(&["bench", "--quick"]);
+    let dir = TempDir::new("bench-plot");
+    let plot_dir = dir.join("figures");
+    let v = r4_json(&["bench", "--quick", "--plot", plot_dir.to_str().unwrap()]);
     for c in ["feedforward", "adaptive", "adaptive-friction"] {
         finite(&v, &format!("inprocess.ticks_per_s.{c}.median"));
         finite(&v, &format!("inprocess.ns_per_tick.controller.{c}"));
@@ -46,5 +48,23 @@ fn bench_quick_reports_every_figure() {
             println!("{s}: {}", sec);
         }
     }
+    // cyclictest beside the driver whenever it is installed (CI installs rt-tests).
+    let ct = &v["stack_realtime"]["cyclictest"];
+    let installed = std::process::Command::new("cyclictest").arg("--help").output().is_ok();
+    if installed && v["stack_realtime"].get("error").is_none() {
+        assert_eq!(ct["available"], true, "cyclictest is installed but did not run: {ct}");
+        assert_eq!(ct["samples"], v["stack_realtime"]["ticks"], "cyclictest ran as many loops as the driver ticks");
+        finite(&v, "stack_realtime.cyclictest.p99_ns");
+        finite(&v, "goal_realtime.jitter_p99_to_cyclictest_p99");
+    } else {
+        println!("cyclictest: {ct}");
+    }
+    // The latency figure: a real PNG with the distributions drawn.
+    if v["stack_realtime"].get("error").is_some() {
+        return;
+    }
+    let png = std::fs::read(plot_dir.join("latency.png")).expect("r4 bench --plot wrote latency.png");
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    assert!(png.len() > 20_000, "latency.png is nearly empty: {} bytes", png.len());
     println!("bench --quick took {} s", v["elapsed_s"]);
 }

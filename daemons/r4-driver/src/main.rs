@@ -68,6 +68,11 @@ struct Args {
     /// Skip the real-time settings of robot.toml (SCHED_FIFO, affinity, mlockall, DMA latency).
     #[arg(long)]
     no_rt: bool,
+    /// On exit, write the whole tick-jitter and state→command latency histograms to this file
+    /// (tab-separated `series  upper_ns  count`, one line per non-empty bucket; `r4 bench`
+    /// plots them).
+    #[arg(long)]
+    histograms_out: Option<std::path::PathBuf>,
 }
 
 fn main() -> std::process::ExitCode {
@@ -90,11 +95,17 @@ struct Driver {
     dead: std::sync::mpsc::Receiver<Name>,
     jitter: LatencyHistogram,
     latency: LatencyHistogram,
+    /// When State(k) was published, for the last PUBLISHED_AT_LEN ticks (a late command's
+    /// latency is measured from its own State).
+    published_at: [u64; PUBLISHED_AT_LEN as usize],
     overruns: u64,
     auto_activate: Option<Name>,
     status_every: u64,
     heartbeat: &'static r4_rt::Heartbeat,
 }
+
+/// Ticks of State publication times kept for late commands.
+const PUBLISHED_AT_LEN: u64 = 256;
 
 pub static HEARTBEAT: r4_rt::Heartbeat = r4_rt::Heartbeat::new();
 
@@ -142,6 +153,7 @@ fn run(a: Args) -> Result<(), String> {
         dead: watch::spawn(a.common.namespace.clone())?,
         jitter: LatencyHistogram::new(),
         latency: LatencyHistogram::new(),
+        published_at: [0; PUBLISHED_AT_LEN as usize],
         overruns: 0,
         auto_activate: match (a.mode, &a.activate) {
             (Mode::Realtime, Some(n)) => Some(name(n)?),
@@ -178,6 +190,9 @@ fn run(a: Args) -> Result<(), String> {
         publish_tick(&mut d, &s)?;
     }
     publish_status(&mut d)?;
+    if let Some(path) = &a.histograms_out {
+        write_histograms(path, &d).map_err(|e| format!("cannot write the histograms to {}: {e}", path.display()))?;
+    }
     let st = d.core.status();
     info!(
         tick = st.tick,
@@ -188,6 +203,19 @@ fn run(a: Args) -> Result<(), String> {
         "driver stopping"
     );
     result
+}
+
+/// The driver's histograms as `series\tupper_ns\tcount` lines (series: jitter, latency).
+fn write_histograms(path: &std::path::Path, d: &Driver) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(out, "# r4-driver histograms: tick jitter (wake-up lateness) and state→command latency, ns")?;
+    for (series, h) in [("jitter", &d.jitter), ("latency", &d.latency)] {
+        for (ns, count) in h.buckets() {
+            writeln!(out, "{series}\t{ns}\t{count}")?;
+        }
+    }
+    out.flush()
 }
 
 fn publish_tick(d: &mut Driver, s: &State) -> Result<(), String> {
@@ -382,13 +410,22 @@ fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         let t_pub = r4_rt::clock::now_ns();
         publish_tick(d, &s)?;
         let deadline = Instant::now() + Duration::from_nanos((wake.deadline_ns + budget_ns).saturating_sub(r4_rt::clock::now_ns()));
+        d.published_at[(s.tick % PUBLISHED_AT_LEN) as usize] = t_pub;
         let core = &mut d.core;
         let latency = &mut d.latency;
+        let published_at = &d.published_at;
         let active = s.active;
         let waited = d.commands.wait_until(deadline, |c| {
             let verdict = core.offer(c);
-            if c.controller == active && verdict.accepted() {
-                latency.record(r4_rt::clock::now_ns().saturating_sub(t_pub));
+            if c.controller == active {
+                if verdict.accepted() {
+                    latency.record(r4_rt::clock::now_ns().saturating_sub(t_pub));
+                } else if verdict == r4_stack::Offer::Stale && c.tick < s.tick && c.tick + PUBLISHED_AT_LEN > s.tick {
+                    // Too late to apply (a miss, counted), but its latency belongs in the
+                    // distribution: leaving it out would hide the tail.
+                    let sent = published_at[(c.tick % PUBLISHED_AT_LEN) as usize];
+                    latency.record(r4_rt::clock::now_ns().saturating_sub(sent));
+                }
             }
             if core.has_needed() { Flow::Done } else { Flow::Continue }
         });

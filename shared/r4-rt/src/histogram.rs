@@ -154,6 +154,15 @@ impl LatencyHistogram {
         self.max
     }
 
+    /// The non-empty buckets, lowest first: (highest value of the bucket capped at the exact
+    /// maximum, count). Their counts sum to [`count`](Self::count). For export, not the tick.
+    pub fn buckets(&self) -> impl Iterator<Item = (u64, u64)> + '_ {
+        self.counts.iter().enumerate().filter(|(_, c)| **c > 0).map(|(i, &c)| {
+            let high = if i == BUCKETS - 1 { self.max } else { bucket_high(i).min(self.max) };
+            (high, c)
+        })
+    }
+
     /// Forgets everything, keeping the buckets' memory.
     pub fn reset(&mut self) {
         self.counts.fill(0);
@@ -180,6 +189,29 @@ impl LatencyHistogram {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn buckets_hold_every_value_in_order_and_agree_with_the_percentiles() {
+        let mut h = LatencyHistogram::new();
+        let values: Vec<u64> = (0..5000u64).map(|i| (i * 7919) % 250_000 + i % 13).collect();
+        for &v in &values {
+            h.record(v);
+        }
+        let b: Vec<(u64, u64)> = h.buckets().collect();
+        assert_eq!(b.iter().map(|x| x.1).sum::<u64>(), h.count());
+        assert!(b.windows(2).all(|w| w[0].0 < w[1].0), "strictly increasing bucket tops");
+        assert_eq!(b.last().unwrap().0, h.max());
+        // The percentile is the top of the bucket where the cumulative count reaches the rank.
+        for p in [50.0, 99.0, 99.9] {
+            let rank = (p * h.count() as f64 / 100.0).ceil() as u64;
+            let mut acc = 0;
+            let top = b.iter().find(|(_, c)| {
+                acc += c;
+                acc >= rank
+            });
+            assert_eq!(top.unwrap().0, h.percentile(p), "p{p}");
+        }
+    }
 
     /// The reference: exact value at the same rank definition, from a sorted vector.
     fn exact(sorted: &[u64], p: f64) -> u64 {

@@ -24,6 +24,10 @@ pub struct BenchArgs {
     /// Repetitions of each noisy figure (default 3, or 1 with --quick).
     #[arg(long)]
     pub runs: Option<usize>,
+    /// Also draw the real-time latency distributions (r4's tick jitter and state→command
+    /// latency, cyclictest's wake-up latency) as DIR/latency.png.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
 }
 
 /// median, min, max of a set of measurements.
@@ -175,56 +179,105 @@ fn stack(dir: &Path, quick: bool, runs: usize, with_logger: bool) -> Result<Valu
     Ok(json!({"steady_ticks_per_s": stats(&rates), "processes": last["processes"], "missed_ticks": last["missed_ticks"]}))
 }
 
-fn realtime(dir: &Path, quick: bool) -> Result<Value, String> {
+/// The stack in real time, then cyclictest at the same period, priority and CPU (from
+/// robot.toml) for as many loops. Returns the figures and both histograms (for the plot).
+fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<crate::plot::Distribution>), String> {
+    let robot = ConfigSource::default().robot().map_err(|e| e.to_string())?;
+    let rt = robot.driver.realtime;
+    let period_us = (robot.dt() * 1e6).round() as u64;
     let cycles = if quick { "1" } else { "10" };
     let ns = format!("benchrt{}", std::process::id());
-    let v = run_json(&dir.join("r4"), &["run", "--json", "--mode", "realtime", "--namespace", &ns, "--cycles", cycles])?;
+    let hist = std::env::temp_dir().join(format!("r4-bench-histograms-{}.tsv", std::process::id()));
+    let hist_arg = hist.display().to_string();
+    let v = run_json(&dir.join("r4"), &["run", "--json", "--mode", "realtime", "--namespace", &ns, "--cycles", cycles, "--histograms-out", &hist_arg]);
+    let text = std::fs::read_to_string(&hist);
+    let _ = std::fs::remove_file(&hist);
+    let v = v?;
+    let text = text.map_err(|e| format!("the driver wrote no histograms ({}): {e}", hist.display()))?;
+    let series = |name: &str| -> Vec<(u64, u64)> {
+        text.lines()
+            .filter_map(|l| {
+                let mut f = l.split('\t');
+                (f.next() == Some(name)).then_some(())?;
+                Some((f.next()?.parse().ok()?, f.next()?.parse().ok()?))
+            })
+            .collect()
+    };
+    let mut dists = vec![("r4-driver tick jitter".to_string(), series("jitter")), ("r4 state→command latency".to_string(), series("latency"))];
     let loops = v["ticks"].as_u64().unwrap_or(0).to_string();
-    let cyclictest = Proc::new("cyclictest")
-        .args(["-m", "-p", "80", "-i", "100", "-l", &loops, "-q", "-h", "10000"])
-        .stdin(Stdio::null())
-        .output();
+    let (period, prio) = (period_us.to_string(), rt.sched_fifo_priority.unwrap_or(80).to_string());
+    let mut args = vec!["-m", "-p", &prio, "-i", &period, "-l", &loops, "-q", "-h", "20000"];
+    let cpu = rt.cpu.filter(|&c| c < std::thread::available_parallelism().map_or(1, |n| n.get())).map(|c| c.to_string());
+    if let Some(c) = &cpu {
+        args.extend(["-a", c]);
+    }
+    let cyclictest = Proc::new("cyclictest").args(&args).stdin(Stdio::null()).output();
     let ct = match cyclictest {
-        Ok(o) if o.status.success() => parse_cyclictest(&String::from_utf8_lossy(&o.stdout)),
+        Ok(o) if o.status.success() => {
+            let (mut ct, h) = parse_cyclictest(&String::from_utf8_lossy(&o.stdout));
+            ct["command"] = format!("cyclictest {}", args.join(" ")).into();
+            dists.push(("cyclictest wake-up latency".to_string(), h));
+            ct
+        }
         Ok(o) => json!({"available": false, "why": String::from_utf8_lossy(&o.stderr).trim().to_string()}),
         Err(e) => json!({"available": false, "why": format!("cyclictest not found ({e}); apt-get install rt-tests")}),
     };
-    Ok(json!({
-        "ticks": v["ticks"], "missed_ticks": v["missed_ticks"], "overruns": v["overruns"],
-        "jitter_ns": v["jitter_ns"], "latency_ns": v["latency_ns"], "processes": v["processes"],
-        "cyclictest": ct,
-    }))
+    let ratio = match (v["jitter_ns"]["p99"].as_f64(), ct["p99_ns"].as_f64()) {
+        (Some(ours), Some(theirs)) if theirs > 0.0 => json!(ours / theirs),
+        _ => Value::Null,
+    };
+    Ok((
+        json!({
+            "ticks": v["ticks"], "missed_ticks": v["missed_ticks"], "overruns": v["overruns"],
+            "jitter_ns": v["jitter_ns"], "latency_ns": v["latency_ns"], "processes": v["processes"],
+            "sched_fifo_priority": rt.sched_fifo_priority, "cpu": rt.cpu, "period_us": period_us,
+            "cyclictest": ct, "jitter_p99_to_cyclictest_p99": ratio,
+        }),
+        dists,
+    ))
 }
 
-/// cyclictest -h: lines "NNNNN count" (µs bucket, count per thread), then summary lines.
-fn parse_cyclictest(out: &str) -> Value {
+/// cyclictest -h: lines "NNNNNN count" (1 µs buckets, one count column per thread), then
+/// summary lines, among them the overflows (beyond the histogram) and the maximum. Returns the
+/// percentiles (each the upper end of its 1 µs bucket, as r4's own histogram reports) and the
+/// histogram in ns, overflows counted at the maximum.
+fn parse_cyclictest(out: &str) -> (Value, Vec<(u64, u64)>) {
     let mut hist: Vec<(u64, u64)> = Vec::new();
     let mut max_us = None;
+    let mut overflows = 0;
     for l in out.lines() {
         if let Some(m) = l.strip_prefix("# Max Latencies:") {
             max_us = m.split_whitespace().filter_map(|x| x.parse::<u64>().ok()).max();
+        }
+        if let Some(m) = l.strip_prefix("# Histogram Overflows:") {
+            overflows = m.split_whitespace().filter_map(|x| x.parse::<u64>().ok()).sum();
         }
         if l.starts_with('#') {
             continue;
         }
         let mut f = l.split_whitespace();
-        if let (Some(a), Some(b)) = (f.next().and_then(|x| x.parse().ok()), f.next().and_then(|x| x.parse().ok())) {
-            hist.push((a, b));
+        if let Some(us) = f.next().and_then(|x| x.parse::<u64>().ok()) {
+            let count: u64 = f.filter_map(|x| x.parse::<u64>().ok()).sum();
+            if count > 0 {
+                hist.push(((us + 1) * 1000, count));
+            }
         }
+    }
+    if overflows > 0 {
+        hist.push((max_us.unwrap_or(0) * 1000, overflows));
     }
     let total: u64 = hist.iter().map(|h| h.1).sum();
     let pct = |p: f64| {
-        let want = (p / 100.0 * total as f64).ceil() as u64;
+        let want = ((p / 100.0 * total as f64).ceil() as u64).max(1);
         let mut acc = 0;
-        for (us, c) in &hist {
+        hist.iter().find(|(_, c)| {
             acc += c;
-            if acc >= want.max(1) {
-                return Some(us * 1000);
-            }
-        }
-        None
+            acc >= want
+        })
+        .map(|h| h.0)
     };
-    json!({"available": true, "samples": total, "p50_ns": pct(50.0), "p99_ns": pct(99.0), "p999_ns": pct(99.9), "max_ns": max_us.map(|m| m * 1000)})
+    let v = json!({"available": true, "samples": total, "overflows": overflows, "p50_ns": pct(50.0), "p99_ns": pct(99.0), "p999_ns": pct(99.9), "max_ns": max_us.map(|m| m * 1000)});
+    (v, hist)
 }
 
 fn start(dir: &Path, ns: &str, bin: &str, args: &[&str]) -> Result<std::process::Child, String> {
@@ -322,7 +375,19 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
     let pp = section(pingpong(&dir, a.quick, runs, dma));
     let st = section(stack(&dir, a.quick, runs, false));
     let st_log = if has_logger { section(stack(&dir, a.quick, runs, true)) } else { json!({"skipped": "r4-logger not built"}) };
-    let rt = section(realtime(&dir, a.quick));
+    let (rt, dists) = match realtime(&dir, a.quick) {
+        Ok((v, d)) => (v, d),
+        Err(e) => (json!({"error": e}), Vec::new()),
+    };
+    if let (Some(_), Some(e)) = (&a.plot, rt.get("error")) {
+        eprintln!("no latency figure: the real-time section failed ({e})");
+    } else if let Some(out) = &a.plot {
+        std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+        let p = out.join("latency.png");
+        let title = format!("Real time at 10 kHz on this machine ({} ticks)", rt["ticks"]);
+        crate::plot::latency_figure(&p, &title, &dists)?;
+        eprintln!("{}", p.display());
+    }
     let sw = section(swaps(&dir, a.quick));
     // The goal: stack time per tick − in-process time per tick ≤ 2 × best round trip.
     let inproc_tps = median(&inproc["ticks_per_s"]["adaptive"]);
@@ -332,6 +397,19 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
         .map(|k| 1.0 / median(&pp[*k]["rt_per_s"]))
         .fold(f64::INFINITY, f64::min);
     let overhead_s = 1.0 / stack_tps - 1.0 / inproc_tps;
+    // Real time: p99 jitter within 1.1× cyclictest's; state→command p50 within a few µs of the
+    // best ping-pong's median round trip.
+    let best_rt_p50_ns = ["iox-block", "iox-poll-20us", "iox-poll-100us", "uds"]
+        .iter()
+        .filter_map(|k| pp[*k]["last"]["p50_ns"].as_f64())
+        .fold(f64::INFINITY, f64::min);
+    let goal_rt = json!({
+        "jitter_p99_to_cyclictest_p99": rt["jitter_p99_to_cyclictest_p99"],
+        "jitter_met": rt["jitter_p99_to_cyclictest_p99"].as_f64().map(|r| r <= 1.1),
+        "latency_p50_us": rt["latency_ns"]["p50"].as_f64().map(|x| x / 1e3),
+        "best_round_trip_p50_us": best_rt_p50_ns.is_finite().then_some(best_rt_p50_ns / 1e3),
+        "latency_p50_above_round_trip_us": rt["latency_ns"]["p50"].as_f64().filter(|_| best_rt_p50_ns.is_finite()).map(|x| (x - best_rt_p50_ns) / 1e3),
+    });
     let machine = json!({
         "cores": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
         "kernel": std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default().trim(),
@@ -341,6 +419,7 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
         "machine": machine, "quick": a.quick, "runs": runs, "elapsed_s": t0.elapsed().as_secs_f64(),
         "inprocess": inproc, "pingpong": pp, "stack_lockstep": st, "stack_lockstep_with_logger": st_log,
         "stack_realtime": rt, "swap": sw,
+        "goal_realtime": goal_rt,
         "goal_stack_overhead": {"overhead_us_per_tick": overhead_s * 1e6, "best_round_trip_us": best_rt_s * 1e6, "ratio_to_round_trip": overhead_s / best_rt_s, "met": overhead_s <= 2.0 * best_rt_s},
     });
     if a.json {
@@ -375,5 +454,10 @@ fn print_table(v: &Value) {
     println!("stack in real time: {} ticks, missed {}, overruns {}", rt["ticks"], rt["missed_ticks"], rt["overruns"]);
     println!("  jitter ns {}  state→command ns {}", rt["jitter_ns"], rt["latency_ns"]);
     println!("  cyclictest: {}", rt["cyclictest"]);
+    let g = &v["goal_realtime"];
+    println!(
+        "  p99 jitter / cyclictest p99: {} (goal ≤ 1.1: {}); state→command p50 {} µs vs best round trip p50 {} µs",
+        g["jitter_p99_to_cyclictest_p99"], g["jitter_met"], g["latency_p50_us"], g["best_round_trip_p50_us"]
+    );
     println!("swap: {}", v["swap"]);
 }

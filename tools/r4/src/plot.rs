@@ -99,21 +99,31 @@ fn err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> String + '_ {
 type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 
 /// The figure's title on the left of a top band and the legend (one entry per curve) on its
-/// right, so no legend hides a curve.
+/// right, so no legend hides a curve. When both do not fit on one line, the legend gets a
+/// second line of the band.
 fn title_band<'a>(root: &Area<'a>, path: &Path, title: &str, legend: &[(String, ShapeStyle)]) -> Result<Area<'a>, String> {
     let e = err(path);
-    let (band, body) = root.split_vertically(64);
-    band.draw_text(title, &TextStyle::from((FAMILY, 28)).color(&BLACK), (24, 18)).map_err(&e)?;
+    let title_style = TextStyle::from((FAMILY, 28)).color(&BLACK);
     let style = TextStyle::from((FAMILY, 19)).color(&BLACK);
-    let (w, _) = band.dim_in_pixel();
+    let (w, _) = root.dim_in_pixel();
+    let (title_w, _) = root.estimate_text_size(title, &title_style).map_err(&e)?;
+    let mut legend_w = 0;
+    for (label, _) in legend {
+        let (tw, _) = root.estimate_text_size(label, &style).map_err(&e)?;
+        legend_w += (tw as f64 * 1.1) as i32 + 68;
+    }
+    let one_line = 24 + (title_w as f64 * 1.1) as i32 + 40 + legend_w + 40 <= w as i32;
+    let (band, body) = root.split_vertically(if one_line { 64 } else { 100 });
+    band.draw_text(title, &title_style, (24, 18)).map_err(&e)?;
+    let y = if one_line { 22 } else { 62 };
     // The estimate runs a little short with this rasteriser: leave room at the edge.
     let mut x = w as i32 - 40;
     for (label, line) in legend.iter().rev() {
         let (tw, _) = band.estimate_text_size(label, &style).map_err(&e)?;
         x -= (tw as f64 * 1.1) as i32;
-        band.draw_text(label, &style, (x, 22)).map_err(&e)?;
+        band.draw_text(label, &style, (x, y)).map_err(&e)?;
         x -= 40;
-        band.draw(&PathElement::new(vec![(x, 33), (x + 32, 33)], *line)).map_err(&e)?;
+        band.draw(&PathElement::new(vec![(x, y + 11), (x + 32, y + 11)], *line)).map_err(&e)?;
         x -= 28;
     }
     Ok(body)
@@ -272,5 +282,88 @@ pub fn main(a: PlotArgs) -> Result<(), String> {
             println!("{}", p.display());
         }
     }
+    Ok(())
+}
+
+/// A latency distribution: its label and histogram as (bucket upper value in ns, count), lowest
+/// first.
+pub type Distribution = (String, Vec<(u64, u64)>);
+
+/// Complementary cumulative distribution on log–log axes: for each latency x, the fraction of
+/// samples at or above x. The tails, where real-time stacks differ, get most of the figure.
+pub fn latency_figure(path: &Path, title: &str, series: &[Distribution]) -> Result<(), String> {
+    plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).map_err(|_| "the bundled DejaVu Sans font does not load".to_string())?;
+    let e = err(path);
+    let palette = [RGBColor(214, 39, 40), RGBColor(31, 119, 180), RGBColor(44, 160, 44), RGBColor(255, 127, 14)];
+    let curves: Vec<(Vec<(f64, f64)>, ShapeStyle)> = series
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, h))| h.iter().any(|b| b.1 > 0))
+        .map(|(i, (_, h))| {
+            let total: u64 = h.iter().map(|b| b.1).sum();
+            let mut at_or_above = total;
+            let pts = h
+                .iter()
+                .map(|&(ns, c)| {
+                    let p = ((ns.max(1)) as f64 / 1e3, at_or_above as f64 / total as f64);
+                    at_or_above -= c;
+                    p
+                })
+                .collect();
+            (pts, palette[i % palette.len()].stroke_width(3))
+        })
+        .collect();
+    if curves.is_empty() {
+        return Err(format!("{}: no latency samples to draw", path.display()));
+    }
+    let root = BitMapBackend::new(path, (1400, 760)).into_drawing_area();
+    root.fill(&WHITE).map_err(&e)?;
+    let legend: Vec<(String, ShapeStyle)> = series
+        .iter()
+        .zip(curves.iter())
+        .map(|((label, h), c)| (format!("{label} (n = {})", h.iter().map(|b| b.1).sum::<u64>()), c.1))
+        .collect();
+    let body = title_band(&root, path, title, &legend)?;
+    let xs = curves.iter().flat_map(|c| c.0.iter().map(|p| p.0));
+    let (x_lo, x_hi) = xs.fold((f64::INFINITY, 0.0f64), |(lo, hi), x| (lo.min(x), hi.max(x)));
+    let y_lo = curves.iter().flat_map(|c| c.0.iter().map(|p| p.1)).fold(1.0f64, f64::min);
+    let mut chart = ChartBuilder::on(&body)
+        .margin_left(15)
+        .margin_right(40)
+        .margin_top(6)
+        .margin_bottom(10)
+        .x_label_area_size(60)
+        .y_label_area_size(110)
+        .build_cartesian_2d((x_lo * 0.8..x_hi * 1.25).log_scale(), (y_lo * 0.5..1.5).log_scale())
+        .map_err(&e)?;
+    chart
+        .configure_mesh()
+        .x_desc("latency [µs] (log)")
+        .y_desc("fraction of samples ≥ latency (log)")
+        .label_style((FAMILY, 17))
+        .axis_desc_style((FAMILY, 20))
+        .light_line_style(RGBColor(238, 238, 238))
+        .bold_line_style(RGBColor(208, 208, 208))
+        .y_label_formatter(&|y| format!("{y:.0e}"))
+        .x_label_formatter(&|x| match *x {
+            x if x >= 10.0 => format!("{x:.0}"),
+            x if x >= 1.0 => format!("{x:.1}"),
+            x if x >= 0.1 => format!("{x:.2}"),
+            x => format!("{x:.3}"),
+        })
+        .draw()
+        .map_err(&e)?;
+    for (pts, style) in &curves {
+        // A staircase: the fraction holds from one bucket's top to the next.
+        let mut stairs = Vec::with_capacity(pts.len() * 2);
+        for (i, &(x, y)) in pts.iter().enumerate() {
+            if i > 0 {
+                stairs.push((x, pts[i - 1].1));
+            }
+            stairs.push((x, y));
+        }
+        chart.draw_series(LineSeries::new(stairs, *style)).map_err(&e)?;
+    }
+    root.present().map_err(&e)?;
     Ok(())
 }

@@ -36,6 +36,10 @@ pub struct RunArgs {
     /// Record every topic to this MCAP file: starts r4-logger with the stack, before the driver.
     #[arg(long)]
     pub log: Option<PathBuf>,
+    /// Write the driver's whole tick-jitter and state→command latency histograms to this file
+    /// when it ends (r4-driver --histograms-out).
+    #[arg(long)]
+    pub histograms_out: Option<PathBuf>,
 }
 
 /// A child daemon, named for messages.
@@ -140,6 +144,9 @@ pub fn main(a: RunArgs) -> Result<(), String> {
         args.extend(["--mode".into(), mode.into(), "--ticks".into(), ticks.to_string(), "--activate".into(), names[0].clone()]);
         if a.mode == Mode::Lockstep {
             args.extend(["--expect".into(), names.join(",")]);
+        }
+        if let Some(h) = &a.histograms_out {
+            args.extend(["--histograms-out".into(), h.display().to_string()]);
         }
         for (tick, to, blend) in &spec.swaps {
             args.extend(["--swap-to".into(), to.clone(), "--swap-at-tick".into(), tick.to_string()]);
