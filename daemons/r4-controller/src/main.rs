@@ -38,6 +38,11 @@ const STARTUP_WAIT: Duration = Duration::from_secs(30);
 /// States a standby instance may have queued when it wakes.
 const STATE_BUFFER: usize = 512;
 
+// One thread-local increment per allocation, then the system allocator: the control loop's
+// heap use is audited on every run (logged at exit).
+#[global_allocator]
+static ALLOC: r4_rt::alloc_counter::CountingAlloc = r4_rt::alloc_counter::CountingAlloc::new();
+
 fn main() -> std::process::ExitCode {
     r4_daemon::run("r4-controller", || run(Args::parse()))
 }
@@ -78,6 +83,7 @@ fn run(a: Args) -> Result<(), String> {
     let mut was_active = false;
     // States that queued up while this process was blocked (allocated once, here).
     let mut batch: std::collections::VecDeque<State> = std::collections::VecDeque::with_capacity(STATE_BUFFER + 1);
+    let mut audit = r4_rt::alloc_counter::AllocationAudit::new(1000, r4_bus::loans_on_this_thread);
     while !stop_requested() {
         let Some(first) = r4_daemon::unless_stopping(states.next(Duration::from_millis(50)))? else {
             continue;
@@ -149,7 +155,9 @@ fn run(a: Args) -> Result<(), String> {
             was_active = active;
         }
         states.set_poll(if critical { poll } else { Duration::ZERO });
+        audit.iteration();
     }
+    r4_daemon::report_allocations("control loop", &audit);
     info!("controller {name} stopping");
     r4_daemon::notify::stopping();
     Ok(())

@@ -75,6 +75,14 @@ struct Args {
     histograms_out: Option<std::path::PathBuf>,
 }
 
+// One thread-local increment per allocation, then the system allocator: the control loop's
+// heap use is audited on every run (logged at exit).
+#[global_allocator]
+static ALLOC: r4_rt::alloc_counter::CountingAlloc = r4_rt::alloc_counter::CountingAlloc::new();
+
+/// Ticks before the allocation audit of the control loop starts (connections, first swaps).
+const AUDIT_WARMUP_TICKS: u64 = 1000;
+
 fn main() -> std::process::ExitCode {
     r4_daemon::run("r4-driver", || run(Args::parse()))
 }
@@ -98,6 +106,7 @@ struct Driver {
     /// When State(k) was published, for the last PUBLISHED_AT_LEN ticks (a late command's
     /// latency is measured from its own State).
     published_at: [u64; PUBLISHED_AT_LEN as usize],
+    audit: r4_rt::alloc_counter::AllocationAudit,
     overruns: u64,
     auto_activate: Option<Name>,
     status_every: u64,
@@ -154,6 +163,7 @@ fn run(a: Args) -> Result<(), String> {
         jitter: LatencyHistogram::new(),
         latency: LatencyHistogram::new(),
         published_at: [0; PUBLISHED_AT_LEN as usize],
+        audit: r4_rt::alloc_counter::AllocationAudit::new(AUDIT_WARMUP_TICKS, r4_bus::loans_on_this_thread),
         overruns: 0,
         auto_activate: match (a.mode, &a.activate) {
             (Mode::Realtime, Some(n)) => Some(name(n)?),
@@ -184,6 +194,7 @@ fn run(a: Args) -> Result<(), String> {
         Mode::Realtime => realtime(&mut d, a.ticks, &robot, a.no_rt),
     };
     r4_daemon::notify::stopping();
+    r4_daemon::report_allocations("control loop", &d.audit);
     // Publish the final state and status, so a recorder sees the last applied torque.
     if result.is_ok() && a.ticks.is_some() {
         let s = d.core.begin_tick();
@@ -363,6 +374,7 @@ fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
             announced = true;
         }
         d.heartbeat.beat();
+        d.audit.iteration();
         if k % d.status_every == 0 {
             housekeeping(d, false)?;
         }
@@ -439,6 +451,7 @@ fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
             announced = true;
         }
         d.heartbeat.beat();
+        d.audit.iteration();
         if s.tick % d.status_every == 0 {
             housekeeping(d, true)?;
         }

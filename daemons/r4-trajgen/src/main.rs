@@ -30,6 +30,11 @@ struct Args {
 /// 1 000 000 ticks/s (lockstep), and in real time (10 000 ticks/s) it is 10 ticks per wake.
 const WAKE: Duration = Duration::from_millis(1);
 
+// One thread-local increment per allocation, then the system allocator: the loop's heap use
+// is audited on every run (logged at exit).
+#[global_allocator]
+static ALLOC: r4_rt::alloc_counter::CountingAlloc = r4_rt::alloc_counter::CountingAlloc::new();
+
 fn main() -> std::process::ExitCode {
     r4_daemon::run("r4-trajgen", || run(Args::parse()))
 }
@@ -140,8 +145,13 @@ fn run(a: Args) -> Result<(), String> {
     r4_daemon::notify::ready();
 
     let mut generator = Generator { plan: None, next: 0, last: None, hold_at: None, driver_epoch: 0 };
+    // Counted per wake once the first plan exists (planning allocates; it happens on events).
+    let mut audit = r4_rt::alloc_counter::AllocationAudit::new(100, r4_bus::loans_on_this_thread);
     while !stop_requested() {
         std::thread::sleep(WAKE);
+        if generator.plan.is_some() || generator.hold_at.is_some() {
+            audit.iteration();
+        }
         // Only the newest State matters here.
         let mut newest = None;
         states.drain(|s| newest = Some(*s)).map_err(|e| e.to_string())?;
@@ -181,6 +191,7 @@ fn run(a: Args) -> Result<(), String> {
             connect_late_subscribers(&refs, &ready)?;
         }
     }
+    r4_daemon::report_allocations("generator loop", &audit);
     info!("trajectory generator stopping");
     r4_daemon::notify::stopping();
     Ok(())

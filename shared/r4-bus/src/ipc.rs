@@ -672,6 +672,17 @@ fn access_denied(config: &Config) -> String {
     }
 }
 
+thread_local! {
+    static LOANS: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+}
+
+/// Samples loaned from iceoryx2 by the calling thread so far ([`Publisher::send`]). Each loan
+/// costs one heap allocation inside iceoryx2 0.10; a loop that proves it allocates nothing of
+/// its own compares its allocation count against this.
+pub fn loans_on_this_thread() -> u64 {
+    LOANS.try_with(std::cell::Cell::get).unwrap_or(0)
+}
+
 /// Publishes samples of `T`.
 pub struct Publisher<T: Topic> {
     port: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
@@ -688,6 +699,7 @@ impl<T: Topic> Publisher<T> {
             .port
             .loan_uninit()
             .map_err(|e| self.io(IoFailure::Loan(e)))?;
+        let _ = LOANS.try_with(|n| n.set(n.get() + 1));
         slot.write_payload(*sample)
             .send()
             .map_err(|e| self.io(IoFailure::Send(e)))

@@ -31,6 +31,7 @@ pub use error::BusError;
 #[cfg(feature = "ipc")]
 pub use ipc::{
     Bus, ControlClient, ControlServer, Listener, NodeInfo, Notifier, Publisher, Subscriber,
+    loans_on_this_thread,
 };
 #[cfg(feature = "ipc")]
 pub use services::{Event, Namespace, Qos, Topic};

@@ -117,3 +117,20 @@ pub fn tolerate_stop<T>(r: Result<T, impl std::fmt::Display>, on_stop: T) -> Res
         Err(e) => Err(e.to_string()),
     }
 }
+
+/// Logs a control loop's heap use after its warm-up (see [`r4_rt::alloc_counter::AllocationAudit`]):
+/// the line system tests read to prove the loop allocates nothing of its own.
+pub fn report_allocations(what: &str, audit: &r4_rt::alloc_counter::AllocationAudit) {
+    match audit.summary() {
+        Some(s) => tracing::info!(
+            iterations = s.iterations,
+            allocations = s.allocations,
+            iceoryx2_loans = s.loans,
+            "{what} after warm-up: {} allocations in {} iterations, {} iceoryx2 loans (one allocation each inside iceoryx2 0.10)",
+            s.allocations,
+            s.iterations,
+            s.loans
+        ),
+        None => tracing::info!("{what}: too short to audit its heap use, or the counting allocator is not installed"),
+    }
+}

@@ -1,4 +1,6 @@
-//! A counting global allocator for test binaries: proves a tick loop performs no allocation.
+//! A counting global allocator: proves in tests that a tick loop performs no allocation, and
+//! audits the daemons' control loops ([`AllocationAudit`]; the daemons on the 10 kHz path
+//! install it as their global allocator).
 //!
 //! ```ignore
 //! #[global_allocator]
@@ -80,5 +82,64 @@ unsafe impl GlobalAlloc for CountingAlloc {
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         // SAFETY: same contract as ours, forwarded.
         unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+/// Is [`CountingAlloc`] this process's global allocator? (Without it every count stays 0,
+/// which must not pass for "allocates nothing".)
+pub fn installed() -> bool {
+    let before = allocations_on_this_thread();
+    let probe = std::hint::black_box(Box::new(0u64));
+    drop(probe);
+    allocations_on_this_thread() > before
+}
+
+/// What a control loop asks of the heap once warmed up: every allocation on the loop's thread
+/// from its `warmup`-th iteration on, beside the iceoryx2 loans made meanwhile (each of which
+/// allocates inside iceoryx2 0.10). Call [`iteration`](Self::iteration) once per loop turn,
+/// from the loop's thread; it touches two thread-local counters and allocates nothing.
+#[derive(Debug)]
+pub struct AllocationAudit {
+    warmup: u64,
+    seen: u64,
+    loans: fn() -> u64,
+    from: Option<(u64, u64)>,
+}
+
+/// The result of an [`AllocationAudit`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AuditSummary {
+    /// Loop turns counted (after the warm-up).
+    pub iterations: u64,
+    /// Allocations on the loop's thread during them.
+    pub allocations: u64,
+    /// iceoryx2 loans during them.
+    pub loans: u64,
+}
+
+impl AllocationAudit {
+    /// `loans`: the calling thread's loan count (`r4_bus::loans_on_this_thread`).
+    pub fn new(warmup: u64, loans: fn() -> u64) -> Self {
+        Self { warmup, seen: 0, loans, from: None }
+    }
+
+    #[inline]
+    pub fn iteration(&mut self) {
+        self.seen += 1;
+        if self.seen == self.warmup.max(1) {
+            self.from = Some((allocations_on_this_thread(), (self.loans)()));
+        }
+    }
+
+    /// None before the warm-up ended, or when the counting allocator is not installed.
+    pub fn summary(&self) -> Option<AuditSummary> {
+        let (a0, l0) = self.from?;
+        // Read before the probe of `installed`, which allocates.
+        let s = AuditSummary {
+            iterations: self.seen - self.warmup.max(1),
+            allocations: allocations_on_this_thread() - a0,
+            loans: (self.loans)() - l0,
+        };
+        installed().then_some(s)
     }
 }
