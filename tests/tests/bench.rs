@@ -29,6 +29,7 @@ fn bench_quick_reports_every_figure() {
         finite(&v, &format!("pingpong.{t}.last.p50_ns"));
     }
     finite(&v, "stack_lockstep.steady_ticks_per_s.median");
+    finite(&v, "stack_lockstep_bare.steady_ticks_per_s.median");
     finite(&v, "goal_stack_overhead.best_round_trip_us");
     // Real-time figures: present (a section that could not run on this shared machine says
     // why instead of inventing numbers).

@@ -135,7 +135,7 @@ fn the_daemons_loops_allocate_nothing_of_their_own() {
     // (a peer stopping at the end of the run) may cost iceoryx2 one more: allowed once.
     let ns = unique_namespace("alloc");
     let out = Command::new(bin("r4"))
-        .args(["run", "--namespace", &ns, "--json", "--controller", "adaptive", "--cycles", "3"])
+        .args(["run", "--namespace", &ns, "--json", "--controller", "adaptive", "--cycles", "20"])
         .env("RUST_LOG", "info")
         .stdin(Stdio::null())
         .output()

@@ -231,7 +231,9 @@ fn write_histograms(path: &std::path::Path, d: &Driver) -> std::io::Result<()> {
 
 fn publish_tick(d: &mut Driver, s: &State) -> Result<(), String> {
     d.states.send(s).map_err(|e| e.to_string())?;
-    if let Some(t) = d.core.truth() {
+    // The simulation's truth is for loggers, monitors and metrics (it has no history): when
+    // none listens, the loan and the copy are skipped.
+    if let Some(t) = d.core.truth().filter(|_| d.truths.has_subscribers()) {
         d.truths.send(&t).map_err(|e| e.to_string())?;
     }
     d.state_ready.notify().map_err(|e| e.to_string())?;

@@ -167,6 +167,7 @@ impl Bus {
             })?;
         Ok(Publisher {
             port,
+            factory,
             service: Arc::from(service.as_str()),
         })
     }
@@ -686,6 +687,7 @@ pub fn loans_on_this_thread() -> u64 {
 /// Publishes samples of `T`.
 pub struct Publisher<T: Topic> {
     port: iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>,
+    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
     service: Arc<str>,
 }
 
@@ -703,6 +705,12 @@ impl<T: Topic> Publisher<T> {
         slot.write_payload(*sample)
             .send()
             .map_err(|e| self.io(IoFailure::Send(e)))
+    }
+
+    /// Does any subscriber of this service exist now (one atomic read of the service's shared
+    /// state)? A sample without history that nobody reads need not be loaned and copied.
+    pub fn has_subscribers(&self) -> bool {
+        self.factory.dynamic_config().number_of_subscribers() > 0
     }
 
     /// Connects subscribers that appeared since the last send (and delivers them the history)

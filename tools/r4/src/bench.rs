@@ -179,6 +179,56 @@ fn stack(dir: &Path, quick: bool, runs: usize, with_logger: bool) -> Result<Valu
     Ok(json!({"steady_ticks_per_s": stats(&rates), "processes": last["processes"], "missed_ticks": last["missed_ticks"]}))
 }
 
+/// The stack alone — driver, trajectory generator, controller, no `r4 run` recorder beside
+/// them — in lockstep: ticks per second from the driver's own status samples (every 100
+/// ticks), the first 1000 ticks (start-up, connections) excluded.
+fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
+    let ticks = if quick { 20_000u64 } else { 100_000 };
+    let mut rates = Vec::new();
+    for i in 0..runs {
+        let ns = format!("benchbare{}-{i}", std::process::id());
+        let bus = r4_bus::Bus::open(&ns, "bench-probe").map_err(|e| e.to_string())?;
+        let mut statuses = bus.subscriber::<r4_bus::DriverStatus>(256).map_err(|e| e.to_string())?;
+        let mut kids = vec![start(dir, &ns, "r4-controller", &["--name", "adaptive"])?, start(dir, &ns, "r4-trajgen", &["--cycles", "0"])?];
+        kids.push(start(dir, &ns, "r4-driver", &["--mode", "lockstep", "--activate", "adaptive", "--ticks", &ticks.to_string()])?);
+        let (mut first, mut last) = (None, None);
+        let t0 = Instant::now();
+        let ended = loop {
+            let now = Instant::now();
+            statuses
+                .drain(|s| {
+                    if s.tick >= 1000 {
+                        first.get_or_insert((now, s.tick));
+                        last = Some((now, s.tick));
+                    }
+                })
+                .map_err(|e| e.to_string())?;
+            match kids[2].try_wait() {
+                Ok(Some(st)) => break Ok(st),
+                Ok(None) if t0.elapsed() < Duration::from_secs(300) => std::thread::sleep(Duration::from_millis(1)),
+                Ok(None) => break Err("the lockstep driver did not finish within 300 s".to_string()),
+                Err(e) => break Err(e.to_string()),
+            }
+        };
+        for k in kids.iter_mut() {
+            // SAFETY: kill(2) on our own child.
+            unsafe { libc::kill(k.id() as libc::pid_t, libc::SIGTERM) };
+        }
+        for mut k in kids {
+            let _ = k.wait();
+        }
+        let st = ended?;
+        if !st.success() {
+            return Err(format!("the lockstep driver exited with {st}"));
+        }
+        match (first, last) {
+            (Some((t_a, k_a)), Some((t_b, k_b))) if k_b > k_a => rates.push((k_b - k_a) as f64 / t_b.duration_since(t_a).as_secs_f64()),
+            _ => return Err("too few driver statuses to time the run".into()),
+        }
+    }
+    Ok(json!({"ticks": ticks, "steady_ticks_per_s": stats(&rates)}))
+}
+
 /// The stack in real time, then cyclictest at the same period, priority and CPU (from
 /// robot.toml) for as many loops. Returns the figures and both histograms (for the plot).
 fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<crate::plot::Distribution>), String> {
@@ -373,6 +423,7 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
     let section = |r: Result<Value, String>| r.unwrap_or_else(|e| json!({"error": e}));
     let inproc = inprocess(a.quick, runs)?;
     let pp = section(pingpong(&dir, a.quick, runs, dma));
+    let bare = section(stack_bare(&dir, a.quick, runs));
     let st = section(stack(&dir, a.quick, runs, false));
     let st_log = if has_logger { section(stack(&dir, a.quick, runs, true)) } else { json!({"skipped": "r4-logger not built"}) };
     let (rt, dists) = match realtime(&dir, a.quick) {
@@ -391,7 +442,9 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
     let sw = section(swaps(&dir, a.quick));
     // The goal: stack time per tick − in-process time per tick ≤ 2 × best round trip.
     let inproc_tps = median(&inproc["ticks_per_s"]["adaptive"]);
-    let stack_tps = median(&st["steady_ticks_per_s"]);
+    // The stack itself (no recorder of r4 run beside it on these cores).
+    let stack_tps = median(&bare["steady_ticks_per_s"]);
+    let run_tps = median(&st["steady_ticks_per_s"]);
     let best_rt_s = ["iox-block", "iox-poll-20us", "iox-poll-100us", "uds"]
         .iter()
         .map(|k| 1.0 / median(&pp[*k]["rt_per_s"]))
@@ -417,10 +470,10 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
     });
     let v = json!({
         "machine": machine, "quick": a.quick, "runs": runs, "elapsed_s": t0.elapsed().as_secs_f64(),
-        "inprocess": inproc, "pingpong": pp, "stack_lockstep": st, "stack_lockstep_with_logger": st_log,
+        "inprocess": inproc, "pingpong": pp, "stack_lockstep_bare": bare, "stack_lockstep": st, "stack_lockstep_with_logger": st_log,
         "stack_realtime": rt, "swap": sw,
         "goal_realtime": goal_rt,
-        "goal_stack_overhead": {"overhead_us_per_tick": overhead_s * 1e6, "best_round_trip_us": best_rt_s * 1e6, "ratio_to_round_trip": overhead_s / best_rt_s, "met": overhead_s <= 2.0 * best_rt_s},
+        "goal_stack_overhead": {"measured_on": "stack_lockstep_bare", "overhead_us_per_tick_with_r4_run_recorder": (1.0 / run_tps - 1.0 / inproc_tps) * 1e6, "overhead_us_per_tick": overhead_s * 1e6, "best_round_trip_us": best_rt_s * 1e6, "ratio_to_round_trip": overhead_s / best_rt_s, "met": overhead_s <= 2.0 * best_rt_s},
     });
     if a.json {
         println!("{v}");
@@ -444,7 +497,8 @@ fn print_table(v: &Value) {
     for (k, p) in v["pingpong"].as_object().into_iter().flatten() {
         println!("  {k:<16} {}  p50 {} ns p99 {} ns", m(&p["rt_per_s"]), f(&p["last"]["p50_ns"]), f(&p["last"]["p99_ns"]));
     }
-    println!("stack in lockstep (ticks/s): {}", m(&v["stack_lockstep"]["steady_ticks_per_s"]));
+    println!("stack in lockstep, alone (ticks/s): {}", m(&v["stack_lockstep_bare"]["steady_ticks_per_s"]));
+    println!("stack in lockstep under r4 run (ticks/s): {}", m(&v["stack_lockstep"]["steady_ticks_per_s"]));
     if v["stack_lockstep_with_logger"]["steady_ticks_per_s"].is_object() {
         println!("  with the logger:           {}", m(&v["stack_lockstep_with_logger"]["steady_ticks_per_s"]));
     }
