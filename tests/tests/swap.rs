@@ -93,6 +93,11 @@ fn realtime_swaps_back_and_forth_ten_times_without_a_tick_lacking_a_valid_comman
     // machine that holds its deadlines (a control PC) both are zero.
     println!("missed {missed} of which driver overruns {overruns}");
     assert!(missed >= overruns);
+    // Where the platform held every deadline of the driver (a control PC: no overrun during
+    // the swaps), a tick without a valid command is the stack's fault: there must be none.
+    if overruns == 0 {
+        assert_eq!(missed, 0, "ticks without a valid command although the driver never overran");
+    }
 }
 
 #[test]

@@ -211,6 +211,7 @@ fn run(a: Args) -> Result<(), String> {
         rejected = st.rejected_commands,
         saturated = st.saturated_commands,
         overruns = d.overruns,
+        blend_fallbacks = d.core.blend_fallbacks(),
         "driver stopping"
     );
     result

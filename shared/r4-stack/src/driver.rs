@@ -159,6 +159,7 @@ pub struct DriverCore<H: Hardware> {
     loss_tick: Option<u64>,
     torque_prev: Vector4<f64>,
     missed: u64,
+    blend_fallbacks: u64,
     rejected: u64,
     saturated: u64,
     fault: Option<PlantError>,
@@ -197,6 +198,7 @@ impl<H: Hardware> DriverCore<H> {
             loss_tick: None,
             torque_prev: Vector4::zeros(),
             missed: 0,
+            blend_fallbacks: 0,
             rejected: 0,
             saturated: 0,
             fault: None,
@@ -602,6 +604,18 @@ impl<H: Hardware> DriverCore<H> {
         s.last_tick = s.last_tick.max(tick);
     }
 
+    /// While blending in at tick k, the outgoing controller's Command(k), when it came.
+    fn outgoing_command(&self, k: u64) -> Option<Command> {
+        let b = self.blend.filter(|b| k < b.start + b.ticks)?;
+        self.slots[b.from?].cmd
+    }
+
+    /// Ticks of a blend that applied the outgoing controller's command because the incoming
+    /// one's was late (see [`DriverCore::finish_tick`]).
+    pub fn blend_fallbacks(&self) -> u64 {
+        self.blend_fallbacks
+    }
+
     /// Ends tick k: picks the torque (active command, blend, repeat, or hold), saturates it,
     /// applies it to the robot for [t_k, t_k+1), and advances. Returns the applied torque.
     pub fn finish_tick(&mut self) -> Result<[f64; 4], PlantError> {
@@ -633,6 +647,17 @@ impl<H: Hardware> DriverCore<H> {
                             _ => self.blend = None,
                         }
                     }
+                }
+                None if self.outgoing_command(k).is_some() => {
+                    // Make before break, tick by tick: while blending in, a tick whose incoming
+                    // command is late applies the outgoing controller's (healthy a moment ago,
+                    // computed from this tick's State). A valid command, not a miss; the late
+                    // one is rejected as stale when it comes and resets its sender's health.
+                    let c = self.outgoing_command(k).unwrap_or_default();
+                    gamma = Vector4::from(c.torque);
+                    gripper = c.gripper;
+                    self.consecutive_missed = 0;
+                    self.blend_fallbacks += 1;
                 }
                 None => {
                     // Missed: repeat the last torque (zero-order hold of the actuator set-point)

@@ -164,3 +164,46 @@ fn a_hold_for_missed_deadlines_ends_when_the_controller_is_healthy_again() {
     assert!(after as u64 <= s.min_healthy_ticks + s.swap_lead_ticks + 2, "{after}");
     assert_eq!(d.status().fallback, fallback::NONE);
 }
+
+#[test]
+fn a_late_incoming_command_during_the_blend_applies_the_outgoing_one_and_is_no_miss() {
+    let mut d = driver();
+    let (a, b) = (Name::new("a").unwrap(), Name::new("b").unwrap());
+    d.activate_at_start(a);
+    let (ta, tb) = ([0.2; 4], [0.6; 4]);
+    let mut tick = |d: &mut DriverCore<SimPlant>, send_a: bool, send_b: bool| {
+        let k = d.begin_tick().tick;
+        if send_a {
+            d.offer(&cmd("a", k, ta));
+        }
+        if send_b {
+            d.offer(&cmd("b", k, tb));
+        }
+        d.finish_tick().unwrap()
+    };
+    for _ in 0..40 {
+        tick(&mut d, true, true);
+    }
+    let at = d.request_swap(&b, Some(10)).unwrap();
+    while d.tick() < at {
+        tick(&mut d, true, true);
+    }
+    // The switch tick: b (now active) is late, a (outgoing) came.
+    assert_eq!(tick(&mut d, true, false), ta, "the outgoing command, not a repeat nor the hold");
+    assert_eq!(d.status().active.as_str(), "b");
+    assert_eq!(d.status().missed_ticks, 0);
+    assert_eq!(d.blend_fallbacks(), 1);
+    // The blend goes on with both commands...
+    let mid = tick(&mut d, true, true);
+    assert!(mid[0] > ta[0] && mid[0] < tb[0], "blending: {mid:?}");
+    // ...and a tick where both are late is a miss like any other.
+    tick(&mut d, false, false);
+    assert_eq!(d.status().missed_ticks, 1);
+    // After the blend the outgoing command no longer stands in.
+    for _ in 0..12 {
+        tick(&mut d, true, true);
+    }
+    tick(&mut d, true, false);
+    assert_eq!(d.status().missed_ticks, 2);
+    assert_eq!(d.blend_fallbacks(), 1);
+}
