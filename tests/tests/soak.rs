@@ -21,7 +21,9 @@ fn ten_minutes_of_real_time_with_the_logger_attached_lose_no_sample() {
     // Logging first, so it sees every tick from 0; rotating every minute.
     let logger = Daemon::start("r4-logger", &ns, &["--out", &base.display().to_string(), "--rotate-s", "60"]);
     std::thread::sleep(Duration::from_secs(1));
-    let mut drv = Daemon::start("r4-driver", &ns, &["--mode", "realtime", "--no-rt", "--activate", "adaptive"]);
+    // The driver with robot.toml's real-time settings (SCHED_FIFO, its own CPU, mlockall,
+    // DMA latency), as under systemd; where they are refused it warns and goes on.
+    let mut drv = Daemon::start("r4-driver", &ns, &["--mode", "realtime", "--activate", "adaptive"]);
     let t0 = Instant::now();
     let mut last = None;
     while t0.elapsed() < Duration::from_secs(secs) {
@@ -41,6 +43,14 @@ fn ten_minutes_of_real_time_with_the_logger_attached_lose_no_sample() {
         }
     }
     let last = last.expect("r4 status answered during the soak");
+    let elapsed = t0.elapsed().as_secs_f64();
+    let ticks = last["driver"]["tick"].as_f64().unwrap_or(0.0);
+    println!(
+        "driver: {ticks} ticks in {elapsed:.0} s = {:.0} ticks/s; overruns {}, missed {}",
+        ticks / elapsed,
+        last["driver"]["overruns"],
+        last["driver"]["missed_ticks"]
+    );
     assert_eq!(last["logger"]["lost_total"], 0, "the logger lost samples: {}", last["logger"]);
     assert!(logger.stop(), "the logger did not finish cleanly on SIGTERM");
     let mut parts: Vec<_> = std::fs::read_dir(&dir.path).unwrap().filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "mcap")).collect();

@@ -229,6 +229,31 @@ fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
     Ok(json!({"ticks": ticks, "steady_ticks_per_s": stats(&rates)}))
 }
 
+/// [`realtime`] `runs` times: the last run's figures and histograms (for the plot), and the
+/// spread of the headline figures over all runs (median, min, max).
+fn realtime_repeated(dir: &Path, quick: bool, runs: usize) -> Result<(Value, Vec<crate::plot::Distribution>), String> {
+    let mut all = Vec::new();
+    let mut dists = Vec::new();
+    for _ in 0..runs {
+        let (v, d) = realtime(dir, quick)?;
+        all.push(v);
+        dists = d;
+    }
+    let spread = |f: &dyn Fn(&Value) -> Option<f64>| stats(&all.iter().filter_map(f).collect::<Vec<_>>());
+    let mut last = all.last().cloned().unwrap_or(Value::Null);
+    last["repeats"] = json!({
+        "runs": all.len(),
+        "missed_ticks": spread(&|v| v["missed_ticks"].as_f64()),
+        "overruns": spread(&|v| v["overruns"].as_f64()),
+        "jitter_p99_ns": spread(&|v| v["jitter_ns"]["p99"].as_f64()),
+        "latency_p50_ns": spread(&|v| v["latency_ns"]["p50"].as_f64()),
+        "latency_p99_ns": spread(&|v| v["latency_ns"]["p99"].as_f64()),
+        "cyclictest_p99_ns": spread(&|v| v["cyclictest"]["p99_ns"].as_f64()),
+        "jitter_p99_to_cyclictest_p99": spread(&|v| v["jitter_p99_to_cyclictest_p99"].as_f64()),
+    });
+    Ok((last, dists))
+}
+
 /// The stack in real time, then cyclictest at the same period, priority and CPU (from
 /// robot.toml) for as many loops. Returns the figures and both histograms (for the plot).
 fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<crate::plot::Distribution>), String> {
@@ -426,7 +451,7 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
     let bare = section(stack_bare(&dir, a.quick, runs));
     let st = section(stack(&dir, a.quick, runs, false));
     let st_log = if has_logger { section(stack(&dir, a.quick, runs, true)) } else { json!({"skipped": "r4-logger not built"}) };
-    let (rt, dists) = match realtime(&dir, a.quick) {
+    let (rt, dists) = match realtime_repeated(&dir, a.quick, runs) {
         Ok((v, d)) => (v, d),
         Err(e) => (json!({"error": e}), Vec::new()),
     };
@@ -456,12 +481,15 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
         .iter()
         .filter_map(|k| pp[*k]["last"]["p50_ns"].as_f64())
         .fold(f64::INFINITY, f64::min);
+    // Judged on the medians over the real-time runs.
+    let ratio = rt["repeats"]["jitter_p99_to_cyclictest_p99"]["median"].as_f64();
+    let lat_p50 = rt["repeats"]["latency_p50_ns"]["median"].as_f64();
     let goal_rt = json!({
-        "jitter_p99_to_cyclictest_p99": rt["jitter_p99_to_cyclictest_p99"],
-        "jitter_met": rt["jitter_p99_to_cyclictest_p99"].as_f64().map(|r| r <= 1.1),
-        "latency_p50_us": rt["latency_ns"]["p50"].as_f64().map(|x| x / 1e3),
+        "jitter_p99_to_cyclictest_p99": ratio,
+        "jitter_met": ratio.map(|r| r <= 1.1),
+        "latency_p50_us": lat_p50.map(|x| x / 1e3),
         "best_round_trip_p50_us": best_rt_p50_ns.is_finite().then_some(best_rt_p50_ns / 1e3),
-        "latency_p50_above_round_trip_us": rt["latency_ns"]["p50"].as_f64().filter(|_| best_rt_p50_ns.is_finite()).map(|x| (x - best_rt_p50_ns) / 1e3),
+        "latency_p50_above_round_trip_us": lat_p50.filter(|_| best_rt_p50_ns.is_finite()).map(|x| (x - best_rt_p50_ns) / 1e3),
     });
     let machine = json!({
         "cores": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
@@ -508,6 +536,7 @@ fn print_table(v: &Value) {
     println!("stack in real time: {} ticks, missed {}, overruns {}", rt["ticks"], rt["missed_ticks"], rt["overruns"]);
     println!("  jitter ns {}  state→command ns {}", rt["jitter_ns"], rt["latency_ns"]);
     println!("  cyclictest: {}", rt["cyclictest"]);
+    println!("  over {} runs: {}", rt["repeats"]["runs"], rt["repeats"]);
     let g = &v["goal_realtime"];
     println!(
         "  p99 jitter / cyclictest p99: {} (goal ≤ 1.1: {}); state→command p50 {} µs vs best round trip p50 {} µs",
