@@ -69,7 +69,7 @@ fn lockstep_swap_in_the_middle_of_a_move_is_bumpless() {
 }
 
 #[test]
-fn realtime_swaps_back_and_forth_ten_times_without_a_tick_lacking_a_valid_command() {
+fn realtime_swaps_back_and_forth_ten_times_with_no_tick_lacking_a_valid_command_unless_the_driver_overran() {
     let _g = lock();
     let ns = unique_namespace("swap-rt");
     let _stack = realtime_stack(&ns, &["adaptive", "feedforward"]);
