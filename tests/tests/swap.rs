@@ -158,13 +158,28 @@ fn a_dead_trajectory_generator_means_holding_the_last_point_then_resuming_withou
     states.drain(|_| {}).unwrap();
     stack.insert(1, Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]));
     let first_new = eventually(Duration::from_secs(10), || refs.receive().ok().flatten()).expect("the new generator publishes");
-    let jump = (0..3).map(|i| (first_new.x_d[i] - last_old.x_d[i]).abs()).fold(0.0, f64::max);
-    println!("held at {:?}; new plan starts at {:?} (tick {} after {}): {jump:e} m apart", last_old.x_d, first_new.x_d, first_new.tick, last_old.tick);
-    // Without a hold the new plan starts exactly at the held reference point (jump 0). If this
-    // shared machine made the driver hold meanwhile (a missed-deadline hold), the references
-    // hold where the driver holds the robot: within its tracking error (sub-millimetre) of that
-    // point. A plan that restarted from the cycle's start would be centimetres away.
-    assert!(jump < 1e-3, "the reference jumped by {jump} m");
+    let dist = |a: [f64; 3], b: [f64; 3]| (0..3).map(|i| (a[i] - b[i]).abs()).fold(0.0, f64::max);
+    let jump = dist(first_new.x_d, last_old.x_d);
+    // Where the robot was when the new generator started (the newest State up to that tick).
+    let mut robot_at = None;
+    states
+        .drain(|s| {
+            if s.tick <= first_new.tick {
+                robot_at = Some(s.x);
+            }
+        })
+        .unwrap();
+    let from_robot = robot_at.map(|x| dist(first_new.x_d, x)).unwrap_or(f64::INFINITY);
+    println!(
+        "held at {:?}; new plan starts at {:?} (tick {} after {}): {jump:e} m from the held point, {from_robot:e} m from the robot",
+        last_old.x_d, first_new.x_d, first_new.tick, last_old.tick
+    );
+    // Without a hold of the driver the new plan starts exactly at the held reference point
+    // (jump 0). If this shared machine made the driver hold meanwhile (a missed-deadline hold,
+    // possibly begun while the robot still moved toward that point), the driver holds the robot
+    // where it was and the new references start there, at the robot. Either way no jump: a plan
+    // that restarted from the cycle's start would be centimetres from both.
+    assert!(jump < 1e-3 || from_robot < 1e-3, "the reference jumped: {jump} m from the held point, {from_robot} m from the robot");
     assert!(first_new.tick > last_old.tick);
     assert_eq!(first_new.x_dot_d, [0.0; 3], "the new plan starts at rest");
     // And it moves again: a new plan's approach and cycles follow.
