@@ -112,9 +112,10 @@ fn a_controller_that_starts_after_the_driver_and_the_generator_still_gets_every_
     assert_eq!(ff.state, r4_bus::controller_state::ACTIVE, "the driver never gave up on the late controller");
 }
 
-/// (who, allocations, iterations, iceoryx2 loans) from each daemon's "after warm-up" log line:
-/// "… after warm-up: A allocations in I iterations, L iceoryx2 loans …".
-fn audit_lines(stderr: &str) -> Vec<(String, u64, u64, u64)> {
+/// (who, system allocations, iterations, pool blocks, iceoryx2 loans) from each daemon's
+/// "after warm-up" log line: "… after warm-up: A system allocations in I iterations, P pool
+/// blocks, L iceoryx2 loans …".
+fn audit_lines(stderr: &str) -> Vec<(String, u64, u64, u64, u64)> {
     stderr
         .lines()
         .filter_map(|l| {
@@ -122,17 +123,19 @@ fn audit_lines(stderr: &str) -> Vec<(String, u64, u64, u64)> {
             let words: Vec<&str> = l[at + "after warm-up: ".len()..].split_whitespace().collect();
             let n = |i: usize| words[i].trim_end_matches(',').parse::<u64>().unwrap_or_else(|_| panic!("not a count: {l}"));
             let what = if l.contains("generator loop") { "r4-trajgen" } else { "control loop" };
-            Some((what.to_string(), n(0), n(3), n(5)))
+            Some((what.to_string(), n(0), n(4), n(6), n(9)))
         })
         .collect()
 }
 
 #[test]
 fn the_daemons_loops_allocate_nothing_of_their_own() {
-    // Every daemon on the 10 kHz path runs under a counting allocator and logs its loop's heap
-    // use after a warm-up. iceoryx2 0.10 allocates once per loaned sample (see r4-bus's
-    // no_allocation test); everything beyond that would be r4's own. A connection change
-    // (a peer stopping at the end of the run) may cost iceoryx2 one more: allowed once.
+    // Every daemon on the 10 kHz path runs under a counting allocator, serves its loop's small
+    // allocations from a block pool set aside at start-up, and logs its loop's heap use after a
+    // warm-up. iceoryx2 0.10 allocates one small block per loaned sample (see r4-bus's
+    // no_allocation test): those must all come from the pool, and nothing may reach the system
+    // allocator. A connection change (a peer stopping at the end of the run) may cost iceoryx2
+    // one more allocation: allowed once.
     let ns = unique_namespace("alloc");
     let out = Command::new(bin("r4"))
         .args(["run", "--namespace", &ns, "--json", "--controller", "adaptive", "--cycles", "20"])
@@ -143,16 +146,15 @@ fn the_daemons_loops_allocate_nothing_of_their_own() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     let audits = audit_lines(&err);
-    println!("{audits:?}");
+    println!("(who, system allocations, iterations, pool blocks, iceoryx2 loans): {audits:?}");
     // The driver, the controller and the generator each report.
     assert_eq!(audits.len(), 3, "{err}");
-    for (what, allocations, iterations, loans) in &audits {
+    for (what, system, iterations, pool, loans) in &audits {
         assert!(*iterations > 100, "{what}: only {iterations} iterations audited");
         assert!(*loans > 0, "{what}: sent nothing while audited?");
-        assert!(
-            *allocations <= loans + 1,
-            "{what}: {allocations} allocations in {iterations} iterations, of which iceoryx2's loans explain {loans}"
-        );
+        assert!(*system <= 1, "{what}: {system} system allocations in {iterations} iterations");
+        assert!(*pool >= *loans, "{what}: {pool} pool blocks for {loans} loans: the loans' blocks did not come from the pool");
+        assert!(*pool <= loans + 1, "{what}: {pool} pool blocks for {loans} loans: something else allocates per iteration");
     }
     let control: Vec<_> = audits.iter().filter(|a| a.0 == "control loop").collect();
     assert!(control.iter().all(|a| a.2 > 5000), "the driver and the controller audited most of the run: {control:?}");

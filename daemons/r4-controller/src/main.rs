@@ -84,6 +84,7 @@ fn run(a: Args) -> Result<(), String> {
     // States that queued up while this process was blocked (allocated once, here).
     let mut batch: std::collections::VecDeque<State> = std::collections::VecDeque::with_capacity(STATE_BUFFER + 1);
     let mut audit = r4_rt::alloc_counter::AllocationAudit::new(1000, r4_bus::loans_on_this_thread);
+    r4_daemon::use_block_pool();
     while !stop_requested() {
         let Some(first) = r4_daemon::unless_stopping(states.next(Duration::from_millis(50)))? else {
             continue;

@@ -329,6 +329,7 @@ fn answer(core: &mut DriverCore<SimPlant>, st: &DriverStatus, req: Request) -> C
 }
 
 fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, startup: Duration) -> Result<(), String> {
+    r4_daemon::use_block_pool();
     let timeout = Duration::from_millis(robot.driver.lockstep_timeout_ms);
     let mut announced = false;
     while !stop_requested() && ticks.is_none_or(|n| d.core.tick() < n) {
@@ -410,6 +411,7 @@ fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         info!("real time: {}", setup.report());
         setup
     });
+    r4_daemon::use_block_pool();
     let period_ns = (robot.dt() * 1e9).round() as u64;
     let budget_ns = robot.driver.command_budget_us * 1000;
     let mut pacer = Pacer::new(period_ns, rt.spin_us * 1000);

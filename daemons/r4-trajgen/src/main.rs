@@ -147,6 +147,7 @@ fn run(a: Args) -> Result<(), String> {
     let mut generator = Generator { plan: None, next: 0, last: None, hold_at: None, driver_epoch: 0 };
     // Counted per wake once the first plan exists (planning allocates; it happens on events).
     let mut audit = r4_rt::alloc_counter::AllocationAudit::new(20, r4_bus::loans_on_this_thread);
+    r4_daemon::use_block_pool();
     while !stop_requested() {
         std::thread::sleep(WAKE);
         if generator.plan.is_some() || generator.hold_at.is_some() {

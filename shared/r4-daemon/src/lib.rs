@@ -118,17 +118,29 @@ pub fn tolerate_stop<T>(r: Result<T, impl std::fmt::Display>, on_stop: T) -> Res
     }
 }
 
+/// Gives the calling thread (a control loop's) a pool of small blocks, so that iceoryx2's
+/// per-loan allocation never reaches the system allocator on the 10 kHz path (see
+/// `r4_rt::alloc_counter::use_pool_on_this_thread`). Call it once, before the loop.
+pub fn use_block_pool() {
+    // 1024 blocks of 64 bytes: a loop holds a handful at a time (one per sample in flight).
+    if let Err(e) = r4_rt::alloc_counter::use_pool_on_this_thread(1024) {
+        tracing::warn!("no block pool for this loop: {e}; small allocations go to the system allocator");
+    }
+}
+
 /// Logs a control loop's heap use after its warm-up (see [`r4_rt::alloc_counter::AllocationAudit`]):
-/// the line system tests read to prove the loop allocates nothing of its own.
+/// the line system tests read to prove the loop never calls the system allocator.
 pub fn report_allocations(what: &str, audit: &r4_rt::alloc_counter::AllocationAudit) {
     match audit.summary() {
         Some(s) => tracing::info!(
             iterations = s.iterations,
             allocations = s.allocations,
+            pool_blocks = s.pool_blocks,
             iceoryx2_loans = s.loans,
-            "{what} after warm-up: {} allocations in {} iterations, {} iceoryx2 loans (one allocation each inside iceoryx2 0.10)",
+            "{what} after warm-up: {} system allocations in {} iterations, {} pool blocks, {} iceoryx2 loans (each takes one small block inside iceoryx2 0.10)",
             s.allocations,
             s.iterations,
+            s.pool_blocks,
             s.loans
         ),
         None => tracing::info!("{what}: too short to audit its heap use, or the counting allocator is not installed"),

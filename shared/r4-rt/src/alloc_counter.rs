@@ -54,11 +54,17 @@ impl CountingAlloc {
     }
 }
 
-// SAFETY: every call is forwarded unchanged to `System`; the counting touches only a
-// thread-local `Cell`, which neither allocates nor unwinds.
+// SAFETY: a call is either served by the calling thread's block pool (`crate::pool`, blocks of
+// memory set aside at start-up that fit the layout) or forwarded unchanged to `System`; a block
+// goes back to its pool and anything else to `System`. The counting touches only thread-local
+// `Cell`s, which neither allocate nor unwind.
 unsafe impl GlobalAlloc for CountingAlloc {
     #[inline]
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        // SAFETY: called from the global allocator.
+        if let Some(p) = unsafe { crate::pool::take(layout) } {
+            return p;
+        }
         count_one();
         // SAFETY: same contract as ours, forwarded.
         unsafe { System.alloc(layout) }
@@ -66,6 +72,11 @@ unsafe impl GlobalAlloc for CountingAlloc {
 
     #[inline]
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        // SAFETY: called from the global allocator; the block holds at least layout.size() bytes.
+        if let Some(p) = unsafe { crate::pool::take(layout) } {
+            unsafe { p.write_bytes(0, layout.size()) };
+            return p;
+        }
         count_one();
         // SAFETY: same contract as ours, forwarded.
         unsafe { System.alloc_zeroed(layout) }
@@ -73,6 +84,20 @@ unsafe impl GlobalAlloc for CountingAlloc {
 
     #[inline]
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if crate::pool::is_pool_block(ptr) {
+            // A pool block is moved, never resized in place.
+            // SAFETY: the caller guarantees a valid layout for new_size with the old alignment.
+            let new_layout = unsafe { Layout::from_size_align_unchecked(new_size, layout.align()) };
+            let new = unsafe { self.alloc(new_layout) };
+            if !new.is_null() {
+                // SAFETY: both regions are valid for the smaller size and do not overlap.
+                unsafe {
+                    std::ptr::copy_nonoverlapping(ptr, new, layout.size().min(new_size));
+                    self.dealloc(ptr, layout);
+                }
+            }
+            return new;
+        }
         count_one();
         // SAFETY: same contract as ours, forwarded.
         unsafe { System.realloc(ptr, layout, new_size) }
@@ -80,30 +105,38 @@ unsafe impl GlobalAlloc for CountingAlloc {
 
     #[inline]
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: ptr came from this allocator and is freed once.
+        if unsafe { crate::pool::give_back(ptr) } {
+            return;
+        }
         // SAFETY: same contract as ours, forwarded.
         unsafe { System.dealloc(ptr, layout) }
     }
 }
 
+pub use crate::pool::{pool_allocations_on_this_thread, use_pool_on_this_thread};
+
 /// Is [`CountingAlloc`] this process's global allocator? (Without it every count stays 0,
 /// which must not pass for "allocates nothing".)
 pub fn installed() -> bool {
-    let before = allocations_on_this_thread();
+    let before = allocations_on_this_thread() + pool_allocations_on_this_thread();
     let probe = std::hint::black_box(Box::new(0u64));
     drop(probe);
-    allocations_on_this_thread() > before
+    allocations_on_this_thread() + pool_allocations_on_this_thread() > before
 }
 
-/// What a control loop asks of the heap once warmed up: every allocation on the loop's thread
-/// from its `warmup`-th iteration on, beside the iceoryx2 loans made meanwhile (each of which
-/// allocates inside iceoryx2 0.10). Call [`iteration`](Self::iteration) once per loop turn,
-/// from the loop's thread; it touches two thread-local counters and allocates nothing.
+/// What a control loop asks of the heap once warmed up: from its `warmup`-th iteration on,
+/// the allocations its thread made from the system allocator, the blocks it took from its
+/// preallocated pool (see [`use_pool_on_this_thread`]), and the iceoryx2 loans made meanwhile
+/// (each of which allocates one small block inside iceoryx2 0.10). Call
+/// [`iteration`](Self::iteration) once per loop turn, from the loop's thread; it reads three
+/// thread-local counters and allocates nothing.
 #[derive(Debug)]
 pub struct AllocationAudit {
     warmup: u64,
     seen: u64,
     loans: fn() -> u64,
-    from: Option<(u64, u64)>,
+    from: Option<(u64, u64, u64)>,
 }
 
 /// The result of an [`AllocationAudit`].
@@ -111,8 +144,10 @@ pub struct AllocationAudit {
 pub struct AuditSummary {
     /// Loop turns counted (after the warm-up).
     pub iterations: u64,
-    /// Allocations on the loop's thread during them.
+    /// Allocations from the system allocator on the loop's thread during them.
     pub allocations: u64,
+    /// Blocks taken from the thread's pool during them.
+    pub pool_blocks: u64,
     /// iceoryx2 loans during them.
     pub loans: u64,
 }
@@ -127,17 +162,18 @@ impl AllocationAudit {
     pub fn iteration(&mut self) {
         self.seen += 1;
         if self.seen == self.warmup.max(1) {
-            self.from = Some((allocations_on_this_thread(), (self.loans)()));
+            self.from = Some((allocations_on_this_thread(), pool_allocations_on_this_thread(), (self.loans)()));
         }
     }
 
     /// None before the warm-up ended, or when the counting allocator is not installed.
     pub fn summary(&self) -> Option<AuditSummary> {
-        let (a0, l0) = self.from?;
+        let (a0, p0, l0) = self.from?;
         // Read before the probe of `installed`, which allocates.
         let s = AuditSummary {
             iterations: self.seen - self.warmup.max(1),
             allocations: allocations_on_this_thread() - a0,
+            pool_blocks: pool_allocations_on_this_thread() - p0,
             loans: (self.loans)() - l0,
         };
         installed().then_some(s)

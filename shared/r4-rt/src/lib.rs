@@ -22,6 +22,8 @@
 
 #[cfg(feature = "alloc-counter")]
 pub mod alloc_counter;
+#[cfg(feature = "alloc-counter")]
+mod pool;
 pub mod clock;
 pub mod dma;
 pub mod heartbeat;
