@@ -8,6 +8,8 @@
 //! [`BusError`]s that name the service. One exception sits inside iceoryx2 0.10: every loan
 //! (each `send`, and each request a [`ControlServer`] answers) heap-allocates a 48-byte `Rc`
 //! (upstream issue eclipse-iceoryx/iceoryx2#101); `tests/no_allocation.rs` pins that count.
+//! The daemons' control threads serve it from a block pool set aside at start-up
+//! (`r4_rt::alloc_counter::use_pool_on_this_thread`), so it never reaches the system allocator.
 //!
 //! Ports of iceoryx2's `ipc` service variant are single-threaded (`!Send`): create them on the
 //! thread that uses them.
