@@ -38,7 +38,7 @@ fn small_blocks_come_from_the_pool_and_go_back_to_it() {
         assert_eq!((sys, pool), (1, 0));
         // Over-aligned: the system too.
         #[repr(align(128))]
-        struct Wide([u8; 16]);
+        struct Wide(#[allow(dead_code)] [u8; 16]);
         let (sys, _) = counts(|| drop(black_box(Box::new(Wide([1; 16])))));
         assert_eq!(sys, 1);
         // An empty pool falls back to the system, and recovers when blocks come back.

@@ -171,7 +171,7 @@ fn a_late_incoming_command_during_the_blend_applies_the_outgoing_one_and_is_no_m
     let (a, b) = (Name::new("a").unwrap(), Name::new("b").unwrap());
     d.activate_at_start(a);
     let (ta, tb) = ([0.2; 4], [0.6; 4]);
-    let mut tick = |d: &mut DriverCore<SimPlant>, send_a: bool, send_b: bool| {
+    let tick = |d: &mut DriverCore<SimPlant>, send_a: bool, send_b: bool| {
         let k = d.begin_tick().tick;
         if send_a {
             d.offer(&cmd("a", k, ta));
