@@ -437,7 +437,7 @@ fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
             if c.controller == active {
                 if verdict.accepted() {
                     latency.record(r4_rt::clock::now_ns().saturating_sub(t_pub));
-                } else if verdict == r4_stack::Offer::Stale && c.tick < s.tick && c.tick + PUBLISHED_AT_LEN > s.tick {
+                } else if verdict == r4_stack::Offer::Stale && c.tick + PUBLISHED_AT_LEN > s.tick {
                     // Too late to apply (a miss, counted), but its latency belongs in the
                     // distribution: leaving it out would hide the tail.
                     let sent = published_at[(c.tick % PUBLISHED_AT_LEN) as usize];

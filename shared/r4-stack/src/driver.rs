@@ -648,12 +648,11 @@ impl<H: Hardware> DriverCore<H> {
                         }
                     }
                 }
-                None if self.outgoing_command(k).is_some() => {
+                None if let Some(c) = self.outgoing_command(k) => {
                     // Make before break, tick by tick: while blending in, a tick whose incoming
                     // command is late applies the outgoing controller's (healthy a moment ago,
                     // computed from this tick's State). A valid command, not a miss; the late
                     // one is rejected as stale when it comes and resets its sender's health.
-                    let c = self.outgoing_command(k).unwrap_or_default();
                     gamma = Vector4::from(c.torque);
                     gripper = c.gripper;
                     self.consecutive_missed = 0;

@@ -14,8 +14,8 @@ use r4_stack::sim::RunRecorder;
 use r4_stack::ReferenceWindow;
 
 const DEEP: usize = r4_bus::services::DEEP_BUFFER;
-/// Longest sleep between two drains: the queues (DEEP samples each) absorb far more.
-const PUMP_SLEEP: Duration = Duration::from_millis(2);
+/// Sleep between two drains: the queues (DEEP samples each) absorb far more.
+pub const PUMP_SLEEP: Duration = Duration::from_millis(2);
 
 /// One complete tick.
 pub struct Tick<'a> {
@@ -152,14 +152,14 @@ impl Recorder {
         self.asm.ticks()
     }
 
-    /// Sleeps `timeout` (at most PUMP_SLEEP), then takes everything queued.
+    /// Sleeps [`PUMP_SLEEP`], then takes everything queued.
     ///
     /// No listener on the driver's State event: a listener that wakes every tick preempts the
     /// polling controller on a shared core (measured here in real time: state→command p50
     /// 15.9 µs with it, 2.5 µs without) and costs the driver one more notification per tick.
     /// The deep subscriber queues hold what arrives meanwhile.
-    pub fn pump(&mut self, timeout: Duration) -> Result<(), String> {
-        std::thread::sleep(timeout.min(PUMP_SLEEP));
+    pub fn pump(&mut self) -> Result<(), String> {
+        std::thread::sleep(PUMP_SLEEP);
         let mut new_states = Vec::new();
         self.states.drain(|s| new_states.push(*s)).map_err(|e| e.to_string())?;
         let asm = &mut self.asm;
@@ -179,6 +179,18 @@ impl Recorder {
         self.gaps = self.asm.gaps;
         self.missing_references = self.asm.missing_references;
         Ok(())
+    }
+
+    /// Pumps until `done` holds or `limit` has passed; returns whether it holds.
+    pub fn pump_until(&mut self, limit: Duration, mut done: impl FnMut(&Recorder) -> bool) -> Result<bool, String> {
+        let t0 = std::time::Instant::now();
+        while !done(self) {
+            if t0.elapsed() >= limit {
+                return Ok(false);
+            }
+            self.pump()?;
+        }
+        Ok(true)
     }
 
     pub fn finish(&mut self, scenario: &str, controller: &str, peak_accel: f64) -> Option<Report> {

@@ -190,7 +190,7 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             failure = Some("interrupted".to_string());
             break;
         }
-        rec.pump(Duration::from_millis(20))?;
+        rec.pump()?;
         if let Some(d) = daemons.iter_mut().find_map(|d| match d.child.try_wait() {
             Ok(Some(st)) => Some(format!("{} exited with {st} before the run ended", d.label)),
             _ => None,
@@ -200,10 +200,7 @@ pub fn main(a: RunArgs) -> Result<(), String> {
                 failure = Some(d);
                 break;
             }
-            for _ in 0..50 {
-                rec.pump(Duration::from_millis(10))?;
-            }
-            if rec.ticks() < ticks {
+            if !rec.pump_until(Duration::from_millis(500), |r| r.ticks() >= ticks)? {
                 failure = Some(format!("the driver ended at tick {} of {ticks}", rec.ticks()));
             }
             break;
@@ -223,9 +220,7 @@ pub fn main(a: RunArgs) -> Result<(), String> {
         eprint!("\r{:40}\r", "");
     }
     // The driver's final status comes with its last State.
-    for _ in 0..20 {
-        rec.pump(Duration::from_millis(5))?;
-    }
+    rec.pump_until(Duration::from_millis(100), |r| r.last_status.is_some_and(|s| s.tick >= ticks))?;
     sample_usage(&daemons, &mut usage);
     let usage: Vec<serde_json::Value> = usage.iter().map(|u| u.json(wall)).collect();
     // The logger has every sample once it has the final State; SIGTERM then finishes its file.
