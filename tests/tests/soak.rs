@@ -46,10 +46,11 @@ fn ten_minutes_of_real_time_with_the_logger_attached_lose_no_sample() {
     let elapsed = t0.elapsed().as_secs_f64();
     let ticks = last["driver"]["tick"].as_f64().unwrap_or(0.0);
     println!(
-        "driver: {ticks} ticks in {elapsed:.0} s = {:.0} ticks/s; overruns {}, missed {}",
+        "driver: {ticks} ticks in {elapsed:.0} s = {:.0} ticks/s; overruns {}, missed {}; logger: {:.2} messages per tick",
         ticks / elapsed,
         last["driver"]["overruns"],
-        last["driver"]["missed_ticks"]
+        last["driver"]["missed_ticks"],
+        last["logger"]["samples_written"].as_f64().unwrap_or(0.0) / ticks.max(1.0)
     );
     assert_eq!(last["logger"]["lost_total"], 0, "the logger lost samples: {}", last["logger"]);
     assert!(logger.stop(), "the logger did not finish cleanly on SIGTERM");

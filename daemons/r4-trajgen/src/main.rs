@@ -46,29 +46,51 @@ struct Generator {
     next: u64,
     /// The newest reference published.
     last: Option<Reference>,
-    /// While the driver holds: the point the references hold at.
+    /// The point the held references hold at: while the driver holds, and after it until the
+    /// robot starts the next plan (its references before `plan_start` hold there).
     hold_at: Option<[f64; 3]>,
+    /// First tick of the current plan.
+    plan_start: u64,
     driver_epoch: u64,
 }
 
 impl Generator {
+    fn new(next: u64, driver_epoch: u64) -> Generator {
+        Generator { plan: None, next, last: None, hold_at: None, plan_start: 0, driver_epoch }
+    }
+
     /// Follows the driver: a new driver run starts afresh; while the driver holds (no active
     /// controller) the plan is dropped and the references hold where the robot stopped; when a
     /// controller is active again, a new plan starts from the held point.
+    ///
+    /// A hold overwrites only the references that would move: a robot that had not yet started
+    /// its plan when the driver held again (a stall soon after a re-activation) keeps the held
+    /// references it has, and only the plan's, from its first tick on, are replaced. So a storm
+    /// of short holds costs a few references each instead of a whole window each.
     fn follow(&mut self, state: &State, robot: &r4_config::RobotConfig, scenario: &r4_config::Scenario) -> Result<(), String> {
         if state.driver_epoch != self.driver_epoch {
-            *self = Generator { plan: None, next: state.tick, last: None, hold_at: None, driver_epoch: state.driver_epoch };
+            *self = Generator::new(state.tick, state.driver_epoch);
         }
         self.next = self.next.max(state.tick);
         if state.active.is_none() {
-            if self.plan.take().is_some() || self.hold_at.is_none() {
-                // Hold where the robot is (the driver's hold keeps it there), from the next
-                // tick on: the references already published ahead belong to the dropped plan
-                // and are overwritten, so a controller activated during the hold never tracks
-                // a plan that moved on without the robot.
-                info!(tick = state.tick, at = ?state.x, "the driver holds: references hold too");
-                self.hold_at = Some(state.x);
-                self.next = state.tick + 1;
+            match (&self.plan, self.hold_at) {
+                // Already holding: nothing changes.
+                (None, Some(_)) => {}
+                (Some(_), Some(at)) if state.tick < self.plan_start => {
+                    info!(tick = state.tick, at = ?at, plan_start = self.plan_start, "the driver holds again before the plan started: references keep holding");
+                    self.plan = None;
+                    self.next = self.next.min(self.plan_start);
+                }
+                _ => {
+                    // Hold where the robot is (the driver's hold keeps it there), from the next
+                    // tick on: the references already published ahead belong to the dropped
+                    // plan and are overwritten, so a controller activated during the hold never
+                    // tracks a plan that moved on without the robot.
+                    info!(tick = state.tick, at = ?state.x, "the driver holds: references hold too");
+                    self.plan = None;
+                    self.hold_at = Some(state.x);
+                    self.next = state.tick + 1;
+                }
             }
             return Ok(());
         }
@@ -91,7 +113,7 @@ impl Generator {
                 "planned from the robot's position"
             );
             self.plan = Some(p);
-            self.hold_at = None;
+            self.plan_start = self.next;
         }
         Ok(())
     }
@@ -144,7 +166,7 @@ fn run(a: Args) -> Result<(), String> {
     info!(scenario = %scenario.name, cycles = scenario.cycle.cycles, "trajectory generator up, waiting for the driver");
     r4_daemon::notify::ready();
 
-    let mut generator = Generator { plan: None, next: 0, last: None, hold_at: None, driver_epoch: 0 };
+    let mut generator = Generator::new(0, 0);
     // Counted per wake once the first plan exists (planning allocates; it happens on events).
     let mut audit = r4_rt::alloc_counter::AllocationAudit::new(20, r4_bus::loans_on_this_thread);
     r4_daemon::use_block_pool();
@@ -196,4 +218,117 @@ fn run(a: Args) -> Result<(), String> {
     info!("trajectory generator stopping");
     r4_daemon::notify::stopping();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use r4_bus::Name;
+    use r4_config::{ConfigSource, DEFAULT_SCENARIO};
+
+    const WINDOW: u64 = 1000;
+
+    struct Fixture {
+        robot: r4_config::RobotConfig,
+        scenario: r4_config::Scenario,
+        generator: Generator,
+        /// The newest reference published for each tick.
+        refs: std::collections::BTreeMap<u64, Reference>,
+        sent: u64,
+    }
+
+    impl Fixture {
+        fn new() -> Fixture {
+            let src = ConfigSource::new(None);
+            let robot = src.robot().unwrap();
+            let scenario = with_cycles(&src.scenario(DEFAULT_SCENARIO, &robot).unwrap(), Some(0));
+            Fixture { robot, scenario, generator: Generator::new(0, 1), refs: Default::default(), sent: 0 }
+        }
+
+        /// One wake of the generator's loop on State(tick): what it publishes.
+        fn wake(&mut self, tick: u64, active: bool) -> u64 {
+            let x = self.refs.get(&tick).map_or(self.scenario.initial_position, |r| r.x_d);
+            let state = State {
+                tick,
+                x,
+                driver_epoch: 1,
+                active: if active { Name::new("adaptive").unwrap() } else { Name::NONE },
+                ..Default::default()
+            };
+            self.generator.follow(&state, &self.robot, &self.scenario).unwrap();
+            let mut n = 0;
+            while self.generator.next <= tick + WINDOW {
+                let r = self.generator.reference(&self.robot);
+                self.refs.insert(r.tick, r);
+                n += 1;
+            }
+            self.sent += n;
+            n
+        }
+
+        /// The published reference moves between these ticks.
+        fn moves(&self, from: u64, to: u64) -> bool {
+            let a = self.refs[&from].x_d;
+            self.refs.range(from..=to).any(|(_, r)| r.x_d != a)
+        }
+    }
+
+    #[test]
+    fn a_hold_while_moving_replaces_the_window_with_held_references() {
+        let mut f = Fixture::new();
+        // Active from the start; the approach moves within the first window.
+        for k in (0..3000).step_by(10) {
+            f.wake(k, true);
+        }
+        assert!(f.moves(2000, 3000 + WINDOW), "the plan moves");
+        // The driver holds at 3000: everything ahead is rewritten to hold where the robot is.
+        let n = f.wake(3000, false);
+        assert_eq!(n, WINDOW, "the whole window is replaced");
+        let at = f.refs[&3000].x_d;
+        assert!(f.refs.range(3001..=3000 + WINDOW).all(|(_, r)| r.x_d == at && r.segment == r4_bus::segment::HOLD));
+    }
+
+    #[test]
+    fn a_storm_of_holds_before_the_plan_starts_costs_only_the_plans_references() {
+        let mut f = Fixture::new();
+        for k in (0..3000).step_by(10) {
+            f.wake(k, true);
+        }
+        assert_eq!(f.wake(3000, false), WINDOW);
+        let at = f.refs[&3001].x_d;
+        // Re-activated 30 ticks later: the new plan starts after the held window, and its
+        // first references come out at once.
+        let mut k = 3030;
+        f.wake(k, true);
+        let mut plan_start = f.generator.plan_start;
+        assert_eq!(plan_start, 3001 + WINDOW);
+        // Ten stall-and-recover cycles, each a hold 20 ticks after the re-activation, all
+        // before the robot reaches the plan: each rewrites only what the plan had published
+        // (and the plan starts a window after the newest hold, as after any hold).
+        for _ in 0..10 {
+            k += 20;
+            // From the plan's first tick to the end of the window (the window also moved on).
+            let n = f.wake(k, false);
+            assert_eq!(n, k + WINDOW + 1 - plan_start, "a hold rewrites only the plan's references");
+            assert!(n < 100, "{n} references for one hold");
+            assert!(f.refs.range(plan_start..=k + WINDOW).all(|(_, r)| r.x_d == at && r.segment == r4_bus::segment::HOLD));
+            let held_until = k + WINDOW;
+            k += 10;
+            f.wake(k, true);
+            plan_start = f.generator.plan_start;
+            assert_eq!(plan_start, held_until + 1, "the next plan starts where the held references end");
+        }
+        // The references from the first hold to the plan's start still hold at the first
+        // hold's point, and the plan starts from it: no jump anywhere.
+        assert!(f.refs.range(3001..plan_start).all(|(_, r)| r.x_d == at));
+        let first = f.refs[&plan_start].x_d;
+        let d: f64 = (0..3).map(|i| (first[i] - at[i]).powi(2)).sum::<f64>().sqrt();
+        assert!(d < 1e-6, "the plan starts {d} m from the held point");
+        // The robot reaches the plan and moves; a hold then replaces the window again.
+        for j in (k..plan_start + 500).step_by(10) {
+            f.wake(j, true);
+        }
+        assert!(f.moves(plan_start, plan_start + 500), "the plan moves after its start");
+        assert_eq!(f.wake(plan_start + 500, false), WINDOW);
+    }
 }
