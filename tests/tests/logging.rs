@@ -85,7 +85,10 @@ fn the_logger_and_the_monitor_attach_and_detach_repeatedly_while_the_stack_runs(
     let _tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
     let mut drv = Daemon::start("r4-driver", &ns, &["--mode", "realtime", "--no-rt", "--activate", "adaptive"]);
     eventually(Duration::from_secs(20), || tick(&ns).filter(|&t| t > 1000)).expect("the stack runs");
-    let missed_before = missed(&ns);
+    // A baseline with nothing attached, in the same run, to compare the attach phase with.
+    let (tick0, missed0) = (tick(&ns).expect("the driver answers"), missed(&ns));
+    std::thread::sleep(Duration::from_secs(5));
+    let (tick1, missed_before) = (tick(&ns).expect("the driver answers"), missed(&ns));
     let mut files = Vec::new();
     for i in 0..5 {
         let file = dir.join(&format!("attach-{i}.mcap"));
@@ -107,12 +110,21 @@ fn the_logger_and_the_monitor_attach_and_detach_repeatedly_while_the_stack_runs(
         assert!(text.lines().any(|l| l.contains("tick=") && l.contains("mode=realtime")), "r4 monitor --plain printed: {text}");
         assert!(drv.is_running(), "the driver stopped after attach/detach round {i}");
     }
-    let t = tick(&ns).expect("the driver still answers");
-    let after = eventually(Duration::from_secs(10), || tick(&ns).filter(|&n| n > t + 1000));
+    let (tick2, missed_after) = (tick(&ns).expect("the driver still answers"), missed(&ns));
+    let after = eventually(Duration::from_secs(10), || tick(&ns).filter(|&n| n > tick2 + 1000));
     assert!(after.is_some(), "the driver's ticks stopped advancing");
-    let missed_after = missed(&ns);
-    // Reported, never asserted: this machine is shared and its timing is noise.
-    println!("missed ticks: {missed_before} before the 5 attach/detach rounds, {missed_after} after");
+    // Reported, never asserted: this machine is shared and its timing is noise. Attributable to
+    // the logger and the monitor is what the attach phase misses beyond the baseline's rate.
+    let per_10k = |missed: u64, ticks: u64| missed as f64 * 1e4 / ticks.max(1) as f64;
+    println!(
+        "missed ticks: baseline {} in {} ticks ({:.2} per 10 000); 5 attach/detach rounds {} in {} ticks ({:.2} per 10 000)",
+        missed_before - missed0,
+        tick1 - tick0,
+        per_10k(missed_before - missed0, tick1 - tick0),
+        missed_after - missed_before,
+        tick2 - tick1,
+        per_10k(missed_after - missed_before, tick2 - tick1)
+    );
     for f in &files {
         let (v, ok) = check_mcap(f, &ns);
         assert!(ok, "{} is not a valid log: {}", f.display(), v["failures"]);
