@@ -154,19 +154,18 @@ impl Bus {
     /// Publisher of `T` on `{ns}/{T::SUFFIX}`.
     pub fn publisher<T: Topic>(&self) -> Result<Publisher<T>, BusError> {
         let (service, factory) = self.pubsub::<T>()?;
-        let port = factory
+        use iceoryx2::port::publisher::PublisherCreateError as E;
+        let created = factory
             .publisher_builder()
             .max_loaned_samples(PUBLISHER_MAX_LOANED)
-            .create()
-            .map_err(|e| {
-                use iceoryx2::port::publisher::PublisherCreateError as E;
-                match e {
-                    E::ExceedsMaxSupportedPublishers => {
-                        self.too_many(&service, PortKind::Publisher, T::QOS.max_publishers)
-                    }
-                    e => port_error(&service, PortKind::Publisher, e),
-                }
-            })?;
+            .create();
+        let port = self.port(
+            &service,
+            PortKind::Publisher,
+            T::QOS.max_publishers,
+            created,
+            |e| matches!(e, E::ExceedsMaxSupportedPublishers),
+        )?;
         Ok(Publisher {
             port,
             factory,
@@ -187,19 +186,18 @@ impl Bus {
                 max,
             });
         }
-        let port = factory
+        use iceoryx2::port::subscriber::SubscriberCreateError as E;
+        let created = factory
             .subscriber_builder()
             .buffer_size(buffer.max(1))
-            .create()
-            .map_err(|e| {
-                use iceoryx2::port::subscriber::SubscriberCreateError as E;
-                match e {
-                    E::ExceedsMaxSupportedSubscribers => {
-                        self.too_many(&service, PortKind::Subscriber, T::QOS.max_subscribers)
-                    }
-                    e => port_error(&service, PortKind::Subscriber, e),
-                }
-            })?;
+            .create();
+        let port = self.port(
+            &service,
+            PortKind::Subscriber,
+            T::QOS.max_subscribers,
+            created,
+            |e| matches!(e, E::ExceedsMaxSupportedSubscribers),
+        )?;
         Ok(Subscriber {
             port,
             service: Arc::from(service.as_str()),
@@ -209,15 +207,15 @@ impl Bus {
     /// Notifier of `event`.
     pub fn notifier(&self, event: Event) -> Result<Notifier, BusError> {
         let (service, factory) = self.event(event)?;
-        let port = factory.notifier_builder().create().map_err(|e| {
-            use iceoryx2::port::notifier::NotifierCreateError as E;
-            match e {
-                E::ExceedsMaxSupportedNotifiers => {
-                    self.too_many(&service, PortKind::Notifier, event.qos.max_notifiers)
-                }
-                e => port_error(&service, PortKind::Notifier, e),
-            }
-        })?;
+        use iceoryx2::port::notifier::NotifierCreateError as E;
+        let created = factory.notifier_builder().create();
+        let port = self.port(
+            &service,
+            PortKind::Notifier,
+            event.qos.max_notifiers,
+            created,
+            |e| matches!(e, E::ExceedsMaxSupportedNotifiers),
+        )?;
         Ok(Notifier {
             port,
             service: Arc::from(service.as_str()),
@@ -227,15 +225,15 @@ impl Bus {
     /// Listener of `event`.
     pub fn listener(&self, event: Event) -> Result<Listener, BusError> {
         let (service, factory) = self.event(event)?;
-        let port = factory.listener_builder().create().map_err(|e| {
-            use iceoryx2::port::listener::ListenerCreateError as E;
-            match e {
-                E::ExceedsMaxSupportedListeners => {
-                    self.too_many(&service, PortKind::Listener, event.qos.max_listeners)
-                }
-                e => port_error(&service, PortKind::Listener, e),
-            }
-        })?;
+        use iceoryx2::port::listener::ListenerCreateError as E;
+        let created = factory.listener_builder().create();
+        let port = self.port(
+            &service,
+            PortKind::Listener,
+            event.qos.max_listeners,
+            created,
+            |e| matches!(e, E::ExceedsMaxSupportedListeners),
+        )?;
         Ok(Listener {
             port,
             service: Arc::from(service.as_str()),
@@ -262,15 +260,15 @@ impl Bus {
     /// The driver's side of `{ns}/control`. Only one per namespace.
     pub fn control_server(&self) -> Result<ControlServer, BusError> {
         let (service, factory) = self.control()?;
-        let port = factory.server_builder().create().map_err(|e| {
-            use iceoryx2::service::port_factory::server::ServerCreateError as E;
-            match e {
-                E::ExceedsMaxSupportedServers => {
-                    self.too_many(&service, PortKind::Server, control_qos::MAX_SERVERS)
-                }
-                e => port_error(&service, PortKind::Server, e),
-            }
-        })?;
+        use iceoryx2::service::port_factory::server::ServerCreateError as E;
+        let created = factory.server_builder().create();
+        let port = self.port(
+            &service,
+            PortKind::Server,
+            control_qos::MAX_SERVERS,
+            created,
+            |e| matches!(e, E::ExceedsMaxSupportedServers),
+        )?;
         Ok(ControlServer {
             port,
             service: Arc::from(service.as_str()),
@@ -281,15 +279,15 @@ impl Bus {
     /// A client of `{ns}/control` (the `r4` tool, a scenario runner).
     pub fn control_client(&self) -> Result<ControlClient, BusError> {
         let (service, factory) = self.control()?;
-        let port = factory.client_builder().create().map_err(|e| {
-            use iceoryx2::service::port_factory::client::ClientCreateError as E;
-            match e {
-                E::ExceedsMaxSupportedClients => {
-                    self.too_many(&service, PortKind::Client, control_qos::MAX_CLIENTS)
-                }
-                e => port_error(&service, PortKind::Client, e),
-            }
-        })?;
+        use iceoryx2::service::port_factory::client::ClientCreateError as E;
+        let created = factory.client_builder().create();
+        let port = self.port(
+            &service,
+            PortKind::Client,
+            control_qos::MAX_CLIENTS,
+            created,
+            |e| matches!(e, E::ExceedsMaxSupportedClients),
+        )?;
         Ok(ControlClient {
             port,
             service: Arc::from(service.as_str()),
@@ -348,6 +346,26 @@ impl Bus {
     /// Removes the resources of every dead node (of any namespace). Returns how many.
     pub fn cleanup_dead_nodes(&self) -> Result<u64, BusError> {
         remove_dead_nodes(self.node.config())
+    }
+
+    /// A port from its builder's result: "too many ports" (iceoryx2 has one error type per port
+    /// kind, told apart by `too_many`) says the limit and the namespace, any other failure its
+    /// cause.
+    fn port<P, E: std::fmt::Debug>(
+        &self,
+        service: &str,
+        kind: PortKind,
+        max: usize,
+        created: Result<P, E>,
+        too_many: impl FnOnce(&E) -> bool,
+    ) -> Result<P, BusError> {
+        created.map_err(|e| {
+            if too_many(&e) {
+                self.too_many(service, kind, max)
+            } else {
+                port_error(service, kind, e)
+            }
+        })
     }
 
     fn too_many(&self, service: &str, kind: PortKind, max: usize) -> BusError {
