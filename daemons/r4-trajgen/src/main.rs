@@ -47,16 +47,14 @@ struct Generator {
     /// The newest reference published.
     last: Option<Reference>,
     /// The point the held references hold at: while the driver holds, and after it until the
-    /// robot starts the next plan (its references before `plan_start` hold there).
+    /// robot starts the next plan (its references before the plan's start tick hold there).
     hold_at: Option<[f64; 3]>,
-    /// First tick of the current plan.
-    plan_start: u64,
     driver_epoch: u64,
 }
 
 impl Generator {
     fn new(next: u64, driver_epoch: u64) -> Generator {
-        Generator { plan: None, next, last: None, hold_at: None, plan_start: 0, driver_epoch }
+        Generator { plan: None, next, last: None, hold_at: None, driver_epoch }
     }
 
     /// Follows the driver: a new driver run starts afresh; while the driver holds (no active
@@ -76,10 +74,11 @@ impl Generator {
             match (&self.plan, self.hold_at) {
                 // Already holding: nothing changes.
                 (None, Some(_)) => {}
-                (Some(_), Some(at)) if state.tick < self.plan_start => {
-                    info!(tick = state.tick, at = ?at, plan_start = self.plan_start, "the driver holds again before the plan started: references keep holding");
+                (Some(p), Some(at)) if state.tick < p.start_tick() => {
+                    let start = p.start_tick();
+                    info!(tick = state.tick, at = ?at, plan_start = start, "the driver holds again before the plan started: references keep holding");
                     self.plan = None;
-                    self.next = self.next.min(self.plan_start);
+                    self.next = self.next.min(start);
                 }
                 _ => {
                     // Hold where the robot is (the driver's hold keeps it there), from the next
@@ -113,7 +112,6 @@ impl Generator {
                 "planned from the robot's position"
             );
             self.plan = Some(p);
-            self.plan_start = self.next;
         }
         Ok(())
     }
@@ -124,6 +122,11 @@ impl Generator {
         self.driver_epoch = state.driver_epoch;
         self.next = state.tick.max(r.tick + 1);
         self.last = Some(r);
+    }
+
+    /// Reference(next) if it is due (next ≤ `until`), then advances.
+    fn next_due(&mut self, until: u64, robot: &r4_config::RobotConfig) -> Option<Reference> {
+        (self.next <= until).then(|| self.reference(robot))
     }
 
     /// Reference(next), then advances.
@@ -203,8 +206,7 @@ fn run(a: Args) -> Result<(), String> {
         let until = state.tick + a.window;
         let mut sent = false;
         generator.follow(&state, &robot, &scenario)?;
-        while generator.next <= until {
-            let r = generator.reference(&robot);
+        while let Some(r) = generator.next_due(until, &robot) {
             refs.send(&r).map_err(|e| e.to_string())?;
             sent = true;
         }
@@ -234,7 +236,6 @@ mod tests {
         generator: Generator,
         /// The newest reference published for each tick.
         refs: std::collections::BTreeMap<u64, Reference>,
-        sent: u64,
     }
 
     impl Fixture {
@@ -242,7 +243,7 @@ mod tests {
             let src = ConfigSource::new(None);
             let robot = src.robot().unwrap();
             let scenario = with_cycles(&src.scenario(DEFAULT_SCENARIO, &robot).unwrap(), Some(0));
-            Fixture { robot, scenario, generator: Generator::new(0, 1), refs: Default::default(), sent: 0 }
+            Fixture { robot, scenario, generator: Generator::new(0, 1), refs: Default::default() }
         }
 
         /// One wake of the generator's loop on State(tick): what it publishes.
@@ -257,13 +258,15 @@ mod tests {
             };
             self.generator.follow(&state, &self.robot, &self.scenario).unwrap();
             let mut n = 0;
-            while self.generator.next <= tick + WINDOW {
-                let r = self.generator.reference(&self.robot);
+            while let Some(r) = self.generator.next_due(tick + WINDOW, &self.robot) {
                 self.refs.insert(r.tick, r);
                 n += 1;
             }
-            self.sent += n;
             n
+        }
+
+        fn plan_start(&self) -> u64 {
+            self.generator.plan.as_ref().expect("a plan").start_tick()
         }
 
         /// The published reference moves between these ticks.
@@ -300,7 +303,7 @@ mod tests {
         // first references come out at once.
         let mut k = 3030;
         f.wake(k, true);
-        let mut plan_start = f.generator.plan_start;
+        let mut plan_start = f.plan_start();
         assert_eq!(plan_start, 3001 + WINDOW);
         // Ten stall-and-recover cycles, each a hold 20 ticks after the re-activation, all
         // before the robot reaches the plan: each rewrites only what the plan had published
@@ -315,7 +318,7 @@ mod tests {
             let held_until = k + WINDOW;
             k += 10;
             f.wake(k, true);
-            plan_start = f.generator.plan_start;
+            plan_start = f.plan_start();
             assert_eq!(plan_start, held_until + 1, "the next plan starts where the held references end");
         }
         // The references from the first hold to the plan's start still hold at the first
