@@ -115,15 +115,13 @@ fn the_logger_and_the_monitor_attach_and_detach_repeatedly_while_the_stack_runs(
     assert!(after.is_some(), "the driver's ticks stopped advancing");
     // Reported, never asserted: this machine is shared and its timing is noise. Attributable to
     // the logger and the monitor is what the attach phase misses beyond the baseline's rate.
+    let (base, base_ticks) = (missed_before.saturating_sub(missed0), tick1.saturating_sub(tick0));
+    let (rounds, rounds_ticks) = (missed_after.saturating_sub(missed_before), tick2.saturating_sub(tick1));
     let per_10k = |missed: u64, ticks: u64| missed as f64 * 1e4 / ticks.max(1) as f64;
     println!(
-        "missed ticks: baseline {} in {} ticks ({:.2} per 10 000); 5 attach/detach rounds {} in {} ticks ({:.2} per 10 000)",
-        missed_before - missed0,
-        tick1 - tick0,
-        per_10k(missed_before - missed0, tick1 - tick0),
-        missed_after - missed_before,
-        tick2 - tick1,
-        per_10k(missed_after - missed_before, tick2 - tick1)
+        "missed ticks: baseline {base} in {base_ticks} ticks ({:.2} per 10 000); 5 attach/detach rounds {rounds} in {rounds_ticks} ticks ({:.2} per 10 000)",
+        per_10k(base, base_ticks),
+        per_10k(rounds, rounds_ticks)
     );
     for f in &files {
         let (v, ok) = check_mcap(f, &ns);
