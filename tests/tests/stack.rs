@@ -81,7 +81,7 @@ fn a_controller_that_starts_after_the_driver_and_the_generator_still_gets_every_
     let ns = unique_namespace("late");
     let ticks = 3000;
     let probe = r4_bus::Bus::open(&ns, "test-probe").unwrap();
-    let mut statuses = probe.subscriber::<r4_bus::DriverStatus>(256).unwrap();
+    let mut statuses = probe.subscriber::<r4_bus::DriverStatus>(32).unwrap();
     let _tg = Daemon::start("r4-trajgen", &ns, &[]);
     let mut drv = Daemon::start("r4-driver", &ns, &["--mode", "lockstep", "--activate", "feedforward", "--ticks", &ticks.to_string()]);
     // A subscriber of our own that comes after the generator published its window: it sees

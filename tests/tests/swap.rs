@@ -142,7 +142,8 @@ fn a_dead_trajectory_generator_means_holding_the_last_point_then_resuming_withou
     let mut stack = realtime_stack(&ns, &["adaptive"]);
     let probe = r4_bus::Bus::open(&ns, "test-probe").unwrap();
     let mut refs = probe.subscriber::<r4_bus::Reference>(r4_bus::services::DEEP_BUFFER).unwrap();
-    let mut states = probe.subscriber::<r4_bus::State>(r4_bus::services::DEEP_BUFFER).unwrap();
+    // Every State, from the driver's tick log (the State topic itself keeps 12.8 ms).
+    let mut states = probe.subscriber::<r4_bus::TickLog>(1024).unwrap();
     std::thread::sleep(Duration::from_millis(300));
     let tg = stack.remove(1);
     tg.kill9();
@@ -163,9 +164,11 @@ fn a_dead_trajectory_generator_means_holding_the_last_point_then_resuming_withou
     // Where the robot was when the new generator started (the newest State up to that tick).
     let mut robot_at = None;
     states
-        .drain(|s| {
-            if s.tick <= first_new.tick {
-                robot_at = Some(s.x);
+        .drain(|b| {
+            for s in b.records().iter().map(|r| &r.state) {
+                if s.tick <= first_new.tick {
+                    robot_at = Some(s.x);
+                }
             }
         })
         .unwrap();

@@ -35,8 +35,9 @@ struct Args {
 const REFERENCE_WINDOW: usize = 8192;
 /// Lockstep: how long to wait for the first reference of a run (the generator may start late).
 const STARTUP_WAIT: Duration = Duration::from_secs(30);
-/// States a standby instance may have queued when it wakes.
-const STATE_BUFFER: usize = 512;
+/// States a standby instance may have queued when it wakes (all the State topic allows: 12.8 ms;
+/// one that slept longer computes from the newest).
+const STATE_BUFFER: usize = r4_bus::services::SHALLOW_BUFFER;
 
 // One thread-local increment per allocation, then the system allocator: the control loop's
 // heap use is audited on every run (logged at exit).

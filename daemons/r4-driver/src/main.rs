@@ -7,13 +7,14 @@
 //! ticks. Two modes, one protocol: `lockstep` waits for the commands it needs (deterministic),
 //! `realtime` wakes at absolute deadlines and counts every miss.
 
+mod ticklog;
 mod watch;
 
 use std::time::{Duration, Instant};
 
 use clap::{Parser, ValueEnum};
 use r4_bus::{
-    driver_mode, refusal, request_kind, Bus, Command, ControlResponse, DriverStatus, Event, Flow, Name, Request, State, Truth,
+    driver_mode, refusal, request_kind, Bus, Command, ControlResponse, DriverStatus, Event, Flow, Name, Request, State, TickLog, Truth,
 };
 use r4_daemon::{epoch_now, stop_requested, CommonArgs};
 use r4_plant::SimPlant;
@@ -97,6 +98,8 @@ struct Driver {
     states: r4_bus::Publisher<State>,
     truths: r4_bus::Publisher<Truth>,
     statuses: r4_bus::Publisher<DriverStatus>,
+    /// Every tick, batched, for the logger, recorders and monitors.
+    log: ticklog::TickLogOut,
     state_ready: r4_bus::Notifier,
     commands: r4_bus::Waiter<Command>,
     control: r4_bus::ControlServer,
@@ -156,8 +159,9 @@ fn run(a: Args) -> Result<(), String> {
         states: bus.publisher::<State>().map_err(|e| e.to_string())?,
         truths: bus.publisher::<Truth>().map_err(|e| e.to_string())?,
         statuses: bus.publisher::<DriverStatus>().map_err(|e| e.to_string())?,
+        log: ticklog::TickLogOut::new(bus.publisher::<TickLog>().map_err(|e| e.to_string())?),
         state_ready: bus.notifier(Event::STATE_READY).map_err(|e| e.to_string())?,
-        commands: bus.waiter::<Command>(r4_bus::services::DEEP_BUFFER, poll).map_err(|e| e.to_string())?,
+        commands: bus.waiter::<Command>(<Command as r4_bus::Topic>::QOS.subscriber_max_buffer_size, poll).map_err(|e| e.to_string())?,
         control: bus.control_server().map_err(|e| e.to_string())?,
         dead: watch::spawn(a.common.namespace.clone())?,
         jitter: LatencyHistogram::new(),
@@ -199,7 +203,9 @@ fn run(a: Args) -> Result<(), String> {
     if result.is_ok() && a.ticks.is_some() {
         let s = d.core.begin_tick();
         publish_tick(&mut d, &s)?;
+        end_tick_log(&mut d)?;
     }
+    d.log.flush().map_err(|e| e.to_string())?;
     publish_status(&mut d)?;
     if let Some(path) = &a.histograms_out {
         write_histograms(path, &d).map_err(|e| format!("cannot write the histograms to {}: {e}", path.display()))?;
@@ -232,13 +238,20 @@ fn write_histograms(path: &std::path::Path, d: &Driver) -> std::io::Result<()> {
 
 fn publish_tick(d: &mut Driver, s: &State) -> Result<(), String> {
     d.states.send(s).map_err(|e| e.to_string())?;
-    // The simulation's truth is for loggers, monitors and metrics (it has no history): when
-    // none listens, the loan and the copy are skipped.
-    if let Some(t) = d.core.truth().filter(|_| d.truths.has_subscribers()) {
+    let truth = d.core.truth();
+    // The simulation's truth, live, for tools (it has no history): when none listens, the loan
+    // and the copy are skipped. Loggers and recorders get it in the tick log.
+    if let Some(t) = truth.filter(|_| d.truths.has_subscribers()) {
         d.truths.send(&t).map_err(|e| e.to_string())?;
     }
     d.state_ready.notify().map_err(|e| e.to_string())?;
+    d.log.begin(s, truth.as_ref());
     Ok(())
+}
+
+/// Ends tick k for the tick log (after `finish_tick`, off the critical stretch).
+fn end_tick_log(d: &mut Driver) -> Result<(), String> {
+    d.log.end().map_err(|e| e.to_string())
 }
 
 fn status(d: &Driver) -> DriverStatus {
@@ -343,8 +356,10 @@ fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         // saw it) ends the wait at once; only a live but silent one costs the whole timeout.
         let waited = loop {
             let core = &mut d.core;
+            let log = &mut d.log;
             let slice_end = (Instant::now() + Duration::from_millis(10)).min(deadline);
             let w = d.commands.wait_until(slice_end, |c| {
+                log.command(c);
                 core.offer(c);
                 if core.has_needed() && needs_any { Flow::Done } else { Flow::Continue }
             });
@@ -355,6 +370,8 @@ fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
             // A process that subscribed after State(k) was sent gets it (the service keeps a
             // history of one) only when the publisher updates its connections.
             let _ = d.states.update_connections();
+            // Readers of the tick log get the ticks before this one while it waits.
+            d.log.flush().map_err(|e| e.to_string())?;
             // Dead controllers, control requests (`r4 status` answers while a lockstep driver
             // waits), status.
             housekeeping(d, false)?;
@@ -372,6 +389,7 @@ fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         if let Err(e) = d.core.finish_tick() {
             warn!(tick = k, "{e}");
         }
+        end_tick_log(d)?;
         if !announced {
             // The first tick ran: tell systemd (from the notify thread, not from here).
             r4_daemon::notify::ready_from_loop();
@@ -432,7 +450,9 @@ fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         let latency = &mut d.latency;
         let published_at = &d.published_at;
         let active = s.active;
+        let log = &mut d.log;
         let waited = d.commands.wait_until(deadline, |c| {
+            log.command(c);
             let verdict = core.offer(c);
             if c.controller == active {
                 if verdict.accepted() {
@@ -450,6 +470,7 @@ fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         if let Err(e) = d.core.finish_tick() {
             warn!(tick = s.tick, "{e}");
         }
+        end_tick_log(d)?;
         if !announced {
             // The first tick ran: tell systemd (from the notify thread, not from here).
             r4_daemon::notify::ready_from_loop();

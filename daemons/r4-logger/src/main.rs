@@ -2,15 +2,20 @@
 //! DriverStatus) to MCAP, publishes its own LoggerStatus about 10 times a second, and finishes
 //! its file cleanly on SIGTERM/SIGINT.
 //!
-//! Off the critical path by construction: it only polls its subscribers (no listener on the
-//! driver's events, so the driver's notify costs nothing more), every subscriber has a deep
-//! queue (DEEP_BUFFER, 1.6 s at 10 kHz) with iceoryx2's safe overflow, so a stalled logger
-//! loses samples — counted from tick gaps — and never blocks or slows a publisher. Draining and
-//! writing are two threads joined by a queue: compression and disk stalls never delay draining.
+//! Off the critical path by construction: it reads State, Truth and the Commands from the
+//! driver's tick log (16 ticks per sample, published at the end of a tick; a reader of State or
+//! Command itself would make the driver and every controller pay for its detach, see
+//! `r4_bus::TickLog`), the References from the generator. It only polls (no listener on the
+//! driver's events, so the driver's notify costs nothing more), every queue holds 1.6 s at
+//! 10 kHz with iceoryx2's safe overflow, so a stalled logger loses samples — counted from tick
+//! gaps — and never blocks or slows a publisher. Draining and writing are two threads joined by
+//! a queue: compression and disk stalls never delay draining.
 //!
 //! Messages are written per tick, in tick order: the drain thread holds each sample until the
-//! State of a later tick has arrived (every sample of tick k is published before State(k+1)),
-//! then releases State(k), Reference(k), the Commands of k, Truth(k) together. So a file read
+//! State of a later tick has arrived (every sample of tick k reaches it before State(k+1)),
+//! then releases State(k), Reference(k), the Commands of k, Truth(k) together. The Commands are
+//! those that reached the driver during tick k, valid or not; one that came after its tick ran
+//! is written late. So a file read
 //! in order is read tick by tick, files rotate at tick boundaries, and log times (tick × Δt,
 //! the driver's time, never the receive time) only move forward within a file.
 
@@ -23,7 +28,7 @@ use std::time::{Duration, Instant};
 
 use clap::{Parser, ValueEnum};
 use r4_bus::services::{Topic, DEEP_BUFFER};
-use r4_bus::{Bus, Command, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber, Truth};
+use r4_bus::{Bus, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber, TickLog};
 use r4_daemon::{epoch_now, stop_requested, CommonArgs};
 use r4_logger::format::{self, Decoded, Sample};
 use r4_logger::gaps::GapTracker;
@@ -157,6 +162,8 @@ struct Losses {
     command: HashMap<Name, GapTracker>,
     /// Samples that arrived after their tick was already written (written late, not lost).
     late: u64,
+    /// Commands the driver received in one tick beyond what its tick record holds.
+    commands_beyond_record: u64,
 }
 
 impl Losses {
@@ -168,7 +175,7 @@ impl Losses {
         self.reference.values().map(|g| g.lost).sum()
     }
     fn lost_command(&self) -> u64 {
-        self.command.values().map(|g| g.lost).sum()
+        self.command.values().map(|g| g.lost).sum::<u64>() + self.commands_beyond_record
     }
     fn lost_total(&self) -> u64 {
         self.state.lost + self.truth.lost + self.status.lost + self.lost_reference() + self.lost_command()
@@ -225,10 +232,9 @@ impl Losses {
 }
 
 struct Subs {
-    state: Subscriber<State>,
+    /// State, Truth and the Commands that reached the driver, 16 ticks per sample.
+    log: Subscriber<TickLog>,
     reference: Subscriber<Reference>,
-    command: Subscriber<Command>,
-    truth: Subscriber<Truth>,
     status: Subscriber<DriverStatus>,
 }
 
@@ -259,13 +265,28 @@ impl Logger {
         self.held.push(Reverse(Held { key: (self.run, s.tick(), topic, self.arrival), data }));
     }
 
-    /// Takes everything queued: States first, so every other sample of a tick before the
-    /// newest State is already queued when the others are drained.
+    /// Takes everything queued: the driver's tick log first (a tick's State, Truth and the
+    /// Commands that reached the driver come together), then the References (published ahead
+    /// of their ticks), so every sample of a tick before the newest State is here.
     fn drain(&mut self) -> Result<(), String> {
         let e = |e: r4_bus::BusError| e.to_string();
-        let mut states = Vec::new();
-        let n = self.subs.state.drain(|s| states.push(*s)).map_err(e)?;
-        let full = n >= self.subs.state.buffer_size();
+        let (mut states, mut cmds, mut truths) = (Vec::new(), Vec::new(), Vec::new());
+        let mut dropped = 0;
+        let n = self
+            .subs
+            .log
+            .drain(|b| {
+                for r in b.records() {
+                    states.push(r.state);
+                    truths.extend(r.truth().copied());
+                    cmds.extend_from_slice(r.commands());
+                    dropped += r.commands_dropped;
+                }
+            })
+            .map_err(e)?;
+        let full = n >= self.subs.log.buffer_size();
+        // More commands in one tick than a record holds (a flood from a bad publisher).
+        self.losses.commands_beyond_record += dropped;
         for s in &states {
             if let Some(prev) = self.latest_state
                 && prev.driver_epoch != s.driver_epoch
@@ -286,9 +307,9 @@ impl Logger {
         }
         let mut refs = Vec::new();
         let n = self.subs.reference.drain(|r| refs.push(*r)).map_err(e)?;
-        let full = n >= self.subs.reference.buffer_size();
+        let refs_full = n >= self.subs.reference.buffer_size();
         for r in &refs {
-            self.losses.reference.entry(r.plan_epoch).or_insert_with(GapTracker::per_tick).see(r.tick, full);
+            self.losses.reference.entry(r.plan_epoch).or_insert_with(GapTracker::per_tick).see(r.tick, refs_full);
             self.hold(TopicId::Reference, r);
         }
         if self.losses.reference.len() > 16 {
@@ -301,16 +322,10 @@ impl Logger {
             old.lost += lost;
             old.skipped += skipped;
         }
-        let mut cmds = Vec::new();
-        let n = self.subs.command.drain(|c| cmds.push(*c)).map_err(e)?;
-        let full = n >= self.subs.command.buffer_size();
         for c in &cmds {
             self.losses.command.entry(c.controller).or_insert_with(GapTracker::per_tick).see(c.tick, full);
             self.hold(TopicId::Command, c);
         }
-        let mut truths = Vec::new();
-        let n = self.subs.truth.drain(|t| truths.push(*t)).map_err(e)?;
-        let full = n >= self.subs.truth.buffer_size();
         for t in &truths {
             self.losses.truth.see(t.tick, full);
             self.hold(TopicId::Truth, t);
@@ -430,10 +445,8 @@ fn run(a: Args) -> Result<(), String> {
     let bus = Bus::open(&a.common.namespace, "logger").map_err(|e| e.to_string())?;
     let e = |e: r4_bus::BusError| e.to_string();
     let subs = Subs {
-        state: bus.subscriber::<State>(DEEP_BUFFER).map_err(e)?,
+        log: bus.subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size).map_err(e)?,
         reference: bus.subscriber::<Reference>(DEEP_BUFFER).map_err(e)?,
-        command: bus.subscriber::<Command>(DEEP_BUFFER).map_err(e)?,
-        truth: bus.subscriber::<Truth>(DEEP_BUFFER).map_err(e)?,
         status: bus.subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size).map_err(e)?,
     };
     let mut status_pub = bus.publisher::<LoggerStatus>().map_err(e)?;

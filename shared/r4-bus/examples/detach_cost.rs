@@ -6,14 +6,15 @@
 //! walks the connection's used-chunk list, one atomic swap per sample of the publisher's data
 //! segment (`Qos::samples_per_publisher`, sized for the worst case), however few samples the
 //! reader held, so a detach costs time in proportion to that capacity, on the publisher's
-//! thread: for State and Command that thread is the 10 kHz path.
+//! thread: for State, Command, Truth, DriverStatus and TickLog that thread is the 10 kHz path, so
+//! their QoS keeps the segments small (`r4_bus::services::MAX_SAMPLES_ON_THE_TICK_PATH`).
 //!
 //! `cargo run -p r4-bus --release --example detach_cost -- [ROUNDS]`
 
 use std::time::Instant;
 
 use r4_bus::services::Topic;
-use r4_bus::{Bus, Command, DriverStatus, Reference, State, Truth};
+use r4_bus::{Bus, Command, DriverStatus, Reference, State, TickLog, Truth};
 
 fn median(mut v: Vec<u64>) -> u64 {
     v.sort_unstable();
@@ -67,4 +68,5 @@ fn main() {
     measure::<Truth>(&ns, rounds);
     measure::<Reference>(&ns, rounds);
     measure::<DriverStatus>(&ns, rounds);
+    measure::<TickLog>(&ns, rounds);
 }

@@ -1,8 +1,8 @@
 //! Measures what a stack's topics occupy under /dev/shm: apparent size (what iceoryx2 maps,
 //! sized for the worst case) and resident size (pages touched so far).
 //!
-//! One process plays a driver, `CONTROLLERS` controllers, a logger (16 384-deep queues) and a
-//! monitor, runs `TICKS` ticks, then prints the totals; with `--mlock` it then locks all its
+//! One process plays a driver, `CONTROLLERS` controllers, a logger (16 384 ticks deep, on the
+//! driver's tick log and the references) and a monitor, runs `TICKS` ticks, then prints the totals; with `--mlock` it then locks all its
 //! memory, as a real-time process with `mlockall` would, and prints them again; `--onfault`
 //! does the same with `MCL_ONFAULT`, which locks only pages already touched.
 //!
@@ -11,7 +11,7 @@
 
 use std::os::unix::fs::MetadataExt;
 
-use r4_bus::{Bus, Command, DriverStatus, Reference, State, Truth};
+use r4_bus::{Bus, Command, DriverStatus, Reference, State, TickLog, TickRecord, Truth, TICKS_PER_LOG};
 
 /// The iceoryx2 files under /dev/shm this process maps, by kind: (kind, apparent, resident).
 fn shm_usage() -> Vec<(String, u64, u64)> {
@@ -75,6 +75,8 @@ fn main() {
     let mut state = driver.publisher::<State>().unwrap();
     let mut truth = driver.publisher::<Truth>().unwrap();
     let mut status = driver.publisher::<DriverStatus>().unwrap();
+    let mut tick_log = driver.publisher::<TickLog>().unwrap();
+    let mut batch = Box::<TickLog>::default();
     let mut commands_in = driver.subscriber::<Command>(2).unwrap();
     let trajectory = Bus::open(&ns, "trajectory").unwrap();
     let mut reference = trajectory.publisher::<Reference>().unwrap();
@@ -95,13 +97,11 @@ fn main() {
 
     let logger = Bus::open(&ns, "logger").unwrap();
     let deep = 16_384;
-    let mut log_state = logger.subscriber::<State>(deep).unwrap();
+    let mut log_ticks = logger.subscriber::<TickLog>(deep / TICKS_PER_LOG).unwrap();
     let mut log_ref = logger.subscriber::<Reference>(deep).unwrap();
-    let mut log_cmd = logger.subscriber::<Command>(deep).unwrap();
-    let mut log_truth = logger.subscriber::<Truth>(deep).unwrap();
-    let mut log_status = logger.subscriber::<DriverStatus>(256).unwrap();
+    let mut log_status = logger.subscriber::<DriverStatus>(32).unwrap();
     let monitor = Bus::open(&ns, "monitor").unwrap();
-    let mut mon_state = monitor.subscriber::<State>(256).unwrap();
+    let mut mon_ticks = monitor.subscriber::<TickLog>(256).unwrap();
     let mut mon_status = monitor.subscriber::<DriverStatus>(16).unwrap();
 
     for k in 0..ticks {
@@ -133,6 +133,15 @@ fn main() {
             .unwrap();
         }
         commands_in.drain(|_| {}).unwrap();
+        batch.records[k as usize % TICKS_PER_LOG] = TickRecord {
+            state: State { tick: k, ..Default::default() },
+            n_commands: controllers.min(r4_bus::LOG_COMMANDS) as u64,
+            ..Default::default()
+        };
+        if k as usize % TICKS_PER_LOG == TICKS_PER_LOG - 1 {
+            batch.n = TICKS_PER_LOG as u64;
+            tick_log.send(&*batch).unwrap();
+        }
         if k % 100 == 0 {
             status
                 .send(&DriverStatus {
@@ -140,20 +149,18 @@ fn main() {
                     ..Default::default()
                 })
                 .unwrap();
-            mon_state.drain(|_| {}).unwrap();
+            mon_ticks.drain(|_| {}).unwrap();
             mon_status.drain(|_| {}).unwrap();
         }
         // the logger lags by up to a second, as during a compression stall
         if k % 10_000 == 9_999 {
-            log_state.drain(|_| {}).unwrap();
+            log_ticks.drain(|_| {}).unwrap();
             log_ref.drain(|_| {}).unwrap();
-            log_cmd.drain(|_| {}).unwrap();
-            log_truth.drain(|_| {}).unwrap();
             log_status.drain(|_| {}).unwrap();
         }
     }
     println!(
-        "{controllers} controllers, {ticks} ticks, logger and monitor subscribed to every topic"
+        "{controllers} controllers, {ticks} ticks, logger and monitor on the tick log"
     );
     print("/dev/shm files mapped by the stack:", &shm_usage());
     if mlock || onfault {

@@ -9,16 +9,22 @@
 //! # Why these numbers
 //!
 //! - Buffers are per publisher–subscriber connection in iceoryx2, and a subscriber chooses its
-//!   own depth up to `subscriber_max_buffer_size`. 16 384 samples hold 1.6 s at 10 kHz, enough
-//!   for a logger to ride out a compression stall. A logger of commands gets one such queue per
-//!   controller, so 8 controllers need no larger maximum.
+//!   own depth up to `subscriber_max_buffer_size`. Readers on the 10 kHz path take each sample
+//!   at once, so State, Command and Truth allow 128 (12.8 ms). Readers that want every tick and
+//!   may stall (the logger, `r4 run`'s recorder, a monitor) read the driver's [`TickLog`]: 16
+//!   ticks per sample (State, Truth and the Commands that reached the driver), queues of 1 024
+//!   samples = 16 384 ticks = 1.6 s, enough for a logger to ride out a compression stall.
+//! - Why the split: iceoryx2 0.10 removes a departed reader's connection inside the publisher's
+//!   next send, walking one entry per sample of the publisher's data segment (below). With
+//!   16 384-deep queues on State that was 1.3 ms of the driver's tick at every detach; every
+//!   publisher on the tick path now has at most [`MAX_SAMPLES_ON_THE_TICK_PATH`] samples.
 //! - Safe overflow everywhere: a full queue drops its oldest sample, so a slow reader loses
 //!   samples (the logger counts tick gaps) and never blocks or fails a publisher.
 //! - A publisher's data segment is sized for the worst case, `max_subscribers ×
 //!   (subscriber_max_buffer_size + 2) + history_size` samples of payload + 48 bytes of
 //!   header, whatever the subscribers really ask for. That drives memory, so `max_subscribers`
-//!   is kept to the readers a topic really has. Per publisher: State 80 MB, Reference 72 MB,
-//!   Truth 22 MB, Command 33 MB (each controller), DriverStatus 3 MB. Pages are touched
+//!   is kept to the readers a topic really has. Per publisher: TickLog 136 MB, Reference 72 MB,
+//!   State 0.6 MB, Command 0.3 MB (each controller), Truth 0.1 MB, DriverStatus 0.5 MB. Pages are touched
 //!   lazily (a stack with 8 controllers, a logger and a monitor mapped 464 MB and used 46 MB),
 //!   but `mlockall(MCL_CURRENT)` makes every mapped page resident: lock with `MCL_ONFAULT`.
 //!   Measure with `cargo run -p r4-bus --release --example shm_footprint`.
@@ -35,7 +41,7 @@
 use core::fmt::Debug;
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::samples::{Command, DriverStatus, LoggerStatus, Reference, State, Truth};
+use crate::samples::{Command, DriverStatus, LoggerStatus, Reference, State, TickLog, Truth, TICKS_PER_LOG};
 
 /// The namespace used when none is configured.
 pub const DEFAULT_NAMESPACE: &str = "r4";
@@ -76,8 +82,11 @@ impl Qos {
 /// Samples a publisher may loan at once ([`crate::ipc::Publisher::send`] loans one).
 pub const PUBLISHER_MAX_LOANED: usize = 1;
 
-/// 1.6 s at 10 kHz, per connection.
+/// 1.6 s at 10 kHz, per connection: the depth of the readers that want every tick.
 pub const DEEP_BUFFER: usize = 16_384;
+
+/// Deepest queue on the topics of the 10 kHz path (State, Command, Truth): 12.8 ms at 10 kHz.
+pub const SHALLOW_BUFFER: usize = 128;
 
 /// A sample type and its service.
 ///
@@ -104,9 +113,11 @@ impl Topic for State {
         // A process that attaches late gets the newest State at once: a lockstep driver
         // waiting for its first command would otherwise never publish another.
         history_size: 1,
-        subscriber_max_buffer_size: DEEP_BUFFER,
+        // Readers on the 10 kHz path take every State at once; a standby controller that
+        // wakes late skips to the newest. Deep readers read [`TickLog`].
+        subscriber_max_buffer_size: SHALLOW_BUFFER,
         max_publishers: 1,
-        // trajectory generator, up to 8 controllers, logger, monitor, tools and tests
+        // trajectory generator, up to 8 controllers, tools and tests
         max_subscribers: 16,
         max_nodes: 20,
     };
@@ -129,10 +140,10 @@ impl Topic for Command {
     const SUFFIX: &'static str = "command";
     const QOS: Qos = Qos {
         history_size: 0,
-        subscriber_max_buffer_size: DEEP_BUFFER,
+        // The driver drains every tick; deep readers read the commands in [`TickLog`].
+        subscriber_max_buffer_size: SHALLOW_BUFFER,
         max_publishers: 16,
-        // driver, logger, monitor, tools and tests: commands have few readers, and each
-        // reader slot costs every controller a 1.6 s segment
+        // the driver, tools and tests
         max_subscribers: 8,
         max_nodes: 26,
     };
@@ -143,11 +154,26 @@ impl Topic for Truth {
     const SUFFIX: &'static str = "truth";
     const QOS: Qos = Qos {
         history_size: 0,
-        subscriber_max_buffer_size: DEEP_BUFFER,
+        // Live, for tools; the logger and the recorder read it in [`TickLog`].
+        subscriber_max_buffer_size: SHALLOW_BUFFER,
         max_publishers: 1,
-        // logger, monitor, metrics, tests: no controller may read the truth
-        max_subscribers: 8,
-        max_nodes: 12,
+        // tools and tests: no controller may read the truth
+        max_subscribers: 4,
+        max_nodes: 8,
+    };
+    const READY: Option<Event> = None;
+}
+
+impl Topic for TickLog {
+    const SUFFIX: &'static str = "tick_log";
+    const QOS: Qos = Qos {
+        history_size: 0,
+        // DEEP_BUFFER ticks: 1.6 s at 10 kHz
+        subscriber_max_buffer_size: DEEP_BUFFER / TICKS_PER_LOG,
+        max_publishers: 1,
+        // a logger (and the next one starting while it finishes), `r4 run`, a monitor
+        max_subscribers: 4,
+        max_nodes: 8,
     };
     const READY: Option<Event> = None;
 }
@@ -156,8 +182,9 @@ impl Topic for DriverStatus {
     const SUFFIX: &'static str = "driver_status";
     const QOS: Qos = Qos {
         history_size: 1,
-        // published at a low rate (≤ 100 Hz): 256 samples are seconds of status
-        subscriber_max_buffer_size: 256,
+        // published at a low rate (≤ 100 Hz): 32 samples are a third of a second of status
+        // for readers that drain ten times a second
+        subscriber_max_buffer_size: 32,
         max_publishers: 1,
         max_subscribers: 16,
         max_nodes: 20,
@@ -333,11 +360,21 @@ pub fn validate_role(role: &str) -> Result<(), BadName> {
 }
 
 // A logger buffers at least one second at 10 kHz; a late controller gets a 2048-tick window.
-const _: () = assert!(State::QOS.subscriber_max_buffer_size >= 10_000);
-const _: () = assert!(Command::QOS.subscriber_max_buffer_size >= 10_000);
+const _: () = assert!(TickLog::QOS.subscriber_max_buffer_size * TICKS_PER_LOG >= 10_000);
 const _: () = assert!(Reference::QOS.subscriber_max_buffer_size >= 10_000);
-const _: () = assert!(Truth::QOS.subscriber_max_buffer_size >= 10_000);
 const _: () = assert!(Reference::QOS.history_size >= 2048);
+
+/// Most samples in the data segment of a publisher on the 10 kHz path (driver, controllers).
+/// A reader leaving costs its publisher's next send about 15 µs plus one atomic swap per sample
+/// of the segment (about 5 ns each here: `cargo run -p r4-bus --release --example
+/// detach_cost`), so this bounds what a logger, monitor or controller detaching costs a tick:
+/// under 50 µs.
+pub const MAX_SAMPLES_ON_THE_TICK_PATH: usize = 4_200;
+const _: () = assert!(State::QOS.samples_per_publisher() <= MAX_SAMPLES_ON_THE_TICK_PATH);
+const _: () = assert!(Command::QOS.samples_per_publisher() <= MAX_SAMPLES_ON_THE_TICK_PATH);
+const _: () = assert!(Truth::QOS.samples_per_publisher() <= MAX_SAMPLES_ON_THE_TICK_PATH);
+const _: () = assert!(DriverStatus::QOS.samples_per_publisher() <= MAX_SAMPLES_ON_THE_TICK_PATH);
+const _: () = assert!(TickLog::QOS.samples_per_publisher() <= MAX_SAMPLES_ON_THE_TICK_PATH);
 
 #[cfg(test)]
 mod tests {
@@ -371,6 +408,7 @@ mod tests {
             Truth::SUFFIX,
             DriverStatus::SUFFIX,
             LoggerStatus::SUFFIX,
+            TickLog::SUFFIX,
         ];
         for (i, a) in suffixes.iter().enumerate() {
             assert!(suffixes[i + 1..].iter().all(|b| a != b));
@@ -394,5 +432,6 @@ mod tests {
         check::<Truth>();
         check::<DriverStatus>();
         check::<LoggerStatus>();
+        check::<TickLog>();
     }
 }

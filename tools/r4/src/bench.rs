@@ -188,7 +188,7 @@ fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
     for i in 0..runs {
         let ns = format!("benchbare{}-{i}", std::process::id());
         let bus = r4_bus::Bus::open(&ns, "bench-probe").map_err(|e| e.to_string())?;
-        let mut statuses = bus.subscriber::<r4_bus::DriverStatus>(256).map_err(|e| e.to_string())?;
+        let mut statuses = bus.subscriber::<r4_bus::DriverStatus>(<r4_bus::DriverStatus as r4_bus::Topic>::QOS.subscriber_max_buffer_size).map_err(|e| e.to_string())?;
         let mut kids = vec![start(dir, &ns, "r4-controller", &["--name", "adaptive"])?, start(dir, &ns, "r4-trajgen", &["--cycles", "0"])?];
         kids.push(start(dir, &ns, "r4-driver", &["--mode", "lockstep", "--activate", "adaptive", "--ticks", &ticks.to_string()])?);
         let (mut first, mut last) = (None, None);

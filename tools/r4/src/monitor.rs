@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use clap::Args;
 use r4_bus::{
-    controller_state, driver_mode, fallback, Bus, Command, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber,
+    controller_state, driver_mode, fallback, Bus, Command, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber, TickLog,
 };
 use r4_stack::ReferenceWindow;
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -63,9 +63,10 @@ pub struct Model {
 
 /// The monitor's subscriptions and running sums.
 struct Feed {
-    states: Subscriber<State>,
+    /// State and Commands from the driver's tick log: a monitor never reads the 10 kHz topics
+    /// themselves, so attaching and leaving costs the driver and the controllers nothing.
+    log: Subscriber<TickLog>,
     refs: Subscriber<Reference>,
-    commands: Subscriber<Command>,
     statuses: Subscriber<DriverStatus>,
     loggers: Subscriber<LoggerStatus>,
     window: ReferenceWindow,
@@ -82,10 +83,9 @@ impl Feed {
     fn new(bus: &Bus, namespace: &str) -> Result<Feed, String> {
         let e = |e: r4_bus::BusError| e.to_string();
         Ok(Feed {
-            // A monitor drains ten times a second: 4096 ticks of queue is 0.4 s of slack.
-            states: bus.subscriber::<State>(4096).map_err(e)?,
+            // A monitor drains ten times a second: 256 samples of 16 ticks are 0.4 s of slack.
+            log: bus.subscriber::<TickLog>(256).map_err(e)?,
             refs: bus.subscriber::<Reference>(8192).map_err(e)?,
-            commands: bus.subscriber::<Command>(4096).map_err(e)?,
             statuses: bus.subscriber::<DriverStatus>(16).map_err(e)?,
             loggers: bus.subscriber::<LoggerStatus>(16).map_err(e)?,
             window: ReferenceWindow::new(16_384),
@@ -104,12 +104,17 @@ impl Feed {
         let window = &mut self.window;
         self.refs.drain(|r| window.insert(r)).map_err(e)?;
         let newest = &mut self.newest_command;
-        self.commands.drain(|c| {
-            newest.insert(c.controller, *c);
-        })
-        .map_err(e)?;
         let mut states = Vec::new();
-        self.states.drain(|s| states.push(*s)).map_err(e)?;
+        self.log
+            .drain(|b| {
+                for r in b.records() {
+                    states.push(r.state);
+                    for c in r.commands() {
+                        newest.insert(c.controller, *c);
+                    }
+                }
+            })
+            .map_err(e)?;
         for s in &states {
             self.state(s);
         }

@@ -8,7 +8,7 @@
 use std::collections::{HashMap, VecDeque};
 use std::time::Duration;
 
-use r4_bus::{segment, Bus, Command, DriverStatus, Name, Reference, State, Subscriber, Truth};
+use r4_bus::{segment, Bus, Command, DriverStatus, Name, Reference, State, Subscriber, TickLog, Topic, Truth};
 use r4_metrics::Report;
 use r4_stack::sim::RunRecorder;
 use r4_stack::ReferenceWindow;
@@ -116,12 +116,11 @@ impl TickAssembler {
     }
 }
 
-/// Records a run from the bus into a [`RunRecorder`].
+/// Records a run from the bus into a [`RunRecorder`]: States, Truths and Commands from the
+/// driver's tick log (what reached the driver, tick by tick), References from the generator.
 pub struct Recorder {
-    states: Subscriber<State>,
+    log: Subscriber<TickLog>,
     refs: Subscriber<Reference>,
-    commands: Subscriber<Command>,
-    truths: Subscriber<Truth>,
     statuses: Subscriber<DriverStatus>,
     asm: TickAssembler,
     rec: Option<RunRecorder>,
@@ -134,11 +133,9 @@ impl Recorder {
     pub fn new(bus: &Bus, rec: RunRecorder) -> Result<Recorder, String> {
         let e = |e: r4_bus::BusError| e.to_string();
         Ok(Recorder {
-            states: bus.subscriber::<State>(DEEP).map_err(e)?,
+            log: bus.subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size).map_err(e)?,
             refs: bus.subscriber::<Reference>(DEEP).map_err(e)?,
-            commands: bus.subscriber::<Command>(DEEP).map_err(e)?,
-            truths: bus.subscriber::<Truth>(DEEP).map_err(e)?,
-            statuses: bus.subscriber::<DriverStatus>(64).map_err(e)?,
+            statuses: bus.subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size).map_err(e)?,
             asm: TickAssembler::new(),
             rec: Some(rec),
             gaps: 0,
@@ -161,11 +158,19 @@ impl Recorder {
     pub fn pump(&mut self) -> Result<(), String> {
         std::thread::sleep(PUMP_SLEEP);
         let mut new_states = Vec::new();
-        self.states.drain(|s| new_states.push(*s)).map_err(|e| e.to_string())?;
         let asm = &mut self.asm;
+        self.log
+            .drain(|b| {
+                for r in b.records() {
+                    new_states.push(r.state);
+                    r.commands().iter().for_each(|c| asm.command(c));
+                    if let Some(t) = r.truth() {
+                        asm.truth(t);
+                    }
+                }
+            })
+            .map_err(|e| e.to_string())?;
         self.refs.drain(|r| asm.reference(r)).map_err(|e| e.to_string())?;
-        self.commands.drain(|c| asm.command(c)).map_err(|e| e.to_string())?;
-        self.truths.drain(|t| asm.truth(t)).map_err(|e| e.to_string())?;
         let last = &mut self.last_status;
         self.statuses.drain(|s| *last = Some(*s)).map_err(|e| e.to_string())?;
         for s in new_states {
