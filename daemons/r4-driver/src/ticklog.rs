@@ -83,3 +83,89 @@ impl TickLogOut {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use r4_bus::{Bus, Name, TickRecord};
+
+    fn bus(tag: &str) -> (Bus, Bus) {
+        let ns = format!("tl{tag}{}", std::process::id());
+        (Bus::open(&ns, "driver").unwrap(), Bus::open(&ns, "reader").unwrap())
+    }
+
+    fn tick(out: &mut TickLogOut, k: u64, commands: usize) {
+        let s = State { tick: k, ..Default::default() };
+        let t = Truth { tick: k, ..Default::default() };
+        out.begin(&s, Some(&t));
+        for i in 0..commands {
+            let name = Name::new(&format!("c{i}")).unwrap();
+            out.command(&Command { tick: k, controller: name, ..Default::default() });
+        }
+        out.end().unwrap();
+    }
+
+    fn received(sub: &mut r4_bus::Subscriber<TickLog>) -> Vec<TickRecord> {
+        let mut got = Vec::new();
+        sub.drain(|b| got.extend_from_slice(b.records())).unwrap();
+        got
+    }
+
+    #[test]
+    fn every_tick_reaches_a_reader_in_order_with_its_truth_and_commands() {
+        let (drv, rd) = bus("a");
+        let mut out = TickLogOut::new(drv.publisher::<TickLog>().unwrap());
+        let mut sub = rd.subscriber::<TickLog>(64).unwrap();
+        for k in 0..40 {
+            tick(&mut out, k, (k % 3) as usize);
+        }
+        // Two full batches so far; the rest once flushed.
+        assert_eq!(received(&mut sub).len(), 2 * TICKS_PER_LOG);
+        out.flush().unwrap();
+        let rest = received(&mut sub);
+        assert_eq!(rest.iter().map(|r| r.state.tick).collect::<Vec<_>>(), (32..40).collect::<Vec<_>>());
+        for r in &rest {
+            assert_eq!(r.truth().map(|t| t.tick), Some(r.state.tick));
+            assert_eq!(r.commands().len() as u64, r.state.tick % 3);
+            assert!(r.commands().iter().all(|c| c.tick == r.state.tick));
+        }
+    }
+
+    #[test]
+    fn a_flush_while_the_driver_waits_keeps_the_tick_in_progress() {
+        let (drv, rd) = bus("b");
+        let mut out = TickLogOut::new(drv.publisher::<TickLog>().unwrap());
+        let mut sub = rd.subscriber::<TickLog>(64).unwrap();
+        tick(&mut out, 0, 1);
+        // Tick 1 begins, one command arrives, the driver waits and flushes, a second arrives.
+        out.begin(&State { tick: 1, ..Default::default() }, None);
+        out.command(&Command { tick: 1, ..Default::default() });
+        out.flush().unwrap();
+        assert_eq!(received(&mut sub).iter().map(|r| r.state.tick).collect::<Vec<_>>(), vec![0]);
+        out.command(&Command { tick: 1, ..Default::default() });
+        out.end().unwrap();
+        out.flush().unwrap();
+        let got = received(&mut sub);
+        assert_eq!(got.len(), 1);
+        assert_eq!((got[0].state.tick, got[0].commands().len(), got[0].truth().is_none()), (1, 2, true));
+    }
+
+    #[test]
+    fn commands_beyond_a_record_are_counted_and_nothing_is_recorded_without_a_reader() {
+        let (drv, rd) = bus("c");
+        let mut out = TickLogOut::new(drv.publisher::<TickLog>().unwrap());
+        // No reader: nothing is recorded (and nothing sent).
+        for k in 0..TICKS_PER_LOG as u64 {
+            tick(&mut out, k, 2);
+        }
+        let mut sub = rd.subscriber::<TickLog>(64).unwrap();
+        out.flush().unwrap();
+        assert!(received(&mut sub).is_empty());
+        // A reader from the next batch on: a flood of commands in one tick is cut and counted.
+        tick(&mut out, 16, LOG_COMMANDS + 3);
+        out.flush().unwrap();
+        let got = received(&mut sub);
+        assert_eq!(got.len(), 1);
+        assert_eq!((got[0].commands().len(), got[0].commands_dropped), (LOG_COMMANDS, 3));
+    }
+}
