@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 
 use clap::{Parser, ValueEnum};
 use r4_bus::{
-    driver_mode, refusal, request_kind, Bus, Command, ControlResponse, DriverStatus, Event, Flow, Name, Request, State, TickLog, Truth,
+    driver_mode, refusal, request_kind, Bus, Command, ControlResponse, DriverStatus, Event, Flow, Name, Request, State, TickLog,
 };
 use r4_daemon::{epoch_now, stop_requested, CommonArgs};
 use r4_plant::SimPlant;
@@ -96,7 +96,6 @@ fn name(s: &str) -> Result<Name, String> {
 struct Driver {
     core: DriverCore<SimPlant>,
     states: r4_bus::Publisher<State>,
-    truths: r4_bus::Publisher<Truth>,
     statuses: r4_bus::Publisher<DriverStatus>,
     /// Every tick, batched, for the logger, recorders and monitors.
     log: ticklog::TickLogOut,
@@ -157,7 +156,6 @@ fn run(a: Args) -> Result<(), String> {
     let mut d = Driver {
         core,
         states: bus.publisher::<State>().map_err(|e| e.to_string())?,
-        truths: bus.publisher::<Truth>().map_err(|e| e.to_string())?,
         statuses: bus.publisher::<DriverStatus>().map_err(|e| e.to_string())?,
         log: ticklog::TickLogOut::new(bus.publisher::<TickLog>().map_err(|e| e.to_string())?),
         state_ready: bus.notifier(Event::STATE_READY).map_err(|e| e.to_string())?,
@@ -238,14 +236,9 @@ fn write_histograms(path: &std::path::Path, d: &Driver) -> std::io::Result<()> {
 
 fn publish_tick(d: &mut Driver, s: &State) -> Result<(), String> {
     d.states.send(s).map_err(|e| e.to_string())?;
-    let truth = d.core.truth();
-    // The simulation's truth, live, for tools (it has no history): when none listens, the loan
-    // and the copy are skipped. Loggers and recorders get it in the tick log.
-    if let Some(t) = truth.filter(|_| d.truths.has_subscribers()) {
-        d.truths.send(&t).map_err(|e| e.to_string())?;
-    }
     d.state_ready.notify().map_err(|e| e.to_string())?;
-    d.log.begin(s, truth.as_ref());
+    // The simulation's truth travels in the tick log only: no controller may read it.
+    d.log.begin(s, d.core.truth().as_ref());
     Ok(())
 }
 

@@ -150,11 +150,12 @@ impl Topic for Command {
     const READY: Option<Event> = Some(Event::COMMAND_READY);
 }
 
+/// The stack does not publish Truth on its own service: the driver's [`TickLog`] carries it (no
+/// controller may read it). The service is defined for the log's topic name and for tools.
 impl Topic for Truth {
     const SUFFIX: &'static str = "truth";
     const QOS: Qos = Qos {
         history_size: 0,
-        // Live, for tools; the logger and the recorder read it in [`TickLog`].
         subscriber_max_buffer_size: SHALLOW_BUFFER,
         max_publishers: 1,
         // tools and tests: no controller may read the truth
