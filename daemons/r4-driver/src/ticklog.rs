@@ -1,58 +1,62 @@
 //! The driver's side of the batched path for readers that want every tick ([`TickLog`]): the
-//! record of tick k is filled while the tick runs (State and Truth when published, each
-//! command as it reaches the driver) and closed at its end; every [`TICKS_PER_LOG`] ticks the
-//! batch is sent, at the end of a tick, off its critical stretch. Nothing is recorded while no
-//! reader is attached (checked at each batch start), and nothing here allocates.
+//! record of tick k is filled when State(k) is published, each command is added as it reaches
+//! the driver, and the record is closed at the tick's end; every [`TICKS_PER_LOG`] ticks the
+//! batch is sent, at the end of a tick, off its critical stretch. A batch whose command room
+//! fills (many controllers, or a queue drained after a stall) goes out early, the tick in
+//! progress carried over. Nothing is recorded while no reader is attached (checked at each
+//! batch start), and nothing here allocates.
 
-use r4_bus::{Command, Publisher, State, TickLog, Truth, LOG_COMMANDS, TICKS_PER_LOG};
+use r4_bus::{BusError, Command, Publisher, State, TickLog, Truth, LOG_COMMANDS, TICKS_PER_LOG};
 
 pub struct TickLogOut {
     publisher: Publisher<TickLog>,
     batch: Box<TickLog>,
     /// Recording the current batch (a reader was attached when it began).
     on: bool,
+    /// A failed early send inside [`TickLogOut::command`], reported by the next `end`.
+    error: Option<BusError>,
 }
 
 impl TickLogOut {
     pub fn new(publisher: Publisher<TickLog>) -> TickLogOut {
-        TickLogOut { publisher, batch: Box::default(), on: false }
-    }
-
-    fn open(&mut self) -> Option<&mut r4_bus::TickRecord> {
-        let i = self.batch.n as usize;
-        (self.on && i < TICKS_PER_LOG).then(|| &mut self.batch.records[i])
+        TickLogOut { publisher, batch: Box::default(), on: false, error: None }
     }
 
     /// Tick k begins: State(k) and Truth(k) as published.
     pub fn begin(&mut self, state: &State, truth: Option<&Truth>) {
-        if self.batch.n == 0 {
+        if self.batch.n == 0 && self.batch.n_commands == 0 {
             self.on = self.publisher.has_subscribers();
         }
-        if let Some(r) = self.open() {
-            r.state = *state;
-            r.has_truth = u64::from(truth.is_some());
-            r.truth = truth.copied().unwrap_or_default();
-            r.n_commands = 0;
-            r.commands_dropped = 0;
+        if !self.on {
+            return;
         }
+        let r = &mut self.batch.records[self.batch.n as usize];
+        r.state = *state;
+        r.has_truth = u64::from(truth.is_some());
+        r.truth = truth.copied().unwrap_or_default();
     }
 
     /// A command reached the driver during the current tick.
     #[inline]
     pub fn command(&mut self, c: &Command) {
-        if let Some(r) = self.open() {
-            let n = r.n_commands as usize;
-            if n < LOG_COMMANDS {
-                r.commands[n] = *c;
-                r.n_commands += 1;
-            } else {
-                r.commands_dropped += 1;
+        if !self.on {
+            return;
+        }
+        if self.batch.n_commands as usize == LOG_COMMANDS {
+            if let Err(e) = self.flush() {
+                self.error.get_or_insert(e);
             }
         }
+        let b = &mut self.batch;
+        b.commands[b.n_commands as usize] = *c;
+        b.n_commands += 1;
     }
 
     /// The current tick ended: its record is complete; a full batch is sent.
-    pub fn end(&mut self) -> Result<(), r4_bus::BusError> {
+    pub fn end(&mut self) -> Result<(), BusError> {
+        if let Some(e) = self.error.take() {
+            return Err(e);
+        }
         if !self.on {
             return Ok(());
         }
@@ -63,10 +67,11 @@ impl TickLogOut {
         Ok(())
     }
 
-    /// Sends the complete records now (the driver waits, or stops); the tick in progress
-    /// continues as the first record of the next batch.
-    pub fn flush(&mut self) -> Result<(), r4_bus::BusError> {
-        if !self.on || self.batch.n == 0 {
+    /// Sends the complete records and the commands now (the driver waits or stops, or the
+    /// command room is full); the tick in progress continues as the first record of the next
+    /// batch.
+    pub fn flush(&mut self) -> Result<(), BusError> {
+        if !self.on || (self.batch.n == 0 && self.batch.n_commands == 0) {
             return Ok(());
         }
         let open = self.batch.n as usize;
@@ -77,9 +82,10 @@ impl TickLogOut {
         Ok(())
     }
 
-    fn send(&mut self) -> Result<(), r4_bus::BusError> {
+    fn send(&mut self) -> Result<(), BusError> {
         self.publisher.send(&*self.batch)?;
         self.batch.n = 0;
+        self.batch.n_commands = 0;
         Ok(())
     }
 }
@@ -87,7 +93,7 @@ impl TickLogOut {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use r4_bus::{Bus, Name, TickRecord};
+    use r4_bus::{Bus, Name};
 
     fn bus(tag: &str) -> (Bus, Bus) {
         let ns = format!("tl{tag}{}", std::process::id());
@@ -105,14 +111,24 @@ mod tests {
         out.end().unwrap();
     }
 
-    fn received(sub: &mut r4_bus::Subscriber<TickLog>) -> Vec<TickRecord> {
-        let mut got = Vec::new();
-        sub.drain(|b| got.extend_from_slice(b.records())).unwrap();
-        got
+    /// (State ticks, Command ticks) of every sample received, in order.
+    fn received(sub: &mut r4_bus::Subscriber<TickLog>) -> (Vec<u64>, Vec<u64>) {
+        let (mut states, mut commands) = (Vec::new(), Vec::new());
+        sub.drain(|b| {
+            states.extend(b.records().iter().map(|r| r.state.tick));
+            commands.extend(b.commands().iter().map(|c| c.tick));
+            assert!(b.records().iter().all(|r| r.truth().map(|t| t.tick) == Some(r.state.tick)));
+        })
+        .unwrap();
+        (states, commands)
+    }
+
+    fn expected_commands(ticks: std::ops::Range<u64>, per_tick: impl Fn(u64) -> usize) -> Vec<u64> {
+        ticks.flat_map(|k| std::iter::repeat_n(k, per_tick(k))).collect()
     }
 
     #[test]
-    fn every_tick_reaches_a_reader_in_order_with_its_truth_and_commands() {
+    fn every_tick_and_command_reaches_a_reader_in_order() {
         let (drv, rd) = bus("a");
         let mut out = TickLogOut::new(drv.publisher::<TickLog>().unwrap());
         let mut sub = rd.subscriber::<TickLog>(64).unwrap();
@@ -120,15 +136,13 @@ mod tests {
             tick(&mut out, k, (k % 3) as usize);
         }
         // Two full batches so far; the rest once flushed.
-        assert_eq!(received(&mut sub).len(), 2 * TICKS_PER_LOG);
+        let (states, commands) = received(&mut sub);
+        assert_eq!(states, (0..32).collect::<Vec<_>>());
+        assert_eq!(commands, expected_commands(0..32, |k| (k % 3) as usize));
         out.flush().unwrap();
-        let rest = received(&mut sub);
-        assert_eq!(rest.iter().map(|r| r.state.tick).collect::<Vec<_>>(), (32..40).collect::<Vec<_>>());
-        for r in &rest {
-            assert_eq!(r.truth().map(|t| t.tick), Some(r.state.tick));
-            assert_eq!(r.commands().len() as u64, r.state.tick % 3);
-            assert!(r.commands().iter().all(|c| c.tick == r.state.tick));
-        }
+        let (states, commands) = received(&mut sub);
+        assert_eq!(states, (32..40).collect::<Vec<_>>());
+        assert_eq!(commands, expected_commands(32..40, |k| (k % 3) as usize));
     }
 
     #[test]
@@ -141,17 +155,18 @@ mod tests {
         out.begin(&State { tick: 1, ..Default::default() }, None);
         out.command(&Command { tick: 1, ..Default::default() });
         out.flush().unwrap();
-        assert_eq!(received(&mut sub).iter().map(|r| r.state.tick).collect::<Vec<_>>(), vec![0]);
+        assert_eq!(received(&mut sub), (vec![0], vec![0, 1]));
         out.command(&Command { tick: 1, ..Default::default() });
         out.end().unwrap();
         out.flush().unwrap();
-        let got = received(&mut sub);
+        let mut got = Vec::new();
+        sub.drain(|b| got.push(*b)).unwrap();
         assert_eq!(got.len(), 1);
-        assert_eq!((got[0].state.tick, got[0].commands().len(), got[0].truth().is_none()), (1, 2, true));
+        assert_eq!((got[0].records()[0].state.tick, got[0].records()[0].truth(), got[0].commands().len()), (1, None, 1));
     }
 
     #[test]
-    fn commands_beyond_a_record_are_counted_and_nothing_is_recorded_without_a_reader() {
+    fn a_flood_of_commands_goes_out_early_and_nothing_is_recorded_without_a_reader() {
         let (drv, rd) = bus("c");
         let mut out = TickLogOut::new(drv.publisher::<TickLog>().unwrap());
         // No reader: nothing is recorded (and nothing sent).
@@ -160,12 +175,15 @@ mod tests {
         }
         let mut sub = rd.subscriber::<TickLog>(64).unwrap();
         out.flush().unwrap();
-        assert!(received(&mut sub).is_empty());
-        // A reader from the next batch on: a flood of commands in one tick is cut and counted.
-        tick(&mut out, 16, LOG_COMMANDS + 3);
+        assert_eq!(received(&mut sub), (vec![], vec![]));
+        // A reader from the next batch on. Tick 17 brings five times the command room at once
+        // (a queue drained after a stall): every command arrives, in order, none is lost.
+        tick(&mut out, 16, 2);
+        tick(&mut out, 17, 5 * LOG_COMMANDS);
+        tick(&mut out, 18, 1);
         out.flush().unwrap();
-        let got = received(&mut sub);
-        assert_eq!(got.len(), 1);
-        assert_eq!((got[0].commands().len(), got[0].commands_dropped), (LOG_COMMANDS, 3));
+        let (states, commands) = received(&mut sub);
+        assert_eq!(states, vec![16, 17, 18]);
+        assert_eq!(commands, expected_commands(16..19, |k| [2, 5 * LOG_COMMANDS, 1][(k - 16) as usize]));
     }
 }

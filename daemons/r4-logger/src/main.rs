@@ -15,9 +15,9 @@
 //! State of a later tick has arrived (every sample of tick k reaches it before State(k+1)),
 //! then releases State(k), Reference(k), the Commands of k, Truth(k) together. The Commands are
 //! those that reached the driver during tick k, valid or not; one that came after its tick ran
-//! is written late. So a file read
-//! in order is read tick by tick, files rotate at tick boundaries, and log times (tick × Δt,
-//! the driver's time, never the receive time) only move forward within a file.
+//! is written late. So a file read in order is read tick by tick, files rotate at tick
+//! boundaries, and log times (tick × Δt, the driver's time, never the receive time) only move
+//! forward within a file.
 
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap, HashMap};
@@ -162,8 +162,6 @@ struct Losses {
     command: HashMap<Name, GapTracker>,
     /// Samples that arrived after their tick was already written (written late, not lost).
     late: u64,
-    /// Commands the driver received in one tick beyond what its tick record holds.
-    commands_beyond_record: u64,
 }
 
 impl Losses {
@@ -175,7 +173,7 @@ impl Losses {
         self.reference.values().map(|g| g.lost).sum()
     }
     fn lost_command(&self) -> u64 {
-        self.command.values().map(|g| g.lost).sum::<u64>() + self.commands_beyond_record
+        self.command.values().map(|g| g.lost).sum()
     }
     fn lost_total(&self) -> u64 {
         self.state.lost + self.truth.lost + self.status.lost + self.lost_reference() + self.lost_command()
@@ -271,7 +269,6 @@ impl Logger {
     fn drain(&mut self) -> Result<(), String> {
         let e = |e: r4_bus::BusError| e.to_string();
         let (mut states, mut cmds, mut truths) = (Vec::new(), Vec::new(), Vec::new());
-        let mut dropped = 0;
         let n = self
             .subs
             .log
@@ -279,14 +276,11 @@ impl Logger {
                 for r in b.records() {
                     states.push(r.state);
                     truths.extend(r.truth().copied());
-                    cmds.extend_from_slice(r.commands());
-                    dropped += r.commands_dropped;
                 }
+                cmds.extend_from_slice(b.commands());
             })
             .map_err(e)?;
         let full = n >= self.subs.log.buffer_size();
-        // More commands in one tick than a record holds (a flood from a bad publisher).
-        self.losses.commands_beyond_record += dropped;
         for s in &states {
             if let Some(prev) = self.latest_state
                 && prev.driver_epoch != s.driver_epoch

@@ -135,9 +135,9 @@ fn main() {
         commands_in.drain(|_| {}).unwrap();
         batch.records[k as usize % TICKS_PER_LOG] = TickRecord {
             state: State { tick: k, ..Default::default() },
-            n_commands: controllers.min(r4_bus::LOG_COMMANDS) as u64,
             ..Default::default()
         };
+        batch.n_commands = (controllers * (k as usize % TICKS_PER_LOG + 1)).min(r4_bus::LOG_COMMANDS) as u64;
         if k as usize % TICKS_PER_LOG == TICKS_PER_LOG - 1 {
             batch.n = TICKS_PER_LOG as u64;
             tick_log.send(&*batch).unwrap();

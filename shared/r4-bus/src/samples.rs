@@ -390,12 +390,11 @@ pub struct LoggerStatus {
 
 /// Ticks in one [`TickLog`] sample.
 pub const TICKS_PER_LOG: usize = 16;
-/// Commands one [`TickRecord`] keeps; more reaching the driver in one tick are counted.
-pub const LOG_COMMANDS: usize = MAX_CONTROLLERS;
+/// Commands one [`TickLog`] sample holds: six per tick on average. When more reach the driver
+/// (eight controllers, or a queue drained after a stall), the sample goes out early.
+pub const LOG_COMMANDS: usize = 96;
 
-/// One tick as the driver saw it: State(k), the simulation's Truth(k) (when `has_truth` is 1),
-/// and every Command that reached the driver while it ran tick k, valid or not, each with its
-/// own tick (a late one is older than k).
+/// One tick as the driver saw it: State(k) and the simulation's Truth(k) (when `has_truth` is 1).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
@@ -403,27 +402,42 @@ pub struct TickRecord {
     pub state: State,
     pub truth: Truth,
     pub has_truth: u64,
-    /// Valid entries of `commands`.
-    pub n_commands: u64,
-    /// Commands that reached the driver in this tick beyond [`LOG_COMMANDS`] (not kept).
-    pub commands_dropped: u64,
-    pub commands: [Command; LOG_COMMANDS],
 }
 
-/// [`TICKS_PER_LOG`] consecutive ticks of the driver, for readers that want every tick (the
-/// logger, `r4 run`'s recorder, monitors). They read this batched path, not State and Command:
-/// every reader of a topic makes its publisher's data segment larger, and iceoryx2 0.10 walks
-/// that whole segment when a reader leaves, inside the publisher's next send. A reader of
-/// 16 384 ticks on State would cost the driver 1.3 ms per detach; on this path the same depth
-/// is 1 024 samples, and the driver sends one per 16 ticks at the end of a tick.
+impl TickRecord {
+    /// Truth(k), when the driver simulates its robot.
+    pub fn truth(&self) -> Option<&Truth> {
+        (self.has_truth != 0).then_some(&self.truth)
+    }
+}
+
+/// Up to [`TICKS_PER_LOG`] consecutive ticks of the driver and every Command that reached it
+/// meanwhile (valid or not, in arrival order, each with its own tick), for readers that want
+/// every tick: the logger, `r4 run`'s recorder, monitors. They read this batched path, not
+/// State and Command: every reader of a topic makes its publisher's data segment larger, and
+/// iceoryx2 0.10 walks that whole segment when a reader leaves, inside the publisher's next
+/// send. A reader of 16 384 ticks on State cost the driver 1.3 ms per detach; on this path the
+/// same depth is 1 024 samples, sent at the end of a tick.
+///
+/// A command of tick k may come in the sample before the one holding State(k) (the sample went
+/// out early, or while the driver waited): readers complete tick k when State(k+1) is there.
 #[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
 #[cfg_attr(feature = "ipc", type_name("r4.TickLog.v1"))]
 pub struct TickLog {
     /// Valid entries of `records`, in tick order.
     pub n: u64,
+    /// Valid entries of `commands`.
+    pub n_commands: u64,
     pub records: [TickRecord; TICKS_PER_LOG],
+    pub commands: [Command; LOG_COMMANDS],
+}
+
+impl Default for TickLog {
+    fn default() -> Self {
+        TickLog { n: 0, n_commands: 0, records: [TickRecord::default(); TICKS_PER_LOG], commands: [Command::default(); LOG_COMMANDS] }
+    }
 }
 
 impl TickLog {
@@ -431,17 +445,10 @@ impl TickLog {
     pub fn records(&self) -> &[TickRecord] {
         &self.records[..(self.n as usize).min(TICKS_PER_LOG)]
     }
-}
 
-impl TickRecord {
     /// The valid commands.
     pub fn commands(&self) -> &[Command] {
         &self.commands[..(self.n_commands as usize).min(LOG_COMMANDS)]
-    }
-
-    /// Truth(k), when the driver simulates its robot.
-    pub fn truth(&self) -> Option<&Truth> {
-        (self.has_truth != 0).then_some(&self.truth)
     }
 }
 
@@ -457,8 +464,8 @@ const _: () = assert!(
         == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4) + 3 * NAME_LEN + MAX_CONTROLLERS * (8 * 5 + NAME_LEN)
 );
 const _: () = assert!(std::mem::size_of::<LoggerStatus>() == 8 * 16);
+const _: () = assert!(std::mem::size_of::<TickRecord>() == std::mem::size_of::<State>() + std::mem::size_of::<Truth>() + 8);
 const _: () = assert!(
-    std::mem::size_of::<TickRecord>()
-        == std::mem::size_of::<State>() + std::mem::size_of::<Truth>() + 8 * 3 + LOG_COMMANDS * std::mem::size_of::<Command>()
+    std::mem::size_of::<TickLog>()
+        == 16 + TICKS_PER_LOG * std::mem::size_of::<TickRecord>() + LOG_COMMANDS * std::mem::size_of::<Command>()
 );
-const _: () = assert!(std::mem::size_of::<TickLog>() == 8 + TICKS_PER_LOG * std::mem::size_of::<TickRecord>());

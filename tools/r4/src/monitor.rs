@@ -107,11 +107,9 @@ impl Feed {
         let mut states = Vec::new();
         self.log
             .drain(|b| {
-                for r in b.records() {
-                    states.push(r.state);
-                    for c in r.commands() {
-                        newest.insert(c.controller, *c);
-                    }
+                states.extend(b.records().iter().map(|r| r.state));
+                for c in b.commands() {
+                    newest.insert(c.controller, *c);
                 }
             })
             .map_err(e)?;

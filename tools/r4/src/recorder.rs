@@ -163,11 +163,11 @@ impl Recorder {
             .drain(|b| {
                 for r in b.records() {
                     new_states.push(r.state);
-                    r.commands().iter().for_each(|c| asm.command(c));
                     if let Some(t) = r.truth() {
                         asm.truth(t);
                     }
                 }
+                b.commands().iter().for_each(|c| asm.command(c));
             })
             .map_err(|e| e.to_string())?;
         self.refs.drain(|r| asm.reference(r)).map_err(|e| e.to_string())?;
