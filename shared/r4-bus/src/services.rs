@@ -12,7 +12,7 @@
 //!   own depth up to `subscriber_max_buffer_size`. Readers on the 10 kHz path take each sample
 //!   at once, so State, Command and Truth allow 128 (12.8 ms). Readers that want every tick and
 //!   may stall (the logger, `r4 run`'s recorder, a monitor) read the driver's [`TickLog`]: 16
-//!   ticks per sample (State, Truth and the Commands that reached the driver), queues of 1 024
+//!   ticks per sample (State, Truth, and the Commands that reached the driver), queues of 1 024
 //!   samples = 16 384 ticks = 1.6 s, enough for a logger to ride out a compression stall.
 //! - Why the split: iceoryx2 0.10 removes a departed reader's connection inside the publisher's
 //!   next send, walking one entry per sample of the publisher's data segment (below). With
@@ -23,7 +23,7 @@
 //! - A publisher's data segment is sized for the worst case, `max_subscribers ×
 //!   (subscriber_max_buffer_size + 2) + history_size` samples of payload + 48 bytes of
 //!   header, whatever the subscribers really ask for. That drives memory, so `max_subscribers`
-//!   is kept to the readers a topic really has. Per publisher: TickLog 136 MB, Reference 72 MB,
+//!   is kept to the readers a topic really has. Per publisher: TickLog 107 MB, Reference 72 MB,
 //!   State 0.6 MB, Command 0.3 MB (each controller), Truth 0.1 MB, DriverStatus 0.5 MB. Pages are touched
 //!   lazily (a stack with 8 controllers, a logger and a monitor mapped 464 MB and used 46 MB),
 //!   but `mlockall(MCL_CURRENT)` makes every mapped page resident: lock with `MCL_ONFAULT`.
