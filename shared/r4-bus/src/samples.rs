@@ -390,9 +390,10 @@ pub struct LoggerStatus {
 
 /// Ticks in one [`TickLog`] sample.
 pub const TICKS_PER_LOG: usize = 16;
-/// Commands one [`TickLog`] sample holds: six per tick on average. When more reach the driver
-/// (eight controllers, or a queue drained after a stall), the sample goes out early.
-pub const LOG_COMMANDS: usize = 96;
+/// Commands one [`TickLog`] sample holds: ten per tick on average, so eight controllers never
+/// fill it in steady state (an early send would land on the tick's critical stretch). When
+/// more reach the driver (a queue drained after a stall), the sample goes out early.
+pub const LOG_COMMANDS: usize = 160;
 
 /// One tick as the driver saw it: State(k) and the simulation's Truth(k) (when `has_truth` is 1).
 #[repr(C)]

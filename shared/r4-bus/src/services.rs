@@ -23,9 +23,9 @@
 //! - A publisher's data segment is sized for the worst case, `max_subscribers ×
 //!   (subscriber_max_buffer_size + 2) + history_size` samples of payload + 48 bytes of
 //!   header, whatever the subscribers really ask for. That drives memory, so `max_subscribers`
-//!   is kept to the readers a topic really has. Per publisher: TickLog 107 MB, Reference 72 MB,
+//!   is kept to the readers a topic really has. Per publisher: TickLog 162 MB, Reference 72 MB,
 //!   State 0.6 MB, Command 0.3 MB (each controller), Truth 0.1 MB, DriverStatus 0.5 MB. Pages are touched
-//!   lazily (a stack with 8 controllers, a logger and a monitor mapped 188 MB and used 24 MB),
+//!   lazily (a stack with 8 controllers, a logger and a monitor mapped 242 MB and used 32 MB),
 //!   but `mlockall(MCL_CURRENT)` makes every mapped page resident: lock with `MCL_ONFAULT`.
 //!   Measure with `cargo run -p r4-bus --release --example shm_footprint`.
 //! - One publisher where a second one would be a bug (State, Truth, DriverStatus: one driver per
