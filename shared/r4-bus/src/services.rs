@@ -28,7 +28,7 @@
 //!   lazily (a stack with 8 controllers, a logger and a monitor mapped 242 MB and used 32 MB),
 //!   but `mlockall(MCL_CURRENT)` makes every mapped page resident: lock with `MCL_ONFAULT`.
 //!   Measure with `cargo run -p r4-bus --release --example shm_footprint`.
-//! - One publisher where a second one would be a bug (State, Truth, DriverStatus: one driver per
+//! - One publisher where a second one would be a bug (State, Truth, DriverStatus, TickLog: one driver per
 //!   namespace; iceoryx2 then refuses a second driver). Two for Reference, so a restarted
 //!   trajectory generator can start while the old one is still shutting down. Sixteen for
 //!   Command: eight controllers, room for restarts that overlap and for test publishers.

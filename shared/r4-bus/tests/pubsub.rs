@@ -140,6 +140,11 @@ fn a_waiter_finds_a_sample_whether_it_polls_or_only_blocks() {
         let ns = unique_ns("wait");
         let (ready_tx, ready_rx) = std::sync::mpsc::channel();
         let ns2 = ns.clone();
+        // How far the controller side got: the driver side never runs more than half a queue
+        // ahead, as a real driver never does (the State queue holds 12.8 ms of ticks).
+        let taken = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let taken2 = taken.clone();
+        let ahead = State::QOS.subscriber_max_buffer_size as u64 / 2;
         // The driver side: publishes State(k) once the controller side has subscribed.
         let driver = std::thread::spawn(move || {
             let bus = Bus::open(&ns2, "driver").unwrap();
@@ -147,6 +152,9 @@ fn a_waiter_finds_a_sample_whether_it_polls_or_only_blocks() {
             let notifier = bus.notifier(Event::STATE_READY).unwrap();
             ready_rx.recv().unwrap();
             for k in 0..2000 {
+                while k >= taken2.load(std::sync::atomic::Ordering::Acquire) + ahead {
+                    std::thread::yield_now();
+                }
                 publisher.send(&state(k)).unwrap();
                 notifier.notify().unwrap();
                 if k % 7 == 0 {
@@ -166,6 +174,7 @@ fn a_waiter_finds_a_sample_whether_it_polls_or_only_blocks() {
                 .wait_until(Instant::now() + Duration::from_secs(30), |s| {
                     assert_eq!(s.tick, expected, "lost or reordered a sample");
                     expected += 1;
+                    taken.store(expected, std::sync::atomic::Ordering::Release);
                     Flow::Done
                 })
                 .unwrap();
