@@ -114,9 +114,10 @@ fn the_logger_and_the_monitor_attach_and_detach_repeatedly_while_the_stack_runs(
     let after = eventually(Duration::from_secs(10), || tick(&ns).filter(|&n| n > tick2 + 1000));
     assert!(after.is_some(), "the driver's ticks stopped advancing");
     // Reported, never asserted: this machine is shared and its timing is noise. Attributable to
-    // the logger and the monitor is what the attach phase misses beyond the baseline's rate; on
-    // a machine that holds the period, each detach is expected to cost 10–20 ticks until the
-    // publishers on the 10 kHz path are made small (BENCHMARKS.md, "attach and detach").
+    // the logger and the monitor is what the attach phase misses beyond the baseline's rate. They
+    // read the driver's tick log only, so a detach costs the driver one 15–46 µs send at the end
+    // of a tick (BENCHMARKS.md, "attach and detach"): on a machine that holds the period it
+    // should miss none.
     let (base, base_ticks) = (missed_before.saturating_sub(missed0), tick1.saturating_sub(tick0));
     let (rounds, rounds_ticks) = (missed_after.saturating_sub(missed_before), tick2.saturating_sub(tick1));
     let per_10k = |missed: u64, ticks: u64| missed as f64 * 1e4 / ticks.max(1) as f64;
