@@ -14,7 +14,11 @@ use std::time::{Duration, Instant};
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     // target/<profile>/deps/<test>-<hash>
-    let dir = exe.parent().and_then(|d| d.parent()).expect("target dir").to_path_buf();
+    let dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("target dir")
+        .to_path_buf();
     for b in ["r4", "r4-driver", "r4-trajgen", "r4-controller"] {
         assert!(
             dir.join(b).exists(),
@@ -32,12 +36,21 @@ pub fn bin(name: &str) -> PathBuf {
 /// A namespace no other test (or stack) uses.
 pub fn unique_namespace(tag: &str) -> String {
     static N: AtomicU32 = AtomicU32::new(0);
-    format!("t{}-{}-{}", tag, std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+    format!(
+        "t{}-{}-{}",
+        tag,
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    )
 }
 
 /// Runs `r4 ARGS` and returns its output; panics with stderr when it fails.
 pub fn r4(args: &[&str]) -> Output {
-    let out = Command::new(bin("r4")).args(args).stdin(Stdio::null()).output().expect("run r4");
+    let out = Command::new(bin("r4"))
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run r4");
     assert!(
         out.status.success(),
         "r4 {} failed with {}:\n{}",
@@ -53,7 +66,13 @@ pub fn r4_json(args: &[&str]) -> serde_json::Value {
     let mut a = args.to_vec();
     a.push("--json");
     let out = r4(&a);
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("r4 {} printed no JSON ({e}): {}", args.join(" "), String::from_utf8_lossy(&out.stdout)))
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "r4 {} printed no JSON ({e}): {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stdout)
+        )
+    })
 }
 
 /// A daemon started by a test; killed when dropped.
@@ -65,12 +84,20 @@ pub struct Daemon {
 impl Daemon {
     pub fn start(bin_name: &str, namespace: &str, args: &[&str]) -> Daemon {
         let mut cmd = Command::new(bin(bin_name));
-        cmd.args(args).env("R4_NAMESPACE", namespace).stdin(Stdio::null()).stdout(Stdio::null());
+        cmd.args(args)
+            .env("R4_NAMESPACE", namespace)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null());
         if std::env::var_os("RUST_LOG").is_none() {
             cmd.env("RUST_LOG", "warn");
         }
-        let child = cmd.spawn().unwrap_or_else(|e| panic!("start {bin_name}: {e}"));
-        Daemon { child, name: format!("{bin_name} {}", args.join(" ")) }
+        let child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("start {bin_name}: {e}"));
+        Daemon {
+            child,
+            name: format!("{bin_name} {}", args.join(" ")),
+        }
     }
 
     pub fn pid(&self) -> i32 {
@@ -134,7 +161,11 @@ pub fn eventually<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Opt
 
 /// `r4 status --json` of a namespace, or None while no driver answers.
 pub fn status(namespace: &str) -> Option<serde_json::Value> {
-    let out = Command::new(bin("r4")).args(["status", "--json", "--namespace", namespace]).stdin(Stdio::null()).output().ok()?;
+    let out = Command::new(bin("r4"))
+        .args(["status", "--json", "--namespace", namespace])
+        .stdin(Stdio::null())
+        .output()
+        .ok()?;
     if !out.status.success() {
         return None;
     }
@@ -182,7 +213,11 @@ pub struct TempDir {
 impl TempDir {
     pub fn new(tag: &str) -> TempDir {
         static N: AtomicU32 = AtomicU32::new(0);
-        let path = std::env::temp_dir().join(format!("r4-test-{tag}-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed)));
+        let path = std::env::temp_dir().join(format!(
+            "r4-test-{tag}-{}-{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        ));
         let _ = std::fs::remove_dir_all(&path);
         std::fs::create_dir_all(&path).unwrap_or_else(|e| panic!("create {}: {e}", path.display()));
         TempDir { path }
@@ -211,7 +246,12 @@ pub fn python_with_mcap() -> PathBuf {
     let venv = target.join("python-mcap");
     let python = venv.join("bin").join("python");
     let works = |py: &PathBuf| {
-        Command::new(py).args(["-c", "import mcap, mcap_ros2.decoder"]).stdout(Stdio::null()).stderr(Stdio::null()).status().is_ok_and(|s| s.success())
+        Command::new(py)
+            .args(["-c", "import mcap, mcap_ros2.decoder"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
     };
     if works(&python) {
         return python;
@@ -219,10 +259,27 @@ pub fn python_with_mcap() -> PathBuf {
     // Built beside it, then renamed into place: a half-made environment is never reused.
     let tmp = target.join(format!("python-mcap.tmp-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
-    let out = Command::new("python3").args(["-m", "venv"]).arg(&tmp).output().expect("python3 must be installed to run the MCAP reader test");
-    assert!(out.status.success(), "python3 -m venv {} failed:\n{}", tmp.display(), String::from_utf8_lossy(&out.stderr));
+    let out = Command::new("python3")
+        .args(["-m", "venv"])
+        .arg(&tmp)
+        .output()
+        .expect("python3 must be installed to run the MCAP reader test");
+    assert!(
+        out.status.success(),
+        "python3 -m venv {} failed:\n{}",
+        tmp.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
     let out = Command::new(tmp.join("bin").join("python"))
-        .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "mcap", "mcap-ros2-support"])
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+            "mcap",
+            "mcap-ros2-support",
+        ])
         .output()
         .expect("run pip");
     if !out.status.success() {
@@ -233,17 +290,32 @@ pub fn python_with_mcap() -> PathBuf {
         );
     }
     let _ = std::fs::remove_dir_all(&venv);
-    std::fs::rename(&tmp, &venv).unwrap_or_else(|e| panic!("move {} to {}: {e}", tmp.display(), venv.display()));
-    assert!(works(&python), "the virtual environment {} cannot import mcap and mcap_ros2", venv.display());
+    std::fs::rename(&tmp, &venv)
+        .unwrap_or_else(|e| panic!("move {} to {}: {e}", tmp.display(), venv.display()));
+    assert!(
+        works(&python),
+        "the virtual environment {} cannot import mcap and mcap_ros2",
+        venv.display()
+    );
     python
 }
 
 /// Runs tests/python/check_mcap.py on a log; returns its JSON and whether its checks passed.
 pub fn check_mcap(file: &std::path::Path, namespace: &str) -> (serde_json::Value, bool) {
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python").join("check_mcap.py");
-    let out = Command::new(python_with_mcap()).arg(&script).arg(file).arg(namespace).output().expect("run check_mcap.py");
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("python")
+        .join("check_mcap.py");
+    let out = Command::new(python_with_mcap())
+        .arg(&script)
+        .arg(file)
+        .arg(namespace)
+        .output()
+        .expect("run check_mcap.py");
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!("check_mcap.py printed no JSON ({e}); stderr:\n{}", String::from_utf8_lossy(&out.stderr))
+        panic!(
+            "check_mcap.py printed no JSON ({e}); stderr:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
     });
     (v, out.status.success())
 }

@@ -42,7 +42,10 @@ fn bench_quick_reports_every_figure() {
                     assert!(sec["ticks"].as_u64() > Some(0));
                     assert!(sec["jitter_ns"]["p99"].is_u64() && sec["latency_ns"]["p50"].is_u64());
                 }
-                "swap" => assert!(sec["request_to_switch_ms"].is_object() || sec["request_to_switch_ms"].is_null()),
+                "swap" => assert!(
+                    sec["request_to_switch_ms"].is_object()
+                        || sec["request_to_switch_ms"].is_null()
+                ),
                 _ => finite(&v, "stack_lockstep_with_logger.steady_ticks_per_s.median"),
             }
         } else {
@@ -51,10 +54,19 @@ fn bench_quick_reports_every_figure() {
     }
     // cyclictest beside the driver whenever it is installed (CI installs rt-tests).
     let ct = &v["stack_realtime"]["cyclictest"];
-    let installed = std::process::Command::new("cyclictest").arg("--help").output().is_ok();
+    let installed = std::process::Command::new("cyclictest")
+        .arg("--help")
+        .output()
+        .is_ok();
     if installed && v["stack_realtime"].get("error").is_none() {
-        assert_eq!(ct["available"], true, "cyclictest is installed but did not run: {ct}");
-        assert_eq!(ct["samples"], v["stack_realtime"]["ticks"], "cyclictest ran as many loops as the driver ticks");
+        assert_eq!(
+            ct["available"], true,
+            "cyclictest is installed but did not run: {ct}"
+        );
+        assert_eq!(
+            ct["samples"], v["stack_realtime"]["ticks"],
+            "cyclictest ran as many loops as the driver ticks"
+        );
         finite(&v, "stack_realtime.cyclictest.p99_ns");
         finite(&v, "goal_realtime.jitter_p99_to_cyclictest_p99");
     } else {
@@ -64,8 +76,13 @@ fn bench_quick_reports_every_figure() {
     if v["stack_realtime"].get("error").is_some() {
         return;
     }
-    let png = std::fs::read(plot_dir.join("latency.png")).expect("r4 bench --plot wrote latency.png");
+    let png =
+        std::fs::read(plot_dir.join("latency.png")).expect("r4 bench --plot wrote latency.png");
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
-    assert!(png.len() > 20_000, "latency.png is nearly empty: {} bytes", png.len());
+    assert!(
+        png.len() > 20_000,
+        "latency.png is nearly empty: {} bytes",
+        png.len()
+    );
     println!("bench --quick took {} s", v["elapsed_s"]);
 }

@@ -28,11 +28,25 @@ fn a_logged_run_is_read_by_the_python_mcap_readers_with_the_runs_ticks_and_rmse(
     assert_eq!(v["last_tick"].as_u64(), Some(ticks));
     assert_eq!(v["tracked_ticks"], run["tracked_ticks"]);
     for axis in ["x", "y", "z", "total"] {
-        let (a, b) = (v["rmse_m"][axis].as_f64().unwrap(), run["rmse_m"][axis].as_f64().unwrap());
-        assert!(rel_eq(a, b, 1e-12), "RMSE {axis}: Python {a} against the run's {b}");
+        let (a, b) = (
+            v["rmse_m"][axis].as_f64().unwrap(),
+            run["rmse_m"][axis].as_f64().unwrap(),
+        );
+        assert!(
+            rel_eq(a, b, 1e-12),
+            "RMSE {axis}: Python {a} against the run's {b}"
+        );
     }
-    assert_eq!(v["fields"][format!("/{ns}/command")]["controller"], "adaptive", "{v}");
-    assert_eq!(v["fields"][format!("/{ns}/driver_status")]["controllers0_name"], "adaptive", "{v}");
+    assert_eq!(
+        v["fields"][format!("/{ns}/command")]["controller"],
+        "adaptive",
+        "{v}"
+    );
+    assert_eq!(
+        v["fields"][format!("/{ns}/driver_status")]["controllers0_name"],
+        "adaptive",
+        "{v}"
+    );
 }
 
 #[test]
@@ -44,14 +58,37 @@ fn r4_report_on_a_log_gives_the_runs_metrics_and_two_segments_after_a_swap() {
         let f = file.display().to_string();
         let mut args = vec!["run", "--namespace", &ns, "--log", &f];
         if swap {
-            args.extend(["--controller", "feedforward", "--swap-to", "adaptive", "--swap-at-tick", "1500"]);
+            args.extend([
+                "--controller",
+                "feedforward",
+                "--swap-to",
+                "adaptive",
+                "--swap-at-tick",
+                "1500",
+            ]);
         } else {
             args.extend(["--cycles", "1"]);
         }
         let run = r4_json(&args);
         let rep = report_json(&[&file]);
-        for k in ["trace_sha256", "rmse_m", "p2p_m", "m_hat_final_kg", "m_hat_last_cycle_mean_kg", "ticks", "tracked_ticks", "peak_torque_nm", "controller", "scenario", "swap_to", "swap_at_tick"] {
-            assert_eq!(rep[k], run[k], "{k} differs between the log's report and the run");
+        for k in [
+            "trace_sha256",
+            "rmse_m",
+            "p2p_m",
+            "m_hat_final_kg",
+            "m_hat_last_cycle_mean_kg",
+            "ticks",
+            "tracked_ticks",
+            "peak_torque_nm",
+            "controller",
+            "scenario",
+            "swap_to",
+            "swap_at_tick",
+        ] {
+            assert_eq!(
+                rep[k], run[k],
+                "{k} differs between the log's report and the run"
+            );
         }
         let segs = rep["segments"].as_array().unwrap();
         if swap {
@@ -59,7 +96,10 @@ fn r4_report_on_a_log_gives_the_runs_metrics_and_two_segments_after_a_swap() {
             assert_eq!(segs[0]["controller"], "feedforward");
             assert_eq!(segs[1]["controller"], "adaptive");
             assert_eq!(segs[1]["first_tick"], 1500);
-            assert_eq!(segs[0]["ticks"].as_u64().unwrap() + segs[1]["ticks"].as_u64().unwrap(), run["ticks"].as_u64().unwrap());
+            assert_eq!(
+                segs[0]["ticks"].as_u64().unwrap() + segs[1]["ticks"].as_u64().unwrap(),
+                run["ticks"].as_u64().unwrap()
+            );
         } else {
             assert_eq!(segs.len(), 1, "{rep}");
             assert_eq!(segs[0]["trace_sha256"], run["trace_sha256"]);
@@ -70,7 +110,9 @@ fn r4_report_on_a_log_gives_the_runs_metrics_and_two_segments_after_a_swap() {
 
 /// Missed ticks, from `r4 status`.
 fn missed(ns: &str) -> u64 {
-    status(ns).and_then(|s| s["driver"]["missed_ticks"].as_u64()).unwrap_or(0)
+    status(ns)
+        .and_then(|s| s["driver"]["missed_ticks"].as_u64())
+        .unwrap_or(0)
 }
 
 fn tick(ns: &str) -> Option<u64> {
@@ -83,8 +125,13 @@ fn the_logger_and_the_monitor_attach_and_detach_repeatedly_while_the_stack_runs(
     let dir = TempDir::new("attach");
     let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
     let _tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
-    let mut drv = Daemon::start("r4-driver", &ns, &["--mode", "realtime", "--no-rt", "--activate", "adaptive"]);
-    eventually(Duration::from_secs(20), || tick(&ns).filter(|&t| t > 1000)).expect("the stack runs");
+    let mut drv = Daemon::start(
+        "r4-driver",
+        &ns,
+        &["--mode", "realtime", "--no-rt", "--activate", "adaptive"],
+    );
+    eventually(Duration::from_secs(20), || tick(&ns).filter(|&t| t > 1000))
+        .expect("the stack runs");
     // A baseline with nothing attached, in the same run, to compare the attach phase with.
     let (tick0, missed0) = (tick(&ns).expect("the driver answers"), missed(&ns));
     std::thread::sleep(Duration::from_secs(5));
@@ -94,32 +141,63 @@ fn the_logger_and_the_monitor_attach_and_detach_repeatedly_while_the_stack_runs(
         let file = dir.join(&format!("attach-{i}.mcap"));
         let f = file.display().to_string();
         let logger = Daemon::start("r4-logger", &ns, &["--out", &f]);
-        let seen = eventually(Duration::from_secs(10), || status(&ns).filter(|s| !s["logger"].is_null()));
+        let seen = eventually(Duration::from_secs(10), || {
+            status(&ns).filter(|s| !s["logger"].is_null())
+        });
         assert!(seen.is_some(), "r4 status never showed the logger");
         std::thread::sleep(Duration::from_millis(700));
-        assert!(logger.stop(), "the logger did not finish cleanly on SIGTERM");
+        assert!(
+            logger.stop(),
+            "the logger did not finish cleanly on SIGTERM"
+        );
         files.push(file);
 
         let out = Command::new(bin("r4"))
-            .args(["monitor", "--plain", "--namespace", &ns, "--duration-s", "1.5"])
+            .args([
+                "monitor",
+                "--plain",
+                "--namespace",
+                &ns,
+                "--duration-s",
+                "1.5",
+            ])
             .stdin(Stdio::null())
             .output()
             .expect("run r4 monitor");
         let text = String::from_utf8_lossy(&out.stdout);
-        assert!(out.status.success(), "r4 monitor --plain failed: {}", String::from_utf8_lossy(&out.stderr));
-        assert!(text.lines().any(|l| l.contains("tick=") && l.contains("mode=realtime")), "r4 monitor --plain printed: {text}");
-        assert!(drv.is_running(), "the driver stopped after attach/detach round {i}");
+        assert!(
+            out.status.success(),
+            "r4 monitor --plain failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            text.lines()
+                .any(|l| l.contains("tick=") && l.contains("mode=realtime")),
+            "r4 monitor --plain printed: {text}"
+        );
+        assert!(
+            drv.is_running(),
+            "the driver stopped after attach/detach round {i}"
+        );
     }
     let (tick2, missed_after) = (tick(&ns).expect("the driver still answers"), missed(&ns));
-    let after = eventually(Duration::from_secs(10), || tick(&ns).filter(|&n| n > tick2 + 1000));
+    let after = eventually(Duration::from_secs(10), || {
+        tick(&ns).filter(|&n| n > tick2 + 1000)
+    });
     assert!(after.is_some(), "the driver's ticks stopped advancing");
     // Reported, never asserted: this machine is shared and its timing is noise. Attributable to
     // the logger and the monitor is what the attach phase misses beyond the baseline's rate. They
     // read the driver's tick log only, so a detach costs the driver one 15–46 µs send at the end
     // of a tick (BENCHMARKS.md, "attach and detach"): on a machine that holds the period it
     // should miss none.
-    let (base, base_ticks) = (missed_before.saturating_sub(missed0), tick1.saturating_sub(tick0));
-    let (rounds, rounds_ticks) = (missed_after.saturating_sub(missed_before), tick2.saturating_sub(tick1));
+    let (base, base_ticks) = (
+        missed_before.saturating_sub(missed0),
+        tick1.saturating_sub(tick0),
+    );
+    let (rounds, rounds_ticks) = (
+        missed_after.saturating_sub(missed_before),
+        tick2.saturating_sub(tick1),
+    );
     let per_10k = |missed: u64, ticks: u64| missed as f64 * 1e4 / ticks.max(1) as f64;
     println!(
         "missed ticks: baseline {base} in {base_ticks} ticks ({:.2} per 10 000); 5 attach/detach rounds {rounds} in {rounds_ticks} ticks ({:.2} per 10 000)",

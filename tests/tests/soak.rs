@@ -11,7 +11,10 @@ use r4_system_tests::*;
 #[test]
 #[ignore = "ten minutes of real time; run on demand"]
 fn ten_minutes_of_real_time_with_the_logger_attached_lose_no_sample() {
-    let secs: u64 = std::env::var("R4_SOAK_S").ok().and_then(|s| s.parse().ok()).unwrap_or(600);
+    let secs: u64 = std::env::var("R4_SOAK_S")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(600);
     let ns = unique_namespace("soak");
     let dir = TempDir::new("soak");
     let base = dir.join("soak.mcap");
@@ -19,16 +22,28 @@ fn ten_minutes_of_real_time_with_the_logger_attached_lose_no_sample() {
     let _ff = Daemon::start("r4-controller", &ns, &["--name", "feedforward"]);
     let _tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
     // Logging first, so it sees every tick from 0; rotating every minute.
-    let logger = Daemon::start("r4-logger", &ns, &["--out", &base.display().to_string(), "--rotate-s", "60"]);
+    let logger = Daemon::start(
+        "r4-logger",
+        &ns,
+        &["--out", &base.display().to_string(), "--rotate-s", "60"],
+    );
     std::thread::sleep(Duration::from_secs(1));
     // The driver with robot.toml's real-time settings (SCHED_FIFO, its own CPU, mlockall,
     // DMA latency), as under systemd; where they are refused it warns and goes on.
-    let mut drv = Daemon::start("r4-driver", &ns, &["--mode", "realtime", "--activate", "adaptive"]);
+    let mut drv = Daemon::start(
+        "r4-driver",
+        &ns,
+        &["--mode", "realtime", "--activate", "adaptive"],
+    );
     let t0 = Instant::now();
     let mut last = None;
     while t0.elapsed() < Duration::from_secs(secs) {
         std::thread::sleep(Duration::from_secs(10));
-        assert!(drv.is_running(), "the driver stopped after {:?}", t0.elapsed());
+        assert!(
+            drv.is_running(),
+            "the driver stopped after {:?}",
+            t0.elapsed()
+        );
         if let Some(s) = status(&ns) {
             println!(
                 "{:>4.0} s: tick {}, missed {}, logger lost {}, {} messages, {:.0} MB",
@@ -52,16 +67,44 @@ fn ten_minutes_of_real_time_with_the_logger_attached_lose_no_sample() {
         last["driver"]["missed_ticks"],
         last["logger"]["samples_written"].as_f64().unwrap_or(0.0) / ticks.max(1.0)
     );
-    assert_eq!(last["logger"]["lost_total"], 0, "the logger lost samples: {}", last["logger"]);
-    assert!(logger.stop(), "the logger did not finish cleanly on SIGTERM");
-    let mut parts: Vec<_> = std::fs::read_dir(&dir.path).unwrap().filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "mcap")).collect();
+    assert_eq!(
+        last["logger"]["lost_total"], 0,
+        "the logger lost samples: {}",
+        last["logger"]
+    );
+    assert!(
+        logger.stop(),
+        "the logger did not finish cleanly on SIGTERM"
+    );
+    let mut parts: Vec<_> = std::fs::read_dir(&dir.path)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
     parts.sort();
-    let bytes: u64 = parts.iter().filter_map(|p| std::fs::metadata(p).ok()).map(|m| m.len()).sum();
+    let bytes: u64 = parts
+        .iter()
+        .filter_map(|p| std::fs::metadata(p).ok())
+        .map(|m| m.len())
+        .sum();
     // The last part's closing record holds the logger's final counts for the whole run.
     let rep = report_json(&[parts.last().expect("log files")]);
-    println!("{} files, {:.0} MB; last part: {}", parts.len(), bytes as f64 / 1e6, rep["files"]);
-    assert_eq!(rep["logger_lost_samples"], 0, "the logger's closing counts report lost samples");
-    assert!(parts.len() as u64 >= secs / 60, "rotation every 60 s made {} files", parts.len());
+    println!(
+        "{} files, {:.0} MB; last part: {}",
+        parts.len(),
+        bytes as f64 / 1e6,
+        rep["files"]
+    );
+    assert_eq!(
+        rep["logger_lost_samples"], 0,
+        "the logger's closing counts report lost samples"
+    );
+    assert!(
+        parts.len() as u64 >= secs / 60,
+        "rotation every 60 s made {} files",
+        parts.len()
+    );
 }
 
 #[test]
@@ -71,13 +114,34 @@ fn logger_cost_per_message_for_each_compression() {
     let dir = TempDir::new("bench");
     let file = dir.join("input.mcap");
     let f = file.display().to_string();
-    r4_json(&["run", "--namespace", &ns, "--log", &f, "--swap-to", "feedforward", "--swap-at-tick", "4000"]);
+    r4_json(&[
+        "run",
+        "--namespace",
+        &ns,
+        "--log",
+        &f,
+        "--swap-to",
+        "feedforward",
+        "--swap-at-tick",
+        "4000",
+    ]);
     let out = Command::new(bin("r4-logger"))
-        .args(["--bench-from", &f, "--bench-repeat", "20", "--dir", &dir.path.display().to_string()])
+        .args([
+            "--bench-from",
+            &f,
+            "--bench-repeat",
+            "20",
+            "--dir",
+            &dir.path.display().to_string(),
+        ])
         .stdin(Stdio::null())
         .output()
         .expect("run r4-logger --bench-from");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let text = String::from_utf8_lossy(&out.stdout);
     for line in text.lines() {
         let v: serde_json::Value = serde_json::from_str(line).expect("JSON lines");

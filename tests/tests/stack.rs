@@ -10,15 +10,35 @@ fn a_process_with_another_sample_layout_is_refused_and_the_stack_is_undisturbed(
     let ns = unique_namespace("layout");
     let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
     let _tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
-    let _drv = Daemon::start("r4-driver", &ns, &["--mode", "realtime", "--no-rt", "--activate", "adaptive"]);
-    let before = eventually(Duration::from_secs(20), || status(&ns).filter(|s| s["driver"]["tick"].as_u64() > Some(1000))).expect("stack runs");
-    let out = Command::new(bin("r4-test-peer")).args(["--namespace", &ns, "wrong-layout"]).stdin(Stdio::null()).output().unwrap();
+    let _drv = Daemon::start(
+        "r4-driver",
+        &ns,
+        &["--mode", "realtime", "--no-rt", "--activate", "adaptive"],
+    );
+    let before = eventually(Duration::from_secs(20), || {
+        status(&ns).filter(|s| s["driver"]["tick"].as_u64() > Some(1000))
+    })
+    .expect("stack runs");
+    let out = Command::new(bin("r4-test-peer"))
+        .args(["--namespace", &ns, "wrong-layout"])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(out.status.code(), Some(3), "an old State layout must be refused: {text}");
-    assert!(text.contains("IncompatibleTypes") || text.contains("Incompatible"), "the refusal says why: {text}");
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "an old State layout must be refused: {text}"
+    );
+    assert!(
+        text.contains("IncompatibleTypes") || text.contains("Incompatible"),
+        "the refusal says why: {text}"
+    );
     // The running stack goes on: ticks advance, same driver.
     let after = eventually(Duration::from_secs(10), || {
-        status(&ns).filter(|s| s["driver"]["tick"].as_u64() > Some(before["driver"]["tick"].as_u64().unwrap() + 1000))
+        status(&ns).filter(|s| {
+            s["driver"]["tick"].as_u64() > Some(before["driver"]["tick"].as_u64().unwrap() + 1000)
+        })
     })
     .expect("the stack keeps running");
     assert_eq!(after["driver"]["mode"], "realtime");
@@ -27,27 +47,46 @@ fn a_process_with_another_sample_layout_is_refused_and_the_stack_is_undisturbed(
 #[test]
 fn a_daemon_with_a_bad_configuration_says_which_and_exits_non_zero() {
     let ns = unique_namespace("msg");
-    let out = Command::new(bin("r4-driver")).args(["--namespace", &ns, "--scenario", "no-such-scenario"]).output().unwrap();
+    let out = Command::new(bin("r4-driver"))
+        .args(["--namespace", &ns, "--scenario", "no-such-scenario"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("no scenarios named `no-such-scenario`"), "{err}");
+    assert!(
+        err.contains("no scenarios named `no-such-scenario`"),
+        "{err}"
+    );
 }
 
 #[test]
 fn realtime_mode_runs_counts_and_stops() {
     let ns = unique_namespace("rt");
-    let v = r4_json(&["run", "--mode", "realtime", "--namespace", &ns, "--cycles", "1"]);
+    let v = r4_json(&[
+        "run",
+        "--mode",
+        "realtime",
+        "--namespace",
+        &ns,
+        "--cycles",
+        "1",
+    ]);
     assert_eq!(v["mode"], "realtime");
     assert_eq!(v["ticks"], 4001);
     for k in ["missed_ticks", "rejected_commands", "overruns"] {
         assert!(v[k].is_u64(), "{k}: {v}");
     }
     for k in ["p50", "p99", "p999", "max"] {
-        assert!(v["jitter_ns"][k].is_u64() && v["latency_ns"][k].is_u64(), "{k}: {v}");
+        assert!(
+            v["jitter_ns"][k].is_u64() && v["latency_ns"][k].is_u64(),
+            "{k}: {v}"
+        );
     }
     // Behaviour only: latencies are reported, never asserted (this machine is shared).
     assert!(v["jitter_ns"]["max"].as_u64().unwrap() >= v["jitter_ns"]["p50"].as_u64().unwrap());
-    let left = eventually(Duration::from_secs(5), || namespace_resources(&ns).is_empty().then_some(()));
+    let left = eventually(Duration::from_secs(5), || {
+        namespace_resources(&ns).is_empty().then_some(())
+    });
     assert!(left.is_some(), "{:?}", namespace_resources(&ns));
 }
 
@@ -56,19 +95,56 @@ fn bad_commands_are_rejected_or_saturated_counted_and_never_applied_raw() {
     // The peer is the active controller of a lockstep driver: each tick it sends one bad
     // command (NaN, ±inf, a stale tick, a future tick, or ±1e6 N·m) and then a valid one.
     let ns = unique_namespace("bad");
-    let _drv = Daemon::start("r4-driver", &ns, &["--mode", "lockstep", "--activate", "intruder", "--ticks", "100000"]);
-    let out = Command::new(bin("r4-test-peer")).args(["--namespace", &ns, "bad-active", "intruder", "--ticks", "500"]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let _drv = Daemon::start(
+        "r4-driver",
+        &ns,
+        &[
+            "--mode",
+            "lockstep",
+            "--activate",
+            "intruder",
+            "--ticks",
+            "100000",
+        ],
+    );
+    let out = Command::new(bin("r4-test-peer"))
+        .args([
+            "--namespace",
+            &ns,
+            "bad-active",
+            "intruder",
+            "--ticks",
+            "500",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["bad_sent"], 500, "{v}");
-    assert_eq!(v["nonfinite_applied"], 0, "a NaN or inf reached the motors: {v}");
-    assert!(v["max_abs_applied"].as_f64().unwrap() <= 127.0, "beyond the torque limit: {v}");
+    assert_eq!(
+        v["nonfinite_applied"], 0,
+        "a NaN or inf reached the motors: {v}"
+    );
+    assert!(
+        v["max_abs_applied"].as_f64().unwrap() <= 127.0,
+        "beyond the torque limit: {v}"
+    );
     // 100 over-limit commands were applied saturated (the last one's effect is after the end).
     assert!(v["saturated_applied"].as_u64().unwrap() >= 99, "{v}");
-    assert!(v["saturated"].as_u64().unwrap() >= 99, "saturations counted: {v}");
+    assert!(
+        v["saturated"].as_u64().unwrap() >= 99,
+        "saturations counted: {v}"
+    );
     // NaN, inf, stale and future: 400 rejections, plus the valid command that came after each
     // over-limit one for the same tick (a duplicate).
-    assert!(v["rejected"].as_u64().unwrap() >= 400, "rejections counted: {v}");
+    assert!(
+        v["rejected"].as_u64().unwrap() >= 400,
+        "rejections counted: {v}"
+    );
     assert_eq!(v["missed"], 0, "every tick still had a valid command: {v}");
 }
 
@@ -83,18 +159,39 @@ fn a_controller_that_starts_after_the_driver_and_the_generator_still_gets_every_
     let probe = r4_bus::Bus::open(&ns, "test-probe").unwrap();
     let mut statuses = probe.subscriber::<r4_bus::DriverStatus>(32).unwrap();
     let _tg = Daemon::start("r4-trajgen", &ns, &[]);
-    let mut drv = Daemon::start("r4-driver", &ns, &["--mode", "lockstep", "--activate", "feedforward", "--ticks", &ticks.to_string()]);
+    let mut drv = Daemon::start(
+        "r4-driver",
+        &ns,
+        &[
+            "--mode",
+            "lockstep",
+            "--activate",
+            "feedforward",
+            "--ticks",
+            &ticks.to_string(),
+        ],
+    );
     // A subscriber of our own that comes after the generator published its window: it sees
     // the references although the driver is stuck at tick 0 (no State since).
-    eventually(Duration::from_secs(20), || status(&ns).filter(|s| s["driver"]["tick"] == 0)).expect("the driver waits at tick 0");
+    eventually(Duration::from_secs(20), || {
+        status(&ns).filter(|s| s["driver"]["tick"] == 0)
+    })
+    .expect("the driver waits at tick 0");
     std::thread::sleep(Duration::from_millis(300));
-    let mut refs = probe.subscriber::<r4_bus::Reference>(r4_bus::services::DEEP_BUFFER).unwrap();
+    let mut refs = probe
+        .subscriber::<r4_bus::Reference>(r4_bus::services::DEEP_BUFFER)
+        .unwrap();
     let mut got = Vec::new();
     eventually(Duration::from_secs(10), || {
         refs.drain(|r| got.push(r.tick)).unwrap();
         (got.len() > 100).then_some(())
     })
-    .unwrap_or_else(|| panic!("a late subscriber got {} references while the driver waits at tick 0", got.len()));
+    .unwrap_or_else(|| {
+        panic!(
+            "a late subscriber got {} references while the driver waits at tick 0",
+            got.len()
+        )
+    });
     assert_eq!(got[0], 0, "the history starts at Reference(0)");
     let _ctl = Daemon::start("r4-controller", &ns, &["--name", "feedforward"]);
     // Read the driver's statuses while it runs (its samples go with it when it exits).
@@ -108,8 +205,15 @@ fn a_controller_that_starts_after_the_driver_and_the_generator_still_gets_every_
     let last = last.expect("the driver published its status");
     assert_eq!(last.tick, ticks);
     assert_eq!(last.missed_ticks, 0);
-    let ff = last.controllers[..last.n_controllers as usize].iter().find(|c| c.name.to_string() == "feedforward").expect("feedforward known");
-    assert_eq!(ff.state, r4_bus::controller_state::ACTIVE, "the driver never gave up on the late controller");
+    let ff = last.controllers[..last.n_controllers as usize]
+        .iter()
+        .find(|c| c.name.to_string() == "feedforward")
+        .expect("feedforward known");
+    assert_eq!(
+        ff.state,
+        r4_bus::controller_state::ACTIVE,
+        "the driver never gave up on the late controller"
+    );
 }
 
 /// (who, system allocations, iterations, pool blocks, iceoryx2 loans) from each daemon's
@@ -120,9 +224,20 @@ fn audit_lines(stderr: &str) -> Vec<(String, u64, u64, u64, u64)> {
         .lines()
         .filter_map(|l| {
             let at = l.find("after warm-up: ")?;
-            let words: Vec<&str> = l[at + "after warm-up: ".len()..].split_whitespace().collect();
-            let n = |i: usize| words[i].trim_end_matches(',').parse::<u64>().unwrap_or_else(|_| panic!("not a count: {l}"));
-            let what = if l.contains("generator loop") { "r4-trajgen" } else { "control loop" };
+            let words: Vec<&str> = l[at + "after warm-up: ".len()..]
+                .split_whitespace()
+                .collect();
+            let n = |i: usize| {
+                words[i]
+                    .trim_end_matches(',')
+                    .parse::<u64>()
+                    .unwrap_or_else(|_| panic!("not a count: {l}"))
+            };
+            let what = if l.contains("generator loop") {
+                "r4-trajgen"
+            } else {
+                "control loop"
+            };
             Some((what.to_string(), n(0), n(4), n(6), n(9)))
         })
         .collect()
@@ -138,7 +253,16 @@ fn the_daemons_loops_allocate_nothing_of_their_own() {
     // one more allocation: allowed once.
     let ns = unique_namespace("alloc");
     let out = Command::new(bin("r4"))
-        .args(["run", "--namespace", &ns, "--json", "--controller", "adaptive", "--cycles", "20"])
+        .args([
+            "run",
+            "--namespace",
+            &ns,
+            "--json",
+            "--controller",
+            "adaptive",
+            "--cycles",
+            "20",
+        ])
         .env("RUST_LOG", "info")
         .stdin(Stdio::null())
         .output()
@@ -150,12 +274,27 @@ fn the_daemons_loops_allocate_nothing_of_their_own() {
     // The driver, the controller and the generator each report.
     assert_eq!(audits.len(), 3, "{err}");
     for (what, system, iterations, pool, loans) in &audits {
-        assert!(*iterations > 100, "{what}: only {iterations} iterations audited");
+        assert!(
+            *iterations > 100,
+            "{what}: only {iterations} iterations audited"
+        );
         assert!(*loans > 0, "{what}: sent nothing while audited?");
-        assert!(*system <= 1, "{what}: {system} system allocations in {iterations} iterations");
-        assert!(*pool >= *loans, "{what}: {pool} pool blocks for {loans} loans: the loans' blocks did not come from the pool");
-        assert!(*pool <= loans + 1, "{what}: {pool} pool blocks for {loans} loans: something else allocates per iteration");
+        assert!(
+            *system <= 1,
+            "{what}: {system} system allocations in {iterations} iterations"
+        );
+        assert!(
+            *pool >= *loans,
+            "{what}: {pool} pool blocks for {loans} loans: the loans' blocks did not come from the pool"
+        );
+        assert!(
+            *pool <= loans + 1,
+            "{what}: {pool} pool blocks for {loans} loans: something else allocates per iteration"
+        );
     }
     let control: Vec<_> = audits.iter().filter(|a| a.0 == "control loop").collect();
-    assert!(control.iter().all(|a| a.2 > 5000), "the driver and the controller audited most of the run: {control:?}");
+    assert!(
+        control.iter().all(|a| a.2 > 5000),
+        "the driver and the controller audited most of the run: {control:?}"
+    );
 }

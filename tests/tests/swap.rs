@@ -25,7 +25,11 @@ fn u(v: &serde_json::Value) -> u64 {
 fn swap(ns: &str, to: &str) -> serde_json::Value {
     let mut last = String::new();
     for _ in 0..20 {
-        let out = Command::new(bin("r4")).args(["swap", to, "--json", "--namespace", ns]).stdin(Stdio::null()).output().unwrap();
+        let out = Command::new(bin("r4"))
+            .args(["swap", to, "--json", "--namespace", ns])
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
         if out.status.success() {
             return serde_json::from_slice(&out.stdout).unwrap();
         }
@@ -39,7 +43,10 @@ fn swap(ns: &str, to: &str) -> serde_json::Value {
 }
 
 fn controller<'a>(s: &'a serde_json::Value, name: &str) -> Option<&'a serde_json::Value> {
-    s["controllers"].as_array()?.iter().find(|c| c["name"] == name)
+    s["controllers"]
+        .as_array()?
+        .iter()
+        .find(|c| c["name"] == name)
 }
 
 /// Driver (real time), trajectory generator (forever) and the named controllers; the first is
@@ -50,33 +57,72 @@ fn realtime_stack(ns: &str, controllers: &[&str]) -> Vec<Daemon> {
         d.push(Daemon::start("r4-controller", ns, &["--name", c]));
     }
     d.push(Daemon::start("r4-trajgen", ns, &["--cycles", "0"]));
-    d.push(Daemon::start("r4-driver", ns, &["--mode", "realtime", "--activate", controllers[0]]));
-    eventually(Duration::from_secs(30), || status(ns).filter(|s| s["driver"]["active_controller"] == controllers[0]))
-        .unwrap_or_else(|| panic!("{} never became active: {:?}", controllers[0], status(ns)));
+    d.push(Daemon::start(
+        "r4-driver",
+        ns,
+        &["--mode", "realtime", "--activate", controllers[0]],
+    ));
+    eventually(Duration::from_secs(30), || {
+        status(ns).filter(|s| s["driver"]["active_controller"] == controllers[0])
+    })
+    .unwrap_or_else(|| panic!("{} never became active: {:?}", controllers[0], status(ns)));
     d
 }
 
 #[test]
 fn lockstep_swap_in_the_middle_of_a_move_is_bumpless() {
     let ns = unique_namespace("swap-ls");
-    let v = r4_json(&["run", "--namespace", &ns, "--controller", "feedforward", "--swap-to", "adaptive", "--swap-at-tick", "1500"]);
-    let (step, tracking) = (v["last_swap_step_nm"].as_f64().unwrap(), v["max_tracking_step_nm"].as_f64().unwrap());
-    println!("torque step at the switch {step:.4} N·m; largest tick-to-tick change in tracking {tracking:.4} N·m");
+    let v = r4_json(&[
+        "run",
+        "--namespace",
+        &ns,
+        "--controller",
+        "feedforward",
+        "--swap-to",
+        "adaptive",
+        "--swap-at-tick",
+        "1500",
+    ]);
+    let (step, tracking) = (
+        v["last_swap_step_nm"].as_f64().unwrap(),
+        v["max_tracking_step_nm"].as_f64().unwrap(),
+    );
+    println!(
+        "torque step at the switch {step:.4} N·m; largest tick-to-tick change in tracking {tracking:.4} N·m"
+    );
     assert_eq!(v["missed_ticks"], 0);
-    assert!(step <= tracking, "the switch is a bump: {step} > {tracking}");
-    let again = r4_json(&["run", "--namespace", &ns, "--controller", "feedforward", "--swap-to", "adaptive", "--swap-at-tick", "1500"]);
+    assert!(
+        step <= tracking,
+        "the switch is a bump: {step} > {tracking}"
+    );
+    let again = r4_json(&[
+        "run",
+        "--namespace",
+        &ns,
+        "--controller",
+        "feedforward",
+        "--swap-to",
+        "adaptive",
+        "--swap-at-tick",
+        "1500",
+    ]);
     assert_eq!(again["trace_sha256"], v["trace_sha256"]);
 }
 
 #[test]
-fn realtime_swaps_back_and_forth_ten_times_with_no_tick_lacking_a_valid_command_unless_the_driver_overran() {
+fn realtime_swaps_back_and_forth_ten_times_with_no_tick_lacking_a_valid_command_unless_the_driver_overran()
+ {
     let _g = lock();
     let ns = unique_namespace("swap-rt");
     let _stack = realtime_stack(&ns, &["adaptive", "feedforward"]);
     let s0 = status(&ns).unwrap();
     let mut steps = Vec::new();
     for i in 0..10 {
-        let to = if i % 2 == 0 { "feedforward" } else { "adaptive" };
+        let to = if i % 2 == 0 {
+            "feedforward"
+        } else {
+            "adaptive"
+        };
         let r = swap(&ns, to);
         assert_eq!(r["switched"], true);
         steps.push(r["torque_step_nm"].as_f64().unwrap());
@@ -84,9 +130,13 @@ fn realtime_swaps_back_and_forth_ten_times_with_no_tick_lacking_a_valid_command_
     let s1 = status(&ns).unwrap();
     let missed = u(&s1["driver"]["missed_ticks"]) - u(&s0["driver"]["missed_ticks"]);
     let overruns = u(&s1["driver"]["overruns"]) - u(&s0["driver"]["overruns"]);
-    println!("10 swaps: torque steps {steps:?} N·m; ticks without a valid command {missed} (driver overruns {overruns})");
+    println!(
+        "10 swaps: torque steps {steps:?} N·m; ticks without a valid command {missed} (driver overruns {overruns})"
+    );
     // The last swap went to adaptive; a transient missed-deadline hold resumes by itself.
-    let end = eventually(Duration::from_secs(10), || status(&ns).filter(|s| s["driver"]["active_controller"] == "adaptive"));
+    let end = eventually(Duration::from_secs(10), || {
+        status(&ns).filter(|s| s["driver"]["active_controller"] == "adaptive")
+    });
     assert!(end.is_some(), "{:?}", status(&ns));
     // Every tick without a valid command is accounted for: the driver's own overruns (the
     // platform stalled it) or ticks of a controller stall; print them for the record. On a
@@ -96,7 +146,10 @@ fn realtime_swaps_back_and_forth_ten_times_with_no_tick_lacking_a_valid_command_
     // Where the platform held every deadline of the driver (a control PC: no overrun during
     // the swaps), a tick without a valid command is the stack's fault: there must be none.
     if overruns == 0 {
-        assert_eq!(missed, 0, "ticks without a valid command although the driver never overran");
+        assert_eq!(
+            missed, 0,
+            "ticks without a valid command although the driver never overran"
+        );
     }
 }
 
@@ -111,18 +164,38 @@ fn killing_the_active_controller_twenty_times_holds_and_recovers() {
         let ctl = stack.remove(0);
         ctl.kill9();
         let held = eventually(Duration::from_secs(10), || {
-            status(&ns).filter(|s| s["driver"]["active_controller"].is_null() && s["driver"]["fallback"].as_str().unwrap_or("").starts_with("hold"))
+            status(&ns).filter(|s| {
+                s["driver"]["active_controller"].is_null()
+                    && s["driver"]["fallback"]
+                        .as_str()
+                        .unwrap_or("")
+                        .starts_with("hold")
+            })
         })
         .unwrap_or_else(|| panic!("round {round}: the driver did not hold: {:?}", status(&ns)));
         let ticks = u(&held["driver"]["last_loss_to_hold_ticks"]);
         loss_to_hold.push(ticks);
-        assert!(ticks <= bound, "round {round}: {ticks} ticks from the loss to the hold");
+        assert!(
+            ticks <= bound,
+            "round {round}: {ticks} ticks from the loss to the hold"
+        );
         // A restarted controller re-attaches in standby and is activated again.
-        stack.insert(0, Daemon::start("r4-controller", &ns, &["--name", "adaptive"]));
+        stack.insert(
+            0,
+            Daemon::start("r4-controller", &ns, &["--name", "adaptive"]),
+        );
         eventually(Duration::from_secs(20), || {
-            status(&ns).filter(|s| controller(s, "adaptive").is_some_and(|c| c["state"] == "standby" && u(&c["consecutive_valid"]) >= 20))
+            status(&ns).filter(|s| {
+                controller(s, "adaptive")
+                    .is_some_and(|c| c["state"] == "standby" && u(&c["consecutive_valid"]) >= 20)
+            })
         })
-        .unwrap_or_else(|| panic!("round {round}: the restarted controller is not healthy: {:?}", status(&ns)));
+        .unwrap_or_else(|| {
+            panic!(
+                "round {round}: the restarted controller is not healthy: {:?}",
+                status(&ns)
+            )
+        });
         let r = swap(&ns, "adaptive");
         assert_eq!(r["switched"], true, "round {round}");
     }
@@ -130,9 +203,15 @@ fn killing_the_active_controller_twenty_times_holds_and_recovers() {
     // No stale resources accumulate: no dead node of this namespace is left.
     let left = namespace_resources(&ns);
     assert!(!left.iter().any(|r| r.contains("(dead)")), "{left:?}");
-    let controller_nodes = left.iter().filter(|r| r.starts_with("node") && r.contains("controller/")).count();
+    let controller_nodes = left
+        .iter()
+        .filter(|r| r.starts_with("node") && r.contains("controller/"))
+        .count();
     assert_eq!(controller_nodes, 1, "{left:?}");
-    assert!(stack.iter_mut().all(|d| d.is_running()), "the driver and the generator stayed up");
+    assert!(
+        stack.iter_mut().all(|d| d.is_running()),
+        "the driver and the generator stayed up"
+    );
 }
 
 #[test]
@@ -141,7 +220,9 @@ fn a_dead_trajectory_generator_means_holding_the_last_point_then_resuming_withou
     let ns = unique_namespace("tg");
     let mut stack = realtime_stack(&ns, &["adaptive"]);
     let probe = r4_bus::Bus::open(&ns, "test-probe").unwrap();
-    let mut refs = probe.subscriber::<r4_bus::Reference>(r4_bus::services::DEEP_BUFFER).unwrap();
+    let mut refs = probe
+        .subscriber::<r4_bus::Reference>(r4_bus::services::DEEP_BUFFER)
+        .unwrap();
     // Every State, from the driver's tick log (the State topic itself keeps 12.8 ms).
     let mut states = probe.subscriber::<r4_bus::TickLog>(1024).unwrap();
     std::thread::sleep(Duration::from_millis(300));
@@ -150,7 +231,9 @@ fn a_dead_trajectory_generator_means_holding_the_last_point_then_resuming_withou
     // The controller holds the last point; the driver keeps it active (a transient
     // missed-deadline hold of this shared machine resumes by itself).
     std::thread::sleep(Duration::from_millis(500));
-    let s = eventually(Duration::from_secs(10), || status(&ns).filter(|s| s["driver"]["active_controller"] == "adaptive"));
+    let s = eventually(Duration::from_secs(10), || {
+        status(&ns).filter(|s| s["driver"]["active_controller"] == "adaptive")
+    });
     assert!(s.is_some(), "{:?}", status(&ns));
     // Drain what came before the restart; the held point is the last reference published.
     let mut last_old = None;
@@ -158,7 +241,8 @@ fn a_dead_trajectory_generator_means_holding_the_last_point_then_resuming_withou
     let last_old = last_old.expect("references were published");
     states.drain(|_| {}).unwrap();
     stack.insert(1, Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]));
-    let first_new = eventually(Duration::from_secs(10), || refs.receive().ok().flatten()).expect("the new generator publishes");
+    let first_new = eventually(Duration::from_secs(10), || refs.receive().ok().flatten())
+        .expect("the new generator publishes");
     let dist = |a: [f64; 3], b: [f64; 3]| (0..3).map(|i| (a[i] - b[i]).abs()).fold(0.0, f64::max);
     let jump = dist(first_new.x_d, last_old.x_d);
     // Where the robot was when the new generator started (the newest State up to that tick).
@@ -172,7 +256,9 @@ fn a_dead_trajectory_generator_means_holding_the_last_point_then_resuming_withou
             }
         })
         .unwrap();
-    let from_robot = robot_at.map(|x| dist(first_new.x_d, x)).unwrap_or(f64::INFINITY);
+    let from_robot = robot_at
+        .map(|x| dist(first_new.x_d, x))
+        .unwrap_or(f64::INFINITY);
     println!(
         "held at {:?}; new plan starts at {:?} (tick {} after {}): {jump:e} m from the held point, {from_robot:e} m from the robot",
         last_old.x_d, first_new.x_d, first_new.tick, last_old.tick
@@ -182,7 +268,10 @@ fn a_dead_trajectory_generator_means_holding_the_last_point_then_resuming_withou
     // possibly begun while the robot still moved toward that point), the driver holds the robot
     // where it was and the new references start there, at the robot. Either way no jump: a plan
     // that restarted from the cycle's start would be centimetres from both.
-    assert!(jump < 1e-3 || from_robot < 1e-3, "the reference jumped: {jump} m from the held point, {from_robot} m from the robot");
+    assert!(
+        jump < 1e-3 || from_robot < 1e-3,
+        "the reference jumped: {jump} m from the held point, {from_robot} m from the robot"
+    );
     assert!(first_new.tick > last_old.tick);
     assert_eq!(first_new.x_dot_d, [0.0; 3], "the new plan starts at rest");
     // And it moves again: a new plan's approach and cycles follow.

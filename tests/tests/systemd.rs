@@ -36,17 +36,32 @@ fn which(cmd: &str) -> Option<PathBuf> {
 }
 
 fn run(cmd: &mut Command) -> Output {
-    cmd.stdin(Stdio::null()).output().unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"))
+    cmd.stdin(Stdio::null())
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"))
 }
 
 fn text(out: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
 }
 
 /// `r4 install --root ROOT EXTRA...` from the built binaries; panics with its output on failure.
 fn install_into(root: &Path, extra: &[&str]) -> String {
-    let out = run(Command::new(bin("r4")).arg("install").arg("--root").arg(root).args(extra));
-    assert!(out.status.success(), "r4 install --root {} failed:\n{}", root.display(), text(&out));
+    let out = run(Command::new(bin("r4"))
+        .arg("install")
+        .arg("--root")
+        .arg(root)
+        .args(extra));
+    assert!(
+        out.status.success(),
+        "r4 install --root {} failed:\n{}",
+        root.display(),
+        text(&out)
+    );
     text(&out)
 }
 
@@ -59,7 +74,10 @@ fn install_into(root: &Path, extra: &[&str]) -> String {
 #[test]
 fn systemd_analyze_verify_prints_nothing_for_every_unit() {
     let Some(analyze) = which("systemd-analyze") else {
-        return skip("systemd_analyze_verify_prints_nothing_for_every_unit", "systemd-analyze is not installed (Debian package systemd; .ci/run installs it)");
+        return skip(
+            "systemd_analyze_verify_prints_nothing_for_every_unit",
+            "systemd-analyze is not installed (Debian package systemd; .ci/run installs it)",
+        );
     };
     let root = TempDir::new("units");
     install_into(&root.path, &[]);
@@ -77,55 +95,130 @@ fn systemd_analyze_verify_prints_nothing_for_every_unit() {
             continue;
         }
         let body = std::fs::read_to_string(&p).unwrap();
-        let body = body.replace("ExecStart=/usr/local/bin/", &format!("ExecStart={}/", bin.display()));
+        let body = body.replace(
+            "ExecStart=/usr/local/bin/",
+            &format!("ExecStart={}/", bin.display()),
+        );
         std::fs::write(checked.join(&name), body).unwrap();
         names.push(name);
     }
     names.sort();
-    for expected in ["r4-controller@.service", "r4-driver.service", "r4-logger.service", "r4-trajgen.service", "r4.target"] {
-        assert!(names.iter().any(|n| n == expected), "r4 install did not install {expected}: {names:?}");
+    for expected in [
+        "r4-controller@.service",
+        "r4-driver.service",
+        "r4-logger.service",
+        "r4-trajgen.service",
+        "r4.target",
+    ] {
+        assert!(
+            names.iter().any(|n| n == expected),
+            "r4 install did not install {expected}: {names:?}"
+        );
     }
     // The shipped CPU drop-in, loaded as a real drop-in of the driver.
-    std::fs::copy(units.join("r4-driver.service.d/cpu.conf.example"), checked.join("r4-driver.service.d/cpu.conf")).unwrap();
+    std::fs::copy(
+        units.join("r4-driver.service.d/cpu.conf.example"),
+        checked.join("r4-driver.service.d/cpu.conf"),
+    )
+    .unwrap();
     // A template is verified through an instance, as systemd would load it.
-    std::os::unix::fs::symlink("r4-controller@.service", checked.join("r4-controller@adaptive.service")).unwrap();
-    let mut args: Vec<PathBuf> = names.iter().filter(|n| !n.ends_with("@.service")).map(|n| checked.join(n)).collect();
+    std::os::unix::fs::symlink(
+        "r4-controller@.service",
+        checked.join("r4-controller@adaptive.service"),
+    )
+    .unwrap();
+    let mut args: Vec<PathBuf> = names
+        .iter()
+        .filter(|n| !n.ends_with("@.service"))
+        .map(|n| checked.join(n))
+        .collect();
     args.push(checked.join("r4-controller@adaptive.service"));
     let out = run(Command::new(analyze).arg("verify").args(&args));
     let said = text(&out);
-    assert!(out.status.success() && said.trim().is_empty(), "systemd-analyze verify {names:?} ({}):\n{said}", out.status);
+    assert!(
+        out.status.success() && said.trim().is_empty(),
+        "systemd-analyze verify {names:?} ({}):\n{said}",
+        out.status
+    );
     println!("systemd-analyze verify: {} units, no output", args.len());
 }
 
 #[test]
 fn install_dry_run_changes_nothing_and_uninstall_removes_what_install_put() {
     let root = TempDir::new("install");
-    let dry = run(Command::new(bin("r4")).args(["install", "--dry-run", "--root"]).arg(&root.path));
+    let dry = run(Command::new(bin("r4"))
+        .args(["install", "--dry-run", "--root"])
+        .arg(&root.path));
     assert!(dry.status.success(), "r4 install --dry-run: {}", text(&dry));
-    assert!(text(&dry).contains("would install"), "the dry run prints its plan: {}", text(&dry));
-    assert_eq!(std::fs::read_dir(&root.path).unwrap().count(), 0, "a dry run wrote files");
+    assert!(
+        text(&dry).contains("would install"),
+        "the dry run prints its plan: {}",
+        text(&dry)
+    );
+    assert_eq!(
+        std::fs::read_dir(&root.path).unwrap().count(),
+        0,
+        "a dry run wrote files"
+    );
 
     let said = install_into(&root.path, &["--prefix", "/opt/r4"]);
-    let driver_unit = std::fs::read_to_string(root.path.join("etc/systemd/system/r4-driver.service")).unwrap();
-    assert!(driver_unit.contains("ExecStart=/opt/r4/bin/r4-driver "), "ExecStart follows --prefix:\n{driver_unit}");
+    let driver_unit =
+        std::fs::read_to_string(root.path.join("etc/systemd/system/r4-driver.service")).unwrap();
+    assert!(
+        driver_unit.contains("ExecStart=/opt/r4/bin/r4-driver "),
+        "ExecStart follows --prefix:\n{driver_unit}"
+    );
     assert!(root.path.join("opt/r4/bin/r4-driver").is_file(), "{said}");
     let wants = root.path.join("etc/systemd/system/r4.target.wants");
-    assert_eq!(std::fs::read_link(wants.join("r4-controller@adaptive.service")).unwrap(), Path::new("/etc/systemd/system/r4-controller@.service"));
-    assert!(root.path.join("etc/r4/robot.toml").is_file() && root.path.join("etc/r4/controllers/feedforward.toml").is_file());
+    assert_eq!(
+        std::fs::read_link(wants.join("r4-controller@adaptive.service")).unwrap(),
+        Path::new("/etc/systemd/system/r4-controller@.service")
+    );
+    assert!(
+        root.path.join("etc/r4/robot.toml").is_file()
+            && root
+                .path
+                .join("etc/r4/controllers/feedforward.toml")
+                .is_file()
+    );
     let env = std::fs::read_to_string(root.path.join("etc/r4/r4.env")).unwrap();
     assert!(env.contains("R4_DEFAULT_CONTROLLER=adaptive"), "{env}");
 
     // A second install keeps the site's configuration.
-    std::fs::write(root.path.join("etc/r4/r4.env"), "R4_NAMESPACE=site\nR4_DEFAULT_CONTROLLER=feedforward\n").unwrap();
+    std::fs::write(
+        root.path.join("etc/r4/r4.env"),
+        "R4_NAMESPACE=site\nR4_DEFAULT_CONTROLLER=feedforward\n",
+    )
+    .unwrap();
     let again = install_into(&root.path, &["--prefix", "/opt/r4"]);
-    assert!(again.contains("kept") && std::fs::read_to_string(root.path.join("etc/r4/r4.env")).unwrap().contains("site"), "{again}");
-    assert!(std::fs::symlink_metadata(wants.join("r4-controller@feedforward.service")).is_ok(), "the default controller of r4.env is linked:\n{again}");
+    assert!(
+        again.contains("kept")
+            && std::fs::read_to_string(root.path.join("etc/r4/r4.env"))
+                .unwrap()
+                .contains("site"),
+        "{again}"
+    );
+    assert!(
+        std::fs::symlink_metadata(wants.join("r4-controller@feedforward.service")).is_ok(),
+        "the default controller of r4.env is linked:\n{again}"
+    );
 
-    let out = run(Command::new(bin("r4")).args(["uninstall", "--prefix", "/opt/r4", "--root"]).arg(&root.path));
+    let out = run(Command::new(bin("r4"))
+        .args(["uninstall", "--prefix", "/opt/r4", "--root"])
+        .arg(&root.path));
     assert!(out.status.success(), "r4 uninstall: {}", text(&out));
-    assert!(!root.path.join("etc/systemd/system/r4-driver.service").exists() && !wants.exists());
+    assert!(
+        !root
+            .path
+            .join("etc/systemd/system/r4-driver.service")
+            .exists()
+            && !wants.exists()
+    );
     assert!(!root.path.join("opt/r4/bin/r4-driver").exists());
-    assert!(root.path.join("etc/r4/robot.toml").is_file(), "uninstall keeps the configuration");
+    assert!(
+        root.path.join("etc/r4/robot.toml").is_file(),
+        "uninstall keeps the configuration"
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -139,8 +232,10 @@ struct NotifySocket {
 
 impl NotifySocket {
     fn bind(path: PathBuf) -> NotifySocket {
-        let sock = UnixDatagram::bind(&path).unwrap_or_else(|e| panic!("bind {}: {e}", path.display()));
-        sock.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+        let sock =
+            UnixDatagram::bind(&path).unwrap_or_else(|e| panic!("bind {}: {e}", path.display()));
+        sock.set_read_timeout(Some(Duration::from_millis(50)))
+            .unwrap();
         NotifySocket { sock, path }
     }
 
@@ -151,7 +246,11 @@ impl NotifySocket {
         let mut buf = [0u8; 4096];
         while Instant::now() < end {
             if let Ok(n) = self.sock.recv(&mut buf) {
-                got.extend(String::from_utf8_lossy(&buf[..n]).lines().map(str::to_string));
+                got.extend(
+                    String::from_utf8_lossy(&buf[..n])
+                        .lines()
+                        .map(str::to_string),
+                );
             }
         }
         got
@@ -195,7 +294,9 @@ fn signal(pid: i32, sig: i32) {
 fn driver_notifies_ready_feeds_the_watchdog_only_while_its_loop_advances_and_notifies_stopping() {
     let ns = unique_namespace("sdnotify");
     let dir = TempDir::new("sdnotify");
-    let robot = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot.toml")).unwrap();
+    let robot =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot.toml"))
+            .unwrap();
     let stalled = set_lockstep_timeout(&robot, 600000);
     std::fs::write(dir.join("robot.toml"), stalled).unwrap();
     let cfg = dir.path.to_string_lossy().into_owned();
@@ -217,29 +318,55 @@ fn driver_notifies_ready_feeds_the_watchdog_only_while_its_loop_advances_and_not
     let mut controller = KillOnDrop(start("r4-controller", &ctl_sock, &["--name", "adaptive"]));
     ctl_sock.expect("READY=1", Duration::from_secs(30));
     let _trajgen = Daemon::start("r4-trajgen", &ns, &["--cycles", "0", "--config-dir", &cfg]);
-    let mut driver = KillOnDrop(start("r4-driver", &drv_sock, &["--mode", "lockstep", "--activate", "adaptive"]));
+    let mut driver = KillOnDrop(start(
+        "r4-driver",
+        &drv_sock,
+        &["--mode", "lockstep", "--activate", "adaptive"],
+    ));
 
     let before = drv_sock.expect("READY=1", Duration::from_secs(60));
-    assert_eq!(count(&before, "WATCHDOG=1"), 0, "WATCHDOG before READY: {before:?}");
+    assert_eq!(
+        count(&before, "WATCHDOG=1"),
+        0,
+        "WATCHDOG before READY: {before:?}"
+    );
     // READY means the driver's services exist: it answers a status request.
-    assert!(eventually(Duration::from_secs(10), || status(&ns)).is_some(), "READY=1 came but the driver does not answer");
+    assert!(
+        eventually(Duration::from_secs(10), || status(&ns)).is_some(),
+        "READY=1 came but the driver does not answer"
+    );
     let healthy = drv_sock.collect(Duration::from_secs(2));
-    println!("healthy, 2 s: {} × WATCHDOG=1", count(&healthy, "WATCHDOG=1"));
-    assert!(count(&healthy, "WATCHDOG=1") >= 3, "the watchdog is not fed while the loop runs: {healthy:?}");
+    println!(
+        "healthy, 2 s: {} × WATCHDOG=1",
+        count(&healthy, "WATCHDOG=1")
+    );
+    assert!(
+        count(&healthy, "WATCHDOG=1") >= 3,
+        "the watchdog is not fed while the loop runs: {healthy:?}"
+    );
 
     // Stall the loop: the driver now waits for a command that does not come.
     signal(controller.0.id() as i32, libc::SIGSTOP);
     let stalled = drv_sock.collect(Duration::from_secs(3));
-    println!("stalled, 3 s: {} × WATCHDOG=1", count(&stalled, "WATCHDOG=1"));
+    println!(
+        "stalled, 3 s: {} × WATCHDOG=1",
+        count(&stalled, "WATCHDOG=1")
+    );
     // At most the one check that saw the last beats before the stall.
-    assert!(count(&stalled, "WATCHDOG=1") <= 1, "the watchdog was fed while the loop was stalled: {stalled:?}");
+    assert!(
+        count(&stalled, "WATCHDOG=1") <= 1,
+        "the watchdog was fed while the loop was stalled: {stalled:?}"
+    );
 
     signal(controller.0.id() as i32, libc::SIGCONT);
     drv_sock.expect("WATCHDOG=1", Duration::from_secs(30));
 
     signal(driver.0.id() as i32, libc::SIGTERM);
     drv_sock.expect("STOPPING=1", Duration::from_secs(30));
-    assert!(wait_exit(&mut driver.0, Duration::from_secs(30)).is_some_and(|s| s.success()), "the driver did not exit 0 on SIGTERM");
+    assert!(
+        wait_exit(&mut driver.0, Duration::from_secs(30)).is_some_and(|s| s.success()),
+        "the driver did not exit 0 on SIGTERM"
+    );
     signal(controller.0.id() as i32, libc::SIGTERM);
     ctl_sock.expect("STOPPING=1", Duration::from_secs(30));
     assert!(wait_exit(&mut controller.0, Duration::from_secs(30)).is_some_and(|s| s.success()));
@@ -267,11 +394,21 @@ struct TempUser {
 impl TempUser {
     fn create(tag: &str) -> TempUser {
         let name = format!("r4t{tag}{}", std::process::id() % 100_000);
-        let out = run(Command::new(which("useradd").expect("useradd")).args(["--system", "--user-group", "--no-create-home", "--shell", "/usr/sbin/nologin", &name]));
+        let out = run(Command::new(which("useradd").expect("useradd")).args([
+            "--system",
+            "--user-group",
+            "--no-create-home",
+            "--shell",
+            "/usr/sbin/nologin",
+            &name,
+        ]));
         assert!(out.status.success(), "useradd {name}: {}", text(&out));
         let id = |flag: &str| -> u32 {
             let out = run(Command::new("id").args([flag, &name]));
-            String::from_utf8_lossy(&out.stdout).trim().parse().unwrap_or_else(|_| panic!("id {flag} {name}: {}", text(&out)))
+            String::from_utf8_lossy(&out.stdout)
+                .trim()
+                .parse()
+                .unwrap_or_else(|_| panic!("id {flag} {name}: {}", text(&out)))
         };
         let (uid, gid) = (id("-u"), id("-g"));
         TempUser { name, uid, gid }
@@ -281,7 +418,10 @@ impl TempUser {
     fn command(&self, program: &Path) -> Command {
         let mut c = Command::new(program);
         // Started by root with a uid, std also drops the supplementary groups.
-        c.uid(self.uid).gid(self.gid).env("HOME", "/nonexistent").env_remove("R4_NAMESPACE");
+        c.uid(self.uid)
+            .gid(self.gid)
+            .env("HOME", "/nonexistent")
+            .env_remove("R4_NAMESPACE");
         c
     }
 }
@@ -289,7 +429,11 @@ impl TempUser {
 impl Drop for TempUser {
     fn drop(&mut self) {
         if let Some(userdel) = which("userdel") {
-            let _ = Command::new(userdel).arg(&self.name).stdout(Stdio::null()).stderr(Stdio::null()).status();
+            let _ = Command::new(userdel)
+                .arg(&self.name)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .status();
         }
     }
 }
@@ -308,8 +452,15 @@ fn another_user_can_neither_read_the_samples_nor_send_a_swap() {
     let ns = unique_namespace("access");
     let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
     let _trajgen = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
-    let _drv = Daemon::start("r4-driver", &ns, &["--mode", "realtime", "--no-rt", "--activate", "adaptive"]);
-    assert!(eventually(Duration::from_secs(30), || status(&ns)).is_some(), "the stack's owner cannot reach its driver");
+    let _drv = Daemon::start(
+        "r4-driver",
+        &ns,
+        &["--mode", "realtime", "--no-rt", "--activate", "adaptive"],
+    );
+    assert!(
+        eventually(Duration::from_secs(30), || status(&ns)).is_some(),
+        "the stack's owner cannot reach its driver"
+    );
 
     let other = TempUser::create("acc");
     // A copy the other user may execute wherever the build folder lives.
@@ -323,8 +474,16 @@ fn another_user_can_neither_read_the_samples_nor_send_a_swap() {
         let out = run(other.command(&r4).args(&args).args(["--namespace", &ns]));
         let said = text(&out);
         println!("{} as {}: {}", args.join(" "), other.name, said.trim());
-        assert!(!out.status.success(), "r4 {} as another user succeeded: {said}", args.join(" "));
-        assert!(said.contains("permission denied") && said.contains("belong to user root"), "r4 {} as another user: {said}", args.join(" "));
+        assert!(
+            !out.status.success(),
+            "r4 {} as another user succeeded: {said}",
+            args.join(" ")
+        );
+        assert!(
+            said.contains("permission denied") && said.contains("belong to user root"),
+            "r4 {} as another user: {said}",
+            args.join(" ")
+        );
     }
 
     // Below the tool: the samples themselves. iceoryx2 makes every segment 0600 for its creator.
@@ -333,24 +492,46 @@ fn another_user_can_neither_read_the_samples_nor_send_a_swap() {
         let p = e.path();
         let meta = e.metadata().unwrap();
         use std::os::unix::fs::MetadataExt;
-        let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         // The one exception, by iceoryx2's design: its node counter (4 bytes, used to make
         // unique ids; no samples) is shared by every user of the machine, read-write.
         if name.ends_with(".global_mgmt") {
             continue;
         }
         if name.starts_with("iox2_") && meta.uid() == 0 {
-            assert_eq!(meta.mode() & 0o077, 0, "{} is open to group or others ({:o})", p.display(), meta.mode());
+            assert_eq!(
+                meta.mode() & 0o077,
+                0,
+                "{} is open to group or others ({:o})",
+                p.display(),
+                meta.mode()
+            );
             files.push(p);
         }
     }
-    assert!(!files.is_empty(), "no iceoryx2 shared memory in /dev/shm while a stack runs");
+    assert!(
+        !files.is_empty(),
+        "no iceoryx2 shared memory in /dev/shm while a stack runs"
+    );
     let probe = r#"for f in "$@"; do head -c 1 "$f" >/dev/null 2>&1 && echo "$f"; done; true"#;
-    let out = run(other.command(Path::new("/bin/sh")).args(["-c", probe, "sh"]).args(&files));
+    let out = run(other
+        .command(Path::new("/bin/sh"))
+        .args(["-c", probe, "sh"])
+        .args(&files));
     assert!(out.status.success(), "{}", text(&out));
     let readable = String::from_utf8_lossy(&out.stdout).trim().to_string();
-    assert!(readable.is_empty(), "another user could read shared memory of the stack:\n{readable}");
-    println!("{} shared memory files of root's stacks, none readable by {}", files.len(), other.name);
+    assert!(
+        readable.is_empty(),
+        "another user could read shared memory of the stack:\n{readable}"
+    );
+    println!(
+        "{} shared memory files of root's stacks, none readable by {}",
+        files.len(),
+        other.name
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -365,7 +546,9 @@ const ROOTFS_CACHE: &str = "/var/cache/r4-test-rootfs";
 const CONTAINER_PATH: &str = "PATH=/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin";
 
 fn rootfs() -> PathBuf {
-    let base = std::env::var_os("R4_TEST_ROOTFS_CACHE").map(PathBuf::from).unwrap_or_else(|| PathBuf::from(ROOTFS_CACHE));
+    let base = std::env::var_os("R4_TEST_ROOTFS_CACHE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(ROOTFS_CACHE));
     let dir = base.join(ROOTFS_KEY);
     if dir.join(".r4-complete").exists() {
         return dir;
@@ -374,11 +557,22 @@ fn rootfs() -> PathBuf {
     let partial = base.join(format!("{ROOTFS_KEY}.partial-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&partial);
     let t0 = Instant::now();
-    println!("making the container's root file system with debootstrap (once; cached in {})", dir.display());
+    println!(
+        "making the container's root file system with debootstrap (once; cached in {})",
+        dir.display()
+    );
     let out = run(Command::new(which("debootstrap").expect("debootstrap"))
-        .args(["--variant=minbase", "--include=systemd,systemd-sysv,dbus", "bookworm"])
+        .args([
+            "--variant=minbase",
+            "--include=systemd,systemd-sysv,dbus",
+            "bookworm",
+        ])
         .arg(&partial));
-    assert!(out.status.success(), "debootstrap failed (it needs the Debian mirror):\n{}", text(&out));
+    assert!(
+        out.status.success(),
+        "debootstrap failed (it needs the Debian mirror):\n{}",
+        text(&out)
+    );
     std::fs::write(partial.join(".r4-complete"), ROOTFS_KEY).unwrap();
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::rename(&partial, &dir).unwrap();
@@ -388,14 +582,30 @@ fn rootfs() -> PathBuf {
 
 /// debootstrap and systemd-nspawn, installed from Debian's packages when missing.
 fn container_tools() -> Result<(), String> {
-    let missing = || ["debootstrap", "systemd-nspawn", "nsenter"].into_iter().filter(|c| which(c).is_none()).collect::<Vec<_>>();
+    let missing = || {
+        ["debootstrap", "systemd-nspawn", "nsenter"]
+            .into_iter()
+            .filter(|c| which(c).is_none())
+            .collect::<Vec<_>>()
+    };
     if missing().is_empty() {
         return Ok(());
     }
     if let Some(apt) = which("apt-get") {
-        let _ = Command::new(&apt).args(["-qq", "update"]).stdout(Stdio::null()).stderr(Stdio::null()).status();
         let _ = Command::new(&apt)
-            .args(["install", "-y", "-qq", "debootstrap", "systemd-container", "util-linux"])
+            .args(["-qq", "update"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status();
+        let _ = Command::new(&apt)
+            .args([
+                "install",
+                "-y",
+                "-qq",
+                "debootstrap",
+                "systemd-container",
+                "util-linux",
+            ])
             .env("DEBIAN_FRONTEND", "noninteractive")
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -403,7 +613,10 @@ fn container_tools() -> Result<(), String> {
     }
     match missing() {
         m if m.is_empty() => Ok(()),
-        m => Err(format!("{} not installed and not installable here (Debian packages debootstrap, systemd-container)", m.join(", "))),
+        m => Err(format!(
+            "{} not installed and not installable here (Debian packages debootstrap, systemd-container)",
+            m.join(", ")
+        )),
     }
 }
 
@@ -418,7 +631,14 @@ impl Container {
         let log = std::fs::File::create(log).unwrap();
         let nspawn = Command::new(which("systemd-nspawn").unwrap())
             // No machined on the host to register with, and no scope unit to create.
-            .args(["--quiet", "--boot", "--register=no", "--keep-unit", "--console=read-only", "-D"])
+            .args([
+                "--quiet",
+                "--boot",
+                "--register=no",
+                "--keep-unit",
+                "--console=read-only",
+                "-D",
+            ])
             .arg(root)
             .stdin(Stdio::null())
             .stdout(log.try_clone().unwrap())
@@ -428,7 +648,9 @@ impl Container {
         let mut c = Container { nspawn, pid1: 0 };
         let nspawn_pid = c.nspawn.id();
         c.pid1 = eventually(Duration::from_secs(60), || {
-            let children = std::fs::read_to_string(format!("/proc/{nspawn_pid}/task/{nspawn_pid}/children")).ok()?;
+            let children =
+                std::fs::read_to_string(format!("/proc/{nspawn_pid}/task/{nspawn_pid}/children"))
+                    .ok()?;
             let pid: i32 = children.split_whitespace().next()?.parse().ok()?;
             let comm = std::fs::read_to_string(format!("/proc/{pid}/comm")).ok()?;
             (comm.trim() == "systemd").then_some(pid)
@@ -444,20 +666,37 @@ impl Container {
         })
         .unwrap_or_else(|| panic!("the container's systemd did not finish booting: {last}"));
         if state == "degraded" {
-            println!("the container booted degraded: {}", c.sh("systemctl --failed --no-legend"));
+            println!(
+                "the container booted degraded: {}",
+                c.sh("systemctl --failed --no-legend")
+            );
         }
         c
     }
 
     /// Runs a command inside the container (all its namespaces), with a clean environment.
     fn exec(&self, argv: &[&str]) -> Output {
-        run(Command::new("nsenter").args(["-t", &self.pid1.to_string(), "-a", "env", "-i", CONTAINER_PATH]).args(argv))
+        run(Command::new("nsenter")
+            .args([
+                "-t",
+                &self.pid1.to_string(),
+                "-a",
+                "env",
+                "-i",
+                CONTAINER_PATH,
+            ])
+            .args(argv))
     }
 
     /// Runs a shell line inside; panics with its output unless it succeeds; returns stdout.
     fn sh(&self, line: &str) -> String {
         let out = self.exec(&["sh", "-c", line]);
-        assert!(out.status.success(), "in the container, `{line}` failed ({}):\n{}", out.status, text(&out));
+        assert!(
+            out.status.success(),
+            "in the container, `{line}` failed ({}):\n{}",
+            out.status,
+            text(&out)
+        );
         String::from_utf8_lossy(&out.stdout).trim().to_string()
     }
 
@@ -467,12 +706,26 @@ impl Container {
 
     fn status(&self) -> Option<serde_json::Value> {
         let out = self.exec(&["r4", "status", "--json"]);
-        out.status.success().then(|| serde_json::from_slice(&out.stdout).ok()).flatten()
+        out.status
+            .success()
+            .then(|| serde_json::from_slice(&out.stdout).ok())
+            .flatten()
     }
 
-    fn wait_status(&self, what: &str, mut ok: impl FnMut(&serde_json::Value) -> bool) -> serde_json::Value {
-        eventually(Duration::from_secs(60), || self.status().filter(|s| ok(s)))
-            .unwrap_or_else(|| panic!("the driver never reported {what}: {:?}\njournal:\n{}", self.status(), self.journal()))
+    fn wait_status(
+        &self,
+        what: &str,
+        mut ok: impl FnMut(&serde_json::Value) -> bool,
+    ) -> serde_json::Value {
+        eventually(Duration::from_secs(60), || self.status().filter(|s| ok(s))).unwrap_or_else(
+            || {
+                panic!(
+                    "the driver never reported {what}: {:?}\njournal:\n{}",
+                    self.status(),
+                    self.journal()
+                )
+            },
+        )
     }
 
     /// `r4 swap NAME`, retried while the candidate is not yet healthy (it just started).
@@ -487,7 +740,12 @@ impl Container {
     }
 
     fn journal(&self) -> String {
-        String::from_utf8_lossy(&self.exec(&["journalctl", "-b", "--no-pager", "-n", "60", "-u", "r4*"]).stdout).into_owned()
+        String::from_utf8_lossy(
+            &self
+                .exec(&["journalctl", "-b", "--no-pager", "-n", "60", "-u", "r4*"])
+                .stdout,
+        )
+        .into_owned()
     }
 
     fn restarts(&self, unit: &str) -> u64 {
@@ -498,7 +756,10 @@ impl Container {
 impl Drop for Container {
     fn drop(&mut self) {
         let _ = self.exec(&["systemctl", "poweroff"]);
-        let exited = eventually(Duration::from_secs(60), || self.nspawn.try_wait().ok().flatten()).is_some();
+        let exited = eventually(Duration::from_secs(60), || {
+            self.nspawn.try_wait().ok().flatten()
+        })
+        .is_some();
         if !exited {
             // SAFETY: the container's PID 1, started by this test; killing it ends the container.
             unsafe { libc::kill(self.pid1, libc::SIGKILL) };
@@ -517,11 +778,17 @@ impl Drop for RemoveOnDrop {
 }
 
 fn controller<'a>(s: &'a serde_json::Value, name: &str) -> Option<&'a serde_json::Value> {
-    s["controllers"].as_array()?.iter().find(|c| c["name"] == name)
+    s["controllers"]
+        .as_array()?
+        .iter()
+        .find(|c| c["name"] == name)
 }
 
 fn state_of(s: &serde_json::Value, name: &str) -> String {
-    controller(s, name).and_then(|c| c["state"].as_str()).unwrap_or("absent").to_string()
+    controller(s, name)
+        .and_then(|c| c["state"].as_str())
+        .unwrap_or("absent")
+        .to_string()
 }
 
 fn active(s: &serde_json::Value) -> Option<&str> {
@@ -559,8 +826,15 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
     let root = work.join("root");
     // 250 MB: removed even when the test fails (after the container is down: `c` drops first).
     let _remove_root = RemoveOnDrop(root.clone());
-    let out = run(Command::new("cp").args(["-a", "--reflink=auto"]).arg(&cached).arg(&root));
-    assert!(out.status.success(), "copying the root file system: {}", text(&out));
+    let out = run(Command::new("cp")
+        .args(["-a", "--reflink=auto"])
+        .arg(&cached)
+        .arg(&root));
+    assert!(
+        out.status.success(),
+        "copying the root file system: {}",
+        text(&out)
+    );
     let t_rootfs = t0.elapsed();
 
     let cfg = work.join("config");
@@ -577,9 +851,16 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
         }
     }
     let said = install_into(&root, &["--config-from", cfg.to_str().unwrap()]);
-    assert!(said.contains("useradd"), "r4 install did not create the user r4:\n{said}");
+    assert!(
+        said.contains("useradd"),
+        "r4 install did not create the user r4:\n{said}"
+    );
     let dropin = root.join("etc/systemd/system/r4-driver.service.d/test-lockstep.conf");
-    std::fs::write(&dropin, "[Service]\nExecStart=\nExecStart=/usr/local/bin/r4-driver --mode lockstep\n").unwrap();
+    std::fs::write(
+        &dropin,
+        "[Service]\nExecStart=\nExecStart=/usr/local/bin/r4-driver --mode lockstep\n",
+    )
+    .unwrap();
 
     let c = Container::boot(&root, &work.join("console.log"));
     let t_boot = t0.elapsed();
@@ -595,43 +876,92 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
     // Start: `systemctl start` returns once the driver sent READY=1 (Type=notify).
     c.sh("systemctl start r4.target");
     for unit in ["r4-driver", "r4-trajgen", "r4-controller@adaptive"] {
-        assert_eq!(c.prop(unit, "ActiveState"), "active", "{unit}:\n{}", c.journal());
+        assert_eq!(
+            c.prop(unit, "ActiveState"),
+            "active",
+            "{unit}:\n{}",
+            c.journal()
+        );
     }
     // The watchdog in force (systemd reports it for a running service).
     assert_eq!(c.prop("r4-driver", "WatchdogUSec"), "2s");
     // The logger too (Type=notify: it said READY=1 once subscribed), and it says what it does.
-    assert_eq!(c.prop("r4-logger", "ActiveState"), "active", "r4-logger:\n{}", c.journal());
-    eventually(Duration::from_secs(30), || c.prop("r4-logger", "StatusText").contains("messages written").then_some(()))
-        .unwrap_or_else(|| panic!("r4-logger reports no status line: {:?}\n{}", c.prop("r4-logger", "StatusText"), c.journal()));
-    let s = c.wait_status("the default controller active", |s| active(s) == Some("adaptive"));
+    assert_eq!(
+        c.prop("r4-logger", "ActiveState"),
+        "active",
+        "r4-logger:\n{}",
+        c.journal()
+    );
+    eventually(Duration::from_secs(30), || {
+        c.prop("r4-logger", "StatusText")
+            .contains("messages written")
+            .then_some(())
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "r4-logger reports no status line: {:?}\n{}",
+            c.prop("r4-logger", "StatusText"),
+            c.journal()
+        )
+    });
+    let s = c.wait_status("the default controller active", |s| {
+        active(s) == Some("adaptive")
+    });
     assert_eq!(s["driver"]["mode"], "lockstep");
     let journal = c.sh("journalctl -b -u r4-driver -o json --no-pager");
     assert!(
         // tracing-journald's own fields: written through the journal API, not as text.
-        journal.lines().any(|l| l.contains("auto-activating adaptive") && l.contains("\"CODE_FILE\"")),
+        journal
+            .lines()
+            .any(|l| l.contains("auto-activating adaptive") && l.contains("\"CODE_FILE\"")),
         "the driver's logs are not structured journal entries:\n{}",
         c.journal()
     );
 
     // Make before break: a second instance, swap to it, then stop the first.
     c.sh("systemctl start r4-controller@feedforward");
-    c.wait_status("feedforward in standby", |s| state_of(s, "feedforward") == "standby");
+    c.wait_status("feedforward in standby", |s| {
+        state_of(s, "feedforward") == "standby"
+    });
     println!("{}", c.swap("feedforward"));
     c.sh("systemctl stop r4-controller@adaptive");
-    let s = c.wait_status("feedforward active after adaptive stopped", |s| state_of(s, "adaptive") != "active");
+    let s = c.wait_status("feedforward active after adaptive stopped", |s| {
+        state_of(s, "adaptive") != "active"
+    });
     assert_eq!(active(&s), Some("feedforward"), "{s}");
 
     // The active controller killed: the driver holds, systemd restarts it, it comes back in
     // standby, and an operator's swap activates it again.
     let restarts = c.restarts("r4-controller@feedforward");
     c.sh("systemctl kill -s KILL r4-controller@feedforward");
-    c.wait_status("a hold after the active controller died", |s| active(s).is_none() && s["driver"]["fallback"].as_str().is_some_and(|f| f.contains("died")));
-    eventually(Duration::from_secs(60), || (c.restarts("r4-controller@feedforward") > restarts && c.prop("r4-controller@feedforward", "ActiveState") == "active").then_some(()))
-        .unwrap_or_else(|| panic!("systemd did not restart r4-controller@feedforward:\n{}", c.journal()));
-    let s = c.wait_status("the restarted controller in standby", |s| state_of(s, "feedforward") == "standby");
-    assert!(active(&s).is_none(), "the driver activated a controller by itself after a failure: {s}");
+    c.wait_status("a hold after the active controller died", |s| {
+        active(s).is_none()
+            && s["driver"]["fallback"]
+                .as_str()
+                .is_some_and(|f| f.contains("died"))
+    });
+    eventually(Duration::from_secs(60), || {
+        (c.restarts("r4-controller@feedforward") > restarts
+            && c.prop("r4-controller@feedforward", "ActiveState") == "active")
+            .then_some(())
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "systemd did not restart r4-controller@feedforward:\n{}",
+            c.journal()
+        )
+    });
+    let s = c.wait_status("the restarted controller in standby", |s| {
+        state_of(s, "feedforward") == "standby"
+    });
+    assert!(
+        active(&s).is_none(),
+        "the driver activated a controller by itself after a failure: {s}"
+    );
     println!("{}", c.swap("feedforward"));
-    c.wait_status("feedforward active again", |s| active(s) == Some("feedforward"));
+    c.wait_status("feedforward active again", |s| {
+        active(s) == Some("feedforward")
+    });
 
     // The driver killed: systemd restarts it, and it holds instead of auto-activating the
     // default controller, although that one runs and is healthy. (feedforward is made the
@@ -639,35 +969,80 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
     c.sh("sed -i 's/^R4_DEFAULT_CONTROLLER=.*/R4_DEFAULT_CONTROLLER=feedforward/' /etc/r4/r4.env");
     let restarts = c.restarts("r4-driver");
     c.sh("systemctl kill -s KILL r4-driver");
-    eventually(Duration::from_secs(60), || (c.restarts("r4-driver") > restarts && c.prop("r4-driver", "ActiveState") == "active").then_some(()))
-        .unwrap_or_else(|| panic!("systemd did not restart r4-driver:\n{}", c.journal()));
+    eventually(Duration::from_secs(60), || {
+        (c.restarts("r4-driver") > restarts && c.prop("r4-driver", "ActiveState") == "active")
+            .then_some(())
+    })
+    .unwrap_or_else(|| panic!("systemd did not restart r4-driver:\n{}", c.journal()));
     // Long past the point where an auto-activation would have happened (20 valid commands in
     // a row, then the next status period of 100 ticks).
     let s = c.wait_status("feedforward healthy in standby after the restart", |s| {
-        controller(s, "feedforward").is_some_and(|c| c["state"] == "standby" && c["consecutive_valid"].as_u64().unwrap_or(0) > 2000)
+        controller(s, "feedforward").is_some_and(|c| {
+            c["state"] == "standby" && c["consecutive_valid"].as_u64().unwrap_or(0) > 2000
+        })
     });
-    assert!(active(&s).is_none(), "a restarted driver auto-activated a controller: {s}");
-    assert!(c.sh("journalctl -b -u r4-driver --no-pager -o cat").contains("not auto-activating feedforward"));
+    assert!(
+        active(&s).is_none(),
+        "a restarted driver auto-activated a controller: {s}"
+    );
+    assert!(
+        c.sh("journalctl -b -u r4-driver --no-pager -o cat")
+            .contains("not auto-activating feedforward")
+    );
     println!("{}", c.swap("feedforward"));
 
     // Another user of the container is refused.
-    let out = c.exec(&["setpriv", "--reuid=nobody", "--regid=nogroup", "--clear-groups", "r4", "status"]);
-    assert!(!out.status.success() && text(&out).contains("belong to user r4"), "nobody ran r4 status: {}", text(&out));
+    let out = c.exec(&[
+        "setpriv",
+        "--reuid=nobody",
+        "--regid=nogroup",
+        "--clear-groups",
+        "r4",
+        "status",
+    ]);
+    assert!(
+        !out.status.success() && text(&out).contains("belong to user r4"),
+        "nobody ran r4 status: {}",
+        text(&out)
+    );
     // Root acts as the stack's user.
-    assert!(c.status().is_some(), "root's r4 status inside the container failed");
+    assert!(
+        c.status().is_some(),
+        "root's r4 status inside the container failed"
+    );
 
     // Stop: everything goes down, each service exiting 0 on SIGTERM.
     c.sh("systemctl stop r4.target");
-    for unit in ["r4-driver", "r4-trajgen", "r4-controller@feedforward", "r4-logger"] {
-        eventually(Duration::from_secs(60), || (c.prop(unit, "ActiveState") == "inactive").then_some(()))
-            .unwrap_or_else(|| panic!("{unit} did not stop:\n{}", c.journal()));
-        assert_eq!(c.prop(unit, "Result"), "success", "{unit} did not stop cleanly:\n{}", c.journal());
+    for unit in [
+        "r4-driver",
+        "r4-trajgen",
+        "r4-controller@feedforward",
+        "r4-logger",
+    ] {
+        eventually(Duration::from_secs(60), || {
+            (c.prop(unit, "ActiveState") == "inactive").then_some(())
+        })
+        .unwrap_or_else(|| panic!("{unit} did not stop:\n{}", c.journal()));
+        assert_eq!(
+            c.prop(unit, "Result"),
+            "success",
+            "{unit} did not stop cleanly:\n{}",
+            c.journal()
+        );
     }
     // Uninstall on the live system: units and binaries gone, systemd reloaded.
     let said = c.sh("r4 uninstall");
     assert!(said.contains("daemon-reload"), "{said}");
-    assert_eq!(c.sh("systemctl list-unit-files --no-legend 'r4*' | wc -l"), "0", "units left after r4 uninstall:\n{said}");
-    assert_eq!(c.sh("ls /usr/local/bin | grep -c '^r4' || true"), "0", "binaries left after r4 uninstall:\n{said}");
+    assert_eq!(
+        c.sh("systemctl list-unit-files --no-legend 'r4*' | wc -l"),
+        "0",
+        "units left after r4 uninstall:\n{said}"
+    );
+    assert_eq!(
+        c.sh("ls /usr/local/bin | grep -c '^r4' || true"),
+        "0",
+        "binaries left after r4 uninstall:\n{said}"
+    );
     println!(
         "container test: root file system ready after {:.0} s, booted after {:.0} s, done after {:.0} s",
         t_rootfs.as_secs_f64(),
@@ -691,6 +1066,9 @@ fn set_lockstep_timeout(robot: &str, ms: u64) -> String {
             }
         })
         .collect();
-    assert!(found, "robot.toml has no `lockstep_timeout_ms`: update this test");
+    assert!(
+        found,
+        "robot.toml has no `lockstep_timeout_ms`: update this test"
+    );
     out.join("\n") + "\n"
 }

@@ -7,8 +7,8 @@
 use std::time::{Duration, Instant};
 
 use clap::Parser;
-use r4_bus::{driver_flags, Bus, Command, Event, Flow, Name, Reference, State};
-use r4_daemon::{stop_requested, CommonArgs};
+use r4_bus::{Bus, Command, Event, Flow, Name, Reference, State, driver_flags};
+use r4_daemon::{CommonArgs, stop_requested};
 use r4_stack::{ControllerHost, ReferenceWindow};
 use tracing::{info, warn};
 
@@ -50,17 +50,29 @@ fn main() -> std::process::ExitCode {
 
 fn run(a: Args) -> Result<(), String> {
     let (robot, _scenario) = a.common.load()?;
-    let (name, cfg) = a.common.source().controller(&a.name).map_err(|e| e.to_string())?;
-    let bus_name = Name::new(&name).ok_or_else(|| format!("controller name `{name}` must be 1 to 32 bytes"))?;
+    let (name, cfg) = a
+        .common
+        .source()
+        .controller(&a.name)
+        .map_err(|e| e.to_string())?;
+    let bus_name = Name::new(&name)
+        .ok_or_else(|| format!("controller name `{name}` must be 1 to 32 bytes"))?;
     let dt = robot.dt();
     let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.controller_poll_us));
     let lockstep_timeout = Duration::from_millis(robot.driver.lockstep_timeout_ms);
 
-    let bus = Bus::open(&a.common.namespace, &format!("controller/{name}")).map_err(|e| e.to_string())?;
-    let mut states = bus.waiter::<State>(STATE_BUFFER, Duration::ZERO).map_err(|e| e.to_string())?;
-    let mut refs = bus.waiter::<Reference>(r4_bus::services::DEEP_BUFFER, Duration::ZERO).map_err(|e| e.to_string())?;
+    let bus =
+        Bus::open(&a.common.namespace, &format!("controller/{name}")).map_err(|e| e.to_string())?;
+    let mut states = bus
+        .waiter::<State>(STATE_BUFFER, Duration::ZERO)
+        .map_err(|e| e.to_string())?;
+    let mut refs = bus
+        .waiter::<Reference>(r4_bus::services::DEEP_BUFFER, Duration::ZERO)
+        .map_err(|e| e.to_string())?;
     let mut commands = bus.publisher::<Command>().map_err(|e| e.to_string())?;
-    let ready = bus.notifier(Event::COMMAND_READY).map_err(|e| e.to_string())?;
+    let ready = bus
+        .notifier(Event::COMMAND_READY)
+        .map_err(|e| e.to_string())?;
     let mut host = ControllerHost::new(bus_name, cfg.build(robot.robot(), dt), robot.robot(), dt);
     let mut window = ReferenceWindow::new(REFERENCE_WINDOW);
 
@@ -83,23 +95,27 @@ fn run(a: Args) -> Result<(), String> {
     let mut epoch = 0;
     let mut was_active = false;
     // States that queued up while this process was blocked (allocated once, here).
-    let mut batch: std::collections::VecDeque<State> = std::collections::VecDeque::with_capacity(STATE_BUFFER + 1);
+    let mut batch: std::collections::VecDeque<State> =
+        std::collections::VecDeque::with_capacity(STATE_BUFFER + 1);
     let mut audit = r4_rt::alloc_counter::AllocationAudit::new(1000, r4_bus::loans_on_this_thread);
     r4_daemon::use_block_pool();
     while !stop_requested() {
-        let Some(first) = r4_daemon::unless_stopping(states.next(Duration::from_millis(50)))? else {
+        let Some(first) = r4_daemon::unless_stopping(states.next(Duration::from_millis(50)))?
+        else {
             continue;
         };
         batch.clear();
         batch.push_back(first);
         // Keep the newest STATE_BUFFER: a backlog older than that is dropped, never grown.
-        states.subscriber().drain(|s| {
-            if batch.len() > STATE_BUFFER {
-                batch.pop_front();
-            }
-            batch.push_back(*s);
-        })
-        .map_err(|e| e.to_string())?;
+        states
+            .subscriber()
+            .drain(|s| {
+                if batch.len() > STATE_BUFFER {
+                    batch.pop_front();
+                }
+                batch.push_back(*s);
+            })
+            .map_err(|e| e.to_string())?;
         // Every queued State is computed, so integrators and estimates see every tick; only
         // the newest command is worth sending (older ticks are over for the driver).
         let mut newest = None;
@@ -112,7 +128,9 @@ fn run(a: Args) -> Result<(), String> {
                 epoch = state.driver_epoch;
             }
             let k = state.tick;
-            refs.subscriber().drain(|r| window.insert(r)).map_err(|e| e.to_string())?;
+            refs.subscriber()
+                .drain(|r| window.insert(r))
+                .map_err(|e| e.to_string())?;
             if state.driver_flags & driver_flags::LOCKSTEP != 0 && window.get(k).is_none() {
                 // Lockstep: results must not depend on timing, so wait for Reference(k); a
                 // generator gone for longer than the timeout means holding the last point.
@@ -123,10 +141,15 @@ fn run(a: Args) -> Result<(), String> {
                     let slice_end = (Instant::now() + Duration::from_millis(10)).min(deadline);
                     let waited = refs.wait_until(slice_end, |r| {
                         window.insert(r);
-                        if r.tick >= k { Flow::Done } else { Flow::Continue }
+                        if r.tick >= k {
+                            Flow::Done
+                        } else {
+                            Flow::Continue
+                        }
                     });
                     r4_daemon::tolerate_stop(waited, r4_bus::Waited::TimedOut)?;
-                    let gone = started.elapsed() > Duration::from_millis(200) && !bus.is_alive("trajgen").unwrap_or(true);
+                    let gone = started.elapsed() > Duration::from_millis(200)
+                        && !bus.is_alive("trajgen").unwrap_or(true);
                     let late = window.last_tick().is_some() && started.elapsed() > lockstep_timeout;
                     if gone || late {
                         break;
@@ -139,7 +162,9 @@ fn run(a: Args) -> Result<(), String> {
                 newest = Some(cmd);
             }
         }
-        let Some(state) = batch.back().copied() else { continue };
+        let Some(state) = batch.back().copied() else {
+            continue;
+        };
         let active = state.active == bus_name;
         // On the critical path: active, about to be, or still blended from.
         let critical = active
@@ -153,7 +178,11 @@ fn run(a: Args) -> Result<(), String> {
             }
         }
         if active != was_active {
-            info!(tick = state.tick, "controller {name} is now {}", if active { "active" } else { "standby" });
+            info!(
+                tick = state.tick,
+                "controller {name} is now {}",
+                if active { "active" } else { "standby" }
+            );
             was_active = active;
         }
         states.set_poll(if critical { poll } else { Duration::ZERO });

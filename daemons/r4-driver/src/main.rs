@@ -14,9 +14,10 @@ use std::time::{Duration, Instant};
 
 use clap::{Parser, ValueEnum};
 use r4_bus::{
-    driver_mode, refusal, request_kind, Bus, Command, ControlResponse, DriverStatus, Event, Flow, Name, Request, State, TickLog,
+    Bus, Command, ControlResponse, DriverStatus, Event, Flow, Name, Request, State, TickLog,
+    driver_mode, refusal, request_kind,
 };
-use r4_daemon::{epoch_now, stop_requested, CommonArgs};
+use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_plant::SimPlant;
 use r4_rt::{LatencyHistogram, Pacer};
 use r4_stack::driver::{DriverCore, SwapRefusal};
@@ -132,7 +133,11 @@ fn run(a: Args) -> Result<(), String> {
         Mode::Lockstep => driver_mode::LOCKSTEP,
         Mode::Realtime => driver_mode::REALTIME,
     };
-    let mut core = DriverCore::new(plant, driver_options(&robot, &scenario, mode, epoch_now()), sched);
+    let mut core = DriverCore::new(
+        plant,
+        driver_options(&robot, &scenario, mode, epoch_now()),
+        sched,
+    );
     for e in &a.expect {
         core.register(name(e)?);
     }
@@ -150,7 +155,10 @@ fn run(a: Args) -> Result<(), String> {
 
     let bus = Bus::open(&a.common.namespace, "driver").map_err(|e| e.to_string())?;
     if bus.stale_nodes_removed() > 0 {
-        info!("removed the resources of {} dead process(es)", bus.stale_nodes_removed());
+        info!(
+            "removed the resources of {} dead process(es)",
+            bus.stale_nodes_removed()
+        );
     }
     let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.poll_us));
     let mut d = Driver {
@@ -158,14 +166,24 @@ fn run(a: Args) -> Result<(), String> {
         states: bus.publisher::<State>().map_err(|e| e.to_string())?,
         statuses: bus.publisher::<DriverStatus>().map_err(|e| e.to_string())?,
         log: ticklog::TickLogOut::new(bus.publisher::<TickLog>().map_err(|e| e.to_string())?),
-        state_ready: bus.notifier(Event::STATE_READY).map_err(|e| e.to_string())?,
-        commands: bus.waiter::<Command>(<Command as r4_bus::Topic>::QOS.subscriber_max_buffer_size, poll).map_err(|e| e.to_string())?,
+        state_ready: bus
+            .notifier(Event::STATE_READY)
+            .map_err(|e| e.to_string())?,
+        commands: bus
+            .waiter::<Command>(
+                <Command as r4_bus::Topic>::QOS.subscriber_max_buffer_size,
+                poll,
+            )
+            .map_err(|e| e.to_string())?,
         control: bus.control_server().map_err(|e| e.to_string())?,
         dead: watch::spawn(a.common.namespace.clone())?,
         jitter: LatencyHistogram::new(),
         latency: LatencyHistogram::new(),
         published_at: [0; PUBLISHED_AT_LEN as usize],
-        audit: r4_rt::alloc_counter::AllocationAudit::new(AUDIT_WARMUP_TICKS, r4_bus::loans_on_this_thread),
+        audit: r4_rt::alloc_counter::AllocationAudit::new(
+            AUDIT_WARMUP_TICKS,
+            r4_bus::loans_on_this_thread,
+        ),
         overruns: 0,
         auto_activate: match (a.mode, &a.activate) {
             (Mode::Realtime, Some(n)) => Some(name(n)?),
@@ -173,7 +191,9 @@ fn run(a: Args) -> Result<(), String> {
                 // A restart after a crash or a watchdog kill comes back holding, as after any
                 // failure: only an operator's swap moves the robot again.
                 Some(n) if r4_daemon::notify::service_restarted() => {
-                    warn!("restarted by systemd: not auto-activating {n}; holding until `r4 swap {n}`");
+                    warn!(
+                        "restarted by systemd: not auto-activating {n}; holding until `r4 swap {n}`"
+                    );
                     None
                 }
                 n => n.map(name).transpose()?,
@@ -192,7 +212,12 @@ fn run(a: Args) -> Result<(), String> {
         "driver up"
     );
     let result = match a.mode {
-        Mode::Lockstep => lockstep(&mut d, a.ticks, &robot, Duration::from_secs(a.startup_timeout_s)),
+        Mode::Lockstep => lockstep(
+            &mut d,
+            a.ticks,
+            &robot,
+            Duration::from_secs(a.startup_timeout_s),
+        ),
         Mode::Realtime => realtime(&mut d, a.ticks, &robot, a.no_rt),
     };
     r4_daemon::notify::stopping();
@@ -206,7 +231,8 @@ fn run(a: Args) -> Result<(), String> {
     d.log.flush().map_err(|e| e.to_string())?;
     publish_status(&mut d)?;
     if let Some(path) = &a.histograms_out {
-        write_histograms(path, &d).map_err(|e| format!("cannot write the histograms to {}: {e}", path.display()))?;
+        write_histograms(path, &d)
+            .map_err(|e| format!("cannot write the histograms to {}: {e}", path.display()))?;
     }
     let st = d.core.status();
     info!(
@@ -225,7 +251,10 @@ fn run(a: Args) -> Result<(), String> {
 fn write_histograms(path: &std::path::Path, d: &Driver) -> std::io::Result<()> {
     use std::io::Write;
     let mut out = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(out, "# r4-driver histograms: tick jitter (wake-up lateness) and state→command latency, ns")?;
+    writeln!(
+        out,
+        "# r4-driver histograms: tick jitter (wake-up lateness) and state→command latency, ns"
+    )?;
     for (series, h) in [("jitter", &d.jitter), ("latency", &d.latency)] {
         for (ns, count) in h.buckets() {
             writeln!(out, "{series}\t{ns}\t{count}")?;
@@ -285,7 +314,8 @@ fn housekeeping(d: &mut Driver, realtime: bool) -> Result<(), String> {
     // Only at start-up: after a controller died the driver holds until an operator swaps,
     // never re-activating on its own.
     if let Some(n) = d.auto_activate {
-        let never_active = d.core.status().last_swap_to.is_none() && d.core.status().fallback == r4_bus::fallback::IDLE_HOLD;
+        let never_active = d.core.status().last_swap_to.is_none()
+            && d.core.status().fallback == r4_bus::fallback::IDLE_HOLD;
         if never_active && d.core.active_name().is_none() {
             if let Ok(at) = d.core.request_swap(&n, None) {
                 info!("auto-activating {n} at tick {at}");
@@ -308,7 +338,11 @@ fn answer(core: &mut DriverCore<SimPlant>, st: &DriverStatus, req: Request) -> C
             let blend = (blend_ticks != Request::DEFAULT_BLEND).then_some(blend_ticks);
             match core.request_swap(&name, blend) {
                 Ok(at) => {
-                    let mut r = ControlResponse::accepted(request_kind::SWAP, &core.status(), &format!("switching to {name} at tick {at}"));
+                    let mut r = ControlResponse::accepted(
+                        request_kind::SWAP,
+                        &core.status(),
+                        &format!("switching to {name} at tick {at}"),
+                    );
                     r.switch_tick = at;
                     r
                 }
@@ -319,7 +353,12 @@ fn answer(core: &mut DriverCore<SimPlant>, st: &DriverStatus, req: Request) -> C
                         SwapRefusal::AlreadyActive => refusal::ALREADY_ACTIVE,
                         SwapRefusal::DriverFault => refusal::DRIVER_FAULT,
                     };
-                    ControlResponse::refused(request_kind::SWAP, code, st, &format!("{name}: {why}"))
+                    ControlResponse::refused(
+                        request_kind::SWAP,
+                        code,
+                        st,
+                        &format!("{name}: {why}"),
+                    )
                 }
             }
         }
@@ -328,13 +367,27 @@ fn answer(core: &mut DriverCore<SimPlant>, st: &DriverStatus, req: Request) -> C
             ControlResponse::accepted(request_kind::HOLD, &core.status(), "holding")
         }
         Request::SetPayload { kg } => match core.set_payload(kg) {
-            Ok(()) => ControlResponse::accepted(request_kind::SET_PAYLOAD, st, &format!("payload {kg} kg")),
-            Err(e) => ControlResponse::refused(request_kind::SET_PAYLOAD, refusal::BAD_REQUEST, st, &e.to_string()),
+            Ok(()) => ControlResponse::accepted(
+                request_kind::SET_PAYLOAD,
+                st,
+                &format!("payload {kg} kg"),
+            ),
+            Err(e) => ControlResponse::refused(
+                request_kind::SET_PAYLOAD,
+                refusal::BAD_REQUEST,
+                st,
+                &e.to_string(),
+            ),
         },
     }
 }
 
-fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, startup: Duration) -> Result<(), String> {
+fn lockstep(
+    d: &mut Driver,
+    ticks: Option<u64>,
+    robot: &r4_config::RobotConfig,
+    startup: Duration,
+) -> Result<(), String> {
     r4_daemon::use_block_pool();
     let timeout = Duration::from_millis(robot.driver.lockstep_timeout_ms);
     let mut announced = false;
@@ -344,7 +397,12 @@ fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         let k = s.tick;
         let wait = if k == 0 { startup } else { timeout };
         let needs_any = !d.core.has_needed() || d.core.active_name() != Name::NONE;
-        let deadline = Instant::now() + if needs_any { wait } else { Duration::from_millis(1) };
+        let deadline = Instant::now()
+            + if needs_any {
+                wait
+            } else {
+                Duration::from_millis(1)
+            };
         // Wait in slices: between them, a controller whose process died (the watch thread
         // saw it) ends the wait at once; only a live but silent one costs the whole timeout.
         let waited = loop {
@@ -354,7 +412,11 @@ fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
             let w = d.commands.wait_until(slice_end, |c| {
                 log.command(c);
                 core.offer(c);
-                if core.has_needed() && needs_any { Flow::Done } else { Flow::Continue }
+                if core.has_needed() && needs_any {
+                    Flow::Done
+                } else {
+                    Flow::Continue
+                }
             });
             let w = r4_daemon::tolerate_stop(w, r4_bus::Waited::Done)?;
             if w == r4_bus::Waited::Done || Instant::now() >= deadline || stop_requested() {
@@ -375,7 +437,10 @@ fn lockstep(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         if waited == r4_bus::Waited::TimedOut && !d.core.has_needed() {
             // Whoever did not answer in time is taken as gone (its process may hang).
             for n in missing(&d.core) {
-                warn!(tick = k, "no Command({k}) from {n} within {wait:?}: taken as lost");
+                warn!(
+                    tick = k,
+                    "no Command({k}) from {n} within {wait:?}: taken as lost"
+                );
                 d.core.controller_died(&n);
             }
         }
@@ -406,12 +471,19 @@ fn missing(core: &DriverCore<SimPlant>) -> Vec<Name> {
         .collect()
 }
 
-fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, no_rt: bool) -> Result<(), String> {
+fn realtime(
+    d: &mut Driver,
+    ticks: Option<u64>,
+    robot: &r4_config::RobotConfig,
+    no_rt: bool,
+) -> Result<(), String> {
     let rt = &robot.driver.realtime;
     let _rt = (!no_rt).then(|| {
         let setup = r4_rt::RtSetup::apply(&r4_rt::RtConfig {
             sched_fifo_priority: rt.sched_fifo_priority,
-            cpu: rt.cpu.filter(|&c| c < std::thread::available_parallelism().map_or(1, |n| n.get())),
+            cpu: rt
+                .cpu
+                .filter(|&c| c < std::thread::available_parallelism().map_or(1, |n| n.get())),
             lock_memory: rt.lock_memory,
             dma_latency_zero: rt.dma_latency_zero,
             prefault_stack_kb: 256,
@@ -437,7 +509,10 @@ fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
         let s = d.core.begin_tick();
         let t_pub = r4_rt::clock::now_ns();
         publish_tick(d, &s)?;
-        let deadline = Instant::now() + Duration::from_nanos((wake.deadline_ns + budget_ns).saturating_sub(r4_rt::clock::now_ns()));
+        let deadline = Instant::now()
+            + Duration::from_nanos(
+                (wake.deadline_ns + budget_ns).saturating_sub(r4_rt::clock::now_ns()),
+            );
         d.published_at[(s.tick % PUBLISHED_AT_LEN) as usize] = t_pub;
         let core = &mut d.core;
         let latency = &mut d.latency;
@@ -457,7 +532,11 @@ fn realtime(d: &mut Driver, ticks: Option<u64>, robot: &r4_config::RobotConfig, 
                     latency.record(r4_rt::clock::now_ns().saturating_sub(sent));
                 }
             }
-            if core.has_needed() { Flow::Done } else { Flow::Continue }
+            if core.has_needed() {
+                Flow::Done
+            } else {
+                Flow::Continue
+            }
         });
         r4_daemon::tolerate_stop(waited, r4_bus::Waited::Done)?;
         if let Err(e) = d.core.finish_tick() {

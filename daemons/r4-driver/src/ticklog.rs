@@ -6,7 +6,7 @@
 //! progress carried over. Nothing is recorded while no reader is attached (checked at each
 //! batch start), and nothing here allocates.
 
-use r4_bus::{BusError, Command, Publisher, State, TickLog, Truth, LOG_COMMANDS, TICKS_PER_LOG};
+use r4_bus::{BusError, Command, LOG_COMMANDS, Publisher, State, TICKS_PER_LOG, TickLog, Truth};
 
 pub struct TickLogOut {
     publisher: Publisher<TickLog>,
@@ -19,7 +19,12 @@ pub struct TickLogOut {
 
 impl TickLogOut {
     pub fn new(publisher: Publisher<TickLog>) -> TickLogOut {
-        TickLogOut { publisher, batch: Box::default(), on: false, error: None }
+        TickLogOut {
+            publisher,
+            batch: Box::default(),
+            on: false,
+            error: None,
+        }
     }
 
     /// Tick k begins: State(k) and Truth(k) as published.
@@ -97,16 +102,29 @@ mod tests {
 
     fn bus(tag: &str) -> (Bus, Bus) {
         let ns = format!("tl{tag}{}", std::process::id());
-        (Bus::open(&ns, "driver").unwrap(), Bus::open(&ns, "reader").unwrap())
+        (
+            Bus::open(&ns, "driver").unwrap(),
+            Bus::open(&ns, "reader").unwrap(),
+        )
     }
 
     fn tick(out: &mut TickLogOut, k: u64, commands: usize) {
-        let s = State { tick: k, ..Default::default() };
-        let t = Truth { tick: k, ..Default::default() };
+        let s = State {
+            tick: k,
+            ..Default::default()
+        };
+        let t = Truth {
+            tick: k,
+            ..Default::default()
+        };
         out.begin(&s, Some(&t));
         for i in 0..commands {
             let name = Name::new(&format!("c{i}")).unwrap();
-            out.command(&Command { tick: k, controller: name, ..Default::default() });
+            out.command(&Command {
+                tick: k,
+                controller: name,
+                ..Default::default()
+            });
         }
         out.end().unwrap();
     }
@@ -117,14 +135,20 @@ mod tests {
         sub.drain(|b| {
             states.extend(b.records().iter().map(|r| r.state.tick));
             commands.extend(b.commands().iter().map(|c| c.tick));
-            assert!(b.records().iter().all(|r| r.truth().map(|t| t.tick) == Some(r.state.tick)));
+            assert!(
+                b.records()
+                    .iter()
+                    .all(|r| r.truth().map(|t| t.tick) == Some(r.state.tick))
+            );
         })
         .unwrap();
         (states, commands)
     }
 
     fn expected_commands(ticks: std::ops::Range<u64>, per_tick: impl Fn(u64) -> usize) -> Vec<u64> {
-        ticks.flat_map(|k| std::iter::repeat_n(k, per_tick(k))).collect()
+        ticks
+            .flat_map(|k| std::iter::repeat_n(k, per_tick(k)))
+            .collect()
     }
 
     #[test]
@@ -152,17 +176,36 @@ mod tests {
         let mut sub = rd.subscriber::<TickLog>(64).unwrap();
         tick(&mut out, 0, 1);
         // Tick 1 begins, one command arrives, the driver waits and flushes, a second arrives.
-        out.begin(&State { tick: 1, ..Default::default() }, None);
-        out.command(&Command { tick: 1, ..Default::default() });
+        out.begin(
+            &State {
+                tick: 1,
+                ..Default::default()
+            },
+            None,
+        );
+        out.command(&Command {
+            tick: 1,
+            ..Default::default()
+        });
         out.flush().unwrap();
         assert_eq!(received(&mut sub), (vec![0], vec![0, 1]));
-        out.command(&Command { tick: 1, ..Default::default() });
+        out.command(&Command {
+            tick: 1,
+            ..Default::default()
+        });
         out.end().unwrap();
         out.flush().unwrap();
         let mut got = Vec::new();
         sub.drain(|b| got.push(*b)).unwrap();
         assert_eq!(got.len(), 1);
-        assert_eq!((got[0].records()[0].state.tick, got[0].records()[0].truth(), got[0].commands().len()), (1, None, 1));
+        assert_eq!(
+            (
+                got[0].records()[0].state.tick,
+                got[0].records()[0].truth(),
+                got[0].commands().len()
+            ),
+            (1, None, 1)
+        );
     }
 
     #[test]
@@ -184,6 +227,9 @@ mod tests {
         out.flush().unwrap();
         let (states, commands) = received(&mut sub);
         assert_eq!(states, vec![16, 17, 18]);
-        assert_eq!(commands, expected_commands(16..19, |k| [2, 5 * LOG_COMMANDS, 1][(k - 16) as usize]));
+        assert_eq!(
+            commands,
+            expected_commands(16..19, |k| [2, 5 * LOG_COMMANDS, 1][(k - 16) as usize])
+        );
     }
 }

@@ -28,7 +28,9 @@ pub fn spawn(namespace: String) -> Result<mpsc::Receiver<Name>, String> {
         let mut alive: HashMap<u128, (Name, i32)> = HashMap::new();
         loop {
             std::thread::sleep(PERIOD);
-            let Ok(nodes) = bus.nodes_with_prefix(PREFIX) else { continue };
+            let Ok(nodes) = bus.nodes_with_prefix(PREFIX) else {
+                continue;
+            };
             if nodes.iter().any(|n| !n.alive) {
                 // Free what the dead left behind now, not at the next process start.
                 let _ = bus.cleanup_dead_nodes();
@@ -36,7 +38,9 @@ pub fn spawn(namespace: String) -> Result<mpsc::Receiver<Name>, String> {
             let mut seen = HashMap::new();
             let mut listed_dead = Vec::new();
             for n in &nodes {
-                let Some(name) = n.role.strip_prefix(PREFIX).and_then(Name::new) else { continue };
+                let Some(name) = n.role.strip_prefix(PREFIX).and_then(Name::new) else {
+                    continue;
+                };
                 if n.alive {
                     seen.insert(n.id, (name, n.pid));
                 } else {

@@ -26,7 +26,9 @@ use r4_bus::services::Topic;
 use r4_bus::{Command, ControllerEntry, DriverStatus, LoggerStatus, Name, Reference, State, Truth};
 
 #[cfg(not(target_endian = "little"))]
-compile_error!("r4 logs are little-endian CDR made of the samples' own bytes: a big-endian host would have to swap every field");
+compile_error!(
+    "r4 logs are little-endian CDR made of the samples' own bytes: a big-endian host would have to swap every field"
+);
 
 /// The ROS package the schemas belong to (`r4_msgs/msg/State`).
 pub const PACKAGE: &str = "r4_msgs";
@@ -288,7 +290,8 @@ pub fn topic<T: Topic>(namespace: &str) -> String {
 pub fn encode<T: Sample>(sample: &T, out: &mut Vec<u8>) {
     out.extend_from_slice(&CDR_HEADER);
     // SAFETY: `Sample` promises no padding, so all size_of::<T>() bytes are initialised.
-    let bytes = unsafe { std::slice::from_raw_parts((sample as *const T).cast::<u8>(), size_of::<T>()) };
+    let bytes =
+        unsafe { std::slice::from_raw_parts((sample as *const T).cast::<u8>(), size_of::<T>()) };
     out.extend_from_slice(bytes);
 }
 
@@ -296,15 +299,26 @@ pub fn encode<T: Sample>(sample: &T, out: &mut Vec<u8>) {
 pub fn decode<T: Sample>(data: &[u8]) -> Result<T, String> {
     let want = CDR_HEADER.len() + size_of::<T>();
     if data.len() != want {
-        return Err(format!("a {} message must be {want} bytes, this one is {}", T::def().name, data.len()));
+        return Err(format!(
+            "a {} message must be {want} bytes, this one is {}",
+            T::def().name,
+            data.len()
+        ));
     }
     if data[..4] != CDR_HEADER {
-        return Err(format!("a {} message does not start with the little-endian CDR header 00 01 00 00", T::def().name));
+        return Err(format!(
+            "a {} message does not start with the little-endian CDR header 00 01 00 00",
+            T::def().name
+        ));
     }
     let mut value = T::default();
     // SAFETY: `Sample` promises every bit pattern is valid; the length was checked.
     unsafe {
-        std::ptr::copy_nonoverlapping(data[4..].as_ptr(), (&mut value as *mut T).cast::<u8>(), size_of::<T>());
+        std::ptr::copy_nonoverlapping(
+            data[4..].as_ptr(),
+            (&mut value as *mut T).cast::<u8>(),
+            size_of::<T>(),
+        );
     }
     Ok(value)
 }
@@ -338,7 +352,14 @@ pub fn decode_any(schema: &str, data: &[u8]) -> Option<Result<Decoded, String>> 
 
 /// Every logged message type, for tests and tools.
 pub fn all_defs() -> Vec<MsgDef> {
-    vec![state(), reference(), command(), truth(), driver_status(), logger_status()]
+    vec![
+        state(),
+        reference(),
+        command(),
+        truth(),
+        driver_status(),
+        logger_status(),
+    ]
 }
 
 /// The CDR offset and size of every primitive (array) in a message, walking the schema with
@@ -387,7 +408,12 @@ pub fn rust_layout(def: &MsgDef) -> Vec<(String, usize, usize)> {
                     match f.len {
                         Some(n) => {
                             for i in 0..n {
-                                walk(&d, &format!("{path}[{i}]."), base + f.offset + i * d.size, out);
+                                walk(
+                                    &d,
+                                    &format!("{path}[{i}]."),
+                                    base + f.offset + i * d.size,
+                                    out,
+                                );
                             }
                         }
                         None => walk(&d, &format!("{path}."), base + f.offset, out),
@@ -410,14 +436,22 @@ mod tests {
         for def in all_defs() {
             let cdr = cdr_layout(&def);
             let rust = rust_layout(&def);
-            assert_eq!(cdr, rust, "{}: the CDR walk of the schema and the Rust layout differ", def.name);
+            assert_eq!(
+                cdr, rust,
+                "{}: the CDR walk of the schema and the Rust layout differ",
+                def.name
+            );
             // Contiguous from 0 to the struct's end: no padding, no field missing from the schema.
             let mut end = 0;
             for (path, off, size) in &rust {
                 assert_eq!(*off, end, "{}: a gap or overlap before {path}", def.name);
                 end = off + size;
             }
-            assert_eq!(end, def.size, "{}: the schema covers {end} of {} bytes", def.name, def.size);
+            assert_eq!(
+                end, def.size,
+                "{}: the schema covers {end} of {} bytes",
+                def.name, def.size
+            );
             // Every field's size is its ROS type's size.
             for f in &def.fields {
                 let elem = match f.kind {
@@ -432,9 +466,18 @@ mod tests {
     #[test]
     fn schema_text_is_ros2msg_with_the_nested_type_after_the_separator() {
         let text = schema_text(&driver_status());
-        assert!(text.starts_with("uint64 tick\nfloat64 t\nuint64 mode\nuint8[32] active\n"), "{text}");
-        assert!(text.contains("\nControllerEntry[8] controllers\n"), "{text}");
-        let sep = format!("{}\nMSG: r4_msgs/ControllerEntry\nuint8[32] name\nuint64 state\n", "=".repeat(80));
+        assert!(
+            text.starts_with("uint64 tick\nfloat64 t\nuint64 mode\nuint8[32] active\n"),
+            "{text}"
+        );
+        assert!(
+            text.contains("\nControllerEntry[8] controllers\n"),
+            "{text}"
+        );
+        let sep = format!(
+            "{}\nMSG: r4_msgs/ControllerEntry\nuint8[32] name\nuint64 state\n",
+            "=".repeat(80)
+        );
         assert!(text.contains(&sep), "{text}");
         assert_eq!(schema_name(&state()), "r4_msgs/msg/State");
         assert!(!schema_text(&state()).contains("MSG:"));
@@ -442,7 +485,13 @@ mod tests {
 
     #[test]
     fn encoding_is_the_header_and_the_bytes_and_decodes_back() {
-        let s = State { tick: 7, t: 7e-4, q: [1.0, -2.0, 3.5, 0.25], active: Name::new("adaptive").unwrap(), ..Default::default() };
+        let s = State {
+            tick: 7,
+            t: 7e-4,
+            q: [1.0, -2.0, 3.5, 0.25],
+            active: Name::new("adaptive").unwrap(),
+            ..Default::default()
+        };
         let mut buf = Vec::new();
         encode(&s, &mut buf);
         assert_eq!(buf.len(), 4 + size_of::<State>());
@@ -453,7 +502,10 @@ mod tests {
         assert_eq!(&buf[off..off + 8], b"adaptive");
         assert_eq!(decode::<State>(&buf).unwrap(), s);
         assert!(decode::<State>(&buf[..100]).is_err());
-        let mut d = DriverStatus { n_controllers: 1, ..Default::default() };
+        let mut d = DriverStatus {
+            n_controllers: 1,
+            ..Default::default()
+        };
         d.controllers[0].last_tick = 99;
         buf.clear();
         encode(&d, &mut buf);

@@ -26,12 +26,19 @@ pub struct GapTracker {
 impl GapTracker {
     /// A stream with one sample per tick.
     pub fn per_tick() -> GapTracker {
-        GapTracker { step: 1, ..Default::default() }
+        GapTracker {
+            step: 1,
+            ..Default::default()
+        }
     }
 
     /// A stream published every N ticks, N learned from the samples (DriverStatus).
     pub fn periodic() -> GapTracker {
-        GapTracker { step: 0, learn_step: true, ..Default::default() }
+        GapTracker {
+            step: 0,
+            learn_step: true,
+            ..Default::default()
+        }
     }
 
     /// Sees the sample of `tick`. `may_have_overflowed`: the drain that delivered it found a

@@ -23,16 +23,16 @@ use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{mpsc, Arc};
+use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
 use clap::{Parser, ValueEnum};
-use r4_bus::services::{Topic, DEEP_BUFFER};
+use r4_bus::services::{DEEP_BUFFER, Topic};
 use r4_bus::{Bus, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber, TickLog};
-use r4_daemon::{epoch_now, stop_requested, CommonArgs};
+use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_logger::format::{self, Decoded, Sample};
 use r4_logger::gaps::GapTracker;
-use r4_logger::writer::{Compression, FileNamer, LogWriter, TopicId, WriterOptions, N_TOPICS};
+use r4_logger::writer::{Compression, FileNamer, LogWriter, N_TOPICS, TopicId, WriterOptions};
 use tracing::{info, warn};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -53,7 +53,11 @@ impl From<CompressionArg> for Compression {
 }
 
 #[derive(Parser)]
-#[command(name = "r4-logger", version, about = "r4 logger: every topic of a stack to MCAP (Foxglove-readable)")]
+#[command(
+    name = "r4-logger",
+    version,
+    about = "r4 logger: every topic of a stack to MCAP (Foxglove-readable)"
+)]
 struct Args {
     #[command(flatten)]
     common: CommonArgs,
@@ -166,7 +170,12 @@ struct Losses {
 
 impl Losses {
     fn new() -> Losses {
-        Losses { state: GapTracker::per_tick(), truth: GapTracker::per_tick(), status: GapTracker::periodic(), ..Default::default() }
+        Losses {
+            state: GapTracker::per_tick(),
+            truth: GapTracker::per_tick(),
+            status: GapTracker::periodic(),
+            ..Default::default()
+        }
     }
 
     fn lost_reference(&self) -> u64 {
@@ -176,7 +185,11 @@ impl Losses {
         self.command.values().map(|g| g.lost).sum()
     }
     fn lost_total(&self) -> u64 {
-        self.state.lost + self.truth.lost + self.status.lost + self.lost_reference() + self.lost_command()
+        self.state.lost
+            + self.truth.lost
+            + self.status.lost
+            + self.lost_reference()
+            + self.lost_command()
     }
     fn skipped(&self) -> u64 {
         self.state.skipped
@@ -186,13 +199,21 @@ impl Losses {
             + self.command.values().map(|g| g.skipped).sum::<u64>()
     }
 
-    fn meta(&self, started: Option<u64>, last: Option<u64>, epoch: u64) -> BTreeMap<String, String> {
+    fn meta(
+        &self,
+        started: Option<u64>,
+        last: Option<u64>,
+        epoch: u64,
+    ) -> BTreeMap<String, String> {
         let mut m = BTreeMap::new();
         let mut put = |k: &str, v: String| {
             m.insert(k.to_string(), v);
         };
         put("logger_epoch", epoch.to_string());
-        put("started_tick", started.map_or("none".into(), |t| t.to_string()));
+        put(
+            "started_tick",
+            started.map_or("none".into(), |t| t.to_string()),
+        );
         put("last_tick", last.map_or("none".into(), |t| t.to_string()));
         put("lost_state", self.state.lost.to_string());
         put("lost_reference", self.lost_reference().to_string());
@@ -206,13 +227,20 @@ impl Losses {
         names.sort_by(|a, b| a.0.as_str().cmp(b.0.as_str()));
         for (n, g) in names {
             put(&format!("lost_command.{}", n.as_str()), g.lost.to_string());
-            put(&format!("skipped_command.{}", n.as_str()), g.skipped.to_string());
+            put(
+                &format!("skipped_command.{}", n.as_str()),
+                g.skipped.to_string(),
+            );
         }
         m
     }
 
     fn line(&self) -> String {
-        let mut per: Vec<String> = self.command.iter().map(|(n, g)| format!("{} {}", n.as_str(), g.lost)).collect();
+        let mut per: Vec<String> = self
+            .command
+            .iter()
+            .map(|(n, g)| format!("{} {}", n.as_str(), g.lost))
+            .collect();
         per.sort();
         format!(
             "lost {} (state {}, reference {}, command {} [{}], truth {}, driver_status {}); skipped by publishers {}; late {}",
@@ -260,7 +288,10 @@ impl Logger {
             self.losses.late += 1;
         }
         self.arrival += 1;
-        self.held.push(Reverse(Held { key: (self.run, s.tick(), topic, self.arrival), data }));
+        self.held.push(Reverse(Held {
+            key: (self.run, s.tick(), topic, self.arrival),
+            data,
+        }));
     }
 
     /// Takes everything queued: the driver's tick log first (a tick's State, Truth and the
@@ -303,21 +334,45 @@ impl Logger {
         let n = self.subs.reference.drain(|r| refs.push(*r)).map_err(e)?;
         let refs_full = n >= self.subs.reference.buffer_size();
         for r in &refs {
-            self.losses.reference.entry(r.plan_epoch).or_insert_with(GapTracker::per_tick).see(r.tick, refs_full);
+            self.losses
+                .reference
+                .entry(r.plan_epoch)
+                .or_insert_with(GapTracker::per_tick)
+                .see(r.tick, refs_full);
             self.hold(TopicId::Reference, r);
         }
         if self.losses.reference.len() > 16 {
             // Old plans are over; keep the counts, drop the trackers of finished plans.
             let newest = refs.last().map(|r| r.plan_epoch);
-            let lost: u64 = self.losses.reference.iter().filter(|(k, _)| Some(**k) != newest).map(|(_, g)| g.lost).sum();
-            let skipped: u64 = self.losses.reference.iter().filter(|(k, _)| Some(**k) != newest).map(|(_, g)| g.skipped).sum();
+            let lost: u64 = self
+                .losses
+                .reference
+                .iter()
+                .filter(|(k, _)| Some(**k) != newest)
+                .map(|(_, g)| g.lost)
+                .sum();
+            let skipped: u64 = self
+                .losses
+                .reference
+                .iter()
+                .filter(|(k, _)| Some(**k) != newest)
+                .map(|(_, g)| g.skipped)
+                .sum();
             self.losses.reference.retain(|k, _| Some(*k) == newest);
-            let old = self.losses.reference.entry(0).or_insert_with(GapTracker::per_tick);
+            let old = self
+                .losses
+                .reference
+                .entry(0)
+                .or_insert_with(GapTracker::per_tick);
             old.lost += lost;
             old.skipped += skipped;
         }
         for c in &cmds {
-            self.losses.command.entry(c.controller).or_insert_with(GapTracker::per_tick).see(c.tick, full);
+            self.losses
+                .command
+                .entry(c.controller)
+                .or_insert_with(GapTracker::per_tick)
+                .see(c.tick, full);
             self.hold(TopicId::Command, c);
         }
         for t in &truths {
@@ -348,7 +403,9 @@ impl Logger {
             if !all && (h.key.0, h.key.1) >= bound {
                 break;
             }
-            let Some(Reverse(h)) = self.held.pop() else { break };
+            let Some(Reverse(h)) = self.held.pop() else {
+                break;
+            };
             let start = batch.buf.len();
             batch.buf.extend_from_slice(&h.data);
             batch.msgs.push((h.key.2, h.key.1, start, h.data.len()));
@@ -380,12 +437,16 @@ impl Logger {
 
 /// FNV-1a, 64 bits: a stable short identity for a file name.
 fn fnv1a(s: &str) -> u64 {
-    s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+    s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
 }
 
 /// `YYYYMMDDTHHMMSSZ` of now, UTC (civil-from-days, H. Hinnant's algorithm).
 fn utc_stamp() -> String {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()) as i64;
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs()) as i64;
     let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
     let z = days + 719_468;
     let era = z.div_euclid(146_097);
@@ -396,23 +457,40 @@ fn utc_stamp() -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    format!("{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z", rem / 3600, rem % 3600 / 60, rem % 60)
+    format!(
+        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
 }
 
 fn log_path(a: &Args) -> PathBuf {
     match (&a.out, &a.dir) {
         (Some(f), _) => f.clone(),
-        (None, dir) => dir.clone().unwrap_or_else(|| PathBuf::from(".")).join(format!("r4-{}-{}.mcap", a.common.namespace, utc_stamp())),
+        (None, dir) => dir
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("."))
+            .join(format!("r4-{}-{}.mcap", a.common.namespace, utc_stamp())),
     }
 }
 
-fn writer_options(a: &Args, scenario: &str, dt_ns: u64, compression: Compression, epoch: u64) -> WriterOptions {
+fn writer_options(
+    a: &Args,
+    scenario: &str,
+    dt_ns: u64,
+    compression: Compression,
+    epoch: u64,
+) -> WriterOptions {
     let mut meta = BTreeMap::new();
     // The scenario as the configuration names it (also when given as a path).
     meta.insert("scenario".to_string(), scenario.to_string());
     meta.insert("logger_epoch".to_string(), epoch.to_string());
     meta.insert("started_unix_ns".to_string(), epoch_now().to_string());
-    meta.insert("r4_version".to_string(), env!("CARGO_PKG_VERSION").to_string());
+    meta.insert(
+        "r4_version".to_string(),
+        env!("CARGO_PKG_VERSION").to_string(),
+    );
     WriterOptions {
         compression,
         chunk_size: a.chunk_size,
@@ -439,14 +517,21 @@ fn run(a: Args) -> Result<(), String> {
     let bus = Bus::open(&a.common.namespace, "logger").map_err(|e| e.to_string())?;
     let e = |e: r4_bus::BusError| e.to_string();
     let subs = Subs {
-        log: bus.subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size).map_err(e)?,
+        log: bus
+            .subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)
+            .map_err(e)?,
         reference: bus.subscriber::<Reference>(DEEP_BUFFER).map_err(e)?,
-        status: bus.subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size).map_err(e)?,
+        status: bus
+            .subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size)
+            .map_err(e)?,
     };
     let mut status_pub = bus.publisher::<LoggerStatus>().map_err(e)?;
     let path = log_path(&a);
     let numbered = a.rotate_mb.is_some() || a.rotate_s.is_some();
-    let writer = LogWriter::create(writer_options(&a, &scenario, dt_ns, a.compression.into(), epoch), FileNamer::new(path, numbered))?;
+    let writer = LogWriter::create(
+        writer_options(&a, &scenario, dt_ns, a.compression.into(), epoch),
+        FileNamer::new(path, numbered),
+    )?;
     let first = writer.path().map(Path::to_path_buf).unwrap_or_default();
 
     let shared = Arc::new(WriterShared::default());
@@ -496,13 +581,20 @@ fn run(a: Args) -> Result<(), String> {
             if let Err(err) = status_pub.send(&st) {
                 warn!("cannot publish the logger status: {err}");
             }
-            batch.meta = Some(lg.losses.meta(lg.started_tick, lg.latest_state.map(|s| s.tick), lg.epoch));
+            batch.meta = Some(lg.losses.meta(
+                lg.started_tick,
+                lg.latest_state.map(|s| s.tick),
+                lg.epoch,
+            ));
             last_status = Instant::now();
             statuses_sent += 1;
             if statuses_sent % 10 == 1 && r4_daemon::notify::enabled() {
                 // `systemctl status r4-logger`: what it writes and what it lost, once a second.
                 let written = shared.written.load(Ordering::Relaxed);
-                r4_daemon::notify::status(&format!("tick {tick}: {written} messages written; {}", lg.losses.line()));
+                r4_daemon::notify::status(&format!(
+                    "tick {tick}: {written} messages written; {}",
+                    lg.losses.line()
+                ));
             }
         }
         lg.release(&mut batch, last);
@@ -527,7 +619,11 @@ fn run(a: Args) -> Result<(), String> {
     };
     let files = match written {
         Ok(f) => f,
-        Err(err) => return Err(result.err().map_or(err.clone(), |r| format!("{r}; also: {err}"))),
+        Err(err) => {
+            return Err(result
+                .err()
+                .map_or(err.clone(), |r| format!("{r}; also: {err}")));
+        }
     };
     // The status after the file is complete (the last one r4 run or a monitor sees).
     let _ = status_pub.send(&lg.status(&shared));
@@ -544,12 +640,22 @@ fn run(a: Args) -> Result<(), String> {
     result
 }
 
-fn write_loop(mut w: LogWriter, rx: mpsc::Receiver<Batch>, shared: &WriterShared) -> Result<Vec<PathBuf>, String> {
+fn write_loop(
+    mut w: LogWriter,
+    rx: mpsc::Receiver<Batch>,
+    shared: &WriterShared,
+) -> Result<Vec<PathBuf>, String> {
     let publish = |w: &LogWriter| {
         shared.bytes.store(w.bytes(), Ordering::Relaxed);
-        shared.written.store(w.written.iter().sum(), Ordering::Relaxed);
+        shared
+            .written
+            .store(w.written.iter().sum(), Ordering::Relaxed);
         shared.file_index.store(w.index(), Ordering::Relaxed);
-        let name = w.path().and_then(|p| p.file_name()).and_then(|n| n.to_str()).unwrap_or("");
+        let name = w
+            .path()
+            .and_then(|p| p.file_name())
+            .and_then(|n| n.to_str())
+            .unwrap_or("");
         shared.file_hash.store(fnv1a(name), Ordering::Relaxed);
     };
     publish(&w);
@@ -565,7 +671,11 @@ fn write_loop(mut w: LogWriter, rx: mpsc::Receiver<Batch>, shared: &WriterShared
         publish(&w);
     }
     let files = w.finish()?;
-    let total: u64 = files.iter().filter_map(|p| std::fs::metadata(p).ok()).map(|m| m.len()).sum();
+    let total: u64 = files
+        .iter()
+        .filter_map(|p| std::fs::metadata(p).ok())
+        .map(|m| m.len())
+        .sum();
     shared.bytes.store(total, Ordering::Relaxed);
     Ok(files)
 }
@@ -576,23 +686,52 @@ fn bench(a: &Args, input: &Path) -> Result<(), String> {
     let info = r4_logger::read::read_log(input, |_, _, m| {
         let mut data = Vec::new();
         let (topic, tick) = match m {
-            Decoded::State(s) => (TopicId::State, { format::encode(s, &mut data); s.tick }),
-            Decoded::Reference(s) => (TopicId::Reference, { format::encode(s, &mut data); s.tick }),
-            Decoded::Command(s) => (TopicId::Command, { format::encode(s, &mut data); s.tick }),
-            Decoded::Truth(s) => (TopicId::Truth, { format::encode(s, &mut data); s.tick }),
-            Decoded::DriverStatus(s) => (TopicId::DriverStatus, { format::encode(s, &mut data); s.tick }),
-            Decoded::LoggerStatus(s) => (TopicId::LoggerStatus, { format::encode(s, &mut data); s.tick }),
+            Decoded::State(s) => (TopicId::State, {
+                format::encode(s, &mut data);
+                s.tick
+            }),
+            Decoded::Reference(s) => (TopicId::Reference, {
+                format::encode(s, &mut data);
+                s.tick
+            }),
+            Decoded::Command(s) => (TopicId::Command, {
+                format::encode(s, &mut data);
+                s.tick
+            }),
+            Decoded::Truth(s) => (TopicId::Truth, {
+                format::encode(s, &mut data);
+                s.tick
+            }),
+            Decoded::DriverStatus(s) => (TopicId::DriverStatus, {
+                format::encode(s, &mut data);
+                s.tick
+            }),
+            Decoded::LoggerStatus(s) => (TopicId::LoggerStatus, {
+                format::encode(s, &mut data);
+                s.tick
+            }),
         };
         msgs.push((topic, tick, data));
     })?;
     if msgs.is_empty() {
-        return Err(format!("{} holds no r4 messages to measure with", input.display()));
+        return Err(format!(
+            "{} holds no r4 messages to measure with",
+            input.display()
+        ));
     }
-    let dt_ns = info.meta(format::META_LOG).and_then(|m| m.get("dt_ns")).and_then(|v| v.parse().ok()).unwrap_or(100_000);
+    let dt_ns = info
+        .meta(format::META_LOG)
+        .and_then(|m| m.get("dt_ns"))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(100_000);
     let span = msgs.iter().map(|m| m.1).max().unwrap_or(0) + 1;
     let dir = a.dir.clone().unwrap_or_else(std::env::temp_dir);
     for c in [Compression::Zstd, Compression::Lz4, Compression::None] {
-        let path = dir.join(format!("r4-logger-bench-{}-{}.mcap", std::process::id(), c.label()));
+        let path = dir.join(format!(
+            "r4-logger-bench-{}-{}.mcap",
+            std::process::id(),
+            c.label()
+        ));
         let mut o = writer_options(a, "bench", dt_ns, c, 0);
         o.rotate_bytes = None;
         o.rotate_after = None;
@@ -608,7 +747,9 @@ fn bench(a: &Args, input: &Path) -> Result<(), String> {
         }
         w.finish()?;
         let wall = t0.elapsed();
-        let bytes = std::fs::metadata(&path).map_err(|e| format!("cannot measure {}: {e}", path.display()))?.len();
+        let bytes = std::fs::metadata(&path)
+            .map_err(|e| format!("cannot measure {}: {e}", path.display()))?
+            .len();
         let _ = std::fs::remove_file(&path);
         let payload: u64 = msgs.iter().map(|m| m.2.len() as u64).sum::<u64>() * a.bench_repeat;
         println!(

@@ -30,26 +30,41 @@ pub struct LogInfo {
 impl LogInfo {
     /// The first metadata record of this name.
     pub fn meta(&self, name: &str) -> Option<&BTreeMap<String, String>> {
-        self.metadata.iter().find(|(n, _)| n == name).map(|(_, m)| m)
+        self.metadata
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, m)| m)
     }
 
     /// The last metadata record of this name (the logger's closing counts).
     pub fn last_meta(&self, name: &str) -> Option<&BTreeMap<String, String>> {
-        self.metadata.iter().rev().find(|(n, _)| n == name).map(|(_, m)| m)
+        self.metadata
+            .iter()
+            .rev()
+            .find(|(n, _)| n == name)
+            .map(|(_, m)| m)
     }
 }
 
 /// Reads `path`, calling `on_message(log_time_ns, topic, message)` for every r4 message in file
 /// order. Chunk CRCs are checked.
-pub fn read_log(path: &Path, mut on_message: impl FnMut(u64, &str, &Decoded)) -> Result<LogInfo, String> {
-    let file = std::fs::File::open(path).map_err(|e| format!("Cannot open the log {}: {e}.", path.display()))?;
+pub fn read_log(
+    path: &Path,
+    mut on_message: impl FnMut(u64, &str, &Decoded),
+) -> Result<LogInfo, String> {
+    let file = std::fs::File::open(path)
+        .map_err(|e| format!("Cannot open the log {}: {e}.", path.display()))?;
     // SAFETY: the mapping is read-only; a log being written by a running logger may grow while
     // mapped, which only means its newest part is not seen (the length is fixed at mapping).
     // Truncating the file while reading would be the writer's misuse, not a memory-safety
     // concern the reader can avoid.
-    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| format!("Cannot read the log {}: {e}.", path.display()))?;
+    let map = unsafe { memmap2::Mmap::map(&file) }
+        .map_err(|e| format!("Cannot read the log {}: {e}.", path.display()))?;
     if map.len() < 8 || &map[..8] != mcap::MAGIC {
-        return Err(format!("{} is not an MCAP file (it does not start with the MCAP magic bytes).", path.display()));
+        return Err(format!(
+            "{} is not an MCAP file (it does not start with the MCAP magic bytes).",
+            path.display()
+        ));
     }
     let mut info = LogInfo::default();
     let mut schemas: HashMap<u16, String> = HashMap::new();
@@ -61,7 +76,10 @@ pub fn read_log(path: &Path, mut on_message: impl FnMut(u64, &str, &Decoded)) ->
         let record = match record {
             Ok(r) => r,
             Err(e) if read_any => {
-                info.cut_off = Some(format!("{} is cut off or damaged after its first messages: {e}", path.display()));
+                info.cut_off = Some(format!(
+                    "{} is cut off or damaged after its first messages: {e}",
+                    path.display()
+                ));
                 break;
             }
             Err(e) => return Err(format!("Cannot read the log {}: {e}.", path.display())),
@@ -78,14 +96,23 @@ pub fn read_log(path: &Path, mut on_message: impl FnMut(u64, &str, &Decoded)) ->
             Record::Message { header, data } => {
                 read_any = true;
                 let Some((topic, schema)) = channels.get(&header.channel_id) else {
-                    return Err(format!("{}: a message refers to channel {} that the file never defines.", path.display(), header.channel_id));
+                    return Err(format!(
+                        "{}: a message refers to channel {} that the file never defines.",
+                        path.display(),
+                        header.channel_id
+                    ));
                 };
                 match format::decode_any(schema, &data) {
                     Some(Ok(msg)) => {
                         *info.messages.entry(topic.clone()).or_insert(0) += 1;
                         on_message(header.log_time, topic, &msg);
                     }
-                    Some(Err(e)) => return Err(format!("{}: a message on {topic} does not decode: {e}.", path.display())),
+                    Some(Err(e)) => {
+                        return Err(format!(
+                            "{}: a message on {topic} does not decode: {e}.",
+                            path.display()
+                        ));
+                    }
                     None => info.foreign_messages += 1,
                 }
             }
@@ -98,13 +125,19 @@ pub fn read_log(path: &Path, mut on_message: impl FnMut(u64, &str, &Decoded)) ->
 /// The first metadata record of a log (the logger writes `r4_log` before any message), read
 /// without decoding the rest of the file: which run and which part of it a file is.
 pub fn header_metadata(path: &Path) -> Result<Option<BTreeMap<String, String>>, String> {
-    let file = std::fs::File::open(path).map_err(|e| format!("Cannot open the log {}: {e}.", path.display()))?;
+    let file = std::fs::File::open(path)
+        .map_err(|e| format!("Cannot open the log {}: {e}.", path.display()))?;
     // SAFETY: as in `read_log`.
-    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|e| format!("Cannot read the log {}: {e}.", path.display()))?;
+    let map = unsafe { memmap2::Mmap::map(&file) }
+        .map_err(|e| format!("Cannot read the log {}: {e}.", path.display()))?;
     if map.len() < 8 || &map[..8] != mcap::MAGIC {
-        return Err(format!("{} is not an MCAP file (it does not start with the MCAP magic bytes).", path.display()));
+        return Err(format!(
+            "{} is not an MCAP file (it does not start with the MCAP magic bytes).",
+            path.display()
+        ));
     }
-    let records = ChunkFlattener::new(&map).map_err(|e| format!("Cannot read the log {}: {e}.", path.display()))?;
+    let records = ChunkFlattener::new(&map)
+        .map_err(|e| format!("Cannot read the log {}: {e}.", path.display()))?;
     for record in records {
         match record {
             Ok(Record::Metadata(m)) if m.name == format::META_LOG => return Ok(Some(m.metadata)),

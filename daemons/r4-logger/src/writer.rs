@@ -29,8 +29,14 @@ pub enum TopicId {
 pub const N_TOPICS: usize = 6;
 
 impl TopicId {
-    pub const ALL: [TopicId; N_TOPICS] =
-        [TopicId::State, TopicId::Reference, TopicId::Command, TopicId::Truth, TopicId::DriverStatus, TopicId::LoggerStatus];
+    pub const ALL: [TopicId; N_TOPICS] = [
+        TopicId::State,
+        TopicId::Reference,
+        TopicId::Command,
+        TopicId::Truth,
+        TopicId::DriverStatus,
+        TopicId::LoggerStatus,
+    ];
 
     /// The key used in metadata and JSON (the service suffix).
     pub fn key(self) -> &'static str {
@@ -51,8 +57,14 @@ impl TopicId {
             TopicId::Reference => (format::topic::<Reference>(namespace), Reference::def()),
             TopicId::Command => (format::topic::<Command>(namespace), Command::def()),
             TopicId::Truth => (format::topic::<Truth>(namespace), Truth::def()),
-            TopicId::DriverStatus => (format::topic::<DriverStatus>(namespace), DriverStatus::def()),
-            TopicId::LoggerStatus => (format::topic::<LoggerStatus>(namespace), LoggerStatus::def()),
+            TopicId::DriverStatus => (
+                format::topic::<DriverStatus>(namespace),
+                DriverStatus::def(),
+            ),
+            TopicId::LoggerStatus => (
+                format::topic::<LoggerStatus>(namespace),
+                LoggerStatus::def(),
+            ),
         }
     }
 }
@@ -118,8 +130,16 @@ impl FileNamer {
         if !self.numbered {
             return self.base.clone();
         }
-        let stem = self.base.file_stem().and_then(|s| s.to_str()).unwrap_or("r4");
-        let ext = self.base.extension().and_then(|s| s.to_str()).unwrap_or("mcap");
+        let stem = self
+            .base
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("r4");
+        let ext = self
+            .base
+            .extension()
+            .and_then(|s| s.to_str())
+            .unwrap_or("mcap");
         self.base.with_file_name(format!("{stem}-{index:03}.{ext}"))
     }
 }
@@ -208,15 +228,26 @@ impl LogWriter {
     fn open_file(&mut self) -> Result<(), String> {
         let path = self.namer.path(self.index);
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|e| format!("Cannot create the log folder {}: {e}.", dir.display()))?;
+            std::fs::create_dir_all(dir)
+                .map_err(|e| format!("Cannot create the log folder {}: {e}.", dir.display()))?;
         }
-        let file = File::create(&path).map_err(|e| format!("Cannot create the log file {}: {e}.", path.display()))?;
+        let file = File::create(&path)
+            .map_err(|e| format!("Cannot create the log file {}: {e}.", path.display()))?;
         let end = Arc::new(AtomicU64::new(0));
-        let sink = Counting { inner: BufWriter::with_capacity(1 << 20, file), pos: 0, end: end.clone() };
-        let err = |e: mcap::McapError| format!("Writing the log file {} failed: {e}.", path.display());
+        let sink = Counting {
+            inner: BufWriter::with_capacity(1 << 20, file),
+            pos: 0,
+            end: end.clone(),
+        };
+        let err =
+            |e: mcap::McapError| format!("Writing the log file {} failed: {e}.", path.display());
         let mut w = mcap::WriteOptions::new()
             .compression(self.o.compression.mcap())
-            .chunk_size(Some(self.o.chunk_size.unwrap_or(mcap::WriteOptions::DEFAULT_CHUNK_SIZE)))
+            .chunk_size(Some(
+                self.o
+                    .chunk_size
+                    .unwrap_or(mcap::WriteOptions::DEFAULT_CHUNK_SIZE),
+            ))
             .profile(format::PROFILE)
             .library(concat!("r4-logger ", env!("CARGO_PKG_VERSION")))
             // Inline on this (writer) thread: see the comment on `mcap` in Cargo.toml.
@@ -227,18 +258,35 @@ impl LogWriter {
         for t in TopicId::ALL {
             let (topic, def) = t.channel(&self.o.namespace);
             let schema = w
-                .add_schema(&format::schema_name(&def), format::SCHEMA_ENCODING, format::schema_text(&def).as_bytes())
+                .add_schema(
+                    &format::schema_name(&def),
+                    format::SCHEMA_ENCODING,
+                    format::schema_text(&def).as_bytes(),
+                )
                 .map_err(err)?;
-            channels[t as usize] = w.add_channel(schema, &topic, format::MESSAGE_ENCODING, &BTreeMap::new()).map_err(err)?;
+            channels[t as usize] = w
+                .add_channel(schema, &topic, format::MESSAGE_ENCODING, &BTreeMap::new())
+                .map_err(err)?;
         }
         let mut meta = self.o.meta.clone();
         meta.insert("namespace".into(), self.o.namespace.clone());
         meta.insert("dt_ns".into(), self.o.dt_ns.to_string());
         meta.insert("part".into(), self.index.to_string());
         meta.insert("compression".into(), self.o.compression.label().into());
-        w.write_metadata(&Metadata { name: format::META_LOG.into(), metadata: meta }).map_err(err)?;
+        w.write_metadata(&Metadata {
+            name: format::META_LOG.into(),
+            metadata: meta,
+        })
+        .map_err(err)?;
         self.files.push(path.clone());
-        self.open = Some(Open { w, path, channels, opened: Instant::now(), messages: 0, end });
+        self.open = Some(Open {
+            w,
+            path,
+            channels,
+            opened: Instant::now(),
+            messages: 0,
+            end,
+        });
         Ok(())
     }
 
@@ -267,7 +315,12 @@ impl LogWriter {
             return Err("the log is already closed".into());
         };
         let t = tick.saturating_mul(self.o.dt_ns);
-        let header = MessageHeader { channel_id: open.channels[topic as usize], sequence: self.sequence, log_time: t, publish_time: t };
+        let header = MessageHeader {
+            channel_id: open.channels[topic as usize],
+            sequence: self.sequence,
+            log_time: t,
+            publish_time: t,
+        };
         self.sequence = self.sequence.wrapping_add(1);
         open.w
             .write_to_known_channel(&header, data)
@@ -282,7 +335,11 @@ impl LogWriter {
         if open.messages == 0 {
             return false;
         }
-        self.o.rotate_bytes.is_some_and(|b| open.w_end() >= b) || self.o.rotate_after.is_some_and(|d| open.opened.elapsed() >= d)
+        self.o.rotate_bytes.is_some_and(|b| open.w_end() >= b)
+            || self
+                .o
+                .rotate_after
+                .is_some_and(|d| open.opened.elapsed() >= d)
     }
 
     /// Closes the current file and starts the next numbered one.
@@ -294,36 +351,62 @@ impl LogWriter {
 
     /// Flushes (ends the chunk, writes it to disk) when the flush period has passed.
     pub fn maybe_flush(&mut self) -> Result<(), String> {
-        let Some(every) = self.o.flush_every else { return Ok(()) };
+        let Some(every) = self.o.flush_every else {
+            return Ok(());
+        };
         if self.last_flush.elapsed() < every {
             return Ok(());
         }
         self.last_flush = Instant::now();
         if let Some(open) = self.open.as_mut() {
-            open.w.flush().map_err(|e| format!("Flushing the log file {} failed: {e}.", open.path.display()))?;
+            open.w.flush().map_err(|e| {
+                format!("Flushing the log file {} failed: {e}.", open.path.display())
+            })?;
         }
         Ok(())
     }
 
     fn close_current(&mut self, last: bool) -> Result<(), String> {
-        let Some(mut open) = self.open.take() else { return Ok(()) };
-        let err = |e: mcap::McapError| format!("Finishing the log file {} failed: {e}.", open.path.display());
+        let Some(mut open) = self.open.take() else {
+            return Ok(());
+        };
+        let err = |e: mcap::McapError| {
+            format!(
+                "Finishing the log file {} failed: {e}.",
+                open.path.display()
+            )
+        };
         let mut meta = self.closing_meta.clone();
         meta.insert("part".into(), self.index.to_string());
         meta.insert("last_part".into(), last.to_string());
         meta.insert("messages_in_file".into(), open.messages.to_string());
         for t in TopicId::ALL {
-            meta.insert(format!("written_{}", t.key()), self.written[t as usize].to_string());
+            meta.insert(
+                format!("written_{}", t.key()),
+                self.written[t as usize].to_string(),
+            );
         }
-        open.w.write_metadata(&Metadata { name: format::META_LOGGER.into(), metadata: meta }).map_err(err)?;
+        open.w
+            .write_metadata(&Metadata {
+                name: format::META_LOGGER.into(),
+                metadata: meta,
+            })
+            .map_err(err)?;
         open.w.finish().map_err(err)?;
         let end = open.w_end();
         let mut sink = open.w.into_inner();
-        sink.flush().map_err(|e| format!("Finishing the log file {} failed: {e}.", open.path.display()))?;
-        sink.inner
-            .get_ref()
-            .sync_data()
-            .map_err(|e| format!("Syncing the log file {} to disk failed: {e}.", open.path.display()))?;
+        sink.flush().map_err(|e| {
+            format!(
+                "Finishing the log file {} failed: {e}.",
+                open.path.display()
+            )
+        })?;
+        sink.inner.get_ref().sync_data().map_err(|e| {
+            format!(
+                "Syncing the log file {} to disk failed: {e}.",
+                open.path.display()
+            )
+        })?;
         self.bytes_closed += end;
         Ok(())
     }

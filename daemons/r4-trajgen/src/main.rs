@@ -8,9 +8,9 @@ use std::time::Duration;
 
 use clap::Parser;
 use r4_bus::{Bus, Event, Reference, State};
-use r4_daemon::{epoch_now, stop_requested, CommonArgs};
+use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_stack::sim::{plan_from, with_cycles};
-use r4_trajectory::{held, Plan};
+use r4_trajectory::{Plan, held};
 use tracing::info;
 
 #[derive(Parser)]
@@ -54,7 +54,13 @@ struct Generator {
 
 impl Generator {
     fn new(next: u64, driver_epoch: u64) -> Generator {
-        Generator { plan: None, next, last: None, hold_at: None, driver_epoch }
+        Generator {
+            plan: None,
+            next,
+            last: None,
+            hold_at: None,
+            driver_epoch,
+        }
     }
 
     /// Follows the driver: a new driver run starts afresh; while the driver holds (no active
@@ -65,7 +71,12 @@ impl Generator {
     /// its plan when the driver held again (a stall soon after a re-activation) keeps the held
     /// references it has, and only the plan's, from its first tick on, are replaced. So a storm
     /// of short holds costs a few references each instead of a whole window each.
-    fn follow(&mut self, state: &State, robot: &r4_config::RobotConfig, scenario: &r4_config::Scenario) -> Result<(), String> {
+    fn follow(
+        &mut self,
+        state: &State,
+        robot: &r4_config::RobotConfig,
+        scenario: &r4_config::Scenario,
+    ) -> Result<(), String> {
         if state.driver_epoch != self.driver_epoch {
             *self = Generator::new(state.tick, state.driver_epoch);
         }
@@ -101,7 +112,11 @@ impl Generator {
                 (None, Some(r)) => r.x_d,
                 (None, None) => state.x,
             };
-            let start = State { tick: self.next, x: from, ..*state };
+            let start = State {
+                tick: self.next,
+                x: from,
+                ..*state
+            };
             let p = plan_from(robot, scenario, &start, epoch_now())?;
             info!(
                 tick = self.next,
@@ -135,10 +150,17 @@ impl Generator {
         let r = match (&self.plan, self.hold_at) {
             (Some(p), _) => p.reference(k),
             (None, Some(at)) => {
-                let base = Reference { x_d: at, plan_epoch: self.last.map_or(0, |l| l.plan_epoch), ..Default::default() };
+                let base = Reference {
+                    x_d: at,
+                    plan_epoch: self.last.map_or(0, |l| l.plan_epoch),
+                    ..Default::default()
+                };
                 held(&robot.robot(), &base, k, robot.dt())
             }
-            (None, None) => Reference { tick: k, ..Default::default() },
+            (None, None) => Reference {
+                tick: k,
+                ..Default::default()
+            },
         };
         self.last = Some(r);
         self.next += 1;
@@ -149,7 +171,10 @@ impl Generator {
 /// A controller that subscribed after the last send gets the references already published (the
 /// service's history) only when the publisher updates its connections: without this, a lockstep
 /// run whose controller came up late would wait for a Reference(k) sent before it listened.
-fn connect_late_subscribers(refs: &r4_bus::Publisher<Reference>, ready: &r4_bus::Notifier) -> Result<(), String> {
+fn connect_late_subscribers(
+    refs: &r4_bus::Publisher<Reference>,
+    ready: &r4_bus::Notifier,
+) -> Result<(), String> {
     refs.update_connections().map_err(|e| e.to_string())?;
     ready.notify().map(|_| ()).map_err(|e| e.to_string())
 }
@@ -162,10 +187,15 @@ fn run(a: Args) -> Result<(), String> {
     // The generator wakes on its own every WAKE and takes the newest State.
     let mut states = bus.subscriber::<State>(64).map_err(|e| e.to_string())?;
     let mut refs = bus.publisher::<Reference>().map_err(|e| e.to_string())?;
-    let ready = bus.notifier(Event::REFERENCE_READY).map_err(|e| e.to_string())?;
+    let ready = bus
+        .notifier(Event::REFERENCE_READY)
+        .map_err(|e| e.to_string())?;
     // What an earlier generator published (the service keeps a history): a restarted
     // generator continues after it instead of overwriting references already in use.
-    let mut history = Some(bus.subscriber::<Reference>(r4_bus::services::DEEP_BUFFER).map_err(|e| e.to_string())?);
+    let mut history = Some(
+        bus.subscriber::<Reference>(r4_bus::services::DEEP_BUFFER)
+            .map_err(|e| e.to_string())?,
+    );
     info!(scenario = %scenario.name, cycles = scenario.cycle.cycles, "trajectory generator up, waiting for the driver");
     r4_daemon::notify::ready();
 
@@ -180,7 +210,9 @@ fn run(a: Args) -> Result<(), String> {
         }
         // Only the newest State matters here.
         let mut newest = None;
-        states.drain(|s| newest = Some(*s)).map_err(|e| e.to_string())?;
+        states
+            .drain(|s| newest = Some(*s))
+            .map_err(|e| e.to_string())?;
         let Some(state) = newest else {
             // The driver is waiting (a lockstep tick whose commands have not all come, often
             // tick 0 while a controller is still starting): a controller that subscribed after
@@ -243,20 +275,34 @@ mod tests {
             let src = ConfigSource::new(None);
             let robot = src.robot().unwrap();
             let scenario = with_cycles(&src.scenario(DEFAULT_SCENARIO, &robot).unwrap(), Some(0));
-            Fixture { robot, scenario, generator: Generator::new(0, 1), refs: Default::default() }
+            Fixture {
+                robot,
+                scenario,
+                generator: Generator::new(0, 1),
+                refs: Default::default(),
+            }
         }
 
         /// One wake of the generator's loop on State(tick): what it publishes.
         fn wake(&mut self, tick: u64, active: bool) -> u64 {
-            let x = self.refs.get(&tick).map_or(self.scenario.initial_position, |r| r.x_d);
+            let x = self
+                .refs
+                .get(&tick)
+                .map_or(self.scenario.initial_position, |r| r.x_d);
             let state = State {
                 tick,
                 x,
                 driver_epoch: 1,
-                active: if active { Name::new("adaptive").unwrap() } else { Name::NONE },
+                active: if active {
+                    Name::new("adaptive").unwrap()
+                } else {
+                    Name::NONE
+                },
                 ..Default::default()
             };
-            self.generator.follow(&state, &self.robot, &self.scenario).unwrap();
+            self.generator
+                .follow(&state, &self.robot, &self.scenario)
+                .unwrap();
             let mut n = 0;
             while let Some(r) = self.generator.next_due(tick + WINDOW, &self.robot) {
                 self.refs.insert(r.tick, r);
@@ -288,7 +334,11 @@ mod tests {
         let n = f.wake(3000, false);
         assert_eq!(n, WINDOW, "the whole window is replaced");
         let at = f.refs[&3000].x_d;
-        assert!(f.refs.range(3001..=3000 + WINDOW).all(|(_, r)| r.x_d == at && r.segment == r4_bus::segment::HOLD));
+        assert!(
+            f.refs
+                .range(3001..=3000 + WINDOW)
+                .all(|(_, r)| r.x_d == at && r.segment == r4_bus::segment::HOLD)
+        );
     }
 
     #[test]
@@ -312,26 +362,44 @@ mod tests {
             k += 20;
             // From the plan's first tick to the end of the window (the window also moved on).
             let n = f.wake(k, false);
-            assert_eq!(n, k + WINDOW + 1 - plan_start, "a hold rewrites only the plan's references");
+            assert_eq!(
+                n,
+                k + WINDOW + 1 - plan_start,
+                "a hold rewrites only the plan's references"
+            );
             assert!(n < 100, "{n} references for one hold");
-            assert!(f.refs.range(plan_start..=k + WINDOW).all(|(_, r)| r.x_d == at && r.segment == r4_bus::segment::HOLD));
+            assert!(
+                f.refs
+                    .range(plan_start..=k + WINDOW)
+                    .all(|(_, r)| r.x_d == at && r.segment == r4_bus::segment::HOLD)
+            );
             let held_until = k + WINDOW;
             k += 10;
             f.wake(k, true);
             plan_start = f.plan_start();
-            assert_eq!(plan_start, held_until + 1, "the next plan starts where the held references end");
+            assert_eq!(
+                plan_start,
+                held_until + 1,
+                "the next plan starts where the held references end"
+            );
         }
         // The references from the first hold to the plan's start still hold at the first
         // hold's point, and the plan starts from it: no jump anywhere.
         assert!(f.refs.range(3001..plan_start).all(|(_, r)| r.x_d == at));
         let first = f.refs[&plan_start].x_d;
-        let d: f64 = (0..3).map(|i| (first[i] - at[i]).powi(2)).sum::<f64>().sqrt();
+        let d: f64 = (0..3)
+            .map(|i| (first[i] - at[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
         assert!(d < 1e-6, "the plan starts {d} m from the held point");
         // The robot reaches the plan and moves; a hold then replaces the window again.
         for j in (k..plan_start + 500).step_by(10) {
             f.wake(j, true);
         }
-        assert!(f.moves(plan_start, plan_start + 500), "the plan moves after its start");
+        assert!(
+            f.moves(plan_start, plan_start + 500),
+            "the plan moves after its start"
+        );
         assert_eq!(f.wake(plan_start + 500, false), WINDOW);
     }
 }

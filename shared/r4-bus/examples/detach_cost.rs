@@ -62,7 +62,9 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(20);
     let ns = format!("detach{}", std::process::id());
-    println!("median of {rounds} rounds, each with one reader of another node attaching, then detaching");
+    println!(
+        "median of {rounds} rounds, each with one reader of another node attaching, then detaching"
+    );
     measure::<State>(&ns, rounds);
     measure::<Command>(&ns, rounds);
     measure::<Truth>(&ns, rounds);

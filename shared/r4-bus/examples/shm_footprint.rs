@@ -11,7 +11,9 @@
 
 use std::os::unix::fs::MetadataExt;
 
-use r4_bus::{Bus, Command, DriverStatus, Reference, State, TickLog, TickRecord, Truth, TICKS_PER_LOG};
+use r4_bus::{
+    Bus, Command, DriverStatus, Reference, State, TICKS_PER_LOG, TickLog, TickRecord, Truth,
+};
 
 /// The iceoryx2 files under /dev/shm this process maps, by kind: (kind, apparent, resident).
 fn shm_usage() -> Vec<(String, u64, u64)> {
@@ -134,10 +136,14 @@ fn main() {
         }
         commands_in.drain(|_| {}).unwrap();
         batch.records[k as usize % TICKS_PER_LOG] = TickRecord {
-            state: State { tick: k, ..Default::default() },
+            state: State {
+                tick: k,
+                ..Default::default()
+            },
             ..Default::default()
         };
-        batch.n_commands = (controllers * (k as usize % TICKS_PER_LOG + 1)).min(r4_bus::LOG_COMMANDS) as u64;
+        batch.n_commands =
+            (controllers * (k as usize % TICKS_PER_LOG + 1)).min(r4_bus::LOG_COMMANDS) as u64;
         if k as usize % TICKS_PER_LOG == TICKS_PER_LOG - 1 {
             batch.n = TICKS_PER_LOG as u64;
             tick_log.send(&*batch).unwrap();
@@ -159,9 +165,7 @@ fn main() {
             log_status.drain(|_| {}).unwrap();
         }
     }
-    println!(
-        "{controllers} controllers, {ticks} ticks, logger and monitor on the tick log"
-    );
+    println!("{controllers} controllers, {ticks} ticks, logger and monitor on the tick log");
     print("/dev/shm files mapped by the stack:", &shm_usage());
     if mlock || onfault {
         const MCL_CURRENT: i32 = 1;

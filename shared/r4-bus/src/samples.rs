@@ -437,7 +437,12 @@ pub struct TickLog {
 
 impl Default for TickLog {
     fn default() -> Self {
-        TickLog { n: 0, n_commands: 0, records: [TickRecord::default(); TICKS_PER_LOG], commands: [Command::default(); LOG_COMMANDS] }
+        TickLog {
+            n: 0,
+            n_commands: 0,
+            records: [TickRecord::default(); TICKS_PER_LOG],
+            commands: [Command::default(); LOG_COMMANDS],
+        }
     }
 }
 
@@ -455,7 +460,8 @@ impl TickLog {
 
 // No padding anywhere: each size equals the sum of its fields.
 const _: () = assert!(std::mem::size_of::<Name>() == NAME_LEN);
-const _: () = assert!(std::mem::size_of::<State>() == 8 * (2 + 4 + 4 + 3 + 3 + 4 + 4) + 2 * NAME_LEN);
+const _: () =
+    assert!(std::mem::size_of::<State>() == 8 * (2 + 4 + 4 + 3 + 3 + 4 + 4) + 2 * NAME_LEN);
 const _: () = assert!(std::mem::size_of::<Reference>() == 8 * (2 + 3 * 3 + 4 * 3 + 5));
 const _: () = assert!(std::mem::size_of::<Command>() == 8 * (2 + 4 + MAX_ESTIMATES + 4) + NAME_LEN);
 const _: () = assert!(std::mem::size_of::<Truth>() == 8 * (2 + 3 + 3 + 4 + 3));
@@ -465,8 +471,13 @@ const _: () = assert!(
         == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4) + 3 * NAME_LEN + MAX_CONTROLLERS * (8 * 5 + NAME_LEN)
 );
 const _: () = assert!(std::mem::size_of::<LoggerStatus>() == 8 * 16);
-const _: () = assert!(std::mem::size_of::<TickRecord>() == std::mem::size_of::<State>() + std::mem::size_of::<Truth>() + 8);
+const _: () = assert!(
+    std::mem::size_of::<TickRecord>()
+        == std::mem::size_of::<State>() + std::mem::size_of::<Truth>() + 8
+);
 const _: () = assert!(
     std::mem::size_of::<TickLog>()
-        == 16 + TICKS_PER_LOG * std::mem::size_of::<TickRecord>() + LOG_COMMANDS * std::mem::size_of::<Command>()
+        == 16
+            + TICKS_PER_LOG * std::mem::size_of::<TickRecord>()
+            + LOG_COMMANDS * std::mem::size_of::<Command>()
 );

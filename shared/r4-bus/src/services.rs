@@ -41,7 +41,9 @@
 use core::fmt::Debug;
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::samples::{Command, DriverStatus, LoggerStatus, Reference, State, TickLog, Truth, TICKS_PER_LOG};
+use crate::samples::{
+    Command, DriverStatus, LoggerStatus, Reference, State, TICKS_PER_LOG, TickLog, Truth,
+};
 
 /// The namespace used when none is configured.
 pub const DEFAULT_NAMESPACE: &str = "r4";

@@ -18,14 +18,32 @@ use serde::Deserialize;
 mod embedded {
     pub const ROBOT: &str = include_str!("../../../config/robot.toml");
     pub const CONTROLLERS: &[(&str, &str)] = &[
-        ("feedforward", include_str!("../../../config/controllers/feedforward.toml")),
-        ("adaptive", include_str!("../../../config/controllers/adaptive.toml")),
-        ("adaptive-friction", include_str!("../../../config/controllers/adaptive-friction.toml")),
+        (
+            "feedforward",
+            include_str!("../../../config/controllers/feedforward.toml"),
+        ),
+        (
+            "adaptive",
+            include_str!("../../../config/controllers/adaptive.toml"),
+        ),
+        (
+            "adaptive-friction",
+            include_str!("../../../config/controllers/adaptive-friction.toml"),
+        ),
     ];
     pub const SCENARIOS: &[(&str, &str)] = &[
-        ("paper-20g-200g", include_str!("../../../config/scenarios/paper-20g-200g.toml")),
-        ("paper-30g-unloaded", include_str!("../../../config/scenarios/paper-30g-unloaded.toml")),
-        ("pick-place-alternating", include_str!("../../../config/scenarios/pick-place-alternating.toml")),
+        (
+            "paper-20g-200g",
+            include_str!("../../../config/scenarios/paper-20g-200g.toml"),
+        ),
+        (
+            "paper-30g-unloaded",
+            include_str!("../../../config/scenarios/paper-30g-unloaded.toml"),
+        ),
+        (
+            "pick-place-alternating",
+            include_str!("../../../config/scenarios/pick-place-alternating.toml"),
+        ),
     ];
 }
 
@@ -34,8 +52,14 @@ mod embedded {
 /// them out as /etc/r4.
 pub fn embedded_files() -> Vec<(String, &'static str)> {
     let mut files = vec![("robot.toml".to_string(), embedded::ROBOT)];
-    for (kind, list) in [("controllers", embedded::CONTROLLERS), ("scenarios", embedded::SCENARIOS)] {
-        files.extend(list.iter().map(|(name, text)| (format!("{kind}/{name}.toml"), *text)));
+    for (kind, list) in [
+        ("controllers", embedded::CONTROLLERS),
+        ("scenarios", embedded::SCENARIOS),
+    ] {
+        files.extend(
+            list.iter()
+                .map(|(name, text)| (format!("{kind}/{name}.toml"), *text)),
+        );
     }
     files
 }
@@ -156,7 +180,9 @@ impl ControllerConfig {
     /// Builds the law for a robot and control period.
     pub fn build(&self, robot: Robot, dt: f64) -> Box<dyn r4_control::Controller> {
         match *self {
-            ControllerConfig::Feedforward(p) => Box::new(r4_control::Feedforward::new(robot, p, dt)),
+            ControllerConfig::Feedforward(p) => {
+                Box::new(r4_control::Feedforward::new(robot, p, dt))
+            }
             ControllerConfig::Adaptive(p) | ControllerConfig::AdaptiveFriction(p) => {
                 Box::new(r4_control::Adaptive::new(robot, p, dt))
             }
@@ -256,11 +282,20 @@ impl ConfigSource {
     }
 
     /// Finds `NAME` (or a path) in `kind/` of the directory, then among the embedded files.
-    fn find(&self, kind: &str, name_or_path: &str, builtin: &[(&str, &str)]) -> Result<(String, Text), ConfigError> {
+    fn find(
+        &self,
+        kind: &str,
+        name_or_path: &str,
+        builtin: &[(&str, &str)],
+    ) -> Result<(String, Text), ConfigError> {
         let looks_like_path = name_or_path.contains('/') || name_or_path.ends_with(".toml");
         if looks_like_path {
             let p = Path::new(name_or_path);
-            let name = p.file_stem().and_then(|s| s.to_str()).unwrap_or(name_or_path).to_string();
+            let name = p
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or(name_or_path)
+                .to_string();
             return Ok((name, Self::read_file(p)?));
         }
         if let Some(dir) = &self.dir {
@@ -272,7 +307,10 @@ impl ConfigSource {
         if let Some((_, body)) = builtin.iter().find(|(n, _)| *n == name_or_path) {
             return Ok((
                 name_or_path.to_string(),
-                Text { origin: format!("built-in config/{kind}/{name_or_path}.toml"), body: body.to_string() },
+                Text {
+                    origin: format!("built-in config/{kind}/{name_or_path}.toml"),
+                    body: body.to_string(),
+                },
             ));
         }
         let known = self.names(kind, builtin).join(", ");
@@ -313,7 +351,10 @@ impl ConfigSource {
     pub fn robot(&self) -> Result<RobotConfig, ConfigError> {
         let text = match &self.dir {
             Some(d) if d.join("robot.toml").exists() => Self::read_file(&d.join("robot.toml"))?,
-            _ => Text { origin: "built-in config/robot.toml".into(), body: embedded::ROBOT.into() },
+            _ => Text {
+                origin: "built-in config/robot.toml".into(),
+                body: embedded::ROBOT.into(),
+            },
         };
         let r: RobotConfig = parse(&text)?;
         validate_robot(&r, &text.origin)?;
@@ -321,7 +362,10 @@ impl ConfigSource {
     }
 
     /// Loads a controller instance by name (or path). Returns the instance name and its config.
-    pub fn controller(&self, name_or_path: &str) -> Result<(String, ControllerConfig), ConfigError> {
+    pub fn controller(
+        &self,
+        name_or_path: &str,
+    ) -> Result<(String, ControllerConfig), ConfigError> {
         let (name, text) = self.find("controllers", name_or_path, embedded::CONTROLLERS)?;
         let c: ControllerConfig = parse(&text)?;
         validate_controller(&c, &text.origin)?;
@@ -330,7 +374,11 @@ impl ConfigSource {
 
     /// Loads a scenario by name (or path) and checks it against the robot: every point of its
     /// plan must be reachable before any motion.
-    pub fn scenario(&self, name_or_path: &str, robot: &RobotConfig) -> Result<Scenario, ConfigError> {
+    pub fn scenario(
+        &self,
+        name_or_path: &str,
+        robot: &RobotConfig,
+    ) -> Result<Scenario, ConfigError> {
         let (name, text) = self.find("scenarios", name_or_path, embedded::SCENARIOS)?;
         let mut s: Scenario = parse(&text)?;
         s.name = name;
@@ -342,7 +390,11 @@ impl ConfigSource {
 fn parse<T: for<'de> Deserialize<'de>>(text: &Text) -> Result<T, ConfigError> {
     toml::from_str(&text.body).map_err(|e| {
         // toml's message names the key and shows the line; keep it, prefixed with the file.
-        ConfigError { file: text.origin.clone(), key: None, message: e.to_string().trim_end().to_string() }
+        ConfigError {
+            file: text.origin.clone(),
+            key: None,
+            message: e.to_string().trim_end().to_string(),
+        }
     })
 }
 
@@ -351,7 +403,11 @@ fn check(file: &str, key: &str, value: f64, ok: bool, allowed: &str) -> Result<(
     if ok && value.is_finite() {
         Ok(())
     } else {
-        Err(ConfigError { file: file.into(), key: Some(key.into()), message: format!("{value} is out of range: {allowed}") })
+        Err(ConfigError {
+            file: file.into(),
+            key: Some(key.into()),
+            message: format!("{value} is out of range: {allowed}"),
+        })
     }
 }
 
@@ -372,33 +428,97 @@ fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
     positive(f, "mass.i_tot", r.mass.i_tot)?;
     positive(f, "limits.torque_nm", r.limits.torque_nm)?;
     let dt = r.limits.dt_s;
-    check(f, "limits.dt_s", dt, dt > 0.0 && dt <= 0.01, "must be in (0, 0.01] s")?;
+    check(
+        f,
+        "limits.dt_s",
+        dt,
+        dt > 0.0 && dt <= 0.01,
+        "must be in (0, 0.01] s",
+    )?;
     let m = r.limits.reach_margin;
-    check(f, "limits.reach_margin", m, (0.0..0.5).contains(&m), "must be in [0, 0.5)")?;
+    check(
+        f,
+        "limits.reach_margin",
+        m,
+        (0.0..0.5).contains(&m),
+        "must be in [0, 0.5)",
+    )?;
     non_negative(f, "plant.gravity_mps2", r.plant.gravity_mps2)?;
     non_negative(f, "plant.elbow_mass_kg", r.plant.elbow_mass_kg)?;
     let fr = &r.plant.friction;
     for i in 0..4 {
-        non_negative(f, &format!("plant.friction.coulomb_nm[{i}]"), fr.coulomb_nm[i])?;
-        non_negative(f, &format!("plant.friction.viscous_nm_s_rad[{i}]"), fr.viscous_nm_s_rad[i])?;
+        non_negative(
+            f,
+            &format!("plant.friction.coulomb_nm[{i}]"),
+            fr.coulomb_nm[i],
+        )?;
+        non_negative(
+            f,
+            &format!("plant.friction.viscous_nm_s_rad[{i}]"),
+            fr.viscous_nm_s_rad[i],
+        )?;
     }
-    positive(f, "plant.friction.coulomb_smoothing_rad_s", fr.coulomb_smoothing_rad_s)?;
+    positive(
+        f,
+        "plant.friction.coulomb_smoothing_rad_s",
+        fr.coulomb_smoothing_rad_s,
+    )?;
     let d = &r.driver;
     non_negative(f, "driver.velocity_filter_hz", d.velocity_filter_hz)?;
-    check(f, "driver.min_healthy_ticks", d.min_healthy_ticks as f64, d.min_healthy_ticks >= 1, "must be ≥ 1")?;
-    check(f, "driver.missed_ticks_to_hold", d.missed_ticks_to_hold as f64, d.missed_ticks_to_hold >= 1, "must be ≥ 1")?;
+    check(
+        f,
+        "driver.min_healthy_ticks",
+        d.min_healthy_ticks as f64,
+        d.min_healthy_ticks >= 1,
+        "must be ≥ 1",
+    )?;
+    check(
+        f,
+        "driver.missed_ticks_to_hold",
+        d.missed_ticks_to_hold as f64,
+        d.missed_ticks_to_hold >= 1,
+        "must be ≥ 1",
+    )?;
     let budget = d.command_budget_us as f64 * 1e-6;
-    check(f, "driver.command_budget_us", budget * 1e6, budget > 0.0 && budget < dt, "must be > 0 and below the control period")?;
-    positive(f, "driver.lockstep_timeout_ms", d.lockstep_timeout_ms as f64)?;
+    check(
+        f,
+        "driver.command_budget_us",
+        budget * 1e6,
+        budget > 0.0 && budget < dt,
+        "must be > 0 and below the control period",
+    )?;
+    positive(
+        f,
+        "driver.lockstep_timeout_ms",
+        d.lockstep_timeout_ms as f64,
+    )?;
     positive(f, "driver.hold.kp", d.hold.kp)?;
     non_negative(f, "driver.hold.kd", d.hold.kd)?;
     let hl = d.hold.torque_limit_nm;
-    check(f, "driver.hold.torque_limit_nm", hl, hl > 0.0 && hl <= r.limits.torque_nm, "must be in (0, limits.torque_nm]")?;
+    check(
+        f,
+        "driver.hold.torque_limit_nm",
+        hl,
+        hl > 0.0 && hl <= r.limits.torque_nm,
+        "must be in (0, limits.torque_nm]",
+    )?;
     if let Some(p) = d.realtime.sched_fifo_priority {
-        check(f, "driver.realtime.sched_fifo_priority", p as f64, (1..=99).contains(&p), "must be in 1..=99")?;
+        check(
+            f,
+            "driver.realtime.sched_fifo_priority",
+            p as f64,
+            (1..=99).contains(&p),
+            "must be in 1..=99",
+        )?;
     }
     let spin = d.realtime.spin_us as f64 * 1e-6;
-    check(f, "driver.realtime.spin_us", spin * 1e6, spin < dt, "must be below the control period")?;
+    check(
+        f,
+        "driver.realtime.spin_us",
+        spin * 1e6,
+        spin < dt,
+        "must be below the control period",
+    )?;
     Ok(())
 }
 
@@ -409,11 +529,20 @@ fn validate_bounds(f: &str, key: &str, b: &ParamBounds) -> Result<(), ConfigErro
         return Err(ConfigError {
             file: f.into(),
             key: Some(format!("{key}.min")),
-            message: format!("bounds [{}, {}] are empty: `min` must be below `max`", b.min, b.max),
+            message: format!(
+                "bounds [{}, {}] are empty: `min` must be below `max`",
+                b.min, b.max
+            ),
         });
     }
     let (lo, hi) = (b.min - b.delta, b.max + b.delta);
-    check(f, &format!("{key}.initial"), b.initial, (lo..=hi).contains(&b.initial), &format!("must be in [min − delta, max + delta] = [{lo}, {hi}]"))
+    check(
+        f,
+        &format!("{key}.initial"),
+        b.initial,
+        (lo..=hi).contains(&b.initial),
+        &format!("must be in [min − delta, max + delta] = [{lo}, {hi}]"),
+    )
 }
 
 fn validate_controller(c: &ControllerConfig, f: &str) -> Result<(), ConfigError> {
@@ -431,9 +560,21 @@ fn validate_controller(c: &ControllerConfig, f: &str) -> Result<(), ConfigError>
             non_negative(f, "kd", p.kd)?;
             non_negative(f, "lambda0", p.lambda0)?;
             validate_bounds(f, "m_tot", &p.m_tot)?;
-            check(f, "m_tot.min", p.m_tot.min, p.m_tot.min - p.m_tot.delta > 0.0, "min − delta must stay > 0 (a mass)")?;
+            check(
+                f,
+                "m_tot.min",
+                p.m_tot.min,
+                p.m_tot.min - p.m_tot.delta > 0.0,
+                "min − delta must stay > 0 (a mass)",
+            )?;
             validate_bounds(f, "i_tot", &p.i_tot)?;
-            check(f, "i_tot.min", p.i_tot.min, p.i_tot.min - p.i_tot.delta > 0.0, "min − delta must stay > 0 (an inertia)")?;
+            check(
+                f,
+                "i_tot.min",
+                p.i_tot.min,
+                p.i_tot.min - p.i_tot.delta > 0.0,
+                "min − delta must stay > 0 (an inertia)",
+            )?;
             match (c, &p.friction) {
                 (ControllerConfig::AdaptiveFriction(_), None) => {
                     return Err(ConfigError {
@@ -463,13 +604,31 @@ fn validate_controller(c: &ControllerConfig, f: &str) -> Result<(), ConfigError>
 
 fn validate_scenario(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), ConfigError> {
     non_negative(f, "payload_kg", s.payload_kg)?;
-    check(f, "payload_kg", s.payload_kg, s.payload_kg <= 10.0, "must be ≤ 10 kg")?;
+    check(
+        f,
+        "payload_kg",
+        s.payload_kg,
+        s.payload_kg <= 10.0,
+        "must be ≤ 10 kg",
+    )?;
     if let Some(g) = s.gripper_payload_kg {
-        check(f, "gripper_payload_kg", g, (0.0..=10.0).contains(&g), "must be in [0, 10] kg")?;
+        check(
+            f,
+            "gripper_payload_kg",
+            g,
+            (0.0..=10.0).contains(&g),
+            "must be in [0, 10] kg",
+        )?;
     }
     positive(f, "cycle.move_time_s", s.cycle.move_time_s)?;
     non_negative(f, "cycle.arch_height_m", s.cycle.arch_height_m)?;
-    check(f, "cycle.cycles", s.cycle.cycles as f64, s.cycle.cycles >= 1, "must be ≥ 1")?;
+    check(
+        f,
+        "cycle.cycles",
+        s.cycle.cycles as f64,
+        s.cycle.cycles >= 1,
+        "must be ≥ 1",
+    )?;
     positive(f, "approach.max_accel_mps2", s.approach.max_accel_mps2)?;
     non_negative(f, "approach.min_time_s", s.approach.min_time_s)?;
     non_negative(f, "approach.skip_below_m", s.approach.skip_below_m)?;
@@ -477,29 +636,60 @@ fn validate_scenario(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), C
         let key = format!("events[{i}]");
         let n = e.swap_to.is_some() as u8 + e.payload_kg.is_some() as u8;
         if n != 1 {
-            return Err(ConfigError { file: f.into(), key: Some(key), message: "an event sets exactly one of `swap_to` or `payload_kg`".into() });
+            return Err(ConfigError {
+                file: f.into(),
+                key: Some(key),
+                message: "an event sets exactly one of `swap_to` or `payload_kg`".into(),
+            });
         }
         if let Some(p) = e.payload_kg {
-            check(f, &format!("{key}.payload_kg"), p, (0.0..=10.0).contains(&p), "must be in [0, 10] kg")?;
+            check(
+                f,
+                &format!("{key}.payload_kg"),
+                p,
+                (0.0..=10.0).contains(&p),
+                "must be in [0, 10] kg",
+            )?;
         }
     }
     let r = robot.robot();
     let x0 = Vector3::from(s.initial_position);
-    r.check_reachable(&x0, robot.limits.reach_margin).map_err(|e| ConfigError {
-        file: f.into(),
-        key: Some("initial_position".into()),
-        message: format!("{e}; the workspace is about a cylinder r ≤ 0.3 m, z in [−0.60, −0.50] m"),
-    })?;
-    Plan::new(r, robot.limits.dt_s, s.cycle, s.approach, x0, 0, 0, robot.limits.reach_margin).map_err(|e| {
+    r.check_reachable(&x0, robot.limits.reach_margin)
+        .map_err(|e| ConfigError {
+            file: f.into(),
+            key: Some("initial_position".into()),
+            message: format!(
+                "{e}; the workspace is about a cylinder r ≤ 0.3 m, z in [−0.60, −0.50] m"
+            ),
+        })?;
+    Plan::new(
+        r,
+        robot.limits.dt_s,
+        s.cycle,
+        s.approach,
+        x0,
+        0,
+        0,
+        robot.limits.reach_margin,
+    )
+    .map_err(|e| {
         let key = match &e {
             r4_trajectory::PlanError::Unreachable { what, .. } if what.starts_with("corner") => {
-                let i: usize = what.split(' ').nth(1).and_then(|n| n.parse().ok()).unwrap_or(1);
+                let i: usize = what
+                    .split(' ')
+                    .nth(1)
+                    .and_then(|n| n.parse().ok())
+                    .unwrap_or(1);
                 format!("cycle.corners_xy[{}]", i - 1)
             }
             r4_trajectory::PlanError::Unreachable { .. } => "cycle".to_string(),
             r4_trajectory::PlanError::BadTiming(_) => "cycle.move_time_s".to_string(),
         };
-        ConfigError { file: f.into(), key: Some(key), message: e.to_string() }
+        ConfigError {
+            file: f.into(),
+            key: Some(key),
+            message: e.to_string(),
+        }
     })?;
     Ok(())
 }

@@ -13,7 +13,7 @@
 //! q̇_d,i J_m[i,:]ᵀ and tanh(q̇_d,i/ε) J_m[i,:]ᵀ, so φ for them is that column dotted with s.
 //! Every parameter is projected the same way, so all stay in [a − δ, b + δ].
 
-use crate::{measured_jacobians, ControlInput, Controller};
+use crate::{ControlInput, Controller, measured_jacobians};
 use r4_model::{KinError, Robot, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -112,7 +112,13 @@ const NAMES: [&str; MAX_THETA] = [
 impl Adaptive {
     pub fn new(robot: Robot, p: AdaptiveParams, dt: f64) -> Adaptive {
         let n = if p.friction.is_some() { MAX_THETA } else { 2 };
-        let mut a = Adaptive { robot, p, dt, theta: [0.0; MAX_THETA], n };
+        let mut a = Adaptive {
+            robot,
+            p,
+            dt,
+            theta: [0.0; MAX_THETA],
+            n,
+        };
         a.reset();
         a
     }
@@ -139,7 +145,11 @@ impl Adaptive {
 
 impl Controller for Adaptive {
     fn law(&self) -> &'static str {
-        if self.p.friction.is_some() { "adaptive-friction" } else { "adaptive" }
+        if self.p.friction.is_some() {
+            "adaptive-friction"
+        } else {
+            "adaptive"
+        }
     }
 
     fn reset(&mut self) {
@@ -158,7 +168,8 @@ impl Controller for Adaptive {
         let q_dot_d = Vector4::from(r.q_dot_d);
 
         // paper eq. 6 (with θ̂ of this tick)
-        let mut gamma = h.transpose() * (x_ddot_d * self.theta[0] + e_c * self.p.kp + e_c_dot * self.p.kd)
+        let mut gamma = h.transpose()
+            * (x_ddot_d * self.theta[0] + e_c * self.p.kp + e_c_dot * self.p.kd)
             + q_ddot_d * self.theta[1];
 
         // paper eq. 8, sign corrected: φ = +Y_rᵀ s.

@@ -1,7 +1,7 @@
 //! Dual-space feedforward controller, paper eq. 4:
 //! Γ = Hᵀ f + K_ffj q̈_d,  f = K_p e + K_i ∫e dt + K_d ė + K_ffc ẍ_d,  e = H (q_d − q_m).
 
-use crate::{measured_jacobians, ControlInput, Controller};
+use crate::{ControlInput, Controller, measured_jacobians};
 use r4_model::{KinError, Robot, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -37,7 +37,13 @@ pub struct Feedforward {
 
 impl Feedforward {
     pub fn new(robot: Robot, p: FeedforwardParams, dt: f64) -> Feedforward {
-        Feedforward { robot, p, dt, integral: Vector3::zeros(), handover: None }
+        Feedforward {
+            robot,
+            p,
+            dt,
+            integral: Vector3::zeros(),
+            handover: None,
+        }
     }
 
     pub fn integral(&self) -> Vector3<f64> {
@@ -74,7 +80,8 @@ impl Controller for Feedforward {
             }
         }
         // paper eq. 4
-        let f = e * self.p.kp + self.integral * self.p.ki + e_dot * self.p.kd + x_ddot_d * self.p.k_ffc;
+        let f =
+            e * self.p.kp + self.integral * self.p.ki + e_dot * self.p.kd + x_ddot_d * self.p.k_ffc;
         Ok(h.transpose() * f + q_ddot_d * self.p.k_ffj)
     }
 

@@ -1,7 +1,7 @@
 //! The driver's built-in hold: a damped hold of the position at which it was activated,
 //! Γ = Hᵀ (K_p (x_hold − x) − K_d ẋ), saturated to the torque limit.
 
-use crate::{measured_jacobians, saturate, ControlInput, Controller};
+use crate::{ControlInput, Controller, measured_jacobians, saturate};
 use r4_model::{KinError, Robot, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -25,7 +25,11 @@ pub struct Hold {
 
 impl Hold {
     pub fn new(robot: Robot, p: HoldParams) -> Hold {
-        Hold { robot, p, x_hold: None }
+        Hold {
+            robot,
+            p,
+            x_hold: None,
+        }
     }
 
     pub fn target(&self) -> Option<Vector3<f64>> {

@@ -54,7 +54,10 @@ pub trait Controller: Send {
 
 /// J_m and H at the measured pose of a state.
 #[inline]
-pub fn measured_jacobians(robot: &Robot, state: &State) -> Result<(Matrix4x3<f64>, Matrix3x4<f64>), KinError> {
+pub fn measured_jacobians(
+    robot: &Robot,
+    state: &State,
+) -> Result<(Matrix4x3<f64>, Matrix3x4<f64>), KinError> {
     let jm = robot.jm(&Vector4::from(state.q), &Vector3::from(state.x))?;
     Ok((jm, Robot::h(&jm)))
 }

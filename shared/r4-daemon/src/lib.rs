@@ -10,7 +10,7 @@ pub mod notify;
 use std::path::PathBuf;
 
 use clap::Args;
-use r4_config::{ConfigSource, RobotConfig, Scenario, DEFAULT_SCENARIO};
+use r4_config::{ConfigSource, DEFAULT_SCENARIO, RobotConfig, Scenario};
 
 /// Arguments every daemon takes.
 #[derive(Args, Clone, Debug)]
@@ -35,7 +35,9 @@ impl CommonArgs {
     pub fn load(&self) -> Result<(RobotConfig, Scenario), String> {
         let src = self.source();
         let robot = src.robot().map_err(|e| e.to_string())?;
-        let scenario = src.scenario(&self.scenario, &robot).map_err(|e| e.to_string())?;
+        let scenario = src
+            .scenario(&self.scenario, &robot)
+            .map_err(|e| e.to_string())?;
         Ok((robot, scenario))
     }
 }
@@ -51,10 +53,17 @@ pub fn init_logging() {
     if stderr_is_journal()
         && let Ok(journal) = tracing_journald::layer()
     {
-        let _ = tracing_subscriber::registry().with(filter).with(journal).try_init();
+        let _ = tracing_subscriber::registry()
+            .with(filter)
+            .with(journal)
+            .try_init();
         return;
     }
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
 }
 
 /// True when stderr is the journal stream systemd gave this service. `JOURNAL_STREAM` is
@@ -62,8 +71,12 @@ pub fn init_logging() {
 /// own device and inode ("DEV:INODE"), as systemd.exec(5) recommends.
 fn stderr_is_journal() -> bool {
     use std::os::unix::fs::MetadataExt;
-    let Some(stream) = std::env::var_os("JOURNAL_STREAM") else { return false };
-    let Ok(meta) = std::fs::metadata("/proc/self/fd/2") else { return false };
+    let Some(stream) = std::env::var_os("JOURNAL_STREAM") else {
+        return false;
+    };
+    let Ok(meta) = std::fs::metadata("/proc/self/fd/2") else {
+        return false;
+    };
     stream.to_str() == Some(format!("{}:{}", meta.dev(), meta.ino()).as_str())
 }
 
@@ -96,12 +109,17 @@ pub fn run(name: &str, main: impl FnOnce() -> Result<(), String>) -> std::proces
 
 /// A run id that differs between runs (driver epochs, plan epochs): nanoseconds of wall time.
 pub fn epoch_now() -> u64 {
-    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos() as u64).unwrap_or(1)
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(1)
 }
 
 /// A blocking wait's result, where an error caused by the stop signal (EINTR) is a plain
 /// wake-up: `Ok(None)`, and the caller's loop sees the stop flag.
-pub fn unless_stopping<T>(r: Result<Option<T>, impl std::fmt::Display>) -> Result<Option<T>, String> {
+pub fn unless_stopping<T>(
+    r: Result<Option<T>, impl std::fmt::Display>,
+) -> Result<Option<T>, String> {
     match r {
         Ok(v) => Ok(v),
         Err(_) if stop_requested() => Ok(None),
@@ -124,7 +142,9 @@ pub fn tolerate_stop<T>(r: Result<T, impl std::fmt::Display>, on_stop: T) -> Res
 pub fn use_block_pool() {
     // 1024 blocks of 64 bytes: a loop holds a handful at a time (one per sample in flight).
     if let Err(e) = r4_rt::alloc_counter::use_pool_on_this_thread(1024) {
-        tracing::warn!("no block pool for this loop: {e}; small allocations go to the system allocator");
+        tracing::warn!(
+            "no block pool for this loop: {e}; small allocations go to the system allocator"
+        );
     }
 }
 
@@ -143,6 +163,8 @@ pub fn report_allocations(what: &str, audit: &r4_rt::alloc_counter::AllocationAu
             s.pool_blocks,
             s.loans
         ),
-        None => tracing::info!("{what}: too short to audit its heap use, or the counting allocator is not installed"),
+        None => tracing::info!(
+            "{what}: too short to audit its heap use, or the counting allocator is not installed"
+        ),
     }
 }

@@ -130,14 +130,21 @@ fn notify_thread(heartbeat: &'static Heartbeat, period: Option<Duration>) {
 /// removed when the service stops). Call it once, at start. False without a runtime directory
 /// (not under systemd), and when the marker cannot be written (then every start is a first).
 pub fn service_restarted() -> bool {
-    let Some(dirs) = std::env::var_os("RUNTIME_DIRECTORY") else { return false };
-    let Some(dir) = std::env::split_paths(&dirs).next() else { return false };
+    let Some(dirs) = std::env::var_os("RUNTIME_DIRECTORY") else {
+        return false;
+    };
+    let Some(dir) = std::env::split_paths(&dirs).next() else {
+        return false;
+    };
     let marker = dir.join("started");
     if marker.exists() {
         return true;
     }
     if let Err(e) = std::fs::write(&marker, format!("{}\n", std::process::id())) {
-        warn!("cannot write {} ({e}): a restart will look like a first start", marker.display());
+        warn!(
+            "cannot write {} ({e}): a restart will look like a first start",
+            marker.display()
+        );
     }
     false
 }

@@ -10,7 +10,7 @@
 //! [`TraceHash`] is the run's fingerprint: SHA-256 over, for every tick k in order, k (u64 LE),
 //! the four applied torques (f64 LE) and the four measured joint positions (f64 LE).
 
-use r4_bus::{segment, Reference, State};
+use r4_bus::{Reference, State, segment};
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 
@@ -83,22 +83,46 @@ impl ErrStats {
         }
         for i in 0..3 {
             self.sum_sq[i] += o.sum_sq[i];
-            self.min[i] = if self.n == 0 { o.min[i] } else { self.min[i].min(o.min[i]) };
-            self.max[i] = if self.n == 0 { o.max[i] } else { self.max[i].max(o.max[i]) };
+            self.min[i] = if self.n == 0 {
+                o.min[i]
+            } else {
+                self.min[i].min(o.min[i])
+            };
+            self.max[i] = if self.n == 0 {
+                o.max[i]
+            } else {
+                self.max[i].max(o.max[i])
+            };
         }
         self.peak_torque = self.peak_torque.max(o.peak_torque);
         self.n += o.n;
     }
 
     fn rmse(&self) -> Axes {
-        let r = |i: usize| if self.n == 0 { 0.0 } else { (self.sum_sq[i] / self.n as f64).sqrt() };
+        let r = |i: usize| {
+            if self.n == 0 {
+                0.0
+            } else {
+                (self.sum_sq[i] / self.n as f64).sqrt()
+            }
+        };
         let (x, y, z) = (r(0), r(1), r(2));
         // paper eq. 10
-        Axes { x, y, z, total: Some((x * x + y * y + z * z).sqrt()) }
+        Axes {
+            x,
+            y,
+            z,
+            total: Some((x * x + y * y + z * z).sqrt()),
+        }
     }
 
     fn p2p(&self) -> Axes {
-        Axes { x: self.max[0] - self.min[0], y: self.max[1] - self.min[1], z: self.max[2] - self.min[2], total: None }
+        Axes {
+            x: self.max[0] - self.min[0],
+            y: self.max[1] - self.min[1],
+            z: self.max[2] - self.min[2],
+            total: None,
+        }
     }
 }
 
@@ -236,7 +260,11 @@ impl Metrics {
             self.close_move();
             return;
         }
-        let e = [r.x_d[0] - s.state.x[0], r.x_d[1] - s.state.x[1], r.x_d[2] - s.state.x[2]];
+        let e = [
+            r.x_d[0] - s.state.x[0],
+            r.x_d[1] - s.state.x[1],
+            r.x_d[2] - s.state.x[2],
+        ];
         let loaded = match (s.m_true, self.m_empty) {
             (Some(m), Some(e)) => m > e + 1e-9,
             _ => false,
@@ -288,7 +316,9 @@ impl Metrics {
 
     fn finish_recovery(&mut self) {
         if let Some(last) = self.recoveries.last_mut() {
-            last.recovery_ms = self.band_entry.map(|e| (e - last.tick) as f64 * self.dt * 1e3);
+            last.recovery_ms = self
+                .band_entry
+                .map(|e| (e - last.tick) as f64 * self.dt * 1e3);
         }
     }
 
@@ -320,12 +350,20 @@ impl Metrics {
                     n += 1;
                 }
             }
-            (n > 0).then(|| ClassMetrics { moves: n, rmse_m: acc.rmse(), p2p_m: acc.p2p(), peak_torque_nm: acc.peak_torque })
+            (n > 0).then(|| ClassMetrics {
+                moves: n,
+                rmse_m: acc.rmse(),
+                p2p_m: acc.p2p(),
+                peak_torque_nm: acc.peak_torque,
+            })
         };
         let any_loaded = self.moves.iter().any(|m| m.loaded);
         let any_empty = self.moves.iter().any(|m| !m.loaded);
         let (loaded, empty) = if any_loaded && any_empty {
-            (class(true, &self.moves, &self.move_stats), class(false, &self.moves, &self.move_stats))
+            (
+                class(true, &self.moves, &self.move_stats),
+                class(false, &self.moves, &self.move_stats),
+            )
         } else {
             (None, None)
         };
@@ -338,7 +376,8 @@ impl Metrics {
             peak_torque_nm: self.total.peak_torque,
             peak_accel_mps2: peak_accel,
             m_hat_final_kg: self.m_hat_last,
-            m_hat_last_cycle_mean_kg: (self.last_cycle_n > 0).then(|| self.last_cycle_sum / self.last_cycle_n as f64),
+            m_hat_last_cycle_mean_kg: (self.last_cycle_n > 0)
+                .then(|| self.last_cycle_sum / self.last_cycle_n as f64),
             trace_sha256: self.trace.hex(),
             tracked_ticks: self.total.n,
             moves: self.moves,
@@ -357,8 +396,18 @@ mod tests {
     use super::*;
 
     fn tick(k: u64, seg: u64, cycle: u64, err: [f64; 3]) -> (State, Reference) {
-        let s = State { tick: k, x: [0.0; 3], ..Default::default() };
-        let r = Reference { tick: k, x_d: err, segment: seg, cycle, ..Default::default() };
+        let s = State {
+            tick: k,
+            x: [0.0; 3],
+            ..Default::default()
+        };
+        let r = Reference {
+            tick: k,
+            x_d: err,
+            segment: seg,
+            cycle,
+            ..Default::default()
+        };
         (s, r)
     }
 
@@ -375,7 +424,13 @@ mod tests {
         ];
         for (k, (seg, e)) in data.iter().enumerate() {
             let (s, r) = tick(k as u64, *seg, 0, *e);
-            m.record(&TickSample { state: &s, reference: &r, applied: &[0.0, -7.0, 1.0, 0.0], m_hat: None, m_true: None });
+            m.record(&TickSample {
+                state: &s,
+                reference: &r,
+                applied: &[0.0, -7.0, 1.0, 0.0],
+                m_hat: None,
+                m_true: None,
+            });
         }
         let rep = m.finish("s", "c", 1.0);
         assert_eq!(rep.ticks, 6);
@@ -401,7 +456,10 @@ mod tests {
         for v in [1.0f64, 2.0, 3.0, 4.0, 0.5, 0.25, 0.125, 0.0625] {
             bytes.extend_from_slice(&v.to_le_bytes());
         }
-        let expect: String = Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect();
+        let expect: String = Sha256::digest(&bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
         assert_eq!(t.hex(), expect);
     }
 
@@ -412,15 +470,28 @@ mod tests {
         let m_hat = [0.6, 0.6, 0.65, 0.7, 0.75, 0.79, 0.8];
         for (k, mh) in m_hat.iter().enumerate() {
             let (s, mut r) = tick(k as u64, 1, 0, [0.0; 3]);
-            r.gripper = if k == 1 { r4_bus::gripper::PICK } else { r4_bus::gripper::NONE };
+            r.gripper = if k == 1 {
+                r4_bus::gripper::PICK
+            } else {
+                r4_bus::gripper::NONE
+            };
             let m_true = if k >= 1 { 0.8 } else { 0.6 };
-            m.record(&TickSample { state: &s, reference: &r, applied: &[0.0; 4], m_hat: Some(*mh), m_true: Some(m_true) });
+            m.record(&TickSample {
+                state: &s,
+                reference: &r,
+                applied: &[0.0; 4],
+                m_hat: Some(*mh),
+                m_true: Some(m_true),
+            });
         }
         let rep = m.finish("s", "c", 1.0);
         assert_eq!(rep.recoveries.len(), 1);
         assert_eq!(rep.recoveries[0].event, "pick");
         assert_eq!(rep.recoveries[0].true_mass_kg, 0.8);
         assert!((rep.recoveries[0].recovery_ms.unwrap() - 3.0).abs() < 1e-9);
-        assert_eq!(rep.m_hat_last_cycle_mean_kg, Some(m_hat.iter().sum::<f64>() / 7.0));
+        assert_eq!(
+            rep.m_hat_last_cycle_mean_kg,
+            Some(m_hat.iter().sum::<f64>() / 7.0)
+        );
     }
 }

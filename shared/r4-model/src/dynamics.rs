@@ -34,7 +34,10 @@ pub fn direct_dynamics(
     // `a` is symmetric positive definite for positive masses.
     match a.cholesky() {
         Some(c) => c.solve(&rhs),
-        None => a.try_inverse().map(|inv| inv * rhs).unwrap_or_else(Vector3::zeros),
+        None => a
+            .try_inverse()
+            .map(|inv| inv * rhs)
+            .unwrap_or_else(Vector3::zeros),
     }
 }
 

@@ -19,7 +19,12 @@ pub struct Geometry {
 
 impl Geometry {
     /// The paper's R4 (l = 0.20 m is the spec's choice; the printed table lost it).
-    pub const PAPER: Geometry = Geometry { r_b: 0.135, r_tp: 0.05, l: 0.20, forearm: 0.53 };
+    pub const PAPER: Geometry = Geometry {
+        r_b: 0.135,
+        r_tp: 0.05,
+        l: 0.20,
+        forearm: 0.53,
+    };
 }
 
 /// Why a kinematic computation has no answer.
@@ -112,7 +117,10 @@ impl Pose {
             let n_dot = x_dot - w * (self.l * q_dot);
             // ẇ = −q̇·e
             let s_dot = self.l * (n_dot.dot(&w) - q_dot * n.dot(&self.e[i]));
-            out.set_row(i, &(n_dot.transpose() / s - n.transpose() * (s_dot / (s * s))));
+            out.set_row(
+                i,
+                &(n_dot.transpose() / s - n.transpose() * (s_dot / (s * s))),
+            );
         }
         out
     }
@@ -199,7 +207,10 @@ impl Robot {
             let (_, a, b, k) = self.leg_equation(i, x);
             let rho = (a * a + b * b).sqrt();
             if !(k.abs() <= rho) {
-                return Err(KinError::Unreachable { x: (*x).into(), leg: i });
+                return Err(KinError::Unreachable {
+                    x: (*x).into(),
+                    leg: i,
+                });
             }
             q[i] = b.atan2(a) - (k / rho).acos();
         }
@@ -225,7 +236,10 @@ impl Robot {
             let rho2 = a * a + b * b;
             let disc = rho2 - k * k;
             if !(disc >= 0.0) {
-                return Err(KinError::Unreachable { x: (*x).into(), leg: i });
+                return Err(KinError::Unreachable {
+                    x: (*x).into(),
+                    leg: i,
+                });
             }
             let r = disc.sqrt();
             let (c, sn) = ((a * k + b * r) / rho2, (b * k - a * r) / rho2);
@@ -234,7 +248,10 @@ impl Robot {
             let n = d - e * g.l;
             let s = g.l * n.dot(&w);
             if s.abs() < SINGULAR_FRACTION * g.l * g.forearm {
-                return Err(KinError::Singular { x: (*x).into(), leg: i });
+                return Err(KinError::Singular {
+                    x: (*x).into(),
+                    leg: i,
+                });
             }
             p.sin_q[i] = sn;
             p.cos_q[i] = c;
@@ -254,7 +271,10 @@ impl Robot {
             let n = self.forearm_vec(i, q[i], x);
             let s = g.l * n.dot(&self.w(i, q[i]));
             if s.abs() < SINGULAR_FRACTION * g.l * g.forearm {
-                return Err(KinError::Singular { x: (*x).into(), leg: i });
+                return Err(KinError::Singular {
+                    x: (*x).into(),
+                    leg: i,
+                });
             }
             jm.set_row(i, &(n.transpose() / s));
         }
@@ -276,13 +296,19 @@ impl Robot {
             let w = self.w(i, q[i]);
             let s = g.l * n.dot(&w);
             if s.abs() < SINGULAR_FRACTION * g.l * g.forearm {
-                return Err(KinError::Singular { x: (*x).into(), leg: i });
+                return Err(KinError::Singular {
+                    x: (*x).into(),
+                    leg: i,
+                });
             }
             let q_dot = n.dot(x_dot) / s;
             let n_dot = x_dot - w * (g.l * q_dot);
             let w_dot = -self.e(i, q[i]) * q_dot;
             let s_dot = g.l * (n_dot.dot(&w) + n.dot(&w_dot));
-            out.set_row(i, &(n_dot.transpose() / s - n.transpose() * (s_dot / (s * s))));
+            out.set_row(
+                i,
+                &(n_dot.transpose() / s - n.transpose() * (s_dot / (s * s))),
+            );
         }
         Ok(out)
     }
@@ -302,7 +328,11 @@ impl Robot {
     pub fn joint_point(&self, x: &Vector3<f64>) -> Result<JointPoint, KinError> {
         let q = self.ik(x)?;
         let jm = self.jm(&q, x)?;
-        Ok(JointPoint { q, jm, h: Robot::h(&jm) })
+        Ok(JointPoint {
+            q,
+            jm,
+            h: Robot::h(&jm),
+        })
     }
 
     /// Forward kinematics: Gauss–Newton on the four sphere equations ‖x − S_i‖² = L², with
@@ -357,7 +387,10 @@ impl Robot {
             let (_, a, b, k) = self.leg_equation(i, x);
             let rho = (a * a + b * b).sqrt();
             if !(k.abs() <= rho * (1.0 - margin)) {
-                return Err(KinError::Unreachable { x: (*x).into(), leg: i });
+                return Err(KinError::Unreachable {
+                    x: (*x).into(),
+                    leg: i,
+                });
             }
         }
         let q = self.ik(x)?;
@@ -365,7 +398,10 @@ impl Robot {
             let n = self.forearm_vec(i, q[i], x);
             let cos = n.dot(&self.w(i, q[i])) / g.forearm;
             if cos.abs() < margin {
-                return Err(KinError::Singular { x: (*x).into(), leg: i });
+                return Err(KinError::Singular {
+                    x: (*x).into(),
+                    leg: i,
+                });
             }
         }
         Ok(())

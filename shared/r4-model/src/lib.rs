@@ -17,7 +17,7 @@
 mod dynamics;
 mod kinematics;
 
-pub use dynamics::{direct_dynamics, inverse_dynamics, MassModel};
+pub use dynamics::{MassModel, direct_dynamics, inverse_dynamics};
 pub use kinematics::{Geometry, JointPoint, KinError, Pose, Robot};
 
 pub use nalgebra::{Matrix3, Matrix3x4, Matrix4, Matrix4x3, Vector3, Vector4};

@@ -24,7 +24,11 @@ fn workspace_grid() -> Vec<Vector3<f64>> {
 fn ik_matches_the_spec_at_the_centre() {
     let q = Robot::paper().ik(&Vector3::new(0.0, 0.0, -0.55)).unwrap();
     for i in 0..4 {
-        assert!((q[i].to_degrees() - 26.8).abs() < 0.05, "q[{i}] = {}°", q[i].to_degrees());
+        assert!(
+            (q[i].to_degrees() - 26.8).abs() < 0.05,
+            "q[{i}] = {}°",
+            q[i].to_degrees()
+        );
     }
 }
 
@@ -35,7 +39,10 @@ fn fk_inverts_ik_over_workspace() {
     for p in workspace_grid() {
         let q = r.ik(&p).unwrap_or_else(|e| panic!("{e}"));
         // Cold start from the centre, as after power-up, and warm start from a nearby point.
-        for guess in [Vector3::new(0.0, 0.0, -0.55), p + Vector3::new(1e-3, -1e-3, 1e-3)] {
+        for guess in [
+            Vector3::new(0.0, 0.0, -0.55),
+            p + Vector3::new(1e-3, -1e-3, 1e-3),
+        ] {
             let x = r.fk(&q, &guess).unwrap_or_else(|e| panic!("{e} at {p:?}"));
             worst = worst.max((x - p).amax());
         }
@@ -46,7 +53,11 @@ fn fk_inverts_ik_over_workspace() {
 #[test]
 fn ik_refuses_unreachable_points() {
     let r = Robot::paper();
-    for p in [Vector3::new(0.0, 0.0, -0.9), Vector3::new(0.8, 0.0, -0.5), Vector3::new(0.0, 0.0, 0.3)] {
+    for p in [
+        Vector3::new(0.0, 0.0, -0.9),
+        Vector3::new(0.8, 0.0, -0.5),
+        Vector3::new(0.0, 0.0, 0.3),
+    ] {
         match r.ik(&p) {
             Err(KinError::Unreachable { .. }) => {}
             other => panic!("{p:?}: expected unreachable, got {other:?}"),
@@ -69,7 +80,12 @@ fn jm_equals_central_finite_differences() {
             let col = (r.ik(&(p + dp)).unwrap() - r.ik(&(p - dp)).unwrap()) / (2.0 * eps);
             for i in 0..4 {
                 let err = (jm[(i, j)] - col[i]).abs();
-                assert!(err < 1e-6 * (1.0 + col[i].abs()), "J_m[{i},{j}] at {p:?}: {} vs {}", jm[(i, j)], col[i]);
+                assert!(
+                    err < 1e-6 * (1.0 + col[i].abs()),
+                    "J_m[{i},{j}] at {p:?}: {} vs {}",
+                    jm[(i, j)],
+                    col[i]
+                );
             }
         }
     }
@@ -89,7 +105,10 @@ fn jm_dot_equals_central_finite_differences() {
         };
         let fd = (at(eps) - at(-eps)) / (2.0 * eps);
         let err = (jd - fd).amax();
-        assert!(err < 1e-5 * (1.0 + fd.amax()), "J̇_m at {p:?}: error {err:e}");
+        assert!(
+            err < 1e-5 * (1.0 + fd.amax()),
+            "J̇_m at {p:?}: error {err:e}"
+        );
     }
 }
 
@@ -106,7 +125,10 @@ fn h_is_a_left_inverse_of_jm() {
 #[test]
 fn direct_dynamics_inverts_inverse_dynamics() {
     let r = Robot::paper();
-    let mass = MassModel { m_tot: 0.825, i_tot: 0.012 };
+    let mass = MassModel {
+        m_tot: 0.825,
+        i_tot: 0.012,
+    };
     let x_dot = Vector3::new(0.8, -1.1, 0.3);
     let x_ddot = Vector3::new(120.0, -80.0, 35.0);
     for p in workspace_grid().into_iter().step_by(9) {
@@ -121,7 +143,10 @@ fn direct_dynamics_inverts_inverse_dynamics() {
 #[test]
 fn null_space_torques_do_not_move_the_plate() {
     let r = Robot::paper();
-    let mass = MassModel { m_tot: 0.825, i_tot: 0.012 };
+    let mass = MassModel {
+        m_tot: 0.825,
+        i_tot: 0.012,
+    };
     let p = Vector3::new(0.1, -0.05, -0.56);
     let jp = r.joint_point(&p).unwrap();
     // The null space of J_mᵀ (4×3ᵀ = 3×4) is one-dimensional: the internal force direction.
@@ -129,15 +154,28 @@ fn null_space_torques_do_not_move_the_plate() {
     let proj = Matrix4::identity() - jp.jm * jp.h;
     let null = (proj * Vector4::new(1.0, -0.3, 0.7, 0.2)).normalize();
     assert!((jp.jm.transpose() * null).amax() < 1e-12);
-    let a = direct_dynamics(&mass, &jp.jm, &Matrix4x3::zeros(), &Vector3::zeros(), &(null * 50.0), &Vector3::zeros());
+    let a = direct_dynamics(
+        &mass,
+        &jp.jm,
+        &Matrix4x3::zeros(),
+        &Vector3::zeros(),
+        &(null * 50.0),
+        &Vector3::zeros(),
+    );
     assert!(a.amax() < 1e-9, "{a:?}");
 }
 
 #[test]
 fn reachability_check_flags_edges() {
     let r = Robot::paper();
-    assert!(r.check_reachable(&Vector3::new(0.0, 0.0, -0.55), 0.02).is_ok());
-    assert!(r.check_reachable(&Vector3::new(0.0, 0.0, -0.9), 0.02).is_err());
+    assert!(
+        r.check_reachable(&Vector3::new(0.0, 0.0, -0.55), 0.02)
+            .is_ok()
+    );
+    assert!(
+        r.check_reachable(&Vector3::new(0.0, 0.0, -0.9), 0.02)
+            .is_err()
+    );
 }
 
 #[test]
@@ -148,8 +186,17 @@ fn pose_agrees_with_ik_jm_and_jm_dot() {
         let pose = r.pose(&p).unwrap();
         let q = r.ik(&p).unwrap();
         assert!((pose.q() - q).amax() < 1e-12, "q at {p:?}");
-        assert!((pose.jm() - r.jm(&q, &p).unwrap()).amax() < 1e-10, "J_m at {p:?}");
-        assert!((pose.jm_dot(&v) - r.jm_dot(&q, &p, &v).unwrap()).amax() < 1e-9, "J̇_m at {p:?}");
+        assert!(
+            (pose.jm() - r.jm(&q, &p).unwrap()).amax() < 1e-10,
+            "J_m at {p:?}"
+        );
+        assert!(
+            (pose.jm_dot(&v) - r.jm_dot(&q, &p, &v).unwrap()).amax() < 1e-9,
+            "J̇_m at {p:?}"
+        );
     }
-    assert!(matches!(r.pose(&Vector3::new(0.0, 0.0, -0.95)), Err(KinError::Unreachable { .. })));
+    assert!(matches!(
+        r.pose(&Vector3::new(0.0, 0.0, -0.95)),
+        Err(KinError::Unreachable { .. })
+    ));
 }

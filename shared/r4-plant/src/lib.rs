@@ -5,7 +5,7 @@
 //! Pure: no clock, no threads, no I/O. The simulator advances by exactly Δt per `write`.
 
 use r4_bus::{Truth, gripper};
-use r4_model::{direct_dynamics, KinError, MassModel, Robot, Vector3, Vector4};
+use r4_model::{KinError, MassModel, Robot, Vector3, Vector4, direct_dynamics};
 use serde::{Deserialize, Serialize};
 
 /// The read/write interface of a robot (simulated or a real drive).
@@ -23,7 +23,9 @@ pub trait Hardware: Send {
     fn gripper(&mut self, _event: u64) {}
     /// Sets the carried payload directly (operator command or scenario event), kg.
     fn set_payload(&mut self, _kg: f64) -> Result<(), PlantError> {
-        Err(PlantError::Unsupported("this robot cannot change its payload on command"))
+        Err(PlantError::Unsupported(
+            "this robot cannot change its payload on command",
+        ))
     }
 }
 
@@ -38,7 +40,9 @@ pub enum PlantError {
 impl std::fmt::Display for PlantError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            PlantError::LeftWorkspace(e) => write!(f, "the simulated robot left its workspace: {e}"),
+            PlantError::LeftWorkspace(e) => {
+                write!(f, "the simulated robot left its workspace: {e}")
+            }
             PlantError::Unsupported(s) => f.write_str(s),
             PlantError::BadValue(s) => f.write_str(s),
         }
@@ -124,7 +128,16 @@ impl SimPlant {
         } else {
             std::f64::consts::TAU / p.encoder_counts_per_rev as f64
         };
-        Ok(SimPlant { robot, payload: p.payload_kg, p, x, x_dot: Vector3::zeros(), q, tick: 0, quantum })
+        Ok(SimPlant {
+            robot,
+            payload: p.payload_kg,
+            p,
+            x,
+            x_dot: Vector3::zeros(),
+            q,
+            tick: 0,
+            quantum,
+        })
     }
 
     pub fn params(&self) -> &PlantParams {
@@ -133,7 +146,10 @@ impl SimPlant {
 
     /// True masses now (payload included).
     pub fn true_mass(&self) -> MassModel {
-        MassModel { m_tot: self.p.mass.m_tot + self.payload, i_tot: self.p.mass.i_tot }
+        MassModel {
+            m_tot: self.p.mass.m_tot + self.payload,
+            i_tot: self.p.mass.i_tot,
+        }
     }
 
     pub fn position(&self) -> Vector3<f64> {
@@ -145,7 +161,12 @@ impl SimPlant {
     }
 
     /// Plate acceleration for state (x, ẋ) under motor torque Γ.
-    fn accel(&self, x: &Vector3<f64>, v: &Vector3<f64>, gamma: &Vector4<f64>) -> Result<Vector3<f64>, KinError> {
+    fn accel(
+        &self,
+        x: &Vector3<f64>,
+        v: &Vector3<f64>,
+        gamma: &Vector4<f64>,
+    ) -> Result<Vector3<f64>, KinError> {
         let pose = self.robot.pose(x)?;
         let jm = pose.jm();
         let jm_dot = pose.jm_dot(v);
@@ -158,7 +179,8 @@ impl SimPlant {
             // Elbow mass at height −l·sin q: gravity's torque is m_e·g·l·cos q (drives q down).
             let q = pose.q();
             for i in 0..4 {
-                g_eff[i] += self.p.elbow_mass_kg * self.p.gravity_mps2 * self.p.geometry.l * q[i].cos();
+                g_eff[i] +=
+                    self.p.elbow_mass_kg * self.p.gravity_mps2 * self.p.geometry.l * q[i].cos();
             }
         }
         Ok(direct_dynamics(&mass, &jm, &jm_dot, v, &g_eff, &f_ext))
@@ -191,7 +213,10 @@ impl Hardware for SimPlant {
     fn write(&mut self, torque: &Vector4<f64>) -> Result<(), PlantError> {
         let lim = self.p.torque_limit_nm;
         let gamma = torque.map(|t| t.clamp(-lim, lim));
-        match self.rk4(&gamma).and_then(|(x, v)| Ok((x, v, self.robot.pose(&x)?.q()))) {
+        match self
+            .rk4(&gamma)
+            .and_then(|(x, v)| Ok((x, v, self.robot.pose(&x)?.q())))
+        {
             Ok((x, v, q)) => {
                 self.x = x;
                 self.x_dot = v;
@@ -232,7 +257,9 @@ impl Hardware for SimPlant {
 
     fn set_payload(&mut self, kg: f64) -> Result<(), PlantError> {
         if !(kg.is_finite() && (0.0..=10.0).contains(&kg)) {
-            return Err(PlantError::BadValue(format!("payload {kg} kg is outside 0..=10 kg")));
+            return Err(PlantError::BadValue(format!(
+                "payload {kg} kg is outside 0..=10 kg"
+            )));
         }
         self.payload = kg;
         Ok(())
@@ -246,7 +273,10 @@ mod tests {
     pub(crate) fn ideal() -> PlantParams {
         PlantParams {
             geometry: r4_model::Geometry::PAPER,
-            mass: MassModel { m_tot: 0.625, i_tot: 0.012 },
+            mass: MassModel {
+                m_tot: 0.625,
+                i_tot: 0.012,
+            },
             payload_kg: 0.0,
             gripper_payload_kg: 0.2,
             friction: Friction {
@@ -283,7 +313,14 @@ mod tests {
         let x = p.position();
         let jp = r.joint_point(&x).unwrap();
         let a = Vector3::new(50.0, -20.0, 10.0);
-        let gamma = r4_model::inverse_dynamics(&p.true_mass(), &jp.jm, &jp.h, &r4_model::Matrix4x3::zeros(), &Vector3::zeros(), &a);
+        let gamma = r4_model::inverse_dynamics(
+            &p.true_mass(),
+            &jp.jm,
+            &jp.h,
+            &r4_model::Matrix4x3::zeros(),
+            &Vector3::zeros(),
+            &a,
+        );
         p.write(&gamma).unwrap();
         let a_meas = p.velocity() / 1e-4;
         assert!((a_meas - a).amax() < 1e-2 * a.amax(), "{a_meas:?}");
@@ -306,7 +343,12 @@ mod tests {
 
     #[test]
     fn friction_opposes_motion() {
-        let f = Friction { enabled: true, coulomb_nm: [1.0; 4], coulomb_smoothing_rad_s: 0.01, viscous_nm_s_rad: [0.05; 4] };
+        let f = Friction {
+            enabled: true,
+            coulomb_nm: [1.0; 4],
+            coulomb_smoothing_rad_s: 0.01,
+            viscous_nm_s_rad: [0.05; 4],
+        };
         let t = f.torque(&Vector4::new(1.0, -1.0, 0.0, 10.0));
         assert!(t[0] > 1.0 && t[1] < -1.0 && t[2] == 0.0 && (t[3] - 1.5).abs() < 1e-9);
     }

@@ -155,14 +155,23 @@ pub struct AuditSummary {
 impl AllocationAudit {
     /// `loans`: the calling thread's loan count (`r4_bus::loans_on_this_thread`).
     pub fn new(warmup: u64, loans: fn() -> u64) -> Self {
-        Self { warmup, seen: 0, loans, from: None }
+        Self {
+            warmup,
+            seen: 0,
+            loans,
+            from: None,
+        }
     }
 
     #[inline]
     pub fn iteration(&mut self) {
         self.seen += 1;
         if self.seen == self.warmup.max(1) {
-            self.from = Some((allocations_on_this_thread(), pool_allocations_on_this_thread(), (self.loans)()));
+            self.from = Some((
+                allocations_on_this_thread(),
+                pool_allocations_on_this_thread(),
+                (self.loans)(),
+            ));
         }
     }
 

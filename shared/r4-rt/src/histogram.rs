@@ -157,10 +157,18 @@ impl LatencyHistogram {
     /// The non-empty buckets, lowest first: (highest value of the bucket capped at the exact
     /// maximum, count). Their counts sum to [`count`](Self::count). For export, not the tick.
     pub fn buckets(&self) -> impl Iterator<Item = (u64, u64)> + '_ {
-        self.counts.iter().enumerate().filter(|(_, c)| **c > 0).map(|(i, &c)| {
-            let high = if i == BUCKETS - 1 { self.max } else { bucket_high(i).min(self.max) };
-            (high, c)
-        })
+        self.counts
+            .iter()
+            .enumerate()
+            .filter(|(_, c)| **c > 0)
+            .map(|(i, &c)| {
+                let high = if i == BUCKETS - 1 {
+                    self.max
+                } else {
+                    bucket_high(i).min(self.max)
+                };
+                (high, c)
+            })
     }
 
     /// Forgets everything, keeping the buckets' memory.
@@ -193,13 +201,18 @@ mod tests {
     #[test]
     fn buckets_hold_every_value_in_order_and_agree_with_the_percentiles() {
         let mut h = LatencyHistogram::new();
-        let values: Vec<u64> = (0..5000u64).map(|i| (i * 7919) % 250_000 + i % 13).collect();
+        let values: Vec<u64> = (0..5000u64)
+            .map(|i| (i * 7919) % 250_000 + i % 13)
+            .collect();
         for &v in &values {
             h.record(v);
         }
         let b: Vec<(u64, u64)> = h.buckets().collect();
         assert_eq!(b.iter().map(|x| x.1).sum::<u64>(), h.count());
-        assert!(b.windows(2).all(|w| w[0].0 < w[1].0), "strictly increasing bucket tops");
+        assert!(
+            b.windows(2).all(|w| w[0].0 < w[1].0),
+            "strictly increasing bucket tops"
+        );
         assert_eq!(b.last().unwrap().0, h.max());
         // The percentile is the top of the bucket where the cumulative count reaches the rank.
         for p in [50.0, 99.0, 99.9] {

@@ -22,12 +22,12 @@
 
 #[cfg(feature = "alloc-counter")]
 pub mod alloc_counter;
-#[cfg(feature = "alloc-counter")]
-mod pool;
 pub mod clock;
 pub mod dma;
 pub mod heartbeat;
 pub mod histogram;
+#[cfg(feature = "alloc-counter")]
+mod pool;
 pub mod setup;
 pub mod signals;
 

@@ -69,14 +69,20 @@ pub fn use_pool_on_this_thread(blocks: usize) -> Result<(), String> {
     }
     let idx = REGISTRY.used.fetch_add(1, Ordering::AcqRel);
     if idx >= MAX_POOLS {
-        return Err(format!("at most {MAX_POOLS} threads of a process may have a block pool"));
+        return Err(format!(
+            "at most {MAX_POOLS} threads of a process may have a block pool"
+        ));
     }
-    let layout = Layout::from_size_align(blocks * BLOCK_SIZE, BLOCK_SIZE).map_err(|e| e.to_string())?;
+    let layout =
+        Layout::from_size_align(blocks * BLOCK_SIZE, BLOCK_SIZE).map_err(|e| e.to_string())?;
     // SAFETY: a non-zero size; the memory is never returned (the pool lives as long as the
     // process, and blocks may still be in use anywhere).
     let base = unsafe { System.alloc_zeroed(layout) };
     if base.is_null() {
-        return Err(format!("cannot set {} bytes aside for a block pool", layout.size()));
+        return Err(format!(
+            "cannot set {} bytes aside for a block pool",
+            layout.size()
+        ));
     }
     let mut head: *mut Node = null_mut();
     for i in (0..blocks).rev() {
@@ -148,7 +154,11 @@ pub(crate) unsafe fn give_back(ptr: *mut u8) -> bool {
     let mine = MINE.try_with(Cell::get).ok() == Some(idx);
     if mine && FREE.try_with(|_| ()).is_ok() {
         // SAFETY: the block is ours and free from now on.
-        unsafe { node.write(Node { next: FREE.with(Cell::get) }) };
+        unsafe {
+            node.write(Node {
+                next: FREE.with(Cell::get),
+            })
+        };
         FREE.with(|f| f.set(node));
         return true;
     }

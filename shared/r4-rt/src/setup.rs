@@ -255,7 +255,9 @@ fn lock_memory() -> Outcome {
     // SAFETY: mlockall takes only flags.
     let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) };
     if rc == 0 {
-        return Outcome::Granted("mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT), process-wide".to_string());
+        return Outcome::Granted(
+            "mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT), process-wide".to_string(),
+        );
     }
     let err = std::io::Error::last_os_error();
     let hint = match err.raw_os_error() {

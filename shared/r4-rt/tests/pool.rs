@@ -1,7 +1,10 @@
 //! The block pool: small allocations of a pool thread never reach the system allocator, blocks
 //! come back (also from other threads), and everything else still goes to the system.
 
-use r4_rt::alloc_counter::{CountingAlloc, allocations_on_this_thread, pool_allocations_on_this_thread, use_pool_on_this_thread};
+use r4_rt::alloc_counter::{
+    CountingAlloc, allocations_on_this_thread, pool_allocations_on_this_thread,
+    use_pool_on_this_thread,
+};
 use std::hint::black_box;
 
 #[global_allocator]
@@ -9,9 +12,15 @@ static ALLOC: CountingAlloc = CountingAlloc::new();
 
 /// (system allocations, pool blocks) made by `f` on this thread.
 fn counts(f: impl FnOnce()) -> (u64, u64) {
-    let (a, p) = (allocations_on_this_thread(), pool_allocations_on_this_thread());
+    let (a, p) = (
+        allocations_on_this_thread(),
+        pool_allocations_on_this_thread(),
+    );
     f();
-    (allocations_on_this_thread() - a, pool_allocations_on_this_thread() - p)
+    (
+        allocations_on_this_thread() - a,
+        pool_allocations_on_this_thread() - p,
+    )
 }
 
 #[test]

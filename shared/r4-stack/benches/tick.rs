@@ -1,6 +1,6 @@
 //! Per-tick cost of each piece of the loop, and of the whole in-process tick.
 
-use criterion::{black_box, criterion_group, criterion_main, Criterion};
+use criterion::{Criterion, black_box, criterion_group, criterion_main};
 use r4_bus::Name;
 use r4_config::ConfigSource;
 use r4_plant::{Hardware, SimPlant};
@@ -12,17 +12,34 @@ fn pieces(c: &mut Criterion) {
     let scenario = src.scenario("paper-20g-200g", &robot).unwrap();
     let dt = robot.dt();
     let mut plant = SimPlant::new(scenario.plant_params(&robot)).unwrap();
-    c.bench_function("plant_step_rk4", |b| b.iter(|| plant.write(black_box(&r4_model::Vector4::new(0.1, -0.1, 0.1, -0.1)))));
+    c.bench_function("plant_step_rk4", |b| {
+        b.iter(|| plant.write(black_box(&r4_model::Vector4::new(0.1, -0.1, 0.1, -0.1))))
+    });
 
     let r = robot.robot();
     let x = r4_model::Vector3::new(-0.05, 0.07, -0.55);
     let q = r.ik(&x).unwrap();
-    c.bench_function("fk_warm_start", |b| b.iter(|| r.fk(black_box(&q), black_box(&(x + r4_model::Vector3::new(1e-5, 0.0, 0.0))))));
+    c.bench_function("fk_warm_start", |b| {
+        b.iter(|| {
+            r.fk(
+                black_box(&q),
+                black_box(&(x + r4_model::Vector3::new(1e-5, 0.0, 0.0))),
+            )
+        })
+    });
 
-    let state0 = r4_bus::State { x: scenario.initial_position, q: r.ik(&r4_model::Vector3::from(scenario.initial_position)).unwrap().into(), ..Default::default() };
+    let state0 = r4_bus::State {
+        x: scenario.initial_position,
+        q: r.ik(&r4_model::Vector3::from(scenario.initial_position))
+            .unwrap()
+            .into(),
+        ..Default::default()
+    };
     let plan = r4_stack::sim::plan_from(&robot, &scenario, &state0, 1).unwrap();
     let k = plan.cycles_start_tick() + 321;
-    c.bench_function("trajectory_reference", |b| b.iter(|| plan.reference(black_box(k))));
+    c.bench_function("trajectory_reference", |b| {
+        b.iter(|| plan.reference(black_box(k)))
+    });
 
     let reference = plan.reference(k);
     let mut state = state0;
@@ -32,7 +49,9 @@ fn pieces(c: &mut Criterion) {
     for name in ["feedforward", "adaptive", "adaptive-friction"] {
         let (_, cfg) = src.controller(name).unwrap();
         let mut host = ControllerHost::new(Name::new(name).unwrap(), cfg.build(r, dt), r, dt);
-        c.bench_function(&format!("controller_{name}"), |b| b.iter(|| host.step(black_box(&state), Some(black_box(&reference)))));
+        c.bench_function(&format!("controller_{name}"), |b| {
+            b.iter(|| host.step(black_box(&state), Some(black_box(&reference))))
+        });
     }
 }
 

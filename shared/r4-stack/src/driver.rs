@@ -2,8 +2,8 @@
 //! received; `finish_tick` applies the chosen torque for [t_k, t_k+1).
 
 use r4_bus::{
-    command_flags, controller_state, driver_flags, driver_mode, fallback, Command, ControllerEntry,
-    DriverStatus, Name, Reference, State, Truth, MAX_CONTROLLERS,
+    Command, ControllerEntry, DriverStatus, MAX_CONTROLLERS, Name, Reference, State, Truth,
+    command_flags, controller_state, driver_flags, driver_mode, fallback,
 };
 use r4_config::DriverSettings;
 use r4_control::{ControlInput, Controller, Hold};
@@ -71,7 +71,10 @@ impl Offer {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SwapRefusal {
     UnknownController,
-    NotHealthy { valid: u64, needed: u64 },
+    NotHealthy {
+        valid: u64,
+        needed: u64,
+    },
     AlreadyActive,
     /// The robot faulted (left its workspace): only a restart clears it.
     DriverFault,
@@ -80,9 +83,14 @@ pub enum SwapRefusal {
 impl std::fmt::Display for SwapRefusal {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            SwapRefusal::UnknownController => f.write_str("unknown controller: no commands from it have reached the driver"),
+            SwapRefusal::UnknownController => {
+                f.write_str("unknown controller: no commands from it have reached the driver")
+            }
             SwapRefusal::NotHealthy { valid, needed } => {
-                write!(f, "not healthy: {valid} consecutive valid commands, {needed} needed")
+                write!(
+                    f,
+                    "not healthy: {valid} consecutive valid commands, {needed} needed"
+                )
             }
             SwapRefusal::AlreadyActive => f.write_str("already active"),
             SwapRefusal::DriverFault => f.write_str("the driver is in fault"),
@@ -123,8 +131,15 @@ struct Blend {
 /// A scheduled event (from a scenario or the command line).
 #[derive(Clone, Debug)]
 pub enum Scheduled {
-    Swap { tick: u64, to: Name, blend_ticks: Option<u64> },
-    Payload { tick: u64, kg: f64 },
+    Swap {
+        tick: u64,
+        to: Name,
+        blend_ticks: Option<u64>,
+    },
+    Payload {
+        tick: u64,
+        kg: f64,
+    },
 }
 
 impl Scheduled {
@@ -173,7 +188,11 @@ pub struct DriverCore<H: Hardware> {
 impl<H: Hardware> DriverCore<H> {
     pub fn new(hw: H, o: DriverOptions, mut schedule: Vec<Scheduled>) -> DriverCore<H> {
         let fc = o.settings.velocity_filter_hz;
-        let alpha = if fc > 0.0 { 1.0 - (-std::f64::consts::TAU * fc * o.dt).exp() } else { 1.0 };
+        let alpha = if fc > 0.0 {
+            1.0 - (-std::f64::consts::TAU * fc * o.dt).exp()
+        } else {
+            1.0
+        };
         schedule.sort_by_key(|e| e.tick());
         let hold = Hold::new(o.robot, o.settings.hold);
         DriverCore {
@@ -204,7 +223,11 @@ impl<H: Hardware> DriverCore<H> {
             fault: None,
             schedule,
             next_event: 0,
-            status: DriverStatus { mode: o.mode, driver_epoch: o.epoch, ..Default::default() },
+            status: DriverStatus {
+                mode: o.mode,
+                driver_epoch: o.epoch,
+                ..Default::default()
+            },
             transition_until: 0,
         }
     }
@@ -235,9 +258,16 @@ impl<H: Hardware> DriverCore<H> {
         }
         // Reuse a lost slot before giving up.
         let free = self.slots.iter().position(|s| !s.seen).or_else(|| {
-            self.slots.iter().enumerate().position(|(i, s)| s.lost && Some(i) != self.active)
+            self.slots
+                .iter()
+                .enumerate()
+                .position(|(i, s)| s.lost && Some(i) != self.active)
         })?;
-        self.slots[free] = Slot { name: *name, seen: true, ..Default::default() };
+        self.slots[free] = Slot {
+            name: *name,
+            seen: true,
+            ..Default::default()
+        };
         Some(free)
     }
 
@@ -274,16 +304,23 @@ impl<H: Hardware> DriverCore<H> {
     /// active one, the outgoing one while blending, the candidate of a pending swap, and every
     /// registered one that is not lost.
     pub fn has_needed(&self) -> bool {
-        let ok = |i: Option<usize>| i.is_none_or(|i| self.slots[i].cmd.is_some() || self.slots[i].lost);
+        let ok =
+            |i: Option<usize>| i.is_none_or(|i| self.slots[i].cmd.is_some() || self.slots[i].lost);
         ok(self.active)
             && ok(self.blend.and_then(|b| b.from))
             && ok(self.pending.map(|p| p.slot))
-            && (self.o.mode != driver_mode::LOCKSTEP || self.slots.iter().all(|s| !s.expected || s.lost || s.cmd.is_some()))
+            && (self.o.mode != driver_mode::LOCKSTEP
+                || self
+                    .slots
+                    .iter()
+                    .all(|s| !s.expected || s.lost || s.cmd.is_some()))
     }
 
     /// Does a lockstep driver wait for this controller's Command(k)?
     pub fn is_needed(&self, name: &Name) -> bool {
-        let Some(i) = self.slot_of(name) else { return false };
+        let Some(i) = self.slot_of(name) else {
+            return false;
+        };
         let s = &self.slots[i];
         !s.lost
             && (s.expected
@@ -299,7 +336,8 @@ impl<H: Hardware> DriverCore<H> {
 
     /// Has a (not lost) controller of this name delivered Command(k)?
     pub fn has_command_from(&self, name: &Name) -> bool {
-        self.slot_of(name).is_some_and(|i| self.slots[i].cmd.is_some())
+        self.slot_of(name)
+            .is_some_and(|i| self.slots[i].cmd.is_some())
     }
 
     /// Is the active controller's Command(k) here?
@@ -321,11 +359,24 @@ impl<H: Hardware> DriverCore<H> {
 
     /// Asks for a swap to `name` at the next tick boundary after the lead time.
     /// Returns the tick at which it will switch.
-    pub fn request_swap(&mut self, name: &Name, blend_ticks: Option<u64>) -> Result<u64, SwapRefusal> {
-        self.request_swap_at(name, blend_ticks, self.tick + self.o.settings.swap_lead_ticks.max(1))
+    pub fn request_swap(
+        &mut self,
+        name: &Name,
+        blend_ticks: Option<u64>,
+    ) -> Result<u64, SwapRefusal> {
+        self.request_swap_at(
+            name,
+            blend_ticks,
+            self.tick + self.o.settings.swap_lead_ticks.max(1),
+        )
     }
 
-    fn request_swap_at(&mut self, name: &Name, blend_ticks: Option<u64>, at_tick: u64) -> Result<u64, SwapRefusal> {
+    fn request_swap_at(
+        &mut self,
+        name: &Name,
+        blend_ticks: Option<u64>,
+        at_tick: u64,
+    ) -> Result<u64, SwapRefusal> {
         self.check_swap(name, true)?;
         let slot = self.slot_of(name).ok_or(SwapRefusal::UnknownController)?;
         if let Some(p) = self.pending.filter(|p| p.slot == slot) {
@@ -333,7 +384,11 @@ impl<H: Hardware> DriverCore<H> {
             return Ok(p.at_tick);
         }
         let blend_ticks = blend_ticks.unwrap_or(self.o.settings.default_blend_ticks);
-        self.pending = Some(Pending { slot, at_tick, blend_ticks });
+        self.pending = Some(Pending {
+            slot,
+            at_tick,
+            blend_ticks,
+        });
         Ok(at_tick)
     }
 
@@ -350,7 +405,11 @@ impl<H: Hardware> DriverCore<H> {
         }
         if health && !self.healthy(i) {
             let needed = self.o.settings.min_healthy_ticks;
-            let valid = if self.recent(i) { self.slots[i].consecutive_valid } else { 0 };
+            let valid = if self.recent(i) {
+                self.slots[i].consecutive_valid
+            } else {
+                0
+            };
             return Err(SwapRefusal::NotHealthy { valid, needed });
         }
         Ok(())
@@ -402,13 +461,20 @@ impl<H: Hardware> DriverCore<H> {
     }
 
     fn enter_hold(&mut self, why: u64) {
-        self.resume = if why == fallback::MISSED_DEADLINES { self.active } else { None };
+        self.resume = if why == fallback::MISSED_DEADLINES {
+            self.active
+        } else {
+            None
+        };
         self.active = None;
         self.blend = None;
         self.holding = true;
         self.fallback = why;
         self.transition_until = self.tick + 1;
-        let input = ControlInput { state: &self.state, reference: &Reference::default() };
+        let input = ControlInput {
+            state: &self.state,
+            reference: &Reference::default(),
+        };
         self.hold.activate(&input, &self.torque_prev);
         if let Some(t) = self.loss_tick.take() {
             self.status.last_loss_to_hold_ticks = self.tick.saturating_sub(t);
@@ -427,12 +493,21 @@ impl<H: Hardware> DriverCore<H> {
                 break;
             }
             match ev.clone() {
-                Scheduled::Swap { tick, to, blend_ticks } => {
+                Scheduled::Swap {
+                    tick,
+                    to,
+                    blend_ticks,
+                } => {
                     // Judged when it happens: the candidate may still be warming up now.
                     if self.check_swap(&to, false).is_ok() {
                         if let Some(slot) = self.slot_of(&to) {
-                            let blend_ticks = blend_ticks.unwrap_or(self.o.settings.default_blend_ticks);
-                            self.pending = Some(Pending { slot, at_tick: tick.max(self.tick), blend_ticks });
+                            let blend_ticks =
+                                blend_ticks.unwrap_or(self.o.settings.default_blend_ticks);
+                            self.pending = Some(Pending {
+                                slot,
+                                at_tick: tick.max(self.tick),
+                                blend_ticks,
+                            });
                         }
                     }
                 }
@@ -447,10 +522,21 @@ impl<H: Hardware> DriverCore<H> {
     fn switch_if_due(&mut self) {
         // A hold entered because the active controller missed deadlines (not because it died)
         // ends by itself once that controller is healthy again: announced, then blended in.
-        if self.holding && self.fallback == fallback::MISSED_DEADLINES && self.pending.is_none() && self.fault.is_none() {
-            if let Some(i) = self.resume.filter(|&i| !self.slots[i].lost && self.healthy(i)) {
+        if self.holding
+            && self.fallback == fallback::MISSED_DEADLINES
+            && self.pending.is_none()
+            && self.fault.is_none()
+        {
+            if let Some(i) = self
+                .resume
+                .filter(|&i| !self.slots[i].lost && self.healthy(i))
+            {
                 let at_tick = self.tick + self.o.settings.swap_lead_ticks.max(1);
-                self.pending = Some(Pending { slot: i, at_tick, blend_ticks: self.o.settings.default_blend_ticks });
+                self.pending = Some(Pending {
+                    slot: i,
+                    at_tick,
+                    blend_ticks: self.o.settings.default_blend_ticks,
+                });
             }
         }
         let Some(p) = self.pending else { return };
@@ -472,7 +558,11 @@ impl<H: Hardware> DriverCore<H> {
         self.fallback = fallback::NONE;
         self.consecutive_missed = 0;
         // Out of a controller or out of the hold alike: blend from what was applied.
-        self.blend = (p.blend_ticks > 0).then_some(Blend { from, start: self.tick, ticks: p.blend_ticks });
+        self.blend = (p.blend_ticks > 0).then_some(Blend {
+            from,
+            start: self.tick,
+            ticks: p.blend_ticks,
+        });
         self.transition_until = self.tick + 1 + self.blend.map_or(0, |b| b.ticks);
     }
 
@@ -545,7 +635,11 @@ impl<H: Hardware> DriverCore<H> {
     /// names are rejected and counted; over-limit torques are accepted and saturated later.
     pub fn offer(&mut self, cmd: &Command) -> Offer {
         let name_ok = !cmd.controller.is_none() && std::str::from_utf8(&cmd.controller.0).is_ok();
-        let slot = if name_ok { self.slot_or_register(&cmd.controller) } else { None };
+        let slot = if name_ok {
+            self.slot_or_register(&cmd.controller)
+        } else {
+            None
+        };
         let Some(i) = slot else {
             self.rejected += 1;
             return Offer::UnknownController;
@@ -596,7 +690,8 @@ impl<H: Hardware> DriverCore<H> {
     /// lateness window keeps the run unbroken; a longer one starts it again.
     fn credit(&mut self, i: usize, tick: u64) {
         let s = &mut self.slots[i];
-        if s.consecutive_valid > 0 && tick > s.last_tick && tick - s.last_tick <= STANDBY_LATE_TICKS {
+        if s.consecutive_valid > 0 && tick > s.last_tick && tick - s.last_tick <= STANDBY_LATE_TICKS
+        {
             s.consecutive_valid += tick - s.last_tick;
         } else if !(s.consecutive_valid > 0 && tick <= s.last_tick) {
             s.consecutive_valid = 1;
@@ -635,7 +730,10 @@ impl<H: Hardware> DriverCore<H> {
                         let outgoing = match b.from {
                             Some(f) => self.slots[f].cmd.map(|c| Vector4::from(c.torque)),
                             None => {
-                                let input = ControlInput { state: &self.state, reference: &Reference::default() };
+                                let input = ControlInput {
+                                    state: &self.state,
+                                    reference: &Reference::default(),
+                                };
                                 self.hold.update(&input).ok()
                             }
                         };
@@ -674,8 +772,14 @@ impl<H: Hardware> DriverCore<H> {
             self.loss_tick = None;
         }
         if self.holding {
-            let input = ControlInput { state: &self.state, reference: &Reference::default() };
-            gamma = self.hold.update(&input).unwrap_or_else(|_| Vector4::zeros());
+            let input = ControlInput {
+                state: &self.state,
+                reference: &Reference::default(),
+            };
+            gamma = self
+                .hold
+                .update(&input)
+                .unwrap_or_else(|_| Vector4::zeros());
         }
         let lim = self.o.torque_limit_nm;
         let gamma = gamma.map(|t| t.clamp(-lim, lim));
@@ -706,7 +810,11 @@ impl<H: Hardware> DriverCore<H> {
         s.tick = self.tick;
         s.t = self.tick as f64 * self.o.dt;
         s.active = self.active_name();
-        s.fallback = if self.holding { self.fallback.max(fallback::IDLE_HOLD) } else { fallback::NONE };
+        s.fallback = if self.holding {
+            self.fallback.max(fallback::IDLE_HOLD)
+        } else {
+            fallback::NONE
+        };
         s.missed_ticks = self.missed;
         s.rejected_commands = self.rejected;
         s.saturated_commands = self.saturated;

@@ -1,7 +1,7 @@
 //! The controller side of the tick: a [`ControllerHost`] runs one law on State(k) and
 //! Reference(k); a [`ReferenceWindow`] keeps the references published ahead of time.
 
-use r4_bus::{command_flags, Command, Name, Reference, State, MAX_ESTIMATES};
+use r4_bus::{Command, MAX_ESTIMATES, Name, Reference, State, command_flags};
 use r4_control::{ControlInput, Controller};
 use r4_model::{Robot, Vector3, Vector4};
 use r4_trajectory::{fill_joint_space, held};
@@ -22,7 +22,16 @@ pub struct ControllerHost {
 
 impl ControllerHost {
     pub fn new(name: Name, law: Box<dyn Controller>, robot: Robot, dt: f64) -> ControllerHost {
-        ControllerHost { name, law, robot, dt, active: false, last_reference: None, held_ticks: 0, deactivated_at: None }
+        ControllerHost {
+            name,
+            law,
+            robot,
+            dt,
+            active: false,
+            last_reference: None,
+            held_ticks: 0,
+            deactivated_at: None,
+        }
     }
 
     pub fn name(&self) -> Name {
@@ -69,7 +78,10 @@ impl ControllerHost {
                 flags |= command_flags::REFERENCE_HELD;
                 self.held_ticks += 1;
                 let base = *self.last_reference.get_or_insert_with(|| {
-                    let mut r = Reference { x_d: state.x, ..Default::default() };
+                    let mut r = Reference {
+                        x_d: state.x,
+                        ..Default::default()
+                    };
                     fill_joint_space(&self.robot, &mut r);
                     r
                 });
@@ -78,7 +90,10 @@ impl ControllerHost {
                 h
             }
         };
-        let input = ControlInput { state, reference: &r };
+        let input = ControlInput {
+            state,
+            reference: &r,
+        };
         let now_active = state.active == self.name;
         if now_active && !self.active {
             self.law.activate(&input, &Vector4::from(state.torque_prev));

@@ -33,30 +33,57 @@ pub struct SimOutcome {
 }
 
 /// Builds the driver's schedule from a scenario's events and extra swaps.
-pub fn schedule(scenario: &Scenario, swaps: &[(u64, String, Option<u64>)]) -> Result<Vec<Scheduled>, String> {
+pub fn schedule(
+    scenario: &Scenario,
+    swaps: &[(u64, String, Option<u64>)],
+) -> Result<Vec<Scheduled>, String> {
     let mut out = Vec::new();
-    let name = |s: &str| Name::new(s).ok_or_else(|| format!("`{s}` is not a valid controller name (1 to 32 bytes)"));
+    let name = |s: &str| {
+        Name::new(s).ok_or_else(|| format!("`{s}` is not a valid controller name (1 to 32 bytes)"))
+    };
     for e in &scenario.events {
         if let Some(to) = &e.swap_to {
-            out.push(Scheduled::Swap { tick: e.tick, to: name(to)?, blend_ticks: e.blend_ticks });
+            out.push(Scheduled::Swap {
+                tick: e.tick,
+                to: name(to)?,
+                blend_ticks: e.blend_ticks,
+            });
         }
         if let Some(kg) = e.payload_kg {
             out.push(Scheduled::Payload { tick: e.tick, kg });
         }
     }
     for (tick, to, blend) in swaps {
-        out.push(Scheduled::Swap { tick: *tick, to: name(to)?, blend_ticks: *blend });
+        out.push(Scheduled::Swap {
+            tick: *tick,
+            to: name(to)?,
+            blend_ticks: *blend,
+        });
     }
     Ok(out)
 }
 
 /// Refuses, before anything moves, swaps that cannot happen in a run of `ticks` ticks: past its
 /// end, or before the candidate can have proven itself healthy (`min_healthy_ticks` commands).
-pub fn check_swap_ticks(scenario: &Scenario, swaps: &[(u64, String, Option<u64>)], ticks: u64, min_healthy_ticks: u64) -> Result<(), String> {
-    let from_events = scenario.events.iter().filter_map(|e| e.swap_to.as_ref().map(|to| (e.tick, to, "scenario event")));
-    for (tick, to, whose) in from_events.chain(swaps.iter().map(|(t, to, _)| (*t, to, "--swap-at-tick"))) {
+pub fn check_swap_ticks(
+    scenario: &Scenario,
+    swaps: &[(u64, String, Option<u64>)],
+    ticks: u64,
+    min_healthy_ticks: u64,
+) -> Result<(), String> {
+    let from_events = scenario
+        .events
+        .iter()
+        .filter_map(|e| e.swap_to.as_ref().map(|to| (e.tick, to, "scenario event")));
+    for (tick, to, whose) in
+        from_events.chain(swaps.iter().map(|(t, to, _)| (*t, to, "--swap-at-tick")))
+    {
         if tick >= ticks {
-            return Err(format!("{whose}: the swap to {to} at tick {tick} is past the end of this run (ticks 0 to {}, scenario {})", ticks - 1, scenario.name));
+            return Err(format!(
+                "{whose}: the swap to {to} at tick {tick} is past the end of this run (ticks 0 to {}, scenario {})",
+                ticks - 1,
+                scenario.name
+            ));
         }
         if tick < min_healthy_ticks {
             return Err(format!(
@@ -69,7 +96,12 @@ pub fn check_swap_ticks(scenario: &Scenario, swaps: &[(u64, String, Option<u64>)
 }
 
 /// The driver options of a scenario on a robot.
-pub fn driver_options(robot: &RobotConfig, scenario: &Scenario, mode: u64, epoch: u64) -> DriverOptions {
+pub fn driver_options(
+    robot: &RobotConfig,
+    scenario: &Scenario,
+    mode: u64,
+    epoch: u64,
+) -> DriverOptions {
     DriverOptions {
         robot: robot.robot(),
         dt: robot.dt(),
@@ -91,7 +123,12 @@ pub fn with_cycles(scenario: &Scenario, cycles: Option<u64>) -> Scenario {
 }
 
 /// The plan a trajectory generator makes when it first sees State(k).
-pub fn plan_from(robot: &RobotConfig, scenario: &Scenario, state: &State, epoch: u64) -> Result<Plan, String> {
+pub fn plan_from(
+    robot: &RobotConfig,
+    scenario: &Scenario,
+    state: &State,
+    epoch: u64,
+) -> Result<Plan, String> {
     Plan::new(
         robot.robot(),
         robot.dt(),
@@ -117,15 +154,30 @@ pub struct RunRecorder {
 
 impl RunRecorder {
     pub fn new(scenario: &Scenario, dt: f64) -> RunRecorder {
-        RunRecorder { metrics: Metrics::new(scenario.cycle.cycles, dt) }
+        RunRecorder {
+            metrics: Metrics::new(scenario.cycle.cycles, dt),
+        }
     }
 
     /// One tick: its State, Reference, the torque applied over it, the active controller's
     /// command (for its M̂_tot, estimate 0 by convention) and the simulation truth.
     #[inline]
-    pub fn record(&mut self, state: &State, reference: &Reference, applied: &[f64; 4], active: Option<&Command>, truth: Option<&Truth>) {
+    pub fn record(
+        &mut self,
+        state: &State,
+        reference: &Reference,
+        applied: &[f64; 4],
+        active: Option<&Command>,
+        truth: Option<&Truth>,
+    ) {
         let m_hat = active.filter(|c| c.n_estimates > 0).map(|c| c.estimates[0]);
-        self.metrics.record(&TickSample { state, reference, applied, m_hat, m_true: truth.map(|t| t.m_tot) });
+        self.metrics.record(&TickSample {
+            state,
+            reference,
+            applied,
+            m_hat,
+            m_true: truth.map(|t| t.m_tot),
+        });
     }
 
     pub fn finish(self, scenario: &str, controller: &str, peak_accel: f64) -> Report {
@@ -154,19 +206,34 @@ impl Simulation {
         let dt = robot.dt();
         let plant = SimPlant::new(scenario.plant_params(robot)).map_err(|e| e.to_string())?;
         let sched = schedule(&scenario, &spec.swaps)?;
-        let mut driver = DriverCore::new(plant, driver_options(robot, &scenario, r4_bus::driver_mode::LOCKSTEP, 1), sched);
+        let mut driver = DriverCore::new(
+            plant,
+            driver_options(robot, &scenario, r4_bus::driver_mode::LOCKSTEP, 1),
+            sched,
+        );
         let mut hosts = Vec::with_capacity(spec.controllers.len());
         for (name, cfg) in &spec.controllers {
-            let n = Name::new(name).ok_or_else(|| format!("`{name}` is not a valid controller name"))?;
+            let n = Name::new(name)
+                .ok_or_else(|| format!("`{name}` is not a valid controller name"))?;
             driver.register(n);
-            hosts.push(ControllerHost::new(n, cfg.build(robot.robot(), dt), robot.robot(), dt));
+            hosts.push(ControllerHost::new(
+                n,
+                cfg.build(robot.robot(), dt),
+                robot.robot(),
+                dt,
+            ));
         }
         let first = hosts.first().ok_or("no controller to run")?.name();
         driver.activate_at_start(first);
         let state = driver.begin_tick();
         let plan = plan_from(robot, &scenario, &state, 1)?;
         let ticks = run_ticks(&plan, &scenario);
-        check_swap_ticks(&scenario, &spec.swaps, ticks, robot.driver.min_healthy_ticks)?;
+        check_swap_ticks(
+            &scenario,
+            &spec.swaps,
+            ticks,
+            robot.driver.min_healthy_ticks,
+        )?;
         Ok(Simulation {
             commands: vec![None; hosts.len()],
             rec: RunRecorder::new(&scenario, dt),
@@ -217,16 +284,31 @@ impl Simulation {
             }
         }
         let truth = self.driver.truth();
-        let applied = self.driver.finish_tick().map_err(|e| format!("tick {k}: {e}"))?;
-        let active = self.commands.iter().flatten().find(|c| c.controller == self.state.active);
-        self.rec.record(&self.state, &reference, &applied, active, truth.as_ref());
+        let applied = self
+            .driver
+            .finish_tick()
+            .map_err(|e| format!("tick {k}: {e}"))?;
+        let active = self
+            .commands
+            .iter()
+            .flatten()
+            .find(|c| c.controller == self.state.active);
+        self.rec
+            .record(&self.state, &reference, &applied, active, truth.as_ref());
         self.k += 1;
         Ok(applied)
     }
 
     pub fn finish(self) -> SimOutcome {
-        let report = self.rec.finish(&self.scenario.name, &self.controller, self.plan.peak_accel());
-        SimOutcome { report, status: self.driver.status() }
+        let report = self.rec.finish(
+            &self.scenario.name,
+            &self.controller,
+            self.plan.peak_accel(),
+        );
+        SimOutcome {
+            report,
+            status: self.driver.status(),
+        }
     }
 }
 

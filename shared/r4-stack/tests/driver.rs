@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use r4_bus::{fallback, Command, Name};
+use r4_bus::{Command, Name, fallback};
 use r4_plant::SimPlant;
 use r4_stack::driver::{DriverCore, Offer};
 use r4_stack::sim::driver_options;
@@ -11,11 +11,20 @@ fn driver() -> DriverCore<SimPlant> {
     let robot = robot();
     let sc = scenario("paper-20g-200g", &robot);
     let plant = SimPlant::new(sc.plant_params(&robot)).unwrap();
-    DriverCore::new(plant, driver_options(&robot, &sc, r4_bus::driver_mode::REALTIME, 7), vec![])
+    DriverCore::new(
+        plant,
+        driver_options(&robot, &sc, r4_bus::driver_mode::REALTIME, 7),
+        vec![],
+    )
 }
 
 fn cmd(name: &str, tick: u64, torque: [f64; 4]) -> Command {
-    Command { tick, torque, controller: Name::new(name).unwrap(), ..Default::default() }
+    Command {
+        tick,
+        torque,
+        controller: Name::new(name).unwrap(),
+        ..Default::default()
+    }
 }
 
 #[test]
@@ -24,11 +33,26 @@ fn bad_commands_are_rejected_or_saturated_and_counted() {
     assert!(d.activate_at_start(Name::new("ctl").unwrap()));
     let s = d.begin_tick();
     assert_eq!(s.active.as_str(), "ctl");
-    assert_eq!(d.offer(&cmd("ctl", 0, [f64::NAN, 0.0, 0.0, 0.0])), Offer::NotFinite);
-    assert_eq!(d.offer(&cmd("ctl", 0, [0.0, f64::INFINITY, 0.0, 0.0])), Offer::NotFinite);
+    assert_eq!(
+        d.offer(&cmd("ctl", 0, [f64::NAN, 0.0, 0.0, 0.0])),
+        Offer::NotFinite
+    );
+    assert_eq!(
+        d.offer(&cmd("ctl", 0, [0.0, f64::INFINITY, 0.0, 0.0])),
+        Offer::NotFinite
+    );
     assert_eq!(d.offer(&cmd("ctl", 5, [0.0; 4])), Offer::Future);
-    assert_eq!(d.offer(&Command { controller: Name::NONE, ..cmd("x", 0, [0.0; 4]) }), Offer::UnknownController);
-    assert_eq!(d.offer(&cmd("ctl", 0, [500.0, -500.0, 1.0, 2.0])), Offer::Saturated);
+    assert_eq!(
+        d.offer(&Command {
+            controller: Name::NONE,
+            ..cmd("x", 0, [0.0; 4])
+        }),
+        Offer::UnknownController
+    );
+    assert_eq!(
+        d.offer(&cmd("ctl", 0, [500.0, -500.0, 1.0, 2.0])),
+        Offer::Saturated
+    );
     assert_eq!(d.offer(&cmd("ctl", 0, [1.0; 4])), Offer::Duplicate);
     let applied = d.finish_tick().unwrap();
     assert_eq!(applied, [127.0, -127.0, 1.0, 2.0], "saturated, never raw");
@@ -83,7 +107,10 @@ fn a_dead_controller_means_hold_and_a_restarted_one_can_be_activated_again() {
     d.controller_died(&ctl);
     assert!(d.is_holding());
     assert_eq!(d.status().fallback, fallback::CONTROLLER_DIED);
-    assert_eq!(d.status().controllers[0].state, r4_bus::controller_state::LOST);
+    assert_eq!(
+        d.status().controllers[0].state,
+        r4_bus::controller_state::LOST
+    );
     // The hold keeps the plate still: a damped hold of the current position.
     let x0 = d.state().x;
     for _ in 0..2000 {
@@ -94,7 +121,10 @@ fn a_dead_controller_means_hold_and_a_restarted_one_can_be_activated_again() {
     let drift = (0..3).map(|i| (x1[i] - x0[i]).abs()).fold(0.0, f64::max);
     assert!(drift < 1e-3, "hold drifted {drift} m");
     // Restarted: it re-attaches in standby, becomes healthy, and a swap activates it.
-    assert!(d.request_swap(&ctl, None).is_err(), "a lost controller cannot be activated");
+    assert!(
+        d.request_swap(&ctl, None).is_err(),
+        "a lost controller cannot be activated"
+    );
     let mut k = d.tick();
     let mut switched = None;
     for _ in 0..200 {
@@ -103,7 +133,8 @@ fn a_dead_controller_means_hold_and_a_restarted_one_can_be_activated_again() {
             switched.get_or_insert(k);
         }
         d.offer(&cmd("ctl", k, [0.0; 4]));
-        if k == d.tick() && switched.is_none() && d.status().controllers[0].consecutive_valid >= 25 {
+        if k == d.tick() && switched.is_none() && d.status().controllers[0].consecutive_valid >= 25
+        {
             d.request_swap(&ctl, Some(0)).unwrap();
         }
         d.finish_tick().unwrap();
@@ -121,7 +152,9 @@ fn swaps_are_refused_with_reasons() {
     d.offer(&cmd("a", 0, [0.0; 4]));
     d.offer(&cmd("b", 0, [0.0; 4]));
     d.finish_tick().unwrap();
-    let unknown = d.request_swap(&Name::new("zzz").unwrap(), None).unwrap_err();
+    let unknown = d
+        .request_swap(&Name::new("zzz").unwrap(), None)
+        .unwrap_err();
     assert!(unknown.to_string().contains("unknown"));
     let active = d.request_swap(&Name::new("a").unwrap(), None).unwrap_err();
     assert!(active.to_string().contains("already active"));
@@ -161,7 +194,10 @@ fn a_hold_for_missed_deadlines_ends_when_the_controller_is_healthy_again() {
     // healthy after min_healthy_ticks, then announced swap_lead_ticks ahead
     let s = d.options().settings;
     assert!(after as u64 >= s.min_healthy_ticks, "{after}");
-    assert!(after as u64 <= s.min_healthy_ticks + s.swap_lead_ticks + 2, "{after}");
+    assert!(
+        after as u64 <= s.min_healthy_ticks + s.swap_lead_ticks + 2,
+        "{after}"
+    );
     assert_eq!(d.status().fallback, fallback::NONE);
 }
 
@@ -189,7 +225,11 @@ fn a_late_incoming_command_during_the_blend_applies_the_outgoing_one_and_is_no_m
         tick(&mut d, true, true);
     }
     // The switch tick: b (now active) is late, a (outgoing) came.
-    assert_eq!(tick(&mut d, true, false), ta, "the outgoing command, not a repeat nor the hold");
+    assert_eq!(
+        tick(&mut d, true, false),
+        ta,
+        "the outgoing command, not a repeat nor the hold"
+    );
     assert_eq!(d.status().active.as_str(), "b");
     assert_eq!(d.status().missed_ticks, 0);
     assert_eq!(d.blend_fallbacks(), 1);

@@ -10,7 +10,9 @@ use r4_stack::sim::Simulation;
 /// the final estimates and the extreme values seen per parameter.
 fn run_from(viscous0: f64, coulomb0: f64, cycles: u64) -> (Vec<f64>, Vec<(f64, f64)>) {
     let (n, c) = controller("adaptive-friction");
-    let ControllerConfig::AdaptiveFriction(mut p) = c else { unreachable!() };
+    let ControllerConfig::AdaptiveFriction(mut p) = c else {
+        unreachable!()
+    };
     let f = p.friction.as_mut().unwrap();
     f.viscous.initial = viscous0;
     f.coulomb.initial = coulomb0;
@@ -32,7 +34,9 @@ fn run_from(viscous0: f64, coulomb0: f64, cycles: u64) -> (Vec<f64>, Vec<(f64, f
 fn friction_estimates_converge_toward_the_truth_from_below_and_above_within_their_bounds() {
     let truth = robot().plant.friction;
     let (n, c) = controller("adaptive-friction");
-    let ControllerConfig::AdaptiveFriction(p) = c else { unreachable!() };
+    let ControllerConfig::AdaptiveFriction(p) = c else {
+        unreachable!()
+    };
     let f = p.friction.unwrap();
     let _ = n;
     for (v0, c0) in [(0.0, 0.0), (0.18, 2.8)] {
@@ -42,10 +46,20 @@ fn friction_estimates_converge_toward_the_truth_from_below_and_above_within_thei
             let (fv, fc) = (est[2 + j], est[6 + j]);
             let (tv, tc) = (truth.viscous_nm_s_rad[j], truth.coulomb_nm[j]);
             // Closer to the truth than the start, by at least half the way.
-            assert!((fc - tc).abs() < 0.5 * (c0 - tc).abs(), "Coulomb {j}: {c0} → {fc}, true {tc}");
-            assert!((fv - tv).abs() < (v0 - tv).abs(), "viscous {j}: {v0} → {fv}, true {tv}");
+            assert!(
+                (fc - tc).abs() < 0.5 * (c0 - tc).abs(),
+                "Coulomb {j}: {c0} → {fc}, true {tc}"
+            );
+            assert!(
+                (fv - tv).abs() < (v0 - tv).abs(),
+                "viscous {j}: {v0} → {fv}, true {tv}"
+            );
             for (i, b) in [(2 + j, f.viscous), (6 + j, f.coulomb)] {
-                assert!(ext[i].0 >= b.min - b.delta && ext[i].1 <= b.max + b.delta, "estimate {i} left its band: {:?}", ext[i]);
+                assert!(
+                    ext[i].0 >= b.min - b.delta && ext[i].1 <= b.max + b.delta,
+                    "estimate {i} left its band: {:?}",
+                    ext[i]
+                );
             }
         }
     }

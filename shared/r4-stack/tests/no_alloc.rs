@@ -11,9 +11,16 @@ use r4_stack::sim::Simulation;
 #[test]
 fn no_heap_allocation_inside_a_tick() {
     // All three laws, a swap with a blend, the gripper scenario: every path of the tick.
-    let mut s = spec(robot(), "pick-place-alternating", &["feedforward", "adaptive", "adaptive-friction"]);
+    let mut s = spec(
+        robot(),
+        "pick-place-alternating",
+        &["feedforward", "adaptive", "adaptive-friction"],
+    );
     s.cycles = Some(2);
-    s.swaps = vec![(1234, "adaptive".into(), None), (4321, "adaptive-friction".into(), Some(0))];
+    s.swaps = vec![
+        (1234, "adaptive".into(), None),
+        (4321, "adaptive-friction".into(), Some(0)),
+    ];
     let mut sim = Simulation::new(&s).unwrap();
     // The first tick may touch lazily initialised state (thread-locals); count from the second.
     sim.step().unwrap();

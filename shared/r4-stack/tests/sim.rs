@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use r4_stack::sim::{run, Simulation};
+use r4_stack::sim::{Simulation, run};
 
 #[test]
 fn simulation_is_bit_identical_from_run_to_run() {
@@ -17,8 +17,16 @@ fn simulation_is_bit_identical_from_run_to_run() {
 #[test]
 fn standby_controllers_do_not_change_the_trace() {
     // A standby controller computes every tick but is never applied.
-    let alone = run(&spec(robot(), "paper-30g-unloaded", &["feedforward"])).unwrap().report;
-    let with_standby = run(&spec(robot(), "paper-30g-unloaded", &["feedforward", "adaptive"])).unwrap().report;
+    let alone = run(&spec(robot(), "paper-30g-unloaded", &["feedforward"]))
+        .unwrap()
+        .report;
+    let with_standby = run(&spec(
+        robot(),
+        "paper-30g-unloaded",
+        &["feedforward", "adaptive"],
+    ))
+    .unwrap()
+    .report;
     assert_eq!(alone.trace_sha256, with_standby.trace_sha256);
 }
 
@@ -33,9 +41,15 @@ fn m_hat_after(robot: r4_config::RobotConfig, scenario: &str, m0: f64, cycles: u
 fn adaptive_estimate_moves_toward_the_true_mass_from_below_and_from_above() {
     // True M_tot: 0.825 kg loaded, 0.625 kg unloaded; exact model, so the estimate converges.
     let below = m_hat_after(ideal_robot(), "paper-20g-200g", 0.55, 6);
-    assert!((below - 0.825).abs() < 0.02, "from 0.55 kg toward 0.825 kg: {below}");
+    assert!(
+        (below - 0.825).abs() < 0.02,
+        "from 0.55 kg toward 0.825 kg: {below}"
+    );
     let above = m_hat_after(ideal_robot(), "paper-30g-unloaded", 0.98, 6);
-    assert!((above - 0.625).abs() < 0.02, "from 0.98 kg toward 0.625 kg: {above}");
+    assert!(
+        (above - 0.625).abs() < 0.02,
+        "from 0.98 kg toward 0.625 kg: {above}"
+    );
     // With the unmodelled effects it still moves the right way from both sides.
     let below = m_hat_after(robot(), "paper-20g-200g", 0.55, 6);
     assert!(below > 0.55 + 0.5 * (0.825 - 0.55), "{below}");
@@ -79,11 +93,19 @@ fn swap_is_bumpless() {
         st.max_tracking_step_nm
     );
     // Deterministic too.
-    assert_eq!(run(&s).unwrap().report.trace_sha256, out.report.trace_sha256);
+    assert_eq!(
+        run(&s).unwrap().report.trace_sha256,
+        out.report.trace_sha256
+    );
     // Without the blend the step is larger: the blend is what makes it bumpless.
     s.swaps = vec![(k, "adaptive".into(), Some(0))];
     let hard = run(&s).unwrap().status;
-    assert!(hard.last_swap_step_nm > st.last_swap_step_nm, "{} vs {}", hard.last_swap_step_nm, st.last_swap_step_nm);
+    assert!(
+        hard.last_swap_step_nm > st.last_swap_step_nm,
+        "{} vs {}",
+        hard.last_swap_step_nm,
+        st.last_swap_step_nm
+    );
 }
 
 #[test]
@@ -91,9 +113,18 @@ fn payload_events_change_the_truth_but_not_the_controllers_view() {
     let mut s = spec(ideal_robot(), "paper-30g-unloaded", &[]);
     s.controllers = vec![adaptive_from(0.625)];
     s.cycles = Some(6);
-    s.scenario.events.push(r4_config::ScenarioEvent { tick: 100, swap_to: None, blend_ticks: None, payload_kg: Some(0.2) });
+    s.scenario.events.push(r4_config::ScenarioEvent {
+        tick: 100,
+        swap_to: None,
+        blend_ticks: None,
+        payload_kg: Some(0.2),
+    });
     let rep = run(&s).unwrap().report;
-    assert!((rep.m_hat_last_cycle_mean_kg.unwrap() - 0.825).abs() < 0.03, "{:?}", rep.m_hat_last_cycle_mean_kg);
+    assert!(
+        (rep.m_hat_last_cycle_mean_kg.unwrap() - 0.825).abs() < 0.03,
+        "{:?}",
+        rep.m_hat_last_cycle_mean_kg
+    );
 }
 
 #[test]
@@ -104,8 +135,17 @@ fn a_swap_that_cannot_happen_is_refused_before_the_run() {
         Simulation::new(&s).err()
     };
     let past = with_swap(8001).expect("a swap after the last tick (8000) is refused");
-    assert!(past.contains("past the end") && past.contains("0 to 8000"), "{past}");
+    assert!(
+        past.contains("past the end") && past.contains("0 to 8000"),
+        "{past}"
+    );
     let early = with_swap(5).expect("a swap before the candidate can be healthy is refused");
-    assert!(early.contains("min_healthy_ticks = 20") && early.contains("allowed ticks 20 to 8000"), "{early}");
-    assert!(with_swap(20).is_none() && with_swap(8000).is_none(), "the bounds themselves are allowed");
+    assert!(
+        early.contains("min_healthy_ticks = 20") && early.contains("allowed ticks 20 to 8000"),
+        "{early}"
+    );
+    assert!(
+        with_swap(20).is_none() && with_swap(8000).is_none(),
+        "the bounds themselves are allowed"
+    );
 }

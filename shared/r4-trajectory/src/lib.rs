@@ -5,7 +5,7 @@
 //! duration T each, then it holds the final point. [`Plan::reference`] fills a bus
 //! [`Reference`] for any tick, with joint-space references from the model. Pure: no clock.
 
-use r4_bus::{gripper, segment, Reference};
+use r4_bus::{Reference, gripper, segment};
 use r4_model::{KinError, Robot, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -138,7 +138,9 @@ impl Plan {
         margin: f64,
     ) -> Result<Plan, PlanError> {
         if !(dt > 0.0) {
-            return Err(PlanError::BadTiming(format!("Δt = {dt} s must be positive")));
+            return Err(PlanError::BadTiming(format!(
+                "Δt = {dt} s must be positive"
+            )));
         }
         let ticks_f = cycle.move_time_s / dt;
         let move_ticks = ticks_f.round() as u64;
@@ -151,9 +153,17 @@ impl Plan {
         let start = Vector3::new(cycle.corners_xy[0][0], cycle.corners_xy[0][1], cycle.z);
         let d = (start - x0).norm();
         let approach_move = if d > approach.skip_below_m {
-            let t = approach.min_time_s.max((10.0 / 3f64.sqrt() * d / approach.max_accel_mps2).sqrt());
+            let t = approach
+                .min_time_s
+                .max((10.0 / 3f64.sqrt() * d / approach.max_accel_mps2).sqrt());
             let ticks = ((t / dt).ceil() as u64).max(2);
-            Some(Move { from: x0, to: start, start_tick, ticks, arch: 0.0 })
+            Some(Move {
+                from: x0,
+                to: start,
+                start_tick,
+                ticks,
+                arch: 0.0,
+            })
         } else {
             None
         };
@@ -179,19 +189,23 @@ impl Plan {
 
     fn check_reachable(&self, margin: f64) -> Result<(), PlanError> {
         for i in 0..4 {
-            self.robot.check_reachable(&self.corner(i), margin).map_err(|err| PlanError::Unreachable {
-                what: format!("corner {} of the cycle", i + 1),
-                err,
-            })?;
+            self.robot
+                .check_reachable(&self.corner(i), margin)
+                .map_err(|err| PlanError::Unreachable {
+                    what: format!("corner {} of the cycle", i + 1),
+                    err,
+                })?;
         }
         // Every point the reference will visit: one cycle (they repeat) and the approach.
         let end = self.cycles_start_tick + 4 * self.move_ticks;
         for k in self.start_tick..=end {
             let (x, _, _) = self.eval(k);
-            self.robot.check_reachable(&x, margin).map_err(|err| PlanError::Unreachable {
-                what: format!("the reference at tick {k}"),
-                err,
-            })?;
+            self.robot
+                .check_reachable(&x, margin)
+                .map_err(|err| PlanError::Unreachable {
+                    what: format!("the reference at tick {k}"),
+                    err,
+                })?;
         }
         Ok(())
     }
@@ -243,7 +257,11 @@ impl Plan {
         match self.locate(k) {
             (_, _, Some(m)) => m.eval(k, self.dt),
             // Before the plan starts and after it ends, hold the nearest end point at rest.
-            _ if k < self.start_tick => (self.approach.map_or(self.corner(0), |m| m.from), Vector3::zeros(), Vector3::zeros()),
+            _ if k < self.start_tick => (
+                self.approach.map_or(self.corner(0), |m| m.from),
+                Vector3::zeros(),
+                Vector3::zeros(),
+            ),
             _ => (self.corner(0), Vector3::zeros(), Vector3::zeros()),
         }
     }
@@ -270,7 +288,11 @@ impl Plan {
     pub fn reference(&self, k: u64) -> Reference {
         let (x, v, a) = self.eval(k);
         let (seg, cycle, _) = self.locate(k);
-        let seg = if k < self.start_tick { segment::HOLD } else { seg };
+        let seg = if k < self.start_tick {
+            segment::HOLD
+        } else {
+            seg
+        };
         let mut r = Reference {
             tick: k,
             t: k as f64 * self.dt,
@@ -342,33 +364,68 @@ mod tests {
         }
     }
 
-    const APPROACH: ApproachSpec = ApproachSpec { max_accel_mps2: 2.0, min_time_s: 0.2, skip_below_m: 1e-5 };
+    const APPROACH: ApproachSpec = ApproachSpec {
+        max_accel_mps2: 2.0,
+        min_time_s: 0.2,
+        skip_below_m: 1e-5,
+    };
 
     #[test]
     fn quintic_peak_acceleration_is_ten_over_root_three_d_over_t_squared() {
         let (d, t) = (0.283, 0.08);
         let n = 200_000;
-        let peak = (0..=n).map(|i| quintic(i as f64 / n as f64).2.abs()).fold(0.0, f64::max) * d / (t * t);
+        let peak = (0..=n)
+            .map(|i| quintic(i as f64 / n as f64).2.abs())
+            .fold(0.0, f64::max)
+            * d
+            / (t * t);
         let formula = quintic_peak_accel(d, t);
-        assert!((peak - formula).abs() < 1e-6 * formula, "{peak} vs {formula}");
+        assert!(
+            (peak - formula).abs() < 1e-6 * formula,
+            "{peak} vs {formula}"
+        );
         assert!((formula - 255.0).abs() < 1.0, "26 G case: {formula}");
     }
 
     #[test]
     fn plan_peak_acceleration_matches_the_diagonal_move() {
         for (t, expect) in [(0.08, 255.0), (0.1, 163.0)] {
-            let plan = Plan::new(Robot::paper(), 1e-4, paper_cycle(t), APPROACH, Vector3::new(-0.1, 0.1, -0.55), 0, 1, 0.02).unwrap();
+            let plan = Plan::new(
+                Robot::paper(),
+                1e-4,
+                paper_cycle(t),
+                APPROACH,
+                Vector3::new(-0.1, 0.1, -0.55),
+                0,
+                1,
+                0.02,
+            )
+            .unwrap();
             let xy_formula = quintic_peak_accel(0.2 * 2f64.sqrt(), t);
             assert!((xy_formula - expect).abs() < 1.0);
             // The z arch adds its own acceleration, so the 3-D peak is at least the x-y one.
-            assert!(plan.peak_accel() >= xy_formula * 0.999, "{} < {xy_formula}", plan.peak_accel());
+            assert!(
+                plan.peak_accel() >= xy_formula * 0.999,
+                "{} < {xy_formula}",
+                plan.peak_accel()
+            );
         }
     }
 
     #[test]
     fn reference_is_continuous_and_starts_from_the_measured_point() {
         let x0 = Vector3::new(0.05, 0.02, -0.52);
-        let plan = Plan::new(Robot::paper(), 1e-4, paper_cycle(0.1), APPROACH, x0, 10, 1, 0.02).unwrap();
+        let plan = Plan::new(
+            Robot::paper(),
+            1e-4,
+            paper_cycle(0.1),
+            APPROACH,
+            x0,
+            10,
+            1,
+            0.02,
+        )
+        .unwrap();
         let r0 = plan.reference(10);
         assert!((Vector3::from(r0.x_d) - x0).norm() < 1e-15);
         assert_eq!(Vector3::from(r0.x_dot_d), Vector3::zeros());
@@ -392,7 +449,17 @@ mod tests {
 
     #[test]
     fn joint_references_are_consistent_with_the_model() {
-        let plan = Plan::new(Robot::paper(), 1e-4, paper_cycle(0.08), APPROACH, Vector3::new(-0.1, 0.1, -0.55), 0, 1, 0.02).unwrap();
+        let plan = Plan::new(
+            Robot::paper(),
+            1e-4,
+            paper_cycle(0.08),
+            APPROACH,
+            Vector3::new(-0.1, 0.1, -0.55),
+            0,
+            1,
+            0.02,
+        )
+        .unwrap();
         let r = plan.reference(plan.cycles_start_tick() + 300);
         let x = Vector3::from(r.x_d);
         let q = Robot::paper().ik(&x).unwrap();
@@ -403,15 +470,33 @@ mod tests {
         let (a, b) = (plan.reference(r.tick - 1), plan.reference(r.tick + 1));
         for i in 0..4 {
             let fd = (b.q_d[i] - a.q_d[i]) / 2e-4;
-            assert!((fd - r.q_dot_d[i]).abs() < 1e-3 * (1.0 + fd.abs()), "{fd} vs {}", r.q_dot_d[i]);
+            assert!(
+                (fd - r.q_dot_d[i]).abs() < 1e-3 * (1.0 + fd.abs()),
+                "{fd} vs {}",
+                r.q_dot_d[i]
+            );
             let fdd = (b.q_dot_d[i] - a.q_dot_d[i]) / 2e-4;
-            assert!((fdd - r.q_ddot_d[i]).abs() < 1e-2 * (1.0 + fdd.abs()), "{fdd} vs {}", r.q_ddot_d[i]);
+            assert!(
+                (fdd - r.q_ddot_d[i]).abs() < 1e-2 * (1.0 + fdd.abs()),
+                "{fdd} vs {}",
+                r.q_ddot_d[i]
+            );
         }
     }
 
     #[test]
     fn gripper_picks_at_picks_and_places_at_places() {
-        let plan = Plan::new(Robot::paper(), 1e-4, paper_cycle(0.1), APPROACH, Vector3::new(-0.1, 0.1, -0.55), 0, 1, 0.02).unwrap();
+        let plan = Plan::new(
+            Robot::paper(),
+            1e-4,
+            paper_cycle(0.1),
+            APPROACH,
+            Vector3::new(-0.1, 0.1, -0.55),
+            0,
+            1,
+            0.02,
+        )
+        .unwrap();
         let s = plan.cycles_start_tick();
         let n = plan.move_ticks();
         assert_eq!(plan.gripper_event(s), gripper::PICK);
@@ -426,14 +511,34 @@ mod tests {
     fn unreachable_plans_are_refused_before_motion() {
         let mut c = paper_cycle(0.1);
         c.corners_xy[2] = [0.6, 0.1];
-        let err = Plan::new(Robot::paper(), 1e-4, c, APPROACH, Vector3::new(-0.1, 0.1, -0.55), 0, 1, 0.02).unwrap_err();
+        let err = Plan::new(
+            Robot::paper(),
+            1e-4,
+            c,
+            APPROACH,
+            Vector3::new(-0.1, 0.1, -0.55),
+            0,
+            1,
+            0.02,
+        )
+        .unwrap_err();
         assert!(err.to_string().contains("unreachable"), "{err}");
         assert!(err.to_string().contains("corner 3"), "{err}");
     }
 
     #[test]
     fn move_time_must_be_whole_ticks() {
-        let err = Plan::new(Robot::paper(), 1e-4, paper_cycle(0.10005), APPROACH, Vector3::new(-0.1, 0.1, -0.55), 0, 1, 0.02).unwrap_err();
+        let err = Plan::new(
+            Robot::paper(),
+            1e-4,
+            paper_cycle(0.10005),
+            APPROACH,
+            Vector3::new(-0.1, 0.1, -0.55),
+            0,
+            1,
+            0.02,
+        )
+        .unwrap_err();
         assert!(matches!(err, PlanError::BadTiming(_)));
     }
 }

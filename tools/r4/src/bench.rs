@@ -10,9 +10,9 @@ use clap::Args;
 use r4_bus::Name;
 use r4_config::ConfigSource;
 use r4_plant::Hardware;
-use r4_stack::sim::{SimSpec, Simulation};
 use r4_stack::ControllerHost;
-use serde_json::{json, Value};
+use r4_stack::sim::{SimSpec, Simulation};
+use serde_json::{Value, json};
 
 #[derive(Args)]
 pub struct BenchArgs {
@@ -46,15 +46,28 @@ fn median(v: &Value) -> f64 {
 
 fn bin_dir() -> Result<PathBuf, String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-    exe.parent().map(Path::to_path_buf).ok_or_else(|| "the r4 binary has no directory".into())
+    exe.parent()
+        .map(Path::to_path_buf)
+        .ok_or_else(|| "the r4 binary has no directory".into())
 }
 
 fn run_json(bin: &Path, args: &[&str]) -> Result<Value, String> {
-    let out = Proc::new(bin).args(args).stdin(Stdio::null()).stderr(Stdio::piped()).output().map_err(|e| format!("{}: {e}", bin.display()))?;
+    let out = Proc::new(bin)
+        .args(args)
+        .stdin(Stdio::null())
+        .stderr(Stdio::piped())
+        .output()
+        .map_err(|e| format!("{}: {e}", bin.display()))?;
     if !out.status.success() {
-        return Err(format!("{} {} failed: {}", bin.display(), args.join(" "), String::from_utf8_lossy(&out.stderr).trim()));
+        return Err(format!(
+            "{} {} failed: {}",
+            bin.display(),
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ));
     }
-    serde_json::from_slice(&out.stdout).map_err(|e| format!("{} printed no JSON: {e}", bin.display()))
+    serde_json::from_slice(&out.stdout)
+        .map_err(|e| format!("{} printed no JSON: {e}", bin.display()))
 }
 
 /// ns per call of `f`, timed over `n` calls.
@@ -72,7 +85,9 @@ fn ns_per(n: u64, mut f: impl FnMut()) -> f64 {
 fn inprocess(quick: bool, runs: usize) -> Result<Value, String> {
     let src = ConfigSource::default();
     let robot = src.robot().map_err(|e| e.to_string())?;
-    let scenario = src.scenario("paper-20g-200g", &robot).map_err(|e| e.to_string())?;
+    let scenario = src
+        .scenario("paper-20g-200g", &robot)
+        .map_err(|e| e.to_string())?;
     let cycles = if quick { 5 } else { 25 };
     let mut per_controller = serde_json::Map::new();
     for name in ["feedforward", "adaptive", "adaptive-friction"] {
@@ -98,12 +113,16 @@ fn inprocess(quick: bool, runs: usize) -> Result<Value, String> {
     let n = if quick { 50_000 } else { 500_000 };
     let dt = robot.dt();
     let r = robot.robot();
-    let mut plant = r4_plant::SimPlant::new(scenario.plant_params(&robot)).map_err(|e| e.to_string())?;
+    let mut plant =
+        r4_plant::SimPlant::new(scenario.plant_params(&robot)).map_err(|e| e.to_string())?;
     let plant_ns = ns_per(n, || {
         let _ = plant.write(&r4_model::Vector4::new(0.2, -0.2, 0.1, -0.1));
         let _ = std::hint::black_box(plant.read());
     });
-    let state0 = r4_bus::State { x: scenario.initial_position, ..Default::default() };
+    let state0 = r4_bus::State {
+        x: scenario.initial_position,
+        ..Default::default()
+    };
     let plan = r4_stack::sim::plan_from(&robot, &scenario, &state0, 1)?;
     let k = plan.cycles_start_tick() + plan.move_ticks() / 3;
     let reference = plan.reference(k);
@@ -116,14 +135,27 @@ fn inprocess(quick: bool, runs: usize) -> Result<Value, String> {
     let traj_ns = ns_per(n, || {
         let _ = std::hint::black_box(plan.reference(std::hint::black_box(k)));
     });
-    let state = r4_bus::State { tick: k, x: reference.x_d, q: reference.q_d, ..Default::default() };
+    let state = r4_bus::State {
+        tick: k,
+        x: reference.x_d,
+        q: reference.q_d,
+        ..Default::default()
+    };
     let mut ctl = serde_json::Map::new();
     for name in ["feedforward", "adaptive", "adaptive-friction"] {
         let (_, cfg) = src.controller(name).map_err(|e| e.to_string())?;
-        let mut host = ControllerHost::new(Name::new(name).unwrap_or(Name::NONE), cfg.build(r, dt), r, dt);
-        ctl.insert(name.into(), json!(ns_per(n, || {
-            let _ = std::hint::black_box(host.step(&state, Some(&reference)));
-        })));
+        let mut host = ControllerHost::new(
+            Name::new(name).unwrap_or(Name::NONE),
+            cfg.build(r, dt),
+            r,
+            dt,
+        );
+        ctl.insert(
+            name.into(),
+            json!(ns_per(n, || {
+                let _ = std::hint::black_box(host.step(&state, Some(&reference)));
+            })),
+        );
     }
     Ok(json!({
         "scenario": "paper-20g-200g",
@@ -165,7 +197,11 @@ fn stack(dir: &Path, quick: bool, runs: usize, with_logger: bool) -> Result<Valu
     let mut last = Value::Null;
     let tmp = std::env::temp_dir().join(format!("r4-bench-{}.mcap", std::process::id()));
     for i in 0..runs {
-        let ns = format!("bench{}-{i}{}", std::process::id(), if with_logger { "l" } else { "" });
+        let ns = format!(
+            "bench{}-{i}{}",
+            std::process::id(),
+            if with_logger { "l" } else { "" }
+        );
         let tmp_s = tmp.display().to_string();
         let mut a = vec!["run", "--json", "--namespace", &ns, "--cycles", cycles];
         if with_logger {
@@ -176,7 +212,9 @@ fn stack(dir: &Path, quick: bool, runs: usize, with_logger: bool) -> Result<Valu
         last = v;
     }
     let _ = std::fs::remove_file(&tmp);
-    Ok(json!({"steady_ticks_per_s": stats(&rates), "processes": last["processes"], "missed_ticks": last["missed_ticks"]}))
+    Ok(
+        json!({"steady_ticks_per_s": stats(&rates), "processes": last["processes"], "missed_ticks": last["missed_ticks"]}),
+    )
 }
 
 /// The stack alone — driver, trajectory generator, controller, no `r4 run` recorder beside
@@ -188,9 +226,28 @@ fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
     for i in 0..runs {
         let ns = format!("benchbare{}-{i}", std::process::id());
         let bus = r4_bus::Bus::open(&ns, "bench-probe").map_err(|e| e.to_string())?;
-        let mut statuses = bus.subscriber::<r4_bus::DriverStatus>(<r4_bus::DriverStatus as r4_bus::Topic>::QOS.subscriber_max_buffer_size).map_err(|e| e.to_string())?;
-        let mut kids = vec![start(dir, &ns, "r4-controller", &["--name", "adaptive"])?, start(dir, &ns, "r4-trajgen", &["--cycles", "0"])?];
-        kids.push(start(dir, &ns, "r4-driver", &["--mode", "lockstep", "--activate", "adaptive", "--ticks", &ticks.to_string()])?);
+        let mut statuses = bus
+            .subscriber::<r4_bus::DriverStatus>(
+                <r4_bus::DriverStatus as r4_bus::Topic>::QOS.subscriber_max_buffer_size,
+            )
+            .map_err(|e| e.to_string())?;
+        let mut kids = vec![
+            start(dir, &ns, "r4-controller", &["--name", "adaptive"])?,
+            start(dir, &ns, "r4-trajgen", &["--cycles", "0"])?,
+        ];
+        kids.push(start(
+            dir,
+            &ns,
+            "r4-driver",
+            &[
+                "--mode",
+                "lockstep",
+                "--activate",
+                "adaptive",
+                "--ticks",
+                &ticks.to_string(),
+            ],
+        )?);
         let (mut first, mut last) = (None, None);
         let t0 = Instant::now();
         let ended = loop {
@@ -205,8 +262,12 @@ fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
                 .map_err(|e| e.to_string())?;
             match kids[2].try_wait() {
                 Ok(Some(st)) => break Ok(st),
-                Ok(None) if t0.elapsed() < Duration::from_secs(300) => std::thread::sleep(Duration::from_millis(1)),
-                Ok(None) => break Err("the lockstep driver did not finish within 300 s".to_string()),
+                Ok(None) if t0.elapsed() < Duration::from_secs(300) => {
+                    std::thread::sleep(Duration::from_millis(1))
+                }
+                Ok(None) => {
+                    break Err("the lockstep driver did not finish within 300 s".to_string());
+                }
                 Err(e) => break Err(e.to_string()),
             }
         };
@@ -222,7 +283,9 @@ fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
             return Err(format!("the lockstep driver exited with {st}"));
         }
         match (first, last) {
-            (Some((t_a, k_a)), Some((t_b, k_b))) if k_b > k_a => rates.push((k_b - k_a) as f64 / t_b.duration_since(t_a).as_secs_f64()),
+            (Some((t_a, k_a)), Some((t_b, k_b))) if k_b > k_a => {
+                rates.push((k_b - k_a) as f64 / t_b.duration_since(t_a).as_secs_f64())
+            }
             _ => return Err("too few driver statuses to time the run".into()),
         }
     }
@@ -231,7 +294,11 @@ fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
 
 /// [`realtime`] `runs` times: the last run's figures and histograms (for the plot), and the
 /// spread of the headline figures over all runs (median, min, max).
-fn realtime_repeated(dir: &Path, quick: bool, runs: usize) -> Result<(Value, Vec<crate::plot::Distribution>), String> {
+fn realtime_repeated(
+    dir: &Path,
+    quick: bool,
+    runs: usize,
+) -> Result<(Value, Vec<crate::plot::Distribution>), String> {
     let mut all = Vec::new();
     let mut dists = Vec::new();
     for _ in 0..runs {
@@ -239,7 +306,8 @@ fn realtime_repeated(dir: &Path, quick: bool, runs: usize) -> Result<(Value, Vec
         all.push(v);
         dists = d;
     }
-    let spread = |f: &dyn Fn(&Value) -> Option<f64>| stats(&all.iter().filter_map(f).collect::<Vec<_>>());
+    let spread =
+        |f: &dyn Fn(&Value) -> Option<f64>| stats(&all.iter().filter_map(f).collect::<Vec<_>>());
     let mut last = all.last().cloned().unwrap_or(Value::Null);
     last["repeats"] = json!({
         "runs": all.len(),
@@ -264,11 +332,26 @@ fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<crate::plot::Distribu
     let ns = format!("benchrt{}", std::process::id());
     let hist = std::env::temp_dir().join(format!("r4-bench-histograms-{}.tsv", std::process::id()));
     let hist_arg = hist.display().to_string();
-    let v = run_json(&dir.join("r4"), &["run", "--json", "--mode", "realtime", "--namespace", &ns, "--cycles", cycles, "--histograms-out", &hist_arg]);
+    let v = run_json(
+        &dir.join("r4"),
+        &[
+            "run",
+            "--json",
+            "--mode",
+            "realtime",
+            "--namespace",
+            &ns,
+            "--cycles",
+            cycles,
+            "--histograms-out",
+            &hist_arg,
+        ],
+    );
     let text = std::fs::read_to_string(&hist);
     let _ = std::fs::remove_file(&hist);
     let v = v?;
-    let text = text.map_err(|e| format!("the driver wrote no histograms ({}): {e}", hist.display()))?;
+    let text =
+        text.map_err(|e| format!("the driver wrote no histograms ({}): {e}", hist.display()))?;
     let series = |name: &str| -> Vec<(u64, u64)> {
         text.lines()
             .filter_map(|l| {
@@ -278,15 +361,29 @@ fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<crate::plot::Distribu
             })
             .collect()
     };
-    let mut dists = vec![("r4-driver tick jitter".to_string(), series("jitter")), ("r4 state→command latency".to_string(), series("latency"))];
+    let mut dists = vec![
+        ("r4-driver tick jitter".to_string(), series("jitter")),
+        ("r4 state→command latency".to_string(), series("latency")),
+    ];
     let loops = v["ticks"].as_u64().unwrap_or(0).to_string();
-    let (period, prio) = (period_us.to_string(), rt.sched_fifo_priority.unwrap_or(80).to_string());
-    let mut args = vec!["-m", "-p", &prio, "-i", &period, "-l", &loops, "-q", "-h", "20000"];
-    let cpu = rt.cpu.filter(|&c| c < std::thread::available_parallelism().map_or(1, |n| n.get())).map(|c| c.to_string());
+    let (period, prio) = (
+        period_us.to_string(),
+        rt.sched_fifo_priority.unwrap_or(80).to_string(),
+    );
+    let mut args = vec![
+        "-m", "-p", &prio, "-i", &period, "-l", &loops, "-q", "-h", "20000",
+    ];
+    let cpu = rt
+        .cpu
+        .filter(|&c| c < std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .map(|c| c.to_string());
     if let Some(c) = &cpu {
         args.extend(["-a", c]);
     }
-    let cyclictest = Proc::new("cyclictest").args(&args).stdin(Stdio::null()).output();
+    let cyclictest = Proc::new("cyclictest")
+        .args(&args)
+        .stdin(Stdio::null())
+        .output();
     let ct = match cyclictest {
         Ok(o) if o.status.success() => {
             let (mut ct, h) = parse_cyclictest(&String::from_utf8_lossy(&o.stdout));
@@ -294,8 +391,12 @@ fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<crate::plot::Distribu
             dists.push(("cyclictest wake-up latency".to_string(), h));
             ct
         }
-        Ok(o) => json!({"available": false, "why": String::from_utf8_lossy(&o.stderr).trim().to_string()}),
-        Err(e) => json!({"available": false, "why": format!("cyclictest not found ({e}); apt-get install rt-tests")}),
+        Ok(o) => {
+            json!({"available": false, "why": String::from_utf8_lossy(&o.stderr).trim().to_string()})
+        }
+        Err(e) => {
+            json!({"available": false, "why": format!("cyclictest not found ({e}); apt-get install rt-tests")})
+        }
     };
     let ratio = match (v["jitter_ns"]["p99"].as_f64(), ct["p99_ns"].as_f64()) {
         (Some(ours), Some(theirs)) if theirs > 0.0 => json!(ours / theirs),
@@ -322,10 +423,16 @@ fn parse_cyclictest(out: &str) -> (Value, Vec<(u64, u64)>) {
     let mut overflows = 0;
     for l in out.lines() {
         if let Some(m) = l.strip_prefix("# Max Latencies:") {
-            max_us = m.split_whitespace().filter_map(|x| x.parse::<u64>().ok()).max();
+            max_us = m
+                .split_whitespace()
+                .filter_map(|x| x.parse::<u64>().ok())
+                .max();
         }
         if let Some(m) = l.strip_prefix("# Histogram Overflows:") {
-            overflows = m.split_whitespace().filter_map(|x| x.parse::<u64>().ok()).sum();
+            overflows = m
+                .split_whitespace()
+                .filter_map(|x| x.parse::<u64>().ok())
+                .sum();
         }
         if l.starts_with('#') {
             continue;
@@ -345,11 +452,12 @@ fn parse_cyclictest(out: &str) -> (Value, Vec<(u64, u64)>) {
     let pct = |p: f64| {
         let want = ((p / 100.0 * total as f64).ceil() as u64).max(1);
         let mut acc = 0;
-        hist.iter().find(|(_, c)| {
-            acc += c;
-            acc >= want
-        })
-        .map(|h| h.0)
+        hist.iter()
+            .find(|(_, c)| {
+                acc += c;
+                acc >= want
+            })
+            .map(|h| h.0)
     };
     let v = json!({"available": true, "samples": total, "overflows": overflows, "p50_ns": pct(50.0), "p99_ns": pct(99.0), "p999_ns": pct(99.9), "max_ns": max_us.map(|m| m * 1000)});
     (v, hist)
@@ -377,7 +485,12 @@ fn swaps(dir: &Path, quick: bool) -> Result<Value, String> {
         start(dir, &ns, "r4-controller", &["--name", "feedforward"])?,
         start(dir, &ns, "r4-trajgen", &["--cycles", "0"])?,
     ];
-    kids.push(start(dir, &ns, "r4-driver", &["--mode", "realtime", "--activate", "adaptive"])?);
+    kids.push(start(
+        dir,
+        &ns,
+        "r4-driver",
+        &["--mode", "realtime", "--activate", "adaptive"],
+    )?);
     let result = (|| -> Result<Value, String> {
         let t0 = Instant::now();
         while status(dir, &ns).is_none_or(|s| s["driver"]["active_controller"] != "adaptive") {
@@ -387,9 +500,14 @@ fn swaps(dir: &Path, quick: bool) -> Result<Value, String> {
             std::thread::sleep(Duration::from_millis(50));
         }
         let n = if quick { 2 } else { 10 };
-        let (mut lat, mut step_blend, mut step_hard, mut refused) = (Vec::new(), Vec::new(), Vec::new(), 0);
+        let (mut lat, mut step_blend, mut step_hard, mut refused) =
+            (Vec::new(), Vec::new(), Vec::new(), 0);
         for i in 0..2 * n {
-            let to = if i % 2 == 0 { "feedforward" } else { "adaptive" };
+            let to = if i % 2 == 0 {
+                "feedforward"
+            } else {
+                "adaptive"
+            };
             let hard = i >= n;
             let mut a = vec!["swap", to, "--json", "--namespace", &ns];
             if hard {
@@ -399,21 +517,28 @@ fn swaps(dir: &Path, quick: bool) -> Result<Value, String> {
                 Ok(v) => {
                     lat.push(v["request_to_switch_ms"].as_f64().unwrap_or(f64::NAN));
                     let s = v["torque_step_nm"].as_f64().unwrap_or(f64::NAN);
-                    if hard { step_hard.push(s) } else { step_blend.push(s) }
+                    if hard {
+                        step_hard.push(s)
+                    } else {
+                        step_blend.push(s)
+                    }
                 }
                 Err(_) => refused += 1,
             }
         }
         let tracking = status(dir, &ns).and_then(|s| s["driver"]["max_tracking_step_nm"].as_f64());
         // Death of the active controller → hold.
-        let active = status(dir, &ns).and_then(|s| s["driver"]["active_controller"].as_str().map(String::from)).unwrap_or_default();
+        let active = status(dir, &ns)
+            .and_then(|s| s["driver"]["active_controller"].as_str().map(String::from))
+            .unwrap_or_default();
         let idx = if active == "adaptive" { 0 } else { 1 };
         let _ = kids[idx].kill();
         let _ = kids[idx].wait();
         let t0 = Instant::now();
         let mut to_hold = None;
         while t0.elapsed() < Duration::from_secs(5) {
-            if let Some(s) = status(dir, &ns).filter(|s| s["driver"]["active_controller"].is_null()) {
+            if let Some(s) = status(dir, &ns).filter(|s| s["driver"]["active_controller"].is_null())
+            {
                 to_hold = s["driver"]["last_loss_to_hold_ticks"].as_u64();
                 break;
             }
@@ -442,7 +567,11 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
     let has_logger = dir.join("r4-logger").exists();
     let dma = r4_rt::DmaLatencyGuard::hold().is_ok();
     // Hold the DMA latency for the whole run (and say so) so that every figure shares it.
-    let _dma = if dma { r4_rt::DmaLatencyGuard::hold().ok() } else { None };
+    let _dma = if dma {
+        r4_rt::DmaLatencyGuard::hold().ok()
+    } else {
+        None
+    };
     let t0 = Instant::now();
     // A failed section is reported as such; the others still run.
     let section = |r: Result<Value, String>| r.unwrap_or_else(|e| json!({"error": e}));
@@ -450,7 +579,11 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
     let pp = section(pingpong(&dir, a.quick, runs, dma));
     let bare = section(stack_bare(&dir, a.quick, runs));
     let st = section(stack(&dir, a.quick, runs, false));
-    let st_log = if has_logger { section(stack(&dir, a.quick, runs, true)) } else { json!({"skipped": "r4-logger not built"}) };
+    let st_log = if has_logger {
+        section(stack(&dir, a.quick, runs, true))
+    } else {
+        json!({"skipped": "r4-logger not built"})
+    };
     let (rt, dists) = match realtime_repeated(&dir, a.quick, runs) {
         Ok((v, d)) => (v, d),
         Err(e) => (json!({"error": e}), Vec::new()),
@@ -458,9 +591,13 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
     if let (Some(_), Some(e)) = (&a.plot, rt.get("error")) {
         eprintln!("no latency figure: the real-time section failed ({e})");
     } else if let Some(out) = &a.plot {
-        std::fs::create_dir_all(out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+        std::fs::create_dir_all(out)
+            .map_err(|e| format!("cannot create {}: {e}", out.display()))?;
         let p = out.join("latency.png");
-        let title = format!("Real time at 10 kHz on this machine ({} ticks)", rt["ticks"]);
+        let title = format!(
+            "Real time at 10 kHz on this machine ({} ticks)",
+            rt["ticks"]
+        );
         crate::plot::latency_figure(&p, &title, &dists)?;
         eprintln!("{}", p.display());
     }
@@ -520,27 +657,62 @@ fn print_table(v: &Value) {
         println!("  {c:<20} {}", m(&v["inprocess"]["ticks_per_s"][c]));
     }
     let ns = &v["inprocess"]["ns_per_tick"];
-    println!("  per tick, ns: plant {} fk {} trajectory {} controllers {}", f(&ns["plant_rk4"]), f(&ns["fk"]), f(&ns["trajectory"]), ns["controller"]);
+    println!(
+        "  per tick, ns: plant {} fk {} trajectory {} controllers {}",
+        f(&ns["plant_rk4"]),
+        f(&ns["fk"]),
+        f(&ns["trajectory"]),
+        ns["controller"]
+    );
     println!("ping-pong between two processes (round trips/s):");
     for (k, p) in v["pingpong"].as_object().into_iter().flatten() {
-        println!("  {k:<16} {}  p50 {} ns p99 {} ns", m(&p["rt_per_s"]), f(&p["last"]["p50_ns"]), f(&p["last"]["p99_ns"]));
+        println!(
+            "  {k:<16} {}  p50 {} ns p99 {} ns",
+            m(&p["rt_per_s"]),
+            f(&p["last"]["p50_ns"]),
+            f(&p["last"]["p99_ns"])
+        );
     }
-    println!("stack in lockstep, alone (ticks/s): {}", m(&v["stack_lockstep_bare"]["steady_ticks_per_s"]));
-    println!("stack in lockstep under r4 run (ticks/s): {}", m(&v["stack_lockstep"]["steady_ticks_per_s"]));
+    println!(
+        "stack in lockstep, alone (ticks/s): {}",
+        m(&v["stack_lockstep_bare"]["steady_ticks_per_s"])
+    );
+    println!(
+        "stack in lockstep under r4 run (ticks/s): {}",
+        m(&v["stack_lockstep"]["steady_ticks_per_s"])
+    );
     if v["stack_lockstep_with_logger"]["steady_ticks_per_s"].is_object() {
-        println!("  with the logger:           {}", m(&v["stack_lockstep_with_logger"]["steady_ticks_per_s"]));
+        println!(
+            "  with the logger:           {}",
+            m(&v["stack_lockstep_with_logger"]["steady_ticks_per_s"])
+        );
     }
     let g = &v["goal_stack_overhead"];
-    println!("  overhead {:.2} µs/tick vs best round trip {:.2} µs: ratio {:.2} (goal ≤ 2: {})", g["overhead_us_per_tick"].as_f64().unwrap_or(0.0), g["best_round_trip_us"].as_f64().unwrap_or(0.0), g["ratio_to_round_trip"].as_f64().unwrap_or(0.0), g["met"]);
+    println!(
+        "  overhead {:.2} µs/tick vs best round trip {:.2} µs: ratio {:.2} (goal ≤ 2: {})",
+        g["overhead_us_per_tick"].as_f64().unwrap_or(0.0),
+        g["best_round_trip_us"].as_f64().unwrap_or(0.0),
+        g["ratio_to_round_trip"].as_f64().unwrap_or(0.0),
+        g["met"]
+    );
     let rt = &v["stack_realtime"];
-    println!("stack in real time: {} ticks, missed {}, overruns {}", rt["ticks"], rt["missed_ticks"], rt["overruns"]);
-    println!("  jitter ns {}  state→command ns {}", rt["jitter_ns"], rt["latency_ns"]);
+    println!(
+        "stack in real time: {} ticks, missed {}, overruns {}",
+        rt["ticks"], rt["missed_ticks"], rt["overruns"]
+    );
+    println!(
+        "  jitter ns {}  state→command ns {}",
+        rt["jitter_ns"], rt["latency_ns"]
+    );
     println!("  cyclictest: {}", rt["cyclictest"]);
     println!("  over {} runs: {}", rt["repeats"]["runs"], rt["repeats"]);
     let g = &v["goal_realtime"];
     println!(
         "  p99 jitter / cyclictest p99: {} (goal ≤ 1.1: {}); state→command p50 {} µs vs best round trip p50 {} µs",
-        g["jitter_p99_to_cyclictest_p99"], g["jitter_met"], g["latency_p50_us"], g["best_round_trip_p50_us"]
+        g["jitter_p99_to_cyclictest_p99"],
+        g["jitter_met"],
+        g["latency_p50_us"],
+        g["best_round_trip_p50_us"]
     );
     println!("swap: {}", v["swap"]);
 }

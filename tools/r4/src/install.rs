@@ -19,18 +19,44 @@ pub const SERVICE_USER: &str = "r4";
 const SHIPPED_BIN_DIR: &str = "/usr/local/bin/";
 
 /// Binaries of the stack; the logger is optional (installed with its unit when built).
-const BINARIES: &[(&str, bool)] =
-    &[("r4", true), ("r4-driver", true), ("r4-trajgen", true), ("r4-controller", true), ("r4-logger", false)];
+const BINARIES: &[(&str, bool)] = &[
+    ("r4", true),
+    ("r4-driver", true),
+    ("r4-trajgen", true),
+    ("r4-controller", true),
+    ("r4-logger", false),
+];
 
 /// The unit files, the binary each one runs (None: the target), and whether r4.target wants it.
 const UNITS: &[(&str, &str, Option<&str>)] = &[
-    ("r4.target", include_str!("../../../config/systemd/r4.target"), None),
-    ("r4-driver.service", include_str!("../../../config/systemd/r4-driver.service"), Some("r4-driver")),
-    ("r4-trajgen.service", include_str!("../../../config/systemd/r4-trajgen.service"), Some("r4-trajgen")),
-    ("r4-controller@.service", include_str!("../../../config/systemd/r4-controller@.service"), Some("r4-controller")),
-    ("r4-logger.service", include_str!("../../../config/systemd/r4-logger.service"), Some("r4-logger")),
+    (
+        "r4.target",
+        include_str!("../../../config/systemd/r4.target"),
+        None,
+    ),
+    (
+        "r4-driver.service",
+        include_str!("../../../config/systemd/r4-driver.service"),
+        Some("r4-driver"),
+    ),
+    (
+        "r4-trajgen.service",
+        include_str!("../../../config/systemd/r4-trajgen.service"),
+        Some("r4-trajgen"),
+    ),
+    (
+        "r4-controller@.service",
+        include_str!("../../../config/systemd/r4-controller@.service"),
+        Some("r4-controller"),
+    ),
+    (
+        "r4-logger.service",
+        include_str!("../../../config/systemd/r4-logger.service"),
+        Some("r4-logger"),
+    ),
 ];
-const CPU_DROPIN_EXAMPLE: &str = include_str!("../../../config/systemd/r4-driver.service.d/cpu.conf.example");
+const CPU_DROPIN_EXAMPLE: &str =
+    include_str!("../../../config/systemd/r4-driver.service.d/cpu.conf.example");
 const ENV_FILE: &str = include_str!("../../../config/systemd/r4.env");
 const DMA_LATENCY_RULE: &str = include_str!("../../../config/systemd/60-r4-cpu-dma-latency.rules");
 
@@ -88,13 +114,22 @@ impl TargetArgs {
 
     fn check(&self) -> Result<(), String> {
         if !self.prefix.is_absolute() {
-            return Err(format!("--prefix must be an absolute path, not {}.", self.prefix.display()));
+            return Err(format!(
+                "--prefix must be an absolute path, not {}.",
+                self.prefix.display()
+            ));
         }
         if !self.root.is_absolute() {
-            return Err(format!("--root must be an absolute path, not {}.", self.root.display()));
+            return Err(format!(
+                "--root must be an absolute path, not {}.",
+                self.root.display()
+            ));
         }
         if !self.dry_run && !self.root.is_dir() {
-            return Err(format!("The root {} is not a directory.", self.root.display()));
+            return Err(format!(
+                "The root {} is not a directory.",
+                self.root.display()
+            ));
         }
         // SAFETY: geteuid has no preconditions and cannot fail.
         if !self.dry_run && self.is_live_system() && unsafe { libc::geteuid() } != 0 {
@@ -109,7 +144,11 @@ enum Step {
     /// Copy an executable (atomically, so a running binary may be replaced).
     Binary { from: PathBuf, to: PathBuf },
     /// Write a text file with this mode.
-    File { to: PathBuf, text: String, mode: u32 },
+    File {
+        to: PathBuf,
+        text: String,
+        mode: u32,
+    },
     /// A file left as it is.
     Keep { path: PathBuf, why: String },
     /// A symbolic link `link` → `target`, as `systemctl enable` makes them.
@@ -127,14 +166,34 @@ enum Step {
 impl Step {
     fn describe(&self, dry_run: bool) -> String {
         // "would install X" in a dry run, "installed X" otherwise.
-        let says = |would: &str, did: &str| if dry_run { format!("would {would}") } else { did.to_string() };
+        let says = |would: &str, did: &str| {
+            if dry_run {
+                format!("would {would}")
+            } else {
+                did.to_string()
+            }
+        };
         match self {
-            Step::Binary { from, to } => format!("{} {} (from {})", says("install", "installed"), to.display(), from.display()),
+            Step::Binary { from, to } => format!(
+                "{} {} (from {})",
+                says("install", "installed"),
+                to.display(),
+                from.display()
+            ),
             Step::File { to, .. } => format!("{} {}", says("write", "wrote"), to.display()),
-            Step::Keep { path, why } => format!("{} {} ({why})", says("keep", "kept"), path.display()),
-            Step::Link { link, target } => format!("{} {} → {}", says("link", "linked"), link.display(), target.display()),
+            Step::Keep { path, why } => {
+                format!("{} {} ({why})", says("keep", "kept"), path.display())
+            }
+            Step::Link { link, target } => format!(
+                "{} {} → {}",
+                says("link", "linked"),
+                link.display(),
+                target.display()
+            ),
             Step::Remove { path } => format!("{} {}", says("remove", "removed"), path.display()),
-            Step::RemoveDirIfEmpty { path } => format!("{} {} if empty", says("remove", "removed"), path.display()),
+            Step::RemoveDirIfEmpty { path } => {
+                format!("{} {} if empty", says("remove", "removed"), path.display())
+            }
             Step::Run { argv, .. } => format!("{}: {}", says("run", "ran"), shell_words(argv)),
             Step::Note(s) => format!("note: {s}"),
         }
@@ -146,7 +205,8 @@ impl Step {
                 if same_file(from, to) {
                     return Ok(());
                 }
-                let bytes = std::fs::read(from).map_err(|e| format!("Reading {} failed: {e}.", from.display()))?;
+                let bytes = std::fs::read(from)
+                    .map_err(|e| format!("Reading {} failed: {e}.", from.display()))?;
                 write_atomically(to, &bytes, 0o755)
             }
             Step::File { to, text, mode } => write_atomically(to, text.as_bytes(), *mode),
@@ -154,11 +214,13 @@ impl Step {
             Step::Link { link, target } => {
                 make_parent(link)?;
                 match std::fs::symlink_metadata(link) {
-                    Ok(_) => std::fs::remove_file(link).map_err(|e| format!("Replacing {} failed: {e}.", link.display()))?,
+                    Ok(_) => std::fs::remove_file(link)
+                        .map_err(|e| format!("Replacing {} failed: {e}.", link.display()))?,
                     Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
                     Err(e) => return Err(format!("Checking {} failed: {e}.", link.display())),
                 }
-                std::os::unix::fs::symlink(target, link).map_err(|e| format!("Linking {} failed: {e}.", link.display()))
+                std::os::unix::fs::symlink(target, link)
+                    .map_err(|e| format!("Linking {} failed: {e}.", link.display()))
             }
             Step::Remove { path } => match std::fs::remove_file(path) {
                 Ok(()) => Ok(()),
@@ -166,9 +228,12 @@ impl Step {
                 Err(e) => Err(format!("Removing {} failed: {e}.", path.display())),
             },
             Step::RemoveDirIfEmpty { path } => {
-                let empty = std::fs::read_dir(path).map(|mut d| d.next().is_none()).unwrap_or(false);
+                let empty = std::fs::read_dir(path)
+                    .map(|mut d| d.next().is_none())
+                    .unwrap_or(false);
                 if empty {
-                    std::fs::remove_dir(path).map_err(|e| format!("Removing {} failed: {e}.", path.display()))?;
+                    std::fs::remove_dir(path)
+                        .map_err(|e| format!("Removing {} failed: {e}.", path.display()))?;
                 }
                 Ok(())
             }
@@ -177,7 +242,12 @@ impl Step {
                 let out = Command::new(cmd).args(args).output();
                 let failure = match out {
                     Ok(o) if o.status.success() => None,
-                    Ok(o) => Some(format!("`{}` failed ({}): {}", argv.join(" "), o.status, String::from_utf8_lossy(&o.stderr).trim())),
+                    Ok(o) => Some(format!(
+                        "`{}` failed ({}): {}",
+                        argv.join(" "),
+                        o.status,
+                        String::from_utf8_lossy(&o.stderr).trim()
+                    )),
                     Err(e) => Some(format!("`{}` could not run: {e}", argv.join(" "))),
                 };
                 match failure {
@@ -195,7 +265,16 @@ impl Step {
 
 /// A command as one would type it: arguments with spaces quoted.
 fn shell_words(argv: &[String]) -> String {
-    argv.iter().map(|a| if a.contains(' ') { format!("'{a}'") } else { a.clone() }).collect::<Vec<_>>().join(" ")
+    argv.iter()
+        .map(|a| {
+            if a.contains(' ') {
+                format!("'{a}'")
+            } else {
+                a.clone()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 fn same_file(a: &Path, b: &Path) -> bool {
@@ -204,7 +283,8 @@ fn same_file(a: &Path, b: &Path) -> bool {
 
 fn make_parent(path: &Path) -> Result<(), String> {
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| format!("Creating {} failed: {e}.", dir.display()))?;
+        std::fs::create_dir_all(dir)
+            .map_err(|e| format!("Creating {} failed: {e}.", dir.display()))?;
     }
     Ok(())
 }
@@ -213,7 +293,10 @@ fn make_parent(path: &Path) -> Result<(), String> {
 /// use keeps running from its old inode ("text file busy" otherwise).
 fn write_atomically(to: &Path, bytes: &[u8], mode: u32) -> Result<(), String> {
     make_parent(to)?;
-    let name = to.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let name = to
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let tmp = to.with_file_name(format!(".{name}.r4-install-{}", std::process::id()));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
@@ -231,8 +314,11 @@ fn write_atomically(to: &Path, bytes: &[u8], mode: u32) -> Result<(), String> {
 
 /// The folder of this `r4` binary: the other binaries are taken from there.
 fn source_bin_dir() -> Result<PathBuf, String> {
-    let exe = std::env::current_exe().map_err(|e| format!("Cannot find the r4 binary's own path: {e}."))?;
-    exe.parent().map(Path::to_path_buf).ok_or_else(|| format!("{} has no parent folder.", exe.display()))
+    let exe = std::env::current_exe()
+        .map_err(|e| format!("Cannot find the r4 binary's own path: {e}."))?;
+    exe.parent()
+        .map(Path::to_path_buf)
+        .ok_or_else(|| format!("{} has no parent folder.", exe.display()))
 }
 
 fn systemd_running() -> bool {
@@ -251,17 +337,29 @@ fn env_value(text: &str, key: &str) -> Option<String> {
 /// The configuration to install: (path under /etc/r4, text).
 fn config_files(from: Option<&Path>) -> Result<Vec<(String, String)>, String> {
     let Some(dir) = from else {
-        return Ok(r4_config::embedded_files().into_iter().map(|(p, t)| (p, t.to_string())).collect());
+        return Ok(r4_config::embedded_files()
+            .into_iter()
+            .map(|(p, t)| (p, t.to_string()))
+            .collect());
     };
-    let read = |p: &Path| std::fs::read_to_string(p).map_err(|e| format!("Reading {} failed: {e}.", p.display()));
+    let read = |p: &Path| {
+        std::fs::read_to_string(p).map_err(|e| format!("Reading {} failed: {e}.", p.display()))
+    };
     let mut files = vec![("robot.toml".to_string(), read(&dir.join("robot.toml"))?)];
     for kind in ["controllers", "scenarios"] {
         let sub = dir.join(kind);
-        let entries = std::fs::read_dir(&sub).map_err(|e| format!("Reading the folder {} failed: {e}.", sub.display()))?;
-        let mut names: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "toml")).collect();
+        let entries = std::fs::read_dir(&sub)
+            .map_err(|e| format!("Reading the folder {} failed: {e}.", sub.display()))?;
+        let mut names: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+            .collect();
         names.sort();
         for p in names {
-            let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let name = p
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
             files.push((format!("{kind}/{name}"), read(&p)?));
         }
     }
@@ -279,7 +377,10 @@ fn plan_install(a: &InstallArgs) -> Result<Vec<Step>, String> {
     for &(b, required) in BINARIES {
         let from = src.join(b);
         if from.is_file() {
-            steps.push(Step::Binary { from, to: t.under_root(&bin_dir.join(b)) });
+            steps.push(Step::Binary {
+                from,
+                to: t.under_root(&bin_dir.join(b)),
+            });
             have.push(b);
         } else if required {
             return Err(format!(
@@ -287,7 +388,10 @@ fn plan_install(a: &InstallArgs) -> Result<Vec<Step>, String> {
                 from.display()
             ));
         } else {
-            steps.push(Step::Note(format!("{} is not built: {b} and its unit are not installed", from.display())));
+            steps.push(Step::Note(format!(
+                "{} is not built: {b} and its unit are not installed",
+                from.display()
+            )));
         }
     }
 
@@ -302,9 +406,16 @@ fn plan_install(a: &InstallArgs) -> Result<Vec<Step>, String> {
             if rel == "r4.env" {
                 env_text = std::fs::read_to_string(&to).unwrap_or(env_text);
             }
-            steps.push(Step::Keep { path: to, why: "already there; --overwrite-config replaces it".into() });
+            steps.push(Step::Keep {
+                path: to,
+                why: "already there; --overwrite-config replaces it".into(),
+            });
         } else {
-            steps.push(Step::File { to, text, mode: 0o644 });
+            steps.push(Step::File {
+                to,
+                text,
+                mode: 0o644,
+            });
         }
     }
 
@@ -312,24 +423,40 @@ fn plan_install(a: &InstallArgs) -> Result<Vec<Step>, String> {
     // enable` would link; done by hand so that it also works in a root where no systemd runs).
     let units = Path::new(UNIT_DIR);
     let bin_prefix = format!("{}/", bin_dir.display());
-    let default_controller = env_value(&env_text, "R4_DEFAULT_CONTROLLER").filter(|n| !n.is_empty());
+    let default_controller =
+        env_value(&env_text, "R4_DEFAULT_CONTROLLER").filter(|n| !n.is_empty());
     for &(unit, text, runs) in UNITS {
         if runs.is_some_and(|b| !have.contains(&b)) {
             continue;
         }
-        let text = text.replace(&format!("ExecStart={SHIPPED_BIN_DIR}"), &format!("ExecStart={bin_prefix}"));
-        steps.push(Step::File { to: t.under_root(&units.join(unit)), text, mode: 0o644 });
+        let text = text.replace(
+            &format!("ExecStart={SHIPPED_BIN_DIR}"),
+            &format!("ExecStart={bin_prefix}"),
+        );
+        steps.push(Step::File {
+            to: t.under_root(&units.join(unit)),
+            text,
+            mode: 0o644,
+        });
         let wanted = match unit {
             "r4.target" => None,
-            "r4-controller@.service" => default_controller.as_ref().map(|n| format!("r4-controller@{n}.service")),
+            "r4-controller@.service" => default_controller
+                .as_ref()
+                .map(|n| format!("r4-controller@{n}.service")),
             u => Some(u.to_string()),
         };
         if let Some(w) = wanted {
-            steps.push(Step::Link { link: t.under_root(&units.join("r4.target.wants").join(&w)), target: units.join(unit) });
+            steps.push(Step::Link {
+                link: t.under_root(&units.join("r4.target.wants").join(&w)),
+                target: units.join(unit),
+            });
         }
     }
     if default_controller.is_none() {
-        steps.push(Step::Note("R4_DEFAULT_CONTROLLER is not set in /etc/r4/r4.env: r4.target starts no controller".into()));
+        steps.push(Step::Note(
+            "R4_DEFAULT_CONTROLLER is not set in /etc/r4/r4.env: r4.target starts no controller"
+                .into(),
+        ));
     }
     steps.push(Step::File {
         to: t.under_root(&units.join("r4-driver.service.d/cpu.conf.example")),
@@ -337,32 +464,64 @@ fn plan_install(a: &InstallArgs) -> Result<Vec<Step>, String> {
         mode: 0o644,
     });
     // Lets the service user hold /dev/cpu_dma_latency at 0 (robot.toml dma_latency_zero).
-    steps.push(Step::File { to: t.under_root(Path::new(UDEV_RULE)), text: DMA_LATENCY_RULE.to_string(), mode: 0o644 });
+    steps.push(Step::File {
+        to: t.under_root(Path::new(UDEV_RULE)),
+        text: DMA_LATENCY_RULE.to_string(),
+        mode: 0o644,
+    });
 
     // The service user.
     let passwd = t.under_root(Path::new("/etc/passwd"));
     match std::fs::read_to_string(&passwd) {
-        Ok(p) if p.lines().any(|l| l.starts_with(&format!("{SERVICE_USER}:"))) => {
-            steps.push(Step::Keep { path: passwd, why: format!("the system user {SERVICE_USER} exists") });
+        Ok(p)
+            if p.lines()
+                .any(|l| l.starts_with(&format!("{SERVICE_USER}:"))) =>
+        {
+            steps.push(Step::Keep {
+                path: passwd,
+                why: format!("the system user {SERVICE_USER} exists"),
+            });
         }
         Ok(_) => {
-            let mut argv: Vec<String> = ["useradd", "--system", "--user-group", "--no-create-home", "--home-dir", "/nonexistent", "--shell", "/usr/sbin/nologin", "--comment", "r4 control stack"]
-                .iter()
-                .map(|s| s.to_string())
-                .collect();
+            let mut argv: Vec<String> = [
+                "useradd",
+                "--system",
+                "--user-group",
+                "--no-create-home",
+                "--home-dir",
+                "/nonexistent",
+                "--shell",
+                "/usr/sbin/nologin",
+                "--comment",
+                "r4 control stack",
+            ]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
             if !t.is_live_system() {
                 argv.extend(["--root".to_string(), t.root.display().to_string()]);
             }
             argv.push(SERVICE_USER.to_string());
-            steps.push(Step::Run { argv, required: true });
+            steps.push(Step::Run {
+                argv,
+                required: true,
+            });
         }
-        Err(_) => steps.push(Step::Note(format!("{} does not exist: no system user created (not a system's root)", passwd.display()))),
+        Err(_) => steps.push(Step::Note(format!(
+            "{} does not exist: no system user created (not a system's root)",
+            passwd.display()
+        ))),
     }
 
     if t.is_live_system() && systemd_running() {
-        steps.push(Step::Run { argv: vec!["systemctl".into(), "daemon-reload".into()], required: true });
+        steps.push(Step::Run {
+            argv: vec!["systemctl".into(), "daemon-reload".into()],
+            required: true,
+        });
     } else {
-        steps.push(Step::Note("systemd is not running on this root: it reads the units when it starts".into()));
+        steps.push(Step::Note(
+            "systemd is not running on this root: it reads the units when it starts".into(),
+        ));
     }
     Ok(steps)
 }
@@ -372,8 +531,19 @@ fn plan_uninstall(a: &UninstallArgs) -> Vec<Step> {
     let units = Path::new(UNIT_DIR);
     let mut steps = Vec::new();
     if t.is_live_system() && systemd_running() {
-        let argv = ["systemctl", "stop", "r4.target", "r4-driver.service", "r4-trajgen.service", "r4-logger.service", "r4-controller@*.service"];
-        steps.push(Step::Run { argv: argv.iter().map(|s| s.to_string()).collect(), required: false });
+        let argv = [
+            "systemctl",
+            "stop",
+            "r4.target",
+            "r4-driver.service",
+            "r4-trajgen.service",
+            "r4-logger.service",
+            "r4-controller@*.service",
+        ];
+        steps.push(Step::Run {
+            argv: argv.iter().map(|s| s.to_string()).collect(),
+            required: false,
+        });
     }
     let wants = t.under_root(&units.join("r4.target.wants"));
     if let Ok(entries) = std::fs::read_dir(&wants) {
@@ -383,19 +553,34 @@ fn plan_uninstall(a: &UninstallArgs) -> Vec<Step> {
     }
     steps.push(Step::RemoveDirIfEmpty { path: wants });
     for &(unit, _, _) in UNITS {
-        steps.push(Step::Remove { path: t.under_root(&units.join(unit)) });
+        steps.push(Step::Remove {
+            path: t.under_root(&units.join(unit)),
+        });
     }
-    steps.push(Step::Remove { path: t.under_root(&units.join("r4-driver.service.d/cpu.conf.example")) });
-    steps.push(Step::RemoveDirIfEmpty { path: t.under_root(&units.join("r4-driver.service.d")) });
-    steps.push(Step::Remove { path: t.under_root(Path::new(UDEV_RULE)) });
+    steps.push(Step::Remove {
+        path: t.under_root(&units.join("r4-driver.service.d/cpu.conf.example")),
+    });
+    steps.push(Step::RemoveDirIfEmpty {
+        path: t.under_root(&units.join("r4-driver.service.d")),
+    });
+    steps.push(Step::Remove {
+        path: t.under_root(Path::new(UDEV_RULE)),
+    });
     for &(b, _) in BINARIES {
-        steps.push(Step::Remove { path: t.under_root(&t.bin_dir().join(b)) });
+        steps.push(Step::Remove {
+            path: t.under_root(&t.bin_dir().join(b)),
+        });
     }
     if t.is_live_system() && systemd_running() {
-        steps.push(Step::Run { argv: vec!["systemctl".into(), "daemon-reload".into()], required: false });
+        steps.push(Step::Run {
+            argv: vec!["systemctl".into(), "daemon-reload".into()],
+            required: false,
+        });
     }
     // Only what is there: the printed list is what was removed.
-    steps.retain(|s| !matches!(s, Step::Remove { path } if std::fs::symlink_metadata(path).is_err()));
+    steps.retain(
+        |s| !matches!(s, Step::Remove { path } if std::fs::symlink_metadata(path).is_err()),
+    );
     steps.push(Step::Note(format!(
         "kept the configuration {}, the logs /var/lib/r4 and the user {SERVICE_USER}; remove them by hand if wanted (rm -r {} /var/lib/r4; userdel {SERVICE_USER})",
         t.under_root(Path::new(CONFIG_DIR)).display(),
@@ -440,7 +625,10 @@ mod tests {
     #[test]
     fn env_value_takes_the_last_assignment_and_ignores_comments() {
         let text = "# R4_DEFAULT_CONTROLLER=x\nR4_DEFAULT_CONTROLLER=adaptive\nR4_NAMESPACE=r4\nR4_DEFAULT_CONTROLLER=\"feedforward\"\n";
-        assert_eq!(env_value(text, "R4_DEFAULT_CONTROLLER").as_deref(), Some("feedforward"));
+        assert_eq!(
+            env_value(text, "R4_DEFAULT_CONTROLLER").as_deref(),
+            Some("feedforward")
+        );
         assert_eq!(env_value(text, "R4_NAMESPACE").as_deref(), Some("r4"));
         assert_eq!(env_value(text, "MISSING"), None);
     }
@@ -449,7 +637,10 @@ mod tests {
     fn every_shipped_unit_runs_a_binary_from_the_shipped_bin_dir() {
         for &(unit, text, runs) in UNITS {
             if let Some(b) = runs {
-                assert!(text.contains(&format!("ExecStart={SHIPPED_BIN_DIR}{b}")), "{unit} must start {SHIPPED_BIN_DIR}{b}");
+                assert!(
+                    text.contains(&format!("ExecStart={SHIPPED_BIN_DIR}{b}")),
+                    "{unit} must start {SHIPPED_BIN_DIR}{b}"
+                );
             }
         }
     }

@@ -48,20 +48,36 @@ enum KinCmd {
 }
 
 pub fn main(a: KinArgs) -> Result<(), String> {
-    let robot = r4_config::ConfigSource::new(a.config.config_dir).robot().map_err(|e| e.to_string())?.robot();
+    let robot = r4_config::ConfigSource::new(a.config.config_dir)
+        .robot()
+        .map_err(|e| e.to_string())?
+        .robot();
     match a.cmd {
         KinCmd::Ik(Point { x, y, z, json }) => {
-            let q = robot.ik(&Vector3::new(x, y, z)).map_err(|e| e.to_string())?;
+            let q = robot
+                .ik(&Vector3::new(x, y, z))
+                .map_err(|e| e.to_string())?;
             if json {
                 println!("{}", serde_json::json!({ "q": [q[0], q[1], q[2], q[3]] }));
             } else {
-                println!("q = [{:.9}, {:.9}, {:.9}, {:.9}] rad", q[0], q[1], q[2], q[3]);
+                println!(
+                    "q = [{:.9}, {:.9}, {:.9}, {:.9}] rad",
+                    q[0], q[1], q[2], q[3]
+                );
             }
         }
-        KinCmd::Fk { q0, q1, q2, q3, json } => {
+        KinCmd::Fk {
+            q0,
+            q1,
+            q2,
+            q3,
+            json,
+        } => {
             let q = Vector4::new(q0, q1, q2, q3);
             // Start from the workspace centre, below the elbows: the working branch.
-            let x = robot.fk(&q, &Vector3::new(0.0, 0.0, -0.55)).map_err(|e| e.to_string())?;
+            let x = robot
+                .fk(&q, &Vector3::new(0.0, 0.0, -0.55))
+                .map_err(|e| e.to_string())?;
             if json {
                 println!("{}", serde_json::json!({ "x": [x[0], x[1], x[2]] }));
             } else {
@@ -72,7 +88,9 @@ pub fn main(a: KinArgs) -> Result<(), String> {
             let p = Vector3::new(x, y, z);
             let q = robot.ik(&p).map_err(|e| e.to_string())?;
             let jm = robot.jm(&q, &p).map_err(|e| e.to_string())?;
-            let rows: Vec<[f64; 3]> = (0..4).map(|i| [jm[(i, 0)], jm[(i, 1)], jm[(i, 2)]]).collect();
+            let rows: Vec<[f64; 3]> = (0..4)
+                .map(|i| [jm[(i, 0)], jm[(i, 1)], jm[(i, 2)]])
+                .collect();
             if json {
                 println!("{}", serde_json::json!({ "jm": rows }));
             } else {

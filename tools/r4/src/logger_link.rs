@@ -17,7 +17,12 @@ pub struct LoggerLink {
 
 impl LoggerLink {
     pub fn new(bus: &Bus) -> Result<LoggerLink, String> {
-        Ok(LoggerLink { sub: bus.subscriber::<LoggerStatus>(16).map_err(|e| e.to_string())?, last: None })
+        Ok(LoggerLink {
+            sub: bus
+                .subscriber::<LoggerStatus>(16)
+                .map_err(|e| e.to_string())?,
+            last: None,
+        })
     }
 
     /// The arguments of `r4-logger` besides the common ones.
@@ -28,12 +33,18 @@ impl LoggerLink {
     /// Takes the newest status, if any came.
     pub fn poll(&mut self) -> Result<Option<LoggerStatus>, String> {
         let last = &mut self.last;
-        self.sub.drain(|s| *last = Some(*s)).map_err(|e| e.to_string())?;
+        self.sub
+            .drain(|s| *last = Some(*s))
+            .map_err(|e| e.to_string())?;
         Ok(self.last)
     }
 
     /// Waits for a status that satisfies `done`; `None` after `timeout`.
-    pub fn wait_for(&mut self, timeout: Duration, mut done: impl FnMut(&LoggerStatus) -> bool) -> Result<Option<LoggerStatus>, String> {
+    pub fn wait_for(
+        &mut self,
+        timeout: Duration,
+        mut done: impl FnMut(&LoggerStatus) -> bool,
+    ) -> Result<Option<LoggerStatus>, String> {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(s) = self.poll()?.filter(|s| done(s)) {

@@ -18,7 +18,11 @@ mod run;
 mod sim;
 
 #[derive(Parser)]
-#[command(name = "r4", version, about = "r4: a real-time control stack for the R4 parallel robot")]
+#[command(
+    name = "r4",
+    version,
+    about = "r4: a real-time control stack for the R4 parallel robot"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,

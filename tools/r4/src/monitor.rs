@@ -13,15 +13,18 @@ use std::time::{Duration, Instant};
 
 use clap::Args;
 use r4_bus::{
-    controller_state, driver_mode, fallback, Bus, Command, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber, TickLog,
+    Bus, Command, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber, TickLog,
+    controller_state, driver_mode, fallback,
 };
 use r4_stack::ReferenceWindow;
+use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
 use ratatui::style::{Color, Modifier, Style};
 use ratatui::symbols::Marker;
 use ratatui::text::{Line, Span};
-use ratatui::widgets::{Axis, Block, Chart, Dataset, GraphType, LegendPosition, Paragraph, Row, Table};
-use ratatui::Frame;
+use ratatui::widgets::{
+    Axis, Block, Chart, Dataset, GraphType, LegendPosition, Paragraph, Row, Table,
+};
 
 #[derive(Args)]
 pub struct MonitorArgs {
@@ -95,7 +98,10 @@ impl Feed {
             rates: VecDeque::new(),
             epoch: 0,
             logger_at: None,
-            model: Model { namespace: namespace.to_string(), ..Default::default() },
+            model: Model {
+                namespace: namespace.to_string(),
+                ..Default::default()
+            },
         })
     }
 
@@ -119,11 +125,12 @@ impl Feed {
         let m = &mut self.model;
         self.statuses.drain(|s| m.driver = Some(*s)).map_err(e)?;
         let mut got_logger = false;
-        self.loggers.drain(|s| {
-            m.logger = Some(*s);
-            got_logger = true;
-        })
-        .map_err(e)?;
+        self.loggers
+            .drain(|s| {
+                m.logger = Some(*s);
+                got_logger = true;
+            })
+            .map_err(e)?;
         if got_logger {
             self.logger_at = Some(Instant::now());
         }
@@ -131,14 +138,23 @@ impl Feed {
         if let Some(s) = self.model.state {
             let now = Instant::now();
             self.rates.push_back((now, s.tick));
-            while self.rates.len() > 2 && self.rates.front().is_some_and(|(t, _)| now.duration_since(*t) > Duration::from_secs(1)) {
+            while self.rates.len() > 2
+                && self
+                    .rates
+                    .front()
+                    .is_some_and(|(t, _)| now.duration_since(*t) > Duration::from_secs(1))
+            {
                 self.rates.pop_front();
             }
             if let (Some(a), Some(b)) = (self.rates.front(), self.rates.back()) {
                 let dt = b.0.duration_since(a.0).as_secs_f64();
                 self.model.tick_rate = (dt > 0.2).then(|| b.1.saturating_sub(a.1) as f64 / dt);
             }
-            self.model.m_hat = self.newest_command.get(&s.active).filter(|c| c.n_estimates > 0).map(|c| c.estimates[0]);
+            self.model.m_hat = self
+                .newest_command
+                .get(&s.active)
+                .filter(|c| c.n_estimates > 0)
+                .map(|c| c.estimates[0]);
         }
         for (i, q) in self.torques.iter().enumerate() {
             self.model.torques[i] = q.iter().copied().collect();
@@ -165,7 +181,9 @@ impl Feed {
                 }
             }
         }
-        let Some(r) = self.window.get(s.tick) else { return };
+        let Some(r) = self.window.get(s.tick) else {
+            return;
+        };
         let err = [r.x_d[0] - s.x[0], r.x_d[1] - s.x[1], r.x_d[2] - s.x[2]];
         self.model.error = Some(err);
         if (1..=4).contains(&r.segment) {
@@ -174,8 +192,17 @@ impl Feed {
             }
             self.model.tracked_ticks += 1;
             let n = self.model.tracked_ticks as f64;
-            let r = [(self.sum_sq[0] / n).sqrt(), (self.sum_sq[1] / n).sqrt(), (self.sum_sq[2] / n).sqrt()];
-            self.model.rmse = Some([r[0], r[1], r[2], (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt()]);
+            let r = [
+                (self.sum_sq[0] / n).sqrt(),
+                (self.sum_sq[1] / n).sqrt(),
+                (self.sum_sq[2] / n).sqrt(),
+            ];
+            self.model.rmse = Some([
+                r[0],
+                r[1],
+                r[2],
+                (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt(),
+            ]);
         }
     }
 }
@@ -202,21 +229,54 @@ pub fn plain_line(m: &Model) -> String {
                 out.push(format!("tick={}", s.tick));
                 out.push(format!("active={}", s.active));
             }
-            out.push(format!("rate={}", m.tick_rate.map_or("-".into(), |r| format!("{r:.0}"))));
+            out.push(format!(
+                "rate={}",
+                m.tick_rate.map_or("-".into(), |r| format!("{r:.0}"))
+            ));
             if let Some(d) = &m.driver {
                 out.push(format!("mode={}", driver_mode::label(d.mode)));
-                out.push(format!("fallback={}", fallback::label(d.fallback).replace(' ', "_")));
-                let standby: Vec<&str> = controllers(d).iter().filter(|c| c.state == controller_state::STANDBY).map(|c| c.name.as_str()).collect();
-                out.push(format!("standby={}", if standby.is_empty() { "-".into() } else { standby.join(",") }));
+                out.push(format!(
+                    "fallback={}",
+                    fallback::label(d.fallback).replace(' ', "_")
+                ));
+                let standby: Vec<&str> = controllers(d)
+                    .iter()
+                    .filter(|c| c.state == controller_state::STANDBY)
+                    .map(|c| c.name.as_str())
+                    .collect();
+                out.push(format!(
+                    "standby={}",
+                    if standby.is_empty() {
+                        "-".into()
+                    } else {
+                        standby.join(",")
+                    }
+                ));
                 out.push(format!("missed={}", d.missed_ticks));
                 out.push(format!("overruns={}", d.overruns));
-                out.push(format!("jitter_us_p50={} p99={} max={}", us(d.jitter_p50_ns), us(d.jitter_p99_ns), us(d.jitter_max_ns)));
-                out.push(format!("latency_us_p50={} p99={} max={}", us(d.latency_p50_ns), us(d.latency_p99_ns), us(d.latency_max_ns)));
+                out.push(format!(
+                    "jitter_us_p50={} p99={} max={}",
+                    us(d.jitter_p50_ns),
+                    us(d.jitter_p99_ns),
+                    us(d.jitter_max_ns)
+                ));
+                out.push(format!(
+                    "latency_us_p50={} p99={} max={}",
+                    us(d.latency_p50_ns),
+                    us(d.latency_p99_ns),
+                    us(d.latency_max_ns)
+                ));
             }
         }
     }
     if let Some(r) = &m.rmse {
-        out.push(format!("rmse_mm={},{},{},{}", mm(r[0]), mm(r[1]), mm(r[2]), mm(r[3])));
+        out.push(format!(
+            "rmse_mm={},{},{},{}",
+            mm(r[0]),
+            mm(r[1]),
+            mm(r[2]),
+            mm(r[3])
+        ));
     }
     if let Some(e) = &m.error {
         out.push(format!("err_mm={},{},{}", mm(e[0]), mm(e[1]), mm(e[2])));
@@ -225,14 +285,21 @@ pub fn plain_line(m: &Model) -> String {
         out.push(format!("m_hat_kg={h:.4}"));
     }
     match &m.logger {
-        Some(l) if m.logger_age_s.is_none_or(|a| a < 2.0) => out.push(format!("logger_lost={} logger_written={}", l.lost_total, l.samples_written)),
+        Some(l) if m.logger_age_s.is_none_or(|a| a < 2.0) => out.push(format!(
+            "logger_lost={} logger_written={}",
+            l.lost_total, l.samples_written
+        )),
         _ => out.push("logger=none".into()),
     }
     out.join(" ")
 }
 
 fn kv<'a>(k: &'a str, v: String) -> Vec<Span<'a>> {
-    vec![Span::styled(k, Style::default().fg(Color::Gray)), Span::styled(v, Style::default().add_modifier(Modifier::BOLD)), Span::raw("  ")]
+    vec![
+        Span::styled(k, Style::default().fg(Color::Gray)),
+        Span::styled(v, Style::default().add_modifier(Modifier::BOLD)),
+        Span::raw("  "),
+    ]
 }
 
 /// Draws the whole screen from the model.
@@ -249,40 +316,85 @@ pub fn draw(f: &mut Frame, m: &Model) {
     // Header: where we are.
     let mut line = kv("namespace ", m.namespace.clone());
     match (&m.state, &m.driver) {
-        (None, None) => line.push(Span::styled("waiting for the driver…", Style::default().fg(Color::Yellow))),
+        (None, None) => line.push(Span::styled(
+            "waiting for the driver…",
+            Style::default().fg(Color::Yellow),
+        )),
         _ => {
             if let Some(s) = &m.state {
                 line.extend(kv("tick ", format!("{} ({:.3} s)", s.tick, s.t)));
                 line.extend(kv("active ", s.active.to_string()));
             }
-            line.extend(kv("rate ", m.tick_rate.map_or("-".into(), |r| format!("{r:.0} ticks/s"))));
+            line.extend(kv(
+                "rate ",
+                m.tick_rate
+                    .map_or("-".into(), |r| format!("{r:.0} ticks/s")),
+            ));
             if let Some(d) = &m.driver {
                 line.extend(kv("mode ", driver_mode::label(d.mode).into()));
                 let fb = fallback::label(d.fallback);
-                let style = if d.fallback == fallback::NONE { Style::default().fg(Color::Green) } else { Style::default().fg(Color::Red) };
+                let style = if d.fallback == fallback::NONE {
+                    Style::default().fg(Color::Green)
+                } else {
+                    Style::default().fg(Color::Red)
+                };
                 line.push(Span::styled("fallback ", Style::default().fg(Color::Gray)));
                 line.push(Span::styled(fb, style.add_modifier(Modifier::BOLD)));
             }
         }
     }
-    f.render_widget(Paragraph::new(Line::from(line)).block(Block::bordered().title(" r4 monitor ")), head);
+    f.render_widget(
+        Paragraph::new(Line::from(line)).block(Block::bordered().title(" r4 monitor ")),
+        head,
+    );
 
     // Timing and controllers.
-    let [timing, ctl] = Layout::horizontal([Constraint::Length(46), Constraint::Min(40)]).areas(mid);
+    let [timing, ctl] =
+        Layout::horizontal([Constraint::Length(46), Constraint::Min(40)]).areas(mid);
     let d = m.driver.unwrap_or_default();
     let timing_lines = vec![
-        Line::from(format!("{:<15}{:>8} {:>8} {:>10}", "µs", "p50", "p99", "max")),
-        Line::from(format!("{:<15}{:>8} {:>8} {:>10}", "tick jitter", us(d.jitter_p50_ns), us(d.jitter_p99_ns), us(d.jitter_max_ns))),
-        Line::from(format!("{:<15}{:>8} {:>8} {:>10}", "state→command", us(d.latency_p50_ns), us(d.latency_p99_ns), us(d.latency_max_ns))),
-        Line::from(vec![Span::raw("missed ticks "), Span::styled(d.missed_ticks.to_string(), Style::default().add_modifier(Modifier::BOLD)), Span::raw(format!("  overruns {}", d.overruns))]),
-        Line::from(format!("rejected {}  saturated {}", d.rejected_commands, d.saturated_commands)),
+        Line::from(format!(
+            "{:<15}{:>8} {:>8} {:>10}",
+            "µs", "p50", "p99", "max"
+        )),
+        Line::from(format!(
+            "{:<15}{:>8} {:>8} {:>10}",
+            "tick jitter",
+            us(d.jitter_p50_ns),
+            us(d.jitter_p99_ns),
+            us(d.jitter_max_ns)
+        )),
+        Line::from(format!(
+            "{:<15}{:>8} {:>8} {:>10}",
+            "state→command",
+            us(d.latency_p50_ns),
+            us(d.latency_p99_ns),
+            us(d.latency_max_ns)
+        )),
+        Line::from(vec![
+            Span::raw("missed ticks "),
+            Span::styled(
+                d.missed_ticks.to_string(),
+                Style::default().add_modifier(Modifier::BOLD),
+            ),
+            Span::raw(format!("  overruns {}", d.overruns)),
+        ]),
+        Line::from(format!(
+            "rejected {}  saturated {}",
+            d.rejected_commands, d.saturated_commands
+        )),
     ];
-    f.render_widget(Paragraph::new(timing_lines).block(Block::bordered().title(" timing ")), timing);
+    f.render_widget(
+        Paragraph::new(timing_lines).block(Block::bordered().title(" timing ")),
+        timing,
+    );
     let rows: Vec<Row> = controllers(&d)
         .iter()
         .map(|c| {
             let style = match c.state {
-                controller_state::ACTIVE => Style::default().fg(Color::Green).add_modifier(Modifier::BOLD),
+                controller_state::ACTIVE => Style::default()
+                    .fg(Color::Green)
+                    .add_modifier(Modifier::BOLD),
                 controller_state::LOST => Style::default().fg(Color::Red),
                 _ => Style::default(),
             };
@@ -299,9 +411,26 @@ pub fn draw(f: &mut Frame, m: &Model) {
         .collect();
     let table = Table::new(
         rows,
-        [Constraint::Length(20), Constraint::Length(8), Constraint::Length(12), Constraint::Length(10), Constraint::Length(9), Constraint::Min(10)],
+        [
+            Constraint::Length(20),
+            Constraint::Length(8),
+            Constraint::Length(12),
+            Constraint::Length(10),
+            Constraint::Length(9),
+            Constraint::Min(10),
+        ],
     )
-    .header(Row::new(vec!["controller", "state", "valid in row", "last tick", "rejected", "last rejection"]).style(Style::default().fg(Color::Gray)))
+    .header(
+        Row::new(vec![
+            "controller",
+            "state",
+            "valid in row",
+            "last tick",
+            "rejected",
+            "last rejection",
+        ])
+        .style(Style::default().fg(Color::Gray)),
+    )
     .block(Block::bordered().title(" controllers (active, standby) "));
     f.render_widget(table, ctl);
 
@@ -311,8 +440,17 @@ pub fn draw(f: &mut Frame, m: &Model) {
     let r = m.rmse;
     let cell = |v: Option<f64>| v.map_or("-".to_string(), mm);
     let tracking = vec![
-        Line::from(format!("{:<22}{:>9} {:>9} {:>9} {:>9}", "mm", "x", "y", "z", "total")),
-        Line::from(format!("{:<22}{:>9} {:>9} {:>9}", "error x_d − x", cell(e.map(|e| e[0])), cell(e.map(|e| e[1])), cell(e.map(|e| e[2])))),
+        Line::from(format!(
+            "{:<22}{:>9} {:>9} {:>9} {:>9}",
+            "mm", "x", "y", "z", "total"
+        )),
+        Line::from(format!(
+            "{:<22}{:>9} {:>9} {:>9}",
+            "error x_d − x",
+            cell(e.map(|e| e[0])),
+            cell(e.map(|e| e[1])),
+            cell(e.map(|e| e[2]))
+        )),
         Line::from(format!(
             "{:<22}{:>9} {:>9} {:>9} {:>9}",
             format!("RMSE ({} ticks)", m.tracked_ticks),
@@ -321,31 +459,74 @@ pub fn draw(f: &mut Frame, m: &Model) {
             cell(r.map(|r| r[2])),
             cell(r.map(|r| r[3]))
         )),
-        Line::from(kv("M̂_tot ", m.m_hat.map_or("- (no estimate)".into(), |h| format!("{h:.4} kg")))),
+        Line::from(kv(
+            "M̂_tot ",
+            m.m_hat
+                .map_or("- (no estimate)".into(), |h| format!("{h:.4} kg")),
+        )),
     ];
-    f.render_widget(Paragraph::new(tracking).block(Block::bordered().title(" tracking (moves since attaching) ")), trk);
+    f.render_widget(
+        Paragraph::new(tracking)
+            .block(Block::bordered().title(" tracking (moves since attaching) ")),
+        trk,
+    );
     let logger = match &m.logger {
         Some(l) if m.logger_age_s.is_none_or(|a| a < 2.0) => {
-            let lost_style = if l.lost_total == 0 { Style::default().fg(Color::Green) } else { Style::default().fg(Color::Red) };
+            let lost_style = if l.lost_total == 0 {
+                Style::default().fg(Color::Green)
+            } else {
+                Style::default().fg(Color::Red)
+            };
             vec![
-                Line::from(vec![Span::raw("lost samples "), Span::styled(l.lost_total.to_string(), lost_style.add_modifier(Modifier::BOLD))]),
-                Line::from(format!("state {} ref {} cmd {} truth {}", l.lost_state, l.lost_reference, l.lost_command, l.lost_truth)),
-                Line::from(format!("{} messages, {:.1} MB, file #{}", l.samples_written, l.bytes_written as f64 / 1e6, l.file_index)),
+                Line::from(vec![
+                    Span::raw("lost samples "),
+                    Span::styled(
+                        l.lost_total.to_string(),
+                        lost_style.add_modifier(Modifier::BOLD),
+                    ),
+                ]),
+                Line::from(format!(
+                    "state {} ref {} cmd {} truth {}",
+                    l.lost_state, l.lost_reference, l.lost_command, l.lost_truth
+                )),
+                Line::from(format!(
+                    "{} messages, {:.1} MB, file #{}",
+                    l.samples_written,
+                    l.bytes_written as f64 / 1e6,
+                    l.file_index
+                )),
                 Line::from(format!("writer backlog {}", l.writer_backlog)),
             ]
         }
-        _ => vec![Line::from(Span::styled("no logger attached", Style::default().fg(Color::Gray)))],
+        _ => vec![Line::from(Span::styled(
+            "no logger attached",
+            Style::default().fg(Color::Gray),
+        ))],
     };
-    f.render_widget(Paragraph::new(logger).block(Block::bordered().title(" logger ")), log);
+    f.render_widget(
+        Paragraph::new(logger).block(Block::bordered().title(" logger ")),
+        log,
+    );
 
     draw_torques(f, chart, m);
-    f.render_widget(Paragraph::new(Line::from(Span::styled(" q: detach (the stack keeps running)", Style::default().fg(Color::Gray)))), foot);
+    f.render_widget(
+        Paragraph::new(Line::from(Span::styled(
+            " q: detach (the stack keeps running)",
+            Style::default().fg(Color::Gray),
+        ))),
+        foot,
+    );
 }
 
 fn draw_torques(f: &mut Frame, area: Rect, m: &Model) {
     let colours = [Color::Cyan, Color::Yellow, Color::Magenta, Color::Green];
     let names = ["Γ1", "Γ2", "Γ3", "Γ4"];
-    let (mut t0, mut t1, mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let (mut t0, mut t1, mut lo, mut hi) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for s in &m.torques {
         for &(t, v) in s {
             t0 = t0.min(t);
@@ -364,23 +545,44 @@ fn draw_torques(f: &mut Frame, area: Rect, m: &Model) {
         .torques
         .iter()
         .enumerate()
-        .map(|(i, s)| Dataset::default().name(names[i]).marker(Marker::Braille).graph_type(GraphType::Line).style(Style::default().fg(colours[i])).data(s))
+        .map(|(i, s)| {
+            Dataset::default()
+                .name(names[i])
+                .marker(Marker::Braille)
+                .graph_type(GraphType::Line)
+                .style(Style::default().fg(colours[i]))
+                .data(s)
+        })
         .collect();
     let chart = Chart::new(datasets)
         .legend_position(Some(LegendPosition::TopLeft))
         .hidden_legend_constraints((Constraint::Ratio(1, 2), Constraint::Ratio(1, 2)))
         .block(Block::bordered().title(" applied torques, N·m (last 2 s) "))
-        .x_axis(Axis::default().title("t [s]").bounds([t0, t1]).labels([format!("{t0:.2}"), format!("{t1:.2}")]))
-        .y_axis(Axis::default().bounds([lo, hi]).labels([format!("{lo:.1}"), format!("{:.1}", (lo + hi) / 2.0), format!("{hi:.1}")]));
+        .x_axis(
+            Axis::default()
+                .title("t [s]")
+                .bounds([t0, t1])
+                .labels([format!("{t0:.2}"), format!("{t1:.2}")]),
+        )
+        .y_axis(Axis::default().bounds([lo, hi]).labels([
+            format!("{lo:.1}"),
+            format!("{:.1}", (lo + hi) / 2.0),
+            format!("{hi:.1}"),
+        ]));
     f.render_widget(chart, area);
 }
 
 pub fn main(a: MonitorArgs) -> Result<(), String> {
     r4_rt::signals::install()?;
-    let bus = Bus::open(&a.namespace, &format!("monitor-{}", std::process::id())).map_err(|e| e.to_string())?;
+    let bus = Bus::open(&a.namespace, &format!("monitor-{}", std::process::id()))
+        .map_err(|e| e.to_string())?;
     let mut feed = Feed::new(&bus, &a.namespace)?;
     let t0 = Instant::now();
-    let over = |t0: Instant| a.duration_s.is_some_and(|d| t0.elapsed().as_secs_f64() >= d) || r4_rt::signals::stop_requested();
+    let over = |t0: Instant| {
+        a.duration_s
+            .is_some_and(|d| t0.elapsed().as_secs_f64() >= d)
+            || r4_rt::signals::stop_requested()
+    };
     if a.plain {
         let mut next = Instant::now() + Duration::from_secs(1);
         while !over(t0) {
@@ -394,16 +596,22 @@ pub fn main(a: MonitorArgs) -> Result<(), String> {
         return Ok(());
     }
     use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
-    let mut terminal = ratatui::try_init().map_err(|e| format!("cannot open the terminal for the monitor ({e}); try --plain"))?;
+    let mut terminal = ratatui::try_init()
+        .map_err(|e| format!("cannot open the terminal for the monitor ({e}); try --plain"))?;
     let result = (|| -> Result<(), String> {
         while !over(t0) {
             feed.update()?;
-            terminal.draw(|f| draw(f, &feed.model)).map_err(|e| format!("cannot draw the monitor: {e}"))?;
+            terminal
+                .draw(|f| draw(f, &feed.model))
+                .map_err(|e| format!("cannot draw the monitor: {e}"))?;
             if event::poll(Duration::from_millis(100)).map_err(|e| e.to_string())?
                 && let Event::Key(k) = event::read().map_err(|e| e.to_string())?
             {
-                let ctrl_c = k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
-                if k.kind == KeyEventKind::Press && (ctrl_c || matches!(k.code, KeyCode::Char('q') | KeyCode::Esc)) {
+                let ctrl_c =
+                    k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+                if k.kind == KeyEventKind::Press
+                    && (ctrl_c || matches!(k.code, KeyCode::Char('q') | KeyCode::Esc))
+                {
                     return Ok(());
                 }
             }
@@ -417,8 +625,8 @@ pub fn main(a: MonitorArgs) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ratatui::backend::TestBackend;
     use ratatui::Terminal;
+    use ratatui::backend::TestBackend;
 
     fn synthetic() -> Model {
         let mut d = DriverStatus {
@@ -432,9 +640,26 @@ mod tests {
             n_controllers: 2,
             ..Default::default()
         };
-        d.controllers[0] = r4_bus::ControllerEntry { name: Name::new("adaptive").unwrap(), state: controller_state::ACTIVE, consecutive_valid: 900, last_tick: 123_455, ..Default::default() };
-        d.controllers[1] = r4_bus::ControllerEntry { name: Name::new("feedforward").unwrap(), state: controller_state::STANDBY, consecutive_valid: 880, last_tick: 123_454, ..Default::default() };
-        let state = State { tick: 123_456, t: 12.3456, active: Name::new("adaptive").unwrap(), ..Default::default() };
+        d.controllers[0] = r4_bus::ControllerEntry {
+            name: Name::new("adaptive").unwrap(),
+            state: controller_state::ACTIVE,
+            consecutive_valid: 900,
+            last_tick: 123_455,
+            ..Default::default()
+        };
+        d.controllers[1] = r4_bus::ControllerEntry {
+            name: Name::new("feedforward").unwrap(),
+            state: controller_state::STANDBY,
+            consecutive_valid: 880,
+            last_tick: 123_454,
+            ..Default::default()
+        };
+        let state = State {
+            tick: 123_456,
+            t: 12.3456,
+            active: Name::new("adaptive").unwrap(),
+            ..Default::default()
+        };
         Model {
             namespace: "lab".into(),
             driver: Some(d),
@@ -444,8 +669,18 @@ mod tests {
             rmse: Some([0.00081, 0.00093, 0.00374, 0.00393]),
             tracked_ticks: 8000,
             m_hat: Some(0.8123),
-            torques: [vec![(12.0, 1.0), (12.3, -3.0)], vec![(12.0, 2.0)], vec![], vec![(12.3, 20.0)]],
-            logger: Some(LoggerStatus { lost_total: 3, lost_command: 3, samples_written: 5_000_000, ..Default::default() }),
+            torques: [
+                vec![(12.0, 1.0), (12.3, -3.0)],
+                vec![(12.0, 2.0)],
+                vec![],
+                vec![(12.3, 20.0)],
+            ],
+            logger: Some(LoggerStatus {
+                lost_total: 3,
+                lost_command: 3,
+                samples_written: 5_000_000,
+                ..Default::default()
+            }),
             logger_age_s: Some(0.05),
         }
     }
@@ -455,7 +690,11 @@ mod tests {
         t.draw(|f| draw(f, m)).unwrap();
         let buf = t.backend().buffer().clone();
         let w = buf.area.width as usize;
-        buf.content().chunks(w).map(|row| row.iter().map(|c| c.symbol()).collect::<String>()).collect::<Vec<_>>().join("\n")
+        buf.content()
+            .chunks(w)
+            .map(|row| row.iter().map(|c| c.symbol()).collect::<String>())
+            .collect::<Vec<_>>()
+            .join("\n")
     }
 
     #[test]
@@ -489,12 +728,24 @@ mod tests {
 
     #[test]
     fn without_a_driver_or_logger_the_screen_says_so() {
-        let s = screen(&Model { namespace: "none".into(), ..Default::default() });
+        let s = screen(&Model {
+            namespace: "none".into(),
+            ..Default::default()
+        });
         assert!(s.contains("waiting for the driver"), "{s}");
         assert!(s.contains("no logger attached"), "{s}");
-        let line = plain_line(&Model { namespace: "none".into(), ..Default::default() });
+        let line = plain_line(&Model {
+            namespace: "none".into(),
+            ..Default::default()
+        });
         assert_eq!(line, "ns=none driver=waiting logger=none");
         let line = plain_line(&synthetic());
-        assert!(line.contains("tick=123456") && line.contains("missed=7") && line.contains("standby=feedforward") && line.contains("logger_lost=3"), "{line}");
+        assert!(
+            line.contains("tick=123456")
+                && line.contains("missed=7")
+                && line.contains("standby=feedforward")
+                && line.contains("logger_lost=3"),
+            "{line}"
+        );
     }
 }

@@ -3,7 +3,9 @@
 use std::time::{Duration, Instant};
 
 use clap::Args;
-use r4_bus::{controller_state, driver_mode, fallback, Bus, ControlResponse, DriverStatus, Name, Request};
+use r4_bus::{
+    Bus, ControlResponse, DriverStatus, Name, Request, controller_state, driver_mode, fallback,
+};
 
 #[derive(Args)]
 pub struct StatusArgs {
@@ -33,7 +35,8 @@ const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
 
 fn client(namespace: &str) -> Result<(Bus, r4_bus::ControlClient), String> {
     act_as_stack_owner()?;
-    let bus = Bus::open(namespace, &format!("tool-{}", std::process::id())).map_err(|e| e.to_string())?;
+    let bus =
+        Bus::open(namespace, &format!("tool-{}", std::process::id())).map_err(|e| e.to_string())?;
     let c = bus.control_client().map_err(|e| e.to_string())?;
     Ok((bus, c))
 }
@@ -51,13 +54,19 @@ fn act_as_stack_owner() -> Result<(), String> {
     if unsafe { libc::geteuid() } != 0 {
         return Ok(());
     }
-    let Ok(meta) = std::fs::metadata(ICEORYX_ROOT) else { return Ok(()) };
+    let Ok(meta) = std::fs::metadata(ICEORYX_ROOT) else {
+        return Ok(());
+    };
     if meta.uid() == 0 {
         return Ok(());
     }
     // SAFETY: plain system calls on integer ids; the order (groups, gid, then uid) is the one
     // that leaves no privilege behind, and each result is checked.
-    let failed = unsafe { libc::setgroups(0, std::ptr::null()) != 0 || libc::setgid(meta.gid()) != 0 || libc::setuid(meta.uid()) != 0 };
+    let failed = unsafe {
+        libc::setgroups(0, std::ptr::null()) != 0
+            || libc::setgid(meta.gid()) != 0
+            || libc::setuid(meta.uid()) != 0
+    };
     if failed {
         return Err(format!(
             "cannot act as uid {}, the owner of {ICEORYX_ROOT} and of the running stack: {}",
@@ -117,7 +126,10 @@ pub fn print_status(s: &DriverStatus) {
         s.active,
         fallback::label(s.fallback)
     );
-    println!("         missed {}, rejected {}, saturated {}, overruns {}", s.missed_ticks, s.rejected_commands, s.saturated_commands, s.overruns);
+    println!(
+        "         missed {}, rejected {}, saturated {}, overruns {}",
+        s.missed_ticks, s.rejected_commands, s.saturated_commands, s.overruns
+    );
     if s.mode == driver_mode::REALTIME {
         println!(
             "         jitter µs p50 {:.1} p99 {:.1} max {:.1}; state→command µs p50 {:.1} p99 {:.1} max {:.1}",
@@ -129,7 +141,10 @@ pub fn print_status(s: &DriverStatus) {
             s.latency_max_ns as f64 / 1e3
         );
     }
-    println!("{:<24} {:<8} {:>12} {:>12} {:>9}  last rejection", "controller", "state", "valid in row", "last tick", "rejected");
+    println!(
+        "{:<24} {:<8} {:>12} {:>12} {:>9}  last rejection",
+        "controller", "state", "valid in row", "last tick", "rejected"
+    );
     for c in &s.controllers[..s.n_controllers as usize] {
         println!(
             "{:<24} {:<8} {:>12} {:>12} {:>9}  {}",
@@ -150,14 +165,25 @@ pub fn status(a: StatusArgs) -> Result<(), String> {
     let logger = crate::logger_link::logger_status(&bus, Duration::from_millis(500))?;
     if a.json {
         let mut v = status_json(&r.status);
-        v["logger"] = logger.as_ref().map_or(serde_json::Value::Null, crate::logger_link::status_json);
+        v["logger"] = logger
+            .as_ref()
+            .map_or(serde_json::Value::Null, crate::logger_link::status_json);
         println!("{v}");
     } else {
         print_status(&r.status);
         match logger {
             Some(l) => println!(
                 "logger   tick {}, {} messages, {:.1} MB in file #{}; lost {} (state {}, reference {}, command {}, truth {}, status {})",
-                l.tick, l.samples_written, l.bytes_written as f64 / 1e6, l.file_index, l.lost_total, l.lost_state, l.lost_reference, l.lost_command, l.lost_truth, l.lost_driver_status
+                l.tick,
+                l.samples_written,
+                l.bytes_written as f64 / 1e6,
+                l.file_index,
+                l.lost_total,
+                l.lost_state,
+                l.lost_reference,
+                l.lost_command,
+                l.lost_truth,
+                l.lost_driver_status
             ),
             None => println!("logger   none attached"),
         }
@@ -166,10 +192,17 @@ pub fn status(a: StatusArgs) -> Result<(), String> {
 }
 
 pub fn swap(a: SwapArgs) -> Result<(), String> {
-    let name = Name::new(&a.name).ok_or_else(|| format!("`{}` is not a valid controller name", a.name))?;
+    let name =
+        Name::new(&a.name).ok_or_else(|| format!("`{}` is not a valid controller name", a.name))?;
     let (_bus, mut c) = client(&a.namespace)?;
     let t0 = Instant::now();
-    let r = ask(&mut c, Request::Swap { name, blend_ticks: a.blend_ticks.unwrap_or(Request::DEFAULT_BLEND) })?;
+    let r = ask(
+        &mut c,
+        Request::Swap {
+            name,
+            blend_ticks: a.blend_ticks.unwrap_or(Request::DEFAULT_BLEND),
+        },
+    )?;
     if r.ok == 0 {
         return Err(format!("swap refused: {}", r.message()));
     }

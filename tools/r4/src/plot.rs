@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use plotters::prelude::*;
 
-use crate::report::{group, scan, for_each_tick, HOLD};
+use crate::report::{HOLD, for_each_tick, group, scan};
 
 #[derive(Args)]
 pub struct PlotArgs {
@@ -50,7 +50,14 @@ struct Series {
 
 fn load(set: &crate::report::LogSet) -> Result<(String, Series), String> {
     let sc = scan(set)?;
-    let mut s = Series { label: String::new(), t: Vec::new(), e: Default::default(), torque: Default::default(), m_hat: Vec::new(), m_true: Vec::new() };
+    let mut s = Series {
+        label: String::new(),
+        t: Vec::new(),
+        e: Default::default(),
+        torque: Default::default(),
+        m_hat: Vec::new(),
+        m_true: Vec::new(),
+    };
     let mut names: Vec<String> = Vec::new();
     for_each_tick(set, |k| {
         let t = k.state.tick as f64 * sc.dt;
@@ -67,7 +74,11 @@ fn load(set: &crate::report::LogSet) -> Result<(String, Series), String> {
         if let Some(tr) = k.truth {
             s.m_true.push((t, tr.m_tot));
         }
-        let name = if k.state.active.is_none() { HOLD.to_string() } else { k.state.active.as_str().to_string() };
+        let name = if k.state.active.is_none() {
+            HOLD.to_string()
+        } else {
+            k.state.active.as_str().to_string()
+        };
         if names.last() != Some(&name) {
             names.push(name);
         }
@@ -76,7 +87,11 @@ fn load(set: &crate::report::LogSet) -> Result<(String, Series), String> {
         return Err(format!("{} holds no complete tick to plot.", set.label()));
     }
     names.retain(|n| n != HOLD);
-    s.label = if names.is_empty() { HOLD.to_string() } else { names.join(" → ") };
+    s.label = if names.is_empty() {
+        HOLD.to_string()
+    } else {
+        names.join(" → ")
+    };
     Ok((sc.scenario, s))
 }
 
@@ -87,7 +102,12 @@ fn colour(label: &str, i: usize) -> RGBColor {
         "feedforward" => RGBColor(31, 119, 180),
         "adaptive" => RGBColor(214, 39, 40),
         "adaptive-friction" => RGBColor(44, 160, 44),
-        _ => [RGBColor(148, 103, 189), RGBColor(255, 127, 14), RGBColor(23, 190, 207), RGBColor(140, 86, 75)][i % 4],
+        _ => [
+            RGBColor(148, 103, 189),
+            RGBColor(255, 127, 14),
+            RGBColor(23, 190, 207),
+            RGBColor(140, 86, 75),
+        ][i % 4],
     }
 }
 
@@ -95,13 +115,17 @@ fn err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> String + '_ {
     move |e| format!("Drawing {} failed: {e:?}.", path.display())
 }
 
-
 type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
 
 /// The figure's title on the left of a top band and the legend (one entry per curve) on its
 /// right, so no legend hides a curve. When both do not fit on one line, the legend gets a
 /// second line of the band.
-fn title_band<'a>(root: &Area<'a>, path: &Path, title: &str, legend: &[(String, ShapeStyle)]) -> Result<Area<'a>, String> {
+fn title_band<'a>(
+    root: &Area<'a>,
+    path: &Path,
+    title: &str,
+    legend: &[(String, ShapeStyle)],
+) -> Result<Area<'a>, String> {
     let e = err(path);
     let title_style = TextStyle::from((FAMILY, 28)).color(&BLACK);
     let style = TextStyle::from((FAMILY, 19)).color(&BLACK);
@@ -123,14 +147,20 @@ fn title_band<'a>(root: &Area<'a>, path: &Path, title: &str, legend: &[(String, 
         x -= (tw as f64 * 1.1) as i32;
         band.draw_text(label, &style, (x, y)).map_err(&e)?;
         x -= 40;
-        band.draw(&PathElement::new(vec![(x, y + 11), (x + 32, y + 11)], *line)).map_err(&e)?;
+        band.draw(&PathElement::new(
+            vec![(x, y + 11), (x + 32, y + 11)],
+            *line,
+        ))
+        .map_err(&e)?;
         x -= 28;
     }
     Ok(body)
 }
 
 fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
-    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    });
     if !lo.is_finite() || !hi.is_finite() {
         return (-1.0, 1.0);
     }
@@ -146,13 +176,23 @@ fn padded((lo, hi): (f64, f64)) -> (f64, f64) {
 type Curve = (Vec<(f64, f64)>, ShapeStyle);
 
 /// Stacked panels sharing the time axis: `panels[i]` is (y label, curves); one legend on top.
-fn stacked(path: &Path, title: &str, legend: &[(String, ShapeStyle)], panels: &[(String, Vec<Curve>)], height_per_panel: u32) -> Result<(), String> {
+fn stacked(
+    path: &Path,
+    title: &str,
+    legend: &[(String, ShapeStyle)],
+    panels: &[(String, Vec<Curve>)],
+    height_per_panel: u32,
+) -> Result<(), String> {
     let e = err(path);
     let h = 64 + 30 + height_per_panel * panels.len() as u32;
     let root = BitMapBackend::new(path, (1400, h)).into_drawing_area();
     root.fill(&WHITE).map_err(&e)?;
     let body = title_band(&root, path, title, legend)?;
-    let (t0, t1) = range(panels.iter().flat_map(|p| p.1.iter().flat_map(|c| c.0.iter().map(|q| q.0))));
+    let (t0, t1) = range(
+        panels
+            .iter()
+            .flat_map(|p| p.1.iter().flat_map(|c| c.0.iter().map(|q| q.0))),
+    );
     let areas = body.split_evenly((panels.len(), 1));
     for (i, (area, (ylabel, curves))) in areas.iter().zip(panels).enumerate() {
         let (y0, y1) = padded(range(curves.iter().flat_map(|c| c.0.iter().map(|q| q.1))));
@@ -179,7 +219,9 @@ fn stacked(path: &Path, title: &str, legend: &[(String, ShapeStyle)], panels: &[
         }
         mesh.draw().map_err(&e)?;
         for (pts, style) in curves {
-            chart.draw_series(LineSeries::new(pts.iter().copied(), *style)).map_err(&e)?;
+            chart
+                .draw_series(LineSeries::new(pts.iter().copied(), *style))
+                .map_err(&e)?;
         }
     }
     root.present().map_err(&e)?;
@@ -194,14 +236,31 @@ fn m_hat_figure(path: &Path, scenario: &str, logs: &[&Series], k_ffc: f64) -> Re
     // The true mass is a wide pale band, so K_ffc's dashed line stays visible on top of it.
     let truth_style = RGBColor(150, 210, 150).stroke_width(7);
     let truth = logs.iter().map(|s| &s.m_true).find(|m| !m.is_empty());
-    let mut legend: Vec<(String, ShapeStyle)> = logs.iter().enumerate().map(|(i, s)| (format!("estimate, {}", s.label), colour(&s.label, i).stroke_width(3))).collect();
+    let mut legend: Vec<(String, ShapeStyle)> = logs
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            (
+                format!("estimate, {}", s.label),
+                colour(&s.label, i).stroke_width(3),
+            )
+        })
+        .collect();
     legend.push((format!("K_ffc = {k_ffc} kg"), grey));
     if truth.is_some() {
         legend.push(("true M_tot".into(), truth_style));
     }
-    let body = title_band(&root, path, &format!("Moving mass estimate, {scenario}"), &legend)?;
+    let body = title_band(
+        &root,
+        path,
+        &format!("Moving mass estimate, {scenario}"),
+        &legend,
+    )?;
     let (t0, t1) = range(logs.iter().flat_map(|s| s.t.iter().copied()));
-    let values = logs.iter().flat_map(|s| s.m_hat.iter().chain(s.m_true.iter()).map(|p| p.1)).chain([k_ffc]);
+    let values = logs
+        .iter()
+        .flat_map(|s| s.m_hat.iter().chain(s.m_true.iter()).map(|p| p.1))
+        .chain([k_ffc]);
     let (y0, y1) = padded(range(values));
     let mut chart = ChartBuilder::on(&body)
         .margin_left(15)
@@ -224,43 +283,72 @@ fn m_hat_figure(path: &Path, scenario: &str, logs: &[&Series], k_ffc: f64) -> Re
         .draw()
         .map_err(&e)?;
     if let Some(truth) = truth {
-        chart.draw_series(LineSeries::new(truth.iter().copied(), truth_style)).map_err(&e)?;
+        chart
+            .draw_series(LineSeries::new(truth.iter().copied(), truth_style))
+            .map_err(&e)?;
     }
-    chart.draw_series(DashedLineSeries::new(vec![(t0, k_ffc), (t1, k_ffc)], 14, 8, grey)).map_err(&e)?;
+    chart
+        .draw_series(DashedLineSeries::new(
+            vec![(t0, k_ffc), (t1, k_ffc)],
+            14,
+            8,
+            grey,
+        ))
+        .map_err(&e)?;
     for (i, s) in logs.iter().enumerate() {
-        chart.draw_series(LineSeries::new(s.m_hat.iter().copied(), colour(&s.label, i).stroke_width(2))).map_err(&e)?;
+        chart
+            .draw_series(LineSeries::new(
+                s.m_hat.iter().copied(),
+                colour(&s.label, i).stroke_width(2),
+            ))
+            .map_err(&e)?;
     }
     root.present().map_err(&e)?;
     Ok(())
 }
 
 fn default_k_ffc() -> Result<f64, String> {
-    let (_, c) = r4_config::ConfigSource::new(None).controller("feedforward").map_err(|e| e.to_string())?;
+    let (_, c) = r4_config::ConfigSource::new(None)
+        .controller("feedforward")
+        .map_err(|e| e.to_string())?;
     match c {
         r4_config::ControllerConfig::Feedforward(p) => Ok(p.k_ffc),
-        _ => Err("the shipped `feedforward` controller is not a feedforward law: give --k-ffc".into()),
+        _ => Err(
+            "the shipped `feedforward` controller is not a feedforward law: give --k-ffc".into(),
+        ),
     }
 }
 
 pub fn main(a: PlotArgs) -> Result<(), String> {
     // A font registered twice is only replaced: harmless.
-    plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).map_err(|_| "the bundled DejaVu Sans font does not load".to_string())?;
+    plotters::style::register_font(FAMILY, FontStyle::Normal, FONT)
+        .map_err(|_| "the bundled DejaVu Sans font does not load".to_string())?;
     let k_ffc = match a.k_ffc {
         Some(k) => k,
         None => default_k_ffc()?,
     };
-    std::fs::create_dir_all(&a.out).map_err(|e| format!("Cannot create the figure folder {}: {e}.", a.out.display()))?;
+    std::fs::create_dir_all(&a.out)
+        .map_err(|e| format!("Cannot create the figure folder {}: {e}.", a.out.display()))?;
     let mut by_scenario: BTreeMap<String, Vec<Series>> = BTreeMap::new();
     for set in group(&a.files)? {
         let (scenario, s) = load(&set)?;
         by_scenario.entry(scenario).or_default().push(s);
     }
     for (scenario, logs) in &by_scenario {
-        let legend: Vec<(String, ShapeStyle)> = logs.iter().enumerate().map(|(i, s)| (s.label.clone(), colour(&s.label, i).stroke_width(3))).collect();
+        let legend: Vec<(String, ShapeStyle)> = logs
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (s.label.clone(), colour(&s.label, i).stroke_width(3)))
+            .collect();
         let curves = |f: &dyn Fn(&Series) -> Vec<f64>| -> Vec<Curve> {
             logs.iter()
                 .enumerate()
-                .map(|(i, s)| (s.t.iter().copied().zip(f(s)).collect(), colour(&s.label, i).stroke_width(2)))
+                .map(|(i, s)| {
+                    (
+                        s.t.iter().copied().zip(f(s)).collect(),
+                        colour(&s.label, i).stroke_width(2),
+                    )
+                })
                 .collect()
         };
         let panels: Vec<_> = ["x", "y", "z"]
@@ -269,11 +357,30 @@ pub fn main(a: PlotArgs) -> Result<(), String> {
             .map(|(i, ax)| (format!("{ax}_d − {ax} [mm]"), curves(&|s| s.e[i].clone())))
             .collect();
         let p = a.out.join(format!("tracking-error-{scenario}.png"));
-        stacked(&p, &format!("Tracking error, {scenario}"), &legend, &panels, 290)?;
+        stacked(
+            &p,
+            &format!("Tracking error, {scenario}"),
+            &legend,
+            &panels,
+            290,
+        )?;
         println!("{}", p.display());
-        let panels: Vec<_> = (0..4).map(|i| (format!("Γ{} [N·m]", i + 1), curves(&|s| s.torque[i].clone()))).collect();
+        let panels: Vec<_> = (0..4)
+            .map(|i| {
+                (
+                    format!("Γ{} [N·m]", i + 1),
+                    curves(&|s| s.torque[i].clone()),
+                )
+            })
+            .collect();
         let p = a.out.join(format!("torques-{scenario}.png"));
-        stacked(&p, &format!("Motor torques applied, {scenario}"), &legend, &panels, 240)?;
+        stacked(
+            &p,
+            &format!("Motor torques applied, {scenario}"),
+            &legend,
+            &panels,
+            240,
+        )?;
         println!("{}", p.display());
         let estimating: Vec<&Series> = logs.iter().filter(|s| !s.m_hat.is_empty()).collect();
         if !estimating.is_empty() {
@@ -292,9 +399,15 @@ pub type Distribution = (String, Vec<(u64, u64)>);
 /// Complementary cumulative distribution on log–log axes: for each latency x, the fraction of
 /// samples at or above x. The tails, where real-time stacks differ, get most of the figure.
 pub fn latency_figure(path: &Path, title: &str, series: &[Distribution]) -> Result<(), String> {
-    plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).map_err(|_| "the bundled DejaVu Sans font does not load".to_string())?;
+    plotters::style::register_font(FAMILY, FontStyle::Normal, FONT)
+        .map_err(|_| "the bundled DejaVu Sans font does not load".to_string())?;
     let e = err(path);
-    let palette = [RGBColor(214, 39, 40), RGBColor(31, 119, 180), RGBColor(44, 160, 44), RGBColor(255, 127, 14)];
+    let palette = [
+        RGBColor(214, 39, 40),
+        RGBColor(31, 119, 180),
+        RGBColor(44, 160, 44),
+        RGBColor(255, 127, 14),
+    ];
     let curves: Vec<(Vec<(f64, f64)>, ShapeStyle)> = series
         .iter()
         .enumerate()
@@ -321,12 +434,22 @@ pub fn latency_figure(path: &Path, title: &str, series: &[Distribution]) -> Resu
     let legend: Vec<(String, ShapeStyle)> = series
         .iter()
         .zip(curves.iter())
-        .map(|((label, h), c)| (format!("{label} (n = {})", h.iter().map(|b| b.1).sum::<u64>()), c.1))
+        .map(|((label, h), c)| {
+            (
+                format!("{label} (n = {})", h.iter().map(|b| b.1).sum::<u64>()),
+                c.1,
+            )
+        })
         .collect();
     let body = title_band(&root, path, title, &legend)?;
     let xs = curves.iter().flat_map(|c| c.0.iter().map(|p| p.0));
-    let (x_lo, x_hi) = xs.fold((f64::INFINITY, 0.0f64), |(lo, hi), x| (lo.min(x), hi.max(x)));
-    let y_lo = curves.iter().flat_map(|c| c.0.iter().map(|p| p.1)).fold(1.0f64, f64::min);
+    let (x_lo, x_hi) = xs.fold((f64::INFINITY, 0.0f64), |(lo, hi), x| {
+        (lo.min(x), hi.max(x))
+    });
+    let y_lo = curves
+        .iter()
+        .flat_map(|c| c.0.iter().map(|p| p.1))
+        .fold(1.0f64, f64::min);
     let mut chart = ChartBuilder::on(&body)
         .margin_left(15)
         .margin_right(40)
@@ -334,7 +457,10 @@ pub fn latency_figure(path: &Path, title: &str, series: &[Distribution]) -> Resu
         .margin_bottom(10)
         .x_label_area_size(60)
         .y_label_area_size(110)
-        .build_cartesian_2d((x_lo * 0.8..x_hi * 1.25).log_scale(), (y_lo * 0.5..1.5).log_scale())
+        .build_cartesian_2d(
+            (x_lo * 0.8..x_hi * 1.25).log_scale(),
+            (y_lo * 0.5..1.5).log_scale(),
+        )
         .map_err(&e)?;
     chart
         .configure_mesh()
@@ -362,7 +488,9 @@ pub fn latency_figure(path: &Path, title: &str, series: &[Distribution]) -> Resu
             }
             stairs.push((x, y));
         }
-        chart.draw_series(LineSeries::new(stairs, *style)).map_err(&e)?;
+        chart
+            .draw_series(LineSeries::new(stairs, *style))
+            .map_err(&e)?;
     }
     root.present().map_err(&e)?;
     Ok(())

@@ -8,10 +8,12 @@
 use std::collections::{HashMap, VecDeque};
 use std::time::Duration;
 
-use r4_bus::{segment, Bus, Command, DriverStatus, Name, Reference, State, Subscriber, TickLog, Topic, Truth};
+use r4_bus::{
+    Bus, Command, DriverStatus, Name, Reference, State, Subscriber, TickLog, Topic, Truth, segment,
+};
 use r4_metrics::Report;
-use r4_stack::sim::RunRecorder;
 use r4_stack::ReferenceWindow;
+use r4_stack::sim::RunRecorder;
 
 const DEEP: usize = r4_bus::services::DEEP_BUFFER;
 /// Sleep between two drains: the queues (DEEP samples each) absorb far more.
@@ -89,7 +91,11 @@ impl TickAssembler {
         self.pending.push_back(*s);
         while self.pending.len() >= 2 {
             let s = self.pending.pop_front().unwrap_or_default();
-            let applied = self.pending.front().map(|n| n.torque_prev).unwrap_or_default();
+            let applied = self
+                .pending
+                .front()
+                .map(|n| n.torque_prev)
+                .unwrap_or_default();
             self.complete(&s, &applied, &mut on_tick);
         }
     }
@@ -105,13 +111,23 @@ impl TickAssembler {
             Some(r) => *r,
             None => {
                 self.missing_references += 1;
-                Reference { tick: k, segment: segment::HOLD, ..Default::default() }
+                Reference {
+                    tick: k,
+                    segment: segment::HOLD,
+                    ..Default::default()
+                }
             }
         };
         let active = self.cmds.remove(&(k, s.active));
         self.cmds.retain(|(t, _), _| *t > k);
         let truth = self.truth.remove(&k);
-        on_tick(&Tick { state: s, reference: &reference, applied, active: active.as_ref(), truth: truth.as_ref() });
+        on_tick(&Tick {
+            state: s,
+            reference: &reference,
+            applied,
+            active: active.as_ref(),
+            truth: truth.as_ref(),
+        });
         self.next_tick = k + 1;
     }
 }
@@ -133,9 +149,13 @@ impl Recorder {
     pub fn new(bus: &Bus, rec: RunRecorder) -> Result<Recorder, String> {
         let e = |e: r4_bus::BusError| e.to_string();
         Ok(Recorder {
-            log: bus.subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size).map_err(e)?,
+            log: bus
+                .subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)
+                .map_err(e)?,
             refs: bus.subscriber::<Reference>(DEEP).map_err(e)?,
-            statuses: bus.subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size).map_err(e)?,
+            statuses: bus
+                .subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size)
+                .map_err(e)?,
             asm: TickAssembler::new(),
             rec: Some(rec),
             gaps: 0,
@@ -170,9 +190,13 @@ impl Recorder {
                 b.commands().iter().for_each(|c| asm.command(c));
             })
             .map_err(|e| e.to_string())?;
-        self.refs.drain(|r| asm.reference(r)).map_err(|e| e.to_string())?;
+        self.refs
+            .drain(|r| asm.reference(r))
+            .map_err(|e| e.to_string())?;
         let last = &mut self.last_status;
-        self.statuses.drain(|s| *last = Some(*s)).map_err(|e| e.to_string())?;
+        self.statuses
+            .drain(|s| *last = Some(*s))
+            .map_err(|e| e.to_string())?;
         for s in new_states {
             let rec = &mut self.rec;
             self.asm.state(&s, |t| {
@@ -187,7 +211,11 @@ impl Recorder {
     }
 
     /// Pumps until `done` holds or `limit` has passed; returns whether it holds.
-    pub fn pump_until(&mut self, limit: Duration, mut done: impl FnMut(&Recorder) -> bool) -> Result<bool, String> {
+    pub fn pump_until(
+        &mut self,
+        limit: Duration,
+        mut done: impl FnMut(&Recorder) -> bool,
+    ) -> Result<bool, String> {
         let t0 = std::time::Instant::now();
         while !done(self) {
             if t0.elapsed() >= limit {
@@ -199,6 +227,8 @@ impl Recorder {
     }
 
     pub fn finish(&mut self, scenario: &str, controller: &str, peak_accel: f64) -> Option<Report> {
-        self.rec.take().map(|r| r.finish(scenario, controller, peak_accel))
+        self.rec
+            .take()
+            .map(|r| r.finish(scenario, controller, peak_accel))
     }
 }

@@ -11,9 +11,9 @@ use std::path::PathBuf;
 use clap::Args;
 use r4_bus::Name;
 use r4_logger::format::{self, Decoded};
-use r4_logger::read::{header_metadata, read_log, LogInfo};
+use r4_logger::read::{LogInfo, header_metadata, read_log};
 use r4_metrics::Report;
-use r4_stack::sim::{with_cycles, RunRecorder};
+use r4_stack::sim::{RunRecorder, with_cycles};
 
 use crate::recorder::{Tick, TickAssembler};
 
@@ -37,7 +37,11 @@ pub struct LogSet {
 impl LogSet {
     /// A short label: the first part's file name without `.mcap`.
     pub fn label(&self) -> String {
-        self.parts.first().and_then(|p| p.file_stem()).map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+        self.parts
+            .first()
+            .and_then(|p| p.file_stem())
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
     }
 }
 
@@ -50,7 +54,11 @@ pub fn group(files: &[PathBuf]) -> Result<Vec<LogSet>, String> {
     for f in files {
         let meta = header_metadata(f)?;
         let epoch = meta.as_ref().and_then(|m| m.get("logger_epoch").cloned());
-        let part = meta.as_ref().and_then(|m| m.get("part")).and_then(|p| p.parse().ok()).unwrap_or(0);
+        let part = meta
+            .as_ref()
+            .and_then(|m| m.get("part"))
+            .and_then(|p| p.parse().ok())
+            .unwrap_or(0);
         match sets.iter_mut().find(|(e, _)| e.is_some() && *e == epoch) {
             Some((_, parts)) => parts.push((part, f.clone())),
             None => sets.push((epoch, vec![(part, f.clone())])),
@@ -60,7 +68,9 @@ pub fn group(files: &[PathBuf]) -> Result<Vec<LogSet>, String> {
         .into_iter()
         .map(|(_, mut parts)| {
             parts.sort_by_key(|(p, _)| *p);
-            LogSet { parts: parts.into_iter().map(|(_, f)| f).collect() }
+            LogSet {
+                parts: parts.into_iter().map(|(_, f)| f).collect(),
+            }
         })
         .collect())
 }
@@ -82,11 +92,19 @@ pub struct Scan {
 impl Scan {
     /// Samples the logger lost (its closing counts of the last part), if it said.
     pub fn logger_lost(&self) -> Option<u64> {
-        self.infos.last()?.last_meta(format::META_LOGGER)?.get("lost_total")?.parse().ok()
+        self.infos
+            .last()?
+            .last_meta(format::META_LOGGER)?
+            .get("lost_total")?
+            .parse()
+            .ok()
     }
 
     pub fn cut_off(&self) -> Vec<String> {
-        self.infos.iter().filter_map(|i| i.cut_off.clone()).collect()
+        self.infos
+            .iter()
+            .filter_map(|i| i.cut_off.clone())
+            .collect()
     }
 }
 
@@ -107,10 +125,20 @@ pub fn scan(set: &LogSet) -> Result<Scan, String> {
             }
         })?);
     }
-    let head = infos.first().and_then(|i| i.meta(format::META_LOG)).cloned().unwrap_or_default();
-    let dt_ns: u64 = head.get("dt_ns").and_then(|v| v.parse().ok()).unwrap_or(100_000);
+    let head = infos
+        .first()
+        .and_then(|i| i.meta(format::META_LOG))
+        .cloned()
+        .unwrap_or_default();
+    let dt_ns: u64 = head
+        .get("dt_ns")
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(100_000);
     Ok(Scan {
-        scenario: head.get("scenario").cloned().unwrap_or_else(|| "unknown".into()),
+        scenario: head
+            .get("scenario")
+            .cloned()
+            .unwrap_or_else(|| "unknown".into()),
         namespace: head.get("namespace").cloned().unwrap_or_default(),
         dt: dt_ns as f64 * 1e-9,
         cycles: cycles.max(1),
@@ -121,7 +149,10 @@ pub fn scan(set: &LogSet) -> Result<Scan, String> {
 
 /// Feeds every message of a log, part after part, through a [`TickAssembler`]; `on_tick` sees
 /// each complete tick in order. Returns the assembler (its gap counts).
-pub fn for_each_tick(set: &LogSet, mut on_tick: impl FnMut(&Tick<'_>)) -> Result<TickAssembler, String> {
+pub fn for_each_tick(
+    set: &LogSet,
+    mut on_tick: impl FnMut(&Tick<'_>),
+) -> Result<TickAssembler, String> {
     let mut asm = TickAssembler::new();
     for p in &set.parts {
         read_log(p, |_, _, m| match m {
@@ -159,7 +190,10 @@ pub struct Analysis {
 impl Analysis {
     /// The first switch between two controllers: (incoming, tick).
     pub fn swap(&self) -> Option<(String, u64)> {
-        self.segments.windows(2).find(|w| w[0].controller != HOLD && w[1].controller != HOLD).map(|w| (w[1].controller.clone(), w[1].first_tick))
+        self.segments
+            .windows(2)
+            .find(|w| w[0].controller != HOLD && w[1].controller != HOLD)
+            .map(|w| (w[1].controller.clone(), w[1].first_tick))
     }
 }
 
@@ -167,7 +201,11 @@ impl Analysis {
 pub const HOLD: &str = "hold";
 
 fn controller_label(n: &Name) -> String {
-    if n.is_none() { HOLD.to_string() } else { n.as_str().to_string() }
+    if n.is_none() {
+        HOLD.to_string()
+    } else {
+        n.as_str().to_string()
+    }
 }
 
 /// The scenario a `RunRecorder` is built from. It takes only the number of cycles from it (for
@@ -204,11 +242,19 @@ pub fn analyse(set: &LogSet) -> Result<Analysis, String> {
     })?;
     let controller = first_active.unwrap_or_else(|| HOLD.to_string());
     if asm.ticks() == 0 {
-        return Err(format!("{} holds no complete tick (a State and the next one): nothing to report.", set.label()));
+        return Err(format!(
+            "{} holds no complete tick (a State and the next one): nothing to report.",
+            set.label()
+        ));
     }
     let segments = segs
         .into_iter()
-        .map(|(c, a, b, r)| Segment { report: r.finish(&scan.scenario, &c, scan.peak_accel), controller: c, first_tick: a, last_tick: b })
+        .map(|(c, a, b, r)| Segment {
+            report: r.finish(&scan.scenario, &c, scan.peak_accel),
+            controller: c,
+            first_tick: a,
+            last_tick: b,
+        })
         .collect();
     Ok(Analysis {
         label: set.label(),
@@ -234,7 +280,14 @@ fn report_value(r: &Report, swap: Option<(String, u64)>) -> serde_json::Value {
 pub fn analysis_json(a: &Analysis) -> serde_json::Value {
     let mut v = report_value(&a.whole, a.swap());
     if let Some(o) = v.as_object_mut() {
-        o.insert("files".into(), a.files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().into());
+        o.insert(
+            "files".into(),
+            a.files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .into(),
+        );
         o.insert("namespace".into(), a.scan.namespace.clone().into());
         o.insert("logger_lost_samples".into(), a.scan.logger_lost().into());
         o.insert("state_gaps".into(), a.state_gaps.into());
@@ -261,7 +314,9 @@ pub fn analysis_json(a: &Analysis) -> serde_json::Value {
 
 /// Columns a string takes in a terminal: combining marks (the hat of M̂) take none.
 fn width(s: &str) -> usize {
-    s.chars().filter(|c| !('\u{300}'..='\u{36f}').contains(c)).count()
+    s.chars()
+        .filter(|c| !('\u{300}'..='\u{36f}').contains(c))
+        .count()
 }
 
 fn mm(v: f64) -> String {
@@ -271,21 +326,35 @@ fn mm(v: f64) -> String {
 /// Prints columns side by side: a header row per entry of `head`, then one row per metric.
 fn table(title: &str, head: &[(&str, Vec<String>)], cols: &[&Report]) {
     let w = cols.iter().map(|_| 0).collect::<Vec<usize>>();
-    let mut rows: Vec<(String, Vec<String>)> = head.iter().map(|(k, v)| (k.to_string(), v.clone())).collect();
+    let mut rows: Vec<(String, Vec<String>)> = head
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.clone()))
+        .collect();
     let add = |rows: &mut Vec<(String, Vec<String>)>, name: &str, f: &dyn Fn(&Report) -> String| {
         rows.push((name.to_string(), cols.iter().map(|r| f(r)).collect()));
     };
     add(&mut rows, "RMSE x [mm]", &|r| mm(r.rmse_m.x));
     add(&mut rows, "RMSE y [mm]", &|r| mm(r.rmse_m.y));
     add(&mut rows, "RMSE z [mm]", &|r| mm(r.rmse_m.z));
-    add(&mut rows, "RMSE total, eq. 10 [mm]", &|r| mm(r.rmse_m.total.unwrap_or(0.0)));
+    add(&mut rows, "RMSE total, eq. 10 [mm]", &|r| {
+        mm(r.rmse_m.total.unwrap_or(0.0))
+    });
     add(&mut rows, "peak-to-peak x [mm]", &|r| mm(r.p2p_m.x));
     add(&mut rows, "peak-to-peak y [mm]", &|r| mm(r.p2p_m.y));
     add(&mut rows, "peak-to-peak z [mm]", &|r| mm(r.p2p_m.z));
-    add(&mut rows, "peak torque [N·m]", &|r| format!("{:.2}", r.peak_torque_nm));
-    add(&mut rows, "M̂_tot last-cycle mean [kg]", &|r| r.m_hat_last_cycle_mean_kg.map_or("-".into(), |m| format!("{m:.4}")));
-    add(&mut rows, "ticks (tracked)", &|r| format!("{} ({})", r.ticks, r.tracked_ticks));
-    add(&mut rows, "trace sha256", &|r| r.trace_sha256.chars().take(16).collect());
+    add(&mut rows, "peak torque [N·m]", &|r| {
+        format!("{:.2}", r.peak_torque_nm)
+    });
+    add(&mut rows, "M̂_tot last-cycle mean [kg]", &|r| {
+        r.m_hat_last_cycle_mean_kg
+            .map_or("-".into(), |m| format!("{m:.4}"))
+    });
+    add(&mut rows, "ticks (tracked)", &|r| {
+        format!("{} ({})", r.ticks, r.tracked_ticks)
+    });
+    add(&mut rows, "trace sha256", &|r| {
+        r.trace_sha256.chars().take(16).collect()
+    });
     let mut widths = w;
     for (_, vals) in &rows {
         for (i, v) in vals.iter().enumerate() {
@@ -295,8 +364,16 @@ fn table(title: &str, head: &[(&str, Vec<String>)], cols: &[&Report]) {
     let label_w = rows.iter().map(|(k, _)| width(k)).max().unwrap_or(0);
     println!("{title}");
     for (k, vals) in &rows {
-        let cells: Vec<String> = vals.iter().zip(&widths).map(|(v, w)| format!("{}{v}", " ".repeat(w - width(v)))).collect();
-        println!("  {k}{}  {}", " ".repeat(label_w - width(k)), cells.join("  "));
+        let cells: Vec<String> = vals
+            .iter()
+            .zip(&widths)
+            .map(|(v, w)| format!("{}{v}", " ".repeat(w - width(v))))
+            .collect();
+        println!(
+            "  {k}{}  {}",
+            " ".repeat(label_w - width(k)),
+            cells.join("  ")
+        );
     }
 }
 
@@ -308,14 +385,24 @@ pub fn main(a: ReportArgs) -> Result<(), String> {
     }
     if a.json {
         let vals: Vec<_> = all.iter().map(analysis_json).collect();
-        let out = if vals.len() == 1 { vals.into_iter().next().unwrap_or_default() } else { serde_json::Value::Array(vals) };
-        println!("{}", serde_json::to_string(&out).map_err(|e| e.to_string())?);
+        let out = if vals.len() == 1 {
+            vals.into_iter().next().unwrap_or_default()
+        } else {
+            serde_json::Value::Array(vals)
+        };
+        println!(
+            "{}",
+            serde_json::to_string(&out).map_err(|e| e.to_string())?
+        );
         return Ok(());
     }
     let cols: Vec<&Report> = all.iter().map(|a| &a.whole).collect();
     let head = vec![
         ("log", all.iter().map(|a| a.label.clone()).collect()),
-        ("scenario", all.iter().map(|a| a.whole.scenario.clone()).collect()),
+        (
+            "scenario",
+            all.iter().map(|a| a.whole.scenario.clone()).collect(),
+        ),
         (
             "controller",
             all.iter()
@@ -326,7 +413,11 @@ pub fn main(a: ReportArgs) -> Result<(), String> {
                 .collect(),
         ),
     ];
-    table("Tracking error x_d − x over the moves of the cycles (paper tables IV and V)", &head, &cols);
+    table(
+        "Tracking error x_d − x over the moves of the cycles (paper tables IV and V)",
+        &head,
+        &cols,
+    );
     for a in &all {
         let mut notes = Vec::new();
         if let Some(l) = a.scan.logger_lost().filter(|&l| l > 0) {
@@ -336,7 +427,10 @@ pub fn main(a: ReportArgs) -> Result<(), String> {
             notes.push(format!("{} State ticks missing", a.state_gaps));
         }
         if a.missing_references > 0 {
-            notes.push(format!("{} ticks without a Reference", a.missing_references));
+            notes.push(format!(
+                "{} ticks without a Reference",
+                a.missing_references
+            ));
         }
         notes.extend(a.scan.cut_off());
         if !notes.is_empty() {
@@ -347,10 +441,23 @@ pub fn main(a: ReportArgs) -> Result<(), String> {
         println!();
         let cols: Vec<&Report> = a.segments.iter().map(|s| &s.report).collect();
         let head = vec![
-            ("controller", a.segments.iter().map(|s| s.controller.clone()).collect()),
-            ("ticks", a.segments.iter().map(|s| format!("{}..={}", s.first_tick, s.last_tick)).collect()),
+            (
+                "controller",
+                a.segments.iter().map(|s| s.controller.clone()).collect(),
+            ),
+            (
+                "ticks",
+                a.segments
+                    .iter()
+                    .map(|s| format!("{}..={}", s.first_tick, s.last_tick))
+                    .collect(),
+            ),
         ];
-        table(&format!("{}: per controller segment", a.label), &head, &cols);
+        table(
+            &format!("{}: per controller segment", a.label),
+            &head,
+            &cols,
+        );
     }
     Ok(())
 }

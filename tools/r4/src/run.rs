@@ -13,7 +13,7 @@ use r4_stack::sim::{RunRecorder, Simulation};
 
 use crate::logger_link::LoggerLink;
 use crate::recorder::Recorder;
-use crate::sim::{load_spec, print_table, report_json, ScenarioArgs};
+use crate::sim::{ScenarioArgs, load_spec, print_table, report_json};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Mode {
@@ -50,7 +50,9 @@ struct Daemon {
 
 fn bin_dir() -> Result<PathBuf, String> {
     let exe = std::env::current_exe().map_err(|e| format!("cannot find the r4 binary: {e}"))?;
-    exe.parent().map(Path::to_path_buf).ok_or_else(|| "the r4 binary has no directory".into())
+    exe.parent()
+        .map(Path::to_path_buf)
+        .ok_or_else(|| "the r4 binary has no directory".into())
 }
 
 fn spawn(dir: &Path, bin: &str, label: String, args: &[String]) -> Result<Daemon, String> {
@@ -61,7 +63,9 @@ fn spawn(dir: &Path, bin: &str, label: String, args: &[String]) -> Result<Daemon
         // The children's progress logs would drown the table; warnings and errors still show.
         cmd.env("RUST_LOG", "warn");
     }
-    let child = cmd.spawn().map_err(|e| format!("cannot start {label} ({}): {e}", path.display()))?;
+    let child = cmd
+        .spawn()
+        .map_err(|e| format!("cannot start {label} ({}): {e}", path.display()))?;
     Ok(Daemon { label, child })
 }
 
@@ -82,11 +86,16 @@ fn stop_all(daemons: &mut [Daemon]) -> Vec<String> {
                     }
                     break;
                 }
-                Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(10)),
+                Ok(None) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(10))
+                }
                 _ => {
                     let _ = d.child.kill();
                     let _ = d.child.wait();
-                    failures.push(format!("{} did not stop on SIGTERM and was killed", d.label));
+                    failures.push(format!(
+                        "{} did not stop on SIGTERM and was killed",
+                        d.label
+                    ));
                     break;
                 }
             }
@@ -105,10 +114,21 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     r4_rt::signals::install()?;
 
     let bus = Bus::open(&a.namespace, "r4-run").map_err(|e| e.to_string())?;
-    let mut rec = Recorder::new(&bus, RunRecorder::new(&r4_stack::sim::with_cycles(&spec.scenario, spec.cycles), spec.robot.dt()))?;
+    let mut rec = Recorder::new(
+        &bus,
+        RunRecorder::new(
+            &r4_stack::sim::with_cycles(&spec.scenario, spec.cycles),
+            spec.robot.dt(),
+        ),
+    )?;
 
     let dir = bin_dir()?;
-    let mut common = vec!["--namespace".to_string(), a.namespace.clone(), "--scenario".into(), a.s.scenario.clone()];
+    let mut common = vec![
+        "--namespace".to_string(),
+        a.namespace.clone(),
+        "--scenario".into(),
+        a.s.scenario.clone(),
+    ];
     if let Some(d) = &a.s.config.config_dir {
         common.push("--config-dir".into());
         common.push(d.display().to_string());
@@ -129,7 +149,12 @@ pub fn main(a: RunArgs) -> Result<(), String> {
         for (n, _) in &spec.controllers {
             let mut args = common.clone();
             args.extend(["--name".into(), controller_arg(&a.s, n)]);
-            daemons.push(spawn(&dir, "r4-controller", format!("r4-controller ({n})"), &args)?);
+            daemons.push(spawn(
+                &dir,
+                "r4-controller",
+                format!("r4-controller ({n})"),
+                &args,
+            )?);
         }
         let mut args = common.clone();
         if let Some(c) = spec.cycles {
@@ -141,7 +166,14 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             Mode::Lockstep => "lockstep",
             Mode::Realtime => "realtime",
         };
-        args.extend(["--mode".into(), mode.into(), "--ticks".into(), ticks.to_string(), "--activate".into(), names[0].clone()]);
+        args.extend([
+            "--mode".into(),
+            mode.into(),
+            "--ticks".into(),
+            ticks.to_string(),
+            "--activate".into(),
+            names[0].clone(),
+        ]);
         if a.mode == Mode::Lockstep {
             args.extend(["--expect".into(), names.join(",")]);
         }
@@ -149,7 +181,12 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             args.extend(["--histograms-out".into(), h.display().to_string()]);
         }
         for (tick, to, blend) in &spec.swaps {
-            args.extend(["--swap-to".into(), to.clone(), "--swap-at-tick".into(), tick.to_string()]);
+            args.extend([
+                "--swap-to".into(),
+                to.clone(),
+                "--swap-at-tick".into(),
+                tick.to_string(),
+            ]);
             if let Some(b) = blend {
                 args.extend(["--blend-ticks".into(), b.to_string()]);
             }
@@ -201,17 +238,31 @@ pub fn main(a: RunArgs) -> Result<(), String> {
                 break;
             }
             if !rec.pump_until(Duration::from_millis(500), |r| r.ticks() >= ticks)? {
-                failure = Some(format!("the driver ended at tick {} of {ticks}", rec.ticks()));
+                failure = Some(format!(
+                    "the driver ended at tick {} of {ticks}",
+                    rec.ticks()
+                ));
             }
             break;
         }
         if t0.elapsed() > Duration::from_secs(a.timeout_s) {
-            failure = Some(format!("the run did not finish within {} s (tick {} of {ticks})", a.timeout_s, rec.ticks()));
+            failure = Some(format!(
+                "the run did not finish within {} s (tick {} of {ticks})",
+                a.timeout_s,
+                rec.ticks()
+            ));
             break;
         }
-        if progress && t0.elapsed() > Duration::from_secs(1) && last_print.elapsed() > Duration::from_millis(200) {
+        if progress
+            && t0.elapsed() > Duration::from_secs(1)
+            && last_print.elapsed() > Duration::from_millis(200)
+        {
             last_print = Instant::now();
-            eprint!("\r  tick {}/{ticks} ({:.0} %)  ", rec.ticks(), 100.0 * rec.ticks() as f64 / ticks as f64);
+            eprint!(
+                "\r  tick {}/{ticks} ({:.0} %)  ",
+                rec.ticks(),
+                100.0 * rec.ticks() as f64 / ticks as f64
+            );
             let _ = std::io::stderr().flush();
         }
     }
@@ -220,7 +271,9 @@ pub fn main(a: RunArgs) -> Result<(), String> {
         eprint!("\r{:40}\r", "");
     }
     // The driver's final status comes with its last State.
-    rec.pump_until(Duration::from_millis(100), |r| r.last_status.is_some_and(|s| s.tick >= ticks))?;
+    rec.pump_until(Duration::from_millis(100), |r| {
+        r.last_status.is_some_and(|s| s.tick >= ticks)
+    })?;
     sample_usage(&daemons, &mut usage);
     let usage: Vec<serde_json::Value> = usage.iter().map(|u| u.json(wall)).collect();
     // The logger has every sample once it has the final State; SIGTERM then finishes its file.
@@ -233,17 +286,26 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     }
     let failures = stop_all(&mut daemons);
     if let Some(f) = failure {
-        let others = if failures.is_empty() { String::new() } else { format!("; also: {}", failures.join("; ")) };
+        let others = if failures.is_empty() {
+            String::new()
+        } else {
+            format!("; also: {}", failures.join("; "))
+        };
         return Err(format!("{f}{others}"));
     }
     if !failures.is_empty() {
         return Err(failures.join("; "));
     }
     if rec.gaps > 0 {
-        return Err(format!("the recorder lost {} State samples: the metrics would be wrong", rec.gaps));
+        return Err(format!(
+            "the recorder lost {} State samples: the metrics would be wrong",
+            rec.gaps
+        ));
     }
     let scenario = &spec.scenario.name;
-    let report = rec.finish(scenario, &names[0], peak_accel).ok_or("nothing recorded")?;
+    let report = rec
+        .finish(scenario, &names[0], peak_accel)
+        .ok_or("nothing recorded")?;
     let st = rec.last_status.unwrap_or_default();
     check_run(&st, &spec, a.mode)?;
     if a.s.json {
@@ -256,7 +318,9 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             o.insert("wall_s".into(), wall.into());
             o.insert("ticks_per_s".into(), (ticks as f64 / wall).into());
             let steady = match (first_tick_at, last_tick_at) {
-                (Some((t0, k0)), Some((t1, k1))) if k1 > k0 => Some((k1 - k0) as f64 / t1.duration_since(t0).as_secs_f64()),
+                (Some((t0, k0)), Some((t1, k1))) if k1 > k0 => {
+                    Some((k1 - k0) as f64 / t1.duration_since(t0).as_secs_f64())
+                }
                 _ => None,
             };
             o.insert("steady_ticks_per_s".into(), steady.into());
@@ -264,7 +328,10 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             o.insert("lost_samples".into(), rec.gaps.into());
             o.insert("missing_references".into(), rec.missing_references.into());
             o.insert("last_swap_step_nm".into(), st.last_swap_step_nm.into());
-            o.insert("max_tracking_step_nm".into(), st.max_tracking_step_nm.into());
+            o.insert(
+                "max_tracking_step_nm".into(),
+                st.max_tracking_step_nm.into(),
+            );
             o.insert("jitter_ns".into(), serde_json::json!({"p50": st.jitter_p50_ns, "p99": st.jitter_p99_ns, "p999": st.jitter_p999_ns, "max": st.jitter_max_ns}));
             o.insert("latency_ns".into(), serde_json::json!({"p50": st.latency_p50_ns, "p99": st.latency_p99_ns, "p999": st.latency_p999_ns, "max": st.latency_max_ns}));
             o.insert("overruns".into(), st.overruns.into());
@@ -276,16 +343,35 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     } else {
         print_table(&report, &spec);
         if let (Some(f), Some(l)) = (&a.log, &logged) {
-            println!("log                  {} ({} lost)", f.display(), l.lost_total);
+            println!(
+                "log                  {} ({} lost)",
+                f.display(),
+                l.lost_total
+            );
         }
         println!();
-        println!("stack ({:?}): {} ticks in {wall:.2} s = {:.0} ticks/s; missed {}, rejected {}, saturated {}", a.mode, ticks, ticks as f64 / wall, st.missed_ticks, st.rejected_commands, st.saturated_commands);
+        println!(
+            "stack ({:?}): {} ticks in {wall:.2} s = {:.0} ticks/s; missed {}, rejected {}, saturated {}",
+            a.mode,
+            ticks,
+            ticks as f64 / wall,
+            st.missed_ticks,
+            st.rejected_commands,
+            st.saturated_commands
+        );
         if a.mode == Mode::Realtime {
             let us = |ns: u64| ns as f64 / 1e3;
             println!(
                 "  tick jitter µs p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}; state→command µs p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}; overruns {}",
-                us(st.jitter_p50_ns), us(st.jitter_p99_ns), us(st.jitter_p999_ns), us(st.jitter_max_ns),
-                us(st.latency_p50_ns), us(st.latency_p99_ns), us(st.latency_p999_ns), us(st.latency_max_ns), st.overruns
+                us(st.jitter_p50_ns),
+                us(st.jitter_p99_ns),
+                us(st.jitter_p999_ns),
+                us(st.jitter_max_ns),
+                us(st.latency_p50_ns),
+                us(st.latency_p99_ns),
+                us(st.latency_p999_ns),
+                us(st.latency_max_ns),
+                st.overruns
             );
         }
     }
@@ -295,7 +381,11 @@ pub fn main(a: RunArgs) -> Result<(), String> {
 /// Refuses results that are not the experiment asked for: a lockstep run in which the driver
 /// gave up waiting for a controller (it then held, and the numbers depend on timing), or a
 /// scheduled swap that did not take place.
-fn check_run(st: &r4_bus::DriverStatus, spec: &r4_stack::sim::SimSpec, mode: Mode) -> Result<(), String> {
+fn check_run(
+    st: &r4_bus::DriverStatus,
+    spec: &r4_stack::sim::SimSpec,
+    mode: Mode,
+) -> Result<(), String> {
     let lost: Vec<String> = st.controllers[..st.n_controllers as usize]
         .iter()
         .filter(|c| c.state == r4_bus::controller_state::LOST)
@@ -309,8 +399,17 @@ fn check_run(st: &r4_bus::DriverStatus, spec: &r4_stack::sim::SimSpec, mode: Mod
     }
     if let Some((tick, to, _)) = spec.swaps.last() {
         if st.last_swap_to.to_string() != *to || st.last_swap_tick != *tick {
-            let what = if st.last_swap_to.is_none() { "no swap took place".to_string() } else { format!("the last swap was to {} at tick {}", st.last_swap_to, st.last_swap_tick) };
-            return Err(format!("the swap to {to} at tick {tick} did not happen ({what}); the driver's warnings above say why"));
+            let what = if st.last_swap_to.is_none() {
+                "no swap took place".to_string()
+            } else {
+                format!(
+                    "the last swap was to {} at tick {}",
+                    st.last_swap_to, st.last_swap_tick
+                )
+            };
+            return Err(format!(
+                "the swap to {to} at tick {tick} did not happen ({what}); the driver's warnings above say why"
+            ));
         }
     }
     Ok(())
@@ -319,7 +418,12 @@ fn check_run(st: &r4_bus::DriverStatus, spec: &r4_stack::sim::SimSpec, mode: Mod
 /// What to pass as `--name`: the instance name, or the path the user gave for the first one.
 fn controller_arg(a: &ScenarioArgs, name: &str) -> String {
     let looks_like_path = a.controller.contains('/') || a.controller.ends_with(".toml");
-    if looks_like_path && Path::new(&a.controller).file_stem().and_then(|s| s.to_str()) == Some(name) {
+    if looks_like_path
+        && Path::new(&a.controller)
+            .file_stem()
+            .and_then(|s| s.to_str())
+            == Some(name)
+    {
         a.controller.clone()
     } else {
         name.to_string()
@@ -329,7 +433,9 @@ fn controller_arg(a: &ScenarioArgs, name: &str) -> String {
 fn wait_for_nodes(bus: &Bus, names: &[String], timeout: Duration) -> Result<(), String> {
     let t0 = Instant::now();
     loop {
-        let ready = names.iter().all(|n| bus.is_alive(&format!("controller/{n}")).unwrap_or(false))
+        let ready = names
+            .iter()
+            .all(|n| bus.is_alive(&format!("controller/{n}")).unwrap_or(false))
             && bus.is_alive("trajgen").unwrap_or(false);
         if ready {
             // Nodes exist before their ports: leave them a moment to subscribe.
@@ -337,7 +443,9 @@ fn wait_for_nodes(bus: &Bus, names: &[String], timeout: Duration) -> Result<(), 
             return Ok(());
         }
         if t0.elapsed() > timeout {
-            return Err("the controllers and the trajectory generator did not come up in time".into());
+            return Err(
+                "the controllers and the trajectory generator did not come up in time".into(),
+            );
         }
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -385,7 +493,11 @@ fn sample_usage(daemons: &[Daemon], usage: &mut Vec<Usage>) {
                 u.peak_rss_kb = peak_rss_kb;
                 u.cpu_s = cpu_s;
             }
-            None => usage.push(Usage { label: d.label.clone(), peak_rss_kb, cpu_s }),
+            None => usage.push(Usage {
+                label: d.label.clone(),
+                peak_rss_kb,
+                cpu_s,
+            }),
         }
     }
 }

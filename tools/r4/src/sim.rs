@@ -3,7 +3,7 @@
 use clap::Args;
 use r4_config::{ConfigSource, DEFAULT_CONTROLLER, DEFAULT_SCENARIO};
 use r4_metrics::Report;
-use r4_stack::sim::{run, SimSpec};
+use r4_stack::sim::{SimSpec, run};
 
 use crate::ConfigArgs;
 
@@ -43,7 +43,9 @@ pub struct SimArgs {
 pub fn load_spec(a: &ScenarioArgs) -> Result<SimSpec, String> {
     let src = ConfigSource::new(a.config.config_dir.clone());
     let robot = src.robot().map_err(|e| e.to_string())?;
-    let scenario = src.scenario(&a.scenario, &robot).map_err(|e| e.to_string())?;
+    let scenario = src
+        .scenario(&a.scenario, &robot)
+        .map_err(|e| e.to_string())?;
     if a.cycles == Some(0) {
         return Err("--cycles must be at least 1 for a run that ends".into());
     }
@@ -52,7 +54,9 @@ pub fn load_spec(a: &ScenarioArgs) -> Result<SimSpec, String> {
     if let (Some(to), Some(tick)) = (&a.swap_to, a.swap_at_tick) {
         let c = src.controller(to).map_err(|e| e.to_string())?;
         if c.0 == controllers[0].0 {
-            return Err(format!("--swap-to {to} names the controller that is already active"));
+            return Err(format!(
+                "--swap-to {to} names the controller that is already active"
+            ));
         }
         swaps.push((tick, c.0.clone(), a.blend_ticks));
         controllers.push(c);
@@ -64,14 +68,23 @@ pub fn load_spec(a: &ScenarioArgs) -> Result<SimSpec, String> {
             }
         }
     }
-    Ok(SimSpec { robot, scenario, controllers, swaps, cycles: a.cycles })
+    Ok(SimSpec {
+        robot,
+        scenario,
+        controllers,
+        swaps,
+        cycles: a.cycles,
+    })
 }
 
 pub fn main(a: SimArgs) -> Result<(), String> {
     let spec = load_spec(&a.s)?;
     let out = run(&spec)?;
     if a.s.json {
-        println!("{}", serde_json::to_string(&report_json(&out.report, &spec)).map_err(|e| e.to_string())?);
+        println!(
+            "{}",
+            serde_json::to_string(&report_json(&out.report, &spec)).map_err(|e| e.to_string())?
+        );
     } else {
         print_table(&out.report, &spec);
     }
@@ -82,8 +95,14 @@ pub fn main(a: SimArgs) -> Result<(), String> {
 pub fn report_json(r: &Report, spec: &SimSpec) -> serde_json::Value {
     let mut v = serde_json::to_value(r).unwrap_or_default();
     if let Some(o) = v.as_object_mut() {
-        o.insert("swap_to".into(), spec.swaps.first().map(|s| s.1.clone()).into());
-        o.insert("swap_at_tick".into(), spec.swaps.first().map(|s| s.0).into());
+        o.insert(
+            "swap_to".into(),
+            spec.swaps.first().map(|s| s.1.clone()).into(),
+        );
+        o.insert(
+            "swap_at_tick".into(),
+            spec.swaps.first().map(|s| s.0).into(),
+        );
     }
     v
 }
@@ -93,23 +112,54 @@ fn mm(v: f64) -> String {
 }
 
 pub fn print_table(r: &Report, spec: &SimSpec) {
-    let swap = spec.swaps.first().map(|(t, n, _)| format!(" → {n} at tick {t}")).unwrap_or_default();
+    let swap = spec
+        .swaps
+        .first()
+        .map(|(t, n, _)| format!(" → {n} at tick {t}"))
+        .unwrap_or_default();
     println!("scenario   {}  ({})", r.scenario, spec.scenario.description);
     println!("controller {}{swap}", r.controller);
-    println!("ticks      {} ({} tracked), peak reference acceleration {:.1} m/s² ({:.1} G)", r.ticks, r.tracked_ticks, r.peak_accel_mps2, r.peak_accel_mps2 / 9.81);
+    println!(
+        "ticks      {} ({} tracked), peak reference acceleration {:.1} m/s² ({:.1} G)",
+        r.ticks,
+        r.tracked_ticks,
+        r.peak_accel_mps2,
+        r.peak_accel_mps2 / 9.81
+    );
     println!();
     println!("tracking error x_d − x     x        y        z     total (eq. 10)");
-    println!("  RMSE [mm]           {:>8} {:>8} {:>8} {:>8}", mm(r.rmse_m.x), mm(r.rmse_m.y), mm(r.rmse_m.z), mm(r.rmse_m.total.unwrap_or(0.0)));
-    println!("  peak-to-peak [mm]   {:>8} {:>8} {:>8}", mm(r.p2p_m.x), mm(r.p2p_m.y), mm(r.p2p_m.z));
+    println!(
+        "  RMSE [mm]           {:>8} {:>8} {:>8} {:>8}",
+        mm(r.rmse_m.x),
+        mm(r.rmse_m.y),
+        mm(r.rmse_m.z),
+        mm(r.rmse_m.total.unwrap_or(0.0))
+    );
+    println!(
+        "  peak-to-peak [mm]   {:>8} {:>8} {:>8}",
+        mm(r.p2p_m.x),
+        mm(r.p2p_m.y),
+        mm(r.p2p_m.z)
+    );
     println!();
     println!("peak torque          {:.2} N·m", r.peak_torque_nm);
     match (r.m_hat_final_kg, r.m_hat_last_cycle_mean_kg) {
-        (Some(f), Some(m)) => println!("M̂_tot                final {f:.4} kg, last-cycle mean {m:.4} kg"),
+        (Some(f), Some(m)) => {
+            println!("M̂_tot                final {f:.4} kg, last-cycle mean {m:.4} kg")
+        }
         _ => println!("M̂_tot                - (no estimate)"),
     }
     if let (Some(l), Some(e)) = (&r.loaded_moves, &r.empty_moves) {
-        println!("loaded moves         RMSE total {} mm over {} moves", mm(l.rmse_m.total.unwrap_or(0.0)), l.moves);
-        println!("empty moves          RMSE total {} mm over {} moves", mm(e.rmse_m.total.unwrap_or(0.0)), e.moves);
+        println!(
+            "loaded moves         RMSE total {} mm over {} moves",
+            mm(l.rmse_m.total.unwrap_or(0.0)),
+            l.moves
+        );
+        println!(
+            "empty moves          RMSE total {} mm over {} moves",
+            mm(e.rmse_m.total.unwrap_or(0.0)),
+            e.moves
+        );
     }
     println!("trace sha256         {}", r.trace_sha256);
 }

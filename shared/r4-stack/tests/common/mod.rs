@@ -28,7 +28,13 @@ pub fn controller(name: &str) -> (String, ControllerConfig) {
 
 pub fn spec(robot: RobotConfig, scenario_name: &str, controllers: &[&str]) -> SimSpec {
     let scenario = scenario(scenario_name, &robot);
-    SimSpec { robot, scenario, controllers: controllers.iter().map(|c| controller(c)).collect(), swaps: vec![], cycles: None }
+    SimSpec {
+        robot,
+        scenario,
+        controllers: controllers.iter().map(|c| controller(c)).collect(),
+        swaps: vec![],
+        cycles: None,
+    }
 }
 
 /// The adaptive configuration with θ̂₁(0) changed.
