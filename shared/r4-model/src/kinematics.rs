@@ -36,6 +36,10 @@ pub enum KinError {
     Singular { x: [f64; 3], leg: usize },
     /// Forward kinematics did not converge from the given start.
     FkDiverged { q: [f64; 4] },
+    /// `x` is not a point of the workspace at all: not finite, or not below the base plane
+    /// (spec §1: the workspace lies at z < 0; above it the closed form returns the joints of
+    /// the mirror pose, whose FK is another point).
+    OutsideWorkspace { x: [f64; 3] },
 }
 
 impl std::fmt::Display for KinError {
@@ -56,6 +60,17 @@ impl std::fmt::Display for KinError {
                 f,
                 "forward kinematics did not converge for q = ({:.6}, {:.6}, {:.6}, {:.6}) rad",
                 q[0], q[1], q[2], q[3]
+            ),
+            KinError::OutsideWorkspace { x } if x.iter().all(|v| v.is_finite()) => write!(
+                f,
+                "point ({:.4}, {:.4}, {:.4}) m is unreachable: outside the workspace, which lies \
+                 below the base (z < 0)",
+                x[0], x[1], x[2]
+            ),
+            KinError::OutsideWorkspace { x } => write!(
+                f,
+                "point ({}, {}, {}) m is unreachable: not a finite position",
+                x[0], x[1], x[2]
             ),
         }
     }
@@ -200,25 +215,43 @@ impl Robot {
         (d, d.dot(&self.u[i]), -d.z, k)
     }
 
+    /// The closed forms hold only for finite points below the base plane.
+    fn in_half_space(x: &Vector3<f64>) -> Result<(), KinError> {
+        if x.iter().all(|v| v.is_finite()) && x.z < 0.0 {
+            Ok(())
+        } else {
+            Err(KinError::OutsideWorkspace { x: (*x).into() })
+        }
+    }
+
     /// Inverse kinematics, closed form, working (elbow-out) branch.
     pub fn ik(&self, x: &Vector3<f64>) -> Result<Vector4<f64>, KinError> {
+        Self::in_half_space(x)?;
         let mut q = Vector4::zeros();
         for i in 0..4 {
             let (_, a, b, k) = self.leg_equation(i, x);
             let rho = (a * a + b * b).sqrt();
-            if !(k.abs() <= rho) {
+            // also catches the overflow of a huge but finite point (inf ≤ inf would pass)
+            if !(k.abs() <= rho) || !rho.is_finite() {
                 return Err(KinError::Unreachable {
                     x: (*x).into(),
                     leg: i,
                 });
             }
             q[i] = b.atan2(a) - (k / rho).acos();
+            if !q[i].is_finite() {
+                return Err(KinError::Unreachable {
+                    x: (*x).into(),
+                    leg: i,
+                });
+            }
         }
         Ok(q)
     }
 
     /// IK (as sines and cosines), forearm vectors and s_i at `x`, for J_m and J̇_m.
     pub fn pose(&self, x: &Vector3<f64>) -> Result<Pose, KinError> {
+        Self::in_half_space(x)?;
         let g = &self.geometry;
         let mut p = Pose {
             x: *x,
@@ -382,11 +415,12 @@ impl Robot {
     /// Is `x` reachable with every leg at least `margin` (0..1) away from its reach limit and
     /// from the serial singularity? Returns the first failing leg's error.
     pub fn check_reachable(&self, x: &Vector3<f64>, margin: f64) -> Result<(), KinError> {
+        Self::in_half_space(x)?;
         let g = &self.geometry;
         for i in 0..4 {
             let (_, a, b, k) = self.leg_equation(i, x);
             let rho = (a * a + b * b).sqrt();
-            if !(k.abs() <= rho * (1.0 - margin)) {
+            if !(k.abs() <= rho * (1.0 - margin)) || !rho.is_finite() {
                 return Err(KinError::Unreachable {
                     x: (*x).into(),
                     leg: i,

@@ -59,7 +59,7 @@ fn ik_refuses_unreachable_points() {
         Vector3::new(0.0, 0.0, 0.3),
     ] {
         match r.ik(&p) {
-            Err(KinError::Unreachable { .. }) => {}
+            Err(KinError::Unreachable { .. } | KinError::OutsideWorkspace { .. }) => {}
             other => panic!("{p:?}: expected unreachable, got {other:?}"),
         }
     }
@@ -199,4 +199,40 @@ fn pose_agrees_with_ik_jm_and_jm_dot() {
         r.pose(&Vector3::new(0.0, 0.0, -0.95)),
         Err(KinError::Unreachable { .. })
     ));
+}
+
+/// Every point IK accepts, anywhere (not only the working cylinder), is one FK returns to: a
+/// point above the base, a huge one or a non-finite one is refused instead of answered with the
+/// mirror pose or NaN (issue 12, defects 2 and 3).
+#[test]
+fn every_point_ik_accepts_round_trips_and_the_rest_is_refused() {
+    let r = Robot::paper();
+    let mut accepted = 0;
+    for ix in -16..=16 {
+        for iy in -16..=16 {
+            for iz in -24..=12 {
+                let p = Vector3::new(0.05 * ix as f64, 0.05 * iy as f64, 0.05 * iz as f64);
+                let Ok(q) = r.ik(&p) else {
+                    continue;
+                };
+                accepted += 1;
+                assert!(p.z < 0.0, "IK accepted {p:?} above the base");
+                let x = r.fk(&q, &p).unwrap_or_else(|e| panic!("{e} at {p:?}"));
+                assert!((x - p).amax() < 1e-9, "FK(IK({p:?})) = {x:?}");
+            }
+        }
+    }
+    assert!(accepted > 1000, "only {accepted} points accepted");
+    for p in [
+        Vector3::new(0.0, 0.0, 0.55),
+        Vector3::new(0.0, 0.0, 0.0),
+        Vector3::new(0.0, 0.0, -1e155),
+        Vector3::new(0.0, 0.0, f64::NAN),
+        Vector3::new(f64::INFINITY, 0.0, -0.55),
+    ] {
+        let e = r.ik(&p).expect_err("must be refused");
+        assert!(e.to_string().contains("unreachable"), "{e}");
+        assert!(r.check_reachable(&p, 0.0).is_err(), "{p:?}");
+        assert!(r.pose(&p).is_err(), "{p:?}");
+    }
 }
