@@ -5,7 +5,7 @@
 //! `cargo build --release --workspace` before `cargo test --release --workspace` (the README's
 //! test command does both).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
@@ -226,6 +226,27 @@ impl TempDir {
     pub fn join(&self, name: &str) -> PathBuf {
         self.path.join(name)
     }
+}
+
+/// A copy of the repository's whole config folder in a temporary folder, for a test to edit:
+/// a folder given with --config-dir is the whole config (nothing falls back to the built-in
+/// files), so a test's folder holds every file.
+pub fn config_copy(tag: &str) -> TempDir {
+    fn copy(from: &Path, to: &Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for e in std::fs::read_dir(from).unwrap() {
+            let e = e.unwrap();
+            let target = to.join(e.file_name());
+            if e.file_type().unwrap().is_dir() {
+                copy(&e.path(), &target);
+            } else {
+                std::fs::copy(e.path(), &target).unwrap();
+            }
+        }
+    }
+    let dir = TempDir::new(tag);
+    copy(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config"), &dir.path);
+    dir
 }
 
 impl Drop for TempDir {

@@ -293,10 +293,8 @@ fn signal(pid: i32, sig: i32) {
 #[test]
 fn driver_notifies_ready_feeds_the_watchdog_only_while_its_loop_advances_and_notifies_stopping() {
     let ns = unique_namespace("sdnotify");
-    let dir = TempDir::new("sdnotify");
-    let robot =
-        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/robot.toml"))
-            .unwrap();
+    let dir = config_copy("sdnotify");
+    let robot = std::fs::read_to_string(dir.join("robot.toml")).unwrap();
     let stalled = set_lockstep_timeout(&robot, 600000);
     std::fs::write(dir.join("robot.toml"), stalled).unwrap();
     let cfg = dir.path.to_string_lossy().into_owned();

@@ -15,6 +15,9 @@ use r4_plant::{Friction, PlantParams};
 use r4_trajectory::{ApproachSpec, CycleSpec, Plan};
 use serde::Deserialize;
 
+/// The longest blend a swap may ask for (the bus's definition).
+pub const MAX_BLEND_TICKS: u64 = r4_bus::Request::MAX_BLEND_TICKS;
+
 mod embedded {
     pub const ROBOT: &str = include_str!("../../../config/robot.toml");
     pub const CONTROLLERS: &[(&str, &str)] = &[
@@ -63,6 +66,10 @@ pub fn embedded_files() -> Vec<(String, &'static str)> {
     }
     files
 }
+
+/// The most cycles a run may have (about 11 h of the paper's cycle): a bound on what a run
+/// allocates for its per-move metrics, and on typing mistakes.
+pub const MAX_CYCLES: u64 = 100_000;
 
 /// The scenario run when none is named.
 pub const DEFAULT_SCENARIO: &str = "paper-20g-200g";
@@ -253,11 +260,16 @@ impl Scenario {
 
 // ----- loading -----------------------------------------------------------------------------------
 
-/// Where configuration comes from: a directory laid out like the repository's `config/`, or the
+/// Where configuration comes from: a folder laid out like the repository's `config/`, or the
 /// embedded defaults.
+///
+/// A folder is the whole configuration: `robot.toml` must be in it, and every controller and
+/// scenario is looked up in it alone. The embedded files are used only when no folder is given,
+/// never to fill a gap, so a wrong `R4_CONFIG_DIR` on a control PC is an error and not a silent
+/// run of the repository's defaults. `r4 install` and the Debian package write every file.
 #[derive(Clone, Debug, Default)]
 pub struct ConfigSource {
-    pub dir: Option<PathBuf>,
+    dir: Option<PathBuf>,
 }
 
 /// A loaded configuration text and where it came from (for messages).
@@ -267,8 +279,69 @@ struct Text {
 }
 
 impl ConfigSource {
-    pub fn new(dir: Option<PathBuf>) -> ConfigSource {
-        ConfigSource { dir }
+    /// The configuration embedded in the binaries.
+    pub fn builtin() -> ConfigSource {
+        ConfigSource { dir: None }
+    }
+
+    /// `Some(folder)`: that folder, which must exist, be a folder and hold `robot.toml`;
+    /// `None`: the embedded configuration.
+    pub fn open(dir: Option<PathBuf>) -> Result<ConfigSource, ConfigError> {
+        let Some(dir) = dir else {
+            return Ok(ConfigSource::builtin());
+        };
+        let shown = dir.display().to_string();
+        let refuse = |message: String| {
+            Err(ConfigError {
+                file: shown.clone(),
+                key: None,
+                message,
+            })
+        };
+        match std::fs::metadata(&dir) {
+            Err(e) => return refuse(format!("the config folder cannot be opened: {e}")),
+            Ok(m) if !m.is_dir() => {
+                return refuse(
+                    "is not a folder: a config folder holds robot.toml, controllers/ and \
+                     scenarios/"
+                        .into(),
+                );
+            }
+            Ok(_) => {}
+        }
+        if !dir.join("robot.toml").is_file() {
+            return refuse(
+                "holds no robot.toml: a config folder is the whole configuration (robot.toml, \
+                 controllers/, scenarios/); the built-in files fill no gaps"
+                    .into(),
+            );
+        }
+        Ok(ConfigSource { dir: Some(dir) })
+    }
+
+    /// The folder, if this is not the embedded configuration.
+    pub fn dir(&self) -> Option<&Path> {
+        self.dir.as_deref()
+    }
+
+    /// Where `robot.toml` (`kind` = "robot") or `kind/NAME.toml` is read from, for the line
+    /// each daemon logs at start.
+    pub fn origin(&self, kind: &str, name_or_path: &str) -> String {
+        let rel = if kind == "robot" {
+            "robot.toml".to_string()
+        } else if Self::looks_like_path(name_or_path) {
+            return name_or_path.to_string();
+        } else {
+            format!("{kind}/{name_or_path}.toml")
+        };
+        match &self.dir {
+            Some(d) => d.join(rel).display().to_string(),
+            None => format!("built-in config/{rel}"),
+        }
+    }
+
+    fn looks_like_path(name_or_path: &str) -> bool {
+        name_or_path.contains('/') || name_or_path.ends_with(".toml")
     }
 
     fn read_file(path: &Path) -> Result<Text, ConfigError> {
@@ -281,15 +354,15 @@ impl ConfigSource {
         Ok(Text { origin, body })
     }
 
-    /// Finds `NAME` (or a path) in `kind/` of the directory, then among the embedded files.
+    /// Finds `NAME` (or a path) in `kind/` of the folder, or among the embedded files when
+    /// there is no folder.
     fn find(
         &self,
         kind: &str,
         name_or_path: &str,
         builtin: &[(&str, &str)],
     ) -> Result<(String, Text), ConfigError> {
-        let looks_like_path = name_or_path.contains('/') || name_or_path.ends_with(".toml");
-        if looks_like_path {
+        if Self::looks_like_path(name_or_path) {
             let p = Path::new(name_or_path);
             let name = p
                 .file_stem()
@@ -298,39 +371,56 @@ impl ConfigSource {
                 .to_string();
             return Ok((name, Self::read_file(p)?));
         }
-        if let Some(dir) = &self.dir {
-            let p = dir.join(kind).join(format!("{name_or_path}.toml"));
-            if p.exists() {
-                return Ok((name_or_path.to_string(), Self::read_file(&p)?));
+        match &self.dir {
+            Some(dir) => {
+                let p = dir.join(kind).join(format!("{name_or_path}.toml"));
+                if p.is_file() {
+                    return Ok((name_or_path.to_string(), Self::read_file(&p)?));
+                }
+            }
+            None => {
+                if let Some((_, body)) = builtin.iter().find(|(n, _)| *n == name_or_path) {
+                    return Ok((
+                        name_or_path.to_string(),
+                        Text {
+                            origin: format!("built-in config/{kind}/{name_or_path}.toml"),
+                            body: body.to_string(),
+                        },
+                    ));
+                }
             }
         }
-        if let Some((_, body)) = builtin.iter().find(|(n, _)| *n == name_or_path) {
-            return Ok((
-                name_or_path.to_string(),
-                Text {
-                    origin: format!("built-in config/{kind}/{name_or_path}.toml"),
-                    body: body.to_string(),
-                },
-            ));
-        }
-        let known = self.names(kind, builtin).join(", ");
+        let known = self.names(kind, builtin);
+        let known = if known.is_empty() {
+            "none".to_string()
+        } else {
+            known.join(", ")
+        };
+        let (file, place) = match &self.dir {
+            Some(d) => (
+                d.join(kind).join(format!("{name_or_path}.toml")).display().to_string(),
+                format!(" in {}", d.join(kind).display()),
+            ),
+            None => (format!("{kind}/{name_or_path}.toml"), String::new()),
+        };
         Err(ConfigError {
-            file: format!("{kind}/{name_or_path}.toml"),
+            file,
             key: None,
-            message: format!("no {kind} named `{name_or_path}` (known: {known})"),
+            message: format!("no {kind} named `{name_or_path}`{place} (known: {known})"),
         })
     }
 
     fn names(&self, kind: &str, builtin: &[(&str, &str)]) -> Vec<String> {
-        let mut v: Vec<String> = builtin.iter().map(|(n, _)| n.to_string()).collect();
-        if let Some(dir) = &self.dir {
-            if let Ok(rd) = std::fs::read_dir(dir.join(kind)) {
-                for e in rd.flatten() {
-                    let p = e.path();
-                    if p.extension().is_some_and(|x| x == "toml") {
-                        if let Some(s) = p.file_stem().and_then(|s| s.to_str()) {
-                            v.push(s.to_string());
-                        }
+        let Some(dir) = &self.dir else {
+            return builtin.iter().map(|(n, _)| n.to_string()).collect();
+        };
+        let mut v = Vec::new();
+        if let Ok(rd) = std::fs::read_dir(dir.join(kind)) {
+            for e in rd.flatten() {
+                let p = e.path();
+                if p.extension().is_some_and(|x| x == "toml") {
+                    if let Some(s) = p.file_stem().and_then(|s| s.to_str()) {
+                        v.push(s.to_string());
                     }
                 }
             }
@@ -350,8 +440,8 @@ impl ConfigSource {
 
     pub fn robot(&self) -> Result<RobotConfig, ConfigError> {
         let text = match &self.dir {
-            Some(d) if d.join("robot.toml").exists() => Self::read_file(&d.join("robot.toml"))?,
-            _ => Text {
+            Some(d) => Self::read_file(&d.join("robot.toml"))?,
+            None => Text {
                 origin: "built-in config/robot.toml".into(),
                 body: embedded::ROBOT.into(),
             },
@@ -486,6 +576,27 @@ fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
         budget * 1e6,
         budget > 0.0 && budget < dt,
         "must be > 0 and below the control period",
+    )?;
+    check(
+        f,
+        "driver.default_blend_ticks",
+        d.default_blend_ticks as f64,
+        d.default_blend_ticks <= MAX_BLEND_TICKS,
+        &format!("must be in 0..={MAX_BLEND_TICKS}"),
+    )?;
+    check(
+        f,
+        "driver.swap_lead_ticks",
+        d.swap_lead_ticks as f64,
+        d.swap_lead_ticks <= MAX_BLEND_TICKS,
+        &format!("must be in 0..={MAX_BLEND_TICKS}"),
+    )?;
+    check(
+        f,
+        "driver.min_healthy_ticks",
+        d.min_healthy_ticks as f64,
+        d.min_healthy_ticks <= MAX_BLEND_TICKS,
+        &format!("must be in 1..={MAX_BLEND_TICKS}"),
     )?;
     positive(
         f,
@@ -626,8 +737,8 @@ fn validate_scenario(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), C
         f,
         "cycle.cycles",
         s.cycle.cycles as f64,
-        s.cycle.cycles >= 1,
-        "must be ≥ 1",
+        (1..=MAX_CYCLES).contains(&s.cycle.cycles),
+        &format!("must be in 1..={MAX_CYCLES}"),
     )?;
     positive(f, "approach.max_accel_mps2", s.approach.max_accel_mps2)?;
     non_negative(f, "approach.min_time_s", s.approach.min_time_s)?;
@@ -641,6 +752,15 @@ fn validate_scenario(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), C
                 key: Some(key),
                 message: "an event sets exactly one of `swap_to` or `payload_kg`".into(),
             });
+        }
+        if let Some(b) = e.blend_ticks {
+            check(
+                f,
+                &format!("{key}.blend_ticks"),
+                b as f64,
+                b <= MAX_BLEND_TICKS,
+                &format!("must be in 0..={MAX_BLEND_TICKS}"),
+            )?;
         }
         if let Some(p) = e.payload_kg {
             check(

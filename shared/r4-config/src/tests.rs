@@ -1,13 +1,20 @@
 use super::*;
 
-fn write_dir(files: &[(&str, &str)]) -> PathBuf {
+fn temp_dir() -> PathBuf {
     static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-    let dir = std::env::temp_dir().join(format!(
+    std::env::temp_dir().join(format!(
         "r4-config-test-{}-{}",
         std::process::id(),
         N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-    ));
-    for (p, body) in files {
+    ))
+}
+
+/// A complete config folder (the shipped files) with `files` written over it.
+fn write_dir(files: &[(&str, &str)]) -> PathBuf {
+    let dir = temp_dir();
+    let shipped: Vec<(String, &str)> = embedded_files();
+    let shipped = shipped.iter().map(|(p, b)| (p.as_str(), *b));
+    for (p, body) in shipped.chain(files.iter().copied()) {
         let path = dir.join(p);
         std::fs::create_dir_all(path.parent().unwrap()).unwrap();
         std::fs::write(path, body).unwrap();
@@ -21,7 +28,7 @@ fn err_of(r: Result<impl std::fmt::Debug, ConfigError>) -> String {
 
 #[test]
 fn shipped_configuration_loads() {
-    let src = ConfigSource::default();
+    let src = ConfigSource::builtin();
     let robot = src.robot().unwrap();
     for s in src.scenario_names() {
         src.scenario(&s, &robot).unwrap_or_else(|e| panic!("{e}"));
@@ -45,7 +52,7 @@ fn unknown_keys_are_refused_with_file_and_key() {
         .1
         .replace("kp = 8000.0", "kpp = 8000.0");
     let dir = write_dir(&[("controllers/ff.toml", &body)]);
-    let msg = err_of(ConfigSource::new(Some(dir.clone())).controller("ff"));
+    let msg = err_of(ConfigSource::open(Some(dir.clone())).unwrap().controller("ff"));
     assert!(msg.contains("ff.toml") && msg.contains("kpp"), "{msg}");
 }
 
@@ -56,7 +63,7 @@ fn wrong_array_lengths_are_refused() {
         "coulomb_nm = [1.0, 1.0, 1.0]",
     );
     let dir = write_dir(&[("robot.toml", &body)]);
-    let msg = err_of(ConfigSource::new(Some(dir)).robot());
+    let msg = err_of(ConfigSource::open(Some(dir)).unwrap().robot());
     assert!(
         msg.contains("robot.toml") && msg.contains("coulomb_nm") && msg.contains("length"),
         "{msg}"
@@ -77,7 +84,7 @@ fn non_physical_values_are_refused_with_the_range() {
     ];
     for (from, to, key, range) in cases {
         let dir = write_dir(&[("robot.toml", &embedded::ROBOT.replace(from, to))]);
-        let msg = err_of(ConfigSource::new(Some(dir)).robot());
+        let msg = err_of(ConfigSource::open(Some(dir)).unwrap().robot());
         assert!(
             msg.contains("robot.toml") && msg.contains(key) && msg.contains(range),
             "{msg}"
@@ -91,7 +98,7 @@ fn empty_projection_bounds_are_refused() {
         .1
         .replace("min = 0.525", "min = 1.5");
     let dir = write_dir(&[("controllers/a.toml", &body)]);
-    let msg = err_of(ConfigSource::new(Some(dir)).controller("a"));
+    let msg = err_of(ConfigSource::open(Some(dir)).unwrap().controller("a"));
     assert!(
         msg.contains("a.toml") && msg.contains("m_tot.min") && msg.contains("below `max`"),
         "{msg}"
@@ -100,12 +107,12 @@ fn empty_projection_bounds_are_refused() {
 
 #[test]
 fn unreachable_scenarios_are_refused_before_motion() {
-    let robot = ConfigSource::default().robot().unwrap();
+    let robot = ConfigSource::builtin().robot().unwrap();
     let body = embedded::SCENARIOS[0]
         .1
         .replace("[0.1, 0.1], [-0.1, -0.1]]", "[0.7, 0.1], [-0.1, -0.1]]");
     let dir = write_dir(&[("scenarios/far.toml", &body)]);
-    let msg = err_of(ConfigSource::new(Some(dir)).scenario("far", &robot));
+    let msg = err_of(ConfigSource::open(Some(dir)).unwrap().scenario("far", &robot));
     assert!(
         msg.contains("far.toml")
             && msg.contains("cycle.corners_xy[2]")
@@ -117,7 +124,7 @@ fn unreachable_scenarios_are_refused_before_motion() {
         "initial_position = [0.0, 0.0, -0.95]",
     );
     let dir = write_dir(&[("scenarios/low.toml", &body)]);
-    let msg = err_of(ConfigSource::new(Some(dir)).scenario("low", &robot));
+    let msg = err_of(ConfigSource::open(Some(dir)).unwrap().scenario("low", &robot));
     assert!(
         msg.contains("initial_position") && msg.contains("unreachable"),
         "{msg}"
@@ -126,7 +133,7 @@ fn unreachable_scenarios_are_refused_before_motion() {
 
 #[test]
 fn unknown_names_list_the_known_ones() {
-    let msg = err_of(ConfigSource::default().controller("pid"));
+    let msg = err_of(ConfigSource::builtin().controller("pid"));
     assert!(
         msg.contains("no controllers named `pid`") && msg.contains("adaptive"),
         "{msg}"
@@ -139,7 +146,7 @@ fn a_directory_overrides_the_embedded_defaults() {
         .1
         .replace("kp = 8000.0", "kp = 1234.0");
     let dir = write_dir(&[("controllers/feedforward.toml", &body)]);
-    match ConfigSource::new(Some(dir))
+    match ConfigSource::open(Some(dir)).unwrap()
         .controller("feedforward")
         .unwrap()
         .1
@@ -147,4 +154,58 @@ fn a_directory_overrides_the_embedded_defaults() {
         ControllerConfig::Feedforward(p) => assert_eq!(p.kp, 1234.0),
         other => panic!("{other:?}"),
     }
+}
+
+/// Issue 12, defect 1: a config folder that is not there, not a folder, empty, or missing a
+/// named file is an error, never a silent run of the built-in configuration.
+#[test]
+fn a_config_folder_that_is_not_a_complete_config_is_refused() {
+    let missing = temp_dir();
+    let msg = err_of(ConfigSource::open(Some(missing.clone())));
+    assert!(msg.contains(&missing.display().to_string()) && msg.contains("cannot be opened"), "{msg}");
+
+    let file = temp_dir();
+    std::fs::write(&file, "not a folder").unwrap();
+    let msg = err_of(ConfigSource::open(Some(file)));
+    assert!(msg.contains("is not a folder"), "{msg}");
+
+    let empty = temp_dir();
+    std::fs::create_dir_all(&empty).unwrap();
+    let msg = err_of(ConfigSource::open(Some(empty)));
+    assert!(msg.contains("holds no robot.toml"), "{msg}");
+    let msg = err_of(ConfigSource::open(Some(PathBuf::from("/"))));
+    assert!(msg.contains("holds no robot.toml"), "{msg}");
+
+    // robot.toml alone: a controller or scenario it lacks is not taken from the built-ins
+    let partial = temp_dir();
+    std::fs::create_dir_all(&partial).unwrap();
+    std::fs::write(partial.join("robot.toml"), embedded::ROBOT).unwrap();
+    let src = ConfigSource::open(Some(partial.clone())).unwrap();
+    let robot = src.robot().unwrap();
+    let msg = err_of(src.controller("adaptive"));
+    assert!(
+        msg.contains("no controllers named `adaptive` in")
+            && msg.contains(&partial.join("controllers").display().to_string())
+            && msg.contains("known: none"),
+        "{msg}"
+    );
+    let msg = err_of(src.scenario(DEFAULT_SCENARIO, &robot));
+    assert!(msg.contains("no scenarios named"), "{msg}");
+}
+
+#[test]
+fn every_file_says_where_it_came_from() {
+    let dir = write_dir(&[]);
+    let src = ConfigSource::open(Some(dir.clone())).unwrap();
+    assert_eq!(src.origin("robot", ""), dir.join("robot.toml").display().to_string());
+    assert_eq!(
+        src.origin("controllers", "adaptive"),
+        dir.join("controllers/adaptive.toml").display().to_string()
+    );
+    let builtin = ConfigSource::builtin();
+    assert_eq!(builtin.origin("robot", ""), "built-in config/robot.toml");
+    assert_eq!(
+        builtin.origin("scenarios", "paper-20g-200g"),
+        "built-in config/scenarios/paper-20g-200g.toml"
+    );
 }

@@ -5,7 +5,13 @@
 //!
 //! Logging is for setup, state changes and shutdown only: never on the per-tick path.
 
+pub mod events;
 pub mod notify;
+
+// The unit tests count allocations (events.rs): every count would be 0 without it.
+#[cfg(test)]
+#[global_allocator]
+static ALLOC: r4_rt::alloc_counter::CountingAlloc = r4_rt::alloc_counter::CountingAlloc::new();
 
 use std::path::PathBuf;
 
@@ -27,17 +33,24 @@ pub struct CommonArgs {
 }
 
 impl CommonArgs {
-    pub fn source(&self) -> ConfigSource {
-        ConfigSource::new(self.config_dir.clone())
+    /// The configuration folder (which must exist and hold robot.toml), or the built-in one.
+    pub fn source(&self) -> Result<ConfigSource, String> {
+        ConfigSource::open(self.config_dir.clone()).map_err(|e| e.to_string())
     }
 
-    /// The robot and the scenario, validated.
+    /// The robot and the scenario, validated; logs where each file came from.
     pub fn load(&self) -> Result<(RobotConfig, Scenario), String> {
-        let src = self.source();
+        let src = self.source()?;
         let robot = src.robot().map_err(|e| e.to_string())?;
+        tracing::info!("config: robot from {}", src.origin("robot", ""));
         let scenario = src
             .scenario(&self.scenario, &robot)
             .map_err(|e| e.to_string())?;
+        tracing::info!(
+            "config: scenario `{}` from {}",
+            scenario.name,
+            src.origin("scenarios", &self.scenario)
+        );
         Ok((robot, scenario))
     }
 }
@@ -100,8 +113,12 @@ pub fn run(name: &str, main: impl FnOnce() -> Result<(), String>) -> std::proces
     match main() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            tracing::error!("{e}");
-            eprintln!("{name}: {e}");
+            // Once: to the journal under systemd, as a plain sentence on a terminal.
+            if stderr_is_journal() {
+                tracing::error!("{e}");
+            } else {
+                eprintln!("{name}: {e}");
+            }
             std::process::ExitCode::FAILURE
         }
     }

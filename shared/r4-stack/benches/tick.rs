@@ -7,7 +7,7 @@ use r4_plant::{Hardware, SimPlant};
 use r4_stack::ControllerHost;
 
 fn pieces(c: &mut Criterion) {
-    let src = ConfigSource::default();
+    let src = ConfigSource::builtin();
     let robot = src.robot().unwrap();
     let scenario = src.scenario("paper-20g-200g", &robot).unwrap();
     let dt = robot.dt();

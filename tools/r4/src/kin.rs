@@ -48,8 +48,8 @@ enum KinCmd {
 }
 
 pub fn main(a: KinArgs) -> Result<(), String> {
-    let robot = r4_config::ConfigSource::new(a.config.config_dir)
-        .robot()
+    let robot = r4_config::ConfigSource::open(a.config.config_dir)
+        .and_then(|s| s.robot())
         .map_err(|e| e.to_string())?
         .robot();
     match a.cmd {

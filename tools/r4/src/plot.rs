@@ -308,7 +308,7 @@ fn m_hat_figure(path: &Path, scenario: &str, logs: &[&Series], k_ffc: f64) -> Re
 }
 
 fn default_k_ffc() -> Result<f64, String> {
-    let (_, c) = r4_config::ConfigSource::new(None)
+    let (_, c) = r4_config::ConfigSource::builtin()
         .controller("feedforward")
         .map_err(|e| e.to_string())?;
     match c {

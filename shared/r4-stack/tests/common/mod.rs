@@ -3,7 +3,7 @@ use r4_config::{ConfigSource, ControllerConfig, RobotConfig, Scenario};
 use r4_stack::sim::SimSpec;
 
 pub fn src() -> ConfigSource {
-    ConfigSource::default()
+    ConfigSource::builtin()
 }
 
 pub fn robot() -> RobotConfig {
