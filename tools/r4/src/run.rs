@@ -4,11 +4,12 @@
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command as Proc, Stdio};
+use std::process::{Command as Proc, Stdio};
 use std::time::{Duration, Instant};
 
 use clap::{Args, ValueEnum};
 use r4_bus::Bus;
+use r4_child::ChildGroup;
 use r4_stack::sim::{RunRecorder, Simulation};
 
 use crate::logger_link::LoggerLink;
@@ -42,12 +43,6 @@ pub struct RunArgs {
     pub histograms_out: Option<PathBuf>,
 }
 
-/// A child daemon, named for messages.
-struct Daemon {
-    label: String,
-    child: Child,
-}
-
 fn bin_dir() -> Result<PathBuf, String> {
     let exe = std::env::current_exe().map_err(|e| format!("cannot find the r4 binary: {e}"))?;
     exe.parent()
@@ -55,7 +50,15 @@ fn bin_dir() -> Result<PathBuf, String> {
         .ok_or_else(|| "the r4 binary has no directory".into())
 }
 
-fn spawn(dir: &Path, bin: &str, label: String, args: &[String]) -> Result<Daemon, String> {
+/// Starts a daemon of the stack as a member of `group`: it dies with `r4 run` (a `kill -9` of
+/// this process leaves nothing running), and the group stops it when the run ends.
+fn spawn(
+    group: &mut ChildGroup,
+    dir: &Path,
+    bin: &str,
+    label: String,
+    args: &[String],
+) -> Result<(), String> {
     let path = dir.join(bin);
     let mut cmd = Proc::new(&path);
     cmd.args(args).stdin(Stdio::null()).stdout(Stdio::null());
@@ -63,45 +66,10 @@ fn spawn(dir: &Path, bin: &str, label: String, args: &[String]) -> Result<Daemon
         // The children's progress logs would drown the table; warnings and errors still show.
         cmd.env("RUST_LOG", "warn");
     }
-    let child = cmd
-        .spawn()
+    group
+        .spawn(label.clone(), &mut cmd)
         .map_err(|e| format!("cannot start {label} ({}): {e}", path.display()))?;
-    Ok(Daemon { label, child })
-}
-
-/// SIGTERM everyone, wait a little, then SIGKILL stragglers. Returns the failures.
-fn stop_all(daemons: &mut [Daemon]) -> Vec<String> {
-    for d in daemons.iter() {
-        // SAFETY: kill(2) on our own child's pid, which cannot be reused before we reap it.
-        unsafe { libc::kill(d.child.id() as libc::pid_t, libc::SIGTERM) };
-    }
-    let deadline = Instant::now() + Duration::from_secs(5);
-    let mut failures = Vec::new();
-    for d in daemons.iter_mut() {
-        loop {
-            match d.child.try_wait() {
-                Ok(Some(st)) => {
-                    if !st.success() {
-                        failures.push(format!("{} exited with {st}", d.label));
-                    }
-                    break;
-                }
-                Ok(None) if Instant::now() < deadline => {
-                    std::thread::sleep(Duration::from_millis(10))
-                }
-                _ => {
-                    let _ = d.child.kill();
-                    let _ = d.child.wait();
-                    failures.push(format!(
-                        "{} did not stop on SIGTERM and was killed",
-                        d.label
-                    ));
-                    break;
-                }
-            }
-        }
-    }
-    failures
+    Ok(())
 }
 
 pub fn main(a: RunArgs) -> Result<(), String> {
@@ -134,14 +102,15 @@ pub fn main(a: RunArgs) -> Result<(), String> {
         common.push(d.display().to_string());
     }
     let names: Vec<String> = spec.controllers.iter().map(|(n, _)| n.clone()).collect();
-    let mut daemons = Vec::new();
+    // Five seconds each to finish on SIGTERM (the logger closes its file), then SIGKILL.
+    let mut daemons = ChildGroup::new(Duration::from_secs(5));
     let mut link = a.log.as_ref().map(|_| LoggerLink::new(&bus)).transpose()?;
     let started = (|| -> Result<(), String> {
         if let (Some(file), Some(l)) = (&a.log, link.as_mut()) {
             // Subscribed before State(0): its first status says so.
             let mut args = common.clone();
             args.extend(LoggerLink::logger_args(file));
-            daemons.push(spawn(&dir, "r4-logger", "r4-logger".into(), &args)?);
+            spawn(&mut daemons, &dir, "r4-logger", "r4-logger".into(), &args)?;
             if l.wait_for(Duration::from_secs(30), |_| true)?.is_none() {
                 return Err("the logger did not come up within 30 s".into());
             }
@@ -149,18 +118,19 @@ pub fn main(a: RunArgs) -> Result<(), String> {
         for (n, _) in &spec.controllers {
             let mut args = common.clone();
             args.extend(["--name".into(), controller_arg(&a.s, n)]);
-            daemons.push(spawn(
+            spawn(
+                &mut daemons,
                 &dir,
                 "r4-controller",
                 format!("r4-controller ({n})"),
                 &args,
-            )?);
+            )?;
         }
         let mut args = common.clone();
         if let Some(c) = spec.cycles {
             args.extend(["--cycles".into(), c.to_string()]);
         }
-        daemons.push(spawn(&dir, "r4-trajgen", "r4-trajgen".into(), &args)?);
+        spawn(&mut daemons, &dir, "r4-trajgen", "r4-trajgen".into(), &args)?;
         let mut args = common.clone();
         let mode = match a.mode {
             Mode::Lockstep => "lockstep",
@@ -195,11 +165,11 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             // Give the controllers and the generator time to subscribe before the clock starts.
             wait_for_nodes(&bus, &names, Duration::from_secs(30))?;
         }
-        daemons.push(spawn(&dir, "r4-driver", "r4-driver".into(), &args)?);
+        spawn(&mut daemons, &dir, "r4-driver", "r4-driver".into(), &args)?;
         Ok(())
     })();
     if let Err(e) = started {
-        stop_all(&mut daemons);
+        daemons.stop_all();
         return Err(e);
     }
 
@@ -220,7 +190,7 @@ pub fn main(a: RunArgs) -> Result<(), String> {
         }
         if last_usage.elapsed() > Duration::from_millis(100) {
             // The driver exits right after its last tick: keep its newest reading.
-            sample_usage(&daemons, &mut usage);
+            sample_usage(&mut daemons, &mut usage);
             last_usage = Instant::now();
         }
         if r4_rt::signals::stop_requested() {
@@ -228,10 +198,10 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             break;
         }
         rec.pump()?;
-        if let Some(d) = daemons.iter_mut().find_map(|d| match d.child.try_wait() {
-            Ok(Some(st)) => Some(format!("{} exited with {st} before the run ended", d.label)),
-            _ => None,
-        }) {
+        if let Some(d) = daemons
+            .first_ended()
+            .map(|(label, st)| format!("{label} exited with {st} before the run ended"))
+        {
             // The driver exits on its own after the last tick; let the recorder catch up first.
             if !(d.starts_with("r4-driver") && d.contains("exit status: 0")) {
                 failure = Some(d);
@@ -274,7 +244,7 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     rec.pump_until(Duration::from_millis(100), |r| {
         r.last_status.is_some_and(|s| s.tick >= ticks)
     })?;
-    sample_usage(&daemons, &mut usage);
+    sample_usage(&mut daemons, &mut usage);
     let usage: Vec<serde_json::Value> = usage.iter().map(|u| u.json(wall)).collect();
     // The logger has every sample once it has the final State; SIGTERM then finishes its file.
     let logged = match link.as_mut().filter(|_| failure.is_none()) {
@@ -284,7 +254,7 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     if link.is_some() && failure.is_none() && logged.is_none() {
         failure = Some("the logger did not receive the final State within 30 s".into());
     }
-    let failures = stop_all(&mut daemons);
+    let failures = daemons.stop_all();
     if let Some(f) = failure {
         let others = if failures.is_empty() {
             String::new()
@@ -378,14 +348,22 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     Ok(())
 }
 
-/// Refuses results that are not the experiment asked for: a lockstep run in which the driver
-/// gave up waiting for a controller (it then held, and the numbers depend on timing), or a
-/// scheduled swap that did not take place.
+/// Refuses results that are not the experiment asked for: a run in which the robot faulted
+/// (`r4 sim` fails there too), a lockstep run in which the driver gave up waiting for a
+/// controller (it then held, and the numbers depend on timing), or a scheduled swap that did
+/// not take place.
 fn check_run(
     st: &r4_bus::DriverStatus,
     spec: &r4_stack::sim::SimSpec,
     mode: Mode,
 ) -> Result<(), String> {
+    if st.fallback == r4_bus::fallback::FAULT {
+        return Err(
+            "the robot faulted during the run and the driver held it there (its warning above \
+             says at which tick and why): the results are void"
+                .into(),
+        );
+    }
     let lost: Vec<String> = st.controllers[..st.n_controllers as usize]
         .iter()
         .filter(|c| c.state == r4_bus::controller_state::LOST)
@@ -469,9 +447,9 @@ impl Usage {
     }
 }
 
-fn sample_usage(daemons: &[Daemon], usage: &mut Vec<Usage>) {
-    for d in daemons {
-        let pid = d.child.id();
+fn sample_usage(daemons: &mut ChildGroup, usage: &mut Vec<Usage>) {
+    for d in daemons.children().iter() {
+        let pid = d.pid();
         let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
         let peak_rss_kb: Option<u64> = status
             .lines()
@@ -488,16 +466,44 @@ fn sample_usage(daemons: &[Daemon], usage: &mut Vec<Usage>) {
         if peak_rss_kb.is_none() {
             continue; // gone already: keep the last reading
         }
-        match usage.iter_mut().find(|u| u.label == d.label) {
+        match usage.iter_mut().find(|u| u.label == d.label()) {
             Some(u) => {
                 u.peak_rss_kb = peak_rss_kb;
                 u.cpu_s = cpu_s;
             }
             None => usage.push(Usage {
-                label: d.label.clone(),
+                label: d.label().to_string(),
                 peak_rss_kb,
                 cpu_s,
             }),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        s: ScenarioArgs,
+    }
+
+    /// Issue 12, defect 3: `r4 sim` fails when the robot faults; `r4 run` printed its table
+    /// and exited 0.
+    #[test]
+    fn a_run_in_which_the_robot_faulted_is_a_failure() {
+        let spec = load_spec(&Cli::parse_from(["r4"]).s).unwrap();
+        let mut st = r4_bus::DriverStatus {
+            fallback: r4_bus::fallback::FAULT,
+            ..Default::default()
+        };
+        let err = check_run(&st, &spec, Mode::Lockstep).unwrap_err();
+        assert!(err.contains("faulted"), "{err}");
+        assert!(check_run(&st, &spec, Mode::Realtime).is_err());
+        st.fallback = r4_bus::fallback::NONE;
+        assert!(check_run(&st, &spec, Mode::Lockstep).is_ok());
     }
 }
