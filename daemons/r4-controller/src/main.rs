@@ -48,13 +48,49 @@ fn main() -> std::process::ExitCode {
     r4_daemon::run("r4-controller", || run(Args::parse()))
 }
 
+/// What the control loop reports: handed to the logging thread (r4_daemon::events), never
+/// logged on the loop, and folded to at most one line per kind per second.
+#[derive(Clone, Copy, Debug)]
+enum CtlEvent {
+    /// The controller became active or went back to standby.
+    Role { tick: u64, name: Name, active: bool },
+    /// A new driver run: the controller's state was reset.
+    DriverRestarted { tick: u64 },
+}
+
+impl r4_daemon::events::LoopEvent for CtlEvent {
+    fn kind(&self) -> &'static str {
+        match self {
+            CtlEvent::Role { .. } => "role",
+            CtlEvent::DriverRestarted { .. } => "driver restarted",
+        }
+    }
+
+    fn level(&self) -> r4_daemon::events::Level {
+        r4_daemon::events::Level::Info
+    }
+
+    fn describe(&self) -> String {
+        match *self {
+            CtlEvent::Role { tick, name, active } => format!(
+                "tick {tick}: controller {name} is now {}",
+                if active { "active" } else { "standby" }
+            ),
+            CtlEvent::DriverRestarted { tick } => {
+                format!("tick {tick}: the driver restarted: controller state reset")
+            }
+        }
+    }
+}
+
 fn run(a: Args) -> Result<(), String> {
     let (robot, _scenario) = a.common.load()?;
-    let (name, cfg) = a
-        .common
-        .source()
-        .controller(&a.name)
-        .map_err(|e| e.to_string())?;
+    let src = a.common.source()?;
+    let (name, cfg) = src.controller(&a.name).map_err(|e| e.to_string())?;
+    info!(
+        "config: controller `{name}` from {}",
+        src.origin("controllers", &a.name)
+    );
     let bus_name = Name::new(&name)
         .ok_or_else(|| format!("controller name `{name}` must be 1 to 32 bytes"))?;
     let dt = robot.dt();
@@ -63,6 +99,8 @@ fn run(a: Args) -> Result<(), String> {
 
     let bus =
         Bus::open(&a.common.namespace, &format!("controller/{name}")).map_err(|e| e.to_string())?;
+    // One process per instance name: a second one would act as the same controller.
+    let _claim = bus.claim_role().map_err(|e| e.to_string())?;
     let mut states = bus
         .waiter::<State>(STATE_BUFFER, Duration::ZERO)
         .map_err(|e| e.to_string())?;
@@ -91,6 +129,8 @@ fn run(a: Args) -> Result<(), String> {
     }
     info!(law = cfg.law(), namespace = %a.common.namespace, "controller {name} up, standby until the driver activates it");
     r4_daemon::notify::ready();
+    let (mut events, _event_log) = r4_daemon::events::spawn::<CtlEvent>("r4-controller")
+        .map_err(|e| format!("cannot start the event logging thread: {e}"))?;
 
     let mut epoch = 0;
     let mut was_active = false;
@@ -122,7 +162,7 @@ fn run(a: Args) -> Result<(), String> {
         for state in &batch {
             if state.driver_epoch != epoch {
                 if epoch != 0 {
-                    info!("the driver restarted: controller state reset");
+                    events.send(CtlEvent::DriverRestarted { tick: state.tick });
                     host.reset();
                 }
                 epoch = state.driver_epoch;
@@ -178,11 +218,11 @@ fn run(a: Args) -> Result<(), String> {
             }
         }
         if active != was_active {
-            info!(
-                tick = state.tick,
-                "controller {name} is now {}",
-                if active { "active" } else { "standby" }
-            );
+            events.send(CtlEvent::Role {
+                tick: state.tick,
+                name: bus_name,
+                active,
+            });
             was_active = active;
         }
         states.set_poll(if critical { poll } else { Duration::ZERO });

@@ -7,6 +7,7 @@
 //! ticks. Two modes, one protocol: `lockstep` waits for the commands it needs (deterministic),
 //! `realtime` wakes at absolute deadlines and counts every miss.
 
+mod events;
 mod ticklog;
 mod watch;
 
@@ -56,7 +57,8 @@ struct Args {
     swap_to: Option<String>,
     #[arg(long, requires = "swap_to")]
     swap_at_tick: Option<u64>,
-    #[arg(long)]
+    /// Blend over this many ticks for --swap-to (default: robot.toml's).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(..=r4_bus::Request::MAX_BLEND_TICKS))]
     blend_ticks: Option<u64>,
     /// Poll for commands this long before blocking, µs (default: robot.toml's).
     #[arg(long)]
@@ -114,6 +116,13 @@ struct Driver {
     auto_activate: Option<Name>,
     status_every: u64,
     heartbeat: &'static r4_rt::Heartbeat,
+    /// Holds, resumes, deaths: to the logging thread, never logged from the loop.
+    events: r4_daemon::events::EventSender<events::DriverEvent>,
+    /// The fallback code and active controller after the previous tick, and whether the
+    /// fault was reported: transitions become events.
+    last_fallback: u64,
+    last_active: Name,
+    fault_reported: bool,
 }
 
 /// Ticks of State publication times kept for late commands.
@@ -154,6 +163,7 @@ fn run(a: Args) -> Result<(), String> {
     }
 
     let bus = Bus::open(&a.common.namespace, "driver").map_err(|e| e.to_string())?;
+    let _claim = bus.claim_role().map_err(|e| e.to_string())?;
     if bus.stale_nodes_removed() > 0 {
         info!(
             "removed the resources of {} dead process(es)",
@@ -161,6 +171,8 @@ fn run(a: Args) -> Result<(), String> {
         );
     }
     let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.poll_us));
+    let (events, _event_log) = r4_daemon::events::spawn("r4-driver")
+        .map_err(|e| format!("cannot start the event logging thread: {e}"))?;
     let mut d = Driver {
         core,
         states: bus.publisher::<State>().map_err(|e| e.to_string())?,
@@ -201,6 +213,10 @@ fn run(a: Args) -> Result<(), String> {
         },
         status_every: a.status_every.max(1),
         heartbeat: &HEARTBEAT,
+        events,
+        last_fallback: r4_bus::fallback::IDLE_HOLD,
+        last_active: Name::NONE,
+        fault_reported: false,
     };
     // Under systemd: READY after the first tick, and the watchdog fed while the loop advances.
     r4_daemon::notify::spawn_watchdog(&HEARTBEAT)?;
@@ -296,15 +312,46 @@ fn publish_status(d: &mut Driver) -> Result<(), String> {
     Ok(())
 }
 
+/// Turns what changed in the core during the last tick into events: entering or leaving the
+/// hold (with the reason), a fault. Reads two fields; allocates nothing.
+fn note_transitions(d: &mut Driver) {
+    use events::DriverEvent as E;
+    use r4_bus::fallback;
+    let fb = d.core.fallback();
+    let tick = d.core.tick();
+    if fb != d.last_fallback {
+        if fb == fallback::NONE {
+            d.events.send(E::Resume {
+                tick,
+                to: d.core.active_name(),
+            });
+        } else if d.last_fallback == fallback::NONE {
+            d.events.send(E::Hold {
+                tick,
+                reason: fb,
+                from: d.last_active,
+            });
+        }
+        d.last_fallback = fb;
+    }
+    if fb == fallback::NONE {
+        d.last_active = d.core.active_name();
+    }
+    if !d.fault_reported && d.core.fault().is_some() {
+        d.fault_reported = true;
+        d.events.send(E::Fault { tick });
+    }
+}
+
 /// Between ticks, every `status_every`: control requests, dead controllers, auto-activation,
 /// status. Nothing here blocks.
 fn housekeeping(d: &mut Driver, realtime: bool) -> Result<(), String> {
     while let Ok(n) = d.dead.try_recv() {
-        if d.core.active_name() == n {
-            warn!(tick = d.core.tick(), "active controller {n} died: holding");
-        } else {
-            info!("controller {n} is gone");
-        }
+        d.events.send(events::DriverEvent::Died {
+            tick: d.core.tick(),
+            name: n,
+            active: d.core.active_name() == n,
+        });
         d.core.controller_died(&n);
     }
     if realtime {
@@ -318,7 +365,8 @@ fn housekeeping(d: &mut Driver, realtime: bool) -> Result<(), String> {
             && d.core.status().fallback == r4_bus::fallback::IDLE_HOLD;
         if never_active && d.core.active_name().is_none() {
             if let Ok(at) = d.core.request_swap(&n, None) {
-                info!("auto-activating {n} at tick {at}");
+                d.events
+                    .send(events::DriverEvent::AutoActivate { at, name: n });
                 d.auto_activate = None;
             }
         }
@@ -338,11 +386,8 @@ fn answer(core: &mut DriverCore<SimPlant>, st: &DriverStatus, req: Request) -> C
             let blend = (blend_ticks != Request::DEFAULT_BLEND).then_some(blend_ticks);
             match core.request_swap(&name, blend) {
                 Ok(at) => {
-                    let mut r = ControlResponse::accepted(
-                        request_kind::SWAP,
-                        &core.status(),
-                        &format!("switching to {name} at tick {at}"),
-                    );
+                    let mut r = ControlResponse::accepted(request_kind::SWAP, &core.status(), "");
+                    r.set_message_fmt(format_args!("switching to {name} at tick {at}"));
                     r.switch_tick = at;
                     r
                 }
@@ -352,13 +397,11 @@ fn answer(core: &mut DriverCore<SimPlant>, st: &DriverStatus, req: Request) -> C
                         SwapRefusal::NotHealthy { .. } => refusal::NOT_HEALTHY,
                         SwapRefusal::AlreadyActive => refusal::ALREADY_ACTIVE,
                         SwapRefusal::DriverFault => refusal::DRIVER_FAULT,
+                        SwapRefusal::BlendTooLong { .. } => refusal::BAD_REQUEST,
                     };
-                    ControlResponse::refused(
-                        request_kind::SWAP,
-                        code,
-                        st,
-                        &format!("{name}: {why}"),
-                    )
+                    let mut r = ControlResponse::refused(request_kind::SWAP, code, st, "");
+                    r.set_message_fmt(format_args!("{name}: {why}"));
+                    r
                 }
             }
         }
@@ -367,17 +410,21 @@ fn answer(core: &mut DriverCore<SimPlant>, st: &DriverStatus, req: Request) -> C
             ControlResponse::accepted(request_kind::HOLD, &core.status(), "holding")
         }
         Request::SetPayload { kg } => match core.set_payload(kg) {
-            Ok(()) => ControlResponse::accepted(
-                request_kind::SET_PAYLOAD,
-                st,
-                &format!("payload {kg} kg"),
-            ),
-            Err(e) => ControlResponse::refused(
-                request_kind::SET_PAYLOAD,
-                refusal::BAD_REQUEST,
-                st,
-                &e.to_string(),
-            ),
+            Ok(()) => {
+                let mut r = ControlResponse::accepted(request_kind::SET_PAYLOAD, st, "");
+                r.set_message_fmt(format_args!("payload {kg} kg"));
+                r
+            }
+            Err(e) => {
+                let mut r = ControlResponse::refused(
+                    request_kind::SET_PAYLOAD,
+                    refusal::BAD_REQUEST,
+                    st,
+                    "",
+                );
+                r.set_message_fmt(format_args!("{e}"));
+                r
+            }
         },
     }
 }
@@ -436,17 +483,19 @@ fn lockstep(
         };
         if waited == r4_bus::Waited::TimedOut && !d.core.has_needed() {
             // Whoever did not answer in time is taken as gone (its process may hang).
-            for n in missing(&d.core) {
-                warn!(
-                    tick = k,
-                    "no Command({k}) from {n} within {wait:?}: taken as lost"
-                );
-                d.core.controller_died(&n);
+            let (names, n) = missing(&d.core);
+            for name in &names[..n] {
+                d.events.send(events::DriverEvent::Lost {
+                    tick: k,
+                    name: *name,
+                    waited_ms: wait.as_millis() as u64,
+                });
+                d.core.controller_died(name);
             }
         }
-        if let Err(e) = d.core.finish_tick() {
-            warn!(tick = k, "{e}");
-        }
+        // A fault is reported once, as an event (the robot stays in its hold).
+        let _ = d.core.finish_tick();
+        note_transitions(d);
         end_tick_log(d)?;
         if !announced {
             // The first tick ran: tell systemd (from the notify thread, not from here).
@@ -462,13 +511,18 @@ fn lockstep(
     Ok(())
 }
 
-/// Controllers the core still waits for.
-fn missing(core: &DriverCore<SimPlant>) -> Vec<Name> {
-    core.status().controllers[..core.status().n_controllers as usize]
-        .iter()
-        .map(|c| c.name)
-        .filter(|n| !core.has_command_from(n) && core.is_needed(n))
-        .collect()
+/// Controllers the core still waits for (in a fixed array: no allocation in the loop).
+fn missing(core: &DriverCore<SimPlant>) -> ([Name; r4_bus::MAX_CONTROLLERS], usize) {
+    let st = core.status();
+    let mut out = [Name::NONE; r4_bus::MAX_CONTROLLERS];
+    let mut n = 0;
+    for c in &st.controllers[..st.n_controllers as usize] {
+        if !core.has_command_from(&c.name) && core.is_needed(&c.name) {
+            out[n] = c.name;
+            n += 1;
+        }
+    }
+    (out, n)
 }
 
 fn realtime(
@@ -539,9 +593,8 @@ fn realtime(
             }
         });
         r4_daemon::tolerate_stop(waited, r4_bus::Waited::Done)?;
-        if let Err(e) = d.core.finish_tick() {
-            warn!(tick = s.tick, "{e}");
-        }
+        let _ = d.core.finish_tick();
+        note_transitions(d);
         end_tick_log(d)?;
         if !announced {
             // The first tick ran: tell systemd (from the notify thread, not from here).

@@ -1,7 +1,11 @@
 //! Dead-controller detection off the control thread: every 20 ms, list the namespace's
-//! controller nodes; a node that died, or that was alive and has vanished (another process's
-//! start-up may already have removed a dead node's files), is reported once over a channel
-//! that the control loop drains with `try_recv` between ticks.
+//! controller nodes; the node that holds a controller's name and died, or that was alive and
+//! has vanished (another process's start-up may already have removed a dead node's files), is
+//! reported once over a channel that the control loop drains with `try_recv` between ticks.
+//!
+//! Only the process that holds the name counts: a second process started with the same name
+//! opens a node, is refused its role (r4_bus::Bus::claim_role) and exits; its node coming and
+//! going is not the controller's death.
 
 use std::collections::HashMap;
 use std::sync::mpsc;
@@ -24,8 +28,8 @@ pub fn spawn(namespace: String) -> Result<mpsc::Receiver<Name>, String> {
                 return;
             }
         };
-        // node id → (controller name, pid), for the nodes seen alive
-        let mut alive: HashMap<u128, (Name, i32)> = HashMap::new();
+        // controller name → (node id, pid) of the process that holds the name
+        let mut owners: HashMap<Name, (u128, i32)> = HashMap::new();
         loop {
             std::thread::sleep(PERIOD);
             let Ok(nodes) = bus.nodes_with_prefix(PREFIX) else {
@@ -35,38 +39,18 @@ pub fn spawn(namespace: String) -> Result<mpsc::Receiver<Name>, String> {
                 // Free what the dead left behind now, not at the next process start.
                 let _ = bus.cleanup_dead_nodes();
             }
-            let mut seen = HashMap::new();
-            let mut listed_dead = Vec::new();
-            for n in &nodes {
-                let Some(name) = n.role.strip_prefix(PREFIX).and_then(Name::new) else {
-                    continue;
-                };
-                if n.alive {
-                    seen.insert(n.id, (name, n.pid));
-                } else {
-                    listed_dead.push(n.id);
-                }
-            }
-            for (id, (name, pid)) in alive.iter() {
-                if seen.contains_key(id) {
-                    continue;
-                }
-                if listed_dead.contains(id) {
-                    // iceoryx2 itself found the node dead (its owner lock is gone).
-                    if tx.send(*name).is_err() {
-                        return;
-                    }
-                    continue;
-                }
-                // A node can be missing from one listing while its files are being read or
-                // written; only a process that no longer exists has died.
-                if process_exists(*pid) {
-                    seen.insert(*id, (*name, *pid));
-                } else if tx.send(*name).is_err() {
+            let listed: Vec<(Name, u128, i32, bool)> = nodes
+                .iter()
+                .filter_map(|n| {
+                    let name = n.role.strip_prefix(PREFIX).and_then(Name::new)?;
+                    Some((name, n.id, n.pid, n.alive))
+                })
+                .collect();
+            for (name, died) in judge(&mut owners, &listed, process_exists) {
+                if died && tx.send(name).is_err() {
                     return;
                 }
             }
-            alive = seen;
         }
     })
     .map_err(|e| format!("cannot start the dead-controller watch: {e}"))?;
@@ -78,4 +62,72 @@ fn process_exists(pid: i32) -> bool {
     // SAFETY: signal 0 only checks for existence and permission.
     let rc = unsafe { libc::kill(pid, 0) };
     rc == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+}
+
+/// One listing (`(name, node id, pid, alive)` per controller node) against the holders of the
+/// names: returns `(name, true)` for each holder that died. The first live node seen with a
+/// name holds it until it dies; a holder missing from a listing while its process exists is
+/// kept (a listing can miss a node whose files are being written).
+fn judge(
+    owners: &mut HashMap<Name, (u128, i32)>,
+    listed: &[(Name, u128, i32, bool)],
+    exists: impl Fn(i32) -> bool,
+) -> Vec<(Name, bool)> {
+    let mut out = Vec::new();
+    owners.retain(|name, (id, pid)| {
+        let entry = listed.iter().find(|l| l.1 == *id);
+        let died = match entry {
+            Some(&(_, _, _, alive)) => !alive,
+            None => !exists(*pid),
+        };
+        if died {
+            out.push((*name, true));
+        }
+        !died
+    });
+    for &(name, id, pid, alive) in listed {
+        if alive && !owners.contains_key(&name) && !out.iter().any(|o| o.0 == name) {
+            owners.insert(name, (id, pid));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 12, defect 6: a second `r4-controller --name adaptive` comes and goes; the driver
+    /// must not take that for the death of the running adaptive.
+    #[test]
+    fn an_intruder_of_the_same_name_coming_and_going_is_not_a_death() {
+        let a = Name::new("adaptive").unwrap();
+        let mut owners = HashMap::new();
+        let all = |_| true;
+        assert!(judge(&mut owners, &[(a, 1, 100, true)], all).is_empty());
+        assert!(judge(&mut owners, &[(a, 1, 100, true), (a, 2, 200, true)], all).is_empty());
+        assert!(judge(&mut owners, &[(a, 1, 100, true)], all).is_empty());
+        assert_eq!(owners[&a], (1, 100));
+    }
+
+    #[test]
+    fn the_holders_death_is_told_once_and_a_restarted_process_takes_the_name() {
+        let a = Name::new("adaptive").unwrap();
+        let mut owners = HashMap::new();
+        judge(&mut owners, &[(a, 1, 100, true)], |_| true);
+        // killed and already replaced within one period: its node is gone, its pid too
+        let died = judge(&mut owners, &[(a, 2, 200, true)], |pid| pid != 100);
+        assert_eq!(died, vec![(a, true)]);
+        assert!(judge(&mut owners, &[(a, 2, 200, true)], |pid| pid != 100).is_empty());
+        assert_eq!(owners[&a], (2, 200));
+        // listed dead by iceoryx2
+        assert_eq!(
+            judge(&mut owners, &[(a, 2, 200, false)], |_| true),
+            vec![(a, true)]
+        );
+        // missing from one listing while the process exists: kept
+        judge(&mut owners, &[(a, 3, 300, true)], |_| true);
+        assert!(judge(&mut owners, &[], |_| true).is_empty());
+        assert_eq!(owners[&a], (3, 300));
+    }
 }

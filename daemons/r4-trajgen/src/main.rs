@@ -8,6 +8,7 @@ use std::time::Duration;
 
 use clap::Parser;
 use r4_bus::{Bus, Event, Reference, State};
+use r4_daemon::events::{Level, LoopEvent};
 use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_stack::sim::{plan_from, with_cycles};
 use r4_trajectory::{Plan, held};
@@ -19,7 +20,7 @@ struct Args {
     #[command(flatten)]
     common: CommonArgs,
     /// Number of cycles (default: the scenario's); 0 repeats forever.
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(..=r4_config::MAX_CYCLES))]
     cycles: Option<u64>,
     /// How far ahead of the driver references are published, ticks.
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..=2000))]
@@ -37,6 +38,66 @@ static ALLOC: r4_rt::alloc_counter::CountingAlloc = r4_rt::alloc_counter::Counti
 
 fn main() -> std::process::ExitCode {
     r4_daemon::run("r4-trajgen", || run(Args::parse()))
+}
+
+/// What the generator's loop reports: handed to the logging thread (r4_daemon::events), so a
+/// storm of holds costs a line a second, not two lines per hold.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum GenEvent {
+    /// The driver held again before the new plan started: the references keep holding.
+    HoldsAgain { tick: u64, plan_start: u64 },
+    /// The driver holds: the references hold where the robot is.
+    Holds { tick: u64, at: [f64; 3] },
+    /// A new plan from the robot's position.
+    Planned {
+        tick: u64,
+        from: [f64; 3],
+        approach_ticks: u64,
+        end_tick: u64,
+        peak_accel: f64,
+    },
+    /// A restarted generator continues after an earlier one's newest reference.
+    Continues { last_tick: u64, at: [f64; 3] },
+}
+
+impl LoopEvent for GenEvent {
+    fn kind(&self) -> &'static str {
+        match self {
+            GenEvent::HoldsAgain { .. } | GenEvent::Holds { .. } => "hold",
+            GenEvent::Planned { .. } => "plan",
+            GenEvent::Continues { .. } => "continue",
+        }
+    }
+
+    fn level(&self) -> Level {
+        Level::Info
+    }
+
+    fn describe(&self) -> String {
+        match *self {
+            GenEvent::HoldsAgain { tick, plan_start } => format!(
+                "tick {tick}: the driver holds again before the plan started (tick {plan_start}): \
+                 references keep holding"
+            ),
+            GenEvent::Holds { tick, at } => {
+                format!("tick {tick}: the driver holds: references hold too, at {at:?}")
+            }
+            GenEvent::Planned {
+                tick,
+                from,
+                approach_ticks,
+                end_tick,
+                peak_accel,
+            } => format!(
+                "tick {tick}: planned from the robot's position {from:?} (approach {approach_ticks} \
+                 ticks, ends at tick {end_tick}, peak {peak_accel:.1} m/s²)"
+            ),
+            GenEvent::Continues { last_tick, at } => format!(
+                "continuing after the references of an earlier generator (last tick \
+                 {last_tick}, at {at:?})"
+            ),
+        }
+    }
 }
 
 /// The generator's state between wake-ups.
@@ -71,38 +132,45 @@ impl Generator {
     /// its plan when the driver held again (a stall soon after a re-activation) keeps the held
     /// references it has, and only the plan's, from its first tick on, are replaced. So a storm
     /// of short holds costs a few references each instead of a whole window each.
+    ///
+    /// Returns what is worth a log line.
     fn follow(
         &mut self,
         state: &State,
         robot: &r4_config::RobotConfig,
         scenario: &r4_config::Scenario,
-    ) -> Result<(), String> {
+    ) -> Result<Option<GenEvent>, String> {
         if state.driver_epoch != self.driver_epoch {
             *self = Generator::new(state.tick, state.driver_epoch);
         }
         self.next = self.next.max(state.tick);
         if state.active.is_none() {
-            match (&self.plan, self.hold_at) {
+            return match (&self.plan, self.hold_at) {
                 // Already holding: nothing changes.
-                (None, Some(_)) => {}
-                (Some(p), Some(at)) if state.tick < p.start_tick() => {
-                    let start = p.start_tick();
-                    info!(tick = state.tick, at = ?at, plan_start = start, "the driver holds again before the plan started: references keep holding");
+                (None, Some(_)) => Ok(None),
+                (Some(p), Some(_)) if state.tick < p.start_tick() => {
+                    let plan_start = p.start_tick();
                     self.plan = None;
-                    self.next = self.next.min(start);
+                    self.next = self.next.min(plan_start);
+                    Ok(Some(GenEvent::HoldsAgain {
+                        tick: state.tick,
+                        plan_start,
+                    }))
                 }
                 _ => {
                     // Hold where the robot is (the driver's hold keeps it there), from the next
                     // tick on: the references already published ahead belong to the dropped
                     // plan and are overwritten, so a controller activated during the hold never
                     // tracks a plan that moved on without the robot.
-                    info!(tick = state.tick, at = ?state.x, "the driver holds: references hold too");
                     self.plan = None;
                     self.hold_at = Some(state.x);
                     self.next = state.tick + 1;
+                    Ok(Some(GenEvent::Holds {
+                        tick: state.tick,
+                        at: state.x,
+                    }))
                 }
-            }
-            return Ok(());
+            };
         }
         if self.plan.is_none() {
             // From the held point (or, at start, the measured position), at the first tick
@@ -118,17 +186,17 @@ impl Generator {
                 ..*state
             };
             let p = plan_from(robot, scenario, &start, epoch_now())?;
-            info!(
-                tick = self.next,
-                from = ?from,
-                approach_ticks = p.cycles_start_tick() - p.start_tick(),
-                end_tick = p.end_tick(),
-                peak_accel_mps2 = p.peak_accel(),
-                "planned from the robot's position"
-            );
+            let planned = GenEvent::Planned {
+                tick: self.next,
+                from,
+                approach_ticks: p.cycles_start_tick() - p.start_tick(),
+                end_tick: p.end_tick(),
+                peak_accel: p.peak_accel(),
+            };
             self.plan = Some(p);
+            return Ok(Some(planned));
         }
-        Ok(())
+        Ok(None)
     }
 
     /// Continues after an earlier generator's newest reference `r`: the next plan starts where
@@ -183,6 +251,8 @@ fn run(a: Args) -> Result<(), String> {
     let (robot, scenario) = a.common.load()?;
     let scenario = with_cycles(&scenario, a.cycles);
     let bus = Bus::open(&a.common.namespace, "trajgen").map_err(|e| e.to_string())?;
+    // One generator per namespace: two would publish two plans.
+    let _claim = bus.claim_role().map_err(|e| e.to_string())?;
     // No listener on the State event: every listener costs the driver a system call per tick.
     // The generator wakes on its own every WAKE and takes the newest State.
     let mut states = bus.subscriber::<State>(64).map_err(|e| e.to_string())?;
@@ -197,6 +267,8 @@ fn run(a: Args) -> Result<(), String> {
             .map_err(|e| e.to_string())?,
     );
     info!(scenario = %scenario.name, cycles = scenario.cycle.cycles, "trajectory generator up, waiting for the driver");
+    let (mut events, _event_log) = r4_daemon::events::spawn::<GenEvent>("r4-trajgen")
+        .map_err(|e| format!("cannot start the event logging thread: {e}"))?;
     r4_daemon::notify::ready();
 
     let mut generator = Generator::new(0, 0);
@@ -231,13 +303,18 @@ fn run(a: Args) -> Result<(), String> {
             })
             .map_err(|e| e.to_string())?;
             if let Some(r) = newest {
-                info!(last_tick = r.tick, at = ?r.x_d, "continuing after the references of an earlier generator");
+                events.send(GenEvent::Continues {
+                    last_tick: r.tick,
+                    at: r.x_d,
+                });
                 generator.resume_after(&state, r);
             }
         }
         let until = state.tick + a.window;
         let mut sent = false;
-        generator.follow(&state, &robot, &scenario)?;
+        if let Some(e) = generator.follow(&state, &robot, &scenario)? {
+            events.send(e);
+        }
         while let Some(r) = generator.next_due(until, &robot) {
             refs.send(&r).map_err(|e| e.to_string())?;
             sent = true;
@@ -272,7 +349,7 @@ mod tests {
 
     impl Fixture {
         fn new() -> Fixture {
-            let src = ConfigSource::new(None);
+            let src = ConfigSource::builtin();
             let robot = src.robot().unwrap();
             let scenario = with_cycles(&src.scenario(DEFAULT_SCENARIO, &robot).unwrap(), Some(0));
             Fixture {

@@ -90,6 +90,9 @@ pub enum Request {
 impl Request {
     /// `blend_ticks` meaning "use the driver's default".
     pub const DEFAULT_BLEND: u64 = u64::MAX;
+    /// The longest blend a swap may ask for: 3 s at 10 kHz. A blend is a bumpless hand-over,
+    /// not a slow motion; anything longer is a mistake (or an overflow) and is refused.
+    pub const MAX_BLEND_TICKS: u64 = 30_000;
 }
 
 /// The wire form of a [`Request`].
@@ -135,6 +138,12 @@ impl ControlRequest {
     pub fn decode(&self) -> Result<Request, &'static str> {
         match self.kind {
             request_kind::SWAP if self.name.is_none() => Err("swap names no controller"),
+            request_kind::SWAP
+                if self.blend_ticks > Request::MAX_BLEND_TICKS
+                    && self.blend_ticks != Request::DEFAULT_BLEND =>
+            {
+                Err("the blend is too long: at most 30000 ticks (3 s)")
+            }
             request_kind::SWAP => Ok(Request::Swap {
                 name: self.name,
                 blend_ticks: self.blend_ticks,
@@ -233,6 +242,36 @@ impl ControlResponse {
         self.message[..len].copy_from_slice(&text.as_bytes()[..len]);
     }
 
+    /// Sets the message from format arguments, straight into the fixed buffer (cut to fit):
+    /// no allocation, so the driver can answer from its control thread.
+    pub fn set_message_fmt(&mut self, args: core::fmt::Arguments<'_>) {
+        struct Fill<'a> {
+            buf: &'a mut [u8; MESSAGE_LEN],
+            len: usize,
+        }
+        impl core::fmt::Write for Fill<'_> {
+            fn write_str(&mut self, s: &str) -> core::fmt::Result {
+                for c in s.chars() {
+                    let mut b = [0u8; 4];
+                    let b = c.encode_utf8(&mut b).as_bytes();
+                    if self.len + b.len() > MESSAGE_LEN {
+                        return Err(core::fmt::Error);
+                    }
+                    self.buf[self.len..self.len + b.len()].copy_from_slice(b);
+                    self.len += b.len();
+                }
+                Ok(())
+            }
+        }
+        self.message = [0; MESSAGE_LEN];
+        let mut fill = Fill {
+            buf: &mut self.message,
+            len: 0,
+        };
+        // a message too long for the buffer is cut: that error is expected
+        let _ = core::fmt::write(&mut fill, args);
+    }
+
     /// The message as text (lossy for invalid UTF-8 received from a foreign process).
     pub fn message(&self) -> &str {
         let len = self
@@ -302,5 +341,21 @@ mod tests {
         assert_eq!(r.message(), "é".repeat(48));
         r.set_message("ok");
         assert_eq!(r.message(), "ok");
+        r.set_message_fmt(format_args!("{}", "é".repeat(60)));
+        assert_eq!(r.message(), "é".repeat(48));
+        r.set_message_fmt(format_args!("switching at tick {}", 42));
+        assert_eq!(r.message(), "switching at tick 42");
+    }
+
+    /// Issue 12, defect 5: a blend of u64::MAX − 1 ticks (or any beyond the bound) is refused
+    /// on the wire, not taken for the default or wrapped to an instant switch.
+    #[test]
+    fn a_blend_longer_than_the_bound_is_refused() {
+        let name = Name::new("adaptive").unwrap();
+        let long = |blend_ticks| ControlRequest::from(Request::Swap { name, blend_ticks });
+        assert!(long(Request::MAX_BLEND_TICKS + 1).decode().is_err());
+        assert!(long(u64::MAX - 1).decode().is_err());
+        assert!(long(Request::MAX_BLEND_TICKS).decode().is_ok());
+        assert!(long(Request::DEFAULT_BLEND).decode().is_ok());
     }
 }

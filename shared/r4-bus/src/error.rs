@@ -86,6 +86,14 @@ pub enum BusError {
         max: usize,
         namespace: String,
     },
+    /// Another live process already holds this role in the namespace (a second controller of
+    /// the same name, a second trajectory generator).
+    RoleTaken {
+        role: String,
+        namespace: String,
+        /// The holder's process id, when it could be found.
+        pid: Option<i32>,
+    },
     /// A subscriber asked for a deeper queue than the service allows.
     BufferTooLarge {
         service: String,
@@ -157,6 +165,17 @@ impl std::fmt::Display for BusError {
             ),
             BusError::Open { service, cause } => {
                 write!(f, "cannot open service {service} ({cause})")
+            }
+            BusError::RoleTaken {
+                role,
+                namespace,
+                pid,
+            } => {
+                write!(f, "`{role}` already runs in namespace {namespace}")?;
+                if let Some(pid) = pid {
+                    write!(f, " (process {pid})")?;
+                }
+                f.write_str(": stop it first, or use another name or namespace")
             }
             BusError::TooManyPorts {
                 service,

@@ -343,6 +343,48 @@ impl Bus {
             .any(|n| n.alive && n.role == role))
     }
 
+    /// Claims this process's role for as long as the returned claim lives: a second live
+    /// process of the same role in the namespace gets [`BusError::RoleTaken`]. The claim is a
+    /// notifier on `{ns}/claim/{role}`, an event service that allows one: iceoryx2 decides,
+    /// so two processes starting at the same moment cannot both win, and a dead holder's
+    /// notifier goes with its node's resources (removed by [`Bus::open`]).
+    pub fn claim_role(&self) -> Result<RoleClaim, BusError> {
+        let (service, name) = self.service_name(&format!("claim/{}", self.role))?;
+        let factory = self
+            .node
+            .service_builder(&name)
+            .event()
+            .max_notifiers(1)
+            .max_listeners(1)
+            .max_nodes(4)
+            .open_or_create()
+            .map_err(|e| BusError::Open {
+                service: service.clone(),
+                cause: format!("{e:?}"),
+            })?;
+        use iceoryx2::port::notifier::NotifierCreateError as E;
+        match factory.notifier_builder().create() {
+            Ok(port) => Ok(RoleClaim { _port: port }),
+            Err(E::ExceedsMaxSupportedNotifiers) => {
+                let own = self.node_id();
+                let pid = self
+                    .nodes_with_prefix(&self.role)
+                    .ok()
+                    .and_then(|v| {
+                        v.into_iter()
+                            .find(|n| n.alive && n.role == self.role && n.id != own)
+                    })
+                    .map(|n| n.pid);
+                Err(BusError::RoleTaken {
+                    role: self.role.clone(),
+                    namespace: self.namespace.to_string(),
+                    pid,
+                })
+            }
+            Err(e) => Err(port_error(&service, PortKind::Notifier, e)),
+        }
+    }
+
     /// Removes the resources of every dead node (of any namespace). Returns how many.
     pub fn cleanup_dead_nodes(&self) -> Result<u64, BusError> {
         remove_dead_nodes(self.node.config())
@@ -809,6 +851,11 @@ impl<T: Topic> Subscriber<T> {
             failure: IoFailure::Receive(e),
         }
     }
+}
+
+/// Holds a role (see [`Bus::claim_role`]); dropping it releases the role.
+pub struct RoleClaim {
+    _port: iceoryx2::port::notifier::Notifier<ipc::Service>,
 }
 
 /// Wakes the listeners of an event.

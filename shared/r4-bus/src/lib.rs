@@ -30,8 +30,8 @@ pub use samples::*;
 pub use error::BusError;
 #[cfg(feature = "ipc")]
 pub use ipc::{
-    Bus, ControlClient, ControlServer, Listener, NodeInfo, Notifier, Publisher, Subscriber,
-    loans_on_this_thread,
+    Bus, ControlClient, ControlServer, Listener, NodeInfo, Notifier, Publisher, RoleClaim,
+    Subscriber, loans_on_this_thread,
 };
 #[cfg(feature = "ipc")]
 pub use services::{Event, Namespace, Qos, Topic};

@@ -294,6 +294,9 @@ pub mod fallback {
     pub const MISSED_DEADLINES: u64 = 2;
     /// The active controller's process died: holding.
     pub const CONTROLLER_DIED: u64 = 3;
+    /// The robot faulted (the simulated plate left its workspace; a drive's fault): holding
+    /// until the driver restarts.
+    pub const FAULT: u64 = 4;
 
     pub fn label(code: u64) -> &'static str {
         match code {
@@ -301,6 +304,7 @@ pub mod fallback {
             IDLE_HOLD => "hold (no controller)",
             MISSED_DEADLINES => "hold (missed deadlines)",
             CONTROLLER_DIED => "hold (controller died)",
+            FAULT => "hold (robot fault)",
             _ => "unknown",
         }
     }

@@ -225,7 +225,8 @@ pub struct Metrics {
 impl Metrics {
     /// `cycles`: the plan's number of cycles (for the last-cycle mean); `dt`: the control period.
     pub fn new(cycles: u64, dt: f64) -> Metrics {
-        let n_moves = (cycles.max(1) * 4) as usize;
+        // Room for the moves up front, up to a bound: `cycles` may come from a damaged log.
+        let n_moves = cycles.clamp(1, 4096) as usize * 4;
         Metrics {
             trace: TraceHash::new(),
             total: ErrStats::default(),

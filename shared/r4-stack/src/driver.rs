@@ -78,6 +78,10 @@ pub enum SwapRefusal {
     AlreadyActive,
     /// The robot faulted (left its workspace): only a restart clears it.
     DriverFault,
+    /// The blend asked for is longer than [`r4_bus::Request::MAX_BLEND_TICKS`].
+    BlendTooLong {
+        ticks: u64,
+    },
 }
 
 impl std::fmt::Display for SwapRefusal {
@@ -94,6 +98,11 @@ impl std::fmt::Display for SwapRefusal {
             }
             SwapRefusal::AlreadyActive => f.write_str("already active"),
             SwapRefusal::DriverFault => f.write_str("the driver is in fault"),
+            SwapRefusal::BlendTooLong { ticks } => write!(
+                f,
+                "a blend of {ticks} ticks is too long: at most {} ticks",
+                r4_bus::Request::MAX_BLEND_TICKS
+            ),
         }
     }
 }
@@ -345,6 +354,15 @@ impl<H: Hardware> DriverCore<H> {
         self.active.is_some_and(|i| self.slots[i].cmd.is_some())
     }
 
+    /// The [`fallback`] code now (as in the status), without building the whole status.
+    pub fn fallback(&self) -> u64 {
+        if self.holding {
+            self.fallback.max(fallback::IDLE_HOLD)
+        } else {
+            fallback::NONE
+        }
+    }
+
     pub fn active_name(&self) -> Name {
         self.active.map_or(Name::NONE, |i| self.slots[i].name)
     }
@@ -377,6 +395,9 @@ impl<H: Hardware> DriverCore<H> {
         blend_ticks: Option<u64>,
         at_tick: u64,
     ) -> Result<u64, SwapRefusal> {
+        if let Some(ticks) = blend_ticks.filter(|&t| t > r4_bus::Request::MAX_BLEND_TICKS) {
+            return Err(SwapRefusal::BlendTooLong { ticks });
+        }
         self.check_swap(name, true)?;
         let slot = self.slot_of(name).ok_or(SwapRefusal::UnknownController)?;
         if let Some(p) = self.pending.filter(|p| p.slot == slot) {
@@ -798,7 +819,7 @@ impl<H: Hardware> DriverCore<H> {
         if let Err(e) = &result {
             if self.fault.is_none() {
                 self.fault = Some(e.clone());
-                self.enter_hold(fallback::IDLE_HOLD);
+                self.enter_hold(fallback::FAULT);
             }
         }
         result.map(|_| gamma.into())

@@ -247,3 +247,30 @@ fn a_late_incoming_command_during_the_blend_applies_the_outgoing_one_and_is_no_m
     assert_eq!(d.status().missed_ticks, 2);
     assert_eq!(d.blend_fallbacks(), 1);
 }
+
+/// Issue 12, defect 3: a robot that faulted says so in the status (not "hold (no
+/// controller)"), so `r4 run` can fail where `r4 sim` fails, and no swap moves it again.
+#[test]
+fn a_robot_driven_out_of_its_workspace_faults_and_the_status_says_so() {
+    let mut d = driver();
+    assert!(d.activate_at_start(Name::new("ctl").unwrap()));
+    let mut faulted_at = None;
+    for k in 0..50_000 {
+        let s = d.begin_tick();
+        d.offer(&cmd("ctl", s.tick, [127.0; 4]));
+        if d.finish_tick().is_err() {
+            faulted_at = Some(k);
+            break;
+        }
+    }
+    assert!(
+        faulted_at.is_some(),
+        "full torque never drove the plate out"
+    );
+    let st = d.status();
+    assert_eq!(st.fallback, fallback::FAULT);
+    assert!(st.active.is_none());
+    assert!(d.fault().is_some());
+    assert!(d.request_swap(&Name::new("ctl").unwrap(), None).is_err());
+    assert_eq!(fallback::label(st.fallback), "hold (robot fault)");
+}

@@ -83,7 +83,7 @@ fn ns_per(n: u64, mut f: impl FnMut()) -> f64 {
 }
 
 fn inprocess(quick: bool, runs: usize) -> Result<Value, String> {
-    let src = ConfigSource::default();
+    let src = ConfigSource::builtin();
     let robot = src.robot().map_err(|e| e.to_string())?;
     let scenario = src
         .scenario("paper-20g-200g", &robot)
@@ -325,7 +325,7 @@ fn realtime_repeated(
 /// The stack in real time, then cyclictest at the same period, priority and CPU (from
 /// robot.toml) for as many loops. Returns the figures and both histograms (for the plot).
 fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<crate::plot::Distribution>), String> {
-    let robot = ConfigSource::default().robot().map_err(|e| e.to_string())?;
+    let robot = ConfigSource::builtin().robot().map_err(|e| e.to_string())?;
     let rt = robot.driver.realtime;
     let period_us = (robot.dt() * 1e6).round() as u64;
     let cycles = if quick { "1" } else { "10" };

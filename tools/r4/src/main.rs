@@ -64,6 +64,10 @@ enum Cmd {
 }
 
 fn main() -> ExitCode {
+    // A closed pipe ends `r4` quietly, as it ends any Unix tool (`r4 status | head -1`):
+    // Rust ignores SIGPIPE, so println! would panic on the EPIPE instead.
+    // SAFETY: restoring a signal's default disposition before any thread exists.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let cli = Cli::parse();
     let result = match cli.cmd {
         Cmd::Sim(a) => sim::main(a),

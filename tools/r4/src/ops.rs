@@ -20,7 +20,7 @@ pub struct SwapArgs {
     /// The controller instance to activate.
     pub name: String,
     /// Blend from the outgoing command over this many ticks (default: the driver's).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(..=r4_bus::Request::MAX_BLEND_TICKS))]
     pub blend_ticks: Option<u64>,
     #[arg(long, env = "R4_NAMESPACE", default_value = "r4")]
     pub namespace: String,
@@ -163,14 +163,24 @@ pub fn status(a: StatusArgs) -> Result<(), String> {
     let r = ask(&mut c, Request::Status)?;
     // A logger publishes its status every 100 ms; none attached answers at once.
     let logger = crate::logger_link::logger_status(&bus, Duration::from_millis(500))?;
+    // The driver holds the last reference when the generator is gone: say so, it is why.
+    let trajgen = bus.is_alive("trajgen").map_err(|e| e.to_string())?;
     if a.json {
         let mut v = status_json(&r.status);
+        v["trajgen"] = serde_json::json!({ "running": trajgen });
         v["logger"] = logger
             .as_ref()
             .map_or(serde_json::Value::Null, crate::logger_link::status_json);
         println!("{v}");
     } else {
         print_status(&r.status);
+        if trajgen {
+            println!("trajgen  running");
+        } else {
+            println!(
+                "trajgen  none running: no new references (the controllers hold the last one)"
+            );
+        }
         match logger {
             Some(l) => println!(
                 "logger   tick {}, {} messages, {:.1} MB in file #{}; lost {} (state {}, reference {}, command {}, truth {}, status {})",
@@ -211,15 +221,16 @@ pub fn swap(a: SwapArgs) -> Result<(), String> {
     let deadline = Instant::now() + Duration::from_secs_f64(a.timeout_s);
     let st = loop {
         let s = ask(&mut c, Request::Status)?.status;
-        if s.last_swap_tick == at && s.last_swap_to == name && s.active == name {
-            break s;
-        }
-        if s.tick > at + 2 {
-            return Err(format!(
-                "the driver did not switch to {name} at tick {at} (active: {}, fallback: {}); it refused the candidate at the boundary",
-                s.active,
-                fallback::label(s.fallback)
-            ));
+        match judge_swap(&s, name, at) {
+            SwapSeen::Switched => break s,
+            SwapSeen::Refused => {
+                return Err(format!(
+                    "the driver did not switch to {name} at tick {at} (active: {}, fallback: {}); it refused the candidate at the boundary",
+                    s.active,
+                    fallback::label(s.fallback)
+                ));
+            }
+            SwapSeen::Pending => {}
         }
         if Instant::now() > deadline {
             return Err(format!("no switch to {name} within {} s", a.timeout_s));
@@ -232,15 +243,81 @@ pub fn swap(a: SwapArgs) -> Result<(), String> {
             "{}",
             serde_json::json!({
                 "switched": true, "to": name.as_str(), "from": st.last_swap_from.to_string(),
-                "switch_tick": at, "torque_step_nm": st.last_swap_step_nm,
+                "switch_tick": st.last_swap_tick, "announced_tick": at,
+                "torque_step_nm": st.last_swap_step_nm,
+                "active_now": st.active.to_string(), "fallback_now": fallback::label(st.fallback),
                 "max_tracking_step_nm": st.max_tracking_step_nm, "request_to_switch_ms": latency_ms,
             })
         );
     } else {
         println!(
-            "switched {} → {name} at tick {at}; torque step at the switch {:.4} N·m (largest in tracking so far {:.4} N·m); {latency_ms:.1} ms from request",
-            st.last_swap_from, st.last_swap_step_nm, st.max_tracking_step_nm
+            "switched {} → {name} at tick {}; torque step at the switch {:.4} N·m (largest in tracking so far {:.4} N·m); {latency_ms:.1} ms from request",
+            st.last_swap_from, st.last_swap_tick, st.last_swap_step_nm, st.max_tracking_step_nm
         );
+        if st.active != name {
+            println!(
+                "since then: active {}, fallback {}",
+                st.active,
+                fallback::label(st.fallback)
+            );
+        }
     }
     Ok(())
+}
+
+/// What a status says of a swap to `name` announced for tick `at`.
+#[derive(Debug, PartialEq, Eq)]
+enum SwapSeen {
+    /// The boundary has not been reached yet.
+    Pending,
+    /// The driver switched to `name` at `at` or later: a driver that was late (a missed
+    /// deadline under load) switches at its first tick past the boundary, and a controller
+    /// that switched in may be held again by the time the status is read; both are switches.
+    Switched,
+    /// The boundary has passed without a switch to `name`: the driver refused the candidate.
+    Refused,
+}
+
+fn judge_swap(s: &DriverStatus, name: Name, at: u64) -> SwapSeen {
+    if s.last_swap_to == name && s.last_swap_tick >= at {
+        SwapSeen::Switched
+    } else if s.tick > at + 2 {
+        SwapSeen::Refused
+    } else {
+        SwapSeen::Pending
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn status(tick: u64, last_swap_tick: u64, to: &str, active: &str, fb: u64) -> DriverStatus {
+        DriverStatus {
+            tick,
+            last_swap_tick,
+            last_swap_to: Name::new(to).unwrap_or(Name::NONE),
+            active: Name::new(active).unwrap_or(Name::NONE),
+            fallback: fb,
+            ..Default::default()
+        }
+    }
+
+    /// Issue 12, defect 8: under load the driver switched one tick late, or the new controller
+    /// was held again before the status was read; `r4 swap` said "refused" both times.
+    #[test]
+    fn a_late_switch_or_a_hold_after_it_is_still_a_switch() {
+        let ff = Name::new("feedforward").unwrap();
+        let late = status(5000, 4001, "feedforward", "feedforward", fallback::NONE);
+        assert_eq!(judge_swap(&late, ff, 4000), SwapSeen::Switched);
+        let held = status(5000, 4000, "feedforward", "", fallback::MISSED_DEADLINES);
+        assert_eq!(judge_swap(&held, ff, 4000), SwapSeen::Switched);
+        let before = status(3999, 0, "", "adaptive", fallback::NONE);
+        assert_eq!(judge_swap(&before, ff, 4000), SwapSeen::Pending);
+        let refused = status(4010, 0, "", "adaptive", fallback::NONE);
+        assert_eq!(judge_swap(&refused, ff, 4000), SwapSeen::Refused);
+        // an earlier swap to the same controller is not this one
+        let earlier = status(4010, 100, "feedforward", "adaptive", fallback::NONE);
+        assert_eq!(judge_swap(&earlier, ff, 4000), SwapSeen::Refused);
+    }
 }

@@ -112,11 +112,17 @@ pub fn scan(set: &LogSet) -> Result<Scan, String> {
     let mut cycles = 0u64;
     let mut peak: f64 = 0.0;
     let mut infos = Vec::new();
+    // Everything decoded from a log is untrusted: a cycle index no plan can have is damage.
+    let mut damaged: Option<(u64, u64)> = None;
     for p in &set.parts {
         infos.push(read_log(p, |_, _, m| {
             if let Decoded::Reference(r) = m
                 && (1..=4).contains(&r.segment)
             {
+                if r.cycle >= r4_config::MAX_CYCLES {
+                    damaged.get_or_insert((r.tick, r.cycle));
+                    return;
+                }
                 cycles = cycles.max(r.cycle + 1);
                 if r.cycle == 0 {
                     let a = r.x_ddot_d;
@@ -124,6 +130,14 @@ pub fn scan(set: &LogSet) -> Result<Scan, String> {
                 }
             }
         })?);
+    }
+    if let Some((tick, cycle)) = damaged {
+        return Err(format!(
+            "{}: the reference of tick {tick} has cycle index {cycle}, beyond the {} cycles a \
+             plan can have: the log is damaged",
+            set.label(),
+            r4_config::MAX_CYCLES
+        ));
     }
     let head = infos
         .first()
@@ -212,7 +226,7 @@ fn controller_label(n: &Name) -> String {
 /// the last-cycle mean of M̂), and that number comes from the log; the rest is the shipped
 /// scenario of the log's name, or the default one for a scenario the shipped config lacks.
 fn recorder_scenario(scan: &Scan) -> Result<r4_config::Scenario, String> {
-    let src = r4_config::ConfigSource::new(None);
+    let src = r4_config::ConfigSource::builtin();
     let robot = src.robot().map_err(|e| e.to_string())?;
     let base = src
         .scenario(&scan.scenario, &robot)

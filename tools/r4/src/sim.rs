@@ -16,7 +16,7 @@ pub struct ScenarioArgs {
     #[arg(long, default_value = DEFAULT_CONTROLLER)]
     pub controller: String,
     /// Number of cycles (overrides the scenario's).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=r4_config::MAX_CYCLES))]
     pub cycles: Option<u64>,
     /// Second controller: runs in standby from tick 0 and takes over at --swap-at-tick.
     #[arg(long, requires = "swap_at_tick")]
@@ -24,7 +24,7 @@ pub struct ScenarioArgs {
     #[arg(long, requires = "swap_to")]
     pub swap_at_tick: Option<u64>,
     /// Blend from the outgoing to the incoming command over this many ticks (default: robot.toml).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u64).range(..=r4_bus::Request::MAX_BLEND_TICKS))]
     pub blend_ticks: Option<u64>,
     /// Print one JSON object instead of the table.
     #[arg(long)]
@@ -41,7 +41,7 @@ pub struct SimArgs {
 
 /// Loads everything a scenario run needs: the spec and the controller instance names.
 pub fn load_spec(a: &ScenarioArgs) -> Result<SimSpec, String> {
-    let src = ConfigSource::new(a.config.config_dir.clone());
+    let src = ConfigSource::open(a.config.config_dir.clone()).map_err(|e| e.to_string())?;
     let robot = src.robot().map_err(|e| e.to_string())?;
     let scenario = src
         .scenario(&a.scenario, &robot)

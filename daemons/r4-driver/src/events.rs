@@ -1,0 +1,92 @@
+//! What the driver's loop reports: handed to the logging thread (r4_daemon::events), never
+//! logged on the control thread, and folded to at most one line per kind per second.
+
+use r4_bus::{Name, fallback};
+use r4_daemon::events::{Level, LoopEvent};
+
+#[derive(Clone, Copy, Debug)]
+pub enum DriverEvent {
+    /// The driver entered its hold (a `fallback` code) at `tick`; `from` was active.
+    Hold { tick: u64, reason: u64, from: Name },
+    /// It left the hold: `to` is active again from `tick`.
+    Resume { tick: u64, to: Name },
+    /// A controller's process died (`active`: it was the active one).
+    Died { tick: u64, name: Name, active: bool },
+    /// A lockstep driver gave up waiting for a controller's command.
+    Lost {
+        tick: u64,
+        name: Name,
+        waited_ms: u64,
+    },
+    /// Auto-activation of the configured controller was scheduled.
+    AutoActivate { at: u64, name: Name },
+    /// The robot faulted (the simulated plate left its workspace).
+    Fault { tick: u64 },
+}
+
+impl LoopEvent for DriverEvent {
+    fn kind(&self) -> &'static str {
+        match self {
+            DriverEvent::Hold { .. } => "hold",
+            DriverEvent::Resume { .. } => "resume",
+            DriverEvent::Died { .. } => "died",
+            DriverEvent::Lost { .. } => "lost",
+            DriverEvent::AutoActivate { .. } => "auto-activate",
+            DriverEvent::Fault { .. } => "fault",
+        }
+    }
+
+    fn level(&self) -> Level {
+        match self {
+            DriverEvent::Resume { .. } | DriverEvent::AutoActivate { .. } => Level::Info,
+            DriverEvent::Died { active: false, .. } => Level::Info,
+            _ => Level::Warn,
+        }
+    }
+
+    fn describe(&self) -> String {
+        match *self {
+            DriverEvent::Hold { tick, reason, from } if from.is_none() => {
+                format!("tick {tick}: holding: {}", why(reason))
+            }
+            DriverEvent::Hold { tick, reason, from } => {
+                format!("tick {tick}: holding: {} ({from} was active)", why(reason))
+            }
+            DriverEvent::Resume { tick, to } => {
+                format!("tick {tick}: hold ends, {to} is active")
+            }
+            DriverEvent::Died {
+                tick,
+                name,
+                active: true,
+            } => {
+                format!("tick {tick}: the active controller {name} died: holding")
+            }
+            DriverEvent::Died { name, .. } => format!("controller {name} is gone"),
+            DriverEvent::Lost {
+                tick,
+                name,
+                waited_ms,
+            } => format!(
+                "tick {tick}: no Command({tick}) from {name} within {waited_ms} ms: taken as lost"
+            ),
+            DriverEvent::AutoActivate { at, name } => {
+                format!("auto-activating {name} at tick {at}")
+            }
+            DriverEvent::Fault { tick } => format!(
+                "tick {tick}: the robot faulted (the simulated plate left its workspace): holding \
+                 until the driver restarts"
+            ),
+        }
+    }
+}
+
+fn why(reason: u64) -> &'static str {
+    match reason {
+        fallback::MISSED_DEADLINES => "the active controller missed its deadlines",
+        fallback::CONTROLLER_DIED => "the active controller died",
+        fallback::IDLE_HOLD => "no controller is active (operator hold)",
+        fallback::FAULT => "the robot faulted",
+        _ => "unknown reason",
+    }
+}
