@@ -245,7 +245,10 @@ pub fn config_copy(tag: &str) -> TempDir {
         }
     }
     let dir = TempDir::new(tag);
-    copy(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../config"), &dir.path);
+    copy(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("../config"),
+        &dir.path,
+    );
     dir
 }
 

@@ -1,0 +1,403 @@
+//! The stack used as a hostile or clumsy user would (issue 12): bad config folders, points
+//! outside the workspace, sizes past every bound, a second process of a role, a killed
+//! `r4 run`, a closed pipe, a damaged log. Each is refused with a sentence, never a panic, a
+//! silent default or an orphan.
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+use r4_system_tests::*;
+
+/// Runs `r4 ARGS`, which must fail cleanly: a non-zero exit that is not a panic (101) or a
+/// signal, and a message on stderr. Returns stderr.
+fn r4_refuses(args: &[&str]) -> String {
+    let out = Command::new(bin("r4"))
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run r4");
+    refused(&format!("r4 {}", args.join(" ")), &out)
+}
+
+fn refused(what: &str, out: &Output) -> String {
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    let code = out.status.code();
+    assert!(
+        matches!(code, Some(c) if c != 0 && c != 101),
+        "{what}: expected a refusal, got {} with\nstdout: {}\nstderr: {err}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(!err.contains("panicked"), "{what} panicked: {err}");
+    assert!(!err.trim().is_empty(), "{what} failed without a word");
+    err
+}
+
+// ---------------------------------------------------------------------------------------------
+// Defect 1: a config folder that is not there, or not whole
+
+#[test]
+fn a_config_folder_that_is_missing_or_incomplete_is_refused_not_replaced_by_the_built_in_one() {
+    let empty = TempDir::new("cfg-empty");
+    let file = empty.join("robot.toml.txt");
+    std::fs::write(&file, "not a folder").unwrap();
+    let partial = config_copy("cfg-partial");
+    std::fs::remove_file(partial.join("controllers/adaptive.toml")).unwrap();
+    let cases: [(&Path, &str); 4] = [
+        (Path::new("/nonexistent/r4"), "cannot be opened"),
+        (&file, "not a folder"),
+        (&empty.path, "robot.toml"),
+        (&partial.path, "adaptive"),
+    ];
+    for (dir, says) in cases {
+        let d = dir.to_string_lossy();
+        let err = r4_refuses(&["sim", "--config-dir", &d, "--cycles", "1"]);
+        assert!(
+            err.contains(&*d) && err.contains(says),
+            "--config-dir {d}: the error should name the folder and say `{says}`: {err}"
+        );
+        // A daemon refuses it too, at once (under systemd: R4_CONFIG_DIR=/etc/r4).
+        let out = Command::new(bin("r4-controller"))
+            .args([
+                "--name",
+                "adaptive",
+                "--namespace",
+                &unique_namespace("cfg"),
+            ])
+            .env("R4_CONFIG_DIR", &*d)
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        let err = refused(&format!("r4-controller with R4_CONFIG_DIR={d}"), &out);
+        assert!(err.contains(&*d), "{err}");
+    }
+}
+
+#[test]
+fn each_daemon_says_where_every_file_came_from() {
+    let cfg = config_copy("cfg-origin");
+    let d = cfg.path.to_string_lossy().into_owned();
+    let mut child = Command::new(bin("r4-controller"))
+        .args([
+            "--name",
+            "adaptive",
+            "--namespace",
+            &unique_namespace("origin"),
+        ])
+        .args(["--config-dir", &d])
+        .env("RUST_LOG", "info")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    let mut seen = Vec::new();
+    while seen.len() < 3 {
+        let Some(Ok(l)) = lines.next() else { break };
+        if l.contains("config: ") {
+            seen.push(l);
+        }
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+    let said = seen.join("\n");
+    for expected in [
+        format!("robot from {d}/robot.toml"),
+        format!("from {d}/scenarios/paper-20g-200g.toml"),
+        format!("controller `adaptive` from {d}/controllers/adaptive.toml"),
+    ] {
+        assert!(said.contains(&expected), "no `{expected}` in:\n{said}");
+    }
+    // Without a folder, the built-in files say so.
+    let out = Command::new(bin("r4-controller"))
+        .args([
+            "--name",
+            "nosuch",
+            "--namespace",
+            &unique_namespace("origin"),
+        ])
+        .env("RUST_LOG", "info")
+        .env_remove("R4_CONFIG_DIR")
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("robot from built-in config/robot.toml"),
+        "{err}"
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// Defects 2 and 3: points outside the workspace
+
+#[test]
+fn ik_refuses_non_finite_points_and_points_outside_the_workspace() {
+    for p in [
+        ["0", "0", "-1e155"],
+        ["0", "0", "0.55"],
+        ["0", "0", "0"],
+        ["nan", "0", "-0.55"],
+        ["0", "inf", "-0.55"],
+    ] {
+        let err = r4_refuses(&["kin", "ik", "--", p[0], p[1], p[2]]);
+        assert!(
+            err.contains("unreachable") || err.contains("outside"),
+            "{p:?}: {err}"
+        );
+    }
+    let ok = r4(&["kin", "ik", "--", "0", "0", "-0.55"]);
+    assert!(!String::from_utf8_lossy(&ok.stdout).contains("NaN"));
+}
+
+#[test]
+fn a_scenario_starting_outside_the_workspace_is_refused_before_anything_moves() {
+    let dir = TempDir::new("outside");
+    let base = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/paper-20g-200g.toml"),
+    )
+    .unwrap();
+    for (tag, at) in [("above", "[0, 0, 0.55]"), ("far", "[0, 0, -1e155]")] {
+        let text = base.replace(
+            "initial_position = [-0.1, 0.1, -0.55]",
+            &format!("initial_position = {at}"),
+        );
+        assert_ne!(text, base, "the scenario file changed: adapt the test");
+        let file = dir.join(&format!("{tag}.toml"));
+        std::fs::write(&file, text).unwrap();
+        let f = file.to_string_lossy();
+        for cmd in ["sim", "run"] {
+            let ns = unique_namespace("outside");
+            let mut args = vec![cmd, "--scenario", &*f];
+            if cmd == "run" {
+                args.extend(["--namespace", &ns]);
+            }
+            let err = r4_refuses(&args);
+            assert!(
+                err.contains(&*f) && err.contains("initial_position"),
+                "r4 {cmd} with initial_position = {at}: the error should name the file and key: {err}"
+            );
+            assert!(
+                namespace_resources(&ns).is_empty(),
+                "r4 {cmd} started something"
+            );
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Defects 4 and 5: sizes past their bounds
+
+#[test]
+fn sizes_past_their_bounds_are_refused_not_allocated_or_wrapped() {
+    for args in [
+        &["sim", "--cycles", "18446744073709551615"][..],
+        &["sim", "--cycles", "100000000"],
+        &["run", "--cycles", "100000000"],
+        &["sim", "--cycles", "0"],
+        &[
+            "sim",
+            "--swap-to",
+            "feedforward",
+            "--swap-at-tick",
+            "1000",
+            "--blend-ticks",
+            "18446744073709551615",
+        ],
+        &[
+            "swap",
+            "feedforward",
+            "--blend-ticks",
+            "18446744073709551615",
+        ],
+    ] {
+        let err = r4_refuses(args);
+        assert!(
+            err.contains("cycles") || err.contains("blend"),
+            "{args:?}: {err}"
+        );
+    }
+    let dir = config_copy("bounds");
+    let robot = std::fs::read_to_string(dir.join("robot.toml")).unwrap();
+    let long = regex_free_set(&robot, "default_blend_ticks", "18446744073709551615");
+    std::fs::write(dir.join("robot.toml"), long).unwrap();
+    let d = dir.path.to_string_lossy();
+    let err = r4_refuses(&["sim", "--config-dir", &d, "--cycles", "1"]);
+    assert!(
+        err.contains("default_blend_ticks") && err.contains("robot.toml"),
+        "{err}"
+    );
+}
+
+/// `key = value` set to `value` on its (first) line.
+fn regex_free_set(text: &str, key: &str, value: &str) -> String {
+    let mut done = false;
+    let out: Vec<String> = text
+        .lines()
+        .map(|l| {
+            if !done && l.trim_start().starts_with(&format!("{key} ")) {
+                done = true;
+                let comment = l.find('#').map_or("", |i| &l[i..]);
+                format!("{key} = {value} {comment}")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect();
+    assert!(done, "no `{key}` in the file");
+    out.join("\n")
+}
+
+// ---------------------------------------------------------------------------------------------
+// Defect 6: one process per role
+
+#[test]
+fn a_second_driver_generator_or_controller_of_the_same_name_is_refused_at_start() {
+    let ns = unique_namespace("role");
+    let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
+    let _tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
+    let _drv = Daemon::start(
+        "r4-driver",
+        &ns,
+        &["--mode", "lockstep", "--activate", "adaptive"],
+    );
+    eventually(Duration::from_secs(30), || {
+        status(&ns).filter(|s| s["driver"]["tick"].as_u64() > Some(100))
+    })
+    .expect("the stack did not start");
+    for (b, args) in [
+        ("r4-controller", &["--name", "adaptive"][..]),
+        ("r4-trajgen", &["--cycles", "0"]),
+        ("r4-driver", &["--mode", "lockstep"]),
+    ] {
+        let out = Command::new(bin(b))
+            .args(args)
+            .env("R4_NAMESPACE", &ns)
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        let err = refused(&format!("a second {b}"), &out);
+        assert!(
+            err.contains("already") && err.contains(&ns),
+            "a second {b}: the error should say the role is taken in {ns}: {err}"
+        );
+    }
+    // The first ones run on, undisturbed: the driver still has its active controller.
+    let s = status(&ns).expect("status");
+    assert_eq!(
+        s["driver"]["active_controller"].as_str(),
+        Some("adaptive"),
+        "{s}"
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// Defect 7: the children die with `r4 run`
+
+fn processes_naming(ns: &str) -> Vec<String> {
+    let mut found = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let cmd: Vec<String> = cmd
+            .split(|&b| b == 0)
+            .map(|s| String::from_utf8_lossy(s).into_owned())
+            .collect();
+        if cmd.iter().any(|a| a == ns) {
+            found.push(format!(
+                "{}: {}",
+                e.file_name().to_string_lossy(),
+                cmd.join(" ")
+            ));
+        }
+    }
+    found
+}
+
+#[test]
+fn kill_9_of_r4_run_leaves_no_child_behind() {
+    let ns = unique_namespace("orphans");
+    let log = TempDir::new("orphans");
+    let file = log.join("run.mcap");
+    let mut run = Command::new(bin("r4"))
+        .args(["run", "--namespace", &ns, "--cycles", "1000", "--log"])
+        .arg(&file)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    eventually(Duration::from_secs(60), || {
+        status(&ns).filter(|s| s["driver"]["tick"].as_u64() > Some(1000))
+    })
+    .expect("the run did not start");
+    assert!(
+        processes_naming(&ns).len() >= 4,
+        "{:?}",
+        processes_naming(&ns)
+    );
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(run.id() as i32, libc::SIGKILL) };
+    let _ = run.wait();
+    let left = eventually(Duration::from_secs(20), || {
+        let p = processes_naming(&ns);
+        p.is_empty().then_some(())
+    });
+    assert!(
+        left.is_some(),
+        "still running after kill -9 of r4 run: {:?}",
+        processes_naming(&ns)
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// Smaller ones
+
+#[test]
+fn a_closed_pipe_ends_r4_quietly() {
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = Command::new(bin("r4"))
+        .args(["kin", "jacobian", "0", "0", "-0.55"])
+        .stdin(Stdio::null())
+        .stdout(writer)
+        .stderr(Stdio::piped())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_ne!(out.status.code(), Some(101), "{err}");
+}
+
+#[test]
+fn status_says_when_the_generator_is_gone() {
+    let ns = unique_namespace("tggone");
+    let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
+    let tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
+    let _drv = Daemon::start(
+        "r4-driver",
+        &ns,
+        &["--mode", "realtime", "--activate", "adaptive"],
+    );
+    let s = eventually(Duration::from_secs(30), || {
+        status(&ns).filter(|s| s["driver"]["active_controller"].as_str() == Some("adaptive"))
+    })
+    .expect("the stack did not start");
+    assert_eq!(s["trajgen"]["running"], true, "{s}");
+    tg.kill9();
+    let s = eventually(Duration::from_secs(10), || {
+        status(&ns).filter(|s| s["trajgen"]["running"] == false)
+    });
+    assert!(
+        s.is_some(),
+        "status still shows the generator: {:?}",
+        status(&ns)
+    );
+    let out = r4(&["status", "--namespace", &ns]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("trajgen  none running"), "{text}");
+}
