@@ -398,7 +398,10 @@ impl ConfigSource {
         };
         let (file, place) = match &self.dir {
             Some(d) => (
-                d.join(kind).join(format!("{name_or_path}.toml")).display().to_string(),
+                d.join(kind)
+                    .join(format!("{name_or_path}.toml"))
+                    .display()
+                    .to_string(),
                 format!(" in {}", d.join(kind).display()),
             ),
             None => (format!("{kind}/{name_or_path}.toml"), String::new()),

@@ -52,7 +52,11 @@ fn unknown_keys_are_refused_with_file_and_key() {
         .1
         .replace("kp = 8000.0", "kpp = 8000.0");
     let dir = write_dir(&[("controllers/ff.toml", &body)]);
-    let msg = err_of(ConfigSource::open(Some(dir.clone())).unwrap().controller("ff"));
+    let msg = err_of(
+        ConfigSource::open(Some(dir.clone()))
+            .unwrap()
+            .controller("ff"),
+    );
     assert!(msg.contains("ff.toml") && msg.contains("kpp"), "{msg}");
 }
 
@@ -112,7 +116,11 @@ fn unreachable_scenarios_are_refused_before_motion() {
         .1
         .replace("[0.1, 0.1], [-0.1, -0.1]]", "[0.7, 0.1], [-0.1, -0.1]]");
     let dir = write_dir(&[("scenarios/far.toml", &body)]);
-    let msg = err_of(ConfigSource::open(Some(dir)).unwrap().scenario("far", &robot));
+    let msg = err_of(
+        ConfigSource::open(Some(dir))
+            .unwrap()
+            .scenario("far", &robot),
+    );
     assert!(
         msg.contains("far.toml")
             && msg.contains("cycle.corners_xy[2]")
@@ -124,7 +132,11 @@ fn unreachable_scenarios_are_refused_before_motion() {
         "initial_position = [0.0, 0.0, -0.95]",
     );
     let dir = write_dir(&[("scenarios/low.toml", &body)]);
-    let msg = err_of(ConfigSource::open(Some(dir)).unwrap().scenario("low", &robot));
+    let msg = err_of(
+        ConfigSource::open(Some(dir))
+            .unwrap()
+            .scenario("low", &robot),
+    );
     assert!(
         msg.contains("initial_position") && msg.contains("unreachable"),
         "{msg}"
@@ -146,7 +158,8 @@ fn a_directory_overrides_the_embedded_defaults() {
         .1
         .replace("kp = 8000.0", "kp = 1234.0");
     let dir = write_dir(&[("controllers/feedforward.toml", &body)]);
-    match ConfigSource::open(Some(dir)).unwrap()
+    match ConfigSource::open(Some(dir))
+        .unwrap()
         .controller("feedforward")
         .unwrap()
         .1
@@ -162,7 +175,10 @@ fn a_directory_overrides_the_embedded_defaults() {
 fn a_config_folder_that_is_not_a_complete_config_is_refused() {
     let missing = temp_dir();
     let msg = err_of(ConfigSource::open(Some(missing.clone())));
-    assert!(msg.contains(&missing.display().to_string()) && msg.contains("cannot be opened"), "{msg}");
+    assert!(
+        msg.contains(&missing.display().to_string()) && msg.contains("cannot be opened"),
+        "{msg}"
+    );
 
     let file = temp_dir();
     std::fs::write(&file, "not a folder").unwrap();
@@ -197,7 +213,10 @@ fn a_config_folder_that_is_not_a_complete_config_is_refused() {
 fn every_file_says_where_it_came_from() {
     let dir = write_dir(&[]);
     let src = ConfigSource::open(Some(dir.clone())).unwrap();
-    assert_eq!(src.origin("robot", ""), dir.join("robot.toml").display().to_string());
+    assert_eq!(
+        src.origin("robot", ""),
+        dir.join("robot.toml").display().to_string()
+    );
     assert_eq!(
         src.origin("controllers", "adaptive"),
         dir.join("controllers/adaptive.toml").display().to_string()
