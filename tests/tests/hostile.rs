@@ -401,3 +401,265 @@ fn status_says_when_the_generator_is_gone() {
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("trajgen  none running"), "{text}");
 }
+
+// ---------------------------------------------------------------------------------------------
+// Defects 9 and 10: a stressed real-time stack neither floods its log nor allocates
+
+/// A daemon whose stderr goes to a file of the test (RUST_LOG=info).
+struct Logged {
+    child: std::process::Child,
+    file: std::path::PathBuf,
+}
+
+impl Logged {
+    fn start(dir: &TempDir, tag: &str, b: &str, ns: &str, args: &[&str]) -> Logged {
+        let file = dir.join(&format!("{tag}.log"));
+        let child = Command::new(bin(b))
+            .args(args)
+            .env("R4_NAMESPACE", ns)
+            .env("RUST_LOG", "info")
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&file).unwrap())
+            .spawn()
+            .unwrap();
+        Logged { child, file }
+    }
+
+    fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(self.pid(), sig) };
+    }
+
+    fn stop(mut self) -> String {
+        self.signal(libc::SIGTERM);
+        let ok = wait_exit(&mut self.child, Duration::from_secs(10));
+        if ok.is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+        self.text()
+    }
+
+    fn kill9(mut self) -> String {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        self.text()
+    }
+
+    fn text(&self) -> String {
+        std::fs::read_to_string(&self.file).unwrap_or_default()
+    }
+
+    fn lines(&self) -> usize {
+        self.text().lines().count()
+    }
+}
+
+impl Drop for Logged {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// "… after warm-up: A system allocations in I iterations, …" → (A, I).
+fn audit(text: &str) -> Option<(u64, u64)> {
+    let l = text.lines().find(|l| l.contains("after warm-up: "))?;
+    let w: Vec<&str> = l[l.find("after warm-up: ")? + 15..]
+        .split_whitespace()
+        .collect();
+    Some((w[0].parse().ok()?, w[4].parse().ok()?))
+}
+
+fn driver_tick(ns: &str) -> u64 {
+    status(ns)
+        .and_then(|s| s["driver"]["tick"].as_u64())
+        .unwrap_or(0)
+}
+
+/// Holds and resumes forty times over (a stopped controller) and swaps, in real time: every
+/// loop reports zero system allocations after its warm-up, and the stack writes a few lines
+/// per 10 000 ticks of the storm, not several per hold.
+#[test]
+fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_ticks() {
+    let ns = unique_namespace("storm");
+    let dir = TempDir::new("storm");
+    let adaptive = Logged::start(
+        &dir,
+        "adaptive",
+        "r4-controller",
+        &ns,
+        &["--name", "adaptive"],
+    );
+    let ff = Logged::start(
+        &dir,
+        "feedforward",
+        "r4-controller",
+        &ns,
+        &["--name", "feedforward"],
+    );
+    let tg = Logged::start(&dir, "trajgen", "r4-trajgen", &ns, &["--cycles", "0"]);
+    let driver = Logged::start(
+        &dir,
+        "driver",
+        "r4-driver",
+        &ns,
+        &["--mode", "realtime", "--activate", "adaptive"],
+    );
+    assert!(active(&ns, "adaptive"), "{}", driver.text());
+    // past every loop's warm-up
+    eventually(Duration::from_secs(30), || {
+        (driver_tick(&ns) > 5000).then_some(())
+    });
+
+    // The storm: 40 stops of the active controller, each long enough for a hold.
+    let all = [&adaptive, &ff, &tg, &driver];
+    let before: usize = all.iter().map(|l| l.lines()).sum();
+    let tick0 = driver_tick(&ns);
+    for _ in 0..40 {
+        adaptive.signal(libc::SIGSTOP);
+        std::thread::sleep(Duration::from_millis(15));
+        adaptive.signal(libc::SIGCONT);
+        std::thread::sleep(Duration::from_millis(40));
+    }
+    assert!(
+        active(&ns, "adaptive"),
+        "no resume after the storm: {}",
+        driver.text()
+    );
+    let tick1 = driver_tick(&ns);
+    std::thread::sleep(Duration::from_millis(1500)); // the folded lines of the last second
+    let after: usize = all.iter().map(|l| l.lines()).sum();
+    let storm_lines = after - before;
+    let per_10k = storm_lines as f64 * 10_000.0 / (tick1 - tick0).max(1) as f64;
+    println!(
+        "storm: {storm_lines} lines over {} ticks = {per_10k:.1} per 10 000 ticks",
+        tick1 - tick0
+    );
+    assert!(
+        driver.text().contains("more like it"),
+        "the storm made no folded hold line: was it a storm? {}",
+        driver.text()
+    );
+    // At most a line per kind per second in each daemon: the driver's holds and resumes, the
+    // controller's role changes, the generator's holds and plans, each told once plus their
+    // folded summaries.
+    assert!(
+        per_10k <= 15.0,
+        "{per_10k:.1} log lines per 10 000 ticks of the storm"
+    );
+
+    // Swaps back and forth, and status asked all along (each `r4 status` is a new client of
+    // the control server).
+    for to in ["feedforward", "adaptive", "feedforward"] {
+        r4(&["swap", to, "--namespace", &ns]);
+        for _ in 0..5 {
+            r4(&["status", "--namespace", &ns]);
+        }
+    }
+    // SIGTERM to all at once: a loop that sees a peer leave before it stops itself would count
+    // iceoryx2's connection update (the other test's subject).
+    for l in [&driver, &adaptive, &ff, &tg] {
+        l.signal(libc::SIGTERM);
+    }
+    let logs = [driver.stop(), adaptive.stop(), ff.stop(), tg.stop()];
+    for (who, text) in ["driver", "adaptive", "feedforward", "generator"]
+        .iter()
+        .zip(&logs)
+    {
+        let (system, iterations) =
+            audit(text).unwrap_or_else(|| panic!("{who} reported no audit:\n{text}"));
+        assert!(
+            iterations > 100,
+            "{who}: only {iterations} iterations audited"
+        );
+        assert_eq!(
+            system, 0,
+            "{who}: {system} system allocations in its loop:\n{text}"
+        );
+    }
+}
+
+fn active(ns: &str, name: &str) -> bool {
+    eventually(Duration::from_secs(30), || {
+        status(ns).filter(|s| s["driver"]["active_controller"].as_str() == Some(name))
+    })
+    .is_some()
+}
+
+/// Peers dying and starting under a running driver: a killed standby controller, a generator
+/// killed and restarted, a killed active controller and a swap out of the hold. The control
+/// loop keeps its ticks; iceoryx2 0.10 allocates inside a port when it updates its
+/// connections to a peer that came or went (paths and connection records), which is the only
+/// heap use allowed, a few per change; the rest of the loop allocates nothing.
+#[test]
+fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
+    let ns = unique_namespace("peers");
+    let dir = TempDir::new("peers");
+    let adaptive = Logged::start(
+        &dir,
+        "adaptive",
+        "r4-controller",
+        &ns,
+        &["--name", "adaptive"],
+    );
+    let ff = Logged::start(
+        &dir,
+        "feedforward",
+        "r4-controller",
+        &ns,
+        &["--name", "feedforward"],
+    );
+    let friction = Logged::start(
+        &dir,
+        "friction",
+        "r4-controller",
+        &ns,
+        &["--name", "adaptive-friction"],
+    );
+    let tg = Logged::start(&dir, "trajgen", "r4-trajgen", &ns, &["--cycles", "0"]);
+    let driver = Logged::start(
+        &dir,
+        "driver",
+        "r4-driver",
+        &ns,
+        &["--mode", "realtime", "--activate", "adaptive"],
+    );
+    assert!(active(&ns, "adaptive"), "{}", driver.text());
+    eventually(Duration::from_secs(30), || {
+        (driver_tick(&ns) > 5000).then_some(())
+    });
+    r4(&["swap", "feedforward", "--namespace", &ns]);
+    let _ = adaptive.kill9(); // a standby controller dies
+    let _ = tg.kill9(); // the generator dies and comes back
+    std::thread::sleep(Duration::from_millis(300));
+    let tg = Logged::start(&dir, "trajgen2", "r4-trajgen", &ns, &["--cycles", "0"]);
+    std::thread::sleep(Duration::from_millis(1500));
+    let _ = ff.kill9(); // the active controller dies: hold
+    std::thread::sleep(Duration::from_millis(500));
+    r4(&["swap", "adaptive-friction", "--namespace", &ns]);
+    std::thread::sleep(Duration::from_millis(1000));
+    let logs = [driver.stop(), friction.stop(), tg.stop()];
+    // four peer changes (two controllers gone, a generator gone and a new one)
+    for (who, text) in ["driver", "adaptive-friction", "restarted generator"]
+        .iter()
+        .zip(&logs)
+    {
+        let (system, iterations) =
+            audit(text).unwrap_or_else(|| panic!("{who} reported no audit:\n{text}"));
+        assert!(
+            iterations > 100,
+            "{who}: only {iterations} iterations audited"
+        );
+        println!("{who}: {system} system allocations in {iterations} iterations");
+        assert!(
+            system <= 4 * 4,
+            "{who}: {system} system allocations for 4 peer changes:\n{text}"
+        );
+    }
+}

@@ -166,6 +166,11 @@ fn run(a: Args) -> Result<(), String> {
                     host.reset();
                 }
                 epoch = state.driver_epoch;
+                // iceoryx2 connects a notifier to a new listener at its first notify, and that
+                // allocates: a standby controller would otherwise pay it on the control loop
+                // at its first activation. One early wake of this driver run's listener (it
+                // drains the commands it finds) connects it now.
+                ready.notify().map_err(|e| e.to_string())?;
             }
             let k = state.tick;
             refs.subscriber()

@@ -7,6 +7,7 @@
 //! ticks. Two modes, one protocol: `lockstep` waits for the commands it needs (deterministic),
 //! `realtime` wakes at absolute deadlines and counts every miss.
 
+mod control;
 mod events;
 mod ticklog;
 mod watch;
@@ -104,7 +105,8 @@ struct Driver {
     log: ticklog::TickLogOut,
     state_ready: r4_bus::Notifier,
     commands: r4_bus::Waiter<Command>,
-    control: r4_bus::ControlServer,
+    /// Control requests, received on the control thread (control.rs), answered here.
+    control: control::Relay,
     dead: std::sync::mpsc::Receiver<Name>,
     jitter: LatencyHistogram,
     latency: LatencyHistogram,
@@ -171,6 +173,7 @@ fn run(a: Args) -> Result<(), String> {
         );
     }
     let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.poll_us));
+    let (control_relay, _control_thread) = control::spawn(a.common.namespace.clone())?;
     let (events, _event_log) = r4_daemon::events::spawn("r4-driver")
         .map_err(|e| format!("cannot start the event logging thread: {e}"))?;
     let mut d = Driver {
@@ -187,7 +190,7 @@ fn run(a: Args) -> Result<(), String> {
                 poll,
             )
             .map_err(|e| e.to_string())?,
-        control: bus.control_server().map_err(|e| e.to_string())?,
+        control: control_relay,
         dead: watch::spawn(a.common.namespace.clone())?,
         jitter: LatencyHistogram::new(),
         latency: LatencyHistogram::new(),
@@ -373,9 +376,7 @@ fn housekeeping(d: &mut Driver, realtime: bool) -> Result<(), String> {
     }
     let st = status(d);
     let core = &mut d.core;
-    d.control
-        .poll(|req| answer(core, &st, req))
-        .map_err(|e| e.to_string())?;
+    d.control.serve(|req| answer(core, &st, req));
     publish_status(d)
 }
 

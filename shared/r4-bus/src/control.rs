@@ -55,6 +55,8 @@ pub mod refusal {
     pub const BAD_REQUEST: u64 = 5;
     /// This driver does not support the request (e.g. a payload change on real hardware).
     pub const UNSUPPORTED: u64 = 6;
+    /// The driver's loop did not take the request in time (it is stalled, or flooded).
+    pub const BUSY: u64 = 7;
 
     pub fn label(code: u64) -> &'static str {
         match code {
@@ -65,6 +67,7 @@ pub mod refusal {
             DRIVER_FAULT => "driver in fault",
             BAD_REQUEST => "bad request",
             UNSUPPORTED => "unsupported",
+            BUSY => "driver busy",
             _ => "unknown refusal",
         }
     }

@@ -1,0 +1,149 @@
+//! The driver's control server (`r4 status`, `r4 swap`, ...) on a thread of its own.
+//!
+//! iceoryx2 0.10 allocates whenever a server updates its connections, which it does when a
+//! client comes or goes, and every `r4 status` is a new client. So the server does not live on
+//! the control loop: this thread receives each request and hands it to the loop through a
+//! wait-free ring (rtrb, allocated at start-up); the loop answers between ticks, as it always
+//! did, through a second ring, and this thread sends the answer. Each request carries a
+//! sequence number, so an answer that comes after its request was given up on is dropped, not
+//! sent to the next client.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use r4_bus::control::{ControlResponse, Request, refusal};
+use r4_bus::{Bus, DriverStatus};
+
+/// Requests waiting for the loop; more than a handful means clients are hammering it.
+const RING: usize = 64;
+/// How often the thread looks for requests.
+const POLL: Duration = Duration::from_millis(1);
+/// How long a request waits for the loop (a lockstep driver answers while it waits, too).
+const ANSWER_WITHIN: Duration = Duration::from_secs(2);
+
+/// The loop's end: requests to answer, answers to hand back.
+pub struct Relay {
+    requests: rtrb::Consumer<(u64, Request)>,
+    answers: rtrb::Producer<(u64, ControlResponse)>,
+}
+
+impl Relay {
+    /// Answers every waiting request with `handle` (wait-free, allocation-free).
+    pub fn serve(&mut self, mut handle: impl FnMut(Request) -> ControlResponse) {
+        while let Ok((seq, req)) = self.requests.pop() {
+            // the ring has room for every request in flight: a full one means a dropped
+            // answer, which the control thread reports as a timeout
+            let _ = self.answers.push((seq, handle(req)));
+        }
+    }
+}
+
+/// The control thread; dropping it stops the thread (and frees its iceoryx2 node).
+pub struct ControlThread {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Drop for ControlThread {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Starts the control server of `namespace` on its own thread; returns once it serves.
+pub fn spawn(namespace: String) -> Result<(Relay, ControlThread), String> {
+    let (req_tx, req_rx) = rtrb::RingBuffer::new(RING);
+    let (ans_tx, ans_rx) = rtrb::RingBuffer::new(RING);
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
+    let stop = Arc::new(AtomicBool::new(false));
+    let thread = {
+        let stop = stop.clone();
+        std::thread::Builder::new()
+            .name("r4-driver-ctl".into())
+            // iceoryx2 ports and nodes stay on the thread that made them: the server is made here.
+            .spawn(move || {
+                let server = Bus::open(&namespace, "driver-control")
+                    .and_then(|bus| Ok((bus.control_server()?, bus)))
+                    .map_err(|e| e.to_string());
+                let (mut server, _bus) = match server {
+                    Ok(s) => {
+                        let _ = ready_tx.send(Ok(()));
+                        s
+                    }
+                    Err(e) => {
+                        let _ = ready_tx.send(Err(e));
+                        return;
+                    }
+                };
+                let mut relay = Remote {
+                    requests: req_tx,
+                    answers: ans_rx,
+                    seq: 0,
+                    last_status: DriverStatus::default(),
+                };
+                while !stop.load(Ordering::Relaxed) && !r4_daemon::stop_requested() {
+                    if let Err(e) = server.poll(|req| relay.ask(req)) {
+                        tracing::warn!("control server: {e}");
+                    }
+                    std::thread::sleep(POLL);
+                }
+            })
+            .map_err(|e| format!("cannot start the control thread: {e}"))?
+    };
+    let guard = ControlThread {
+        stop,
+        thread: Some(thread),
+    };
+    match ready_rx.recv() {
+        Ok(Ok(())) => Ok((
+            Relay {
+                requests: req_rx,
+                answers: ans_tx,
+            },
+            guard,
+        )),
+        Ok(Err(e)) => Err(e),
+        Err(_) => Err("the control thread ended at start".into()),
+    }
+}
+
+/// The control thread's end.
+struct Remote {
+    requests: rtrb::Producer<(u64, Request)>,
+    answers: rtrb::Consumer<(u64, ControlResponse)>,
+    seq: u64,
+    last_status: DriverStatus,
+}
+
+impl Remote {
+    /// Hands `req` to the loop and waits for its answer.
+    fn ask(&mut self, req: Request) -> ControlResponse {
+        self.seq += 1;
+        let seq = self.seq;
+        if self.requests.push((seq, req)).is_err() {
+            return self.busy(req, "too many requests are waiting for the driver's loop");
+        }
+        let deadline = Instant::now() + ANSWER_WITHIN;
+        while Instant::now() < deadline {
+            while let Ok((s, answer)) = self.answers.pop() {
+                if s == seq {
+                    self.last_status = answer.status;
+                    return answer;
+                }
+                // an answer to a request given up on earlier: its client is gone
+            }
+            std::thread::sleep(Duration::from_micros(100));
+        }
+        self.busy(req, "the driver's loop did not take the request within 2 s")
+    }
+
+    fn busy(&self, req: Request, why: &str) -> ControlResponse {
+        let kind = r4_bus::control::ControlRequest::from(req).kind;
+        ControlResponse::refused(kind, refusal::BUSY, &self.last_status, why)
+    }
+}
