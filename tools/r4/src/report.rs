@@ -180,13 +180,56 @@ pub fn for_each_tick(
     Ok(asm)
 }
 
-/// A stretch of ticks with one active controller.
+/// A stretch of ticks of one controller: from its first active tick to the tick before
+/// another controller takes over, the holds it went through included (a real-time stack that
+/// holds and resumes a hundred times is one segment with a hundred holds, not two hundred
+/// segments). Ticks before any controller was active make a segment of their own, [`HOLD`].
 #[derive(Clone, Debug)]
 pub struct Segment {
     pub controller: String,
     pub first_tick: u64,
     pub last_tick: u64,
+    /// Holds entered during the segment, and the ticks spent in them.
+    pub holds: u64,
+    pub held_ticks: u64,
     pub report: Report,
+}
+
+/// Where each tick goes: the pure part of the segmentation (unit-tested).
+#[derive(Default)]
+struct Segmenter {
+    /// (controller, first tick, last tick, holds, held ticks)
+    segs: Vec<(String, u64, u64, u64, u64)>,
+    holding: bool,
+}
+
+impl Segmenter {
+    /// Tick `tick`, in which `name` was active (or [`HOLD`]); returns whether it opened a new
+    /// segment.
+    fn tick(&mut self, name: &str, tick: u64) -> bool {
+        let hold = name == HOLD;
+        let new = match self.segs.last() {
+            None => true,
+            // a hold continues whatever segment is open
+            Some(_) if hold => false,
+            Some(s) => s.0 != name,
+        };
+        if new {
+            self.segs.push((name.to_string(), tick, tick, 0, 0));
+            self.holding = hold;
+        }
+        if let Some(s) = self.segs.last_mut() {
+            s.2 = tick;
+            if hold && s.0 != HOLD {
+                if !self.holding {
+                    s.3 += 1;
+                }
+                s.4 += 1;
+            }
+        }
+        self.holding = hold;
+        new
+    }
 }
 
 /// Everything `r4 report` says about one log.
@@ -241,17 +284,17 @@ pub fn analyse(set: &LogSet) -> Result<Analysis, String> {
     let new_rec = || RunRecorder::new(&base, scan.dt);
     let mut whole = new_rec();
     let mut first_active: Option<String> = None;
-    let mut segs: Vec<(String, u64, u64, RunRecorder)> = Vec::new();
+    let mut segmenter = Segmenter::default();
+    let mut recorders: Vec<RunRecorder> = Vec::new();
     let asm = for_each_tick(set, |t| {
         let name = controller_label(&t.state.active);
         first_active.get_or_insert_with(|| name.clone());
         whole.record(t.state, t.reference, t.applied, t.active, t.truth);
-        if segs.last().is_none_or(|s| s.0 != name) {
-            segs.push((name.clone(), t.state.tick, t.state.tick, new_rec()));
+        if segmenter.tick(&name, t.state.tick) {
+            recorders.push(new_rec());
         }
-        if let Some(s) = segs.last_mut() {
-            s.2 = t.state.tick;
-            s.3.record(t.state, t.reference, t.applied, t.active, t.truth);
+        if let Some(r) = recorders.last_mut() {
+            r.record(t.state, t.reference, t.applied, t.active, t.truth);
         }
     })?;
     let controller = first_active.unwrap_or_else(|| HOLD.to_string());
@@ -261,13 +304,17 @@ pub fn analyse(set: &LogSet) -> Result<Analysis, String> {
             set.label()
         ));
     }
-    let segments = segs
+    let segments = segmenter
+        .segs
         .into_iter()
-        .map(|(c, a, b, r)| Segment {
+        .zip(recorders)
+        .map(|((c, a, b, holds, held_ticks), r)| Segment {
             report: r.finish(&scan.scenario, &c, scan.peak_accel),
             controller: c,
             first_tick: a,
             last_tick: b,
+            holds,
+            held_ticks,
         })
         .collect();
     Ok(Analysis {
@@ -317,6 +364,14 @@ pub fn analysis_json(a: &Analysis) -> serde_json::Value {
                     o.remove("swap_at_tick");
                     o.insert("first_tick".into(), s.first_tick.into());
                     o.insert("last_tick".into(), s.last_tick.into());
+                    o.insert("holds".into(), s.holds.into());
+                    o.insert("held_ticks".into(), s.held_ticks.into());
+                    if s.report.tracked_ticks == 0 {
+                        // no tracked move: no tracking figures, rather than zeros
+                        for k in ["rmse_m", "p2p_m", "peak_torque_nm"] {
+                            o.insert(k.into(), serde_json::Value::Null);
+                        }
+                    }
                 }
                 v
             })
@@ -344,21 +399,51 @@ fn table(title: &str, head: &[(&str, Vec<String>)], cols: &[&Report]) {
         .iter()
         .map(|(k, v)| (k.to_string(), v.clone()))
         .collect();
+    // A column without a tracked move has no tracking figures: it says so, not 0.000.
     let add = |rows: &mut Vec<(String, Vec<String>)>, name: &str, f: &dyn Fn(&Report) -> String| {
         rows.push((name.to_string(), cols.iter().map(|r| f(r)).collect()));
     };
-    add(&mut rows, "RMSE x [mm]", &|r| mm(r.rmse_m.x));
-    add(&mut rows, "RMSE y [mm]", &|r| mm(r.rmse_m.y));
-    add(&mut rows, "RMSE z [mm]", &|r| mm(r.rmse_m.z));
-    add(&mut rows, "RMSE total, eq. 10 [mm]", &|r| {
-        mm(r.rmse_m.total.unwrap_or(0.0))
-    });
-    add(&mut rows, "peak-to-peak x [mm]", &|r| mm(r.p2p_m.x));
-    add(&mut rows, "peak-to-peak y [mm]", &|r| mm(r.p2p_m.y));
-    add(&mut rows, "peak-to-peak z [mm]", &|r| mm(r.p2p_m.z));
-    add(&mut rows, "peak torque [N·m]", &|r| {
-        format!("{:.2}", r.peak_torque_nm)
-    });
+    let tracked = |f: fn(&Report) -> String, none: &'static str| {
+        move |r: &Report| {
+            if r.tracked_ticks == 0 {
+                none.to_string()
+            } else {
+                f(r)
+            }
+        }
+    };
+    add(
+        &mut rows,
+        "RMSE x [mm]",
+        &tracked(|r| mm(r.rmse_m.x), "no tracked moves"),
+    );
+    add(&mut rows, "RMSE y [mm]", &tracked(|r| mm(r.rmse_m.y), "-"));
+    add(&mut rows, "RMSE z [mm]", &tracked(|r| mm(r.rmse_m.z), "-"));
+    add(
+        &mut rows,
+        "RMSE total, eq. 10 [mm]",
+        &tracked(|r| r.rmse_m.total.map_or("-".into(), mm), "-"),
+    );
+    add(
+        &mut rows,
+        "peak-to-peak x [mm]",
+        &tracked(|r| mm(r.p2p_m.x), "-"),
+    );
+    add(
+        &mut rows,
+        "peak-to-peak y [mm]",
+        &tracked(|r| mm(r.p2p_m.y), "-"),
+    );
+    add(
+        &mut rows,
+        "peak-to-peak z [mm]",
+        &tracked(|r| mm(r.p2p_m.z), "-"),
+    );
+    add(
+        &mut rows,
+        "peak torque [N·m]",
+        &tracked(|r| format!("{:.2}", r.peak_torque_nm), "-"),
+    );
     add(&mut rows, "M̂_tot last-cycle mean [kg]", &|r| {
         r.m_hat_last_cycle_mean_kg
             .map_or("-".into(), |m| format!("{m:.4}"))
@@ -466,6 +551,13 @@ pub fn main(a: ReportArgs) -> Result<(), String> {
                     .map(|s| format!("{}..={}", s.first_tick, s.last_tick))
                     .collect(),
             ),
+            (
+                "holds (held ticks)",
+                a.segments
+                    .iter()
+                    .map(|s| format!("{} ({})", s.holds, s.held_ticks))
+                    .collect(),
+            ),
         ];
         table(
             &format!("{}: per controller segment", a.label),
@@ -474,4 +566,42 @@ pub fn main(a: ReportArgs) -> Result<(), String> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 12, defect 11: every hold and resume of a real-time run became a segment.
+    #[test]
+    fn holds_fold_into_the_segment_of_their_controller() {
+        let mut seg = Segmenter::default();
+        let run = [
+            (HOLD, 3),
+            ("adaptive", 5),
+            (HOLD, 2),
+            ("adaptive", 3),
+            (HOLD, 1),
+            ("adaptive", 2),
+            ("feedforward", 4),
+            (HOLD, 2),
+        ];
+        let mut tick = 0;
+        let mut opened = 0;
+        for (name, n) in run {
+            for _ in 0..n {
+                opened += seg.tick(name, tick) as usize;
+                tick += 1;
+            }
+        }
+        assert_eq!(opened, 3);
+        assert_eq!(
+            seg.segs,
+            vec![
+                (HOLD.to_string(), 0, 2, 0, 0),
+                ("adaptive".to_string(), 3, 15, 2, 3),
+                ("feedforward".to_string(), 16, 21, 1, 2),
+            ]
+        );
+    }
 }
