@@ -460,7 +460,7 @@ impl ConfigSource {
         name_or_path: &str,
     ) -> Result<(String, ControllerConfig), ConfigError> {
         let (name, text) = self.find("controllers", name_or_path, embedded::CONTROLLERS)?;
-        let c: ControllerConfig = parse(&text)?;
+        let c = parse_controller(&text)?;
         validate_controller(&c, &text.origin)?;
         Ok((name, c))
     }
@@ -477,6 +477,48 @@ impl ConfigSource {
         s.name = name;
         validate_scenario(&s, robot, &text.origin)?;
         Ok(s)
+    }
+}
+
+/// A controller file: `law` first, then the law's parameters as their own struct. Parsed as
+/// the tagged [`ControllerConfig`] in one go, serde's internally tagged enums lose the
+/// positions, and a wrong type would be reported without key or line; so the `law` line is
+/// read alone, blanked (offsets and line numbers stay), and the rest parsed as the
+/// parameters, whose errors name the key and show the line as robot.toml's do.
+fn parse_controller(text: &Text) -> Result<ControllerConfig, ConfigError> {
+    #[derive(Deserialize)]
+    struct Law {
+        law: Option<toml::Spanned<String>>,
+    }
+    let law: Law = parse(text)?;
+    let allowed = "feedforward, adaptive, adaptive-friction";
+    let Some(law) = law.law else {
+        return Err(ConfigError {
+            file: text.origin.clone(),
+            key: Some("law".into()),
+            message: format!("missing: every controller file names its law ({allowed})"),
+        });
+    };
+    let span = law.span();
+    let line_start = text.body[..span.start].rfind('\n').map_or(0, |i| i + 1);
+    let line_end = text.body[span.end..]
+        .find('\n')
+        .map_or(text.body.len(), |i| span.end + i);
+    let mut rest = text.body.clone();
+    rest.replace_range(line_start..line_end, &" ".repeat(line_end - line_start));
+    let params = Text {
+        origin: text.origin.clone(),
+        body: rest,
+    };
+    match law.get_ref().as_str() {
+        "feedforward" => parse(&params).map(ControllerConfig::Feedforward),
+        "adaptive" => parse(&params).map(ControllerConfig::Adaptive),
+        "adaptive-friction" => parse(&params).map(ControllerConfig::AdaptiveFriction),
+        other => Err(ConfigError {
+            file: text.origin.clone(),
+            key: Some("law".into()),
+            message: format!("`{other}` is not a law: one of {allowed}"),
+        }),
     }
 }
 

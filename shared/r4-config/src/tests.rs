@@ -228,3 +228,28 @@ fn every_file_says_where_it_came_from() {
         "built-in config/scenarios/paper-20g-200g.toml"
     );
 }
+
+/// Issue 12: a wrong type in a controller file named neither key nor line (the tagged enum
+/// loses the positions); robot.toml's errors always did.
+#[test]
+fn a_controller_file_with_a_wrong_type_names_the_key_and_the_line() {
+    let ff = include_str!("../../../config/controllers/feedforward.toml");
+    let bad = ff.replace("kp = 8000.0", "kp = \"fast\"");
+    assert_ne!(bad, ff);
+    let dir = write_dir(&[("controllers/bad.toml", &bad)]);
+    let src = ConfigSource::open(Some(dir)).unwrap();
+    let e = err_of(src.controller("bad"));
+    let line = bad.lines().position(|l| l.starts_with("kp =")).unwrap() + 1;
+    assert!(e.contains("bad.toml"), "{e}");
+    assert!(e.contains("kp"), "{e}");
+    assert!(e.contains(&format!("line {line}")), "{e}");
+    // the shipped files still load through the same path
+    src.controller("adaptive").unwrap();
+    let unknown = ff.replace("law = \"feedforward\"", "law = \"pid\"");
+    let dir = write_dir(&[("controllers/pid.toml", &unknown)]);
+    let e = err_of(ConfigSource::open(Some(dir)).unwrap().controller("pid"));
+    assert!(
+        e.contains("law") && e.contains("feedforward, adaptive"),
+        "{e}"
+    );
+}
