@@ -133,6 +133,8 @@ fn run(a: Args) -> Result<(), String> {
         .map_err(|e| format!("cannot start the event logging thread: {e}"))?;
 
     let mut epoch = 0;
+    // The driver run whose period was checked against this controller's (robot.toml's).
+    let mut dt_checked = 0;
     let mut was_active = false;
     // States that queued up while this process was blocked (allocated once, here).
     let mut batch: std::collections::VecDeque<State> =
@@ -171,6 +173,18 @@ fn run(a: Args) -> Result<(), String> {
                 // at its first activation. One early wake of this driver run's listener (it
                 // drains the commands it finds) connects it now.
                 ready.notify().map_err(|e| e.to_string())?;
+            }
+            if dt_checked != epoch && state.tick > 0 {
+                // State carries t_k = k·Δt of the driver: another Δt (another robot.toml)
+                // would make every integral and derivative of this controller wrong.
+                let driver_dt = state.t / state.tick as f64;
+                if ((driver_dt - dt) / dt).abs() > 1e-6 {
+                    return Err(format!(
+                        "the driver runs at Δt = {driver_dt} s, this controller at {dt} s: \
+                         start both with the same robot.toml (--config-dir)"
+                    ));
+                }
+                dt_checked = epoch;
             }
             let k = state.tick;
             refs.subscriber()
