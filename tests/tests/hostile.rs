@@ -729,3 +729,82 @@ fn a_controller_with_another_control_period_than_its_driver_refuses_to_run() {
     );
     assert!(err.contains("Δt") && err.contains("robot.toml"), "{err}");
 }
+
+// ---------------------------------------------------------------------------------------------
+// A full disk
+
+/// A tmpfs of `size` mounted on a folder of the test, unmounted when dropped.
+struct SmallDisk {
+    dir: TempDir,
+}
+
+impl SmallDisk {
+    fn mount(size: &str) -> Option<SmallDisk> {
+        let dir = TempDir::new("disk");
+        let ok = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(&dir.path)
+            .status()
+            .is_ok_and(|s| s.success());
+        ok.then_some(SmallDisk { dir })
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.dir.path).status();
+    }
+}
+
+/// The logger on a disk that fills up: it stops with a sentence, and the file it leaves is
+/// complete up to its last chunk, with a footer, so that Python's seeking MCAP reader (not
+/// ours) reads every message in it. Before: the last chunk's length stayed the placeholder
+/// u64::MAX and the seeking reader refused the whole file.
+#[test]
+fn a_logger_on_a_full_disk_leaves_a_file_that_a_seeking_reader_reads() {
+    let Some(disk) = SmallDisk::mount("1m") else {
+        println!("skipped: cannot mount a tmpfs here (needs root; CI runs as root)");
+        return;
+    };
+    let ns = unique_namespace("full");
+    let file = disk.dir.join("run.mcap");
+    let out = Command::new(bin("r4"))
+        .args(["run", "--namespace", &ns, "--cycles", "20", "--log"])
+        .arg(&file)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "the disk did not fill: {err}");
+    assert!(err.contains("cut back to its last complete chunk"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    let script = r#"
+import sys
+from mcap.reader import make_reader
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f)
+    n = sum(1 for _ in r.iter_messages())
+print(n)
+"#;
+    let py = Command::new(python_with_mcap())
+        .args(["-c", script])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&py.stdout);
+    assert!(
+        py.status.success(),
+        "the seeking reader refused the file: {}",
+        String::from_utf8_lossy(&py.stderr)
+    );
+    let n: u64 = said.trim().parse().unwrap();
+    assert!(n > 1000, "only {n} messages read");
+    // Our own reader reads it too (a log of a part of the run).
+    let rep = Command::new(bin("r4"))
+        .args(["report", "--json"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let rerr = String::from_utf8_lossy(&rep.stderr);
+    assert!(rep.status.success(), "r4 report: {rerr}");
+}

@@ -659,16 +659,23 @@ fn write_loop(
         shared.file_hash.store(fnv1a(name), Ordering::Relaxed);
     };
     publish(&w);
-    for batch in rx {
-        shared.backlog.fetch_sub(1, Ordering::Relaxed);
-        if let Some(m) = batch.meta {
-            w.closing_meta = m;
+    let write_all = |w: &mut LogWriter| -> Result<(), String> {
+        for batch in rx {
+            shared.backlog.fetch_sub(1, Ordering::Relaxed);
+            if let Some(m) = batch.meta {
+                w.closing_meta = m;
+            }
+            for &(topic, tick, start, len) in &batch.msgs {
+                w.write(topic, tick, &batch.buf[start..start + len])?;
+            }
+            w.maybe_flush()?;
+            publish(w);
         }
-        for &(topic, tick, start, len) in &batch.msgs {
-            w.write(topic, tick, &batch.buf[start..start + len])?;
-        }
-        w.maybe_flush()?;
-        publish(&w);
+        Ok(())
+    };
+    if let Err(e) = write_all(&mut w) {
+        // A full disk, say: keep what is complete, readable by every reader.
+        return Err(format!("{e}{}", w.salvage()));
     }
     let files = w.finish()?;
     let total: u64 = files

@@ -187,6 +187,11 @@ struct Open {
     opened: Instant,
     messages: u64,
     end: Arc<AtomicU64>,
+    /// The file's length at its last flush: everything before it is complete records (whole
+    /// chunks and their indexes), the place to cut a file whose writing failed.
+    sealed: u64,
+    /// Message bytes written since the last flush.
+    unflushed: usize,
 }
 
 /// Writes messages into the current file, rotating and flushing as configured.
@@ -278,6 +283,10 @@ impl LogWriter {
             metadata: meta,
         })
         .map_err(err)?;
+        // The header, schemas, channels and metadata on disk: the first place a failed file
+        // can be cut back to.
+        w.flush().map_err(err)?;
+        let sealed = end.load(Ordering::Relaxed);
         self.files.push(path.clone());
         self.open = Some(Open {
             w,
@@ -286,6 +295,8 @@ impl LogWriter {
             opened: Instant::now(),
             messages: 0,
             end,
+            sealed,
+            unflushed: 0,
         });
         Ok(())
     }
@@ -327,6 +338,21 @@ impl LogWriter {
             .map_err(|e| format!("Writing the log file {} failed: {e}.", open.path.display()))?;
         open.messages += 1;
         self.written[topic as usize] += 1;
+        // Nearly a chunk's worth (the mcap writer counts record headers too, so it would end
+        // the chunk a little later): end it here, so that every chunk's end is a place a
+        // failed file can be cut back to.
+        open.unflushed += data.len();
+        let chunk = self
+            .o
+            .chunk_size
+            .unwrap_or(mcap::WriteOptions::DEFAULT_CHUNK_SIZE);
+        if open.unflushed as u64 >= chunk - chunk / 8 {
+            open.w.flush().map_err(|e| {
+                format!("Writing the log file {} failed: {e}.", open.path.display())
+            })?;
+            open.sealed = open.w_end();
+            open.unflushed = 0;
+        }
         Ok(())
     }
 
@@ -362,8 +388,36 @@ impl LogWriter {
             open.w.flush().map_err(|e| {
                 format!("Flushing the log file {} failed: {e}.", open.path.display())
             })?;
+            open.sealed = open.w_end();
+            open.unflushed = 0;
         }
         Ok(())
+    }
+
+    /// After a failed write (a full disk, say): the current file is cut back to its last
+    /// flush and closed with a data-end record and a footer without summary, so that every
+    /// MCAP reader, seeking ones included, reads what it holds. The mcap writer is not
+    /// finished (its drop would try to write the summary onto the full disk, and leave a chunk
+    /// whose length is still the placeholder u64::MAX). Returns what was done, as a sentence.
+    pub fn salvage(mut self) -> String {
+        let Some(open) = self.open.take() else {
+            return String::new();
+        };
+        let (path, sealed) = (open.path.clone(), open.sealed);
+        // Its buffer holds the records after `sealed`, which are cut anyway; its file handle
+        // is closed with the process.
+        std::mem::forget(open);
+        match seal(&path, sealed) {
+            Ok(()) => format!(
+                "; the log {} was cut back to its last complete chunk ({sealed} bytes) and \
+                 closed: it reads in any MCAP reader",
+                path.display()
+            ),
+            Err(e) => format!(
+                "; the log {} could not be closed either ({e}): it ends in a partial record",
+                path.display()
+            ),
+        }
     }
 
     fn close_current(&mut self, last: bool) -> Result<(), String> {
@@ -386,13 +440,26 @@ impl LogWriter {
                 self.written[t as usize].to_string(),
             );
         }
-        open.w
+        let finished = open
+            .w
             .write_metadata(&Metadata {
                 name: format::META_LOGGER.into(),
                 metadata: meta,
             })
-            .map_err(err)?;
-        open.w.finish().map_err(err)?;
+            .and_then(|()| open.w.finish());
+        if let Err(e) = finished {
+            // The summary did not fit (a full disk): cut back and close as `salvage` does.
+            let message = err(e);
+            let (path, sealed) = (open.path.clone(), open.sealed);
+            std::mem::forget(open);
+            return Err(match seal(&path, sealed) {
+                Ok(()) => format!(
+                    "{message} It was cut back to its last complete chunk ({sealed} bytes) and \
+                     closed without a summary."
+                ),
+                Err(e) => format!("{message} Closing it failed too: {e}."),
+            });
+        }
         let end = open.w_end();
         let mut sink = open.w.into_inner();
         sink.flush().map_err(|e| {
@@ -423,4 +490,25 @@ impl Open {
     fn w_end(&self) -> u64 {
         self.end.load(Ordering::Relaxed)
     }
+}
+
+/// Cuts `path` to `len` (a record boundary of the data section) and ends it with DataEnd
+/// (opcode 0x0F, no CRC), Footer (opcode 0x02, no summary) and the magic: 50 bytes, which fit
+/// in the room the cut freed.
+fn seal(path: &Path, len: u64) -> std::io::Result<()> {
+    let mut f = std::fs::OpenOptions::new().write(true).open(path)?;
+    f.set_len(len)?;
+    f.seek(SeekFrom::End(0))?;
+    let mut tail = Vec::with_capacity(50);
+    tail.push(0x0F);
+    tail.extend_from_slice(&4u64.to_le_bytes());
+    tail.extend_from_slice(&0u32.to_le_bytes());
+    tail.push(0x02);
+    tail.extend_from_slice(&20u64.to_le_bytes());
+    tail.extend_from_slice(&0u64.to_le_bytes()); // summary start: none
+    tail.extend_from_slice(&0u64.to_le_bytes()); // summary offset start: none
+    tail.extend_from_slice(&0u32.to_le_bytes()); // summary CRC: none
+    tail.extend_from_slice(mcap::MAGIC);
+    f.write_all(&tail)?;
+    f.sync_data()
 }
