@@ -30,9 +30,9 @@ use clap::{Parser, ValueEnum};
 use r4_bus::services::{DEEP_BUFFER, Topic};
 use r4_bus::{Bus, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber, TickLog};
 use r4_daemon::{CommonArgs, epoch_now, stop_requested};
-use r4_logger::format::{self, Decoded, Sample};
-use r4_logger::gaps::GapTracker;
-use r4_logger::writer::{Compression, FileNamer, LogWriter, N_TOPICS, TopicId, WriterOptions};
+use r4_log::format::{self, Decoded, Sample};
+use r4_log::gaps::GapTracker;
+use r4_log::writer::{Compression, FileNamer, LogWriter, N_TOPICS, TopicId, WriterOptions};
 use tracing::{info, warn};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -514,7 +514,8 @@ fn run(a: Args) -> Result<(), String> {
     let (dt_ns, scenario) = config(&a)?;
     let epoch = epoch_now();
     // Subscribed first (the queues hold what arrives meanwhile), so a bus failure leaves no file.
-    let bus = Bus::open(&a.common.namespace, "logger").map_err(|e| e.to_string())?;
+    let bus = Bus::open(&a.common.namespace, r4_bus::services::role::LOGGER)
+        .map_err(|e| e.to_string())?;
     let e = |e: r4_bus::BusError| e.to_string();
     let subs = Subs {
         log: bus
@@ -690,7 +691,7 @@ fn write_loop(
 /// `--bench-from LOG`: the cost of writing real messages with each compression.
 fn bench(a: &Args, input: &Path) -> Result<(), String> {
     let mut msgs: Vec<(TopicId, u64, Vec<u8>)> = Vec::new();
-    let info = r4_logger::read::read_log(input, |_, _, m| {
+    let info = r4_log::read::read_log(input, |_, _, m| {
         let mut data = Vec::new();
         let (topic, tick) = match m {
             Decoded::State(s) => (TopicId::State, {

@@ -3,7 +3,7 @@
 //! arrived (its `torque_prev` is the torque applied over tick k). Samples of tick k are all
 //! published before State(k+1), so feeding the other topics first and the States after never
 //! misses one — [`Recorder`] drains the bus that way, and a log holds each tick's samples
-//! before the next tick's State (see `r4_logger::read`).
+//! before the next tick's State (see `r4_log::read`).
 
 use std::collections::{HashMap, VecDeque};
 use std::time::Duration;

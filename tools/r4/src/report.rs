@@ -10,8 +10,8 @@ use std::path::PathBuf;
 
 use clap::Args;
 use r4_bus::Name;
-use r4_logger::format::{self, Decoded};
-use r4_logger::read::{LogInfo, header_metadata, read_log};
+use r4_log::format::{self, Decoded};
+use r4_log::read::{LogInfo, header_metadata, read_log};
 use r4_metrics::Report;
 use r4_stack::sim::{RunRecorder, with_cycles};
 

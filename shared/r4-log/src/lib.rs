@@ -1,8 +1,7 @@
-//! r4-logger owns r4's log format and the logger daemon.
-//!
-//! The daemon (`r4-logger`, `src/main.rs`) subscribes to every topic of a stack and writes MCAP
-//! that Foxglove decodes natively (design.md, "Logging and monitoring"). This library holds what
-//! the tools share with it, so a log is written and read by one definition:
+//! r4's log format. The logger daemon (`daemons/r4-logger`) subscribes to every topic of a
+//! stack and writes MCAP that Foxglove decodes natively; the `r4` tool reads the logs back
+//! (`r4 report`, `r4 plot`). Both use this crate, so a log is written and read by one
+//! definition, and no tool depends on a daemon:
 //!
 //! - [`format`]: the `ros2msg` schema of each sample type, generated from one description per
 //!   type and checked against the Rust layout; CDR encoding and decoding; topic names;
