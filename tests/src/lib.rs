@@ -75,9 +75,10 @@ pub fn r4_json(args: &[&str]) -> serde_json::Value {
     })
 }
 
-/// A daemon started by a test; killed when dropped.
+/// A daemon started by a test: an [`r4_child::Child`], so it is killed when dropped and dies
+/// with the test process.
 pub struct Daemon {
-    pub child: Child,
+    pub child: r4_child::Child,
     pub name: String,
 }
 
@@ -91,43 +92,28 @@ impl Daemon {
         if std::env::var_os("RUST_LOG").is_none() {
             cmd.env("RUST_LOG", "warn");
         }
-        let child = cmd
-            .spawn()
+        let name = format!("{bin_name} {}", args.join(" "));
+        let child = r4_child::Child::spawn(name.clone(), &mut cmd)
             .unwrap_or_else(|e| panic!("start {bin_name}: {e}"));
-        Daemon {
-            child,
-            name: format!("{bin_name} {}", args.join(" ")),
-        }
+        Daemon { child, name }
     }
 
     pub fn pid(&self) -> i32 {
-        self.child.id() as i32
+        self.child.pid()
     }
 
     /// SIGTERM, then waits; returns whether it exited 0.
     pub fn stop(mut self) -> bool {
-        unsafe { libc::kill(self.pid(), libc::SIGTERM) };
-        let ok = wait_exit(&mut self.child, Duration::from_secs(10)).is_some_and(|s| s.success());
-        std::mem::forget(self);
-        ok
+        self.child.stop(Duration::from_secs(10)).success()
     }
 
     /// SIGKILL, then reaps.
     pub fn kill9(mut self) {
-        unsafe { libc::kill(self.pid(), libc::SIGKILL) };
-        let _ = self.child.wait();
-        std::mem::forget(self);
+        self.child.kill();
     }
 
     pub fn is_running(&mut self) -> bool {
-        matches!(self.child.try_wait(), Ok(None))
-    }
-}
-
-impl Drop for Daemon {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.child.is_running()
     }
 }
 

@@ -405,49 +405,38 @@ fn status_says_when_the_generator_is_gone() {
 // ---------------------------------------------------------------------------------------------
 // Defects 9 and 10: a stressed real-time stack neither floods its log nor allocates
 
-/// A daemon whose stderr goes to a file of the test (RUST_LOG=info).
+/// A daemon whose stderr goes to a file of the test (RUST_LOG=info); an [`r4_child::Child`],
+/// so it is killed when dropped.
 struct Logged {
-    child: std::process::Child,
+    child: r4_child::Child,
     file: std::path::PathBuf,
 }
 
 impl Logged {
     fn start(dir: &TempDir, tag: &str, b: &str, ns: &str, args: &[&str]) -> Logged {
         let file = dir.join(&format!("{tag}.log"));
-        let child = Command::new(bin(b))
-            .args(args)
+        let mut cmd = Command::new(bin(b));
+        cmd.args(args)
             .env("R4_NAMESPACE", ns)
             .env("RUST_LOG", "info")
             .stdin(Stdio::null())
             .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&file).unwrap())
-            .spawn()
-            .unwrap();
+            .stderr(std::fs::File::create(&file).unwrap());
+        let child = r4_child::Child::spawn(tag, &mut cmd).unwrap();
         Logged { child, file }
     }
 
-    fn pid(&self) -> i32 {
-        self.child.id() as i32
-    }
-
     fn signal(&self, sig: i32) {
-        // SAFETY: kill(2) on our own child.
-        unsafe { libc::kill(self.pid(), sig) };
+        self.child.signal(sig);
     }
 
     fn stop(mut self) -> String {
-        self.signal(libc::SIGTERM);
-        let ok = wait_exit(&mut self.child, Duration::from_secs(10));
-        if ok.is_none() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
+        self.child.stop(Duration::from_secs(10));
         self.text()
     }
 
     fn kill9(mut self) -> String {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.child.kill();
         self.text()
     }
 
@@ -457,13 +446,6 @@ impl Logged {
 
     fn lines(&self) -> usize {
         self.text().lines().count()
-    }
-}
-
-impl Drop for Logged {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 

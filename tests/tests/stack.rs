@@ -198,7 +198,7 @@ fn a_controller_that_starts_after_the_driver_and_the_generator_still_gets_every_
     let mut last = None;
     let exit = eventually(Duration::from_secs(120), || {
         statuses.drain(|s| last = Some(*s)).unwrap();
-        drv.child.try_wait().unwrap()
+        drv.child.try_wait()
     })
     .expect("the driver finishes its ticks");
     assert!(exit.success(), "{exit}");

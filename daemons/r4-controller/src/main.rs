@@ -97,8 +97,11 @@ fn run(a: Args) -> Result<(), String> {
     let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.controller_poll_us));
     let lockstep_timeout = Duration::from_millis(robot.driver.lockstep_timeout_ms);
 
-    let bus =
-        Bus::open(&a.common.namespace, &format!("controller/{name}")).map_err(|e| e.to_string())?;
+    let bus = Bus::open(
+        &a.common.namespace,
+        &r4_bus::services::role::controller(&name),
+    )
+    .map_err(|e| e.to_string())?;
     // One process per instance name: a second one would act as the same controller.
     let _claim = bus.claim_role().map_err(|e| e.to_string())?;
     let mut states = bus
@@ -208,7 +211,9 @@ fn run(a: Args) -> Result<(), String> {
                     });
                     r4_daemon::tolerate_stop(waited, r4_bus::Waited::TimedOut)?;
                     let gone = started.elapsed() > Duration::from_millis(200)
-                        && !bus.is_alive("trajgen").unwrap_or(true);
+                        && !bus
+                            .is_alive(r4_bus::services::role::TRAJGEN)
+                            .unwrap_or(true);
                     let late = window.last_tick().is_some() && started.elapsed() > lockstep_timeout;
                     if gone || late {
                         break;

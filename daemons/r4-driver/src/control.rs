@@ -67,7 +67,7 @@ pub fn spawn(namespace: String) -> Result<(Relay, ControlThread), String> {
             .name("r4-driver-ctl".into())
             // iceoryx2 ports and nodes stay on the thread that made them: the server is made here.
             .spawn(move || {
-                let server = Bus::open(&namespace, "driver-control")
+                let server = Bus::open(&namespace, r4_bus::services::role::DRIVER_CONTROL)
                     .and_then(|bus| Ok((bus.control_server()?, bus)))
                     .map_err(|e| e.to_string());
                 let (mut server, _bus) = match server {

@@ -164,7 +164,8 @@ fn run(a: Args) -> Result<(), String> {
         _ => {}
     }
 
-    let bus = Bus::open(&a.common.namespace, "driver").map_err(|e| e.to_string())?;
+    let bus = Bus::open(&a.common.namespace, r4_bus::services::role::DRIVER)
+        .map_err(|e| e.to_string())?;
     let _claim = bus.claim_role().map_err(|e| e.to_string())?;
     if bus.stale_nodes_removed() > 0 {
         info!(

@@ -14,14 +14,14 @@ use std::time::Duration;
 use r4_bus::{Bus, Name};
 
 const PERIOD: Duration = Duration::from_millis(20);
-const PREFIX: &str = "controller/";
+const PREFIX: &str = r4_bus::services::role::CONTROLLER_PREFIX;
 
 pub fn spawn(namespace: String) -> Result<mpsc::Receiver<Name>, String> {
     let (tx, rx) = mpsc::channel();
     // The thread opens its own node: iceoryx2 ports and nodes stay on the thread that made them.
     let bus = std::thread::Builder::new().name("r4-driver-watch".into());
     bus.spawn(move || {
-        let bus = match Bus::open(&namespace, "driver-watch") {
+        let bus = match Bus::open(&namespace, r4_bus::services::role::DRIVER_WATCH) {
             Ok(b) => b,
             Err(e) => {
                 tracing::warn!("dead-controller detection is off: {e}");
@@ -46,7 +46,7 @@ pub fn spawn(namespace: String) -> Result<mpsc::Receiver<Name>, String> {
                     Some((name, n.id, n.pid, n.alive))
                 })
                 .collect();
-            for (name, died) in judge(&mut owners, &listed, process_exists) {
+            for (name, died) in judge(&mut owners, &listed, r4_bus::ipc::process_exists) {
                 if died && tx.send(name).is_err() {
                     return;
                 }
@@ -55,13 +55,6 @@ pub fn spawn(namespace: String) -> Result<mpsc::Receiver<Name>, String> {
     })
     .map_err(|e| format!("cannot start the dead-controller watch: {e}"))?;
     Ok(rx)
-}
-
-/// Does process `pid` exist? (kill with signal 0 checks without sending anything.)
-fn process_exists(pid: i32) -> bool {
-    // SAFETY: signal 0 only checks for existence and permission.
-    let rc = unsafe { libc::kill(pid, 0) };
-    rc == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
 }
 
 /// One listing (`(name, node id, pid, alive)` per controller node) against the holders of the

@@ -250,7 +250,8 @@ fn connect_late_subscribers(
 fn run(a: Args) -> Result<(), String> {
     let (robot, scenario) = a.common.load()?;
     let scenario = with_cycles(&scenario, a.cycles);
-    let bus = Bus::open(&a.common.namespace, "trajgen").map_err(|e| e.to_string())?;
+    let bus = Bus::open(&a.common.namespace, r4_bus::services::role::TRAJGEN)
+        .map_err(|e| e.to_string())?;
     // One generator per namespace: two would publish two plans.
     let _claim = bus.claim_role().map_err(|e| e.to_string())?;
     // No listener on the State event: every listener costs the driver a system call per tick.

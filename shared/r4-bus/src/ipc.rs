@@ -665,7 +665,7 @@ fn port_error(service: &str, kind: PortKind, e: impl std::fmt::Debug) -> BusErro
 /// Removes the resources of every dead node; a node another process is cleaning, or already
 /// cleaned, is not a failure.
 /// Does process `pid` exist (a zombie counts until its parent reaps it)?
-fn process_exists(pid: i32) -> bool {
+pub fn process_exists(pid: i32) -> bool {
     if pid <= 0 {
         return false;
     }

@@ -54,6 +54,28 @@ pub const MAX_ROLE_LEN: usize = 64;
 /// Service suffix of the driver's control interface.
 pub const CONTROL_SUFFIX: &str = "control";
 
+/// The roles of the stack's nodes within a namespace: one spelling, here, for the processes
+/// that take a role and for those that look for it (`Bus::is_alive`, dead-node detection).
+pub mod role {
+    /// The driver's control loop (one per namespace: it claims the role).
+    pub const DRIVER: &str = "driver";
+    /// The driver's dead-controller watch thread.
+    pub const DRIVER_WATCH: &str = "driver-watch";
+    /// The driver's control-server thread.
+    pub const DRIVER_CONTROL: &str = "driver-control";
+    /// The trajectory generator (one per namespace).
+    pub const TRAJGEN: &str = "trajgen";
+    /// The logger.
+    pub const LOGGER: &str = "logger";
+    /// Controllers are `controller/NAME` (one per name).
+    pub const CONTROLLER_PREFIX: &str = "controller/";
+
+    /// The role of controller instance `name`.
+    pub fn controller(name: &str) -> String {
+        format!("{CONTROLLER_PREFIX}{name}")
+    }
+}
+
 /// Samples a subscriber may hold at once; [`crate::ipc::Subscriber`] copies each sample out
 /// at once, so 2 is plenty.
 pub const SUBSCRIBER_MAX_BORROWED: usize = 2;

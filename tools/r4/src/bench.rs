@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use clap::Args;
 use r4_bus::Name;
+use r4_child::ChildGroup;
 use r4_config::ConfigSource;
 use r4_plant::Hardware;
 use r4_stack::ControllerHost;
@@ -231,11 +232,17 @@ fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
                 <r4_bus::DriverStatus as r4_bus::Topic>::QOS.subscriber_max_buffer_size,
             )
             .map_err(|e| e.to_string())?;
-        let mut kids = vec![
-            start(dir, &ns, "r4-controller", &["--name", "adaptive"])?,
-            start(dir, &ns, "r4-trajgen", &["--cycles", "0"])?,
-        ];
-        kids.push(start(
+        let mut kids = ChildGroup::new(Duration::from_secs(5));
+        start(
+            &mut kids,
+            dir,
+            &ns,
+            "r4-controller",
+            &["--name", "adaptive"],
+        )?;
+        start(&mut kids, dir, &ns, "r4-trajgen", &["--cycles", "0"])?;
+        start(
+            &mut kids,
             dir,
             &ns,
             "r4-driver",
@@ -247,7 +254,7 @@ fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
                 "--ticks",
                 &ticks.to_string(),
             ],
-        )?);
+        )?;
         let (mut first, mut last) = (None, None);
         let t0 = Instant::now();
         let ended = loop {
@@ -260,24 +267,17 @@ fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
                     }
                 })
                 .map_err(|e| e.to_string())?;
-            match kids[2].try_wait() {
-                Ok(Some(st)) => break Ok(st),
-                Ok(None) if t0.elapsed() < Duration::from_secs(300) => {
+            match kids.children()[2].try_wait() {
+                Some(st) => break Ok(st),
+                None if t0.elapsed() < Duration::from_secs(300) => {
                     std::thread::sleep(Duration::from_millis(1))
                 }
-                Ok(None) => {
+                None => {
                     break Err("the lockstep driver did not finish within 300 s".to_string());
                 }
-                Err(e) => break Err(e.to_string()),
             }
         };
-        for k in kids.iter_mut() {
-            // SAFETY: kill(2) on our own child.
-            unsafe { libc::kill(k.id() as libc::pid_t, libc::SIGTERM) };
-        }
-        for mut k in kids {
-            let _ = k.wait();
-        }
+        kids.stop_all();
         let st = ended?;
         if !st.success() {
             return Err(format!("the lockstep driver exited with {st}"));
@@ -463,14 +463,23 @@ fn parse_cyclictest(out: &str) -> (Value, Vec<(u64, u64)>) {
     (v, hist)
 }
 
-fn start(dir: &Path, ns: &str, bin: &str, args: &[&str]) -> Result<std::process::Child, String> {
-    Proc::new(dir.join(bin))
-        .args(args)
+/// Starts a daemon of a benchmark's stack in `group` (stopped with it, and with `r4 bench`).
+fn start(
+    group: &mut ChildGroup,
+    dir: &Path,
+    ns: &str,
+    bin: &str,
+    args: &[&str],
+) -> Result<(), String> {
+    let mut cmd = Proc::new(dir.join(bin));
+    cmd.args(args)
         .env("R4_NAMESPACE", ns)
         .env("RUST_LOG", "error")
         .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .spawn()
+        .stdout(Stdio::null());
+    group
+        .spawn(bin, &mut cmd)
+        .map(|_| ())
         .map_err(|e| format!("{bin}: {e}"))
 }
 
@@ -480,17 +489,29 @@ fn status(dir: &Path, ns: &str) -> Option<Value> {
 
 fn swaps(dir: &Path, quick: bool) -> Result<Value, String> {
     let ns = format!("benchsw{}", std::process::id());
-    let mut kids = vec![
-        start(dir, &ns, "r4-controller", &["--name", "adaptive"])?,
-        start(dir, &ns, "r4-controller", &["--name", "feedforward"])?,
-        start(dir, &ns, "r4-trajgen", &["--cycles", "0"])?,
-    ];
-    kids.push(start(
+    let mut kids = ChildGroup::new(Duration::from_secs(5));
+    start(
+        &mut kids,
+        dir,
+        &ns,
+        "r4-controller",
+        &["--name", "adaptive"],
+    )?;
+    start(
+        &mut kids,
+        dir,
+        &ns,
+        "r4-controller",
+        &["--name", "feedforward"],
+    )?;
+    start(&mut kids, dir, &ns, "r4-trajgen", &["--cycles", "0"])?;
+    start(
+        &mut kids,
         dir,
         &ns,
         "r4-driver",
         &["--mode", "realtime", "--activate", "adaptive"],
-    )?);
+    )?;
     let result = (|| -> Result<Value, String> {
         let t0 = Instant::now();
         while status(dir, &ns).is_none_or(|s| s["driver"]["active_controller"] != "adaptive") {
@@ -532,8 +553,7 @@ fn swaps(dir: &Path, quick: bool) -> Result<Value, String> {
             .and_then(|s| s["driver"]["active_controller"].as_str().map(String::from))
             .unwrap_or_default();
         let idx = if active == "adaptive" { 0 } else { 1 };
-        let _ = kids[idx].kill();
-        let _ = kids[idx].wait();
+        kids.children()[idx].kill();
         let t0 = Instant::now();
         let mut to_hold = None;
         while t0.elapsed() < Duration::from_secs(5) {
@@ -551,13 +571,7 @@ fn swaps(dir: &Path, quick: bool) -> Result<Value, String> {
             "max_tracking_step_nm": tracking, "death_to_hold_ticks": to_hold,
         }))
     })();
-    for k in kids.iter_mut() {
-        // SAFETY: kill(2) on our own child.
-        unsafe { libc::kill(k.id() as libc::pid_t, libc::SIGTERM) };
-    }
-    for mut k in kids {
-        let _ = k.wait();
-    }
+    kids.stop_all();
     result
 }
 

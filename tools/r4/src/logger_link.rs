@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use r4_bus::{Bus, LoggerStatus, Subscriber};
 
 /// The role a logger's node has on the bus (`{namespace}/logger`).
-pub const LOGGER_ROLE: &str = "logger";
+pub const LOGGER_ROLE: &str = r4_bus::services::role::LOGGER;
 
 pub struct LoggerLink {
     sub: Subscriber<LoggerStatus>,

@@ -164,7 +164,9 @@ pub fn status(a: StatusArgs) -> Result<(), String> {
     // A logger publishes its status every 100 ms; none attached answers at once.
     let logger = crate::logger_link::logger_status(&bus, Duration::from_millis(500))?;
     // The driver holds the last reference when the generator is gone: say so, it is why.
-    let trajgen = bus.is_alive("trajgen").map_err(|e| e.to_string())?;
+    let trajgen = bus
+        .is_alive(r4_bus::services::role::TRAJGEN)
+        .map_err(|e| e.to_string())?;
     if a.json {
         let mut v = status_json(&r.status);
         v["trajgen"] = serde_json::json!({ "running": trajgen });

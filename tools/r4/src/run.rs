@@ -411,10 +411,12 @@ fn controller_arg(a: &ScenarioArgs, name: &str) -> String {
 fn wait_for_nodes(bus: &Bus, names: &[String], timeout: Duration) -> Result<(), String> {
     let t0 = Instant::now();
     loop {
-        let ready = names
-            .iter()
-            .all(|n| bus.is_alive(&format!("controller/{n}")).unwrap_or(false))
-            && bus.is_alive("trajgen").unwrap_or(false);
+        let ready = names.iter().all(|n| {
+            bus.is_alive(&r4_bus::services::role::controller(n))
+                .unwrap_or(false)
+        }) && bus
+            .is_alive(r4_bus::services::role::TRAJGEN)
+            .unwrap_or(false);
         if ready {
             // Nodes exist before their ports: leave them a moment to subscribe.
             std::thread::sleep(Duration::from_millis(200));
