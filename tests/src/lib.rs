@@ -173,10 +173,10 @@ pub fn namespace_resources(namespace: &str) -> Vec<String> {
             NodeState::Dead(v) => v.details().clone().map(|d| (d, "dead")),
             _ => None,
         };
-        if let Some((d, how)) = details {
-            if d.name().as_str().starts_with(&prefix) {
-                found.push(format!("node {} ({how})", d.name().as_str()));
-            }
+        if let Some((d, how)) = details
+            && d.name().as_str().starts_with(&prefix)
+        {
+            found.push(format!("node {} ({how})", d.name().as_str()));
         }
         CallbackProgression::Continue
     });

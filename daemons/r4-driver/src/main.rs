@@ -367,12 +367,13 @@ fn housekeeping(d: &mut Driver, realtime: bool) -> Result<(), String> {
     if let Some(n) = d.auto_activate {
         let never_active = d.core.status().last_swap_to.is_none()
             && d.core.status().fallback == r4_bus::fallback::IDLE_HOLD;
-        if never_active && d.core.active_name().is_none() {
-            if let Ok(at) = d.core.request_swap(&n, None) {
-                d.events
-                    .send(events::DriverEvent::AutoActivate { at, name: n });
-                d.auto_activate = None;
-            }
+        if never_active
+            && d.core.active_name().is_none()
+            && let Ok(at) = d.core.request_swap(&n, None)
+        {
+            d.events
+                .send(events::DriverEvent::AutoActivate { at, name: n });
+            d.auto_activate = None;
         }
     }
     let st = status(d);
@@ -506,7 +507,7 @@ fn lockstep(
         }
         d.heartbeat.beat();
         d.audit.iteration();
-        if k % d.status_every == 0 {
+        if k.is_multiple_of(d.status_every) {
             housekeeping(d, false)?;
         }
     }
@@ -605,7 +606,7 @@ fn realtime(
         }
         d.heartbeat.beat();
         d.audit.iteration();
-        if s.tick % d.status_every == 0 {
+        if s.tick.is_multiple_of(d.status_every) {
             housekeeping(d, true)?;
         }
     }

@@ -47,10 +47,10 @@ impl TickLogOut {
         if !self.on {
             return;
         }
-        if self.batch.n_commands as usize == LOG_COMMANDS {
-            if let Err(e) = self.flush() {
-                self.error.get_or_insert(e);
-            }
+        if self.batch.n_commands as usize == LOG_COMMANDS
+            && let Err(e) = self.flush()
+        {
+            self.error.get_or_insert(e);
         }
         let b = &mut self.batch;
         b.commands[b.n_commands as usize] = *c;

@@ -421,10 +421,10 @@ impl ConfigSource {
         if let Ok(rd) = std::fs::read_dir(dir.join(kind)) {
             for e in rd.flatten() {
                 let p = e.path();
-                if p.extension().is_some_and(|x| x == "toml") {
-                    if let Some(s) = p.file_stem().and_then(|s| s.to_str()) {
-                        v.push(s.to_string());
-                    }
+                if p.extension().is_some_and(|x| x == "toml")
+                    && let Some(s) = p.file_stem().and_then(|s| s.to_str())
+                {
+                    v.push(s.to_string());
                 }
             }
         }
@@ -678,6 +678,7 @@ fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
     Ok(())
 }
 
+#[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a <= b)` is also true for NaN: it refuses both at once
 fn validate_bounds(f: &str, key: &str, b: &ParamBounds) -> Result<(), ConfigError> {
     non_negative(f, &format!("{key}.gamma"), b.gamma)?;
     positive(f, &format!("{key}.delta"), b.delta)?;

@@ -158,6 +158,7 @@ impl Controller for Adaptive {
         }
     }
 
+    #[allow(clippy::needless_range_loop)] // the parameters index several arrays, as eqs. 6-9 do
     fn update(&mut self, input: &ControlInput<'_>) -> Result<Vector4<f64>, KinError> {
         let (s, r) = (input.state, input.reference);
         let (jm, h) = measured_jacobians(&self.robot, s)?;

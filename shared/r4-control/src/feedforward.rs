@@ -71,13 +71,13 @@ impl Controller for Feedforward {
         self.integral = (self.integral + e * self.dt).map(|v| v.clamp(-lim, lim));
         let x_ddot_d = Vector3::from(r.x_ddot_d);
         let q_ddot_d = Vector4::from(r.q_ddot_d);
-        if let Some(gamma_out) = self.handover.take() {
-            if self.p.ki != 0.0 {
-                // Seen from the plate, J_mᵀ Γ = f + K_ffj J_mᵀ q̈_d (J_mᵀ Hᵀ = I): solve for ∫e.
-                let f_target = jm.transpose() * (gamma_out - q_ddot_d * self.p.k_ffj);
-                let rest = e * self.p.kp + e_dot * self.p.kd + x_ddot_d * self.p.k_ffc;
-                self.integral = ((f_target - rest) / self.p.ki).map(|v| v.clamp(-lim, lim));
-            }
+        if let Some(gamma_out) = self.handover.take()
+            && self.p.ki != 0.0
+        {
+            // Seen from the plate, J_mᵀ Γ = f + K_ffj J_mᵀ q̈_d (J_mᵀ Hᵀ = I): solve for ∫e.
+            let f_target = jm.transpose() * (gamma_out - q_ddot_d * self.p.k_ffj);
+            let rest = e * self.p.kp + e_dot * self.p.kd + x_ddot_d * self.p.k_ffc;
+            self.integral = ((f_target - rest) / self.p.ki).map(|v| v.clamp(-lim, lim));
         }
         // paper eq. 4
         let f =

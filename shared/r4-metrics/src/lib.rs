@@ -61,6 +61,7 @@ struct ErrStats {
 
 impl ErrStats {
     #[inline]
+    #[allow(clippy::needless_range_loop)] // the axes index several arrays, as the equations do
     fn add(&mut self, e: &[f64; 3], torque: &[f64; 4]) {
         for i in 0..3 {
             if self.n == 0 {
@@ -250,10 +251,10 @@ impl Metrics {
         let k = s.state.tick;
         self.trace.record(k, s.applied, &s.state.q);
         let r = s.reference;
-        if let Some(m) = s.m_true {
-            if k == 0 || self.m_empty.is_none_or(|e| m < e) {
-                self.m_empty = Some(m);
-            }
+        if let Some(m) = s.m_true
+            && (k == 0 || self.m_empty.is_none_or(|e| m < e))
+        {
+            self.m_empty = Some(m);
         }
         self.track_recovery(s);
         self.m_hat_last = s.m_hat;
@@ -277,11 +278,11 @@ impl Metrics {
         }
         self.current.add(&e, s.applied);
         self.total.add(&e, s.applied);
-        if r.cycle == self.last_cycle_index {
-            if let Some(m) = s.m_hat {
-                self.last_cycle_sum += m;
-                self.last_cycle_n += 1;
-            }
+        if r.cycle == self.last_cycle_index
+            && let Some(m) = s.m_hat
+        {
+            self.last_cycle_sum += m;
+            self.last_cycle_n += 1;
         }
     }
 

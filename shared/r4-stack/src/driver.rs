@@ -520,16 +520,16 @@ impl<H: Hardware> DriverCore<H> {
                     blend_ticks,
                 } => {
                     // Judged when it happens: the candidate may still be warming up now.
-                    if self.check_swap(&to, false).is_ok() {
-                        if let Some(slot) = self.slot_of(&to) {
-                            let blend_ticks =
-                                blend_ticks.unwrap_or(self.o.settings.default_blend_ticks);
-                            self.pending = Some(Pending {
-                                slot,
-                                at_tick: tick.max(self.tick),
-                                blend_ticks,
-                            });
-                        }
+                    if self.check_swap(&to, false).is_ok()
+                        && let Some(slot) = self.slot_of(&to)
+                    {
+                        let blend_ticks =
+                            blend_ticks.unwrap_or(self.o.settings.default_blend_ticks);
+                        self.pending = Some(Pending {
+                            slot,
+                            at_tick: tick.max(self.tick),
+                            blend_ticks,
+                        });
                     }
                 }
                 Scheduled::Payload { kg, .. } => {
@@ -547,18 +547,16 @@ impl<H: Hardware> DriverCore<H> {
             && self.fallback == fallback::MISSED_DEADLINES
             && self.pending.is_none()
             && self.fault.is_none()
-        {
-            if let Some(i) = self
+            && let Some(i) = self
                 .resume
                 .filter(|&i| !self.slots[i].lost && self.healthy(i))
-            {
-                let at_tick = self.tick + self.o.settings.swap_lead_ticks.max(1);
-                self.pending = Some(Pending {
-                    slot: i,
-                    at_tick,
-                    blend_ticks: self.o.settings.default_blend_ticks,
-                });
-            }
+        {
+            let at_tick = self.tick + self.o.settings.swap_lead_ticks.max(1);
+            self.pending = Some(Pending {
+                slot: i,
+                at_tick,
+                blend_ticks: self.o.settings.default_blend_ticks,
+            });
         }
         let Some(p) = self.pending else { return };
         if p.at_tick > self.tick {
@@ -816,11 +814,11 @@ impl<H: Hardware> DriverCore<H> {
         let result = self.hw.write(&gamma);
         self.torque_prev = gamma;
         self.tick += 1;
-        if let Err(e) = &result {
-            if self.fault.is_none() {
-                self.fault = Some(e.clone());
-                self.enter_hold(fallback::FAULT);
-            }
+        if let Err(e) = &result
+            && self.fault.is_none()
+        {
+            self.fault = Some(e.clone());
+            self.enter_hold(fallback::FAULT);
         }
         result.map(|_| gamma.into())
     }

@@ -95,6 +95,7 @@ fn missed_deadlines_lead_to_the_hold_within_the_configured_bound() {
 }
 
 #[test]
+#[allow(clippy::explicit_counter_loop)] // the tick counter is the driver's, read back each round
 fn a_dead_controller_means_hold_and_a_restarted_one_can_be_activated_again() {
     let mut d = driver();
     let ctl = Name::new("ctl").unwrap();

@@ -127,6 +127,8 @@ pub struct Plan {
 impl Plan {
     /// Plans from measured position `x0` at tick `start_tick`. Checks that every point of the
     /// plan is reachable (with `margin`, 0..1) before any motion.
+    #[allow(clippy::too_many_arguments)] // the plan is its scenario's parts, each named at the call
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a <= b)` is also true for NaN: it refuses both at once
     pub fn new(
         robot: Robot,
         dt: f64,
@@ -275,7 +277,7 @@ impl Plan {
         if k == self.end_tick() {
             return gripper::PLACE;
         }
-        if k > self.end_tick() || (k - self.cycles_start_tick) % self.move_ticks != 0 {
+        if k > self.end_tick() || !(k - self.cycles_start_tick).is_multiple_of(self.move_ticks) {
             return gripper::NONE;
         }
         match ((k - self.cycles_start_tick) / self.move_ticks) % 4 {

@@ -375,20 +375,20 @@ fn check_run(
             lost.join(", ")
         ));
     }
-    if let Some((tick, to, _)) = spec.swaps.last() {
-        if st.last_swap_to.to_string() != *to || st.last_swap_tick != *tick {
-            let what = if st.last_swap_to.is_none() {
-                "no swap took place".to_string()
-            } else {
-                format!(
-                    "the last swap was to {} at tick {}",
-                    st.last_swap_to, st.last_swap_tick
-                )
-            };
-            return Err(format!(
-                "the swap to {to} at tick {tick} did not happen ({what}); the driver's warnings above say why"
-            ));
-        }
+    if let Some((tick, to, _)) = spec.swaps.last()
+        && (st.last_swap_to.to_string() != *to || st.last_swap_tick != *tick)
+    {
+        let what = if st.last_swap_to.is_none() {
+            "no swap took place".to_string()
+        } else {
+            format!(
+                "the last swap was to {} at tick {}",
+                st.last_swap_to, st.last_swap_tick
+            )
+        };
+        return Err(format!(
+            "the swap to {to} at tick {tick} did not happen ({what}); the driver's warnings above say why"
+        ));
     }
     Ok(())
 }

@@ -62,10 +62,10 @@ pub fn load_spec(a: &ScenarioArgs) -> Result<SimSpec, String> {
         controllers.push(c);
     }
     for e in &scenario.events {
-        if let Some(to) = &e.swap_to {
-            if !controllers.iter().any(|(n, _)| n == to) {
-                controllers.push(src.controller(to).map_err(|e| e.to_string())?);
-            }
+        if let Some(to) = &e.swap_to
+            && !controllers.iter().any(|(n, _)| n == to)
+        {
+            controllers.push(src.controller(to).map_err(|e| e.to_string())?);
         }
     }
     Ok(SimSpec {
