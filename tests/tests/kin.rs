@@ -1,4 +1,5 @@
-//! `r4 kin` as outside tools use it: JSON in the spec's conventions, errors that say why.
+//! `r4 kin` as outside tools use it: JSON in the conventions of docs/model.md, errors that say
+//! why.
 
 use std::process::{Command, Stdio};
 

@@ -1,4 +1,5 @@
-//! Dual-space adaptive controller, paper eqs. 6–9 with the spec's corrections (§5):
+//! Dual-space adaptive controller, paper eqs. 6–9 with the corrections of docs/model.md
+//! ("The adaptive law", "Corrections to the paper"):
 //!
 //! Γ = Hᵀ (M̂_tot ẍ_d + K_p e_c + K_d ė_c) + Î_tot q̈_d,   e_c = x_d − x,  ė_c = ẋ_d − ẋ.
 //!

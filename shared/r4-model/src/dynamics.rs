@@ -1,4 +1,5 @@
-//! Simplified rigid-body dynamics of R4 (paper eqs. 1–2; eq. 1 corrected as in spec §2).
+//! Simplified rigid-body dynamics of R4 (paper eqs. 1–2; eq. 1 corrected as in docs/model.md,
+//! "Dynamics").
 //!
 //! The design model neglects joint friction, forearm inertia and gravity, and splits each
 //! forearm's mass between elbow and plate: M_T = M_tot·I₃ at the plate, I_T = I_tot·I₄ at the

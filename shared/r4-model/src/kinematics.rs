@@ -1,4 +1,5 @@
-//! Kinematics of R4 (spec §1): legs at α_i = i·π/2, tangential motor axes, elbow-out branch.
+//! Kinematics of R4 (docs/model.md, "Conventions and frames"): legs at α_i = i·π/2, tangential
+//! motor axes, elbow-out branch.
 
 use nalgebra::{Matrix3, Matrix3x4, Matrix4x3, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
@@ -18,7 +19,8 @@ pub struct Geometry {
 }
 
 impl Geometry {
-    /// The paper's R4 (l = 0.20 m is the spec's choice; the printed table lost it).
+    /// The paper's R4 (l = 0.20 m is chosen, docs/model.md "Geometry and parameters"; the
+    /// printed table lost it).
     pub const PAPER: Geometry = Geometry {
         r_b: 0.135,
         r_tp: 0.05,
@@ -37,8 +39,8 @@ pub enum KinError {
     /// Forward kinematics did not converge from the given start.
     FkDiverged { q: [f64; 4] },
     /// `x` is not a point of the workspace at all: not finite, or not below the base plane
-    /// (spec §1: the workspace lies at z < 0; above it the closed form returns the joints of
-    /// the mirror pose, whose FK is another point).
+    /// (docs/model.md, "The workspace": it lies at z < 0; above it the closed form returns the
+    /// joints of the mirror pose, whose FK is another point).
     OutsideWorkspace { x: [f64; 3] },
 }
 
@@ -205,7 +207,8 @@ impl Robot {
         x + self.u[i] * self.geometry.r_tp - self.elbow(i, q)
     }
 
-    /// Leg i's IK equation a·cos q + b·sin q = K at plate position x (spec §1):
+    /// Leg i's IK equation a·cos q + b·sin q = K at plate position x (docs/model.md,
+    /// "Inverse kinematics"):
     /// d = x − (r_b − r_tp)·u_i, a = d·u_i, b = −d·z, K = (‖d‖² + l² − L²)/(2l). Returns (d, a, b, K).
     #[inline]
     fn leg_equation(&self, i: usize, x: &Vector3<f64>) -> (Vector3<f64>, f64, f64, f64) {
@@ -316,7 +319,7 @@ impl Robot {
         Ok(jm)
     }
 
-    /// J̇_m at (q, x) moving with plate velocity ẋ (spec §1):
+    /// J̇_m at (q, x) moving with plate velocity ẋ (docs/model.md, "Jacobians"):
     /// ṅ = ẋ − l·q̇·w, ẇ = −q̇·e, ṡ = l·(ṅ·w + n·ẇ), J̇_m[i] = ṅᵀ/s − nᵀ·ṡ/s².
     pub fn jm_dot(
         &self,

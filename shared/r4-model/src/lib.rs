@@ -2,8 +2,8 @@
 //!
 //! Pure math, no I/O: closed-form inverse kinematics, Gauss–Newton forward kinematics, the
 //! inverse Jacobian J_m and its derivative, the pseudo-inverse H, and the simplified direct and
-//! inverse dynamics of the paper (eq. 1 corrected, eq. 2). Conventions follow the project's
-//! engineering spec (r4-model.md §1) exactly; outside tools check numbers against them.
+//! inverse dynamics of the paper (eq. 1 corrected, eq. 2). Conventions follow docs/model.md
+//! ("Conventions and frames") exactly; outside tools check numbers against them.
 //!
 //! Glossary (the paper's symbols):
 //! - `q`: motor (joint) positions, rad, q = 0 horizontal outward, q > 0 down.

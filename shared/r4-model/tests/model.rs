@@ -4,7 +4,7 @@
 use r4_model::*;
 
 fn workspace_grid() -> Vec<Vector3<f64>> {
-    // The spec's workspace: a cylinder r ≤ 0.30 m, 0.10 m high around z = −0.55.
+    // The workspace of docs/model.md: a cylinder r ≤ 0.30 m, 0.10 m high around z = −0.55.
     let mut pts = Vec::new();
     for iz in 0..=10 {
         let z = -0.60 + 0.01 * iz as f64;

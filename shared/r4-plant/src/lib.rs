@@ -1,6 +1,6 @@
 //! The robot as the driver sees it: [`Hardware`] reads the encoders and writes motor torques,
 //! like a ros2_control hardware interface. [`SimPlant`] is the simulated R4 that implements it
-//! with the true masses and the effects the controllers do not model (spec §2).
+//! with the true masses and the effects the controllers do not model (docs/model.md, "Dynamics").
 //!
 //! Pure: no clock, no threads, no I/O. The simulator advances by exactly Δt per `write`.
 

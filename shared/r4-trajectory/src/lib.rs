@@ -1,4 +1,4 @@
-//! The pick-and-place plan of the paper (section IV; spec §3), tick by tick.
+//! The pick-and-place plan of the paper (section IV; docs/model.md, "Trajectory"), tick by tick.
 //!
 //! A [`Plan`] starts at a tick from the robot's measured position: first an approach move to the
 //! cycle's start point (so the reference never jumps), then `cycles` cycles of four moves of
@@ -95,7 +95,8 @@ impl Move {
         let mut v = d * (sd / t_move);
         let mut a = d * (sdd / (t_move * t_move));
         if self.arch != 0.0 {
-            // z rises by h: s(2τ) on the first half, s(2 − 2τ) on the second (spec §3, chosen).
+            // z rises by h: s(2τ) on the first half, s(2 − 2τ) on the second (chosen;
+            // docs/model.md, "Trajectory").
             let (zs, zsd, zsdd) = if tau <= 0.5 {
                 let (a0, a1, a2) = quintic(2.0 * tau);
                 (a0, 2.0 * a1, 4.0 * a2)
