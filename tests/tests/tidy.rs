@@ -1,0 +1,187 @@
+//! The layering of the workspace, checked from cargo's own view of it (as rust-analyzer's tidy
+//! tests do): the pure crates reach no IPC, no OS bindings, no real-time plumbing and no file
+//! formats; no daemon depends on another daemon; no tool depends on a daemon; node roles are
+//! spelled in `r4_bus::services::role` only.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn cargo() -> Command {
+    let mut c = Command::new(std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into()));
+    c.current_dir(root()).args(["--offline", "--locked"]);
+    c
+}
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Every workspace package: name → (folder relative to the root, direct dependency names).
+fn workspace() -> BTreeMap<String, (String, Vec<String>)> {
+    let out = cargo()
+        .args(["metadata", "--format-version", "1", "--no-deps"])
+        .output()
+        .expect("run cargo metadata");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let root = std::fs::canonicalize(root()).unwrap();
+    v["packages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            let manifest = PathBuf::from(p["manifest_path"].as_str().unwrap());
+            let dir = manifest.parent().unwrap().strip_prefix(&root).unwrap();
+            let deps = p["dependencies"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter(|d| d["kind"].is_null()) // normal dependencies, not dev or build
+                .map(|d| d["name"].as_str().unwrap().to_string())
+                .collect();
+            (
+                p["name"].as_str().unwrap().to_string(),
+                (dir.display().to_string(), deps),
+            )
+        })
+        .collect()
+}
+
+/// The names of every package `name` is built with (normal dependencies, its own features).
+fn closure(name: &str) -> Vec<String> {
+    let out = cargo()
+        .args([
+            "tree", "-p", name, "-e", "normal", "--prefix", "none", "--format", "{p}",
+        ])
+        .output()
+        .expect("run cargo tree");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(String::from))
+        .collect()
+}
+
+#[test]
+fn the_pure_crates_reach_no_ipc_os_real_time_or_file_format_crate() {
+    let forbidden = [
+        "iceoryx2",
+        "libc",
+        "r4-rt",
+        "r4-config",
+        "r4-log",
+        "toml",
+        "mcap",
+        "memmap2",
+    ];
+    for pure in [
+        "r4-model",
+        "r4-plant",
+        "r4-trajectory",
+        "r4-control",
+        "r4-metrics",
+    ] {
+        let deps = closure(pure);
+        assert!(
+            deps.iter().any(|d| d == pure),
+            "cargo tree -p {pure} printed {deps:?}"
+        );
+        let bad: Vec<_> = deps
+            .iter()
+            .filter(|d| forbidden.contains(&d.as_str()))
+            .collect();
+        assert!(bad.is_empty(), "{pure} is pure but depends on {bad:?}");
+    }
+    // The tick protocol and the in-process simulation: the config's types, but no IPC, no OS
+    // bindings, no real-time plumbing, no logs.
+    let deps = closure("r4-stack");
+    let bad: Vec<_> = deps
+        .iter()
+        .filter(|d| ["iceoryx2", "libc", "r4-rt", "r4-log", "mcap"].contains(&d.as_str()))
+        .collect();
+    assert!(bad.is_empty(), "r4-stack depends on {bad:?}");
+}
+
+#[test]
+fn no_daemon_depends_on_a_daemon_and_no_tool_or_library_on_a_daemon_or_tool() {
+    let ws = workspace();
+    let in_dir = |dir: &str| -> Vec<&String> {
+        ws.iter()
+            .filter(|(_, (d, _))| d.starts_with(dir))
+            .map(|(n, _)| n)
+            .collect()
+    };
+    let daemons = in_dir("daemons/");
+    let tools = in_dir("tools/");
+    assert!(daemons.len() >= 4 && !tools.is_empty(), "{ws:?}");
+    for (name, (dir, deps)) in &ws {
+        let on_daemon: Vec<_> = deps.iter().filter(|d| daemons.contains(d)).collect();
+        assert!(
+            on_daemon.is_empty(),
+            "{name} ({dir}) depends on the daemon(s) {on_daemon:?}"
+        );
+        if !dir.starts_with("tests") {
+            let on_tool: Vec<_> = deps.iter().filter(|d| tools.contains(d)).collect();
+            assert!(
+                on_tool.is_empty(),
+                "{name} ({dir}) depends on the tool(s) {on_tool:?}"
+            );
+        }
+    }
+}
+
+/// Every `.rs` file under `dir`.
+fn sources(dir: &Path, out: &mut Vec<PathBuf>) {
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            sources(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+#[test]
+fn node_roles_are_spelled_in_r4_bus_only() {
+    let mut files = Vec::new();
+    for d in ["daemons", "tools", "shared/r4-daemon", "shared/r4-log"] {
+        sources(&root().join(d), &mut files);
+    }
+    let roles = [
+        "driver",
+        "trajgen",
+        "logger",
+        "driver-watch",
+        "driver-control",
+    ];
+    let mut found = Vec::new();
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        for (i, line) in text.lines().enumerate() {
+            let code = line.split("//").next().unwrap_or("");
+            let bare = roles.iter().any(|r| {
+                code.contains(&format!("is_alive(\"{r}\")"))
+                    || code.contains(&format!("Bus::open(&a.common.namespace, \"{r}\")"))
+                    || code.contains(&format!("Bus::open(&namespace, \"{r}\")"))
+            }) || code.contains("\"controller/");
+            if bare {
+                found.push(format!("{}:{}: {}", f.display(), i + 1, line.trim()));
+            }
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "roles spelled outside r4_bus::services::role:\n{}",
+        found.join("\n")
+    );
+}
