@@ -678,7 +678,8 @@ fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
     Ok(())
 }
 
-#[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a <= b)` is also true for NaN: it refuses both at once
+// `!(a <= b)` is also true for NaN: it refuses both at once.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
 fn validate_bounds(f: &str, key: &str, b: &ParamBounds) -> Result<(), ConfigError> {
     non_negative(f, &format!("{key}.gamma"), b.gamma)?;
     positive(f, &format!("{key}.delta"), b.delta)?;

@@ -206,3 +206,66 @@ impl Controller for Adaptive {
         &NAMES[..self.n]
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::ParamBounds;
+
+    const B: ParamBounds = ParamBounds {
+        gamma: 2.0,
+        min: 0.1,
+        max: 1.0,
+        delta: 0.1,
+        initial: 0.5,
+    };
+
+    /// Eq. 9 as corrected: the plain gradient inside the bounds and whenever θ̂ moves inwards;
+    /// moving outwards beyond a bound, the gradient scaled down linearly to zero across δ.
+    #[test]
+    fn the_projection_is_the_gradient_inside_and_fades_out_across_the_band() {
+        for (theta, phi) in [
+            (0.5, 1.0),
+            (0.5, -1.0),
+            (1.0, -3.0),
+            (1.05, -3.0),
+            (0.1, 2.0),
+        ] {
+            assert_eq!(B.rate(theta, phi), B.gamma * phi, "θ̂ = {theta}, φ = {phi}");
+        }
+        // outwards at the upper bound: full at b, half at b + δ/2, zero at b + δ
+        assert_eq!(B.rate(1.0, 1.0), 2.0);
+        assert!((B.rate(1.05, 1.0) - 1.0).abs() < 1e-12);
+        assert!(B.rate(1.1, 1.0).abs() < 1e-12);
+        // and at the lower bound
+        assert_eq!(B.rate(0.1, -1.0), -2.0);
+        assert!((B.rate(0.05, -1.0) + 1.0).abs() < 1e-12);
+        assert!(B.rate(0.0, -1.0).abs() < 1e-12);
+        // continuous in θ̂ at the bound
+        let (below, above) = (B.rate(1.0 - 1e-9, 1.0), B.rate(1.0 + 1e-9, 1.0));
+        assert!((below - above).abs() < 1e-6);
+    }
+
+    /// However large the steps and the regressor, the estimate never leaves [a − δ, b + δ],
+    /// and it comes back inside as soon as the gradient points inwards.
+    #[test]
+    fn no_step_leaves_the_band_and_an_inward_gradient_brings_it_back() {
+        let mut theta = B.initial;
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        for _ in 0..100_000 {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let phi = (seed % 2001) as f64 / 10.0 - 100.0; // ±100
+            theta = B.step(theta, phi, 1e-2);
+            assert!(
+                (B.min - B.delta..=B.max + B.delta).contains(&theta),
+                "θ̂ = {theta} left the band"
+            );
+        }
+        let mut theta = B.max + B.delta;
+        for _ in 0..100 {
+            theta = B.step(theta, -1.0, 1e-2);
+        }
+        assert!(theta < B.max, "θ̂ = {theta} did not come back inside");
+    }
+}

@@ -228,7 +228,8 @@ impl Robot {
     }
 
     /// Inverse kinematics, closed form, working (elbow-out) branch.
-    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a <= b)` is also true for NaN: it refuses both at once
+    // `!(a <= b)` is also true for NaN: it refuses both at once.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn ik(&self, x: &Vector3<f64>) -> Result<Vector4<f64>, KinError> {
         Self::in_half_space(x)?;
         let mut q = Vector4::zeros();
@@ -254,7 +255,8 @@ impl Robot {
     }
 
     /// IK (as sines and cosines), forearm vectors and s_i at `x`, for J_m and J̇_m.
-    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a <= b)` is also true for NaN: it refuses both at once
+    // `!(a <= b)` is also true for NaN: it refuses both at once.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn pose(&self, x: &Vector3<f64>) -> Result<Pose, KinError> {
         Self::in_half_space(x)?;
         let g = &self.geometry;
@@ -419,7 +421,8 @@ impl Robot {
 
     /// Is `x` reachable with every leg at least `margin` (0..1) away from its reach limit and
     /// from the serial singularity? Returns the first failing leg's error.
-    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a <= b)` is also true for NaN: it refuses both at once
+    // `!(a <= b)` is also true for NaN: it refuses both at once.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn check_reachable(&self, x: &Vector3<f64>, margin: f64) -> Result<(), KinError> {
         Self::in_half_space(x)?;
         let g = &self.geometry;

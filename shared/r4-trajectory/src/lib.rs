@@ -128,8 +128,10 @@ pub struct Plan {
 impl Plan {
     /// Plans from measured position `x0` at tick `start_tick`. Checks that every point of the
     /// plan is reachable (with `margin`, 0..1) before any motion.
-    #[allow(clippy::too_many_arguments)] // the plan is its scenario's parts, each named at the call
-    #[allow(clippy::neg_cmp_op_on_partial_ord)] // `!(a <= b)` is also true for NaN: it refuses both at once
+    #[allow(clippy::too_many_arguments)]
+    // the plan is its scenario's parts, each named at the call
+    // `!(a <= b)` is also true for NaN: it refuses both at once.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn new(
         robot: Robot,
         dt: f64,
