@@ -19,8 +19,7 @@
 //! boundaries, and log times (tick × Δt, the driver's time, never the receive time) only move
 //! forward within a file.
 
-use std::cmp::Reverse;
-use std::collections::{BTreeMap, BinaryHeap, HashMap};
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, mpsc};
@@ -34,6 +33,9 @@ use r4_log::format::{self, Decoded, Sample};
 use r4_log::gaps::GapTracker;
 use r4_log::writer::{Compression, FileNamer, LogWriter, N_TOPICS, TopicId, WriterOptions};
 use tracing::{info, warn};
+
+mod reorder;
+use reorder::Reorder;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 enum CompressionArg {
@@ -129,29 +131,6 @@ struct WriterShared {
     file_index: AtomicU64,
     file_hash: AtomicU64,
     backlog: AtomicU64,
-}
-
-/// A sample waiting for its tick to be complete, ordered by (driver run, tick, topic, arrival).
-struct Held {
-    key: (u64, u64, TopicId, u64),
-    data: Vec<u8>,
-}
-
-impl PartialEq for Held {
-    fn eq(&self, o: &Self) -> bool {
-        self.key == o.key
-    }
-}
-impl Eq for Held {}
-impl PartialOrd for Held {
-    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for Held {
-    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
-        self.key.cmp(&o.key)
-    }
 }
 
 /// Gap counters of every stream.
@@ -267,12 +246,8 @@ struct Subs {
 /// The drain thread's state.
 struct Logger {
     subs: Subs,
-    held: BinaryHeap<Reverse<Held>>,
-    arrival: u64,
-    /// Driver runs seen (a new driver epoch starts a new run at tick 0).
-    run: u64,
-    /// Ticks of the current run below this are complete (State of a later tick received).
-    complete_below: u64,
+    /// Samples waiting for their tick to be complete (reorder.rs).
+    reorder: Reorder,
     latest_state: Option<State>,
     started_tick: Option<u64>,
     last_state_at: Instant,
@@ -284,14 +259,9 @@ impl Logger {
     fn hold<T: Sample>(&mut self, topic: TopicId, s: &T) {
         let mut data = Vec::with_capacity(4 + std::mem::size_of::<T>());
         format::encode(s, &mut data);
-        if s.tick() < self.complete_below && topic != TopicId::LoggerStatus {
+        if self.reorder.hold(topic, s.tick(), data) && topic != TopicId::LoggerStatus {
             self.losses.late += 1;
         }
-        self.arrival += 1;
-        self.held.push(Reverse(Held {
-            key: (self.run, s.tick(), topic, self.arrival),
-            data,
-        }));
     }
 
     /// Takes everything queued: the driver's tick log first (a tick's State, Truth and the
@@ -318,8 +288,7 @@ impl Logger {
             {
                 // A new driver run starts afresh: its samples sort after the old run's.
                 info!(tick = s.tick, "a new driver run");
-                self.run += 1;
-                self.complete_below = 0;
+                self.reorder.new_run();
                 self.losses.state = GapTracker::per_tick();
                 self.losses.truth = GapTracker::per_tick();
                 self.losses.status = GapTracker::periodic();
@@ -388,7 +357,7 @@ impl Logger {
         }
         if let Some(s) = self.latest_state {
             // Tick k is complete once State(k+1) is here.
-            self.complete_below = self.complete_below.max(s.tick);
+            self.reorder.complete_below(s.tick);
         }
         Ok(())
     }
@@ -398,18 +367,11 @@ impl Logger {
     /// or died) everything is complete.
     fn release(&mut self, batch: &mut Batch, all: bool) {
         let all = all || self.last_state_at.elapsed() > IDLE_RELEASE;
-        let bound = (self.run, self.complete_below);
-        while let Some(Reverse(h)) = self.held.peek() {
-            if !all && (h.key.0, h.key.1) >= bound {
-                break;
-            }
-            let Some(Reverse(h)) = self.held.pop() else {
-                break;
-            };
+        self.reorder.release(all, |topic, tick, data| {
             let start = batch.buf.len();
-            batch.buf.extend_from_slice(&h.data);
-            batch.msgs.push((h.key.2, h.key.1, start, h.data.len()));
-        }
+            batch.buf.extend_from_slice(data);
+            batch.msgs.push((topic, tick, start, data.len()));
+        });
     }
 
     fn status(&self, shared: &WriterShared) -> LoggerStatus {
@@ -547,10 +509,7 @@ fn run(a: Args) -> Result<(), String> {
 
     let mut lg = Logger {
         subs,
-        held: BinaryHeap::new(),
-        arrival: 0,
-        run: 0,
-        complete_below: 0,
+        reorder: Reorder::default(),
         latest_state: None,
         started_tick: None,
         last_state_at: Instant::now(),
