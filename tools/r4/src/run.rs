@@ -76,8 +76,7 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     let spec = load_spec(&a.s)?;
     // The run's length and peak acceleration, exactly as the driver and generator will plan.
     let sim = Simulation::new(&spec)?;
-    let ticks = sim.ticks();
-    let peak_accel = sim.peak_accel();
+    let (ticks, peak_accel) = (sim.ticks(), sim.peak_accel());
     drop(sim);
     r4_rt::signals::install()?;
 
@@ -89,7 +88,73 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             spec.robot.dt(),
         ),
     )?;
+    // Five seconds each to finish on SIGTERM (the logger closes its file), then SIGKILL.
+    let mut daemons = ChildGroup::new(Duration::from_secs(5));
+    let mut link = a.log.as_ref().map(|_| LoggerLink::new(&bus)).transpose()?;
+    if let Err(e) = start_stack(&a, &spec, ticks, &bus, &mut daemons, link.as_mut()) {
+        daemons.stop_all();
+        return Err(e);
+    }
+    let mut watched = watch(&a, ticks, &mut rec, &mut daemons)?;
+    // The logger has every sample once it has the final State; SIGTERM then finishes its file.
+    let logged = match link.as_mut().filter(|_| watched.failure.is_none()) {
+        Some(l) => l.wait_for(Duration::from_secs(30), |s| s.tick >= ticks)?,
+        None => None,
+    };
+    if link.is_some() && watched.failure.is_none() && logged.is_none() {
+        watched.failure = Some("the logger did not receive the final State within 30 s".into());
+    }
+    let failures = daemons.stop_all();
+    if let Some(f) = watched.failure.take() {
+        let others = if failures.is_empty() {
+            String::new()
+        } else {
+            format!("; also: {}", failures.join("; "))
+        };
+        return Err(format!("{f}{others}"));
+    }
+    if !failures.is_empty() {
+        return Err(failures.join("; "));
+    }
+    if rec.gaps > 0 {
+        return Err(format!(
+            "the recorder lost {} State samples: the metrics would be wrong",
+            rec.gaps
+        ));
+    }
+    let names: Vec<String> = spec.controllers.iter().map(|(n, _)| n.clone()).collect();
+    let report = rec
+        .finish(&spec.scenario.name, &names[0], peak_accel)
+        .ok_or("nothing recorded")?;
+    let st = rec.last_status.unwrap_or_default();
+    check_run(&st, &spec, a.mode)?;
+    let done = Done {
+        report,
+        st,
+        ticks,
+        watched,
+        logged,
+        lost_samples: rec.gaps,
+        missing_references: rec.missing_references,
+    };
+    if a.s.json {
+        print_json(&a, &spec, &done)
+    } else {
+        print_text(&a, &spec, &done);
+        Ok(())
+    }
+}
 
+/// Starts the stack as children: the logger (if asked, and subscribed before State(0)), the
+/// controllers, the generator, then the driver (in real time, once the others are on the bus).
+fn start_stack(
+    a: &RunArgs,
+    spec: &r4_stack::sim::SimSpec,
+    ticks: u64,
+    bus: &Bus,
+    daemons: &mut ChildGroup,
+    link: Option<&mut LoggerLink>,
+) -> Result<(), String> {
     let dir = bin_dir()?;
     let mut common = vec![
         "--namespace".to_string(),
@@ -102,86 +167,103 @@ pub fn main(a: RunArgs) -> Result<(), String> {
         common.push(d.display().to_string());
     }
     let names: Vec<String> = spec.controllers.iter().map(|(n, _)| n.clone()).collect();
-    // Five seconds each to finish on SIGTERM (the logger closes its file), then SIGKILL.
-    let mut daemons = ChildGroup::new(Duration::from_secs(5));
-    let mut link = a.log.as_ref().map(|_| LoggerLink::new(&bus)).transpose()?;
-    let started = (|| -> Result<(), String> {
-        if let (Some(file), Some(l)) = (&a.log, link.as_mut()) {
-            // Subscribed before State(0): its first status says so.
-            let mut args = common.clone();
-            args.extend(LoggerLink::logger_args(file));
-            spawn(&mut daemons, &dir, "r4-logger", "r4-logger".into(), &args)?;
-            if l.wait_for(Duration::from_secs(30), |_| true)?.is_none() {
-                return Err("the logger did not come up within 30 s".into());
-            }
-        }
-        for (n, _) in &spec.controllers {
-            let mut args = common.clone();
-            args.extend(["--name".into(), controller_arg(&a.s, n)]);
-            spawn(
-                &mut daemons,
-                &dir,
-                "r4-controller",
-                format!("r4-controller ({n})"),
-                &args,
-            )?;
-        }
+    if let (Some(file), Some(l)) = (&a.log, link) {
         let mut args = common.clone();
-        if let Some(c) = spec.cycles {
-            args.extend(["--cycles".into(), c.to_string()]);
+        args.extend(LoggerLink::logger_args(file));
+        spawn(daemons, &dir, "r4-logger", "r4-logger".into(), &args)?;
+        if l.wait_for(Duration::from_secs(30), |_| true)?.is_none() {
+            return Err("the logger did not come up within 30 s".into());
         }
-        spawn(&mut daemons, &dir, "r4-trajgen", "r4-trajgen".into(), &args)?;
-        let mut args = common.clone();
-        let mode = match a.mode {
-            Mode::Lockstep => "lockstep",
-            Mode::Realtime => "realtime",
-        };
-        args.extend([
-            "--mode".into(),
-            mode.into(),
-            "--ticks".into(),
-            ticks.to_string(),
-            "--activate".into(),
-            names[0].clone(),
-        ]);
-        if a.mode == Mode::Lockstep {
-            args.extend(["--expect".into(), names.join(",")]);
-        }
-        if let Some(h) = &a.histograms_out {
-            args.extend(["--histograms-out".into(), h.display().to_string()]);
-        }
-        for (tick, to, blend) in &spec.swaps {
-            args.extend([
-                "--swap-to".into(),
-                to.clone(),
-                "--swap-at-tick".into(),
-                tick.to_string(),
-            ]);
-            if let Some(b) = blend {
-                args.extend(["--blend-ticks".into(), b.to_string()]);
-            }
-        }
-        if a.mode == Mode::Realtime {
-            // Give the controllers and the generator time to subscribe before the clock starts.
-            wait_for_nodes(&bus, &names, Duration::from_secs(30))?;
-        }
-        spawn(&mut daemons, &dir, "r4-driver", "r4-driver".into(), &args)?;
-        Ok(())
-    })();
-    if let Err(e) = started {
-        daemons.stop_all();
-        return Err(e);
     }
+    for (n, _) in &spec.controllers {
+        let mut args = common.clone();
+        args.extend(["--name".into(), controller_arg(&a.s, n)]);
+        spawn(
+            daemons,
+            &dir,
+            "r4-controller",
+            format!("r4-controller ({n})"),
+            &args,
+        )?;
+    }
+    let mut args = common.clone();
+    if let Some(c) = spec.cycles {
+        args.extend(["--cycles".into(), c.to_string()]);
+    }
+    spawn(daemons, &dir, "r4-trajgen", "r4-trajgen".into(), &args)?;
+    let mut args = common;
+    args.extend(driver_args(a, spec, ticks, &names));
+    if a.mode == Mode::Realtime {
+        // Give the controllers and the generator time to subscribe before the clock starts.
+        wait_for_nodes(bus, &names, Duration::from_secs(30))?;
+    }
+    spawn(daemons, &dir, "r4-driver", "r4-driver".into(), &args)
+}
 
+/// The driver's own arguments: mode, length, the controller to activate, the swaps.
+fn driver_args(
+    a: &RunArgs,
+    spec: &r4_stack::sim::SimSpec,
+    ticks: u64,
+    names: &[String],
+) -> Vec<String> {
+    let mode = match a.mode {
+        Mode::Lockstep => "lockstep",
+        Mode::Realtime => "realtime",
+    };
+    let mut args: Vec<String> = vec![
+        "--mode".into(),
+        mode.into(),
+        "--ticks".into(),
+        ticks.to_string(),
+        "--activate".into(),
+        names[0].clone(),
+    ];
+    if a.mode == Mode::Lockstep {
+        args.extend(["--expect".into(), names.join(",")]);
+    }
+    if let Some(h) = &a.histograms_out {
+        args.extend(["--histograms-out".into(), h.display().to_string()]);
+    }
+    for (tick, to, blend) in &spec.swaps {
+        args.extend([
+            "--swap-to".into(),
+            to.clone(),
+            "--swap-at-tick".into(),
+            tick.to_string(),
+        ]);
+        if let Some(b) = blend {
+            args.extend(["--blend-ticks".into(), b.to_string()]);
+        }
+    }
+    args
+}
+
+/// What watching the run found.
+struct Watched {
+    failure: Option<String>,
+    wall: f64,
+    usage: Vec<serde_json::Value>,
+    /// The stack's steady rate: from the first recorded tick to the last, start-up excluded.
+    first_tick_at: Option<(Instant, u64)>,
+    last_tick_at: Option<(Instant, u64)>,
+}
+
+/// Records the run until its last tick, a child's early exit, an interruption or the
+/// timeout; samples the children's resource use on the way.
+fn watch(
+    a: &RunArgs,
+    ticks: u64,
+    rec: &mut Recorder,
+    daemons: &mut ChildGroup,
+) -> Result<Watched, String> {
     let t0 = Instant::now();
     let progress = std::io::stderr().is_terminal();
     let mut last_print = Instant::now();
     let mut failure = None;
     let mut usage: Vec<Usage> = Vec::new();
     let mut last_usage = Instant::now();
-    // The stack's steady rate: from the first recorded tick to the last, start-up excluded.
-    let mut first_tick_at: Option<(Instant, u64)> = None;
-    let mut last_tick_at: Option<(Instant, u64)> = None;
+    let (mut first_tick_at, mut last_tick_at) = (None, None);
     while rec.ticks() < ticks {
         if rec.ticks() > 0 {
             let now = (Instant::now(), rec.ticks());
@@ -190,37 +272,11 @@ pub fn main(a: RunArgs) -> Result<(), String> {
         }
         if last_usage.elapsed() > Duration::from_millis(100) {
             // The driver exits right after its last tick: keep its newest reading.
-            sample_usage(&mut daemons, &mut usage);
+            sample_usage(daemons, &mut usage);
             last_usage = Instant::now();
         }
-        if r4_rt::signals::stop_requested() {
-            failure = Some("interrupted".to_string());
-            break;
-        }
-        rec.pump()?;
-        if let Some(d) = daemons
-            .first_ended()
-            .map(|(label, st)| format!("{label} exited with {st} before the run ended"))
-        {
-            // The driver exits on its own after the last tick; let the recorder catch up first.
-            if !(d.starts_with("r4-driver") && d.contains("exit status: 0")) {
-                failure = Some(d);
-                break;
-            }
-            if !rec.pump_until(Duration::from_millis(500), |r| r.ticks() >= ticks)? {
-                failure = Some(format!(
-                    "the driver ended at tick {} of {ticks}",
-                    rec.ticks()
-                ));
-            }
-            break;
-        }
-        if t0.elapsed() > Duration::from_secs(a.timeout_s) {
-            failure = Some(format!(
-                "the run did not finish within {} s (tick {} of {ticks})",
-                a.timeout_s,
-                rec.ticks()
-            ));
+        if let Some(f) = check_progress(a, ticks, t0, rec, daemons)? {
+            failure = f;
             break;
         }
         if progress
@@ -244,108 +300,139 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     rec.pump_until(Duration::from_millis(100), |r| {
         r.last_status.is_some_and(|s| s.tick >= ticks)
     })?;
-    sample_usage(&mut daemons, &mut usage);
-    let usage: Vec<serde_json::Value> = usage.iter().map(|u| u.json(wall)).collect();
-    // The logger has every sample once it has the final State; SIGTERM then finishes its file.
-    let logged = match link.as_mut().filter(|_| failure.is_none()) {
-        Some(l) => l.wait_for(Duration::from_secs(30), |s| s.tick >= ticks)?,
-        None => None,
-    };
-    if link.is_some() && failure.is_none() && logged.is_none() {
-        failure = Some("the logger did not receive the final State within 30 s".into());
+    sample_usage(daemons, &mut usage);
+    Ok(Watched {
+        failure,
+        wall,
+        usage: usage.iter().map(|u| u.json(wall)).collect(),
+        first_tick_at,
+        last_tick_at,
+    })
+}
+
+/// One round of watching: `Some(failure)` ends the watch (`Some(None)`: the run completed).
+fn check_progress(
+    a: &RunArgs,
+    ticks: u64,
+    t0: Instant,
+    rec: &mut Recorder,
+    daemons: &mut ChildGroup,
+) -> Result<Option<Option<String>>, String> {
+    if r4_rt::signals::stop_requested() {
+        return Ok(Some(Some("interrupted".to_string())));
     }
-    let failures = daemons.stop_all();
-    if let Some(f) = failure {
-        let others = if failures.is_empty() {
-            String::new()
-        } else {
-            format!("; also: {}", failures.join("; "))
-        };
-        return Err(format!("{f}{others}"));
+    rec.pump()?;
+    if let Some(d) = daemons
+        .first_ended()
+        .map(|(label, st)| format!("{label} exited with {st} before the run ended"))
+    {
+        // The driver exits on its own after the last tick; let the recorder catch up first.
+        if !(d.starts_with("r4-driver") && d.contains("exit status: 0")) {
+            return Ok(Some(Some(d)));
+        }
+        if !rec.pump_until(Duration::from_millis(500), |r| r.ticks() >= ticks)? {
+            return Ok(Some(Some(format!(
+                "the driver ended at tick {} of {ticks}",
+                rec.ticks()
+            ))));
+        }
+        return Ok(Some(None));
     }
-    if !failures.is_empty() {
-        return Err(failures.join("; "));
+    if t0.elapsed() > Duration::from_secs(a.timeout_s) {
+        return Ok(Some(Some(format!(
+            "the run did not finish within {} s (tick {} of {ticks})",
+            a.timeout_s,
+            rec.ticks()
+        ))));
     }
-    if rec.gaps > 0 {
-        return Err(format!(
-            "the recorder lost {} State samples: the metrics would be wrong",
-            rec.gaps
-        ));
-    }
-    let scenario = &spec.scenario.name;
-    let report = rec
-        .finish(scenario, &names[0], peak_accel)
-        .ok_or("nothing recorded")?;
-    let st = rec.last_status.unwrap_or_default();
-    check_run(&st, &spec, a.mode)?;
-    if a.s.json {
-        let mut v = report_json(&report, &spec);
-        if let Some(o) = v.as_object_mut() {
-            o.insert("mode".into(), format!("{:?}", a.mode).to_lowercase().into());
-            o.insert("missed_ticks".into(), st.missed_ticks.into());
-            o.insert("rejected_commands".into(), st.rejected_commands.into());
-            o.insert("saturated_commands".into(), st.saturated_commands.into());
-            o.insert("wall_s".into(), wall.into());
-            o.insert("ticks_per_s".into(), (ticks as f64 / wall).into());
-            let steady = match (first_tick_at, last_tick_at) {
-                (Some((t0, k0)), Some((t1, k1))) if k1 > k0 => {
-                    Some((k1 - k0) as f64 / t1.duration_since(t0).as_secs_f64())
-                }
-                _ => None,
-            };
-            o.insert("steady_ticks_per_s".into(), steady.into());
-            o.insert("processes".into(), usage.clone().into());
-            o.insert("lost_samples".into(), rec.gaps.into());
-            o.insert("missing_references".into(), rec.missing_references.into());
-            o.insert("last_swap_step_nm".into(), st.last_swap_step_nm.into());
-            o.insert(
-                "max_tracking_step_nm".into(),
-                st.max_tracking_step_nm.into(),
-            );
-            o.insert("jitter_ns".into(), serde_json::json!({"p50": st.jitter_p50_ns, "p99": st.jitter_p99_ns, "p999": st.jitter_p999_ns, "max": st.jitter_max_ns}));
-            o.insert("latency_ns".into(), serde_json::json!({"p50": st.latency_p50_ns, "p99": st.latency_p99_ns, "p999": st.latency_p999_ns, "max": st.latency_max_ns}));
-            o.insert("overruns".into(), st.overruns.into());
-            if let (Some(f), Some(l)) = (&a.log, &logged) {
-                o.insert("log".into(), serde_json::json!({"file": f.display().to_string(), "lost_total": l.lost_total}));
+    Ok(None)
+}
+
+/// A finished run, for printing.
+struct Done {
+    report: r4_metrics::Report,
+    st: r4_bus::DriverStatus,
+    ticks: u64,
+    watched: Watched,
+    logged: Option<r4_bus::LoggerStatus>,
+    lost_samples: u64,
+    missing_references: u64,
+}
+
+fn print_json(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) -> Result<(), String> {
+    let (st, w) = (&d.st, &d.watched);
+    let mut v = report_json(&d.report, spec);
+    if let Some(o) = v.as_object_mut() {
+        o.insert("mode".into(), format!("{:?}", a.mode).to_lowercase().into());
+        o.insert("missed_ticks".into(), st.missed_ticks.into());
+        o.insert("rejected_commands".into(), st.rejected_commands.into());
+        o.insert("saturated_commands".into(), st.saturated_commands.into());
+        o.insert("wall_s".into(), w.wall.into());
+        o.insert("ticks_per_s".into(), (d.ticks as f64 / w.wall).into());
+        let steady = match (w.first_tick_at, w.last_tick_at) {
+            (Some((t0, k0)), Some((t1, k1))) if k1 > k0 => {
+                Some((k1 - k0) as f64 / t1.duration_since(t0).as_secs_f64())
             }
-        }
-        println!("{}", serde_json::to_string(&v).map_err(|e| e.to_string())?);
-    } else {
-        print_table(&report, &spec);
-        if let (Some(f), Some(l)) = (&a.log, &logged) {
-            println!(
-                "log                  {} ({} lost)",
-                f.display(),
-                l.lost_total
-            );
-        }
-        println!();
-        println!(
-            "stack ({:?}): {} ticks in {wall:.2} s = {:.0} ticks/s; missed {}, rejected {}, saturated {}",
-            a.mode,
-            ticks,
-            ticks as f64 / wall,
-            st.missed_ticks,
-            st.rejected_commands,
-            st.saturated_commands
+            _ => None,
+        };
+        o.insert("steady_ticks_per_s".into(), steady.into());
+        o.insert("processes".into(), w.usage.clone().into());
+        o.insert("lost_samples".into(), d.lost_samples.into());
+        o.insert("missing_references".into(), d.missing_references.into());
+        o.insert("last_swap_step_nm".into(), st.last_swap_step_nm.into());
+        o.insert(
+            "max_tracking_step_nm".into(),
+            st.max_tracking_step_nm.into(),
         );
-        if a.mode == Mode::Realtime {
-            let us = |ns: u64| ns as f64 / 1e3;
-            println!(
-                "  tick jitter µs p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}; state→command µs p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}; overruns {}",
-                us(st.jitter_p50_ns),
-                us(st.jitter_p99_ns),
-                us(st.jitter_p999_ns),
-                us(st.jitter_max_ns),
-                us(st.latency_p50_ns),
-                us(st.latency_p99_ns),
-                us(st.latency_p999_ns),
-                us(st.latency_max_ns),
-                st.overruns
+        o.insert("jitter_ns".into(), serde_json::json!({"p50": st.jitter_p50_ns, "p99": st.jitter_p99_ns, "p999": st.jitter_p999_ns, "max": st.jitter_max_ns}));
+        o.insert("latency_ns".into(), serde_json::json!({"p50": st.latency_p50_ns, "p99": st.latency_p99_ns, "p999": st.latency_p999_ns, "max": st.latency_max_ns}));
+        o.insert("overruns".into(), st.overruns.into());
+        if let (Some(f), Some(l)) = (&a.log, &d.logged) {
+            o.insert(
+                "log".into(),
+                serde_json::json!({"file": f.display().to_string(), "lost_total": l.lost_total}),
             );
         }
     }
+    println!("{}", serde_json::to_string(&v).map_err(|e| e.to_string())?);
     Ok(())
+}
+
+fn print_text(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) {
+    let (st, wall, ticks) = (&d.st, d.watched.wall, d.ticks);
+    print_table(&d.report, spec);
+    if let (Some(f), Some(l)) = (&a.log, &d.logged) {
+        println!(
+            "log                  {} ({} lost)",
+            f.display(),
+            l.lost_total
+        );
+    }
+    println!();
+    println!(
+        "stack ({:?}): {} ticks in {wall:.2} s = {:.0} ticks/s; missed {}, rejected {}, saturated {}",
+        a.mode,
+        ticks,
+        ticks as f64 / wall,
+        st.missed_ticks,
+        st.rejected_commands,
+        st.saturated_commands
+    );
+    if a.mode == Mode::Realtime {
+        let us = |ns: u64| ns as f64 / 1e3;
+        println!(
+            "  tick jitter µs p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}; state→command µs p50 {:.1} p99 {:.1} p99.9 {:.1} max {:.1}; overruns {}",
+            us(st.jitter_p50_ns),
+            us(st.jitter_p99_ns),
+            us(st.jitter_p999_ns),
+            us(st.jitter_max_ns),
+            us(st.latency_p50_ns),
+            us(st.latency_p99_ns),
+            us(st.latency_p999_ns),
+            us(st.latency_max_ns),
+            st.overruns
+        );
+    }
 }
 
 /// Refuses results that are not the experiment asked for: a run in which the robot faulted
