@@ -546,7 +546,7 @@ fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_t
     // Swaps back and forth, and status asked all along (each `r4 status` is a new client of
     // the control server).
     for to in ["feedforward", "adaptive", "feedforward"] {
-        r4(&["swap", to, "--namespace", &ns]);
+        swap(&ns, to);
         for _ in 0..5 {
             r4(&["status", "--namespace", &ns]);
         }
@@ -601,6 +601,22 @@ fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_t
     assert!(text.lines().count() < 60, "{text}");
 }
 
+/// `r4 swap TO`, asked again while the driver refuses it (a candidate not yet healthy on a
+/// loaded machine is refused, rightly); panics after 20 s of refusals.
+fn swap(ns: &str, to: &str) {
+    let mut last = String::new();
+    let done = eventually(Duration::from_secs(20), || {
+        let out = Command::new(bin("r4"))
+            .args(["swap", to, "--namespace", ns])
+            .stdin(Stdio::null())
+            .output()
+            .unwrap();
+        last = String::from_utf8_lossy(&out.stderr).into_owned();
+        out.status.success().then_some(())
+    });
+    assert!(done.is_some(), "r4 swap {to} refused for 20 s: {last}");
+}
+
 fn active(ns: &str, name: &str) -> bool {
     eventually(Duration::from_secs(30), || {
         status(ns).filter(|s| s["driver"]["active_controller"].as_str() == Some(name))
@@ -650,7 +666,7 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
     eventually(Duration::from_secs(30), || {
         (driver_tick(&ns) > 5000).then_some(())
     });
-    r4(&["swap", "feedforward", "--namespace", &ns]);
+    swap(&ns, "feedforward");
     let _ = adaptive.kill9(); // a standby controller dies
     let _ = tg.kill9(); // the generator dies and comes back
     std::thread::sleep(Duration::from_millis(300));
@@ -658,7 +674,7 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
     std::thread::sleep(Duration::from_millis(1500));
     let _ = ff.kill9(); // the active controller dies: hold
     std::thread::sleep(Duration::from_millis(500));
-    r4(&["swap", "adaptive-friction", "--namespace", &ns]);
+    swap(&ns, "adaptive-friction");
     std::thread::sleep(Duration::from_millis(1000));
     let logs = [driver.stop(), friction.stop(), tg.stop()];
     // four peer changes (two controllers gone, a generator gone and a new one)

@@ -134,36 +134,7 @@ pub static HEARTBEAT: r4_rt::Heartbeat = r4_rt::Heartbeat::new();
 
 fn run(a: Args) -> Result<(), String> {
     let (robot, scenario) = a.common.load()?;
-    let mut swaps = Vec::new();
-    if let (Some(to), Some(t)) = (&a.swap_to, a.swap_at_tick) {
-        swaps.push((t, to.clone(), a.blend_ticks));
-    }
-    let sched = schedule(&scenario, &swaps)?;
-    let plant = SimPlant::new(scenario.plant_params(&robot)).map_err(|e| e.to_string())?;
-    let mode = match a.mode {
-        Mode::Lockstep => driver_mode::LOCKSTEP,
-        Mode::Realtime => driver_mode::REALTIME,
-    };
-    let mut core = DriverCore::new(
-        plant,
-        driver_options(&robot, &scenario, mode, epoch_now()),
-        sched,
-    );
-    for e in &a.expect {
-        core.register(name(e)?);
-    }
-    match (a.mode, &a.activate) {
-        (Mode::Lockstep, Some(n)) => {
-            core.activate_at_start(name(n)?);
-        }
-        (Mode::Realtime, Some(n)) => {
-            // In real time the controller takes over once it is healthy, announced ahead
-            // so that it is polling (on the critical path) when its first command counts.
-            core.register(name(n)?);
-        }
-        _ => {}
-    }
-
+    let core = build_core(&a, &robot, &scenario)?;
     let bus = Bus::open(&a.common.namespace, r4_bus::services::role::DRIVER)
         .map_err(|e| e.to_string())?;
     let _claim = bus.claim_role().map_err(|e| e.to_string())?;
@@ -173,55 +144,10 @@ fn run(a: Args) -> Result<(), String> {
             bus.stale_nodes_removed()
         );
     }
-    let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.poll_us));
     let (control_relay, _control_thread) = control::spawn(a.common.namespace.clone())?;
     let (events, _event_log) = r4_daemon::events::spawn("r4-driver")
         .map_err(|e| format!("cannot start the event logging thread: {e}"))?;
-    let mut d = Driver {
-        core,
-        states: bus.publisher::<State>().map_err(|e| e.to_string())?,
-        statuses: bus.publisher::<DriverStatus>().map_err(|e| e.to_string())?,
-        log: ticklog::TickLogOut::new(bus.publisher::<TickLog>().map_err(|e| e.to_string())?),
-        state_ready: bus
-            .notifier(Event::STATE_READY)
-            .map_err(|e| e.to_string())?,
-        commands: bus
-            .waiter::<Command>(
-                <Command as r4_bus::Topic>::QOS.subscriber_max_buffer_size,
-                poll,
-            )
-            .map_err(|e| e.to_string())?,
-        control: control_relay,
-        dead: watch::spawn(a.common.namespace.clone())?,
-        jitter: LatencyHistogram::new(),
-        latency: LatencyHistogram::new(),
-        published_at: [0; PUBLISHED_AT_LEN as usize],
-        audit: r4_rt::alloc_counter::AllocationAudit::new(
-            AUDIT_WARMUP_TICKS,
-            r4_bus::loans_on_this_thread,
-        ),
-        overruns: 0,
-        auto_activate: match (a.mode, &a.activate) {
-            (Mode::Realtime, Some(n)) => Some(name(n)?),
-            _ => match a.auto_activate.as_deref() {
-                // A restart after a crash or a watchdog kill comes back holding, as after any
-                // failure: only an operator's swap moves the robot again.
-                Some(n) if r4_daemon::notify::service_restarted() => {
-                    warn!(
-                        "restarted by systemd: not auto-activating {n}; holding until `r4 swap {n}`"
-                    );
-                    None
-                }
-                n => n.map(name).transpose()?,
-            },
-        },
-        status_every: a.status_every.max(1),
-        heartbeat: &HEARTBEAT,
-        events,
-        last_fallback: r4_bus::fallback::IDLE_HOLD,
-        last_active: Name::NONE,
-        fault_reported: false,
-    };
+    let mut d = open_driver(&a, &robot, &bus, core, control_relay, events)?;
     // Under systemd: READY after the first tick, and the watchdog fed while the loop advances.
     r4_daemon::notify::spawn_watchdog(&HEARTBEAT)?;
     info!(
@@ -240,18 +166,118 @@ fn run(a: Args) -> Result<(), String> {
         ),
         Mode::Realtime => realtime(&mut d, a.ticks, &robot, a.no_rt),
     };
+    finish(&mut d, &a, result.is_ok())?;
+    result
+}
+
+/// The driver's core: the simulated robot, the schedule (scenario events, `--swap-to`), the
+/// controllers it expects and the one it activates.
+fn build_core(
+    a: &Args,
+    robot: &r4_config::RobotConfig,
+    scenario: &r4_config::Scenario,
+) -> Result<DriverCore<SimPlant>, String> {
+    let mut swaps = Vec::new();
+    if let (Some(to), Some(t)) = (&a.swap_to, a.swap_at_tick) {
+        swaps.push((t, to.clone(), a.blend_ticks));
+    }
+    let sched = schedule(scenario, &swaps)?;
+    let plant = SimPlant::new(scenario.plant_params(robot)).map_err(|e| e.to_string())?;
+    let mode = match a.mode {
+        Mode::Lockstep => driver_mode::LOCKSTEP,
+        Mode::Realtime => driver_mode::REALTIME,
+    };
+    let mut core = DriverCore::new(
+        plant,
+        driver_options(robot, scenario, mode, epoch_now()),
+        sched,
+    );
+    for e in &a.expect {
+        core.register(name(e)?);
+    }
+    match (a.mode, &a.activate) {
+        (Mode::Lockstep, Some(n)) => {
+            core.activate_at_start(name(n)?);
+        }
+        (Mode::Realtime, Some(n)) => {
+            // In real time the controller takes over once it is healthy, announced ahead
+            // so that it is polling (on the critical path) when its first command counts.
+            core.register(name(n)?);
+        }
+        _ => {}
+    }
+    Ok(core)
+}
+
+/// The driver's ports and loop state around `core`.
+fn open_driver(
+    a: &Args,
+    robot: &r4_config::RobotConfig,
+    bus: &Bus,
+    core: DriverCore<SimPlant>,
+    control: control::Relay,
+    events: r4_daemon::events::EventSender<events::DriverEvent>,
+) -> Result<Driver, String> {
+    let e = |e: r4_bus::BusError| e.to_string();
+    let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.poll_us));
+    let command_buffer = <Command as r4_bus::Topic>::QOS.subscriber_max_buffer_size;
+    Ok(Driver {
+        core,
+        states: bus.publisher::<State>().map_err(e)?,
+        statuses: bus.publisher::<DriverStatus>().map_err(e)?,
+        log: ticklog::TickLogOut::new(bus.publisher::<TickLog>().map_err(e)?),
+        state_ready: bus.notifier(Event::STATE_READY).map_err(e)?,
+        commands: bus.waiter::<Command>(command_buffer, poll).map_err(e)?,
+        control,
+        dead: watch::spawn(a.common.namespace.clone())?,
+        jitter: LatencyHistogram::new(),
+        latency: LatencyHistogram::new(),
+        published_at: [0; PUBLISHED_AT_LEN as usize],
+        audit: r4_rt::alloc_counter::AllocationAudit::new(
+            AUDIT_WARMUP_TICKS,
+            r4_bus::loans_on_this_thread,
+        ),
+        overruns: 0,
+        auto_activate: auto_activate(a)?,
+        status_every: a.status_every.max(1),
+        heartbeat: &HEARTBEAT,
+        events,
+        last_fallback: r4_bus::fallback::IDLE_HOLD,
+        last_active: Name::NONE,
+        fault_reported: false,
+    })
+}
+
+/// The controller to activate once healthy: `--activate` in real time, or `--auto-activate`
+/// unless systemd restarted the driver (a restart after a crash or a watchdog kill comes back
+/// holding, as after any failure: only an operator's swap moves the robot again).
+fn auto_activate(a: &Args) -> Result<Option<Name>, String> {
+    match (a.mode, &a.activate) {
+        (Mode::Realtime, Some(n)) => Ok(Some(name(n)?)),
+        _ => match a.auto_activate.as_deref() {
+            Some(n) if r4_daemon::notify::service_restarted() => {
+                warn!("restarted by systemd: not auto-activating {n}; holding until `r4 swap {n}`");
+                Ok(None)
+            }
+            n => n.map(name).transpose(),
+        },
+    }
+}
+
+/// After the loop: STOPPING, the allocation audit, the final State and status (so a
+/// recorder sees the last applied torque), the histograms, the counters.
+fn finish(d: &mut Driver, a: &Args, loop_ok: bool) -> Result<(), String> {
     r4_daemon::notify::stopping();
     r4_daemon::report_allocations("control loop", &d.audit);
-    // Publish the final state and status, so a recorder sees the last applied torque.
-    if result.is_ok() && a.ticks.is_some() {
+    if loop_ok && a.ticks.is_some() {
         let s = d.core.begin_tick();
-        publish_tick(&mut d, &s)?;
-        end_tick_log(&mut d)?;
+        publish_tick(d, &s)?;
+        end_tick_log(d)?;
     }
     d.log.flush().map_err(|e| e.to_string())?;
-    publish_status(&mut d)?;
+    publish_status(d)?;
     if let Some(path) = &a.histograms_out {
-        write_histograms(path, &d)
+        write_histograms(path, d)
             .map_err(|e| format!("cannot write the histograms to {}: {e}", path.display()))?;
     }
     let st = d.core.status();
@@ -264,7 +290,7 @@ fn run(a: Args) -> Result<(), String> {
         blend_fallbacks = d.core.blend_fallbacks(),
         "driver stopping"
     );
-    result
+    Ok(())
 }
 
 /// The driver's histograms as `series\tupper_ns\tcount` lines (series: jitter, latency).
