@@ -478,17 +478,8 @@ fn run(a: Args) -> Result<(), String> {
     // Subscribed first (the queues hold what arrives meanwhile), so a bus failure leaves no file.
     let bus = Bus::open(&a.common.namespace, r4_bus::services::role::LOGGER)
         .map_err(|e| e.to_string())?;
-    let e = |e: r4_bus::BusError| e.to_string();
-    let subs = Subs {
-        log: bus
-            .subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)
-            .map_err(e)?,
-        reference: bus.subscriber::<Reference>(DEEP_BUFFER).map_err(e)?,
-        status: bus
-            .subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size)
-            .map_err(e)?,
-    };
-    let mut status_pub = bus.publisher::<LoggerStatus>().map_err(e)?;
+    let subs = subscribe(&bus)?;
+    let mut status_pub = bus.publisher::<LoggerStatus>().map_err(|e| e.to_string())?;
     let path = log_path(&a);
     let numbered = a.rotate_mb.is_some() || a.rotate_s.is_some();
     let writer = LogWriter::create(
@@ -506,7 +497,6 @@ fn run(a: Args) -> Result<(), String> {
             .spawn(move || write_loop(writer, rx, &shared))
             .map_err(|e| format!("cannot start the writer thread: {e}"))?
     };
-
     let mut lg = Logger {
         subs,
         reorder: Reorder::default(),
@@ -518,61 +508,14 @@ fn run(a: Args) -> Result<(), String> {
     };
     info!(namespace = %a.common.namespace, file = %first.display(), compression = ?a.compression, "logger up, recording");
     // The first status says "subscribed": `r4 run --log` starts the driver after it.
-    status_pub.send(&lg.status(&shared)).map_err(e)?;
+    status_pub
+        .send(&lg.status(&shared))
+        .map_err(|e| e.to_string())?;
     // Subscribed and writing: systemd may start the driver (the unit orders it before).
     r4_daemon::notify::ready();
-    let mut last_status = Instant::now();
-    let mut statuses_sent = 0u64;
-    let mut result = Ok(());
-    loop {
-        // On a stop, samples published before it are in the queues: this last drain takes
-        // them all and everything held is written.
-        let stopping = stop_requested();
-        if let Err(err) = lg.drain() {
-            result = Err(err);
-        }
-        let last = stopping || result.is_err();
-        let mut batch = Batch::default();
-        let status_due = last_status.elapsed() >= STATUS_PERIOD || last;
-        if status_due {
-            let st = lg.status(&shared);
-            let tick = st.tick;
-            lg.hold(TopicId::LoggerStatus, &LoggerStatus { tick, ..st });
-            if let Err(err) = status_pub.send(&st) {
-                warn!("cannot publish the logger status: {err}");
-            }
-            batch.meta = Some(lg.losses.meta(
-                lg.started_tick,
-                lg.latest_state.map(|s| s.tick),
-                lg.epoch,
-            ));
-            last_status = Instant::now();
-            statuses_sent += 1;
-            if statuses_sent % 10 == 1 && r4_daemon::notify::enabled() {
-                // `systemctl status r4-logger`: what it writes and what it lost, once a second.
-                let written = shared.written.load(Ordering::Relaxed);
-                r4_daemon::notify::status(&format!(
-                    "tick {tick}: {written} messages written; {}",
-                    lg.losses.line()
-                ));
-            }
-        }
-        lg.release(&mut batch, last);
-        if !batch.msgs.is_empty() || batch.meta.is_some() {
-            shared.backlog.fetch_add(1, Ordering::Relaxed);
-            if tx.send(batch).is_err() {
-                // The writer thread ended: its error says why.
-                break;
-            }
-        }
-        if last {
-            break;
-        }
-        std::thread::sleep(DRAIN_PERIOD);
-    }
+    let result = drain_loop(&mut lg, &shared, &mut status_pub, tx);
     r4_daemon::notify::stopping();
     let final_status = lg.status(&shared);
-    drop(tx);
     let written = match writer_thread.join() {
         Ok(r) => r,
         Err(_) => Err("the writer thread panicked".to_string()),
@@ -598,6 +541,88 @@ fn run(a: Args) -> Result<(), String> {
         lg.losses.line()
     );
     result
+}
+
+/// The logger's subscriptions: the driver's tick log, the References, the driver's status.
+fn subscribe(bus: &Bus) -> Result<Subs, String> {
+    let e = |e: r4_bus::BusError| e.to_string();
+    Ok(Subs {
+        log: bus
+            .subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)
+            .map_err(e)?,
+        reference: bus.subscriber::<Reference>(DEEP_BUFFER).map_err(e)?,
+        status: bus
+            .subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size)
+            .map_err(e)?,
+    })
+}
+
+/// Drains the bus every DRAIN_PERIOD and hands complete ticks to the writer thread, with a
+/// status every STATUS_PERIOD, until a stop (the last drain takes everything queued) or an
+/// error. Dropping `tx` at the end tells the writer to finish.
+fn drain_loop(
+    lg: &mut Logger,
+    shared: &WriterShared,
+    status_pub: &mut r4_bus::Publisher<LoggerStatus>,
+    tx: mpsc::SyncSender<Batch>,
+) -> Result<(), String> {
+    let mut last_status = Instant::now();
+    let mut statuses_sent = 0u64;
+    let mut result = Ok(());
+    loop {
+        // On a stop, samples published before it are in the queues: this last drain takes
+        // them all and everything held is written.
+        let stopping = stop_requested();
+        if let Err(err) = lg.drain() {
+            result = Err(err);
+        }
+        let last = stopping || result.is_err();
+        let mut batch = Batch::default();
+        if last_status.elapsed() >= STATUS_PERIOD || last {
+            batch.meta = Some(report_status(lg, shared, status_pub, statuses_sent));
+            last_status = Instant::now();
+            statuses_sent += 1;
+        }
+        lg.release(&mut batch, last);
+        if !batch.msgs.is_empty() || batch.meta.is_some() {
+            shared.backlog.fetch_add(1, Ordering::Relaxed);
+            if tx.send(batch).is_err() {
+                // The writer thread ended: its error says why.
+                break;
+            }
+        }
+        if last {
+            break;
+        }
+        std::thread::sleep(DRAIN_PERIOD);
+    }
+    result
+}
+
+/// Publishes the logger's status, logs it too (as a LoggerStatus sample of its tick), tells
+/// systemd once a second; returns the loss counters for the file's closing metadata.
+fn report_status(
+    lg: &mut Logger,
+    shared: &WriterShared,
+    status_pub: &mut r4_bus::Publisher<LoggerStatus>,
+    statuses_sent: u64,
+) -> BTreeMap<String, String> {
+    let st = lg.status(shared);
+    let tick = st.tick;
+    lg.hold(TopicId::LoggerStatus, &LoggerStatus { tick, ..st });
+    if let Err(err) = status_pub.send(&st) {
+        warn!("cannot publish the logger status: {err}");
+    }
+    if statuses_sent.is_multiple_of(10) && r4_daemon::notify::enabled() {
+        // `systemctl status r4-logger`: what it writes and what it lost, once a second.
+        let written = shared.written.load(Ordering::Relaxed);
+        r4_daemon::notify::status(&format!(
+            "tick {tick}: {written} messages written; {}",
+            lg.losses.line()
+        ));
+    }
+    lg.losses
+        .meta(lg.started_tick, lg.latest_state.map(|s| s.tick), lg.epoch)
 }
 
 fn write_loop(
