@@ -366,164 +366,203 @@ fn config_files(from: Option<&Path>) -> Result<Vec<(String, String)>, String> {
     Ok(files)
 }
 
-fn plan_install(a: &InstallArgs) -> Result<Vec<Step>, String> {
-    let t = &a.target;
-    let src = source_bin_dir()?;
-    let bin_dir = t.bin_dir();
-    let mut steps = Vec::new();
+/// The install plan as it is built: where it goes and the steps so far.
+struct InstallPlan<'a> {
+    t: &'a TargetArgs,
+    /// PREFIX/bin, as seen from the installed system.
+    bin_dir: PathBuf,
+    steps: Vec<Step>,
+}
 
-    // Binaries.
-    let mut have = Vec::new();
-    for &(b, required) in BINARIES {
-        let from = src.join(b);
-        if from.is_file() {
-            steps.push(Step::Binary {
-                from,
-                to: t.under_root(&bin_dir.join(b)),
-            });
-            have.push(b);
-        } else if required {
-            return Err(format!(
-                "{} is missing next to this r4: build the workspace first (cargo build --release --workspace).",
-                from.display()
-            ));
-        } else {
-            steps.push(Step::Note(format!(
-                "{} is not built: {b} and its unit are not installed",
-                from.display()
-            )));
+impl InstallPlan<'_> {
+    /// Copies the binaries built next to this `r4`; returns those found (a missing required one
+    /// is an error, a missing optional one a note).
+    fn binaries(&mut self, src: &Path) -> Result<Vec<&'static str>, String> {
+        let mut have = Vec::new();
+        for &(b, required) in BINARIES {
+            let from = src.join(b);
+            if from.is_file() {
+                self.steps.push(Step::Binary {
+                    from,
+                    to: self.t.under_root(&self.bin_dir.join(b)),
+                });
+                have.push(b);
+            } else if required {
+                return Err(format!(
+                    "{} is missing next to this r4: build the workspace first (cargo build --release --workspace).",
+                    from.display()
+                ));
+            } else {
+                self.steps.push(Step::Note(format!(
+                    "{} is not built: {b} and its unit are not installed",
+                    from.display()
+                )));
+            }
         }
+        Ok(have)
     }
 
-    // Configuration, and the environment file that names the namespace and default controller.
-    let etc = Path::new(CONFIG_DIR);
-    let mut files = config_files(a.config_from.as_deref())?;
-    files.push(("r4.env".to_string(), ENV_FILE.to_string()));
-    let mut env_text = ENV_FILE.to_string();
-    for (rel, text) in files {
-        let to = t.under_root(&etc.join(&rel));
-        if to.exists() && !a.overwrite_config {
-            if rel == "r4.env" {
-                env_text = std::fs::read_to_string(&to).unwrap_or(env_text);
+    /// Writes the configuration and the environment file that names the namespace and default
+    /// controller, keeping files already there unless `overwrite`; returns the r4.env in effect.
+    fn config(&mut self, from: Option<&Path>, overwrite: bool) -> Result<String, String> {
+        let etc = Path::new(CONFIG_DIR);
+        let mut files = config_files(from)?;
+        files.push(("r4.env".to_string(), ENV_FILE.to_string()));
+        let mut env_text = ENV_FILE.to_string();
+        for (rel, text) in files {
+            let to = self.t.under_root(&etc.join(&rel));
+            if to.exists() && !overwrite {
+                if rel == "r4.env" {
+                    env_text = std::fs::read_to_string(&to).unwrap_or(env_text);
+                }
+                self.steps.push(Step::Keep {
+                    path: to,
+                    why: "already there; --overwrite-config replaces it".into(),
+                });
+            } else {
+                self.steps.push(Step::File {
+                    to,
+                    text,
+                    mode: 0o644,
+                });
             }
-            steps.push(Step::Keep {
-                path: to,
-                why: "already there; --overwrite-config replaces it".into(),
-            });
-        } else {
-            steps.push(Step::File {
-                to,
+        }
+        Ok(env_text)
+    }
+
+    /// Writes the units of the binaries in `have`, with ExecStart pointed at PREFIX/bin, links
+    /// r4.target's wants, and adds the CPU drop-in example and the udev rule.
+    fn units(&mut self, have: &[&str], env_text: &str) {
+        // The wants are what `systemctl enable` would link; done by hand so that it also works
+        // in a root where no systemd runs.
+        let t = self.t;
+        let units = Path::new(UNIT_DIR);
+        let bin_prefix = format!("{}/", self.bin_dir.display());
+        let default_controller =
+            env_value(env_text, "R4_DEFAULT_CONTROLLER").filter(|n| !n.is_empty());
+        for &(unit, text, runs) in UNITS {
+            if runs.is_some_and(|b| !have.contains(&b)) {
+                continue;
+            }
+            let text = text.replace(
+                &format!("ExecStart={SHIPPED_BIN_DIR}"),
+                &format!("ExecStart={bin_prefix}"),
+            );
+            self.steps.push(Step::File {
+                to: t.under_root(&units.join(unit)),
                 text,
                 mode: 0o644,
             });
+            let wanted = match unit {
+                "r4.target" => None,
+                "r4-controller@.service" => default_controller
+                    .as_ref()
+                    .map(|n| format!("r4-controller@{n}.service")),
+                u => Some(u.to_string()),
+            };
+            if let Some(w) = wanted {
+                self.steps.push(Step::Link {
+                    link: t.under_root(&units.join("r4.target.wants").join(&w)),
+                    target: units.join(unit),
+                });
+            }
         }
-    }
-
-    // Units, with ExecStart pointed at PREFIX/bin, and r4.target's wants (what `systemctl
-    // enable` would link; done by hand so that it also works in a root where no systemd runs).
-    let units = Path::new(UNIT_DIR);
-    let bin_prefix = format!("{}/", bin_dir.display());
-    let default_controller =
-        env_value(&env_text, "R4_DEFAULT_CONTROLLER").filter(|n| !n.is_empty());
-    for &(unit, text, runs) in UNITS {
-        if runs.is_some_and(|b| !have.contains(&b)) {
-            continue;
+        if default_controller.is_none() {
+            self.steps.push(Step::Note(
+                "R4_DEFAULT_CONTROLLER is not set in /etc/r4/r4.env: r4.target starts no controller"
+                    .into(),
+            ));
         }
-        let text = text.replace(
-            &format!("ExecStart={SHIPPED_BIN_DIR}"),
-            &format!("ExecStart={bin_prefix}"),
-        );
-        steps.push(Step::File {
-            to: t.under_root(&units.join(unit)),
-            text,
+        self.steps.push(Step::File {
+            to: t.under_root(&units.join("r4-driver.service.d/cpu.conf.example")),
+            text: CPU_DROPIN_EXAMPLE.to_string(),
             mode: 0o644,
         });
-        let wanted = match unit {
-            "r4.target" => None,
-            "r4-controller@.service" => default_controller
-                .as_ref()
-                .map(|n| format!("r4-controller@{n}.service")),
-            u => Some(u.to_string()),
-        };
-        if let Some(w) = wanted {
-            steps.push(Step::Link {
-                link: t.under_root(&units.join("r4.target.wants").join(&w)),
-                target: units.join(unit),
-            });
-        }
-    }
-    if default_controller.is_none() {
-        steps.push(Step::Note(
-            "R4_DEFAULT_CONTROLLER is not set in /etc/r4/r4.env: r4.target starts no controller"
-                .into(),
-        ));
-    }
-    steps.push(Step::File {
-        to: t.under_root(&units.join("r4-driver.service.d/cpu.conf.example")),
-        text: CPU_DROPIN_EXAMPLE.to_string(),
-        mode: 0o644,
-    });
-    // Lets the service user hold /dev/cpu_dma_latency at 0 (robot.toml dma_latency_zero).
-    steps.push(Step::File {
-        to: t.under_root(Path::new(UDEV_RULE)),
-        text: DMA_LATENCY_RULE.to_string(),
-        mode: 0o644,
-    });
-
-    // The service user.
-    let passwd = t.under_root(Path::new("/etc/passwd"));
-    match std::fs::read_to_string(&passwd) {
-        Ok(p)
-            if p.lines()
-                .any(|l| l.starts_with(&format!("{SERVICE_USER}:"))) =>
-        {
-            steps.push(Step::Keep {
-                path: passwd,
-                why: format!("the system user {SERVICE_USER} exists"),
-            });
-        }
-        Ok(_) => {
-            let mut argv: Vec<String> = [
-                "useradd",
-                "--system",
-                "--user-group",
-                "--no-create-home",
-                "--home-dir",
-                "/nonexistent",
-                "--shell",
-                "/usr/sbin/nologin",
-                "--comment",
-                "r4 control stack",
-            ]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-            if !t.is_live_system() {
-                argv.extend(["--root".to_string(), t.root.display().to_string()]);
-            }
-            argv.push(SERVICE_USER.to_string());
-            steps.push(Step::Run {
-                argv,
-                required: true,
-            });
-        }
-        Err(_) => steps.push(Step::Note(format!(
-            "{} does not exist: no system user created (not a system's root)",
-            passwd.display()
-        ))),
-    }
-
-    if t.is_live_system() && systemd_running() {
-        steps.push(Step::Run {
-            argv: vec!["systemctl".into(), "daemon-reload".into()],
-            required: true,
+        // Lets the service user hold /dev/cpu_dma_latency at 0 (robot.toml dma_latency_zero).
+        self.steps.push(Step::File {
+            to: t.under_root(Path::new(UDEV_RULE)),
+            text: DMA_LATENCY_RULE.to_string(),
+            mode: 0o644,
         });
-    } else {
-        steps.push(Step::Note(
-            "systemd is not running on this root: it reads the units when it starts".into(),
-        ));
     }
-    Ok(steps)
+
+    /// Creates the service user, unless the root's /etc/passwd has it or the root has none.
+    fn service_user(&mut self) {
+        let t = self.t;
+        let passwd = t.under_root(Path::new("/etc/passwd"));
+        let step = match std::fs::read_to_string(&passwd) {
+            Ok(p)
+                if p.lines()
+                    .any(|l| l.starts_with(&format!("{SERVICE_USER}:"))) =>
+            {
+                Step::Keep {
+                    path: passwd,
+                    why: format!("the system user {SERVICE_USER} exists"),
+                }
+            }
+            Ok(_) => {
+                let mut argv: Vec<String> = [
+                    "useradd",
+                    "--system",
+                    "--user-group",
+                    "--no-create-home",
+                    "--home-dir",
+                    "/nonexistent",
+                    "--shell",
+                    "/usr/sbin/nologin",
+                    "--comment",
+                    "r4 control stack",
+                ]
+                .iter()
+                .map(|s| s.to_string())
+                .collect();
+                if !t.is_live_system() {
+                    argv.extend(["--root".to_string(), t.root.display().to_string()]);
+                }
+                argv.push(SERVICE_USER.to_string());
+                Step::Run {
+                    argv,
+                    required: true,
+                }
+            }
+            Err(_) => Step::Note(format!(
+                "{} does not exist: no system user created (not a system's root)",
+                passwd.display()
+            )),
+        };
+        self.steps.push(step);
+    }
+
+    /// Has a running systemd reload the units, or notes that none runs on this root.
+    fn reload(&mut self) {
+        let step = if self.t.is_live_system() && systemd_running() {
+            Step::Run {
+                argv: vec!["systemctl".into(), "daemon-reload".into()],
+                required: true,
+            }
+        } else {
+            Step::Note(
+                "systemd is not running on this root: it reads the units when it starts".into(),
+            )
+        };
+        self.steps.push(step);
+    }
+}
+
+/// The steps of `r4 install`: binaries, configuration, units, the service user, the reload.
+fn plan_install(a: &InstallArgs) -> Result<Vec<Step>, String> {
+    let src = source_bin_dir()?;
+    let mut plan = InstallPlan {
+        t: &a.target,
+        bin_dir: a.target.bin_dir(),
+        steps: Vec::new(),
+    };
+    let have = plan.binaries(&src)?;
+    let env_text = plan.config(a.config_from.as_deref(), a.overwrite_config)?;
+    plan.units(&have, &env_text);
+    plan.service_user();
+    plan.reload();
+    Ok(plan.steps)
 }
 
 fn plan_uninstall(a: &UninstallArgs) -> Vec<Step> {

@@ -312,8 +312,24 @@ pub fn draw(f: &mut Frame, m: &Model) {
         Constraint::Length(1),
     ])
     .areas(f.area());
+    draw_header(f, head, m);
 
-    // Header: where we are.
+    let [timing, ctl] =
+        Layout::horizontal([Constraint::Length(46), Constraint::Min(40)]).areas(mid);
+    let d = m.driver.unwrap_or_default();
+    draw_timing(f, timing, &d);
+    draw_controllers(f, ctl, &d);
+
+    let [trk, log] = Layout::horizontal([Constraint::Length(64), Constraint::Min(30)]).areas(track);
+    draw_tracking(f, trk, m);
+    draw_logger(f, log, m);
+
+    draw_torques(f, chart, m);
+    draw_footer(f, foot);
+}
+
+/// The header: namespace, tick, active controller, rate, mode and fallback.
+fn draw_header(f: &mut Frame, area: Rect, m: &Model) {
     let mut line = kv("namespace ", m.namespace.clone());
     match (&m.state, &m.driver) {
         (None, None) => line.push(Span::styled(
@@ -345,13 +361,12 @@ pub fn draw(f: &mut Frame, m: &Model) {
     }
     f.render_widget(
         Paragraph::new(Line::from(line)).block(Block::bordered().title(" r4 monitor ")),
-        head,
+        area,
     );
+}
 
-    // Timing and controllers.
-    let [timing, ctl] =
-        Layout::horizontal([Constraint::Length(46), Constraint::Min(40)]).areas(mid);
-    let d = m.driver.unwrap_or_default();
+/// The timing panel: tick jitter and state→command latency, missed ticks, rejected commands.
+fn draw_timing(f: &mut Frame, area: Rect, d: &DriverStatus) {
     let timing_lines = vec![
         Line::from(format!(
             "{:<15}{:>8} {:>8} {:>10}",
@@ -386,29 +401,33 @@ pub fn draw(f: &mut Frame, m: &Model) {
     ];
     f.render_widget(
         Paragraph::new(timing_lines).block(Block::bordered().title(" timing ")),
-        timing,
+        area,
     );
-    let rows: Vec<Row> = controllers(&d)
-        .iter()
-        .map(|c| {
-            let style = match c.state {
-                controller_state::ACTIVE => Style::default()
-                    .fg(Color::Green)
-                    .add_modifier(Modifier::BOLD),
-                controller_state::LOST => Style::default().fg(Color::Red),
-                _ => Style::default(),
-            };
-            Row::new(vec![
-                c.name.as_str().to_string(),
-                controller_state::label(c.state).to_string(),
-                c.consecutive_valid.to_string(),
-                c.last_tick.to_string(),
-                c.rejected.to_string(),
-                r4_bus::reject_reason::label(c.last_reject).to_string(),
-            ])
-            .style(style)
-        })
-        .collect();
+}
+
+/// One controller's row of the controllers table, coloured by its state.
+fn controller_row(c: &r4_bus::ControllerEntry) -> Row<'static> {
+    let style = match c.state {
+        controller_state::ACTIVE => Style::default()
+            .fg(Color::Green)
+            .add_modifier(Modifier::BOLD),
+        controller_state::LOST => Style::default().fg(Color::Red),
+        _ => Style::default(),
+    };
+    Row::new(vec![
+        c.name.as_str().to_string(),
+        controller_state::label(c.state).to_string(),
+        c.consecutive_valid.to_string(),
+        c.last_tick.to_string(),
+        c.rejected.to_string(),
+        r4_bus::reject_reason::label(c.last_reject).to_string(),
+    ])
+    .style(style)
+}
+
+/// The controllers panel: one row per controller the driver knows.
+fn draw_controllers(f: &mut Frame, area: Rect, d: &DriverStatus) {
+    let rows: Vec<Row> = controllers(d).iter().map(controller_row).collect();
     let table = Table::new(
         rows,
         [
@@ -432,10 +451,11 @@ pub fn draw(f: &mut Frame, m: &Model) {
         .style(Style::default().fg(Color::Gray)),
     )
     .block(Block::bordered().title(" controllers (active, standby) "));
-    f.render_widget(table, ctl);
+    f.render_widget(table, area);
+}
 
-    // Tracking and logger.
-    let [trk, log] = Layout::horizontal([Constraint::Length(64), Constraint::Min(30)]).areas(track);
+/// The tracking panel: the newest error, the running RMSE and the active controller's M̂_tot.
+fn draw_tracking(f: &mut Frame, area: Rect, m: &Model) {
     let e = m.error;
     let r = m.rmse;
     let cell = |v: Option<f64>| v.map_or("-".to_string(), mm);
@@ -468,8 +488,12 @@ pub fn draw(f: &mut Frame, m: &Model) {
     f.render_widget(
         Paragraph::new(tracking)
             .block(Block::bordered().title(" tracking (moves since attaching) ")),
-        trk,
+        area,
     );
+}
+
+/// The logger panel: lost samples and what was written, or that no logger is attached.
+fn draw_logger(f: &mut Frame, area: Rect, m: &Model) {
     let logger = match &m.logger {
         Some(l) if m.logger_age_s.is_none_or(|a| a < 2.0) => {
             let lost_style = if l.lost_total == 0 {
@@ -505,19 +529,22 @@ pub fn draw(f: &mut Frame, m: &Model) {
     };
     f.render_widget(
         Paragraph::new(logger).block(Block::bordered().title(" logger ")),
-        log,
+        area,
     );
+}
 
-    draw_torques(f, chart, m);
+/// The footer: how to leave.
+fn draw_footer(f: &mut Frame, area: Rect) {
     f.render_widget(
         Paragraph::new(Line::from(Span::styled(
             " q: detach (the stack keeps running)",
             Style::default().fg(Color::Gray),
         ))),
-        foot,
+        area,
     );
 }
 
+/// The torque chart: Γ1..Γ4 over the last 2 s, bounds fitted to the data.
 fn draw_torques(f: &mut Frame, area: Rect, m: &Model) {
     let colours = [Color::Cyan, Color::Yellow, Color::Magenta, Color::Green];
     let names = ["Γ1", "Γ2", "Γ3", "Γ4"];

@@ -402,30 +402,7 @@ pub fn latency_figure(path: &Path, title: &str, series: &[Distribution]) -> Resu
     plotters::style::register_font(FAMILY, FontStyle::Normal, FONT)
         .map_err(|_| "the bundled DejaVu Sans font does not load".to_string())?;
     let e = err(path);
-    let palette = [
-        RGBColor(214, 39, 40),
-        RGBColor(31, 119, 180),
-        RGBColor(44, 160, 44),
-        RGBColor(255, 127, 14),
-    ];
-    let curves: Vec<(Vec<(f64, f64)>, ShapeStyle)> = series
-        .iter()
-        .enumerate()
-        .filter(|(_, (_, h))| h.iter().any(|b| b.1 > 0))
-        .map(|(i, (_, h))| {
-            let total: u64 = h.iter().map(|b| b.1).sum();
-            let mut at_or_above = total;
-            let pts = h
-                .iter()
-                .map(|&(ns, c)| {
-                    let p = ((ns.max(1)) as f64 / 1e3, at_or_above as f64 / total as f64);
-                    at_or_above -= c;
-                    p
-                })
-                .collect();
-            (pts, palette[i % palette.len()].stroke_width(3))
-        })
-        .collect();
+    let curves = ccdf_curves(series);
     if curves.is_empty() {
         return Err(format!("{}: no latency samples to draw", path.display()));
     }
@@ -442,6 +419,42 @@ pub fn latency_figure(path: &Path, title: &str, series: &[Distribution]) -> Resu
         })
         .collect();
     let body = title_band(&root, path, title, &legend)?;
+    ccdf_chart(&body, path, &curves)?;
+    root.present().map_err(&e)?;
+    Ok(())
+}
+
+/// One CCDF curve per distribution with samples: (latency µs, fraction at or above it).
+fn ccdf_curves(series: &[Distribution]) -> Vec<Curve> {
+    let palette = [
+        RGBColor(214, 39, 40),
+        RGBColor(31, 119, 180),
+        RGBColor(44, 160, 44),
+        RGBColor(255, 127, 14),
+    ];
+    series
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, h))| h.iter().any(|b| b.1 > 0))
+        .map(|(i, (_, h))| {
+            let total: u64 = h.iter().map(|b| b.1).sum();
+            let mut at_or_above = total;
+            let pts = h
+                .iter()
+                .map(|&(ns, c)| {
+                    let p = ((ns.max(1)) as f64 / 1e3, at_or_above as f64 / total as f64);
+                    at_or_above -= c;
+                    p
+                })
+                .collect();
+            (pts, palette[i % palette.len()].stroke_width(3))
+        })
+        .collect()
+}
+
+/// Draws the curves on log–log axes fitted to them, each as a staircase.
+fn ccdf_chart(body: &Area, path: &Path, curves: &[Curve]) -> Result<(), String> {
+    let e = err(path);
     let xs = curves.iter().flat_map(|c| c.0.iter().map(|p| p.0));
     let (x_lo, x_hi) = xs.fold((f64::INFINITY, 0.0f64), |(lo, hi), x| {
         (lo.min(x), hi.max(x))
@@ -450,7 +463,7 @@ pub fn latency_figure(path: &Path, title: &str, series: &[Distribution]) -> Resu
         .iter()
         .flat_map(|c| c.0.iter().map(|p| p.1))
         .fold(1.0f64, f64::min);
-    let mut chart = ChartBuilder::on(&body)
+    let mut chart = ChartBuilder::on(body)
         .margin_left(15)
         .margin_right(40)
         .margin_top(6)
@@ -479,19 +492,22 @@ pub fn latency_figure(path: &Path, title: &str, series: &[Distribution]) -> Resu
         })
         .draw()
         .map_err(&e)?;
-    for (pts, style) in &curves {
-        // A staircase: the fraction holds from one bucket's top to the next.
-        let mut stairs = Vec::with_capacity(pts.len() * 2);
-        for (i, &(x, y)) in pts.iter().enumerate() {
-            if i > 0 {
-                stairs.push((x, pts[i - 1].1));
-            }
-            stairs.push((x, y));
-        }
+    for (pts, style) in curves {
         chart
-            .draw_series(LineSeries::new(stairs, *style))
+            .draw_series(LineSeries::new(stairs(pts), *style))
             .map_err(&e)?;
     }
-    root.present().map_err(&e)?;
     Ok(())
+}
+
+/// A staircase through the points: the fraction holds from one bucket's top to the next.
+fn stairs(pts: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let mut stairs = Vec::with_capacity(pts.len() * 2);
+    for (i, &(x, y)) in pts.iter().enumerate() {
+        if i > 0 {
+            stairs.push((x, pts[i - 1].1));
+        }
+        stairs.push((x, y));
+    }
+    stairs
 }

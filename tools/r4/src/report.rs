@@ -392,15 +392,24 @@ fn mm(v: f64) -> String {
     format!("{:.3}", v * 1e3)
 }
 
+/// A table's rows: (label, one cell per column).
+type Rows = Vec<(String, Vec<String>)>;
+
 /// Prints columns side by side: a header row per entry of `head`, then one row per metric.
 fn table(title: &str, head: &[(&str, Vec<String>)], cols: &[&Report]) {
-    let w = cols.iter().map(|_| 0).collect::<Vec<usize>>();
-    let mut rows: Vec<(String, Vec<String>)> = head
+    let mut rows: Rows = head
         .iter()
         .map(|(k, v)| (k.to_string(), v.clone()))
         .collect();
+    rows.extend(metric_rows(cols));
+    print_rows(title, &rows, cols.len());
+}
+
+/// One row per metric of the reports (tracking error, torque, M̂_tot, ticks, trace).
+fn metric_rows(cols: &[&Report]) -> Rows {
+    let mut rows = Rows::new();
     // A column without a tracked move has no tracking figures: it says so, not 0.000.
-    let add = |rows: &mut Vec<(String, Vec<String>)>, name: &str, f: &dyn Fn(&Report) -> String| {
+    let add = |rows: &mut Rows, name: &str, f: &dyn Fn(&Report) -> String| {
         rows.push((name.to_string(), cols.iter().map(|r| f(r)).collect()));
     };
     let tracked = |f: fn(&Report) -> String, none: &'static str| {
@@ -454,15 +463,20 @@ fn table(title: &str, head: &[(&str, Vec<String>)], cols: &[&Report]) {
     add(&mut rows, "trace sha256", &|r| {
         r.trace_sha256.chars().take(16).collect()
     });
-    let mut widths = w;
-    for (_, vals) in &rows {
+    rows
+}
+
+/// Prints the title, then the rows with labels left-aligned and `n_cols` right-aligned cells.
+fn print_rows(title: &str, rows: &Rows, n_cols: usize) {
+    let mut widths = vec![0; n_cols];
+    for (_, vals) in rows {
         for (i, v) in vals.iter().enumerate() {
             widths[i] = widths[i].max(width(v));
         }
     }
     let label_w = rows.iter().map(|(k, _)| width(k)).max().unwrap_or(0);
     println!("{title}");
-    for (k, vals) in &rows {
+    for (k, vals) in rows {
         let cells: Vec<String> = vals
             .iter()
             .zip(&widths)
@@ -483,20 +497,45 @@ pub fn main(a: ReportArgs) -> Result<(), String> {
         all.push(analyse(s)?);
     }
     if a.json {
-        let vals: Vec<_> = all.iter().map(analysis_json).collect();
-        let out = if vals.len() == 1 {
-            vals.into_iter().next().unwrap_or_default()
-        } else {
-            serde_json::Value::Array(vals)
-        };
-        println!(
-            "{}",
-            serde_json::to_string(&out).map_err(|e| e.to_string())?
-        );
-        return Ok(());
+        return print_json(&all);
     }
     let cols: Vec<&Report> = all.iter().map(|a| &a.whole).collect();
-    let head = vec![
+    table(
+        "Tracking error x_d − x over the moves of the cycles (paper tables IV and V)",
+        &overview_head(&all),
+        &cols,
+    );
+    for a in &all {
+        let notes = notes(a);
+        if !notes.is_empty() {
+            println!("  note on {}: {}", a.label, notes.join("; "));
+        }
+    }
+    for a in all.iter().filter(|a| a.segments.len() > 1) {
+        println!();
+        segment_table(a);
+    }
+    Ok(())
+}
+
+/// Prints the analyses as JSON on one line: an object for one log, an array for several.
+fn print_json(all: &[Analysis]) -> Result<(), String> {
+    let vals: Vec<_> = all.iter().map(analysis_json).collect();
+    let out = if vals.len() == 1 {
+        vals.into_iter().next().unwrap_or_default()
+    } else {
+        serde_json::Value::Array(vals)
+    };
+    println!(
+        "{}",
+        serde_json::to_string(&out).map_err(|e| e.to_string())?
+    );
+    Ok(())
+}
+
+/// The header rows of the overview table: log, scenario and controller (with its swap).
+fn overview_head(all: &[Analysis]) -> Vec<(&'static str, Vec<String>)> {
+    vec![
         ("log", all.iter().map(|a| a.label.clone()).collect()),
         (
             "scenario",
@@ -511,61 +550,56 @@ pub fn main(a: ReportArgs) -> Result<(), String> {
                 })
                 .collect(),
         ),
+    ]
+}
+
+/// What the reader of a log's figures should know: lost samples, gaps, a cut-off end.
+fn notes(a: &Analysis) -> Vec<String> {
+    let mut notes = Vec::new();
+    if let Some(l) = a.scan.logger_lost().filter(|&l| l > 0) {
+        notes.push(format!("the logger lost {l} samples"));
+    }
+    if a.state_gaps > 0 {
+        notes.push(format!("{} State ticks missing", a.state_gaps));
+    }
+    if a.missing_references > 0 {
+        notes.push(format!(
+            "{} ticks without a Reference",
+            a.missing_references
+        ));
+    }
+    notes.extend(a.scan.cut_off());
+    notes
+}
+
+/// Prints a log's table with one column per controller segment.
+fn segment_table(a: &Analysis) {
+    let cols: Vec<&Report> = a.segments.iter().map(|s| &s.report).collect();
+    let head = vec![
+        (
+            "controller",
+            a.segments.iter().map(|s| s.controller.clone()).collect(),
+        ),
+        (
+            "ticks",
+            a.segments
+                .iter()
+                .map(|s| format!("{}..={}", s.first_tick, s.last_tick))
+                .collect(),
+        ),
+        (
+            "holds (held ticks)",
+            a.segments
+                .iter()
+                .map(|s| format!("{} ({})", s.holds, s.held_ticks))
+                .collect(),
+        ),
     ];
     table(
-        "Tracking error x_d − x over the moves of the cycles (paper tables IV and V)",
+        &format!("{}: per controller segment", a.label),
         &head,
         &cols,
     );
-    for a in &all {
-        let mut notes = Vec::new();
-        if let Some(l) = a.scan.logger_lost().filter(|&l| l > 0) {
-            notes.push(format!("the logger lost {l} samples"));
-        }
-        if a.state_gaps > 0 {
-            notes.push(format!("{} State ticks missing", a.state_gaps));
-        }
-        if a.missing_references > 0 {
-            notes.push(format!(
-                "{} ticks without a Reference",
-                a.missing_references
-            ));
-        }
-        notes.extend(a.scan.cut_off());
-        if !notes.is_empty() {
-            println!("  note on {}: {}", a.label, notes.join("; "));
-        }
-    }
-    for a in all.iter().filter(|a| a.segments.len() > 1) {
-        println!();
-        let cols: Vec<&Report> = a.segments.iter().map(|s| &s.report).collect();
-        let head = vec![
-            (
-                "controller",
-                a.segments.iter().map(|s| s.controller.clone()).collect(),
-            ),
-            (
-                "ticks",
-                a.segments
-                    .iter()
-                    .map(|s| format!("{}..={}", s.first_tick, s.last_tick))
-                    .collect(),
-            ),
-            (
-                "holds (held ticks)",
-                a.segments
-                    .iter()
-                    .map(|s| format!("{} ({})", s.holds, s.held_ticks))
-                    .collect(),
-            ),
-        ];
-        table(
-            &format!("{}: per controller segment", a.label),
-            &head,
-            &cols,
-        );
-    }
-    Ok(())
 }
 
 #[cfg(test)]
