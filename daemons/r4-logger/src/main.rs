@@ -148,6 +148,23 @@ struct Losses {
 }
 
 impl Losses {
+    /// Old plans are over: their reference trackers are dropped, their counts kept (under
+    /// plan 0), so the map holds the newest plan's tracker and one sum.
+    fn fold_old_plans(&mut self, newest: Option<u64>) {
+        let old = |(k, _): &(&u64, &GapTracker)| Some(**k) != newest;
+        let lost: u64 = self.reference.iter().filter(old).map(|(_, g)| g.lost).sum();
+        let skipped: u64 = self
+            .reference
+            .iter()
+            .filter(old)
+            .map(|(_, g)| g.skipped)
+            .sum();
+        self.reference.retain(|k, _| Some(*k) == newest);
+        let sum = self.reference.entry(0).or_insert_with(GapTracker::per_tick);
+        sum.lost += lost;
+        sum.skipped += skipped;
+    }
+
     fn new() -> Losses {
         Losses {
             state: GapTracker::per_tick(),
@@ -311,30 +328,8 @@ impl Logger {
             self.hold(TopicId::Reference, r);
         }
         if self.losses.reference.len() > 16 {
-            // Old plans are over; keep the counts, drop the trackers of finished plans.
-            let newest = refs.last().map(|r| r.plan_epoch);
-            let lost: u64 = self
-                .losses
-                .reference
-                .iter()
-                .filter(|(k, _)| Some(**k) != newest)
-                .map(|(_, g)| g.lost)
-                .sum();
-            let skipped: u64 = self
-                .losses
-                .reference
-                .iter()
-                .filter(|(k, _)| Some(**k) != newest)
-                .map(|(_, g)| g.skipped)
-                .sum();
-            self.losses.reference.retain(|k, _| Some(*k) == newest);
-            let old = self
-                .losses
-                .reference
-                .entry(0)
-                .or_insert_with(GapTracker::per_tick);
-            old.lost += lost;
-            old.skipped += skipped;
+            self.losses
+                .fold_old_plans(refs.last().map(|r| r.plan_epoch));
         }
         for c in &cmds {
             self.losses
