@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 use clap::{Parser, ValueEnum};
 use iceoryx2::prelude::ZeroCopySend;
 use r4_bus::services::{Event, EventQos, Qos, Topic};
-use r4_bus::{Bus, BusError, Flow, Waited};
+use r4_bus::{Bus, BusError, Flow, Notifier, Publisher, Waited, Waiter};
 
 /// Sequence number that tells the pong process to exit.
 const STOP: u64 = u64::MAX;
@@ -236,122 +236,65 @@ fn ping(args: &Args) -> Result<(), Failure> {
     if args.round_trips == 0 {
         return Err("--round-trips must be at least 1".into());
     }
-    let _dma = hold_dma_latency(args.dma_latency);
-    let mut samples = Vec::with_capacity(args.round_trips);
-    let started;
-    let measured;
-    match args.transport {
-        Transport::IoxBlock | Transport::IoxPoll => {
-            let ns = unique_namespace();
-            let bus = Bus::open(&ns, "pingpong/ping")?;
-            let mut publisher = bus.publisher::<Ping>()?;
-            let notifier = bus.notifier(PING_READY)?;
-            let mut waiter =
-                bus.waiter::<Pong>(PING_QOS.subscriber_max_buffer_size, poll_window(args))?;
-            let mut child = spawn_pong(args, &ns, None)?;
-            let mut guard = ChildGuard(Some(&mut child));
+    let dma = hold_dma_latency(args.dma_latency);
+    let measured = match args.transport {
+        Transport::IoxBlock | Transport::IoxPoll => ping_iox(args)?,
+        Transport::Uds => ping_uds(args)?,
+    };
+    let report = measured.report(args, dma.is_some());
+    print_report(&report, args.json)
+}
 
-            let mut ping = Ping {
-                seq: 0,
-                body: [0; 31],
-            };
-            let mut round_trip = |seq: u64, timeout: Duration| -> Result<bool, BusError> {
-                ping.seq = seq;
-                publisher.send(&ping)?;
-                notifier.notify()?;
-                let w = waiter.wait_until(Instant::now() + timeout, |p| {
-                    if p.seq == seq {
-                        Flow::Done
-                    } else {
-                        Flow::Continue
-                    }
-                })?;
-                Ok(w == Waited::Done)
-            };
-            // Handshake: the pong process needs time to start and connect; repeat the first
-            // ping until it answers.
-            let t0 = Instant::now();
-            let mut seq = 1;
-            while !round_trip(seq, Duration::from_millis(50))? {
-                if let Some(status) = guard.try_wait()? {
-                    return Err(format!("the pong process exited early ({status})").into());
-                }
-                if t0.elapsed() > STARTUP_TIMEOUT {
-                    return Err("the pong process did not answer within 20 s".into());
-                }
-                seq += 1;
-            }
-            for _ in 0..args.warmup {
-                seq += 1;
-                if !round_trip(seq, ROUND_TRIP_TIMEOUT)? {
-                    return Err(
-                        format!("no pong within {ROUND_TRIP_TIMEOUT:?} during warm-up").into(),
-                    );
-                }
-            }
-            started = Instant::now();
-            for _ in 0..args.round_trips {
-                seq += 1;
-                let t = Instant::now();
-                if !round_trip(seq, ROUND_TRIP_TIMEOUT)? {
-                    return Err(format!("no pong within {ROUND_TRIP_TIMEOUT:?}").into());
-                }
-                samples.push(t.elapsed().as_nanos() as u64);
-            }
-            measured = started.elapsed();
-            ping.seq = STOP;
-            publisher.send(&ping)?;
-            notifier.notify()?;
-            guard.finish()?;
-        }
-        Transport::Uds => {
-            let (mine, theirs) = socket_pair()?;
-            let mut child = spawn_pong(args, "uds", Some(theirs.0))?;
-            drop(theirs);
-            let mut guard = ChildGuard(Some(&mut child));
-            let mut msg = [0u8; 256];
-            let mut reply = [0u8; 256];
-            let mut round_trip = |seq: u64| -> Result<(), Failure> {
-                msg[..8].copy_from_slice(&seq.to_ne_bytes());
-                mine.send(&msg)?;
-                mine.recv(&mut reply)?;
-                if reply[..8] != msg[..8] {
-                    return Err("the pong process answered out of order".into());
-                }
-                Ok(())
-            };
-            for seq in 0..args.warmup as u64 {
-                round_trip(seq)?;
-            }
-            started = Instant::now();
-            for seq in 0..args.round_trips as u64 {
-                let t = Instant::now();
-                round_trip(args.warmup as u64 + seq)?;
-                samples.push(t.elapsed().as_nanos() as u64);
-            }
-            measured = started.elapsed();
-            msg[..8].copy_from_slice(&STOP.to_ne_bytes());
-            mine.send(&msg)?;
-            guard.finish()?;
+/// The measured round trips of one run: each one's duration in ns, and the time they took.
+struct Measured {
+    samples: Vec<u64>,
+    elapsed: Duration,
+}
+
+impl Measured {
+    /// The report of this run: rate, percentiles and the settings it ran with.
+    fn report(self, args: &Args, dma_latency: bool) -> Report {
+        let mut samples = self.samples;
+        samples.sort_unstable();
+        let pct = |p: f64| {
+            samples[((p * samples.len() as f64).ceil() as usize).clamp(1, samples.len()) - 1]
+        };
+        Report {
+            transport: args.transport.label(),
+            poll_us: poll_window(args).as_micros() as u64,
+            round_trips: samples.len(),
+            rt_per_s: samples.len() as f64 / self.elapsed.as_secs_f64(),
+            p50_ns: pct(0.50),
+            p99_ns: pct(0.99),
+            p999_ns: pct(0.999),
+            max_ns: *samples.last().unwrap_or(&0),
+            dma_latency,
         }
     }
+}
 
-    samples.sort_unstable();
-    let pct =
-        |p: f64| samples[((p * samples.len() as f64).ceil() as usize).clamp(1, samples.len()) - 1];
-    let report = Report {
-        transport: args.transport.label(),
-        poll_us: poll_window(args).as_micros() as u64,
-        round_trips: samples.len(),
-        rt_per_s: samples.len() as f64 / measured.as_secs_f64(),
-        p50_ns: pct(0.50),
-        p99_ns: pct(0.99),
-        p999_ns: pct(0.999),
-        max_ns: *samples.last().unwrap_or(&0),
-        dma_latency: _dma.is_some(),
-    };
-    if args.json {
-        println!("{}", serde_json::to_string(&report)?);
+/// Times `n` round trips, the `i`-th (from 0) one call of `round_trip(i)`.
+fn measure(
+    n: usize,
+    mut round_trip: impl FnMut(u64) -> Result<(), Failure>,
+) -> Result<Measured, Failure> {
+    let mut samples = Vec::with_capacity(n);
+    let started = Instant::now();
+    for i in 0..n as u64 {
+        let t = Instant::now();
+        round_trip(i)?;
+        samples.push(t.elapsed().as_nanos() as u64);
+    }
+    Ok(Measured {
+        samples,
+        elapsed: started.elapsed(),
+    })
+}
+
+/// Prints the report as one JSON object or as a two-line table.
+fn print_report(report: &Report, json: bool) -> Result<(), Failure> {
+    if json {
+        println!("{}", serde_json::to_string(report)?);
     } else {
         println!(
             "{:<10} {:>7} {:>11} {:>10} {:>9} {:>9} {:>9} {:>11} {:>11}",
@@ -379,6 +322,141 @@ fn ping(args: &Args) -> Result<(), Failure> {
         );
     }
     Ok(())
+}
+
+/// The ping side of the iceoryx2 transports: publishes pings, waits for the matching pong.
+struct IoxPinger {
+    publisher: Publisher<Ping>,
+    notifier: Notifier,
+    waiter: Waiter<Pong>,
+    ping: Ping,
+}
+
+impl IoxPinger {
+    /// Opens the ping side's publisher, notifier and waiter on `bus`.
+    fn new(bus: &Bus, args: &Args) -> Result<IoxPinger, BusError> {
+        Ok(IoxPinger {
+            publisher: bus.publisher::<Ping>()?,
+            notifier: bus.notifier(PING_READY)?,
+            waiter: bus.waiter::<Pong>(PING_QOS.subscriber_max_buffer_size, poll_window(args))?,
+            ping: Ping {
+                seq: 0,
+                body: [0; 31],
+            },
+        })
+    }
+
+    /// Sends ping `seq`; true if its pong came back within `timeout`.
+    fn round_trip(&mut self, seq: u64, timeout: Duration) -> Result<bool, BusError> {
+        self.ping.seq = seq;
+        self.publisher.send(&self.ping)?;
+        self.notifier.notify()?;
+        let w = self.waiter.wait_until(Instant::now() + timeout, |p| {
+            if p.seq == seq {
+                Flow::Done
+            } else {
+                Flow::Continue
+            }
+        })?;
+        Ok(w == Waited::Done)
+    }
+
+    /// Handshake: the pong process needs time to start and connect; repeats the first ping
+    /// until it answers. Returns the sequence number of the ping that was answered.
+    fn handshake(&mut self, guard: &mut ChildGuard<'_>) -> Result<u64, Failure> {
+        let t0 = Instant::now();
+        let mut seq = 1;
+        while !self.round_trip(seq, Duration::from_millis(50))? {
+            if let Some(status) = guard.try_wait()? {
+                return Err(format!("the pong process exited early ({status})").into());
+            }
+            if t0.elapsed() > STARTUP_TIMEOUT {
+                return Err("the pong process did not answer within 20 s".into());
+            }
+            seq += 1;
+        }
+        Ok(seq)
+    }
+
+    /// Tells the pong process to exit.
+    fn stop(&mut self) -> Result<(), BusError> {
+        self.ping.seq = STOP;
+        self.publisher.send(&self.ping)?;
+        self.notifier.notify()?;
+        Ok(())
+    }
+}
+
+/// Warm-up and measured round trips over iceoryx2 (`iox-block`, `iox-poll`).
+fn ping_iox(args: &Args) -> Result<Measured, Failure> {
+    let ns = unique_namespace();
+    let bus = Bus::open(&ns, "pingpong/ping")?;
+    let mut pinger = IoxPinger::new(&bus, args)?;
+    let mut child = spawn_pong(args, &ns, None)?;
+    let mut guard = ChildGuard(Some(&mut child));
+    let mut seq = pinger.handshake(&mut guard)?;
+    for _ in 0..args.warmup {
+        seq += 1;
+        if !pinger.round_trip(seq, ROUND_TRIP_TIMEOUT)? {
+            return Err(format!("no pong within {ROUND_TRIP_TIMEOUT:?} during warm-up").into());
+        }
+    }
+    let measured = measure(args.round_trips, |i| {
+        if !pinger.round_trip(seq + 1 + i, ROUND_TRIP_TIMEOUT)? {
+            return Err(format!("no pong within {ROUND_TRIP_TIMEOUT:?}").into());
+        }
+        Ok(())
+    })?;
+    pinger.stop()?;
+    guard.finish()?;
+    Ok(measured)
+}
+
+/// The ping side of the `uds` transport: the socket and the two 256-byte buffers.
+struct UdsPinger {
+    socket: Fd,
+    msg: [u8; 256],
+    reply: [u8; 256],
+}
+
+impl UdsPinger {
+    /// Sends ping `seq` and reads its pong, which must carry the same number.
+    fn round_trip(&mut self, seq: u64) -> Result<(), Failure> {
+        self.msg[..8].copy_from_slice(&seq.to_ne_bytes());
+        self.socket.send(&self.msg)?;
+        self.socket.recv(&mut self.reply)?;
+        if self.reply[..8] != self.msg[..8] {
+            return Err("the pong process answered out of order".into());
+        }
+        Ok(())
+    }
+
+    /// Tells the pong process to exit.
+    fn stop(&mut self) -> std::io::Result<()> {
+        self.msg[..8].copy_from_slice(&STOP.to_ne_bytes());
+        self.socket.send(&self.msg)
+    }
+}
+
+/// Warm-up and measured round trips over a Unix-domain socket pair (`uds`).
+fn ping_uds(args: &Args) -> Result<Measured, Failure> {
+    let (mine, theirs) = socket_pair()?;
+    let mut child = spawn_pong(args, "uds", Some(theirs.0))?;
+    drop(theirs);
+    let mut guard = ChildGuard(Some(&mut child));
+    let mut pinger = UdsPinger {
+        socket: mine,
+        msg: [0; 256],
+        reply: [0; 256],
+    };
+    for seq in 0..args.warmup as u64 {
+        pinger.round_trip(seq)?;
+    }
+    let warmup = args.warmup as u64;
+    let measured = measure(args.round_trips, |i| pinger.round_trip(warmup + i))?;
+    pinger.stop()?;
+    guard.finish()?;
+    Ok(measured)
 }
 
 fn pong(args: &Args, ns: &str) -> Result<(), Failure> {

@@ -9,11 +9,13 @@ use std::time::{Duration, Instant};
 use clap::Args;
 use r4_bus::Name;
 use r4_child::ChildGroup;
-use r4_config::ConfigSource;
+use r4_config::{ConfigSource, RealtimeSettings, RobotConfig, Scenario};
 use r4_plant::Hardware;
 use r4_stack::ControllerHost;
 use r4_stack::sim::{SimSpec, Simulation};
 use serde_json::{Value, json};
+
+use crate::plot::Distribution;
 
 #[derive(Args)]
 pub struct BenchArgs {
@@ -89,80 +91,120 @@ fn inprocess(quick: bool, runs: usize) -> Result<Value, String> {
     let scenario = src
         .scenario("paper-20g-200g", &robot)
         .map_err(|e| e.to_string())?;
-    let cycles = if quick { 5 } else { 25 };
-    let mut per_controller = serde_json::Map::new();
-    for name in ["feedforward", "adaptive", "adaptive-friction"] {
-        let spec = SimSpec {
-            robot,
-            scenario: scenario.clone(),
-            controllers: vec![src.controller(name).map_err(|e| e.to_string())?],
-            swaps: vec![],
-            cycles: Some(cycles),
-        };
-        let mut rates = Vec::new();
-        for _ in 0..runs {
-            let mut sim = Simulation::new(&spec)?;
-            let t = Instant::now();
-            while !sim.done() {
-                sim.step()?;
-            }
-            rates.push(sim.ticks() as f64 / t.elapsed().as_secs_f64());
-        }
-        per_controller.insert(name.into(), stats(&rates));
-    }
-    // Per-piece costs at a pose in the middle of a move.
-    let n = if quick { 50_000 } else { 500_000 };
-    let dt = robot.dt();
-    let r = robot.robot();
-    let mut plant =
-        r4_plant::SimPlant::new(scenario.plant_params(&robot)).map_err(|e| e.to_string())?;
-    let plant_ns = ns_per(n, || {
-        let _ = plant.write(&r4_model::Vector4::new(0.2, -0.2, 0.1, -0.1));
-        let _ = std::hint::black_box(plant.read());
-    });
-    let state0 = r4_bus::State {
-        x: scenario.initial_position,
-        ..Default::default()
+    let bench = InProcess {
+        src,
+        robot,
+        scenario,
+        quick,
     };
-    let plan = r4_stack::sim::plan_from(&robot, &scenario, &state0, 1)?;
-    let k = plan.cycles_start_tick() + plan.move_ticks() / 3;
-    let reference = plan.reference(k);
-    let x = r4_model::Vector3::from(reference.x_d);
-    let q = r4_model::Vector4::from(reference.q_d);
-    let guess = x + r4_model::Vector3::new(2e-5, -1e-5, 1e-5);
-    let fk_ns = ns_per(n, || {
-        let _ = std::hint::black_box(r.fk(std::hint::black_box(&q), &guess));
-    });
-    let traj_ns = ns_per(n, || {
-        let _ = std::hint::black_box(plan.reference(std::hint::black_box(k)));
-    });
-    let state = r4_bus::State {
-        tick: k,
-        x: reference.x_d,
-        q: reference.q_d,
-        ..Default::default()
-    };
-    let mut ctl = serde_json::Map::new();
-    for name in ["feedforward", "adaptive", "adaptive-friction"] {
-        let (_, cfg) = src.controller(name).map_err(|e| e.to_string())?;
-        let mut host = ControllerHost::new(
-            Name::new(name).unwrap_or(Name::NONE),
-            cfg.build(r, dt),
-            r,
-            dt,
-        );
-        ctl.insert(
-            name.into(),
-            json!(ns_per(n, || {
-                let _ = std::hint::black_box(host.step(&state, Some(&reference)));
-            })),
-        );
-    }
+    let per_controller = bench.ticks_per_s(runs)?;
+    let ns_per_tick = bench.ns_per_tick()?;
     Ok(json!({
         "scenario": "paper-20g-200g",
         "ticks_per_s": per_controller,
-        "ns_per_tick": {"plant_rk4": plant_ns, "fk": fk_ns, "trajectory": traj_ns, "controller": ctl},
+        "ns_per_tick": ns_per_tick,
     }))
+}
+
+/// The in-process figures' configuration: the built-in robot and scenario, and the run length.
+struct InProcess {
+    src: ConfigSource,
+    robot: RobotConfig,
+    scenario: Scenario,
+    quick: bool,
+}
+
+impl InProcess {
+    /// Whole simulations with each controller, `runs` times: ticks per second.
+    fn ticks_per_s(&self, runs: usize) -> Result<serde_json::Map<String, Value>, String> {
+        let cycles = if self.quick { 5 } else { 25 };
+        let mut per_controller = serde_json::Map::new();
+        for name in ["feedforward", "adaptive", "adaptive-friction"] {
+            let spec = SimSpec {
+                robot: self.robot,
+                scenario: self.scenario.clone(),
+                controllers: vec![self.src.controller(name).map_err(|e| e.to_string())?],
+                swaps: vec![],
+                cycles: Some(cycles),
+            };
+            let mut rates = Vec::new();
+            for _ in 0..runs {
+                let mut sim = Simulation::new(&spec)?;
+                let t = Instant::now();
+                while !sim.done() {
+                    sim.step()?;
+                }
+                rates.push(sim.ticks() as f64 / t.elapsed().as_secs_f64());
+            }
+            per_controller.insert(name.into(), stats(&rates));
+        }
+        Ok(per_controller)
+    }
+
+    /// Per-piece costs (plant, forward kinematics, trajectory, controllers) in ns per call, at
+    /// a pose in the middle of a move.
+    fn ns_per_tick(&self) -> Result<Value, String> {
+        let (robot, scenario) = (&self.robot, &self.scenario);
+        let n = if self.quick { 50_000 } else { 500_000 };
+        let r = robot.robot();
+        let mut plant =
+            r4_plant::SimPlant::new(scenario.plant_params(robot)).map_err(|e| e.to_string())?;
+        let plant_ns = ns_per(n, || {
+            let _ = plant.write(&r4_model::Vector4::new(0.2, -0.2, 0.1, -0.1));
+            let _ = std::hint::black_box(plant.read());
+        });
+        let state0 = r4_bus::State {
+            x: scenario.initial_position,
+            ..Default::default()
+        };
+        let plan = r4_stack::sim::plan_from(robot, scenario, &state0, 1)?;
+        let k = plan.cycles_start_tick() + plan.move_ticks() / 3;
+        let reference = plan.reference(k);
+        let x = r4_model::Vector3::from(reference.x_d);
+        let q = r4_model::Vector4::from(reference.q_d);
+        let guess = x + r4_model::Vector3::new(2e-5, -1e-5, 1e-5);
+        let fk_ns = ns_per(n, || {
+            let _ = std::hint::black_box(r.fk(std::hint::black_box(&q), &guess));
+        });
+        let traj_ns = ns_per(n, || {
+            let _ = std::hint::black_box(plan.reference(std::hint::black_box(k)));
+        });
+        let state = r4_bus::State {
+            tick: k,
+            x: reference.x_d,
+            q: reference.q_d,
+            ..Default::default()
+        };
+        let ctl = self.controller_ns(n, &state, &reference)?;
+        Ok(json!({"plant_rk4": plant_ns, "fk": fk_ns, "trajectory": traj_ns, "controller": ctl}))
+    }
+
+    /// ns per step of each controller, `n` steps at `state` and `reference`.
+    fn controller_ns(
+        &self,
+        n: u64,
+        state: &r4_bus::State,
+        reference: &r4_bus::Reference,
+    ) -> Result<serde_json::Map<String, Value>, String> {
+        let (dt, r) = (self.robot.dt(), self.robot.robot());
+        let mut ctl = serde_json::Map::new();
+        for name in ["feedforward", "adaptive", "adaptive-friction"] {
+            let (_, cfg) = self.src.controller(name).map_err(|e| e.to_string())?;
+            let mut host = ControllerHost::new(
+                Name::new(name).unwrap_or(Name::NONE),
+                cfg.build(r, dt),
+                r,
+                dt,
+            );
+            ctl.insert(
+                name.into(),
+                json!(ns_per(n, || {
+                    let _ = std::hint::black_box(host.step(state, Some(reference)));
+                })),
+            );
+        }
+        Ok(ctl)
+    }
 }
 
 fn pingpong(dir: &Path, quick: bool, runs: usize, dma: bool) -> Result<Value, String> {
@@ -298,7 +340,7 @@ fn realtime_repeated(
     dir: &Path,
     quick: bool,
     runs: usize,
-) -> Result<(Value, Vec<crate::plot::Distribution>), String> {
+) -> Result<(Value, Vec<Distribution>), String> {
     let mut all = Vec::new();
     let mut dists = Vec::new();
     for _ in 0..runs {
@@ -324,10 +366,31 @@ fn realtime_repeated(
 
 /// The stack in real time, then cyclictest at the same period, priority and CPU (from
 /// robot.toml) for as many loops. Returns the figures and both histograms (for the plot).
-fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<crate::plot::Distribution>), String> {
+fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<Distribution>), String> {
     let robot = ConfigSource::builtin().robot().map_err(|e| e.to_string())?;
     let rt = robot.driver.realtime;
     let period_us = (robot.dt() * 1e6).round() as u64;
+    let (v, mut dists) = realtime_stack(dir, quick)?;
+    let (ct, ct_dist) = cyclictest(&rt, period_us, &v["ticks"]);
+    dists.extend(ct_dist);
+    let ratio = match (v["jitter_ns"]["p99"].as_f64(), ct["p99_ns"].as_f64()) {
+        (Some(ours), Some(theirs)) if theirs > 0.0 => json!(ours / theirs),
+        _ => Value::Null,
+    };
+    Ok((
+        json!({
+            "ticks": v["ticks"], "missed_ticks": v["missed_ticks"], "overruns": v["overruns"],
+            "jitter_ns": v["jitter_ns"], "latency_ns": v["latency_ns"], "processes": v["processes"],
+            "sched_fifo_priority": rt.sched_fifo_priority, "cpu": rt.cpu, "period_us": period_us,
+            "cyclictest": ct, "jitter_p99_to_cyclictest_p99": ratio,
+        }),
+        dists,
+    ))
+}
+
+/// `r4 run` in real time: its JSON figures and the driver's histograms of tick jitter and
+/// state→command latency.
+fn realtime_stack(dir: &Path, quick: bool) -> Result<(Value, Vec<Distribution>), String> {
     let cycles = if quick { "1" } else { "10" };
     let ns = format!("benchrt{}", std::process::id());
     let hist = std::env::temp_dir().join(format!("r4-bench-histograms-{}.tsv", std::process::id()));
@@ -361,11 +424,21 @@ fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<crate::plot::Distribu
             })
             .collect()
     };
-    let mut dists = vec![
+    let dists = vec![
         ("r4-driver tick jitter".to_string(), series("jitter")),
         ("r4 state→command latency".to_string(), series("latency")),
     ];
-    let loops = v["ticks"].as_u64().unwrap_or(0).to_string();
+    Ok((v, dists))
+}
+
+/// cyclictest at `period_us` with the priority and CPU of `rt`, for `ticks` loops: its figures
+/// (or why it is not available) and, if it ran, its histogram.
+fn cyclictest(
+    rt: &RealtimeSettings,
+    period_us: u64,
+    ticks: &Value,
+) -> (Value, Option<Distribution>) {
+    let loops = ticks.as_u64().unwrap_or(0).to_string();
     let (period, prio) = (
         period_us.to_string(),
         rt.sched_fifo_priority.unwrap_or(80).to_string(),
@@ -384,33 +457,21 @@ fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<crate::plot::Distribu
         .args(&args)
         .stdin(Stdio::null())
         .output();
-    let ct = match cyclictest {
+    match cyclictest {
         Ok(o) if o.status.success() => {
             let (mut ct, h) = parse_cyclictest(&String::from_utf8_lossy(&o.stdout));
             ct["command"] = format!("cyclictest {}", args.join(" ")).into();
-            dists.push(("cyclictest wake-up latency".to_string(), h));
-            ct
+            (ct, Some(("cyclictest wake-up latency".to_string(), h)))
         }
-        Ok(o) => {
-            json!({"available": false, "why": String::from_utf8_lossy(&o.stderr).trim().to_string()})
-        }
-        Err(e) => {
-            json!({"available": false, "why": format!("cyclictest not found ({e}); apt-get install rt-tests")})
-        }
-    };
-    let ratio = match (v["jitter_ns"]["p99"].as_f64(), ct["p99_ns"].as_f64()) {
-        (Some(ours), Some(theirs)) if theirs > 0.0 => json!(ours / theirs),
-        _ => Value::Null,
-    };
-    Ok((
-        json!({
-            "ticks": v["ticks"], "missed_ticks": v["missed_ticks"], "overruns": v["overruns"],
-            "jitter_ns": v["jitter_ns"], "latency_ns": v["latency_ns"], "processes": v["processes"],
-            "sched_fifo_priority": rt.sched_fifo_priority, "cpu": rt.cpu, "period_us": period_us,
-            "cyclictest": ct, "jitter_p99_to_cyclictest_p99": ratio,
-        }),
-        dists,
-    ))
+        Ok(o) => (
+            json!({"available": false, "why": String::from_utf8_lossy(&o.stderr).trim().to_string()}),
+            None,
+        ),
+        Err(e) => (
+            json!({"available": false, "why": format!("cyclictest not found ({e}); apt-get install rt-tests")}),
+            None,
+        ),
+    }
 }
 
 /// cyclictest -h: lines "NNNNNN count" (1 µs buckets, one count column per thread), then
@@ -488,41 +549,99 @@ fn status(dir: &Path, ns: &str) -> Option<Value> {
 }
 
 fn swaps(dir: &Path, quick: bool) -> Result<Value, String> {
-    let ns = format!("benchsw{}", std::process::id());
-    let mut kids = ChildGroup::new(Duration::from_secs(5));
-    start(
-        &mut kids,
-        dir,
-        &ns,
-        "r4-controller",
-        &["--name", "adaptive"],
-    )?;
-    start(
-        &mut kids,
-        dir,
-        &ns,
-        "r4-controller",
-        &["--name", "feedforward"],
-    )?;
-    start(&mut kids, dir, &ns, "r4-trajgen", &["--cycles", "0"])?;
-    start(
-        &mut kids,
-        dir,
-        &ns,
-        "r4-driver",
-        &["--mode", "realtime", "--activate", "adaptive"],
-    )?;
-    let result = (|| -> Result<Value, String> {
+    let mut bench = SwapBench::start(dir)?;
+    let result = bench.measure(quick);
+    bench.kids.stop_all();
+    result
+}
+
+/// A real-time stack with two controllers (adaptive active, feedforward standing by), probed
+/// with `r4 status` and `r4 swap`.
+struct SwapBench<'a> {
+    dir: &'a Path,
+    ns: String,
+    kids: ChildGroup,
+}
+
+/// The figures of a series of swaps, with and without blending.
+#[derive(Default)]
+struct SwapSeries {
+    request_to_switch_ms: Vec<f64>,
+    step_blend: Vec<f64>,
+    step_hard: Vec<f64>,
+    refused: usize,
+}
+
+impl<'a> SwapBench<'a> {
+    /// Starts the two controllers, the trajectory generator and the real-time driver.
+    fn start(dir: &'a Path) -> Result<SwapBench<'a>, String> {
+        let ns = format!("benchsw{}", std::process::id());
+        let mut kids = ChildGroup::new(Duration::from_secs(5));
+        start(
+            &mut kids,
+            dir,
+            &ns,
+            "r4-controller",
+            &["--name", "adaptive"],
+        )?;
+        start(
+            &mut kids,
+            dir,
+            &ns,
+            "r4-controller",
+            &["--name", "feedforward"],
+        )?;
+        start(&mut kids, dir, &ns, "r4-trajgen", &["--cycles", "0"])?;
+        start(
+            &mut kids,
+            dir,
+            &ns,
+            "r4-driver",
+            &["--mode", "realtime", "--activate", "adaptive"],
+        )?;
+        Ok(SwapBench { dir, ns, kids })
+    }
+
+    /// `r4 status --json` of the stack, if it answers.
+    fn status(&self) -> Option<Value> {
+        status(self.dir, &self.ns)
+    }
+
+    /// Swaps back and forth, then the death of the active controller; the figures.
+    fn measure(&mut self, quick: bool) -> Result<Value, String> {
+        self.wait_active()?;
+        let n = if quick { 2 } else { 10 };
+        let s = self.swap_series(n);
+        let tracking = self
+            .status()
+            .and_then(|s| s["driver"]["max_tracking_step_nm"].as_f64());
+        let to_hold = self.death_to_hold();
+        Ok(json!({
+            "swaps": 2 * n - s.refused, "refused_or_failed": s.refused,
+            "request_to_switch_ms": stats(&s.request_to_switch_ms),
+            "torque_step_nm_blend_50": stats(&s.step_blend), "torque_step_nm_no_blend": stats(&s.step_hard),
+            "max_tracking_step_nm": tracking, "death_to_hold_ticks": to_hold,
+        }))
+    }
+
+    /// Waits (up to 30 s) until the driver runs with the adaptive controller.
+    fn wait_active(&self) -> Result<(), String> {
         let t0 = Instant::now();
-        while status(dir, &ns).is_none_or(|s| s["driver"]["active_controller"] != "adaptive") {
+        while self
+            .status()
+            .is_none_or(|s| s["driver"]["active_controller"] != "adaptive")
+        {
             if t0.elapsed() > Duration::from_secs(30) {
                 return Err("the real-time stack did not activate its controller".into());
             }
             std::thread::sleep(Duration::from_millis(50));
         }
-        let n = if quick { 2 } else { 10 };
-        let (mut lat, mut step_blend, mut step_hard, mut refused) =
-            (Vec::new(), Vec::new(), Vec::new(), 0);
+        Ok(())
+    }
+
+    /// `2 n` swaps between feedforward and adaptive: the first `n` blended, the rest not.
+    fn swap_series(&self, n: usize) -> SwapSeries {
+        let mut s = SwapSeries::default();
         for i in 0..2 * n {
             let to = if i % 2 == 0 {
                 "feedforward"
@@ -530,55 +649,53 @@ fn swaps(dir: &Path, quick: bool) -> Result<Value, String> {
                 "adaptive"
             };
             let hard = i >= n;
-            let mut a = vec!["swap", to, "--json", "--namespace", &ns];
+            let mut a = vec!["swap", to, "--json", "--namespace", &self.ns];
             if hard {
                 a.extend(["--blend-ticks", "0"]);
             }
-            match run_json(&dir.join("r4"), &a) {
+            match run_json(&self.dir.join("r4"), &a) {
                 Ok(v) => {
-                    lat.push(v["request_to_switch_ms"].as_f64().unwrap_or(f64::NAN));
-                    let s = v["torque_step_nm"].as_f64().unwrap_or(f64::NAN);
+                    s.request_to_switch_ms
+                        .push(v["request_to_switch_ms"].as_f64().unwrap_or(f64::NAN));
+                    let step = v["torque_step_nm"].as_f64().unwrap_or(f64::NAN);
                     if hard {
-                        step_hard.push(s)
+                        s.step_hard.push(step)
                     } else {
-                        step_blend.push(s)
+                        s.step_blend.push(step)
                     }
                 }
-                Err(_) => refused += 1,
+                Err(_) => s.refused += 1,
             }
         }
-        let tracking = status(dir, &ns).and_then(|s| s["driver"]["max_tracking_step_nm"].as_f64());
-        // Death of the active controller → hold.
-        let active = status(dir, &ns)
+        s
+    }
+
+    /// Kills the active controller: the driver's ticks from the loss to hold, if it held
+    /// within 5 s.
+    fn death_to_hold(&mut self) -> Option<u64> {
+        let active = self
+            .status()
             .and_then(|s| s["driver"]["active_controller"].as_str().map(String::from))
             .unwrap_or_default();
         let idx = if active == "adaptive" { 0 } else { 1 };
-        kids.children()[idx].kill();
+        self.kids.children()[idx].kill();
         let t0 = Instant::now();
-        let mut to_hold = None;
         while t0.elapsed() < Duration::from_secs(5) {
-            if let Some(s) = status(dir, &ns).filter(|s| s["driver"]["active_controller"].is_null())
+            if let Some(s) = self
+                .status()
+                .filter(|s| s["driver"]["active_controller"].is_null())
             {
-                to_hold = s["driver"]["last_loss_to_hold_ticks"].as_u64();
-                break;
+                return s["driver"]["last_loss_to_hold_ticks"].as_u64();
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        Ok(json!({
-            "swaps": 2 * n - refused, "refused_or_failed": refused,
-            "request_to_switch_ms": stats(&lat),
-            "torque_step_nm_blend_50": stats(&step_blend), "torque_step_nm_no_blend": stats(&step_hard),
-            "max_tracking_step_nm": tracking, "death_to_hold_ticks": to_hold,
-        }))
-    })();
-    kids.stop_all();
-    result
+        None
+    }
 }
 
 pub fn main(a: BenchArgs) -> Result<(), String> {
     let runs = a.runs.unwrap_or(if a.quick { 1 } else { 3 }).max(1);
     let dir = bin_dir()?;
-    let has_logger = dir.join("r4-logger").exists();
     let dma = r4_rt::DmaLatencyGuard::hold().is_ok();
     // Hold the DMA latency for the whole run (and say so) so that every figure shares it.
     let _dma = if dma {
@@ -587,61 +704,9 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
         None
     };
     let t0 = Instant::now();
-    // A failed section is reported as such; the others still run.
-    let section = |r: Result<Value, String>| r.unwrap_or_else(|e| json!({"error": e}));
-    let inproc = inprocess(a.quick, runs)?;
-    let pp = section(pingpong(&dir, a.quick, runs, dma));
-    let bare = section(stack_bare(&dir, a.quick, runs));
-    let st = section(stack(&dir, a.quick, runs, false));
-    let st_log = if has_logger {
-        section(stack(&dir, a.quick, runs, true))
-    } else {
-        json!({"skipped": "r4-logger not built"})
-    };
-    let (rt, dists) = match realtime_repeated(&dir, a.quick, runs) {
-        Ok((v, d)) => (v, d),
-        Err(e) => (json!({"error": e}), Vec::new()),
-    };
-    if let (Some(_), Some(e)) = (&a.plot, rt.get("error")) {
-        eprintln!("no latency figure: the real-time section failed ({e})");
-    } else if let Some(out) = &a.plot {
-        std::fs::create_dir_all(out)
-            .map_err(|e| format!("cannot create {}: {e}", out.display()))?;
-        let p = out.join("latency.png");
-        let title = format!(
-            "Real time at 10 kHz on this machine ({} ticks)",
-            rt["ticks"]
-        );
-        crate::plot::latency_figure(&p, &title, &dists)?;
-        eprintln!("{}", p.display());
-    }
-    let sw = section(swaps(&dir, a.quick));
-    // The goal: stack time per tick − in-process time per tick ≤ 2 × best round trip.
-    let inproc_tps = median(&inproc["ticks_per_s"]["adaptive"]);
-    // The stack itself (no recorder of r4 run beside it on these cores).
-    let stack_tps = median(&bare["steady_ticks_per_s"]);
-    let run_tps = median(&st["steady_ticks_per_s"]);
-    let best_rt_s = ["iox-block", "iox-poll-20us", "iox-poll-100us", "uds"]
-        .iter()
-        .map(|k| 1.0 / median(&pp[*k]["rt_per_s"]))
-        .fold(f64::INFINITY, f64::min);
-    let overhead_s = 1.0 / stack_tps - 1.0 / inproc_tps;
-    // Real time: p99 jitter within 1.1× cyclictest's; state→command p50 within a few µs of the
-    // best ping-pong's median round trip.
-    let best_rt_p50_ns = ["iox-block", "iox-poll-20us", "iox-poll-100us", "uds"]
-        .iter()
-        .filter_map(|k| pp[*k]["last"]["p50_ns"].as_f64())
-        .fold(f64::INFINITY, f64::min);
-    // Judged on the medians over the real-time runs.
-    let ratio = rt["repeats"]["jitter_p99_to_cyclictest_p99"]["median"].as_f64();
-    let lat_p50 = rt["repeats"]["latency_p50_ns"]["median"].as_f64();
-    let goal_rt = json!({
-        "jitter_p99_to_cyclictest_p99": ratio,
-        "jitter_met": ratio.map(|r| r <= 1.1),
-        "latency_p50_us": lat_p50.map(|x| x / 1e3),
-        "best_round_trip_p50_us": best_rt_p50_ns.is_finite().then_some(best_rt_p50_ns / 1e3),
-        "latency_p50_above_round_trip_us": lat_p50.filter(|_| best_rt_p50_ns.is_finite()).map(|x| (x - best_rt_p50_ns) / 1e3),
-    });
+    let s = Sections::measure(&a, &dir, runs, dma)?;
+    let goal_rt = s.goal_realtime();
+    let goal_overhead = s.goal_stack_overhead();
     let machine = json!({
         "cores": std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
         "kernel": std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default().trim(),
@@ -649,15 +714,111 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
     });
     let v = json!({
         "machine": machine, "quick": a.quick, "runs": runs, "elapsed_s": t0.elapsed().as_secs_f64(),
-        "inprocess": inproc, "pingpong": pp, "stack_lockstep_bare": bare, "stack_lockstep": st, "stack_lockstep_with_logger": st_log,
-        "stack_realtime": rt, "swap": sw,
+        "inprocess": s.inproc, "pingpong": s.pp, "stack_lockstep_bare": s.bare, "stack_lockstep": s.st, "stack_lockstep_with_logger": s.st_log,
+        "stack_realtime": s.rt, "swap": s.sw,
         "goal_realtime": goal_rt,
-        "goal_stack_overhead": {"measured_on": "stack_lockstep_bare", "overhead_us_per_tick_with_r4_run_recorder": (1.0 / run_tps - 1.0 / inproc_tps) * 1e6, "overhead_us_per_tick": overhead_s * 1e6, "best_round_trip_us": best_rt_s * 1e6, "ratio_to_round_trip": overhead_s / best_rt_s, "met": overhead_s <= 2.0 * best_rt_s},
+        "goal_stack_overhead": goal_overhead,
     });
     if a.json {
         println!("{v}");
     } else {
         print_table(&v);
+    }
+    Ok(())
+}
+
+/// The figures of every section of one `r4 bench` run; a failed section holds its error.
+struct Sections {
+    inproc: Value,
+    pp: Value,
+    bare: Value,
+    st: Value,
+    st_log: Value,
+    rt: Value,
+    sw: Value,
+}
+
+impl Sections {
+    /// Measures every section in turn (and draws the latency figure if asked to).
+    fn measure(a: &BenchArgs, dir: &Path, runs: usize, dma: bool) -> Result<Sections, String> {
+        let has_logger = dir.join("r4-logger").exists();
+        // A failed section is reported as such; the others still run.
+        let section = |r: Result<Value, String>| r.unwrap_or_else(|e| json!({"error": e}));
+        let inproc = inprocess(a.quick, runs)?;
+        let pp = section(pingpong(dir, a.quick, runs, dma));
+        let bare = section(stack_bare(dir, a.quick, runs));
+        let st = section(stack(dir, a.quick, runs, false));
+        let st_log = if has_logger {
+            section(stack(dir, a.quick, runs, true))
+        } else {
+            json!({"skipped": "r4-logger not built"})
+        };
+        let (rt, dists) = match realtime_repeated(dir, a.quick, runs) {
+            Ok((v, d)) => (v, d),
+            Err(e) => (json!({"error": e}), Vec::new()),
+        };
+        plot_latency(a.plot.as_deref(), &rt, &dists)?;
+        let sw = section(swaps(dir, a.quick));
+        Ok(Sections {
+            inproc,
+            pp,
+            bare,
+            st,
+            st_log,
+            rt,
+            sw,
+        })
+    }
+
+    /// The goal: stack time per tick − in-process time per tick ≤ 2 × best round trip.
+    fn goal_stack_overhead(&self) -> Value {
+        let inproc_tps = median(&self.inproc["ticks_per_s"]["adaptive"]);
+        // The stack itself (no recorder of r4 run beside it on these cores).
+        let stack_tps = median(&self.bare["steady_ticks_per_s"]);
+        let run_tps = median(&self.st["steady_ticks_per_s"]);
+        let best_rt_s = ["iox-block", "iox-poll-20us", "iox-poll-100us", "uds"]
+            .iter()
+            .map(|k| 1.0 / median(&self.pp[*k]["rt_per_s"]))
+            .fold(f64::INFINITY, f64::min);
+        let overhead_s = 1.0 / stack_tps - 1.0 / inproc_tps;
+        json!({"measured_on": "stack_lockstep_bare", "overhead_us_per_tick_with_r4_run_recorder": (1.0 / run_tps - 1.0 / inproc_tps) * 1e6, "overhead_us_per_tick": overhead_s * 1e6, "best_round_trip_us": best_rt_s * 1e6, "ratio_to_round_trip": overhead_s / best_rt_s, "met": overhead_s <= 2.0 * best_rt_s})
+    }
+
+    /// Real time: p99 jitter within 1.1× cyclictest's; state→command p50 within a few µs of the
+    /// best ping-pong's median round trip.
+    fn goal_realtime(&self) -> Value {
+        let best_rt_p50_ns = ["iox-block", "iox-poll-20us", "iox-poll-100us", "uds"]
+            .iter()
+            .filter_map(|k| self.pp[*k]["last"]["p50_ns"].as_f64())
+            .fold(f64::INFINITY, f64::min);
+        // Judged on the medians over the real-time runs.
+        let ratio = self.rt["repeats"]["jitter_p99_to_cyclictest_p99"]["median"].as_f64();
+        let lat_p50 = self.rt["repeats"]["latency_p50_ns"]["median"].as_f64();
+        json!({
+            "jitter_p99_to_cyclictest_p99": ratio,
+            "jitter_met": ratio.map(|r| r <= 1.1),
+            "latency_p50_us": lat_p50.map(|x| x / 1e3),
+            "best_round_trip_p50_us": best_rt_p50_ns.is_finite().then_some(best_rt_p50_ns / 1e3),
+            "latency_p50_above_round_trip_us": lat_p50.filter(|_| best_rt_p50_ns.is_finite()).map(|x| (x - best_rt_p50_ns) / 1e3),
+        })
+    }
+}
+
+/// Draws the real-time latency distributions as `out`/latency.png, if asked to and the
+/// real-time section has figures.
+fn plot_latency(out: Option<&Path>, rt: &Value, dists: &[Distribution]) -> Result<(), String> {
+    if let (Some(_), Some(e)) = (out, rt.get("error")) {
+        eprintln!("no latency figure: the real-time section failed ({e})");
+    } else if let Some(out) = out {
+        std::fs::create_dir_all(out)
+            .map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+        let p = out.join("latency.png");
+        let title = format!(
+            "Real time at 10 kHz on this machine ({} ticks)",
+            rt["ticks"]
+        );
+        crate::plot::latency_figure(&p, &title, dists)?;
+        eprintln!("{}", p.display());
     }
     Ok(())
 }
