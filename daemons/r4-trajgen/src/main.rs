@@ -293,23 +293,14 @@ fn run(a: Args) -> Result<(), String> {
             connect_late_subscribers(&refs, &ready)?;
             continue;
         };
-        if let Some(mut h) = history.take() {
-            let mut newest: Option<Reference> = None;
-            h.drain(|r| {
-                // Only references of this driver run can matter: near its current tick.
-                let near = r.tick + 4096 >= state.tick && r.tick <= state.tick + 4096;
-                if near && newest.is_none_or(|n| r.tick > n.tick) {
-                    newest = Some(*r);
-                }
-            })
-            .map_err(|e| e.to_string())?;
-            if let Some(r) = newest {
-                events.send(GenEvent::Continues {
-                    last_tick: r.tick,
-                    at: r.x_d,
-                });
-                generator.resume_after(&state, r);
-            }
+        if let Some(h) = history.take()
+            && let Some(r) = newest_near(h, state.tick)?
+        {
+            events.send(GenEvent::Continues {
+                last_tick: r.tick,
+                at: r.x_d,
+            });
+            generator.resume_after(&state, r);
         }
         let until = state.tick + a.window;
         let mut sent = false;
@@ -330,6 +321,24 @@ fn run(a: Args) -> Result<(), String> {
     info!("trajectory generator stopping");
     r4_daemon::notify::stopping();
     Ok(())
+}
+
+/// The newest of what an earlier generator published (the service's history), among the
+/// references of this driver run, i.e. near its current tick.
+fn newest_near(
+    mut history: r4_bus::Subscriber<Reference>,
+    tick: u64,
+) -> Result<Option<Reference>, String> {
+    let mut newest: Option<Reference> = None;
+    history
+        .drain(|r| {
+            let near = r.tick + 4096 >= tick && r.tick <= tick + 4096;
+            if near && newest.is_none_or(|n| r.tick > n.tick) {
+                newest = Some(*r);
+            }
+        })
+        .map_err(|e| e.to_string())?;
+    Ok(newest)
 }
 
 #[cfg(test)]
