@@ -185,3 +185,58 @@ fn node_roles_are_spelled_in_r4_bus_only() {
         found.join("\n")
     );
 }
+
+/// Orchestration code reads at a glance: no function in daemons/ or tools/ is longer than
+/// `LIMIT` lines, from its `fn` line to its closing brace (rustfmt's layout, so the closing
+/// brace is the first line after the `fn` line at the `fn`'s own indentation).
+#[test]
+fn no_function_in_the_daemons_or_tools_is_longer_than_about_80_lines() {
+    const LIMIT: usize = 85;
+    let mut files = Vec::new();
+    for d in ["daemons", "tools"] {
+        sources(&root().join(d), &mut files);
+    }
+    let mut long = Vec::new();
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, line) in lines.iter().enumerate() {
+            let code = line.trim_start();
+            let indent = &line[..line.len() - code.len()];
+            let is_fn = [
+                "fn ",
+                "pub fn ",
+                "pub(crate) fn ",
+                "async fn ",
+                "unsafe fn ",
+            ]
+            .iter()
+            .any(|p| code.starts_with(p));
+            if !is_fn {
+                continue;
+            }
+            // a declaration without a body (in a trait) ends with `;`
+            let Some(open) = (i..lines.len()).find(|&j| {
+                let l = lines[j].trim_end();
+                l.ends_with('{') || l.ends_with(';')
+            }) else {
+                continue;
+            };
+            if lines[open].trim_end().ends_with(';') {
+                continue;
+            }
+            let close = (open + 1..lines.len())
+                .find(|&j| lines[j].trim_end() == format!("{indent}}}"))
+                .unwrap_or(lines.len());
+            let n = close - i + 1;
+            if n > LIMIT {
+                long.push(format!("{}:{}: {n} lines: {}", f.display(), i + 1, code));
+            }
+        }
+    }
+    assert!(
+        long.is_empty(),
+        "functions over {LIMIT} lines:\n{}",
+        long.join("\n")
+    );
+}

@@ -670,36 +670,7 @@ fn write_loop(
 /// `--bench-from LOG`: the cost of writing real messages with each compression.
 fn bench(a: &Args, input: &Path) -> Result<(), String> {
     let mut msgs: Vec<(TopicId, u64, Vec<u8>)> = Vec::new();
-    let info = r4_log::read::read_log(input, |_, _, m| {
-        let mut data = Vec::new();
-        let (topic, tick) = match m {
-            Decoded::State(s) => (TopicId::State, {
-                format::encode(s, &mut data);
-                s.tick
-            }),
-            Decoded::Reference(s) => (TopicId::Reference, {
-                format::encode(s, &mut data);
-                s.tick
-            }),
-            Decoded::Command(s) => (TopicId::Command, {
-                format::encode(s, &mut data);
-                s.tick
-            }),
-            Decoded::Truth(s) => (TopicId::Truth, {
-                format::encode(s, &mut data);
-                s.tick
-            }),
-            Decoded::DriverStatus(s) => (TopicId::DriverStatus, {
-                format::encode(s, &mut data);
-                s.tick
-            }),
-            Decoded::LoggerStatus(s) => (TopicId::LoggerStatus, {
-                format::encode(s, &mut data);
-                s.tick
-            }),
-        };
-        msgs.push((topic, tick, data));
-    })?;
+    let info = r4_log::read::read_log(input, |_, _, m| msgs.push(reencode(m)))?;
     if msgs.is_empty() {
         return Err(format!(
             "{} holds no r4 messages to measure with",
@@ -753,6 +724,28 @@ fn bench(a: &Args, input: &Path) -> Result<(), String> {
         );
     }
     Ok(())
+}
+
+/// A decoded message as the writer takes it: its topic, its tick and its CDR bytes.
+fn reencode(m: &Decoded) -> (TopicId, u64, Vec<u8>) {
+    let mut data = Vec::new();
+    let (topic, tick) = match m {
+        Decoded::State(s) => (TopicId::State, s.tick),
+        Decoded::Reference(s) => (TopicId::Reference, s.tick),
+        Decoded::Command(s) => (TopicId::Command, s.tick),
+        Decoded::Truth(s) => (TopicId::Truth, s.tick),
+        Decoded::DriverStatus(s) => (TopicId::DriverStatus, s.tick),
+        Decoded::LoggerStatus(s) => (TopicId::LoggerStatus, s.tick),
+    };
+    match m {
+        Decoded::State(s) => format::encode(s, &mut data),
+        Decoded::Reference(s) => format::encode(s, &mut data),
+        Decoded::Command(s) => format::encode(s, &mut data),
+        Decoded::Truth(s) => format::encode(s, &mut data),
+        Decoded::DriverStatus(s) => format::encode(s, &mut data),
+        Decoded::LoggerStatus(s) => format::encode(s, &mut data),
+    }
+    (topic, tick, data)
 }
 
 const _: () = assert!(N_TOPICS == 6);
