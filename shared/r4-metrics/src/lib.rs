@@ -274,8 +274,11 @@ impl Metrics {
         let key = (r.cycle, r.segment);
         if self.current_move.map(|(c, m, _)| (c, m)) != Some(key) {
             self.close_move();
-            self.current_move = Some((key.0, key.1, loaded));
         }
+        // The class is the mass the move carries, i.e. at its latest tick: the gripper event
+        // at a move's first tick takes effect at the end of that tick, after its truth was
+        // sampled, so the first tick still has the previous move's mass.
+        self.current_move = Some((key.0, key.1, loaded));
         self.current.add(&e, s.applied);
         self.total.add(&e, s.applied);
         if r.cycle == self.last_cycle_index

@@ -2,7 +2,7 @@
 
 mod common;
 use common::*;
-use r4_stack::sim::{Simulation, run};
+use r4_stack::sim::{SimSpec, Simulation, run};
 
 #[test]
 fn simulation_is_bit_identical_from_run_to_run() {
@@ -148,4 +148,29 @@ fn a_swap_that_cannot_happen_is_refused_before_the_run() {
         with_swap(20).is_none() && with_swap(8000).is_none(),
         "the bounds themselves are allowed"
     );
+}
+
+/// Moves 1 and 3 of pick-place-alternating start at the pick points and carry the payload;
+/// moves 2 and 4 are empty (docs/model.md). The gripper event of a move's first tick is
+/// applied at the end of that tick, after the tick's truth was sampled, so the class of a move
+/// must come from the mass it carries, not from its first tick. Found by reading the code for
+/// docs/model.md: the classes were swapped.
+#[test]
+fn in_the_alternating_cell_moves_one_and_three_are_the_loaded_ones() {
+    let s = spec(robot(), "pick-place-alternating", &["adaptive"]);
+    let s = SimSpec {
+        cycles: Some(2),
+        ..s
+    };
+    let out = run(&s).unwrap();
+    let moves = &out.report.moves;
+    assert_eq!(moves.len(), 8, "{moves:?}");
+    for m in moves {
+        let loaded = m.move_index == 1 || m.move_index == 3;
+        assert_eq!(
+            m.loaded, loaded,
+            "cycle {} move {}: loaded = {}",
+            m.cycle, m.move_index, m.loaded
+        );
+    }
 }
