@@ -10,6 +10,13 @@ use std::time::Duration;
 
 use r4_system_tests::*;
 
+/// The real-time stacks of this file run one at a time: two at once on a 2-core machine miss
+/// their deadlines for each other, and what a test asserts is the stack's own behaviour.
+fn one_real_time_stack_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 /// Runs `r4 ARGS`, which must fail cleanly: a non-zero exit that is not a panic (101) or a
 /// signal, and a message on stderr. Returns stderr.
 fn r4_refuses(args: &[&str]) -> String {
@@ -375,6 +382,7 @@ fn a_closed_pipe_ends_r4_quietly() {
 
 #[test]
 fn status_says_when_the_generator_is_gone() {
+    let _serial = one_real_time_stack_at_a_time();
     let ns = unique_namespace("tggone");
     let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
     let tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
@@ -470,6 +478,7 @@ fn driver_tick(ns: &str) -> u64 {
 /// holds into the segment of their controller.
 #[test]
 fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_ticks() {
+    let _serial = one_real_time_stack_at_a_time();
     let ns = unique_namespace("storm");
     let dir = TempDir::new("storm");
     let adaptive = Logged::start(
@@ -631,6 +640,7 @@ fn active(ns: &str, name: &str) -> bool {
 /// heap use allowed, a few per change; the rest of the loop allocates nothing.
 #[test]
 fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
+    let _serial = one_real_time_stack_at_a_time();
     let ns = unique_namespace("peers");
     let dir = TempDir::new("peers");
     let adaptive = Logged::start(
@@ -700,6 +710,7 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
 /// every error at the wrong rate: it refuses to run and says why.
 #[test]
 fn a_controller_with_another_control_period_than_its_driver_refuses_to_run() {
+    let _serial = one_real_time_stack_at_a_time();
     let ns = unique_namespace("dt");
     let cfg = config_copy("dt");
     let robot = std::fs::read_to_string(cfg.join("robot.toml")).unwrap();
