@@ -434,6 +434,11 @@ impl Logged {
         Logged { child, file }
     }
 
+    /// `r4-controller --name NAME`, its stderr in NAME.log.
+    fn controller(dir: &TempDir, ns: &str, name: &str) -> Logged {
+        Logged::start(dir, name, "r4-controller", ns, &["--name", name])
+    }
+
     fn signal(&self, sig: i32) {
         self.child.signal(sig);
     }
@@ -466,6 +471,18 @@ fn audit(text: &str) -> Option<(u64, u64)> {
     Some((w[0].parse().ok()?, w[4].parse().ok()?))
 }
 
+/// The system allocations of `who`'s loop, from its audit line; the audit must exist and
+/// cover more than 100 iterations.
+fn audited(who: &str, text: &str) -> u64 {
+    let (system, iterations) =
+        audit(text).unwrap_or_else(|| panic!("{who} reported no audit:\n{text}"));
+    assert!(
+        iterations > 100,
+        "{who}: only {iterations} iterations audited"
+    );
+    system
+}
+
 fn driver_tick(ns: &str) -> u64 {
     status(ns)
         .and_then(|s| s["driver"]["tick"].as_u64())
@@ -481,20 +498,8 @@ fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_t
     let _serial = one_real_time_stack_at_a_time();
     let ns = unique_namespace("storm");
     let dir = TempDir::new("storm");
-    let adaptive = Logged::start(
-        &dir,
-        "adaptive",
-        "r4-controller",
-        &ns,
-        &["--name", "adaptive"],
-    );
-    let ff = Logged::start(
-        &dir,
-        "feedforward",
-        "r4-controller",
-        &ns,
-        &["--name", "feedforward"],
-    );
+    let adaptive = Logged::controller(&dir, &ns, "adaptive");
+    let ff = Logged::controller(&dir, &ns, "feedforward");
     let tg = Logged::start(&dir, "trajgen", "r4-trajgen", &ns, &["--cycles", "0"]);
     // The logger records the whole real-time run. It connects before the loops' audits start:
     // a logger attaching or leaving later is a connection change, the next test's subject.
@@ -573,12 +578,7 @@ fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_t
         .iter()
         .zip(&logs)
     {
-        let (system, iterations) =
-            audit(text).unwrap_or_else(|| panic!("{who} reported no audit:\n{text}"));
-        assert!(
-            iterations > 100,
-            "{who}: only {iterations} iterations audited"
-        );
+        let system = audited(who, text);
         assert!(
             system <= 1,
             "{who}: {system} system allocations in its loop:\n{text}"
@@ -643,20 +643,8 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
     let _serial = one_real_time_stack_at_a_time();
     let ns = unique_namespace("peers");
     let dir = TempDir::new("peers");
-    let adaptive = Logged::start(
-        &dir,
-        "adaptive",
-        "r4-controller",
-        &ns,
-        &["--name", "adaptive"],
-    );
-    let ff = Logged::start(
-        &dir,
-        "feedforward",
-        "r4-controller",
-        &ns,
-        &["--name", "feedforward"],
-    );
+    let adaptive = Logged::controller(&dir, &ns, "adaptive");
+    let ff = Logged::controller(&dir, &ns, "feedforward");
     let friction = Logged::start(
         &dir,
         "friction",
@@ -692,13 +680,8 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
         .iter()
         .zip(&logs)
     {
-        let (system, iterations) =
-            audit(text).unwrap_or_else(|| panic!("{who} reported no audit:\n{text}"));
-        assert!(
-            iterations > 100,
-            "{who}: only {iterations} iterations audited"
-        );
-        println!("{who}: {system} system allocations in {iterations} iterations");
+        let system = audited(who, text);
+        println!("{who}: {system} system allocations");
         assert!(
             system <= 4 * 4,
             "{who}: {system} system allocations for 4 peer changes:\n{text}"

@@ -662,8 +662,6 @@ fn port_error(service: &str, kind: PortKind, e: impl std::fmt::Debug) -> BusErro
     }
 }
 
-/// Removes the resources of every dead node; a node another process is cleaning, or already
-/// cleaned, is not a failure.
 /// Does process `pid` exist (a zombie counts until its parent reaps it)?
 pub fn process_exists(pid: i32) -> bool {
     if pid <= 0 {
@@ -674,6 +672,8 @@ pub fn process_exists(pid: i32) -> bool {
     rc == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
 }
 
+/// Removes the resources of every dead node; a node another process is cleaning, or already
+/// cleaned, is not a failure.
 fn remove_dead_nodes(config: &Config) -> Result<u64, BusError> {
     let mut dead = Vec::new();
     Node::<ipc::Service>::list(config, |state| {
