@@ -10,8 +10,9 @@ use std::time::Duration;
 
 use r4_system_tests::*;
 
-/// The real-time stacks of this file run one at a time: two at once on a 2-core machine miss
-/// their deadlines for each other, and what a test asserts is the stack's own behaviour.
+/// The tests of this file run one at a time: a real-time stack beside another test's stack (a
+/// lockstep run takes both cores) misses its deadlines for it, and what a test asserts is the
+/// stack's own behaviour.
 fn one_real_time_stack_at_a_time() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     LOCK.lock().unwrap_or_else(|p| p.into_inner())
@@ -47,6 +48,7 @@ fn refused(what: &str, out: &Output) -> String {
 
 #[test]
 fn a_config_folder_that_is_missing_or_incomplete_is_refused_not_replaced_by_the_built_in_one() {
+    let _serial = one_real_time_stack_at_a_time();
     let empty = TempDir::new("cfg-empty");
     let file = empty.join("robot.toml.txt");
     std::fs::write(&file, "not a folder").unwrap();
@@ -84,6 +86,7 @@ fn a_config_folder_that_is_missing_or_incomplete_is_refused_not_replaced_by_the_
 
 #[test]
 fn each_daemon_says_where_every_file_came_from() {
+    let _serial = one_real_time_stack_at_a_time();
     let cfg = config_copy("cfg-origin");
     let d = cfg.path.to_string_lossy().into_owned();
     let mut child = Command::new(bin("r4-controller"))
@@ -143,6 +146,7 @@ fn each_daemon_says_where_every_file_came_from() {
 
 #[test]
 fn ik_refuses_non_finite_points_and_points_outside_the_workspace() {
+    let _serial = one_real_time_stack_at_a_time();
     for p in [
         ["0", "0", "-1e155"],
         ["0", "0", "0.55"],
@@ -162,6 +166,7 @@ fn ik_refuses_non_finite_points_and_points_outside_the_workspace() {
 
 #[test]
 fn a_scenario_starting_outside_the_workspace_is_refused_before_anything_moves() {
+    let _serial = one_real_time_stack_at_a_time();
     let dir = TempDir::new("outside");
     let base = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/paper-20g-200g.toml"),
@@ -200,6 +205,7 @@ fn a_scenario_starting_outside_the_workspace_is_refused_before_anything_moves() 
 
 #[test]
 fn sizes_past_their_bounds_are_refused_not_allocated_or_wrapped() {
+    let _serial = one_real_time_stack_at_a_time();
     for args in [
         &["sim", "--cycles", "18446744073709551615"][..],
         &["sim", "--cycles", "100000000"],
@@ -263,6 +269,7 @@ fn regex_free_set(text: &str, key: &str, value: &str) -> String {
 
 #[test]
 fn a_second_driver_generator_or_controller_of_the_same_name_is_refused_at_start() {
+    let _serial = one_real_time_stack_at_a_time();
     let ns = unique_namespace("role");
     let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
     let _tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
@@ -327,6 +334,7 @@ fn processes_naming(ns: &str) -> Vec<String> {
 
 #[test]
 fn kill_9_of_r4_run_leaves_no_child_behind() {
+    let _serial = one_real_time_stack_at_a_time();
     let ns = unique_namespace("orphans");
     let log = TempDir::new("orphans");
     let file = log.join("run.mcap");
@@ -366,6 +374,7 @@ fn kill_9_of_r4_run_leaves_no_child_behind() {
 
 #[test]
 fn a_closed_pipe_ends_r4_quietly() {
+    let _serial = one_real_time_stack_at_a_time();
     let (reader, writer) = std::io::pipe().unwrap();
     drop(reader);
     let out = Command::new(bin("r4"))
@@ -754,6 +763,7 @@ impl Drop for SmallDisk {
 /// u64::MAX and the seeking reader refused the whole file.
 #[test]
 fn a_logger_on_a_full_disk_leaves_a_file_that_a_seeking_reader_reads() {
+    let _serial = one_real_time_stack_at_a_time();
     let Some(disk) = SmallDisk::mount("1m") else {
         println!("skipped: cannot mount a tmpfs here (needs root; CI runs as root)");
         return;
