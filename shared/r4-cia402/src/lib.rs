@@ -26,6 +26,8 @@ pub mod obj {
     pub const RATED_TORQUE: u16 = 0x6076;
     pub const TORQUE_ACTUAL: u16 = 0x6077;
     pub const ERROR_CODE: u16 = 0x603F;
+    /// Digital outputs, sub-index 1 = physical outputs (bits 16-31 manufacturer-specific).
+    pub const DIGITAL_OUTPUTS: u16 = 0x60FE;
     /// The RxPDO (master → drive) mapping object.
     pub const RXPDO: u16 = 0x1600;
     /// The TxPDO (drive → master) mapping object.
@@ -193,11 +195,17 @@ pub struct RxPdo {
     pub mode: i8,
     /// Per mille of rated torque (0x6076).
     pub target_torque: i16,
+    /// 0x60FE:01, the drive's physical outputs; [`GRIPPER_OUTPUT`] closes the gripper.
+    pub digital_outputs: u32,
 }
 
+/// The bit of 0x60FE:01 wired to the gripper (the first manufacturer-specific output, on the
+/// drive of joint 1): set = gripping.
+pub const GRIPPER_OUTPUT: u32 = 1 << 16;
+
 impl RxPdo {
-    pub const LEN: usize = 5;
-    pub const ENTRIES: [PdoEntry; 3] = [
+    pub const LEN: usize = 9;
+    pub const ENTRIES: [PdoEntry; 4] = [
         PdoEntry {
             index: obj::CONTROLWORD,
             sub_index: 0,
@@ -213,12 +221,18 @@ impl RxPdo {
             sub_index: 0,
             bits: 16,
         },
+        PdoEntry {
+            index: obj::DIGITAL_OUTPUTS,
+            sub_index: 1,
+            bits: 32,
+        },
     ];
 
     pub fn pack(&self, out: &mut [u8; Self::LEN]) {
         out[0..2].copy_from_slice(&self.controlword.to_le_bytes());
         out[2] = self.mode as u8;
         out[3..5].copy_from_slice(&self.target_torque.to_le_bytes());
+        out[5..9].copy_from_slice(&self.digital_outputs.to_le_bytes());
     }
 
     pub fn unpack(b: &[u8; Self::LEN]) -> RxPdo {
@@ -226,6 +240,7 @@ impl RxPdo {
             controlword: u16::from_le_bytes([b[0], b[1]]),
             mode: b[2] as i8,
             target_torque: i16::from_le_bytes([b[3], b[4]]),
+            digital_outputs: u32::from_le_bytes([b[5], b[6], b[7], b[8]]),
         }
     }
 }

@@ -126,10 +126,11 @@ fn pdos_pack_little_endian_and_round_trip() {
         controlword: 0x010F,
         mode: MODE_CST,
         target_torque: -2,
+        digital_outputs: GRIPPER_OUTPUT | 1,
     };
     let mut b = [0u8; RxPdo::LEN];
     rx.pack(&mut b);
-    assert_eq!(b, [0x0F, 0x01, 10, 0xFE, 0xFF]);
+    assert_eq!(b, [0x0F, 0x01, 10, 0xFE, 0xFF, 0x01, 0x00, 0x01, 0x00]);
     assert_eq!(RxPdo::unpack(&b), rx);
 
     let tx = TxPdo {
