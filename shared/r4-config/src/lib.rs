@@ -15,6 +15,11 @@ use r4_plant::{Friction, PlantParams};
 use r4_trajectory::{ApproachSpec, CycleSpec, Plan};
 use serde::Deserialize;
 
+mod ethercat;
+pub use ethercat::{
+    Backend, EthercatSection, IfName, JointSection, MAX_STATE_TIMEOUT_MS, MAX_WATCHDOG_MS,
+};
+
 /// The longest blend a swap may ask for (the bus's definition).
 pub const MAX_BLEND_TICKS: u64 = r4_bus::Request::MAX_BLEND_TICKS;
 
@@ -131,6 +136,9 @@ pub struct RealtimeSettings {
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DriverSettings {
+    /// The robot the driver opens at start (absent: the simulator).
+    #[serde(default)]
+    pub backend: Backend,
     pub velocity_filter_hz: f64,
     pub min_healthy_ticks: u64,
     pub swap_lead_ticks: u64,
@@ -152,6 +160,9 @@ pub struct RobotConfig {
     pub limits: Limits,
     pub plant: PlantSection,
     pub driver: DriverSettings,
+    /// The drives, for `[driver] backend = "ethercat"` (may be present with the simulator).
+    #[serde(default)]
+    pub ethercat: Option<EthercatSection>,
 }
 
 impl RobotConfig {
@@ -666,6 +677,19 @@ fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
             (1..=99).contains(&p),
             "must be in 1..=99",
         )?;
+    }
+    match (&r.ethercat, d.backend) {
+        (Some(e), _) => ethercat::validate(e, r.limits.torque_nm, f)?,
+        (None, Backend::Ethercat) => {
+            return Err(ConfigError {
+                file: f.into(),
+                key: Some("ethercat".into()),
+                message: "missing: `[driver] backend = \"ethercat\"` needs an [ethercat] table \
+                          (interface and one [[ethercat.joint]] per joint)"
+                    .into(),
+            });
+        }
+        (None, Backend::Sim) => {}
     }
     let spin = d.realtime.spin_us as f64 * 1e-6;
     check(

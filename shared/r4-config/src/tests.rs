@@ -253,3 +253,120 @@ fn a_controller_file_with_a_wrong_type_names_the_key_and_the_line() {
         "{e}"
     );
 }
+
+/// robot.toml with one replacement made (which must match).
+fn robot_with(from: &str, to: &str) -> Result<RobotConfig, ConfigError> {
+    assert!(embedded::ROBOT.contains(from), "{from}");
+    let body = embedded::ROBOT.replacen(from, to, 1);
+    let dir = write_dir(&[("robot.toml", &body)]);
+    ConfigSource::open(Some(dir)).unwrap().robot()
+}
+
+#[test]
+fn the_shipped_ethercat_table_describes_four_drives_in_joint_order() {
+    let r = ConfigSource::builtin().robot().unwrap();
+    assert_eq!(r.driver.backend, Backend::Sim);
+    let e = r
+        .ethercat
+        .expect("the shipped robot.toml has an [ethercat] table");
+    let j = e.joints();
+    assert_eq!(j.map(|d| d.slave_position), [0, 1, 2, 3]);
+    assert_eq!(j[0].counts_per_rev as u64, r.plant.encoder_counts_per_rev);
+    assert_eq!(e.interface.as_str(), "eth1");
+    let r = robot_with("backend = \"sim\"", "backend = \"ethercat\"").unwrap();
+    assert_eq!(r.driver.backend, Backend::Ethercat);
+}
+
+#[test]
+fn bad_ethercat_values_are_refused_with_file_key_and_range() {
+    let cases = [
+        (
+            "rated_torque_nm = 40.0",
+            "rated_torque_nm = 0.0",
+            "ethercat.joint[0].rated_torque_nm",
+        ),
+        (
+            "direction = 1 ",
+            "direction = 2 ",
+            "ethercat.joint[0].direction",
+        ),
+        ("slave = 1\n", "slave = 0\n", "ethercat.joint[1].slave"),
+        (
+            "state_timeout_ms = 5000",
+            "state_timeout_ms = 0",
+            "ethercat.state_timeout_ms",
+        ),
+        (
+            "watchdog_ms = 10",
+            "watchdog_ms = 7000",
+            "ethercat.watchdog_ms",
+        ),
+        (
+            "torque_limit_nm = 127.0  #",
+            "torque_limit_nm = 128.0  #",
+            "torque_limit_nm",
+        ),
+        (
+            "gear_ratio = 1.0 ",
+            "gear_ratio = -1.0 ",
+            "ethercat.joint[0].gear_ratio",
+        ),
+    ];
+    for (from, to, key) in cases {
+        let msg = err_of(robot_with(from, to));
+        assert!(
+            msg.contains("robot.toml") && msg.contains(key),
+            "{to}: {msg}"
+        );
+    }
+    // A torque limit the int16 set-point cannot carry: 32.767 × 0.001 × 1 N·m = 32.8 N·m.
+    let msg = err_of(robot_with(
+        "rated_torque_nm = 40.0   #",
+        "rated_torque_nm = 0.001  #",
+    ));
+    assert!(
+        msg.contains("ethercat.joint[0].torque_limit_nm") && msg.contains("32.767"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn interface_names_backends_and_joint_counts_are_checked() {
+    let msg = err_of(robot_with(
+        "interface = \"eth1\"",
+        "interface = \"an-interface-name-too-long\"",
+    ));
+    assert!(msg.contains("interface") && msg.contains("15"), "{msg}");
+    let msg = err_of(robot_with("interface = \"eth1\"", "interface = \"a/b\""));
+    assert!(msg.contains("interface"), "{msg}");
+    let msg = err_of(robot_with("backend = \"sim\"", "backend = \"canopen\""));
+    assert!(msg.contains("backend") && msg.contains("ethercat"), "{msg}");
+    // Three joints: cut the last table.
+    let body = embedded::ROBOT;
+    let last = body.rfind("[[ethercat.joint]]").unwrap();
+    let dir = write_dir(&[("robot.toml", &body[..last])]);
+    let msg = err_of(ConfigSource::open(Some(dir)).unwrap().robot());
+    assert!(
+        msg.contains("needs 4 [[ethercat.joint]]") && msg.contains("found 3"),
+        "{msg}"
+    );
+    // The EtherCAT backend without its table.
+    let start = body.find("\n[ethercat]\n").unwrap();
+    let cut = body[..start].replacen("backend = \"sim\"", "backend = \"ethercat\"", 1);
+    let dir = write_dir(&[("robot.toml", &cut)]);
+    let msg = err_of(ConfigSource::open(Some(dir)).unwrap().robot());
+    assert!(
+        msg.contains("key `ethercat`") && msg.contains("missing"),
+        "{msg}"
+    );
+    // Without the table, the simulator still loads (older robot.toml files).
+    let dir = write_dir(&[("robot.toml", &body[..start])]);
+    assert!(
+        ConfigSource::open(Some(dir))
+            .unwrap()
+            .robot()
+            .unwrap()
+            .ethercat
+            .is_none()
+    );
+}

@@ -1,0 +1,222 @@
+//! robot.toml's `[driver] backend` and `[ethercat]` table: which hardware the driver opens at
+//! start, and how each joint's motor is wired to its EtherCAT drive.
+
+use r4_cia402::JointDrive;
+use serde::{Deserialize, Deserializer};
+
+use crate::ConfigError;
+
+/// The robot the driver moves: its built-in simulator or EtherCAT drives.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    #[default]
+    Sim,
+    Ethercat,
+}
+
+impl Backend {
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Sim => "sim",
+            Backend::Ethercat => "ethercat",
+        }
+    }
+}
+
+impl std::str::FromStr for Backend {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Backend, String> {
+        match s {
+            "sim" => Ok(Backend::Sim),
+            "ethercat" => Ok(Backend::Ethercat),
+            _ => Err(format!("`{s}` is not a backend: sim or ethercat")),
+        }
+    }
+}
+
+/// A network interface name as the kernel takes it: 1 to 15 bytes (IFNAMSIZ − 1), no '/',
+/// no whitespace. Fixed-size so the robot's configuration stays `Copy`.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub struct IfName {
+    len: u8,
+    bytes: [u8; IfName::MAX],
+}
+
+impl IfName {
+    pub const MAX: usize = 15;
+
+    pub fn new(s: &str) -> Result<IfName, String> {
+        let ok = !s.is_empty()
+            && s.len() <= Self::MAX
+            && s != "."
+            && s != ".."
+            && s.bytes()
+                .all(|b| b.is_ascii_graphic() && b != b'/' && b != b':');
+        if !ok {
+            return Err(format!(
+                "`{s}` is not a network interface name: 1 to {} printable characters, no '/' or ':'",
+                Self::MAX
+            ));
+        }
+        let mut bytes = [0u8; Self::MAX];
+        bytes[..s.len()].copy_from_slice(s.as_bytes());
+        Ok(IfName {
+            len: s.len() as u8,
+            bytes,
+        })
+    }
+
+    pub fn as_str(&self) -> &str {
+        // Built from a &str of printable ASCII only.
+        std::str::from_utf8(&self.bytes[..self.len as usize]).unwrap_or("")
+    }
+}
+
+impl std::fmt::Debug for IfName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl std::fmt::Display for IfName {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl<'de> Deserialize<'de> for IfName {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<IfName, D::Error> {
+        let s = String::deserialize(d)?;
+        IfName::new(&s).map_err(serde::de::Error::custom)
+    }
+}
+
+/// One `[[ethercat.joint]]` table, in joint order (the first table is joint 1).
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointSection {
+    /// Position of the drive on the bus, 0 = first after the master.
+    pub slave: u16,
+    pub counts_per_rev: u32,
+    pub gear_ratio: f64,
+    /// The drive's rated torque 0x6076 at the motor, N·m.
+    pub rated_torque_nm: f64,
+    pub direction: i8,
+    /// Encoder counts at q = 0 (no homing: this comes from configuration).
+    pub offset_counts: i32,
+    /// The joint torque never commanded beyond, N·m (≤ limits.torque_nm).
+    pub torque_limit_nm: f64,
+}
+
+impl JointSection {
+    pub fn drive(&self) -> JointDrive {
+        JointDrive {
+            slave_position: self.slave,
+            counts_per_rev: self.counts_per_rev,
+            gear_ratio: self.gear_ratio,
+            rated_torque_nm: self.rated_torque_nm,
+            direction: self.direction,
+            offset_counts: self.offset_counts,
+            torque_limit_nm: self.torque_limit_nm,
+        }
+    }
+}
+
+/// The `[ethercat]` table.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EthercatSection {
+    /// The network interface the drives hang on (a raw socket is opened on it).
+    pub interface: IfName,
+    /// Each AL state transition of the bring-up (INIT → PRE-OP → SAFE-OP → OP) must finish
+    /// within this, ms.
+    pub state_timeout_ms: u64,
+    /// The drives' sync-manager watchdog in real time: with no process data for this long a
+    /// drive turns its torque off by itself, ms (0 = off; lockstep always turns it off, as the
+    /// driver waits for its controller there).
+    pub watchdog_ms: u64,
+    /// The four drives, in joint order.
+    #[serde(deserialize_with = "four_joints")]
+    pub joint: [JointSection; 4],
+}
+
+/// Bounds of the `[ethercat]` values.
+pub const MAX_STATE_TIMEOUT_MS: u64 = 60_000;
+/// The ESC's watchdog register holds 16 bits of 100 µs (with the usual divider): 6.5 s.
+pub const MAX_WATCHDOG_MS: u64 = 6_500;
+
+fn four_joints<'de, D: Deserializer<'de>>(d: D) -> Result<[JointSection; 4], D::Error> {
+    let v = Vec::<JointSection>::deserialize(d)?;
+    let n = v.len();
+    v.try_into().map_err(|_| {
+        serde::de::Error::custom(format!(
+            "needs 4 [[ethercat.joint]] tables, one per joint in joint order; found {n}"
+        ))
+    })
+}
+
+impl EthercatSection {
+    /// The drives, joint i ↔ the slave at `joints()[i].slave_position`.
+    pub fn joints(&self) -> [JointDrive; 4] {
+        self.joint.map(|j| j.drive())
+    }
+}
+
+/// Checks the `[ethercat]` table against the robot's own torque limit.
+pub(crate) fn validate(e: &EthercatSection, torque_nm: f64, f: &str) -> Result<(), ConfigError> {
+    let err = |key: String, message: String| ConfigError {
+        file: f.into(),
+        key: Some(key),
+        message,
+    };
+    if !(1..=MAX_STATE_TIMEOUT_MS).contains(&e.state_timeout_ms) {
+        return Err(err(
+            "ethercat.state_timeout_ms".into(),
+            format!(
+                "{} is out of range: must be in 1..={MAX_STATE_TIMEOUT_MS}",
+                e.state_timeout_ms
+            ),
+        ));
+    }
+    if e.watchdog_ms > MAX_WATCHDOG_MS {
+        return Err(err(
+            "ethercat.watchdog_ms".into(),
+            format!(
+                "{} is out of range: must be in 0..={MAX_WATCHDOG_MS}",
+                e.watchdog_ms
+            ),
+        ));
+    }
+    for (i, j) in e.joint.iter().enumerate() {
+        if let Err(bad) = j.drive().validate() {
+            let key = match bad.field {
+                "slave_position" => "slave",
+                other => other,
+            };
+            return Err(err(
+                format!("ethercat.joint[{i}].{key}"),
+                format!("{} is out of range: {}", bad.value, bad.allowed),
+            ));
+        }
+        if j.torque_limit_nm > torque_nm {
+            return Err(err(
+                format!("ethercat.joint[{i}].torque_limit_nm"),
+                format!(
+                    "{} is out of range: must not exceed limits.torque_nm = {torque_nm}",
+                    j.torque_limit_nm
+                ),
+            ));
+        }
+        if let Some(k) = e.joint[..i].iter().position(|o| o.slave == j.slave) {
+            return Err(err(
+                format!("ethercat.joint[{i}].slave"),
+                format!(
+                    "{} is taken by ethercat.joint[{k}]: each joint has its own drive",
+                    j.slave
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
