@@ -284,6 +284,51 @@ pub mod driver_mode {
     }
 }
 
+/// Codes of [`DriverStatus::backend`].
+pub mod backend {
+    pub const SIM: u64 = 0;
+    pub const ETHERCAT: u64 = 1;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            SIM => "sim",
+            ETHERCAT => "ethercat",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Codes of [`DriverStatus::fault_kind`].
+pub mod fault_kind {
+    pub const NONE: u64 = 0;
+    /// The working counter came back short (a slave and those after it are gone).
+    pub const WORKING_COUNTER: u64 = 1;
+    /// Process-data frames stopped coming back.
+    pub const LOST_FRAMES: u64 = 2;
+    /// A drive reports a fault (code = its 0x603F).
+    pub const DRIVE_FAULT: u64 = 3;
+    /// A drive left Operation Enabled by itself (code = its statusword).
+    pub const DRIVE_DISABLED: u64 = 4;
+    /// A slave left OP (code = AL state).
+    pub const AL_STATE: u64 = 5;
+    /// The simulated robot left its workspace.
+    pub const LEFT_WORKSPACE: u64 = 16;
+    pub const OTHER: u64 = 17;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            NONE => "none",
+            WORKING_COUNTER => "working counter short (link down)",
+            LOST_FRAMES => "frames lost",
+            DRIVE_FAULT => "drive fault",
+            DRIVE_DISABLED => "drive disabled itself",
+            AL_STATE => "slave left OP",
+            LEFT_WORKSPACE => "left the workspace",
+            _ => "other",
+        }
+    }
+}
+
 /// Codes of [`DriverStatus::fallback`].
 pub mod fallback {
     /// A controller's commands are applied.
@@ -314,7 +359,7 @@ pub mod fallback {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
-#[cfg_attr(feature = "ipc", type_name("r4.DriverStatus.v1"))]
+#[cfg_attr(feature = "ipc", type_name("r4.DriverStatus.v2"))]
 pub struct DriverStatus {
     pub tick: u64,
     pub t: f64,
@@ -349,6 +394,20 @@ pub struct DriverStatus {
     pub max_tracking_step_nm: f64,
     /// Ticks from the active controller's loss (death or missed deadlines) to the hold.
     pub last_loss_to_hold_ticks: u64,
+    /// [`backend`] code: the robot the driver moves.
+    pub backend: u64,
+    /// Fieldbus counters since the driver started (zero for the simulator): slaves on the
+    /// bus, process-data exchanges, exchanges with a short working counter or no answer,
+    /// faults reported.
+    pub bus_slaves: u64,
+    pub bus_cycles: u64,
+    pub bus_wkc_errors: u64,
+    pub bus_faults: u64,
+    /// The robot's fault (with `fallback` = FAULT): [`fault_kind`] code, the slave's position
+    /// on the bus, and the kind's code (a drive's 0x603F, an AL status, a working counter).
+    pub fault_kind: u64,
+    pub fault_slave: u64,
+    pub fault_code: u64,
     pub n_controllers: u64,
     pub controllers: [ControllerEntry; MAX_CONTROLLERS],
 }
@@ -472,7 +531,9 @@ const _: () = assert!(std::mem::size_of::<Truth>() == 8 * (2 + 3 + 3 + 4 + 3));
 const _: () = assert!(std::mem::size_of::<ControllerEntry>() == 8 * 5 + NAME_LEN);
 const _: () = assert!(
     std::mem::size_of::<DriverStatus>()
-        == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4) + 3 * NAME_LEN + MAX_CONTROLLERS * (8 * 5 + NAME_LEN)
+        == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4 + 8)
+            + 3 * NAME_LEN
+            + MAX_CONTROLLERS * (8 * 5 + NAME_LEN)
 );
 const _: () = assert!(std::mem::size_of::<LoggerStatus>() == 8 * 16);
 const _: () = assert!(

@@ -27,6 +27,129 @@ pub trait Hardware: Send {
             "this robot cannot change its payload on command",
         ))
     }
+    /// A fieldbus backend's counters (None for a simulator).
+    fn bus(&self) -> Option<BusCounters> {
+        None
+    }
+    /// Brings the robot to a safe, powerless state before the driver exits (drives to switch
+    /// on disabled, then the bus out of OP). Nothing to do for a simulator.
+    fn shutdown(&mut self) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+impl<H: Hardware + ?Sized> Hardware for Box<H> {
+    fn read(&mut self) -> Vector4<f64> {
+        (**self).read()
+    }
+    fn write(&mut self, torque: &Vector4<f64>) -> Result<(), PlantError> {
+        (**self).write(torque)
+    }
+    fn truth(&self) -> Option<Truth> {
+        (**self).truth()
+    }
+    fn gripper(&mut self, event: u64) {
+        (**self).gripper(event)
+    }
+    fn set_payload(&mut self, kg: f64) -> Result<(), PlantError> {
+        (**self).set_payload(kg)
+    }
+    fn bus(&self) -> Option<BusCounters> {
+        (**self).bus()
+    }
+    fn shutdown(&mut self) -> Result<(), String> {
+        (**self).shutdown()
+    }
+}
+
+/// What a fieldbus backend counts since it started.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct BusCounters {
+    /// Slaves (drives) found on the bus.
+    pub slaves: u64,
+    /// Process-data exchanges made in ticks.
+    pub cycles: u64,
+    /// Exchanges whose working counter was short (or whose frame did not come back).
+    pub wkc_errors: u64,
+    /// Faults reported to the driver.
+    pub faults: u64,
+}
+
+/// What went wrong on the bus, and where: the driver's fault, shown by `r4 status`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BusFault {
+    /// Position of the slave on the bus (0 = first after the master).
+    pub slave: u16,
+    pub kind: BusFaultKind,
+    /// The kind's code: 0x603F for a drive fault, the AL status code, the statusword, or the
+    /// working counter received.
+    pub code: u32,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BusFaultKind {
+    /// The working counter came back short: this slave and the ones after it did not process
+    /// the frame (link down); `code` is the counter received.
+    WorkingCounter = r4_bus::fault_kind::WORKING_COUNTER as isize,
+    /// Frames did not come back at all, several ticks in a row; `code` is how many.
+    LostFrames = r4_bus::fault_kind::LOST_FRAMES as isize,
+    /// The drive reports a fault; `code` is its error code 0x603F.
+    DriveFault = r4_bus::fault_kind::DRIVE_FAULT as isize,
+    /// The drive left Operation Enabled by itself; `code` is its statusword.
+    DriveDisabled = r4_bus::fault_kind::DRIVE_DISABLED as isize,
+    /// The slave left OP; `code` is its AL state (low byte) and AL status code (high 16 bits).
+    AlState = r4_bus::fault_kind::AL_STATE as isize,
+}
+
+impl BusFaultKind {
+    pub fn from_code(c: u64) -> Option<BusFaultKind> {
+        use BusFaultKind::*;
+        [
+            WorkingCounter,
+            LostFrames,
+            DriveFault,
+            DriveDisabled,
+            AlState,
+        ]
+        .into_iter()
+        .find(|k| *k as u64 == c)
+    }
+}
+
+impl std::fmt::Display for BusFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = self.slave;
+        match self.kind {
+            BusFaultKind::WorkingCounter => write!(
+                f,
+                "slave {s} and the slaves after it stopped answering (working counter {})",
+                self.code
+            ),
+            BusFaultKind::LostFrames => write!(
+                f,
+                "process-data frames stopped coming back ({} in a row; first missing slave {s})",
+                self.code
+            ),
+            BusFaultKind::DriveFault => {
+                write!(
+                    f,
+                    "drive at slave {s} is in fault: error code {:#06x}",
+                    self.code
+                )
+            }
+            BusFaultKind::DriveDisabled => write!(
+                f,
+                "drive at slave {s} left Operation Enabled by itself (statusword {:#06x})",
+                self.code
+            ),
+            BusFaultKind::AlState => write!(
+                f,
+                "slave {s} left OP: AL state {:#04x}, AL status code {:#06x}",
+                self.code & 0xFF,
+                self.code >> 16
+            ),
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -35,6 +158,8 @@ pub enum PlantError {
     LeftWorkspace(KinError),
     Unsupported(&'static str),
     BadValue(String),
+    /// A fieldbus backend lost its drives, or a drive faulted.
+    Bus(BusFault),
 }
 
 impl std::fmt::Display for PlantError {
@@ -45,11 +170,23 @@ impl std::fmt::Display for PlantError {
             }
             PlantError::Unsupported(s) => f.write_str(s),
             PlantError::BadValue(s) => f.write_str(s),
+            PlantError::Bus(b) => write!(f, "EtherCAT: {b}"),
         }
     }
 }
 
 impl std::error::Error for PlantError {}
+
+impl PlantError {
+    /// The fault as DriverStatus carries it: ([`r4_bus::fault_kind`] code, slave, code).
+    pub fn status_codes(&self) -> (u64, u64, u64) {
+        match self {
+            PlantError::Bus(b) => (b.kind as u64, b.slave as u64, b.code as u64),
+            PlantError::LeftWorkspace(_) => (r4_bus::fault_kind::LEFT_WORKSPACE, 0, 0),
+            _ => (r4_bus::fault_kind::OTHER, 0, 0),
+        }
+    }
+}
 
 /// Smoothed Coulomb plus viscous joint friction, per joint: F = F_c·tanh(q̇/ε) + F_v·q̇.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -856,7 +856,23 @@ impl<H: Hardware> DriverCore<H> {
             n += 1;
         }
         s.n_controllers = n as u64;
+        if let Some(b) = self.hw.bus() {
+            s.backend = r4_bus::backend::ETHERCAT;
+            s.bus_slaves = b.slaves;
+            s.bus_cycles = b.cycles;
+            s.bus_wkc_errors = b.wkc_errors;
+            s.bus_faults = b.faults;
+        }
+        if let Some(f) = &self.fault {
+            (s.fault_kind, s.fault_slave, s.fault_code) = f.status_codes();
+        }
         s
+    }
+
+    /// Brings the robot to its safe, powerless state before the driver exits (the hardware's
+    /// own shutdown: drives disabled, bus out of OP).
+    pub fn shutdown_hardware(&mut self) -> Result<(), String> {
+        self.hw.shutdown()
     }
 
     /// Marks controllers not heard from in `window` ticks as lost (real time, from the loop).
