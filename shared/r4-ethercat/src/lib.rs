@@ -1,0 +1,350 @@
+//! The EtherCAT backend of r4's driver: four CiA 402 drives in cyclic synchronous torque mode
+//! (CST, mode 10), behind [`r4_plant::Hardware`], through the `ethercrab` MainDevice.
+//!
+//! - [`Drives::open`] brings the bus up (INIT → PRE-OP → SAFE-OP → OP, each transition bounded
+//!   by `state_timeout`), checks that every configured drive is there and maps CST process
+//!   data, sets the drives' sync-manager watchdog, and enables the drives (shutdown, switch on,
+//!   enable operation; a drive in fault is reset only when the operator asked).
+//! - Each [`Hardware::write`] is one process-data exchange (one LRW frame), inside the tick:
+//!   set-points out, encoders in, the working counter and every drive's statusword checked.
+//! - A short working counter, frames that stop coming back, a slave that leaves OP, a drive
+//!   fault or a drive that disables itself: [`PlantError::Bus`] names the slave and the code;
+//!   from then on the drives are commanded to quick stop (on a bus that still works), and the
+//!   drives' own watchdog turns their torque off if the bus does not.
+//! - [`Hardware::shutdown`] brings the drives to switch on disabled, then the bus out of OP.
+//!
+//! The frames go out through our own raw socket on the calling thread ([`link`]).
+
+mod bringup;
+mod link;
+pub mod socket;
+
+use std::time::{Duration, Instant};
+
+use ethercrab::subdevice_group::Op;
+use ethercrab::{DefaultLock, MainDevice, SubDeviceGroup};
+use r4_cia402::{Controlword, GRIPPER_OUTPUT, JointDrive, MODE_CST, PowerState, RxPdo, TxPdo};
+use r4_model::Vector4;
+use r4_plant::{BusCounters, BusFault, BusFaultKind, Hardware, PlantError};
+
+use crate::link::Link;
+
+pub use bringup::BringUpError;
+
+/// Slaves a bus may hold (ethercrab wants a power of two).
+pub const MAX_SLAVES: usize = 8;
+/// Process-data image: 4 × (9 output + 15 input bytes) = 96, with room.
+pub const PDI_LEN: usize = 128;
+/// Working counter of one LRW that every drive answered: +1 read (inputs) +2 write (outputs).
+pub const WKC_PER_DRIVE: u16 = 3;
+/// Exchanges in a row whose frame did not come back before that is a fault (one or two lost
+/// frames happen on a real wire; the drives hold their set-point meanwhile).
+pub const LOST_FRAMES_TO_FAULT: u32 = 3;
+
+type OpGroup = SubDeviceGroup<MAX_SLAVES, PDI_LEN, DefaultLock, Op>;
+
+/// How to open the bus.
+#[derive(Clone, Debug)]
+pub struct Options {
+    pub interface: String,
+    /// Joint i's drive (its `slave_position` says where it is on the bus).
+    pub joints: [JointDrive; 4],
+    /// Each AL state transition must finish within this.
+    pub state_timeout: Duration,
+    /// The drives' sync-manager watchdog; `None` turns it off (lockstep).
+    pub watchdog: Option<Duration>,
+    /// A frame not back within this is lost.
+    pub pdu_timeout: Duration,
+    /// Reset a drive found in fault at start (only when the operator asked for it).
+    pub reset_faults: bool,
+}
+
+/// The four drives on the bus, in OP and enabled.
+pub struct Drives {
+    md: &'static MainDevice<'static>,
+    group: Option<OpGroup>,
+    link: Link,
+    opts: Options,
+    q: Vector4<f64>,
+    inputs: [TxPdo; 4],
+    gripping: bool,
+    counters: BusCounters,
+    fault: Option<BusFault>,
+    lost_in_row: u32,
+}
+
+impl Drives {
+    /// Brings the bus up and enables the drives; the error names the slave and the state it
+    /// stuck in, or what is missing.
+    pub fn open(opts: Options) -> Result<Drives, BringUpError> {
+        let (md, group, link) = bringup::bring_up(&opts)?;
+        let mut d = Drives {
+            md,
+            group: Some(group),
+            link,
+            counters: BusCounters {
+                slaves: 4,
+                ..Default::default()
+            },
+            opts,
+            q: Vector4::zeros(),
+            inputs: [TxPdo::default(); 4],
+            gripping: false,
+            fault: None,
+            lost_in_row: 0,
+        };
+        d.enable()?;
+        Ok(d)
+    }
+
+    /// The latest statusword, encoder and error code of each joint's drive.
+    pub fn inputs(&self) -> &[TxPdo; 4] {
+        &self.inputs
+    }
+
+    pub fn fault(&self) -> Option<BusFault> {
+        self.fault
+    }
+
+    /// Shutdown, switch on, enable operation, one step per exchange, until every drive is in
+    /// Operation Enabled in CST; at most 100 exchanges.
+    fn enable(&mut self) -> Result<(), BringUpError> {
+        for _ in 0..100 {
+            let mut all = true;
+            let mut cw = [Controlword::DisableVoltage; 4];
+            for (i, tx) in self.inputs.iter().enumerate() {
+                let state = PowerState::from_statusword(tx.statusword)
+                    .unwrap_or(PowerState::NotReadyToSwitchOn);
+                if state == PowerState::Fault && !self.opts.reset_faults {
+                    return Err(BringUpError::DriveInFault {
+                        slave: self.opts.joints[i].slave_position,
+                        joint: i + 1,
+                        code: tx.error_code,
+                    });
+                }
+                all &= state == PowerState::OperationEnabled && tx.mode_display == MODE_CST;
+                cw[i] = r4_cia402::next_controlword(state, self.opts.reset_faults);
+            }
+            if all {
+                return Ok(());
+            }
+            self.set_outputs(cw.map(|c| c.bits()), [0; 4]);
+            match self.exchange() {
+                Ok(()) => {}
+                Err(f) => return Err(BringUpError::Bus(f)),
+            }
+        }
+        let (i, tx) = self
+            .inputs
+            .iter()
+            .enumerate()
+            .find(|(_, t)| {
+                PowerState::from_statusword(t.statusword) != Some(PowerState::OperationEnabled)
+            })
+            .unwrap_or((0, &self.inputs[0]));
+        Err(BringUpError::NotEnabled {
+            slave: self.opts.joints[i].slave_position,
+            joint: i + 1,
+            statusword: tx.statusword,
+        })
+    }
+
+    fn set_outputs(&mut self, controlwords: [u16; 4], torque_pm: [i16; 4]) {
+        let Some(group) = &self.group else { return };
+        for (i, j) in self.opts.joints.iter().enumerate() {
+            let rx = RxPdo {
+                controlword: controlwords[i],
+                mode: MODE_CST,
+                target_torque: torque_pm[i],
+                digital_outputs: if i == 0 && self.gripping {
+                    GRIPPER_OUTPUT
+                } else {
+                    0
+                },
+            };
+            let mut b = [0u8; RxPdo::LEN];
+            rx.pack(&mut b);
+            if let Ok(sd) = group.subdevice(self.md, j.slave_position as usize) {
+                let mut out = sd.outputs_raw_mut();
+                if out.len() >= RxPdo::LEN {
+                    out[..RxPdo::LEN].copy_from_slice(&b);
+                }
+            }
+        }
+    }
+
+    /// One process-data exchange; checks the working counter and the drives' states.
+    fn exchange(&mut self) -> Result<(), BusFault> {
+        let Some(group) = &self.group else {
+            return Err(self.fault.unwrap_or(BusFault {
+                slave: 0,
+                kind: BusFaultKind::AlState,
+                code: 0,
+            }));
+        };
+        let deadline = Instant::now() + self.opts.pdu_timeout * 2;
+        let expected = WKC_PER_DRIVE * self.opts.joints.len() as u16;
+        let r = self.link.run(group.tx_rx(self.md), deadline);
+        let response = match r {
+            Some(Ok(resp)) => resp,
+            Some(Err(ethercrab::error::Error::WorkingCounter { received, .. })) => {
+                self.counters.wkc_errors += 1;
+                return Err(self.short_wkc(received));
+            }
+            _ => {
+                // Timed out (or could not be sent): the frame did not come back.
+                self.counters.wkc_errors += 1;
+                self.lost_in_row += 1;
+                if self.lost_in_row >= LOST_FRAMES_TO_FAULT {
+                    return Err(BusFault {
+                        slave: 0,
+                        kind: BusFaultKind::LostFrames,
+                        code: self.lost_in_row,
+                    });
+                }
+                return Ok(());
+            }
+        };
+        self.lost_in_row = 0;
+        if response.working_counter < expected {
+            self.counters.wkc_errors += 1;
+            return Err(self.short_wkc(response.working_counter));
+        }
+        for (pos, state) in response.subdevice_states.iter().enumerate() {
+            if *state != ethercrab::SubDeviceState::Op {
+                return Err(BusFault {
+                    slave: pos as u16,
+                    kind: BusFaultKind::AlState,
+                    code: u8::from(*state) as u32,
+                });
+            }
+        }
+        self.read_inputs();
+        Ok(())
+    }
+
+    /// A short working counter: on a line, every drive answers 3, so the first silent slave
+    /// is at received / 3.
+    fn short_wkc(&self, received: u16) -> BusFault {
+        BusFault {
+            slave: received / WKC_PER_DRIVE,
+            kind: BusFaultKind::WorkingCounter,
+            code: received as u32,
+        }
+    }
+
+    fn read_inputs(&mut self) {
+        let Some(group) = &self.group else { return };
+        for (i, j) in self.opts.joints.iter().enumerate() {
+            if let Ok(sd) = group.subdevice(self.md, j.slave_position as usize) {
+                let inp = sd.inputs_raw();
+                if inp.len() >= TxPdo::LEN {
+                    let mut b = [0u8; TxPdo::LEN];
+                    b.copy_from_slice(&inp[..TxPdo::LEN]);
+                    self.inputs[i] = TxPdo::unpack(&b);
+                }
+            }
+            self.q[i] = j.counts_to_rad(self.inputs[i].position);
+        }
+    }
+
+    /// The drives' own report: a fault bit with its error code, or a drive that is no longer
+    /// in Operation Enabled.
+    fn check_drives(&self) -> Result<(), BusFault> {
+        for (i, tx) in self.inputs.iter().enumerate() {
+            let slave = self.opts.joints[i].slave_position;
+            match PowerState::from_statusword(tx.statusword) {
+                Some(PowerState::OperationEnabled) => {}
+                Some(PowerState::Fault) | Some(PowerState::FaultReactionActive) => {
+                    return Err(BusFault {
+                        slave,
+                        kind: BusFaultKind::DriveFault,
+                        code: tx.error_code as u32,
+                    });
+                }
+                _ => {
+                    return Err(BusFault {
+                        slave,
+                        kind: BusFaultKind::DriveDisabled,
+                        code: tx.statusword as u32,
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn record(&mut self, f: BusFault) -> PlantError {
+        if self.fault.is_none() {
+            self.fault = Some(f);
+            self.counters.faults += 1;
+        }
+        PlantError::Bus(self.fault.unwrap_or(f))
+    }
+
+    fn shutdown_bus(&mut self) -> Result<(), String> {
+        if self.group.is_none() {
+            return Ok(());
+        }
+        // Disable voltage until every reachable drive reports switch on disabled.
+        for _ in 0..100 {
+            self.set_outputs([Controlword::DisableVoltage.bits(); 4], [0; 4]);
+            let ok = self.exchange().is_ok();
+            let all_off = self.inputs.iter().all(|t| {
+                PowerState::from_statusword(t.statusword) == Some(PowerState::SwitchOnDisabled)
+            });
+            if all_off || !ok {
+                break;
+            }
+        }
+        let group = self.group.take().expect("checked above");
+        bringup::leave_op(self.md, &mut self.link, group, self.opts.state_timeout)
+    }
+}
+
+impl Hardware for Drives {
+    fn read(&mut self) -> Vector4<f64> {
+        self.q
+    }
+
+    fn write(&mut self, torque: &Vector4<f64>) -> Result<(), PlantError> {
+        self.counters.cycles += 1;
+        if self.fault.is_some() {
+            // Quick stop on a bus that still works; torque zero either way.
+            self.set_outputs([Controlword::QuickStop.bits(); 4], [0; 4]);
+            let _ = self.exchange();
+            return Err(self.record(self.fault.expect("checked")));
+        }
+        let mut pm = [0i16; 4];
+        for (i, j) in self.opts.joints.iter().enumerate() {
+            pm[i] = j.nm_to_permille(torque[i]);
+        }
+        self.set_outputs([Controlword::EnableOperation.bits(); 4], pm);
+        match self.exchange().and_then(|_| self.check_drives()) {
+            Ok(()) => Ok(()),
+            Err(f) => Err(self.record(f)),
+        }
+    }
+
+    fn gripper(&mut self, event: u64) {
+        match event {
+            r4_bus::gripper::PICK => self.gripping = true,
+            r4_bus::gripper::PLACE => self.gripping = false,
+            _ => {}
+        }
+    }
+
+    fn bus(&self) -> Option<BusCounters> {
+        Some(self.counters)
+    }
+
+    fn shutdown(&mut self) -> Result<(), String> {
+        self.shutdown_bus()
+    }
+}
+
+impl Drop for Drives {
+    fn drop(&mut self) {
+        let _ = self.shutdown_bus();
+    }
+}
