@@ -20,7 +20,7 @@ use r4_bus::{
     driver_mode, refusal, request_kind,
 };
 use r4_daemon::{CommonArgs, epoch_now, stop_requested};
-use r4_plant::SimPlant;
+use r4_plant::{Hardware, SimPlant};
 use r4_rt::{LatencyHistogram, Pacer};
 use r4_stack::driver::{DriverCore, SwapRefusal};
 use r4_stack::sim::{driver_options, schedule};
@@ -33,6 +33,9 @@ enum Mode {
     /// Wake at absolute deadlines on CLOCK_MONOTONIC; a late command is a counted miss.
     Realtime,
 }
+
+/// The robot behind the driver, chosen at start: the simulator or EtherCAT drives.
+type Robot = Box<dyn Hardware>;
 
 #[derive(Parser)]
 #[command(name = "r4-driver", version, about = "r4 driver: clock, robot, safety")]
@@ -78,6 +81,15 @@ struct Args {
     /// plots them).
     #[arg(long)]
     histograms_out: Option<std::path::PathBuf>,
+    /// The robot to move, instead of robot.toml's `[driver] backend`: sim or ethercat.
+    #[arg(long)]
+    backend: Option<r4_config::Backend>,
+    /// The EtherCAT network interface, instead of robot.toml's `[ethercat] interface`.
+    #[arg(long)]
+    ethercat_interface: Option<String>,
+    /// Reset drives found in fault at start (an operator's decision, after checking them).
+    #[arg(long)]
+    reset_drive_faults: bool,
 }
 
 // One thread-local increment per allocation, then the system allocator: the control loop's
@@ -98,7 +110,7 @@ fn name(s: &str) -> Result<Name, String> {
 
 /// Everything the loop touches, built before the first tick.
 struct Driver {
-    core: DriverCore<SimPlant>,
+    core: DriverCore<Robot>,
     states: r4_bus::Publisher<State>,
     statuses: r4_bus::Publisher<DriverStatus>,
     /// Every tick, batched, for the logger, recorders and monitors.
@@ -176,13 +188,13 @@ fn build_core(
     a: &Args,
     robot: &r4_config::RobotConfig,
     scenario: &r4_config::Scenario,
-) -> Result<DriverCore<SimPlant>, String> {
+) -> Result<DriverCore<Robot>, String> {
     let mut swaps = Vec::new();
     if let (Some(to), Some(t)) = (&a.swap_to, a.swap_at_tick) {
         swaps.push((t, to.clone(), a.blend_ticks));
     }
     let sched = schedule(scenario, &swaps)?;
-    let plant = SimPlant::new(scenario.plant_params(robot)).map_err(|e| e.to_string())?;
+    let plant = open_robot(a, robot, scenario)?;
     let mode = match a.mode {
         Mode::Lockstep => driver_mode::LOCKSTEP,
         Mode::Realtime => driver_mode::REALTIME,
@@ -209,12 +221,60 @@ fn build_core(
     Ok(core)
 }
 
+/// The simulated robot, or the EtherCAT drives brought up and enabled.
+fn open_robot(
+    a: &Args,
+    robot: &r4_config::RobotConfig,
+    scenario: &r4_config::Scenario,
+) -> Result<Robot, String> {
+    let backend = a.backend.unwrap_or(robot.driver.backend);
+    match backend {
+        r4_config::Backend::Sim => {
+            let plant = SimPlant::new(scenario.plant_params(robot)).map_err(|e| e.to_string())?;
+            Ok(Box::new(plant))
+        }
+        r4_config::Backend::Ethercat => {
+            let e = robot.ethercat.ok_or(
+                "backend ethercat: robot.toml has no [ethercat] table (interface and drives)",
+            )?;
+            let interface = match &a.ethercat_interface {
+                Some(i) => r4_config::IfName::new(i)?.to_string(),
+                None => e.interface.to_string(),
+            };
+            let opts = r4_ethercat::Options {
+                interface,
+                joints: e.joints(),
+                state_timeout: Duration::from_millis(e.state_timeout_ms),
+                // Lockstep waits for its controller as long as it must: no watchdog there.
+                watchdog: (a.mode == Mode::Realtime && e.watchdog_ms > 0)
+                    .then(|| Duration::from_millis(e.watchdog_ms)),
+                pdu_timeout: match a.mode {
+                    Mode::Lockstep => LOCKSTEP_PDU_TIMEOUT,
+                    Mode::Realtime => REALTIME_PDU_TIMEOUT,
+                },
+                reset_faults: a.reset_drive_faults,
+            };
+            let drives = r4_ethercat::Drives::open(opts).map_err(|e| e.to_string())?;
+            info!(
+                interface = %e.interface,
+                "EtherCAT: 4 drives in OP, enabled in cyclic synchronous torque mode"
+            );
+            Ok(Box::new(drives))
+        }
+    }
+}
+
+/// A process-data frame not back within this is lost (chosen: lockstep must not depend on
+/// timing, so it waits long; real time cannot wait past a few ticks).
+const LOCKSTEP_PDU_TIMEOUT: Duration = Duration::from_millis(100);
+const REALTIME_PDU_TIMEOUT: Duration = Duration::from_millis(1);
+
 /// The driver's ports and loop state around `core`.
 fn open_driver(
     a: &Args,
     robot: &r4_config::RobotConfig,
     bus: &Bus,
-    core: DriverCore<SimPlant>,
+    core: DriverCore<Robot>,
     control: control::Relay,
     events: r4_daemon::events::EventSender<events::DriverEvent>,
 ) -> Result<Driver, String> {
@@ -279,6 +339,10 @@ fn finish(d: &mut Driver, a: &Args, loop_ok: bool) -> Result<(), String> {
     if let Some(path) = &a.histograms_out {
         write_histograms(path, d)
             .map_err(|e| format!("cannot write the histograms to {}: {e}", path.display()))?;
+    }
+    // Drives to switch on disabled, then the bus out of OP (nothing for the simulator).
+    if let Err(e) = d.core.shutdown_hardware() {
+        warn!("robot shutdown: {e}");
     }
     let st = d.core.status();
     info!(
@@ -408,7 +472,7 @@ fn housekeeping(d: &mut Driver, realtime: bool) -> Result<(), String> {
     publish_status(d)
 }
 
-fn answer(core: &mut DriverCore<SimPlant>, st: &DriverStatus, req: Request) -> ControlResponse {
+fn answer(core: &mut DriverCore<Robot>, st: &DriverStatus, req: Request) -> ControlResponse {
     match req {
         Request::Status => ControlResponse::accepted(request_kind::STATUS, st, "ok"),
         Request::Swap { name, blend_ticks } => {
@@ -541,7 +605,7 @@ fn lockstep(
 }
 
 /// Controllers the core still waits for (in a fixed array: no allocation in the loop).
-fn missing(core: &DriverCore<SimPlant>) -> ([Name; r4_bus::MAX_CONTROLLERS], usize) {
+fn missing(core: &DriverCore<Robot>) -> ([Name; r4_bus::MAX_CONTROLLERS], usize) {
     let st = core.status();
     let mut out = [Name::NONE; r4_bus::MAX_CONTROLLERS];
     let mut n = 0;
