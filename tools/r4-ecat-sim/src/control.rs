@@ -1,0 +1,119 @@
+//! The fault-injection commands, as the control socket takes them (one per datagram) and as the
+//! command line gives them at start.
+//!
+//! ```text
+//! drop N              the next N frames are lost (no answer)
+//! fault SLAVE CODE    the drive faults: 0x603F = CODE (decimal or 0x hex), torque off
+//! link-down SLAVE     the link into SLAVE fails: it and the slaves after it see no frames
+//! link-up SLAVE       that link works again
+//! never-op SLAVE      SLAVE refuses SAFE-OP → OP (AL status code 0x0019)
+//! allow-op SLAVE      it no longer does
+//! status              counters and each slave's AL and drive state
+//! ```
+//!
+//! SLAVE is the position on the bus, 0 = first after the master.
+
+use crate::segment::Segment;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Request {
+    Drop(u64),
+    Fault { slave: usize, code: u16 },
+    LinkDown(usize),
+    LinkUp(usize),
+    NeverOp(usize),
+    AllowOp(usize),
+    Status,
+}
+
+/// The usage line of the control commands (for error replies).
+pub const USAGE: &str = "commands: drop N | fault SLAVE CODE | link-down SLAVE | link-up SLAVE \
+                         | never-op SLAVE | allow-op SLAVE | status";
+
+fn number(what: &str, s: Option<&str>) -> Result<u64, String> {
+    let s = s.ok_or_else(|| format!("missing {what}; {USAGE}"))?;
+    let parsed = match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
+        Some(hex) => u64::from_str_radix(hex, 16),
+        None => s.parse(),
+    };
+    parsed.map_err(|_| format!("{what} `{s}` is not a number"))
+}
+
+/// Parses one command line.
+pub fn parse(line: &str) -> Result<Request, String> {
+    let mut w = line.split_whitespace();
+    let verb = w.next().ok_or_else(|| format!("empty command; {USAGE}"))?;
+    let slave = |w: &mut std::str::SplitWhitespace| number("SLAVE", w.next()).map(|n| n as usize);
+    let r = match verb {
+        "drop" => Request::Drop(number("N", w.next())?),
+        "fault" => {
+            let slave = slave(&mut w)?;
+            let code = number("CODE", w.next())?;
+            let code = u16::try_from(code).map_err(|_| format!("CODE {code} is over 0xFFFF"))?;
+            Request::Fault { slave, code }
+        }
+        "link-down" => Request::LinkDown(slave(&mut w)?),
+        "link-up" => Request::LinkUp(slave(&mut w)?),
+        "never-op" => Request::NeverOp(slave(&mut w)?),
+        "allow-op" => Request::AllowOp(slave(&mut w)?),
+        "status" => Request::Status,
+        other => return Err(format!("unknown command `{other}`; {USAGE}")),
+    };
+    match w.next() {
+        Some(extra) => Err(format!("unexpected `{extra}` after `{verb}`; {USAGE}")),
+        None => Ok(r),
+    }
+}
+
+/// Carries a request out; the reply is "ok" (with the status for `status`) or the error.
+pub fn apply(seg: &mut Segment, r: Request) -> Result<String, String> {
+    match r {
+        Request::Drop(n) => seg.drop_frames(n),
+        Request::Fault { slave, code } => seg.fault(slave, code)?,
+        Request::LinkDown(s) => seg.set_link(s, false)?,
+        Request::LinkUp(s) => seg.set_link(s, true)?,
+        Request::NeverOp(s) => seg.never_op(s, true)?,
+        Request::AllowOp(s) => seg.never_op(s, false)?,
+        Request::Status => return Ok(format!("ok {}", seg.status())),
+    }
+    Ok("ok".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn commands_parse_with_decimal_and_hex_numbers() {
+        assert_eq!(parse("drop 3"), Ok(Request::Drop(3)));
+        assert_eq!(
+            parse("fault 2 0x2310"),
+            Ok(Request::Fault {
+                slave: 2,
+                code: 0x2310
+            })
+        );
+        assert_eq!(parse("  link-down 1 "), Ok(Request::LinkDown(1)));
+        assert_eq!(parse("link-up 1"), Ok(Request::LinkUp(1)));
+        assert_eq!(parse("never-op 0"), Ok(Request::NeverOp(0)));
+        assert_eq!(parse("status"), Ok(Request::Status));
+    }
+
+    #[test]
+    fn bad_commands_say_what_is_wrong() {
+        assert!(parse("").unwrap_err().contains("empty"));
+        assert!(
+            parse("reboot")
+                .unwrap_err()
+                .contains("unknown command `reboot`")
+        );
+        assert!(parse("drop").unwrap_err().contains("missing N"));
+        assert!(parse("drop x").unwrap_err().contains("`x` is not a number"));
+        assert!(
+            parse("fault 1 0x10000")
+                .unwrap_err()
+                .contains("over 0xFFFF")
+        );
+        assert!(parse("link-up 1 2").unwrap_err().contains("unexpected `2`"));
+    }
+}
