@@ -9,13 +9,19 @@
 //! - [`frame`]: EtherCAT frames and datagrams; [`segment`]: the line of slaves a frame passes,
 //!   with working counters, the physics step and the injected faults; [`control`]: the fault
 //!   commands.
+//! - [`server`]: the process (raw socket, control socket, capture); [`wire`]: a veth pair and
+//!   a network namespace to run it in ([`wire::VirtualWire`]).
 
 pub mod control;
 pub mod drive;
 pub mod esc;
 pub mod frame;
 pub mod pcap;
+pub mod rawsock;
 pub mod segment;
+pub mod server;
 pub mod sii;
+pub mod wire;
 
 pub use segment::{Segment, Verdict};
+pub use wire::VirtualWire;

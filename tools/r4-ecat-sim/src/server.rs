@@ -1,0 +1,200 @@
+//! The emulator's process: the segment built from the robot's configuration, served on a raw
+//! socket, with the control socket, the capture and the stop signals.
+
+use std::io::Write;
+use std::os::fd::AsRawFd;
+use std::os::unix::net::UnixDatagram;
+use std::path::PathBuf;
+use std::time::{Duration, Instant, SystemTime};
+
+use r4_config::ConfigSource;
+use r4_plant::SimPlant;
+
+use crate::control::{self, Request};
+use crate::pcap::Pcap;
+use crate::rawsock::RawSocket;
+use crate::segment::{Segment, Verdict};
+
+/// What the command line asks for.
+#[derive(Clone, Debug, Default)]
+pub struct Options {
+    pub interface: String,
+    pub config: Option<PathBuf>,
+    pub scenario: String,
+    pub slaves: usize,
+    pub pcap: Option<PathBuf>,
+    pub control: Option<PathBuf>,
+    /// Fault requests carried out before the first frame.
+    pub at_start: Vec<Request>,
+}
+
+/// The segment of the configured robot: its `[ethercat]` joints, the scenario's plant.
+pub fn build_segment(o: &Options) -> Result<Segment, String> {
+    let source = ConfigSource::open(o.config.clone()).map_err(|e| e.to_string())?;
+    let robot = source.robot().map_err(|e| e.to_string())?;
+    let ethercat = robot.ethercat.ok_or_else(|| {
+        format!(
+            "the robot configuration ({}) has no [ethercat] table: the drives' joints come from it",
+            source.origin("robot", "robot.toml")
+        )
+    })?;
+    let scenario = source
+        .scenario(&o.scenario, &robot)
+        .map_err(|e| e.to_string())?;
+    let plant = SimPlant::new(scenario.plant_params(&robot))
+        .map_err(|e| format!("scenario {}: {e}", o.scenario))?;
+    let mut seg = Segment::new(o.slaves, ethercat.joints(), plant)?;
+    for r in &o.at_start {
+        control::apply(&mut seg, *r)?;
+    }
+    Ok(seg)
+}
+
+struct Server {
+    seg: Segment,
+    sock: RawSocket,
+    control: Option<(UnixDatagram, PathBuf)>,
+    pcap: Option<Pcap<std::io::BufWriter<std::fs::File>>>,
+    start: Instant,
+    last_flush: Instant,
+}
+
+fn open_control(path: &PathBuf) -> Result<UnixDatagram, String> {
+    if path.exists() {
+        // A stale socket of an earlier run; anything else is not ours to remove.
+        let meta = std::fs::symlink_metadata(path).map_err(|e| e.to_string())?;
+        use std::os::unix::fs::FileTypeExt;
+        if !meta.file_type().is_socket() {
+            return Err(format!(
+                "--control {}: exists and is no socket",
+                path.display()
+            ));
+        }
+        let _ = std::fs::remove_file(path);
+    }
+    let s = UnixDatagram::bind(path)
+        .map_err(|e| format!("cannot bind the control socket {}: {e}", path.display()))?;
+    s.set_nonblocking(true).map_err(|e| e.to_string())?;
+    Ok(s)
+}
+
+/// Runs until SIGTERM or SIGINT; the capture is flushed before it returns.
+pub fn run(o: &Options) -> Result<(), String> {
+    let seg = build_segment(o)?;
+    r4_rt::signals::install()?;
+    let pcap = o.pcap.as_deref().map(Pcap::create).transpose()?;
+    let control = match &o.control {
+        Some(p) => Some((open_control(p)?, p.clone())),
+        None => None,
+    };
+    let sock = RawSocket::open(&o.interface)?;
+    let mut out = std::io::stdout();
+    let _ = writeln!(
+        out,
+        "r4-ecat-sim: ready on {} ({} drives)",
+        o.interface,
+        seg.len()
+    );
+    let _ = out.flush();
+    let mut s = Server {
+        seg,
+        sock,
+        control,
+        pcap,
+        start: Instant::now(),
+        last_flush: Instant::now(),
+    };
+    let result = s.serve();
+    if let Some(p) = &mut s.pcap {
+        p.flush().map_err(|e| format!("writing the capture: {e}"))?;
+    }
+    if let Some((_, path)) = &s.control {
+        let _ = std::fs::remove_file(path);
+    }
+    if let Some(e) = &s.seg.plant_error {
+        eprintln!("r4-ecat-sim: the plant stopped: {e}");
+    }
+    result
+}
+
+impl Server {
+    fn now_us(&self) -> u64 {
+        self.start.elapsed().as_micros() as u64
+    }
+
+    fn serve(&mut self) -> Result<(), String> {
+        let mut buf = vec![0u8; 9216];
+        while !r4_rt::signals::stop_requested() {
+            self.wait_readable();
+            while let Some(n) = self
+                .sock
+                .receive(&mut buf)
+                .map_err(|e| format!("receiving on {}: {e}", "the raw socket"))?
+            {
+                self.frame(&mut buf[..n])?;
+            }
+            self.control_requests();
+            self.seg.poll(self.now_us());
+            if self.last_flush.elapsed() > Duration::from_millis(200) {
+                if let Some(p) = &mut self.pcap {
+                    p.flush().map_err(|e| format!("writing the capture: {e}"))?;
+                }
+                self.last_flush = Instant::now();
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits up to 1 ms for a frame or a control datagram (a signal ends the wait early).
+    fn wait_readable(&self) {
+        let mut fds = vec![libc::pollfd {
+            fd: self.sock.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        }];
+        if let Some((c, _)) = &self.control {
+            fds.push(libc::pollfd {
+                fd: c.as_raw_fd(),
+                events: libc::POLLIN,
+                revents: 0,
+            });
+        }
+        // SAFETY: `fds` outlives the call and its length is passed.
+        unsafe {
+            libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, 1);
+        }
+    }
+
+    fn frame(&mut self, f: &mut [u8]) -> Result<(), String> {
+        let record = |p: &mut Option<Pcap<_>>, f: &[u8]| -> Result<(), String> {
+            match p {
+                Some(p) => p
+                    .record(f, SystemTime::now())
+                    .map_err(|e| format!("writing the capture: {e}")),
+                None => Ok(()),
+            }
+        };
+        record(&mut self.pcap, f)?;
+        let now = self.now_us();
+        if self.seg.process(f, now) == Verdict::Reply {
+            if let Err(e) = self.sock.send(f) {
+                eprintln!("r4-ecat-sim: sending a frame failed: {e}");
+            }
+            record(&mut self.pcap, f)?;
+        }
+        Ok(())
+    }
+
+    fn control_requests(&mut self) {
+        let Some((c, _)) = &self.control else { return };
+        let mut buf = [0u8; 512];
+        while let Ok((n, from)) = c.recv_from(&mut buf) {
+            let text = String::from_utf8_lossy(&buf[..n]);
+            let reply = control::parse(&text).and_then(|r| control::apply(&mut self.seg, r));
+            let reply = reply.unwrap_or_else(|e| format!("error: {e}"));
+            if let Some(path) = from.as_pathname() {
+                let _ = c.send_to(reply.as_bytes(), path);
+            }
+        }
+    }
+}
