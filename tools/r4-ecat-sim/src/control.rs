@@ -11,7 +11,8 @@
 //! status              counters and each slave's AL and drive state
 //! ```
 //!
-//! SLAVE is the position on the bus, 0 = first after the master.
+//! SLAVE is the position on the bus, 0 = first after the master. The answer goes to the
+//! sender's address: a client binds its own socket to a path to get it.
 
 use crate::segment::Segment;
 

@@ -11,6 +11,13 @@
 //! torque, the gripper output of joint 1's drive), the plant steps once, and the drives' inputs
 //! are refreshed before the slaves put them into the same datagram. So the master that writes
 //! τ_k in frame k reads q_{k+1} from it.
+//!
+//! That order is the one deliberate departure from a real segment, where each slave reads and
+//! writes as the frame passes it: here every logical datagram is written by all the slaves it
+//! reaches before any of them reads. The two agree unless a slave reads logical bytes that a
+//! slave before it wrote in the same datagram, or one slave maps the same byte for reading and
+//! writing (slave-to-slave copies through the logical image), which this segment does not
+//! model: its drives map their outputs and inputs to disjoint ranges.
 
 use std::collections::BTreeSet;
 

@@ -45,7 +45,7 @@ pub fn build_segment(o: &Options) -> Result<Segment, String> {
         .map_err(|e| format!("scenario {}: {e}", o.scenario))?;
     let mut seg = Segment::new(o.slaves, ethercat.joints(), plant)?;
     for r in &o.at_start {
-        control::apply(&mut seg, *r)?;
+        control::apply(&mut seg, *r).map_err(|e| format!("at start: {e}"))?;
     }
     Ok(seg)
 }
