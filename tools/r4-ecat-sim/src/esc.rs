@@ -176,7 +176,7 @@ impl Esc {
         e.put16(reg::AL_STATUS, AlState::Init as u16);
         // SII: 4-byte reads, 2 address bytes; the configuration area is loaded at power-on.
         e.put16(reg::SII_CONTROL, 0x0080);
-        e.sii_reload();
+        e.mem[reg::SII_CONTROL as usize + 1] |= e.sii_reload();
         e.set_links(false);
         e
     }

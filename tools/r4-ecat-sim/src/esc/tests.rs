@@ -255,3 +255,12 @@ fn watchdog_counts_from_entering_op_and_a_master_can_turn_it_off() {
     assert!(!e.check_watchdog(6_000));
     assert!(e.check_watchdog(6_001));
 }
+
+#[test]
+fn a_configuration_area_with_a_bad_crc_is_reported_and_not_loaded() {
+    let mut image = sii::image(&Identity::of_drive(0));
+    image[8] = 0x42; // alias changed, CRC not
+    let e = Esc::new(image);
+    assert_ne!(e.get16(reg::SII_CONTROL) & (1 << 11), 0, "checksum error");
+    assert_eq!(e.get16(reg::STATION_ALIAS), 0);
+}
