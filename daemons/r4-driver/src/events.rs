@@ -20,8 +20,14 @@ pub enum DriverEvent {
     },
     /// Auto-activation of the configured controller was scheduled.
     AutoActivate { at: u64, name: Name },
-    /// The robot faulted (the simulated plate left its workspace).
-    Fault { tick: u64 },
+    /// The robot faulted: the simulated plate left its workspace, or the bus lost a drive
+    /// (kind, slave and code as DriverStatus carries them).
+    Fault {
+        tick: u64,
+        kind: u64,
+        slave: u64,
+        code: u64,
+    },
 }
 
 impl LoopEvent for DriverEvent {
@@ -73,10 +79,25 @@ impl LoopEvent for DriverEvent {
             DriverEvent::AutoActivate { at, name } => {
                 format!("auto-activating {name} at tick {at}")
             }
-            DriverEvent::Fault { tick } => format!(
-                "tick {tick}: the robot faulted (the simulated plate left its workspace): holding \
-                 until the driver restarts"
-            ),
+            DriverEvent::Fault {
+                tick,
+                kind,
+                slave,
+                code,
+            } => {
+                let what = match kind {
+                    r4_bus::fault_kind::LEFT_WORKSPACE => {
+                        "the simulated plate left its workspace".to_string()
+                    }
+                    k => format!(
+                        "EtherCAT slave {slave}: {} (code {code:#x})",
+                        r4_bus::fault_kind::label(k)
+                    ),
+                };
+                format!(
+                    "tick {tick}: the robot faulted ({what}): holding until the driver restarts"
+                )
+            }
         }
     }
 }

@@ -248,7 +248,7 @@ fn open_robot(
                 // Lockstep waits for its controller as long as it must: no watchdog there.
                 watchdog: (a.mode == Mode::Realtime && e.watchdog_ms > 0)
                     .then(|| Duration::from_millis(e.watchdog_ms)),
-                pdu_timeout: match a.mode {
+                cycle_timeout: match a.mode {
                     Mode::Lockstep => LOCKSTEP_PDU_TIMEOUT,
                     Mode::Realtime => REALTIME_PDU_TIMEOUT,
                 },
@@ -431,9 +431,17 @@ fn note_transitions(d: &mut Driver) {
     if fb == fallback::NONE {
         d.last_active = d.core.active_name();
     }
-    if !d.fault_reported && d.core.fault().is_some() {
+    if !d.fault_reported
+        && let Some(f) = d.core.fault()
+    {
         d.fault_reported = true;
-        d.events.send(E::Fault { tick });
+        let (kind, slave, code) = f.status_codes();
+        d.events.send(E::Fault {
+            tick,
+            kind,
+            slave,
+            code,
+        });
     }
 }
 
@@ -529,6 +537,9 @@ fn lockstep(
     startup: Duration,
 ) -> Result<(), String> {
     r4_daemon::use_block_pool();
+    d.core
+        .start_hardware()
+        .map_err(|e| format!("starting the robot: {e}"))?;
     let timeout = Duration::from_millis(robot.driver.lockstep_timeout_ms);
     let mut announced = false;
     while !stop_requested() && ticks.is_none_or(|n| d.core.tick() < n) {
@@ -642,6 +653,10 @@ fn realtime(
         setup
     });
     r4_daemon::use_block_pool();
+    // The drives' watchdog starts now, not during the set-up above.
+    d.core
+        .start_hardware()
+        .map_err(|e| format!("starting the robot: {e}"))?;
     let period_ns = (robot.dt() * 1e9).round() as u64;
     let budget_ns = robot.driver.command_budget_us * 1000;
     let mut pacer = Pacer::new(period_ns, rt.spin_us * 1000);

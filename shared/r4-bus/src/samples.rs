@@ -408,6 +408,8 @@ pub struct DriverStatus {
     pub fault_kind: u64,
     pub fault_slave: u64,
     pub fault_code: u64,
+    /// The tick whose torque the robot could not take (the fault's first tick).
+    pub fault_tick: u64,
     pub n_controllers: u64,
     pub controllers: [ControllerEntry; MAX_CONTROLLERS],
 }
@@ -531,7 +533,7 @@ const _: () = assert!(std::mem::size_of::<Truth>() == 8 * (2 + 3 + 3 + 4 + 3));
 const _: () = assert!(std::mem::size_of::<ControllerEntry>() == 8 * 5 + NAME_LEN);
 const _: () = assert!(
     std::mem::size_of::<DriverStatus>()
-        == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4 + 8)
+        == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4 + 9)
             + 3 * NAME_LEN
             + MAX_CONTROLLERS * (8 * 5 + NAME_LEN)
 );

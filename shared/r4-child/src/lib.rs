@@ -69,6 +69,11 @@ impl Child {
         self.inner.id() as i32
     }
 
+    /// The child's standard output, when it was started with `Stdio::piped()` (once).
+    pub fn take_stdout(&mut self) -> Option<std::process::ChildStdout> {
+        self.inner.stdout.take()
+    }
+
     /// Sends `signal` unless the child has been reaped (its pid may then be another's).
     pub fn signal(&self, signal: libc::c_int) {
         if self.ended.is_none() {
@@ -164,6 +169,18 @@ impl ChildGroup {
         self.children
             .iter_mut()
             .find_map(|c| c.try_wait().map(|s| (c.label.clone(), s)))
+    }
+
+    /// Stops the child labelled `label` alone (SIGTERM, the grace period, SIGKILL), before the
+    /// others: one that still needs them to finish (a driver bringing its drives down over a
+    /// bus that an emulator serves). A sentence if it did not exit 0; nothing if no such child.
+    pub fn stop_first(&mut self, label: &str) -> Option<String> {
+        let c = self.children.iter_mut().find(|c| c.label == label)?;
+        match c.stop(self.grace) {
+            Ended::Exited(s) if s.success() => None,
+            Ended::Exited(s) => Some(format!("{label} exited with {s}")),
+            Ended::Killed => Some(format!("{label} did not stop on SIGTERM and was killed")),
+        }
     }
 
     /// SIGTERM to every child at once, then each gets the rest of the grace period before

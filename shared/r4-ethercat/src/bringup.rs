@@ -11,7 +11,7 @@ use r4_plant::BusFault;
 
 use crate::link::Link;
 use crate::socket::RawSocket;
-use crate::{MAX_SLAVES, OpGroup, Options, PDI_LEN};
+use crate::{BRING_UP_PDU_TIMEOUT, MAX_SLAVES, OpGroup, Options, PDI_LEN};
 
 /// Frames in flight at once, and the largest PDU payload (the EEPROM and PDI fit).
 const MAX_FRAMES: usize = 16;
@@ -100,9 +100,10 @@ struct Known {
     name: String,
 }
 
-pub(crate) fn bring_up(
-    o: &Options,
-) -> Result<(&'static MainDevice<'static>, OpGroup, Link), BringUpError> {
+/// The bus in OP: the MainDevice, the group, the link and the slaves' station addresses.
+pub(crate) type Up = (&'static MainDevice<'static>, OpGroup, Link, Vec<u16>);
+
+pub(crate) fn bring_up(o: &Options) -> Result<Up, BringUpError> {
     let iface_err = |message: String| BringUpError::Interface {
         interface: o.interface.clone(),
         message,
@@ -115,7 +116,8 @@ pub(crate) fn bring_up(
         pdu_loop,
         Timeouts {
             state_transition: o.state_timeout,
-            pdu: o.pdu_timeout,
+            pdu: BRING_UP_PDU_TIMEOUT,
+            eeprom: BRING_UP_PDU_TIMEOUT,
             wait_loop_delay: Duration::from_millis(1),
             ..Timeouts::default()
         },
@@ -138,7 +140,10 @@ pub(crate) fn bring_up(
             name: sd.name().to_string(),
         })
         .collect();
-    set_watchdogs(md, &mut link, &known, o)?;
+    // Off until the driver's first tick (`Drives::start`): its set-up takes longer than a
+    // watchdog period.
+    let addresses: Vec<u16> = known.iter().map(|k| k.address).collect();
+    set_watchdogs(md, &mut link, &addresses, None)?;
     let deadline = || Instant::now() + o.state_timeout * 2;
     let group = step(
         &mut link,
@@ -177,7 +182,7 @@ pub(crate) fn bring_up(
         deadline(),
     )?;
     wait_for_op(md, &mut link, &group, &known, o)?;
-    Ok((md, group, link))
+    Ok((md, group, link, addresses))
 }
 
 fn no_answer(o: &Options, detail: String) -> BringUpError {
@@ -291,39 +296,77 @@ fn diagnose(
     BringUpError::Transition { wanted, detail }
 }
 
-/// Sets each slave's process-data watchdog (register 0x0420, in units of the divider 0x0400).
-fn set_watchdogs(
+/// Sets each slave's process-data watchdog (register 0x0420, in units of the divider 0x0400);
+/// `None` turns it off. `addresses` are the slaves' configured station addresses.
+pub(crate) fn set_watchdogs(
     md: &'static MainDevice<'static>,
     link: &mut Link,
-    known: &[Known],
-    o: &Options,
+    addresses: &[u16],
+    watchdog: Option<Duration>,
 ) -> Result<(), BringUpError> {
-    for (pos, k) in known.iter().enumerate() {
+    for (pos, &address) in addresses.iter().enumerate() {
         let fail = |detail: String| BringUpError::Transition {
-            wanted: "PRE-OP",
+            wanted: "OP",
             detail: format!("setting slave {pos}'s watchdog: {detail}"),
         };
-        let until = Instant::now() + Duration::from_millis(500);
+        let until = Instant::now() + BRING_UP_PDU_TIMEOUT;
         let divider = link
             .run(
-                Command::fprd(k.address, REG_WATCHDOG_DIVIDER).receive::<u16>(md),
+                Command::fprd(address, REG_WATCHDOG_DIVIDER).receive::<u16>(md),
                 until,
             )
             .ok_or_else(|| fail("timed out".into()))?
             .map_err(|e| fail(e.to_string()))?;
         // One watchdog unit is (divider + 2) / 25 MHz.
         let unit_ns = (divider as u64 + 2) * 40;
-        let units = match o.watchdog {
+        let units = match watchdog {
             None => 0,
             Some(w) => (w.as_nanos() as u64 / unit_ns).clamp(1, u16::MAX as u64) as u16,
         };
         link.run(
-            Command::fpwr(k.address, REG_WATCHDOG_PD).send(md, units),
-            Instant::now() + Duration::from_millis(500),
+            Command::fpwr(address, REG_WATCHDOG_PD).send(md, units),
+            Instant::now() + BRING_UP_PDU_TIMEOUT,
         )
         .ok_or_else(|| fail("timed out".into()))?
         .map_err(|e| fail(e.to_string()))?;
     }
+    Ok(())
+}
+
+/// The watchdog register value (0x0420) for `watchdog`, from slave `address`'s divider.
+pub(crate) fn watchdog_units(
+    md: &'static MainDevice<'static>,
+    link: &mut Link,
+    address: u16,
+    watchdog: Duration,
+) -> Result<u16, String> {
+    let divider = link
+        .run(
+            Command::fprd(address, REG_WATCHDOG_DIVIDER).receive::<u16>(md),
+            Instant::now() + BRING_UP_PDU_TIMEOUT,
+        )
+        .ok_or("reading the watchdog divider timed out")?
+        .map_err(|e| format!("reading the watchdog divider: {e}"))?;
+    // One watchdog unit is (divider + 2) / 25 MHz.
+    let unit_ns = (divider as u64 + 2) * 40;
+    Ok((watchdog.as_nanos() as u64 / unit_ns).clamp(1, u16::MAX as u64) as u16)
+}
+
+/// One broadcast write of the watchdog register to every slave; each must count it.
+pub(crate) fn arm_watchdogs(
+    md: &'static MainDevice<'static>,
+    link: &mut Link,
+    units: u16,
+    slaves: usize,
+) -> Result<(), String> {
+    link.run(
+        Command::bwr(REG_WATCHDOG_PD)
+            .with_wkc(slaves as u16)
+            .send_receive_slice(md, units),
+        Instant::now() + BRING_UP_PDU_TIMEOUT,
+    )
+    .ok_or("arming the watchdog timed out")?
+    .map_err(|e| format!("arming the watchdog (every slave must take the broadcast write): {e}"))?;
     Ok(())
 }
 
@@ -337,7 +380,7 @@ fn wait_for_op(
 ) -> Result<(), BringUpError> {
     let end = Instant::now() + o.state_timeout;
     while Instant::now() < end {
-        let r = link.run(group.tx_rx(md), Instant::now() + o.pdu_timeout * 2);
+        let r = link.run(group.tx_rx(md), Instant::now() + BRING_UP_PDU_TIMEOUT);
         if let Some(Ok(resp)) = r
             && resp.subdevice_states.len() == known.len()
             && resp

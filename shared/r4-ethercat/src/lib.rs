@@ -37,6 +37,11 @@ pub const MAX_SLAVES: usize = 8;
 pub const PDI_LEN: usize = 128;
 /// Working counter of one LRW that every drive answered: +1 read (inputs) +2 write (outputs).
 pub const WKC_PER_DRIVE: u16 = 3;
+/// Any one frame of the bring-up (and EEPROM read) must come back within this: on a shared
+/// 2-core machine the master itself was seen 13 ms late, and ethercrab's default EEPROM timeout
+/// (10 ms) was missed.
+pub const BRING_UP_PDU_TIMEOUT: Duration = Duration::from_millis(200);
+
 /// Exchanges in a row whose frame did not come back before that is a fault (one or two lost
 /// frames happen on a real wire; the drives hold their set-point meanwhile).
 pub const LOST_FRAMES_TO_FAULT: u32 = 3;
@@ -53,8 +58,9 @@ pub struct Options {
     pub state_timeout: Duration,
     /// The drives' sync-manager watchdog; `None` turns it off (lockstep).
     pub watchdog: Option<Duration>,
-    /// A frame not back within this is lost.
-    pub pdu_timeout: Duration,
+    /// A process-data frame of a tick not back within this is lost (bring-up frames have
+    /// their own, longer bound: [`BRING_UP_PDU_TIMEOUT`]).
+    pub cycle_timeout: Duration,
     /// Reset a drive found in fault at start (only when the operator asked for it).
     pub reset_faults: bool,
 }
@@ -62,6 +68,8 @@ pub struct Options {
 /// The four drives on the bus, in OP and enabled.
 pub struct Drives {
     md: &'static MainDevice<'static>,
+    /// Station address of each slave, by position.
+    addresses: Vec<u16>,
     group: Option<OpGroup>,
     link: Link,
     opts: Options,
@@ -77,9 +85,10 @@ impl Drives {
     /// Brings the bus up and enables the drives; the error names the slave and the state it
     /// stuck in, or what is missing.
     pub fn open(opts: Options) -> Result<Drives, BringUpError> {
-        let (md, group, link) = bringup::bring_up(&opts)?;
+        let (md, group, link, addresses) = bringup::bring_up(&opts)?;
         let mut d = Drives {
             md,
+            addresses,
             group: Some(group),
             link,
             counters: BusCounters {
@@ -94,6 +103,10 @@ impl Drives {
             lost_in_row: 0,
         };
         d.enable()?;
+        // From here on every exchange is inside a tick: ethercrab's own messages (a frame
+        // that came back after its tick gave up on it, say) would be logging on the 10 kHz
+        // path. What they would say is in the counters and the faults.
+        log::set_max_level(log::LevelFilter::Off);
         Ok(d)
     }
 
@@ -182,7 +195,7 @@ impl Drives {
                 code: 0,
             }));
         };
-        let deadline = Instant::now() + self.opts.pdu_timeout * 2;
+        let deadline = Instant::now() + self.opts.cycle_timeout;
         let expected = WKC_PER_DRIVE * self.opts.joints.len() as u16;
         let r = self.link.run(group.tx_rx(self.md), deadline);
         let response = match r {
@@ -336,6 +349,40 @@ impl Hardware for Drives {
 
     fn bus(&self) -> Option<BusCounters> {
         Some(self.counters)
+    }
+
+    /// Arms the drives' watchdog (real time), right before the first tick: armed at bring-up,
+    /// it would expire while the driver sets itself up (memory locking alone can take longer).
+    /// A process-data exchange first refreshes the outputs, then one broadcast write arms every
+    /// slave at once, then another exchange: the watchdog never sees outputs older than the
+    /// arming. Tried again if the arming came too late after the refresh.
+    fn start(&mut self) -> Result<(), PlantError> {
+        let Some(w) = self.opts.watchdog else {
+            return Ok(());
+        };
+        let units = bringup::watchdog_units(self.md, &mut self.link, self.addresses[0], w)
+            .map_err(|e| PlantError::BadValue(e.to_string()))?;
+        for _ in 0..3 {
+            self.set_outputs([Controlword::EnableOperation.bits(); 4], [0; 4]);
+            if let Err(f) = self.exchange().and_then(|_| self.check_drives()) {
+                return Err(self.record(f));
+            }
+            let refreshed = Instant::now();
+            bringup::arm_watchdogs(self.md, &mut self.link, units, self.addresses.len())
+                .map_err(|e| PlantError::BadValue(e.to_string()))?;
+            let late = refreshed.elapsed() > w / 2;
+            if let Err(f) = self.exchange().and_then(|_| self.check_drives()) {
+                return Err(self.record(f));
+            }
+            if !late {
+                return Ok(());
+            }
+        }
+        Err(PlantError::BadValue(format!(
+            "could not arm the drives' watchdog within {} ms of a process-data exchange, three \
+             times: this thread is not getting the CPU",
+            w.as_millis() / 2
+        )))
     }
 
     fn shutdown(&mut self) -> Result<(), String> {

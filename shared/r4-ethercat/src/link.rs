@@ -15,6 +15,10 @@ use crate::socket::RawSocket;
 /// own timers — PDU timeout, state-transition timeout, wait-loop delays — decide the rest).
 const RECV_SLICE: Duration = Duration::from_micros(200);
 
+/// How long a wait for a returning frame polls before it blocks (chosen: a process-data round
+/// trip on a veth to the emulator takes 20-60 µs; a blocking wake-up costs about as much).
+const SPIN: Duration = Duration::from_micros(150);
+
 /// Largest Ethernet frame handled (standard MTU plus header).
 pub const FRAME_BUF: usize = 1536;
 
@@ -75,7 +79,8 @@ impl Link {
             foreign_frames,
             ..
         } = self;
-        if let Ok(Some(n)) = sock.recv(&mut buf[..], until) {
+        let spin = (Instant::now() + SPIN).min(until);
+        if let Ok(Some(n)) = sock.recv_spinning(&mut buf[..], until, spin) {
             match rx.receive_frame(&buf[..n]) {
                 Ok(ethercrab::ReceiveAction::Processed) => {}
                 _ => *foreign_frames += 1,

@@ -93,6 +93,17 @@ impl RawSocket {
     /// Receives one frame into `buf`, waiting until `deadline` at most. `Ok(None)`: nothing
     /// came in time.
     pub fn recv(&self, buf: &mut [u8], deadline: Instant) -> io::Result<Option<usize>> {
+        self.recv_spinning(buf, deadline, Instant::now())
+    }
+
+    /// As [`recv`](Self::recv), but polls without blocking until `spin_until` first: a
+    /// blocking wake-up costs tens of µs on these machines, a frame's round trip about as much.
+    pub fn recv_spinning(
+        &self,
+        buf: &mut [u8],
+        deadline: Instant,
+        spin_until: Instant,
+    ) -> io::Result<Option<usize>> {
         loop {
             // SAFETY: `buf` is a valid writable buffer of its length.
             let n = unsafe { libc::recv(self.fd, buf.as_mut_ptr().cast(), buf.len(), 0) };
@@ -106,6 +117,10 @@ impl RawSocket {
             let now = Instant::now();
             if now >= deadline {
                 return Ok(None);
+            }
+            if now < spin_until {
+                std::hint::spin_loop();
+                continue;
             }
             let left = deadline - now;
             let ts = libc::timespec {

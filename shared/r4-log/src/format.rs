@@ -186,7 +186,7 @@ msg_def!(driver_status, DriverStatus, "DriverStatus", {
     last_swap_tick: u64, last_swap_from: Name, last_swap_to: Name, last_swap_step_nm: f64,
     max_tracking_step_nm: f64, last_loss_to_hold_ticks: u64, backend: u64, bus_slaves: u64,
     bus_cycles: u64, bus_wkc_errors: u64, bus_faults: u64, fault_kind: u64, fault_slave: u64,
-    fault_code: u64, n_controllers: u64,
+    fault_code: u64, fault_tick: u64, n_controllers: u64,
     controllers: [ControllerEntry; 8],
 });
 

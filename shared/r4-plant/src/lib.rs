@@ -31,6 +31,11 @@ pub trait Hardware: Send {
     fn bus(&self) -> Option<BusCounters> {
         None
     }
+    /// Called once, right before the first tick: a fieldbus backend arms what must not run
+    /// while the driver is still setting up (the drives' watchdog).
+    fn start(&mut self) -> Result<(), PlantError> {
+        Ok(())
+    }
     /// Brings the robot to a safe, powerless state before the driver exits (drives to switch
     /// on disabled, then the bus out of OP). Nothing to do for a simulator.
     fn shutdown(&mut self) -> Result<(), String> {
@@ -56,6 +61,9 @@ impl<H: Hardware + ?Sized> Hardware for Box<H> {
     }
     fn bus(&self) -> Option<BusCounters> {
         (**self).bus()
+    }
+    fn start(&mut self) -> Result<(), PlantError> {
+        (**self).start()
     }
     fn shutdown(&mut self) -> Result<(), String> {
         (**self).shutdown()

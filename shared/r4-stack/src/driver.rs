@@ -187,6 +187,7 @@ pub struct DriverCore<H: Hardware> {
     rejected: u64,
     saturated: u64,
     fault: Option<PlantError>,
+    fault_tick: u64,
     schedule: Vec<Scheduled>,
     next_event: usize,
     status: DriverStatus,
@@ -230,6 +231,7 @@ impl<H: Hardware> DriverCore<H> {
             rejected: 0,
             saturated: 0,
             fault: None,
+            fault_tick: 0,
             schedule,
             next_event: 0,
             status: DriverStatus {
@@ -818,6 +820,7 @@ impl<H: Hardware> DriverCore<H> {
             && self.fault.is_none()
         {
             self.fault = Some(e.clone());
+            self.fault_tick = k;
             self.enter_hold(fallback::FAULT);
         }
         result.map(|_| gamma.into())
@@ -865,8 +868,14 @@ impl<H: Hardware> DriverCore<H> {
         }
         if let Some(f) = &self.fault {
             (s.fault_kind, s.fault_slave, s.fault_code) = f.status_codes();
+            s.fault_tick = self.fault_tick;
         }
         s
+    }
+
+    /// Right before the first tick: the hardware arms what must not run during set-up.
+    pub fn start_hardware(&mut self) -> Result<(), PlantError> {
+        self.hw.start()
     }
 
     /// Brings the robot to its safe, powerless state before the driver exits (the hardware's
