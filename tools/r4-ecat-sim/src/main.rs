@@ -46,6 +46,36 @@ struct Args {
     /// SLAVE refuses SAFE-OP → OP (AL status code 0x0019). Repeatable.
     #[arg(long, value_name = "SLAVE")]
     never_op: Vec<usize>,
+    /// A control command carried out once the physics has stepped STEP times, before the next
+    /// process-data frame, e.g. `--at 3000:link-down:2` or `--at 3000:fault:1:0x2310`
+    /// (words separated by ':'). Deterministic in lockstep. Repeatable.
+    #[arg(long, value_name = "STEP:COMMAND")]
+    at: Vec<String>,
+    /// Serve at this SCHED_FIFO priority (1-99): drives answer in microseconds, whatever else
+    /// the machine runs; an emulator sharing a core with busy-polling processes needs it for a
+    /// real-time 10 kHz run.
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=99))]
+    sched_fifo_priority: Option<u8>,
+    /// Serve on this CPU only.
+    #[arg(long)]
+    cpu: Option<usize>,
+}
+
+fn scheduled(a: &Args) -> Result<Vec<(u64, Request)>, String> {
+    let mut out = Vec::new();
+    for s in &a.at {
+        let (step, cmd) = s
+            .split_once(':')
+            .ok_or_else(|| format!("--at {s}: expected STEP:COMMAND"))?;
+        let step: u64 = step
+            .parse()
+            .map_err(|_| format!("--at {s}: STEP `{step}` is not a number"))?;
+        let r = r4_ecat_sim::control::parse(&cmd.replace(':', " "))
+            .map_err(|e| format!("--at {s}: {e}"))?;
+        out.push((step, r));
+    }
+    out.sort_by_key(|(step, _)| *step);
+    Ok(out)
 }
 
 fn requests(a: &Args) -> Result<Vec<Request>, String> {
@@ -69,6 +99,7 @@ fn requests(a: &Args) -> Result<Vec<Request>, String> {
 fn main() -> ExitCode {
     let a = Args::parse();
     let run = requests(&a).and_then(|at_start| {
+        let scheduled = scheduled(&a)?;
         server::run(&Options {
             interface: a.interface.clone(),
             config: a.config.clone(),
@@ -77,6 +108,13 @@ fn main() -> ExitCode {
             pcap: a.pcap.clone(),
             control: a.control.clone(),
             at_start,
+            scheduled,
+            realtime: r4_rt::setup::RtConfig {
+                sched_fifo_priority: a.sched_fifo_priority,
+                cpu: a.cpu,
+                lock_memory: a.sched_fifo_priority.is_some(),
+                ..Default::default()
+            },
         })
     });
     match run {

@@ -26,6 +26,10 @@ pub struct Options {
     pub control: Option<PathBuf>,
     /// Fault requests carried out before the first frame.
     pub at_start: Vec<Request>,
+    /// Fault requests carried out once the physics has stepped so many times, in step order.
+    pub scheduled: Vec<(u64, Request)>,
+    /// Real-time settings of the serving thread (none by default).
+    pub realtime: r4_rt::setup::RtConfig,
 }
 
 /// The segment of the configured robot: its `[ethercat]` joints, the scenario's plant.
@@ -57,6 +61,8 @@ struct Server {
     pcap: Option<Pcap<std::io::BufWriter<std::fs::File>>>,
     start: Instant,
     last_flush: Instant,
+    /// `Options::scheduled`, reversed: the next one is last.
+    scheduled: Vec<(u64, Request)>,
 }
 
 fn open_control(path: &PathBuf) -> Result<UnixDatagram, String> {
@@ -88,6 +94,10 @@ pub fn run(o: &Options) -> Result<(), String> {
         None => None,
     };
     let sock = RawSocket::open(&o.interface)?;
+    let rt = r4_rt::setup::RtSetup::apply(&o.realtime);
+    for (item, why) in rt.report().refusals() {
+        eprintln!("r4-ecat-sim: {item} refused: {why}");
+    }
     let mut out = std::io::stdout();
     let _ = writeln!(
         out,
@@ -103,6 +113,7 @@ pub fn run(o: &Options) -> Result<(), String> {
         pcap,
         start: Instant::now(),
         last_flush: Instant::now(),
+        scheduled: o.scheduled.iter().rev().copied().collect(),
     };
     let result = s.serve();
     if let Some(p) = &mut s.pcap {
@@ -175,6 +186,16 @@ impl Server {
             }
         };
         record(&mut self.pcap, f)?;
+        while let Some(&(step, r)) = self.scheduled.last() {
+            if self.seg.stats.steps < step {
+                break;
+            }
+            self.scheduled.pop();
+            match control::apply(&mut self.seg, r) {
+                Ok(_) => eprintln!("r4-ecat-sim: after step {step}: {r:?}"),
+                Err(e) => eprintln!("r4-ecat-sim: after step {step}: {r:?} refused: {e}"),
+            }
+        }
         let now = self.now_us();
         if self.seg.process(f, now) == Verdict::Reply {
             if let Err(e) = self.sock.send(f) {

@@ -15,6 +15,7 @@ mod plot;
 mod recorder;
 mod report;
 mod run;
+mod segment;
 mod sim;
 
 #[derive(Parser)]

@@ -112,9 +112,59 @@ pub fn status_json(s: &DriverStatus) -> serde_json::Value {
             "last_swap": {"tick": s.last_swap_tick, "from": s.last_swap_from.to_string(), "to": s.last_swap_to.to_string(), "torque_step_nm": s.last_swap_step_nm},
             "max_tracking_step_nm": s.max_tracking_step_nm,
             "last_loss_to_hold_ticks": s.last_loss_to_hold_ticks,
+            "backend": r4_bus::backend::label(s.backend),
+            "ethercat": ethercat_json(s),
+            "fault": fault_json(s),
         },
         "controllers": ctl,
     })
+}
+
+/// The bus counters, for the EtherCAT backend (null for the simulator).
+pub fn ethercat_json(s: &DriverStatus) -> serde_json::Value {
+    if s.backend != r4_bus::backend::ETHERCAT {
+        return serde_json::Value::Null;
+    }
+    serde_json::json!({
+        "slaves": s.bus_slaves,
+        "cycles": s.bus_cycles,
+        "wkc_errors": s.bus_wkc_errors,
+        "faults": s.bus_faults,
+    })
+}
+
+/// The robot's fault (null without one): kind, the slave on the bus, its code, the tick.
+pub fn fault_json(s: &DriverStatus) -> serde_json::Value {
+    if s.fault_kind == r4_bus::fault_kind::NONE {
+        return serde_json::Value::Null;
+    }
+    serde_json::json!({
+        "kind": r4_bus::fault_kind::label(s.fault_kind),
+        "slave": s.fault_slave,
+        "code": s.fault_code,
+        "code_hex": format!("{:#06x}", s.fault_code),
+        "tick": s.fault_tick,
+        "text": fault_text(s),
+    })
+}
+
+/// One line naming the fault: where on the bus and which code.
+pub fn fault_text(s: &DriverStatus) -> String {
+    use r4_bus::fault_kind as k;
+    let (slave, code) = (s.fault_slave, s.fault_code);
+    match s.fault_kind {
+        k::LEFT_WORKSPACE => "the simulated plate left its workspace".into(),
+        k::WORKING_COUNTER => format!(
+            "slave {slave} and those after it stopped answering (link down? working counter {code})"
+        ),
+        k::LOST_FRAMES => format!("process-data frames stopped coming back ({code} in a row)"),
+        k::DRIVE_FAULT => format!("drive at slave {slave} is in fault: error code {code:#06x}"),
+        k::DRIVE_DISABLED => format!(
+            "drive at slave {slave} left Operation Enabled by itself (statusword {code:#06x})"
+        ),
+        k::AL_STATE => format!("slave {slave} left OP (AL state {:#04x})", code & 0xFF),
+        _ => "a robot fault".into(),
+    }
 }
 
 pub fn print_status(s: &DriverStatus) {
@@ -130,6 +180,17 @@ pub fn print_status(s: &DriverStatus) {
         "         missed {}, rejected {}, saturated {}, overruns {}",
         s.missed_ticks, s.rejected_commands, s.saturated_commands, s.overruns
     );
+    if s.backend == r4_bus::backend::ETHERCAT {
+        println!(
+            "robot    EtherCAT: {} slaves, {} cycles, {} working-counter errors, {} faults",
+            s.bus_slaves, s.bus_cycles, s.bus_wkc_errors, s.bus_faults
+        );
+    } else {
+        println!("robot    simulated");
+    }
+    if s.fault_kind != r4_bus::fault_kind::NONE {
+        println!("FAULT    tick {}: {}", s.fault_tick, fault_text(s));
+    }
     if s.mode == driver_mode::REALTIME {
         println!(
             "         jitter µs p50 {:.1} p99 {:.1} max {:.1}; state→command µs p50 {:.1} p99 {:.1} max {:.1}",

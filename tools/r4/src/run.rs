@@ -14,12 +14,35 @@ use r4_stack::sim::{RunRecorder, Simulation};
 
 use crate::logger_link::LoggerLink;
 use crate::recorder::Recorder;
+use crate::segment::{EmulatedSegment, SegmentArgs};
 use crate::sim::{ScenarioArgs, load_spec, print_table, report_json};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Mode {
     Lockstep,
     Realtime,
+}
+
+/// The robot `r4 run` drives.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Backend {
+    /// The driver's built-in simulated robot.
+    Sim,
+    /// Real EtherCAT drives on robot.toml's `[ethercat] interface`.
+    Ethercat,
+    /// The EtherCAT backend against an emulated segment (r4-ecat-sim) at the far end of a veth
+    /// pair in a network namespace made for the run (needs root).
+    EthercatEmulated,
+}
+
+impl Backend {
+    fn label(self) -> &'static str {
+        match self {
+            Backend::Sim => "sim",
+            Backend::Ethercat => "ethercat",
+            Backend::EthercatEmulated => "ethercat-emulated",
+        }
+    }
 }
 
 #[derive(Args)]
@@ -41,6 +64,26 @@ pub struct RunArgs {
     /// when it ends (r4-driver --histograms-out).
     #[arg(long)]
     pub histograms_out: Option<PathBuf>,
+    /// The robot: robot.toml's `[driver] backend` when absent (the simulator as shipped).
+    #[arg(long, value_enum)]
+    pub backend: Option<Backend>,
+    /// ethercat-emulated: capture every frame on the wire to this pcap file.
+    #[arg(long)]
+    pub pcap: Option<PathBuf>,
+    /// ethercat-emulated: an argument for r4-ecat-sim, e.g. `--emulator-arg=--slaves=3` or
+    /// `--emulator-arg=--control=PATH` (fault injection); repeatable.
+    #[arg(long, allow_hyphen_values = true)]
+    pub emulator_arg: Vec<String>,
+}
+
+impl RunArgs {
+    /// The backend this run uses.
+    fn backend(&self, spec: &r4_stack::sim::SimSpec) -> Backend {
+        self.backend.unwrap_or(match spec.robot.driver.backend {
+            r4_config::Backend::Sim => Backend::Sim,
+            r4_config::Backend::Ethercat => Backend::Ethercat,
+        })
+    }
 }
 
 fn bin_dir() -> Result<PathBuf, String> {
@@ -88,10 +131,22 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             spec.robot.dt(),
         ),
     )?;
+    if a.backend(&spec) != Backend::EthercatEmulated
+        && (a.pcap.is_some() || !a.emulator_arg.is_empty())
+    {
+        return Err("--pcap and --emulator-arg are for --backend ethercat-emulated".into());
+    }
+    // Declared before the children: dropped (the namespace and veth removed) after them.
+    let mut segment: Option<EmulatedSegment> = None;
     // Five seconds each to finish on SIGTERM (the logger closes its file), then SIGKILL.
     let mut daemons = ChildGroup::new(Duration::from_secs(5));
     let mut link = a.log.as_ref().map(|_| LoggerLink::new(&bus)).transpose()?;
-    if let Err(e) = start_stack(&a, &spec, ticks, &bus, &mut daemons, link.as_mut()) {
+    let started = start_segment(&a, &spec, &mut daemons).and_then(|s| {
+        segment = s;
+        let master = segment.as_ref().map(|s| s.master_interface().to_string());
+        start_stack(&a, &spec, ticks, &bus, &mut daemons, link.as_mut(), master)
+    });
+    if let Err(e) = started {
         daemons.stop_all();
         return Err(e);
     }
@@ -104,7 +159,12 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     if link.is_some() && watched.failure.is_none() && logged.is_none() {
         watched.failure = Some("the logger did not receive the final State within 30 s".into());
     }
-    let failures = daemons.stop_all();
+    // On an emulated segment the driver takes its drives down over the bus: it stops first.
+    let mut failures: Vec<String> = match segment {
+        Some(_) => daemons.stop_first("r4-driver").into_iter().collect(),
+        None => Vec::new(),
+    };
+    failures.extend(daemons.stop_all());
     if let Some(f) = watched.failure.take() {
         let others = if failures.is_empty() {
             String::new()
@@ -145,6 +205,25 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     }
 }
 
+/// For `--backend ethercat-emulated`: the wire and the emulator, before the stack.
+fn start_segment(
+    a: &RunArgs,
+    spec: &r4_stack::sim::SimSpec,
+    daemons: &mut ChildGroup,
+) -> Result<Option<EmulatedSegment>, String> {
+    if a.backend(spec) != Backend::EthercatEmulated {
+        return Ok(None);
+    }
+    let args = SegmentArgs {
+        scenario: &a.s.scenario,
+        config_dir: a.s.config.config_dir.as_deref(),
+        pcap: a.pcap.as_deref(),
+        extra: &a.emulator_arg,
+        realtime_beside_cpu: (a.mode == Mode::Realtime).then_some(spec.robot.driver.realtime.cpu),
+    };
+    EmulatedSegment::start(&bin_dir()?, &args, daemons).map(Some)
+}
+
 /// Starts the stack as children: the logger (if asked, and subscribed before State(0)), the
 /// controllers, the generator, then the driver (in real time, once the others are on the bus).
 fn start_stack(
@@ -154,6 +233,7 @@ fn start_stack(
     bus: &Bus,
     daemons: &mut ChildGroup,
     link: Option<&mut LoggerLink>,
+    ethercat_interface: Option<String>,
 ) -> Result<(), String> {
     let dir = bin_dir()?;
     let mut common = vec![
@@ -193,6 +273,16 @@ fn start_stack(
     spawn(daemons, &dir, "r4-trajgen", "r4-trajgen".into(), &args)?;
     let mut args = common;
     args.extend(driver_args(a, spec, ticks, &names));
+    match a.backend(spec) {
+        Backend::Sim => args.extend(["--backend".into(), "sim".into()]),
+        Backend::Ethercat => args.extend(["--backend".into(), "ethercat".into()]),
+        Backend::EthercatEmulated => {
+            args.extend(["--backend".into(), "ethercat".into()]);
+            if let Some(i) = ethercat_interface {
+                args.extend(["--ethercat-interface".into(), i]);
+            }
+        }
+    }
     if a.mode == Mode::Realtime {
         // Give the controllers and the generator time to subscribe before the clock starts.
         wait_for_nodes(bus, &names, Duration::from_secs(30))?;
@@ -387,6 +477,8 @@ fn print_json(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) -> Result<()
         o.insert("jitter_ns".into(), serde_json::json!({"p50": st.jitter_p50_ns, "p99": st.jitter_p99_ns, "p999": st.jitter_p999_ns, "max": st.jitter_max_ns}));
         o.insert("latency_ns".into(), serde_json::json!({"p50": st.latency_p50_ns, "p99": st.latency_p99_ns, "p999": st.latency_p999_ns, "max": st.latency_max_ns}));
         o.insert("overruns".into(), st.overruns.into());
+        o.insert("backend".into(), a.backend(spec).label().into());
+        o.insert("ethercat".into(), crate::ops::ethercat_json(st));
         if let (Some(f), Some(l)) = (&a.log, &d.logged) {
             o.insert(
                 "log".into(),
@@ -418,6 +510,16 @@ fn print_text(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) {
         st.rejected_commands,
         st.saturated_commands
     );
+    if st.backend == r4_bus::backend::ETHERCAT {
+        println!(
+            "  robot: EtherCAT ({}), {} slaves, {} process-data cycles, {} working-counter errors, {} faults",
+            a.backend(spec).label(),
+            st.bus_slaves,
+            st.bus_cycles,
+            st.bus_wkc_errors,
+            st.bus_faults
+        );
+    }
     if a.mode == Mode::Realtime {
         let us = |ns: u64| ns as f64 / 1e3;
         println!(
