@@ -33,6 +33,8 @@ pub struct Child {
     label: String,
     inner: std::process::Child,
     ended: Option<ExitStatus>,
+    /// Stopped on its own (`ChildGroup::stop_first`): `stop_all` does not report it again.
+    stopped_alone: bool,
 }
 
 impl Child {
@@ -58,6 +60,7 @@ impl Child {
             label: label.into(),
             inner,
             ended: None,
+            stopped_alone: false,
         })
     }
 
@@ -176,6 +179,7 @@ impl ChildGroup {
     /// bus that an emulator serves). A sentence if it did not exit 0; nothing if no such child.
     pub fn stop_first(&mut self, label: &str) -> Option<String> {
         let c = self.children.iter_mut().find(|c| c.label == label)?;
+        c.stopped_alone = true;
         match c.stop(self.grace) {
             Ended::Exited(s) if s.success() => None,
             Ended::Exited(s) => Some(format!("{label} exited with {s}")),
@@ -193,7 +197,7 @@ impl ChildGroup {
         }
         let deadline = Instant::now() + self.grace;
         let mut failures = Vec::new();
-        for c in self.children.iter_mut().rev() {
+        for c in self.children.iter_mut().rev().filter(|c| !c.stopped_alone) {
             let left = deadline.saturating_duration_since(Instant::now());
             match c.wait_for(left) {
                 Some(s) if s.success() => {}

@@ -36,8 +36,8 @@ pub enum BringUpError {
     )]
     NoAnswer { interface: String, detail: String },
     #[error(
-        "the bus on `{interface}` has {found} slave(s) (positions 0..{found}); robot.toml's \
-         [ethercat] puts joint {joint}'s drive at position {slave}: no drive there"
+        "the bus on `{interface}` has {found} slave(s); robot.toml's [ethercat] puts joint \
+         {joint}'s drive at position {slave} (0 = first after the master): no drive there"
     )]
     MissingDrive {
         interface: String,

@@ -160,8 +160,14 @@ pub fn main(a: RunArgs) -> Result<(), String> {
         watched.failure = Some("the logger did not receive the final State within 30 s".into());
     }
     // On an emulated segment the driver takes its drives down over the bus: it stops first.
+    let driver_ended = daemons.first_ended().is_some_and(|(l, _)| l == "r4-driver");
     let mut failures: Vec<String> = match segment {
-        Some(_) => daemons.stop_first("r4-driver").into_iter().collect(),
+        // (a driver that ended early is the failure already)
+        Some(_) => daemons
+            .stop_first("r4-driver")
+            .filter(|_| !driver_ended)
+            .into_iter()
+            .collect(),
         None => Vec::new(),
     };
     failures.extend(daemons.stop_all());

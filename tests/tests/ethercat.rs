@@ -1,0 +1,392 @@
+//! The driver's EtherCAT backend end to end: `r4 run --backend ethercat-emulated` makes a
+//! network namespace and a veth pair, starts the emulated segment (r4-ecat-sim) at its far
+//! end and the stack with the driver's ethercrab master at the near end. Judged by tools we did
+//! not write: Wireshark's dissector (tshark) for the frames, and `r4 sim` for the results.
+//!
+//! Needs root (namespaces, raw sockets): without it each test prints why and returns. CI runs
+//! as root and installs tshark (.ci/run).
+
+use std::collections::BTreeSet;
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::Duration;
+
+use r4_system_tests::*;
+
+fn is_root() -> bool {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    unsafe { libc::geteuid() == 0 }
+}
+
+/// One emulated segment at a time: each run keeps both cores busy.
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: Mutex<()> = Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn skip_unless_root(test: &str) -> bool {
+    if !is_root() {
+        println!("SKIPPED {test}: needs root (network namespace, veth pair, raw sockets)");
+        return true;
+    }
+    false
+}
+
+/// `r4 run --backend ethercat-emulated --mode lockstep` with `extra`, in `namespace`:
+/// (success, stdout, stderr).
+fn run_emulated(namespace: &str, extra: &[&str]) -> (bool, String, String) {
+    run_emulated_logging(namespace, extra, "warn")
+}
+
+fn run_emulated_logging(namespace: &str, extra: &[&str], log: &str) -> (bool, String, String) {
+    let out = Command::new(bin("r4"))
+        .env("RUST_LOG", log)
+        .args([
+            "run",
+            "--backend",
+            "ethercat-emulated",
+            "--mode",
+            "lockstep",
+            "--namespace",
+            namespace,
+        ])
+        .args(extra)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run r4");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn json(stdout: &str, stderr: &str) -> serde_json::Value {
+    serde_json::from_str(stdout)
+        .unwrap_or_else(|e| panic!("no JSON ({e}): {stdout}\nstderr:\n{stderr}"))
+}
+
+/// Lines of `tshark -r FILE -Y FILTER -T fields -e FIELD…`.
+fn tshark(file: &std::path::Path, filter: &str, fields: &[&str]) -> Vec<String> {
+    let mut cmd = Command::new("tshark");
+    cmd.arg("-r").arg(file).args(["-Y", filter, "-T", "fields"]);
+    for f in fields {
+        cmd.args(["-e", f]);
+    }
+    let out = cmd
+        .stdin(Stdio::null())
+        .output()
+        .expect("tshark (Debian package tshark; .ci/run installs it)");
+    assert!(
+        out.status.success(),
+        "tshark failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(str::to_string)
+        .collect()
+}
+
+fn rel_diff(a: f64, b: f64) -> f64 {
+    (a - b).abs() / b.abs().max(1e-12)
+}
+
+#[test]
+fn lockstep_runs_on_an_emulated_segment_repeat_bit_for_bit_track_like_r4_sim_and_decode_in_tshark()
+{
+    if skip_unless_root("lockstep_runs_on_an_emulated_segment") {
+        return;
+    }
+    let _one = one_at_a_time();
+    let dir = TempDir::new("ecat-lockstep");
+    let pcap = dir.join("run.pcap");
+    let ns = unique_namespace("ecat");
+    let pcap_arg = pcap.display().to_string();
+    let (ok, out, err) = run_emulated(&ns, &["--json", "--pcap", &pcap_arg]);
+    assert!(ok, "{err}");
+    let a = json(&out, &err);
+    let (ok, out, err) = run_emulated_logging(&unique_namespace("ecat"), &["--json"], "info");
+    assert!(ok, "{err}");
+    let b = json(&out, &err);
+    // The driver's loop, process-data exchanges included, allocates nothing (its own audit,
+    // the same line as the controller's).
+    let audits: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("control loop after warm-up"))
+        .collect();
+    assert_eq!(audits.len(), 2, "driver and controller audits: {err}");
+    for a in &audits {
+        assert!(a.contains(" 0 system allocations"), "{a}");
+    }
+    assert_eq!(a["trace_sha256"], b["trace_sha256"], "two runs, two traces");
+    assert_eq!(a["backend"], "ethercat-emulated");
+    let e = &a["ethercat"];
+    assert_eq!(e["slaves"], 4, "{e}");
+    assert_eq!(
+        e["cycles"], a["ticks"],
+        "one process-data exchange per tick: {e}"
+    );
+    assert_eq!(e["wkc_errors"], 0, "{e}");
+    assert_eq!(e["faults"], 0, "{e}");
+
+    // The same experiment in one process on the simulator: the drives quantise torque to
+    // 1/1000 of their rated torque (0.04 N·m), the rest is the same plant.
+    let sim = r4_json(&["sim"]);
+    assert_ne!(
+        sim["trace_sha256"], a["trace_sha256"],
+        "quantisation must show"
+    );
+    for key in ["rmse_m", "p2p_m"] {
+        for axis in ["x", "y", "z"] {
+            let (got, want) = (
+                a[key][axis].as_f64().unwrap(),
+                sim[key][axis].as_f64().unwrap(),
+            );
+            assert!(
+                rel_diff(got, want) < 0.05,
+                "{key}.{axis}: {got} on EtherCAT, {want} in r4 sim"
+            );
+        }
+    }
+    let (got, want) = (
+        a["m_hat_final_kg"].as_f64().unwrap(),
+        sim["m_hat_final_kg"].as_f64().unwrap(),
+    );
+    assert!(rel_diff(got, want) < 0.05, "M̂ {got} vs {want}");
+    println!(
+        "torque quantisation: RMSE {:.7} m on EtherCAT, {:.7} m in r4 sim ({:+.4} %)",
+        a["rmse_m"]["total"].as_f64().unwrap(),
+        sim["rmse_m"]["total"].as_f64().unwrap(),
+        100.0
+            * (a["rmse_m"]["total"].as_f64().unwrap() / sim["rmse_m"]["total"].as_f64().unwrap()
+                - 1.0)
+    );
+
+    // Wireshark's dissector: every frame EtherCAT, none malformed, one LRW per tick at least,
+    // each answered with the full working counter (3 per drive) once the drives are up.
+    let malformed = tshark(&pcap, "_ws.malformed", &["frame.number"]);
+    assert!(malformed.is_empty(), "malformed frames: {malformed:?}");
+    let all = tshark(&pcap, "", &["frame.number"]).len();
+    let ecat = tshark(&pcap, "ecat", &["frame.number"]).len();
+    assert_eq!(all, ecat, "every captured frame is EtherCAT");
+    let lrw_answers = tshark(
+        &pcap,
+        "ecat.cmd == 12 && eth.src == 12:10:10:10:10:10",
+        &["ecat.cnt"],
+    );
+    let ticks = a["ticks"].as_u64().unwrap() as usize;
+    assert!(
+        lrw_answers.len() >= ticks,
+        "{} LRW answers",
+        lrw_answers.len()
+    );
+    let full = lrw_answers
+        .iter()
+        .filter(|l| l.split(',').next() == Some("12"))
+        .count();
+    assert!(
+        full >= ticks,
+        "{full} LRWs with working counter 12 of {ticks} ticks"
+    );
+}
+
+/// Polls the status of `ns` until it reports a fault; returns it, with the tick at which the
+/// status was read.
+fn wait_for_fault(ns: &str) -> serde_json::Value {
+    eventually(Duration::from_secs(60), || {
+        status(ns).filter(|s| !s["driver"]["fault"].is_null())
+    })
+    .unwrap_or_else(|| panic!("no fault in the status of {ns}"))
+}
+
+/// Starts `r4 run` on an emulated segment in the background.
+fn start_emulated(ns: &str, emulator_arg: &str) -> std::process::Child {
+    Command::new(bin("r4"))
+        .args([
+            "run",
+            "--backend",
+            "ethercat-emulated",
+            "--mode",
+            "lockstep",
+            "--namespace",
+            ns,
+            "--cycles",
+            "4",
+        ])
+        .arg(format!("--emulator-arg={emulator_arg}"))
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start r4 run")
+}
+
+fn finish(mut child: std::process::Child) -> (bool, String) {
+    let status = wait_exit(&mut child, Duration::from_secs(120)).expect("r4 run ends");
+    let mut err = String::new();
+    use std::io::Read;
+    if let Some(mut e) = child.stderr.take() {
+        let _ = e.read_to_string(&mut err);
+    }
+    (status.success(), err)
+}
+
+#[test]
+fn a_link_down_mid_motion_faults_within_three_cycles_and_the_living_driver_names_the_slave() {
+    if skip_unless_root("a_link_down_mid_motion") {
+        return;
+    }
+    let _one = one_at_a_time();
+    let ns = unique_namespace("ecatld");
+    // Scheduled by physics step: deterministic in lockstep, in the middle of a move.
+    let child = start_emulated(&ns, "--at=2500:link-down:2");
+    let s = wait_for_fault(&ns);
+    let f = &s["driver"]["fault"];
+    assert_eq!(f["slave"], 2, "{f}");
+    assert_eq!(f["kind"], "working counter short (link down)", "{f}");
+    let tick = f["tick"].as_u64().unwrap();
+    assert!(
+        (2499..=2503).contains(&tick),
+        "link down at step 2500, fault at tick {tick}"
+    );
+    assert!(f["text"].as_str().unwrap().contains("slave 2"), "{f}");
+    assert_eq!(s["driver"]["fallback"], "hold (robot fault)");
+    assert!(s["driver"]["ethercat"]["wkc_errors"].as_u64().unwrap() >= 1);
+    assert_eq!(s["driver"]["ethercat"]["faults"], 1);
+    // Alive and still ticking: it keeps serving status and holding.
+    let later = eventually(Duration::from_secs(30), || {
+        status(&ns).filter(|t| t["driver"]["tick"].as_u64() > s["driver"]["tick"].as_u64())
+    });
+    assert!(
+        later.is_some(),
+        "the driver stopped ticking after the fault"
+    );
+    let text = r4(&["status", "--namespace", &ns]);
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(text.contains("FAULT") && text.contains("slave 2"), "{text}");
+    let (ok, err) = finish(child);
+    assert!(!ok && err.contains("robot faulted"), "{err}");
+}
+
+#[test]
+fn an_injected_drive_fault_shows_its_error_code_in_the_status() {
+    if skip_unless_root("an_injected_drive_fault") {
+        return;
+    }
+    let _one = one_at_a_time();
+    let ns = unique_namespace("ecatdf");
+    let child = start_emulated(&ns, "--at=2000:fault:1:0x2310");
+    let s = wait_for_fault(&ns);
+    let f = &s["driver"]["fault"];
+    assert_eq!(f["kind"], "drive fault", "{f}");
+    assert_eq!(f["slave"], 1, "{f}");
+    assert_eq!(f["code"], 0x2310, "{f}");
+    assert_eq!(f["code_hex"], "0x2310", "{f}");
+    let (ok, err) = finish(child);
+    assert!(!ok && err.contains("0x2310"), "{err}");
+}
+
+fn netns_and_links() -> BTreeSet<String> {
+    let mut out = BTreeSet::new();
+    for args in [&["netns", "list"][..], &["-o", "link", "show"][..]] {
+        let o = Command::new("ip").args(args).output().expect("ip");
+        for line in String::from_utf8_lossy(&o.stdout).lines() {
+            if let Some(w) = line
+                .split(|c: char| c.is_whitespace() || c == ':' || c == '@')
+                .find(|w| w.starts_with("r4e-") || w.starts_with("r4m-") || w.starts_with("r4s-"))
+            {
+                out.insert(w.to_string());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn a_slave_missing_at_start_is_a_clear_error_that_leaves_nothing_behind() {
+    if skip_unless_root("a_slave_missing_at_start") {
+        return;
+    }
+    let _one = one_at_a_time();
+    let before = netns_and_links();
+    let ns = unique_namespace("ecatmiss");
+    let (ok, _, err) = run_emulated(&ns, &["--emulator-arg=--slaves=3"]);
+    assert!(!ok, "a run with a drive missing must fail");
+    assert!(
+        err.contains("has 3 slave(s)") && err.contains("joint 4's drive at position 3"),
+        "{err}"
+    );
+    assert_eq!(
+        err.matches("r4-driver exited").count(),
+        1,
+        "the driver's failure once: {err}"
+    );
+    let after = netns_and_links();
+    let left: Vec<_> = after.difference(&before).collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
+    let shm = eventually(Duration::from_secs(5), || {
+        namespace_resources(&ns).is_empty().then_some(())
+    });
+    assert!(
+        shm.is_some(),
+        "left in shared memory: {:?}",
+        namespace_resources(&ns)
+    );
+}
+
+/// `r4-driver --backend ethercat` alone, in lockstep for one tick: (success, stderr).
+fn driver_alone(args: &[&str]) -> (bool, String) {
+    let out = Command::new(bin("r4-driver"))
+        .args([
+            "--backend",
+            "ethercat",
+            "--mode",
+            "lockstep",
+            "--ticks",
+            "1",
+        ])
+        .args(["--namespace", &unique_namespace("ecatbad")])
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("run r4-driver");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn bad_ethercat_configuration_is_refused_with_a_clear_error() {
+    // No such interface: the raw socket cannot be bound (as root) or opened (without).
+    let (ok, err) = driver_alone(&["--ethercat-interface", "nosuch0"]);
+    assert!(!ok);
+    if is_root() {
+        assert!(
+            err.contains("nosuch0") && err.contains("no network interface"),
+            "{err}"
+        );
+    } else {
+        assert!(err.contains("CAP_NET_RAW"), "{err}");
+    }
+    // An interface name the kernel cannot take.
+    let (ok, err) = driver_alone(&["--ethercat-interface", "a-name-far-too-long"]);
+    assert!(!ok && err.contains("not a network interface name"), "{err}");
+    // Rated torque 0: refused before anything opens, with file, key and range.
+    let cfg = config_copy("ecat-bad");
+    let robot = cfg.join("robot.toml");
+    let body = std::fs::read_to_string(&robot).unwrap();
+    std::fs::write(
+        &robot,
+        body.replacen("rated_torque_nm = 40.0", "rated_torque_nm = 0.0", 1),
+    )
+    .unwrap();
+    let dir = cfg.path.display().to_string();
+    let (ok, err) = driver_alone(&["--config-dir", &dir]);
+    assert!(!ok);
+    assert!(
+        err.contains("robot.toml") && err.contains("ethercat.joint[0].rated_torque_nm"),
+        "{err}"
+    );
+}
