@@ -629,6 +629,24 @@ fn missing(core: &DriverCore<Robot>) -> ([Name; r4_bus::MAX_CONTROLLERS], usize)
     (out, n)
 }
 
+/// robot.toml's real-time settings, taken by the calling (control) thread; refusals warn.
+fn realtime_setup(rt: &r4_config::RealtimeSettings) -> r4_rt::RtSetup {
+    let setup = r4_rt::RtSetup::apply(&r4_rt::RtConfig {
+        sched_fifo_priority: rt.sched_fifo_priority,
+        cpu: rt
+            .cpu
+            .filter(|&c| c < std::thread::available_parallelism().map_or(1, |n| n.get())),
+        lock_memory: rt.lock_memory,
+        dma_latency_zero: rt.dma_latency_zero,
+        prefault_stack_kb: 256,
+    });
+    for (what, why) in setup.report().refusals() {
+        warn!("real-time setting refused ({what}): {why}; going on without it");
+    }
+    info!("real time: {}", setup.report());
+    setup
+}
+
 fn realtime(
     d: &mut Driver,
     ticks: Option<u64>,
@@ -636,22 +654,7 @@ fn realtime(
     no_rt: bool,
 ) -> Result<(), String> {
     let rt = &robot.driver.realtime;
-    let _rt = (!no_rt).then(|| {
-        let setup = r4_rt::RtSetup::apply(&r4_rt::RtConfig {
-            sched_fifo_priority: rt.sched_fifo_priority,
-            cpu: rt
-                .cpu
-                .filter(|&c| c < std::thread::available_parallelism().map_or(1, |n| n.get())),
-            lock_memory: rt.lock_memory,
-            dma_latency_zero: rt.dma_latency_zero,
-            prefault_stack_kb: 256,
-        });
-        for (what, why) in setup.report().refusals() {
-            warn!("real-time setting refused ({what}): {why}; going on without it");
-        }
-        info!("real time: {}", setup.report());
-        setup
-    });
+    let _rt = (!no_rt).then(|| realtime_setup(rt));
     r4_daemon::use_block_pool();
     // The drives' watchdog starts now, not during the set-up above.
     d.core

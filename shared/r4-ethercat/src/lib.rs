@@ -18,6 +18,7 @@
 mod bringup;
 mod link;
 pub mod socket;
+pub mod verdict;
 
 use std::time::{Duration, Instant};
 
@@ -28,6 +29,8 @@ use r4_model::Vector4;
 use r4_plant::{BusCounters, BusFault, BusFaultKind, Hardware, PlantError};
 
 use crate::link::Link;
+use crate::verdict::Reply;
+pub use crate::verdict::{LOST_FRAMES_TO_FAULT, WKC_PER_DRIVE};
 
 pub use bringup::BringUpError;
 
@@ -35,16 +38,10 @@ pub use bringup::BringUpError;
 pub const MAX_SLAVES: usize = 8;
 /// Process-data image: 4 × (9 output + 15 input bytes) = 96, with room.
 pub const PDI_LEN: usize = 128;
-/// Working counter of one LRW that every drive answered: +1 read (inputs) +2 write (outputs).
-pub const WKC_PER_DRIVE: u16 = 3;
 /// Any one frame of the bring-up (and EEPROM read) must come back within this: on a shared
 /// 2-core machine the master itself was seen 13 ms late, and ethercrab's default EEPROM timeout
 /// (10 ms) was missed.
 pub const BRING_UP_PDU_TIMEOUT: Duration = Duration::from_millis(200);
-
-/// Exchanges in a row whose frame did not come back before that is a fault (one or two lost
-/// frames happen on a real wire; the drives hold their set-point meanwhile).
-pub const LOST_FRAMES_TO_FAULT: u32 = 3;
 
 type OpGroup = SubDeviceGroup<MAX_SLAVES, PDI_LEN, DefaultLock, Op>;
 
@@ -186,7 +183,8 @@ impl Drives {
         }
     }
 
-    /// One process-data exchange; checks the working counter and the drives' states.
+    /// One process-data exchange; checks the working counter and the slaves' states
+    /// ([`verdict::judge`]); a tolerated lost frame leaves the previous inputs.
     fn exchange(&mut self) -> Result<(), BusFault> {
         let Some(group) = &self.group else {
             return Err(self.fault.unwrap_or(BusFault {
@@ -196,53 +194,37 @@ impl Drives {
             }));
         };
         let deadline = Instant::now() + self.opts.cycle_timeout;
-        let expected = WKC_PER_DRIVE * self.opts.joints.len() as u16;
+        let drives = self.opts.joints.len() as u16;
         let r = self.link.run(group.tx_rx(self.md), deadline);
-        let response = match r {
-            Some(Ok(resp)) => resp,
-            Some(Err(ethercrab::error::Error::WorkingCounter { received, .. })) => {
-                self.counters.wkc_errors += 1;
-                return Err(self.short_wkc(received));
-            }
-            _ => {
-                // Timed out (or could not be sent): the frame did not come back.
-                self.counters.wkc_errors += 1;
-                self.lost_in_row += 1;
-                if self.lost_in_row >= LOST_FRAMES_TO_FAULT {
-                    return Err(BusFault {
-                        slave: 0,
-                        kind: BusFaultKind::LostFrames,
-                        code: self.lost_in_row,
-                    });
-                }
-                return Ok(());
-            }
+        let verdict = match &r {
+            Some(Ok(resp)) => verdict::judge(
+                Reply::Answered {
+                    wkc: resp.working_counter,
+                    states: &resp.subdevice_states,
+                },
+                drives,
+                &mut self.lost_in_row,
+            ),
+            Some(Err(ethercrab::error::Error::WorkingCounter { received, .. })) => verdict::judge(
+                Reply::ShortCounter(*received),
+                drives,
+                &mut self.lost_in_row,
+            ),
+            _ => verdict::judge(Reply::Lost, drives, &mut self.lost_in_row),
         };
-        self.lost_in_row = 0;
-        if response.working_counter < expected {
-            self.counters.wkc_errors += 1;
-            return Err(self.short_wkc(response.working_counter));
-        }
-        for (pos, state) in response.subdevice_states.iter().enumerate() {
-            if *state != ethercrab::SubDeviceState::Op {
-                return Err(BusFault {
-                    slave: pos as u16,
-                    kind: BusFaultKind::AlState,
-                    code: u8::from(*state) as u32,
-                });
+        match verdict {
+            Ok(true) => {
+                self.read_inputs();
+                Ok(())
             }
-        }
-        self.read_inputs();
-        Ok(())
-    }
-
-    /// A short working counter: on a line, every drive answers 3, so the first silent slave
-    /// is at received / 3.
-    fn short_wkc(&self, received: u16) -> BusFault {
-        BusFault {
-            slave: received / WKC_PER_DRIVE,
-            kind: BusFaultKind::WorkingCounter,
-            code: received as u32,
+            Ok(false) => {
+                self.counters.wkc_errors += 1;
+                Ok(())
+            }
+            Err(f) => {
+                self.counters.wkc_errors += 1;
+                Err(f)
+            }
         }
     }
 
@@ -261,30 +243,8 @@ impl Drives {
         }
     }
 
-    /// The drives' own report: a fault bit with its error code, or a drive that is no longer
-    /// in Operation Enabled.
     fn check_drives(&self) -> Result<(), BusFault> {
-        for (i, tx) in self.inputs.iter().enumerate() {
-            let slave = self.opts.joints[i].slave_position;
-            match PowerState::from_statusword(tx.statusword) {
-                Some(PowerState::OperationEnabled) => {}
-                Some(PowerState::Fault) | Some(PowerState::FaultReactionActive) => {
-                    return Err(BusFault {
-                        slave,
-                        kind: BusFaultKind::DriveFault,
-                        code: tx.error_code as u32,
-                    });
-                }
-                _ => {
-                    return Err(BusFault {
-                        slave,
-                        kind: BusFaultKind::DriveDisabled,
-                        code: tx.statusword as u32,
-                    });
-                }
-            }
-        }
-        Ok(())
+        verdict::check_drives(&self.inputs, &self.opts.joints)
     }
 
     fn record(&mut self, f: BusFault) -> PlantError {

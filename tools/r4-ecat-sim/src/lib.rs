@@ -9,8 +9,8 @@
 //! - [`frame`]: EtherCAT frames and datagrams; [`segment`]: the line of slaves a frame passes,
 //!   with working counters, the physics step and the injected faults; [`control`]: the fault
 //!   commands.
-//! - [`server`]: the process (raw socket, control socket, capture); [`wire`]: a veth pair and
-//!   a network namespace to run it in ([`wire::VirtualWire`]).
+//! - [`server`]: the process (raw socket, control socket, capture). The veth pair and network
+//!   namespace it runs in for tests and demos: `r4_wire::VirtualWire`.
 
 pub mod control;
 pub mod drive;
@@ -21,7 +21,5 @@ pub mod rawsock;
 pub mod segment;
 pub mod server;
 pub mod sii;
-pub mod wire;
 
 pub use segment::{Segment, Verdict};
-pub use wire::VirtualWire;

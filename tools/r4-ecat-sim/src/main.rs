@@ -59,6 +59,11 @@ struct Args {
     /// Serve on this CPU only.
     #[arg(long)]
     cpu: Option<usize>,
+    /// No segment: send every EtherCAT frame back at once, unchanged but for the source
+    /// address's locally administered bit (what the first slave sets). The raw-socket
+    /// ping-pong peer that `r4 bench` sets beside the segment's process-data round trip.
+    #[arg(long)]
+    echo: bool,
 }
 
 fn scheduled(a: &Args) -> Result<Vec<(u64, Request)>, String> {
@@ -98,6 +103,15 @@ fn requests(a: &Args) -> Result<Vec<Request>, String> {
 
 fn main() -> ExitCode {
     let a = Args::parse();
+    if a.echo {
+        return match server::echo(&a.interface) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("r4-ecat-sim: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     let run = requests(&a).and_then(|at_start| {
         let scheduled = scheduled(&a)?;
         server::run(&Options {

@@ -219,3 +219,33 @@ impl Server {
         }
     }
 }
+
+/// `--echo`: every EtherCAT frame straight back, its source address marked as a slave marks
+/// it; until SIGTERM or SIGINT.
+pub fn echo(interface: &str) -> Result<(), String> {
+    r4_rt::signals::install()?;
+    let sock = RawSocket::open(interface)?;
+    let mut out = std::io::stdout();
+    let _ = writeln!(out, "r4-ecat-sim: ready on {interface} (echo)");
+    let _ = out.flush();
+    let mut buf = vec![0u8; 9216];
+    while !r4_rt::signals::stop_requested() {
+        let mut fd = libc::pollfd {
+            fd: sock.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        };
+        // SAFETY: one valid pollfd for the duration of the call.
+        unsafe { libc::poll(&mut fd, 1, 100) };
+        while let Some(n) = sock
+            .receive(&mut buf)
+            .map_err(|e| format!("receiving on {interface}: {e}"))?
+        {
+            if n >= 14 {
+                buf[6] |= 0x02;
+                let _ = sock.send(&buf[..n]);
+            }
+        }
+    }
+    Ok(())
+}

@@ -22,10 +22,10 @@ use ethercrab::{
 use futures_lite::future::block_on;
 use r4_cia402::{JointDrive, MODE_CST, PowerState, RxPdo, TxPdo, next_controlword};
 use r4_config::ConfigSource;
-use r4_ecat_sim::VirtualWire;
 use r4_ecat_sim::sii::{ORDER_NAME, PRODUCT_CODE, REVISION, VENDOR_ID};
 use r4_model::Vector4;
 use r4_plant::{Hardware, SimPlant};
+use r4_wire::VirtualWire;
 
 const MAX_SUBDEVICES: usize = 8;
 const MAX_PDI: usize = 128;

@@ -715,7 +715,7 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
     let v = json!({
         "machine": machine, "quick": a.quick, "runs": runs, "elapsed_s": t0.elapsed().as_secs_f64(),
         "inprocess": s.inproc, "pingpong": s.pp, "stack_lockstep_bare": s.bare, "stack_lockstep": s.st, "stack_lockstep_with_logger": s.st_log,
-        "stack_realtime": s.rt, "swap": s.sw,
+        "stack_realtime": s.rt, "swap": s.sw, "ethercat": s.ecat,
         "goal_realtime": goal_rt,
         "goal_stack_overhead": goal_overhead,
     });
@@ -736,6 +736,7 @@ struct Sections {
     st_log: Value,
     rt: Value,
     sw: Value,
+    ecat: Value,
 }
 
 impl Sections {
@@ -759,6 +760,7 @@ impl Sections {
         };
         plot_latency(a.plot.as_deref(), &rt, &dists)?;
         let sw = section(swaps(dir, a.quick));
+        let ecat = section(crate::bench_ethercat::measure(dir, a.quick));
         Ok(Sections {
             inproc,
             pp,
@@ -767,6 +769,7 @@ impl Sections {
             st_log,
             rt,
             sw,
+            ecat,
         })
     }
 
@@ -890,4 +893,21 @@ fn print_table(v: &Value) {
         g["best_round_trip_p50_us"]
     );
     println!("swap: {}", v["swap"]);
+    let e = &v["ethercat"];
+    let us = |x: &Value| format!("p50 {} µs p99 {} µs", x["p50_us"], x["p99_us"]);
+    if e.get("veth_raw_pingpong").is_some() {
+        println!(
+            "EtherCAT on a veth to the emulated segment: raw-socket ping-pong {}; process-data round trip {} ({:.2}× the ping-pong's p50)",
+            us(&e["veth_raw_pingpong"]),
+            us(&e["process_data_round_trip"]),
+            e["pd_to_raw_p50_ratio"].as_f64().unwrap_or(f64::NAN)
+        );
+        println!(
+            "  driver tick (holding): ethercat {}, sim {}",
+            us(&e["driver_tick_ethercat"]),
+            us(&e["driver_tick_sim"])
+        );
+    } else {
+        println!("EtherCAT: {e}");
+    }
 }

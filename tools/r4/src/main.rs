@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 
 mod bench;
+mod bench_ethercat;
 mod install;
 mod kin;
 mod logger_link;

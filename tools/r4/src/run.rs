@@ -159,29 +159,7 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     if link.is_some() && watched.failure.is_none() && logged.is_none() {
         watched.failure = Some("the logger did not receive the final State within 30 s".into());
     }
-    // On an emulated segment the driver takes its drives down over the bus: it stops first.
-    let driver_ended = daemons.first_ended().is_some_and(|(l, _)| l == "r4-driver");
-    let mut failures: Vec<String> = match segment {
-        // (a driver that ended early is the failure already)
-        Some(_) => daemons
-            .stop_first("r4-driver")
-            .filter(|_| !driver_ended)
-            .into_iter()
-            .collect(),
-        None => Vec::new(),
-    };
-    failures.extend(daemons.stop_all());
-    if let Some(f) = watched.failure.take() {
-        let others = if failures.is_empty() {
-            String::new()
-        } else {
-            format!("; also: {}", failures.join("; "))
-        };
-        return Err(format!("{f}{others}"));
-    }
-    if !failures.is_empty() {
-        return Err(failures.join("; "));
-    }
+    stop_children(&mut daemons, segment.is_some(), watched.failure.take())?;
     if rec.gaps > 0 {
         return Err(format!(
             "the recorder lost {} State samples: the metrics would be wrong",
@@ -209,6 +187,38 @@ pub fn main(a: RunArgs) -> Result<(), String> {
         print_text(&a, &spec, &done);
         Ok(())
     }
+}
+
+/// Stops the stack. On an emulated segment the driver takes its drives down over the bus, so
+/// it stops first. The run's own failure comes first in the error, the children's after it.
+fn stop_children(
+    daemons: &mut ChildGroup,
+    emulated: bool,
+    failure: Option<String>,
+) -> Result<(), String> {
+    // (a driver that ended early is the failure already)
+    let driver_ended = daemons.first_ended().is_some_and(|(l, _)| l == "r4-driver");
+    let mut failures: Vec<String> = match emulated {
+        true => daemons
+            .stop_first("r4-driver")
+            .filter(|_| !driver_ended)
+            .into_iter()
+            .collect(),
+        false => Vec::new(),
+    };
+    failures.extend(daemons.stop_all());
+    if let Some(f) = failure {
+        let others = if failures.is_empty() {
+            String::new()
+        } else {
+            format!("; also: {}", failures.join("; "))
+        };
+        return Err(format!("{f}{others}"));
+    }
+    if !failures.is_empty() {
+        return Err(failures.join("; "));
+    }
+    Ok(())
 }
 
 /// For `--backend ethercat-emulated`: the wire and the emulator, before the stack.

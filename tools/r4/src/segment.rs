@@ -11,7 +11,7 @@ use std::sync::mpsc;
 use std::time::Duration;
 
 use r4_child::ChildGroup;
-use r4_ecat_sim::wire::VirtualWire;
+use r4_wire::VirtualWire;
 
 /// How long the emulator may take to bind its socket and say so.
 const READY_TIMEOUT: Duration = Duration::from_secs(20);
@@ -37,6 +37,76 @@ pub struct SegmentArgs<'a> {
 /// every normal process, the busy-polling controller among them).
 const EMULATOR_FIFO_PRIORITY: u8 = 70;
 
+/// Starts r4-ecat-sim at the far end of `wire` as a member of `group`; returns once it serves.
+pub fn spawn_emulator(
+    wire: &VirtualWire,
+    bin_dir: &Path,
+    a: &SegmentArgs,
+    group: &mut ChildGroup,
+) -> Result<(), String> {
+    let path = bin_dir.join("r4-ecat-sim");
+    let mut cmd = wire.command(&path);
+    cmd.args([
+        "--interface",
+        wire.sim_interface(),
+        "--scenario",
+        a.scenario,
+    ]);
+    if let Some(d) = a.config_dir {
+        cmd.arg("--config").arg(d);
+    }
+    if let Some(p) = a.pcap {
+        cmd.arg("--pcap").arg(p);
+    }
+    if let Some(driver_cpu) = a.realtime_beside_cpu {
+        cmd.args(["--sched-fifo-priority", &EMULATOR_FIFO_PRIORITY.to_string()]);
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if let Some(c) = driver_cpu.filter(|_| n > 1) {
+            cmd.args(["--cpu", &((c + 1) % n).to_string()]);
+        }
+    }
+    cmd.args(a.extra);
+    cmd.stdin(Stdio::null()).stdout(Stdio::piped());
+    let child = group
+        .spawn("r4-ecat-sim", &mut cmd)
+        .map_err(|e| format!("cannot start r4-ecat-sim ({}): {e}", path.display()))?;
+    let out = child
+        .take_stdout()
+        .ok_or("r4-ecat-sim has no standard output")?;
+    let (ready_tx, ready) = mpsc::channel();
+    std::thread::spawn(move || {
+        // The first line says it serves; the rest (none expected) goes to our stderr.
+        for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+            if line.starts_with("r4-ecat-sim: ready") {
+                let _ = ready_tx.send(());
+            } else {
+                eprintln!("{line}");
+            }
+        }
+    });
+    ready.recv_timeout(READY_TIMEOUT).map_err(|_| {
+        format!(
+            "r4-ecat-sim did not come up on {} within {} s (its error is above)",
+            wire.sim_interface(),
+            READY_TIMEOUT.as_secs()
+        )
+    })
+}
+
+/// Refuses without root, saying why.
+pub fn require_root() -> Result<(), String> {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        return Err(
+            "the emulated EtherCAT segment needs root: it creates a network namespace \
+                    and a veth pair (CAP_NET_ADMIN) and the master opens a raw socket on it \
+                    (CAP_NET_RAW); run it with sudo, or use --backend sim"
+                .into(),
+        );
+    }
+    Ok(())
+}
+
 impl EmulatedSegment {
     /// Makes the wire and starts the emulator in `group`; returns once it serves.
     pub fn start(
@@ -44,64 +114,10 @@ impl EmulatedSegment {
         a: &SegmentArgs,
         group: &mut ChildGroup,
     ) -> Result<EmulatedSegment, String> {
-        // SAFETY: geteuid has no preconditions.
-        if unsafe { libc::geteuid() } != 0 {
-            return Err(
-                "--backend ethercat-emulated needs root: it creates a network \
-                        namespace and a veth pair (CAP_NET_ADMIN) and the driver opens a raw \
-                        socket on it (CAP_NET_RAW); run it with sudo, or use --backend sim"
-                    .into(),
-            );
-        }
+        require_root()?;
         let wire = VirtualWire::create(&VirtualWire::unique_tag())?;
-        let path = bin_dir.join("r4-ecat-sim");
-        let mut cmd = wire.command(&path);
-        cmd.args([
-            "--interface",
-            wire.sim_interface(),
-            "--scenario",
-            a.scenario,
-        ]);
-        if let Some(d) = a.config_dir {
-            cmd.arg("--config").arg(d);
-        }
-        if let Some(p) = a.pcap {
-            cmd.arg("--pcap").arg(p);
-        }
-        if let Some(driver_cpu) = a.realtime_beside_cpu {
-            cmd.args(["--sched-fifo-priority", &EMULATOR_FIFO_PRIORITY.to_string()]);
-            let n = std::thread::available_parallelism().map_or(1, |n| n.get());
-            if let Some(c) = driver_cpu.filter(|_| n > 1) {
-                cmd.args(["--cpu", &((c + 1) % n).to_string()]);
-            }
-        }
-        cmd.args(a.extra);
-        cmd.stdin(Stdio::null()).stdout(Stdio::piped());
-        let child = group
-            .spawn("r4-ecat-sim", &mut cmd)
-            .map_err(|e| format!("cannot start r4-ecat-sim ({}): {e}", path.display()))?;
-        let out = child
-            .take_stdout()
-            .ok_or("r4-ecat-sim has no standard output")?;
-        let (ready_tx, ready) = mpsc::channel();
-        std::thread::spawn(move || {
-            // The first line says it serves; the rest (none expected) goes to our stderr.
-            for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
-                if line.starts_with("r4-ecat-sim: ready") {
-                    let _ = ready_tx.send(());
-                } else {
-                    eprintln!("{line}");
-                }
-            }
-        });
-        match ready.recv_timeout(READY_TIMEOUT) {
-            Ok(()) => Ok(EmulatedSegment { wire }),
-            Err(_) => Err(format!(
-                "r4-ecat-sim did not come up on {} within {} s (its error is above)",
-                wire.sim_interface(),
-                READY_TIMEOUT.as_secs()
-            )),
-        }
+        spawn_emulator(&wire, bin_dir, a, group)?;
+        Ok(EmulatedSegment { wire })
     }
 
     /// The interface the driver's EtherCAT master opens.

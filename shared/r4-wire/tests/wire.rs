@@ -3,7 +3,7 @@
 
 use std::process::Command;
 
-use r4_ecat_sim::VirtualWire;
+use r4_wire::VirtualWire;
 
 fn ip(args: &[&str]) -> (bool, String) {
     let out = Command::new("ip")
