@@ -189,6 +189,50 @@ fn lockstep_runs_on_an_emulated_segment_repeat_bit_for_bit_track_like_r4_sim_and
         full >= ticks,
         "{full} LRWs with working counter 12 of {ticks} ticks"
     );
+    drives_are_disabled_before_the_bus_leaves_op(&pcap);
+}
+
+/// The statuswords of the four drives in an LRW answer: ethercrab's image holds the inputs
+/// first, 15 bytes per drive, the statusword in the first two (little-endian).
+fn statuswords(lrw_data_hex: &str) -> Option<[u16; 4]> {
+    let b: Vec<u8> = (0..lrw_data_hex.len() / 2)
+        .map(|i| u8::from_str_radix(&lrw_data_hex[2 * i..2 * i + 2], 16).ok())
+        .collect::<Option<_>>()?;
+    (b.len() >= 60).then(|| std::array::from_fn(|i| u16::from_le_bytes([b[15 * i], b[15 * i + 1]])))
+}
+
+/// From the capture: while the robot moved the drives were Operation Enabled, and on stop
+/// every drive was Switch On Disabled in the last exchange before the first request to leave
+/// OP (AL control 0x0120 ← SAFE-OP, as Wireshark decodes it).
+fn drives_are_disabled_before_the_bus_leaves_op(pcap: &std::path::Path) {
+    let replies = tshark(
+        pcap,
+        "eth.src == 12:10:10:10:10:10",
+        &["ecat.cmd", "ecat.reg.alctrl", "ecat.data"],
+    );
+    let mut last: Option<[u16; 4]> = None;
+    let mut enabled_seen = false;
+    for line in &replies {
+        let f: Vec<&str> = line.split('\t').collect();
+        let field = |i: usize| f.get(i).copied().unwrap_or("");
+        if field(0).starts_with("0x0c") {
+            last = statuswords(field(2).split(',').next().unwrap_or(""));
+            // Operation Enabled: xxxx xxxx x01x 0111.
+            enabled_seen |= last.is_some_and(|s| s.iter().all(|w| w & 0x006F == 0x0027));
+        } else if field(0) == "0x05" && field(1) == "0x0004" && enabled_seen {
+            let s = last.expect("an exchange before the bus left OP");
+            // Switch On Disabled: xxxx xxxx x1xx 0000.
+            assert!(
+                s.iter().all(|w| w & 0x004F == 0x0040),
+                "statuswords when the bus left OP: {s:04x?}"
+            );
+            return;
+        }
+    }
+    panic!(
+        "no request to leave OP after the drives were enabled ({} replies)",
+        replies.len()
+    );
 }
 
 /// Polls the status of `ns` until it reports a fault; returns it, with the tick at which the
@@ -335,6 +379,29 @@ fn a_slave_missing_at_start_is_a_clear_error_that_leaves_nothing_behind() {
     );
 }
 
+#[test]
+fn a_slave_that_never_reaches_op_is_named_with_its_state_and_al_status_code() {
+    if skip_unless_root("a_slave_that_never_reaches_op") {
+        return;
+    }
+    let _one = one_at_a_time();
+    let before = netns_and_links();
+    let (ok, _, err) = run_emulated(
+        &unique_namespace("ecatop"),
+        &["--emulator-arg=--never-op=1"],
+    );
+    assert!(!ok, "a run whose slave stays out of OP must fail");
+    assert!(
+        err.contains("slave 1") && err.contains("on the way to OP") && err.contains("0x0019"),
+        "{err}"
+    );
+    let after = netns_and_links();
+    assert!(
+        after.difference(&before).next().is_none(),
+        "left behind: {after:?}"
+    );
+}
+
 /// `r4-driver --backend ethercat` alone, in lockstep for one tick: (success, stderr).
 fn driver_alone(args: &[&str]) -> (bool, String) {
     let out = Command::new(bin("r4-driver"))
@@ -355,6 +422,40 @@ fn driver_alone(args: &[&str]) -> (bool, String) {
         out.status.success(),
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
+}
+
+#[test]
+fn without_root_the_emulated_backend_says_what_it_needs() {
+    let mut cmd = if is_root() {
+        // As nobody: setpriv (util-linux) drops to uid/gid 65534.
+        let mut c = Command::new("setpriv");
+        c.args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+            .arg(bin("r4"));
+        c
+    } else {
+        Command::new(bin("r4"))
+    };
+    let out = cmd
+        .args(["run", "--backend", "ethercat-emulated"])
+        .stdin(Stdio::null())
+        .output()
+        .expect("run r4");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("needs root")
+            && err.contains("CAP_NET_ADMIN")
+            && err.contains("--backend sim"),
+        "{err}"
+    );
+    // And --pcap without the emulated backend is refused, not ignored.
+    let out = Command::new(bin("r4"))
+        .args(["run", "--pcap", "/nonexistent/x.pcap"])
+        .stdin(Stdio::null())
+        .output()
+        .expect("run r4");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--pcap and --emulator-arg"));
 }
 
 #[test]

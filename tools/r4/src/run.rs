@@ -117,6 +117,11 @@ fn spawn(
 
 pub fn main(a: RunArgs) -> Result<(), String> {
     let spec = load_spec(&a.s)?;
+    if a.backend(&spec) == Backend::EthercatEmulated {
+        crate::segment::require_root()?;
+    } else if a.pcap.is_some() || !a.emulator_arg.is_empty() {
+        return Err("--pcap and --emulator-arg are for --backend ethercat-emulated".into());
+    }
     // The run's length and peak acceleration, exactly as the driver and generator will plan.
     let sim = Simulation::new(&spec)?;
     let (ticks, peak_accel) = (sim.ticks(), sim.peak_accel());
@@ -131,11 +136,6 @@ pub fn main(a: RunArgs) -> Result<(), String> {
             spec.robot.dt(),
         ),
     )?;
-    if a.backend(&spec) != Backend::EthercatEmulated
-        && (a.pcap.is_some() || !a.emulator_arg.is_empty())
-    {
-        return Err("--pcap and --emulator-arg are for --backend ethercat-emulated".into());
-    }
     // Declared before the children: dropped (the namespace and veth removed) after them.
     let mut segment: Option<EmulatedSegment> = None;
     // Five seconds each to finish on SIGTERM (the logger closes its file), then SIGKILL.
