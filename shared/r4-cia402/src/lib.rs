@@ -318,10 +318,13 @@ impl TxPdo {
 
 // ----- one joint's drive --------------------------------------------------------------------------
 
-/// How one joint's motor is wired to its drive: the configuration of one EtherCAT slave.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// How one joint's motor is wired to its drive: the configuration of one EtherCAT slave, as
+/// one `[[ethercat.joint]]` table of robot.toml gives it (`slave` there).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct JointDrive {
     /// Position of the slave on the bus, 0 = first after the master.
+    #[serde(rename = "slave")]
     pub slave_position: u16,
     /// Encoder counts per motor revolution.
     pub counts_per_rev: u32,

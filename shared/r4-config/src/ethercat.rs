@@ -92,37 +92,6 @@ impl<'de> Deserialize<'de> for IfName {
     }
 }
 
-/// One `[[ethercat.joint]]` table, in joint order (the first table is joint 1).
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct JointSection {
-    /// Position of the drive on the bus, 0 = first after the master.
-    pub slave: u16,
-    pub counts_per_rev: u32,
-    pub gear_ratio: f64,
-    /// The drive's rated torque 0x6076 at the motor, N·m.
-    pub rated_torque_nm: f64,
-    pub direction: i8,
-    /// Encoder counts at q = 0 (no homing: this comes from configuration).
-    pub offset_counts: i32,
-    /// The joint torque never commanded beyond, N·m (≤ limits.torque_nm).
-    pub torque_limit_nm: f64,
-}
-
-impl JointSection {
-    pub fn drive(&self) -> JointDrive {
-        JointDrive {
-            slave_position: self.slave,
-            counts_per_rev: self.counts_per_rev,
-            gear_ratio: self.gear_ratio,
-            rated_torque_nm: self.rated_torque_nm,
-            direction: self.direction,
-            offset_counts: self.offset_counts,
-            torque_limit_nm: self.torque_limit_nm,
-        }
-    }
-}
-
 /// The `[ethercat]` table.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -136,9 +105,9 @@ pub struct EthercatSection {
     /// drive turns its torque off by itself, ms (0 = off; lockstep always turns it off, as the
     /// driver waits for its controller there).
     pub watchdog_ms: u64,
-    /// The four drives, in joint order.
+    /// The four drives, in joint order (the first `[[ethercat.joint]]` is joint 1).
     #[serde(deserialize_with = "four_joints")]
-    pub joint: [JointSection; 4],
+    pub joint: [JointDrive; 4],
 }
 
 /// Bounds of the `[ethercat]` values.
@@ -146,8 +115,8 @@ pub const MAX_STATE_TIMEOUT_MS: u64 = 60_000;
 /// The ESC's watchdog register holds 16 bits of 100 µs (with the usual divider): 6.5 s.
 pub const MAX_WATCHDOG_MS: u64 = 6_500;
 
-fn four_joints<'de, D: Deserializer<'de>>(d: D) -> Result<[JointSection; 4], D::Error> {
-    let v = Vec::<JointSection>::deserialize(d)?;
+fn four_joints<'de, D: Deserializer<'de>>(d: D) -> Result<[JointDrive; 4], D::Error> {
+    let v = Vec::<JointDrive>::deserialize(d)?;
     let n = v.len();
     v.try_into().map_err(|_| {
         serde::de::Error::custom(format!(
@@ -159,7 +128,7 @@ fn four_joints<'de, D: Deserializer<'de>>(d: D) -> Result<[JointSection; 4], D::
 impl EthercatSection {
     /// The drives, joint i ↔ the slave at `joints()[i].slave_position`.
     pub fn joints(&self) -> [JointDrive; 4] {
-        self.joint.map(|j| j.drive())
+        self.joint
     }
 }
 
@@ -189,7 +158,7 @@ pub(crate) fn validate(e: &EthercatSection, torque_nm: f64, f: &str) -> Result<(
         ));
     }
     for (i, j) in e.joint.iter().enumerate() {
-        if let Err(bad) = j.drive().validate() {
+        if let Err(bad) = j.validate() {
             let key = match bad.field {
                 "slave_position" => "slave",
                 other => other,
@@ -208,12 +177,15 @@ pub(crate) fn validate(e: &EthercatSection, torque_nm: f64, f: &str) -> Result<(
                 ),
             ));
         }
-        if let Some(k) = e.joint[..i].iter().position(|o| o.slave == j.slave) {
+        if let Some(k) = e.joint[..i]
+            .iter()
+            .position(|o| o.slave_position == j.slave_position)
+        {
             return Err(err(
                 format!("ethercat.joint[{i}].slave"),
                 format!(
                     "{} is taken by ethercat.joint[{k}]: each joint has its own drive",
-                    j.slave
+                    j.slave_position
                 ),
             ));
         }

@@ -16,9 +16,7 @@ use r4_trajectory::{ApproachSpec, CycleSpec, Plan};
 use serde::Deserialize;
 
 mod ethercat;
-pub use ethercat::{
-    Backend, EthercatSection, IfName, JointSection, MAX_STATE_TIMEOUT_MS, MAX_WATCHDOG_MS,
-};
+pub use ethercat::{Backend, EthercatSection, IfName, MAX_STATE_TIMEOUT_MS, MAX_WATCHDOG_MS};
 
 /// The longest blend a swap may ask for (the bus's definition).
 pub const MAX_BLEND_TICKS: u64 = r4_bus::Request::MAX_BLEND_TICKS;
