@@ -402,7 +402,7 @@ pub(crate) fn leave_op(
     group: SubDeviceGroupOp,
     timeout: Duration,
 ) -> Result<(), String> {
-    let until = || Instant::now() + timeout * 2;
+    let until = || Instant::now() + timeout;
     let g = link
         .run(group.into_safe_op(md), until())
         .ok_or("timed out leaving OP")?

@@ -38,6 +38,9 @@ pub use bringup::BringUpError;
 pub const MAX_SLAVES: usize = 8;
 /// Process-data image: 4 × (9 output + 15 input bytes) = 96, with room.
 pub const PDI_LEN: usize = 128;
+/// The bound on each step from OP down to INIT at shutdown (chosen).
+pub const LEAVE_OP_STEP_TIMEOUT: Duration = Duration::from_secs(1);
+
 /// Any one frame of the bring-up (and EEPROM read) must come back within this: on a shared
 /// 2-core machine the master itself was seen 13 ms late, and ethercrab's default EEPROM timeout
 /// (10 ms) was missed.
@@ -271,7 +274,11 @@ impl Drives {
             }
         }
         let group = self.group.take().expect("checked above");
-        bringup::leave_op(self.md, &mut self.link, group, self.opts.state_timeout)
+        // Each step of the way down gets at most a second: slaves leave OP in milliseconds,
+        // and on a broken bus waiting longer only delays the driver's exit (systemd's stop
+        // timeout is 10 s).
+        let step = self.opts.state_timeout.min(LEAVE_OP_STEP_TIMEOUT);
+        bringup::leave_op(self.md, &mut self.link, group, step)
     }
 }
 

@@ -23,20 +23,35 @@ pub struct VirtualWire {
     made_veth: bool,
 }
 
-fn ip(args: &[&str]) -> Result<(), String> {
+/// Why a wire could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum WireError {
+    #[error(
+        "wire tag {0:?}: 1 to {MAX_TAG} characters of a-z, 0-9 and '-' (interface names are at \
+         most 15 bytes)"
+    )]
+    BadTag(String),
+    #[error("needs root (CAP_NET_ADMIN) to create a network namespace")]
+    NotRoot,
+    #[error("cannot run `ip` (iproute2): {0}")]
+    NoIp(#[source] std::io::Error),
+    #[error("`ip {command}` failed: {stderr}")]
+    Ip { command: String, stderr: String },
+}
+
+fn ip(args: &[&str]) -> Result<(), WireError> {
     let out = Command::new("ip")
         .args(args)
         .stdin(Stdio::null())
         .output()
-        .map_err(|e| format!("cannot run `ip` (iproute2): {e}"))?;
+        .map_err(WireError::NoIp)?;
     if out.status.success() {
         return Ok(());
     }
-    Err(format!(
-        "`ip {}` failed: {}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stderr).trim()
-    ))
+    Err(WireError::Ip {
+        command: args.join(" "),
+        stderr: String::from_utf8_lossy(&out.stderr).trim().to_string(),
+    })
 }
 
 fn base36(mut n: u64) -> String {
@@ -62,20 +77,17 @@ impl VirtualWire {
     }
 
     /// Makes the namespace and the veth pair for `tag` (1 to 11 of `a-z`, `0-9`, `-`).
-    pub fn create(tag: &str) -> Result<VirtualWire, String> {
+    pub fn create(tag: &str) -> Result<VirtualWire, WireError> {
         let ok = (1..=MAX_TAG).contains(&tag.len())
             && tag
                 .bytes()
                 .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-');
         if !ok {
-            return Err(format!(
-                "wire tag {tag:?}: 1 to {MAX_TAG} characters of a-z, 0-9 and '-' \
-                 (interface names are at most 15 bytes)"
-            ));
+            return Err(WireError::BadTag(tag.to_string()));
         }
         // SAFETY: geteuid has no preconditions.
         if unsafe { libc::geteuid() } != 0 {
-            return Err("needs root (CAP_NET_ADMIN) to create a network namespace".into());
+            return Err(WireError::NotRoot);
         }
         let mut w = VirtualWire {
             namespace: format!("r4e-{tag}"),
@@ -88,7 +100,7 @@ impl VirtualWire {
         Ok(w)
     }
 
-    fn build(&mut self) -> Result<(), String> {
+    fn build(&mut self) -> Result<(), WireError> {
         let (ns, m, s) = (
             self.namespace.clone(),
             self.master.clone(),
@@ -177,7 +189,8 @@ mod tests {
     fn bad_tags_are_refused_before_anything_is_made() {
         for bad in ["", "twelve-chars", "Upper", "a/b"] {
             let e = VirtualWire::create(bad).unwrap_err();
-            assert!(e.contains("wire tag"), "{bad:?}: {e}");
+            assert!(matches!(e, WireError::BadTag(_)), "{bad:?}: {e}");
+            assert!(e.to_string().contains("wire tag"), "{bad:?}: {e}");
         }
     }
 }

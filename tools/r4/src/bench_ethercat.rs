@@ -33,7 +33,7 @@ pub fn measure(dir: &Path, quick: bool) -> Result<Value, String> {
         return Ok(json!({"skipped": "needs root (network namespace, veth pair, raw sockets)"}));
     }
     let n = if quick { 5_000 } else { 50_000 };
-    let wire = VirtualWire::create(&VirtualWire::unique_tag())?;
+    let wire = VirtualWire::create(&VirtualWire::unique_tag()).map_err(|e| e.to_string())?;
     let src = ConfigSource::builtin();
     let robot = src.robot().map_err(|e| e.to_string())?;
     let scenario = src

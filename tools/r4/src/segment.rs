@@ -115,7 +115,7 @@ impl EmulatedSegment {
         group: &mut ChildGroup,
     ) -> Result<EmulatedSegment, String> {
         require_root()?;
-        let wire = VirtualWire::create(&VirtualWire::unique_tag())?;
+        let wire = VirtualWire::create(&VirtualWire::unique_tag()).map_err(|e| e.to_string())?;
         spawn_emulator(&wire, bin_dir, a, group)?;
         Ok(EmulatedSegment { wire })
     }
