@@ -85,15 +85,7 @@ impl LoopEvent for DriverEvent {
                 slave,
                 code,
             } => {
-                let what = match kind {
-                    r4_bus::fault_kind::LEFT_WORKSPACE => {
-                        "the simulated plate left its workspace".to_string()
-                    }
-                    k => format!(
-                        "EtherCAT slave {slave}: {} (code {code:#x})",
-                        r4_bus::fault_kind::label(k)
-                    ),
-                };
+                let what = r4_bus::fault_kind::describe(kind, slave, code);
                 format!(
                     "tick {tick}: the robot faulted ({what}): holding until the driver restarts"
                 )

@@ -327,6 +327,24 @@ pub mod fault_kind {
             _ => "other",
         }
     }
+
+    /// One sentence naming a fault: where on the bus, and its code (the one text of a fault,
+    /// for the driver's log, `r4 status` and `PlantError`'s message).
+    pub fn describe(kind: u64, slave: u64, code: u64) -> String {
+        match kind {
+            LEFT_WORKSPACE => "the simulated plate left its workspace".into(),
+            WORKING_COUNTER => format!(
+                "slave {slave} and those after it stopped answering (link down? working counter {code})"
+            ),
+            LOST_FRAMES => format!("process-data frames stopped coming back ({code} in a row)"),
+            DRIVE_FAULT => format!("drive at slave {slave} is in fault: error code {code:#06x}"),
+            DRIVE_DISABLED => format!(
+                "drive at slave {slave} left Operation Enabled by itself (statusword {code:#06x})"
+            ),
+            AL_STATE => format!("slave {slave} left OP (AL state {:#04x})", code & 0xFF),
+            _ => "a robot fault".into(),
+        }
+    }
 }
 
 /// Codes of [`DriverStatus::fallback`].

@@ -105,7 +105,7 @@ pub enum BusFaultKind {
     DriveFault = r4_bus::fault_kind::DRIVE_FAULT as isize,
     /// The drive left Operation Enabled by itself; `code` is its statusword.
     DriveDisabled = r4_bus::fault_kind::DRIVE_DISABLED as isize,
-    /// The slave left OP; `code` is its AL state (low byte) and AL status code (high 16 bits).
+    /// The slave left OP; `code` is its AL state.
     AlState = r4_bus::fault_kind::AL_STATE as isize,
 }
 
@@ -126,37 +126,11 @@ impl BusFaultKind {
 
 impl std::fmt::Display for BusFault {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let s = self.slave;
-        match self.kind {
-            BusFaultKind::WorkingCounter => write!(
-                f,
-                "slave {s} and the slaves after it stopped answering (working counter {})",
-                self.code
-            ),
-            BusFaultKind::LostFrames => write!(
-                f,
-                "process-data frames stopped coming back ({} in a row; first missing slave {s})",
-                self.code
-            ),
-            BusFaultKind::DriveFault => {
-                write!(
-                    f,
-                    "drive at slave {s} is in fault: error code {:#06x}",
-                    self.code
-                )
-            }
-            BusFaultKind::DriveDisabled => write!(
-                f,
-                "drive at slave {s} left Operation Enabled by itself (statusword {:#06x})",
-                self.code
-            ),
-            BusFaultKind::AlState => write!(
-                f,
-                "slave {s} left OP: AL state {:#04x}, AL status code {:#06x}",
-                self.code & 0xFF,
-                self.code >> 16
-            ),
-        }
+        f.write_str(&r4_bus::fault_kind::describe(
+            self.kind as u64,
+            self.slave as u64,
+            self.code as u64,
+        ))
     }
 }
 

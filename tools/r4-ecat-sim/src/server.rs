@@ -158,21 +158,22 @@ impl Server {
 
     /// Waits up to 1 ms for a frame or a control datagram (a signal ends the wait early).
     fn wait_readable(&self) {
-        let mut fds = vec![libc::pollfd {
-            fd: self.sock.as_raw_fd(),
+        let pollfd = |fd| libc::pollfd {
+            fd,
             events: libc::POLLIN,
             revents: 0,
-        }];
-        if let Some((c, _)) = &self.control {
-            fds.push(libc::pollfd {
-                fd: c.as_raw_fd(),
-                events: libc::POLLIN,
-                revents: 0,
-            });
-        }
-        // SAFETY: `fds` outlives the call and its length is passed.
+        };
+        let mut fds = [pollfd(self.sock.as_raw_fd()), pollfd(-1)];
+        let n = match &self.control {
+            Some((c, _)) => {
+                fds[1] = pollfd(c.as_raw_fd());
+                2
+            }
+            None => 1,
+        };
+        // SAFETY: `fds` outlives the call and `n` of its entries are valid.
         unsafe {
-            libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, 1);
+            libc::poll(fds.as_mut_ptr(), n as libc::nfds_t, 1);
         }
     }
 

@@ -150,21 +150,7 @@ pub fn fault_json(s: &DriverStatus) -> serde_json::Value {
 
 /// One line naming the fault: where on the bus and which code.
 pub fn fault_text(s: &DriverStatus) -> String {
-    use r4_bus::fault_kind as k;
-    let (slave, code) = (s.fault_slave, s.fault_code);
-    match s.fault_kind {
-        k::LEFT_WORKSPACE => "the simulated plate left its workspace".into(),
-        k::WORKING_COUNTER => format!(
-            "slave {slave} and those after it stopped answering (link down? working counter {code})"
-        ),
-        k::LOST_FRAMES => format!("process-data frames stopped coming back ({code} in a row)"),
-        k::DRIVE_FAULT => format!("drive at slave {slave} is in fault: error code {code:#06x}"),
-        k::DRIVE_DISABLED => format!(
-            "drive at slave {slave} left Operation Enabled by itself (statusword {code:#06x})"
-        ),
-        k::AL_STATE => format!("slave {slave} left OP (AL state {:#04x})", code & 0xFF),
-        _ => "a robot fault".into(),
-    }
+    r4_bus::fault_kind::describe(s.fault_kind, s.fault_slave, s.fault_code)
 }
 
 pub fn print_status(s: &DriverStatus) {
