@@ -11,6 +11,7 @@ What it checks:
 - every channel decodes with the ros2msg schema by field name (mcap_ros2's DecoderFactory);
 - /{ns}/state has exactly one message per driver tick, ticks consecutive;
 - every message's log_time and publish_time equal its tick x 100 000 ns (dt = 1e-4 s);
+- /{ns}/events (live gain changes) decoded by field name, listed as "events";
 - the RMSE of x_d - x over the reference segments 1..=4, recomputed from decoded messages.
   As in r4, tick k counts once State(k+1) is logged (the last State only closes the one
   before it), and the Reference of the newest plan wins when two plans cover a tick.
@@ -43,6 +44,8 @@ def main() -> int:
     counts = {}
     log_time_bad = 0
     first_fields = {}
+    events = []
+    text = lambda b: bytes(b).rstrip(b"\0").decode()
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
         summary = reader.get_summary()
@@ -57,6 +60,9 @@ def main() -> int:
                 if tick in states:
                     fail(f"State tick {tick} appears twice")
                 states[tick] = (msg.x[0], msg.x[1], msg.x[2])
+            elif topic == f"/{ns}/events":
+                events.append({"tick": msg.tick, "t": msg.t, "controller": text(msg.controller), "key": text(msg.key),
+                               "old": msg.old, "new": msg.new, "ramp_ticks": msg.ramp_ticks, "origin": text(msg.origin)})
             elif topic == f"/{ns}/reference":
                 old = refs.get(tick)
                 if old is None or msg.plan_epoch >= old[0]:
@@ -76,6 +82,7 @@ def main() -> int:
                 elif topic.endswith("/logger_status"):
                     first_fields[topic] = {"tick": msg.tick, "lost_total": msg.lost_total}
     out["messages"] = counts
+    out["events"] = events
     out["fields"] = first_fields
     out["log_time_mismatches"] = log_time_bad
     if log_time_bad:

@@ -46,8 +46,14 @@ pub fn unique_namespace(tag: &str) -> String {
 
 /// Runs `r4 ARGS` and returns its output; panics with stderr when it fails.
 pub fn r4(args: &[&str]) -> Output {
+    r4_with_env(args, &[])
+}
+
+/// [`r4`] with these environment variables set (`PATH` with a virtual environment first, say).
+pub fn r4_with_env(args: &[&str], env: &[(&str, std::ffi::OsString)]) -> Output {
     let out = Command::new(bin("r4"))
         .args(args)
+        .envs(env.iter().map(|(k, v)| (k, v)))
         .stdin(Stdio::null())
         .output()
         .expect("run r4");
@@ -63,9 +69,14 @@ pub fn r4(args: &[&str]) -> Output {
 
 /// Runs `r4 ARGS --json` and parses the JSON object it prints.
 pub fn r4_json(args: &[&str]) -> serde_json::Value {
+    r4_json_with_env(args, &[])
+}
+
+/// [`r4_json`] with these environment variables set.
+pub fn r4_json_with_env(args: &[&str], env: &[(&str, std::ffi::OsString)]) -> serde_json::Value {
     let mut a = args.to_vec();
     a.push("--json");
-    let out = r4(&a);
+    let out = r4_with_env(&a, env);
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
         panic!(
             "r4 {} printed no JSON ({e}): {}",
@@ -246,68 +257,96 @@ impl Drop for TempDir {
     }
 }
 
-/// The Python of a virtual environment with the independent MCAP readers (PyPI `mcap` and
-/// `mcap-ros2-support`), made once under the target directory and reused. Panics with a clear
-/// message when PyPI cannot be reached: these tests need it (CI has it).
-pub fn python_with_mcap() -> PathBuf {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _guard = LOCK.lock().unwrap_or_else(|p| p.into_inner());
-    let target = bin_dir().parent().expect("target dir").to_path_buf();
-    let venv = target.join("python-mcap");
-    let python = venv.join("bin").join("python");
-    let works = |py: &PathBuf| {
-        Command::new(py)
-            .args(["-c", "import mcap, mcap_ros2.decoder"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    };
-    if works(&python) {
-        return python;
-    }
-    // Built beside it, then renamed into place: a half-made environment is never reused.
-    let tmp = target.join(format!("python-mcap.tmp-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    let out = Command::new("python3")
-        .args(["-m", "venv"])
-        .arg(&tmp)
-        .output()
-        .expect("python3 must be installed to run the MCAP reader test");
-    assert!(
-        out.status.success(),
-        "python3 -m venv {} failed:\n{}",
-        tmp.display(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let out = Command::new(tmp.join("bin").join("python"))
+/// Whether `python` runs `code` (an import line) without error.
+fn python_runs(python: &Path, code: &str) -> bool {
+    Command::new(python)
+        .args(["-c", code])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// `python -m pip install --quiet ARGS`.
+fn pip_install(python: &Path, args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(python)
         .args([
             "-m",
             "pip",
             "install",
             "--quiet",
             "--disable-pip-version-check",
-            "mcap",
-            "mcap-ros2-support",
         ])
+        .args(args)
         .output()
-        .expect("run pip");
+        .expect("run pip")
+}
+
+/// Makes the virtual environment `name` under the target directory with `packages` installed
+/// from PyPI, so that it runs `check`: built beside its place, then renamed into it, so a
+/// half-made environment is never reused. `also` runs in the new environment before the
+/// rename. Panics with `why` when PyPI cannot be reached: these tests need it (CI has it).
+fn make_venv(
+    name: &str,
+    packages: &[&std::ffi::OsStr],
+    check: &str,
+    why: &str,
+    also: impl FnOnce(&Path),
+) -> PathBuf {
+    let target = bin_dir().parent().expect("target dir").to_path_buf();
+    let venv = target.join(name);
+    let tmp = target.join(format!("{name}.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let out = Command::new("python3")
+        .args(["-m", "venv"])
+        .arg(&tmp)
+        .output()
+        .expect("python3 (3.9 or newer, with venv) must be installed to run the Python tests");
+    assert!(
+        out.status.success(),
+        "python3 -m venv {} failed:\n{}",
+        tmp.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = pip_install(&tmp.join("bin").join("python"), packages);
     if !out.status.success() {
         let _ = std::fs::remove_dir_all(&tmp);
-        panic!(
-            "pip could not install the Python MCAP readers (mcap, mcap-ros2-support) from PyPI; this test needs PyPI access:\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        panic!("{why}:\n{}", String::from_utf8_lossy(&out.stderr));
     }
+    also(&tmp);
     let _ = std::fs::remove_dir_all(&venv);
     std::fs::rename(&tmp, &venv)
         .unwrap_or_else(|e| panic!("move {} to {}: {e}", tmp.display(), venv.display()));
+    let python = venv.join("bin").join("python");
     assert!(
-        works(&python),
-        "the virtual environment {} cannot import mcap and mcap_ros2",
+        python_runs(&python, check),
+        "the virtual environment {} cannot run `{check}`",
         venv.display()
     );
     python
+}
+
+/// The Python of a virtual environment with the independent MCAP readers (PyPI `mcap` and
+/// `mcap-ros2-support`), made once under the target directory and reused. Panics with a clear
+/// message when PyPI cannot be reached: these tests need it (CI has it).
+pub fn python_with_mcap() -> PathBuf {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = LOCK.lock().unwrap_or_else(|p| p.into_inner());
+    let check = "import mcap, mcap_ros2.decoder";
+    let python = bin_dir()
+        .parent()
+        .expect("target dir")
+        .join("python-mcap/bin/python");
+    if python_runs(&python, check) {
+        return python;
+    }
+    make_venv(
+        "python-mcap",
+        &["mcap".as_ref(), "mcap-ros2-support".as_ref()],
+        check,
+        "pip could not install the Python MCAP readers (mcap, mcap-ros2-support) from PyPI; this test needs PyPI access",
+        |_| {},
+    )
 }
 
 /// Runs tests/python/check_mcap.py on a log; returns its JSON and whether its checks passed.
@@ -336,4 +375,155 @@ pub fn report_json(files: &[&std::path::Path]) -> serde_json::Value {
     args.extend(files.iter().map(|f| f.display().to_string()));
     let a: Vec<&str> = args.iter().map(String::as_str).collect();
     r4_json(&a)
+}
+
+/// The repository's Python package `r4_client` (python/).
+pub fn python_package_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../python")
+}
+
+/// A fingerprint of the Python package's sources (pyproject.toml and every .py file), so a
+/// virtual environment built from older sources is refreshed rather than reused.
+fn python_package_fingerprint() -> String {
+    use std::collections::hash_map::DefaultHasher;
+    use std::hash::{Hash, Hasher};
+    fn walk(dir: &Path, files: &mut Vec<PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let p = e.path();
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            if p.is_dir() {
+                if !(name.starts_with('.') || name == "build" || name.ends_with(".egg-info")) {
+                    walk(&p, files);
+                }
+            } else if name.ends_with(".py") || name == "pyproject.toml" {
+                files.push(p);
+            }
+        }
+    }
+    let root = python_package_dir();
+    let mut files = Vec::new();
+    walk(&root, &mut files);
+    files.sort();
+    let mut h = DefaultHasher::new();
+    for f in &files {
+        f.strip_prefix(&root).unwrap_or(f).hash(&mut h);
+        std::fs::read(f).unwrap_or_default().hash(&mut h);
+    }
+    format!("{:016x}", h.finish())
+}
+
+/// The Python of a virtual environment with the repository's `r4_client` installed as a user
+/// would (`pip install ./python`, which takes iceoryx2 0.10.0 and numpy from PyPI), made once
+/// under the target directory; when the package's sources change it is reinstalled (without
+/// its dependencies, so no network is needed then). Panics with a clear message when PyPI
+/// cannot be reached the first time: these tests need it (CI has it).
+pub fn python_with_r4_client() -> PathBuf {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = LOCK.lock().unwrap_or_else(|p| p.into_inner());
+    let check = "import r4_client, iceoryx2, numpy";
+    let venv = bin_dir()
+        .parent()
+        .expect("target dir")
+        .join("python-r4-client");
+    let python = venv.join("bin").join("python");
+    let stamp = "r4-client-sources";
+    let fingerprint = python_package_fingerprint();
+    let package = python_package_dir();
+    if python_runs(&python, check) {
+        if std::fs::read_to_string(venv.join(stamp)).ok().as_deref() == Some(fingerprint.as_str()) {
+            return python;
+        }
+        let out = pip_install(
+            &python,
+            &[
+                "--no-deps".as_ref(),
+                "--force-reinstall".as_ref(),
+                package.as_os_str(),
+            ],
+        );
+        assert!(
+            out.status.success(),
+            "pip could not reinstall {} into {}:\n{}",
+            package.display(),
+            venv.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::fs::write(venv.join(stamp), &fingerprint).expect("write the venv's stamp");
+        return python;
+    }
+    make_venv(
+        "python-r4-client",
+        &[package.as_os_str()],
+        check,
+        "pip install ./python failed: it takes iceoryx2 0.10.0 and numpy from PyPI, and these tests need PyPI access",
+        |tmp| std::fs::write(tmp.join(stamp), &fingerprint).expect("write the venv's stamp"),
+    )
+}
+
+/// `PATH` with the r4_client virtual environment's `bin` first, so `python3` there is the one
+/// that has r4_client (what `r4-controller` execs for an external controller).
+pub fn path_with_r4_client() -> std::ffi::OsString {
+    let bin = python_with_r4_client()
+        .parent()
+        .expect("the venv's bin")
+        .to_path_buf();
+    let mut dirs = vec![bin];
+    if let Some(p) = std::env::var_os("PATH") {
+        dirs.extend(std::env::split_paths(&p));
+    }
+    std::env::join_paths(dirs).expect("PATH")
+}
+
+/// Foxglove's own JavaScript packages, pinned: the WebSocket protocol client, its socket on
+/// Node, and the ROS 2 message parsers the app decodes `ros2msg`/CDR channels with.
+pub const FOXGLOVE_NPM: &[&str] = &[
+    "@foxglove/ws-protocol@0.8.0",
+    "ws@8.18.0",
+    "@foxglove/rosmsg@5.0.5",
+    "@foxglove/rosmsg2-serialization@3.1.0",
+];
+
+/// A `node_modules` folder with [`FOXGLOVE_NPM`], installed from the npm registry once under
+/// the target directory (a temporary folder first, renamed when complete) and reused. Panics
+/// with a clear message when node or npm is missing or the registry cannot be reached: these
+/// tests need them (CI has them).
+pub fn node_modules_with_foxglove() -> PathBuf {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = LOCK.lock().unwrap_or_else(|p| p.into_inner());
+    let target = bin_dir().parent().expect("target dir").to_path_buf();
+    let dir = target.join("node-foxglove");
+    let stamp = dir.join("r4-packages");
+    let want = FOXGLOVE_NPM.join(" ");
+    if std::fs::read_to_string(&stamp).ok().as_deref() == Some(want.as_str()) {
+        return dir.join("node_modules");
+    }
+    let tmp = target.join(format!("node-foxglove.tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp).expect("make the npm folder");
+    let out = Command::new("npm")
+        .args([
+            "install",
+            "--no-save",
+            "--no-audit",
+            "--no-fund",
+            "--prefix",
+        ])
+        .arg(&tmp)
+        .args(FOXGLOVE_NPM)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run npm (Node.js and npm are needed: {e})"));
+    assert!(
+        out.status.success(),
+        "npm install {want} failed (the npm registry is needed):\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::fs::write(tmp.join("r4-packages"), &want).expect("write the stamp");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::rename(&tmp, &dir).expect("move the npm folder in place");
+    dir.join("node_modules")
 }

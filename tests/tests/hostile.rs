@@ -498,6 +498,56 @@ fn driver_tick(ns: &str) -> u64 {
         .unwrap_or(0)
 }
 
+/// A real-time stack whose processes log to files of a temporary folder: the controllers
+/// named, a generator, a logger recording to TAG.mcap from before the driver's first tick, and
+/// the driver with `active` activated; returned past every loop's warm-up.
+struct LoggedStack {
+    dir: TempDir,
+    ns: String,
+    controllers: Vec<Logged>,
+    tg: Logged,
+    logger: Logged,
+    driver: Logged,
+    mcap: std::path::PathBuf,
+}
+
+impl LoggedStack {
+    fn start(tag: &str, controllers: &[&str], active: &str) -> LoggedStack {
+        let ns = unique_namespace(tag);
+        let dir = TempDir::new(tag);
+        let controllers = controllers
+            .iter()
+            .map(|c| Logged::controller(&dir, &ns, c))
+            .collect();
+        let tg = Logged::start(&dir, "trajgen", "r4-trajgen", &ns, &["--cycles", "0"]);
+        let mcap = dir.join(&format!("{tag}.mcap"));
+        let mcap_arg = mcap.to_string_lossy().into_owned();
+        let logger = Logged::start(&dir, "logger", "r4-logger", &ns, &["--out", &mcap_arg]);
+        std::thread::sleep(Duration::from_millis(300));
+        let driver = Logged::start(
+            &dir,
+            "driver",
+            "r4-driver",
+            &ns,
+            &["--mode", "realtime", "--activate", active],
+        );
+        assert!(self::active(&ns, active), "{}", driver.text());
+        // past every loop's warm-up
+        eventually(Duration::from_secs(30), || {
+            (driver_tick(&ns) > 5000).then_some(())
+        });
+        LoggedStack {
+            dir,
+            ns,
+            controllers,
+            tg,
+            logger,
+            driver,
+            mcap,
+        }
+    }
+}
+
 /// Holds and resumes forty times over (a stopped controller) and swaps, in real time: every
 /// loop reports zero system allocations after its warm-up, the stack writes a few lines per
 /// 10 000 ticks of the storm, not several per hold, and the report of the run's log folds the
@@ -505,29 +555,18 @@ fn driver_tick(ns: &str) -> u64 {
 #[test]
 fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_ticks() {
     let _serial = one_real_time_stack_at_a_time();
-    let ns = unique_namespace("storm");
-    let dir = TempDir::new("storm");
-    let adaptive = Logged::controller(&dir, &ns, "adaptive");
-    let ff = Logged::controller(&dir, &ns, "feedforward");
-    let tg = Logged::start(&dir, "trajgen", "r4-trajgen", &ns, &["--cycles", "0"]);
     // The logger records the whole real-time run. It connects before the loops' audits start:
     // a logger attaching or leaving later is a connection change, the next test's subject.
-    let mcap = dir.join("storm.mcap");
-    let mcap_arg = mcap.to_string_lossy().into_owned();
-    let logger = Logged::start(&dir, "logger", "r4-logger", &ns, &["--out", &mcap_arg]);
-    std::thread::sleep(Duration::from_millis(300));
-    let driver = Logged::start(
-        &dir,
-        "driver",
-        "r4-driver",
-        &ns,
-        &["--mode", "realtime", "--activate", "adaptive"],
-    );
-    assert!(active(&ns, "adaptive"), "{}", driver.text());
-    // past every loop's warm-up
-    eventually(Duration::from_secs(30), || {
-        (driver_tick(&ns) > 5000).then_some(())
-    });
+    let LoggedStack {
+        dir: _dir,
+        ns,
+        mut controllers,
+        tg,
+        logger,
+        driver,
+        mcap,
+    } = LoggedStack::start("storm", &["adaptive", "feedforward"], "adaptive");
+    let (ff, adaptive) = (controllers.pop().unwrap(), controllers.pop().unwrap());
 
     // The storm: 40 stops of the active controller, each long enough for a hold.
     let all = [&adaptive, &ff, &tg, &driver];
@@ -614,7 +653,7 @@ fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_t
             assert!(s["rmse_m"].is_null(), "{s}");
         }
     }
-    let text = r4(&["report", &mcap_arg]);
+    let text = r4(&["report", &mcap.to_string_lossy()]);
     let text = String::from_utf8_lossy(&text.stdout);
     assert!(text.lines().count() < 60, "{text}");
 }
@@ -809,4 +848,181 @@ print(n)
         .unwrap();
     let rerr = String::from_utf8_lossy(&rep.stderr);
     assert!(rep.status.success(), "r4 report: {rerr}");
+}
+
+/// `r4 param ARGS --namespace NS`: (exit code, stdout, stderr).
+fn param(ns: &str, args: &[&str]) -> (Option<i32>, String, String) {
+    let out = Command::new(bin("r4"))
+        .arg("param")
+        .args(args)
+        .args(["--namespace", ns])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn param_json(ns: &str, args: &[&str]) -> serde_json::Value {
+    let mut a = args.to_vec();
+    a.push("--json");
+    let (code, out, err) = param(ns, &a);
+    assert_eq!(code, Some(0), "r4 param {args:?}: {err}");
+    serde_json::from_str(&out).unwrap_or_else(|e| panic!("r4 param {args:?}: {e}: {out}"))
+}
+
+/// Live gains in a real-time stack: `r4 param set` on the active and on a standby controller
+/// takes effect at the next State the controller computes, each change is in the controller's
+/// journal and in the MCAP (read by the Python MCAP reader and by `r4 report`), refusals
+/// change nothing, and the controllers' loops allocate nothing for any of it.
+#[test]
+fn live_gain_changes_in_real_time_apply_at_the_next_tick_are_logged_and_allocate_nothing() {
+    let _serial = one_real_time_stack_at_a_time();
+    let mut s = LoggedStack::start("gains", &["feedforward", "adaptive"], "feedforward");
+    let (adaptive, ff) = (s.controllers.pop().unwrap(), s.controllers.pop().unwrap());
+    let (ns, _dir, mcap) = (s.ns, s.dir, s.mcap);
+    let (tg, logger, driver) = (s.tg, s.logger, s.driver);
+
+    let listed = param_json(&ns, &["list"]);
+    let keys: Vec<String> = listed["gains"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| {
+            format!(
+                "{}.{}",
+                g["controller"].as_str().unwrap(),
+                g["key"].as_str().unwrap()
+            )
+        })
+        .collect();
+    for k in [
+        "adaptive.kp",
+        "adaptive.m_tot.gamma",
+        "feedforward.kp",
+        "feedforward.ki",
+    ] {
+        assert!(keys.contains(&k.to_string()), "{k} not in {keys:?}");
+    }
+    // Twenty changes, on the active controller and on the standby one, some ramped.
+    let (mut made, mut gaps) = (Vec::new(), Vec::new());
+    for i in 0..20u64 {
+        let (name, key) = if i % 2 == 0 {
+            ("feedforward", "kp")
+        } else {
+            ("adaptive", "m_tot.gamma")
+        };
+        // short decimals: serde_json parses them exactly
+        let text = if i % 2 == 0 {
+            format!("{}", 8000 + 100 * i)
+        } else {
+            format!("0.{}", 20 + i)
+        };
+        let value: f64 = text.parse().unwrap();
+        let ramp = if i % 4 < 2 { "0" } else { "50" };
+        let v = param_json(&ns, &["set", name, key, &text, "--ramp-ticks", ramp]);
+        let (applied, taken) = (
+            v["tick"].as_u64().unwrap(),
+            v["taken_tick"].as_u64().unwrap(),
+        );
+        // The change starts at the next State the controller computes: taken + 1, unless
+        // States were lost while the machine had stalled the controller (the subscriber keeps
+        // the newest 128).
+        assert!(
+            applied > taken,
+            "{name}.{key} applied at {applied}, taken after {taken}: {v}"
+        );
+        gaps.push(applied - taken);
+        assert_eq!(v["new"].as_f64(), Some(value), "{v}");
+        made.push((name, key, value, applied, v["old"].as_f64().unwrap()));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    println!("ticks from the take to the first tick with the change: {gaps:?}");
+    let next = gaps.iter().filter(|&&g| g == 1).count();
+    assert!(
+        next * 2 >= gaps.len(),
+        "most changes start at the next tick: {gaps:?}"
+    );
+    let g = param_json(&ns, &["get", "feedforward", "kp"]);
+    assert_eq!(g["value"].as_f64(), Some(8000.0 + 100.0 * 18.0), "{g}");
+    assert_eq!(g["configured"].as_f64(), Some(8000.0), "{g}");
+    // Refused, nothing changed: out of bounds, not a number, no such key, no such controller.
+    for (args, says) in [
+        (vec!["set", "feedforward", "kp", "1e9"], "out of bounds"),
+        (
+            vec!["set", "feedforward", "kp", "NaN"],
+            "not a finite number",
+        ),
+        (
+            vec!["set", "feedforward", "kq", "1"],
+            "its gains: kp, ki, kd",
+        ),
+        (
+            vec!["set", "nobody", "kp", "1"],
+            "is controller nobody running",
+        ),
+        (
+            vec!["set", "feedforward", "kp", "1", "--ramp-ticks", "200000"],
+            "200000",
+        ),
+    ] {
+        let (code, _, err) = param(&ns, &args);
+        assert_ne!(code, Some(0), "{args:?} was accepted");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+    assert_eq!(
+        param_json(&ns, &["get", "feedforward", "kp"])["value"],
+        g["value"]
+    );
+
+    for l in [&driver, &adaptive, &ff, &tg] {
+        l.signal(libc::SIGTERM);
+    }
+    let logs = [driver.stop(), adaptive.stop(), ff.stop(), tg.stop()];
+    let _ = logger.stop();
+    for (who, text) in ["adaptive", "feedforward"].iter().zip(&logs[1..3]) {
+        let system = audited(who, text);
+        assert!(
+            system <= 1,
+            "{who}: {system} system allocations in its loop:\n{text}"
+        );
+    }
+    // The journal: one line per change, in the controller's own log.
+    for (name, key, value, applied, _) in &made {
+        let text = if *name == "adaptive" {
+            &logs[1]
+        } else {
+            &logs[2]
+        };
+        let line = format!("tick {applied}: controller {name} gain {key}: ");
+        let found = text.lines().find(|l| l.contains(&line));
+        assert!(
+            found
+                .is_some_and(|l| l.contains(&format!("-> {value}")) && l.contains("from r4 param")),
+            "no journal line `{line}… -> {value}`:\n{text}"
+        );
+    }
+    // The MCAP, read by the independent Python reader: every change on /NS/events.
+    let (checked, ok) = check_mcap(&mcap, &ns);
+    assert!(ok, "{checked}");
+    let events = checked["events"].as_array().unwrap();
+    assert_eq!(events.len(), made.len(), "{events:?}");
+    for (e, (name, key, value, applied, old)) in events.iter().zip(&made) {
+        assert_eq!(e["controller"], *name);
+        assert_eq!(e["key"], *key);
+        assert_eq!(e["new"].as_f64(), Some(*value));
+        assert_eq!(e["old"].as_f64(), Some(*old));
+        assert_eq!(e["tick"].as_u64(), Some(*applied));
+        assert_eq!(e["origin"], "r4 param");
+    }
+    // and by `r4 report`
+    let rep = report_json(&[&mcap]);
+    assert_eq!(
+        rep["gain_changes"].as_array().map(Vec::len),
+        Some(made.len()),
+        "{rep}"
+    );
 }

@@ -1,8 +1,9 @@
-//! The stack as systemd services (config/systemd, `r4 install`): the unit files pass
-//! `systemd-analyze verify` without a word, the daemons speak sd_notify (READY, a watchdog fed
-//! only while the control loop advances, STOPPING), another OS user can neither read the
-//! samples nor send a request, and a real systemd booted in a container starts, swaps,
-//! restarts and stops the stack.
+//! The stack as systemd services (config/systemd, the Debian package, `r4 install`): the unit
+//! files pass `systemd-analyze verify` without a word, the daemons speak sd_notify (READY, a
+//! watchdog fed only while the control loop advances, STOPPING), another OS user can neither
+//! read the samples nor send a request, lintian finds no error in the package, which installs
+//! the same files as `r4 install`, and a real systemd booted in a container gets the package
+//! from apt, starts, swaps, restarts and stops the stack, and upgrades, removes and purges it.
 //!
 //! Tests that need root or tools this machine lacks print why and return (a skip), never
 //! fail for it; CI (.ci/run) runs as root and installs the tools.
@@ -106,6 +107,7 @@ fn systemd_analyze_verify_prints_nothing_for_every_unit() {
     for expected in [
         "r4-controller@.service",
         "r4-driver.service",
+        "r4-foxglove.service",
         "r4-logger.service",
         "r4-trajgen.service",
         "r4.target",
@@ -219,6 +221,221 @@ fn install_dry_run_changes_nothing_and_uninstall_removes_what_install_put() {
         root.path.join("etc/r4/robot.toml").is_file(),
         "uninstall keeps the configuration"
     );
+}
+
+// ---------------------------------------------------------------------------------------------
+// The Debian package
+
+/// cargo-deb, on PATH or where `cargo install` puts it.
+fn cargo_deb() -> Option<PathBuf> {
+    let cargo_home = std::env::var_os("CARGO_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".cargo")));
+    which("cargo-deb").or_else(|| {
+        cargo_home
+            .map(|h| h.join("bin/cargo-deb"))
+            .filter(|p| p.is_file())
+    })
+}
+
+/// Why the package cannot be built here, if it cannot.
+fn packaging_tools() -> Result<PathBuf, String> {
+    if which("dpkg-deb").is_none() {
+        return Err("dpkg-deb is not installed (Debian package dpkg)".into());
+    }
+    cargo_deb().ok_or_else(|| {
+        "cargo-deb is not installed (.ci/run installs it: cargo install cargo-deb --version 3.8.0 --locked)"
+            .into()
+    })
+}
+
+/// `cargo deb -p r4 --no-build` from the binaries this test runs with (the README's package,
+/// and its r4-dbgsym .ddeb beside it), written to a folder of its own in the target folder;
+/// returns the .deb. With `deb_version`, a later version of the same package, made quicker
+/// (stripped without the .ddeb: an upgrade is about the package, not its debug symbols).
+fn build_package(cargo_deb: &Path, deb_version: Option<&str>) -> PathBuf {
+    let target = bin_dir()
+        .parent()
+        .expect("the target folder holds the profile's")
+        .to_path_buf();
+    let out_dir = target
+        .join("r4-test-deb")
+        .join(deb_version.unwrap_or("shipped"));
+    let _ = std::fs::remove_dir_all(&out_dir);
+    std::fs::create_dir_all(&out_dir).unwrap();
+    let mut cmd = Command::new(cargo_deb);
+    cmd.current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join(".."))
+        .env("CARGO_TARGET_DIR", &target)
+        .args(["-p", "r4", "--no-build", "--fast", "--output"])
+        .arg(&out_dir);
+    if let Some(v) = deb_version {
+        cmd.args(["--deb-version", v, "--no-dbgsym", "--strip"]);
+    }
+    let t0 = Instant::now();
+    let out = run(&mut cmd);
+    assert!(out.status.success(), "cargo deb failed:\n{}", text(&out));
+    let debs: Vec<PathBuf> = std::fs::read_dir(&out_dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "deb"))
+        .collect();
+    assert_eq!(debs.len(), 1, "cargo deb made {debs:?}:\n{}", text(&out));
+    println!(
+        "cargo deb: {} in {:.1} s",
+        debs[0].display(),
+        t0.elapsed().as_secs_f64()
+    );
+    debs[0].clone()
+}
+
+/// The package as shipped, built once per test process (several tests read it).
+fn package() -> Result<PathBuf, String> {
+    static DEB: std::sync::OnceLock<Result<PathBuf, String>> = std::sync::OnceLock::new();
+    DEB.get_or_init(|| packaging_tools().map(|cargo_deb| build_package(&cargo_deb, None)))
+        .clone()
+}
+
+/// A field of a package's control file (`dpkg-deb -f`).
+fn deb_field(deb: &Path, field: &str) -> String {
+    let out = run(Command::new("dpkg-deb").arg("-f").arg(deb).arg(field));
+    assert!(out.status.success(), "dpkg-deb -f: {}", text(&out));
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
+/// Every file under `dir` (not links or folders), relative to it.
+fn files_under(dir: &Path) -> Vec<PathBuf> {
+    fn walk(base: &Path, dir: &Path, out: &mut Vec<PathBuf>) {
+        for e in std::fs::read_dir(dir).unwrap().flatten() {
+            let t = e.file_type().unwrap();
+            if t.is_dir() {
+                walk(base, &e.path(), out);
+            } else if t.is_file() {
+                out.push(e.path().strip_prefix(base).unwrap().to_path_buf());
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(dir, dir, &mut out);
+    out.sort();
+    out
+}
+
+/// lintian, Debian's own package checker, on the package: no error (it exits non-zero on
+/// one). Its warnings and notes are printed; the README lists the ones expected.
+#[test]
+fn lintian_finds_no_error_in_the_package() {
+    const TEST: &str = "lintian_finds_no_error_in_the_package";
+    let Some(lintian) = which("lintian") else {
+        return skip(TEST, "lintian is not installed (.ci/run installs it)");
+    };
+    let deb = match package() {
+        Ok(deb) => deb,
+        Err(why) => return skip(TEST, &why),
+    };
+    let out = run(Command::new(lintian)
+        .args(["--display-info", "--tag-display-limit", "0"])
+        .arg(&deb));
+    let said = text(&out);
+    println!("lintian {}:\n{said}", deb.display());
+    let errors: Vec<&str> = said.lines().filter(|l| l.starts_with("E: ")).collect();
+    assert!(
+        out.status.success() && errors.is_empty(),
+        "lintian found errors ({}):\n{said}",
+        out.status
+    );
+    // Depends: what dpkg-shlibdeps found the binaries linked against, versioned.
+    let depends = deb_field(&deb, "Depends");
+    println!("Depends: {depends}");
+    assert!(depends.contains("libc6 (>= "), "Depends: {depends}");
+    for dep in depends.split(',').map(str::trim) {
+        assert!(
+            dep.starts_with("lib"),
+            "a dependency the binaries do not link: {dep}"
+        );
+    }
+}
+
+/// The package and `r4 install` install the same files, from the one list of
+/// tools/r4/Cargo.toml: the package's files (`dpkg-deb -x`), each where a hand installation
+/// keeps it (usr/bin → PREFIX/bin, the vendor folders usr/lib/systemd/system and
+/// usr/lib/udev/rules.d → their /etc counterparts), are the files `r4 install --root` writes,
+/// with the same text (units with ExecStart at the installation's bin folder). The
+/// package's own documentation (copyright, changelog) is its alone. Every file of /etc/r4 is
+/// a conffile, and nothing else is.
+#[test]
+fn the_package_and_r4_install_install_the_same_files() {
+    const TEST: &str = "the_package_and_r4_install_install_the_same_files";
+    let deb = match package() {
+        Ok(deb) => deb,
+        Err(why) => return skip(TEST, &why),
+    };
+    let work = TempDir::new("deb-files");
+    let unpacked = work.join("deb");
+    let out = run(Command::new("dpkg-deb").arg("-x").arg(&deb).arg(&unpacked));
+    assert!(out.status.success(), "dpkg-deb -x: {}", text(&out));
+    let root = work.join("root");
+    std::fs::create_dir_all(&root).unwrap();
+    install_into(&root, &[]);
+
+    let place = |p: &Path| -> Option<PathBuf> {
+        let s = p.to_str().unwrap();
+        [
+            ("usr/bin/", "usr/local/bin/"),
+            ("usr/lib/systemd/system/", "etc/systemd/system/"),
+            ("usr/lib/udev/rules.d/", "etc/udev/rules.d/"),
+            ("etc/r4/", "etc/r4/"),
+        ]
+        .iter()
+        .find_map(|(from, to)| Some(Path::new(to).join(s.strip_prefix(from)?)))
+    };
+    let mut mapped = Vec::new();
+    for f in files_under(&unpacked) {
+        if f.starts_with("usr/share/doc/r4") {
+            continue;
+        }
+        let local = place(&f).unwrap_or_else(|| {
+            panic!(
+                "the package installs {} where r4 install has no place",
+                f.display()
+            )
+        });
+        if !f.starts_with("usr/bin") {
+            let packaged = std::fs::read_to_string(unpacked.join(&f)).unwrap();
+            let installed = std::fs::read_to_string(root.join(&local))
+                .unwrap_or_else(|e| panic!("r4 install did not write {}: {e}", local.display()));
+            assert_eq!(
+                packaged.replace("ExecStart=/usr/bin/", "ExecStart=/usr/local/bin/"),
+                installed,
+                "{} differs from r4 install's {}",
+                f.display(),
+                local.display()
+            );
+        }
+        mapped.push(local);
+    }
+    mapped.sort();
+    assert_eq!(
+        mapped,
+        files_under(&root),
+        "the package's files (left, where r4 install would put them) and r4 install's (right)"
+    );
+    println!("{} files, the same in both", mapped.len());
+
+    let control = work.join("control");
+    std::fs::create_dir_all(&control).unwrap();
+    let out = run(Command::new("dpkg-deb").arg("-e").arg(&deb).arg(&control));
+    assert!(out.status.success(), "dpkg-deb -e: {}", text(&out));
+    let conffiles = std::fs::read_to_string(control.join("conffiles")).unwrap_or_default();
+    let mut conffiles: Vec<&str> = conffiles.lines().collect();
+    conffiles.sort();
+    let etc: Vec<String> = files_under(&unpacked)
+        .iter()
+        .filter(|f| f.starts_with("etc"))
+        .map(|f| format!("/{}", f.display()))
+        .collect();
+    assert!(etc.iter().any(|f| f == "/etc/r4/robot.toml"), "{etc:?}");
+    assert_eq!(conffiles, etc, "the conffiles are the files of /etc/r4");
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -793,32 +1010,46 @@ fn active(s: &serde_json::Value) -> Option<&str> {
     s["driver"]["active_controller"].as_str()
 }
 
-/// Boots Debian's systemd in a container, installs r4 into it with `r4 install --root`, and
-/// runs the daily operations: start r4.target (the driver reaches READY, the default controller
-/// is auto-activated), start a second controller and swap to it (make before break), stop the
-/// first, SIGKILL the active controller (systemd restarts it, the driver holds, and `r4 swap`
-/// recovers), SIGKILL the driver (systemd restarts it; it comes back holding, not
-/// auto-activating), refuse another user, stop the target cleanly, and `r4 uninstall`.
+/// Boots Debian's systemd in a container, installs the Debian package into it with
+/// `apt-get install ./r4_….deb` (the user r4 made, the services linked into r4.target, nothing
+/// enabled at boot, nothing started), and runs the daily operations: start r4.target (the
+/// driver reaches READY, the default controller is auto-activated), start a second controller
+/// and swap to it (make before break), stop the first, SIGKILL the active controller (systemd
+/// restarts it, the driver holds, and `r4 swap` recovers), SIGKILL the driver (systemd
+/// restarts it; it comes back holding, not auto-activating), refuse another user, stop the
+/// target cleanly. Then, with the stack running again, it upgrades to a package of a later
+/// version (the edited /etc/r4 kept, the running driver not restarted), removes it (the stack
+/// stopped; /etc/r4, the logs and the user kept) and purges it, which leaves nothing of r4: no
+/// unit, binary, user, /etc/r4, /var/lib/r4, and no file named r4 or owned by the user that was.
 ///
-/// The driver runs in lockstep here (a drop-in replaces ExecStart's `--mode realtime`): this
-/// machine shares two cores with other work and cannot hold 10 kHz deadlines, least of all
-/// without SCHED_FIFO, which the container cannot grant (its systemd lacks CAP_SYS_RESOURCE to
-/// raise RLIMIT_RTPRIO). A real-time driver here drops into its hold on missed deadlines at
-/// random, which says nothing about systemd. Lockstep paces by the commands instead, so what
-/// is checked — readiness, the watchdog, restarts, make before break, hold and recovery — is
-/// the same and does not depend on timing. The installed robot.toml waits 500 ms (not 2 s) for
-/// a lockstep command, well inside the driver's 2 s watchdog, so that a killed active
-/// controller is taken as lost before systemd would take the driver as hung.
+/// The driver runs in lockstep here (a runtime drop-in replaces ExecStart's `--mode
+/// realtime`): this machine shares two cores with other work and cannot hold 10 kHz deadlines,
+/// least of all without SCHED_FIFO, which the container cannot grant (its systemd lacks
+/// CAP_SYS_RESOURCE to raise RLIMIT_RTPRIO). A real-time driver here drops into its hold on
+/// missed deadlines at random, which says nothing about systemd. Lockstep paces by the
+/// commands instead, so what is checked — readiness, the watchdog, restarts, make before
+/// break, hold and recovery — is the same and does not depend on timing. The installed
+/// robot.toml is edited to wait 500 ms (not 10 s) for a lockstep command, well inside the
+/// driver's 2 s watchdog, so that a killed active controller is taken as lost before systemd
+/// would take the driver as hung; that edit is also the one the upgrade must keep.
 #[test]
-fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
-    const TEST: &str = "systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack";
+fn systemd_in_a_container_installs_the_package_runs_the_stack_upgrades_and_purges() {
+    const TEST: &str =
+        "systemd_in_a_container_installs_the_package_runs_the_stack_upgrades_and_purges";
     if !is_root() {
         return skip(TEST, "needs root (debootstrap, systemd-nspawn)");
     }
     if let Err(why) = container_tools() {
         return skip(TEST, &why);
     }
+    let (deb, cargo_deb) = match package().and_then(|d| Ok((d, packaging_tools()?))) {
+        Ok(found) => found,
+        Err(why) => return skip(TEST, &why),
+    };
     let t0 = Instant::now();
+    let version = deb_field(&deb, "Version");
+    let later = format!("{version}+upgrade");
+    let upgrade = build_package(&cargo_deb, Some(&later));
     let cached = rootfs();
     let work = TempDir::new("container");
     let root = work.join("root");
@@ -833,36 +1064,104 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
         "copying the root file system: {}",
         text(&out)
     );
+    // In /var/tmp (no tmpfs over it at boot), readable by apt's own user.
+    let mut inside = Vec::new();
+    for d in [&deb, &upgrade] {
+        let name = d.file_name().unwrap().to_string_lossy().into_owned();
+        let to = root.join("var/tmp").join(&name);
+        std::fs::copy(d, &to).unwrap();
+        std::fs::set_permissions(&to, std::fs::Permissions::from_mode(0o644)).unwrap();
+        inside.push(format!("/var/tmp/{name}"));
+    }
     let t_rootfs = t0.elapsed();
-
-    let cfg = work.join("config");
-    for sub in ["", "controllers", "scenarios"] {
-        std::fs::create_dir_all(cfg.join(sub)).unwrap();
-    }
-    let repo_config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
-    let robot = std::fs::read_to_string(repo_config.join("robot.toml")).unwrap();
-    let shorter = set_lockstep_timeout(&robot, 500);
-    std::fs::write(cfg.join("robot.toml"), shorter).unwrap();
-    for sub in ["controllers", "scenarios"] {
-        for e in std::fs::read_dir(repo_config.join(sub)).unwrap().flatten() {
-            std::fs::copy(e.path(), cfg.join(sub).join(e.file_name())).unwrap();
-        }
-    }
-    let said = install_into(&root, &["--config-from", cfg.to_str().unwrap()]);
-    assert!(
-        said.contains("useradd"),
-        "r4 install did not create the user r4:\n{said}"
-    );
-    let dropin = root.join("etc/systemd/system/r4-driver.service.d/test-lockstep.conf");
-    std::fs::write(
-        &dropin,
-        "[Service]\nExecStart=\nExecStart=/usr/local/bin/r4-driver --mode lockstep\n",
-    )
-    .unwrap();
 
     let c = Container::boot(&root, &work.join("console.log"));
     let t_boot = t0.elapsed();
+    install_the_package(&c, &inside[0]);
+    // The site's edit of a conffile (kept by the upgrade below), and the test's lockstep
+    // driver, as a runtime drop-in (/run: gone at the purge's check).
+    let robot = root.join("etc/r4/robot.toml");
+    let edited = set_lockstep_timeout(&std::fs::read_to_string(&robot).unwrap(), 500);
+    std::fs::write(&robot, &edited).unwrap();
+    c.sh("mkdir -p /run/systemd/system/r4-driver.service.d && printf '[Service]\\nExecStart=\\nExecStart=/usr/bin/r4-driver --mode lockstep\\n' > /run/systemd/system/r4-driver.service.d/test-lockstep.conf && systemctl daemon-reload");
+    let t_installed = t0.elapsed();
 
+    operate_the_stack(&c);
+    let t_operated = t0.elapsed();
+    upgrade_restarts_nothing_and_keeps_the_configuration(&c, &inside[1], &later, &edited);
+    remove_stops_the_stack_and_purge_leaves_nothing(&c);
+    println!(
+        "container test: root file system ready after {:.0} s, booted after {:.0} s, installed after {:.0} s, operated after {:.0} s, done after {:.0} s",
+        t_rootfs.as_secs_f64(),
+        t_boot.as_secs_f64(),
+        t_installed.as_secs_f64(),
+        t_operated.as_secs_f64(),
+        t0.elapsed().as_secs_f64()
+    );
+    let _ = std::io::stdout().flush();
+}
+
+/// `apt-get install` of a package file inside the container; returns what it said.
+fn apt_get(c: &Container, args: &str) -> String {
+    c.sh(&format!(
+        "DEBIAN_FRONTEND=noninteractive apt-get -y -q {args} 2>&1"
+    ))
+}
+
+/// The first installation: the user made, the services in r4.target, nothing enabled at boot
+/// and nothing started, the units' binaries the package's.
+fn install_the_package(c: &Container, deb: &str) {
+    let said = apt_get(c, &format!("install {deb}"));
+    println!("apt-get install {deb}:\n{said}");
+    let user = c.sh("getent passwd r4");
+    assert!(
+        user.ends_with(":/nonexistent:/usr/sbin/nologin"),
+        "the package did not make the system user r4: {user}\n{said}"
+    );
+    assert_eq!(
+        c.sh("ls /etc/systemd/system/r4.target.wants"),
+        "r4-controller@adaptive.service\nr4-driver.service\nr4-logger.service\nr4-trajgen.service",
+        "the services linked into r4.target"
+    );
+    assert_eq!(c.sh("systemctl is-enabled r4.target || true"), "disabled");
+    assert_eq!(
+        c.sh("systemctl list-units --no-legend --state=active 'r4*' | wc -l"),
+        "0",
+        "installing started something"
+    );
+    for (unit, binary) in [
+        ("r4-driver", "/usr/bin/r4-driver"),
+        ("r4-controller@adaptive", "/usr/bin/r4-controller"),
+    ] {
+        let exec = c.prop(unit, "ExecStart");
+        assert!(exec.contains(&format!("path={binary} ")), "{unit}: {exec}");
+    }
+}
+
+/// Start, swap, kills and restarts, another user refused, stop: as operators run the stack.
+/// r4-foxglove is not started with r4.target unless enabled; started by hand, it serves the
+/// stack on 127.0.0.1:8765 as the service user, and stops.
+fn foxglove_starts_only_when_asked(c: &Container) {
+    assert_eq!(
+        c.prop("r4-foxglove", "ActiveState"),
+        "inactive",
+        "{}",
+        c.journal()
+    );
+    c.sh("systemctl start r4-foxglove");
+    eventually(Duration::from_secs(20), || {
+        c.sh("journalctl -b -u r4-foxglove --no-pager")
+            .contains("namespace r4 on ws://127.0.0.1:8765")
+            .then_some(())
+    })
+    .unwrap_or_else(|| panic!("r4-foxglove does not serve:\n{}", c.journal()));
+    assert_eq!(c.prop("r4-foxglove", "ActiveState"), "active");
+    assert_eq!(c.prop("r4-foxglove", "User"), "r4");
+    c.sh("systemctl stop r4-foxglove");
+    assert_eq!(c.prop("r4-foxglove", "ActiveState"), "inactive");
+}
+
+fn operate_the_stack(c: &Container) {
     // The units as systemd loaded them.
     assert_eq!(c.prop("r4-driver", "Type"), "notify");
     assert_eq!(c.prop("r4-driver", "LimitRTPRIO"), "99");
@@ -906,6 +1205,7 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
         active(s) == Some("adaptive")
     });
     assert_eq!(s["driver"]["mode"], "lockstep");
+    foxglove_starts_only_when_asked(c);
     let journal = c.sh("journalctl -b -u r4-driver -o json --no-pager");
     assert!(
         // tracing-journald's own fields: written through the journal API, not as text.
@@ -1028,26 +1328,103 @@ fn systemd_in_a_container_runs_swaps_restarts_and_stops_the_stack() {
             c.journal()
         );
     }
-    // Uninstall on the live system: units and binaries gone, systemd reloaded.
-    let said = c.sh("r4 uninstall");
-    assert!(said.contains("daemon-reload"), "{said}");
+}
+
+/// Upgrades with the stack running: nothing is restarted under a moving robot (the driver keeps
+/// its process), and the site's edited conffiles stay as they are, without a question (the
+/// package's own versions did not change).
+fn upgrade_restarts_nothing_and_keeps_the_configuration(
+    c: &Container,
+    deb: &str,
+    version: &str,
+    robot: &str,
+) {
+    c.sh("systemctl start r4.target r4-controller@feedforward");
+    let driver = c.prop("r4-driver", "MainPID");
+    let said = apt_get(c, &format!("install {deb}"));
+    println!("apt-get install {deb}:\n{said}");
+    assert_eq!(c.sh("dpkg-query -W -f '${Version}' r4"), version, "{said}");
+    assert_eq!(
+        c.prop("r4-driver", "MainPID"),
+        driver,
+        "the upgrade restarted the driver:\n{said}"
+    );
+    assert_eq!(c.prop("r4-driver", "ActiveState"), "active");
+    assert_eq!(
+        c.sh("cat /etc/r4/robot.toml"),
+        robot.trim_end(),
+        "the upgrade replaced the edited /etc/r4/robot.toml"
+    );
+    assert!(
+        c.sh("cat /etc/r4/r4.env")
+            .contains("R4_DEFAULT_CONTROLLER=feedforward"),
+        "the upgrade replaced the edited /etc/r4/r4.env"
+    );
+    assert_eq!(
+        c.sh("find /etc/r4 -name '*.dpkg-*'"),
+        "",
+        "dpkg left other versions of the configuration"
+    );
+    let conffiles = c.sh("dpkg-query -W -f '${Conffiles}' r4");
+    assert!(conffiles.contains("/etc/r4/robot.toml "), "{conffiles}");
+}
+
+/// `apt-get remove` with the stack running: every service stops (the controller instances
+/// too) and the binaries and units go, while the configuration, the logs and the user stay;
+/// then `apt-get purge`, after which nothing of r4 is left.
+fn remove_stops_the_stack_and_purge_leaves_nothing(c: &Container) {
+    c.sh("rm -r /run/systemd/system/r4-driver.service.d && systemctl daemon-reload");
+    let running =
+        |c: &Container| c.sh("cat /proc/[0-9]*/comm 2>/dev/null | grep '^r4' | sort || true");
+    assert!(
+        running(c).contains("r4-controller"),
+        "the stack is not running before the removal: {}",
+        running(c)
+    );
+    let said = apt_get(c, "remove r4");
+    println!("apt-get remove r4:\n{said}");
+    assert_eq!(
+        running(c),
+        "",
+        "processes of r4 left after the removal:\n{said}"
+    );
+    assert_eq!(
+        c.sh("systemctl list-units --no-legend --state=active 'r4*' | wc -l"),
+        "0"
+    );
+    assert_eq!(c.sh("ls /usr/bin | grep -c '^r4' || true"), "0", "{said}");
+    assert_eq!(
+        c.sh("systemctl list-unit-files --no-legend 'r4*' | grep -vc masked || true"),
+        "0",
+        "units left after the removal"
+    );
+    let kept =
+        c.sh("getent passwd r4 && ls /etc/r4/robot.toml && ls /var/lib/r4/logs | grep -c mcap");
+    assert!(
+        kept.contains("/etc/r4/robot.toml") && !kept.ends_with("\n0"),
+        "the removal took the configuration, the logs or the user: {kept}"
+    );
+
+    let said = apt_get(c, "purge r4");
+    println!("apt-get purge r4:\n{said}");
     assert_eq!(
         c.sh("systemctl list-unit-files --no-legend 'r4*' | wc -l"),
         "0",
-        "units left after r4 uninstall:\n{said}"
+        "units (or deb-systemd-helper's masks) left after the purge"
     );
     assert_eq!(
-        c.sh("ls /usr/local/bin | grep -c '^r4' || true"),
-        "0",
-        "binaries left after r4 uninstall:\n{said}"
+        c.sh("getent passwd r4 || getent group r4 || true"),
+        "",
+        "the user or group r4 is left"
     );
-    println!(
-        "container test: root file system ready after {:.0} s, booted after {:.0} s, done after {:.0} s",
-        t_rootfs.as_secs_f64(),
-        t_boot.as_secs_f64(),
-        t0.elapsed().as_secs_f64()
+    // Every file system a stack writes to: anything named after r4 (binaries, units, their
+    // links and deb-systemd-helper's state, /etc/r4, /var/lib/r4, the udev rule, dpkg's
+    // records) or owned by a user or group that no longer exists (shared memory, logs).
+    let left = c.sh(
+        "find / /run /tmp /var/tmp /dev/shm -xdev \\( -name r4 -o -name 'r4-*' -o -name 'r4.*' \
+         -o -name '*-r4-*' -o -nouser -o -nogroup \\) -print 2>/dev/null | sort -u",
     );
-    let _ = std::io::stdout().flush();
+    assert_eq!(left, "", "left after apt-get purge r4:\n{said}");
 }
 
 /// robot.toml with `lockstep_timeout_ms` set to `ms`, whatever the shipped value.

@@ -240,3 +240,98 @@ fn no_function_in_the_daemons_or_tools_is_longer_than_about_80_lines() {
         long.join("\n")
     );
 }
+
+/// The type arguments of every `Result<...>` in `code` (top-level commas split them), with the
+/// byte offset of its `Result`. `std::result::Result` and `io::Result` count; `MyResult` does
+/// not. An `->` inside (a closure type) is not a closing bracket.
+fn result_types(code: &str) -> Vec<(usize, Vec<String>)> {
+    let mut out = Vec::new();
+    for (at, _) in code.match_indices("Result<") {
+        if code[..at]
+            .chars()
+            .next_back()
+            .is_some_and(|c| c.is_alphanumeric() || c == '_')
+        {
+            continue;
+        }
+        let body = &code[at + "Result<".len()..];
+        let (mut angles, mut parens) = (1, 0);
+        let (mut args, mut arg) = (Vec::new(), String::new());
+        let mut prev = ' ';
+        for c in body.chars() {
+            match c {
+                '<' => angles += 1,
+                '>' if prev == '-' || prev == '=' => {}
+                '>' => angles -= 1,
+                '(' | '[' => parens += 1,
+                ')' | ']' => parens -= 1,
+                ';' | '{' => break, // not a type after all
+                _ => {}
+            }
+            prev = c;
+            if angles == 0 {
+                args.push(arg.trim().to_string());
+                out.push((at, args));
+                break;
+            }
+            if c == ',' && angles == 1 && parens == 0 {
+                args.push(std::mem::take(&mut arg).trim().to_string());
+            } else {
+                arg.push(c);
+            }
+        }
+    }
+    out
+}
+
+/// Errors are types: the libraries' are typed (thiserror), the binaries report theirs with
+/// anyhow (context chains, printed on one line). No `Result<_, String>` in daemons/, tools/ or
+/// shared/, so that a sentence never stands in for an error type again. tests/ is not scanned:
+/// its helpers are test-only, and a test that fails with a sentence is fine.
+#[test]
+fn no_result_in_the_daemons_tools_or_libraries_has_a_string_error() {
+    let mut files = Vec::new();
+    for d in ["daemons", "tools", "shared"] {
+        sources(&root().join(d), &mut files);
+    }
+    let mut found = Vec::new();
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        // Code only: what follows `//` on a line is a comment or a doc.
+        let code: Vec<&str> = text
+            .lines()
+            .map(|l| l.split("//").next().unwrap_or(""))
+            .collect();
+        let code = code.join("\n");
+        for (at, args) in result_types(&code) {
+            let error = args.get(1).map(|e| e.rsplit("::").next().unwrap_or(e));
+            if args.len() == 2 && error == Some("String") {
+                let line = code[..at].matches('\n').count() + 1;
+                let rel = f.strip_prefix(root()).unwrap_or(f).display().to_string();
+                found.push(format!("{rel}:{line}: Result<{}>", args.join(", ")));
+            }
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "String errors (use a thiserror type in a library, anyhow in a binary):\n{}",
+        found.join("\n")
+    );
+}
+
+#[test]
+fn the_string_error_scan_finds_what_it_should() {
+    let code = "fn a() -> Result<Vec<String>, String> {}\n\
+                fn b() -> io::Result<String> {}\n\
+                fn c(f: impl Fn() -> u8) -> std::result::Result<(u8, String), std::string::String>;\n\
+                fn d() -> MyResult<u8, String> {}";
+    let found: Vec<_> = result_types(code).into_iter().map(|(_, a)| a).collect();
+    assert_eq!(
+        found,
+        [
+            vec!["Vec<String>", "String"],
+            vec!["String"],
+            vec!["(u8, String)", "std::string::String"],
+        ]
+    );
+}

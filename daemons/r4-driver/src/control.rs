@@ -13,6 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use anyhow::{Context, anyhow};
 use r4_bus::control::{ControlResponse, Request, refusal};
 use r4_bus::{Bus, DriverStatus};
 
@@ -56,10 +57,10 @@ impl Drop for ControlThread {
 }
 
 /// Starts the control server of `namespace` on its own thread; returns once it serves.
-pub fn spawn(namespace: String) -> Result<(Relay, ControlThread), String> {
+pub fn spawn(namespace: String) -> anyhow::Result<(Relay, ControlThread)> {
     let (req_tx, req_rx) = rtrb::RingBuffer::new(RING);
     let (ans_tx, ans_rx) = rtrb::RingBuffer::new(RING);
-    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<anyhow::Result<()>>();
     let stop = Arc::new(AtomicBool::new(false));
     let thread = {
         let stop = stop.clone();
@@ -68,15 +69,14 @@ pub fn spawn(namespace: String) -> Result<(Relay, ControlThread), String> {
             // iceoryx2 ports and nodes stay on the thread that made them: the server is made here.
             .spawn(move || {
                 let server = Bus::open(&namespace, r4_bus::services::role::DRIVER_CONTROL)
-                    .and_then(|bus| Ok((bus.control_server()?, bus)))
-                    .map_err(|e| e.to_string());
+                    .and_then(|bus| Ok((bus.control_server()?, bus)));
                 let (mut server, _bus) = match server {
                     Ok(s) => {
                         let _ = ready_tx.send(Ok(()));
                         s
                     }
                     Err(e) => {
-                        let _ = ready_tx.send(Err(e));
+                        let _ = ready_tx.send(Err(e.into()));
                         return;
                     }
                 };
@@ -93,7 +93,7 @@ pub fn spawn(namespace: String) -> Result<(Relay, ControlThread), String> {
                     std::thread::sleep(POLL);
                 }
             })
-            .map_err(|e| format!("cannot start the control thread: {e}"))?
+            .context("cannot start the control thread")?
     };
     let guard = ControlThread {
         stop,
@@ -108,7 +108,7 @@ pub fn spawn(namespace: String) -> Result<(Relay, ControlThread), String> {
             guard,
         )),
         Ok(Err(e)) => Err(e),
-        Err(_) => Err("the control thread ended at start".into()),
+        Err(_) => Err(anyhow!("the control thread ended at start")),
     }
 }
 

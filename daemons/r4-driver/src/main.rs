@@ -14,6 +14,7 @@ mod watch;
 
 use std::time::{Duration, Instant};
 
+use anyhow::Context;
 use clap::{Parser, ValueEnum};
 use r4_bus::{
     Bus, Command, ControlResponse, DriverStatus, Event, Flow, Name, Request, State, TickLog,
@@ -104,8 +105,8 @@ fn main() -> std::process::ExitCode {
     r4_daemon::run("r4-driver", || run(Args::parse()))
 }
 
-fn name(s: &str) -> Result<Name, String> {
-    Name::new(s).ok_or_else(|| format!("`{s}` is not a valid controller name (1 to 32 bytes)"))
+fn name(s: &str) -> anyhow::Result<Name> {
+    Name::new(s).with_context(|| format!("`{s}` is not a valid controller name (1 to 32 bytes)"))
 }
 
 /// Everything the loop touches, built before the first tick.
@@ -144,12 +145,11 @@ const PUBLISHED_AT_LEN: u64 = 256;
 
 pub static HEARTBEAT: r4_rt::Heartbeat = r4_rt::Heartbeat::new();
 
-fn run(a: Args) -> Result<(), String> {
+fn run(a: Args) -> anyhow::Result<()> {
     let (robot, scenario) = a.common.load()?;
     let core = build_core(&a, &robot, &scenario)?;
-    let bus = Bus::open(&a.common.namespace, r4_bus::services::role::DRIVER)
-        .map_err(|e| e.to_string())?;
-    let _claim = bus.claim_role().map_err(|e| e.to_string())?;
+    let bus = Bus::open(&a.common.namespace, r4_bus::services::role::DRIVER)?;
+    let _claim = bus.claim_role()?;
     if bus.stale_nodes_removed() > 0 {
         info!(
             "removed the resources of {} dead process(es)",
@@ -157,8 +157,8 @@ fn run(a: Args) -> Result<(), String> {
         );
     }
     let (control_relay, _control_thread) = control::spawn(a.common.namespace.clone())?;
-    let (events, _event_log) = r4_daemon::events::spawn("r4-driver")
-        .map_err(|e| format!("cannot start the event logging thread: {e}"))?;
+    let (events, _event_log) =
+        r4_daemon::events::spawn("r4-driver").context("cannot start the event logging thread")?;
     let mut d = open_driver(&a, &robot, &bus, core, control_relay, events)?;
     // Under systemd: READY after the first tick, and the watchdog fed while the loop advances.
     r4_daemon::notify::spawn_watchdog(&HEARTBEAT)?;
@@ -188,7 +188,7 @@ fn build_core(
     a: &Args,
     robot: &r4_config::RobotConfig,
     scenario: &r4_config::Scenario,
-) -> Result<DriverCore<Robot>, String> {
+) -> anyhow::Result<DriverCore<Robot>> {
     let mut swaps = Vec::new();
     if let (Some(to), Some(t)) = (&a.swap_to, a.swap_at_tick) {
         swaps.push((t, to.clone(), a.blend_ticks));
@@ -226,15 +226,15 @@ fn open_robot(
     a: &Args,
     robot: &r4_config::RobotConfig,
     scenario: &r4_config::Scenario,
-) -> Result<Robot, String> {
+) -> anyhow::Result<Robot> {
     let backend = a.backend.unwrap_or(robot.driver.backend);
     match backend {
         r4_config::Backend::Sim => {
-            let plant = SimPlant::new(scenario.plant_params(robot)).map_err(|e| e.to_string())?;
+            let plant = SimPlant::new(scenario.plant_params(robot))?;
             Ok(Box::new(plant))
         }
         r4_config::Backend::Ethercat => {
-            let e = robot.ethercat.ok_or(
+            let e = robot.ethercat.context(
                 "backend ethercat: robot.toml has no [ethercat] table (interface and drives)",
             )?;
             let interface = match &a.ethercat_interface {
@@ -254,7 +254,7 @@ fn open_robot(
                 },
                 reset_faults: a.reset_drive_faults,
             };
-            let drives = r4_ethercat::Drives::open(opts).map_err(|e| e.to_string())?;
+            let drives = r4_ethercat::Drives::open(opts)?;
             info!(
                 interface = %e.interface,
                 "EtherCAT: 4 drives in OP, enabled in cyclic synchronous torque mode"
@@ -277,17 +277,16 @@ fn open_driver(
     core: DriverCore<Robot>,
     control: control::Relay,
     events: r4_daemon::events::EventSender<events::DriverEvent>,
-) -> Result<Driver, String> {
-    let e = |e: r4_bus::BusError| e.to_string();
+) -> anyhow::Result<Driver> {
     let poll = Duration::from_micros(a.poll_us.unwrap_or(robot.driver.poll_us));
     let command_buffer = <Command as r4_bus::Topic>::QOS.subscriber_max_buffer_size;
     Ok(Driver {
         core,
-        states: bus.publisher::<State>().map_err(e)?,
-        statuses: bus.publisher::<DriverStatus>().map_err(e)?,
-        log: ticklog::TickLogOut::new(bus.publisher::<TickLog>().map_err(e)?),
-        state_ready: bus.notifier(Event::STATE_READY).map_err(e)?,
-        commands: bus.waiter::<Command>(command_buffer, poll).map_err(e)?,
+        states: bus.publisher::<State>()?,
+        statuses: bus.publisher::<DriverStatus>()?,
+        log: ticklog::TickLogOut::new(bus.publisher::<TickLog>()?),
+        state_ready: bus.notifier(Event::STATE_READY)?,
+        commands: bus.waiter::<Command>(command_buffer, poll)?,
         control,
         dead: watch::spawn(a.common.namespace.clone())?,
         jitter: LatencyHistogram::new(),
@@ -311,7 +310,7 @@ fn open_driver(
 /// The controller to activate once healthy: `--activate` in real time, or `--auto-activate`
 /// unless systemd restarted the driver (a restart after a crash or a watchdog kill comes back
 /// holding, as after any failure: only an operator's swap moves the robot again).
-fn auto_activate(a: &Args) -> Result<Option<Name>, String> {
+fn auto_activate(a: &Args) -> anyhow::Result<Option<Name>> {
     match (a.mode, &a.activate) {
         (Mode::Realtime, Some(n)) => Ok(Some(name(n)?)),
         _ => match a.auto_activate.as_deref() {
@@ -326,7 +325,7 @@ fn auto_activate(a: &Args) -> Result<Option<Name>, String> {
 
 /// After the loop: STOPPING, the allocation audit, the final State and status (so a
 /// recorder sees the last applied torque), the histograms, the counters.
-fn finish(d: &mut Driver, a: &Args, loop_ok: bool) -> Result<(), String> {
+fn finish(d: &mut Driver, a: &Args, loop_ok: bool) -> anyhow::Result<()> {
     r4_daemon::notify::stopping();
     r4_daemon::report_allocations("control loop", &d.audit);
     if loop_ok && a.ticks.is_some() {
@@ -334,11 +333,11 @@ fn finish(d: &mut Driver, a: &Args, loop_ok: bool) -> Result<(), String> {
         publish_tick(d, &s)?;
         end_tick_log(d)?;
     }
-    d.log.flush().map_err(|e| e.to_string())?;
+    d.log.flush()?;
     publish_status(d)?;
     if let Some(path) = &a.histograms_out {
         write_histograms(path, d)
-            .map_err(|e| format!("cannot write the histograms to {}: {e}", path.display()))?;
+            .with_context(|| format!("cannot write the histograms to {}", path.display()))?;
     }
     // Drives to switch on disabled, then the bus out of OP (nothing for the simulator).
     if let Err(e) = d.core.shutdown_hardware() {
@@ -373,17 +372,17 @@ fn write_histograms(path: &std::path::Path, d: &Driver) -> std::io::Result<()> {
     out.flush()
 }
 
-fn publish_tick(d: &mut Driver, s: &State) -> Result<(), String> {
-    d.states.send(s).map_err(|e| e.to_string())?;
-    d.state_ready.notify().map_err(|e| e.to_string())?;
+fn publish_tick(d: &mut Driver, s: &State) -> anyhow::Result<()> {
+    d.states.send(s)?;
+    d.state_ready.notify()?;
     // The simulation's truth travels in the tick log only: no controller may read it.
     d.log.begin(s, d.core.truth().as_ref());
     Ok(())
 }
 
 /// Ends tick k for the tick log (after `finish_tick`, off the critical stretch).
-fn end_tick_log(d: &mut Driver) -> Result<(), String> {
-    d.log.end().map_err(|e| e.to_string())
+fn end_tick_log(d: &mut Driver) -> anyhow::Result<()> {
+    Ok(d.log.end()?)
 }
 
 fn status(d: &Driver) -> DriverStatus {
@@ -400,9 +399,9 @@ fn status(d: &Driver) -> DriverStatus {
     s
 }
 
-fn publish_status(d: &mut Driver) -> Result<(), String> {
+fn publish_status(d: &mut Driver) -> anyhow::Result<()> {
     let s = status(d);
-    d.statuses.send(&s).map_err(|e| e.to_string())?;
+    d.statuses.send(&s)?;
     Ok(())
 }
 
@@ -447,7 +446,7 @@ fn note_transitions(d: &mut Driver) {
 
 /// Between ticks, every `status_every`: control requests, dead controllers, auto-activation,
 /// status. Nothing here blocks.
-fn housekeeping(d: &mut Driver, realtime: bool) -> Result<(), String> {
+fn housekeeping(d: &mut Driver, realtime: bool) -> anyhow::Result<()> {
     while let Ok(n) = d.dead.try_recv() {
         d.events.send(events::DriverEvent::Died {
             tick: d.core.tick(),
@@ -535,11 +534,9 @@ fn lockstep(
     ticks: Option<u64>,
     robot: &r4_config::RobotConfig,
     startup: Duration,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     r4_daemon::use_block_pool();
-    d.core
-        .start_hardware()
-        .map_err(|e| format!("starting the robot: {e}"))?;
+    d.core.start_hardware().context("starting the robot")?;
     let timeout = Duration::from_millis(robot.driver.lockstep_timeout_ms);
     let mut announced = false;
     while !stop_requested() && ticks.is_none_or(|n| d.core.tick() < n) {
@@ -577,7 +574,7 @@ fn lockstep(
             // history of one) only when the publisher updates its connections.
             let _ = d.states.update_connections();
             // Readers of the tick log get the ticks before this one while it waits.
-            d.log.flush().map_err(|e| e.to_string())?;
+            d.log.flush()?;
             // Dead controllers, control requests (`r4 status` answers while a lockstep driver
             // waits), status.
             housekeeping(d, false)?;
@@ -652,14 +649,12 @@ fn realtime(
     ticks: Option<u64>,
     robot: &r4_config::RobotConfig,
     no_rt: bool,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let rt = &robot.driver.realtime;
     let _rt = (!no_rt).then(|| realtime_setup(rt));
     r4_daemon::use_block_pool();
     // The drives' watchdog starts now, not during the set-up above.
-    d.core
-        .start_hardware()
-        .map_err(|e| format!("starting the robot: {e}"))?;
+    d.core.start_hardware().context("starting the robot")?;
     let period_ns = (robot.dt() * 1e9).round() as u64;
     let budget_ns = robot.driver.command_budget_us * 1000;
     let mut pacer = Pacer::new(period_ns, rt.spin_us * 1000);

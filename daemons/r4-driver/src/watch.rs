@@ -11,12 +11,13 @@ use std::collections::HashMap;
 use std::sync::mpsc;
 use std::time::Duration;
 
+use anyhow::Context;
 use r4_bus::{Bus, Name};
 
 const PERIOD: Duration = Duration::from_millis(20);
 const PREFIX: &str = r4_bus::services::role::CONTROLLER_PREFIX;
 
-pub fn spawn(namespace: String) -> Result<mpsc::Receiver<Name>, String> {
+pub fn spawn(namespace: String) -> anyhow::Result<mpsc::Receiver<Name>> {
     let (tx, rx) = mpsc::channel();
     // The thread opens its own node: iceoryx2 ports and nodes stay on the thread that made them.
     let bus = std::thread::Builder::new().name("r4-driver-watch".into());
@@ -53,7 +54,7 @@ pub fn spawn(namespace: String) -> Result<mpsc::Receiver<Name>, String> {
             }
         }
     })
-    .map_err(|e| format!("cannot start the dead-controller watch: {e}"))?;
+    .context("cannot start the dead-controller watch")?;
     Ok(rx)
 }
 

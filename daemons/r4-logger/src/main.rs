@@ -25,9 +25,12 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
+use anyhow::{Context, anyhow, bail};
 use clap::{Parser, ValueEnum};
 use r4_bus::services::{DEEP_BUFFER, Topic};
-use r4_bus::{Bus, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber, TickLog};
+use r4_bus::{
+    Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, State, Subscriber, TickLog,
+};
 use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_log::format::{self, Decoded, Sample};
 use r4_log::gaps::GapTracker;
@@ -258,6 +261,8 @@ struct Subs {
     log: Subscriber<TickLog>,
     reference: Subscriber<Reference>,
     status: Subscriber<DriverStatus>,
+    /// Live gain changes of every controller.
+    events: Subscriber<ParamEvent>,
 }
 
 /// The drain thread's state.
@@ -284,20 +289,15 @@ impl Logger {
     /// Takes everything queued: the driver's tick log first (a tick's State, Truth and the
     /// Commands that reached the driver come together), then the References (published ahead
     /// of their ticks), so every sample of a tick before the newest State is here.
-    fn drain(&mut self) -> Result<(), String> {
-        let e = |e: r4_bus::BusError| e.to_string();
+    fn drain(&mut self) -> anyhow::Result<()> {
         let (mut states, mut cmds, mut truths) = (Vec::new(), Vec::new(), Vec::new());
-        let n = self
-            .subs
-            .log
-            .drain(|b| {
-                for r in b.records() {
-                    states.push(r.state);
-                    truths.extend(r.truth().copied());
-                }
-                cmds.extend_from_slice(b.commands());
-            })
-            .map_err(e)?;
+        let n = self.subs.log.drain(|b| {
+            for r in b.records() {
+                states.push(r.state);
+                truths.extend(r.truth().copied());
+            }
+            cmds.extend_from_slice(b.commands());
+        })?;
         let full = n >= self.subs.log.buffer_size();
         for s in &states {
             if let Some(prev) = self.latest_state
@@ -317,7 +317,7 @@ impl Logger {
             self.hold(TopicId::State, s);
         }
         let mut refs = Vec::new();
-        let n = self.subs.reference.drain(|r| refs.push(*r)).map_err(e)?;
+        let n = self.subs.reference.drain(|r| refs.push(*r))?;
         let refs_full = n >= self.subs.reference.buffer_size();
         for r in &refs {
             self.losses
@@ -344,11 +344,16 @@ impl Logger {
             self.hold(TopicId::Truth, t);
         }
         let mut statuses = Vec::new();
-        let n = self.subs.status.drain(|s| statuses.push(*s)).map_err(e)?;
+        let n = self.subs.status.drain(|s| statuses.push(*s))?;
         let full = n >= self.subs.status.buffer_size();
         for s in &statuses {
             self.losses.status.see(s.tick, full);
             self.hold(TopicId::DriverStatus, s);
+        }
+        let mut events = Vec::new();
+        self.subs.events.drain(|ev| events.push(*ev))?;
+        for ev in &events {
+            self.hold(TopicId::Event, ev);
         }
         if let Some(s) = self.latest_state {
             // Tick k is complete once State(k+1) is here.
@@ -462,19 +467,18 @@ fn writer_options(
 
 /// Δt in integer nanoseconds (100 000 for 10 kHz: log times are exact tick multiples) and the
 /// scenario's name, from the configuration the stack uses.
-fn config(a: &Args) -> Result<(u64, String), String> {
+fn config(a: &Args) -> anyhow::Result<(u64, String)> {
     let (robot, scenario) = a.common.load()?;
     Ok(((robot.dt() * 1e9).round() as u64, scenario.name))
 }
 
-fn run(a: Args) -> Result<(), String> {
+fn run(a: Args) -> anyhow::Result<()> {
     let (dt_ns, scenario) = config(&a)?;
     let epoch = epoch_now();
     // Subscribed first (the queues hold what arrives meanwhile), so a bus failure leaves no file.
-    let bus = Bus::open(&a.common.namespace, r4_bus::services::role::LOGGER)
-        .map_err(|e| e.to_string())?;
+    let bus = Bus::open(&a.common.namespace, r4_bus::services::role::LOGGER)?;
     let subs = subscribe(&bus)?;
-    let mut status_pub = bus.publisher::<LoggerStatus>().map_err(|e| e.to_string())?;
+    let mut status_pub = bus.publisher::<LoggerStatus>()?;
     let path = log_path(&a);
     let numbered = a.rotate_mb.is_some() || a.rotate_s.is_some();
     let writer = LogWriter::create(
@@ -490,7 +494,7 @@ fn run(a: Args) -> Result<(), String> {
         std::thread::Builder::new()
             .name("mcap-writer".into())
             .spawn(move || write_loop(writer, rx, &shared))
-            .map_err(|e| format!("cannot start the writer thread: {e}"))?
+            .context("cannot start the writer thread")?
     };
     let mut lg = Logger {
         subs,
@@ -503,9 +507,7 @@ fn run(a: Args) -> Result<(), String> {
     };
     info!(namespace = %a.common.namespace, file = %first.display(), compression = ?a.compression, "logger up, recording");
     // The first status says "subscribed": `r4 run --log` starts the driver after it.
-    status_pub
-        .send(&lg.status(&shared))
-        .map_err(|e| e.to_string())?;
+    status_pub.send(&lg.status(&shared))?;
     // Subscribed and writing: systemd may start the driver (the unit orders it before).
     r4_daemon::notify::ready();
     let result = drain_loop(&mut lg, &shared, &mut status_pub, tx);
@@ -513,14 +515,16 @@ fn run(a: Args) -> Result<(), String> {
     let final_status = lg.status(&shared);
     let written = match writer_thread.join() {
         Ok(r) => r,
-        Err(_) => Err("the writer thread panicked".to_string()),
+        Err(_) => Err(anyhow!("the writer thread panicked")),
     };
     let files = match written {
         Ok(f) => f,
         Err(err) => {
-            return Err(result
-                .err()
-                .map_or(err.clone(), |r| format!("{r}; also: {err}")));
+            let sentence = |e: &anyhow::Error| r4_daemon::report::sentence(e.as_ref());
+            return Err(match result {
+                Err(r) => anyhow!("{}; also: {}", sentence(&r), sentence(&err)),
+                Ok(()) => err,
+            });
         }
     };
     // The status after the file is complete (the last one r4 run or a monitor sees).
@@ -539,16 +543,12 @@ fn run(a: Args) -> Result<(), String> {
 }
 
 /// The logger's subscriptions: the driver's tick log, the References, the driver's status.
-fn subscribe(bus: &Bus) -> Result<Subs, String> {
-    let e = |e: r4_bus::BusError| e.to_string();
+fn subscribe(bus: &Bus) -> anyhow::Result<Subs> {
     Ok(Subs {
-        log: bus
-            .subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)
-            .map_err(e)?,
-        reference: bus.subscriber::<Reference>(DEEP_BUFFER).map_err(e)?,
-        status: bus
-            .subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size)
-            .map_err(e)?,
+        log: bus.subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)?,
+        reference: bus.subscriber::<Reference>(DEEP_BUFFER)?,
+        status: bus.subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size)?,
+        events: bus.subscriber::<ParamEvent>(ParamEvent::QOS.subscriber_max_buffer_size)?,
     })
 }
 
@@ -560,7 +560,7 @@ fn drain_loop(
     shared: &WriterShared,
     status_pub: &mut r4_bus::Publisher<LoggerStatus>,
     tx: mpsc::SyncSender<Batch>,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let mut last_status = Instant::now();
     let mut statuses_sent = 0u64;
     let mut result = Ok(());
@@ -624,7 +624,7 @@ fn write_loop(
     mut w: LogWriter,
     rx: mpsc::Receiver<Batch>,
     shared: &WriterShared,
-) -> Result<Vec<PathBuf>, String> {
+) -> anyhow::Result<Vec<PathBuf>> {
     let publish = |w: &LogWriter| {
         shared.bytes.store(w.bytes(), Ordering::Relaxed);
         shared
@@ -639,7 +639,7 @@ fn write_loop(
         shared.file_hash.store(fnv1a(name), Ordering::Relaxed);
     };
     publish(&w);
-    let write_all = |w: &mut LogWriter| -> Result<(), String> {
+    let write_all = |w: &mut LogWriter| -> Result<(), r4_log::writer::WriteError> {
         for batch in rx {
             shared.backlog.fetch_sub(1, Ordering::Relaxed);
             if let Some(m) = batch.meta {
@@ -655,7 +655,7 @@ fn write_loop(
     };
     if let Err(e) = write_all(&mut w) {
         // A full disk, say: keep what is complete, readable by every reader.
-        return Err(format!("{e}{}", w.salvage()));
+        bail!("{e}{}", w.salvage());
     }
     let files = w.finish()?;
     let total: u64 = files
@@ -668,14 +668,11 @@ fn write_loop(
 }
 
 /// `--bench-from LOG`: the cost of writing real messages with each compression.
-fn bench(a: &Args, input: &Path) -> Result<(), String> {
+fn bench(a: &Args, input: &Path) -> anyhow::Result<()> {
     let mut msgs: Vec<(TopicId, u64, Vec<u8>)> = Vec::new();
     let info = r4_log::read::read_log(input, |_, _, m| msgs.push(reencode(m)))?;
     if msgs.is_empty() {
-        return Err(format!(
-            "{} holds no r4 messages to measure with",
-            input.display()
-        ));
+        bail!("{} holds no r4 messages to measure with", input.display());
     }
     let dt_ns = info
         .meta(format::META_LOG)
@@ -706,7 +703,7 @@ fn bench(a: &Args, input: &Path) -> Result<(), String> {
         w.finish()?;
         let wall = t0.elapsed();
         let bytes = std::fs::metadata(&path)
-            .map_err(|e| format!("cannot measure {}: {e}", path.display()))?
+            .with_context(|| format!("cannot measure {}", path.display()))?
             .len();
         let _ = std::fs::remove_file(&path);
         let payload: u64 = msgs.iter().map(|m| m.2.len() as u64).sum::<u64>() * a.bench_repeat;
@@ -736,6 +733,7 @@ fn reencode(m: &Decoded) -> (TopicId, u64, Vec<u8>) {
         Decoded::Truth(s) => (TopicId::Truth, s.tick),
         Decoded::DriverStatus(s) => (TopicId::DriverStatus, s.tick),
         Decoded::LoggerStatus(s) => (TopicId::LoggerStatus, s.tick),
+        Decoded::ParamEvent(s) => (TopicId::Event, s.tick),
     };
     match m {
         Decoded::State(s) => format::encode(s, &mut data),
@@ -744,8 +742,9 @@ fn reencode(m: &Decoded) -> (TopicId, u64, Vec<u8>) {
         Decoded::Truth(s) => format::encode(s, &mut data),
         Decoded::DriverStatus(s) => format::encode(s, &mut data),
         Decoded::LoggerStatus(s) => format::encode(s, &mut data),
+        Decoded::ParamEvent(s) => format::encode(s, &mut data),
     }
     (topic, tick, data)
 }
 
-const _: () = assert!(N_TOPICS == 6);
+const _: () = assert!(N_TOPICS == 7);

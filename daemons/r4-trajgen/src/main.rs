@@ -6,6 +6,7 @@
 
 use std::time::Duration;
 
+use anyhow::Context;
 use clap::Parser;
 use r4_bus::{Bus, Event, Reference, State};
 use r4_daemon::events::{Level, LoopEvent};
@@ -139,7 +140,7 @@ impl Generator {
         state: &State,
         robot: &r4_config::RobotConfig,
         scenario: &r4_config::Scenario,
-    ) -> Result<Option<GenEvent>, String> {
+    ) -> anyhow::Result<Option<GenEvent>> {
         if state.driver_epoch != self.driver_epoch {
             *self = Generator::new(state.tick, state.driver_epoch);
         }
@@ -242,34 +243,29 @@ impl Generator {
 fn connect_late_subscribers(
     refs: &r4_bus::Publisher<Reference>,
     ready: &r4_bus::Notifier,
-) -> Result<(), String> {
-    refs.update_connections().map_err(|e| e.to_string())?;
-    ready.notify().map(|_| ()).map_err(|e| e.to_string())
+) -> anyhow::Result<()> {
+    refs.update_connections()?;
+    ready.notify()?;
+    Ok(())
 }
 
-fn run(a: Args) -> Result<(), String> {
+fn run(a: Args) -> anyhow::Result<()> {
     let (robot, scenario) = a.common.load()?;
     let scenario = with_cycles(&scenario, a.cycles);
-    let bus = Bus::open(&a.common.namespace, r4_bus::services::role::TRAJGEN)
-        .map_err(|e| e.to_string())?;
+    let bus = Bus::open(&a.common.namespace, r4_bus::services::role::TRAJGEN)?;
     // One generator per namespace: two would publish two plans.
-    let _claim = bus.claim_role().map_err(|e| e.to_string())?;
+    let _claim = bus.claim_role()?;
     // No listener on the State event: every listener costs the driver a system call per tick.
     // The generator wakes on its own every WAKE and takes the newest State.
-    let mut states = bus.subscriber::<State>(64).map_err(|e| e.to_string())?;
-    let mut refs = bus.publisher::<Reference>().map_err(|e| e.to_string())?;
-    let ready = bus
-        .notifier(Event::REFERENCE_READY)
-        .map_err(|e| e.to_string())?;
+    let mut states = bus.subscriber::<State>(64)?;
+    let mut refs = bus.publisher::<Reference>()?;
+    let ready = bus.notifier(Event::REFERENCE_READY)?;
     // What an earlier generator published (the service keeps a history): a restarted
     // generator continues after it instead of overwriting references already in use.
-    let mut history = Some(
-        bus.subscriber::<Reference>(r4_bus::services::DEEP_BUFFER)
-            .map_err(|e| e.to_string())?,
-    );
+    let mut history = Some(bus.subscriber::<Reference>(r4_bus::services::DEEP_BUFFER)?);
     info!(scenario = %scenario.name, cycles = scenario.cycle.cycles, "trajectory generator up, waiting for the driver");
     let (mut events, _event_log) = r4_daemon::events::spawn::<GenEvent>("r4-trajgen")
-        .map_err(|e| format!("cannot start the event logging thread: {e}"))?;
+        .context("cannot start the event logging thread")?;
     r4_daemon::notify::ready();
 
     let mut generator = Generator::new(0, 0);
@@ -283,9 +279,7 @@ fn run(a: Args) -> Result<(), String> {
         }
         // Only the newest State matters here.
         let mut newest = None;
-        states
-            .drain(|s| newest = Some(*s))
-            .map_err(|e| e.to_string())?;
+        states.drain(|s| newest = Some(*s))?;
         let Some(state) = newest else {
             // The driver is waiting (a lockstep tick whose commands have not all come, often
             // tick 0 while a controller is still starting): a controller that subscribed after
@@ -308,11 +302,11 @@ fn run(a: Args) -> Result<(), String> {
             events.send(e);
         }
         while let Some(r) = generator.next_due(until, &robot) {
-            refs.send(&r).map_err(|e| e.to_string())?;
+            refs.send(&r)?;
             sent = true;
         }
         if sent {
-            ready.notify().map_err(|e| e.to_string())?;
+            ready.notify()?;
         } else {
             connect_late_subscribers(&refs, &ready)?;
         }
@@ -328,16 +322,14 @@ fn run(a: Args) -> Result<(), String> {
 fn newest_near(
     mut history: r4_bus::Subscriber<Reference>,
     tick: u64,
-) -> Result<Option<Reference>, String> {
+) -> anyhow::Result<Option<Reference>> {
     let mut newest: Option<Reference> = None;
-    history
-        .drain(|r| {
-            let near = r.tick + 4096 >= tick && r.tick <= tick + 4096;
-            if near && newest.is_none_or(|n| r.tick > n.tick) {
-                newest = Some(*r);
-            }
-        })
-        .map_err(|e| e.to_string())?;
+    history.drain(|r| {
+        let near = r.tick + 4096 >= tick && r.tick <= tick + 4096;
+        if near && newest.is_none_or(|n| r.tick > n.tick) {
+            newest = Some(*r);
+        }
+    })?;
     Ok(newest)
 }
 

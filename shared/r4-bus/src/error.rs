@@ -116,10 +116,18 @@ pub enum BusError {
         service: Arc<str>,
         namespace: Arc<str>,
     },
-    /// The driver did not answer a control request in time.
+    /// The driver did not answer a control request in time (or a controller a parameter
+    /// request: `who`).
     NoAnswer {
         service: Arc<str>,
+        who: &'static str,
         timeout: Duration,
+    },
+    /// No controller of that name serves its parameters.
+    NoController {
+        service: Arc<str>,
+        name: Arc<str>,
+        namespace: Arc<str>,
     },
 }
 
@@ -233,10 +241,23 @@ impl std::fmt::Display for BusError {
                 f,
                 "no driver serves {service}: is the driver running in namespace {namespace}?"
             ),
-            BusError::NoAnswer { service, timeout } => write!(
+            BusError::NoAnswer {
+                service,
+                who,
+                timeout,
+            } => write!(
                 f,
-                "the driver serving {service} did not answer within {} ms",
+                "{who} serving {service} did not answer within {} ms",
                 timeout.as_millis()
+            ),
+            BusError::NoController {
+                service,
+                name,
+                namespace,
+            } => write!(
+                f,
+                "no controller serves {service}: is controller {name} running in namespace \
+                 {namespace}? (`r4 status` lists them)"
             ),
         }
     }

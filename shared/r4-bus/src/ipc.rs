@@ -31,10 +31,11 @@ use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as Sta
 
 use crate::control::{ControlRequest, ControlResponse, Request, refusal};
 use crate::error::{BusError, IoFailure, PortKind};
+use crate::param::{PARAM_SUFFIX_PREFIX, ParamRequest, ParamResponse};
 use crate::samples::DriverStatus;
 use crate::services::{
     CONTROL_SUFFIX, Event, Namespace, PUBLISHER_MAX_LOANED, SUBSCRIBER_MAX_BORROWED, Topic,
-    control_qos, validate_role,
+    control_qos, param_qos, validate_role,
 };
 use crate::wait::Waiter;
 
@@ -259,39 +260,67 @@ impl Bus {
 
     /// The driver's side of `{ns}/control`. Only one per namespace.
     pub fn control_server(&self) -> Result<ControlServer, BusError> {
-        let (service, factory) = self.control()?;
-        use iceoryx2::service::port_factory::server::ServerCreateError as E;
-        let created = factory.server_builder().create();
-        let port = self.port(
-            &service,
-            PortKind::Server,
-            control_qos::MAX_SERVERS,
-            created,
-            |e| matches!(e, E::ExceedsMaxSupportedServers),
-        )?;
         Ok(ControlServer {
-            port,
-            service: Arc::from(service.as_str()),
+            rpc: self.rpc_server(CONTROL_SUFFIX, &CONTROL_LIMITS)?,
             last_status: DriverStatus::default(),
         })
     }
 
     /// A client of `{ns}/control` (the `r4` tool, a scenario runner).
     pub fn control_client(&self) -> Result<ControlClient, BusError> {
-        let (service, factory) = self.control()?;
-        use iceoryx2::service::port_factory::client::ClientCreateError as E;
-        let created = factory.client_builder().create();
-        let port = self.port(
-            &service,
-            PortKind::Client,
-            control_qos::MAX_CLIENTS,
-            created,
-            |e| matches!(e, E::ExceedsMaxSupportedClients),
-        )?;
         Ok(ControlClient {
+            rpc: self.rpc_client(CONTROL_SUFFIX, &CONTROL_LIMITS)?,
+            namespace: self.namespace_arc.clone(),
+        })
+    }
+
+    /// Controller `name`'s side of `{ns}/params/{name}`. Only one per instance.
+    pub fn param_server(&self, name: &str) -> Result<ParamServer, BusError> {
+        let suffix = format!("{PARAM_SUFFIX_PREFIX}{name}");
+        self.rpc_server(&suffix, &PARAM_LIMITS)
+    }
+
+    /// A client of controller `name`'s parameters (`r4 param`, the Foxglove bridge).
+    pub fn param_client(&self, name: &str) -> Result<ParamClient, BusError> {
+        let suffix = format!("{PARAM_SUFFIX_PREFIX}{name}");
+        Ok(ParamClient {
+            rpc: self.rpc_client(&suffix, &PARAM_LIMITS)?,
+            name: Arc::from(name),
+            namespace: self.namespace_arc.clone(),
+        })
+    }
+
+    fn rpc_server<Req: Wire, Resp: Wire>(
+        &self,
+        suffix: &str,
+        limits: &RpcLimits,
+    ) -> Result<RpcServer<Req, Resp>, BusError> {
+        let (service, factory) = self.request_response::<Req, Resp>(suffix, limits)?;
+        use iceoryx2::service::port_factory::server::ServerCreateError as E;
+        let created = factory.server_builder().create();
+        let port = self.port(&service, PortKind::Server, limits.servers, created, |e| {
+            matches!(e, E::ExceedsMaxSupportedServers)
+        })?;
+        Ok(RpcServer {
             port,
             service: Arc::from(service.as_str()),
-            namespace: self.namespace_arc.clone(),
+        })
+    }
+
+    fn rpc_client<Req: Wire, Resp: Wire>(
+        &self,
+        suffix: &str,
+        limits: &RpcLimits,
+    ) -> Result<RpcClient<Req, Resp>, BusError> {
+        let (service, factory) = self.request_response::<Req, Resp>(suffix, limits)?;
+        use iceoryx2::service::port_factory::client::ClientCreateError as E;
+        let created = factory.client_builder().create();
+        let port = self.port(&service, PortKind::Client, limits.clients, created, |e| {
+            matches!(e, E::ExceedsMaxSupportedClients)
+        })?;
+        Ok(RpcClient {
+            port,
+            service: Arc::from(service.as_str()),
         })
     }
 
@@ -349,14 +378,19 @@ impl Bus {
     /// so two processes starting at the same moment cannot both win, and a dead holder's
     /// notifier goes with its node's resources (removed by [`Bus::open`]).
     pub fn claim_role(&self) -> Result<RoleClaim, BusError> {
-        let (service, name) = self.service_name(&format!("claim/{}", self.role))?;
+        let (service, name) = self.service_name(&format!(
+            "{}{}",
+            crate::services::CLAIM_SUFFIX_PREFIX,
+            self.role
+        ))?;
+        let q = crate::services::CLAIM_QOS;
         let factory = self
             .node
             .service_builder(&name)
             .event()
-            .max_notifiers(1)
-            .max_listeners(1)
-            .max_nodes(4)
+            .max_notifiers(q.max_notifiers)
+            .max_listeners(q.max_listeners)
+            .max_nodes(q.max_nodes)
             .open_or_create()
             .map_err(|e| BusError::Open {
                 service: service.clone(),
@@ -581,17 +615,21 @@ impl Bus {
         Ok((service, factory))
     }
 
-    fn control(&self) -> Result<(String, ControlFactory), BusError> {
-        let (service, name) = self.service_name(CONTROL_SUFFIX)?;
+    fn request_response<Req: Wire, Resp: Wire>(
+        &self,
+        suffix: &str,
+        limits: &RpcLimits,
+    ) -> Result<(String, RpcFactory<Req, Resp>), BusError> {
+        let (service, name) = self.service_name(suffix)?;
         let factory = self
             .node
             .service_builder(&name)
-            .request_response::<ControlRequest, ControlResponse>()
-            .max_servers(control_qos::MAX_SERVERS)
-            .max_clients(control_qos::MAX_CLIENTS)
-            .max_nodes(control_qos::MAX_NODES)
-            .max_active_requests_per_client(control_qos::MAX_ACTIVE_REQUESTS_PER_CLIENT)
-            .max_response_buffer_size(control_qos::MAX_RESPONSE_BUFFER)
+            .request_response::<Req, Resp>()
+            .max_servers(limits.servers)
+            .max_clients(limits.clients)
+            .max_nodes(limits.nodes)
+            .max_active_requests_per_client(limits.active_requests_per_client)
+            .max_response_buffer_size(limits.response_buffer)
             .enable_safe_overflow_for_requests(true)
             .enable_safe_overflow_for_responses(true)
             .open_or_create()
@@ -603,8 +641,8 @@ impl Bus {
                     ) => {
                         return BusError::IncompatibleLayout {
                             service: service.clone(),
-                            ours: <ControlRequest as Topicless>::layout_name(),
-                            ours_size: std::mem::size_of::<ControlRequest>(),
+                            ours: crate::services::type_name_of::<Req>(),
+                            ours_size: std::mem::size_of::<Req>(),
                             theirs: None,
                         };
                     }
@@ -637,22 +675,37 @@ impl Bus {
     }
 }
 
-type ControlFactory = iceoryx2::service::port_factory::request_response::PortFactory<
-    ipc::Service,
-    ControlRequest,
-    (),
-    ControlResponse,
-    (),
->;
+type RpcFactory<Req, Resp> =
+    iceoryx2::service::port_factory::request_response::PortFactory<ipc::Service, Req, (), Resp, ()>;
 
-/// Type names of wire types that are not topics (the control request).
-trait Topicless: ZeroCopySend {
-    fn layout_name() -> &'static str {
-        // SAFETY: reading the name has no precondition (see `Topic::type_name`).
-        unsafe { <Self as ZeroCopySend>::type_name() }
-    }
+/// A request or response type: plain data with an iceoryx2 type name.
+pub trait Wire: ZeroCopySend + Copy + std::fmt::Debug + 'static {}
+impl<T: ZeroCopySend + Copy + std::fmt::Debug + 'static> Wire for T {}
+
+/// Limits of a request-response service (every process must ask for the same).
+struct RpcLimits {
+    servers: usize,
+    clients: usize,
+    nodes: usize,
+    active_requests_per_client: usize,
+    response_buffer: usize,
 }
-impl Topicless for ControlRequest {}
+
+const CONTROL_LIMITS: RpcLimits = RpcLimits {
+    servers: control_qos::MAX_SERVERS,
+    clients: control_qos::MAX_CLIENTS,
+    nodes: control_qos::MAX_NODES,
+    active_requests_per_client: control_qos::MAX_ACTIVE_REQUESTS_PER_CLIENT,
+    response_buffer: control_qos::MAX_RESPONSE_BUFFER,
+};
+
+const PARAM_LIMITS: RpcLimits = RpcLimits {
+    servers: param_qos::MAX_SERVERS,
+    clients: param_qos::MAX_CLIENTS,
+    nodes: param_qos::MAX_NODES,
+    active_requests_per_client: param_qos::MAX_ACTIVE_REQUESTS_PER_CLIENT,
+    response_buffer: param_qos::MAX_RESPONSE_BUFFER,
+};
 
 fn port_error(service: &str, kind: PortKind, e: impl std::fmt::Debug) -> BusError {
     BusError::Port {
@@ -962,10 +1015,105 @@ impl Listener {
     }
 }
 
+/// The serving side of a request-response service: answers without blocking.
+pub struct RpcServer<Req: Wire, Resp: Wire> {
+    port: iceoryx2::port::server::Server<ipc::Service, Req, (), Resp, ()>,
+    service: Arc<str>,
+}
+
+/// A controller's side of its parameter service.
+pub type ParamServer = RpcServer<ParamRequest, ParamResponse>;
+
+impl<Req: Wire, Resp: Wire> RpcServer<Req, Resp> {
+    /// Answers every pending request with `handle`'s response, without blocking; returns how
+    /// many were answered. It allocates nothing of its own (iceoryx2 allocates two small
+    /// `Rc`s per request answered): call it from a thread of its own, not the control loop.
+    pub fn poll(&mut self, mut handle: impl FnMut(&Req) -> Resp) -> Result<usize, BusError> {
+        let mut answered = 0;
+        loop {
+            let active = match self.port.receive() {
+                Ok(Some(a)) => a,
+                Ok(None) => return Ok(answered),
+                Err(e) => return Err(self.io(IoFailure::Receive(e))),
+            };
+            let response = handle(active.payload());
+            let slot = active
+                .loan_uninit()
+                .map_err(|e| self.io(IoFailure::Loan(e)))?;
+            // A client that gave up (timed out) is gone: its answer is lost, not an error.
+            let _ = slot.write_payload(response).send();
+            answered += 1;
+        }
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+
+    fn io(&self, failure: IoFailure) -> BusError {
+        BusError::Io {
+            service: self.service.clone(),
+            failure,
+        }
+    }
+}
+
+/// The asking side of a request-response service.
+pub struct RpcClient<Req: Wire, Resp: Wire> {
+    port: iceoryx2::port::client::Client<ipc::Service, Req, (), Resp, ()>,
+    service: Arc<str>,
+}
+
+/// What became of a request.
+enum Asked<Resp> {
+    Answered(Resp),
+    NoServer,
+    TimedOut,
+}
+
+impl<Req: Wire, Resp: Wire> RpcClient<Req, Resp> {
+    /// Sends `request` and waits up to `timeout` for the answer.
+    fn ask(&mut self, request: Req, timeout: Duration) -> Result<Asked<Resp>, BusError> {
+        let slot = self
+            .port
+            .loan_uninit()
+            .map_err(|e| self.io(IoFailure::Loan(e)))?;
+        let pending = slot.write_payload(request).send().map_err(|e| match e {
+            iceoryx2::port::client::RequestSendError::SendError(s) => self.io(IoFailure::Send(s)),
+            other => BusError::Open {
+                service: self.service.to_string(),
+                cause: format!("{other:?}"),
+            },
+        })?;
+        if pending.number_of_server_connections() == 0 {
+            return Ok(Asked::NoServer);
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            match pending.receive() {
+                Ok(Some(response)) => return Ok(Asked::Answered(*response.payload())),
+                Ok(None) => {}
+                Err(e) => return Err(self.io(IoFailure::Receive(e))),
+            }
+            if Instant::now() >= deadline {
+                return Ok(Asked::TimedOut);
+            }
+            // servers answer within a tick or a status period; no event needed here
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+
+    fn io(&self, failure: IoFailure) -> BusError {
+        BusError::Io {
+            service: self.service.clone(),
+            failure,
+        }
+    }
+}
+
 /// The driver's side of the control service.
 pub struct ControlServer {
-    port: iceoryx2::port::server::Server<ipc::Service, ControlRequest, (), ControlResponse, ()>,
-    service: Arc<str>,
+    rpc: RpcServer<ControlRequest, ControlResponse>,
     /// Status of the newest answer, sent along with refusals of undecodable requests.
     last_status: DriverStatus,
 }
@@ -979,48 +1127,23 @@ impl ControlServer {
         &mut self,
         mut handle: impl FnMut(Request) -> ControlResponse,
     ) -> Result<usize, BusError> {
-        let mut answered = 0;
-        loop {
-            let active = match self.port.receive() {
-                Ok(Some(a)) => a,
-                Ok(None) => return Ok(answered),
-                Err(e) => return Err(self.io(IoFailure::Receive(e))),
-            };
-            let request = *active.payload();
-            let response = match request.decode() {
-                Ok(r) => {
-                    let resp = handle(r);
-                    self.last_status = resp.status;
-                    resp
-                }
-                Err(why) => ControlResponse::refused(
-                    request.kind,
-                    refusal::BAD_REQUEST,
-                    &self.last_status,
-                    why,
-                ),
-            };
-            let slot = active
-                .loan_uninit()
-                .map_err(|e| self.io(IoFailure::Loan(e)))?;
-            // A client that gave up (timed out) is gone: its answer is lost, not an error.
-            let _ = slot.write_payload(response).send();
-            answered += 1;
-        }
-    }
-
-    fn io(&self, failure: IoFailure) -> BusError {
-        BusError::Io {
-            service: self.service.clone(),
-            failure,
-        }
+        let last_status = &mut self.last_status;
+        self.rpc.poll(|request| match request.decode() {
+            Ok(r) => {
+                let resp = handle(r);
+                *last_status = resp.status;
+                resp
+            }
+            Err(why) => {
+                ControlResponse::refused(request.kind, refusal::BAD_REQUEST, last_status, why)
+            }
+        })
     }
 }
 
 /// A client of the control service.
 pub struct ControlClient {
-    port: iceoryx2::port::client::Client<ipc::Service, ControlRequest, (), ControlResponse, ()>,
-    service: Arc<str>,
+    rpc: RpcClient<ControlRequest, ControlResponse>,
     namespace: Arc<str>,
 }
 
@@ -1033,50 +1156,51 @@ impl ControlClient {
         request: Request,
         timeout: Duration,
     ) -> Result<ControlResponse, BusError> {
-        let slot = self
-            .port
-            .loan_uninit()
-            .map_err(|e| self.io(IoFailure::Loan(e)))?;
-        let pending = slot
-            .write_payload(ControlRequest::from(request))
-            .send()
-            .map_err(|e| match e {
-                iceoryx2::port::client::RequestSendError::SendError(s) => {
-                    self.io(IoFailure::Send(s))
-                }
-                other => BusError::Open {
-                    service: self.service.to_string(),
-                    cause: format!("{other:?}"),
-                },
-            })?;
-        if pending.number_of_server_connections() == 0 {
-            return Err(BusError::NoDriver {
-                service: self.service.clone(),
+        let service = self.rpc.service.clone();
+        match self.rpc.ask(ControlRequest::from(request), timeout)? {
+            Asked::Answered(r) => Ok(r),
+            Asked::NoServer => Err(BusError::NoDriver {
+                service,
                 namespace: self.namespace.clone(),
-            });
-        }
-        let deadline = Instant::now() + timeout;
-        loop {
-            match pending.receive() {
-                Ok(Some(response)) => return Ok(*response.payload()),
-                Ok(None) => {}
-                Err(e) => return Err(self.io(IoFailure::Receive(e))),
-            }
-            if Instant::now() >= deadline {
-                return Err(BusError::NoAnswer {
-                    service: self.service.clone(),
-                    timeout,
-                });
-            }
-            // the driver answers within a tick or a status period; no event needed here
-            std::thread::sleep(Duration::from_micros(200));
+            }),
+            Asked::TimedOut => Err(BusError::NoAnswer {
+                service,
+                who: "the driver",
+                timeout,
+            }),
         }
     }
+}
 
-    fn io(&self, failure: IoFailure) -> BusError {
-        BusError::Io {
-            service: self.service.clone(),
-            failure,
+/// A client of one controller's parameter service.
+pub struct ParamClient {
+    rpc: RpcClient<ParamRequest, ParamResponse>,
+    name: Arc<str>,
+    namespace: Arc<str>,
+}
+
+impl ParamClient {
+    /// Sends `request` and waits up to `timeout` for the controller's answer. Fails with
+    /// [`BusError::NoController`] when no such controller runs, [`BusError::NoAnswer`] when it
+    /// does not answer in time.
+    pub fn request(
+        &mut self,
+        request: ParamRequest,
+        timeout: Duration,
+    ) -> Result<ParamResponse, BusError> {
+        let service = self.rpc.service.clone();
+        match self.rpc.ask(request, timeout)? {
+            Asked::Answered(r) => Ok(r),
+            Asked::NoServer => Err(BusError::NoController {
+                service,
+                name: self.name.clone(),
+                namespace: self.namespace.clone(),
+            }),
+            Asked::TimedOut => Err(BusError::NoAnswer {
+                service,
+                who: "the controller",
+                timeout,
+            }),
         }
     }
 }

@@ -2,7 +2,8 @@
 //! setting. Every process imports them from here, so no two processes can disagree.
 //!
 //! [`samples`] and [`control`] are plain data and compile without iceoryx2 (feature `ipc` off),
-//! so the pure core uses the same types as the processes.
+//! so the pure core uses the same types as the processes; [`layout`] describes each of them
+//! field by field (offsets from `offset_of!`), for the log's schemas and `r4 schema`.
 //!
 //! With feature `ipc` (the default):
 //! - [`services`]: namespaces, service names and QoS of every topic ([`services::Topic`]);
@@ -12,6 +13,8 @@
 //! - [`error`]: [`error::BusError`], errors that read as sentences and name the service.
 
 pub mod control;
+pub mod layout;
+pub mod param;
 pub mod samples;
 
 #[cfg(feature = "ipc")]
@@ -24,14 +27,15 @@ pub mod services;
 pub mod wait;
 
 pub use control::*;
+pub use param::{ParamEvent, ParamRequest, ParamResponse};
 pub use samples::*;
 
 #[cfg(feature = "ipc")]
 pub use error::BusError;
 #[cfg(feature = "ipc")]
 pub use ipc::{
-    Bus, ControlClient, ControlServer, Listener, NodeInfo, Notifier, Publisher, RoleClaim,
-    Subscriber, loans_on_this_thread,
+    Bus, ControlClient, ControlServer, Listener, NodeInfo, Notifier, ParamClient, ParamServer,
+    Publisher, RoleClaim, RpcServer, Subscriber, loans_on_this_thread,
 };
 #[cfg(feature = "ipc")]
 pub use services::{Event, Namespace, Qos, Topic};

@@ -41,6 +41,7 @@
 use core::fmt::Debug;
 use iceoryx2::prelude::ZeroCopySend;
 
+use crate::param::ParamEvent;
 use crate::samples::{
     Command, DriverStatus, LoggerStatus, Reference, State, TICKS_PER_LOG, TickLog, Truth,
 };
@@ -73,6 +74,14 @@ pub mod role {
     /// The role of controller instance `name`.
     pub fn controller(name: &str) -> String {
         format!("{CONTROLLER_PREFIX}{name}")
+    }
+
+    /// A controller's parameter-service thread is `controller-params/NAME` (not under
+    /// [`CONTROLLER_PREFIX`]: the driver's dead-controller watch lists that prefix).
+    pub const CONTROLLER_PARAMS_PREFIX: &str = "controller-params/";
+
+    pub fn controller_params(name: &str) -> String {
+        format!("{CONTROLLER_PARAMS_PREFIX}{name}")
     }
 }
 
@@ -233,6 +242,21 @@ impl Topic for LoggerStatus {
     const READY: Option<Event> = None;
 }
 
+impl Topic for ParamEvent {
+    const SUFFIX: &'static str = "events";
+    const QOS: Qos = Qos {
+        // changes are rare: a late reader sees the last few at once
+        history_size: 16,
+        subscriber_max_buffer_size: 256,
+        // one publisher per controller process (eight, with room for restarts)
+        max_publishers: 16,
+        // the logger, the Foxglove bridge, `r4 param`, monitors, tests
+        max_subscribers: 8,
+        max_nodes: 26,
+    };
+    const READY: Option<Event> = None;
+}
+
 /// Quality of service of one event service.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct EventQos {
@@ -279,11 +303,84 @@ impl Event {
     };
 }
 
+impl Event {
+    /// Every wake-up event of a stack.
+    pub const ALL: [Event; 3] = [
+        Event::STATE_READY,
+        Event::COMMAND_READY,
+        Event::REFERENCE_READY,
+    ];
+}
+
+/// The role claim `{ns}/claim/{role}` ([`crate::ipc::Bus::claim_role`]): an event service
+/// that admits one notifier, the holder.
+pub const CLAIM_SUFFIX_PREFIX: &str = "claim/";
+pub const CLAIM_QOS: EventQos = EventQos {
+    max_notifiers: 1,
+    max_listeners: 1,
+    max_nodes: 4,
+};
+
+/// One topic as a foreign client must open it (`r4 schema --json`): layout, iceoryx2 type name,
+/// service suffix, QoS and wake-up event.
+#[derive(Clone, Debug)]
+pub struct TopicSpec {
+    pub def: crate::layout::MsgDef,
+    pub type_name: &'static str,
+    pub suffix: &'static str,
+    pub qos: Qos,
+    pub ready: Option<Event>,
+}
+
+impl TopicSpec {
+    fn of<T: Topic>(def: fn() -> crate::layout::MsgDef) -> TopicSpec {
+        TopicSpec {
+            def: def(),
+            type_name: T::layout_name(),
+            suffix: T::SUFFIX,
+            qos: T::QOS,
+            ready: T::READY,
+        }
+    }
+}
+
+/// Every publish-subscribe topic of a stack.
+pub fn topics() -> Vec<TopicSpec> {
+    use crate::layout as l;
+    vec![
+        TopicSpec::of::<State>(l::state),
+        TopicSpec::of::<Reference>(l::reference),
+        TopicSpec::of::<Command>(l::command),
+        TopicSpec::of::<Truth>(l::truth),
+        TopicSpec::of::<TickLog>(l::tick_log),
+        TopicSpec::of::<DriverStatus>(l::driver_status),
+        TopicSpec::of::<LoggerStatus>(l::logger_status),
+        TopicSpec::of::<ParamEvent>(l::param_event),
+    ]
+}
+
+/// The iceoryx2 type name of any payload type (a topic's, or the control service's).
+pub fn type_name_of<T: ZeroCopySend>() -> &'static str {
+    // SAFETY: reading the name has no precondition (see [`Topic::layout_name`]).
+    unsafe { <T as ZeroCopySend>::type_name() }
+}
+
 /// Quality of service of the control service (`{ns}/control`).
 pub mod control_qos {
     /// One driver per namespace: a second driver is refused.
     pub const MAX_SERVERS: usize = 1;
     /// `r4` tools, scenario runners, monitors at once.
+    pub const MAX_CLIENTS: usize = 8;
+    pub const MAX_NODES: usize = 10;
+    pub const MAX_ACTIVE_REQUESTS_PER_CLIENT: usize = 2;
+    pub const MAX_RESPONSE_BUFFER: usize = 2;
+}
+
+/// Quality of service of a controller's parameter service (`{ns}/params/{name}`).
+pub mod param_qos {
+    /// The controller instance (its role claim keeps it to one process).
+    pub const MAX_SERVERS: usize = 1;
+    /// `r4 param` tools, the Foxglove bridge, tests at once.
     pub const MAX_CLIENTS: usize = 8;
     pub const MAX_NODES: usize = 10;
     pub const MAX_ACTIVE_REQUESTS_PER_CLIENT: usize = 2;
@@ -311,6 +408,8 @@ impl std::fmt::Display for BadName {
         )
     }
 }
+
+impl std::error::Error for BadName {}
 
 impl Namespace {
     pub fn new(name: &str) -> Result<Namespace, BadName> {

@@ -24,13 +24,25 @@ impl Backend {
     }
 }
 
+/// A name given on a command line (or in a file) that is not one the driver takes.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum NameError {
+    #[error("`{0}` is not a backend: sim or ethercat")]
+    NotABackend(String),
+    #[error(
+        "`{0}` is not a network interface name: 1 to {max} printable characters, no '/' or ':'",
+        max = IfName::MAX
+    )]
+    NotAnInterface(String),
+}
+
 impl std::str::FromStr for Backend {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Backend, String> {
+    type Err = NameError;
+    fn from_str(s: &str) -> Result<Backend, NameError> {
         match s {
             "sim" => Ok(Backend::Sim),
             "ethercat" => Ok(Backend::Ethercat),
-            _ => Err(format!("`{s}` is not a backend: sim or ethercat")),
+            _ => Err(NameError::NotABackend(s.to_string())),
         }
     }
 }
@@ -46,7 +58,7 @@ pub struct IfName {
 impl IfName {
     pub const MAX: usize = 15;
 
-    pub fn new(s: &str) -> Result<IfName, String> {
+    pub fn new(s: &str) -> Result<IfName, NameError> {
         let ok = !s.is_empty()
             && s.len() <= Self::MAX
             && s != "."
@@ -54,10 +66,7 @@ impl IfName {
             && s.bytes()
                 .all(|b| b.is_ascii_graphic() && b != b'/' && b != b':');
         if !ok {
-            return Err(format!(
-                "`{s}` is not a network interface name: 1 to {} printable characters, no '/' or ':'",
-                Self::MAX
-            ));
+            return Err(NameError::NotAnInterface(s.to_string()));
         }
         let mut bytes = [0u8; Self::MAX];
         bytes[..s.len()].copy_from_slice(s.as_bytes());

@@ -9,17 +9,23 @@
 
 use std::path::{Path, PathBuf};
 
-use r4_control::{AdaptiveParams, FeedforwardParams, HoldParams, ParamBounds};
+use r4_control::{
+    AdaptiveParams, FeedforwardParams, Gain, GainBounds, HoldParams, ParamBounds, Tunable,
+};
 use r4_model::{Geometry, MassModel, Robot, Vector3};
 use r4_plant::{Friction, PlantParams};
 use r4_trajectory::{ApproachSpec, CycleSpec, Plan};
 use serde::Deserialize;
 
 mod ethercat;
-pub use ethercat::{Backend, EthercatSection, IfName, MAX_STATE_TIMEOUT_MS, MAX_WATCHDOG_MS};
+pub use ethercat::{
+    Backend, EthercatSection, IfName, MAX_STATE_TIMEOUT_MS, MAX_WATCHDOG_MS, NameError,
+};
 
 /// The longest blend a swap may ask for (the bus's definition).
 pub const MAX_BLEND_TICKS: u64 = r4_bus::Request::MAX_BLEND_TICKS;
+/// The longest ramp a live gain change may ask for (the bus's definition).
+pub const MAX_RAMP_TICKS: u64 = r4_bus::param::MAX_RAMP_TICKS;
 
 mod embedded {
     pub const ROBOT: &str = include_str!("../../../config/robot.toml");
@@ -35,6 +41,10 @@ mod embedded {
         (
             "adaptive-friction",
             include_str!("../../../config/controllers/adaptive-friction.toml"),
+        ),
+        (
+            "python-pd",
+            include_str!("../../../config/controllers/python-pd.toml"),
         ),
     ];
     pub const SCENARIOS: &[(&str, &str)] = &[
@@ -54,8 +64,8 @@ mod embedded {
 }
 
 /// The shipped configuration embedded in the binaries, as (path relative to a config folder,
-/// text): `robot.toml`, `controllers/NAME.toml`, `scenarios/NAME.toml`. The installer writes
-/// them out as /etc/r4.
+/// text): `robot.toml`, `controllers/NAME.toml`, `scenarios/NAME.toml`. The Debian package and
+/// `r4 install` install the same files of config/ as /etc/r4 (the list in tools/r4/Cargo.toml).
 pub fn embedded_files() -> Vec<(String, &'static str)> {
     let mut files = vec![("robot.toml".to_string(), embedded::ROBOT)];
     for (kind, list) in [
@@ -176,12 +186,28 @@ impl RobotConfig {
 // ----- controllers/NAME.toml ---------------------------------------------------------------------
 
 /// A controller instance's configuration: its law and the law's parameters.
-#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(tag = "law", rename_all = "kebab-case")]
 pub enum ControllerConfig {
     Feedforward(FeedforwardParams),
     Adaptive(AdaptiveParams),
     AdaptiveFriction(AdaptiveParams),
+    /// A controller written by its user, a program of its own (Rust with `r4-client`, Python
+    /// with the `r4_client` package): `r4-controller --name NAME` executes it.
+    External(ExternalController),
+}
+
+/// `law = "external"`: the program to run and the parameters handed to it.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExternalController {
+    /// The program and its arguments (`["python3", "-m", "r4_client.examples.pd"]`); a
+    /// bare program name is looked up in PATH.
+    pub command: Vec<String>,
+    /// Anything the program wants (gains, file names), handed over as JSON in
+    /// `R4_PARAMS_JSON`.
+    #[serde(default)]
+    pub params: toml::Table,
 }
 
 impl ControllerConfig {
@@ -190,26 +216,91 @@ impl ControllerConfig {
             ControllerConfig::Feedforward(_) => "feedforward",
             ControllerConfig::Adaptive(_) => "adaptive",
             ControllerConfig::AdaptiveFriction(_) => "adaptive-friction",
+            ControllerConfig::External(_) => "external",
         }
     }
 
-    /// Builds the law for a robot and control period.
-    pub fn build(&self, robot: Robot, dt: f64) -> Box<dyn r4_control::Controller> {
-        match *self {
+    /// Builds the law for a robot and control period; `None` for an external controller,
+    /// which is a program of its own, not a law of this process.
+    pub fn build(&self, robot: Robot, dt: f64) -> Option<Box<dyn r4_control::Controller>> {
+        Some(match self {
             ControllerConfig::Feedforward(p) => {
-                Box::new(r4_control::Feedforward::new(robot, p, dt))
+                Box::new(r4_control::Feedforward::new(robot, *p, dt))
             }
             ControllerConfig::Adaptive(p) | ControllerConfig::AdaptiveFriction(p) => {
-                Box::new(r4_control::Adaptive::new(robot, p, dt))
+                Box::new(r4_control::Adaptive::new(robot, *p, dt))
             }
+            ControllerConfig::External(_) => return None,
+        })
+    }
+
+    /// The law's live-tunable gains, their values in this file, and the file's bounds (empty
+    /// for an external controller: its program declares its own, if any).
+    pub fn gains(&self) -> (&'static [Gain], Vec<f64>, GainBounds) {
+        match self {
+            ControllerConfig::Feedforward(p) => values(p),
+            ControllerConfig::Adaptive(p) | ControllerConfig::AdaptiveFriction(p) => values(p),
+            ControllerConfig::External(_) => (&[], Vec::new(), GainBounds::default()),
         }
     }
+
+    /// Checks a live change of gain `key` to `value` against this file's law and bounds:
+    /// `Ok(index)` or the reason it is refused.
+    pub fn check_gain(&self, key: &str, value: f64) -> Result<usize, GainError> {
+        let (gains, _, bounds) = self.gains();
+        let Some(i) = r4_control::index_of(gains, key) else {
+            return Err(GainError::UnknownKey(unknown_gain(self.law(), key, gains)));
+        };
+        let (min, max) = bounds.of(&gains[i]);
+        if !(value.is_finite() && (min..=max).contains(&value)) {
+            return Err(GainError::OutOfBounds {
+                key: key.to_string(),
+                value,
+                min,
+                max,
+                unit: gains[i].unit,
+            });
+        }
+        Ok(i)
+    }
+}
+
+/// Why a live change of a gain is refused by a controller's file.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum GainError {
+    /// The law has no such gain (the sentence lists the ones it has).
+    #[error("{0}")]
+    UnknownKey(String),
+    #[error("{value} is out of bounds for `{key}`: [{min}, {max}] {unit}")]
+    OutOfBounds {
+        key: String,
+        value: f64,
+        min: f64,
+        max: f64,
+        unit: &'static str,
+    },
+}
+
+fn values(p: &dyn Tunable) -> (&'static [Gain], Vec<f64>, GainBounds) {
+    let g = p.gains();
+    (g, (0..g.len()).map(|i| p.gain(i)).collect(), p.bounds())
+}
+
+fn unknown_gain(law: &str, key: &str, gains: &[Gain]) -> String {
+    if gains.is_empty() {
+        return format!("law `{law}` has no live-tunable gains (`{key}`)");
+    }
+    let keys: Vec<&str> = gains.iter().map(|g| g.key).collect();
+    format!(
+        "`{key}` is not a live-tunable gain of law `{law}`: one of {}",
+        keys.join(", ")
+    )
 }
 
 // ----- scenarios/NAME.toml -----------------------------------------------------------------------
 
 /// Something a scenario makes happen at a tick.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioEvent {
     /// Tick at which the event takes effect (a swap switches at this tick boundary).
@@ -220,6 +311,62 @@ pub struct ScenarioEvent {
     pub blend_ticks: Option<u64>,
     /// Set the true payload (the controllers are not told), kg.
     pub payload_kg: Option<f64>,
+    /// Change gain `key` of controller instance `controller` to `value` (its file's bounds
+    /// apply), from this tick on, ramped over `ramp_ticks` ticks (absent: at once).
+    pub controller: Option<String>,
+    pub key: Option<String>,
+    pub value: Option<f64>,
+    pub ramp_ticks: Option<u64>,
+}
+
+/// A scenario's gain change, as a controller applies it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GainEvent {
+    pub tick: u64,
+    pub controller: String,
+    pub key: String,
+    pub value: f64,
+    pub ramp_ticks: u64,
+}
+
+impl Scenario {
+    /// The scenario's gain changes, in tick order.
+    pub fn gain_events(&self) -> Vec<GainEvent> {
+        let mut v: Vec<GainEvent> = self
+            .events
+            .iter()
+            .filter_map(|e| {
+                Some(GainEvent {
+                    tick: e.tick,
+                    controller: e.controller.clone()?,
+                    key: e.key.clone()?,
+                    value: e.value?,
+                    ramp_ticks: e.ramp_ticks.unwrap_or(0),
+                })
+            })
+            .collect();
+        v.sort_by_key(|e| e.tick);
+        v
+    }
+
+    /// Checks the gain changes aimed at controller `name` (configured as `cfg`): each key
+    /// must be a gain of its law and each value within its bounds. The error names the event.
+    pub fn check_gain_events(&self, name: &str, cfg: &ControllerConfig) -> Result<(), ConfigError> {
+        for (i, e) in self.events.iter().enumerate() {
+            let (Some(c), Some(key), Some(v)) = (&e.controller, &e.key, e.value) else {
+                continue;
+            };
+            if c != name {
+                continue;
+            }
+            cfg.check_gain(key, v).map_err(|e| ConfigError {
+                file: format!("scenario {}", self.name),
+                key: Some(format!("events[{i}].key")),
+                message: format!("controller {name}: {e}"),
+            })?;
+        }
+        Ok(())
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize)]
@@ -500,7 +647,7 @@ fn parse_controller(text: &Text) -> Result<ControllerConfig, ConfigError> {
         law: Option<toml::Spanned<String>>,
     }
     let law: Law = parse(text)?;
-    let allowed = "feedforward, adaptive, adaptive-friction";
+    let allowed = "feedforward, adaptive, adaptive-friction, external";
     let Some(law) = law.law else {
         return Err(ConfigError {
             file: text.origin.clone(),
@@ -523,6 +670,7 @@ fn parse_controller(text: &Text) -> Result<ControllerConfig, ConfigError> {
         "feedforward" => parse(&params).map(ControllerConfig::Feedforward),
         "adaptive" => parse(&params).map(ControllerConfig::Adaptive),
         "adaptive-friction" => parse(&params).map(ControllerConfig::AdaptiveFriction),
+        "external" => parse(&params).map(ControllerConfig::External),
         other => Err(ConfigError {
             file: text.origin.clone(),
             key: Some("law".into()),
@@ -778,6 +926,82 @@ fn validate_controller(c: &ControllerConfig, f: &str) -> Result<(), ConfigError>
                 _ => {}
             }
         }
+        ControllerConfig::External(x) => {
+            let bad = |message: String| ConfigError {
+                file: f.into(),
+                key: Some("command".into()),
+                message,
+            };
+            match x.command.first() {
+                None => {
+                    return Err(bad(
+                        "must name a program: command = [\"PROGRAM\", \"ARG\", ...]".into(),
+                    ));
+                }
+                Some(p) if p.trim().is_empty() => {
+                    return Err(bad("the program (its first entry) is empty".into()));
+                }
+                _ => {}
+            }
+            if let Some(i) = x.command.iter().position(|a| a.contains('\0')) {
+                return Err(bad(format!("entry {i} contains a NUL byte")));
+            }
+        }
+    }
+    validate_tunable(f, c)
+}
+
+fn validate_gain_event(f: &str, key: &str, e: &ScenarioEvent) -> Result<(), ConfigError> {
+    let missing = |what: &str| ConfigError {
+        file: f.into(),
+        key: Some(format!("{key}.{what}")),
+        message: "missing: a gain change names `controller`, `key` and `value`".into(),
+    };
+    let c = e
+        .controller
+        .as_deref()
+        .ok_or_else(|| missing("controller"))?;
+    let k = e.key.as_deref().ok_or_else(|| missing("key"))?;
+    let v = e.value.ok_or_else(|| missing("value"))?;
+    if r4_bus::Name::new(c).is_none() || r4_bus::Name::new(k).is_none() {
+        return Err(ConfigError {
+            file: f.into(),
+            key: Some(key.into()),
+            message: "`controller` and `key` are 1 to 32 bytes".into(),
+        });
+    }
+    check(f, &format!("{key}.value"), v, true, "must be finite")?;
+    let r = e.ramp_ticks.unwrap_or(0);
+    check(
+        f,
+        &format!("{key}.ramp_ticks"),
+        r as f64,
+        r <= MAX_RAMP_TICKS,
+        &format!("must be in 0..={MAX_RAMP_TICKS}"),
+    )
+}
+
+fn validate_tunable(f: &str, c: &ControllerConfig) -> Result<(), ConfigError> {
+    let (gains, values, bounds) = c.gains();
+    for (k, lo, hi) in bounds.iter() {
+        let key = format!("tunable.{k}");
+        let Some(i) = r4_control::index_of(gains, k) else {
+            return Err(ConfigError {
+                file: f.into(),
+                key: Some(key),
+                message: unknown_gain(c.law(), k, gains),
+            });
+        };
+        let ok = lo.is_finite() && hi.is_finite() && lo <= hi;
+        check(f, &key, lo, ok, "[min, max] with min ≤ max, both finite")?;
+        let v = values[i];
+        check(
+            f,
+            k,
+            v,
+            (lo..=hi).contains(&v),
+            &format!("must be within its live bounds tunable.{k} = [{lo}, {hi}]"),
+        )?;
     }
     Ok(())
 }
@@ -814,12 +1038,24 @@ fn validate_scenario(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), C
     non_negative(f, "approach.skip_below_m", s.approach.skip_below_m)?;
     for (i, e) in s.events.iter().enumerate() {
         let key = format!("events[{i}]");
-        let n = e.swap_to.is_some() as u8 + e.payload_kg.is_some() as u8;
+        let gain = e.controller.is_some() || e.key.is_some() || e.value.is_some();
+        let n = e.swap_to.is_some() as u8 + e.payload_kg.is_some() as u8 + gain as u8;
         if n != 1 {
             return Err(ConfigError {
                 file: f.into(),
                 key: Some(key),
-                message: "an event sets exactly one of `swap_to` or `payload_kg`".into(),
+                message: "an event does exactly one thing: `swap_to`, `payload_kg`, or a gain \
+                          change (`controller`, `key`, `value`)"
+                    .into(),
+            });
+        }
+        if gain {
+            validate_gain_event(f, &key, e)?;
+        } else if e.ramp_ticks.is_some() {
+            return Err(ConfigError {
+                file: f.into(),
+                key: Some(format!("{key}.ramp_ticks")),
+                message: "only a gain change (`controller`, `key`, `value`) is ramped".into(),
             });
         }
         if let Some(b) = e.blend_ticks {

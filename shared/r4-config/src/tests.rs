@@ -370,3 +370,118 @@ fn interface_names_backends_and_joint_counts_are_checked() {
             .is_none()
     );
 }
+
+#[test]
+fn an_external_controller_names_its_program_and_hands_over_its_params() {
+    let src = ConfigSource::open(None).unwrap();
+    let (name, c) = src.controller("python-pd").unwrap();
+    assert_eq!((name.as_str(), c.law()), ("python-pd", "external"));
+    let ControllerConfig::External(x) = &c else {
+        panic!("{c:?}")
+    };
+    assert_eq!(x.command, ["python3", "-m", "r4_client.examples.pd"]);
+    assert_eq!(x.params["kp"].as_float(), Some(8000.0));
+    assert!(c.build(r4_model::Robot::paper(), 1e-4).is_none());
+
+    let bad = |body: &str| {
+        let dir = write_dir(&[("controllers/ext.toml", body)]);
+        err_of(ConfigSource::open(Some(dir)).unwrap().controller("ext"))
+    };
+    let e = bad("law = \"external\"\ncommand = []\n");
+    assert!(
+        e.contains("ext.toml") && e.contains("command") && e.contains("program"),
+        "{e}"
+    );
+    let e = bad("law = \"external\"\ncommand = [\" \"]\n");
+    assert!(e.contains("command") && e.contains("empty"), "{e}");
+    let e = bad("law = \"external\"\n");
+    assert!(e.contains("command"), "{e}");
+    let e = bad("law = \"external\"\ncommand = [\"x\"]\ngains = 3\n");
+    assert!(e.contains("gains") && e.contains("line 3"), "{e}");
+}
+
+/// Every shipped law's live gains: each key is a key of its controller file (so `r4 param`
+/// and the file speak of the same thing), gain(i) reads the file's value, set_gain(i) writes
+/// gain(i), and the file's values sit inside the default bounds.
+#[test]
+fn live_gains_are_the_file_keys_and_read_and_write_the_law() {
+    let src = ConfigSource::builtin();
+    let robot = src.robot().unwrap();
+    for name in ["feedforward", "adaptive", "adaptive-friction"] {
+        let (_, cfg) = src.controller(name).unwrap();
+        let text: toml::Table = toml::from_str(
+            embedded::CONTROLLERS
+                .iter()
+                .find(|(n, _)| *n == name)
+                .unwrap()
+                .1,
+        )
+        .unwrap();
+        let (gains, values, _) = cfg.gains();
+        assert!(!gains.is_empty(), "{name}");
+        let mut law = cfg.build(robot.robot(), robot.dt()).unwrap();
+        for (i, g) in gains.iter().enumerate() {
+            let mut at: &toml::Value = &toml::Value::Table(text.clone());
+            for part in g.key.split('.') {
+                at = at
+                    .get(part)
+                    .unwrap_or_else(|| panic!("{name}: no key {}", g.key));
+            }
+            assert_eq!(at.as_float(), Some(values[i]), "{name}.{}", g.key);
+            assert_eq!(law.gain(i), values[i], "{name}.{}", g.key);
+            assert!(
+                (g.min..=g.max).contains(&values[i]),
+                "{name}.{} out of its bounds",
+                g.key
+            );
+            law.set_gain(i, g.max);
+            assert_eq!(law.gain(i), g.max, "{name}.{}", g.key);
+        }
+    }
+}
+
+#[test]
+fn a_tunable_table_narrows_the_bounds_and_is_checked_against_the_law() {
+    let dir = write_dir(&[]);
+    let ff = std::fs::read_to_string(dir.join("controllers/feedforward.toml")).unwrap();
+    std::fs::write(
+        dir.join("controllers/feedforward.toml"),
+        format!("{ff}\n[tunable]\nkp = [7000.0, 9000.0]\n"),
+    )
+    .unwrap();
+    let src = ConfigSource::open(Some(dir.clone())).unwrap();
+    let (_, cfg) = src.controller("feedforward").unwrap();
+    assert_eq!(cfg.check_gain("kp", 9000.0), Ok(0));
+    assert!(
+        cfg.check_gain("kp", 9001.0)
+            .unwrap_err()
+            .to_string()
+            .contains("[7000, 9000] N/m")
+    );
+    assert!(
+        cfg.check_gain("ki", 2000.0).is_ok(),
+        "ki keeps its default bounds"
+    );
+    for (table, says) in [
+        (
+            "kq = [0.0, 1.0]",
+            "`kq` is not a live-tunable gain of law `feedforward`",
+        ),
+        ("kp = [9000.0, 7000.0]", "min ≤ max"),
+        (
+            "kp = [0.0, 100.0]",
+            "must be within its live bounds tunable.kp = [0, 100]",
+        ),
+    ] {
+        std::fs::write(
+            dir.join("controllers/feedforward.toml"),
+            format!("{ff}\n[tunable]\n{table}\n"),
+        )
+        .unwrap();
+        let src = ConfigSource::open(Some(dir.clone())).unwrap();
+        let msg = err_of(src.controller("feedforward"));
+        assert!(msg.contains(says), "{table}: {msg}");
+        assert!(msg.contains("feedforward.toml"), "{msg}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

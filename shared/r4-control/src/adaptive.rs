@@ -14,7 +14,7 @@
 //! q̇_d,i J_m[i,:]ᵀ and tanh(q̇_d,i/ε) J_m[i,:]ᵀ, so φ for them is that column dotted with s.
 //! Every parameter is projected the same way, so all stay in [a − δ, b + δ].
 
-use crate::{ControlInput, Controller, measured_jacobians};
+use crate::{ControlInput, Controller, Gain, GainBounds, Tunable, measured_jacobians};
 use r4_model::{KinError, Robot, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -83,6 +83,63 @@ pub struct AdaptiveParams {
     pub i_tot: ParamBounds,
     /// Present for the `adaptive-friction` law.
     pub friction: Option<FrictionAdaptation>,
+    /// Bounds of live changes (`[tunable]`, `key = [min, max]`); absent keys take
+    /// [`Tunable::gains`]' defaults.
+    #[serde(default)]
+    pub tunable: GainBounds,
+}
+
+/// The adaptive law's live-tunable gains (defaults: about five times the shipped values); the
+/// friction law adds its two adaptation gains.
+const GAINS_FRICTION: &[Gain] = &[
+    Gain::new("kp", "N/m", 0.0, 40_000.0),
+    Gain::new("kd", "N·s/m", 0.0, 200.0),
+    Gain::new("lambda0", "1/s", 0.0, 250.0),
+    Gain::new("m_tot.gamma", "kg·s²/m²", 0.0, 1.0),
+    Gain::new("i_tot.gamma", "kg·m²·s²", 0.0, 7.5e-4),
+    Gain::new("friction.viscous.gamma", "N·m·s²/rad³", 0.0, 0.1),
+    Gain::new("friction.coulomb.gamma", "N·m/rad", 0.0, 10.0),
+];
+
+/// The live-tunable gains of the law, with or without the friction extension.
+impl Tunable for AdaptiveParams {
+    fn gains(&self) -> &'static [Gain] {
+        if self.friction.is_some() {
+            GAINS_FRICTION
+        } else {
+            &GAINS_FRICTION[..5]
+        }
+    }
+
+    fn bounds(&self) -> GainBounds {
+        self.tunable
+    }
+
+    fn gain(&self, i: usize) -> f64 {
+        match (i, &self.friction) {
+            (0, _) => self.kp,
+            (1, _) => self.kd,
+            (2, _) => self.lambda0,
+            (3, _) => self.m_tot.gamma,
+            (4, _) => self.i_tot.gamma,
+            (5, Some(f)) => f.viscous.gamma,
+            (6, Some(f)) => f.coulomb.gamma,
+            _ => f64::NAN,
+        }
+    }
+
+    fn set_gain(&mut self, i: usize, v: f64) {
+        match (i, &mut self.friction) {
+            (0, _) => self.kp = v,
+            (1, _) => self.kd = v,
+            (2, _) => self.lambda0 = v,
+            (3, _) => self.m_tot.gamma = v,
+            (4, _) => self.i_tot.gamma = v,
+            (5, Some(f)) => f.viscous.gamma = v,
+            (6, Some(f)) => f.coulomb.gamma = v,
+            _ => {}
+        }
+    }
 }
 
 /// Most estimates: M̂, Î, 4 viscous, 4 Coulomb.
@@ -204,6 +261,14 @@ impl Controller for Adaptive {
 
     fn estimate_names(&self) -> &'static [&'static str] {
         &NAMES[..self.n]
+    }
+
+    fn tunable(&self) -> Option<&dyn Tunable> {
+        Some(&self.p)
+    }
+
+    fn tunable_mut(&mut self) -> Option<&mut dyn Tunable> {
+        Some(&mut self.p)
     }
 }
 

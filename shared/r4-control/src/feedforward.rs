@@ -1,7 +1,7 @@
 //! Dual-space feedforward controller, paper eq. 4:
 //! Γ = Hᵀ f + K_ffj q̈_d,  f = K_p e + K_i ∫e dt + K_d ė + K_ffc ẍ_d,  e = H (q_d − q_m).
 
-use crate::{ControlInput, Controller, measured_jacobians};
+use crate::{ControlInput, Controller, Gain, GainBounds, Tunable, measured_jacobians};
 use r4_model::{KinError, Robot, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -23,6 +23,57 @@ pub struct FeedforwardParams {
     /// On activation, set the integrator so that the first torque equals the outgoing one
     /// (up to internal forces, which f cannot express).
     pub match_integrator_on_activate: bool,
+    /// Bounds of live changes (`[tunable]`, `key = [min, max]`); absent keys take
+    /// [`FeedforwardParams::GAINS`]' defaults.
+    #[serde(default)]
+    pub tunable: GainBounds,
+}
+
+impl FeedforwardParams {
+    /// The live-tunable gains and their default bounds (five times the paper's gains, or so:
+    /// room to tune, not to destabilise by a typing error).
+    pub const GAINS: &'static [Gain] = &[
+        Gain::new("kp", "N/m", 0.0, 40_000.0),
+        Gain::new("ki", "N/(m·s)", 0.0, 3_000.0),
+        Gain::new("kd", "N·s/m", 0.0, 200.0),
+        Gain::new("k_ffc", "kg", 0.0, 2.0),
+        Gain::new("k_ffj", "kg·m²", 0.0, 0.06),
+        Gain::new("integral_limit_m_s", "m·s", 1e-4, 0.1),
+    ];
+}
+
+impl Tunable for FeedforwardParams {
+    fn gains(&self) -> &'static [Gain] {
+        Self::GAINS
+    }
+
+    fn bounds(&self) -> GainBounds {
+        self.tunable
+    }
+
+    fn gain(&self, i: usize) -> f64 {
+        match i {
+            0 => self.kp,
+            1 => self.ki,
+            2 => self.kd,
+            3 => self.k_ffc,
+            4 => self.k_ffj,
+            5 => self.integral_limit_m_s,
+            _ => f64::NAN,
+        }
+    }
+
+    fn set_gain(&mut self, i: usize, v: f64) {
+        match i {
+            0 => self.kp = v,
+            1 => self.ki = v,
+            2 => self.kd = v,
+            3 => self.k_ffc = v,
+            4 => self.k_ffj = v,
+            5 => self.integral_limit_m_s = v,
+            _ => {}
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -89,5 +140,13 @@ impl Controller for Feedforward {
         if self.p.match_integrator_on_activate {
             self.handover = Some(*outgoing);
         }
+    }
+
+    fn tunable(&self) -> Option<&dyn Tunable> {
+        Some(&self.p)
+    }
+
+    fn tunable_mut(&mut self) -> Option<&mut dyn Tunable> {
+        Some(&mut self.p)
     }
 }

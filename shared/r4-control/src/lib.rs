@@ -13,10 +13,12 @@
 
 mod adaptive;
 mod feedforward;
+mod gains;
 mod hold;
 
 pub use adaptive::{Adaptive, AdaptiveParams, FrictionAdaptation, ParamBounds};
 pub use feedforward::{Feedforward, FeedforwardParams};
+pub use gains::{Gain, GainBounds, GainBoundsError, MAX_GAINS, MAX_KEY_LEN, Tunable, index_of};
 pub use hold::{Hold, HoldParams};
 
 use r4_bus::{Reference, State};
@@ -49,6 +51,32 @@ pub trait Controller: Send {
     /// Names of the estimates, in order (e.g. `m_tot_kg`).
     fn estimate_names(&self) -> &'static [&'static str] {
         &[]
+    }
+    /// The law's parameters an operator may change while it runs (none by default).
+    fn tunable(&self) -> Option<&dyn Tunable> {
+        None
+    }
+    fn tunable_mut(&mut self) -> Option<&mut dyn Tunable> {
+        None
+    }
+    /// The gains an operator may change while the law runs, with their default bounds.
+    fn gains(&self) -> &'static [Gain] {
+        self.tunable().map_or(&[], |t| t.gains())
+    }
+    /// Bounds of live changes given by the controller file (the rest take the defaults).
+    fn gain_bounds(&self) -> GainBounds {
+        self.tunable()
+            .map_or_else(GainBounds::default, |t| t.bounds())
+    }
+    /// The current value of gain `i` of [`Controller::gains`].
+    fn gain(&self, i: usize) -> f64 {
+        self.tunable().map_or(f64::NAN, |t| t.gain(i))
+    }
+    /// Sets gain `i`; the caller has checked the bounds. Takes effect at the next `update`.
+    fn set_gain(&mut self, i: usize, value: f64) {
+        if let Some(t) = self.tunable_mut() {
+            t.set_gain(i, value);
+        }
     }
 }
 

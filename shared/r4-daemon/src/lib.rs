@@ -7,6 +7,8 @@
 
 pub mod events;
 pub mod notify;
+/// The one-line failure report ([`run`] prints it); for a daemon that reports two errors.
+pub use r4_rt::report;
 
 // The unit tests count allocations (events.rs): every count would be 0 without it.
 #[cfg(test)]
@@ -16,7 +18,7 @@ static ALLOC: r4_rt::alloc_counter::CountingAlloc = r4_rt::alloc_counter::Counti
 use std::path::PathBuf;
 
 use clap::Args;
-use r4_config::{ConfigSource, DEFAULT_SCENARIO, RobotConfig, Scenario};
+use r4_config::{ConfigError, ConfigSource, DEFAULT_SCENARIO, RobotConfig, Scenario};
 
 /// Arguments every daemon takes.
 #[derive(Args, Clone, Debug)]
@@ -34,18 +36,16 @@ pub struct CommonArgs {
 
 impl CommonArgs {
     /// The configuration folder (which must exist and hold robot.toml), or the built-in one.
-    pub fn source(&self) -> Result<ConfigSource, String> {
-        ConfigSource::open(self.config_dir.clone()).map_err(|e| e.to_string())
+    pub fn source(&self) -> Result<ConfigSource, ConfigError> {
+        ConfigSource::open(self.config_dir.clone())
     }
 
     /// The robot and the scenario, validated; logs where each file came from.
-    pub fn load(&self) -> Result<(RobotConfig, Scenario), String> {
+    pub fn load(&self) -> Result<(RobotConfig, Scenario), ConfigError> {
         let src = self.source()?;
-        let robot = src.robot().map_err(|e| e.to_string())?;
+        let robot = src.robot()?;
         tracing::info!("config: robot from {}", src.origin("robot", ""));
-        let scenario = src
-            .scenario(&self.scenario, &robot)
-            .map_err(|e| e.to_string())?;
+        let scenario = src.scenario(&self.scenario, &robot)?;
         tracing::info!(
             "config: scenario `{}` from {}",
             scenario.name,
@@ -94,7 +94,7 @@ fn stderr_is_journal() -> bool {
 }
 
 /// Installs the SIGTERM/SIGINT handler; the loop polls [`stop_requested`].
-pub fn install_signals() -> Result<(), String> {
+pub fn install_signals() -> Result<(), r4_rt::signals::SignalError> {
     r4_rt::signals::install()
 }
 
@@ -103,8 +103,12 @@ pub fn stop_requested() -> bool {
     r4_rt::signals::stop_requested()
 }
 
-/// Runs a daemon's `main`, printing its error as one sentence and exiting non-zero.
-pub fn run(name: &str, main: impl FnOnce() -> Result<(), String>) -> std::process::ExitCode {
+/// Runs a daemon's `main`, printing its error as one sentence and exiting non-zero: the error
+/// and its causes ([`r4_rt::report::sentence`]); `E` is the daemon's `anyhow::Error`.
+pub fn run<E: AsRef<dyn std::error::Error + Send + Sync>>(
+    name: &str,
+    main: impl FnOnce() -> Result<(), E>,
+) -> std::process::ExitCode {
     init_logging();
     if let Err(e) = install_signals() {
         eprintln!("{name}: {e}");
@@ -113,6 +117,7 @@ pub fn run(name: &str, main: impl FnOnce() -> Result<(), String>) -> std::proces
     match main() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
+            let e = r4_rt::report::sentence(e.as_ref());
             // Once: to the journal under systemd, as a plain sentence on a terminal.
             if stderr_is_journal() {
                 tracing::error!("{e}");
@@ -134,22 +139,20 @@ pub fn epoch_now() -> u64 {
 
 /// A blocking wait's result, where an error caused by the stop signal (EINTR) is a plain
 /// wake-up: `Ok(None)`, and the caller's loop sees the stop flag.
-pub fn unless_stopping<T>(
-    r: Result<Option<T>, impl std::fmt::Display>,
-) -> Result<Option<T>, String> {
+pub fn unless_stopping<T, E>(r: Result<Option<T>, E>) -> Result<Option<T>, E> {
     match r {
         Ok(v) => Ok(v),
         Err(_) if stop_requested() => Ok(None),
-        Err(e) => Err(e.to_string()),
+        Err(e) => Err(e),
     }
 }
 
 /// Like [`unless_stopping`] for any wait: an error while stopping becomes `on_stop`.
-pub fn tolerate_stop<T>(r: Result<T, impl std::fmt::Display>, on_stop: T) -> Result<T, String> {
+pub fn tolerate_stop<T, E>(r: Result<T, E>, on_stop: T) -> Result<T, E> {
     match r {
         Ok(v) => Ok(v),
         Err(_) if stop_requested() => Ok(on_stop),
-        Err(e) => Err(e.to_string()),
+        Err(e) => Err(e),
     }
 }
 

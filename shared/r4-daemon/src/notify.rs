@@ -66,6 +66,15 @@ pub fn ready_from_loop() {
     }
 }
 
+/// Why the systemd notify thread did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum NotifyError {
+    #[error("The systemd notify thread was started twice.")]
+    StartedTwice,
+    #[error("Starting the systemd notify thread failed: {0}.")]
+    Spawn(#[source] std::io::Error),
+}
+
 /// Starts the notify thread (normal priority) when systemd listens, and returns whether it did.
 ///
 /// It sends READY=1 as soon as the loop calls [`ready_from_loop`], and, when the unit sets
@@ -73,18 +82,18 @@ pub fn ready_from_loop() {
 /// since its last look. A loop that hangs (blocked in a wait, spinning elsewhere, deadlocked)
 /// therefore starves the watchdog even though this thread is alive, and systemd kills and
 /// restarts the service.
-pub fn spawn_watchdog(heartbeat: &'static Heartbeat) -> Result<bool, String> {
+pub fn spawn_watchdog(heartbeat: &'static Heartbeat) -> Result<bool, NotifyError> {
     if !enabled() {
         return Ok(false);
     }
     let period = sd_notify::watchdog_enabled().map(|w| (w / 3).max(Duration::from_millis(1)));
     if NOTIFY_THREAD.get().is_some() {
-        return Err("The systemd notify thread was started twice.".into());
+        return Err(NotifyError::StartedTwice);
     }
     let handle = std::thread::Builder::new()
         .name("sd-notify".into())
         .spawn(move || notify_thread(heartbeat, period))
-        .map_err(|e| format!("Starting the systemd notify thread failed: {e}."))?;
+        .map_err(NotifyError::Spawn)?;
     // Registered before the control loop starts, so its `ready_from_loop` always finds the
     // thread; an unpark that comes before the thread parks is kept (park returns at once).
     let _ = NOTIFY_THREAD.set(handle.thread().clone());

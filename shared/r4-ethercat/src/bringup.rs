@@ -94,6 +94,49 @@ pub enum BringUpError {
     Bus(BusFault),
 }
 
+/// Arming the drives' sync-manager watchdog failed (right before the first tick).
+#[derive(Debug, thiserror::Error)]
+pub enum WatchdogError {
+    #[error("reading the watchdog divider timed out")]
+    DividerTimedOut,
+    #[error("reading the watchdog divider: {0}")]
+    Divider(#[source] ethercrab::error::Error),
+    #[error("arming the watchdog timed out")]
+    ArmTimedOut,
+    #[error("arming the watchdog (every slave must take the broadcast write): {0}")]
+    Arm(#[source] ethercrab::error::Error),
+}
+
+/// A step of the bus's way down from OP at shutdown.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DownStep {
+    LeaveOp,
+    PreOp,
+    Init,
+}
+
+impl std::fmt::Display for DownStep {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            DownStep::LeaveOp => "leaving OP",
+            DownStep::PreOp => "going to PRE-OP",
+            DownStep::Init => "going to INIT",
+        })
+    }
+}
+
+/// Taking the bus out of OP failed at one step.
+#[derive(Debug, thiserror::Error)]
+pub enum LeaveOpError {
+    #[error("timed out {0}")]
+    TimedOut(DownStep),
+    #[error("{step}: {source}")]
+    Failed {
+        step: DownStep,
+        source: ethercrab::error::Error,
+    },
+}
+
 /// What is known of each slave, for naming it in errors after a failed transition.
 struct Known {
     address: u16,
@@ -339,14 +382,14 @@ pub(crate) fn watchdog_units(
     link: &mut Link,
     address: u16,
     watchdog: Duration,
-) -> Result<u16, String> {
+) -> Result<u16, WatchdogError> {
     let divider = link
         .run(
             Command::fprd(address, REG_WATCHDOG_DIVIDER).receive::<u16>(md),
             Instant::now() + BRING_UP_PDU_TIMEOUT,
         )
-        .ok_or("reading the watchdog divider timed out")?
-        .map_err(|e| format!("reading the watchdog divider: {e}"))?;
+        .ok_or(WatchdogError::DividerTimedOut)?
+        .map_err(WatchdogError::Divider)?;
     // One watchdog unit is (divider + 2) / 25 MHz.
     let unit_ns = (divider as u64 + 2) * 40;
     Ok((watchdog.as_nanos() as u64 / unit_ns).clamp(1, u16::MAX as u64) as u16)
@@ -358,15 +401,15 @@ pub(crate) fn arm_watchdogs(
     link: &mut Link,
     units: u16,
     slaves: usize,
-) -> Result<(), String> {
+) -> Result<(), WatchdogError> {
     link.run(
         Command::bwr(REG_WATCHDOG_PD)
             .with_wkc(slaves as u16)
             .send_receive_slice(md, units),
         Instant::now() + BRING_UP_PDU_TIMEOUT,
     )
-    .ok_or("arming the watchdog timed out")?
-    .map_err(|e| format!("arming the watchdog (every slave must take the broadcast write): {e}"))?;
+    .ok_or(WatchdogError::ArmTimedOut)?
+    .map_err(WatchdogError::Arm)?;
     Ok(())
 }
 
@@ -401,19 +444,20 @@ pub(crate) fn leave_op(
     link: &mut Link,
     group: SubDeviceGroupOp,
     timeout: Duration,
-) -> Result<(), String> {
+) -> Result<(), LeaveOpError> {
     let until = || Instant::now() + timeout;
+    let failed = |step| move |source| LeaveOpError::Failed { step, source };
     let g = link
         .run(group.into_safe_op(md), until())
-        .ok_or("timed out leaving OP")?
-        .map_err(|e| format!("leaving OP: {e}"))?;
+        .ok_or(LeaveOpError::TimedOut(DownStep::LeaveOp))?
+        .map_err(failed(DownStep::LeaveOp))?;
     let g = link
         .run(g.into_pre_op(md), until())
-        .ok_or("timed out going to PRE-OP")?
-        .map_err(|e| format!("going to PRE-OP: {e}"))?;
+        .ok_or(LeaveOpError::TimedOut(DownStep::PreOp))?
+        .map_err(failed(DownStep::PreOp))?;
     link.run(g.into_init(md), until())
-        .ok_or("timed out going to INIT")?
-        .map_err(|e| format!("going to INIT: {e}"))?;
+        .ok_or(LeaveOpError::TimedOut(DownStep::Init))?
+        .map_err(failed(DownStep::Init))?;
     Ok(())
 }
 

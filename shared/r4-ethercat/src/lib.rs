@@ -28,6 +28,7 @@ use r4_cia402::{Controlword, GRIPPER_OUTPUT, JointDrive, MODE_CST, PowerState, R
 use r4_model::Vector4;
 use r4_plant::{BusCounters, BusFault, BusFaultKind, Hardware, PlantError};
 
+use crate::bringup::LeaveOpError;
 use crate::link::Link;
 use crate::verdict::Reply;
 pub use crate::verdict::{LOST_FRAMES_TO_FAULT, WKC_PER_DRIVE};
@@ -258,7 +259,7 @@ impl Drives {
         PlantError::Bus(self.fault.unwrap_or(f))
     }
 
-    fn shutdown_bus(&mut self) -> Result<(), String> {
+    fn shutdown_bus(&mut self) -> Result<(), LeaveOpError> {
         if self.group.is_none() {
             return Ok(());
         }
@@ -328,7 +329,7 @@ impl Hardware for Drives {
             return Ok(());
         };
         let units = bringup::watchdog_units(self.md, &mut self.link, self.addresses[0], w)
-            .map_err(|e| PlantError::BadValue(e.to_string()))?;
+            .map_err(PlantError::backend)?;
         for _ in 0..3 {
             self.set_outputs([Controlword::EnableOperation.bits(); 4], [0; 4]);
             if let Err(f) = self.exchange().and_then(|_| self.check_drives()) {
@@ -336,7 +337,7 @@ impl Hardware for Drives {
             }
             let refreshed = Instant::now();
             bringup::arm_watchdogs(self.md, &mut self.link, units, self.addresses.len())
-                .map_err(|e| PlantError::BadValue(e.to_string()))?;
+                .map_err(PlantError::backend)?;
             let late = refreshed.elapsed() > w / 2;
             if let Err(f) = self.exchange().and_then(|_| self.check_drives()) {
                 return Err(self.record(f));
@@ -352,8 +353,8 @@ impl Hardware for Drives {
         )))
     }
 
-    fn shutdown(&mut self) -> Result<(), String> {
-        self.shutdown_bus()
+    fn shutdown(&mut self) -> Result<(), PlantError> {
+        self.shutdown_bus().map_err(PlantError::backend)
     }
 }
 

@@ -14,16 +14,15 @@
 //!
 //! # One description per type
 //!
-//! [`msg_def!`] describes a sample once, as field names and Rust types. The compiler checks each
-//! declared type against the struct's field (a projection closure of that type must compile),
-//! offsets come from `offset_of!`, and the schema text, the CDR walk and the test all derive from
-//! that description.
+//! `r4_bus::layout` describes each sample once, as field names and Rust types checked by the
+//! compiler, with offsets from `offset_of!`; the schema text, the CDR walk and the test all
+//! derive from that description (and so does `r4 schema --json`).
 
 use std::collections::BTreeMap;
-use std::mem::{offset_of, size_of};
+use std::mem::size_of;
 
 use r4_bus::services::Topic;
-use r4_bus::{Command, ControllerEntry, DriverStatus, LoggerStatus, Name, Reference, State, Truth};
+use r4_bus::{Command, DriverStatus, LoggerStatus, ParamEvent, Reference, State, Truth};
 
 #[cfg(not(target_endian = "little"))]
 compile_error!(
@@ -43,159 +42,19 @@ pub const META_LOG: &str = "r4_log";
 /// Name of the metadata record written when a file is closed (what was written and lost).
 pub const META_LOGGER: &str = "r4_logger";
 
-/// A primitive ROS 2 type.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Prim {
-    U8,
-    U64,
-    F64,
-}
+pub use r4_bus::layout::{
+    Field, Kind, MsgDef, Prim, command, controller_entry, driver_status, logger_status,
+    param_event, reference, state, truth,
+};
 
-impl Prim {
-    pub fn ros_name(self) -> &'static str {
-        match self {
-            Prim::U8 => "uint8",
-            Prim::U64 => "uint64",
-            Prim::F64 => "float64",
-        }
-    }
-
-    pub fn size(self) -> usize {
-        match self {
-            Prim::U8 => 1,
-            Prim::U64 | Prim::F64 => 8,
-        }
+/// The ROS 2 name of a primitive.
+pub fn ros_name(p: Prim) -> &'static str {
+    match p {
+        Prim::U8 => "uint8",
+        Prim::U64 => "uint64",
+        Prim::F64 => "float64",
     }
 }
-
-/// What a field holds: a primitive, or a nested message type.
-#[derive(Clone, Copy, Debug)]
-pub enum Kind {
-    Prim(Prim),
-    Msg(fn() -> MsgDef),
-}
-
-/// One field of a message, with its place in the Rust struct.
-#[derive(Clone, Debug)]
-pub struct Field {
-    pub name: &'static str,
-    pub kind: Kind,
-    /// Fixed array length; `None` for a single value.
-    pub len: Option<usize>,
-    /// `offset_of!` in the Rust struct.
-    pub offset: usize,
-    /// `size_of` of the field's Rust type.
-    pub size: usize,
-}
-
-/// A message type: its short name (`State`), Rust size and fields in order.
-#[derive(Clone, Debug)]
-pub struct MsgDef {
-    pub name: &'static str,
-    pub size: usize,
-    pub fields: Vec<Field>,
-}
-
-/// How a Rust field type maps to ROS 2: element kind and array length.
-pub trait RosField {
-    const KIND: Kind;
-    const LEN: Option<usize>;
-}
-
-impl RosField for u64 {
-    const KIND: Kind = Kind::Prim(Prim::U64);
-    const LEN: Option<usize> = None;
-}
-impl RosField for f64 {
-    const KIND: Kind = Kind::Prim(Prim::F64);
-    const LEN: Option<usize> = None;
-}
-impl RosField for u8 {
-    const KIND: Kind = Kind::Prim(Prim::U8);
-    const LEN: Option<usize> = None;
-}
-/// A controller name travels as its 32 zero-padded bytes.
-impl RosField for Name {
-    const KIND: Kind = Kind::Prim(Prim::U8);
-    const LEN: Option<usize> = Some(r4_bus::NAME_LEN);
-}
-impl RosField for ControllerEntry {
-    const KIND: Kind = Kind::Msg(controller_entry);
-    const LEN: Option<usize> = None;
-}
-/// Arrays of scalars or of messages (no arrays of arrays: no sample has one).
-impl<T: RosField, const N: usize> RosField for [T; N] {
-    const KIND: Kind = T::KIND;
-    const LEN: Option<usize> = Some(N);
-}
-
-/// Describes a `#[repr(C)]` sample once: `msg_def!(fn_name, Type, "Name", { field: RustType, ... })`.
-macro_rules! msg_def {
-    ($fn_name:ident, $ty:ty, $name:literal, { $($field:ident : $fty:ty),* $(,)? }) => {
-        #[doc = concat!("The description of `", stringify!($ty), "` (ROS 2 `", $name, "`).")]
-        pub fn $fn_name() -> MsgDef {
-            // Each declared type must be the struct field's type, or this does not compile.
-            $( let _: fn(&$ty) -> &$fty = |s| &s.$field; )*
-            MsgDef {
-                name: $name,
-                size: size_of::<$ty>(),
-                fields: vec![$(Field {
-                    name: stringify!($field),
-                    kind: <$fty as RosField>::KIND,
-                    len: <$fty as RosField>::LEN,
-                    offset: offset_of!($ty, $field),
-                    size: size_of::<$fty>(),
-                }),*],
-            }
-        }
-    };
-}
-
-msg_def!(state, State, "State", {
-    tick: u64, t: f64, q: [f64; 4], q_dot: [f64; 4], x: [f64; 3], x_dot: [f64; 3],
-    torque_prev: [f64; 4], active: Name, active_since: u64, next_active: Name, switch_tick: u64,
-    driver_flags: u64, driver_epoch: u64,
-});
-
-msg_def!(reference, Reference, "Reference", {
-    tick: u64, t: f64, x_d: [f64; 3], x_dot_d: [f64; 3], x_ddot_d: [f64; 3], q_d: [f64; 4],
-    q_dot_d: [f64; 4], q_ddot_d: [f64; 4], segment: u64, cycle: u64, gripper: u64,
-    plan_epoch: u64, plan_end_tick: u64,
-});
-
-msg_def!(command, Command, "Command", {
-    tick: u64, t: f64, torque: [f64; 4], controller: Name, estimates: [f64; 12],
-    n_estimates: u64, flags: u64, compute_ns: u64, gripper: u64,
-});
-
-msg_def!(truth, Truth, "Truth", {
-    tick: u64, t: f64, x: [f64; 3], x_dot: [f64; 3], q: [f64; 4], m_tot: f64, i_tot: f64,
-    payload: f64,
-});
-
-msg_def!(controller_entry, ControllerEntry, "ControllerEntry", {
-    name: Name, state: u64, consecutive_valid: u64, last_tick: u64, rejected: u64,
-    last_reject: u64,
-});
-
-msg_def!(driver_status, DriverStatus, "DriverStatus", {
-    tick: u64, t: f64, mode: u64, active: Name, fallback: u64, missed_ticks: u64,
-    rejected_commands: u64, saturated_commands: u64, jitter_p50_ns: u64, jitter_p99_ns: u64,
-    jitter_p999_ns: u64, jitter_max_ns: u64, latency_p50_ns: u64, latency_p99_ns: u64,
-    latency_p999_ns: u64, latency_max_ns: u64, overruns: u64, driver_epoch: u64,
-    last_swap_tick: u64, last_swap_from: Name, last_swap_to: Name, last_swap_step_nm: f64,
-    max_tracking_step_nm: f64, last_loss_to_hold_ticks: u64, backend: u64, bus_slaves: u64,
-    bus_cycles: u64, bus_wkc_errors: u64, bus_faults: u64, fault_kind: u64, fault_slave: u64,
-    fault_code: u64, fault_tick: u64, n_controllers: u64,
-    controllers: [ControllerEntry; 8],
-});
-
-msg_def!(logger_status, LoggerStatus, "LoggerStatus", {
-    tick: u64, t: f64, started_tick: u64, samples_written: u64, lost_state: u64,
-    lost_reference: u64, lost_command: u64, lost_truth: u64, lost_driver_status: u64,
-    lost_total: u64, skipped: u64, bytes_written: u64, file_index: u64, file_name_hash: u64,
-    writer_backlog: u64, logger_epoch: u64,
-});
 
 /// The full schema name of a message type (`r4_msgs/msg/State`).
 pub fn schema_name(def: &MsgDef) -> String {
@@ -204,7 +63,7 @@ pub fn schema_name(def: &MsgDef) -> String {
 
 fn field_type(f: &Field) -> String {
     let base = match f.kind {
-        Kind::Prim(p) => p.ros_name().to_string(),
+        Kind::Prim(p) => ros_name(p).to_string(),
         Kind::Msg(d) => d().name.to_string(),
     };
     match f.len {
@@ -282,6 +141,7 @@ sample!(Command, command);
 sample!(Truth, truth);
 sample!(DriverStatus, driver_status);
 sample!(LoggerStatus, logger_status);
+sample!(ParamEvent, param_event);
 
 /// The MCAP topic of a sample type in a namespace: `/{namespace}/{service suffix}`.
 pub fn topic<T: Topic>(namespace: &str) -> String {
@@ -297,21 +157,33 @@ pub fn encode<T: Sample>(sample: &T, out: &mut Vec<u8>) {
     out.extend_from_slice(bytes);
 }
 
+/// A message that is not the CDR of the sample its channel names.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("a {name} message must be {want} bytes, this one is {got}")]
+    Length {
+        name: &'static str,
+        want: usize,
+        got: usize,
+    },
+    #[error("a {name} message does not start with the little-endian CDR header 00 01 00 00")]
+    Header { name: &'static str },
+}
+
 /// The sample in a CDR message written by [`encode`].
-pub fn decode<T: Sample>(data: &[u8]) -> Result<T, String> {
+pub fn decode<T: Sample>(data: &[u8]) -> Result<T, DecodeError> {
     let want = CDR_HEADER.len() + size_of::<T>();
     if data.len() != want {
-        return Err(format!(
-            "a {} message must be {want} bytes, this one is {}",
-            T::def().name,
-            data.len()
-        ));
+        return Err(DecodeError::Length {
+            name: T::def().name,
+            want,
+            got: data.len(),
+        });
     }
     if data[..4] != CDR_HEADER {
-        return Err(format!(
-            "a {} message does not start with the little-endian CDR header 00 01 00 00",
-            T::def().name
-        ));
+        return Err(DecodeError::Header {
+            name: T::def().name,
+        });
     }
     let mut value = T::default();
     // SAFETY: `Sample` promises every bit pattern is valid; the length was checked.
@@ -336,10 +208,12 @@ pub enum Decoded {
     Truth(Truth),
     DriverStatus(DriverStatus),
     LoggerStatus(LoggerStatus),
+    /// A live gain change (`/r4/events`).
+    ParamEvent(ParamEvent),
 }
 
 /// Decodes a message by its channel's schema name; `None` for a schema r4 does not know.
-pub fn decode_any(schema: &str, data: &[u8]) -> Option<Result<Decoded, String>> {
+pub fn decode_any(schema: &str, data: &[u8]) -> Option<Result<Decoded, DecodeError>> {
     let short = schema.strip_prefix(PACKAGE)?.strip_prefix("/msg/")?;
     Some(match short {
         "State" => decode::<State>(data).map(Decoded::State),
@@ -348,6 +222,7 @@ pub fn decode_any(schema: &str, data: &[u8]) -> Option<Result<Decoded, String>> 
         "Truth" => decode::<Truth>(data).map(Decoded::Truth),
         "DriverStatus" => decode::<DriverStatus>(data).map(Decoded::DriverStatus),
         "LoggerStatus" => decode::<LoggerStatus>(data).map(Decoded::LoggerStatus),
+        "ParamEvent" => decode::<ParamEvent>(data).map(Decoded::ParamEvent),
         _ => return None,
     })
 }
@@ -361,6 +236,7 @@ pub fn all_defs() -> Vec<MsgDef> {
         truth(),
         driver_status(),
         logger_status(),
+        param_event(),
     ]
 }
 
@@ -400,38 +276,14 @@ pub fn cdr_layout(def: &MsgDef) -> Vec<(String, usize, usize)> {
 
 /// The same list from the Rust layout (`offset_of!`), to compare with [`cdr_layout`].
 pub fn rust_layout(def: &MsgDef) -> Vec<(String, usize, usize)> {
-    fn walk(def: &MsgDef, prefix: &str, base: usize, out: &mut Vec<(String, usize, usize)>) {
-        for f in &def.fields {
-            let path = format!("{prefix}{}", f.name);
-            match f.kind {
-                Kind::Prim(_) => out.push((path, base + f.offset, f.size)),
-                Kind::Msg(d) => {
-                    let d = d();
-                    match f.len {
-                        Some(n) => {
-                            for i in 0..n {
-                                walk(
-                                    &d,
-                                    &format!("{path}[{i}]."),
-                                    base + f.offset + i * d.size,
-                                    out,
-                                );
-                            }
-                        }
-                        None => walk(&d, &format!("{path}."), base + f.offset, out),
-                    }
-                }
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk(def, "", 0, &mut out);
-    out
+    r4_bus::layout::flatten(def)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use r4_bus::Name;
+    use std::mem::offset_of;
 
     #[test]
     fn schemas_match_the_rust_layout() {
@@ -443,25 +295,7 @@ mod tests {
                 "{}: the CDR walk of the schema and the Rust layout differ",
                 def.name
             );
-            // Contiguous from 0 to the struct's end: no padding, no field missing from the schema.
-            let mut end = 0;
-            for (path, off, size) in &rust {
-                assert_eq!(*off, end, "{}: a gap or overlap before {path}", def.name);
-                end = off + size;
-            }
-            assert_eq!(
-                end, def.size,
-                "{}: the schema covers {end} of {} bytes",
-                def.name, def.size
-            );
-            // Every field's size is its ROS type's size.
-            for f in &def.fields {
-                let elem = match f.kind {
-                    Kind::Prim(p) => p.size(),
-                    Kind::Msg(d) => d().size,
-                };
-                assert_eq!(f.size, elem * f.len.unwrap_or(1), "{}.{}", def.name, f.name);
-            }
+            // That the description covers the struct with no gap is r4_bus::layout's own test.
         }
     }
 

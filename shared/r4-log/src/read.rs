@@ -7,12 +7,64 @@
 //! is returned, and [`LogInfo::cut_off`] says where it stopped.
 
 use std::collections::{BTreeMap, HashMap};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use mcap::read::{ChunkFlattener, Options};
 use mcap::records::Record;
 
-use crate::format::{self, Decoded};
+use crate::format::{self, DecodeError, Decoded};
+
+/// A log that cannot be read: which file, and what is wrong with it.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("Cannot open the log {path}: {source}.")]
+    Open {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("Cannot read the log {path}: {source}.")]
+    Map {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path} is not an MCAP file (it does not start with the MCAP magic bytes).")]
+    NotMcap { path: PathBuf },
+    #[error("Cannot read the log {path}: {source}.")]
+    Mcap {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
+    #[error("{path}: a message refers to channel {channel} that the file never defines.")]
+    UnknownChannel { path: PathBuf, channel: u16 },
+    #[error("{path}: a message on {topic} does not decode: {source}.")]
+    Undecodable {
+        path: PathBuf,
+        topic: String,
+        source: DecodeError,
+    },
+}
+
+/// Opens and maps `path`, checking that it starts as an MCAP file does.
+fn open_mapped(path: &Path) -> Result<memmap2::Mmap, ReadError> {
+    let file = std::fs::File::open(path).map_err(|source| ReadError::Open {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    // SAFETY: the mapping is read-only; a log being written by a running logger may grow while
+    // mapped, which only means its newest part is not seen (the length is fixed at mapping).
+    // Truncating the file while reading would be the writer's misuse, not a memory-safety
+    // concern the reader can avoid.
+    let map = unsafe { memmap2::Mmap::map(&file) }.map_err(|source| ReadError::Map {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if map.len() < 8 || &map[..8] != mcap::MAGIC {
+        return Err(ReadError::NotMcap {
+            path: path.to_path_buf(),
+        });
+    }
+    Ok(map)
+}
 
 /// What a log file holds besides its messages.
 #[derive(Clone, Debug, Default)]
@@ -51,27 +103,18 @@ impl LogInfo {
 pub fn read_log(
     path: &Path,
     mut on_message: impl FnMut(u64, &str, &Decoded),
-) -> Result<LogInfo, String> {
-    let file = std::fs::File::open(path)
-        .map_err(|e| format!("Cannot open the log {}: {e}.", path.display()))?;
-    // SAFETY: the mapping is read-only; a log being written by a running logger may grow while
-    // mapped, which only means its newest part is not seen (the length is fixed at mapping).
-    // Truncating the file while reading would be the writer's misuse, not a memory-safety
-    // concern the reader can avoid.
-    let map = unsafe { memmap2::Mmap::map(&file) }
-        .map_err(|e| format!("Cannot read the log {}: {e}.", path.display()))?;
-    if map.len() < 8 || &map[..8] != mcap::MAGIC {
-        return Err(format!(
-            "{} is not an MCAP file (it does not start with the MCAP magic bytes).",
-            path.display()
-        ));
-    }
+) -> Result<LogInfo, ReadError> {
+    let mcap_err = |source| ReadError::Mcap {
+        path: path.to_path_buf(),
+        source,
+    };
+    let map = open_mapped(path)?;
     let mut info = LogInfo::default();
     let mut schemas: HashMap<u16, String> = HashMap::new();
     let mut channels: HashMap<u16, (String, String)> = HashMap::new();
     let mut read_any = false;
     let records = ChunkFlattener::new_with_options(&map, Options::ValidateChunkCrcs.into())
-        .map_err(|e| format!("Cannot read the log {}: {e}.", path.display()))?;
+        .map_err(mcap_err)?;
     for record in records {
         let record = match record {
             Ok(r) => r,
@@ -82,7 +125,7 @@ pub fn read_log(
                 ));
                 break;
             }
-            Err(e) => return Err(format!("Cannot read the log {}: {e}.", path.display())),
+            Err(e) => return Err(mcap_err(e)),
         };
         match record {
             Record::Schema { header, .. } => {
@@ -96,22 +139,22 @@ pub fn read_log(
             Record::Message { header, data } => {
                 read_any = true;
                 let Some((topic, schema)) = channels.get(&header.channel_id) else {
-                    return Err(format!(
-                        "{}: a message refers to channel {} that the file never defines.",
-                        path.display(),
-                        header.channel_id
-                    ));
+                    return Err(ReadError::UnknownChannel {
+                        path: path.to_path_buf(),
+                        channel: header.channel_id,
+                    });
                 };
                 match format::decode_any(schema, &data) {
                     Some(Ok(msg)) => {
                         *info.messages.entry(topic.clone()).or_insert(0) += 1;
                         on_message(header.log_time, topic, &msg);
                     }
-                    Some(Err(e)) => {
-                        return Err(format!(
-                            "{}: a message on {topic} does not decode: {e}.",
-                            path.display()
-                        ));
+                    Some(Err(source)) => {
+                        return Err(ReadError::Undecodable {
+                            path: path.to_path_buf(),
+                            topic: topic.clone(),
+                            source,
+                        });
                     }
                     None => info.foreign_messages += 1,
                 }
@@ -124,20 +167,12 @@ pub fn read_log(
 
 /// The first metadata record of a log (the logger writes `r4_log` before any message), read
 /// without decoding the rest of the file: which run and which part of it a file is.
-pub fn header_metadata(path: &Path) -> Result<Option<BTreeMap<String, String>>, String> {
-    let file = std::fs::File::open(path)
-        .map_err(|e| format!("Cannot open the log {}: {e}.", path.display()))?;
-    // SAFETY: as in `read_log`.
-    let map = unsafe { memmap2::Mmap::map(&file) }
-        .map_err(|e| format!("Cannot read the log {}: {e}.", path.display()))?;
-    if map.len() < 8 || &map[..8] != mcap::MAGIC {
-        return Err(format!(
-            "{} is not an MCAP file (it does not start with the MCAP magic bytes).",
-            path.display()
-        ));
-    }
-    let records = ChunkFlattener::new(&map)
-        .map_err(|e| format!("Cannot read the log {}: {e}.", path.display()))?;
+pub fn header_metadata(path: &Path) -> Result<Option<BTreeMap<String, String>>, ReadError> {
+    let map = open_mapped(path)?;
+    let records = ChunkFlattener::new(&map).map_err(|source| ReadError::Mcap {
+        path: path.to_path_buf(),
+        source,
+    })?;
     for record in records {
         match record {
             Ok(Record::Metadata(m)) if m.name == format::META_LOG => return Ok(Some(m.metadata)),

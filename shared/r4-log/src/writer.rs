@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use mcap::records::{MessageHeader, Metadata};
-use r4_bus::{Command, DriverStatus, LoggerStatus, Reference, State, Truth};
+use r4_bus::{Command, DriverStatus, LoggerStatus, ParamEvent, Reference, State, Truth};
 
 use crate::format::{self, Sample};
 
@@ -24,9 +24,11 @@ pub enum TopicId {
     Truth = 3,
     DriverStatus = 4,
     LoggerStatus = 5,
+    /// Live gain changes, `/r4/events`.
+    Event = 6,
 }
 
-pub const N_TOPICS: usize = 6;
+pub const N_TOPICS: usize = 7;
 
 impl TopicId {
     pub const ALL: [TopicId; N_TOPICS] = [
@@ -36,6 +38,7 @@ impl TopicId {
         TopicId::Truth,
         TopicId::DriverStatus,
         TopicId::LoggerStatus,
+        TopicId::Event,
     ];
 
     /// The key used in metadata and JSON (the service suffix).
@@ -48,6 +51,7 @@ impl TopicId {
             TopicId::Truth => Truth::SUFFIX,
             TopicId::DriverStatus => DriverStatus::SUFFIX,
             TopicId::LoggerStatus => LoggerStatus::SUFFIX,
+            TopicId::Event => ParamEvent::SUFFIX,
         }
     }
 
@@ -65,6 +69,7 @@ impl TopicId {
                 format::topic::<LoggerStatus>(namespace),
                 LoggerStatus::def(),
             ),
+            TopicId::Event => (format::topic::<ParamEvent>(namespace), ParamEvent::def()),
         }
     }
 }
@@ -112,6 +117,60 @@ pub struct WriterOptions {
     pub namespace: String,
     /// Written into each file's `r4_log` metadata record.
     pub meta: BTreeMap<String, String>,
+}
+
+/// A log file that could not be written: which file, at which step, and why.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    #[error("Cannot create the log folder {dir}: {source}.")]
+    CreateDir {
+        dir: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("Cannot create the log file {path}: {source}.")]
+    CreateFile {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("Writing the log file {path} failed: {source}.")]
+    Write {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
+    #[error("the log is already closed")]
+    Closed,
+    #[error("Flushing the log file {path} failed: {source}.")]
+    Flush {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
+    /// The summary did not fit (a full disk): the file was cut back and closed as
+    /// [`LogWriter::salvage`] does.
+    #[error(
+        "Finishing the log file {path} failed: {source}. It was cut back to its last complete \
+         chunk ({sealed} bytes) and closed without a summary."
+    )]
+    FinishCutBack {
+        path: PathBuf,
+        source: mcap::McapError,
+        sealed: u64,
+    },
+    #[error("Finishing the log file {path} failed: {source}. Closing it failed too: {seal}.")]
+    FinishUnclosed {
+        path: PathBuf,
+        source: mcap::McapError,
+        seal: std::io::Error,
+    },
+    #[error("Finishing the log file {path} failed: {source}.")]
+    FinishFlush {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("Syncing the log file {path} to disk failed: {source}.")]
+    Sync {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 /// File names: the given path, or `stem-000.ext`, `stem-001.ext`, ... when rotating.
@@ -213,7 +272,7 @@ pub struct LogWriter {
 
 impl LogWriter {
     /// Creates the first file.
-    pub fn create(o: WriterOptions, namer: FileNamer) -> Result<LogWriter, String> {
+    pub fn create(o: WriterOptions, namer: FileNamer) -> Result<LogWriter, WriteError> {
         let mut w = LogWriter {
             o,
             namer,
@@ -230,22 +289,28 @@ impl LogWriter {
         Ok(w)
     }
 
-    fn open_file(&mut self) -> Result<(), String> {
+    fn open_file(&mut self) -> Result<(), WriteError> {
         let path = self.namer.path(self.index);
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)
-                .map_err(|e| format!("Cannot create the log folder {}: {e}.", dir.display()))?;
+            std::fs::create_dir_all(dir).map_err(|source| WriteError::CreateDir {
+                dir: dir.to_path_buf(),
+                source,
+            })?;
         }
-        let file = File::create(&path)
-            .map_err(|e| format!("Cannot create the log file {}: {e}.", path.display()))?;
+        let file = File::create(&path).map_err(|source| WriteError::CreateFile {
+            path: path.clone(),
+            source,
+        })?;
         let end = Arc::new(AtomicU64::new(0));
         let sink = Counting {
             inner: BufWriter::with_capacity(1 << 20, file),
             pos: 0,
             end: end.clone(),
         };
-        let err =
-            |e: mcap::McapError| format!("Writing the log file {} failed: {e}.", path.display());
+        let err = |source| WriteError::Write {
+            path: path.clone(),
+            source,
+        };
         let mut w = mcap::WriteOptions::new()
             .compression(self.o.compression.mcap())
             .chunk_size(Some(
@@ -318,12 +383,12 @@ impl LogWriter {
 
     /// Writes one encoded message (see [`format::encode`]) of `tick`. A State message may
     /// first start the next file, so a file begins at a tick's first message.
-    pub fn write(&mut self, topic: TopicId, tick: u64, data: &[u8]) -> Result<(), String> {
+    pub fn write(&mut self, topic: TopicId, tick: u64, data: &[u8]) -> Result<(), WriteError> {
         if topic == TopicId::State && self.rotation_due() {
             self.rotate()?;
         }
         let Some(open) = self.open.as_mut() else {
-            return Err("the log is already closed".into());
+            return Err(WriteError::Closed);
         };
         let t = tick.saturating_mul(self.o.dt_ns);
         let header = MessageHeader {
@@ -335,7 +400,10 @@ impl LogWriter {
         self.sequence = self.sequence.wrapping_add(1);
         open.w
             .write_to_known_channel(&header, data)
-            .map_err(|e| format!("Writing the log file {} failed: {e}.", open.path.display()))?;
+            .map_err(|source| WriteError::Write {
+                path: open.path.clone(),
+                source,
+            })?;
         open.messages += 1;
         self.written[topic as usize] += 1;
         // Nearly a chunk's worth (the mcap writer counts record headers too, so it would end
@@ -347,8 +415,9 @@ impl LogWriter {
             .chunk_size
             .unwrap_or(mcap::WriteOptions::DEFAULT_CHUNK_SIZE);
         if open.unflushed as u64 >= chunk - chunk / 8 {
-            open.w.flush().map_err(|e| {
-                format!("Writing the log file {} failed: {e}.", open.path.display())
+            open.w.flush().map_err(|source| WriteError::Write {
+                path: open.path.clone(),
+                source,
             })?;
             open.sealed = open.w_end();
             open.unflushed = 0;
@@ -369,14 +438,14 @@ impl LogWriter {
     }
 
     /// Closes the current file and starts the next numbered one.
-    pub fn rotate(&mut self) -> Result<(), String> {
+    pub fn rotate(&mut self) -> Result<(), WriteError> {
         self.close_current(false)?;
         self.index += 1;
         self.open_file()
     }
 
     /// Flushes (ends the chunk, writes it to disk) when the flush period has passed.
-    pub fn maybe_flush(&mut self) -> Result<(), String> {
+    pub fn maybe_flush(&mut self) -> Result<(), WriteError> {
         let Some(every) = self.o.flush_every else {
             return Ok(());
         };
@@ -385,8 +454,9 @@ impl LogWriter {
         }
         self.last_flush = Instant::now();
         if let Some(open) = self.open.as_mut() {
-            open.w.flush().map_err(|e| {
-                format!("Flushing the log file {} failed: {e}.", open.path.display())
+            open.w.flush().map_err(|source| WriteError::Flush {
+                path: open.path.clone(),
+                source,
             })?;
             open.sealed = open.w_end();
             open.unflushed = 0;
@@ -420,15 +490,9 @@ impl LogWriter {
         }
     }
 
-    fn close_current(&mut self, last: bool) -> Result<(), String> {
+    fn close_current(&mut self, last: bool) -> Result<(), WriteError> {
         let Some(mut open) = self.open.take() else {
             return Ok(());
-        };
-        let err = |e: mcap::McapError| {
-            format!(
-                "Finishing the log file {} failed: {e}.",
-                open.path.display()
-            )
         };
         let mut meta = self.closing_meta.clone();
         meta.insert("part".into(), self.index.to_string());
@@ -447,39 +511,38 @@ impl LogWriter {
                 metadata: meta,
             })
             .and_then(|()| open.w.finish());
-        if let Err(e) = finished {
+        if let Err(source) = finished {
             // The summary did not fit (a full disk): cut back and close as `salvage` does.
-            let message = err(e);
             let (path, sealed) = (open.path.clone(), open.sealed);
             std::mem::forget(open);
             return Err(match seal(&path, sealed) {
-                Ok(()) => format!(
-                    "{message} It was cut back to its last complete chunk ({sealed} bytes) and \
-                     closed without a summary."
-                ),
-                Err(e) => format!("{message} Closing it failed too: {e}."),
+                Ok(()) => WriteError::FinishCutBack {
+                    path,
+                    source,
+                    sealed,
+                },
+                Err(seal) => WriteError::FinishUnclosed { path, source, seal },
             });
         }
         let end = open.w_end();
         let mut sink = open.w.into_inner();
-        sink.flush().map_err(|e| {
-            format!(
-                "Finishing the log file {} failed: {e}.",
-                open.path.display()
-            )
+        sink.flush().map_err(|source| WriteError::FinishFlush {
+            path: open.path.clone(),
+            source,
         })?;
-        sink.inner.get_ref().sync_data().map_err(|e| {
-            format!(
-                "Syncing the log file {} to disk failed: {e}.",
-                open.path.display()
-            )
-        })?;
+        sink.inner
+            .get_ref()
+            .sync_data()
+            .map_err(|source| WriteError::Sync {
+                path: open.path.clone(),
+                source,
+            })?;
         self.bytes_closed += end;
         Ok(())
     }
 
     /// Finishes the last file (summary, indexes, closing metadata).
-    pub fn finish(mut self) -> Result<Vec<PathBuf>, String> {
+    pub fn finish(mut self) -> Result<Vec<PathBuf>, WriteError> {
         self.close_current(true)?;
         Ok(self.files)
     }

@@ -38,7 +38,7 @@ pub trait Hardware: Send {
     }
     /// Brings the robot to a safe, powerless state before the driver exits (drives to switch
     /// on disabled, then the bus out of OP). Nothing to do for a simulator.
-    fn shutdown(&mut self) -> Result<(), String> {
+    fn shutdown(&mut self) -> Result<(), PlantError> {
         Ok(())
     }
 }
@@ -65,7 +65,7 @@ impl<H: Hardware + ?Sized> Hardware for Box<H> {
     fn start(&mut self) -> Result<(), PlantError> {
         (**self).start()
     }
-    fn shutdown(&mut self) -> Result<(), String> {
+    fn shutdown(&mut self) -> Result<(), PlantError> {
         (**self).shutdown()
     }
 }
@@ -134,12 +134,17 @@ impl std::fmt::Display for BusFault {
     }
 }
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub enum PlantError {
     /// The simulated plate left the reachable workspace; the simulation stopped it there.
     LeftWorkspace(KinError),
     Unsupported(&'static str),
     BadValue(String),
+    /// A backend's own failure outside the tick (arming, shutdown): the backend's typed error,
+    /// which lives in its crate (this pure one does not know it; callers can downcast). Shown
+    /// transparently: its sentence, and its source as this error's source. An `Arc` so that the
+    /// driver can keep a copy of its fault.
+    Backend(std::sync::Arc<dyn std::error::Error + Send + Sync>),
     /// A fieldbus backend lost its drives, or a drive faulted.
     Bus(BusFault),
 }
@@ -152,12 +157,28 @@ impl std::fmt::Display for PlantError {
             }
             PlantError::Unsupported(s) => f.write_str(s),
             PlantError::BadValue(s) => f.write_str(s),
+            PlantError::Backend(e) => e.fmt(f),
             PlantError::Bus(b) => write!(f, "EtherCAT: {b}"),
         }
     }
 }
 
-impl std::error::Error for PlantError {}
+impl std::error::Error for PlantError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            // transparent: the backend's error is this one's sentence, so its source is ours
+            PlantError::Backend(e) => e.source(),
+            _ => None,
+        }
+    }
+}
+
+impl PlantError {
+    /// A backend's own typed failure (see [`PlantError::Backend`]).
+    pub fn backend(e: impl std::error::Error + Send + Sync + 'static) -> PlantError {
+        PlantError::Backend(std::sync::Arc::new(e))
+    }
+}
 
 impl PlantError {
     /// The fault as DriverStatus carries it: ([`r4_bus::fault_kind`] code, slave, code).

@@ -114,7 +114,7 @@ unsafe impl GlobalAlloc for CountingAlloc {
     }
 }
 
-pub use crate::pool::{pool_allocations_on_this_thread, use_pool_on_this_thread};
+pub use crate::pool::{PoolError, pool_allocations_on_this_thread, use_pool_on_this_thread};
 
 /// Is [`CountingAlloc`] this process's global allocator? (Without it every count stays 0,
 /// which must not pass for "allocates nothing".)

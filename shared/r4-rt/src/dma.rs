@@ -11,6 +11,30 @@ use std::io::{ErrorKind, Read, Write};
 /// The PM QoS device for CPU wake-up latency.
 pub const DMA_LATENCY_PATH: &str = "/dev/cpu_dma_latency";
 
+/// Why the latency request could not be made or read back.
+#[derive(Debug, thiserror::Error)]
+pub enum DmaError {
+    #[error(
+        "{DMA_LATENCY_PATH} is not present (a kernel without PM QoS, or a container without the \
+         device): CPUs may enter deep idle states and wake late."
+    )]
+    NotPresent(#[source] std::io::Error),
+    #[error(
+        "Permission to open {DMA_LATENCY_PATH} was denied ({0}): it needs root or a udev rule \
+         granting this user write access."
+    )]
+    PermissionDenied(#[source] std::io::Error),
+    #[error("Opening {DMA_LATENCY_PATH} failed: {0}.")]
+    Open(#[source] std::io::Error),
+    #[error("Writing {target_us} µs to {DMA_LATENCY_PATH} failed: {source}.")]
+    Write {
+        target_us: i32,
+        source: std::io::Error,
+    },
+    #[error("Reading {DMA_LATENCY_PATH} failed: {0}.")]
+    Read(#[source] std::io::Error),
+}
+
 /// Keeps the system-wide CPU latency target at the requested value while alive.
 #[derive(Debug)]
 pub struct DmaLatencyGuard {
@@ -21,19 +45,19 @@ pub struct DmaLatencyGuard {
 
 impl DmaLatencyGuard {
     /// Requests a 0 µs wake-up latency (no deep C-states) and holds it until dropped.
-    pub fn hold() -> Result<Self, String> {
+    pub fn hold() -> Result<Self, DmaError> {
         Self::hold_us(0)
     }
 
     /// Requests a wake-up latency of at most `target_us` µs and holds it until dropped.
-    pub fn hold_us(target_us: i32) -> Result<Self, String> {
+    pub fn hold_us(target_us: i32) -> Result<Self, DmaError> {
         let mut file = OpenOptions::new()
             .write(true)
             .open(DMA_LATENCY_PATH)
-            .map_err(|e| open_error_text(&e))?;
+            .map_err(open_error)?;
         // The device takes a binary native-endian s32 in one write.
         file.write_all(&target_us.to_ne_bytes())
-            .map_err(|e| format!("Writing {target_us} µs to {DMA_LATENCY_PATH} failed: {e}."))?;
+            .map_err(|source| DmaError::Write { target_us, source })?;
         Ok(Self {
             _file: file,
             target_us,
@@ -46,25 +70,18 @@ impl DmaLatencyGuard {
     }
 
     /// The kernel's current system-wide target (the strictest request held by anyone), in µs.
-    pub fn current_system_target_us() -> Result<i32, String> {
-        let mut file = File::open(DMA_LATENCY_PATH).map_err(|e| open_error_text(&e))?;
+    pub fn current_system_target_us() -> Result<i32, DmaError> {
+        let mut file = File::open(DMA_LATENCY_PATH).map_err(open_error)?;
         let mut buf = [0u8; 4];
-        file.read_exact(&mut buf)
-            .map_err(|e| format!("Reading {DMA_LATENCY_PATH} failed: {e}."))?;
+        file.read_exact(&mut buf).map_err(DmaError::Read)?;
         Ok(i32::from_ne_bytes(buf))
     }
 }
 
-fn open_error_text(e: &std::io::Error) -> String {
+fn open_error(e: std::io::Error) -> DmaError {
     match e.kind() {
-        ErrorKind::NotFound => format!(
-            "{DMA_LATENCY_PATH} is not present (a kernel without PM QoS, or a container \
-             without the device): CPUs may enter deep idle states and wake late."
-        ),
-        ErrorKind::PermissionDenied => format!(
-            "Permission to open {DMA_LATENCY_PATH} was denied ({e}): it needs root or a \
-             udev rule granting this user write access."
-        ),
-        _ => format!("Opening {DMA_LATENCY_PATH} failed: {e}."),
+        ErrorKind::NotFound => DmaError::NotPresent(e),
+        ErrorKind::PermissionDenied => DmaError::PermissionDenied(e),
+        _ => DmaError::Open(e),
     }
 }

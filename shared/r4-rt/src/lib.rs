@@ -7,7 +7,8 @@
 //! - holding the CPU wake-up latency request ([`DmaLatencyGuard`]);
 //! - a fixed-size latency histogram ([`LatencyHistogram`]);
 //! - the control loop's liveness counter ([`Heartbeat`]) for the systemd watchdog feeder;
-//! - the SIGTERM/SIGINT stop flag ([`signals`]);
+//! - the SIGTERM/SIGINT stop flag ([`signals`]) and the one-line failure report at exit
+//!   ([`report::sentence`]);
 //! - behind the `alloc-counter` feature, a counting allocator for tests (`alloc_counter`).
 //!
 //! It must never:
@@ -28,11 +29,12 @@ pub mod heartbeat;
 pub mod histogram;
 #[cfg(feature = "alloc-counter")]
 mod pool;
+pub mod report;
 pub mod setup;
 pub mod signals;
 
 pub use clock::{Overrun, Pacer, Wake, now_ns, sleep_until_ns};
-pub use dma::DmaLatencyGuard;
+pub use dma::{DmaError, DmaLatencyGuard};
 pub use heartbeat::{Heartbeat, HeartbeatWatcher};
 pub use histogram::LatencyHistogram;
 pub use setup::{Outcome, RtConfig, RtReport, RtSetup};

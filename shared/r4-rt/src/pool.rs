@@ -57,32 +57,43 @@ thread_local! {
     static HANDED_OUT: Cell<u64> = const { Cell::new(0) };
 }
 
+/// Why a thread gets no block pool.
+#[derive(Debug, thiserror::Error)]
+pub enum PoolError {
+    #[error("this thread already has a block pool")]
+    AlreadyHasOne,
+    #[error("a block pool needs at least one block")]
+    NoBlocks,
+    #[error("at most {MAX_POOLS} threads of a process may have a block pool")]
+    TooManyPools,
+    #[error(transparent)]
+    Layout(#[from] std::alloc::LayoutError),
+    #[error("cannot set {bytes} bytes aside for a block pool")]
+    OutOfMemory { bytes: usize },
+}
+
 /// Sets `blocks` blocks of [`BLOCK_SIZE`] bytes aside for the calling thread (one system
 /// allocation, now). Effective only where [`crate::alloc_counter::CountingAlloc`] is the global
 /// allocator. A thread has at most one pool; a process at most [`MAX_POOLS`].
-pub fn use_pool_on_this_thread(blocks: usize) -> Result<(), String> {
+pub fn use_pool_on_this_thread(blocks: usize) -> Result<(), PoolError> {
     if MINE.with(Cell::get) != NONE {
-        return Err("this thread already has a block pool".into());
+        return Err(PoolError::AlreadyHasOne);
     }
     if blocks == 0 {
-        return Err("a block pool needs at least one block".into());
+        return Err(PoolError::NoBlocks);
     }
     let idx = REGISTRY.used.fetch_add(1, Ordering::AcqRel);
     if idx >= MAX_POOLS {
-        return Err(format!(
-            "at most {MAX_POOLS} threads of a process may have a block pool"
-        ));
+        return Err(PoolError::TooManyPools);
     }
-    let layout =
-        Layout::from_size_align(blocks * BLOCK_SIZE, BLOCK_SIZE).map_err(|e| e.to_string())?;
+    let layout = Layout::from_size_align(blocks * BLOCK_SIZE, BLOCK_SIZE)?;
     // SAFETY: a non-zero size; the memory is never returned (the pool lives as long as the
     // process, and blocks may still be in use anywhere).
     let base = unsafe { System.alloc_zeroed(layout) };
     if base.is_null() {
-        return Err(format!(
-            "cannot set {} bytes aside for a block pool",
-            layout.size()
-        ));
+        return Err(PoolError::OutOfMemory {
+            bytes: layout.size(),
+        });
     }
     let mut head: *mut Node = null_mut();
     for i in (0..blocks).rev() {

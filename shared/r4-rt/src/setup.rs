@@ -147,7 +147,7 @@ impl RtSetup {
                     Outcome::Granted("0 µs CPU wake-up latency held".to_string()),
                     Some(g),
                 ),
-                Err(why) => (Outcome::Refused(why), None),
+                Err(why) => (Outcome::Refused(why.to_string()), None),
             }
         } else {
             (Outcome::NotRequested, None)
@@ -280,7 +280,7 @@ fn prefault_stack(kb: usize) -> Outcome {
     // Each recursion frame holds one page plus a little bookkeeping; allow 1/16 for it.
     let needed = want.saturating_add(want / 16).saturating_add(STACK_MARGIN);
     match stack_room_bytes() {
-        Err(why) => Outcome::Refused(why),
+        Err(why) => Outcome::Refused(why.to_string()),
         Ok(room) if room < needed => Outcome::Refused(format!(
             "Prefaulting {kb} KiB of stack was refused: only {} KiB of this thread's stack \
              remain (a spawned thread's stack size is set by its builder).",
@@ -293,8 +293,13 @@ fn prefault_stack(kb: usize) -> Outcome {
     }
 }
 
+/// pthread could not say where this thread's stack is.
+#[derive(Debug, thiserror::Error)]
+#[error("Reading this thread's stack bounds failed: {0}.")]
+struct StackBoundsError(#[source] std::io::Error);
+
 /// Bytes of stack between the current stack pointer and the bottom of this thread's stack.
-fn stack_room_bytes() -> Result<usize, String> {
+fn stack_room_bytes() -> Result<usize, StackBoundsError> {
     let marker = 0u8;
     let here = std::hint::black_box(&marker) as *const u8 as usize;
     // SAFETY: `attr` is initialised by pthread_getattr_np before use and destroyed after;
@@ -303,20 +308,14 @@ fn stack_room_bytes() -> Result<usize, String> {
         let mut attr: libc::pthread_attr_t = std::mem::zeroed();
         let rc = libc::pthread_getattr_np(libc::pthread_self(), &mut attr);
         if rc != 0 {
-            return Err(format!(
-                "Reading this thread's stack bounds failed: {}.",
-                errno_text(rc)
-            ));
+            return Err(StackBoundsError(std::io::Error::from_raw_os_error(rc)));
         }
         let mut addr: *mut libc::c_void = std::ptr::null_mut();
         let mut size: libc::size_t = 0;
         let rc = libc::pthread_attr_getstack(&attr, &mut addr, &mut size);
         libc::pthread_attr_destroy(&mut attr);
         if rc != 0 {
-            return Err(format!(
-                "Reading this thread's stack bounds failed: {}.",
-                errno_text(rc)
-            ));
+            return Err(StackBoundsError(std::io::Error::from_raw_os_error(rc)));
         }
         // Stacks grow down on every Linux target r4 runs on: `addr` is the lowest address.
         Ok(here.saturating_sub(addr as usize))

@@ -18,9 +18,18 @@ extern "C" fn on_stop_signal(signal: libc::c_int) {
     STOP.store(true, Ordering::Release);
 }
 
+/// `sigaction` refused the stop handler.
+#[derive(Debug, thiserror::Error)]
+#[error("Installing the {signal} handler failed: {source}.")]
+pub struct SignalError {
+    /// "SIGTERM" or "SIGINT".
+    pub signal: &'static str,
+    pub source: std::io::Error,
+}
+
 /// Installs the handler for SIGTERM and SIGINT (process-wide, as signal dispositions are).
 /// Calling it again is harmless.
-pub fn install() -> Result<(), String> {
+pub fn install() -> Result<(), SignalError> {
     for (signal, name) in [(libc::SIGTERM, "SIGTERM"), (libc::SIGINT, "SIGINT")] {
         // SAFETY: a zeroed sigaction is a valid "no flags, empty mask" value; we then set the
         // handler to an `extern "C" fn(c_int)` that only performs atomic stores.
@@ -32,8 +41,10 @@ pub fn install() -> Result<(), String> {
             libc::sigaction(signal, &action, std::ptr::null_mut())
         };
         if rc != 0 {
-            let errno = std::io::Error::last_os_error();
-            return Err(format!("Installing the {name} handler failed: {errno}."));
+            return Err(SignalError {
+                signal: name,
+                source: std::io::Error::last_os_error(),
+            });
         }
     }
     Ok(())

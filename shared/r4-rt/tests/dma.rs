@@ -16,7 +16,7 @@ fn hold_works_or_refuses_cleanly() {
         }
         Err(why) => {
             println!("refused, as allowed: {why}");
-            assert!(why.contains("/dev/cpu_dma_latency"), "{why}");
+            assert!(why.to_string().contains("/dev/cpu_dma_latency"), "{why}");
         }
     }
 }

@@ -48,7 +48,8 @@ fn pieces(c: &mut Criterion) {
     state.tick = k;
     for name in ["feedforward", "adaptive", "adaptive-friction"] {
         let (_, cfg) = src.controller(name).unwrap();
-        let mut host = ControllerHost::new(Name::new(name).unwrap(), cfg.build(r, dt), r, dt);
+        let mut host =
+            ControllerHost::new(Name::new(name).unwrap(), cfg.build(r, dt).unwrap(), r, dt);
         c.bench_function(&format!("controller_{name}"), |b| {
             b.iter(|| host.step(black_box(&state), Some(black_box(&reference))))
         });

@@ -67,6 +67,38 @@ impl Offer {
     }
 }
 
+/// The rules a command must pass on its own, at driver tick `tick` (the driver adds those that
+/// need its memory: a known sender, one command per tick, the standby lateness window). Also
+/// applied by `r4-client` before it sends, so a user's bug is named where it happens.
+pub fn judge(cmd: &Command, tick: u64, torque_limit_nm: f64) -> Offer {
+    if names_a_controller(cmd) {
+        judge_tick_and_torque(cmd, tick, torque_limit_nm)
+    } else {
+        Offer::UnknownController
+    }
+}
+
+/// A non-empty UTF-8 sender name.
+fn names_a_controller(cmd: &Command) -> bool {
+    !cmd.controller.is_none() && std::str::from_utf8(&cmd.controller.0).is_ok()
+}
+
+/// [`judge`] once the sender's name is known to be valid ([`DriverCore::offer`] checks it
+/// first, to find the sender's slot).
+fn judge_tick_and_torque(cmd: &Command, tick: u64, torque_limit_nm: f64) -> Offer {
+    if cmd.tick < tick {
+        Offer::Stale
+    } else if cmd.tick > tick {
+        Offer::Future
+    } else if !cmd.torque.iter().all(|t| t.is_finite()) {
+        Offer::NotFinite
+    } else if cmd.torque.iter().any(|t| t.abs() > torque_limit_nm) {
+        Offer::Saturated
+    } else {
+        Offer::Accepted
+    }
+}
+
 /// Why a swap request was refused.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SwapRefusal {
@@ -655,8 +687,7 @@ impl<H: Hardware> DriverCore<H> {
     /// Offers a received command. Never trusts it: wrong tick, non-finite values and unknown
     /// names are rejected and counted; over-limit torques are accepted and saturated later.
     pub fn offer(&mut self, cmd: &Command) -> Offer {
-        let name_ok = !cmd.controller.is_none() && std::str::from_utf8(&cmd.controller.0).is_ok();
-        let slot = if name_ok {
+        let slot = if names_a_controller(cmd) {
             self.slot_or_register(&cmd.controller)
         } else {
             None
@@ -675,18 +706,11 @@ impl<H: Hardware> DriverCore<H> {
             // driver moved on: not applied, but an unbroken run of ticks proves it healthy.
             self.credit(i, cmd.tick);
             return Offer::Late;
-        } else if cmd.tick < self.tick {
-            Offer::Stale
-        } else if cmd.tick > self.tick {
-            Offer::Future
-        } else if !cmd.torque.iter().all(|t| t.is_finite()) {
-            Offer::NotFinite
-        } else if self.slots[i].cmd.is_some() {
-            Offer::Duplicate
-        } else if cmd.torque.iter().any(|t| t.abs() > self.o.torque_limit_nm) {
-            Offer::Saturated
         } else {
-            Offer::Accepted
+            match judge_tick_and_torque(cmd, self.tick, self.o.torque_limit_nm) {
+                v if v.accepted() && self.slots[i].cmd.is_some() => Offer::Duplicate,
+                v => v,
+            }
         };
         let s = &mut self.slots[i];
         if s.lost {
@@ -880,7 +904,7 @@ impl<H: Hardware> DriverCore<H> {
 
     /// Brings the robot to its safe, powerless state before the driver exits (the hardware's
     /// own shutdown: drives disabled, bus out of OP).
-    pub fn shutdown_hardware(&mut self) -> Result<(), String> {
+    pub fn shutdown_hardware(&mut self) -> Result<(), PlantError> {
         self.hw.shutdown()
     }
 

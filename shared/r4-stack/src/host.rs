@@ -6,30 +6,83 @@ use r4_control::{ControlInput, Controller};
 use r4_model::{Robot, Vector3, Vector4};
 use r4_trajectory::{fill_joint_space, held};
 
+use crate::tuning::Tuning;
+
 /// Runs one controller instance. Knows from State(k) whether its output is applied and calls
 /// the law's `activate`/`deactivate` at the transitions, so a law takes over bumplessly.
 pub struct ControllerHost {
     name: Name,
     law: Box<dyn Controller>,
-    robot: Robot,
-    dt: f64,
+    hold: ReferenceHold,
     active: bool,
-    last_reference: Option<Reference>,
-    held_ticks: u64,
     /// Tick at which this controller last stopped being active.
     deactivated_at: Option<u64>,
+    tuning: Tuning,
+}
+
+/// Reference(k) when it came; without it, the last reference point held at rest (before any
+/// reference, the measured position). Shared by [`ControllerHost`] and `r4-client`.
+#[derive(Clone, Debug)]
+pub struct ReferenceHold {
+    robot: Robot,
+    dt: f64,
+    last: Option<Reference>,
+    held_ticks: u64,
+}
+
+impl ReferenceHold {
+    pub fn new(robot: Robot, dt: f64) -> ReferenceHold {
+        ReferenceHold {
+            robot,
+            dt,
+            last: None,
+            held_ticks: 0,
+        }
+    }
+
+    /// The reference to use at State(k), and whether it is held (Reference(k) did not come).
+    pub fn resolve(&mut self, state: &State, received: Option<&Reference>) -> (Reference, bool) {
+        if let Some(r) = received.filter(|r| r.tick == state.tick) {
+            self.last = Some(*r);
+            return (*r, false);
+        }
+        self.held_ticks += 1;
+        let base = *self.last.get_or_insert_with(|| {
+            let mut r = Reference {
+                x_d: state.x,
+                ..Default::default()
+            };
+            fill_joint_space(&self.robot, &mut r);
+            r
+        });
+        let h = held(&self.robot, &base, state.tick, self.dt);
+        self.last = Some(h);
+        (h, true)
+    }
+
+    /// Forgets the last reference (a new driver run).
+    pub fn reset(&mut self) {
+        self.last = None;
+    }
+
+    /// Ticks so far for which no reference was available.
+    pub fn held_ticks(&self) -> u64 {
+        self.held_ticks
+    }
+
+    pub fn last(&self) -> Option<Reference> {
+        self.last
+    }
 }
 
 impl ControllerHost {
     pub fn new(name: Name, law: Box<dyn Controller>, robot: Robot, dt: f64) -> ControllerHost {
         ControllerHost {
             name,
+            tuning: Tuning::new(name, law.as_ref()),
             law,
-            robot,
-            dt,
+            hold: ReferenceHold::new(robot, dt),
             active: false,
-            last_reference: None,
-            held_ticks: 0,
             deactivated_at: None,
         }
     }
@@ -40,6 +93,15 @@ impl ControllerHost {
 
     pub fn law(&self) -> &dyn Controller {
         self.law.as_ref()
+    }
+
+    /// The law's live gains: requests, the scenario's schedule, the changes made.
+    pub fn tuning(&self) -> &Tuning {
+        &self.tuning
+    }
+
+    pub fn tuning_mut(&mut self) -> &mut Tuning {
+        &mut self.tuning
     }
 
     pub fn is_active(&self) -> bool {
@@ -55,40 +117,27 @@ impl ControllerHost {
     pub fn reset(&mut self) {
         self.law.reset();
         self.active = false;
-        self.last_reference = None;
+        self.hold.reset();
         self.deactivated_at = None;
+        self.tuning.reset();
     }
 
     /// Ticks so far for which no reference was available (the last point was held).
     pub fn held_ticks(&self) -> u64 {
-        self.held_ticks
+        self.hold.held_ticks()
     }
 
     /// Computes Command(k). `reference` is Reference(k) if it arrived; without it the host holds
     /// the last reference point at rest (or the measured position, before any reference).
     /// `None` when the law has no answer (the measured pose is singular): send nothing.
     pub fn step(&mut self, state: &State, reference: Option<&Reference>) -> Option<Command> {
-        let mut flags = 0;
-        let r = match reference.filter(|r| r.tick == state.tick) {
-            Some(r) => {
-                self.last_reference = Some(*r);
-                *r
-            }
-            None => {
-                flags |= command_flags::REFERENCE_HELD;
-                self.held_ticks += 1;
-                let base = *self.last_reference.get_or_insert_with(|| {
-                    let mut r = Reference {
-                        x_d: state.x,
-                        ..Default::default()
-                    };
-                    fill_joint_space(&self.robot, &mut r);
-                    r
-                });
-                let h = held(&self.robot, &base, state.tick, self.dt);
-                self.last_reference = Some(h);
-                h
-            }
+        let (r, was_held) = self.hold.resolve(state, reference);
+        // gain changes start at a tick boundary, before the law sees State(k)
+        self.tuning.advance(state.tick, state.t, self.law.as_mut());
+        let mut flags = if was_held {
+            command_flags::REFERENCE_HELD
+        } else {
+            0
         };
         let input = ControlInput {
             state,
@@ -128,7 +177,7 @@ impl ControllerHost {
 
     /// The held reference a host would use now (for tests and diagnostics).
     pub fn last_reference(&self) -> Option<Reference> {
-        self.last_reference
+        self.hold.last()
     }
 }
 

@@ -6,6 +6,7 @@
 //! - [`ControllerHost`]: runs one [`r4_control::Controller`] on State(k) and Reference(k),
 //!   knows whether it is active from the State, and calls `activate`/`deactivate`.
 //! - [`ReferenceWindow`]: the controller side's buffer of references published ahead.
+//! - [`tuning`]: live gain changes of a controller, applied at tick boundaries, ramped.
 //! - [`sim`]: the whole experiment in one process, the reference the stack is compared with.
 //!
 //! Pure: no IPC, no clock, no threads, no files. Nothing here allocates per tick.
@@ -13,6 +14,7 @@
 pub mod driver;
 pub mod host;
 pub mod sim;
+pub mod tuning;
 
-pub use driver::{DriverCore, DriverOptions, Offer, SwapRefusal};
-pub use host::{ControllerHost, ReferenceWindow};
+pub use driver::{DriverCore, DriverOptions, Offer, SwapRefusal, judge};
+pub use host::{ControllerHost, ReferenceHold, ReferenceWindow};

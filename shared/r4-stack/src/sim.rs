@@ -6,8 +6,8 @@
 use r4_bus::{Command, DriverStatus, Name, Reference, State, Truth};
 use r4_config::{ControllerConfig, RobotConfig, Scenario};
 use r4_metrics::{Metrics, Report, TickSample};
-use r4_plant::SimPlant;
-use r4_trajectory::Plan;
+use r4_plant::{PlantError, SimPlant};
+use r4_trajectory::{Plan, PlanError};
 
 use crate::driver::{DriverCore, DriverOptions, Scheduled};
 use crate::host::ControllerHost;
@@ -32,15 +32,68 @@ pub struct SimOutcome {
     pub status: DriverStatus,
 }
 
+/// Why a run is refused before anything moves (its controllers, its swaps, its plan), or
+/// why the in-process experiment stopped ([`SimError::Tick`]).
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("`{0}` is not a valid controller name (1 to 32 bytes)")]
+    SwapTargetName(String),
+    #[error(
+        "{whose}: the swap to {to} at tick {tick} is past the end of this run (ticks 0 to \
+         {last}, scenario {scenario})"
+    )]
+    SwapPastEnd {
+        /// "scenario event" or "--swap-at-tick".
+        whose: &'static str,
+        to: String,
+        tick: u64,
+        /// The run's last tick.
+        last: u64,
+        scenario: String,
+    },
+    #[error(
+        "{whose}: the swap to {to} at tick {tick} comes before {to} can have sent robot.toml \
+         driver.min_healthy_ticks = {min_healthy_ticks} commands; allowed ticks \
+         {min_healthy_ticks} to {last}"
+    )]
+    SwapTooEarly {
+        whose: &'static str,
+        to: String,
+        tick: u64,
+        min_healthy_ticks: u64,
+        last: u64,
+    },
+    #[error("`{0}` is not a valid controller name")]
+    ControllerName(String),
+    #[error(
+        "controller `{0}` is an external program (law = \"external\"): it runs as a process of \
+         its own, on the stack (r4 run), not in one process"
+    )]
+    ExternalLaw(String),
+    #[error("no controller to run")]
+    NoController,
+    /// A scenario's gain change that cannot happen in this run.
+    #[error("{0}")]
+    Gain(String),
+    #[error(transparent)]
+    Schedule(#[from] crate::tuning::ScheduleError),
+    #[error(transparent)]
+    GainConfig(#[from] r4_config::ConfigError),
+    #[error(transparent)]
+    Plant(PlantError),
+    #[error(transparent)]
+    Plan(#[from] PlanError),
+    #[error("tick {tick}: {source}")]
+    Tick { tick: u64, source: PlantError },
+}
+
 /// Builds the driver's schedule from a scenario's events and extra swaps.
 pub fn schedule(
     scenario: &Scenario,
     swaps: &[(u64, String, Option<u64>)],
-) -> Result<Vec<Scheduled>, String> {
+) -> Result<Vec<Scheduled>, SimError> {
     let mut out = Vec::new();
-    let name = |s: &str| {
-        Name::new(s).ok_or_else(|| format!("`{s}` is not a valid controller name (1 to 32 bytes)"))
-    };
+    let name = |s: &str| Name::new(s).ok_or_else(|| SimError::SwapTargetName(s.to_string()));
     for e in &scenario.events {
         if let Some(to) = &e.swap_to {
             out.push(Scheduled::Swap {
@@ -70,7 +123,7 @@ pub fn check_swap_ticks(
     swaps: &[(u64, String, Option<u64>)],
     ticks: u64,
     min_healthy_ticks: u64,
-) -> Result<(), String> {
+) -> Result<(), SimError> {
     let from_events = scenario
         .events
         .iter()
@@ -79,17 +132,22 @@ pub fn check_swap_ticks(
         from_events.chain(swaps.iter().map(|(t, to, _)| (*t, to, "--swap-at-tick")))
     {
         if tick >= ticks {
-            return Err(format!(
-                "{whose}: the swap to {to} at tick {tick} is past the end of this run (ticks 0 to {}, scenario {})",
-                ticks - 1,
-                scenario.name
-            ));
+            return Err(SimError::SwapPastEnd {
+                whose,
+                to: to.clone(),
+                tick,
+                last: ticks - 1,
+                scenario: scenario.name.clone(),
+            });
         }
         if tick < min_healthy_ticks {
-            return Err(format!(
-                "{whose}: the swap to {to} at tick {tick} comes before {to} can have sent robot.toml driver.min_healthy_ticks = {min_healthy_ticks} commands; allowed ticks {min_healthy_ticks} to {}",
-                ticks - 1
-            ));
+            return Err(SimError::SwapTooEarly {
+                whose,
+                to: to.clone(),
+                tick,
+                min_healthy_ticks,
+                last: ticks - 1,
+            });
         }
     }
     Ok(())
@@ -128,7 +186,7 @@ pub fn plan_from(
     scenario: &Scenario,
     state: &State,
     epoch: u64,
-) -> Result<Plan, String> {
+) -> Result<Plan, PlanError> {
     Plan::new(
         robot.robot(),
         robot.dt(),
@@ -139,7 +197,6 @@ pub fn plan_from(
         epoch,
         robot.limits.reach_margin,
     )
-    .map_err(|e| e.to_string())
 }
 
 /// Number of ticks a run of this plan lasts: through the plan's final point, plus settling.
@@ -199,51 +256,122 @@ pub struct Simulation {
     controller: String,
 }
 
-impl Simulation {
-    pub fn new(spec: &SimSpec) -> Result<Simulation, String> {
-        let robot = &spec.robot;
-        let scenario = with_cycles(&spec.scenario, spec.cycles);
-        let dt = robot.dt();
-        let plant = SimPlant::new(scenario.plant_params(robot)).map_err(|e| e.to_string())?;
-        let sched = schedule(&scenario, &spec.swaps)?;
-        let mut driver = DriverCore::new(
-            plant,
-            driver_options(robot, &scenario, r4_bus::driver_mode::LOCKSTEP, 1),
-            sched,
+/// The driver at State(0) with `names` registered (the first active), and the plan made from
+/// it, exactly as the driver and the generator of the stack make them.
+struct Start {
+    driver: DriverCore<SimPlant>,
+    scenario: Scenario,
+    state: State,
+    plan: Plan,
+    ticks: u64,
+}
+
+fn start(spec: &SimSpec, names: &[Name]) -> Result<Start, SimError> {
+    let robot = &spec.robot;
+    let scenario = with_cycles(&spec.scenario, spec.cycles);
+    let plant = SimPlant::new(scenario.plant_params(robot)).map_err(SimError::Plant)?;
+    let sched = schedule(&scenario, &spec.swaps)?;
+    let mut driver = DriverCore::new(
+        plant,
+        driver_options(robot, &scenario, r4_bus::driver_mode::LOCKSTEP, 1),
+        sched,
+    );
+    for n in names {
+        driver.register(*n);
+    }
+    if let Some(first) = names.first() {
+        driver.activate_at_start(*first);
+    }
+    let state = driver.begin_tick();
+    let plan = plan_from(robot, &scenario, &state, 1)?;
+    let ticks = run_ticks(&plan, &scenario);
+    check_swap_ticks(
+        &scenario,
+        &spec.swaps,
+        ticks,
+        robot.driver.min_healthy_ticks,
+    )?;
+    check_gain_events(&scenario, &spec.controllers, ticks)?;
+    Ok(Start {
+        driver,
+        scenario,
+        state,
+        plan,
+        ticks,
+    })
+}
+
+/// Refuses, before anything moves, a scenario's gain change aimed at a controller this run does
+/// not have, past the run's end, or that the controller's law and bounds refuse.
+fn check_gain_events(
+    scenario: &Scenario,
+    controllers: &[(String, ControllerConfig)],
+    ticks: u64,
+) -> Result<(), SimError> {
+    for e in scenario.gain_events() {
+        let what = format!(
+            "scenario {}: the change of {}.{} at tick {}",
+            scenario.name, e.controller, e.key, e.tick
         );
+        if !controllers.iter().any(|(n, _)| *n == e.controller) {
+            let names: Vec<&str> = controllers.iter().map(|(n, _)| n.as_str()).collect();
+            return Err(SimError::Gain(format!(
+                "{what}: {} is not a controller of this run ({})",
+                e.controller,
+                names.join(", ")
+            )));
+        }
+        if e.tick >= ticks {
+            return Err(SimError::Gain(format!(
+                "{what} is past the end of this run (ticks 0 to {})",
+                ticks - 1
+            )));
+        }
+    }
+    for (name, cfg) in controllers {
+        scenario.check_gain_events(name, cfg)?;
+    }
+    Ok(())
+}
+
+/// The run's length in ticks and its peak reference acceleration (m/s²), and the swaps
+/// checked against it, without building any law: a controller may be an external program.
+pub fn plan_summary(spec: &SimSpec) -> Result<(u64, f64), SimError> {
+    let s = start(spec, &[])?;
+    Ok((s.ticks, s.plan.peak_accel()))
+}
+
+impl Simulation {
+    pub fn new(spec: &SimSpec) -> Result<Simulation, SimError> {
+        let robot = &spec.robot;
+        let dt = robot.dt();
         let mut hosts = Vec::with_capacity(spec.controllers.len());
         for (name, cfg) in &spec.controllers {
-            let n = Name::new(name)
-                .ok_or_else(|| format!("`{name}` is not a valid controller name"))?;
-            driver.register(n);
-            hosts.push(ControllerHost::new(
-                n,
-                cfg.build(robot.robot(), dt),
-                robot.robot(),
-                dt,
-            ));
+            let n = Name::new(name).ok_or_else(|| SimError::ControllerName(name.clone()))?;
+            let law = cfg
+                .build(robot.robot(), dt)
+                .ok_or_else(|| SimError::ExternalLaw(name.clone()))?;
+            hosts.push(ControllerHost::new(n, law, robot.robot(), dt));
         }
-        let first = hosts.first().ok_or("no controller to run")?.name();
-        driver.activate_at_start(first);
-        let state = driver.begin_tick();
-        let plan = plan_from(robot, &scenario, &state, 1)?;
-        let ticks = run_ticks(&plan, &scenario);
-        check_swap_ticks(
-            &scenario,
-            &spec.swaps,
-            ticks,
-            robot.driver.min_healthy_ticks,
-        )?;
+        if hosts.is_empty() {
+            return Err(SimError::NoController);
+        }
+        let names: Vec<Name> = hosts.iter().map(|h| h.name()).collect();
+        let s = start(spec, &names)?;
+        for h in &mut hosts {
+            // checked by `start`, with the run's controllers and length
+            h.tuning_mut().schedule_scenario(&spec.scenario)?;
+        }
         Ok(Simulation {
             commands: vec![None; hosts.len()],
-            rec: RunRecorder::new(&scenario, dt),
-            driver,
+            rec: RunRecorder::new(&s.scenario, dt),
+            driver: s.driver,
             hosts,
-            plan,
-            state,
+            plan: s.plan,
+            state: s.state,
             k: 0,
-            ticks,
-            scenario,
+            ticks: s.ticks,
+            scenario: s.scenario,
             controller: spec.controllers[0].0.clone(),
         })
     }
@@ -271,7 +399,7 @@ impl Simulation {
     }
 
     /// Runs one tick; returns the applied torque.
-    pub fn step(&mut self) -> Result<[f64; 4], String> {
+    pub fn step(&mut self) -> Result<[f64; 4], SimError> {
         let k = self.k;
         if k > 0 {
             self.state = self.driver.begin_tick();
@@ -287,7 +415,7 @@ impl Simulation {
         let applied = self
             .driver
             .finish_tick()
-            .map_err(|e| format!("tick {k}: {e}"))?;
+            .map_err(|source| SimError::Tick { tick: k, source })?;
         let active = self
             .commands
             .iter()
@@ -313,7 +441,7 @@ impl Simulation {
 }
 
 /// Runs the whole experiment in this process.
-pub fn run(spec: &SimSpec) -> Result<SimOutcome, String> {
+pub fn run(spec: &SimSpec) -> Result<SimOutcome, SimError> {
     let mut sim = Simulation::new(spec)?;
     while !sim.done() {
         sim.step()?;

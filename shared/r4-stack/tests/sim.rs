@@ -118,6 +118,7 @@ fn payload_events_change_the_truth_but_not_the_controllers_view() {
         swap_to: None,
         blend_ticks: None,
         payload_kg: Some(0.2),
+        ..Default::default()
     });
     let rep = run(&s).unwrap().report;
     assert!(
@@ -132,7 +133,7 @@ fn a_swap_that_cannot_happen_is_refused_before_the_run() {
     let with_swap = |tick: u64| {
         let mut s = spec(robot(), "paper-20g-200g", &["feedforward", "adaptive"]);
         s.swaps = vec![(tick, "adaptive".into(), None)];
-        Simulation::new(&s).err()
+        Simulation::new(&s).err().map(|e| e.to_string())
     };
     let past = with_swap(8001).expect("a swap after the last tick (8000) is refused");
     assert!(

@@ -14,6 +14,8 @@
 //! SLAVE is the position on the bus, 0 = first after the master. The answer goes to the
 //! sender's address: a client binds its own socket to a path to get it.
 
+use anyhow::{Context, anyhow, bail};
+
 use crate::segment::Segment;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -31,26 +33,28 @@ pub enum Request {
 pub const USAGE: &str = "commands: drop N | fault SLAVE CODE | link-down SLAVE | link-up SLAVE \
                          | never-op SLAVE | allow-op SLAVE | status";
 
-fn number(what: &str, s: Option<&str>) -> Result<u64, String> {
-    let s = s.ok_or_else(|| format!("missing {what}; {USAGE}"))?;
+fn number(what: &str, s: Option<&str>) -> anyhow::Result<u64> {
+    let s = s.with_context(|| format!("missing {what}; {USAGE}"))?;
     let parsed = match s.strip_prefix("0x").or_else(|| s.strip_prefix("0X")) {
         Some(hex) => u64::from_str_radix(hex, 16),
         None => s.parse(),
     };
-    parsed.map_err(|_| format!("{what} `{s}` is not a number"))
+    parsed.map_err(|_| anyhow!("{what} `{s}` is not a number"))
 }
 
 /// Parses one command line.
-pub fn parse(line: &str) -> Result<Request, String> {
+pub fn parse(line: &str) -> anyhow::Result<Request> {
     let mut w = line.split_whitespace();
-    let verb = w.next().ok_or_else(|| format!("empty command; {USAGE}"))?;
+    let verb = w
+        .next()
+        .with_context(|| format!("empty command; {USAGE}"))?;
     let slave = |w: &mut std::str::SplitWhitespace| number("SLAVE", w.next()).map(|n| n as usize);
     let r = match verb {
         "drop" => Request::Drop(number("N", w.next())?),
         "fault" => {
             let slave = slave(&mut w)?;
             let code = number("CODE", w.next())?;
-            let code = u16::try_from(code).map_err(|_| format!("CODE {code} is over 0xFFFF"))?;
+            let code = u16::try_from(code).map_err(|_| anyhow!("CODE {code} is over 0xFFFF"))?;
             Request::Fault { slave, code }
         }
         "link-down" => Request::LinkDown(slave(&mut w)?),
@@ -58,16 +62,16 @@ pub fn parse(line: &str) -> Result<Request, String> {
         "never-op" => Request::NeverOp(slave(&mut w)?),
         "allow-op" => Request::AllowOp(slave(&mut w)?),
         "status" => Request::Status,
-        other => return Err(format!("unknown command `{other}`; {USAGE}")),
+        other => bail!("unknown command `{other}`; {USAGE}"),
     };
     match w.next() {
-        Some(extra) => Err(format!("unexpected `{extra}` after `{verb}`; {USAGE}")),
+        Some(extra) => Err(anyhow!("unexpected `{extra}` after `{verb}`; {USAGE}")),
         None => Ok(r),
     }
 }
 
 /// Carries a request out; the reply is "ok" (with the status for `status`) or the error.
-pub fn apply(seg: &mut Segment, r: Request) -> Result<String, String> {
+pub fn apply(seg: &mut Segment, r: Request) -> anyhow::Result<String> {
     match r {
         Request::Drop(n) => seg.drop_frames(n),
         Request::Fault { slave, code } => seg.fault(slave, code)?,
@@ -86,35 +90,47 @@ mod tests {
 
     #[test]
     fn commands_parse_with_decimal_and_hex_numbers() {
-        assert_eq!(parse("drop 3"), Ok(Request::Drop(3)));
+        assert_eq!(parse("drop 3").unwrap(), Request::Drop(3));
         assert_eq!(
-            parse("fault 2 0x2310"),
-            Ok(Request::Fault {
+            parse("fault 2 0x2310").unwrap(),
+            Request::Fault {
                 slave: 2,
                 code: 0x2310
-            })
+            }
         );
-        assert_eq!(parse("  link-down 1 "), Ok(Request::LinkDown(1)));
-        assert_eq!(parse("link-up 1"), Ok(Request::LinkUp(1)));
-        assert_eq!(parse("never-op 0"), Ok(Request::NeverOp(0)));
-        assert_eq!(parse("status"), Ok(Request::Status));
+        assert_eq!(parse("  link-down 1 ").unwrap(), Request::LinkDown(1));
+        assert_eq!(parse("link-up 1").unwrap(), Request::LinkUp(1));
+        assert_eq!(parse("never-op 0").unwrap(), Request::NeverOp(0));
+        assert_eq!(parse("status").unwrap(), Request::Status);
     }
 
     #[test]
     fn bad_commands_say_what_is_wrong() {
-        assert!(parse("").unwrap_err().contains("empty"));
+        assert!(parse("").unwrap_err().to_string().contains("empty"));
         assert!(
             parse("reboot")
                 .unwrap_err()
+                .to_string()
                 .contains("unknown command `reboot`")
         );
-        assert!(parse("drop").unwrap_err().contains("missing N"));
-        assert!(parse("drop x").unwrap_err().contains("`x` is not a number"));
+        assert!(parse("drop").unwrap_err().to_string().contains("missing N"));
+        assert!(
+            parse("drop x")
+                .unwrap_err()
+                .to_string()
+                .contains("`x` is not a number")
+        );
         assert!(
             parse("fault 1 0x10000")
                 .unwrap_err()
+                .to_string()
                 .contains("over 0xFFFF")
         );
-        assert!(parse("link-up 1 2").unwrap_err().contains("unexpected `2`"));
+        assert!(
+            parse("link-up 1 2")
+                .unwrap_err()
+                .to_string()
+                .contains("unexpected `2`")
+        );
     }
 }

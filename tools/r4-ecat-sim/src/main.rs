@@ -4,6 +4,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use anyhow::{Context, anyhow};
 use clap::Parser;
 use r4_ecat_sim::control::Request;
 use r4_ecat_sim::server::{self, Options};
@@ -66,24 +67,24 @@ struct Args {
     echo: bool,
 }
 
-fn scheduled(a: &Args) -> Result<Vec<(u64, Request)>, String> {
+fn scheduled(a: &Args) -> anyhow::Result<Vec<(u64, Request)>> {
     let mut out = Vec::new();
     for s in &a.at {
         let (step, cmd) = s
             .split_once(':')
-            .ok_or_else(|| format!("--at {s}: expected STEP:COMMAND"))?;
+            .with_context(|| format!("--at {s}: expected STEP:COMMAND"))?;
         let step: u64 = step
             .parse()
-            .map_err(|_| format!("--at {s}: STEP `{step}` is not a number"))?;
+            .map_err(|_| anyhow!("--at {s}: STEP `{step}` is not a number"))?;
         let r = r4_ecat_sim::control::parse(&cmd.replace(':', " "))
-            .map_err(|e| format!("--at {s}: {e}"))?;
+            .with_context(|| format!("--at {s}"))?;
         out.push((step, r));
     }
     out.sort_by_key(|(step, _)| *step);
     Ok(out)
 }
 
-fn requests(a: &Args) -> Result<Vec<Request>, String> {
+fn requests(a: &Args) -> anyhow::Result<Vec<Request>> {
     let mut out = Vec::new();
     if let Some(n) = a.drop {
         out.push(Request::Drop(n));
@@ -91,7 +92,7 @@ fn requests(a: &Args) -> Result<Vec<Request>, String> {
     for f in &a.fault {
         let (slave, code) = f
             .split_once(':')
-            .ok_or_else(|| format!("--fault {f}: expected SLAVE:CODE"))?;
+            .with_context(|| format!("--fault {f}: expected SLAVE:CODE"))?;
         out.push(r4_ecat_sim::control::parse(&format!(
             "fault {slave} {code}"
         ))?);
@@ -107,7 +108,7 @@ fn main() -> ExitCode {
         return match server::echo(&a.interface) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
-                eprintln!("r4-ecat-sim: {e}");
+                eprintln!("r4-ecat-sim: {}", r4_rt::report::sentence(e.as_ref()));
                 ExitCode::FAILURE
             }
         };
@@ -134,7 +135,7 @@ fn main() -> ExitCode {
     match run {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("r4-ecat-sim: {e}");
+            eprintln!("r4-ecat-sim: {}", r4_rt::report::sentence(e.as_ref()));
             ExitCode::FAILURE
         }
     }

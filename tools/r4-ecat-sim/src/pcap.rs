@@ -6,6 +6,8 @@ use std::io::{self, BufWriter, Write};
 use std::path::Path;
 use std::time::{SystemTime, UNIX_EPOCH};
 
+use anyhow::Context;
+
 /// Link type 1: Ethernet (IEEE 802.3).
 pub const LINKTYPE_ETHERNET: u32 = 1;
 pub const SNAPLEN: u32 = 65535;
@@ -26,10 +28,10 @@ pub fn global_header() -> [u8; 24] {
 }
 
 impl Pcap<BufWriter<File>> {
-    pub fn create(path: &Path) -> Result<Self, String> {
+    pub fn create(path: &Path) -> anyhow::Result<Self> {
         let f = File::create(path)
-            .map_err(|e| format!("cannot create the capture {}: {e}", path.display()))?;
-        Pcap::new(BufWriter::new(f)).map_err(|e| format!("{}: {e}", path.display()))
+            .with_context(|| format!("cannot create the capture {}", path.display()))?;
+        Pcap::new(BufWriter::new(f)).with_context(|| path.display().to_string())
     }
 }
 

@@ -6,6 +6,8 @@ use std::ffi::CString;
 use std::io;
 use std::os::fd::{AsRawFd, RawFd};
 
+use anyhow::{Context, anyhow};
+
 use crate::frame::ETHERTYPE;
 
 /// `PACKET_IGNORE_OUTGOING` (Linux 4.20+), not in every libc crate release.
@@ -17,14 +19,14 @@ pub struct RawSocket {
 
 impl RawSocket {
     /// Opens and binds the socket on `interface`.
-    pub fn open(interface: &str) -> Result<RawSocket, String> {
+    pub fn open(interface: &str) -> anyhow::Result<RawSocket> {
         let name = CString::new(interface)
-            .map_err(|_| format!("interface name {interface:?} has a NUL byte"))?;
+            .map_err(|_| anyhow!("interface name {interface:?} has a NUL byte"))?;
         // SAFETY: plain syscalls on values we own; the fd is closed on drop.
         let index = unsafe { libc::if_nametoindex(name.as_ptr()) };
         if index == 0 {
-            let e = io::Error::last_os_error();
-            return Err(format!("no network interface {interface}: {e}"));
+            return Err(io::Error::last_os_error())
+                .with_context(|| format!("no network interface {interface}"));
         }
         let fd = unsafe {
             libc::socket(
@@ -34,10 +36,8 @@ impl RawSocket {
             )
         };
         if fd < 0 {
-            let e = io::Error::last_os_error();
-            return Err(format!(
-                "cannot open a raw socket (AF_PACKET; needs root or CAP_NET_RAW): {e}"
-            ));
+            return Err(io::Error::last_os_error())
+                .context("cannot open a raw socket (AF_PACKET; needs root or CAP_NET_RAW)");
         }
         let sock = RawSocket { fd };
         // SAFETY: a zeroed sockaddr_ll is valid; the fields set are the documented ones.
@@ -53,8 +53,8 @@ impl RawSocket {
             )
         };
         if rc != 0 {
-            let e = io::Error::last_os_error();
-            return Err(format!("cannot bind the raw socket to {interface}: {e}"));
+            return Err(io::Error::last_os_error())
+                .with_context(|| format!("cannot bind the raw socket to {interface}"));
         }
         let one: libc::c_int = 1;
         // Best effort: older kernels refuse it, and receive() filters those frames anyway.

@@ -21,6 +21,7 @@
 
 use std::collections::BTreeSet;
 
+use anyhow::{Context, anyhow, bail};
 use r4_bus::gripper;
 use r4_cia402::{GRIPPER_OUTPUT, JointDrive, PowerState, RxPdo, TxPdo};
 use r4_model::Vector4;
@@ -80,21 +81,21 @@ pub struct Segment {
 impl Segment {
     /// `slaves` drives at positions 0..slaves; joint i's motor is on the drive at
     /// `joints[i].slave_position` (absent when that position is not on the segment).
-    pub fn new(slaves: usize, joints: [JointDrive; 4], plant: SimPlant) -> Result<Segment, String> {
+    pub fn new(slaves: usize, joints: [JointDrive; 4], plant: SimPlant) -> anyhow::Result<Segment> {
         if slaves > MAX_SLAVES {
-            return Err(format!("--slaves {slaves}: at most {MAX_SLAVES}"));
+            bail!("--slaves {slaves}: at most {MAX_SLAVES}");
         }
         for (i, j) in joints.iter().enumerate() {
-            j.validate().map_err(|e| format!("joint {}: {e}", i + 1))?;
+            j.validate().with_context(|| format!("joint {}", i + 1))?;
             if joints[..i]
                 .iter()
                 .any(|o| o.slave_position == j.slave_position)
             {
-                return Err(format!(
+                bail!(
                     "joint {}: slave position {} is another joint's",
                     i + 1,
                     j.slave_position
-                ));
+                );
             }
         }
         let slaves = (0..slaves)
@@ -414,11 +415,11 @@ impl Segment {
         }
     }
 
-    fn check_slave(&self, slave: usize) -> Result<(), String> {
+    fn check_slave(&self, slave: usize) -> anyhow::Result<()> {
         if slave < self.slaves.len() {
             Ok(())
         } else {
-            Err(format!(
+            Err(anyhow!(
                 "no slave {slave}: the segment has slaves 0..{}",
                 self.slaves.len()
             ))
@@ -431,7 +432,7 @@ impl Segment {
     }
 
     /// The drive at `slave` faults with 0x603F = `code`.
-    pub fn fault(&mut self, slave: usize, code: u16) -> Result<(), String> {
+    pub fn fault(&mut self, slave: usize, code: u16) -> anyhow::Result<()> {
         self.check_slave(slave)?;
         self.slaves[slave].drive.inject_fault(code);
         Ok(())
@@ -439,7 +440,7 @@ impl Segment {
 
     /// The link into `slave` goes down (or comes back): it and every slave after it no longer
     /// see frames while any link before them is down.
-    pub fn set_link(&mut self, slave: usize, up: bool) -> Result<(), String> {
+    pub fn set_link(&mut self, slave: usize, up: bool) -> anyhow::Result<()> {
         self.check_slave(slave)?;
         if up {
             self.link_down.remove(&slave);
@@ -452,7 +453,7 @@ impl Segment {
 
     /// `slave` refuses SAFE-OP → OP (with AL status code 0x0019, no valid outputs), or no
     /// longer does.
-    pub fn never_op(&mut self, slave: usize, refuse: bool) -> Result<(), String> {
+    pub fn never_op(&mut self, slave: usize, refuse: bool) -> anyhow::Result<()> {
         self.check_slave(slave)?;
         self.slaves[slave].esc.refuse_op = refuse.then_some(al_code::NO_VALID_OUTPUTS);
         Ok(())

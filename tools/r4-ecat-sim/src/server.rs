@@ -7,6 +7,7 @@ use std::os::unix::net::UnixDatagram;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime};
 
+use anyhow::{Context, bail};
 use r4_config::ConfigSource;
 use r4_plant::SimPlant;
 
@@ -33,23 +34,21 @@ pub struct Options {
 }
 
 /// The segment of the configured robot: its `[ethercat]` joints, the scenario's plant.
-pub fn build_segment(o: &Options) -> Result<Segment, String> {
-    let source = ConfigSource::open(o.config.clone()).map_err(|e| e.to_string())?;
-    let robot = source.robot().map_err(|e| e.to_string())?;
-    let ethercat = robot.ethercat.ok_or_else(|| {
+pub fn build_segment(o: &Options) -> anyhow::Result<Segment> {
+    let source = ConfigSource::open(o.config.clone())?;
+    let robot = source.robot()?;
+    let ethercat = robot.ethercat.with_context(|| {
         format!(
             "the robot configuration ({}) has no [ethercat] table: the drives' joints come from it",
             source.origin("robot", "robot.toml")
         )
     })?;
-    let scenario = source
-        .scenario(&o.scenario, &robot)
-        .map_err(|e| e.to_string())?;
+    let scenario = source.scenario(&o.scenario, &robot)?;
     let plant = SimPlant::new(scenario.plant_params(&robot))
-        .map_err(|e| format!("scenario {}: {e}", o.scenario))?;
+        .with_context(|| format!("scenario {}", o.scenario))?;
     let mut seg = Segment::new(o.slaves, ethercat.joints(), plant)?;
     for r in &o.at_start {
-        control::apply(&mut seg, *r).map_err(|e| format!("at start: {e}"))?;
+        control::apply(&mut seg, *r).context("at start")?;
     }
     Ok(seg)
 }
@@ -65,27 +64,24 @@ struct Server {
     scheduled: Vec<(u64, Request)>,
 }
 
-fn open_control(path: &PathBuf) -> Result<UnixDatagram, String> {
+fn open_control(path: &PathBuf) -> anyhow::Result<UnixDatagram> {
     if path.exists() {
         // A stale socket of an earlier run; anything else is not ours to remove.
-        let meta = std::fs::symlink_metadata(path).map_err(|e| e.to_string())?;
+        let meta = std::fs::symlink_metadata(path)?;
         use std::os::unix::fs::FileTypeExt;
         if !meta.file_type().is_socket() {
-            return Err(format!(
-                "--control {}: exists and is no socket",
-                path.display()
-            ));
+            bail!("--control {}: exists and is no socket", path.display());
         }
         let _ = std::fs::remove_file(path);
     }
     let s = UnixDatagram::bind(path)
-        .map_err(|e| format!("cannot bind the control socket {}: {e}", path.display()))?;
-    s.set_nonblocking(true).map_err(|e| e.to_string())?;
+        .with_context(|| format!("cannot bind the control socket {}", path.display()))?;
+    s.set_nonblocking(true)?;
     Ok(s)
 }
 
 /// Runs until SIGTERM or SIGINT; the capture is flushed before it returns.
-pub fn run(o: &Options) -> Result<(), String> {
+pub fn run(o: &Options) -> anyhow::Result<()> {
     let seg = build_segment(o)?;
     r4_rt::signals::install()?;
     let pcap = o.pcap.as_deref().map(Pcap::create).transpose()?;
@@ -117,7 +113,7 @@ pub fn run(o: &Options) -> Result<(), String> {
     };
     let result = s.serve();
     if let Some(p) = &mut s.pcap {
-        p.flush().map_err(|e| format!("writing the capture: {e}"))?;
+        p.flush().context("writing the capture")?;
     }
     if let Some((_, path)) = &s.control {
         let _ = std::fs::remove_file(path);
@@ -133,14 +129,14 @@ impl Server {
         self.start.elapsed().as_micros() as u64
     }
 
-    fn serve(&mut self) -> Result<(), String> {
+    fn serve(&mut self) -> anyhow::Result<()> {
         let mut buf = vec![0u8; 9216];
         while !r4_rt::signals::stop_requested() {
             self.wait_readable();
             while let Some(n) = self
                 .sock
                 .receive(&mut buf)
-                .map_err(|e| format!("receiving on {}: {e}", "the raw socket"))?
+                .with_context(|| format!("receiving on {}", "the raw socket"))?
             {
                 self.frame(&mut buf[..n])?;
             }
@@ -148,7 +144,7 @@ impl Server {
             self.seg.poll(self.now_us());
             if self.last_flush.elapsed() > Duration::from_millis(200) {
                 if let Some(p) = &mut self.pcap {
-                    p.flush().map_err(|e| format!("writing the capture: {e}"))?;
+                    p.flush().context("writing the capture")?;
                 }
                 self.last_flush = Instant::now();
             }
@@ -177,12 +173,12 @@ impl Server {
         }
     }
 
-    fn frame(&mut self, f: &mut [u8]) -> Result<(), String> {
-        let record = |p: &mut Option<Pcap<_>>, f: &[u8]| -> Result<(), String> {
+    fn frame(&mut self, f: &mut [u8]) -> anyhow::Result<()> {
+        let record = |p: &mut Option<Pcap<_>>, f: &[u8]| -> anyhow::Result<()> {
             match p {
                 Some(p) => p
                     .record(f, SystemTime::now())
-                    .map_err(|e| format!("writing the capture: {e}")),
+                    .context("writing the capture"),
                 None => Ok(()),
             }
         };
@@ -194,7 +190,10 @@ impl Server {
             self.scheduled.pop();
             match control::apply(&mut self.seg, r) {
                 Ok(_) => eprintln!("r4-ecat-sim: after step {step}: {r:?}"),
-                Err(e) => eprintln!("r4-ecat-sim: after step {step}: {r:?} refused: {e}"),
+                Err(e) => eprintln!(
+                    "r4-ecat-sim: after step {step}: {r:?} refused: {}",
+                    r4_rt::report::sentence(e.as_ref())
+                ),
             }
         }
         let now = self.now_us();
@@ -213,7 +212,8 @@ impl Server {
         while let Ok((n, from)) = c.recv_from(&mut buf) {
             let text = String::from_utf8_lossy(&buf[..n]);
             let reply = control::parse(&text).and_then(|r| control::apply(&mut self.seg, r));
-            let reply = reply.unwrap_or_else(|e| format!("error: {e}"));
+            let reply =
+                reply.unwrap_or_else(|e| format!("error: {}", r4_rt::report::sentence(e.as_ref())));
             if let Some(path) = from.as_pathname() {
                 let _ = c.send_to(reply.as_bytes(), path);
             }
@@ -223,7 +223,7 @@ impl Server {
 
 /// `--echo`: every EtherCAT frame straight back, its source address marked as a slave marks
 /// it; until SIGTERM or SIGINT.
-pub fn echo(interface: &str) -> Result<(), String> {
+pub fn echo(interface: &str) -> anyhow::Result<()> {
     r4_rt::signals::install()?;
     let sock = RawSocket::open(interface)?;
     let mut out = std::io::stdout();
@@ -240,7 +240,7 @@ pub fn echo(interface: &str) -> Result<(), String> {
         unsafe { libc::poll(&mut fd, 1, 100) };
         while let Some(n) = sock
             .receive(&mut buf)
-            .map_err(|e| format!("receiving on {interface}: {e}"))?
+            .with_context(|| format!("receiving on {interface}"))?
         {
             if n >= 14 {
                 buf[6] |= 0x02;

@@ -17,6 +17,7 @@ use std::io::Write;
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};
 
+use anyhow::{Context, bail};
 use clap::{Parser, ValueEnum};
 use iceoryx2::prelude::ZeroCopySend;
 use r4_bus::services::{Event, EventQos, Qos, Topic};
@@ -160,13 +161,14 @@ fn main() -> ExitCode {
             } else {
                 "r4-pingpong"
             };
-            eprintln!("{who}: {e}");
+            eprintln!("{who}: {e:#}");
             ExitCode::FAILURE
         }
     }
 }
 
-type Failure = Box<dyn std::error::Error>;
+/// A failure, reported to the person who ran the measurement (with its causes).
+type Failure = anyhow::Error;
 
 fn poll_window(args: &Args) -> Duration {
     match args.transport {
@@ -205,9 +207,8 @@ fn unique_namespace() -> String {
 }
 
 fn spawn_pong(args: &Args, ns: &str, uds_fd: Option<i32>) -> Result<Child, Failure> {
-    let exe = std::env::current_exe().map_err(|e| {
-        format!("cannot find this program's own path to start the pong process: {e}")
-    })?;
+    let exe = std::env::current_exe()
+        .context("cannot find this program's own path to start the pong process")?;
     let mut cmd = Command::new(exe);
     cmd.arg(
         args.transport
@@ -227,14 +228,12 @@ fn spawn_pong(args: &Args, ns: &str, uds_fd: Option<i32>) -> Result<Child, Failu
     if let Some(fd) = uds_fd {
         cmd.arg("--uds-fd").arg(fd.to_string());
     }
-    Ok(cmd
-        .spawn()
-        .map_err(|e| format!("cannot start the pong process: {e}"))?)
+    cmd.spawn().context("cannot start the pong process")
 }
 
 fn ping(args: &Args) -> Result<(), Failure> {
     if args.round_trips == 0 {
-        return Err("--round-trips must be at least 1".into());
+        bail!("--round-trips must be at least 1");
     }
     let dma = hold_dma_latency(args.dma_latency);
     let measured = match args.transport {
@@ -368,10 +367,10 @@ impl IoxPinger {
         let mut seq = 1;
         while !self.round_trip(seq, Duration::from_millis(50))? {
             if let Some(status) = guard.try_wait()? {
-                return Err(format!("the pong process exited early ({status})").into());
+                bail!("the pong process exited early ({status})");
             }
             if t0.elapsed() > STARTUP_TIMEOUT {
-                return Err("the pong process did not answer within 20 s".into());
+                bail!("the pong process did not answer within 20 s");
             }
             seq += 1;
         }
@@ -398,12 +397,12 @@ fn ping_iox(args: &Args) -> Result<Measured, Failure> {
     for _ in 0..args.warmup {
         seq += 1;
         if !pinger.round_trip(seq, ROUND_TRIP_TIMEOUT)? {
-            return Err(format!("no pong within {ROUND_TRIP_TIMEOUT:?} during warm-up").into());
+            bail!("no pong within {ROUND_TRIP_TIMEOUT:?} during warm-up");
         }
     }
     let measured = measure(args.round_trips, |i| {
         if !pinger.round_trip(seq + 1 + i, ROUND_TRIP_TIMEOUT)? {
-            return Err(format!("no pong within {ROUND_TRIP_TIMEOUT:?}").into());
+            bail!("no pong within {ROUND_TRIP_TIMEOUT:?}");
         }
         Ok(())
     })?;
@@ -426,7 +425,7 @@ impl UdsPinger {
         self.socket.send(&self.msg)?;
         self.socket.recv(&mut self.reply)?;
         if self.reply[..8] != self.msg[..8] {
-            return Err("the pong process answered out of order".into());
+            bail!("the pong process answered out of order");
         }
         Ok(())
     }
@@ -484,12 +483,12 @@ fn pong(args: &Args, ns: &str) -> Result<(), Failure> {
                         publisher.send(&pong)?;
                         notifier.notify()?;
                     }
-                    None => return Err("no ping for 20 s; giving up".into()),
+                    None => bail!("no ping for 20 s; giving up"),
                 }
             }
         }
         Transport::Uds => {
-            let fd = args.uds_fd.ok_or("the uds pong process needs --uds-fd")?;
+            let fd = args.uds_fd.context("the uds pong process needs --uds-fd")?;
             let socket = Fd(fd);
             let mut buf = [0u8; 256];
             loop {
@@ -519,7 +518,7 @@ impl ChildGuard<'_> {
         if let Some(c) = self.0.take() {
             let status = c.wait()?;
             if !status.success() {
-                return Err(format!("the pong process failed ({status})").into());
+                bail!("the pong process failed ({status})");
             }
         }
         Ok(())
@@ -580,20 +579,18 @@ fn socket_pair() -> Result<(Fd, Fd), Failure> {
         )
     };
     if r != 0 {
-        return Err(format!(
+        bail!(
             "cannot create a Unix socket pair: {}",
             std::io::Error::last_os_error()
-        )
-        .into());
+        );
     }
     let (mine, theirs) = (Fd(fds[0]), Fd(fds[1]));
     // SAFETY: clears close-on-exec on a descriptor we own, so the child inherits it.
     if unsafe { libc::fcntl(theirs.0, libc::F_SETFD, 0) } != 0 {
-        return Err(format!(
+        bail!(
             "cannot pass the socket to the pong process: {}",
             std::io::Error::last_os_error()
-        )
-        .into());
+        );
     }
     Ok((mine, theirs))
 }

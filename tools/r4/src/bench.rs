@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command as Proc, Stdio};
 use std::time::{Duration, Instant};
 
+use anyhow::{Context, anyhow, bail};
 use clap::Args;
 use r4_bus::Name;
 use r4_child::ChildGroup;
@@ -31,10 +32,14 @@ pub struct BenchArgs {
     /// latency, cyclictest's wake-up latency) as DIR/latency.png.
     #[arg(long, value_name = "DIR")]
     pub plot: Option<PathBuf>,
+    /// Only the section of users' controllers (the built-in adaptive law, the Rust and the
+    /// Python examples side by side).
+    #[arg(long)]
+    pub controllers_only: bool,
 }
 
 /// median, min, max of a set of measurements.
-fn stats(v: &[f64]) -> Value {
+pub(crate) fn stats(v: &[f64]) -> Value {
     let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
     s.sort_by(f64::total_cmp);
     if s.is_empty() {
@@ -47,30 +52,30 @@ fn median(v: &Value) -> f64 {
     v["median"].as_f64().unwrap_or(f64::NAN)
 }
 
-fn bin_dir() -> Result<PathBuf, String> {
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+fn bin_dir() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe()?;
     exe.parent()
         .map(Path::to_path_buf)
-        .ok_or_else(|| "the r4 binary has no directory".into())
+        .context("the r4 binary has no directory")
 }
 
-fn run_json(bin: &Path, args: &[&str]) -> Result<Value, String> {
+pub(crate) fn run_json(bin: &Path, args: &[&str]) -> anyhow::Result<Value> {
     let out = Proc::new(bin)
         .args(args)
         .stdin(Stdio::null())
         .stderr(Stdio::piped())
         .output()
-        .map_err(|e| format!("{}: {e}", bin.display()))?;
+        .with_context(|| bin.display().to_string())?;
     if !out.status.success() {
-        return Err(format!(
+        bail!(
             "{} {} failed: {}",
             bin.display(),
             args.join(" "),
             String::from_utf8_lossy(&out.stderr).trim()
-        ));
+        );
     }
     serde_json::from_slice(&out.stdout)
-        .map_err(|e| format!("{} printed no JSON: {e}", bin.display()))
+        .with_context(|| format!("{} printed no JSON", bin.display()))
 }
 
 /// ns per call of `f`, timed over `n` calls.
@@ -85,12 +90,10 @@ fn ns_per(n: u64, mut f: impl FnMut()) -> f64 {
     t.elapsed().as_nanos() as f64 / n as f64
 }
 
-fn inprocess(quick: bool, runs: usize) -> Result<Value, String> {
+fn inprocess(quick: bool, runs: usize) -> anyhow::Result<Value> {
     let src = ConfigSource::builtin();
-    let robot = src.robot().map_err(|e| e.to_string())?;
-    let scenario = src
-        .scenario("paper-20g-200g", &robot)
-        .map_err(|e| e.to_string())?;
+    let robot = src.robot()?;
+    let scenario = src.scenario("paper-20g-200g", &robot)?;
     let bench = InProcess {
         src,
         robot,
@@ -116,14 +119,14 @@ struct InProcess {
 
 impl InProcess {
     /// Whole simulations with each controller, `runs` times: ticks per second.
-    fn ticks_per_s(&self, runs: usize) -> Result<serde_json::Map<String, Value>, String> {
+    fn ticks_per_s(&self, runs: usize) -> anyhow::Result<serde_json::Map<String, Value>> {
         let cycles = if self.quick { 5 } else { 25 };
         let mut per_controller = serde_json::Map::new();
         for name in ["feedforward", "adaptive", "adaptive-friction"] {
             let spec = SimSpec {
                 robot: self.robot,
                 scenario: self.scenario.clone(),
-                controllers: vec![self.src.controller(name).map_err(|e| e.to_string())?],
+                controllers: vec![self.src.controller(name)?],
                 swaps: vec![],
                 cycles: Some(cycles),
             };
@@ -143,12 +146,11 @@ impl InProcess {
 
     /// Per-piece costs (plant, forward kinematics, trajectory, controllers) in ns per call, at
     /// a pose in the middle of a move.
-    fn ns_per_tick(&self) -> Result<Value, String> {
+    fn ns_per_tick(&self) -> anyhow::Result<Value> {
         let (robot, scenario) = (&self.robot, &self.scenario);
         let n = if self.quick { 50_000 } else { 500_000 };
         let r = robot.robot();
-        let mut plant =
-            r4_plant::SimPlant::new(scenario.plant_params(robot)).map_err(|e| e.to_string())?;
+        let mut plant = r4_plant::SimPlant::new(scenario.plant_params(robot))?;
         let plant_ns = ns_per(n, || {
             let _ = plant.write(&r4_model::Vector4::new(0.2, -0.2, 0.1, -0.1));
             let _ = std::hint::black_box(plant.read());
@@ -185,17 +187,15 @@ impl InProcess {
         n: u64,
         state: &r4_bus::State,
         reference: &r4_bus::Reference,
-    ) -> Result<serde_json::Map<String, Value>, String> {
+    ) -> anyhow::Result<serde_json::Map<String, Value>> {
         let (dt, r) = (self.robot.dt(), self.robot.robot());
         let mut ctl = serde_json::Map::new();
         for name in ["feedforward", "adaptive", "adaptive-friction"] {
-            let (_, cfg) = self.src.controller(name).map_err(|e| e.to_string())?;
-            let mut host = ControllerHost::new(
-                Name::new(name).unwrap_or(Name::NONE),
-                cfg.build(r, dt),
-                r,
-                dt,
-            );
+            let (_, cfg) = self.src.controller(name)?;
+            let law = cfg
+                .build(r, dt)
+                .with_context(|| format!("controller `{name}` is not a built-in law"))?;
+            let mut host = ControllerHost::new(Name::new(name).unwrap_or(Name::NONE), law, r, dt);
             ctl.insert(
                 name.into(),
                 json!(ns_per(n, || {
@@ -207,7 +207,7 @@ impl InProcess {
     }
 }
 
-fn pingpong(dir: &Path, quick: bool, runs: usize, dma: bool) -> Result<Value, String> {
+fn pingpong(dir: &Path, quick: bool, runs: usize, dma: bool) -> anyhow::Result<Value> {
     let n = if quick { "20000" } else { "200000" };
     let mut out = serde_json::Map::new();
     let cases: [(&str, &[&str]); 4] = [
@@ -234,7 +234,7 @@ fn pingpong(dir: &Path, quick: bool, runs: usize, dma: bool) -> Result<Value, St
     Ok(Value::Object(out))
 }
 
-fn stack(dir: &Path, quick: bool, runs: usize, with_logger: bool) -> Result<Value, String> {
+fn stack(dir: &Path, quick: bool, runs: usize, with_logger: bool) -> anyhow::Result<Value> {
     let cycles = if quick { "2" } else { "10" };
     let mut rates = Vec::new();
     let mut last = Value::Null;
@@ -263,17 +263,15 @@ fn stack(dir: &Path, quick: bool, runs: usize, with_logger: bool) -> Result<Valu
 /// The stack alone — driver, trajectory generator, controller, no `r4 run` recorder beside
 /// them — in lockstep: ticks per second from the driver's own status samples (every 100
 /// ticks), the first 1000 ticks (start-up, connections) excluded.
-fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
+fn stack_bare(dir: &Path, quick: bool, runs: usize) -> anyhow::Result<Value> {
     let ticks = if quick { 20_000u64 } else { 100_000 };
     let mut rates = Vec::new();
     for i in 0..runs {
         let ns = format!("benchbare{}-{i}", std::process::id());
-        let bus = r4_bus::Bus::open(&ns, "bench-probe").map_err(|e| e.to_string())?;
-        let mut statuses = bus
-            .subscriber::<r4_bus::DriverStatus>(
-                <r4_bus::DriverStatus as r4_bus::Topic>::QOS.subscriber_max_buffer_size,
-            )
-            .map_err(|e| e.to_string())?;
+        let bus = r4_bus::Bus::open(&ns, "bench-probe")?;
+        let mut statuses = bus.subscriber::<r4_bus::DriverStatus>(
+            <r4_bus::DriverStatus as r4_bus::Topic>::QOS.subscriber_max_buffer_size,
+        )?;
         let mut kids = ChildGroup::new(Duration::from_secs(5));
         start(
             &mut kids,
@@ -301,34 +299,32 @@ fn stack_bare(dir: &Path, quick: bool, runs: usize) -> Result<Value, String> {
         let t0 = Instant::now();
         let ended = loop {
             let now = Instant::now();
-            statuses
-                .drain(|s| {
-                    if s.tick >= 1000 {
-                        first.get_or_insert((now, s.tick));
-                        last = Some((now, s.tick));
-                    }
-                })
-                .map_err(|e| e.to_string())?;
+            statuses.drain(|s| {
+                if s.tick >= 1000 {
+                    first.get_or_insert((now, s.tick));
+                    last = Some((now, s.tick));
+                }
+            })?;
             match kids.children()[2].try_wait() {
                 Some(st) => break Ok(st),
                 None if t0.elapsed() < Duration::from_secs(300) => {
                     std::thread::sleep(Duration::from_millis(1))
                 }
                 None => {
-                    break Err("the lockstep driver did not finish within 300 s".to_string());
+                    break Err(anyhow!("the lockstep driver did not finish within 300 s"));
                 }
             }
         };
         kids.stop_all();
         let st = ended?;
         if !st.success() {
-            return Err(format!("the lockstep driver exited with {st}"));
+            bail!("the lockstep driver exited with {st}");
         }
         match (first, last) {
             (Some((t_a, k_a)), Some((t_b, k_b))) if k_b > k_a => {
                 rates.push((k_b - k_a) as f64 / t_b.duration_since(t_a).as_secs_f64())
             }
-            _ => return Err("too few driver statuses to time the run".into()),
+            _ => bail!("too few driver statuses to time the run"),
         }
     }
     Ok(json!({"ticks": ticks, "steady_ticks_per_s": stats(&rates)}))
@@ -340,7 +336,7 @@ fn realtime_repeated(
     dir: &Path,
     quick: bool,
     runs: usize,
-) -> Result<(Value, Vec<Distribution>), String> {
+) -> anyhow::Result<(Value, Vec<Distribution>)> {
     let mut all = Vec::new();
     let mut dists = Vec::new();
     for _ in 0..runs {
@@ -366,8 +362,8 @@ fn realtime_repeated(
 
 /// The stack in real time, then cyclictest at the same period, priority and CPU (from
 /// robot.toml) for as many loops. Returns the figures and both histograms (for the plot).
-fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<Distribution>), String> {
-    let robot = ConfigSource::builtin().robot().map_err(|e| e.to_string())?;
+fn realtime(dir: &Path, quick: bool) -> anyhow::Result<(Value, Vec<Distribution>)> {
+    let robot = ConfigSource::builtin().robot()?;
     let rt = robot.driver.realtime;
     let period_us = (robot.dt() * 1e6).round() as u64;
     let (v, mut dists) = realtime_stack(dir, quick)?;
@@ -390,7 +386,7 @@ fn realtime(dir: &Path, quick: bool) -> Result<(Value, Vec<Distribution>), Strin
 
 /// `r4 run` in real time: its JSON figures and the driver's histograms of tick jitter and
 /// state→command latency.
-fn realtime_stack(dir: &Path, quick: bool) -> Result<(Value, Vec<Distribution>), String> {
+fn realtime_stack(dir: &Path, quick: bool) -> anyhow::Result<(Value, Vec<Distribution>)> {
     let cycles = if quick { "1" } else { "10" };
     let ns = format!("benchrt{}", std::process::id());
     let hist = std::env::temp_dir().join(format!("r4-bench-histograms-{}.tsv", std::process::id()));
@@ -414,7 +410,7 @@ fn realtime_stack(dir: &Path, quick: bool) -> Result<(Value, Vec<Distribution>),
     let _ = std::fs::remove_file(&hist);
     let v = v?;
     let text =
-        text.map_err(|e| format!("the driver wrote no histograms ({}): {e}", hist.display()))?;
+        text.with_context(|| format!("the driver wrote no histograms ({})", hist.display()))?;
     let series = |name: &str| -> Vec<(u64, u64)> {
         text.lines()
             .filter_map(|l| {
@@ -531,7 +527,7 @@ fn start(
     ns: &str,
     bin: &str,
     args: &[&str],
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let mut cmd = Proc::new(dir.join(bin));
     cmd.args(args)
         .env("R4_NAMESPACE", ns)
@@ -541,14 +537,14 @@ fn start(
     group
         .spawn(bin, &mut cmd)
         .map(|_| ())
-        .map_err(|e| format!("{bin}: {e}"))
+        .with_context(|| bin.to_string())
 }
 
 fn status(dir: &Path, ns: &str) -> Option<Value> {
     run_json(&dir.join("r4"), &["status", "--json", "--namespace", ns]).ok()
 }
 
-fn swaps(dir: &Path, quick: bool) -> Result<Value, String> {
+fn swaps(dir: &Path, quick: bool) -> anyhow::Result<Value> {
     let mut bench = SwapBench::start(dir)?;
     let result = bench.measure(quick);
     bench.kids.stop_all();
@@ -574,7 +570,7 @@ struct SwapSeries {
 
 impl<'a> SwapBench<'a> {
     /// Starts the two controllers, the trajectory generator and the real-time driver.
-    fn start(dir: &'a Path) -> Result<SwapBench<'a>, String> {
+    fn start(dir: &'a Path) -> anyhow::Result<SwapBench<'a>> {
         let ns = format!("benchsw{}", std::process::id());
         let mut kids = ChildGroup::new(Duration::from_secs(5));
         start(
@@ -608,7 +604,7 @@ impl<'a> SwapBench<'a> {
     }
 
     /// Swaps back and forth, then the death of the active controller; the figures.
-    fn measure(&mut self, quick: bool) -> Result<Value, String> {
+    fn measure(&mut self, quick: bool) -> anyhow::Result<Value> {
         self.wait_active()?;
         let n = if quick { 2 } else { 10 };
         let s = self.swap_series(n);
@@ -625,14 +621,14 @@ impl<'a> SwapBench<'a> {
     }
 
     /// Waits (up to 30 s) until the driver runs with the adaptive controller.
-    fn wait_active(&self) -> Result<(), String> {
+    fn wait_active(&self) -> anyhow::Result<()> {
         let t0 = Instant::now();
         while self
             .status()
             .is_none_or(|s| s["driver"]["active_controller"] != "adaptive")
         {
             if t0.elapsed() > Duration::from_secs(30) {
-                return Err("the real-time stack did not activate its controller".into());
+                bail!("the real-time stack did not activate its controller");
             }
             std::thread::sleep(Duration::from_millis(50));
         }
@@ -693,7 +689,7 @@ impl<'a> SwapBench<'a> {
     }
 }
 
-pub fn main(a: BenchArgs) -> Result<(), String> {
+pub fn main(a: BenchArgs) -> anyhow::Result<()> {
     let runs = a.runs.unwrap_or(if a.quick { 1 } else { 3 }).max(1);
     let dir = bin_dir()?;
     let dma = r4_rt::DmaLatencyGuard::hold().is_ok();
@@ -704,6 +700,15 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
         None
     };
     let t0 = Instant::now();
+    if a.controllers_only {
+        let v = crate::bench_controllers::measure(&dir, a.quick, runs)?;
+        if a.json {
+            println!("{}", json!({"runs": runs, "controllers": v}));
+        } else {
+            crate::bench_controllers::print(&v);
+        }
+        return Ok(());
+    }
     let s = Sections::measure(&a, &dir, runs, dma)?;
     let goal_rt = s.goal_realtime();
     let goal_overhead = s.goal_stack_overhead();
@@ -715,7 +720,7 @@ pub fn main(a: BenchArgs) -> Result<(), String> {
     let v = json!({
         "machine": machine, "quick": a.quick, "runs": runs, "elapsed_s": t0.elapsed().as_secs_f64(),
         "inprocess": s.inproc, "pingpong": s.pp, "stack_lockstep_bare": s.bare, "stack_lockstep": s.st, "stack_lockstep_with_logger": s.st_log,
-        "stack_realtime": s.rt, "swap": s.sw, "ethercat": s.ecat,
+        "stack_realtime": s.rt, "swap": s.sw, "ethercat": s.ecat, "controllers": s.ctl,
         "goal_realtime": goal_rt,
         "goal_stack_overhead": goal_overhead,
     });
@@ -737,14 +742,16 @@ struct Sections {
     rt: Value,
     sw: Value,
     ecat: Value,
+    ctl: Value,
 }
 
 impl Sections {
     /// Measures every section in turn (and draws the latency figure if asked to).
-    fn measure(a: &BenchArgs, dir: &Path, runs: usize, dma: bool) -> Result<Sections, String> {
+    fn measure(a: &BenchArgs, dir: &Path, runs: usize, dma: bool) -> anyhow::Result<Sections> {
         let has_logger = dir.join("r4-logger").exists();
         // A failed section is reported as such; the others still run.
-        let section = |r: Result<Value, String>| r.unwrap_or_else(|e| json!({"error": e}));
+        let section =
+            |r: anyhow::Result<Value>| r.unwrap_or_else(|e| json!({"error": crate::sentence(&e)}));
         let inproc = inprocess(a.quick, runs)?;
         let pp = section(pingpong(dir, a.quick, runs, dma));
         let bare = section(stack_bare(dir, a.quick, runs));
@@ -756,11 +763,12 @@ impl Sections {
         };
         let (rt, dists) = match realtime_repeated(dir, a.quick, runs) {
             Ok((v, d)) => (v, d),
-            Err(e) => (json!({"error": e}), Vec::new()),
+            Err(e) => (json!({"error": crate::sentence(&e)}), Vec::new()),
         };
         plot_latency(a.plot.as_deref(), &rt, &dists)?;
         let sw = section(swaps(dir, a.quick));
         let ecat = section(crate::bench_ethercat::measure(dir, a.quick));
+        let ctl = section(crate::bench_controllers::measure(dir, a.quick, runs));
         Ok(Sections {
             inproc,
             pp,
@@ -770,6 +778,7 @@ impl Sections {
             rt,
             sw,
             ecat,
+            ctl,
         })
     }
 
@@ -809,12 +818,11 @@ impl Sections {
 
 /// Draws the real-time latency distributions as `out`/latency.png, if asked to and the
 /// real-time section has figures.
-fn plot_latency(out: Option<&Path>, rt: &Value, dists: &[Distribution]) -> Result<(), String> {
+fn plot_latency(out: Option<&Path>, rt: &Value, dists: &[Distribution]) -> anyhow::Result<()> {
     if let (Some(_), Some(e)) = (out, rt.get("error")) {
         eprintln!("no latency figure: the real-time section failed ({e})");
     } else if let Some(out) = out {
-        std::fs::create_dir_all(out)
-            .map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         let p = out.join("latency.png");
         let title = format!(
             "Real time at 10 kHz on this machine ({} ticks)",
@@ -893,21 +901,6 @@ fn print_table(v: &Value) {
         g["best_round_trip_p50_us"]
     );
     println!("swap: {}", v["swap"]);
-    let e = &v["ethercat"];
-    let us = |x: &Value| format!("p50 {} µs p99 {} µs", x["p50_us"], x["p99_us"]);
-    if e.get("veth_raw_pingpong").is_some() {
-        println!(
-            "EtherCAT on a veth to the emulated segment: raw-socket ping-pong {}; process-data round trip {} ({:.2}× the ping-pong's p50)",
-            us(&e["veth_raw_pingpong"]),
-            us(&e["process_data_round_trip"]),
-            e["pd_to_raw_p50_ratio"].as_f64().unwrap_or(f64::NAN)
-        );
-        println!(
-            "  driver tick (holding): ethercat {}, sim {}",
-            us(&e["driver_tick_ethercat"]),
-            us(&e["driver_tick_sim"])
-        );
-    } else {
-        println!("EtherCAT: {e}");
-    }
+    crate::bench_ethercat::print(&v["ethercat"]);
+    crate::bench_controllers::print(&v["controllers"]);
 }

@@ -7,6 +7,7 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use anyhow::Context;
 use r4_child::ChildGroup;
 use r4_config::ConfigSource;
 use r4_ethercat::socket::{ETHERTYPE, RawSocket};
@@ -28,17 +29,15 @@ fn summary(h: &LatencyHistogram) -> Value {
     })
 }
 
-pub fn measure(dir: &Path, quick: bool) -> Result<Value, String> {
+pub fn measure(dir: &Path, quick: bool) -> anyhow::Result<Value> {
     if require_root().is_err() {
         return Ok(json!({"skipped": "needs root (network namespace, veth pair, raw sockets)"}));
     }
     let n = if quick { 5_000 } else { 50_000 };
-    let wire = VirtualWire::create(&VirtualWire::unique_tag()).map_err(|e| e.to_string())?;
+    let wire = VirtualWire::create(&VirtualWire::unique_tag())?;
     let src = ConfigSource::builtin();
-    let robot = src.robot().map_err(|e| e.to_string())?;
-    let scenario = src
-        .scenario(r4_config::DEFAULT_SCENARIO, &robot)
-        .map_err(|e| e.to_string())?;
+    let robot = src.robot()?;
+    let scenario = src.scenario(r4_config::DEFAULT_SCENARIO, &robot)?;
     let args = |extra: &'static [String]| SegmentArgs {
         scenario: &scenario.name,
         config_dir: None,
@@ -54,7 +53,9 @@ pub fn measure(dir: &Path, quick: bool) -> Result<Value, String> {
     group.stop_all();
     let mut group = ChildGroup::new(Duration::from_secs(5));
     spawn_emulator(&wire, dir, &args(&[]), &mut group)?;
-    let e = robot.ethercat.ok_or("robot.toml has no [ethercat] table")?;
+    let e = robot
+        .ethercat
+        .context("robot.toml has no [ethercat] table")?;
     let mut drives = r4_ethercat::Drives::open(r4_ethercat::Options {
         interface: wire.master_interface().to_string(),
         joints: e.joints(),
@@ -62,8 +63,7 @@ pub fn measure(dir: &Path, quick: bool) -> Result<Value, String> {
         watchdog: None,
         cycle_timeout: Duration::from_millis(100),
         reset_faults: false,
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
     let pd = round_trips(&mut drives, n)?;
     let opts = |mode| r4_stack::sim::driver_options(&robot, &scenario, mode, 1);
     let sched = || r4_stack::sim::schedule(&scenario, &[]);
@@ -73,7 +73,7 @@ pub fn measure(dir: &Path, quick: bool) -> Result<Value, String> {
         sched()?,
     );
     let ecat_tick = per_tick(&mut ecat, n)?;
-    let plant = SimPlant::new(scenario.plant_params(&robot)).map_err(|e| e.to_string())?;
+    let plant = SimPlant::new(scenario.plant_params(&robot))?;
     let mut sim: DriverCore<Box<dyn Hardware>> = DriverCore::new(
         Box::new(plant),
         opts(r4_bus::driver_mode::LOCKSTEP),
@@ -109,15 +109,15 @@ fn nop_frame() -> [u8; 60] {
 }
 
 /// Round trips of one frame through the echo, through our raw socket (the backend's).
-fn raw_pingpong(interface: &str, n: usize) -> Result<Value, String> {
-    let sock = RawSocket::open(interface).map_err(|e| e.to_string())?;
+fn raw_pingpong(interface: &str, n: usize) -> anyhow::Result<Value> {
+    let sock = RawSocket::open(interface)?;
     let frame = nop_frame();
     let mut buf = [0u8; 1536];
     let mut h = LatencyHistogram::new();
     let mut lost = 0u64;
     for _ in 0..n {
         let t0 = Instant::now();
-        sock.send(&frame).map_err(|e| e.to_string())?;
+        sock.send(&frame)?;
         let deadline = t0 + Duration::from_millis(100);
         loop {
             match sock.recv_spinning(&mut buf, deadline, t0 + Duration::from_micros(150)) {
@@ -139,24 +139,44 @@ fn raw_pingpong(interface: &str, n: usize) -> Result<Value, String> {
 }
 
 /// Process-data exchanges at zero torque, each timed.
-fn round_trips(hw: &mut impl Hardware, n: usize) -> Result<Value, String> {
+fn round_trips(hw: &mut impl Hardware, n: usize) -> anyhow::Result<Value> {
     let mut h = LatencyHistogram::new();
     for _ in 0..n {
         let t0 = Instant::now();
-        hw.write(&Vector4::zeros()).map_err(|e| e.to_string())?;
+        hw.write(&Vector4::zeros())?;
         h.record(t0.elapsed().as_nanos() as u64);
     }
     Ok(summary(&h))
 }
 
 /// The driver's whole tick (begin, hold, finish: one exchange with the EtherCAT backend).
-fn per_tick(core: &mut DriverCore<Box<dyn Hardware>>, n: usize) -> Result<Value, String> {
+fn per_tick(core: &mut DriverCore<Box<dyn Hardware>>, n: usize) -> anyhow::Result<Value> {
     let mut h = LatencyHistogram::new();
     for _ in 0..n {
         let t0 = Instant::now();
         core.begin_tick();
-        core.finish_tick().map_err(|e| e.to_string())?;
+        core.finish_tick()?;
         h.record(t0.elapsed().as_nanos() as u64);
     }
     Ok(summary(&h))
+}
+
+/// The section as table lines.
+pub fn print(e: &Value) {
+    let us = |x: &Value| format!("p50 {} µs p99 {} µs", x["p50_us"], x["p99_us"]);
+    if e.get("veth_raw_pingpong").is_some() {
+        println!(
+            "EtherCAT on a veth to the emulated segment: raw-socket ping-pong {}; process-data round trip {} ({:.2}× the ping-pong's p50)",
+            us(&e["veth_raw_pingpong"]),
+            us(&e["process_data_round_trip"]),
+            e["pd_to_raw_p50_ratio"].as_f64().unwrap_or(f64::NAN)
+        );
+        println!(
+            "  driver tick (holding): ethercat {}, sim {}",
+            us(&e["driver_tick_ethercat"]),
+            us(&e["driver_tick_sim"])
+        );
+    } else {
+        println!("EtherCAT: {e}");
+    }
 }

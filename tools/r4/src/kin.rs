@@ -47,16 +47,13 @@ enum KinCmd {
     Jacobian(Point),
 }
 
-pub fn main(a: KinArgs) -> Result<(), String> {
+pub fn main(a: KinArgs) -> anyhow::Result<()> {
     let robot = r4_config::ConfigSource::open(a.config.config_dir)
-        .and_then(|s| s.robot())
-        .map_err(|e| e.to_string())?
+        .and_then(|s| s.robot())?
         .robot();
     match a.cmd {
         KinCmd::Ik(Point { x, y, z, json }) => {
-            let q = robot
-                .ik(&Vector3::new(x, y, z))
-                .map_err(|e| e.to_string())?;
+            let q = robot.ik(&Vector3::new(x, y, z))?;
             if json {
                 println!("{}", serde_json::json!({ "q": [q[0], q[1], q[2], q[3]] }));
             } else {
@@ -75,9 +72,7 @@ pub fn main(a: KinArgs) -> Result<(), String> {
         } => {
             let q = Vector4::new(q0, q1, q2, q3);
             // Start from the workspace centre, below the elbows: the working branch.
-            let x = robot
-                .fk(&q, &Vector3::new(0.0, 0.0, -0.55))
-                .map_err(|e| e.to_string())?;
+            let x = robot.fk(&q, &Vector3::new(0.0, 0.0, -0.55))?;
             if json {
                 println!("{}", serde_json::json!({ "x": [x[0], x[1], x[2]] }));
             } else {
@@ -86,8 +81,8 @@ pub fn main(a: KinArgs) -> Result<(), String> {
         }
         KinCmd::Jacobian(Point { x, y, z, json }) => {
             let p = Vector3::new(x, y, z);
-            let q = robot.ik(&p).map_err(|e| e.to_string())?;
-            let jm = robot.jm(&q, &p).map_err(|e| e.to_string())?;
+            let q = robot.ik(&p)?;
+            let jm = robot.jm(&q, &p)?;
             let rows: Vec<[f64; 3]> = (0..4)
                 .map(|i| [jm[(i, 0)], jm[(i, 1)], jm[(i, 2)]])
                 .collect();

@@ -16,11 +16,9 @@ pub struct LoggerLink {
 }
 
 impl LoggerLink {
-    pub fn new(bus: &Bus) -> Result<LoggerLink, String> {
+    pub fn new(bus: &Bus) -> anyhow::Result<LoggerLink> {
         Ok(LoggerLink {
-            sub: bus
-                .subscriber::<LoggerStatus>(16)
-                .map_err(|e| e.to_string())?,
+            sub: bus.subscriber::<LoggerStatus>(16)?,
             last: None,
         })
     }
@@ -31,11 +29,9 @@ impl LoggerLink {
     }
 
     /// Takes the newest status, if any came.
-    pub fn poll(&mut self) -> Result<Option<LoggerStatus>, String> {
+    pub fn poll(&mut self) -> anyhow::Result<Option<LoggerStatus>> {
         let last = &mut self.last;
-        self.sub
-            .drain(|s| *last = Some(*s))
-            .map_err(|e| e.to_string())?;
+        self.sub.drain(|s| *last = Some(*s))?;
         Ok(self.last)
     }
 
@@ -44,7 +40,7 @@ impl LoggerLink {
         &mut self,
         timeout: Duration,
         mut done: impl FnMut(&LoggerStatus) -> bool,
-    ) -> Result<Option<LoggerStatus>, String> {
+    ) -> anyhow::Result<Option<LoggerStatus>> {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(s) = self.poll()?.filter(|s| done(s)) {
@@ -60,8 +56,8 @@ impl LoggerLink {
 
 /// The newest status of the namespace's logger, or `None` when no logger is attached; waits
 /// at most `timeout` (the logger publishes about every 100 ms).
-pub fn logger_status(bus: &Bus, timeout: Duration) -> Result<Option<LoggerStatus>, String> {
-    if !bus.is_alive(LOGGER_ROLE).map_err(|e| e.to_string())? {
+pub fn logger_status(bus: &Bus, timeout: Duration) -> anyhow::Result<Option<LoggerStatus>> {
+    if !bus.is_alive(LOGGER_ROLE)? {
         return Ok(None);
     }
     LoggerLink::new(bus)?.wait_for(timeout, |_| true)

@@ -6,16 +6,20 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 
 mod bench;
+mod bench_controllers;
 mod bench_ethercat;
+mod foxglove;
 mod install;
 mod kin;
 mod logger_link;
 mod monitor;
 mod ops;
+mod param;
 mod plot;
 mod recorder;
 mod report;
 mod run;
+mod schema;
 mod segment;
 mod sim;
 
@@ -51,7 +55,12 @@ enum Cmd {
     Status(ops::StatusArgs),
     /// Activate a standby controller at the next tick boundary (make before break).
     Swap(ops::SwapArgs),
-    /// Install the stack as systemd services: binaries, units, /etc/r4, the user r4.
+    /// A running controller's live gains: list, get, set (at a tick boundary, optionally ramped).
+    Param(param::ParamArgs),
+    /// Serve a running stack to Foxglove (WebSocket): live topics, gains as parameters, swaps.
+    Foxglove(foxglove::FoxgloveArgs),
+    /// Install the stack as systemd services without dpkg (the Debian package's files, from its
+    /// list) or into another root (--root): binaries, units, /etc/r4, the user r4.
     Install(install::InstallArgs),
     /// Remove what `r4 install` installed (keeps /etc/r4, the logs and the user).
     Uninstall(install::UninstallArgs),
@@ -63,6 +72,13 @@ enum Cmd {
     Plot(plot::PlotArgs),
     /// Watch a running stack live (terminal UI, or one line per second with --plain).
     Monitor(monitor::MonitorArgs),
+    /// The bus for foreign languages: every sample's layout, the services and their QoS.
+    Schema(schema::SchemaArgs),
+}
+
+/// An error and its causes on one line, as `r4` prints it at exit and in its JSON reports.
+fn sentence(e: &anyhow::Error) -> String {
+    r4_rt::report::sentence(e.as_ref())
 }
 
 fn main() -> ExitCode {
@@ -77,17 +93,20 @@ fn main() -> ExitCode {
         Cmd::Run(a) => run::main(a),
         Cmd::Status(a) => ops::status(a),
         Cmd::Swap(a) => ops::swap(a),
+        Cmd::Param(a) => param::main(a),
+        Cmd::Foxglove(a) => foxglove::main(a),
         Cmd::Install(a) => install::install(a),
         Cmd::Uninstall(a) => install::uninstall(a),
         Cmd::Bench(a) => bench::main(a),
         Cmd::Report(a) => report::main(a),
         Cmd::Plot(a) => plot::main(a),
         Cmd::Monitor(a) => monitor::main(a),
+        Cmd::Schema(a) => schema::main(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("r4: {e}");
+            eprintln!("r4: {}", sentence(&e));
             ExitCode::FAILURE
         }
     }

@@ -11,6 +11,7 @@
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
 
+use anyhow::{Context, anyhow};
 use clap::Args;
 use r4_bus::{
     Bus, Command, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber, TickLog,
@@ -83,14 +84,13 @@ struct Feed {
 }
 
 impl Feed {
-    fn new(bus: &Bus, namespace: &str) -> Result<Feed, String> {
-        let e = |e: r4_bus::BusError| e.to_string();
+    fn new(bus: &Bus, namespace: &str) -> anyhow::Result<Feed> {
         Ok(Feed {
             // A monitor drains ten times a second: 256 samples of 16 ticks are 0.4 s of slack.
-            log: bus.subscriber::<TickLog>(256).map_err(e)?,
-            refs: bus.subscriber::<Reference>(8192).map_err(e)?,
-            statuses: bus.subscriber::<DriverStatus>(16).map_err(e)?,
-            loggers: bus.subscriber::<LoggerStatus>(16).map_err(e)?,
+            log: bus.subscriber::<TickLog>(256)?,
+            refs: bus.subscriber::<Reference>(8192)?,
+            statuses: bus.subscriber::<DriverStatus>(16)?,
+            loggers: bus.subscriber::<LoggerStatus>(16)?,
             window: ReferenceWindow::new(16_384),
             newest_command: HashMap::new(),
             sum_sq: [0.0; 3],
@@ -105,32 +105,27 @@ impl Feed {
         })
     }
 
-    fn update(&mut self) -> Result<(), String> {
-        let e = |e: r4_bus::BusError| e.to_string();
+    fn update(&mut self) -> anyhow::Result<()> {
         let window = &mut self.window;
-        self.refs.drain(|r| window.insert(r)).map_err(e)?;
+        self.refs.drain(|r| window.insert(r))?;
         let newest = &mut self.newest_command;
         let mut states = Vec::new();
-        self.log
-            .drain(|b| {
-                states.extend(b.records().iter().map(|r| r.state));
-                for c in b.commands() {
-                    newest.insert(c.controller, *c);
-                }
-            })
-            .map_err(e)?;
+        self.log.drain(|b| {
+            states.extend(b.records().iter().map(|r| r.state));
+            for c in b.commands() {
+                newest.insert(c.controller, *c);
+            }
+        })?;
         for s in &states {
             self.state(s);
         }
         let m = &mut self.model;
-        self.statuses.drain(|s| m.driver = Some(*s)).map_err(e)?;
+        self.statuses.drain(|s| m.driver = Some(*s))?;
         let mut got_logger = false;
-        self.loggers
-            .drain(|s| {
-                m.logger = Some(*s);
-                got_logger = true;
-            })
-            .map_err(e)?;
+        self.loggers.drain(|s| {
+            m.logger = Some(*s);
+            got_logger = true;
+        })?;
         if got_logger {
             self.logger_at = Some(Instant::now());
         }
@@ -599,10 +594,9 @@ fn draw_torques(f: &mut Frame, area: Rect, m: &Model) {
     f.render_widget(chart, area);
 }
 
-pub fn main(a: MonitorArgs) -> Result<(), String> {
+pub fn main(a: MonitorArgs) -> anyhow::Result<()> {
     r4_rt::signals::install()?;
-    let bus = Bus::open(&a.namespace, &format!("monitor-{}", std::process::id()))
-        .map_err(|e| e.to_string())?;
+    let bus = Bus::open(&a.namespace, &format!("monitor-{}", std::process::id()))?;
     let mut feed = Feed::new(&bus, &a.namespace)?;
     let t0 = Instant::now();
     let over = |t0: Instant| {
@@ -624,15 +618,15 @@ pub fn main(a: MonitorArgs) -> Result<(), String> {
     }
     use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
     let mut terminal = ratatui::try_init()
-        .map_err(|e| format!("cannot open the terminal for the monitor ({e}); try --plain"))?;
-    let result = (|| -> Result<(), String> {
+        .map_err(|e| anyhow!("cannot open the terminal for the monitor ({e}); try --plain"))?;
+    let result = (|| -> anyhow::Result<()> {
         while !over(t0) {
             feed.update()?;
             terminal
                 .draw(|f| draw(f, &feed.model))
-                .map_err(|e| format!("cannot draw the monitor: {e}"))?;
-            if event::poll(Duration::from_millis(100)).map_err(|e| e.to_string())?
-                && let Event::Key(k) = event::read().map_err(|e| e.to_string())?
+                .context("cannot draw the monitor")?;
+            if event::poll(Duration::from_millis(100))?
+                && let Event::Key(k) = event::read()?
             {
                 let ctrl_c =
                     k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);

@@ -2,6 +2,7 @@
 
 use std::time::{Duration, Instant};
 
+use anyhow::{Context, bail};
 use clap::Args;
 use r4_bus::{
     Bus, ControlResponse, DriverStatus, Name, Request, controller_state, driver_mode, fallback,
@@ -33,11 +34,10 @@ pub struct SwapArgs {
 
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
 
-fn client(namespace: &str) -> Result<(Bus, r4_bus::ControlClient), String> {
+pub fn client(namespace: &str) -> anyhow::Result<(Bus, r4_bus::ControlClient)> {
     act_as_stack_owner()?;
-    let bus =
-        Bus::open(namespace, &format!("tool-{}", std::process::id())).map_err(|e| e.to_string())?;
-    let c = bus.control_client().map_err(|e| e.to_string())?;
+    let bus = Bus::open(namespace, &format!("tool-{}", std::process::id()))?;
+    let c = bus.control_client()?;
     Ok((bus, c))
 }
 
@@ -48,7 +48,7 @@ const ICEORYX_ROOT: &str = "/tmp/iceoryx2";
 /// user before touching the bus. iceoryx2 makes every file its creator's alone: a request
 /// written by root would be unreadable to the driver, which would never answer. Root may act
 /// as any user, so this grants nothing new; any other user stays who it is and is refused.
-fn act_as_stack_owner() -> Result<(), String> {
+pub fn act_as_stack_owner() -> anyhow::Result<()> {
     use std::os::unix::fs::MetadataExt;
     // SAFETY: geteuid has no preconditions and cannot fail.
     if unsafe { libc::geteuid() } != 0 {
@@ -68,17 +68,17 @@ fn act_as_stack_owner() -> Result<(), String> {
             || libc::setuid(meta.uid()) != 0
     };
     if failed {
-        return Err(format!(
+        bail!(
             "cannot act as uid {}, the owner of {ICEORYX_ROOT} and of the running stack: {}",
             meta.uid(),
             std::io::Error::last_os_error()
-        ));
+        );
     }
     Ok(())
 }
 
-fn ask(c: &mut r4_bus::ControlClient, req: Request) -> Result<ControlResponse, String> {
-    c.request(req, ANSWER_TIMEOUT).map_err(|e| e.to_string())
+pub fn ask(c: &mut r4_bus::ControlClient, req: Request) -> anyhow::Result<ControlResponse> {
+    Ok(c.request(req, ANSWER_TIMEOUT)?)
 }
 
 pub fn status_json(s: &DriverStatus) -> serde_json::Value {
@@ -205,15 +205,13 @@ pub fn print_status(s: &DriverStatus) {
     }
 }
 
-pub fn status(a: StatusArgs) -> Result<(), String> {
+pub fn status(a: StatusArgs) -> anyhow::Result<()> {
     let (bus, mut c) = client(&a.namespace)?;
     let r = ask(&mut c, Request::Status)?;
     // A logger publishes its status every 100 ms; none attached answers at once.
     let logger = crate::logger_link::logger_status(&bus, Duration::from_millis(500))?;
     // The driver holds the last reference when the generator is gone: say so, it is why.
-    let trajgen = bus
-        .is_alive(r4_bus::services::role::TRAJGEN)
-        .map_err(|e| e.to_string())?;
+    let trajgen = bus.is_alive(r4_bus::services::role::TRAJGEN)?;
     if a.json {
         let mut v = status_json(&r.status);
         v["trajgen"] = serde_json::json!({ "running": trajgen });
@@ -250,58 +248,23 @@ pub fn status(a: StatusArgs) -> Result<(), String> {
     Ok(())
 }
 
-pub fn swap(a: SwapArgs) -> Result<(), String> {
-    let name =
-        Name::new(&a.name).ok_or_else(|| format!("`{}` is not a valid controller name", a.name))?;
+pub fn swap(a: SwapArgs) -> anyhow::Result<()> {
+    let name = Name::new(&a.name)
+        .with_context(|| format!("`{}` is not a valid controller name", a.name))?;
     let (_bus, mut c) = client(&a.namespace)?;
-    let t0 = Instant::now();
-    let r = ask(
-        &mut c,
-        Request::Swap {
-            name,
-            blend_ticks: a.blend_ticks.unwrap_or(Request::DEFAULT_BLEND),
-        },
-    )?;
-    if r.ok == 0 {
-        return Err(format!("swap refused: {}", r.message()));
-    }
-    let at = r.switch_tick;
-    // The driver switches at a tick boundary after the lead time; watch its status for it.
-    let deadline = Instant::now() + Duration::from_secs_f64(a.timeout_s);
-    let st = loop {
-        let s = ask(&mut c, Request::Status)?.status;
-        match judge_swap(&s, name, at) {
-            SwapSeen::Switched => break s,
-            SwapSeen::Refused => {
-                return Err(format!(
-                    "the driver did not switch to {name} at tick {at} (active: {}, fallback: {}); it refused the candidate at the boundary",
-                    s.active,
-                    fallback::label(s.fallback)
-                ));
-            }
-            SwapSeen::Pending => {}
-        }
-        if Instant::now() > deadline {
-            return Err(format!("no switch to {name} within {} s", a.timeout_s));
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    };
-    let latency_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let timeout = Duration::from_secs_f64(a.timeout_s);
+    let done = swap_and_wait(&mut c, name, a.blend_ticks, timeout)?;
+    let st = &done.status;
     if a.json {
-        println!(
-            "{}",
-            serde_json::json!({
-                "switched": true, "to": name.as_str(), "from": st.last_swap_from.to_string(),
-                "switch_tick": st.last_swap_tick, "announced_tick": at,
-                "torque_step_nm": st.last_swap_step_nm,
-                "active_now": st.active.to_string(), "fallback_now": fallback::label(st.fallback),
-                "max_tracking_step_nm": st.max_tracking_step_nm, "request_to_switch_ms": latency_ms,
-            })
-        );
+        println!("{}", done.json());
     } else {
         println!(
-            "switched {} → {name} at tick {}; torque step at the switch {:.4} N·m (largest in tracking so far {:.4} N·m); {latency_ms:.1} ms from request",
-            st.last_swap_from, st.last_swap_tick, st.last_swap_step_nm, st.max_tracking_step_nm
+            "switched {} → {name} at tick {}; torque step at the switch {:.4} N·m (largest in tracking so far {:.4} N·m); {:.1} ms from request",
+            st.last_swap_from,
+            st.last_swap_tick,
+            st.last_swap_step_nm,
+            st.max_tracking_step_nm,
+            done.latency_ms
         );
         if st.active != name {
             println!(
@@ -312,6 +275,77 @@ pub fn swap(a: SwapArgs) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// A swap the driver made: its status once switched, the tick it announced, and the time from
+/// the request to the switch.
+pub struct Swapped {
+    pub to: Name,
+    pub status: DriverStatus,
+    pub announced_tick: u64,
+    pub latency_ms: f64,
+}
+
+impl Swapped {
+    pub fn json(&self) -> serde_json::Value {
+        let st = &self.status;
+        serde_json::json!({
+            "switched": true, "to": self.to.as_str(), "from": st.last_swap_from.to_string(),
+            "switch_tick": st.last_swap_tick, "announced_tick": self.announced_tick,
+            "torque_step_nm": st.last_swap_step_nm,
+            "active_now": st.active.to_string(), "fallback_now": fallback::label(st.fallback),
+            "max_tracking_step_nm": st.max_tracking_step_nm, "request_to_switch_ms": self.latency_ms,
+        })
+    }
+}
+
+/// Asks the driver to activate `name` and waits (up to `timeout`) until it has switched at a
+/// tick boundary; a refusal, now or at the boundary, is an error that says why.
+pub fn swap_and_wait(
+    c: &mut r4_bus::ControlClient,
+    name: Name,
+    blend_ticks: Option<u64>,
+    timeout: Duration,
+) -> anyhow::Result<Swapped> {
+    let t0 = Instant::now();
+    let r = ask(
+        c,
+        Request::Swap {
+            name,
+            blend_ticks: blend_ticks.unwrap_or(Request::DEFAULT_BLEND),
+        },
+    )?;
+    if r.ok == 0 {
+        bail!("swap refused: {}", r.message());
+    }
+    let at = r.switch_tick;
+    // The driver switches at a tick boundary after the lead time; watch its status for it.
+    let deadline = Instant::now() + timeout;
+    loop {
+        let s = ask(c, Request::Status)?.status;
+        match judge_swap(&s, name, at) {
+            SwapSeen::Switched => {
+                return Ok(Swapped {
+                    to: name,
+                    status: s,
+                    announced_tick: at,
+                    latency_ms: t0.elapsed().as_secs_f64() * 1e3,
+                });
+            }
+            SwapSeen::Refused => {
+                bail!(
+                    "the driver did not switch to {name} at tick {at} (active: {}, fallback: {}); it refused the candidate at the boundary",
+                    s.active,
+                    fallback::label(s.fallback)
+                );
+            }
+            SwapSeen::Pending => {}
+        }
+        if Instant::now() > deadline {
+            bail!("no switch to {name} within {} s", timeout.as_secs_f64());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
 }
 
 /// What a status says of a swap to `name` announced for tick `at`.

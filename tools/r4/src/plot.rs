@@ -12,6 +12,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use anyhow::{anyhow, bail};
 use clap::Args;
 use plotters::prelude::*;
 
@@ -48,7 +49,7 @@ struct Series {
     m_true: Vec<(f64, f64)>,
 }
 
-fn load(set: &crate::report::LogSet) -> Result<(String, Series), String> {
+fn load(set: &crate::report::LogSet) -> anyhow::Result<(String, Series)> {
     let sc = scan(set)?;
     let mut s = Series {
         label: String::new(),
@@ -84,7 +85,7 @@ fn load(set: &crate::report::LogSet) -> Result<(String, Series), String> {
         }
     })?;
     if s.t.is_empty() {
-        return Err(format!("{} holds no complete tick to plot.", set.label()));
+        bail!("{} holds no complete tick to plot.", set.label());
     }
     names.retain(|n| n != HOLD);
     s.label = if names.is_empty() {
@@ -111,8 +112,8 @@ fn colour(label: &str, i: usize) -> RGBColor {
     }
 }
 
-fn err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> String + '_ {
-    move |e| format!("Drawing {} failed: {e:?}.", path.display())
+fn err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> anyhow::Error + '_ {
+    move |e| anyhow!("Drawing {} failed: {e:?}.", path.display())
 }
 
 type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
@@ -125,7 +126,7 @@ fn title_band<'a>(
     path: &Path,
     title: &str,
     legend: &[(String, ShapeStyle)],
-) -> Result<Area<'a>, String> {
+) -> anyhow::Result<Area<'a>> {
     let e = err(path);
     let title_style = TextStyle::from((FAMILY, 28)).color(&BLACK);
     let style = TextStyle::from((FAMILY, 19)).color(&BLACK);
@@ -182,7 +183,7 @@ fn stacked(
     legend: &[(String, ShapeStyle)],
     panels: &[(String, Vec<Curve>)],
     height_per_panel: u32,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let e = err(path);
     let h = 64 + 30 + height_per_panel * panels.len() as u32;
     let root = BitMapBackend::new(path, (1400, h)).into_drawing_area();
@@ -228,7 +229,7 @@ fn stacked(
     Ok(())
 }
 
-fn m_hat_figure(path: &Path, scenario: &str, logs: &[&Series], k_ffc: f64) -> Result<(), String> {
+fn m_hat_figure(path: &Path, scenario: &str, logs: &[&Series], k_ffc: f64) -> anyhow::Result<()> {
     let e = err(path);
     let root = BitMapBackend::new(path, (1400, 640)).into_drawing_area();
     root.fill(&WHITE).map_err(&e)?;
@@ -307,28 +308,24 @@ fn m_hat_figure(path: &Path, scenario: &str, logs: &[&Series], k_ffc: f64) -> Re
     Ok(())
 }
 
-fn default_k_ffc() -> Result<f64, String> {
-    let (_, c) = r4_config::ConfigSource::builtin()
-        .controller("feedforward")
-        .map_err(|e| e.to_string())?;
+fn default_k_ffc() -> anyhow::Result<f64> {
+    let (_, c) = r4_config::ConfigSource::builtin().controller("feedforward")?;
     match c {
         r4_config::ControllerConfig::Feedforward(p) => Ok(p.k_ffc),
-        _ => Err(
-            "the shipped `feedforward` controller is not a feedforward law: give --k-ffc".into(),
-        ),
+        _ => bail!("the shipped `feedforward` controller is not a feedforward law: give --k-ffc"),
     }
 }
 
-pub fn main(a: PlotArgs) -> Result<(), String> {
+pub fn main(a: PlotArgs) -> anyhow::Result<()> {
     // A font registered twice is only replaced: harmless.
     plotters::style::register_font(FAMILY, FontStyle::Normal, FONT)
-        .map_err(|_| "the bundled DejaVu Sans font does not load".to_string())?;
+        .map_err(|_| anyhow!("the bundled DejaVu Sans font does not load"))?;
     let k_ffc = match a.k_ffc {
         Some(k) => k,
         None => default_k_ffc()?,
     };
     std::fs::create_dir_all(&a.out)
-        .map_err(|e| format!("Cannot create the figure folder {}: {e}.", a.out.display()))?;
+        .map_err(|e| anyhow!("Cannot create the figure folder {}: {e}.", a.out.display()))?;
     let mut by_scenario: BTreeMap<String, Vec<Series>> = BTreeMap::new();
     for set in group(&a.files)? {
         let (scenario, s) = load(&set)?;
@@ -398,13 +395,13 @@ pub type Distribution = (String, Vec<(u64, u64)>);
 
 /// Complementary cumulative distribution on log–log axes: for each latency x, the fraction of
 /// samples at or above x. The tails, where real-time stacks differ, get most of the figure.
-pub fn latency_figure(path: &Path, title: &str, series: &[Distribution]) -> Result<(), String> {
+pub fn latency_figure(path: &Path, title: &str, series: &[Distribution]) -> anyhow::Result<()> {
     plotters::style::register_font(FAMILY, FontStyle::Normal, FONT)
-        .map_err(|_| "the bundled DejaVu Sans font does not load".to_string())?;
+        .map_err(|_| anyhow!("the bundled DejaVu Sans font does not load"))?;
     let e = err(path);
     let curves = ccdf_curves(series);
     if curves.is_empty() {
-        return Err(format!("{}: no latency samples to draw", path.display()));
+        bail!("{}: no latency samples to draw", path.display());
     }
     let root = BitMapBackend::new(path, (1400, 760)).into_drawing_area();
     root.fill(&WHITE).map_err(&e)?;
@@ -453,7 +450,7 @@ fn ccdf_curves(series: &[Distribution]) -> Vec<Curve> {
 }
 
 /// Draws the curves on log–log axes fitted to them, each as a staircase.
-fn ccdf_chart(body: &Area, path: &Path, curves: &[Curve]) -> Result<(), String> {
+fn ccdf_chart(body: &Area, path: &Path, curves: &[Curve]) -> anyhow::Result<()> {
     let e = err(path);
     let xs = curves.iter().flat_map(|c| c.0.iter().map(|p| p.0));
     let (x_lo, x_hi) = xs.fold((f64::INFINITY, 0.0f64), |(lo, hi), x| {

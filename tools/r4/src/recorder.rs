@@ -146,16 +146,12 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    pub fn new(bus: &Bus, rec: RunRecorder) -> Result<Recorder, String> {
-        let e = |e: r4_bus::BusError| e.to_string();
+    pub fn new(bus: &Bus, rec: RunRecorder) -> anyhow::Result<Recorder> {
         Ok(Recorder {
-            log: bus
-                .subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)
-                .map_err(e)?,
-            refs: bus.subscriber::<Reference>(DEEP).map_err(e)?,
+            log: bus.subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)?,
+            refs: bus.subscriber::<Reference>(DEEP)?,
             statuses: bus
-                .subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size)
-                .map_err(e)?,
+                .subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size)?,
             asm: TickAssembler::new(),
             rec: Some(rec),
             gaps: 0,
@@ -175,28 +171,22 @@ impl Recorder {
     /// polling controller on a shared core (measured here in real time: state→command p50
     /// 15.9 µs with it, 2.5 µs without) and costs the driver one more notification per tick.
     /// The deep subscriber queues hold what arrives meanwhile.
-    pub fn pump(&mut self) -> Result<(), String> {
+    pub fn pump(&mut self) -> anyhow::Result<()> {
         std::thread::sleep(PUMP_SLEEP);
         let mut new_states = Vec::new();
         let asm = &mut self.asm;
-        self.log
-            .drain(|b| {
-                for r in b.records() {
-                    new_states.push(r.state);
-                    if let Some(t) = r.truth() {
-                        asm.truth(t);
-                    }
+        self.log.drain(|b| {
+            for r in b.records() {
+                new_states.push(r.state);
+                if let Some(t) = r.truth() {
+                    asm.truth(t);
                 }
-                b.commands().iter().for_each(|c| asm.command(c));
-            })
-            .map_err(|e| e.to_string())?;
-        self.refs
-            .drain(|r| asm.reference(r))
-            .map_err(|e| e.to_string())?;
+            }
+            b.commands().iter().for_each(|c| asm.command(c));
+        })?;
+        self.refs.drain(|r| asm.reference(r))?;
         let last = &mut self.last_status;
-        self.statuses
-            .drain(|s| *last = Some(*s))
-            .map_err(|e| e.to_string())?;
+        self.statuses.drain(|s| *last = Some(*s))?;
         for s in new_states {
             let rec = &mut self.rec;
             self.asm.state(&s, |t| {
@@ -215,7 +205,7 @@ impl Recorder {
         &mut self,
         limit: Duration,
         mut done: impl FnMut(&Recorder) -> bool,
-    ) -> Result<bool, String> {
+    ) -> anyhow::Result<bool> {
         let t0 = std::time::Instant::now();
         while !done(self) {
             if t0.elapsed() >= limit {

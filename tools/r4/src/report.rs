@@ -8,6 +8,7 @@
 
 use std::path::PathBuf;
 
+use anyhow::bail;
 use clap::Args;
 use r4_bus::Name;
 use r4_log::format::{self, Decoded};
@@ -47,7 +48,7 @@ impl LogSet {
 
 /// Groups files into logs: files of the same logger run (same `logger_epoch` in their `r4_log`
 /// record) become one log, ordered by `part`; order of first appearance otherwise.
-pub fn group(files: &[PathBuf]) -> Result<Vec<LogSet>, String> {
+pub fn group(files: &[PathBuf]) -> anyhow::Result<Vec<LogSet>> {
     /// A logger run's epoch (if the file says) and its (part, file)s.
     type Run = (Option<String>, Vec<(u64, PathBuf)>);
     let mut sets: Vec<Run> = Vec::new();
@@ -87,6 +88,8 @@ pub struct Scan {
     /// Largest ‖ẍ_d‖ over the first cycle's moves, m/s² (as the plan computes it).
     pub peak_accel: f64,
     pub infos: Vec<LogInfo>,
+    /// Live gain changes (`/r4/events`), in log order.
+    pub gain_changes: Vec<r4_bus::ParamEvent>,
 }
 
 impl Scan {
@@ -108,14 +111,18 @@ impl Scan {
     }
 }
 
-pub fn scan(set: &LogSet) -> Result<Scan, String> {
+pub fn scan(set: &LogSet) -> anyhow::Result<Scan> {
     let mut cycles = 0u64;
     let mut peak: f64 = 0.0;
     let mut infos = Vec::new();
     // Everything decoded from a log is untrusted: a cycle index no plan can have is damage.
     let mut damaged: Option<(u64, u64)> = None;
+    let mut gain_changes = Vec::new();
     for p in &set.parts {
         infos.push(read_log(p, |_, _, m| {
+            if let Decoded::ParamEvent(e) = m {
+                gain_changes.push(*e);
+            }
             if let Decoded::Reference(r) = m
                 && (1..=4).contains(&r.segment)
             {
@@ -132,12 +139,12 @@ pub fn scan(set: &LogSet) -> Result<Scan, String> {
         })?);
     }
     if let Some((tick, cycle)) = damaged {
-        return Err(format!(
+        bail!(
             "{}: the reference of tick {tick} has cycle index {cycle}, beyond the {} cycles a \
              plan can have: the log is damaged",
             set.label(),
             r4_config::MAX_CYCLES
-        ));
+        );
     }
     let head = infos
         .first()
@@ -158,6 +165,7 @@ pub fn scan(set: &LogSet) -> Result<Scan, String> {
         cycles: cycles.max(1),
         peak_accel: peak,
         infos,
+        gain_changes,
     })
 }
 
@@ -166,7 +174,7 @@ pub fn scan(set: &LogSet) -> Result<Scan, String> {
 pub fn for_each_tick(
     set: &LogSet,
     mut on_tick: impl FnMut(&Tick<'_>),
-) -> Result<TickAssembler, String> {
+) -> anyhow::Result<TickAssembler> {
     let mut asm = TickAssembler::new();
     for p in &set.parts {
         read_log(p, |_, _, m| match m {
@@ -174,7 +182,7 @@ pub fn for_each_tick(
             Decoded::Reference(r) => asm.reference(r),
             Decoded::Command(c) => asm.command(c),
             Decoded::Truth(t) => asm.truth(t),
-            Decoded::DriverStatus(_) | Decoded::LoggerStatus(_) => {}
+            Decoded::DriverStatus(_) | Decoded::LoggerStatus(_) | Decoded::ParamEvent(_) => {}
         })?;
     }
     Ok(asm)
@@ -268,17 +276,16 @@ fn controller_label(n: &Name) -> String {
 /// The scenario a `RunRecorder` is built from. It takes only the number of cycles from it (for
 /// the last-cycle mean of M̂), and that number comes from the log; the rest is the shipped
 /// scenario of the log's name, or the default one for a scenario the shipped config lacks.
-fn recorder_scenario(scan: &Scan) -> Result<r4_config::Scenario, String> {
+fn recorder_scenario(scan: &Scan) -> anyhow::Result<r4_config::Scenario> {
     let src = r4_config::ConfigSource::builtin();
-    let robot = src.robot().map_err(|e| e.to_string())?;
+    let robot = src.robot()?;
     let base = src
         .scenario(&scan.scenario, &robot)
-        .or_else(|_| src.scenario(r4_config::DEFAULT_SCENARIO, &robot))
-        .map_err(|e| e.to_string())?;
+        .or_else(|_| src.scenario(r4_config::DEFAULT_SCENARIO, &robot))?;
     Ok(with_cycles(&base, Some(scan.cycles)))
 }
 
-pub fn analyse(set: &LogSet) -> Result<Analysis, String> {
+pub fn analyse(set: &LogSet) -> anyhow::Result<Analysis> {
     let scan = scan(set)?;
     let base = recorder_scenario(&scan)?;
     let new_rec = || RunRecorder::new(&base, scan.dt);
@@ -299,10 +306,10 @@ pub fn analyse(set: &LogSet) -> Result<Analysis, String> {
     })?;
     let controller = first_active.unwrap_or_else(|| HOLD.to_string());
     if asm.ticks() == 0 {
-        return Err(format!(
+        bail!(
             "{} holds no complete tick (a State and the next one): nothing to report.",
             set.label()
-        ));
+        );
     }
     let segments = segmenter
         .segs
@@ -354,6 +361,8 @@ pub fn analysis_json(a: &Analysis) -> serde_json::Value {
         o.insert("state_gaps".into(), a.state_gaps.into());
         o.insert("missing_references".into(), a.missing_references.into());
         o.insert("cut_off".into(), a.scan.cut_off().into());
+        let changes: Vec<_> = a.scan.gain_changes.iter().map(gain_change_json).collect();
+        o.insert("gain_changes".into(), changes.into());
         let segs: Vec<_> = a
             .segments
             .iter()
@@ -490,7 +499,7 @@ fn print_rows(title: &str, rows: &Rows, n_cols: usize) {
     }
 }
 
-pub fn main(a: ReportArgs) -> Result<(), String> {
+pub fn main(a: ReportArgs) -> anyhow::Result<()> {
     let sets = group(&a.files)?;
     let mut all = Vec::new();
     for s in &sets {
@@ -515,21 +524,41 @@ pub fn main(a: ReportArgs) -> Result<(), String> {
         println!();
         segment_table(a);
     }
+    for a in all.iter().filter(|a| !a.scan.gain_changes.is_empty()) {
+        println!("\nGain changes in {}:", a.label);
+        for e in &a.scan.gain_changes {
+            println!("  {}", gain_change_line(e));
+        }
+    }
     Ok(())
 }
 
+fn gain_change_json(e: &r4_bus::ParamEvent) -> serde_json::Value {
+    serde_json::json!({
+        "tick": e.tick, "t_s": e.t, "controller": e.controller.as_str(),
+        "key": e.key.as_str(), "old": e.old, "new": e.new, "ramp_ticks": e.ramp_ticks,
+        "origin": e.origin.as_str(),
+    })
+}
+
+/// `tick 12000 (1.2000 s): adaptive.kp 8000 → 9000 over 100 ticks, from r4 param`.
+pub fn gain_change_line(e: &r4_bus::ParamEvent) -> String {
+    let over = r4_bus::param::ramp_text(e.ramp_ticks);
+    format!(
+        "tick {} ({:.4} s): {}.{} {} → {}{over}, from {}",
+        e.tick, e.t, e.controller, e.key, e.old, e.new, e.origin
+    )
+}
+
 /// Prints the analyses as JSON on one line: an object for one log, an array for several.
-fn print_json(all: &[Analysis]) -> Result<(), String> {
+fn print_json(all: &[Analysis]) -> anyhow::Result<()> {
     let vals: Vec<_> = all.iter().map(analysis_json).collect();
     let out = if vals.len() == 1 {
         vals.into_iter().next().unwrap_or_default()
     } else {
         serde_json::Value::Array(vals)
     };
-    println!(
-        "{}",
-        serde_json::to_string(&out).map_err(|e| e.to_string())?
-    );
+    println!("{}", serde_json::to_string(&out)?);
     Ok(())
 }
 

@@ -7,10 +7,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Command as Proc, Stdio};
 use std::time::{Duration, Instant};
 
+use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use r4_bus::Bus;
 use r4_child::ChildGroup;
-use r4_stack::sim::{RunRecorder, Simulation};
+use r4_stack::sim::RunRecorder;
 
 use crate::logger_link::LoggerLink;
 use crate::recorder::Recorder;
@@ -86,11 +87,11 @@ impl RunArgs {
     }
 }
 
-fn bin_dir() -> Result<PathBuf, String> {
-    let exe = std::env::current_exe().map_err(|e| format!("cannot find the r4 binary: {e}"))?;
+fn bin_dir() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot find the r4 binary")?;
     exe.parent()
         .map(Path::to_path_buf)
-        .ok_or_else(|| "the r4 binary has no directory".into())
+        .context("the r4 binary has no directory")
 }
 
 /// Starts a daemon of the stack as a member of `group`: it dies with `r4 run` (a `kill -9` of
@@ -101,7 +102,7 @@ fn spawn(
     bin: &str,
     label: String,
     args: &[String],
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let path = dir.join(bin);
     let mut cmd = Proc::new(&path);
     cmd.args(args).stdin(Stdio::null()).stdout(Stdio::null());
@@ -111,24 +112,22 @@ fn spawn(
     }
     group
         .spawn(label.clone(), &mut cmd)
-        .map_err(|e| format!("cannot start {label} ({}): {e}", path.display()))?;
+        .with_context(|| format!("cannot start {label} ({})", path.display()))?;
     Ok(())
 }
 
-pub fn main(a: RunArgs) -> Result<(), String> {
+pub fn main(a: RunArgs) -> anyhow::Result<()> {
     let spec = load_spec(&a.s)?;
     if a.backend(&spec) == Backend::EthercatEmulated {
         crate::segment::require_root()?;
     } else if a.pcap.is_some() || !a.emulator_arg.is_empty() {
-        return Err("--pcap and --emulator-arg are for --backend ethercat-emulated".into());
+        bail!("--pcap and --emulator-arg are for --backend ethercat-emulated");
     }
     // The run's length and peak acceleration, exactly as the driver and generator will plan.
-    let sim = Simulation::new(&spec)?;
-    let (ticks, peak_accel) = (sim.ticks(), sim.peak_accel());
-    drop(sim);
+    let (ticks, peak_accel) = r4_stack::sim::plan_summary(&spec)?;
     r4_rt::signals::install()?;
 
-    let bus = Bus::open(&a.namespace, "r4-run").map_err(|e| e.to_string())?;
+    let bus = Bus::open(&a.namespace, "r4-run")?;
     let mut rec = Recorder::new(
         &bus,
         RunRecorder::new(
@@ -161,15 +160,15 @@ pub fn main(a: RunArgs) -> Result<(), String> {
     }
     stop_children(&mut daemons, segment.is_some(), watched.failure.take())?;
     if rec.gaps > 0 {
-        return Err(format!(
+        bail!(
             "the recorder lost {} State samples: the metrics would be wrong",
             rec.gaps
-        ));
+        );
     }
     let names: Vec<String> = spec.controllers.iter().map(|(n, _)| n.clone()).collect();
     let report = rec
         .finish(&spec.scenario.name, &names[0], peak_accel)
-        .ok_or("nothing recorded")?;
+        .context("nothing recorded")?;
     let st = rec.last_status.unwrap_or_default();
     check_run(&st, &spec, a.mode)?;
     let done = Done {
@@ -195,7 +194,7 @@ fn stop_children(
     daemons: &mut ChildGroup,
     emulated: bool,
     failure: Option<String>,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     // (a driver that ended early is the failure already)
     let driver_ended = daemons.first_ended().is_some_and(|(l, _)| l == "r4-driver");
     let mut failures: Vec<String> = match emulated {
@@ -213,10 +212,10 @@ fn stop_children(
         } else {
             format!("; also: {}", failures.join("; "))
         };
-        return Err(format!("{f}{others}"));
+        bail!("{f}{others}");
     }
     if !failures.is_empty() {
-        return Err(failures.join("; "));
+        bail!(failures.join("; "));
     }
     Ok(())
 }
@@ -226,7 +225,7 @@ fn start_segment(
     a: &RunArgs,
     spec: &r4_stack::sim::SimSpec,
     daemons: &mut ChildGroup,
-) -> Result<Option<EmulatedSegment>, String> {
+) -> anyhow::Result<Option<EmulatedSegment>> {
     if a.backend(spec) != Backend::EthercatEmulated {
         return Ok(None);
     }
@@ -250,7 +249,7 @@ fn start_stack(
     daemons: &mut ChildGroup,
     link: Option<&mut LoggerLink>,
     ethercat_interface: Option<String>,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let dir = bin_dir()?;
     let mut common = vec![
         "--namespace".to_string(),
@@ -268,7 +267,7 @@ fn start_stack(
         args.extend(LoggerLink::logger_args(file));
         spawn(daemons, &dir, "r4-logger", "r4-logger".into(), &args)?;
         if l.wait_for(Duration::from_secs(30), |_| true)?.is_none() {
-            return Err("the logger did not come up within 30 s".into());
+            bail!("the logger did not come up within 30 s");
         }
     }
     for (n, _) in &spec.controllers {
@@ -362,7 +361,7 @@ fn watch(
     ticks: u64,
     rec: &mut Recorder,
     daemons: &mut ChildGroup,
-) -> Result<Watched, String> {
+) -> anyhow::Result<Watched> {
     let t0 = Instant::now();
     let progress = std::io::stderr().is_terminal();
     let mut last_print = Instant::now();
@@ -423,7 +422,7 @@ fn check_progress(
     t0: Instant,
     rec: &mut Recorder,
     daemons: &mut ChildGroup,
-) -> Result<Option<Option<String>>, String> {
+) -> anyhow::Result<Option<Option<String>>> {
     if r4_rt::signals::stop_requested() {
         return Ok(Some(Some("interrupted".to_string())));
     }
@@ -465,7 +464,7 @@ struct Done {
     missing_references: u64,
 }
 
-fn print_json(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) -> Result<(), String> {
+fn print_json(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) -> anyhow::Result<()> {
     let (st, w) = (&d.st, &d.watched);
     let mut v = report_json(&d.report, spec);
     if let Some(o) = v.as_object_mut() {
@@ -502,7 +501,7 @@ fn print_json(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) -> Result<()
             );
         }
     }
-    println!("{}", serde_json::to_string(&v).map_err(|e| e.to_string())?);
+    println!("{}", serde_json::to_string(&v)?);
     Ok(())
 }
 
@@ -561,12 +560,11 @@ fn check_run(
     st: &r4_bus::DriverStatus,
     spec: &r4_stack::sim::SimSpec,
     mode: Mode,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     if st.fallback == r4_bus::fallback::FAULT {
-        return Err(
+        bail!(
             "the robot faulted during the run and the driver held it there (its warning above \
              says at which tick and why): the results are void"
-                .into(),
         );
     }
     let lost: Vec<String> = st.controllers[..st.n_controllers as usize]
@@ -575,10 +573,10 @@ fn check_run(
         .map(|c| c.name.to_string())
         .collect();
     if mode == Mode::Lockstep && !lost.is_empty() {
-        return Err(format!(
+        bail!(
             "the driver stopped waiting for {} (no command within robot.toml driver.lockstep_timeout_ms, or its process died): a lockstep run without every controller is not deterministic; see the warnings above",
             lost.join(", ")
-        ));
+        );
     }
     if let Some((tick, to, _)) = spec.swaps.last()
         && (st.last_swap_to.to_string() != *to || st.last_swap_tick != *tick)
@@ -591,9 +589,9 @@ fn check_run(
                 st.last_swap_to, st.last_swap_tick
             )
         };
-        return Err(format!(
+        bail!(
             "the swap to {to} at tick {tick} did not happen ({what}); the driver's warnings above say why"
-        ));
+        );
     }
     Ok(())
 }
@@ -613,7 +611,7 @@ fn controller_arg(a: &ScenarioArgs, name: &str) -> String {
     }
 }
 
-fn wait_for_nodes(bus: &Bus, names: &[String], timeout: Duration) -> Result<(), String> {
+fn wait_for_nodes(bus: &Bus, names: &[String], timeout: Duration) -> anyhow::Result<()> {
     let t0 = Instant::now();
     loop {
         let ready = names.iter().all(|n| {
@@ -628,9 +626,7 @@ fn wait_for_nodes(bus: &Bus, names: &[String], timeout: Duration) -> Result<(), 
             return Ok(());
         }
         if t0.elapsed() > timeout {
-            return Err(
-                "the controllers and the trajectory generator did not come up in time".into(),
-            );
+            bail!("the controllers and the trajectory generator did not come up in time");
         }
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -707,7 +703,9 @@ mod tests {
             fallback: r4_bus::fallback::FAULT,
             ..Default::default()
         };
-        let err = check_run(&st, &spec, Mode::Lockstep).unwrap_err();
+        let err = check_run(&st, &spec, Mode::Lockstep)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("faulted"), "{err}");
         assert!(check_run(&st, &spec, Mode::Realtime).is_err());
         st.fallback = r4_bus::fallback::NONE;

@@ -10,6 +10,7 @@ use std::process::Stdio;
 use std::sync::mpsc;
 use std::time::Duration;
 
+use anyhow::{Context, anyhow, bail};
 use r4_child::ChildGroup;
 use r4_wire::VirtualWire;
 
@@ -43,7 +44,7 @@ pub fn spawn_emulator(
     bin_dir: &Path,
     a: &SegmentArgs,
     group: &mut ChildGroup,
-) -> Result<(), String> {
+) -> anyhow::Result<()> {
     let path = bin_dir.join("r4-ecat-sim");
     let mut cmd = wire.command(&path);
     cmd.args([
@@ -69,10 +70,10 @@ pub fn spawn_emulator(
     cmd.stdin(Stdio::null()).stdout(Stdio::piped());
     let child = group
         .spawn("r4-ecat-sim", &mut cmd)
-        .map_err(|e| format!("cannot start r4-ecat-sim ({}): {e}", path.display()))?;
+        .with_context(|| format!("cannot start r4-ecat-sim ({})", path.display()))?;
     let out = child
         .take_stdout()
-        .ok_or("r4-ecat-sim has no standard output")?;
+        .context("r4-ecat-sim has no standard output")?;
     let (ready_tx, ready) = mpsc::channel();
     std::thread::spawn(move || {
         // The first line says it serves; the rest (none expected) goes to our stderr.
@@ -85,7 +86,7 @@ pub fn spawn_emulator(
         }
     });
     ready.recv_timeout(READY_TIMEOUT).map_err(|_| {
-        format!(
+        anyhow!(
             "r4-ecat-sim did not come up on {} within {} s (its error is above)",
             wire.sim_interface(),
             READY_TIMEOUT.as_secs()
@@ -94,14 +95,13 @@ pub fn spawn_emulator(
 }
 
 /// Refuses without root, saying why.
-pub fn require_root() -> Result<(), String> {
+pub fn require_root() -> anyhow::Result<()> {
     // SAFETY: geteuid has no preconditions.
     if unsafe { libc::geteuid() } != 0 {
-        return Err(
+        bail!(
             "the emulated EtherCAT segment needs root: it creates a network namespace \
                     and a veth pair (CAP_NET_ADMIN) and the master opens a raw socket on it \
                     (CAP_NET_RAW); run it with sudo, or use --backend sim"
-                .into(),
         );
     }
     Ok(())
@@ -113,9 +113,9 @@ impl EmulatedSegment {
         bin_dir: &Path,
         a: &SegmentArgs,
         group: &mut ChildGroup,
-    ) -> Result<EmulatedSegment, String> {
+    ) -> anyhow::Result<EmulatedSegment> {
         require_root()?;
-        let wire = VirtualWire::create(&VirtualWire::unique_tag()).map_err(|e| e.to_string())?;
+        let wire = VirtualWire::create(&VirtualWire::unique_tag())?;
         spawn_emulator(&wire, bin_dir, a, group)?;
         Ok(EmulatedSegment { wire })
     }

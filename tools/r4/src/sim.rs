@@ -1,5 +1,6 @@
 //! `r4 sim`: one scenario, computed in this process.
 
+use anyhow::bail;
 use clap::Args;
 use r4_config::{ConfigSource, DEFAULT_CONTROLLER, DEFAULT_SCENARIO};
 use r4_metrics::Report;
@@ -40,23 +41,19 @@ pub struct SimArgs {
 }
 
 /// Loads everything a scenario run needs: the spec and the controller instance names.
-pub fn load_spec(a: &ScenarioArgs) -> Result<SimSpec, String> {
-    let src = ConfigSource::open(a.config.config_dir.clone()).map_err(|e| e.to_string())?;
-    let robot = src.robot().map_err(|e| e.to_string())?;
-    let scenario = src
-        .scenario(&a.scenario, &robot)
-        .map_err(|e| e.to_string())?;
+pub fn load_spec(a: &ScenarioArgs) -> anyhow::Result<SimSpec> {
+    let src = ConfigSource::open(a.config.config_dir.clone())?;
+    let robot = src.robot()?;
+    let scenario = src.scenario(&a.scenario, &robot)?;
     if a.cycles == Some(0) {
-        return Err("--cycles must be at least 1 for a run that ends".into());
+        bail!("--cycles must be at least 1 for a run that ends");
     }
-    let mut controllers = vec![src.controller(&a.controller).map_err(|e| e.to_string())?];
+    let mut controllers = vec![src.controller(&a.controller)?];
     let mut swaps = Vec::new();
     if let (Some(to), Some(tick)) = (&a.swap_to, a.swap_at_tick) {
-        let c = src.controller(to).map_err(|e| e.to_string())?;
+        let c = src.controller(to)?;
         if c.0 == controllers[0].0 {
-            return Err(format!(
-                "--swap-to {to} names the controller that is already active"
-            ));
+            bail!("--swap-to {to} names the controller that is already active");
         }
         swaps.push((tick, c.0.clone(), a.blend_ticks));
         controllers.push(c);
@@ -65,7 +62,7 @@ pub fn load_spec(a: &ScenarioArgs) -> Result<SimSpec, String> {
         if let Some(to) = &e.swap_to
             && !controllers.iter().any(|(n, _)| n == to)
         {
-            controllers.push(src.controller(to).map_err(|e| e.to_string())?);
+            controllers.push(src.controller(to)?);
         }
     }
     Ok(SimSpec {
@@ -77,13 +74,13 @@ pub fn load_spec(a: &ScenarioArgs) -> Result<SimSpec, String> {
     })
 }
 
-pub fn main(a: SimArgs) -> Result<(), String> {
+pub fn main(a: SimArgs) -> anyhow::Result<()> {
     let spec = load_spec(&a.s)?;
     let out = run(&spec)?;
     if a.s.json {
         println!(
             "{}",
-            serde_json::to_string(&report_json(&out.report, &spec)).map_err(|e| e.to_string())?
+            serde_json::to_string(&report_json(&out.report, &spec))?
         );
     } else {
         print_table(&out.report, &spec);

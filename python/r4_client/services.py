@@ -1,0 +1,191 @@
+"""Service names, quality of service and node roles, mirrored from
+``shared/r4-bus/src/services.rs`` (the reasons for each number are written there).
+
+Every service of a stack is ``{namespace}/{suffix}``. iceoryx2 refuses to open a service whose
+settings differ from the ones it was created with, and a Python controller may be the first
+process of a stack, so :mod:`r4_client.bus` opens every service with ``open_or_create`` and
+exactly these settings, as ``Bus::pubsub`` and ``Bus::event`` do in Rust.
+"""
+
+import re
+from dataclasses import dataclass
+from typing import Dict, Optional, Type
+
+from . import samples
+
+#: The namespace used when none is configured.
+DEFAULT_NAMESPACE = "r4"
+#: Longest namespace, bytes.
+MAX_NAMESPACE_LEN = 32
+#: Longest role of a node within its namespace, bytes.
+MAX_ROLE_LEN = 64
+#: Samples a subscriber may hold at once (r4 copies each sample out at once).
+SUBSCRIBER_MAX_BORROWED = 2
+#: Samples a publisher may loan at once.
+PUBLISHER_MAX_LOANED = 1
+#: Every publish-subscribe service of r4 drops a full queue's oldest sample.
+SAFE_OVERFLOW = True
+#: 1.6 s at 10 kHz: the depth of the readers that want every tick (Reference).
+DEEP_BUFFER = 16_384
+#: Deepest queue on the topics of the 10 kHz path (State, Command, Truth): 12.8 ms.
+SHALLOW_BUFFER = 128
+
+
+@dataclass(frozen=True)
+class Qos:
+    """Quality of service of one publish-subscribe service."""
+
+    history_size: int
+    subscriber_max_buffer_size: int
+    max_publishers: int
+    max_subscribers: int
+    max_nodes: int
+
+
+@dataclass(frozen=True)
+class EventQos:
+    """Quality of service of one event service."""
+
+    max_notifiers: int
+    max_listeners: int
+    max_nodes: int
+
+
+@dataclass(frozen=True)
+class Event:
+    """A wake-up event: a notifier pokes every listener after publishing."""
+
+    suffix: str
+    qos: EventQos
+
+
+#: The driver published State(k).
+STATE_READY = Event("state_ready", EventQos(2, 16, 20))
+#: A controller published Command(k).
+COMMAND_READY = Event("command_ready", EventQos(16, 8, 26))
+#: The trajectory generator published references.
+REFERENCE_READY = Event("reference_ready", EventQos(2, 16, 20))
+
+#: Every event service, by suffix.
+EVENTS: Dict[str, Event] = {e.suffix: e for e in (STATE_READY, COMMAND_READY, REFERENCE_READY)}
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A sample type and its service (Rust ``impl Topic for T``)."""
+
+    type: Type[samples._Sample]
+    suffix: str
+    qos: Qos
+    ready: Optional[Event]
+
+
+#: Every topic of the stack, by the sample type's name.
+TOPICS: Dict[str, Topic] = {
+    t.type.__name__: t
+    for t in (
+        Topic(samples.State, "state", Qos(1, SHALLOW_BUFFER, 1, 16, 20), STATE_READY),
+        Topic(
+            samples.Reference,
+            "reference",
+            Qos(4096, DEEP_BUFFER, 2, 16, 20),
+            REFERENCE_READY,
+        ),
+        Topic(samples.Command, "command", Qos(0, SHALLOW_BUFFER, 16, 8, 26), COMMAND_READY),
+        Topic(samples.Truth, "truth", Qos(0, SHALLOW_BUFFER, 1, 4, 8), None),
+        Topic(
+            samples.TickLog,
+            "tick_log",
+            Qos(0, DEEP_BUFFER // samples.TICKS_PER_LOG, 1, 4, 8),
+            None,
+        ),
+        Topic(samples.DriverStatus, "driver_status", Qos(1, 32, 1, 16, 20), None),
+        Topic(samples.LoggerStatus, "logger_status", Qos(1, 64, 2, 8, 12), None),
+        Topic(samples.ParamEvent, "events", Qos(16, 256, 16, 8, 26), None),
+    )
+}
+
+
+def topic(sample_type: Type[samples._Sample]) -> Topic:
+    """The topic of a sample type; KeyError for a type that has no service of its own."""
+    return TOPICS[sample_type.__name__]
+
+
+class role:
+    """Roles of the stack's nodes within a namespace (Rust ``r4_bus::services::role``)."""
+
+    DRIVER = "driver"
+    DRIVER_WATCH = "driver-watch"
+    DRIVER_CONTROL = "driver-control"
+    TRAJGEN = "trajgen"
+    LOGGER = "logger"
+    CONTROLLER_PREFIX = "controller/"
+
+    @staticmethod
+    def controller(name: str) -> str:
+        """The role of controller instance ``name``: ``controller/{name}``."""
+        return f"{role.CONTROLLER_PREFIX}{name}"
+
+
+#: The role claim (Rust ``Bus::claim_role``): an event service that admits one notifier.
+CLAIM_QOS = EventQos(max_notifiers=1, max_listeners=1, max_nodes=4)
+
+#: The spellings ``r4 schema --json`` lists under "roles".
+ROLES: Dict[str, object] = {
+    "node": "{namespace}/{role}",
+    "claim_service": "{namespace}/claim/{role}",
+    "claim": {
+        "max_notifiers": CLAIM_QOS.max_notifiers,
+        "max_listeners": CLAIM_QOS.max_listeners,
+        "max_nodes": CLAIM_QOS.max_nodes,
+    },
+    "driver": role.DRIVER,
+    "trajgen": role.TRAJGEN,
+    "logger": role.LOGGER,
+    "controller": role.controller("{name}"),
+}
+
+_NAMESPACE = re.compile(r"[A-Za-z0-9_-]+")
+_ROLE = re.compile(r"[A-Za-z0-9_./-]+")
+
+
+def validate_namespace(namespace: str) -> str:
+    """Returns ``namespace`` if it is 1 to 32 bytes of ``[A-Za-z0-9_-]``; ValueError otherwise
+    (the rules of Rust ``Namespace::new``)."""
+    if not namespace:
+        raise ValueError("the namespace is empty")
+    if len(namespace.encode()) > MAX_NAMESPACE_LEN:
+        raise ValueError(f"the namespace {namespace!r} is longer than 32 bytes")
+    if not _NAMESPACE.fullmatch(namespace):
+        raise ValueError(
+            f"the namespace {namespace!r} is not valid: "
+            "only letters, digits, '_' and '-' are allowed"
+        )
+    return namespace
+
+
+def validate_role(r: str) -> str:
+    """Returns role ``r`` if it is 1 to 64 bytes of ``[A-Za-z0-9_./-]`` not starting with '/'."""
+    if not r or len(r.encode()) > MAX_ROLE_LEN or r.startswith("/"):
+        raise ValueError(f"the node name {r!r} is not valid: 1 to 64 bytes, not starting with '/'")
+    if not _ROLE.fullmatch(r):
+        raise ValueError(
+            f"the node name {r!r} is not valid: "
+            "only letters, digits, '_', '-', '.' and '/' are allowed"
+        )
+    return r
+
+
+def service_name(namespace: str, suffix: str) -> str:
+    """``{namespace}/{suffix}``."""
+    return f"{namespace}/{suffix}"
+
+
+def node_name(namespace: str, r: str) -> str:
+    """The iceoryx2 node name of a process in role ``r``: ``{namespace}/{role}``."""
+    return f"{namespace}/{r}"
+
+
+def claim_service(namespace: str, r: str) -> str:
+    """The event service whose single notifier is the claim on role ``r``."""
+    return f"{namespace}/claim/{r}"

@@ -1,0 +1,402 @@
+//! `r4 foxglove`: a running stack in Foxglove, live, over Foxglove's WebSocket protocol (served
+//! by the `foxglove` crate).
+//!
+//! It attaches as the logger does, without touching the driver's 10 kHz topics: State, Truth
+//! and the Commands come from the driver's tick log, the references from the generator's topic,
+//! and the statuses and gain changes from theirs. Channels carry the MCAP log's schemas
+//! (`ros2msg`, CDR bytes = the samples' own bytes), so a layout made for a log works live too;
+//! the per-tick topics are decimated to `--rate-hz`. Every controller's gains are parameters
+//! `NAME.KEY`, read and changed through the controllers' parameter services as `r4 param`
+//! does; `/r4/swap` and `/r4/status` are services. `--read-only` turns parameters and services
+//! off.
+//!
+//! Two threads own the bus (iceoryx2 ports stay on the thread that made them): the data thread
+//! forwards samples to the channels, the operations thread answers parameter and service
+//! requests, which the server's own threads hand to it through a channel.
+
+use std::sync::Arc;
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::time::Duration;
+
+use anyhow::{Context, anyhow, bail};
+use clap::Args;
+use foxglove::websocket::service::{Service, ServiceSchema};
+use foxglove::websocket::{
+    AnyClient, GetParametersResponder, Parameter, ParameterHandler, ParameterValue,
+    SetParametersResponder,
+};
+use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use r4_bus::{
+    Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, Request, Subscriber, TickLog,
+};
+use r4_log::format::{self, Sample};
+
+use crate::param::Params;
+
+#[derive(Args)]
+pub struct FoxgloveArgs {
+    #[arg(long, env = "R4_NAMESPACE", default_value = "r4")]
+    namespace: String,
+    /// Where to serve the WebSocket protocol, HOST:PORT (Foxglove's default connection is
+    /// ws://localhost:8765).
+    #[arg(long, env = "R4_FOXGLOVE_BIND", default_value = "127.0.0.1:8765")]
+    bind: String,
+    /// Messages per second on each per-tick topic (state, reference, command): every k-th tick
+    /// of the driver's rate; 10000 sends every tick at 10 kHz. Statuses and events are all sent.
+    #[arg(long, default_value_t = 100.0)]
+    rate_hz: f64,
+    /// Channels only: no parameters, no services.
+    #[arg(long)]
+    read_only: bool,
+}
+
+/// Who a change from Foxglove is recorded as made by.
+const ORIGIN: &str = "foxglove";
+/// A swap waits this long for the driver's switch.
+const SWAP_TIMEOUT: Duration = Duration::from_secs(5);
+/// A service call waits this long for the operations thread.
+const OPS_TIMEOUT: Duration = Duration::from_secs(15);
+
+/// Where a service call's answer (JSON, or the reason of its failure) goes.
+type Reply = Sender<anyhow::Result<Vec<u8>>>;
+
+/// What the server's threads ask the operations thread.
+enum Ask {
+    Get(Vec<String>, GetParametersResponder),
+    Set(Vec<Parameter>, AnyClient, SetParametersResponder),
+    Swap(Vec<u8>, Reply),
+    Status(Reply),
+}
+
+/// The parameter handler: hands every request to the operations thread.
+struct Gains(std::sync::Mutex<Sender<Ask>>);
+
+impl Gains {
+    fn send(&self, a: Ask) {
+        if let Ok(tx) = self.0.lock() {
+            // the operations thread is gone only when the command is ending
+            let _ = tx.send(a);
+        }
+    }
+}
+
+impl ParameterHandler for Gains {
+    fn get(
+        &self,
+        _client: AnyClient,
+        names: Vec<String>,
+        _request_id: Option<String>,
+        responder: GetParametersResponder,
+    ) {
+        self.send(Ask::Get(names, responder));
+    }
+
+    fn set(
+        &self,
+        client: AnyClient,
+        parameters: Vec<Parameter>,
+        _request_id: Option<String>,
+        responder: SetParametersResponder,
+    ) {
+        self.send(Ask::Set(parameters, client, responder));
+    }
+}
+
+pub fn main(a: FoxgloveArgs) -> anyhow::Result<()> {
+    if !(a.rate_hz > 0.0 && a.rate_hz <= 10_000.0) {
+        bail!(
+            "--rate-hz {} is out of range: (0, 10000] messages per second",
+            a.rate_hz
+        );
+    }
+    let (host, port) = a
+        .bind
+        .rsplit_once(':')
+        .and_then(|(h, p)| Some((h.trim_matches(['[', ']']), p.parse::<u16>().ok()?)))
+        .with_context(|| format!("--bind {}: expected HOST:PORT, e.g. 127.0.0.1:8765", a.bind))?;
+    r4_rt::signals::install().context("cannot install signal handlers")?;
+    crate::ops::act_as_stack_owner()?;
+    let (tx, rx) = mpsc::channel();
+    let mut server = WebSocketServer::new().name("r4").bind(host, port);
+    if !a.read_only {
+        server = server
+            .parameter_handler(Arc::new(Gains(std::sync::Mutex::new(tx.clone()))))
+            .services(services(&tx));
+    }
+    let handle = server
+        .start_blocking()
+        .with_context(|| format!("cannot serve the Foxglove protocol on {}", a.bind))?;
+    let handle = Arc::new(handle);
+    eprintln!(
+        "r4 foxglove: namespace {} on ws://{host}:{}{} (open it in Foxglove: Open connection → Foxglove WebSocket)",
+        a.namespace,
+        handle.port(),
+        if a.read_only { ", read-only" } else { "" }
+    );
+    let ops = {
+        let (ns, handle) = (a.namespace.clone(), handle.clone());
+        std::thread::Builder::new()
+            .name("r4-foxglove-ops".into())
+            .spawn(move || operations(&ns, rx, &handle))
+            .context("cannot start the operations thread")?
+    };
+    drop(tx);
+    let result = forward(&a, &handle);
+    let _ = ops.join();
+    if let Ok(h) = Arc::try_unwrap(handle) {
+        h.stop().wait_blocking();
+    }
+    result
+}
+
+/// `/r4/swap` and `/r4/status`, JSON in and out.
+fn services(tx: &Sender<Ask>) -> Vec<Service> {
+    let json_schema =
+        |name: &str, body: &str| Schema::new(name, "jsonschema", body.as_bytes().to_vec());
+    let swap_schema = ServiceSchema::new("r4.Swap")
+        .with_request(
+            "json",
+            json_schema(
+                "r4.SwapRequest",
+                r#"{"type":"object","properties":{"name":{"type":"string"},"blend_ticks":{"type":"integer","minimum":0}},"required":["name"]}"#,
+            ),
+        )
+        .with_response("json", json_schema("r4.SwapResponse", r#"{"type":"object"}"#));
+    let status_schema = ServiceSchema::new("r4.Status")
+        .with_request(
+            "json",
+            json_schema("r4.StatusRequest", r#"{"type":"object"}"#),
+        )
+        .with_response(
+            "json",
+            json_schema("r4.StatusResponse", r#"{"type":"object"}"#),
+        );
+    let call = |tx: Sender<Ask>, make: fn(Vec<u8>, Reply) -> Ask| {
+        let tx = std::sync::Mutex::new(tx);
+        move |req: foxglove::websocket::service::Request| {
+            let ask = || -> anyhow::Result<Vec<u8>> {
+                let (reply, answer) = mpsc::channel();
+                tx.lock()
+                    .map_err(|_| anyhow!("r4 foxglove is stopping"))?
+                    .send(make(req.payload().to_vec(), reply))
+                    .map_err(|_| anyhow!("r4 foxglove is stopping"))?;
+                answer
+                    .recv_timeout(OPS_TIMEOUT)
+                    .map_err(|_| anyhow!("no answer from the stack within 15 s"))?
+            };
+            // Foxglove shows the error's text: the whole sentence, with its causes.
+            ask().map_err(|e| crate::sentence(&e))
+        }
+    };
+    vec![
+        Service::builder("/r4/swap", swap_schema).blocking_handler_fn(call(tx.clone(), Ask::Swap)),
+        Service::builder("/r4/status", status_schema)
+            .blocking_handler_fn(call(tx.clone(), |_, reply| Ask::Status(reply))),
+    ]
+}
+
+/// The operations thread: parameters and services, until the command ends.
+fn operations(namespace: &str, rx: Receiver<Ask>, server: &foxglove::WebSocketServerHandle) {
+    let opened =
+        Params::open(namespace, ORIGIN).and_then(|p| Ok((p, crate::ops::client(namespace)?)));
+    let (mut params, (_bus, mut control)) = match opened {
+        Ok(x) => x,
+        Err(e) => {
+            eprintln!(
+                "r4 foxglove: parameters and services are off: {}",
+                crate::sentence(&e)
+            );
+            return;
+        }
+    };
+    while !r4_rt::signals::stop_requested() {
+        let Ok(ask) = rx.recv_timeout(Duration::from_millis(100)) else {
+            continue;
+        };
+        match ask {
+            Ask::Get(names, responder) => responder.respond(get(&mut params, &names)),
+            Ask::Set(wanted, client, responder) => {
+                let applied = set(&mut params, &wanted, &client);
+                server.publish_parameter_values(applied.clone());
+                responder.respond(applied);
+            }
+            Ask::Swap(body, reply) => {
+                let _ = reply.send(swap(&mut control, &body));
+            }
+            Ask::Status(reply) => {
+                let r = crate::ops::ask(&mut control, Request::Status)
+                    .map(|r| crate::ops::status_json(&r.status).to_string().into_bytes());
+                let _ = reply.send(r);
+            }
+        }
+    }
+}
+
+/// Every gain of every running controller (or those named) as `NAME.KEY` parameters.
+fn get(params: &mut Params, names: &[String]) -> Vec<Parameter> {
+    let mut controllers = params.controllers().unwrap_or_default();
+    if !names.is_empty() {
+        controllers.retain(|c| {
+            names
+                .iter()
+                .any(|n| n.split_once('.').is_some_and(|(a, _)| a == c))
+        });
+    }
+    let mut out = Vec::new();
+    for c in controllers {
+        // a controller that serves no gains (an external program) simply has none
+        for g in params.list(&c).unwrap_or_default() {
+            let name = format!("{c}.{}", g.key);
+            if names.is_empty() || names.contains(&name) {
+                out.push(Parameter::float64(name, g.value));
+            }
+        }
+    }
+    out
+}
+
+/// Sets each parameter through its controller; a refusal goes to the client as an error
+/// status and leaves the value as it was. Returns the values now in force.
+fn set(params: &mut Params, wanted: &[Parameter], client: &AnyClient) -> Vec<Parameter> {
+    let mut out = Vec::new();
+    for p in wanted {
+        let Some((controller, key)) = p.name.split_once('.') else {
+            client.send_error(format!("{}: a gain is NAME.KEY, e.g. adaptive.kp", p.name));
+            continue;
+        };
+        let value = match p.value {
+            Some(ParameterValue::Float64(v)) => v,
+            Some(ParameterValue::Integer(v)) => v as f64,
+            _ => {
+                client.send_error(format!("{}: a gain is a number", p.name));
+                continue;
+            }
+        };
+        if let Err(e) = params.set(controller, key, value, 0) {
+            client.send_error(crate::sentence(&e));
+        }
+        if let Ok(g) = params.get(controller, key) {
+            out.push(Parameter::float64(p.name.clone(), g.value));
+        }
+    }
+    out
+}
+
+/// `/r4/swap`: `{"name": "feedforward", "blend_ticks": 200}` → the switch, as `r4 swap --json`.
+fn swap(control: &mut r4_bus::ControlClient, body: &[u8]) -> anyhow::Result<Vec<u8>> {
+    let req: serde_json::Value = serde_json::from_slice(body).context("the request is not JSON")?;
+    let name = req["name"]
+        .as_str()
+        .context("the request names no controller: {\"name\": \"feedforward\"}")?;
+    let to = Name::new(name).with_context(|| format!("`{name}` is not a valid controller name"))?;
+    let blend = req["blend_ticks"].as_u64();
+    let done = crate::ops::swap_and_wait(control, to, blend, SWAP_TIMEOUT)?;
+    Ok(done.json().to_string().into_bytes())
+}
+
+/// The channels, one per topic, with the MCAP log's topic names and schemas.
+struct Channels {
+    state: Arc<RawChannel>,
+    reference: Arc<RawChannel>,
+    command: Arc<RawChannel>,
+    driver_status: Arc<RawChannel>,
+    logger_status: Arc<RawChannel>,
+    events: Arc<RawChannel>,
+}
+
+fn channel<T: Sample>(namespace: &str) -> anyhow::Result<Arc<RawChannel>> {
+    let def = T::def();
+    ChannelBuilder::new(format::topic::<T>(namespace))
+        .message_encoding(format::MESSAGE_ENCODING)
+        .schema(Schema::new(
+            format::schema_name(&def),
+            format::SCHEMA_ENCODING,
+            format::schema_text(&def).into_bytes(),
+        ))
+        .build_raw()
+        .with_context(|| format!("cannot make the channel of {}", def.name))
+}
+
+/// Sends `s` on `ch` with its tick's time as the log time (as the MCAP log does).
+fn send<T: Sample>(ch: &RawChannel, s: &T, t: f64, buf: &mut Vec<u8>) {
+    buf.clear();
+    format::encode(s, buf);
+    let log_time = Some((t * 1e9).round().max(0.0) as u64);
+    ch.log_with_meta(buf, PartialMetadata { log_time });
+}
+
+struct Subs {
+    log: Subscriber<TickLog>,
+    reference: Subscriber<Reference>,
+    status: Subscriber<DriverStatus>,
+    logger: Subscriber<LoggerStatus>,
+    events: Subscriber<ParamEvent>,
+}
+
+/// The data thread (this one): every millisecond, what came on the bus goes to the channels,
+/// the per-tick topics decimated.
+fn forward(a: &FoxgloveArgs, server: &foxglove::WebSocketServerHandle) -> anyhow::Result<()> {
+    let ns = a.namespace.as_str();
+    let bus = Bus::open(ns, &format!("tool-foxglove-{}", std::process::id()))?;
+    let mut subs = Subs {
+        log: bus.subscriber::<TickLog>(r4_bus::services::DEEP_BUFFER / r4_bus::TICKS_PER_LOG)?,
+        reference: bus.subscriber::<Reference>(r4_bus::services::DEEP_BUFFER)?,
+        status: bus.subscriber::<DriverStatus>(32)?,
+        logger: bus.subscriber::<LoggerStatus>(64)?,
+        events: bus.subscriber::<ParamEvent>(256)?,
+    };
+    let ch = Channels {
+        state: channel::<r4_bus::State>(ns)?,
+        reference: channel::<Reference>(ns)?,
+        command: channel::<r4_bus::Command>(ns)?,
+        driver_status: channel::<DriverStatus>(ns)?,
+        logger_status: channel::<LoggerStatus>(ns)?,
+        events: channel::<ParamEvent>(ns)?,
+    };
+    // every k-th tick of the driver's rate 1/Δt, Δt = t_k / k as its States say
+    let mut every = 0;
+    let mut buf = Vec::with_capacity(64 * 1024);
+    while !r4_rt::signals::stop_requested() {
+        subs.log.drain(|b| {
+            if every == 0
+                && let Some(s) = b.records().iter().map(|r| r.state).find(|s| s.tick > 0)
+            {
+                let hz = s.tick as f64 / s.t;
+                every = (hz / a.rate_hz).round().max(1.0) as u64;
+            }
+            for r in b
+                .records()
+                .iter()
+                .filter(|r| r.state.tick % every.max(1) == 0)
+            {
+                send(&ch.state, &r.state, r.state.t, &mut buf);
+            }
+            for c in b.commands().iter().filter(|c| c.tick % every.max(1) == 0) {
+                send(&ch.command, c, c.t, &mut buf);
+            }
+        })?;
+        subs.reference.drain(|r| {
+            if every > 0 && r.tick % every == 0 {
+                send(&ch.reference, r, r.t, &mut buf);
+            }
+        })?;
+        subs.status
+            .drain(|s| send(&ch.driver_status, s, s.t, &mut buf))?;
+        subs.logger
+            .drain(|s| send(&ch.logger_status, s, s.t, &mut buf))?;
+        let mut changed = Vec::new();
+        subs.events.drain(|ev| {
+            send(&ch.events, ev, ev.t, &mut buf);
+            changed.push(Parameter::float64(
+                format!("{}.{}", ev.controller, ev.key),
+                ev.new,
+            ));
+        })?;
+        if !changed.is_empty() && !a.read_only {
+            // parameter subscribers see changes made elsewhere (r4 param, a scenario)
+            server.publish_parameter_values(changed);
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    Ok(())
+}
