@@ -5,7 +5,7 @@ Modules: :mod:`~r4_client.samples` (the bus's sample layouts), :mod:`~r4_client.
 (service names and QoS), :mod:`~r4_client.bus` (the iceoryx2 layer),
 :mod:`~r4_client.controller` (the host loop), :mod:`~r4_client.env` (the contract with
 ``r4-controller``), :mod:`~r4_client.model` (J_m and H), :mod:`~r4_client.systemd`
-(READY=1, STOPPING=1), :mod:`~r4_client.schema_check` (the mirrors against
+(READY=1, STOPPING=1), :mod:`~r4_client.params` (live gains), :mod:`~r4_client.schema_check` (the mirrors against
 ``r4 schema --json``) and the example law :mod:`r4_client.examples.pd`.
 """
 
@@ -18,6 +18,7 @@ from .controller import (
     Tick,
 )
 from .env import ControllerEnv, EnvError, from_environment
+from .params import Gain, GainError, Gains
 
 __version__ = "0.1.0"
 
@@ -28,6 +29,9 @@ __all__ = [
     "ControllerEnv",
     "ControllerError",
     "EnvError",
+    "Gain",
+    "GainError",
+    "Gains",
     "ReferenceWindow",
     "RoleTaken",
     "Tick",

@@ -247,6 +247,39 @@ class Waiter:
                 raise BusError(f"cannot wait on {self._service}: {_cause(e)}") from e
 
 
+class Server:
+    """The serving side of a request-response service: takes requests without blocking and
+    answers each, at once or later (a request may be kept until its answer is known)."""
+
+    def __init__(self, port, request_type, service: str):
+        self._port = port
+        self._type = request_type
+        self._size = ctypes.sizeof(request_type)
+        self.service = service
+
+    def receive(self):
+        """(request copy, active request to answer) of the oldest waiting request, or None."""
+        try:
+            active = self._port.receive()
+        except Exception as e:
+            raise BusError(f"cannot receive on {self.service}: {_cause(e)}") from e
+        if active is None:
+            return None
+        req = self._type()
+        ctypes.memmove(ctypes.addressof(req), active.payload_ptr, self._size)
+        return req, active
+
+    def answer(self, active, response: _Sample) -> None:
+        """Sends ``response`` to the client of ``active`` and lets the request go. A client
+        that gave up (timed out) is gone: its answer is lost, not an error."""
+        try:
+            active.loan_uninit().write_payload(response).send()
+        except Exception:
+            pass
+        finally:
+            active.delete()
+
+
 class Bus:
     """One process's connection to the bus of one namespace.
 
@@ -324,6 +357,31 @@ class Bus:
         except Exception as e:
             raise BusError(f"cannot open {name}: {_cause(e)}") from e
         return name, factory
+
+    def param_server(self, name: str) -> Server:
+        """Controller ``name``'s side of ``{namespace}/params/{name}`` (as Rust
+        ``Bus::param_server``); one per instance."""
+        from .samples import ParamRequest, ParamResponse
+
+        sname, sn = self._service_name(services.param_suffix(name))
+        q = services.PARAMS_QOS
+        try:
+            factory = (
+                self._node.service_builder(sn)
+                .request_response(ParamRequest, ParamResponse)
+                .max_servers(q.max_servers)
+                .max_clients(q.max_clients)
+                .max_nodes(q.max_nodes)
+                .max_active_requests_per_client(q.max_active_requests_per_client)
+                .max_response_buffer_size(q.max_response_buffer_size)
+                .enable_safe_overflow_for_requests(q.safe_overflow)
+                .enable_safe_overflow_for_responses(q.safe_overflow)
+                .open_or_create()
+            )
+            port = factory.server_builder().create()
+        except Exception as e:
+            raise BusError(f"cannot serve {sname}: {_cause(e)}") from e
+        return Server(port, ParamRequest, sname)
 
     def publisher(self, sample_type: Type[T]) -> Publisher:
         """Publisher of ``sample_type`` on its topic."""

@@ -36,6 +36,7 @@ import numpy as np
 from . import services, systemd
 from .bus import Bus, BusError
 from .env import ControllerEnv, from_environment
+from .params import Gain, Gains
 from .samples import (
     MAX_ESTIMATES,
     N_JOINTS,
@@ -406,6 +407,8 @@ class Controller:
         self.held_ticks = 0
         #: What the loop measured: ticks, rate, compute times.
         self.stats = LoopStats()
+        #: The program's live gains, once :meth:`serve_gains` was called.
+        self.gains: Optional[Gains] = None
         # Under systemd (r4-controller@NAME.service is Type=notify): the instance is up.
         systemd.notify("READY=1")
 
@@ -427,6 +430,18 @@ class Controller:
             env.namespace,
         )
         return c
+
+    def serve_gains(self, table: Sequence[Gain], defaults: Sequence[float]) -> Gains:
+        """Serves the program's own live gains: ``table`` declares them (key, unit, default
+        bounds of a change), ``defaults`` are their values where the controller file's
+        ``[params]`` does not give them; its ``[tunable]`` overrides the bounds. ``r4 param``
+        and ``r4 foxglove`` then see and change them as a built-in law's, at tick boundaries;
+        read them from the returned :class:`~r4_client.params.Gains` (``gains["kp"]``) at
+        each tick. GainError names a key that does not fit."""
+        g = Gains(table, defaults, self.env.params, self.env.tunable, self.name)
+        g.serve(self.bus)
+        self.gains = g
+        return g
 
     @property
     def stop_requested(self) -> bool:
@@ -450,6 +465,9 @@ class Controller:
                     yield tick
                 if batch:
                     self._after_batch(tick)
+                if self.gains is not None:
+                    # between two batches: changes go out, requests come in
+                    self.gains.between_ticks()
         finally:
             if self._stop.requested:
                 systemd.notify("STOPPING=1")
@@ -468,6 +486,9 @@ class Controller:
         """Follows the driver, finds Reference(k) (waiting for it in lockstep) and the role."""
         new_run = self._follow_driver(state)
         k = state.tick
+        if self.gains is not None:
+            # gain changes start at a tick boundary, before the law sees State(k)
+            self.gains.advance(k, state.t)
         self._refs.subscriber.drain(self.window.insert)
         if state.driver_flags & driver_flags.LOCKSTEP and self.window.get(k) is None:
             self._wait_for_reference(k)
@@ -627,6 +648,7 @@ __all__ = [
     "CommandRefused",
     "Controller",
     "ControllerError",
+    "Gain",
     "LoopStats",
     "ReferenceWindow",
     "Tick",

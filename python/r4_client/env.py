@@ -13,6 +13,8 @@ holds for a controller written in Rust):
 ``R4_ROBOT_JSON``             ``{"geometry": {"r_b", "r_tp", "l", "forearm"}, "m_tot",
                               "i_tot", "torque_nm", "dt_s"}``: the design model
 ``R4_PARAMS_JSON``            the ``[params]`` table of the controller file, as an object
+``R4_TUNABLE_JSON``           its ``[tunable]`` table, ``{"kp": [min, max]}``: bounds of
+                              live changes of the program's gains (optional)
 ============================  ============================================================
 
 ``--namespace`` and ``--name`` on the command line override the first two.
@@ -34,6 +36,7 @@ ENV_POLL_US = "R4_POLL_US"
 ENV_LOCKSTEP_TIMEOUT_MS = "R4_LOCKSTEP_TIMEOUT_MS"
 ENV_ROBOT_JSON = "R4_ROBOT_JSON"
 ENV_PARAMS_JSON = "R4_PARAMS_JSON"
+ENV_TUNABLE_JSON = "R4_TUNABLE_JSON"
 
 #: The variables a controller cannot run without (R4_NAMESPACE defaults to "r4").
 REQUIRED = (
@@ -82,6 +85,8 @@ class ControllerEnv:
     lockstep_timeout_ms: float
     robot: RobotParams
     params: Dict[str, Any] = field(default_factory=dict)
+    #: ``[tunable]``: bounds of live changes by key, ``(min, max)``.
+    tunable: Dict[str, Tuple[float, float]] = field(default_factory=dict)
     #: Command-line arguments not taken by r4_client, for the law's own use.
     rest: Tuple[str, ...] = ()
 
@@ -116,6 +121,23 @@ def _json_object(text: str, var: str) -> Dict[str, Any]:
     if not isinstance(v, dict):
         raise EnvError(f"{var} must be a JSON object, not {type(v).__name__}")
     return v
+
+
+def tunable_from_json(text: str) -> Dict[str, Tuple[float, float]]:
+    """Parses ``R4_TUNABLE_JSON``: each key's ``[min, max]``, finite and in order."""
+    out = {}
+    for k, v in _json_object(text, ENV_TUNABLE_JSON).items():
+        ok = (
+            isinstance(v, list)
+            and len(v) == 2
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+            and all(math.isfinite(x) for x in v)
+            and v[0] <= v[1]
+        )
+        if not ok:
+            raise EnvError(f"{ENV_TUNABLE_JSON}: {k} = {v!r} is not [min, max] with min ≤ max")
+        out[k] = (float(v[0]), float(v[1]))
+    return out
 
 
 def robot_from_json(text: str) -> RobotParams:
@@ -178,5 +200,6 @@ def from_environment(
         lockstep_timeout_ms=_number(environ[ENV_LOCKSTEP_TIMEOUT_MS], ENV_LOCKSTEP_TIMEOUT_MS),
         robot=robot,
         params=_json_object(environ[ENV_PARAMS_JSON], ENV_PARAMS_JSON),
+        tunable=tunable_from_json(environ.get(ENV_TUNABLE_JSON, "{}")),
         rest=tuple(rest),
     )

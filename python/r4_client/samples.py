@@ -316,6 +316,49 @@ class ParamEvent(_Sample):
     ]
 
 
+#: Bytes of :attr:`ParamResponse.message`.
+PARAM_MESSAGE_LEN = 128
+
+
+class ParamRequest(_Sample):
+    """A request to a controller's parameter service ``{ns}/params/{name}`` (``r4 param``)."""
+
+    TYPE_NAME = "r4.ParamRequest.v1"
+    _fields_ = [
+        ("op", u64),
+        ("index", u64),
+        ("key", Name),
+        ("value", f64),
+        ("ramp_ticks", u64),
+        ("origin", Name),
+    ]
+
+
+class ParamResponse(_Sample):
+    """A controller's answer: the gain as it is (after the change, for SET)."""
+
+    TYPE_NAME = "r4.ParamResponse.v1"
+    _fields_ = [
+        ("ok", u64),
+        ("refusal", u64),
+        ("op", u64),
+        ("count", u64),
+        ("index", u64),
+        ("key", Name),
+        ("unit", Name),
+        ("value", f64),
+        ("target", f64),
+        ("min", f64),
+        ("max", f64),
+        ("configured", f64),
+        ("old", f64),
+        ("applied_tick", u64),
+        ("taken_tick", u64),
+        ("ramp_ticks", u64),
+        ("message", u8 * PARAM_MESSAGE_LEN),
+    ]
+
+
 #: Every mirrored type, by its Rust name.
 MIRRORS: Dict[str, Type[_Sample]] = {
     t.__name__: t
@@ -330,6 +373,8 @@ MIRRORS: Dict[str, Type[_Sample]] = {
         TickRecord,
         TickLog,
         ParamEvent,
+        ParamRequest,
+        ParamResponse,
     )
 }
 

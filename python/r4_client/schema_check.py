@@ -117,6 +117,26 @@ def _compare_events(rust: List[Dict[str, Any]], namespace: str, out: List[str]) 
             out.append(f"event {suffix}: in the Rust schema, missing in Python")
 
 
+def _compare_params(rust: Optional[Dict[str, Any]], namespace: str, out: List[str]) -> None:
+    """The parameter service a Python controller serves: name, types and limits."""
+    if rust is None:
+        out.append("params: in Python, absent from the Rust schema")
+        return
+    q = services.PARAMS_QOS
+    ours = {
+        "service": services.service_name(namespace, services.param_suffix("{name}")),
+        "request": samples.ParamRequest.__name__,
+        "response": samples.ParamResponse.__name__,
+        "max_servers": q.max_servers,
+        "max_clients": q.max_clients,
+        "max_nodes": q.max_nodes,
+        "max_active_requests_per_client": q.max_active_requests_per_client,
+        "max_response_buffer_size": q.max_response_buffer_size,
+        "safe_overflow": q.safe_overflow,
+    }
+    _compare_tree("params", rust, ours, out)
+
+
 def _compare_tree(what: str, rust: Any, ours: Any, out: List[str]) -> None:
     """Nested objects of plain values: every key on either side, every value equal."""
     if isinstance(rust, dict) and isinstance(ours, dict):
@@ -145,6 +165,7 @@ def differences(schema: Dict[str, Any], notes: Optional[List[str]] = None) -> Li
     _compare_events(schema.get("events", []), namespace, out)
     _compare_tree("roles", schema.get("roles", {}), services.ROLES, out)
     _compare_tree("constants", schema.get("constants", {}), samples.CONSTANTS, out)
+    _compare_params(schema.get("params"), namespace, out)
     if "control" in schema:
         notes.append("the control service: not mirrored in Python (not needed by r4_client)")
     return out

@@ -106,6 +106,50 @@ TOPICS: Dict[str, Topic] = {
 }
 
 
+@dataclass(frozen=True)
+class RpcQos:
+    """Limits of a request-response service (every process must ask for the same)."""
+
+    max_servers: int
+    max_clients: int
+    max_nodes: int
+    max_active_requests_per_client: int
+    max_response_buffer_size: int
+    safe_overflow: bool
+
+
+#: A controller's parameter service, ``{namespace}/params/{name}`` (Rust ``param_qos``): one
+#: server (the controller), ``r4 param`` and ``r4 foxglove`` as clients.
+PARAM_SUFFIX_PREFIX = "params/"
+PARAMS_QOS = RpcQos(1, 8, 10, 2, 2, True)
+
+
+def param_suffix(name: str) -> str:
+    """The service suffix of controller ``name``'s parameters: ``params/{name}``."""
+    return f"{PARAM_SUFFIX_PREFIX}{name}"
+
+
+#: Codes of ``ParamRequest.op`` (Rust ``r4_bus::param::op``).
+class param_op:
+    LIST = 1
+    GET = 2
+    SET = 3
+
+
+#: Codes of ``ParamResponse.refusal`` (Rust ``r4_bus::param::param_refusal``).
+class param_refusal:
+    NONE = 0
+    UNKNOWN_KEY = 1
+    OUT_OF_BOUNDS = 2
+    BAD_REQUEST = 3
+    NOT_TICKING = 4
+    BUSY = 5
+
+
+#: The longest ramp a change may ask for: 10 s at 10 kHz (Rust ``MAX_RAMP_TICKS``).
+MAX_RAMP_TICKS = 100_000
+
+
 def topic(sample_type: Type[samples._Sample]) -> Topic:
     """The topic of a sample type; KeyError for a type that has no service of its own."""
     return TOPICS[sample_type.__name__]

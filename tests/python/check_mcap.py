@@ -10,7 +10,8 @@ What it checks:
   both with CRC validation on (chunk CRCs, data and summary section CRCs);
 - every channel decodes with the ros2msg schema by field name (mcap_ros2's DecoderFactory);
 - /{ns}/state has exactly one message per driver tick, ticks consecutive;
-- every message's log_time and publish_time equal its tick x 100 000 ns (dt = 1e-4 s);
+- every message's log_time and publish_time equal its tick x dt (100 000 ns unless a third
+  argument gives dt in ns);
 - /{ns}/events (live gain changes) decoded by field name, listed as "events";
 - the RMSE of x_d - x over the reference segments 1..=4, recomputed from decoded messages.
   As in r4, tick k counts once State(k+1) is logged (the last State only closes the one
@@ -30,6 +31,7 @@ DT_NS = 100_000
 
 def main() -> int:
     path, ns = sys.argv[1], sys.argv[2]
+    dt_ns = int(sys.argv[3]) if len(sys.argv) > 3 else DT_NS
     out = {"file": path, "failures": []}
     fail = out["failures"].append
 
@@ -54,7 +56,7 @@ def main() -> int:
             topic = channel.topic
             counts[topic] = counts.get(topic, 0) + 1
             tick = msg.tick
-            if message.log_time != tick * DT_NS or message.publish_time != tick * DT_NS:
+            if message.log_time != tick * dt_ns or message.publish_time != tick * dt_ns:
                 log_time_bad += 1
             if topic == f"/{ns}/state":
                 if tick in states:
@@ -86,7 +88,7 @@ def main() -> int:
     out["fields"] = first_fields
     out["log_time_mismatches"] = log_time_bad
     if log_time_bad:
-        fail(f"{log_time_bad} messages whose log or publish time is not tick x {DT_NS} ns")
+        fail(f"{log_time_bad} messages whose log or publish time is not tick x {dt_ns} ns")
     for suffix in ["state", "reference", "command", "truth", "driver_status"]:
         if f"/{ns}/{suffix}" not in counts:
             fail(f"no message on /{ns}/{suffix}")

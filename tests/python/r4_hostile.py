@@ -26,7 +26,8 @@ def main():
     logging.basicConfig(level=logging.WARNING)
     ctl = Controller.open()
     p = ctl.env.param
-    law = DualSpacePd(Robot(ctl.env.robot.geometry), p("kp"), p("kd"), p("k_ffc"), p("k_ffj"))
+    gains = [p("kp"), p("kd"), p("k_ffc"), p("k_ffj")]
+    law = DualSpacePd(Robot(ctl.env.robot.geometry))
     counts = {
         "bad_sent": 0,
         "nan_sent": 0,
@@ -49,7 +50,7 @@ def main():
                 counts["nonfinite_applied"] += 1
             elif applied != valid:
                 counts["applied_mismatch"] += 1
-        torque = law.update(tick).tolist()
+        torque = law.update(tick, *gains).tolist()
         if k < bad_ticks and tick.newest:
             bad, stamp = ([math.nan, 0.0, 0.0, 0.0], None) if k % 2 == 0 else (torque, k - 3)
             try:

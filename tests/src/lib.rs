@@ -351,6 +351,15 @@ pub fn python_with_mcap() -> PathBuf {
 
 /// Runs tests/python/check_mcap.py on a log; returns its JSON and whether its checks passed.
 pub fn check_mcap(file: &std::path::Path, namespace: &str) -> (serde_json::Value, bool) {
+    check_mcap_at(file, namespace, 100_000)
+}
+
+/// [`check_mcap`] of a stack whose period is `dt_ns`.
+pub fn check_mcap_at(
+    file: &std::path::Path,
+    namespace: &str,
+    dt_ns: u64,
+) -> (serde_json::Value, bool) {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("python")
         .join("check_mcap.py");
@@ -358,6 +367,7 @@ pub fn check_mcap(file: &std::path::Path, namespace: &str) -> (serde_json::Value
         .arg(&script)
         .arg(file)
         .arg(namespace)
+        .arg(dt_ns.to_string())
         .output()
         .expect("run check_mcap.py");
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
@@ -526,4 +536,133 @@ pub fn node_modules_with_foxglove() -> PathBuf {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::rename(&tmp, &dir).expect("move the npm folder in place");
     dir.join("node_modules")
+}
+
+/// `r4 param ARGS --namespace NS`: (exit code, stdout, stderr).
+pub fn param(ns: &str, args: &[&str]) -> (Option<i32>, String, String) {
+    let out = Command::new(bin("r4"))
+        .arg("param")
+        .args(args)
+        .args(["--namespace", ns])
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// `r4 param ARGS --json`, parsed; panics with the error when it fails.
+pub fn param_json(ns: &str, args: &[&str]) -> serde_json::Value {
+    let mut a = args.to_vec();
+    a.push("--json");
+    let (code, out, err) = param(ns, &a);
+    assert_eq!(code, Some(0), "r4 param {args:?}: {err}");
+    serde_json::from_str(&out).unwrap_or_else(|e| panic!("r4 param {args:?}: {e}: {out}"))
+}
+
+/// A live gain change a test made: controller, key, value, the tick it applied from, old value.
+pub type MadeChange = (String, String, f64, u64, f64);
+
+/// Drives controller `name`'s live gains in running stack `ns` through `r4 param`, as a user
+/// would: lists them (`keys` among them, `bounded` = (key, max) as its `[tunable]` says),
+/// changes `keys[0]` at once and `keys[1]` ramped, each applied after the tick it was taken at,
+/// and checks the refusals (out of bounds, NaN, unknown key, too long a ramp) changed nothing.
+/// Returns the changes made, in order.
+pub fn exercise_live_gains(
+    ns: &str,
+    name: &str,
+    keys: &[&str],
+    bounded: (&str, f64),
+) -> Vec<MadeChange> {
+    let listed = param_json(ns, &["list", name]);
+    let gains = listed["gains"].as_array().expect("a gains array");
+    let listed_keys: Vec<&str> = gains.iter().filter_map(|g| g["key"].as_str()).collect();
+    assert_eq!(listed_keys, keys, "{listed}");
+    let b = gains.iter().find(|g| g["key"] == bounded.0).unwrap();
+    assert_eq!(b["max"].as_f64(), Some(bounded.1), "[tunable] bound: {b}");
+    let mut made = Vec::new();
+    // short decimals: serde_json parses them exactly
+    for (key, text, ramp) in [(keys[0], "9000", "0"), (keys[1], "60", "100")] {
+        let v = param_json(ns, &["set", name, key, text, "--ramp-ticks", ramp]);
+        let (applied, taken) = (
+            v["tick"].as_u64().unwrap(),
+            v["taken_tick"].as_u64().unwrap(),
+        );
+        assert!(
+            applied > taken,
+            "{name}.{key}: applied at {applied}, taken after {taken}: {v}"
+        );
+        let value: f64 = text.parse().unwrap();
+        assert_eq!(v["new"].as_f64(), Some(value), "{v}");
+        let old = v["old"].as_f64().unwrap();
+        made.push((name.to_string(), key.to_string(), value, applied, old));
+    }
+    let got = param_json(ns, &["get", name, keys[0]]);
+    assert_eq!(got["value"].as_f64(), Some(9000.0), "{got}");
+    assert_ne!(got["configured"].as_f64(), Some(9000.0), "{got}");
+    let too_big = format!("{}", bounded.1 * 2.0);
+    for (args, says) in [
+        (
+            vec!["set", name, bounded.0, too_big.as_str()],
+            "out of bounds",
+        ),
+        (vec!["set", name, keys[0], "NaN"], "not a finite number"),
+        (
+            vec!["set", name, "kq", "1"],
+            &format!("its gains: {}", keys.join(", "))[..],
+        ),
+        (
+            vec!["set", name, keys[0], "1", "--ramp-ticks", "200000"],
+            "200000",
+        ),
+    ] {
+        let (code, _, err) = param(ns, &args);
+        assert_ne!(code, Some(0), "{args:?} was accepted");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+    let after = param_json(ns, &["get", name, keys[0]]);
+    assert_eq!(after["value"], got["value"], "a refusal changed nothing");
+    made
+}
+
+/// Every change of `made` in the controller's journal `log` and, read by the independent
+/// Python MCAP reader and by `r4 report`, on `/NS/events` of `mcap` (of a stack whose period
+/// is `dt_ns`).
+pub fn check_gain_changes_recorded(
+    made: &[MadeChange],
+    log: &str,
+    mcap: &Path,
+    ns: &str,
+    dt_ns: u64,
+) {
+    for (name, key, value, applied, _) in made {
+        let line = format!("tick {applied}: controller {name} gain {key}: ");
+        let found = log.lines().find(|l| l.contains(&line));
+        assert!(
+            found
+                .is_some_and(|l| l.contains(&format!("-> {value}")) && l.contains("from r4 param")),
+            "no journal line `{line}… -> {value}`:\n{log}"
+        );
+    }
+    let (checked, ok) = check_mcap_at(mcap, ns, dt_ns);
+    assert!(ok, "{checked}");
+    let events = checked["events"].as_array().expect("an events array");
+    assert_eq!(events.len(), made.len(), "{events:?}");
+    for (e, (name, key, value, applied, old)) in events.iter().zip(made) {
+        assert_eq!(e["controller"], name.as_str());
+        assert_eq!(e["key"], key.as_str());
+        assert_eq!(e["new"].as_f64(), Some(*value));
+        assert_eq!(e["old"].as_f64(), Some(*old));
+        assert_eq!(e["tick"].as_u64(), Some(*applied));
+        assert_eq!(e["origin"], "r4 param");
+    }
+    let rep = report_json(&[mcap]);
+    assert_eq!(
+        rep["gain_changes"].as_array().map(Vec::len),
+        Some(made.len()),
+        "{rep}"
+    );
 }

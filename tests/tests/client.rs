@@ -84,3 +84,51 @@ fn a_lockstep_swap_to_the_rust_example_is_deterministic_and_misses_no_tick() {
     );
     assert_eq!(a["trace_sha256"], to_ff["trace_sha256"]);
 }
+
+/// The example's own gains (declared with `Client::serve_gains`) are live parameters as a
+/// built-in law's are: listed with the bounds of the file's `[tunable]`, changed after the tick
+/// they were taken at (ramped if asked), refused out of bounds changing nothing, each change in
+/// the program's journal and in the MCAP. In real time at the shipped 10 kHz.
+#[test]
+fn the_rust_example_s_gains_are_live_parameters_refused_out_of_bounds_and_logged() {
+    use std::process::{Command, Stdio};
+    use std::time::Duration;
+    let dir = pd_config();
+    let pd = dir.join("controllers/rust-pd.toml");
+    let mut file = std::fs::read_to_string(&pd).unwrap();
+    file.push_str("[tunable]\nkp = [0.0, 20000.0]\n");
+    std::fs::write(&pd, file).unwrap();
+    let ns = unique_namespace("client-gains");
+    let cfg = dir.path.display().to_string();
+    let common = ["--config-dir", cfg.as_str()];
+    let stderr = dir.join("rust-pd.stderr");
+    let mut cmd = Command::new(bin("r4-controller"));
+    cmd.args(["--name", "rust-pd"])
+        .args(common)
+        .env("R4_NAMESPACE", &ns)
+        .env("RUST_LOG", "info")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&stderr).unwrap());
+    let mut example = r4_child::Child::spawn("r4-controller --name rust-pd", &mut cmd).unwrap();
+    let tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0", common[0], common[1]]);
+    let mcap = dir.join("gains.mcap");
+    let out = mcap.display().to_string();
+    let logger = Daemon::start("r4-logger", &ns, &["--out", &out, common[0], common[1]]);
+    std::thread::sleep(Duration::from_millis(300));
+    let args = ["--mode", "realtime", "--activate", "rust-pd"];
+    let drv = Daemon::start("r4-driver", &ns, &[&args[..], &common[..]].concat());
+    eventually(Duration::from_secs(60), || {
+        status(&ns).filter(|s| s["driver"]["active_controller"] == "rust-pd")
+    })
+    .unwrap_or_else(|| panic!("rust-pd never became active: {:?}", status(&ns)));
+
+    let keys = ["kp", "kd", "k_ffc", "k_ffj"];
+    let made = exercise_live_gains(&ns, "rust-pd", &keys, ("kp", 20000.0));
+    std::thread::sleep(Duration::from_millis(300)); // the ramp ends, the tick log reaches the logger
+    assert!(drv.stop(), "the driver stopped cleanly");
+    assert!(example.stop(Duration::from_secs(10)).success());
+    assert!(tg.stop() && logger.stop());
+    let log = std::fs::read_to_string(&stderr).unwrap();
+    check_gain_changes_recorded(&made, &log, &mcap, &ns, 100_000);
+}

@@ -851,29 +851,6 @@ print(n)
 }
 
 /// `r4 param ARGS --namespace NS`: (exit code, stdout, stderr).
-fn param(ns: &str, args: &[&str]) -> (Option<i32>, String, String) {
-    let out = Command::new(bin("r4"))
-        .arg("param")
-        .args(args)
-        .args(["--namespace", ns])
-        .stdin(Stdio::null())
-        .output()
-        .unwrap();
-    (
-        out.status.code(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn param_json(ns: &str, args: &[&str]) -> serde_json::Value {
-    let mut a = args.to_vec();
-    a.push("--json");
-    let (code, out, err) = param(ns, &a);
-    assert_eq!(code, Some(0), "r4 param {args:?}: {err}");
-    serde_json::from_str(&out).unwrap_or_else(|e| panic!("r4 param {args:?}: {e}: {out}"))
-}
-
 /// Live gains in a real-time stack: `r4 param set` on the active and on a standby controller
 /// takes effect at the next State the controller computes, each change is in the controller's
 /// journal and in the MCAP (read by the Python MCAP reader and by `r4 report`), refusals

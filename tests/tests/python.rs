@@ -734,3 +734,42 @@ fn python_pd_under_systemd_says_ready_once_up_and_stopping_at_sigterm() {
     let ended = py.wait_for(Duration::from_secs(10)).expect("it exits");
     assert!(ended.success(), "{ended}");
 }
+
+/// The Python example's own gains are live parameters as a built-in law's are: `r4 param`
+/// lists them with the bounds of the file's `[tunable]`, a change applies after the tick it
+/// was taken at (ramped if asked), refusals change nothing, and each change is in the
+/// controller's journal and in the MCAP (`/r4/events`, read by the Python MCAP reader and by
+/// `r4 report`). At 1 kHz (as the kill test, for the same reason).
+#[test]
+fn python_pd_s_gains_are_live_parameters_refused_out_of_bounds_and_logged() {
+    let _g = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let ns = unique_namespace("py-gains");
+    let config = one_khz_config();
+    let pd = config.join("controllers/python-pd.toml");
+    let mut file = std::fs::read_to_string(&pd).unwrap();
+    file.push_str("\n[tunable]\nkp = [0.0, 20000.0]\n");
+    std::fs::write(&pd, file).unwrap();
+    let dir = config.path.display().to_string();
+    let common = ["--config-dir", dir.as_str()];
+    let py = Instance::start(&ns, PYTHON_PD, Some(&config));
+    let tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0", common[0], common[1]]);
+    let mcap = config.join("gains.mcap");
+    let out = mcap.display().to_string();
+    let logger = Daemon::start("r4-logger", &ns, &["--out", &out, common[0], common[1]]);
+    std::thread::sleep(Duration::from_millis(300));
+    let args = ["--mode", "realtime", "--activate", PYTHON_PD];
+    let drv = Daemon::start("r4-driver", &ns, &[&args[..], &common[..]].concat());
+    eventually(Duration::from_secs(60), || {
+        status(&ns).filter(|s| s["driver"]["active_controller"] == PYTHON_PD)
+    })
+    .unwrap_or_else(|| panic!("python-pd never became active: {:?}", status(&ns)));
+
+    let keys = ["kp", "kd", "k_ffc", "k_ffj"];
+    let made = exercise_live_gains(&ns, PYTHON_PD, &keys, ("kp", 20000.0));
+    std::thread::sleep(Duration::from_millis(300)); // the ramp ends, the tick log reaches the logger
+    assert!(drv.stop(), "the driver stopped cleanly");
+    let mut py = py;
+    assert!(py.child.stop(Duration::from_secs(10)).success());
+    assert!(tg.stop() && logger.stop());
+    check_gain_changes_recorded(&made, &py.stderr(), &mcap, &ns, 1_000_000);
+}

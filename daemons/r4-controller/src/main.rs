@@ -113,7 +113,8 @@ fn run(a: Args) -> anyhow::Result<()> {
     while let Some(tick) = client.next_tick()? {
         step(&mut client, &mut host, &mut events, &tick)?;
         // live gain changes: the ones this step made go out, new requests wait for the next
-        params.between_ticks(&mut host, tick.state.tick);
+        let (tuning, gains) = host.tuning_and_gains();
+        params.between_ticks(tuning, gains, tick.state.tick);
         audit.iteration();
     }
     r4_daemon::report_allocations("control loop", &audit);
@@ -162,6 +163,7 @@ fn exec_external(mut opts: Options, x: &ExternalController, origin: &str) -> any
         Ok(serde_json::Value::Object(m)) => m,
         _ => bail!("{origin}: [params] cannot be handed over as JSON"),
     };
+    opts.tunable = x.tunable;
     info!(
         "controller {}: law external, executing {:?}",
         opts.name, x.command

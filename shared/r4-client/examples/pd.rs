@@ -3,26 +3,33 @@
 //! (r4's feedforward law without its integral). Run it as an instance
 //! (`law = "external"`, `command = ["/path/to/pd"]`, gains in `[params]`), or by hand:
 //! `R4_CONTROLLER=rust-pd cargo run -p r4-client --example pd` (built-in gains and robot).
+//! Its gains are live: `r4 param set rust-pd kp 9000`.
 
-use r4_client::{Client, ClientError, Options};
+use r4_client::{Client, ClientError, Gain, Options};
 use r4_model::{Robot, Vector3, Vector4};
 
+/// The live gains: key, unit, bounds of a change (a file's `[tunable]` may override them).
+static GAINS: [Gain; 4] = [
+    Gain::new("kp", "N/m", 0.0, 40_000.0),
+    Gain::new("kd", "N·s/m", 0.0, 400.0),
+    Gain::new("k_ffc", "kg", 0.0, 5.0),
+    Gain::new("k_ffj", "kg·m²", 0.0, 0.1),
+];
+
 fn main() -> Result<(), ClientError> {
+    r4_client::init_logging(); // each gain change is a line of the journal
     let opts = Options::from_env()?;
-    let gain = |key, default| match opts.params.get(key) {
-        None => Ok(default),
-        Some(_) => opts.param_f64(key),
-    };
-    let (kp, kd) = (gain("kp", 8000.0)?, gain("kd", 40.0)?);
-    let (k_ffc, k_ffj) = (gain("k_ffc", 0.825)?, gain("k_ffj", 0.012)?);
     let robot = opts.robot.robot();
     let mut client = Client::open(&opts)?;
+    // values from [params], else these
+    client.serve_gains(&GAINS, &[8000.0, 40.0, 0.825, 0.012], &opts)?;
     eprintln!(
         "pd: controller {} up in namespace {}",
         opts.name, opts.namespace
     );
     while let Some(tick) = client.next_tick()? {
-        let (s, r) = (&tick.state, &tick.reference);
+        let (s, r, g) = (&tick.state, &tick.reference, client.gains());
+        let (kp, kd, k_ffc, k_ffj) = (g[0], g[1], g[2], g[3]);
         let q = Vector4::from(s.q);
         // No answer at a singular pose: send nothing, and the driver holds.
         let Ok(jm) = robot.jm(&q, &Vector3::from(s.x)) else {

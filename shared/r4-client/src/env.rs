@@ -12,6 +12,7 @@
 //! | `R4_LOCKSTEP_TIMEOUT_MS` | how long a lockstep wait for a reference may last, ms |
 //! | `R4_ROBOT_JSON` | `{"geometry": {"r_b", "r_tp", "l", "forearm"}, "m_tot", "i_tot", "torque_nm", "dt_s"}` |
 //! | `R4_PARAMS_JSON` | the controller file's `[params]` table, as a JSON object |
+//! | `R4_TUNABLE_JSON` | the controller file's `[tunable]` table (`{"kp": [min, max]}`): bounds of live changes of the program's own gains |
 
 use std::time::Duration;
 
@@ -28,6 +29,7 @@ pub const POLL_US: &str = "R4_POLL_US";
 pub const LOCKSTEP_TIMEOUT_MS: &str = "R4_LOCKSTEP_TIMEOUT_MS";
 pub const ROBOT_JSON: &str = "R4_ROBOT_JSON";
 pub const PARAMS_JSON: &str = "R4_PARAMS_JSON";
+pub const TUNABLE_JSON: &str = "R4_TUNABLE_JSON";
 
 /// What a controller needs to know of the robot: its geometry, the model's masses, the torque
 /// limit the driver saturates to, and the control period.
@@ -71,6 +73,8 @@ pub struct Options {
     pub lockstep_timeout: Duration,
     /// The instance's `[params]`.
     pub params: serde_json::Map<String, serde_json::Value>,
+    /// The instance's `[tunable]`: bounds of live changes of the program's gains.
+    pub tunable: r4_control::GainBounds,
 }
 
 impl Options {
@@ -84,6 +88,7 @@ impl Options {
             poll: Duration::from_micros(robot.driver.controller_poll_us),
             lockstep_timeout: Duration::from_millis(robot.driver.lockstep_timeout_ms),
             params: serde_json::Map::new(),
+            tunable: r4_control::GainBounds::default(),
         }
     }
 
@@ -115,6 +120,9 @@ impl Options {
         if let Some(j) = var(PARAMS_JSON) {
             o.params = json(PARAMS_JSON, &j)?;
         }
+        if let Some(j) = var(TUNABLE_JSON) {
+            o.tunable = json(TUNABLE_JSON, &j)?;
+        }
         if let Some(v) = var(POLL_US) {
             o.poll = Duration::from_micros(number(POLL_US, &v)?);
         }
@@ -128,6 +136,7 @@ impl Options {
     pub fn to_env(&self) -> Vec<(&'static str, String)> {
         let robot = serde_json::to_string(&self.robot).expect("plain numbers serialise");
         let params = serde_json::Value::Object(self.params.clone()).to_string();
+        let tunable = serde_json::to_string(&self.tunable).expect("plain numbers serialise");
         vec![
             (NAMESPACE, self.namespace.clone()),
             (CONTROLLER, self.name.clone()),
@@ -139,6 +148,7 @@ impl Options {
             ),
             (ROBOT_JSON, robot),
             (PARAMS_JSON, params),
+            (TUNABLE_JSON, tunable),
         ]
     }
 
@@ -181,12 +191,16 @@ mod tests {
         let robot = r4_config::ConfigSource::builtin().robot().unwrap();
         let mut o = Options::new("lab", "mine", &robot);
         o.params.insert("kp".into(), 8000.0.into());
+        o.tunable.insert("kp", 0.0, 9000.0).unwrap();
         let env = o.to_env();
         let get = |k| env.iter().find(|(n, _)| *n == k).unwrap().1.clone();
         let back: RobotInfo = serde_json::from_str(&get(ROBOT_JSON)).unwrap();
         assert_eq!(back, o.robot);
         assert_eq!(get(DT).parse::<f64>().unwrap(), robot.dt());
         assert_eq!(get(PARAMS_JSON), r#"{"kp":8000.0}"#);
+        assert_eq!(get(TUNABLE_JSON), r#"{"kp":[0.0,9000.0]}"#);
+        let back: r4_control::GainBounds = serde_json::from_str(&get(TUNABLE_JSON)).unwrap();
+        assert_eq!(back, o.tunable);
         assert_eq!(o.param_f64("kp").unwrap(), 8000.0);
         let e = o.param_f64("kd").unwrap_err().to_string();
         assert!(e.contains("kd") && e.contains("[params]"), "{e}");

@@ -30,6 +30,7 @@
 //! where it happens.
 
 pub mod env;
+pub mod gains;
 pub mod params;
 
 use std::collections::VecDeque;
@@ -43,7 +44,9 @@ use r4_bus::{
 use r4_stack::{Offer, ReferenceHold, ReferenceWindow};
 
 pub use env::{Options, RobotInfo};
+pub use gains::UserGains;
 pub use r4_bus;
+pub use r4_control::Gain;
 
 /// Room for the generator's look-ahead window (it publishes ≤ 2000 ticks ahead).
 const REFERENCE_WINDOW: usize = 8192;
@@ -75,6 +78,21 @@ pub enum ClientError {
     Thread(#[source] std::io::Error),
     #[error("the parameter thread ended at start")]
     ThreadEnded,
+    #[error("the program's gain table: {0}")]
+    GainTable(&'static str),
+}
+
+/// Prints the client's log lines (each live gain change, warnings) as text on stderr, which
+/// systemd sends to the instance's journal; `RUST_LOG` filters (default `info`). A program
+/// that installs its own `tracing` subscriber does not call it.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
 }
 
 /// One State(k), with what the program needs to answer it.
@@ -131,6 +149,18 @@ pub struct Client {
     next: usize,
     sent: u64,
     superseded: u64,
+    /// The program's own live gains, once it serves them.
+    served: Option<Served>,
+}
+
+/// A program's live gains and their parameter service ([`Client::serve_gains`]).
+struct Served {
+    gains: UserGains,
+    tuning: r4_stack::tuning::Tuning,
+    params: params::ParamLoop,
+    _thread: params::ParamThread,
+    /// The last tick handed out, whose step is over when the next one is asked for.
+    last_tick: Option<u64>,
 }
 
 impl Client {
@@ -175,6 +205,7 @@ impl Client {
             next: 0,
             sent: 0,
             superseded: 0,
+            served: None,
         })
     }
 
@@ -202,6 +233,12 @@ impl Client {
                 return Ok(None);
             }
             if self.next < self.batch.len() {
+                if let Some(s) = &mut self.served
+                    && let Some(k) = s.last_tick
+                {
+                    // the program's step of tick k is over: changes go out, requests come in
+                    s.params.between_ticks(&mut s.tuning, &s.gains, k);
+                }
                 let state = self.batch[self.next];
                 self.next += 1;
                 let newest = self.next == self.batch.len();
@@ -298,10 +335,48 @@ impl Client {
         Ok(())
     }
 
+    /// Serves the program's own live gains: `table` declares them (key, unit, default
+    /// bounds), `defaults` are their values where the controller file's `[params]` does not
+    /// give them, its `[tunable]` table overrides the bounds. `r4 param` and `r4 foxglove`
+    /// then see and change them as a built-in law's; read them with [`Client::gains`] at each
+    /// tick. Call once, after [`Client::open`]; it starts the parameter service's thread.
+    pub fn serve_gains(
+        &mut self,
+        table: &'static [Gain],
+        defaults: &[f64],
+        opts: &Options,
+    ) -> Result<(), ClientError> {
+        let gains = UserGains::new(table, defaults, opts)?;
+        let (params, thread) = params::spawn(&opts.namespace, &opts.name)?;
+        self.served = Some(Served {
+            tuning: r4_stack::tuning::Tuning::new(self.name, &gains),
+            gains,
+            params,
+            _thread: thread,
+            last_tick: None,
+        });
+        Ok(())
+    }
+
+    /// The program's gains for the tick just handed out, in the order of its table (empty
+    /// before [`Client::serve_gains`]). A change starts at a tick boundary and, ramped, moves
+    /// one step per tick.
+    pub fn gains(&self) -> &[f64] {
+        self.served.as_ref().map_or(&[], |s| s.gains.values())
+    }
+
     /// Follows the driver, finds Reference(k) (waiting for it in lockstep) and this instance's
     /// role at State(k).
     fn prepare(&mut self, state: State, newest: bool) -> Result<Tick, ClientError> {
         let new_run = self.follow_driver(&state)?;
+        if let Some(s) = &mut self.served {
+            if new_run {
+                s.tuning.reset();
+            }
+            // gain changes start at a tick boundary, before the program sees State(k)
+            s.tuning.advance(state.tick, state.t, &mut s.gains);
+            s.last_tick = Some(state.tick);
+        }
         let k = state.tick;
         let window = &mut self.window;
         self.refs.subscriber().drain(|r| window.insert(r))?;

@@ -20,8 +20,8 @@ use r4_bus::param::{op, param_refusal};
 use r4_bus::{Bus, BusError, Name, ParamEvent, ParamRequest, ParamResponse, Publisher};
 
 use crate::ClientError;
-use r4_stack::ControllerHost;
-use r4_stack::tuning::Change;
+use r4_control::Tunable;
+use r4_stack::tuning::{Change, Tuning};
 
 /// Requests waiting for the loop.
 const RING: usize = 16;
@@ -45,11 +45,10 @@ pub struct ParamLoop {
     changes: rtrb::Producer<Change>,
 }
 
-/// The gain `i` of `host` as an answer.
-fn describe(host: &ControllerHost, op: u64, i: usize) -> ParamResponse {
-    let t = host.tuning();
+/// The gain `i` of `law` as an answer.
+fn describe(t: &Tuning, law: &dyn Tunable, op: u64, i: usize) -> ParamResponse {
     let g = &t.gains()[i];
-    let value = host.law().gain(i);
+    let value = law.gain(i);
     let (min, max) = t.bounds(i);
     ParamResponse {
         ok: 1,
@@ -71,30 +70,33 @@ fn describe(host: &ControllerHost, op: u64, i: usize) -> ParamResponse {
 const PENDING: u64 = u64::MAX;
 
 /// The answer to one request (an accepted change: with `applied_tick` [`PENDING`]).
-fn answer(host: &mut ControllerHost, seq: u64, req: &ParamRequest, tick: u64) -> ParamResponse {
-    let count = host.tuning().gains().len();
+fn answer(
+    t: &mut Tuning,
+    law: &dyn Tunable,
+    seq: u64,
+    req: &ParamRequest,
+    tick: u64,
+) -> ParamResponse {
+    let count = t.gains().len();
     let refused = |code, why: &str| {
         let mut r = ParamResponse::refused(req.op, code, why);
         r.count = count as u64;
         r
     };
-    let by_key = |host: &ControllerHost| host.tuning().index_of(req.key.as_str());
+    let by_key = |t: &Tuning| t.index_of(req.key.as_str());
     match req.op {
-        op::LIST if (req.index as usize) < count => describe(host, op::LIST, req.index as usize),
+        op::LIST if (req.index as usize) < count => describe(t, law, op::LIST, req.index as usize),
         op::LIST => refused(param_refusal::UNKNOWN_KEY, "no gain of that index"),
-        op::GET => match by_key(host) {
-            Some(i) => describe(host, op::GET, i),
+        op::GET => match by_key(t) {
+            Some(i) => describe(t, law, op::GET, i),
             None => refused(param_refusal::UNKNOWN_KEY, "no such gain"),
         },
         op::SET => {
             let key = req.key.as_str();
-            match host
-                .tuning_mut()
-                .request(key, req.value, req.ramp_ticks, req.origin, seq)
-            {
+            match t.request(key, req.value, req.ramp_ticks, req.origin, seq) {
                 Ok(i) => {
                     // accepted: it starts at the next tick, whose number the thread adds
-                    let mut r = describe(host, op::SET, i);
+                    let mut r = describe(t, law, op::SET, i);
                     r.applied_tick = PENDING;
                     r.taken_tick = tick;
                     r.set_message("accepted: applies from the next tick the controller computes");
@@ -102,8 +104,8 @@ fn answer(host: &mut ControllerHost, seq: u64, req: &ParamRequest, tick: u64) ->
                 }
                 Err(r) => {
                     let mut resp = refused(r.code, r.why);
-                    if let Some(i) = by_key(host) {
-                        let d = describe(host, op::SET, i);
+                    if let Some(i) = by_key(t) {
+                        let d = describe(t, law, op::SET, i);
                         resp = ParamResponse {
                             ok: 0,
                             refusal: r.code,
@@ -121,11 +123,11 @@ fn answer(host: &mut ControllerHost, seq: u64, req: &ParamRequest, tick: u64) ->
 
 impl ParamLoop {
     /// Between two ticks (after tick `tick`): hands the changes the last step made to the
-    /// thread, then answers the waiting requests (a change is queued for the next tick).
-    /// Wait-free, allocation-free.
-    pub fn between_ticks(&mut self, host: &mut ControllerHost, tick: u64) {
+    /// thread, then answers the waiting requests about `law`'s gains, whose bookkeeping
+    /// `tuning` keeps (a change is queued for the next tick). Wait-free, allocation-free.
+    pub fn between_ticks(&mut self, tuning: &mut Tuning, law: &dyn Tunable, tick: u64) {
         let changes = &mut self.changes;
-        host.tuning_mut().take_changes(|c| {
+        tuning.take_changes(|c| {
             // a full ring loses the event (the thread reports the gap by seq)
             let _ = changes.push(c);
         });
@@ -133,7 +135,9 @@ impl ParamLoop {
             if r4_rt::clock::now_ns() > deadline {
                 continue; // the thread has refused it meanwhile: nothing changes
             }
-            let _ = self.answers.push((seq, answer(host, seq, &req, tick)));
+            let _ = self
+                .answers
+                .push((seq, answer(tuning, law, seq, &req, tick)));
         }
     }
 }

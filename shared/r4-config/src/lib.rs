@@ -208,6 +208,10 @@ pub struct ExternalController {
     /// `R4_PARAMS_JSON`.
     #[serde(default)]
     pub params: toml::Table,
+    /// Bounds of live changes of the gains the program declares (`key = [min, max]`),
+    /// handed over as `R4_TUNABLE_JSON`; the program refuses a key it does not have.
+    #[serde(default)]
+    pub tunable: GainBounds,
 }
 
 impl ControllerConfig {
@@ -982,6 +986,9 @@ fn validate_gain_event(f: &str, key: &str, e: &ScenarioEvent) -> Result<(), Conf
 }
 
 fn validate_tunable(f: &str, c: &ControllerConfig) -> Result<(), ConfigError> {
+    if let ControllerConfig::External(x) = c {
+        return validate_external_tunable(f, x);
+    }
     let (gains, values, bounds) = c.gains();
     for (k, lo, hi) in bounds.iter() {
         let key = format!("tunable.{k}");
@@ -1002,6 +1009,30 @@ fn validate_tunable(f: &str, c: &ControllerConfig) -> Result<(), ConfigError> {
             (lo..=hi).contains(&v),
             &format!("must be within its live bounds tunable.{k} = [{lo}, {hi}]"),
         )?;
+    }
+    Ok(())
+}
+
+/// An external program's `[tunable]`: which keys exist is the program's to say (at its start);
+/// here, bounds in order and a `[params]` value of the key within them.
+fn validate_external_tunable(f: &str, x: &ExternalController) -> Result<(), ConfigError> {
+    for (k, lo, hi) in x.tunable.iter() {
+        let key = format!("tunable.{k}");
+        let ok = lo.is_finite() && hi.is_finite() && lo <= hi;
+        check(f, &key, lo, ok, "[min, max] with min ≤ max, both finite")?;
+        if let Some(v) = x
+            .params
+            .get(k)
+            .and_then(|v| v.as_float().or(v.as_integer().map(|i| i as f64)))
+        {
+            check(
+                f,
+                &format!("params.{k}"),
+                v,
+                (lo..=hi).contains(&v),
+                &format!("must be within its live bounds tunable.{k} = [{lo}, {hi}]"),
+            )?;
+        }
     }
     Ok(())
 }

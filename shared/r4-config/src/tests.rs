@@ -398,6 +398,27 @@ fn an_external_controller_names_its_program_and_hands_over_its_params() {
     assert!(e.contains("command"), "{e}");
     let e = bad("law = \"external\"\ncommand = [\"x\"]\ngains = 3\n");
     assert!(e.contains("gains") && e.contains("line 3"), "{e}");
+
+    // [tunable]: handed to the program, which declares the keys; here bounds in order and the
+    // file's own value inside them.
+    let ok =
+        "law = \"external\"\ncommand = [\"x\"]\n[params]\nkp = 5.0\n[tunable]\nkp = [0.0, 10.0]\n";
+    let dir = write_dir(&[("controllers/ext.toml", ok)]);
+    let (_, c) = ConfigSource::open(Some(dir))
+        .unwrap()
+        .controller("ext")
+        .unwrap();
+    let ControllerConfig::External(x) = c else {
+        panic!("{c:?}")
+    };
+    assert_eq!(x.tunable.get("kp"), Some((0.0, 10.0)));
+    let e = bad("law = \"external\"\ncommand = [\"x\"]\n[tunable]\nkp = [10.0, 0.0]\n");
+    assert!(
+        e.contains("ext.toml") && e.contains("tunable.kp") && e.contains("min ≤ max"),
+        "{e}"
+    );
+    let e = bad(&ok.replace("kp = 5.0", "kp = 50.0"));
+    assert!(e.contains("params.kp") && e.contains("[0, 10]"), "{e}");
 }
 
 /// Every shipped law's live gains: each key is a key of its controller file (so `r4 param`

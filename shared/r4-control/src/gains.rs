@@ -41,6 +41,23 @@ pub trait Tunable {
     fn set_gain(&mut self, i: usize, value: f64);
 }
 
+/// A law with no live-tunable gains.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NoGains;
+
+impl Tunable for NoGains {
+    fn gains(&self) -> &'static [Gain] {
+        &[]
+    }
+    fn bounds(&self) -> GainBounds {
+        GainBounds::default()
+    }
+    fn gain(&self, _i: usize) -> f64 {
+        f64::NAN
+    }
+    fn set_gain(&mut self, _i: usize, _value: f64) {}
+}
+
 /// Longest gain key, bytes (a key travels in a fixed-size bus sample).
 pub const MAX_KEY_LEN: usize = 32;
 /// Most gains a law may declare.

@@ -18,7 +18,9 @@ mod hold;
 
 pub use adaptive::{Adaptive, AdaptiveParams, FrictionAdaptation, ParamBounds};
 pub use feedforward::{Feedforward, FeedforwardParams};
-pub use gains::{Gain, GainBounds, GainBoundsError, MAX_GAINS, MAX_KEY_LEN, Tunable, index_of};
+pub use gains::{
+    Gain, GainBounds, GainBoundsError, MAX_GAINS, MAX_KEY_LEN, NoGains, Tunable, index_of,
+};
 pub use hold::{Hold, HoldParams};
 
 use r4_bus::{Reference, State};

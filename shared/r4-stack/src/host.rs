@@ -79,7 +79,7 @@ impl ControllerHost {
     pub fn new(name: Name, law: Box<dyn Controller>, robot: Robot, dt: f64) -> ControllerHost {
         ControllerHost {
             name,
-            tuning: Tuning::new(name, law.as_ref()),
+            tuning: Tuning::new(name, law.tunable().unwrap_or(&r4_control::NoGains)),
             law,
             hold: ReferenceHold::new(robot, dt),
             active: false,
@@ -102,6 +102,12 @@ impl ControllerHost {
 
     pub fn tuning_mut(&mut self) -> &mut Tuning {
         &mut self.tuning
+    }
+
+    /// The live gains' bookkeeping beside the gains themselves, for a parameter service.
+    pub fn tuning_and_gains(&mut self) -> (&mut Tuning, &dyn r4_control::Tunable) {
+        let gains = self.law.tunable().unwrap_or(&r4_control::NoGains);
+        (&mut self.tuning, gains)
     }
 
     pub fn is_active(&self) -> bool {
@@ -133,7 +139,9 @@ impl ControllerHost {
     pub fn step(&mut self, state: &State, reference: Option<&Reference>) -> Option<Command> {
         let (r, was_held) = self.hold.resolve(state, reference);
         // gain changes start at a tick boundary, before the law sees State(k)
-        self.tuning.advance(state.tick, state.t, self.law.as_mut());
+        if let Some(gains) = self.law.tunable_mut() {
+            self.tuning.advance(state.tick, state.t, gains);
+        }
         let mut flags = if was_held {
             command_flags::REFERENCE_HELD
         } else {

@@ -12,7 +12,7 @@
 
 use r4_bus::param::{MAX_RAMP_TICKS, param_refusal};
 use r4_bus::{Name, ParamEvent};
-use r4_control::{Controller, Gain, GainBounds, MAX_GAINS};
+use r4_control::{Gain, GainBounds, MAX_GAINS, Tunable};
 
 /// Requests waiting for the next tick; more are refused as busy.
 const PENDING: usize = 8;
@@ -91,9 +91,10 @@ pub struct Tuning {
 pub const SCENARIO_ORIGIN: &str = "scenario";
 
 impl Tuning {
-    pub fn new(controller: Name, law: &dyn Controller) -> Tuning {
+    /// The live gains of `law` (a law's parameters, or a program's own gains), as they are.
+    pub fn new(controller: Name, law: &dyn Tunable) -> Tuning {
         let gains = law.gains();
-        let file: GainBounds = law.gain_bounds();
+        let file: GainBounds = law.bounds();
         let mut bounds = [(0.0, 0.0); MAX_GAINS];
         let mut configured = [0.0; MAX_GAINS];
         for (i, g) in gains.iter().enumerate().take(MAX_GAINS) {
@@ -238,7 +239,7 @@ impl Tuning {
 
     /// At State(k), before the law computes: starts the changes due (the scenario's for tick
     /// k, then the requests, in order) and moves every ramp one tick.
-    pub fn advance(&mut self, tick: u64, t: f64, law: &mut dyn Controller) {
+    pub fn advance(&mut self, tick: u64, t: f64, law: &mut dyn Tunable) {
         while let Some(s) = self.scheduled.get(self.next_scheduled).copied() {
             if s.tick > tick {
                 break;
@@ -273,7 +274,7 @@ impl Tuning {
         &mut self,
         tick: u64,
         t: f64,
-        law: &mut dyn Controller,
+        law: &mut dyn Tunable,
         gain: usize,
         target: f64,
         ramp: u64,
@@ -324,16 +325,16 @@ impl Tuning {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use r4_control::{Feedforward, FeedforwardParams};
+    use r4_control::FeedforwardParams;
 
-    fn law() -> Feedforward {
+    /// The feedforward law's gains, as feedforward.toml gives them.
+    fn law() -> FeedforwardParams {
         let src = r4_config::ConfigSource::builtin();
-        let robot = src.robot().unwrap();
         let Ok((_, r4_config::ControllerConfig::Feedforward(p))) = src.controller("feedforward")
         else {
             panic!("feedforward.toml is not a feedforward law")
         };
-        Feedforward::new(robot.robot(), p, robot.dt())
+        p
     }
 
     fn name(s: &str) -> Name {
