@@ -209,10 +209,34 @@ class ControllerEntry(_Sample):
     ]
 
 
+#: The newest swap decisions DriverStatus keeps.
+SWAP_RECORDS = 8
+
+
+class SwapRecord(_Sample):
+    """One swap decision of the driver (inside :class:`DriverStatus`)."""
+
+    TYPE_NAME = None
+    _fields_ = [
+        ("tick", u64),
+        ("from", Name),
+        ("to", Name),
+        ("outcome", u64),
+        ("reason", u64),
+        ("figure", f64),
+        ("bound", f64),
+        ("joint", u64),
+        ("shadow_max_diff_nm", f64),
+        ("shadow_joint", u64),
+        ("shadow_ticks", u64),
+        ("rollback_tick", u64),
+    ]
+
+
 class DriverStatus(_Sample):
     """The driver's counters and its view of the controllers, published at a low rate."""
 
-    TYPE_NAME = "r4.DriverStatus.v2"
+    TYPE_NAME = "r4.DriverStatus.v3"
     _fields_ = [
         ("tick", u64),
         ("t", f64),
@@ -247,6 +271,10 @@ class DriverStatus(_Sample):
         ("fault_slave", u64),
         ("fault_code", u64),
         ("fault_tick", u64),
+        ("n_swaps", u64),
+        ("swaps_refused", u64),
+        ("rollbacks", u64),
+        ("swaps", SwapRecord * SWAP_RECORDS),
         ("n_controllers", u64),
         ("controllers", ControllerEntry * MAX_CONTROLLERS),
     ]
@@ -368,6 +396,7 @@ MIRRORS: Dict[str, Type[_Sample]] = {
         Command,
         Truth,
         ControllerEntry,
+        SwapRecord,
         DriverStatus,
         LoggerStatus,
         TickRecord,

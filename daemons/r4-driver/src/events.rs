@@ -28,6 +28,8 @@ pub enum DriverEvent {
         slave: u64,
         code: u64,
     },
+    /// A swap was decided (switched, refused by the shadow gate) or rolled back by the guard.
+    Swap(r4_bus::SwapRecord),
 }
 
 impl LoopEvent for DriverEvent {
@@ -39,12 +41,14 @@ impl LoopEvent for DriverEvent {
             DriverEvent::Lost { .. } => "lost",
             DriverEvent::AutoActivate { .. } => "auto-activate",
             DriverEvent::Fault { .. } => "fault",
+            DriverEvent::Swap(_) => "swap",
         }
     }
 
     fn level(&self) -> Level {
         match self {
             DriverEvent::Resume { .. } | DriverEvent::AutoActivate { .. } => Level::Info,
+            DriverEvent::Swap(r) if r.outcome == r4_bus::swap_outcome::SWITCHED => Level::Info,
             DriverEvent::Died { active: false, .. } => Level::Info,
             _ => Level::Warn,
         }
@@ -90,6 +94,7 @@ impl LoopEvent for DriverEvent {
                     "tick {tick}: the robot faulted ({what}): holding until the driver restarts"
                 )
             }
+            DriverEvent::Swap(r) => r.sentence().replacen("last swap", "swap", 1),
         }
     }
 }

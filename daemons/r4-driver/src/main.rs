@@ -62,6 +62,9 @@ struct Args {
     swap_to: Option<String>,
     #[arg(long, requires = "swap_to")]
     swap_at_tick: Option<u64>,
+    /// The --swap-to swap skips the shadow gate (the guard still watches it).
+    #[arg(long, requires = "swap_to")]
+    force_swap: bool,
     /// Blend over this many ticks for --swap-to (default: robot.toml's).
     #[arg(long, value_parser = clap::value_parser!(u64).range(..=r4_bus::Request::MAX_BLEND_TICKS))]
     blend_ticks: Option<u64>,
@@ -118,6 +121,8 @@ struct Driver {
     log: ticklog::TickLogOut,
     state_ready: r4_bus::Notifier,
     commands: r4_bus::Waiter<Command>,
+    /// The generator's references: the swap guard's tracking error (drained every tick).
+    references: r4_bus::Subscriber<r4_bus::Reference>,
     /// Control requests, received on the control thread (control.rs), answered here.
     control: control::Relay,
     dead: std::sync::mpsc::Receiver<Name>,
@@ -138,6 +143,9 @@ struct Driver {
     last_fallback: u64,
     last_active: Name,
     fault_reported: bool,
+    /// Swap decisions and rollbacks already told as events.
+    told_swaps: u64,
+    told_rollbacks: u64,
 }
 
 /// Ticks of State publication times kept for late commands.
@@ -193,7 +201,7 @@ fn build_core(
     if let (Some(to), Some(t)) = (&a.swap_to, a.swap_at_tick) {
         swaps.push((t, to.clone(), a.blend_ticks));
     }
-    let sched = schedule(scenario, &swaps)?;
+    let sched = schedule(scenario, &swaps, a.force_swap)?;
     let plant = open_robot(a, robot, scenario)?;
     let mode = match a.mode {
         Mode::Lockstep => driver_mode::LOCKSTEP,
@@ -287,6 +295,7 @@ fn open_driver(
         log: ticklog::TickLogOut::new(bus.publisher::<TickLog>()?),
         state_ready: bus.notifier(Event::STATE_READY)?,
         commands: bus.waiter::<Command>(command_buffer, poll)?,
+        references: bus.subscriber::<r4_bus::Reference>(r4_bus::services::DEEP_BUFFER)?,
         control,
         dead: watch::spawn(a.common.namespace.clone())?,
         jitter: LatencyHistogram::new(),
@@ -304,6 +313,8 @@ fn open_driver(
         last_fallback: r4_bus::fallback::IDLE_HOLD,
         last_active: Name::NONE,
         fault_reported: false,
+        told_swaps: 0,
+        told_rollbacks: 0,
     })
 }
 
@@ -405,9 +416,19 @@ fn publish_status(d: &mut Driver) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The references received since the last tick, for the swap guard. In lockstep Reference(k)
+/// is among them: the controllers waited for it before sending Command(k).
+fn take_references(d: &mut Driver) -> anyhow::Result<()> {
+    let core = &mut d.core;
+    d.references.drain(|r| core.offer_reference(r))?;
+    Ok(())
+}
+
 /// Turns what changed in the core during the last tick into events: entering or leaving the
-/// hold (with the reason), a fault. Reads two fields; allocates nothing.
+/// hold (with the reason), a fault, a swap decided or rolled back. Reads a few fields;
+/// allocates nothing.
 fn note_transitions(d: &mut Driver) {
+    note_swaps(d);
     use events::DriverEvent as E;
     use r4_bus::fallback;
     let fb = d.core.fallback();
@@ -444,6 +465,19 @@ fn note_transitions(d: &mut Driver) {
     }
 }
 
+/// A swap the driver decided (switched, refused by the shadow gate) or rolled back since the
+/// last tick, as an event.
+fn note_swaps(d: &mut Driver) {
+    let st = d.core.status_counts();
+    if st.0 == d.told_swaps && st.1 == d.told_rollbacks {
+        return;
+    }
+    if let Some(r) = d.core.last_swap_record() {
+        d.events.send(events::DriverEvent::Swap(r));
+    }
+    (d.told_swaps, d.told_rollbacks) = st;
+}
+
 /// Between ticks, every `status_every`: control requests, dead controllers, auto-activation,
 /// status. Nothing here blocks.
 fn housekeeping(d: &mut Driver, realtime: bool) -> anyhow::Result<()> {
@@ -466,7 +500,7 @@ fn housekeeping(d: &mut Driver, realtime: bool) -> anyhow::Result<()> {
             && d.core.status().fallback == r4_bus::fallback::IDLE_HOLD;
         if never_active
             && d.core.active_name().is_none()
-            && let Ok(at) = d.core.request_swap(&n, None)
+            && let Ok(at) = d.core.request_swap(&n, None, false)
         {
             d.events
                 .send(events::DriverEvent::AutoActivate { at, name: n });
@@ -482,9 +516,13 @@ fn housekeeping(d: &mut Driver, realtime: bool) -> anyhow::Result<()> {
 fn answer(core: &mut DriverCore<Robot>, st: &DriverStatus, req: Request) -> ControlResponse {
     match req {
         Request::Status => ControlResponse::accepted(request_kind::STATUS, st, "ok"),
-        Request::Swap { name, blend_ticks } => {
+        Request::Swap {
+            name,
+            blend_ticks,
+            force,
+        } => {
             let blend = (blend_ticks != Request::DEFAULT_BLEND).then_some(blend_ticks);
-            match core.request_swap(&name, blend) {
+            match core.request_swap(&name, blend, force) {
                 Ok(at) => {
                     let mut r = ControlResponse::accepted(request_kind::SWAP, &core.status(), "");
                     r.set_message_fmt(format_args!("switching to {name} at tick {at}"));
@@ -498,6 +536,7 @@ fn answer(core: &mut DriverCore<Robot>, st: &DriverStatus, req: Request) -> Cont
                         SwapRefusal::AlreadyActive => refusal::ALREADY_ACTIVE,
                         SwapRefusal::DriverFault => refusal::DRIVER_FAULT,
                         SwapRefusal::BlendTooLong { .. } => refusal::BAD_REQUEST,
+                        SwapRefusal::ShadowGate { .. } => refusal::SHADOW_GATE,
                     };
                     let mut r = ControlResponse::refused(request_kind::SWAP, code, st, "");
                     r.set_message_fmt(format_args!("{name}: {why}"));
@@ -594,6 +633,7 @@ fn lockstep(
                 d.core.controller_died(name);
             }
         }
+        take_references(d)?;
         // A fault is reported once, as an event (the robot stays in its hold).
         let _ = d.core.finish_tick();
         note_transitions(d);
@@ -699,6 +739,7 @@ fn realtime(
             }
         });
         r4_daemon::tolerate_stop(waited, r4_bus::Waited::Done)?;
+        take_references(d)?;
         let _ = d.core.finish_tick();
         note_transitions(d);
         end_tick_log(d)?;

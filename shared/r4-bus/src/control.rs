@@ -15,7 +15,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::samples::{DriverStatus, N_JOINTS, Name};
 
 /// Bytes of [`ControlResponse::message`] (UTF-8, zero padded).
-pub const MESSAGE_LEN: usize = 96;
+pub const MESSAGE_LEN: usize = 160;
 
 /// Codes of [`ControlRequest::kind`].
 pub mod request_kind {
@@ -57,6 +57,9 @@ pub mod refusal {
     pub const UNSUPPORTED: u64 = 6;
     /// The driver's loop did not take the request in time (it is stalled, or flooded).
     pub const BUSY: u64 = 7;
+    /// The shadow gate refused the candidate (its standby commands differ from the applied
+    /// torque, saturated, or were rejected): `--force` skips the gate.
+    pub const SHADOW_GATE: u64 = 8;
 
     pub fn label(code: u64) -> &'static str {
         match code {
@@ -68,6 +71,7 @@ pub mod refusal {
             BAD_REQUEST => "bad request",
             UNSUPPORTED => "unsupported",
             BUSY => "driver busy",
+            SHADOW_GATE => "refused by the shadow gate",
             _ => "unknown refusal",
         }
     }
@@ -81,6 +85,8 @@ pub enum Request {
     Swap {
         name: Name,
         blend_ticks: u64,
+        /// Skip the shadow gate (the guard still watches the switch).
+        force: bool,
     },
     Status,
     Hold,
@@ -102,7 +108,7 @@ impl Request {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
-#[cfg_attr(feature = "ipc", type_name("r4.ControlRequest.v1"))]
+#[cfg_attr(feature = "ipc", type_name("r4.ControlRequest.v2"))]
 pub struct ControlRequest {
     /// [`request_kind`] code.
     pub kind: u64,
@@ -112,16 +118,23 @@ pub struct ControlRequest {
     pub blend_ticks: u64,
     /// SetPayload: kg.
     pub payload_kg: f64,
+    /// Swap: 1 to skip the shadow gate, else 0.
+    pub force: u64,
 }
 
 impl From<Request> for ControlRequest {
     fn from(r: Request) -> Self {
         let mut w = ControlRequest::default();
         match r {
-            Request::Swap { name, blend_ticks } => {
+            Request::Swap {
+                name,
+                blend_ticks,
+                force,
+            } => {
                 w.kind = request_kind::SWAP;
                 w.name = name;
                 w.blend_ticks = blend_ticks;
+                w.force = force as u64;
             }
             Request::Status => w.kind = request_kind::STATUS,
             Request::Hold => w.kind = request_kind::HOLD,
@@ -147,9 +160,11 @@ impl ControlRequest {
             {
                 Err("the blend is too long: at most 30000 ticks (3 s)")
             }
+            request_kind::SWAP if self.force > 1 => Err("force is 0 or 1"),
             request_kind::SWAP => Ok(Request::Swap {
                 name: self.name,
                 blend_ticks: self.blend_ticks,
+                force: self.force == 1,
             }),
             request_kind::STATUS => Ok(Request::Status),
             request_kind::HOLD => Ok(Request::Hold),
@@ -170,7 +185,7 @@ impl ControlRequest {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
-#[cfg_attr(feature = "ipc", type_name("r4.ControlResponse.v1"))]
+#[cfg_attr(feature = "ipc", type_name("r4.ControlResponse.v2"))]
 pub struct ControlResponse {
     /// 1 when the request was carried out, 0 when refused.
     pub ok: u64,
@@ -287,7 +302,7 @@ impl ControlResponse {
 }
 
 // No padding anywhere: each size equals the sum of its fields.
-const _: () = assert!(std::mem::size_of::<ControlRequest>() == 8 * 3 + crate::samples::NAME_LEN);
+const _: () = assert!(std::mem::size_of::<ControlRequest>() == 8 * 4 + crate::samples::NAME_LEN);
 const _: () = assert!(
     std::mem::size_of::<ControlResponse>()
         == 8 * (5 + N_JOINTS) + MESSAGE_LEN + std::mem::size_of::<DriverStatus>()
@@ -305,6 +320,12 @@ mod tests {
             Request::Swap {
                 name,
                 blend_ticks: Request::DEFAULT_BLEND,
+                force: false,
+            },
+            Request::Swap {
+                name,
+                blend_ticks: 10,
+                force: true,
             },
             Request::Status,
             Request::Hold,
@@ -355,7 +376,13 @@ mod tests {
     #[test]
     fn a_blend_longer_than_the_bound_is_refused() {
         let name = Name::new("adaptive").unwrap();
-        let long = |blend_ticks| ControlRequest::from(Request::Swap { name, blend_ticks });
+        let long = |blend_ticks| {
+            ControlRequest::from(Request::Swap {
+                name,
+                blend_ticks,
+                force: false,
+            })
+        };
         assert!(long(Request::MAX_BLEND_TICKS + 1).decode().is_err());
         assert!(long(u64::MAX - 1).decode().is_err());
         assert!(long(Request::MAX_BLEND_TICKS).decode().is_ok());

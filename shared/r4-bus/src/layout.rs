@@ -13,7 +13,7 @@ use std::mem::{align_of, offset_of, size_of};
 use crate::control::{ControlRequest, ControlResponse};
 use crate::samples::{
     Command, ControllerEntry, DriverStatus, LoggerStatus, NAME_LEN, Name, Reference, State,
-    TickLog, TickRecord, Truth,
+    SwapRecord, TickLog, TickRecord, Truth,
 };
 
 /// An element type that is not itself a structure.
@@ -175,8 +175,15 @@ msg_def!(driver_status, DriverStatus, "DriverStatus", {
     last_swap_tick: u64, last_swap_from: Name, last_swap_to: Name, last_swap_step_nm: f64,
     max_tracking_step_nm: f64, last_loss_to_hold_ticks: u64, backend: u64, bus_slaves: u64,
     bus_cycles: u64, bus_wkc_errors: u64, bus_faults: u64, fault_kind: u64, fault_slave: u64,
-    fault_code: u64, fault_tick: u64, n_controllers: u64,
+    fault_code: u64, fault_tick: u64, n_swaps: u64, swaps_refused: u64, rollbacks: u64,
+    swaps: [SwapRecord; 8], n_controllers: u64,
     controllers: [ControllerEntry; 8],
+});
+
+msg_def!(swap_record, SwapRecord, "SwapRecord", {
+    tick: u64, from: Name, to: Name, outcome: u64, reason: u64, figure: f64, bound: f64,
+    joint: u64, shadow_max_diff_nm: f64, shadow_joint: u64, shadow_ticks: u64,
+    rollback_tick: u64,
 });
 
 msg_def!(logger_status, LoggerStatus, "LoggerStatus", {
@@ -196,7 +203,7 @@ msg_def!(tick_log, TickLog, "TickLog", {
 });
 
 msg_def!(control_request, ControlRequest, "ControlRequest", {
-    kind: u64, name: Name, blend_ticks: u64, payload_kg: f64,
+    kind: u64, name: Name, blend_ticks: u64, payload_kg: f64, force: u64,
 });
 
 msg_def!(control_response, ControlResponse, "ControlResponse", {
@@ -235,6 +242,7 @@ pub fn all() -> Vec<MsgDef> {
         param_request(),
         param_response(),
         controller_entry(),
+        swap_record(),
         tick_record(),
     ]
 }

@@ -373,11 +373,169 @@ pub mod fallback {
     }
 }
 
+/// Codes of [`SwapRecord::outcome`].
+pub mod swap_outcome {
+    pub const NONE: u64 = 0;
+    /// The candidate took over (through the shadow gate, or forced past it).
+    pub const SWITCHED: u64 = 1;
+    /// The shadow gate refused the candidate: nothing changed.
+    pub const REFUSED: u64 = 2;
+    /// The candidate took over, and the guard switched back to the previous controller.
+    pub const ROLLED_BACK: u64 = 3;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            SWITCHED => "switched",
+            REFUSED => "refused",
+            ROLLED_BACK => "rolled_back",
+            _ => "none",
+        }
+    }
+}
+
+/// Codes of [`SwapRecord::reason`]: what the gate or the guard measured against its bound.
+pub mod swap_reason {
+    pub const NONE: u64 = 0;
+    /// The candidate's standby commands differ from the applied torque by more than the bound
+    /// (figure in N·m, on `joint`).
+    pub const SHADOW_DIFF: u64 = 1;
+    /// The candidate's standby commands saturated within the gate's window (figure: ticks).
+    pub const SHADOW_SATURATED: u64 = 2;
+    /// Commands of the candidate were rejected within the gate's window (figure: how many).
+    pub const SHADOW_REJECTED: u64 = 3;
+    /// After the switch: tracking error |x_d − x| over the bound (figure in m).
+    pub const TRACKING_ERROR: u64 = 4;
+    /// After the switch: a torque rate |Γ(k) − Γ(k−1)|/Δt over the bound (figure in N·m/s,
+    /// `joint`).
+    pub const TORQUE_RATE: u64 = 5;
+    /// After the switch: more missed deadlines than the bound (figure: ticks).
+    pub const DEADLINE_MISSES: u64 = 6;
+    /// Switched without the gate (`--force`).
+    pub const FORCED: u64 = 7;
+    /// No standby command of the candidate could be compared within the gate's window.
+    pub const SHADOW_UNSEEN: u64 = 8;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            NONE => "",
+            SHADOW_DIFF => "differs from the applied torque",
+            SHADOW_SATURATED => "saturated in standby",
+            SHADOW_REJECTED => "had commands rejected",
+            TRACKING_ERROR => "tracking error",
+            TORQUE_RATE => "torque rate",
+            DEADLINE_MISSES => "missed deadlines",
+            FORCED => "forced past the shadow gate",
+            SHADOW_UNSEEN => "sent no standby command to compare",
+            _ => "unknown",
+        }
+    }
+}
+
+/// The newest swap decisions [`DriverStatus::swaps`] keeps.
+pub const SWAP_RECORDS: usize = 8;
+
+/// One swap decision of the driver: switched, refused by the shadow gate, or switched and then
+/// rolled back by the guard.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+pub struct SwapRecord {
+    /// The switch tick, or the tick the gate refused at.
+    pub tick: u64,
+    pub from: Name,
+    pub to: Name,
+    /// [`swap_outcome`] code.
+    pub outcome: u64,
+    /// [`swap_reason`] code.
+    pub reason: u64,
+    /// The figure behind the reason and its bound, in the reason's unit.
+    pub figure: f64,
+    pub bound: f64,
+    /// The joint of a torque figure, 1 to 4 (0: none).
+    pub joint: u64,
+    /// The shadow gate's figures: the largest |candidate − applied| over its window, N·m, on
+    /// `shadow_joint`, and the ticks compared (0: not gated, e.g. out of the hold or forced).
+    pub shadow_max_diff_nm: f64,
+    pub shadow_joint: u64,
+    pub shadow_ticks: u64,
+    /// The tick the guard switched back at (0: not rolled back).
+    pub rollback_tick: u64,
+}
+
+impl SwapRecord {
+    /// Why a swap was refused or rolled back, with its figure and bound.
+    pub fn reason_text(&self) -> String {
+        let r = self;
+        use swap_reason as w;
+        let label = w::label(r.reason);
+        match r.reason {
+            w::SHADOW_DIFF => format!(
+                "{} {label} by {:.1} N·m on joint {} (bound {:.1})",
+                r.to, r.figure, r.joint, r.bound
+            ),
+            w::TORQUE_RATE => format!(
+                "{label} {:.0} N·m/s on joint {} > {:.0} N·m/s",
+                r.figure, r.joint, r.bound
+            ),
+            w::TRACKING_ERROR => {
+                format!("{label} {:.1} mm > {:.1} mm", r.figure * 1e3, r.bound * 1e3)
+            }
+            w::DEADLINE_MISSES => format!("{:.0} {label} > {:.0}", r.figure, r.bound),
+            w::SHADOW_SATURATED | w::SHADOW_REJECTED => {
+                format!("{} {label}: {:.0} commands in the window", r.to, r.figure)
+            }
+            _ => label.to_string(),
+        }
+    }
+
+    /// `last swap: …`, for the driver's journal, `r4 status` and `r4 swap`.
+    pub fn sentence(&self) -> String {
+        let r = self;
+        use swap_outcome as o;
+        let shadow = if r.shadow_ticks > 0 {
+            format!(
+                "; shadow gate: largest difference {:.1} N·m on joint {} over {} ticks",
+                r.shadow_max_diff_nm, r.shadow_joint, r.shadow_ticks
+            )
+        } else {
+            String::new()
+        };
+        match r.outcome {
+            o::REFUSED => format!(
+                "last swap: {} → {} refused at tick {}: {}",
+                r.from,
+                r.to,
+                r.tick,
+                r.reason_text()
+            ),
+            o::ROLLED_BACK => format!(
+                "last swap: {} → {} at tick {}, rolled back at tick {}: {}{shadow}",
+                r.from,
+                r.to,
+                r.tick,
+                r.rollback_tick,
+                r.reason_text()
+            ),
+            _ => format!(
+                "last swap: {} → {} at tick {}{}{shadow}",
+                r.from,
+                r.to,
+                r.tick,
+                if r.reason == swap_reason::FORCED {
+                    " (forced past the shadow gate)"
+                } else {
+                    ""
+                }
+            ),
+        }
+    }
+}
+
 /// DriverStatus: the driver's counters and its view of the controllers, published at a low rate.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
-#[cfg_attr(feature = "ipc", type_name("r4.DriverStatus.v2"))]
+#[cfg_attr(feature = "ipc", type_name("r4.DriverStatus.v3"))]
 pub struct DriverStatus {
     pub tick: u64,
     pub t: f64,
@@ -428,6 +586,12 @@ pub struct DriverStatus {
     pub fault_code: u64,
     /// The tick whose torque the robot could not take (the fault's first tick).
     pub fault_tick: u64,
+    /// Swap decisions so far, of which refused by the shadow gate and rolled back by the guard;
+    /// `swaps` keeps the newest [`SWAP_RECORDS`], oldest first.
+    pub n_swaps: u64,
+    pub swaps_refused: u64,
+    pub rollbacks: u64,
+    pub swaps: [SwapRecord; SWAP_RECORDS],
     pub n_controllers: u64,
     pub controllers: [ControllerEntry; MAX_CONTROLLERS],
 }
@@ -549,10 +713,12 @@ const _: () = assert!(std::mem::size_of::<Reference>() == 8 * (2 + 3 * 3 + 4 * 3
 const _: () = assert!(std::mem::size_of::<Command>() == 8 * (2 + 4 + MAX_ESTIMATES + 4) + NAME_LEN);
 const _: () = assert!(std::mem::size_of::<Truth>() == 8 * (2 + 3 + 3 + 4 + 3));
 const _: () = assert!(std::mem::size_of::<ControllerEntry>() == 8 * 5 + NAME_LEN);
+const _: () = assert!(std::mem::size_of::<SwapRecord>() == 8 * 10 + 2 * NAME_LEN);
 const _: () = assert!(
     std::mem::size_of::<DriverStatus>()
-        == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4 + 9)
+        == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4 + 9 + 3)
             + 3 * NAME_LEN
+            + SWAP_RECORDS * std::mem::size_of::<SwapRecord>()
             + MAX_CONTROLLERS * (8 * 5 + NAME_LEN)
 );
 const _: () = assert!(std::mem::size_of::<LoggerStatus>() == 8 * 16);

@@ -78,6 +78,7 @@ fn requests_reach_the_driver_and_its_answers_come_back() {
             Request::Swap {
                 name: adaptive,
                 blend_ticks: Request::DEFAULT_BLEND,
+                force: false,
             },
             wait,
         )
@@ -96,6 +97,7 @@ fn requests_reach_the_driver_and_its_answers_come_back() {
             Request::Swap {
                 name: unknown,
                 blend_ticks: 10,
+                force: true,
             },
             wait,
         )
@@ -108,7 +110,8 @@ fn requests_reach_the_driver_and_its_answers_come_back() {
         seen[1],
         Request::Swap {
             name: adaptive,
-            blend_ticks: u64::MAX
+            blend_ticks: u64::MAX,
+            force: false,
         }
     );
 }

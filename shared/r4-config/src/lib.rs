@@ -141,6 +141,55 @@ pub struct RealtimeSettings {
     pub spin_us: u64,
 }
 
+/// The shadow gate a swap goes through (`[driver.swap_gate]`): before the switch, the
+/// candidate's standby commands are compared with the torque actually applied.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SwapGate {
+    /// Ticks compared before the switch (1000 = 100 ms at 10 kHz).
+    pub window_ticks: u64,
+    /// Largest |candidate − applied| on any joint over the window, N·m.
+    pub max_torque_diff_nm: f64,
+}
+
+impl Default for SwapGate {
+    fn default() -> Self {
+        SwapGate {
+            window_ticks: 1000,
+            max_torque_diff_nm: 30.0,
+        }
+    }
+}
+
+/// The guard that watches a controller after it took over (`[driver.swap_guard]`) and switches
+/// back to the previous one when a bound is crossed.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SwapGuard {
+    /// Ticks watched after the switch (2000 = 200 ms at 10 kHz; 0: no guard).
+    pub window_ticks: u64,
+    /// Largest tracking error |x_d − x| (x from the State's FK), m.
+    pub max_tracking_error_m: f64,
+    /// Largest torque rate |Γ(k) − Γ(k−1)|/Δt on any joint, N·m/s.
+    pub max_torque_rate_nm_s: f64,
+    /// Most missed deadlines of the new controller within the window.
+    pub max_missed_ticks: u64,
+}
+
+impl Default for SwapGuard {
+    fn default() -> Self {
+        SwapGuard {
+            window_ticks: 2000,
+            max_tracking_error_m: 0.02,
+            max_torque_rate_nm_s: 100_000.0,
+            max_missed_ticks: 20,
+        }
+    }
+}
+
+/// Longest gate window: the driver keeps this many ticks of applied torque.
+pub const MAX_GATE_WINDOW_TICKS: u64 = 10_000;
+
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DriverSettings {
@@ -158,6 +207,10 @@ pub struct DriverSettings {
     pub lockstep_timeout_ms: u64,
     pub hold: HoldParams,
     pub realtime: RealtimeSettings,
+    #[serde(default)]
+    pub swap_gate: SwapGate,
+    #[serde(default)]
+    pub swap_guard: SwapGuard,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
@@ -808,6 +861,37 @@ fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
         f,
         "driver.lockstep_timeout_ms",
         d.lockstep_timeout_ms as f64,
+    )?;
+    let g = &d.swap_gate;
+    check(
+        f,
+        "driver.swap_gate.window_ticks",
+        g.window_ticks as f64,
+        (1..=MAX_GATE_WINDOW_TICKS).contains(&g.window_ticks),
+        &format!("must be in 1..={MAX_GATE_WINDOW_TICKS}"),
+    )?;
+    positive(
+        f,
+        "driver.swap_gate.max_torque_diff_nm",
+        g.max_torque_diff_nm,
+    )?;
+    let w = &d.swap_guard;
+    check(
+        f,
+        "driver.swap_guard.window_ticks",
+        w.window_ticks as f64,
+        w.window_ticks <= 100_000,
+        "must be in 0..=100000",
+    )?;
+    positive(
+        f,
+        "driver.swap_guard.max_tracking_error_m",
+        w.max_tracking_error_m,
+    )?;
+    positive(
+        f,
+        "driver.swap_guard.max_torque_rate_nm_s",
+        w.max_torque_rate_nm_s,
     )?;
     positive(f, "driver.hold.kp", d.hold.kp)?;
     non_negative(f, "driver.hold.kd", d.hold.kd)?;

@@ -178,6 +178,8 @@ pub struct Report {
     pub ticks: u64,
     pub rmse_m: Axes,
     pub p2p_m: Axes,
+    /// The largest tracking error |x_d − x| of a tracked tick, m.
+    pub max_error_m: f64,
     pub peak_torque_nm: f64,
     pub peak_accel_mps2: f64,
     pub m_hat_final_kg: Option<f64>,
@@ -221,6 +223,7 @@ pub struct Metrics {
     prev_m_true: Option<f64>,
     dt: f64,
     last_cycle_index: u64,
+    max_error: f64,
 }
 
 impl Metrics {
@@ -244,6 +247,7 @@ impl Metrics {
             prev_m_true: None,
             dt,
             last_cycle_index: cycles.saturating_sub(1),
+            max_error: 0.0,
         }
     }
 
@@ -281,6 +285,9 @@ impl Metrics {
         self.current_move = Some((key.0, key.1, loaded));
         self.current.add(&e, s.applied);
         self.total.add(&e, s.applied);
+        self.max_error = self
+            .max_error
+            .max((e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt());
         if r.cycle == self.last_cycle_index
             && let Some(m) = s.m_hat
         {
@@ -378,6 +385,7 @@ impl Metrics {
             ticks: self.trace.ticks(),
             rmse_m: self.total.rmse(),
             p2p_m: self.total.p2p(),
+            max_error_m: self.max_error,
             peak_torque_nm: self.total.peak_torque,
             peak_accel_mps2: peak_accel,
             m_hat_final_kg: self.m_hat_last,

@@ -2,13 +2,16 @@
 //! received; `finish_tick` applies the chosen torque for [t_k, t_k+1).
 
 use r4_bus::{
-    Command, ControllerEntry, DriverStatus, MAX_CONTROLLERS, Name, Reference, State, Truth,
-    command_flags, controller_state, driver_flags, driver_mode, fallback,
+    Command, ControllerEntry, DriverStatus, MAX_CONTROLLERS, Name, Reference, SWAP_RECORDS, State,
+    SwapRecord, Truth, command_flags, controller_state, driver_flags, driver_mode, fallback,
+    swap_outcome, swap_reason,
 };
 use r4_config::DriverSettings;
 use r4_control::{ControlInput, Controller, Hold};
 use r4_model::{Robot, Vector3, Vector4};
 use r4_plant::{Hardware, PlantError};
+
+use crate::swapcheck::{Guard, RefPoints, Shadow, Verdict};
 
 /// How many ticks late a standby controller's command may be and still count for its health
 /// (100 ms: a blocked process's wake-up on a loaded shared machine was seen to take tens of ms).
@@ -100,7 +103,7 @@ fn judge_tick_and_torque(cmd: &Command, tick: u64, torque_limit_nm: f64) -> Offe
 }
 
 /// Why a swap request was refused.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum SwapRefusal {
     UnknownController,
     NotHealthy {
@@ -113,6 +116,16 @@ pub enum SwapRefusal {
     /// The blend asked for is longer than [`r4_bus::Request::MAX_BLEND_TICKS`].
     BlendTooLong {
         ticks: u64,
+    },
+    /// The shadow gate: the candidate's standby commands against the applied torque
+    /// ([`swap_reason`] code, the figure and its bound, the joint of a torque figure).
+    ShadowGate {
+        to: Name,
+        reason: u64,
+        figure: f64,
+        bound: f64,
+        joint: u64,
+        window: u64,
     },
 }
 
@@ -135,6 +148,27 @@ impl std::fmt::Display for SwapRefusal {
                 "a blend of {ticks} ticks is too long: at most {} ticks",
                 r4_bus::Request::MAX_BLEND_TICKS
             ),
+            SwapRefusal::ShadowGate {
+                to,
+                reason,
+                figure,
+                bound,
+                joint,
+                window,
+            } => {
+                let why = swap_reason::label(*reason);
+                match *reason {
+                    swap_reason::SHADOW_DIFF => write!(
+                        f,
+                        "{to} {why} by {figure:.1} N·m on joint {joint} (bound {bound:.1}), \
+                         over the last {window} ticks (--force skips the gate)"
+                    ),
+                    _ => write!(
+                        f,
+                        "{to} {why}: {figure} in the last {window} ticks (--force skips the gate)"
+                    ),
+                }
+            }
         }
     }
 }
@@ -159,6 +193,24 @@ struct Pending {
     slot: usize,
     at_tick: u64,
     blend_ticks: u64,
+    /// How the shadow gate stands for it.
+    gate: Gate,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Gate {
+    /// Passed when asked for (an operator's request), with these figures (`None`: there was
+    /// no active controller to compare with).
+    Passed(Option<Verdict>),
+    /// To be judged at the switch tick (a scheduled swap).
+    AtSwitch,
+    /// Skipped: `--force`.
+    Forced,
+    /// The guard switching back: no gate, no guard.
+    Rollback,
+    /// The driver resuming, out of its missed-deadline hold, the controller that was active:
+    /// not a swap (no gate, no guard, no record).
+    Resume,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -176,6 +228,8 @@ pub enum Scheduled {
         tick: u64,
         to: Name,
         blend_ticks: Option<u64>,
+        /// Skip the shadow gate.
+        force: bool,
     },
     Payload {
         tick: u64,
@@ -225,6 +279,12 @@ pub struct DriverCore<H: Hardware> {
     status: DriverStatus,
     /// Ticks at which a swap or a hold transition happened (excluded from tracking steps).
     transition_until: u64,
+    /// The shadow gate's window of applied and standby torques.
+    shadow: Shadow,
+    /// Reference points by tick, for the guard's tracking error.
+    refs: RefPoints,
+    /// The controller being watched after a switch.
+    guard: Option<Guard>,
 }
 
 impl<H: Hardware> DriverCore<H> {
@@ -272,6 +332,9 @@ impl<H: Hardware> DriverCore<H> {
                 ..Default::default()
             },
             transition_until: 0,
+            shadow: Shadow::new(o.settings.swap_gate.window_ticks),
+            refs: RefPoints::new(),
+            guard: None,
         }
     }
 
@@ -409,25 +472,14 @@ impl<H: Hardware> DriverCore<H> {
         self.fault.as_ref()
     }
 
-    /// Asks for a swap to `name` at the next tick boundary after the lead time.
-    /// Returns the tick at which it will switch.
+    /// Asks for a swap to `name` at the next tick boundary after the lead time, through the
+    /// shadow gate unless `force`. Returns the tick at which it will switch; a refusal by the
+    /// gate is also recorded in the status's swap records.
     pub fn request_swap(
         &mut self,
         name: &Name,
         blend_ticks: Option<u64>,
-    ) -> Result<u64, SwapRefusal> {
-        self.request_swap_at(
-            name,
-            blend_ticks,
-            self.tick + self.o.settings.swap_lead_ticks.max(1),
-        )
-    }
-
-    fn request_swap_at(
-        &mut self,
-        name: &Name,
-        blend_ticks: Option<u64>,
-        at_tick: u64,
+        force: bool,
     ) -> Result<u64, SwapRefusal> {
         if let Some(ticks) = blend_ticks.filter(|&t| t > r4_bus::Request::MAX_BLEND_TICKS) {
             return Err(SwapRefusal::BlendTooLong { ticks });
@@ -438,13 +490,86 @@ impl<H: Hardware> DriverCore<H> {
             // Asking again does not postpone the switch.
             return Ok(p.at_tick);
         }
-        let blend_ticks = blend_ticks.unwrap_or(self.o.settings.default_blend_ticks);
+        let gate = if force {
+            Gate::Forced
+        } else {
+            Gate::Passed(self.gate(slot)?)
+        };
+        let at_tick = self.tick + self.o.settings.swap_lead_ticks.max(1);
         self.pending = Some(Pending {
             slot,
             at_tick,
-            blend_ticks,
+            blend_ticks: blend_ticks.unwrap_or(self.o.settings.default_blend_ticks),
+            gate,
         });
         Ok(at_tick)
+    }
+
+    /// The shadow gate for slot `slot` now: its figures, or the refusal, recorded. Out of the
+    /// hold there is no controller's torque to compare with (`Ok(None)`), but a candidate that
+    /// saturated or had commands rejected in the window is refused all the same.
+    fn gate(&mut self, slot: usize) -> Result<Option<Verdict>, SwapRefusal> {
+        let g = self.o.settings.swap_gate;
+        let v = self.shadow.verdict(slot, self.tick);
+        let (reason, figure, bound, joint) = if v.rejected > 0 {
+            (swap_reason::SHADOW_REJECTED, v.rejected as f64, 0.0, 0)
+        } else if v.saturated > 0 {
+            (swap_reason::SHADOW_SATURATED, v.saturated as f64, 0.0, 0)
+        } else if self.active.is_none() {
+            return Ok(None);
+        } else if v.ticks == 0 {
+            (swap_reason::SHADOW_UNSEEN, 0.0, 0.0, 0)
+        } else if v.max_diff_nm > g.max_torque_diff_nm {
+            let bound = g.max_torque_diff_nm;
+            (swap_reason::SHADOW_DIFF, v.max_diff_nm, bound, v.joint)
+        } else {
+            return Ok(Some(v));
+        };
+        let to = self.slots[slot].name;
+        self.record(SwapRecord {
+            tick: self.tick,
+            from: self.active_name(),
+            to,
+            outcome: swap_outcome::REFUSED,
+            reason,
+            figure,
+            bound,
+            joint,
+            shadow_max_diff_nm: v.max_diff_nm,
+            shadow_joint: v.joint,
+            shadow_ticks: v.ticks,
+            rollback_tick: 0,
+        });
+        Err(SwapRefusal::ShadowGate {
+            to,
+            reason,
+            figure,
+            bound,
+            joint,
+            window: self.shadow.window(),
+        })
+    }
+
+    /// Adds a swap decision to the status (the newest [`SWAP_RECORDS`] are kept).
+    fn record(&mut self, r: SwapRecord) {
+        let s = &mut self.status;
+        let n = (s.n_swaps as usize).min(SWAP_RECORDS);
+        if n == SWAP_RECORDS {
+            s.swaps.copy_within(1.., 0);
+            s.swaps[SWAP_RECORDS - 1] = r;
+        } else {
+            s.swaps[n] = r;
+        }
+        s.n_swaps += 1;
+        if r.outcome == swap_outcome::REFUSED {
+            s.swaps_refused += 1;
+        }
+    }
+
+    /// The reference point of `tick` (the driver's trajectory input, for the guard): fed with
+    /// every Reference received.
+    pub fn offer_reference(&mut self, r: &Reference) {
+        self.refs.insert(r.tick, r.x_d);
     }
 
     /// Would a swap to `name` be accepted now? (`health`: also require it healthy now.)
@@ -552,6 +677,7 @@ impl<H: Hardware> DriverCore<H> {
                     tick,
                     to,
                     blend_ticks,
+                    force,
                 } => {
                     // Judged when it happens: the candidate may still be warming up now.
                     if self.check_swap(&to, false).is_ok()
@@ -563,6 +689,7 @@ impl<H: Hardware> DriverCore<H> {
                             slot,
                             at_tick: tick.max(self.tick),
                             blend_ticks,
+                            gate: if force { Gate::Forced } else { Gate::AtSwitch },
                         });
                     }
                 }
@@ -590,6 +717,7 @@ impl<H: Hardware> DriverCore<H> {
                 slot: i,
                 at_tick,
                 blend_ticks: self.o.settings.default_blend_ticks,
+                gate: Gate::Resume,
             });
         }
         let Some(p) = self.pending else { return };
@@ -598,10 +726,62 @@ impl<H: Hardware> DriverCore<H> {
         }
         self.pending = None;
         if self.slots[p.slot].lost || !self.healthy(p.slot) || self.fault.is_some() {
+            if p.gate == Gate::Rollback && self.fault.is_none() {
+                // the previous controller is gone too: the hold takes over
+                self.enter_hold(fallback::IDLE_HOLD);
+            }
             return;
         }
+        let verdict = match p.gate {
+            Gate::AtSwitch => match self.gate(p.slot) {
+                Ok(v) => v,
+                Err(_) => return, // refused and recorded
+            },
+            Gate::Passed(v) => v,
+            Gate::Forced | Gate::Rollback | Gate::Resume => None,
+        };
+        self.switch(p, verdict);
+    }
+
+    /// Switches to `p`'s controller now (the gate passed, or was skipped): records it and,
+    /// unless it is a rollback, watches the new controller.
+    fn switch(&mut self, p: Pending, verdict: Option<Verdict>) {
         let slot = &self.slots[p.slot];
         let from = self.active;
+        if !matches!(p.gate, Gate::Rollback | Gate::Resume) {
+            let v = verdict.unwrap_or_default();
+            let r = SwapRecord {
+                tick: self.tick,
+                from: self.active_name(),
+                to: slot.name,
+                outcome: swap_outcome::SWITCHED,
+                reason: if p.gate == Gate::Forced {
+                    swap_reason::FORCED
+                } else {
+                    swap_reason::NONE
+                },
+                shadow_max_diff_nm: v.max_diff_nm,
+                shadow_joint: v.joint,
+                shadow_ticks: v.ticks,
+                ..Default::default()
+            };
+            self.record(r);
+            // Watched when it replaces a controller, which keeps computing in standby to switch
+            // back to; out of the hold (the first activation, a resume) the driver's own
+            // missed-deadline rule and the operator decide.
+            let w = self.o.settings.swap_guard;
+            self.guard = match from {
+                Some(previous) if w.window_ticks > 0 => Some(Guard {
+                    slot: p.slot,
+                    previous,
+                    blend_ticks: p.blend_ticks,
+                    until: self.tick + w.window_ticks,
+                    missed_at_switch: self.missed,
+                }),
+                _ => None,
+            };
+        }
+        let slot = &self.slots[p.slot];
         self.status.last_swap_tick = self.tick;
         self.status.last_swap_from = from.map_or(Name::NONE, |i| self.slots[i].name);
         self.status.last_swap_to = slot.name;
@@ -703,8 +883,11 @@ impl<H: Hardware> DriverCore<H> {
             && cmd.torque.iter().all(|t| t.is_finite())
         {
             // A standby controller (off the critical path, it only blocks) may answer after the
-            // driver moved on: not applied, but an unbroken run of ticks proves it healthy.
+            // driver moved on: not applied, but an unbroken run of ticks proves it healthy,
+            // and the shadow gate compares it with what was applied at its tick.
             self.credit(i, cmd.tick);
+            let limit = self.o.torque_limit_nm;
+            self.shadow.standby(i, cmd.tick, &cmd.torque, limit);
             return Offer::Late;
         } else {
             match judge_tick_and_torque(cmd, self.tick, self.o.torque_limit_nm) {
@@ -726,6 +909,7 @@ impl<H: Hardware> DriverCore<H> {
             s.last_reject = verdict.reason();
             s.consecutive_valid = 0;
             self.rejected += 1;
+            self.shadow.rejected(i, self.tick);
         }
         verdict
     }
@@ -828,6 +1012,8 @@ impl<H: Hardware> DriverCore<H> {
         }
         let lim = self.o.torque_limit_nm;
         let gamma = gamma.map(|t| t.clamp(-lim, lim));
+        self.shadow_tick(k, &gamma);
+        self.watch(k, &gamma);
         let step = (gamma - self.torque_prev).amax();
         if k == self.status.last_swap_tick && !self.status.last_swap_to.is_none() {
             self.status.last_swap_step_nm = step;
@@ -848,6 +1034,91 @@ impl<H: Hardware> DriverCore<H> {
             self.enter_hold(fallback::FAULT);
         }
         result.map(|_| gamma.into())
+    }
+
+    /// The shadow gate's record of tick k: the torque applied, and each standby controller's
+    /// command for k (the active one's is what was applied, or blended into it).
+    fn shadow_tick(&mut self, k: u64, gamma: &Vector4<f64>) {
+        let applied: [f64; 4] = (*gamma).into();
+        self.shadow.applied(k, &applied);
+        let limit = self.o.torque_limit_nm;
+        for i in 0..MAX_CONTROLLERS {
+            if Some(i) != self.active
+                && let Some(c) = self.slots[i].cmd
+            {
+                self.shadow.standby(i, k, &c.torque, limit);
+            }
+        }
+    }
+
+    /// The guard, at tick k whose torque is `gamma`: the new controller's tracking error,
+    /// torque step and missed deadlines against their bounds; the first crossed switches back
+    /// to the previous controller at the next tick.
+    fn watch(&mut self, k: u64, gamma: &Vector4<f64>) {
+        let Some(g) = self.guard else { return };
+        if self.active != Some(g.slot) || k >= g.until {
+            // the window passed, or the hold or another swap ended it
+            self.guard = None;
+            return;
+        }
+        let w = self.o.settings.swap_guard;
+        let missed = self.missed - g.missed_at_switch;
+        let d = gamma - self.torque_prev;
+        let joint = d.iamax();
+        let rate = d[joint].abs() / self.o.dt;
+        let error = self
+            .refs
+            .get(k)
+            .map(|x_d| (Vector3::from(x_d) - self.x).norm());
+        let tripped = if missed > w.max_missed_ticks {
+            let bound = w.max_missed_ticks as f64;
+            Some((swap_reason::DEADLINE_MISSES, missed as f64, bound, 0))
+        } else if rate > w.max_torque_rate_nm_s {
+            let bound = w.max_torque_rate_nm_s;
+            Some((swap_reason::TORQUE_RATE, rate, bound, joint as u64 + 1))
+        } else if let Some(e) = error.filter(|&e| e > w.max_tracking_error_m) {
+            Some((swap_reason::TRACKING_ERROR, e, w.max_tracking_error_m, 0))
+        } else {
+            None
+        };
+        if let Some((reason, figure, bound, joint)) = tripped {
+            self.roll_back(k, g, reason, figure, bound, joint);
+        }
+    }
+
+    /// The guard tripped at tick k: the previous controller (computing in standby all along)
+    /// takes over again at k + 1, with the same blend; the swap's record says why.
+    fn roll_back(&mut self, k: u64, g: Guard, reason: u64, figure: f64, bound: f64, joint: u64) {
+        self.guard = None;
+        self.status.rollbacks += 1;
+        let name = self.slots[g.slot].name;
+        let n = (self.status.n_swaps as usize).min(SWAP_RECORDS);
+        if let Some(r) = self.status.swaps[..n]
+            .iter_mut()
+            .rev()
+            .find(|r| r.to == name && r.outcome == swap_outcome::SWITCHED)
+        {
+            r.outcome = swap_outcome::ROLLED_BACK;
+            (r.reason, r.figure, r.bound, r.joint) = (reason, figure, bound, joint);
+            r.rollback_tick = k + 1;
+        }
+        self.pending = Some(Pending {
+            slot: g.previous,
+            at_tick: k + 1,
+            blend_ticks: g.blend_ticks,
+            gate: Gate::Rollback,
+        });
+    }
+
+    /// Swap decisions and rollbacks so far (cheap: for the loop to see that one happened).
+    pub fn status_counts(&self) -> (u64, u64) {
+        (self.status.n_swaps, self.status.rollbacks)
+    }
+
+    /// The newest swap decision, if any.
+    pub fn last_swap_record(&self) -> Option<SwapRecord> {
+        let n = (self.status.n_swaps as usize).min(SWAP_RECORDS);
+        n.checked_sub(1).map(|i| self.status.swaps[i])
     }
 
     /// The driver's counters and its view of the controllers.

@@ -7,6 +7,7 @@
 //!   knows whether it is active from the State, and calls `activate`/`deactivate`.
 //! - [`ReferenceWindow`]: the controller side's buffer of references published ahead.
 //! - [`tuning`]: live gain changes of a controller, applied at tick boundaries, ramped.
+//! - [`swapcheck`]: the shadow gate before a swap and the guard (rollback) after it.
 //! - [`sim`]: the whole experiment in one process, the reference the stack is compared with.
 //!
 //! Pure: no IPC, no clock, no threads, no files. Nothing here allocates per tick.
@@ -14,6 +15,7 @@
 pub mod driver;
 pub mod host;
 pub mod sim;
+pub mod swapcheck;
 pub mod tuning;
 
 pub use driver::{DriverCore, DriverOptions, Offer, SwapRefusal, judge};

@@ -22,6 +22,8 @@ pub struct SimSpec {
     pub controllers: Vec<(String, ControllerConfig)>,
     /// Swaps at ticks besides the scenario's events: (tick, instance name, blend ticks).
     pub swaps: Vec<(u64, String, Option<u64>)>,
+    /// Those swaps skip the shadow gate (`--force-swap`).
+    pub force_swaps: bool,
     /// Overrides the scenario's number of cycles.
     pub cycles: Option<u64>,
 }
@@ -87,10 +89,12 @@ pub enum SimError {
     Tick { tick: u64, source: PlantError },
 }
 
-/// Builds the driver's schedule from a scenario's events and extra swaps.
+/// Builds the driver's schedule from a scenario's events and extra swaps (`force`: those skip
+/// the shadow gate; a scenario's swaps go through it).
 pub fn schedule(
     scenario: &Scenario,
     swaps: &[(u64, String, Option<u64>)],
+    force: bool,
 ) -> Result<Vec<Scheduled>, SimError> {
     let mut out = Vec::new();
     let name = |s: &str| Name::new(s).ok_or_else(|| SimError::SwapTargetName(s.to_string()));
@@ -100,6 +104,7 @@ pub fn schedule(
                 tick: e.tick,
                 to: name(to)?,
                 blend_ticks: e.blend_ticks,
+                force: false,
             });
         }
         if let Some(kg) = e.payload_kg {
@@ -111,6 +116,7 @@ pub fn schedule(
             tick: *tick,
             to: name(to)?,
             blend_ticks: *blend,
+            force,
         });
     }
     Ok(out)
@@ -270,7 +276,7 @@ fn start(spec: &SimSpec, names: &[Name]) -> Result<Start, SimError> {
     let robot = &spec.robot;
     let scenario = with_cycles(&spec.scenario, spec.cycles);
     let plant = SimPlant::new(scenario.plant_params(robot)).map_err(SimError::Plant)?;
-    let sched = schedule(&scenario, &spec.swaps)?;
+    let sched = schedule(&scenario, &spec.swaps, spec.force_swaps)?;
     let mut driver = DriverCore::new(
         plant,
         driver_options(robot, &scenario, r4_bus::driver_mode::LOCKSTEP, 1),
@@ -405,6 +411,8 @@ impl Simulation {
             self.state = self.driver.begin_tick();
         }
         let reference = self.plan.reference(k);
+        // the guard's tracking error, as the driver process sees the generator's stream
+        self.driver.offer_reference(&reference);
         for (h, slot) in self.hosts.iter_mut().zip(self.commands.iter_mut()) {
             *slot = h.step(&self.state, Some(&reference));
             if let Some(c) = slot {

@@ -128,6 +128,7 @@ impl InProcess {
                 scenario: self.scenario.clone(),
                 controllers: vec![self.src.controller(name)?],
                 swaps: vec![],
+                force_swaps: false,
                 cycles: Some(cycles),
             };
             let mut rates = Vec::new();

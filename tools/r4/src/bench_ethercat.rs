@@ -66,7 +66,7 @@ pub fn measure(dir: &Path, quick: bool) -> anyhow::Result<Value> {
     })?;
     let pd = round_trips(&mut drives, n)?;
     let opts = |mode| r4_stack::sim::driver_options(&robot, &scenario, mode, 1);
-    let sched = || r4_stack::sim::schedule(&scenario, &[]);
+    let sched = || r4_stack::sim::schedule(&scenario, &[], false);
     let mut ecat: DriverCore<Box<dyn Hardware>> = DriverCore::new(
         Box::new(drives),
         opts(r4_bus::driver_mode::LOCKSTEP),

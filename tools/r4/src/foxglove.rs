@@ -282,7 +282,8 @@ fn set(params: &mut Params, wanted: &[Parameter], client: &AnyClient) -> Vec<Par
     out
 }
 
-/// `/r4/swap`: `{"name": "feedforward", "blend_ticks": 200}` → the switch, as `r4 swap --json`.
+/// `/r4/swap`: `{"name": "feedforward", "blend_ticks": 200, "force": false}` → the switch, as
+/// `r4 swap --json`; a refusal (the shadow gate's with its figures) is the error.
 fn swap(control: &mut r4_bus::ControlClient, body: &[u8]) -> anyhow::Result<Vec<u8>> {
     let req: serde_json::Value = serde_json::from_slice(body).context("the request is not JSON")?;
     let name = req["name"]
@@ -290,7 +291,8 @@ fn swap(control: &mut r4_bus::ControlClient, body: &[u8]) -> anyhow::Result<Vec<
         .context("the request names no controller: {\"name\": \"feedforward\"}")?;
     let to = Name::new(name).with_context(|| format!("`{name}` is not a valid controller name"))?;
     let blend = req["blend_ticks"].as_u64();
-    let done = crate::ops::swap_and_wait(control, to, blend, SWAP_TIMEOUT)?;
+    let force = req["force"].as_bool().unwrap_or(false);
+    let done = crate::ops::swap_and_wait(control, to, blend, force, SWAP_TIMEOUT)?;
     Ok(done.json().to_string().into_bytes())
 }
 

@@ -23,6 +23,10 @@ pub struct SwapArgs {
     /// Blend from the outgoing command over this many ticks (default: the driver's).
     #[arg(long, value_parser = clap::value_parser!(u64).range(..=r4_bus::Request::MAX_BLEND_TICKS))]
     pub blend_ticks: Option<u64>,
+    /// Skip the shadow gate (the candidate's standby commands against the applied torque); the
+    /// guard still watches the switch and rolls it back if a bound is crossed.
+    #[arg(long)]
+    pub force: bool,
     #[arg(long, env = "R4_NAMESPACE", default_value = "r4")]
     pub namespace: String,
     #[arg(long)]
@@ -112,6 +116,10 @@ pub fn status_json(s: &DriverStatus) -> serde_json::Value {
             "last_swap": {"tick": s.last_swap_tick, "from": s.last_swap_from.to_string(), "to": s.last_swap_to.to_string(), "torque_step_nm": s.last_swap_step_nm},
             "max_tracking_step_nm": s.max_tracking_step_nm,
             "last_loss_to_hold_ticks": s.last_loss_to_hold_ticks,
+            "swaps": swap_records(s).iter().map(swap_record_json).collect::<Vec<_>>(),
+            "swaps_refused": s.swaps_refused,
+            "rollbacks": s.rollbacks,
+            "last_swap_text": swap_records(s).last().map(r4_bus::SwapRecord::sentence),
             "backend": r4_bus::backend::label(s.backend),
             "ethercat": ethercat_json(s),
             "fault": fault_json(s),
@@ -176,6 +184,14 @@ pub fn print_status(s: &DriverStatus) {
     }
     if s.fault_kind != r4_bus::fault_kind::NONE {
         println!("FAULT    tick {}: {}", s.fault_tick, fault_text(s));
+    }
+    if let Some(r) = swap_records(s).last() {
+        println!(
+            "         {} ({} refused, {} rolled back so far)",
+            r.sentence(),
+            s.swaps_refused,
+            s.rollbacks
+        );
     }
     if s.mode == driver_mode::REALTIME {
         println!(
@@ -253,7 +269,7 @@ pub fn swap(a: SwapArgs) -> anyhow::Result<()> {
         .with_context(|| format!("`{}` is not a valid controller name", a.name))?;
     let (_bus, mut c) = client(&a.namespace)?;
     let timeout = Duration::from_secs_f64(a.timeout_s);
-    let done = swap_and_wait(&mut c, name, a.blend_ticks, timeout)?;
+    let done = swap_and_wait(&mut c, name, a.blend_ticks, a.force, timeout)?;
     let st = &done.status;
     if a.json {
         println!("{}", done.json());
@@ -266,6 +282,9 @@ pub fn swap(a: SwapArgs) -> anyhow::Result<()> {
             st.max_tracking_step_nm,
             done.latency_ms
         );
+        if let Some(r) = done.record() {
+            println!("{}", r.sentence());
+        }
         if st.active != name {
             println!(
                 "since then: active {}, fallback {}",
@@ -287,16 +306,52 @@ pub struct Swapped {
 }
 
 impl Swapped {
+    /// The driver's record of this switch (its shadow gate's figures, a rollback since).
+    pub fn record(&self) -> Option<r4_bus::SwapRecord> {
+        swap_records(&self.status)
+            .into_iter()
+            .rev()
+            .find(|r| r.to == self.to && r.tick >= self.announced_tick)
+    }
+
     pub fn json(&self) -> serde_json::Value {
         let st = &self.status;
-        serde_json::json!({
+        let mut v = serde_json::json!({
             "switched": true, "to": self.to.as_str(), "from": st.last_swap_from.to_string(),
             "switch_tick": st.last_swap_tick, "announced_tick": self.announced_tick,
             "torque_step_nm": st.last_swap_step_nm,
             "active_now": st.active.to_string(), "fallback_now": fallback::label(st.fallback),
             "max_tracking_step_nm": st.max_tracking_step_nm, "request_to_switch_ms": self.latency_ms,
-        })
+        });
+        if let (Some(r), Some(o)) = (self.record(), v.as_object_mut()) {
+            o.insert("swap".into(), swap_record_json(&r));
+        }
+        v
     }
+}
+
+/// The driver's newest swap decisions, oldest first.
+pub fn swap_records(st: &DriverStatus) -> Vec<r4_bus::SwapRecord> {
+    let n = (st.n_swaps as usize).min(r4_bus::SWAP_RECORDS);
+    st.swaps[..n].to_vec()
+}
+
+/// One swap decision as `r4 run --json` and `r4 swap --json` give it.
+pub fn swap_record_json(r: &r4_bus::SwapRecord) -> serde_json::Value {
+    use r4_bus::{swap_outcome, swap_reason};
+    let reason = match r.reason {
+        swap_reason::NONE => serde_json::Value::Null,
+        _ => r.reason_text().into(),
+    };
+    serde_json::json!({
+        "tick": r.tick, "from": r.from.to_string(), "to": r.to.to_string(),
+        "outcome": swap_outcome::label(r.outcome), "reason": reason,
+        "figure": r.figure, "bound": r.bound,
+        "shadow_max_diff_nm": (r.shadow_ticks > 0).then_some(r.shadow_max_diff_nm),
+        "shadow_joint": (r.shadow_ticks > 0).then_some(r.shadow_joint),
+        "shadow_ticks": r.shadow_ticks,
+        "rollback_tick": (r.rollback_tick > 0).then_some(r.rollback_tick),
+    })
 }
 
 /// Asks the driver to activate `name` and waits (up to `timeout`) until it has switched at a
@@ -305,6 +360,7 @@ pub fn swap_and_wait(
     c: &mut r4_bus::ControlClient,
     name: Name,
     blend_ticks: Option<u64>,
+    force: bool,
     timeout: Duration,
 ) -> anyhow::Result<Swapped> {
     let t0 = Instant::now();
@@ -313,6 +369,7 @@ pub fn swap_and_wait(
         Request::Swap {
             name,
             blend_ticks: blend_ticks.unwrap_or(Request::DEFAULT_BLEND),
+            force,
         },
     )?;
     if r.ok == 0 {

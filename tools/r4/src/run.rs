@@ -341,6 +341,9 @@ fn driver_args(
             args.extend(["--blend-ticks".into(), b.to_string()]);
         }
     }
+    if spec.force_swaps && !spec.swaps.is_empty() {
+        args.push("--force-swap".into());
+    }
     args
 }
 
@@ -492,6 +495,7 @@ fn print_json(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) -> anyhow::R
         o.insert("jitter_ns".into(), serde_json::json!({"p50": st.jitter_p50_ns, "p99": st.jitter_p99_ns, "p999": st.jitter_p999_ns, "max": st.jitter_max_ns}));
         o.insert("latency_ns".into(), serde_json::json!({"p50": st.latency_p50_ns, "p99": st.latency_p99_ns, "p999": st.latency_p999_ns, "max": st.latency_max_ns}));
         o.insert("overruns".into(), st.overruns.into());
+        crate::sim::insert_swaps(o, st);
         o.insert("backend".into(), a.backend(spec).label().into());
         o.insert("ethercat".into(), crate::ops::ethercat_json(st));
         if let (Some(f), Some(l)) = (&a.log, &d.logged) {
@@ -535,6 +539,9 @@ fn print_text(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) {
             st.bus_faults
         );
     }
+    for r in crate::ops::swap_records(st) {
+        println!("  {}", r.sentence());
+    }
     if a.mode == Mode::Realtime {
         let us = |ns: u64| ns as f64 / 1e3;
         println!(
@@ -554,8 +561,9 @@ fn print_text(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) {
 
 /// Refuses results that are not the experiment asked for: a run in which the robot faulted
 /// (`r4 sim` fails there too), a lockstep run in which the driver gave up waiting for a
-/// controller (it then held, and the numbers depend on timing), or a scheduled swap that did
-/// not take place.
+/// controller (it then held, and the numbers depend on timing), or a scheduled swap the
+/// driver made no decision on (a swap refused by the shadow gate or rolled back by the guard is
+/// a result, in the swap records).
 fn check_run(
     st: &r4_bus::DriverStatus,
     spec: &r4_stack::sim::SimSpec,
@@ -578,8 +586,13 @@ fn check_run(
             lost.join(", ")
         );
     }
+    let decided = |tick: u64, to: &str| {
+        crate::ops::swap_records(st)
+            .iter()
+            .any(|r| r.to.as_str() == to && r.tick == tick)
+    };
     if let Some((tick, to, _)) = spec.swaps.last()
-        && (st.last_swap_to.to_string() != *to || st.last_swap_tick != *tick)
+        && !decided(*tick, to)
     {
         let what = if st.last_swap_to.is_none() {
             "no swap took place".to_string()

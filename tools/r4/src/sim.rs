@@ -24,6 +24,9 @@ pub struct ScenarioArgs {
     pub swap_to: Option<String>,
     #[arg(long, requires = "swap_to")]
     pub swap_at_tick: Option<u64>,
+    /// The swap skips the shadow gate (the guard still watches it, and may roll it back).
+    #[arg(long, requires = "swap_to")]
+    pub force_swap: bool,
     /// Blend from the outgoing to the incoming command over this many ticks (default: robot.toml).
     #[arg(long, value_parser = clap::value_parser!(u64).range(..=r4_bus::Request::MAX_BLEND_TICKS))]
     pub blend_ticks: Option<u64>,
@@ -70,6 +73,7 @@ pub fn load_spec(a: &ScenarioArgs) -> anyhow::Result<SimSpec> {
         scenario,
         controllers,
         swaps,
+        force_swaps: a.force_swap,
         cycles: a.cycles,
     })
 }
@@ -78,14 +82,30 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
     let spec = load_spec(&a.s)?;
     let out = run(&spec)?;
     if a.s.json {
-        println!(
-            "{}",
-            serde_json::to_string(&report_json(&out.report, &spec))?
-        );
+        let mut v = report_json(&out.report, &spec);
+        if let Some(o) = v.as_object_mut() {
+            insert_swaps(o, &out.status);
+        }
+        println!("{}", serde_json::to_string(&v)?);
     } else {
         print_table(&out.report, &spec);
+        for r in crate::ops::swap_records(&out.status) {
+            println!("{}", r.sentence());
+        }
     }
     Ok(())
+}
+
+/// The driver's swap decisions (`swaps`: switched, refused by the shadow gate, rolled back by
+/// the guard, with their figures) and their counts, as `r4 sim` and `r4 run` give them.
+pub fn insert_swaps(o: &mut serde_json::Map<String, serde_json::Value>, st: &r4_bus::DriverStatus) {
+    let swaps: Vec<_> = crate::ops::swap_records(st)
+        .iter()
+        .map(crate::ops::swap_record_json)
+        .collect();
+    o.insert("swaps".into(), swaps.into());
+    o.insert("swaps_refused".into(), st.swaps_refused.into());
+    o.insert("rollbacks".into(), st.rollbacks.into());
 }
 
 /// The JSON object of a run: the report without its per-move detail unless asked.

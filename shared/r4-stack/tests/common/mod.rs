@@ -33,6 +33,7 @@ pub fn spec(robot: RobotConfig, scenario_name: &str, controllers: &[&str]) -> Si
         scenario,
         controllers: controllers.iter().map(|c| controller(c)).collect(),
         swaps: vec![],
+        force_swaps: false,
         cycles: None,
     }
 }

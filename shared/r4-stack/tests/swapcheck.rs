@@ -1,0 +1,124 @@
+//! Swaps that check themselves, in one process (the multi-process stack is compared with this in
+//! tests/tests/swapcheck.rs): the shadow gate refuses a candidate whose standby commands are far
+//! from the applied torque and lets a good one through with its figures; a bad candidate forced
+//! past the gate is rolled back by the guard at the same tick every run.
+
+mod common;
+use common::*;
+use r4_bus::{swap_outcome, swap_reason};
+use r4_config::ControllerConfig;
+use r4_stack::sim::{SimSpec, run};
+
+/// The feedforward law with every gain ×20 (K_p, K_i, K_d and both feedforward masses).
+fn feedforward_x20() -> (String, ControllerConfig) {
+    let (_, c) = controller("feedforward");
+    let ControllerConfig::Feedforward(mut p) = c else {
+        unreachable!()
+    };
+    p.kp *= 20.0;
+    p.ki *= 20.0;
+    p.kd *= 20.0;
+    p.k_ffc *= 20.0;
+    p.k_ffj *= 20.0;
+    ("ff-x20".into(), ControllerConfig::Feedforward(p))
+}
+
+fn swap_spec(to: (String, ControllerConfig), force: bool) -> SimSpec {
+    let mut s = spec(robot(), "paper-20g-200g", &["adaptive"]);
+    s.swaps = vec![(3000, to.0.clone(), None)];
+    s.controllers.push(to);
+    s.force_swaps = force;
+    s
+}
+
+fn records(st: &r4_bus::DriverStatus) -> Vec<r4_bus::SwapRecord> {
+    st.swaps[..st.n_swaps as usize].to_vec()
+}
+
+#[test]
+fn the_gate_passes_a_good_candidate_with_its_figures_and_refuses_a_bad_one() {
+    let good = run(&swap_spec(controller("feedforward"), false)).unwrap();
+    let r = records(&good.status);
+    assert_eq!(r.len(), 1, "{r:?}");
+    assert_eq!((r[0].outcome, r[0].tick), (swap_outcome::SWITCHED, 3000));
+    // the whole window compared, the figures well inside the 30 N·m bound
+    assert_eq!(r[0].shadow_ticks, 1000, "{:?}", r[0]);
+    assert!(
+        r[0].shadow_max_diff_nm > 0.1 && r[0].shadow_max_diff_nm < 30.0,
+        "{:?}",
+        r[0]
+    );
+    assert!((1..=4).contains(&r[0].shadow_joint));
+    assert_eq!(good.status.active.as_str(), "feedforward");
+
+    let bad = run(&swap_spec(feedforward_x20(), false)).unwrap();
+    let r = records(&bad.status);
+    assert_eq!(r.len(), 1, "{r:?}");
+    assert_eq!((r[0].outcome, r[0].tick), (swap_outcome::REFUSED, 3000));
+    // ×20 feedforward masses ask for more than the motors have, in standby already
+    assert_eq!(r[0].reason, swap_reason::SHADOW_SATURATED, "{:?}", r[0]);
+    assert!(r[0].shadow_max_diff_nm > 30.0, "{:?}", r[0]);
+    let text = r[0].sentence();
+    assert!(
+        text.contains("ff-x20 saturated in standby") && text.contains("refused at tick 3000"),
+        "{text}"
+    );
+    assert_eq!(bad.status.active.as_str(), "adaptive", "nothing changed");
+    assert_eq!(bad.status.swaps_refused, 1);
+    // refused, the run is the run without the candidate
+    let alone = run(&spec(robot(), "paper-20g-200g", &["adaptive"])).unwrap();
+    assert_eq!(bad.report.trace_sha256, alone.report.trace_sha256);
+}
+
+#[test]
+fn a_bad_candidate_forced_in_is_rolled_back_within_the_guard_window_at_the_same_tick_every_run() {
+    let spec = swap_spec(feedforward_x20(), true);
+    let a = run(&spec).unwrap();
+    let b = run(&spec).unwrap();
+    assert_eq!(a.report.trace_sha256, b.report.trace_sha256);
+    let (ra, rb) = (records(&a.status), records(&b.status));
+    assert_eq!(ra, rb, "the same decision every run");
+    let r = ra[0];
+    assert_eq!(r.outcome, swap_outcome::ROLLED_BACK, "{r:?}");
+    let guard = robot().driver.swap_guard.window_ticks;
+    assert!(
+        r.rollback_tick > 3000 && r.rollback_tick <= 3000 + guard,
+        "rolled back at {} (guard window {guard} ticks from 3000)",
+        r.rollback_tick
+    );
+    assert!(r.figure > r.bound, "{r:?}");
+    assert_eq!(r.shadow_ticks, 0, "forced: not gated");
+    assert_eq!(
+        a.status.active.as_str(),
+        "adaptive",
+        "back to the previous one"
+    );
+    assert_eq!(a.status.rollbacks, 1);
+    assert_eq!(a.status.last_swap_to.as_str(), "adaptive");
+    assert_eq!(a.status.last_swap_tick, r.rollback_tick);
+    // The tracking error stays under 30 mm (the guard's bound is 20 mm; the blend back takes
+    // 50 ticks); left in, this controller tracks far worse: see the next assertion.
+    assert!(a.report.max_error_m < 0.030, "{}", a.report.max_error_m);
+    let mut unguarded = spec.clone();
+    unguarded.robot.driver.swap_guard.window_ticks = 0;
+    let left_in = run(&unguarded).unwrap();
+    assert_eq!(records(&left_in.status)[0].outcome, swap_outcome::SWITCHED);
+    assert!(
+        left_in.report.max_error_m > a.report.max_error_m,
+        "left in: {} m, rolled back: {} m",
+        left_in.report.max_error_m,
+        a.report.max_error_m
+    );
+}
+
+#[test]
+fn a_good_candidate_forced_in_stays_and_is_recorded_as_forced() {
+    let out = run(&swap_spec(controller("feedforward"), true)).unwrap();
+    let r = records(&out.status);
+    assert_eq!(
+        (r[0].outcome, r[0].reason),
+        (swap_outcome::SWITCHED, swap_reason::FORCED)
+    );
+    assert_eq!(out.status.active.as_str(), "feedforward");
+    assert_eq!(out.status.rollbacks, 0);
+}
