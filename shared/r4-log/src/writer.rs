@@ -74,6 +74,20 @@ impl TopicId {
     }
 }
 
+/// A channel beside the log's own topics, added to every file of the log (`r4 replay`'s
+/// replayed commands). It carries one of the samples' layouts under a schema name of its own:
+/// r4's reader chooses the sample type by schema name, and `r4 report` takes every Command it
+/// decodes for one the driver received, so a replayed one must not read as a Command. Foxglove
+/// and the Python readers decode it from the schema text, by field name, all the same.
+#[derive(Clone, Debug)]
+pub struct ExtraTopic {
+    /// The MCAP topic (`/r4/replay/command`).
+    pub topic: String,
+    /// The schema name (`r4_msgs/msg/ReplayedCommand`).
+    pub schema: String,
+    pub def: format::MsgDef,
+}
+
 /// `--compression`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Compression {
@@ -243,6 +257,8 @@ struct Open {
     w: mcap::Writer<Counting>,
     path: PathBuf,
     channels: [u16; N_TOPICS],
+    /// The channels of [`LogWriter::extra`], in its order.
+    extra_channels: Vec<u16>,
     opened: Instant,
     messages: u64,
     end: Arc<AtomicU64>,
@@ -268,11 +284,22 @@ pub struct LogWriter {
     pub files: Vec<PathBuf>,
     /// The latest counters of what was lost, written into each file's closing metadata.
     pub closing_meta: BTreeMap<String, String>,
+    extra: Vec<ExtraTopic>,
 }
 
 impl LogWriter {
     /// Creates the first file.
     pub fn create(o: WriterOptions, namer: FileNamer) -> Result<LogWriter, WriteError> {
+        LogWriter::create_with(o, namer, Vec::new())
+    }
+
+    /// Creates the first file, with channels `extra` beside the log's topics (written with
+    /// [`LogWriter::write_extra`]).
+    pub fn create_with(
+        o: WriterOptions,
+        namer: FileNamer,
+        extra: Vec<ExtraTopic>,
+    ) -> Result<LogWriter, WriteError> {
         let mut w = LogWriter {
             o,
             namer,
@@ -284,6 +311,7 @@ impl LogWriter {
             written: [0; N_TOPICS],
             files: Vec::new(),
             closing_meta: BTreeMap::new(),
+            extra,
         };
         w.open_file()?;
         Ok(w)
@@ -327,17 +355,15 @@ impl LogWriter {
         let mut channels = [0u16; N_TOPICS];
         for t in TopicId::ALL {
             let (topic, def) = t.channel(&self.o.namespace);
-            let schema = w
-                .add_schema(
-                    &format::schema_name(&def),
-                    format::SCHEMA_ENCODING,
-                    format::schema_text(&def).as_bytes(),
-                )
-                .map_err(err)?;
-            channels[t as usize] = w
-                .add_channel(schema, &topic, format::MESSAGE_ENCODING, &BTreeMap::new())
-                .map_err(err)?;
+            channels[t as usize] =
+                add_channel(&mut w, &topic, &format::schema_name(&def), &def).map_err(err)?;
         }
+        let extra_channels = self
+            .extra
+            .iter()
+            .map(|x| add_channel(&mut w, &x.topic, &x.schema, &x.def))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(err)?;
         let mut meta = self.o.meta.clone();
         meta.insert("namespace".into(), self.o.namespace.clone());
         meta.insert("dt_ns".into(), self.o.dt_ns.to_string());
@@ -357,6 +383,7 @@ impl LogWriter {
             w,
             path,
             channels,
+            extra_channels,
             opened: Instant::now(),
             messages: 0,
             end,
@@ -387,12 +414,32 @@ impl LogWriter {
         if topic == TopicId::State && self.rotation_due() {
             self.rotate()?;
         }
+        let Some(open) = self.open.as_ref() else {
+            return Err(WriteError::Closed);
+        };
+        self.write_on(open.channels[topic as usize], tick, data)?;
+        self.written[topic as usize] += 1;
+        Ok(())
+    }
+
+    /// Writes one encoded message of `tick` on the `index`th of the extra topics the writer
+    /// was created with.
+    pub fn write_extra(&mut self, index: usize, tick: u64, data: &[u8]) -> Result<(), WriteError> {
+        let channel = self
+            .open
+            .as_ref()
+            .and_then(|o| o.extra_channels.get(index).copied())
+            .ok_or(WriteError::Closed)?;
+        self.write_on(channel, tick, data)
+    }
+
+    fn write_on(&mut self, channel_id: u16, tick: u64, data: &[u8]) -> Result<(), WriteError> {
         let Some(open) = self.open.as_mut() else {
             return Err(WriteError::Closed);
         };
         let t = tick.saturating_mul(self.o.dt_ns);
         let header = MessageHeader {
-            channel_id: open.channels[topic as usize],
+            channel_id,
             sequence: self.sequence,
             log_time: t,
             publish_time: t,
@@ -405,7 +452,6 @@ impl LogWriter {
                 source,
             })?;
         open.messages += 1;
-        self.written[topic as usize] += 1;
         // Nearly a chunk's worth (the mcap writer counts record headers too, so it would end
         // the chunk a little later): end it here, so that every chunk's end is a place a
         // failed file can be cut back to.
@@ -548,6 +594,18 @@ impl LogWriter {
     }
 }
 
+/// Adds a channel `topic` whose messages are `def`'s CDR, under the schema name `schema`.
+fn add_channel(
+    w: &mut mcap::Writer<Counting>,
+    topic: &str,
+    schema: &str,
+    def: &format::MsgDef,
+) -> Result<u16, mcap::McapError> {
+    let text = format::schema_text(def);
+    let schema = w.add_schema(schema, format::SCHEMA_ENCODING, text.as_bytes())?;
+    w.add_channel(schema, topic, format::MESSAGE_ENCODING, &BTreeMap::new())
+}
+
 impl Open {
     /// Bytes of the file so far.
     fn w_end(&self) -> u64 {
@@ -574,4 +632,46 @@ fn seal(path: &Path, len: u64) -> std::io::Result<()> {
     tail.extend_from_slice(mcap::MAGIC);
     f.write_all(&tail)?;
     f.sync_data()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An extra topic is a channel of every file with its own schema name; r4's reader skips
+    /// its messages (foreign), so `r4 report` never takes them for the log's own.
+    #[test]
+    fn an_extra_topic_is_written_beside_the_logs_and_read_as_foreign() {
+        let path = std::env::temp_dir().join(format!("r4-log-extra-{}.mcap", std::process::id()));
+        let o = WriterOptions {
+            compression: Compression::None,
+            chunk_size: None,
+            rotate_bytes: None,
+            rotate_after: None,
+            flush_every: None,
+            dt_ns: 100_000,
+            namespace: "t".into(),
+            meta: BTreeMap::new(),
+        };
+        let extra = ExtraTopic {
+            topic: "/t/replay/command".into(),
+            schema: format!("{}/msg/ReplayedCommand", format::PACKAGE),
+            def: format::command(),
+        };
+        let mut w = LogWriter::create_with(o, FileNamer::new(path.clone(), false), vec![extra])
+            .expect("create");
+        let mut buf = Vec::new();
+        format::encode(&State::default(), &mut buf);
+        w.write(TopicId::State, 0, &buf).expect("state");
+        buf.clear();
+        format::encode(&Command::default(), &mut buf);
+        w.write_extra(0, 0, &buf).expect("extra");
+        assert!(w.write_extra(1, 0, &buf).is_err(), "no second extra topic");
+        w.finish().expect("finish");
+        let mut seen = 0;
+        let info = crate::read::read_log(&path, |_, _, _| seen += 1).expect("read");
+        let _ = std::fs::remove_file(&path);
+        assert_eq!(seen, 1);
+        assert_eq!(info.foreign_messages, 1);
+    }
 }
