@@ -17,6 +17,7 @@ mod ops;
 mod param;
 mod plot;
 mod recorder;
+mod replay;
 mod report;
 mod run;
 mod schema;
@@ -68,6 +69,9 @@ enum Cmd {
     Bench(bench::BenchArgs),
     /// The metrics of `r4 sim` recomputed from logs, per controller segment, side by side.
     Report(report::ReportArgs),
+    /// A log's recorded ticks through another controller's law, open loop: the torques it would
+    /// have commanded against the applied ones, per joint; --out writes them beside the log's.
+    Replay(replay::ReplayArgs),
     /// PNG figures from logs: tracking errors, motor torques, M̂_tot (the paper's figures).
     Plot(plot::PlotArgs),
     /// Watch a running stack live (terminal UI, or one line per second with --plain).
@@ -99,6 +103,7 @@ fn main() -> ExitCode {
         Cmd::Uninstall(a) => install::uninstall(a),
         Cmd::Bench(a) => bench::main(a),
         Cmd::Report(a) => report::main(a),
+        Cmd::Replay(a) => replay::main(a),
         Cmd::Plot(a) => plot::main(a),
         Cmd::Monitor(a) => monitor::main(a),
         Cmd::Schema(a) => schema::main(a),
