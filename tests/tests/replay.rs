@@ -205,3 +205,39 @@ fn an_external_controller_is_refused_with_the_reason() {
         "{err}"
     );
 }
+
+/// A live gain change in the logged run (a scenario's, here) is in the log's events; the replay
+/// makes it at its tick, so the commands after it match too. Replayed with the built-in
+/// configuration, whose scenario has no such change: only the log's event can make them match.
+#[test]
+fn a_logged_gain_change_is_replayed_at_its_tick() {
+    let cfg = config_copy("replaygain");
+    let scenario = cfg.join("scenarios/paper-20g-200g.toml");
+    let mut text = std::fs::read_to_string(&scenario).unwrap();
+    text.push_str(
+        "\n[[events]]\ntick = 2000\ncontroller = \"adaptive\"\nkey = \"kp\"\nvalue = 9000.0\n\
+         ramp_ticks = 100\n",
+    );
+    std::fs::write(&scenario, text).unwrap();
+    let ns = unique_namespace("replaygain");
+    let log = cfg.join("run.mcap");
+    let (c, f) = (cfg.path.display().to_string(), log.display().to_string());
+    let run = r4_json(&[
+        "run",
+        "--config-dir",
+        &c,
+        "--namespace",
+        &ns,
+        "--cycles",
+        "1",
+        "--log",
+        &f,
+    ]);
+    let ticks = run["ticks"].as_u64().unwrap();
+    let v = replay(&log, "adaptive", &[]);
+    println!("r4 replay: {v}");
+    assert_eq!(v["gain_changes_applied"], 1, "{v}");
+    assert_eq!(v["gain_changes_refused"], serde_json::json!([]), "{v}");
+    assert_exactly_zero(&v["logged_command"], ticks, "adaptive's logged commands");
+    assert_exactly_zero(&v["applied"]["active"], ticks, "applied, adaptive active");
+}
