@@ -164,7 +164,13 @@ impl Replay {
         Some(cmd)
     }
 
-    fn compare(&mut self, s: &State, cmd: &Command, applied: &[f64; 4], logged: Option<&Command>) {
+    fn compare(
+        &mut self,
+        s: &State,
+        cmd: &Command,
+        applied: &[f64; N_JOINTS],
+        logged: Option<&Command>,
+    ) {
         let f = &mut self.fig;
         let over: [bool; N_JOINTS] =
             std::array::from_fn(|j| cmd.torque[j].abs() > self.torque_limit);
