@@ -360,13 +360,13 @@ mod tests {
     #[test]
     fn message_is_cut_at_a_character_boundary() {
         let mut r = ControlResponse::default();
-        let long = "é".repeat(60); // 120 bytes
+        let long = "é".repeat(100); // 200 bytes, more than MESSAGE_LEN = 160
         r.set_message(&long);
-        assert_eq!(r.message(), "é".repeat(48));
+        assert_eq!(r.message(), "é".repeat(MESSAGE_LEN / 2));
         r.set_message("ok");
         assert_eq!(r.message(), "ok");
-        r.set_message_fmt(format_args!("{}", "é".repeat(60)));
-        assert_eq!(r.message(), "é".repeat(48));
+        r.set_message_fmt(format_args!("{}", "é".repeat(100)));
+        assert_eq!(r.message(), "é".repeat(MESSAGE_LEN / 2));
         r.set_message_fmt(format_args!("switching at tick {}", 42));
         assert_eq!(r.message(), "switching at tick 42");
     }

@@ -1076,10 +1076,11 @@ impl<H: Hardware> DriverCore<H> {
         } else if rate > w.max_torque_rate_nm_s {
             let bound = w.max_torque_rate_nm_s;
             Some((swap_reason::TORQUE_RATE, rate, bound, joint as u64 + 1))
-        } else if let Some(e) = error.filter(|&e| e > w.max_tracking_error_m) {
-            Some((swap_reason::TRACKING_ERROR, e, w.max_tracking_error_m, 0))
         } else {
-            None
+            let bound = w.max_tracking_error_m;
+            error
+                .filter(|&e| e > bound)
+                .map(|e| (swap_reason::TRACKING_ERROR, e, bound, 0))
         };
         if let Some((reason, figure, bound, joint)) = tripped {
             self.roll_back(k, g, reason, figure, bound, joint);

@@ -123,7 +123,7 @@ fn a_dead_controller_means_hold_and_a_restarted_one_can_be_activated_again() {
     assert!(drift < 1e-3, "hold drifted {drift} m");
     // Restarted: it re-attaches in standby, becomes healthy, and a swap activates it.
     assert!(
-        d.request_swap(&ctl, None).is_err(),
+        d.request_swap(&ctl, None, false).is_err(),
         "a lost controller cannot be activated"
     );
     let mut k = d.tick();
@@ -136,7 +136,7 @@ fn a_dead_controller_means_hold_and_a_restarted_one_can_be_activated_again() {
         d.offer(&cmd("ctl", k, [0.0; 4]));
         if k == d.tick() && switched.is_none() && d.status().controllers[0].consecutive_valid >= 25
         {
-            d.request_swap(&ctl, Some(0)).unwrap();
+            d.request_swap(&ctl, Some(0), false).unwrap();
         }
         d.finish_tick().unwrap();
         k += 1;
@@ -154,12 +154,16 @@ fn swaps_are_refused_with_reasons() {
     d.offer(&cmd("b", 0, [0.0; 4]));
     d.finish_tick().unwrap();
     let unknown = d
-        .request_swap(&Name::new("zzz").unwrap(), None)
+        .request_swap(&Name::new("zzz").unwrap(), None, false)
         .unwrap_err();
     assert!(unknown.to_string().contains("unknown"));
-    let active = d.request_swap(&Name::new("a").unwrap(), None).unwrap_err();
+    let active = d
+        .request_swap(&Name::new("a").unwrap(), None, false)
+        .unwrap_err();
     assert!(active.to_string().contains("already active"));
-    let weak = d.request_swap(&Name::new("b").unwrap(), None).unwrap_err();
+    let weak = d
+        .request_swap(&Name::new("b").unwrap(), None, false)
+        .unwrap_err();
     assert!(weak.to_string().contains("not healthy"), "{weak}");
 }
 
@@ -221,7 +225,7 @@ fn a_late_incoming_command_during_the_blend_applies_the_outgoing_one_and_is_no_m
     for _ in 0..40 {
         tick(&mut d, true, true);
     }
-    let at = d.request_swap(&b, Some(10)).unwrap();
+    let at = d.request_swap(&b, Some(10), false).unwrap();
     while d.tick() < at {
         tick(&mut d, true, true);
     }
@@ -272,6 +276,9 @@ fn a_robot_driven_out_of_its_workspace_faults_and_the_status_says_so() {
     assert_eq!(st.fallback, fallback::FAULT);
     assert!(st.active.is_none());
     assert!(d.fault().is_some());
-    assert!(d.request_swap(&Name::new("ctl").unwrap(), None).is_err());
+    assert!(
+        d.request_swap(&Name::new("ctl").unwrap(), None, false)
+            .is_err()
+    );
     assert_eq!(fallback::label(st.fallback), "hold (robot fault)");
 }
