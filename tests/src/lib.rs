@@ -666,3 +666,18 @@ pub fn check_gain_changes_recorded(
         "{rep}"
     );
 }
+
+/// Rewrites `config`'s robot.toml to 1 kHz with a 900 µs command budget, everything else as it
+/// was: real-time tests whose processes would not all keep up with 10 kHz on two shared cores.
+pub fn at_one_khz(config: &TempDir) {
+    let path = config.join("robot.toml");
+    let robot = std::fs::read_to_string(&path).unwrap();
+    let slow = robot
+        .replace("dt_s = 1e-4 ", "dt_s = 1e-3 ")
+        .replace("command_budget_us = 40\n", "command_budget_us = 900\n");
+    assert!(
+        slow.contains("dt_s = 1e-3 ") && slow.contains("command_budget_us = 900\n"),
+        "robot.toml's dt_s or command_budget_us lines changed: update at_one_khz"
+    );
+    std::fs::write(&path, slow).unwrap();
+}

@@ -433,16 +433,7 @@ fn python_commands_with_nan_or_stale_ticks_are_refused_by_r4_client_and_rejected
 /// as shipped.
 fn one_khz_config() -> TempDir {
     let config = config_copy("py-1khz");
-    let path = config.join("robot.toml");
-    let robot = std::fs::read_to_string(&path).unwrap();
-    let slow = robot
-        .replace("dt_s = 1e-4 ", "dt_s = 1e-3 ")
-        .replace("command_budget_us = 40\n", "command_budget_us = 900\n");
-    assert!(
-        slow.contains("dt_s = 1e-3 ") && slow.contains("command_budget_us = 900\n"),
-        "robot.toml's dt_s or command_budget_us lines changed: update this test"
-    );
-    std::fs::write(&path, slow).unwrap();
+    at_one_khz(&config);
     config
 }
 

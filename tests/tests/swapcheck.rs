@@ -38,16 +38,7 @@ fn config_with_bad_instance() -> TempDir {
 /// The gate and the guard count ticks; what is tested does not depend on the period.
 fn one_khz_config_with_bad_instance() -> TempDir {
     let dir = config_with_bad_instance();
-    let path = dir.join("robot.toml");
-    let robot = std::fs::read_to_string(&path).unwrap();
-    let slow = robot
-        .replace("dt_s = 1e-4 ", "dt_s = 1e-3 ")
-        .replace("command_budget_us = 40\n", "command_budget_us = 900\n");
-    assert!(
-        slow.contains("dt_s = 1e-3 ") && slow.contains("command_budget_us = 900\n"),
-        "robot.toml's dt_s or command_budget_us lines changed: update this test"
-    );
-    std::fs::write(&path, slow).unwrap();
+    at_one_khz(&dir);
     dir
 }
 
