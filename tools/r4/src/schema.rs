@@ -163,7 +163,7 @@ mod tests {
         let types = v["types"].as_array().unwrap();
         for t in types {
             let name = t["name"].as_str().unwrap();
-            let nested_only = matches!(name, "ControllerEntry" | "TickRecord");
+            let nested_only = matches!(name, "ControllerEntry" | "SwapRecord" | "TickRecord");
             let tn = t["type_name"].as_str();
             assert_eq!(tn.is_none(), nested_only, "{name}: {tn:?}");
             if let Some(tn) = tn {
