@@ -730,8 +730,11 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
     {
         let system = audited(who, text);
         println!("{who}: {system} system allocations");
+        // Up to 6 per change: the driver also subscribes to the generator's references (the
+        // swap guard's tracking error), so a generator coming or going updates one more of
+        // its ports.
         assert!(
-            system <= 4 * 4,
+            system <= 4 * 6,
             "{who}: {system} system allocations for 4 peer changes:\n{text}"
         );
     }
