@@ -15,8 +15,14 @@ class LayoutTest(unittest.TestCase):
         self.assertEqual(ctypes.sizeof(Command), 8 * (2 + 4 + samples.MAX_ESTIMATES + 4) + n)
         self.assertEqual(
             ctypes.sizeof(DriverStatus),
-            8 * (2 + 1 + 1 + 3 + 9 + 2 + 4 + 9) + 3 * n + samples.MAX_CONTROLLERS * (8 * 5 + n),
+            8 * (2 + 1 + 1 + 3 + 9 + 2 + 4 + 9 + 3)
+            + 3 * n
+            + samples.SWAP_RECORDS * ctypes.sizeof(samples.SwapRecord)
+            + samples.MAX_CONTROLLERS * (8 * 5 + n),
         )
+
+    def test_a_swap_record_is_as_big_as_in_rust(self):
+        self.assertEqual(ctypes.sizeof(samples.SwapRecord), 8 * 10 + 2 * samples.NAME_LEN)
 
     def test_every_mirror_is_8_byte_aligned_without_padding(self):
         for name, t in samples.MIRRORS.items():
@@ -29,8 +35,9 @@ class LayoutTest(unittest.TestCase):
 
     def test_type_names_carry_a_version(self):
         self.assertEqual(State.type_name(), "r4.State.v1")
-        self.assertEqual(DriverStatus.type_name(), "r4.DriverStatus.v2")
+        self.assertEqual(DriverStatus.type_name(), "r4.DriverStatus.v3")
         self.assertIsNone(samples.ControllerEntry.type_name())
+        self.assertIsNone(samples.SwapRecord.type_name())
 
 
 class NameTest(unittest.TestCase):
