@@ -113,6 +113,13 @@ def _cause(e: Exception) -> str:
     return str(e.args[0]) if e.args else type(e).__name__
 
 
+def _copy_out(sample_type, ptr):
+    """A copy of the sample at ``ptr`` in shared memory, so its loan can go back at once."""
+    out = sample_type()
+    ctypes.memmove(ctypes.addressof(out), ptr, ctypes.sizeof(sample_type))
+    return out
+
+
 class Publisher:
     """Publishes samples of one topic."""
 
@@ -134,7 +141,6 @@ class Subscriber:
     def __init__(self, port, sample_type: Type[T], service: str):
         self._port = port
         self._type = sample_type
-        self._size = ctypes.sizeof(sample_type)
         self.service = service
 
     def receive(self):
@@ -145,8 +151,7 @@ class Subscriber:
             raise BusError(f"cannot receive on {self.service}: {_cause(e)}") from e
         if s is None:
             return None
-        out = self._type()
-        ctypes.memmove(ctypes.addressof(out), s.payload_ptr, self._size)
+        out = _copy_out(self._type, s.payload_ptr)
         s.delete()
         return out
 
@@ -254,7 +259,6 @@ class Server:
     def __init__(self, port, request_type, service: str):
         self._port = port
         self._type = request_type
-        self._size = ctypes.sizeof(request_type)
         self.service = service
 
     def receive(self):
@@ -265,9 +269,7 @@ class Server:
             raise BusError(f"cannot receive on {self.service}: {_cause(e)}") from e
         if active is None:
             return None
-        req = self._type()
-        ctypes.memmove(ctypes.addressof(req), active.payload_ptr, self._size)
-        return req, active
+        return _copy_out(self._type, active.payload_ptr), active
 
     def answer(self, active, response: _Sample) -> None:
         """Sends ``response`` to the client of ``active`` and lets the request go. A client
