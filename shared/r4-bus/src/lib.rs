@@ -22,6 +22,8 @@ pub mod error;
 #[cfg(feature = "ipc")]
 pub mod ipc;
 #[cfg(feature = "ipc")]
+pub mod schema;
+#[cfg(feature = "ipc")]
 pub mod services;
 #[cfg(feature = "ipc")]
 pub mod wait;

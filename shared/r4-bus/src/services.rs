@@ -68,6 +68,8 @@ pub mod role {
     pub const TRAJGEN: &str = "trajgen";
     /// The logger.
     pub const LOGGER: &str = "logger";
+    /// The Zenoh bridge (one per namespace).
+    pub const BRIDGE: &str = "bridge";
     /// Controllers are `controller/NAME` (one per name).
     pub const CONTROLLER_PREFIX: &str = "controller/";
 

@@ -17,6 +17,7 @@ mod ops;
 mod param;
 mod plot;
 mod recorder;
+mod remote;
 mod replay;
 mod report;
 mod run;

@@ -5,7 +5,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use clap::Args;
 use r4_bus::{
-    Bus, ControlResponse, DriverStatus, Name, Request, controller_state, driver_mode, fallback,
+    Bus, ControlResponse, DriverStatus, LoggerStatus, Name, Request, controller_state, driver_mode,
+    fallback,
 };
 
 #[derive(Args)]
@@ -14,6 +15,8 @@ pub struct StatusArgs {
     pub namespace: String,
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub remote: r4_remote::RemoteArgs,
 }
 
 #[derive(Args)]
@@ -34,9 +37,23 @@ pub struct SwapArgs {
     /// Give up waiting for the switch after this long, s.
     #[arg(long, default_value_t = 5.0)]
     pub timeout_s: f64,
+    #[command(flatten)]
+    pub remote: r4_remote::RemoteArgs,
 }
 
-const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
+pub const ANSWER_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Whoever answers the driver's control requests: its control service on this machine, or a
+/// remote cell's bridge (remote.rs).
+pub trait Ask {
+    fn ask(&mut self, req: Request) -> anyhow::Result<ControlResponse>;
+}
+
+impl Ask for r4_bus::ControlClient {
+    fn ask(&mut self, req: Request) -> anyhow::Result<ControlResponse> {
+        Ok(self.request(req, ANSWER_TIMEOUT)?)
+    }
+}
 
 pub fn client(namespace: &str) -> anyhow::Result<(Bus, r4_bus::ControlClient)> {
     act_as_stack_owner()?;
@@ -81,8 +98,8 @@ pub fn act_as_stack_owner() -> anyhow::Result<()> {
     Ok(())
 }
 
-pub fn ask(c: &mut r4_bus::ControlClient, req: Request) -> anyhow::Result<ControlResponse> {
-    Ok(c.request(req, ANSWER_TIMEOUT)?)
+pub fn ask(c: &mut impl Ask, req: Request) -> anyhow::Result<ControlResponse> {
+    c.ask(req)
 }
 
 pub fn status_json(s: &DriverStatus) -> serde_json::Value {
@@ -222,44 +239,70 @@ pub fn print_status(s: &DriverStatus) {
 }
 
 pub fn status(a: StatusArgs) -> anyhow::Result<()> {
+    if let Some(mut r) = crate::remote::Remote::of(&a.remote)? {
+        let (st, trajgen, logger, bridge) = crate::remote::status(&mut r)?;
+        return show_status(a.json, &st, trajgen, logger, Some(bridge));
+    }
     let (bus, mut c) = client(&a.namespace)?;
     let r = ask(&mut c, Request::Status)?;
     // A logger publishes its status every 100 ms; none attached answers at once.
     let logger = crate::logger_link::logger_status(&bus, Duration::from_millis(500))?;
     // The driver holds the last reference when the generator is gone: say so, it is why.
     let trajgen = bus.is_alive(r4_bus::services::role::TRAJGEN)?;
-    if a.json {
-        let mut v = status_json(&r.status);
+    show_status(a.json, &r.status, trajgen, logger, None)
+}
+
+/// Prints a status, local or remote (with the bridge's own status).
+fn show_status(
+    json: bool,
+    st: &DriverStatus,
+    trajgen: bool,
+    logger: Option<LoggerStatus>,
+    bridge: Option<serde_json::Value>,
+) -> anyhow::Result<()> {
+    if json {
+        let mut v = status_json(st);
         v["trajgen"] = serde_json::json!({ "running": trajgen });
         v["logger"] = logger
             .as_ref()
             .map_or(serde_json::Value::Null, crate::logger_link::status_json);
+        if let Some(b) = bridge {
+            v["bridge"] = b;
+        }
         println!("{v}");
+        return Ok(());
+    }
+    print_status(st);
+    if trajgen {
+        println!("trajgen  running");
     } else {
-        print_status(&r.status);
-        if trajgen {
-            println!("trajgen  running");
-        } else {
-            println!(
-                "trajgen  none running: no new references (the controllers hold the last one)"
-            );
-        }
-        match logger {
-            Some(l) => println!(
-                "logger   tick {}, {} messages, {:.1} MB in file #{}; lost {} (state {}, reference {}, command {}, truth {}, status {})",
-                l.tick,
-                l.samples_written,
-                l.bytes_written as f64 / 1e6,
-                l.file_index,
-                l.lost_total,
-                l.lost_state,
-                l.lost_reference,
-                l.lost_command,
-                l.lost_truth,
-                l.lost_driver_status
-            ),
-            None => println!("logger   none attached"),
-        }
+        println!("trajgen  none running: no new references (the controllers hold the last one)");
+    }
+    match logger {
+        Some(l) => println!(
+            "logger   tick {}, {} messages, {:.1} MB in file #{}; lost {} (state {}, reference {}, command {}, truth {}, status {})",
+            l.tick,
+            l.samples_written,
+            l.bytes_written as f64 / 1e6,
+            l.file_index,
+            l.lost_total,
+            l.lost_state,
+            l.lost_reference,
+            l.lost_command,
+            l.lost_truth,
+            l.lost_driver_status
+        ),
+        None => println!("logger   none attached"),
+    }
+    if let Some(b) = bridge {
+        println!(
+            "bridge   cell {}, up {:.0} s, {} tick-log messages ({:.1} MB) sent, remote operation {}",
+            b["cell"].as_str().unwrap_or("?"),
+            b["uptime_s"].as_f64().unwrap_or(0.0),
+            b["ticklog"]["messages"],
+            b["ticklog"]["bytes"].as_f64().unwrap_or(0.0) / 1e6,
+            b["remote_operation"].as_str().unwrap_or("?")
+        );
     }
     Ok(())
 }
@@ -267,9 +310,17 @@ pub fn status(a: StatusArgs) -> anyhow::Result<()> {
 pub fn swap(a: SwapArgs) -> anyhow::Result<()> {
     let name = Name::new(&a.name)
         .with_context(|| format!("`{}` is not a valid controller name", a.name))?;
-    let (_bus, mut c) = client(&a.namespace)?;
     let timeout = Duration::from_secs_f64(a.timeout_s);
-    let done = swap_and_wait(&mut c, name, a.blend_ticks, a.force, timeout)?;
+    let done = match crate::remote::Remote::of(&a.remote)? {
+        Some(mut r) => {
+            r.reach(crate::remote::REACH_TIMEOUT)?;
+            swap_and_wait(&mut r.control(), name, a.blend_ticks, a.force, timeout)?
+        }
+        None => {
+            let (_bus, mut c) = client(&a.namespace)?;
+            swap_and_wait(&mut c, name, a.blend_ticks, a.force, timeout)?
+        }
+    };
     let st = &done.status;
     if a.json {
         println!("{}", done.json());
@@ -357,7 +408,7 @@ pub fn swap_record_json(r: &r4_bus::SwapRecord) -> serde_json::Value {
 /// Asks the driver to activate `name` and waits (up to `timeout`) until it has switched at a
 /// tick boundary; a refusal, now or at the boundary, is an error that says why.
 pub fn swap_and_wait(
-    c: &mut r4_bus::ControlClient,
+    c: &mut impl Ask,
     name: Name,
     blend_ticks: Option<u64>,
     force: bool,
