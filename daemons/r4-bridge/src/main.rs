@@ -44,9 +44,10 @@ use relay::{Operation, Relay};
     about = "r4 bridge: a running stack published over Zenoh under r4/<cell>/…"
 )]
 struct Args {
-    /// The stack to publish (its namespace on this machine's bus).
-    #[arg(long, env = "R4_NAMESPACE", default_value = "r4")]
-    namespace: String,
+    /// The stack to publish (its namespace, scenario and configuration, as its daemons have
+    /// them: a remote logger names its file's topics and log times by them).
+    #[command(flatten)]
+    common: r4_daemon::CommonArgs,
     /// The cell's name on the network (`r4/<cell>/…`); under systemd from /etc/r4/r4.env.
     #[arg(long, env = "R4_CELL")]
     cell: Option<Cell>,
@@ -160,7 +161,7 @@ fn run(a: Args) -> anyhow::Result<()> {
             .insert_json5("access_control", &acl)
             .map_err(|e| anyhow!("the access control made from --allow: {e}"))?;
     }
-    let bus = Bus::open(&a.namespace, role::BRIDGE)?;
+    let bus = Bus::open(&a.common.namespace, role::BRIDGE)?;
     let _claim = bus.claim_role()?;
     let mut subs = Subs {
         log: bus.subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)?,
@@ -180,9 +181,16 @@ fn run(a: Args) -> anyhow::Result<()> {
         .declare_queryable(keys.schema())
         .wait()
         .map_err(|e| anyhow!("declaring {}: {e}", keys.schema()))?;
-    let schema = schema_json(&bus, &keys);
+    let (robot, scenario) = a.common.load()?;
+    let cell_info = json!({
+        "cell": cell.as_str(),
+        "namespace": a.common.namespace,
+        "dt_ns": (robot.dt() * 1e9).round() as u64,
+        "scenario": scenario.name,
+    });
+    let schema = schema_json(&bus, &keys, cell_info);
     let mut relay = Relay::new(&session, &keys, op.clone())?;
-    info!(cell = %cell, namespace = %a.namespace, listen = ?a.zenoh.listen, connect = ?a.zenoh.connect,
+    info!(cell = %cell, namespace = %a.common.namespace, listen = ?a.zenoh.listen, connect = ?a.zenoh.connect,
         zid = %session.zid(), "bridge up: remote operation {}", op.label());
     r4_daemon::notify::ready();
     let started = Instant::now();
@@ -270,11 +278,10 @@ fn batch<T: Topic + Wire>(sub: &mut Subscriber<T>, out: &mut Out) -> anyhow::Res
     Ok(())
 }
 
-fn schema_json(bus: &Bus, keys: &Keys) -> String {
+fn schema_json(bus: &Bus, keys: &Keys, cell: serde_json::Value) -> String {
     let mut v = r4_bus::schema::schema(bus.namespace());
-    v["remote"] = json!({
-        "cell": keys.cell().as_str(),
-        "keys": {
+    v["remote"] = cell;
+    v["remote"]["keys"] = json!({
             keys.tick_log(): wire::tick_log_schema(),
             keys.reference(): Reference::schema(),
             keys.driver_status(): DriverStatus::schema(),
@@ -283,9 +290,9 @@ fn schema_json(bus: &Bus, keys: &Keys) -> String {
             keys.bridge(): "application/json",
             keys.control(): ["r4.ControlRequest", "r4.ControlResponse"],
             keys.params("{name}"): ["r4.ParamRequest", "r4.ParamResponse"],
-        },
-        "packed_tick_log": "n (u64), n_commands (u64), n TickRecord, n_commands Command",
     });
+    v["remote"]["packed_tick_log"] =
+        json!("n (u64), n_commands (u64), n TickRecord, n_commands Command");
     v.to_string()
 }
 
@@ -303,7 +310,7 @@ fn bridge_status(
     let alive = |r: &str| bus.is_alive(r).unwrap_or(false);
     json!({
         "cell": a.cell.as_ref().map(Cell::as_str),
-        "namespace": a.namespace,
+        "namespace": a.common.namespace,
         "uptime_s": started.elapsed().as_secs_f64(),
         "tick": tick,
         "driver": alive(role::DRIVER),

@@ -29,7 +29,7 @@ use anyhow::{Context, anyhow, bail};
 use clap::{Parser, ValueEnum};
 use r4_bus::services::{DEEP_BUFFER, Topic};
 use r4_bus::{
-    Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, State, Subscriber, TickLog,
+    Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, State, TickLog,
 };
 use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_log::format::{self, Decoded, Sample};
@@ -37,7 +37,10 @@ use r4_log::gaps::GapTracker;
 use r4_log::writer::{Compression, FileNamer, LogWriter, N_TOPICS, TopicId, WriterOptions};
 use tracing::{info, warn};
 
+mod remote;
 mod reorder;
+use r4_remote::Stream;
+use remote::{Gaps, RemoteCell};
 use reorder::Reorder;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -93,6 +96,10 @@ struct Args {
     /// With --bench-from: write the input this many times over (longer runs, steadier figures).
     #[arg(long, default_value_t = 1, requires = "bench_from")]
     bench_repeat: u64,
+    /// Record a remote cell through its r4-bridge over Zenoh (`--connect ENDPOINT`, or Zenoh's
+    /// discovery); the namespace, Δt and scenario are the cell's.
+    #[command(flatten)]
+    remote: r4_remote::RemoteArgs,
 }
 
 /// How long the drain thread sleeps between drains. 2 ms is 20 ticks: far below the queues'
@@ -256,13 +263,14 @@ impl Losses {
     }
 }
 
-struct Subs {
+/// The logger's inputs: the local bus, or a remote cell's bridge (remote.rs).
+pub struct Subs {
     /// State, Truth and the Commands that reached the driver, 16 ticks per sample.
-    log: Subscriber<TickLog>,
-    reference: Subscriber<Reference>,
-    status: Subscriber<DriverStatus>,
+    log: Stream<TickLog>,
+    reference: Stream<Reference>,
+    status: Stream<DriverStatus>,
     /// Live gain changes of every controller.
-    events: Subscriber<ParamEvent>,
+    events: Stream<ParamEvent>,
 }
 
 /// The drain thread's state.
@@ -275,6 +283,9 @@ struct Logger {
     last_state_at: Instant,
     losses: Losses,
     epoch: u64,
+    /// Recording a remote cell: its session and link, and the tick ranges that never came.
+    remote: Option<RemoteCell>,
+    gaps: Gaps,
 }
 
 impl Logger {
@@ -298,7 +309,7 @@ impl Logger {
             }
             cmds.extend_from_slice(b.commands());
         })?;
-        let full = n >= self.subs.log.buffer_size();
+        let full = self.subs.log.may_have_overflowed(n);
         for s in &states {
             if let Some(prev) = self.latest_state
                 && prev.driver_epoch != s.driver_epoch
@@ -309,6 +320,8 @@ impl Logger {
                 self.losses.state = GapTracker::per_tick();
                 self.losses.truth = GapTracker::per_tick();
                 self.losses.status = GapTracker::periodic();
+            } else if let (Some(prev), Some(r)) = (self.latest_state, &self.remote) {
+                self.gaps.see(r.keys.cell(), prev.tick, s.tick);
             }
             self.losses.state.see(s.tick, full);
             self.started_tick.get_or_insert(s.tick);
@@ -318,7 +331,7 @@ impl Logger {
         }
         let mut refs = Vec::new();
         let n = self.subs.reference.drain(|r| refs.push(*r))?;
-        let refs_full = n >= self.subs.reference.buffer_size();
+        let refs_full = self.subs.reference.may_have_overflowed(n);
         for r in &refs {
             self.losses
                 .reference
@@ -345,7 +358,7 @@ impl Logger {
         }
         let mut statuses = Vec::new();
         let n = self.subs.status.drain(|s| statuses.push(*s))?;
-        let full = n >= self.subs.status.buffer_size();
+        let full = self.subs.status.may_have_overflowed(n);
         for s in &statuses {
             self.losses.status.see(s.tick, full);
             self.hold(TopicId::DriverStatus, s);
@@ -354,6 +367,9 @@ impl Logger {
         self.subs.events.drain(|ev| events.push(*ev))?;
         for ev in &events {
             self.hold(TopicId::Event, ev);
+        }
+        if let Some(r) = &mut self.remote {
+            r.watch_link(self.latest_state.map(|s| s.tick));
         }
         if let Some(s) = self.latest_state {
             // Tick k is complete once State(k+1) is here.
@@ -372,6 +388,26 @@ impl Logger {
             batch.buf.extend_from_slice(data);
             batch.msgs.push((topic, tick, start, data.len()));
         });
+    }
+
+    /// Remote messages refused as malformed, over every stream.
+    fn rejected(&self) -> u64 {
+        let s = &self.subs;
+        s.log.rejected() + s.reference.rejected() + s.status.rejected() + s.events.rejected()
+    }
+
+    /// For a remote cell: the link's drops and the gaps ("" when local).
+    fn link_line(&self) -> String {
+        match &self.remote {
+            None => String::new(),
+            Some(r) => format!(
+                "; cell {}: link dropped {} times, {} gaps in the tick log, {} malformed messages",
+                r.keys.cell(),
+                r.link.drops,
+                self.gaps.ranges.len(),
+                self.rejected()
+            ),
+        }
     }
 
     fn status(&self, shared: &WriterShared) -> LoggerStatus {
@@ -427,18 +463,19 @@ fn utc_stamp() -> String {
     )
 }
 
-fn log_path(a: &Args) -> PathBuf {
+fn log_path(a: &Args, name: &str) -> PathBuf {
     match (&a.out, &a.dir) {
         (Some(f), _) => f.clone(),
         (None, dir) => dir
             .clone()
             .unwrap_or_else(|| PathBuf::from("."))
-            .join(format!("r4-{}-{}.mcap", a.common.namespace, utc_stamp())),
+            .join(format!("r4-{name}-{}.mcap", utc_stamp())),
     }
 }
 
 fn writer_options(
     a: &Args,
+    namespace: &str,
     scenario: &str,
     dt_ns: u64,
     compression: Compression,
@@ -460,7 +497,7 @@ fn writer_options(
         rotate_after: a.rotate_s.map(Duration::from_secs),
         flush_every: (a.flush_s > 0.0).then(|| Duration::from_secs_f64(a.flush_s)),
         dt_ns,
-        namespace: a.common.namespace.clone(),
+        namespace: namespace.to_string(),
         meta,
     }
 }
@@ -472,17 +509,65 @@ fn config(a: &Args) -> anyhow::Result<(u64, String)> {
     Ok(((robot.dt() * 1e9).round() as u64, scenario.name))
 }
 
-fn run(a: Args) -> anyhow::Result<()> {
-    let (dt_ns, scenario) = config(&a)?;
-    let epoch = epoch_now();
+/// Where the samples come from, and what is recorded with them.
+struct Source {
+    subs: Subs,
+    /// Local: the logger's status goes out on the bus (`r4 run --log`, `r4 status`).
+    status_pub: Option<r4_bus::Publisher<LoggerStatus>>,
+    remote: Option<RemoteCell>,
+    _bus: Option<Bus>,
+    namespace: String,
+    dt_ns: u64,
+    scenario: String,
+    /// The file's default name: `r4-NAME-….mcap`.
+    file_name: String,
+}
+
+fn source(a: &Args) -> anyhow::Result<Source> {
+    if let Some(cell) = &a.remote.remote {
+        let r = RemoteCell::open(cell, &a.remote.zenoh)?;
+        return Ok(Source {
+            subs: r.subscribe()?,
+            status_pub: None,
+            namespace: r.namespace.clone(),
+            dt_ns: r.dt_ns,
+            scenario: r.scenario.clone(),
+            file_name: cell.to_string(),
+            remote: Some(r),
+            _bus: None,
+        });
+    }
+    let (dt_ns, scenario) = config(a)?;
     // Subscribed first (the queues hold what arrives meanwhile), so a bus failure leaves no file.
     let bus = Bus::open(&a.common.namespace, r4_bus::services::role::LOGGER)?;
-    let subs = subscribe(&bus)?;
-    let mut status_pub = bus.publisher::<LoggerStatus>()?;
-    let path = log_path(&a);
+    Ok(Source {
+        subs: subscribe(&bus)?,
+        status_pub: Some(bus.publisher::<LoggerStatus>()?),
+        remote: None,
+        _bus: Some(bus),
+        namespace: a.common.namespace.clone(),
+        dt_ns,
+        scenario,
+        file_name: a.common.namespace.clone(),
+    })
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
+    let epoch = epoch_now();
+    let Source {
+        subs,
+        mut status_pub,
+        remote,
+        _bus,
+        namespace,
+        dt_ns,
+        scenario,
+        file_name,
+    } = source(&a)?;
+    let path = log_path(&a, &file_name);
     let numbered = a.rotate_mb.is_some() || a.rotate_s.is_some();
     let writer = LogWriter::create(
-        writer_options(&a, &scenario, dt_ns, a.compression.into(), epoch),
+        writer_options(&a, &namespace, &scenario, dt_ns, a.compression.into(), epoch),
         FileNamer::new(path, numbered),
     )?;
     let first = writer.path().map(Path::to_path_buf).unwrap_or_default();
@@ -504,13 +589,18 @@ fn run(a: Args) -> anyhow::Result<()> {
         last_state_at: Instant::now(),
         losses: Losses::new(),
         epoch,
+        remote,
+        gaps: Gaps::default(),
     };
-    info!(namespace = %a.common.namespace, file = %first.display(), compression = ?a.compression, "logger up, recording");
+    let cell = lg.remote.as_ref().map(|r| r.keys.cell().to_string());
+    info!(namespace = %namespace, cell = ?cell, file = %first.display(), compression = ?a.compression, "logger up, recording");
     // The first status says "subscribed": `r4 run --log` starts the driver after it.
-    status_pub.send(&lg.status(&shared))?;
+    if let Some(p) = &mut status_pub {
+        p.send(&lg.status(&shared))?;
+    }
     // Subscribed and writing: systemd may start the driver (the unit orders it before).
     r4_daemon::notify::ready();
-    let result = drain_loop(&mut lg, &shared, &mut status_pub, tx);
+    let result = drain_loop(&mut lg, &shared, status_pub.as_mut(), tx);
     r4_daemon::notify::stopping();
     let final_status = lg.status(&shared);
     let written = match writer_thread.join() {
@@ -528,16 +618,19 @@ fn run(a: Args) -> anyhow::Result<()> {
         }
     };
     // The status after the file is complete (the last one r4 run or a monitor sees).
-    let _ = status_pub.send(&lg.status(&shared));
+    if let Some(p) = &mut status_pub {
+        let _ = p.send(&lg.status(&shared));
+    }
     let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
     info!(
         messages = shared.written.load(Ordering::Relaxed),
         bytes = shared.bytes.load(Ordering::Relaxed),
         first_tick = final_status.started_tick,
         last_tick = final_status.tick,
-        "logger stopping: wrote {}; {}",
+        "logger stopping: wrote {}; {}{}",
         names.join(", "),
-        lg.losses.line()
+        lg.losses.line(),
+        lg.link_line()
     );
     result
 }
@@ -545,10 +638,16 @@ fn run(a: Args) -> anyhow::Result<()> {
 /// The logger's subscriptions: the driver's tick log, the References, the driver's status.
 fn subscribe(bus: &Bus) -> anyhow::Result<Subs> {
     Ok(Subs {
-        log: bus.subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)?,
-        reference: bus.subscriber::<Reference>(DEEP_BUFFER)?,
-        status: bus.subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size)?,
-        events: bus.subscriber::<ParamEvent>(ParamEvent::QOS.subscriber_max_buffer_size)?,
+        log: bus
+            .subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)?
+            .into(),
+        reference: bus.subscriber::<Reference>(DEEP_BUFFER)?.into(),
+        status: bus
+            .subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size)?
+            .into(),
+        events: bus
+            .subscriber::<ParamEvent>(ParamEvent::QOS.subscriber_max_buffer_size)?
+            .into(),
     })
 }
 
@@ -558,7 +657,7 @@ fn subscribe(bus: &Bus) -> anyhow::Result<Subs> {
 fn drain_loop(
     lg: &mut Logger,
     shared: &WriterShared,
-    status_pub: &mut r4_bus::Publisher<LoggerStatus>,
+    mut status_pub: Option<&mut r4_bus::Publisher<LoggerStatus>>,
     tx: mpsc::SyncSender<Batch>,
 ) -> anyhow::Result<()> {
     let mut last_status = Instant::now();
@@ -574,7 +673,12 @@ fn drain_loop(
         let last = stopping || result.is_err();
         let mut batch = Batch::default();
         if last_status.elapsed() >= STATUS_PERIOD || last {
-            batch.meta = Some(report_status(lg, shared, status_pub, statuses_sent));
+            batch.meta = Some(report_status(
+                lg,
+                shared,
+                status_pub.as_deref_mut(),
+                statuses_sent,
+            ));
             last_status = Instant::now();
             statuses_sent += 1;
         }
@@ -599,25 +703,34 @@ fn drain_loop(
 fn report_status(
     lg: &mut Logger,
     shared: &WriterShared,
-    status_pub: &mut r4_bus::Publisher<LoggerStatus>,
+    status_pub: Option<&mut r4_bus::Publisher<LoggerStatus>>,
     statuses_sent: u64,
 ) -> BTreeMap<String, String> {
     let st = lg.status(shared);
     let tick = st.tick;
     lg.hold(TopicId::LoggerStatus, &LoggerStatus { tick, ..st });
-    if let Err(err) = status_pub.send(&st) {
+    if let Some(Err(err)) = status_pub.map(|p| p.send(&st)) {
         warn!("cannot publish the logger status: {err}");
     }
     if statuses_sent.is_multiple_of(10) && r4_daemon::notify::enabled() {
         // `systemctl status r4-logger`: what it writes and what it lost, once a second.
         let written = shared.written.load(Ordering::Relaxed);
         r4_daemon::notify::status(&format!(
-            "tick {tick}: {written} messages written; {}",
-            lg.losses.line()
+            "tick {tick}: {written} messages written; {}{}",
+            lg.losses.line(),
+            lg.link_line()
         ));
     }
-    lg.losses
-        .meta(lg.started_tick, lg.latest_state.map(|s| s.tick), lg.epoch)
+    let mut m = lg
+        .losses
+        .meta(lg.started_tick, lg.latest_state.map(|s| s.tick), lg.epoch);
+    if let Some(r) = &lg.remote {
+        m.insert("remote_cell".into(), r.keys.cell().to_string());
+        m.insert("link_drops".into(), r.link.drops.to_string());
+        m.insert("gaps".into(), lg.gaps.meta());
+        m.insert("rejected_messages".into(), lg.rejected().to_string());
+    }
+    m
 }
 
 fn write_loop(
@@ -687,7 +800,7 @@ fn bench(a: &Args, input: &Path) -> anyhow::Result<()> {
             std::process::id(),
             c.label()
         ));
-        let mut o = writer_options(a, "bench", dt_ns, c, 0);
+        let mut o = writer_options(a, &a.common.namespace, "bench", dt_ns, c, 0);
         o.rotate_bytes = None;
         o.rotate_after = None;
         let t0 = Instant::now();
