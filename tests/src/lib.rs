@@ -5,6 +5,8 @@
 //! `cargo build --release --workspace` before `cargo test --release --workspace` (the README's
 //! test command does both).
 
+pub mod netns;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
@@ -107,6 +109,23 @@ impl Daemon {
         let child = r4_child::Child::spawn(name.clone(), &mut cmd)
             .unwrap_or_else(|e| panic!("start {bin_name}: {e}"));
         Daemon { child, name }
+    }
+
+    /// A daemon from a prepared command (one inside a network namespace, say), its standard
+    /// error to `stderr` (RUST_LOG=info unless the test's environment says otherwise).
+    pub fn spawn(name: &str, mut cmd: Command, stderr: &Path) -> Daemon {
+        let err = std::fs::File::create(stderr)
+            .unwrap_or_else(|e| panic!("create {}: {e}", stderr.display()));
+        cmd.stdout(Stdio::null()).stderr(err);
+        if std::env::var_os("RUST_LOG").is_none() {
+            cmd.env("RUST_LOG", "info");
+        }
+        let child = r4_child::Child::spawn(name.to_string(), &mut cmd)
+            .unwrap_or_else(|e| panic!("start {name}: {e}"));
+        Daemon {
+            child,
+            name: name.to_string(),
+        }
     }
 
     pub fn pid(&self) -> i32 {

@@ -108,6 +108,7 @@ fn systemd_analyze_verify_prints_nothing_for_every_unit() {
         "r4-controller@.service",
         "r4-driver.service",
         "r4-foxglove.service",
+        "r4-bridge.service",
         "r4-logger.service",
         "r4-trajgen.service",
         "r4.target",
@@ -1161,6 +1162,34 @@ fn foxglove_starts_only_when_asked(c: &Container) {
     assert_eq!(c.prop("r4-foxglove", "ActiveState"), "inactive");
 }
 
+/// r4-bridge likewise; started with a cell name in r4.env, it publishes the running stack over
+/// Zenoh as the service user, and `r4 status --remote` reads it back through the network stack.
+fn bridge_starts_only_when_asked(c: &Container) {
+    assert_eq!(
+        c.prop("r4-bridge", "ActiveState"),
+        "inactive",
+        "{}",
+        c.journal()
+    );
+    c.sh("printf 'R4_CELL=ctest\\nR4_BRIDGE_LISTEN=tcp/127.0.0.1:7447\\n' >> /etc/r4/r4.env");
+    c.sh("systemctl start r4-bridge");
+    assert_eq!(
+        c.prop("r4-bridge", "ActiveState"),
+        "active",
+        "{}",
+        c.journal()
+    );
+    assert_eq!(c.prop("r4-bridge", "User"), "r4");
+    let status = eventually(Duration::from_secs(20), || {
+        let s = c.sh("r4 status --remote ctest --connect tcp/127.0.0.1:7447 2>&1 || true");
+        s.contains("bridge   cell ctest").then_some(s)
+    })
+    .unwrap_or_else(|| panic!("r4 status --remote finds no bridge:\n{}", c.journal()));
+    assert!(status.contains("driver   tick"), "{status}");
+    c.sh("systemctl stop r4-bridge");
+    assert_eq!(c.prop("r4-bridge", "ActiveState"), "inactive");
+}
+
 fn operate_the_stack(c: &Container) {
     // The units as systemd loaded them.
     assert_eq!(c.prop("r4-driver", "Type"), "notify");
@@ -1206,6 +1235,7 @@ fn operate_the_stack(c: &Container) {
     });
     assert_eq!(s["driver"]["mode"], "lockstep");
     foxglove_starts_only_when_asked(c);
+    bridge_starts_only_when_asked(c);
     let journal = c.sh("journalctl -b -u r4-driver -o json --no-pager");
     assert!(
         // tracing-journald's own fields: written through the journal API, not as text.

@@ -10,8 +10,8 @@
 //! `ticklog` (every sample, packed), `reference` (each drain's as one batch),
 //! `driver_status`, `logger_status`, `events`; `bridge` (its own status, JSON, once a
 //! second); a liveliness token `alive`; and answers `schema` (`r4 schema --json` with the
-//! keys). The tick log, references and events wait for a slow link (Zenoh's blocking
-//! congestion control, bounded by its `wait_before_close`); statuses are dropped instead.
+//! keys). A congested link drops messages (after Zenoh's `wait_before_drop`, 50 ms with r4's
+//! defaults) rather than stall the bridge; the remote side counts what never came.
 //!
 //! Remote operation (`control/driver`, `control/params/NAME`) is refused unless the bridge is
 //! given an allow-list (`--allow`), which becomes Zenoh's access control (acl.rs), or a Zenoh
@@ -56,7 +56,12 @@ struct Args {
     /// Allow remote operation (swaps, parameter changes) for this Zenoh subject:
     /// interface:NAME, user:NAME, cert:COMMON_NAME or zid:ZENOH_ID; repeatable. Without one,
     /// remote operation is off (unless the Zenoh configuration brings its own access control).
-    #[arg(long = "allow", value_name = "SUBJECT")]
+    #[arg(
+        long = "allow",
+        value_name = "SUBJECT",
+        env = "R4_BRIDGE_ALLOW",
+        value_delimiter = ','
+    )]
     allow: Vec<acl::Subject>,
 }
 
@@ -224,20 +229,23 @@ fn run(a: Args) -> anyhow::Result<()> {
 }
 
 fn declare(session: &zenoh::Session, keys: &Keys) -> anyhow::Result<Outs> {
-    // The data a recording needs waits for a slow link; statuses are superseded, dropped.
-    let (wait, drop) = (CongestionControl::Block, CongestionControl::Drop);
+    // The network never holds the bridge up: a message that finds no room within Zenoh's
+    // `wait_before_drop` (50 ms with r4's defaults) is dropped, and the remote side counts it
+    // lost. Blocking instead (Zenoh's Block) stalled the bridge for the 5 s of Zenoh's
+    // `wait_before_close` when a link went down, and its routes did not recover after.
+    let cc = CongestionControl::Drop;
     let bridge = session
         .declare_publisher(keys.bridge())
         .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
-        .congestion_control(drop)
+        .congestion_control(cc)
         .wait()
         .map_err(|e| anyhow!("declaring {}: {e}", keys.bridge()))?;
     Ok(Outs {
-        log: Out::declare::<TickLog>(session, keys, wait)?,
-        reference: Out::declare::<Reference>(session, keys, wait)?,
-        driver: Out::declare::<DriverStatus>(session, keys, drop)?,
-        logger: Out::declare::<LoggerStatus>(session, keys, drop)?,
-        events: Out::declare::<ParamEvent>(session, keys, wait)?,
+        log: Out::declare::<TickLog>(session, keys, cc)?,
+        reference: Out::declare::<Reference>(session, keys, cc)?,
+        driver: Out::declare::<DriverStatus>(session, keys, cc)?,
+        logger: Out::declare::<LoggerStatus>(session, keys, cc)?,
+        events: Out::declare::<ParamEvent>(session, keys, cc)?,
         bridge,
     })
 }

@@ -28,9 +28,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, anyhow, bail};
 use clap::{Parser, ValueEnum};
 use r4_bus::services::{DEEP_BUFFER, Topic};
-use r4_bus::{
-    Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, State, TickLog,
-};
+use r4_bus::{Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, State, TickLog};
 use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_log::format::{self, Decoded, Sample};
 use r4_log::gaps::GapTracker;
@@ -358,7 +356,9 @@ impl Logger {
         }
         let mut statuses = Vec::new();
         let n = self.subs.status.drain(|s| statuses.push(*s))?;
-        let full = self.subs.status.may_have_overflowed(n);
+        // A remote cell's statuses are dropped by its bridge on a congested link, by design:
+        // skipped, not lost.
+        let full = self.subs.status.may_have_overflowed(n) && self.remote.is_none();
         for s in &statuses {
             self.losses.status.see(s.tick, full);
             self.hold(TopicId::DriverStatus, s);
@@ -567,7 +567,14 @@ fn run(a: Args) -> anyhow::Result<()> {
     let path = log_path(&a, &file_name);
     let numbered = a.rotate_mb.is_some() || a.rotate_s.is_some();
     let writer = LogWriter::create(
-        writer_options(&a, &namespace, &scenario, dt_ns, a.compression.into(), epoch),
+        writer_options(
+            &a,
+            &namespace,
+            &scenario,
+            dt_ns,
+            a.compression.into(),
+            epoch,
+        ),
         FileNamer::new(path, numbered),
     )?;
     let first = writer.path().map(Path::to_path_buf).unwrap_or_default();

@@ -56,7 +56,11 @@ impl Gaps {
     }
 
     pub fn meta(&self) -> String {
-        let r: Vec<String> = self.ranges.iter().map(|(a, b)| format!("{a}-{b}")).collect();
+        let r: Vec<String> = self
+            .ranges
+            .iter()
+            .map(|(a, b)| format!("{a}-{b}"))
+            .collect();
         r.join(",")
     }
 }
@@ -138,8 +142,12 @@ fn ask_schema(session: &zenoh::Session, keys: &Keys) -> anyhow::Result<serde_jso
     let reply = replies
         .recv()
         .map_err(|_| anyhow!("no answer at {key} within 5 s"))?;
-    let sample = reply
-        .result()
-        .map_err(|e| anyhow!("{key}: {}", String::from_utf8_lossy(&e.payload().to_bytes())))?;
-    serde_json::from_slice(&sample.payload().to_bytes()).with_context(|| format!("{key} is not JSON"))
+    let sample = reply.result().map_err(|e| {
+        anyhow!(
+            "{key}: {}",
+            String::from_utf8_lossy(&e.payload().to_bytes())
+        )
+    })?;
+    serde_json::from_slice(&sample.payload().to_bytes())
+        .with_context(|| format!("{key} is not JSON"))
 }

@@ -77,6 +77,15 @@ impl ZenohArgs {
             insert(&mut c, "mode", "\"peer\"")?;
             insert(&mut c, "transport/link/tx/lease", &LEASE_MS.to_string())?;
             // Reconnect promptly once a dropped link is back (Zenoh: 1 s, doubling to 4 s).
+            // A congested link: wait up to 50 ms for room, then drop (the bridge must keep
+            // draining the bus; the remote side counts what never came). Zenoh waits 1 ms,
+            // which a lockstep burst on a healthy link can exceed.
+            insert(
+                &mut c,
+                "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                "50000",
+            )?;
+            insert(&mut c, "transport/link/tx/queue/size/data", "16")?;
             insert(
                 &mut c,
                 "connect/retry",

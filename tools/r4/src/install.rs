@@ -399,15 +399,19 @@ fn config_files(from: Option<&Path>) -> anyhow::Result<Vec<(String, String)>> {
     Ok(files)
 }
 
+/// Units that join r4.target only when an operator enables them (`enable = false` in the
+/// package's systemd-units): what they do reaches beyond the stack (a WebSocket, the network).
+const OPTIONAL_UNITS: [&str; 2] = ["r4-foxglove.service", "r4-bridge.service"];
+
 /// The unit r4.target wants for a unit file of the package: its own name, or for the
 /// controller template the default controller's instance; None for a unit not installed into
-/// r4.target (the target itself).
+/// r4.target (the target itself, the optional units).
 fn wanted_by_the_target(
     unit: &str,
     text: &str,
     default_controller: Option<&str>,
 ) -> Option<String> {
-    if !text.lines().any(|l| l.trim() == "WantedBy=r4.target") {
+    if !text.lines().any(|l| l.trim() == "WantedBy=r4.target") || OPTIONAL_UNITS.contains(&unit) {
         return None;
     }
     match unit.split_once("@.") {
@@ -793,7 +797,10 @@ mod tests {
                 units += 1;
             }
         }
-        assert_eq!(units, 5, "driver, generator, controller, logger, foxglove");
+        assert_eq!(
+            units, 6,
+            "driver, generator, controller, logger, foxglove, bridge"
+        );
     }
 
     /// The package links the template's DefaultInstance into r4.target, `r4 install` the
