@@ -304,6 +304,17 @@ fn schema_json(bus: &Bus, keys: &Keys, cell: serde_json::Value) -> String {
     v.to_string()
 }
 
+/// The bridge's own CPU time (user + system), s.
+fn cpu_s() -> f64 {
+    // SAFETY: getrusage writes into the zeroed struct it is given; RUSAGE_SELF is valid.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } != 0 {
+        return f64::NAN;
+    }
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(u.ru_utime) + s(u.ru_stime)
+}
+
 #[allow(clippy::too_many_arguments)]
 fn bridge_status(
     bus: &Bus,
@@ -320,6 +331,7 @@ fn bridge_status(
         "cell": a.cell.as_ref().map(Cell::as_str),
         "namespace": a.common.namespace,
         "uptime_s": started.elapsed().as_secs_f64(),
+        "cpu_s": cpu_s(),
         "tick": tick,
         "driver": alive(role::DRIVER),
         "trajgen": alive(role::TRAJGEN),

@@ -18,6 +18,7 @@ mod param;
 mod plot;
 mod recorder;
 mod remote;
+mod remote_probe;
 mod replay;
 mod report;
 mod run;
@@ -79,6 +80,9 @@ enum Cmd {
     Monitor(monitor::MonitorArgs),
     /// The bus for foreign languages: every sample's layout, the services and their QoS.
     Schema(schema::SchemaArgs),
+    /// A cell's bridge measured on the control PC: status latency local → remote, ticks lost
+    /// on the way, the bridge's CPU share and bandwidth (BENCHMARKS.md "Many cells").
+    RemoteProbe(remote_probe::ProbeArgs),
 }
 
 /// An error and its causes on one line, as `r4` prints it at exit and in its JSON reports.
@@ -108,6 +112,7 @@ fn main() -> ExitCode {
         Cmd::Plot(a) => plot::main(a),
         Cmd::Monitor(a) => monitor::main(a),
         Cmd::Schema(a) => schema::main(a),
+        Cmd::RemoteProbe(a) => remote_probe::main(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
