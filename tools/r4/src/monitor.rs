@@ -7,6 +7,11 @@
 //! (from State and Reference, over the moves since attaching), the active controller's M̂_tot,
 //! the applied torques, and the logger's lost samples. `--plain` prints one key=value line a
 //! second instead, for scripts and journald.
+//!
+//! `--remote CELL` watches a cell through its r4-bridge instead: the same samples over Zenoh
+//! (r4_remote::Stream), one code path, plus the link. The bridge's liveliness, and whether
+//! anything arrives, say whether the cell is reachable; while it is not, the screen says so
+//! and keeps the last values, and when the link is back the monitor goes on by itself.
 
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
@@ -14,9 +19,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, anyhow};
 use clap::Args;
 use r4_bus::{
-    Bus, Command, DriverStatus, LoggerStatus, Name, Reference, State, Subscriber, TickLog,
-    controller_state, driver_mode, fallback,
+    Bus, Command, DriverStatus, LoggerStatus, Name, Reference, State, TickLog, controller_state,
+    driver_mode, fallback,
 };
+use r4_remote::{LinkState, Stream};
 use r4_stack::ReferenceWindow;
 use ratatui::Frame;
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -37,6 +43,8 @@ pub struct MonitorArgs {
     /// Detach after this many seconds (default: on q, Ctrl-C or SIGTERM).
     #[arg(long)]
     pub duration_s: Option<f64>,
+    #[command(flatten)]
+    pub remote: r4_remote::RemoteArgs,
 }
 
 /// Torque history shown: the last 2 s, one point every 10 ticks.
@@ -63,54 +71,269 @@ pub struct Model {
     pub logger: Option<LoggerStatus>,
     /// Seconds since the newest logger status (a logger that stopped goes stale).
     pub logger_age_s: Option<f64>,
+    /// Watching a remote cell: the cell and its link (None: the local bus).
+    pub link: Option<LinkView>,
+}
+
+/// A remote cell's link as the monitor sees it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinkView {
+    pub cell: String,
+    /// Waiting (nothing seen yet), Connected, or Disconnected: the bridge's liveliness token is
+    /// gone, or nothing came from the cell for a while ([`judge_link`]).
+    pub state: LinkState,
+    /// Seconds in that state; disconnected: since the newest sample or bridge status.
+    pub for_s: f64,
+    /// Disconnections seen since attaching.
+    pub drops: u64,
+    /// Connected, but no sample for this many seconds (> 1): the bridge is up and the stack
+    /// says nothing (no driver running there).
+    pub quiet_s: Option<f64>,
+    /// Zenoh sessions opened afresh because the old one was stuck.
+    pub reopened: u64,
+}
+
+/// Nothing from the cell for this long, s, and the link is taken for lost: the driver's status
+/// alone comes 100 times a second.
+const SILENCE_S: f64 = 1.0;
+/// The bridge's own status comes once a second, even when the stack says nothing: without it
+/// for this long, s, the bridge is not reachable either.
+const BRIDGE_SILENCE_S: f64 = 2.0;
+/// Samples that come back after this long a silence, s, start a new rate window, and no rate
+/// is shown for `SETTLE_S` after: what a stall held back comes first, late (stale samples,
+/// then a jump to the present), and the ticks lost meanwhile are not a second's ticks.
+const STALL_S: f64 = 0.5;
+const SETTLE_S: f64 = 0.5;
+/// A real-time driver keeps its period: a remote rate above this many times the nominal one
+/// (ticks per second of driver time) is the link catching up, not the driver.
+const CATCH_UP: f64 = 1.5;
+/// The bridge's token back for this long, s, and still nothing from the cell since before it
+/// went: the session is stuck, and a fresh one is opened ([`Feed::revive`]). So it is, too,
+/// after `STUCK_S` of nothing while the token never went.
+const REOPEN_S: f64 = 2.0;
+const STUCK_S: f64 = 10.0;
+
+/// Whether a remote session is stuck ([`REOPEN_S`]), from the bridge's liveliness (`alive`,
+/// for `token_s`) and the seconds since anything came from the cell.
+fn stuck(alive: LinkState, token_s: f64, silence_s: Option<f64>) -> bool {
+    alive == LinkState::Connected
+        && silence_s.is_some_and(|s| (token_s > REOPEN_S && token_s < s) || s > STUCK_S)
+}
+
+/// What the monitor makes of a cell's link from the bridge's liveliness (`alive`) and the
+/// seconds since the newest sample and since the newest bridge status (None: none yet).
+pub fn judge_link(alive: LinkState, sample_s: Option<f64>, bridge_s: Option<f64>) -> LinkState {
+    let heard = sample_s.is_some() || bridge_s.is_some();
+    let silent = |s: Option<f64>, limit: f64| s.is_none_or(|s| s > limit);
+    if alive == LinkState::Disconnected
+        || (heard && silent(sample_s, SILENCE_S) && silent(bridge_s, BRIDGE_SILENCE_S))
+    {
+        LinkState::Disconnected
+    } else if alive == LinkState::Waiting && !heard {
+        LinkState::Waiting
+    } else {
+        LinkState::Connected
+    }
+}
+
+/// Ticks per second of wall time over the last second, from (arrival, newest tick) pairs.
+#[derive(Default)]
+struct Rate {
+    points: VecDeque<(Instant, u64)>,
+}
+
+impl Rate {
+    fn see(&mut self, now: Instant, tick: u64) -> Option<f64> {
+        self.points.push_back((now, tick));
+        while self.points.len() > 2
+            && self
+                .points
+                .front()
+                .is_some_and(|(t, _)| now.duration_since(*t) > Duration::from_secs(1))
+        {
+            self.points.pop_front();
+        }
+        let (a, b) = (self.points.front()?, self.points.back()?);
+        let dt = b.0.duration_since(a.0).as_secs_f64();
+        (dt > 0.2).then(|| b.1.saturating_sub(a.1) as f64 / dt)
+    }
+
+    fn clear(&mut self) {
+        self.points.clear();
+    }
+}
+
+/// The link state of a remote cell, from what [`judge_link`] says at each update.
+struct LinkJudge {
+    cell: String,
+    state: LinkState,
+    since: Instant,
+    drops: u64,
+}
+
+impl LinkJudge {
+    fn new(cell: String, now: Instant) -> LinkJudge {
+        LinkJudge {
+            cell,
+            state: LinkState::Waiting,
+            since: now,
+            drops: 0,
+        }
+    }
+
+    /// The link at `now`, given the bridge's liveliness and when the newest sample and bridge
+    /// status arrived.
+    fn see(
+        &mut self,
+        now: Instant,
+        alive: LinkState,
+        sample: Option<Instant>,
+        bridge: Option<Instant>,
+    ) -> LinkView {
+        let age = |t: Option<Instant>| t.map(|t| now.duration_since(t).as_secs_f64());
+        let state = judge_link(alive, age(sample), age(bridge));
+        if state != self.state {
+            self.since = if state == LinkState::Disconnected {
+                self.drops += 1;
+                sample.max(bridge).unwrap_or(now)
+            } else {
+                now
+            };
+            self.state = state;
+        }
+        LinkView {
+            cell: self.cell.clone(),
+            state,
+            for_s: now.duration_since(self.since).as_secs_f64(),
+            drops: self.drops,
+            quiet_s: age(sample).filter(|&s| state == LinkState::Connected && s > SILENCE_S),
+            reopened: 0,
+        }
+    }
+}
+
+/// A remote cell: its session (which the streams read through), the bridge's liveliness and
+/// status, and when the newest sample arrived.
+struct Watch {
+    remote: crate::remote::Remote,
+    bridge: crate::remote::BridgeStatus,
+    sample_at: Option<Instant>,
+    /// No rate before this, after a stall.
+    settle_until: Option<Instant>,
+    judge: LinkJudge,
+    /// Sessions opened afresh, and when last.
+    reopened: u64,
+    reopened_at: Option<Instant>,
 }
 
 /// The monitor's subscriptions and running sums.
 struct Feed {
     /// State and Commands from the driver's tick log: a monitor never reads the 10 kHz topics
     /// themselves, so attaching and leaving costs the driver and the controllers nothing.
-    log: Subscriber<TickLog>,
-    refs: Subscriber<Reference>,
-    statuses: Subscriber<DriverStatus>,
-    loggers: Subscriber<LoggerStatus>,
+    log: Stream<TickLog>,
+    refs: Stream<Reference>,
+    statuses: Stream<DriverStatus>,
+    loggers: Stream<LoggerStatus>,
     window: ReferenceWindow,
     newest_command: HashMap<Name, Command>,
     sum_sq: [f64; 3],
     torques: [VecDeque<(f64, f64)>; 4],
-    rates: VecDeque<(Instant, u64)>,
+    rates: Rate,
     epoch: u64,
     logger_at: Option<Instant>,
     model: Model,
+    /// A remote cell (None: the local bus). After the streams: they go first.
+    watch: Option<Watch>,
+    _bus: Option<Bus>,
 }
 
+/// A stream's Zenoh subscription, to be dropped elsewhere (a local one is dropped here).
+fn remote_part<T: r4_remote::stream::Remote>(
+    s: Stream<T>,
+) -> Option<r4_remote::stream::RemoteSub<T>> {
+    match s {
+        Stream::Remote(r) => Some(r),
+        Stream::Local(_) => None,
+    }
+}
+
+/// The four subscriptions of a monitor, local or remote.
+type Streams = (
+    Stream<TickLog>,
+    Stream<Reference>,
+    Stream<DriverStatus>,
+    Stream<LoggerStatus>,
+);
+
 impl Feed {
-    fn new(bus: &Bus, namespace: &str) -> anyhow::Result<Feed> {
-        Ok(Feed {
-            // A monitor drains ten times a second: 256 samples of 16 ticks are 0.4 s of slack.
-            log: bus.subscriber::<TickLog>(256)?,
-            refs: bus.subscriber::<Reference>(8192)?,
-            statuses: bus.subscriber::<DriverStatus>(16)?,
-            loggers: bus.subscriber::<LoggerStatus>(16)?,
+    fn local(bus: Bus, namespace: &str) -> anyhow::Result<Feed> {
+        // A monitor drains ten times a second: 256 samples of 16 ticks are 0.4 s of slack.
+        let streams = (
+            bus.subscriber::<TickLog>(256)?.into(),
+            bus.subscriber::<Reference>(8192)?.into(),
+            bus.subscriber::<DriverStatus>(16)?.into(),
+            bus.subscriber::<LoggerStatus>(16)?.into(),
+        );
+        Ok(Feed::new(streams, namespace, None, Some(bus)))
+    }
+
+    /// A remote cell's subscriptions.
+    fn remote_streams(remote: &crate::remote::Remote) -> anyhow::Result<Streams> {
+        let (s, k) = (&remote.session, &remote.keys);
+        // Counted in messages: a tick log per 16 ticks (0.4 s in 256), a batch of references
+        // per bridge drain (2 ms: 2 s in 1024).
+        Ok((
+            Stream::remote(s, k, 256)?,
+            Stream::remote(s, k, 1024)?,
+            Stream::remote(s, k, 16)?,
+            Stream::remote(s, k, 16)?,
+        ))
+    }
+
+    fn remote(remote: crate::remote::Remote) -> anyhow::Result<Feed> {
+        let streams = Feed::remote_streams(&remote)?;
+        let k = &remote.keys;
+        let watch = Watch {
+            bridge: remote.bridge_status()?,
+            sample_at: None,
+            settle_until: None,
+            reopened: 0,
+            reopened_at: None,
+            judge: LinkJudge::new(k.cell().to_string(), Instant::now()),
+            remote,
+        };
+        Ok(Feed::new(streams, "", Some(watch), None))
+    }
+
+    fn new(streams: Streams, namespace: &str, watch: Option<Watch>, bus: Option<Bus>) -> Feed {
+        let (log, refs, statuses, loggers) = streams;
+        Feed {
+            log,
+            refs,
+            statuses,
+            loggers,
             window: ReferenceWindow::new(16_384),
             newest_command: HashMap::new(),
             sum_sq: [0.0; 3],
             torques: Default::default(),
-            rates: VecDeque::new(),
+            rates: Rate::default(),
             epoch: 0,
             logger_at: None,
             model: Model {
                 namespace: namespace.to_string(),
                 ..Default::default()
             },
-        })
+            watch,
+            _bus: bus,
+        }
     }
 
     fn update(&mut self) -> anyhow::Result<()> {
         let window = &mut self.window;
-        self.refs.drain(|r| window.insert(r))?;
+        let mut arrived = self.refs.drain(|r| window.insert(r))?;
         let newest = &mut self.newest_command;
         let mut states = Vec::new();
-        self.log.drain(|b| {
+        arrived += self.log.drain(|b| {
             states.extend(b.records().iter().map(|r| r.state));
             for c in b.commands() {
                 newest.insert(c.controller, *c);
@@ -120,9 +343,9 @@ impl Feed {
             self.state(s);
         }
         let m = &mut self.model;
-        self.statuses.drain(|s| m.driver = Some(*s))?;
+        arrived += self.statuses.drain(|s| m.driver = Some(*s))?;
         let mut got_logger = false;
-        self.loggers.drain(|s| {
+        arrived += self.loggers.drain(|s| {
             m.logger = Some(*s);
             got_logger = true;
         })?;
@@ -130,21 +353,10 @@ impl Feed {
             self.logger_at = Some(Instant::now());
         }
         self.model.logger_age_s = self.logger_at.map(|t| t.elapsed().as_secs_f64());
+        self.watch_link(arrived);
+        self.revive();
         if let Some(s) = self.model.state {
-            let now = Instant::now();
-            self.rates.push_back((now, s.tick));
-            while self.rates.len() > 2
-                && self
-                    .rates
-                    .front()
-                    .is_some_and(|(t, _)| now.duration_since(*t) > Duration::from_secs(1))
-            {
-                self.rates.pop_front();
-            }
-            if let (Some(a), Some(b)) = (self.rates.front(), self.rates.back()) {
-                let dt = b.0.duration_since(a.0).as_secs_f64();
-                self.model.tick_rate = (dt > 0.2).then(|| b.1.saturating_sub(a.1) as f64 / dt);
-            }
+            self.model.tick_rate = self.tick_rate(&s);
             self.model.m_hat = self
                 .newest_command
                 .get(&s.active)
@@ -155,6 +367,101 @@ impl Feed {
             self.model.torques[i] = q.iter().copied().collect();
         }
         Ok(())
+    }
+
+    /// Ticks per second of wall time, newest tick `s`. Remote, none while the cell is out of
+    /// reach or its samples settle after a stall, nor one that a real-time driver cannot
+    /// have: the link catching up on what it held back.
+    fn tick_rate(&mut self, s: &State) -> Option<f64> {
+        let now = Instant::now();
+        let Some(w) = &self.watch else {
+            return self.rates.see(now, s.tick);
+        };
+        let settled = w.settle_until.is_none_or(|t| now >= t);
+        if w.judge.state != LinkState::Connected || !settled {
+            self.rates.clear();
+            return None;
+        }
+        let rate = self.rates.see(now, s.tick);
+        let realtime = self
+            .model
+            .driver
+            .is_some_and(|d| d.mode == driver_mode::REALTIME);
+        let nominal = (s.t > 0.0).then(|| s.tick as f64 / s.t);
+        if realtime && rate.zip(nominal).is_some_and(|(r, n)| r > CATCH_UP * n) {
+            // a new window from the present
+            self.rates.clear();
+            self.rates.see(now, s.tick);
+            return None;
+        }
+        rate
+    }
+
+    /// Remote: the link's state into the model. Samples that come back after a stall start a
+    /// new rate window, once settled ([`STALL_S`]).
+    fn watch_link(&mut self, arrived: usize) {
+        let Some(w) = &mut self.watch else {
+            return;
+        };
+        let now = Instant::now();
+        if arrived > 0 {
+            if w.sample_at
+                .is_some_and(|t| now.duration_since(t).as_secs_f64() > STALL_S)
+            {
+                self.rates.clear();
+                w.settle_until = Some(now + Duration::from_secs_f64(SETTLE_S));
+            }
+            w.sample_at = Some(now);
+        }
+        w.remote.link.poll();
+        w.bridge.poll();
+        let alive = w.remote.link.state();
+        let view = w.judge.see(now, alive, w.sample_at, w.bridge.at);
+        self.model.link = Some(LinkView {
+            reopened: w.reopened,
+            ..view
+        });
+    }
+
+    /// Zenoh sometimes comes back from a dropped link half-way: the bridge's token is seen
+    /// again but nothing is routed to this session (the bridge logs "Received LinkStateList
+    /// from unknown link", or "Unable to push non droppable network message"), and it stays
+    /// so. A fresh session (a new Zenoh id) gets a fresh route; the old one is closed aside,
+    /// as closing it may wait on its link. One that cannot be opened is tried again later.
+    fn revive(&mut self) {
+        let Some(w) = &mut self.watch else {
+            return;
+        };
+        let silence_s = w
+            .sample_at
+            .max(w.bridge.at)
+            .map(|t| t.elapsed().as_secs_f64());
+        let link = &w.remote.link;
+        let stuck = w.judge.state == LinkState::Disconnected
+            && stuck(link.state(), link.for_s(), silence_s)
+            && w.reopened_at
+                .is_none_or(|t| t.elapsed().as_secs_f64() > REOPEN_S);
+        if !stuck {
+            return;
+        }
+        w.reopened_at = Some(Instant::now());
+        let opened = w.remote.reopen().and_then(|r| {
+            let streams = Feed::remote_streams(&r)?;
+            Ok((streams, r.bridge_status()?, r))
+        });
+        let Ok(((log, refs, statuses, loggers), bridge, fresh)) = opened else {
+            return;
+        };
+        let old = (
+            remote_part(std::mem::replace(&mut self.log, log)),
+            remote_part(std::mem::replace(&mut self.refs, refs)),
+            remote_part(std::mem::replace(&mut self.statuses, statuses)),
+            remote_part(std::mem::replace(&mut self.loggers, loggers)),
+            std::mem::replace(&mut w.bridge, bridge),
+            std::mem::replace(&mut w.remote, fresh),
+        );
+        std::thread::spawn(move || drop(old));
+        w.reopened += 1;
     }
 
     fn state(&mut self, s: &State) {
@@ -216,7 +523,10 @@ fn controllers(d: &DriverStatus) -> &[r4_bus::ControllerEntry] {
 
 /// The one-line form (`--plain`): key=value pairs.
 pub fn plain_line(m: &Model) -> String {
-    let mut out = vec![format!("ns={}", m.namespace)];
+    let mut out = match &m.link {
+        None => vec![format!("ns={}", m.namespace)],
+        Some(l) => link_fields(l),
+    };
     match (&m.driver, &m.state) {
         (None, None) => out.push("driver=waiting".into()),
         _ => {
@@ -289,6 +599,63 @@ pub fn plain_line(m: &Model) -> String {
     out.join(" ")
 }
 
+fn link_label(s: LinkState) -> &'static str {
+    match s {
+        LinkState::Waiting => "waiting",
+        LinkState::Connected => "connected",
+        LinkState::Disconnected => "disconnected",
+    }
+}
+
+/// `--plain`'s fields of a remote cell's link: `link=` waiting, connected or disconnected
+/// (with `link_down_s=`), the drops so far, and `quiet_s=` when connected to a silent stack.
+fn link_fields(l: &LinkView) -> Vec<String> {
+    let mut out = vec![
+        format!("cell={}", l.cell),
+        format!("link={}", link_label(l.state)),
+    ];
+    if l.state == LinkState::Disconnected {
+        out.push(format!("link_down_s={:.1}", l.for_s));
+    }
+    out.push(format!("link_drops={}", l.drops));
+    if let Some(q) = l.quiet_s {
+        out.push(format!("quiet_s={q:.1}"));
+    }
+    if l.reopened > 0 {
+        out.push(format!("link_reopened={}", l.reopened));
+    }
+    out
+}
+
+/// The header's account of a remote cell and its link.
+fn link_spans(l: &LinkView) -> Vec<Span<'static>> {
+    let (text, colour) = match (l.state, l.quiet_s) {
+        (LinkState::Waiting, _) => (
+            format!("waiting for cell {}'s bridge… ({:.0} s)", l.cell, l.for_s),
+            Color::Yellow,
+        ),
+        (LinkState::Connected, None) => match l.drops {
+            0 => ("connected".to_string(), Color::Green),
+            n => (format!("connected (dropped {n}× so far)"), Color::Green),
+        },
+        (LinkState::Connected, Some(q)) => (
+            format!("connected, but no samples for {q:.0} s (is the stack running there?)"),
+            Color::Yellow,
+        ),
+        (LinkState::Disconnected, _) => (
+            format!("disconnected from cell {} for {:.0} s", l.cell, l.for_s),
+            Color::Red,
+        ),
+    };
+    let mut line = kv("cell ", l.cell.clone());
+    line.push(Span::styled(
+        text,
+        Style::default().fg(colour).add_modifier(Modifier::BOLD),
+    ));
+    line.push(Span::raw("  "));
+    line
+}
+
 fn kv<'a>(k: &'a str, v: String) -> Vec<Span<'a>> {
     vec![
         Span::styled(k, Style::default().fg(Color::Gray)),
@@ -323,10 +690,18 @@ pub fn draw(f: &mut Frame, m: &Model) {
     draw_footer(f, foot);
 }
 
-/// The header: namespace, tick, active controller, rate, mode and fallback.
+/// The header: namespace (or cell and link), tick, active controller, rate, mode and fallback.
 fn draw_header(f: &mut Frame, area: Rect, m: &Model) {
-    let mut line = kv("namespace ", m.namespace.clone());
+    let mut line = match &m.link {
+        None => kv("namespace ", m.namespace.clone()),
+        Some(l) => link_spans(l),
+    };
+    let linked = m
+        .link
+        .as_ref()
+        .is_none_or(|l| l.state == LinkState::Connected);
     match (&m.state, &m.driver) {
+        (None, None) if !linked => {}
         (None, None) => line.push(Span::styled(
             "waiting for the driver…",
             Style::default().fg(Color::Yellow),
@@ -596,8 +971,13 @@ fn draw_torques(f: &mut Frame, area: Rect, m: &Model) {
 
 pub fn main(a: MonitorArgs) -> anyhow::Result<()> {
     r4_rt::signals::install()?;
-    let bus = Bus::open(&a.namespace, &format!("monitor-{}", std::process::id()))?;
-    let mut feed = Feed::new(&bus, &a.namespace)?;
+    let mut feed = match crate::remote::Remote::of(&a.remote)? {
+        Some(r) => Feed::remote(r)?,
+        None => {
+            let bus = Bus::open(&a.namespace, &format!("monitor-{}", std::process::id()))?;
+            Feed::local(bus, &a.namespace)?
+        }
+    };
     let t0 = Instant::now();
     let over = |t0: Instant| {
         a.duration_s
@@ -703,6 +1083,21 @@ mod tests {
                 ..Default::default()
             }),
             logger_age_s: Some(0.05),
+            link: None,
+        }
+    }
+
+    fn remote(state: LinkState, for_s: f64, drops: u64, quiet_s: Option<f64>) -> Model {
+        Model {
+            link: Some(LinkView {
+                cell: "c1".into(),
+                state,
+                for_s,
+                drops,
+                quiet_s,
+                reopened: 0,
+            }),
+            ..synthetic()
         }
     }
 
@@ -768,5 +1163,143 @@ mod tests {
                 && line.contains("logger_lost=3"),
             "{line}"
         );
+    }
+
+    #[test]
+    fn a_remote_cell_shows_its_link_on_the_screen_and_in_plain_lines() {
+        let up = remote(LinkState::Connected, 12.0, 0, None);
+        let s = screen(&up);
+        assert!(s.contains("cell c1  connected  tick 123456"), "{s}");
+        assert!(!s.contains("namespace"), "{s}");
+        let line = plain_line(&up);
+        assert!(
+            line.starts_with("cell=c1 link=connected link_drops=0 tick=123456 "),
+            "{line}"
+        );
+        // Lost: said at once, with the last values seen and no rate.
+        let down = Model {
+            tick_rate: None,
+            ..remote(LinkState::Disconnected, 3.4, 2, None)
+        };
+        let s = screen(&down);
+        assert!(s.contains("disconnected from cell c1 for 3 s"), "{s}");
+        assert!(s.contains("123456") && s.contains("rate -"), "{s}");
+        let line = plain_line(&down);
+        assert!(
+            line.starts_with("cell=c1 link=disconnected link_down_s=3.4 link_drops=2 tick="),
+            "{line}"
+        );
+        assert!(line.contains(" rate=- "), "{line}");
+        // Back, after two drops.
+        let s = screen(&remote(LinkState::Connected, 1.0, 2, None));
+        assert!(s.contains("connected (dropped 2× so far)"), "{s}");
+        // Connected to a bridge whose stack says nothing.
+        let quiet = remote(LinkState::Connected, 9.0, 0, Some(4.2));
+        assert!(screen(&quiet).contains("no samples for 4 s"));
+        assert!(plain_line(&quiet).contains("link=connected link_drops=0 quiet_s=4.2 "));
+        // Not reached yet: one message, not also the driver's.
+        let waiting = Model {
+            link: remote(LinkState::Waiting, 2.0, 0, None).link,
+            ..Default::default()
+        };
+        let s = screen(&waiting);
+        assert!(s.contains("waiting for cell c1's bridge… (2 s)"), "{s}");
+        assert!(!s.contains("waiting for the driver"), "{s}");
+        assert_eq!(
+            plain_line(&waiting),
+            "cell=c1 link=waiting link_drops=0 driver=waiting logger=none"
+        );
+        // Local lines are as they were.
+        let local = plain_line(&synthetic());
+        assert!(local.starts_with("ns=lab tick=") && !local.contains("link"));
+    }
+
+    #[test]
+    fn the_link_is_lost_with_the_bridges_token_or_when_nothing_comes() {
+        use LinkState::*;
+        assert_eq!(judge_link(Waiting, None, None), Waiting);
+        // the bridge is up, no driver there yet
+        assert_eq!(judge_link(Connected, None, None), Connected);
+        assert_eq!(judge_link(Connected, None, Some(0.5)), Connected);
+        assert_eq!(judge_link(Waiting, Some(0.1), None), Connected);
+        assert_eq!(judge_link(Connected, Some(0.05), Some(0.5)), Connected);
+        assert_eq!(
+            judge_link(Disconnected, Some(0.05), Some(0.5)),
+            Disconnected
+        );
+        // nothing for over a second, the token not gone yet (its lease runs)
+        assert_eq!(judge_link(Connected, Some(1.2), Some(2.1)), Disconnected);
+        assert_eq!(judge_link(Connected, Some(1.2), None), Disconnected);
+        // the stack says nothing, but the bridge's own status comes: connected
+        assert_eq!(judge_link(Connected, Some(30.0), Some(0.8)), Connected);
+    }
+
+    #[test]
+    fn a_dropped_link_is_one_drop_and_comes_back_by_itself() {
+        use LinkState::*;
+        let t0 = Instant::now();
+        let at = |s: f64| t0 + Duration::from_secs_f64(s);
+        let mut j = LinkJudge::new("c1".into(), t0);
+        assert_eq!(j.see(t0, Waiting, None, None).state, Waiting);
+        let v = j.see(at(1.0), Connected, Some(at(1.0)), Some(at(0.9)));
+        assert_eq!((v.state, v.drops, v.quiet_s), (Connected, 0, None));
+        // The newest sample at 2 s, bridge status at 1.4 s: at 3.5 s nothing came for 1.5 s
+        // (and no bridge status for 2.1 s), the token still there.
+        let v = j.see(at(3.5), Connected, Some(at(2.0)), Some(at(1.4)));
+        assert_eq!((v.state, v.drops), (Disconnected, 1));
+        assert!((v.for_s - 1.5).abs() < 1e-6, "{v:?}");
+        // Then the token goes: the same drop.
+        let v = j.see(at(4.0), Disconnected, Some(at(2.0)), Some(at(1.4)));
+        assert_eq!((v.state, v.drops), (Disconnected, 1));
+        assert!((v.for_s - 2.0).abs() < 1e-6, "{v:?}");
+        // Back.
+        let v = j.see(at(6.0), Connected, Some(at(6.0)), Some(at(1.4)));
+        assert_eq!((v.state, v.drops, v.for_s), (Connected, 1, 0.0));
+        // The stack stops, the bridge stays: connected, quiet.
+        let v = j.see(at(8.0), Connected, Some(at(6.0)), Some(at(7.5)));
+        assert_eq!((v.state, v.drops), (Connected, 1));
+        assert!(v.quiet_s.is_some_and(|q| (q - 2.0).abs() < 1e-6), "{v:?}");
+    }
+
+    #[test]
+    fn a_session_is_stuck_when_the_token_came_back_and_nothing_followed() {
+        use LinkState::*;
+        // A link just lost: the token, seen for minutes, not gone yet (its lease runs).
+        assert!(!stuck(Connected, 300.0, Some(1.5)));
+        // Gone: Zenoh reconnects by itself.
+        assert!(!stuck(Disconnected, 5.0, Some(20.0)));
+        // Back for a second, nothing yet: give it time.
+        assert!(!stuck(Connected, 1.0, Some(6.0)));
+        // Back for 2.5 s, still nothing since before it went.
+        assert!(stuck(Connected, 2.5, Some(6.0)));
+        // The token never went, and nothing for over 10 s.
+        assert!(stuck(Connected, 300.0, Some(10.5)));
+        // Nothing ever came: not a stuck session (no bridge status yet).
+        assert!(!stuck(Connected, 300.0, None));
+    }
+
+    #[test]
+    fn a_rate_window_begun_after_a_gap_gives_the_drivers_rate_not_the_gap() {
+        let t0 = Instant::now();
+        let at = |s: f64| t0 + Duration::from_secs_f64(s);
+        let mut r = Rate::default();
+        assert_eq!(r.see(t0, 0), None);
+        let mut rate = None;
+        for i in 1..=10 {
+            rate = r.see(at(i as f64 * 0.1), i * 1000);
+        }
+        assert!(rate.is_some_and(|r| (r - 10_000.0).abs() < 1.0), "{rate:?}");
+        // 3 s of nothing new (each update sees the same tick), then ticks 30 000 on: across
+        // the gap that is 30 000 ticks in the last second.
+        for i in 11..40 {
+            r.see(at(i as f64 * 0.1), 10_000);
+        }
+        let across = r.see(at(4.0), 40_000);
+        assert!(across.is_some_and(|r| r > 25_000.0), "{across:?}");
+        r.clear();
+        assert_eq!(r.see(at(4.0), 40_000), None);
+        assert_eq!(r.see(at(4.1), 41_000), None);
+        let rate = r.see(at(4.3), 43_000);
+        assert!(rate.is_some_and(|r| (r - 10_000.0).abs() < 1.0), "{rate:?}");
     }
 }

@@ -21,6 +21,7 @@ pub struct Remote {
     pub keys: Keys,
     pub link: Link,
     how: String,
+    zenoh: ZenohArgs,
 }
 
 impl Remote {
@@ -38,7 +39,13 @@ impl Remote {
             keys,
             link,
             how,
+            zenoh: z.clone(),
         })
+    }
+
+    /// A new session with the same cell, the same way (a new Zenoh id).
+    pub fn reopen(&self) -> anyhow::Result<Remote> {
+        Remote::open(self.keys.cell(), &self.zenoh)
     }
 
     /// Opens the session of `--remote`, if given.
@@ -74,7 +81,11 @@ impl Remote {
             .with(RingChannel::new(4))
             .wait()
             .map_err(|e| anyhow::anyhow!("subscribing to {}: {e}", self.keys.bridge()))?;
-        Ok(BridgeStatus { sub, last: None })
+        Ok(BridgeStatus {
+            sub,
+            last: None,
+            at: None,
+        })
     }
 }
 
@@ -82,6 +93,8 @@ impl Remote {
 pub struct BridgeStatus {
     sub: zenoh::pubsub::Subscriber<RingChannelHandler<Sample>>,
     pub last: Option<serde_json::Value>,
+    /// When the newest one arrived.
+    pub at: Option<Instant>,
 }
 
 impl BridgeStatus {
@@ -89,6 +102,7 @@ impl BridgeStatus {
         while let Ok(Some(s)) = self.sub.try_recv() {
             if let Ok(v) = serde_json::from_slice(&s.payload().to_bytes()) {
                 self.last = Some(v);
+                self.at = Some(Instant::now());
             }
         }
         self.last.as_ref()
