@@ -1,5 +1,7 @@
 //! `r4 param list|get|set`: a running controller's live gains, through its parameter service
-//! (`{ns}/params/{name}`, answered between two ticks by the controller itself).
+//! (`{ns}/params/{name}`, answered between two ticks by the controller itself), or with
+//! `--remote CELL` through the cell's r4-bridge (which forwards the same requests to the same
+//! services, when its allow-list lets this client operate the cell).
 
 use std::collections::BTreeMap;
 use std::time::Duration;
@@ -7,17 +9,24 @@ use std::time::Duration;
 use anyhow::{Context, anyhow, bail};
 use clap::{Args, Subcommand};
 use r4_bus::param::{MAX_RAMP_TICKS, op, param_refusal};
-use r4_bus::{Bus, Name, ParamClient, ParamRequest, ParamResponse};
+use r4_bus::{Bus, DriverStatus, Name, ParamClient, ParamRequest, ParamResponse, controller_state};
+use r4_remote::Stream;
 
+use crate::remote::Remote;
+
+// `--remote` and its Zenoh options are global too: `r4 param set … --remote CELL`.
 #[derive(Args)]
+#[command(mut_args(|a: clap::Arg| if a.is_positional() { a } else { a.global(true) }))]
 pub struct ParamArgs {
     #[command(subcommand)]
     cmd: ParamCmd,
-    #[arg(long, env = "R4_NAMESPACE", default_value = "r4", global = true)]
+    #[arg(long, env = "R4_NAMESPACE", default_value = "r4")]
     namespace: String,
     /// One JSON object on stdout.
-    #[arg(long, global = true)]
+    #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    remote: r4_remote::RemoteArgs,
 }
 
 #[derive(Subcommand)]
@@ -42,10 +51,106 @@ enum ParamCmd {
 /// A controller answers between two ticks: well within this, unless no driver ticks it.
 const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
 
-/// The parameter services of a stack, from a tool (`r4 param`, `r4 foxglove`).
-pub struct Params {
+/// Whoever answers the controllers' parameter requests: their services on this machine
+/// ([`Local`]), or a remote cell's bridge ([`RemoteParams`]).
+pub trait ParamService {
+    /// Controller `controller`'s answer to `req`.
+    fn request(&mut self, controller: &str, req: ParamRequest) -> anyhow::Result<ParamResponse>;
+    /// The controllers running, by name.
+    fn controllers(&mut self) -> anyhow::Result<Vec<String>>;
+    /// Where they run, for a sentence: `namespace r4`, `cell c1`.
+    fn place(&self) -> String;
+}
+
+/// The parameter services of the local stack.
+pub struct Local {
     bus: Bus,
     clients: BTreeMap<String, ParamClient>,
+}
+
+impl ParamService for Local {
+    fn request(&mut self, controller: &str, req: ParamRequest) -> anyhow::Result<ParamResponse> {
+        if !self.clients.contains_key(controller) {
+            let c = self.bus.param_client(controller)?;
+            self.clients.insert(controller.to_string(), c);
+        }
+        let c = self.clients.get_mut(controller).expect("inserted above");
+        Ok(c.request(req, ANSWER_TIMEOUT)?)
+    }
+
+    /// The live nodes `controller/NAME` of the namespace.
+    fn controllers(&mut self) -> anyhow::Result<Vec<String>> {
+        let prefix = r4_bus::services::role::CONTROLLER_PREFIX;
+        let mut names: Vec<String> = self
+            .bus
+            .nodes_with_prefix(prefix)?
+            .into_iter()
+            .filter(|n| n.alive)
+            .filter_map(|n| n.role.strip_prefix(prefix).map(str::to_string))
+            .collect();
+        names.sort();
+        names.dedup();
+        Ok(names)
+    }
+
+    fn place(&self) -> String {
+        format!("namespace {}", self.bus.namespace())
+    }
+}
+
+/// The parameter services of a remote cell, through its bridge.
+pub struct RemoteParams {
+    remote: Remote,
+}
+
+/// The bridge forwards a request and waits up to 2 s for the controller: a little more here.
+const REMOTE_TIMEOUT: Duration = Duration::from_secs(4);
+
+impl ParamService for RemoteParams {
+    fn request(&mut self, controller: &str, req: ParamRequest) -> anyhow::Result<ParamResponse> {
+        Ok(self
+            .remote
+            .control()
+            .param(controller, &req, REMOTE_TIMEOUT)?)
+    }
+
+    /// The controllers the cell's driver knows and has not lost (its status, from the bridge).
+    fn controllers(&mut self) -> anyhow::Result<Vec<String>> {
+        let r = &self.remote;
+        let mut driver = Stream::<DriverStatus>::remote(&r.session, &r.keys, 4)?;
+        // The driver's status comes 100 times a second.
+        let deadline = std::time::Instant::now() + Duration::from_millis(2500);
+        let mut st = None;
+        while st.is_none() && std::time::Instant::now() < deadline {
+            driver.drain(|s| st = Some(*s))?;
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let st = st.ok_or_else(|| {
+            anyhow!(
+                "cell {}: no driver status came in 2.5 s (is the driver running there?)",
+                r.keys.cell()
+            )
+        })?;
+        let n = (st.n_controllers as usize).min(st.controllers.len());
+        let mut names: Vec<String> = st.controllers[..n]
+            .iter()
+            .filter(|c| c.state != controller_state::LOST)
+            .map(|c| c.name.as_str().to_string())
+            .collect();
+        names.sort();
+        names.dedup();
+        Ok(names)
+    }
+
+    fn place(&self) -> String {
+        format!("cell {}", self.remote.keys.cell())
+    }
+}
+
+/// The parameter services of a stack, from a tool (`r4 param`, `r4 foxglove`): local unless
+/// told otherwise.
+pub struct Params<S: ParamService = Local> {
+    service: S,
     origin: Name,
 }
 
@@ -96,31 +201,39 @@ pub struct Applied {
     pub ramp_ticks: u64,
 }
 
-impl Params {
+impl Params<Local> {
     /// Opens the bus of `namespace` as a tool; changes are recorded as made by `origin`.
-    pub fn open(namespace: &str, origin: &str) -> anyhow::Result<Params> {
+    pub fn open(namespace: &str, origin: &str) -> anyhow::Result<Params<Local>> {
         crate::ops::act_as_stack_owner()?;
         let bus = Bus::open(namespace, &format!("tool-params-{}", std::process::id()))?;
-        Ok(Params {
+        let local = Local {
             bus,
             clients: BTreeMap::new(),
+        };
+        Params::with(local, origin)
+    }
+}
+
+impl Params<RemoteParams> {
+    /// A remote cell's, once its bridge is reachable.
+    pub fn remote(mut remote: Remote, origin: &str) -> anyhow::Result<Params<RemoteParams>> {
+        remote.reach(crate::remote::REACH_TIMEOUT)?;
+        Params::with(RemoteParams { remote }, origin)
+    }
+}
+
+impl<S: ParamService> Params<S> {
+    /// Changes are recorded as made by `origin`.
+    fn with(service: S, origin: &str) -> anyhow::Result<Params<S>> {
+        Ok(Params {
+            service,
             origin: Name::new(origin).context("an origin is 1 to 32 bytes")?,
         })
     }
 
-    /// The controllers running in the namespace (live nodes `controller/NAME`), by name.
-    pub fn controllers(&self) -> anyhow::Result<Vec<String>> {
-        let prefix = r4_bus::services::role::CONTROLLER_PREFIX;
-        let mut names: Vec<String> = self
-            .bus
-            .nodes_with_prefix(prefix)?
-            .into_iter()
-            .filter(|n| n.alive)
-            .filter_map(|n| n.role.strip_prefix(prefix).map(str::to_string))
-            .collect();
-        names.sort();
-        names.dedup();
-        Ok(names)
+    /// The controllers running, by name.
+    pub fn controllers(&mut self) -> anyhow::Result<Vec<String>> {
+        self.service.controllers()
     }
 
     /// A refusal as a sentence; an unknown key lists the keys there are.
@@ -139,12 +252,7 @@ impl Params {
         if Name::new(controller).is_none() {
             bail!("`{controller}` is not a controller name");
         }
-        if !self.clients.contains_key(controller) {
-            let c = self.bus.param_client(controller)?;
-            self.clients.insert(controller.to_string(), c);
-        }
-        let c = self.clients.get_mut(controller).expect("inserted above");
-        Ok(c.request(req, ANSWER_TIMEOUT)?)
+        self.service.request(controller, req)
     }
 
     /// Every gain of `controller`, in the law's order.
@@ -254,8 +362,16 @@ fn print_gain(g: &GainInfo) {
 }
 
 pub fn main(a: ParamArgs) -> anyhow::Result<()> {
-    let mut p = Params::open(&a.namespace, "r4 param")?;
-    match a.cmd {
+    match Remote::of(&a.remote)? {
+        // A change made from afar says so in the controllers' event log.
+        Some(r) => run(a.cmd, a.json, Params::remote(r, "r4 param --remote")?),
+        None => run(a.cmd, a.json, Params::open(&a.namespace, "r4 param")?),
+    }
+}
+
+/// One command, on the local stack or a remote cell.
+fn run<S: ParamService>(cmd: ParamCmd, json: bool, mut p: Params<S>) -> anyhow::Result<()> {
+    match cmd {
         ParamCmd::List { name } => {
             let names = match name {
                 Some(n) => vec![n],
@@ -263,8 +379,8 @@ pub fn main(a: ParamArgs) -> anyhow::Result<()> {
             };
             if names.is_empty() {
                 bail!(
-                    "no controller runs in namespace {} (`r4 status` lists the driver's)",
-                    a.namespace
+                    "no controller runs in {} (`r4 status` lists the driver's)",
+                    p.service.place()
                 );
             }
             let mut all = Vec::new();
@@ -276,7 +392,7 @@ pub fn main(a: ParamArgs) -> anyhow::Result<()> {
                     Err(e) => return Err(e),
                 }
             }
-            if a.json {
+            if json {
                 let v: Vec<_> = all.iter().map(GainInfo::json).collect();
                 println!("{}", serde_json::json!({ "gains": v }));
             } else {
@@ -285,7 +401,7 @@ pub fn main(a: ParamArgs) -> anyhow::Result<()> {
         }
         ParamCmd::Get { name, key } => {
             let g = p.get(&name, &key)?;
-            if a.json {
+            if json {
                 println!("{}", g.json());
             } else {
                 print_gain(&g);
@@ -298,7 +414,7 @@ pub fn main(a: ParamArgs) -> anyhow::Result<()> {
             ramp_ticks,
         } => {
             let d = p.set(&name, &key, value, ramp_ticks)?;
-            if a.json {
+            if json {
                 println!(
                     "{}",
                     serde_json::json!({
