@@ -32,6 +32,12 @@ fn ip(args: &[&str]) {
     );
 }
 
+impl Default for NetPair {
+    fn default() -> NetPair {
+        NetPair::new()
+    }
+}
+
 impl NetPair {
     /// Namespaces `r4t<pid>-<n>a` and `…b`, veth ends of ≤ 15 characters, 10.<n>.<pid>.1/.2.
     pub fn new() -> NetPair {

@@ -26,13 +26,25 @@ pub enum Subject {
     Zid(String),
 }
 
+/// An allow-list entry that is not one.
+#[derive(Debug)]
+pub struct BadSubject(String);
+
+impl std::fmt::Display for BadSubject {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BadSubject {}
+
 impl std::str::FromStr for Subject {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Subject, String> {
+    type Err = BadSubject;
+    fn from_str(s: &str) -> Result<Subject, BadSubject> {
         let bad = || {
-            format!(
+            BadSubject(format!(
                 "`{s}` is not an allow-list entry: say interface:NAME, user:NAME, cert:COMMON_NAME or zid:ZENOH_ID"
-            )
+            ))
         };
         let (kind, value) = s.split_once(':').ok_or_else(bad)?;
         if value.is_empty() {
@@ -125,7 +137,7 @@ mod tests {
             assert_eq!(s.parse::<Subject>().unwrap().to_string(), s);
         }
         for bad in ["eth1", "interface:", "host:x"] {
-            let e = bad.parse::<Subject>().unwrap_err();
+            let e = bad.parse::<Subject>().unwrap_err().to_string();
             assert!(e.contains("interface:NAME"), "{e}");
         }
     }

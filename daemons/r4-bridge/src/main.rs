@@ -177,11 +177,6 @@ fn run(a: Args) -> anyhow::Result<()> {
     };
     let session = r4_remote::session::open(config).context("r4-bridge's Zenoh session")?;
     let mut outs = declare(&session, &keys)?;
-    let _alive = session
-        .liveliness()
-        .declare_token(keys.alive())
-        .wait()
-        .map_err(|e| anyhow!("declaring {}: {e}", keys.alive()))?;
     let schema_q = session
         .declare_queryable(keys.schema())
         .wait()
@@ -195,6 +190,12 @@ fn run(a: Args) -> anyhow::Result<()> {
     });
     let schema = schema_json(&bus, &keys, cell_info);
     let mut relay = Relay::new(&session, &keys, op.clone())?;
+    // Last: a client that sees the token finds every key and queryable already there.
+    let _alive = session
+        .liveliness()
+        .declare_token(keys.alive())
+        .wait()
+        .map_err(|e| anyhow!("declaring {}: {e}", keys.alive()))?;
     info!(cell = %cell, namespace = %a.common.namespace, listen = ?a.zenoh.listen, connect = ?a.zenoh.connect,
         zid = %session.zid(), "bridge up: remote operation {}", op.label());
     r4_daemon::notify::ready();

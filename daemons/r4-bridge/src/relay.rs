@@ -37,6 +37,32 @@ impl Operation {
     }
 }
 
+/// A request answered: the response's bytes, its type name, and what to log.
+struct Answer {
+    bytes: Vec<u8>,
+    schema: &'static str,
+    outcome: String,
+}
+
+/// Why a request was refused, as the client reads it.
+#[derive(Debug)]
+struct Refusal(String);
+
+impl std::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for Refusal {}
+
+/// A local service's error, passed on as it reads ("no driver serves r4/control: …").
+impl From<r4_bus::BusError> for Refusal {
+    fn from(e: r4_bus::BusError) -> Refusal {
+        Refusal(e.to_string())
+    }
+}
+
 /// How long the local services get to answer a forwarded request.
 const LOCAL_TIMEOUT: Duration = Duration::from_secs(2);
 
@@ -87,19 +113,19 @@ impl Relay {
         }
     }
 
-    fn reply(&mut self, q: &Query, what: &str, r: Result<(Vec<u8>, String, String), String>) {
+    fn reply(&mut self, q: &Query, what: &str, r: Result<Answer, Refusal>) {
         let sent = match r {
-            Ok((bytes, schema, outcome)) => {
+            Ok(a) => {
                 self.answered += 1;
-                info!(cell = %self.cell, key = %q.key_expr(), "remote {what} request: {outcome}");
-                q.reply(q.key_expr().clone(), bytes)
-                    .encoding(encoding_of(&schema))
+                info!(cell = %self.cell, key = %q.key_expr(), "remote {what} request: {}", a.outcome);
+                q.reply(q.key_expr().clone(), a.bytes)
+                    .encoding(encoding_of(a.schema))
                     .wait()
             }
             Err(why) => {
                 self.refused += 1;
                 warn!(cell = %self.cell, key = %q.key_expr(), "remote {what} request refused: {why}");
-                q.reply_err(why).wait()
+                q.reply_err(why.0).wait()
             }
         };
         if let Err(e) = sent {
@@ -107,31 +133,27 @@ impl Relay {
         }
     }
 
-    fn allowed(&self) -> Result<(), String> {
+    fn allowed(&self) -> Result<(), Refusal> {
         match self.operation {
-            Operation::Off => Err(format!(
+            Operation::Off => Err(Refusal(format!(
                 "remote operation is off on cell {}: start its r4-bridge with --allow SUBJECT (or a Zenoh configuration with access control) to allow it",
                 self.cell
-            )),
+            ))),
             _ => Ok(()),
         }
     }
 
-    fn control(&mut self, bus: &Bus, q: &Query) -> Result<(Vec<u8>, String, String), String> {
+    fn control(&mut self, bus: &Bus, q: &Query) -> Result<Answer, Refusal> {
         self.allowed()?;
         let req: ControlRequest = payload(q)?;
         let decoded = req
             .decode()
-            .map_err(|why| format!("bad control request: {why}"))?;
+            .map_err(|why| Refusal(format!("bad control request: {why}")))?;
         let c = match &mut self.control {
             Some(c) => c,
-            None => self
-                .control
-                .insert(bus.control_client().map_err(|e| e.to_string())?),
+            None => self.control.insert(bus.control_client()?),
         };
-        let resp = c
-            .request(decoded, LOCAL_TIMEOUT)
-            .map_err(|e| e.to_string())?;
+        let resp = c.request(decoded, LOCAL_TIMEOUT)?;
         let outcome = match decoded {
             Request::Status => "status".to_string(),
             other => format!(
@@ -143,14 +165,14 @@ impl Relay {
                 }
             ),
         };
-        Ok((
-            wire::encode(&resp),
-            r4_bus::ControlResponse::type_name().into(),
+        Ok(Answer {
+            bytes: wire::encode(&resp),
+            schema: r4_bus::ControlResponse::type_name(),
             outcome,
-        ))
+        })
     }
 
-    fn param(&mut self, bus: &Bus, q: &Query) -> Result<(Vec<u8>, String, String), String> {
+    fn param(&mut self, bus: &Bus, q: &Query) -> Result<Answer, Refusal> {
         self.allowed()?;
         let name = q
             .key_expr()
@@ -163,34 +185,34 @@ impl Relay {
         let c = match self.params.get_mut(&name) {
             Some(c) => c,
             None => {
-                let c = bus.param_client(&name).map_err(|e| e.to_string())?;
+                let c = bus.param_client(&name)?;
                 self.params.entry(name.clone()).or_insert(c)
             }
         };
-        let resp = c.request(req, LOCAL_TIMEOUT).map_err(|e| e.to_string())?;
+        let resp = c.request(req, LOCAL_TIMEOUT)?;
         let outcome = format!("{name}: op {} on {}: ok {}", req.op, req.key, resp.ok);
-        Ok((
-            wire::encode(&resp),
-            r4_bus::ParamResponse::type_name().into(),
+        Ok(Answer {
+            bytes: wire::encode(&resp),
+            schema: r4_bus::ParamResponse::type_name(),
             outcome,
-        ))
+        })
     }
 }
 
 /// The request a query carries, checked against its type.
-fn payload<T: Wire>(q: &Query) -> Result<T, String> {
+fn payload<T: Wire>(q: &Query) -> Result<T, Refusal> {
     let got = q.encoding().map(|e| e.to_string());
     let want = encoding_of(T::type_name()).to_string();
     if got.as_deref() != Some(want.as_str()) {
-        return Err(format!(
+        return Err(Refusal(format!(
             "expected a {} request, got {}",
             T::type_name(),
             got.unwrap_or_else(|| "none".into())
-        ));
+        )));
     }
     let bytes = q
         .payload()
         .map(|p| p.to_bytes().into_owned())
         .unwrap_or_default();
-    wire::decode_one::<T>(&bytes).map_err(|e| format!("bad request: {e}"))
+    wire::decode_one::<T>(&bytes).map_err(|e| Refusal(format!("bad request: {e}")))
 }

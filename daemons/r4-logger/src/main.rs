@@ -610,20 +610,7 @@ fn run(a: Args) -> anyhow::Result<()> {
     let result = drain_loop(&mut lg, &shared, status_pub.as_mut(), tx);
     r4_daemon::notify::stopping();
     let final_status = lg.status(&shared);
-    let written = match writer_thread.join() {
-        Ok(r) => r,
-        Err(_) => Err(anyhow!("the writer thread panicked")),
-    };
-    let files = match written {
-        Ok(f) => f,
-        Err(err) => {
-            let sentence = |e: &anyhow::Error| r4_daemon::report::sentence(e.as_ref());
-            return Err(match result {
-                Err(r) => anyhow!("{}; also: {}", sentence(&r), sentence(&err)),
-                Ok(()) => err,
-            });
-        }
-    };
+    let files = joined(writer_thread, &result)?;
     // The status after the file is complete (the last one r4 run or a monitor sees).
     if let Some(p) = &mut status_pub {
         let _ = p.send(&lg.status(&shared));
@@ -640,6 +627,24 @@ fn run(a: Args) -> anyhow::Result<()> {
         lg.link_line()
     );
     result
+}
+
+/// The writer thread's files, once it has finished; its error (with the drain's, if any).
+fn joined(
+    writer_thread: std::thread::JoinHandle<anyhow::Result<Vec<PathBuf>>>,
+    result: &anyhow::Result<()>,
+) -> anyhow::Result<Vec<PathBuf>> {
+    let written = match writer_thread.join() {
+        Ok(r) => r,
+        Err(_) => Err(anyhow!("the writer thread panicked")),
+    };
+    written.map_err(|err| {
+        let sentence = |e: &anyhow::Error| r4_daemon::report::sentence(e.as_ref());
+        match result {
+            Err(r) => anyhow!("{}; also: {}", sentence(r), sentence(&err)),
+            Ok(()) => err,
+        }
+    })
 }
 
 /// The logger's subscriptions: the driver's tick log, the References, the driver's status.

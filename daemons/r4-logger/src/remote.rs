@@ -79,7 +79,18 @@ impl RemoteCell {
             waited += 5;
             info!(cell = %cell, "waiting for the cell's r4-bridge ({waited} s so far)");
         }
-        let schema = ask_schema(&session, &keys)?;
+        // The bridge declares its token last, but a bridge restarting at this moment may not
+        // answer yet: ask again until it does (or the logger is stopped).
+        let schema = loop {
+            match ask_schema(&session, &keys) {
+                Ok(s) => break s,
+                Err(e) if stop_requested() => return Err(e),
+                Err(e) => {
+                    warn!(cell = %cell, "asking the cell what it is: {e:#}; again in 1 s");
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+            }
+        };
         let r = &schema["remote"];
         let field = |k: &str| {
             r.get(k)
