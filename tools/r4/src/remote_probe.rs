@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use clap::Args;
-use r4_bus::{Bus, DriverStatus, TickLog};
+use r4_bus::{Bus, DriverStatus, TickLog, Topic};
 use r4_remote::{RemoteArgs, Stream};
 use serde_json::json;
 
@@ -42,9 +42,13 @@ pub fn main(a: ProbeArgs) -> anyhow::Result<()> {
     };
     r.reach(crate::remote::REACH_TIMEOUT)?;
     let bus = Bus::open(&a.namespace, &format!("probe-{}", std::process::id()))?;
-    let mut local: Stream<DriverStatus> = bus.subscriber::<DriverStatus>(256)?.into();
+    let mut local: Stream<DriverStatus> = bus
+        .subscriber::<DriverStatus>(DriverStatus::QOS.subscriber_max_buffer_size)?
+        .into();
     let mut remote = Stream::<DriverStatus>::remote(&r.session, &r.keys, 1024)?;
-    let mut local_log: Stream<TickLog> = bus.subscriber::<TickLog>(1024)?.into();
+    let mut local_log: Stream<TickLog> = bus
+        .subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)?
+        .into();
     let mut remote_log = Stream::<TickLog>::remote(&r.session, &r.keys, 4096)?;
     let mut bridge = r.bridge_status()?;
     let first = loop {
