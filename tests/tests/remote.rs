@@ -319,6 +319,9 @@ fn remote_swap(net: &NetPair, cell: &str, to: &str) -> (bool, String) {
             "--connect",
             &connect,
             "--json",
+            // The remote path is under test here, not the shadow gate (swapcheck.rs): a gate
+            // refusal at 1 kHz on a loaded machine would only hide what this test looks at.
+            "--force",
         ],
     );
     let text = format!(

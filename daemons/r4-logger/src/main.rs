@@ -342,12 +342,15 @@ impl Logger {
             self.losses
                 .fold_old_plans(refs.last().map(|r| r.plan_epoch));
         }
+        // A remote cell's lost tick-log message shows as a State gap; a controller's own gap
+        // (a tick it did not answer) is skipped by its publisher, as it is locally.
+        let cmds_full = full && self.remote.is_none();
         for c in &cmds {
             self.losses
                 .command
                 .entry(c.controller)
                 .or_insert_with(GapTracker::per_tick)
-                .see(c.tick, full);
+                .see(c.tick, cmds_full);
             self.hold(TopicId::Command, c);
         }
         for t in &truths {
