@@ -416,3 +416,155 @@ fn a_remote_swap_is_refused_without_the_allow_list_and_accepted_with_it() {
     );
     run.kill9();
 }
+
+/// A CA, a server certificate for `ip` and client certificates, made with openssl in `dir`.
+fn certificates(dir: &TempDir, ip: &str, clients: &[&str]) {
+    let sh = |script: &str| {
+        let out = std::process::Command::new("sh")
+            .arg("-c")
+            .arg(script)
+            .current_dir(&dir.path)
+            .output()
+            .expect("sh");
+        assert!(
+            out.status.success(),
+            "{script}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    sh(
+        "openssl req -x509 -newkey rsa:2048 -nodes -keyout ca.key -out ca.crt -days 2 -subj /CN=r4-test-ca",
+    );
+    for (name, san) in std::iter::once(("server", format!("IP:{ip}")))
+        .chain(clients.iter().map(|c| (*c, "DNS:desk".to_string())))
+    {
+        sh(&format!(
+            "openssl req -newkey rsa:2048 -nodes -keyout {name}.key -out {name}.csr -subj /CN={name} && \
+             printf 'subjectAltName={san}\\n' > {name}.ext && \
+             openssl x509 -req -in {name}.csr -CA ca.crt -CAkey ca.key -CAcreateserial -out {name}.crt -days 2 -extfile {name}.ext"
+        ));
+    }
+}
+
+/// A Zenoh configuration file with mutual TLS: the listening side's or a client's.
+fn tls_config(dir: &TempDir, name: &str, listen: bool) -> String {
+    let d = dir.path.display();
+    let (key, cert) = if listen {
+        ("listen_private_key", "listen_certificate")
+    } else {
+        ("connect_private_key", "connect_certificate")
+    };
+    let path = dir.join(&format!("{name}.json5"));
+    std::fs::write(
+        &path,
+        format!(
+            "{{ transport: {{ link: {{ tls: {{ root_ca_certificate: '{d}/ca.crt', {key}: '{d}/{name}.key', {cert}: '{d}/{name}.crt', enable_mtls: true }} }} }} }}"
+        ),
+    )
+    .unwrap();
+    path.display().to_string()
+}
+
+#[test]
+fn over_mutual_tls_a_certificate_named_in_the_allow_list_may_operate_and_others_only_watch() {
+    let _serial = one_at_a_time();
+    let dir = TempDir::new("remote-tls");
+    let config = r4_system_tests::config_copy("remote-tls");
+    r4_system_tests::at_one_khz(&config);
+    let net = NetPair::new();
+    let ns = unique_namespace("rtl");
+    let cell = "cell-t";
+    certificates(&dir, &net.a.ip, &["desk1", "intruder"]);
+    let server = tls_config(&dir, "server", true);
+    let (desk1, intruder) = (
+        tls_config(&dir, "desk1", false),
+        tls_config(&dir, "intruder", false),
+    );
+    let config_s = config.path.display().to_string();
+    let args = [
+        "run",
+        "--mode",
+        "realtime",
+        "--config-dir",
+        &config_s,
+        "--namespace",
+        &ns,
+        "--cycles",
+        "40",
+        "--swap-to",
+        "feedforward",
+        "--swap-at-tick",
+        "15900",
+    ];
+    let mut run = Daemon::spawn(
+        "r4 run",
+        NetPair::command(&net.a, &bin("r4"), &args),
+        &dir.join("run.log"),
+    );
+    let listen = format!("tls/{}:{PORT}", net.a.ip);
+    let bridge_args = [
+        "--namespace",
+        &ns,
+        "--cell",
+        cell,
+        "--config-dir",
+        &config_s,
+        "--zenoh-config",
+        &server,
+        "--listen",
+        &listen,
+        "--allow",
+        "cert:desk1",
+    ];
+    let _bridge = Daemon::spawn(
+        "r4-bridge",
+        NetPair::command(&net.a, &bin("r4-bridge"), &bridge_args),
+        &dir.join("bridge.log"),
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    let r4 = |cfg: &str, args: &[&str]| {
+        let mut a = args.to_vec();
+        a.extend([
+            "--remote",
+            cell,
+            "--connect",
+            &listen,
+            "--zenoh-config",
+            cfg,
+        ]);
+        let out = r4_remote(&net, &a);
+        let text = String::from_utf8_lossy(&out.stdout).to_string()
+            + &String::from_utf8_lossy(&out.stderr);
+        (out.status.success(), text)
+    };
+    // Any certificate of the CA may watch.
+    let (ok, text) = r4(&intruder, &["status"]);
+    assert!(ok && text.contains("bridge   cell cell-t"), "{text}");
+    // Only the listed one may operate.
+    let (ok, text) = r4(&intruder, &["swap", "feedforward", "--force"]);
+    assert!(!ok && text.contains("does not allow this client"), "{text}");
+    let (ok, text) = r4(&desk1, &["swap", "feedforward", "--force"]);
+    assert!(ok && text.contains("→ feedforward"), "{text}");
+    // Without TLS there is no way in at all.
+    let out = r4_remote(
+        &net,
+        &[
+            "status",
+            "--remote",
+            cell,
+            "--connect",
+            &format!("tcp/{}:{PORT}", net.a.ip),
+        ],
+    );
+    assert!(
+        !out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    assert!(
+        run.is_running(),
+        "the stack ended early:\n{}",
+        read(&dir.join("run.log"))
+    );
+    run.kill9();
+}
