@@ -306,6 +306,31 @@ fn a_link_down_for_two_seconds_leaves_the_stack_alone_and_both_ends_recover() {
     assert!(back, "the monitor did not recover:\n{lines}");
 }
 
+/// A real-time stack at 1 kHz on side a (`config_s`), adaptive active and feedforward in
+/// standby for the whole run (its scheduled swap is at the very end), about 16 s.
+fn standby_stack(net: &NetPair, dir: &TempDir, config_s: &str, ns: &str) -> Daemon {
+    let args = [
+        "run",
+        "--mode",
+        "realtime",
+        "--config-dir",
+        config_s,
+        "--namespace",
+        ns,
+        "--cycles",
+        "40",
+        "--swap-to",
+        "feedforward",
+        "--swap-at-tick",
+        "15900",
+    ];
+    Daemon::spawn(
+        "r4 run",
+        NetPair::command(&net.a, &bin("r4"), &args),
+        &dir.join("run.log"),
+    )
+}
+
 /// `r4 swap --remote` from side b, as JSON when it succeeds.
 fn remote_swap(net: &NetPair, cell: &str, to: &str) -> (bool, String) {
     let connect = endpoint(&net.a);
@@ -342,27 +367,7 @@ fn a_remote_swap_is_refused_without_the_allow_list_and_accepted_with_it() {
     let ns = unique_namespace("rsw");
     let cell = "cell-s";
     let config_s = config.path.display().to_string();
-    // Feedforward in standby for the whole run (its scheduled swap is at the very end).
-    let args = [
-        "run",
-        "--mode",
-        "realtime",
-        "--config-dir",
-        &config_s,
-        "--namespace",
-        &ns,
-        "--cycles",
-        "40",
-        "--swap-to",
-        "feedforward",
-        "--swap-at-tick",
-        "15900",
-    ];
-    let mut run = Daemon::spawn(
-        "r4 run",
-        NetPair::command(&net.a, &bin("r4"), &args),
-        &dir.join("run.log"),
-    );
+    let mut run = standby_stack(&net, &dir, &config_s, &ns);
     std::thread::sleep(Duration::from_secs(3));
 
     // No allow-list: refused by the bridge, in words, and logged.
@@ -481,26 +486,7 @@ fn over_mutual_tls_a_certificate_named_in_the_allow_list_may_operate_and_others_
         tls_config(&dir, "intruder", false),
     );
     let config_s = config.path.display().to_string();
-    let args = [
-        "run",
-        "--mode",
-        "realtime",
-        "--config-dir",
-        &config_s,
-        "--namespace",
-        &ns,
-        "--cycles",
-        "40",
-        "--swap-to",
-        "feedforward",
-        "--swap-at-tick",
-        "15900",
-    ];
-    let mut run = Daemon::spawn(
-        "r4 run",
-        NetPair::command(&net.a, &bin("r4"), &args),
-        &dir.join("run.log"),
-    );
+    let mut run = standby_stack(&net, &dir, &config_s, &ns);
     let listen = format!("tls/{}:{PORT}", net.a.ip);
     let bridge_args = [
         "--namespace",
