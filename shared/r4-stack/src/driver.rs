@@ -268,7 +268,10 @@ pub struct DriverCore<H: Hardware> {
     consecutive_missed: u64,
     loss_tick: Option<u64>,
     torque_prev: Vector4<f64>,
+    /// Missed ticks: the active controller's, and the driver's own overruns.
     missed: u64,
+    /// Ticks the active controller's command did not come in time (what the guard counts).
+    active_missed: u64,
     blend_fallbacks: u64,
     rejected: u64,
     saturated: u64,
@@ -319,6 +322,7 @@ impl<H: Hardware> DriverCore<H> {
             loss_tick: None,
             torque_prev: Vector4::zeros(),
             missed: 0,
+            active_missed: 0,
             blend_fallbacks: 0,
             rejected: 0,
             saturated: 0,
@@ -776,7 +780,7 @@ impl<H: Hardware> DriverCore<H> {
                     previous,
                     blend_ticks: p.blend_ticks,
                     until: self.tick + w.window_ticks,
-                    missed_at_switch: self.missed,
+                    missed_at_switch: self.active_missed,
                 }),
                 _ => None,
             };
@@ -944,75 +948,10 @@ impl<H: Hardware> DriverCore<H> {
     /// applies it to the robot for [t_k, t_k+1), and advances. Returns the applied torque.
     pub fn finish_tick(&mut self) -> Result<[f64; 4], PlantError> {
         let k = self.tick;
-        let mut gamma = self.torque_prev;
-        let mut gripper = r4_bus::gripper::NONE;
-        if let Some(a) = self.active {
-            match self.slots[a].cmd {
-                Some(c) => {
-                    self.consecutive_missed = 0;
-                    gamma = Vector4::from(c.torque);
-                    gripper = c.gripper;
-                    if c.torque.iter().any(|t| t.abs() > self.o.torque_limit_nm) {
-                        self.saturated += 1;
-                    }
-                    if let Some(b) = self.blend {
-                        let outgoing = match b.from {
-                            Some(f) => self.slots[f].cmd.map(|c| Vector4::from(c.torque)),
-                            None => {
-                                let input = ControlInput {
-                                    state: &self.state,
-                                    reference: &Reference::default(),
-                                };
-                                self.hold.update(&input).ok()
-                            }
-                        };
-                        match outgoing {
-                            Some(out) if k < b.start + b.ticks => {
-                                let alpha = (k - b.start + 1) as f64 / (b.ticks + 1) as f64;
-                                gamma = out * (1.0 - alpha) + gamma * alpha;
-                            }
-                            _ => self.blend = None,
-                        }
-                    }
-                }
-                None if let Some(c) = self.outgoing_command(k) => {
-                    // Make before break, tick by tick: while blending in, a tick whose incoming
-                    // command is late applies the outgoing controller's (healthy a moment ago,
-                    // computed from this tick's State). A valid command, not a miss; the late
-                    // one is rejected as stale when it comes and resets its sender's health.
-                    gamma = Vector4::from(c.torque);
-                    gripper = c.gripper;
-                    self.consecutive_missed = 0;
-                    self.blend_fallbacks += 1;
-                }
-                None => {
-                    // Missed: repeat the last torque (zero-order hold of the actuator set-point)
-                    // for a few ticks, then the damped hold.
-                    self.missed += 1;
-                    self.consecutive_missed += 1;
-                    self.loss_tick.get_or_insert(k);
-                    if self.consecutive_missed >= self.o.settings.missed_ticks_to_hold {
-                        self.enter_hold(fallback::MISSED_DEADLINES);
-                    }
-                }
-            }
-        }
-        if self.active.is_some_and(|a| self.slots[a].cmd.is_some()) {
-            self.loss_tick = None;
-        }
-        if self.holding {
-            let input = ControlInput {
-                state: &self.state,
-                reference: &Reference::default(),
-            };
-            gamma = self
-                .hold
-                .update(&input)
-                .unwrap_or_else(|_| Vector4::zeros());
-        }
+        let (gamma, gripper, by_controllers) = self.pick_torque(k);
         let lim = self.o.torque_limit_nm;
         let gamma = gamma.map(|t| t.clamp(-lim, lim));
-        self.shadow_tick(k, &gamma);
+        self.shadow_tick(k, &gamma, by_controllers);
         self.watch(k, &gamma);
         let step = (gamma - self.torque_prev).amax();
         if k == self.status.last_swap_tick && !self.status.last_swap_to.is_none() {
@@ -1036,11 +975,90 @@ impl<H: Hardware> DriverCore<H> {
         result.map(|_| gamma.into())
     }
 
-    /// The shadow gate's record of tick k: the torque applied, and each standby controller's
-    /// command for k (the active one's is what was applied, or blended into it).
-    fn shadow_tick(&mut self, k: u64, gamma: &Vector4<f64>) {
-        let applied: [f64; 4] = (*gamma).into();
-        self.shadow.applied(k, &applied);
+    /// The torque of tick k before saturation, the gripper action, and whether the torque is
+    /// the controllers' own: the active one's Command(k), blended with the outgoing one's or
+    /// standing in for it; not a repeat of the last torque, nor the hold's, nor blended with it.
+    fn pick_torque(&mut self, k: u64) -> (Vector4<f64>, u64, bool) {
+        let mut gamma = self.torque_prev;
+        let mut gripper = r4_bus::gripper::NONE;
+        let mut by_controllers = false;
+        if let Some(a) = self.active {
+            match self.slots[a].cmd {
+                Some(c) => {
+                    self.consecutive_missed = 0;
+                    gamma = Vector4::from(c.torque);
+                    gripper = c.gripper;
+                    by_controllers = true;
+                    if c.torque.iter().any(|t| t.abs() > self.o.torque_limit_nm) {
+                        self.saturated += 1;
+                    }
+                    if let Some(b) = self.blend {
+                        let outgoing = match b.from {
+                            Some(f) => self.slots[f].cmd.map(|c| Vector4::from(c.torque)),
+                            None => self.hold_torque(),
+                        };
+                        match outgoing {
+                            Some(out) if k < b.start + b.ticks => {
+                                let alpha = (k - b.start + 1) as f64 / (b.ticks + 1) as f64;
+                                gamma = out * (1.0 - alpha) + gamma * alpha;
+                                by_controllers = b.from.is_some();
+                            }
+                            _ => self.blend = None,
+                        }
+                    }
+                }
+                None if let Some(c) = self.outgoing_command(k) => {
+                    // Make before break, tick by tick: while blending in, a tick whose incoming
+                    // command is late applies the outgoing controller's (healthy a moment ago,
+                    // computed from this tick's State). A valid command, not a miss; the late
+                    // one is rejected as stale when it comes and resets its sender's health.
+                    gamma = Vector4::from(c.torque);
+                    gripper = c.gripper;
+                    by_controllers = true;
+                    self.consecutive_missed = 0;
+                    self.blend_fallbacks += 1;
+                }
+                None => {
+                    // Missed: repeat the last torque (zero-order hold of the actuator set-point)
+                    // for a few ticks, then the damped hold.
+                    self.missed += 1;
+                    self.active_missed += 1;
+                    self.consecutive_missed += 1;
+                    self.loss_tick.get_or_insert(k);
+                    if self.consecutive_missed >= self.o.settings.missed_ticks_to_hold {
+                        self.enter_hold(fallback::MISSED_DEADLINES);
+                    }
+                }
+            }
+        }
+        if self.active.is_some_and(|a| self.slots[a].cmd.is_some()) {
+            self.loss_tick = None;
+        }
+        if self.holding {
+            gamma = self.hold_torque().unwrap_or_else(Vector4::zeros);
+            by_controllers = false;
+        }
+        (gamma, gripper, by_controllers)
+    }
+
+    /// The damped hold's torque for the current State.
+    fn hold_torque(&mut self) -> Option<Vector4<f64>> {
+        let input = ControlInput {
+            state: &self.state,
+            reference: &Reference::default(),
+        };
+        self.hold.update(&input).ok()
+    }
+
+    /// The shadow gate's record of tick k: the torque applied when it was the controllers' (a
+    /// candidate is compared with what a controller did, not with the driver's hold or a
+    /// repeated torque), and each standby controller's command for k (the active one's is what
+    /// was applied, or blended into it; saturation counts either way).
+    fn shadow_tick(&mut self, k: u64, gamma: &Vector4<f64>, by_controllers: bool) {
+        if by_controllers {
+            let applied: [f64; 4] = (*gamma).into();
+            self.shadow.applied(k, &applied);
+        }
         let limit = self.o.torque_limit_nm;
         for i in 0..MAX_CONTROLLERS {
             if Some(i) != self.active
@@ -1062,7 +1080,7 @@ impl<H: Hardware> DriverCore<H> {
             return;
         }
         let w = self.o.settings.swap_guard;
-        let missed = self.missed - g.missed_at_switch;
+        let missed = self.active_missed - g.missed_at_switch;
         let d = gamma - self.torque_prev;
         let joint = d.iamax();
         let rate = d[joint].abs() / self.o.dt;

@@ -167,7 +167,8 @@ pub struct Guard {
     pub blend_ticks: u64,
     /// The first tick past the window.
     pub until: u64,
-    /// The driver's missed-tick count at the switch.
+    /// The active controller's count of missed deadlines at the switch (the driver's own
+    /// overruns are not the new controller's doing, and not counted).
     pub missed_at_switch: u64,
 }
 

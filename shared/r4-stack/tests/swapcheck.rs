@@ -122,3 +122,119 @@ fn a_good_candidate_forced_in_stays_and_is_recorded_as_forced() {
     assert_eq!(out.status.active.as_str(), "feedforward");
     assert_eq!(out.status.rollbacks, 0);
 }
+
+/// A real-time driver on the simulated robot, fed by hand, with a gate bound of `gate_nm`.
+fn realtime_driver(gate_nm: f64) -> r4_stack::driver::DriverCore<r4_plant::SimPlant> {
+    let robot = robot();
+    let sc = scenario("paper-20g-200g", &robot);
+    let plant = r4_plant::SimPlant::new(sc.plant_params(&robot)).unwrap();
+    let mut o = r4_stack::sim::driver_options(&robot, &sc, r4_bus::driver_mode::REALTIME, 7);
+    o.settings.swap_gate.max_torque_diff_nm = gate_nm;
+    r4_stack::driver::DriverCore::new(plant, o, vec![])
+}
+
+/// One tick: the named controllers send `torque` for it.
+fn tick_with(
+    d: &mut r4_stack::driver::DriverCore<r4_plant::SimPlant>,
+    senders: &[&str],
+    torque: [f64; 4],
+) {
+    let k = d.begin_tick().tick;
+    for name in senders {
+        d.offer(&r4_bus::Command {
+            tick: k,
+            torque,
+            controller: r4_bus::Name::new(name).unwrap(),
+            ..Default::default()
+        });
+    }
+    d.finish_tick().unwrap();
+}
+
+/// The gate compares a candidate with what a controller applied: the ticks of a hold (and
+/// of the blend out of it) applied the driver's own torque, which no candidate is meant to
+/// match. Here the candidate sends exactly what the active controller sends, before, during
+/// and after a missed-deadline hold of the active one: it is let through with a difference
+/// of zero, over the ticks the active controller's command was applied.
+#[test]
+fn the_gate_does_not_compare_a_candidate_with_the_torque_of_the_drivers_hold() {
+    let mut d = realtime_driver(0.01);
+    let (a, b) = (
+        r4_bus::Name::new("a").unwrap(),
+        r4_bus::Name::new("b").unwrap(),
+    );
+    let t = [0.3, -0.3, 0.3, -0.3]; // under the Coulomb friction: the robot stays put
+    d.activate_at_start(a);
+    for _ in 0..300 {
+        tick_with(&mut d, &["a", "b"], t);
+    }
+    // a stalls: the hold after 5 ticks; b goes on
+    for _ in 0..10 {
+        tick_with(&mut d, &["b"], t);
+    }
+    assert_eq!(d.status().fallback, r4_bus::fallback::MISSED_DEADLINES);
+    // a is back: resumed once healthy, then blended in from the hold
+    while d.active_name() != a {
+        tick_with(&mut d, &["a", "b"], t);
+    }
+    for _ in 0..200 {
+        tick_with(&mut d, &["a", "b"], t);
+    }
+    let window = d.options().settings.swap_gate.window_ticks;
+    assert!(
+        d.tick() < 300 + window,
+        "the hold is within the gate's window"
+    );
+    d.request_swap(&b, Some(0), false)
+        .expect("b sends what a sends: the gate lets it through");
+    while d.active_name() != b {
+        tick_with(&mut d, &["a", "b"], t);
+    }
+    let r = d.last_swap_record().unwrap();
+    assert_eq!(r.outcome, swap_outcome::SWITCHED, "{r:?}");
+    assert_eq!(r.shadow_max_diff_nm, 0.0, "{r:?}");
+    assert!(r.shadow_ticks > 100 && r.shadow_ticks < window, "{r:?}");
+}
+
+/// The guard counts the new controller's missed deadlines, not the driver's own overruns (ticks
+/// the driver woke too late for, `add_missed`): those are no controller's doing. Missing its
+/// own deadlines, scattered over the window, still rolls the new controller back.
+#[test]
+fn the_guard_counts_the_new_controllers_missed_deadlines_not_the_drivers_overruns() {
+    let t = [0.3, -0.3, 0.3, -0.3];
+    let switched = |d: &mut r4_stack::driver::DriverCore<r4_plant::SimPlant>| {
+        let (a, b) = (
+            r4_bus::Name::new("a").unwrap(),
+            r4_bus::Name::new("b").unwrap(),
+        );
+        d.activate_at_start(a);
+        for _ in 0..1200 {
+            tick_with(d, &["a", "b"], t);
+        }
+        d.request_swap(&b, Some(0), false).unwrap();
+        while d.active_name() != b {
+            tick_with(d, &["a", "b"], t);
+        }
+    };
+    let bound = robot().driver.swap_guard.max_missed_ticks;
+    let mut d = realtime_driver(30.0);
+    switched(&mut d);
+    d.add_missed(bound + 5); // the driver overran: a stall of its own
+    for _ in 0..100 {
+        tick_with(&mut d, &["a", "b"], t);
+    }
+    let st = d.status();
+    assert_eq!(st.rollbacks, 0, "{:?}", d.last_swap_record());
+    assert_eq!(st.active.as_str(), "b");
+
+    // b itself misses one tick in three: past the bound, back to a
+    let mut d = realtime_driver(30.0);
+    switched(&mut d);
+    for i in 0..3 * (bound + 2) {
+        let senders: &[&str] = if i % 3 == 0 { &["a"] } else { &["a", "b"] };
+        tick_with(&mut d, senders, t);
+    }
+    let r = d.last_swap_record().unwrap();
+    assert_eq!(r.outcome, swap_outcome::ROLLED_BACK, "{r:?}");
+    assert_eq!(r.reason, swap_reason::DEADLINE_MISSES, "{r:?}");
+}
