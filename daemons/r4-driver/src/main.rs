@@ -491,7 +491,7 @@ fn housekeeping(d: &mut Driver, realtime: bool) -> anyhow::Result<()> {
     }
     if realtime {
         // A controller silent for 0.5 s is lost (its process may hang without dying).
-        d.core.expire_silent(5000);
+        d.core.expire_silent(0.5);
     }
     // Only at start-up: after a controller died the driver holds until an operator swaps,
     // never re-activating on its own.

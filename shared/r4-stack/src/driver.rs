@@ -182,6 +182,9 @@ struct Slot {
     last_reject: u64,
     seen: bool,
     lost: bool,
+    /// The tick it was taken as lost at: its commands for earlier ticks (a dead process's,
+    /// still queued) do not bring it back.
+    lost_at: u64,
     /// Registered upfront: a lockstep driver waits for it every tick.
     expected: bool,
     /// Command received for the current tick.
@@ -626,6 +629,7 @@ impl<H: Hardware> DriverCore<H> {
     pub fn controller_died(&mut self, name: &Name) {
         let Some(i) = self.slot_of(name) else { return };
         self.slots[i].lost = true;
+        self.slots[i].lost_at = self.tick;
         self.slots[i].consecutive_valid = 0;
         if self.active == Some(i) {
             self.loss_tick.get_or_insert(self.tick);
@@ -888,7 +892,9 @@ impl<H: Hardware> DriverCore<H> {
         {
             // A standby controller (off the critical path, it only blocks) may answer after the
             // driver moved on: not applied, but an unbroken run of ticks proves it healthy,
-            // and the shadow gate compares it with what was applied at its tick.
+            // and the shadow gate compares it with what was applied at its tick. Most of a
+            // standby controller's commands come so: one taken as lost is back with them.
+            self.reattach(i, cmd.tick);
             self.credit(i, cmd.tick);
             let limit = self.o.torque_limit_nm;
             self.shadow.standby(i, cmd.tick, &cmd.torque, limit);
@@ -899,12 +905,8 @@ impl<H: Hardware> DriverCore<H> {
                 v => v,
             }
         };
+        self.reattach(i, cmd.tick);
         let s = &mut self.slots[i];
-        if s.lost {
-            // A restarted controller re-attaches in standby.
-            s.lost = false;
-            s.consecutive_valid = 0;
-        }
         if verdict.accepted() {
             s.cmd = Some(*cmd);
             self.credit(i, cmd.tick);
@@ -916,6 +918,16 @@ impl<H: Hardware> DriverCore<H> {
             self.shadow.rejected(i, self.tick);
         }
         verdict
+    }
+
+    /// A lost controller heard from again (restarted, or silent for a while) re-attaches in
+    /// standby, with a command for a tick from its loss on.
+    fn reattach(&mut self, i: usize, tick: u64) {
+        let s = &mut self.slots[i];
+        if s.lost && tick >= s.lost_at {
+            s.lost = false;
+            s.consecutive_valid = 0;
+        }
     }
 
     /// Counts a valid command for health: the ticks covered without a break. A standby
@@ -1198,11 +1210,15 @@ impl<H: Hardware> DriverCore<H> {
         self.hw.shutdown()
     }
 
-    /// Marks controllers not heard from in `window` ticks as lost (real time, from the loop).
-    pub fn expire_silent(&mut self, window: u64) {
+    /// Marks controllers not heard from for `seconds` as lost (real time, from the loop); the
+    /// window is counted in ticks of this driver's period, so it lasts as long at any rate.
+    pub fn expire_silent(&mut self, seconds: f64) {
+        let window = (seconds / self.o.dt).ceil() as u64;
+        let tick = self.tick;
         for s in self.slots.iter_mut().filter(|s| s.seen && !s.lost) {
-            if self.tick > s.last_tick + window && self.tick > window {
+            if tick > s.last_tick + window && tick > window {
                 s.lost = true;
+                s.lost_at = tick;
             }
         }
     }

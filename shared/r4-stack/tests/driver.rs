@@ -282,3 +282,53 @@ fn a_robot_driven_out_of_its_workspace_faults_and_the_status_says_so() {
     );
     assert_eq!(fallback::label(st.fallback), "hold (robot fault)");
 }
+
+/// A standby controller taken as lost (silent past the window, or its process reported gone)
+/// comes back in standby with its next command, also one that comes after the driver moved on
+/// (a standby controller only blocks: in real time most of its commands are late). Commands it
+/// sent before it was lost (still queued when a dead process was noticed) do not bring it back.
+#[test]
+fn a_lost_standby_controller_re_attaches_with_its_next_command_even_a_late_one() {
+    let mut d = driver();
+    let (a, b) = (Name::new("a").unwrap(), Name::new("b").unwrap());
+    d.activate_at_start(a);
+    let state_of_b = |d: &DriverCore<SimPlant>| {
+        let st = d.status();
+        st.controllers[..st.n_controllers as usize]
+            .iter()
+            .find(|c| c.name == b)
+            .map(|c| c.state)
+    };
+    // b answers each State one tick late, after the driver moved on
+    let run = |d: &mut DriverCore<SimPlant>, ticks: u64, b_sends: bool| {
+        for _ in 0..ticks {
+            let k = d.begin_tick().tick;
+            d.offer(&cmd("a", k, [0.1; 4]));
+            if b_sends && k > 0 {
+                assert_eq!(d.offer(&cmd("b", k - 1, [0.1; 4])), Offer::Late);
+            }
+            d.finish_tick().unwrap();
+        }
+    };
+    run(&mut d, 50, true);
+    assert_eq!(state_of_b(&d), Some(r4_bus::controller_state::STANDBY));
+    // silent for 100 ticks: lost
+    run(&mut d, 100, false);
+    d.expire_silent(50.0 * d.options().dt);
+    assert_eq!(state_of_b(&d), Some(r4_bus::controller_state::LOST));
+    // heard from again, late: standby, and once healthy it can take over
+    run(&mut d, 50, true);
+    assert_eq!(state_of_b(&d), Some(r4_bus::controller_state::STANDBY));
+    assert!(d.request_swap(&b, None, false).is_ok());
+
+    // Reported gone: a command of its older than that does not bring it back.
+    let mut d = driver();
+    d.activate_at_start(a);
+    run(&mut d, 50, true);
+    d.controller_died(&b);
+    let k = d.begin_tick().tick;
+    d.offer(&cmd("a", k, [0.1; 4]));
+    d.offer(&cmd("b", k - 2, [0.1; 4]));
+    d.finish_tick().unwrap();
+    assert_eq!(state_of_b(&d), Some(r4_bus::controller_state::LOST));
+}
