@@ -714,31 +714,7 @@ fn realtime(
                 (wake.deadline_ns + budget_ns).saturating_sub(r4_rt::clock::now_ns()),
             );
         d.published_at[(s.tick % PUBLISHED_AT_LEN) as usize] = t_pub;
-        let core = &mut d.core;
-        let latency = &mut d.latency;
-        let published_at = &d.published_at;
-        let active = s.active;
-        let log = &mut d.log;
-        let waited = d.commands.wait_until(deadline, |c| {
-            log.command(c);
-            let verdict = core.offer(c);
-            if c.controller == active {
-                if verdict.accepted() {
-                    latency.record(r4_rt::clock::now_ns().saturating_sub(t_pub));
-                } else if verdict == r4_stack::Offer::Stale && c.tick + PUBLISHED_AT_LEN > s.tick {
-                    // Too late to apply (a miss, counted), but its latency belongs in the
-                    // distribution: leaving it out would hide the tail.
-                    let sent = published_at[(c.tick % PUBLISHED_AT_LEN) as usize];
-                    latency.record(r4_rt::clock::now_ns().saturating_sub(sent));
-                }
-            }
-            if core.has_needed() {
-                Flow::Done
-            } else {
-                Flow::Continue
-            }
-        });
-        r4_daemon::tolerate_stop(waited, r4_bus::Waited::Done)?;
+        take_commands(d, &s, t_pub, deadline)?;
         take_references(d)?;
         let _ = d.core.finish_tick();
         note_transitions(d);
@@ -754,5 +730,45 @@ fn realtime(
             housekeeping(d, true)?;
         }
     }
+    Ok(())
+}
+
+/// Real time, tick k: offers the commands that come until the needed ones are in (or the
+/// deadline), then every other one already queued. iceoryx2 hands samples out publisher by
+/// publisher, always from the first that has one: a wait that ends at its first sample (in the
+/// idle hold nothing is needed) would take one command a tick, always the same controller's,
+/// while the others' queues overflowed unread until they were taken as silent.
+fn take_commands(d: &mut Driver, s: &State, t_pub: u64, deadline: Instant) -> anyhow::Result<()> {
+    let core = &mut d.core;
+    let latency = &mut d.latency;
+    let published_at = &d.published_at;
+    let log = &mut d.log;
+    let mut offer = |c: &Command| {
+        log.command(c);
+        let verdict = core.offer(c);
+        if c.controller == s.active {
+            if verdict.accepted() {
+                latency.record(r4_rt::clock::now_ns().saturating_sub(t_pub));
+            } else if verdict == r4_stack::Offer::Stale && c.tick + PUBLISHED_AT_LEN > s.tick {
+                // Too late to apply (a miss, counted), but its latency belongs in the
+                // distribution: leaving it out would hide the tail.
+                let sent = published_at[(c.tick % PUBLISHED_AT_LEN) as usize];
+                latency.record(r4_rt::clock::now_ns().saturating_sub(sent));
+            }
+        }
+        core.has_needed()
+    };
+    let waited =
+        d.commands.wait_until(
+            deadline,
+            |c| {
+                if offer(c) { Flow::Done } else { Flow::Continue }
+            },
+        );
+    r4_daemon::tolerate_stop(waited, r4_bus::Waited::Done)?;
+    let drained = d.commands.subscriber().drain(|c| {
+        offer(c);
+    });
+    r4_daemon::tolerate_stop(drained, 0)?;
     Ok(())
 }
