@@ -470,7 +470,12 @@ enum SwapSeen {
 }
 
 fn judge_swap(s: &DriverStatus, name: Name, at: u64) -> SwapSeen {
-    if s.last_swap_to == name && s.last_swap_tick >= at {
+    // The guard may have switched back already (a forced bad candidate within ticks): the
+    // driver's record of the switch says so.
+    let recorded = swap_records(s)
+        .iter()
+        .any(|r| r.to == name && r.tick >= at && r.outcome != r4_bus::swap_outcome::REFUSED);
+    if (s.last_swap_to == name && s.last_swap_tick >= at) || recorded {
         SwapSeen::Switched
     } else if s.tick > at + 2 {
         SwapSeen::Refused
@@ -510,5 +515,27 @@ mod tests {
         // an earlier swap to the same controller is not this one
         let earlier = status(4010, 100, "feedforward", "adaptive", fallback::NONE);
         assert_eq!(judge_swap(&earlier, ff, 4000), SwapSeen::Refused);
+    }
+
+    /// A candidate forced in and rolled back by the guard before `r4 swap` read the status:
+    /// the last switch is the one back, but the driver's record shows the switch.
+    #[test]
+    fn a_switch_the_guard_already_rolled_back_is_a_switch() {
+        use r4_bus::{SwapRecord, swap_outcome};
+        let bad = Name::new("ff-x20").unwrap();
+        let mut s = status(4030, 4022, "feedforward", "feedforward", fallback::NONE);
+        s.swaps[0] = SwapRecord {
+            tick: 4000,
+            from: Name::new("feedforward").unwrap(),
+            to: bad,
+            outcome: swap_outcome::ROLLED_BACK,
+            rollback_tick: 4022,
+            ..Default::default()
+        };
+        s.n_swaps = 1;
+        assert_eq!(judge_swap(&s, bad, 4000), SwapSeen::Switched);
+        // a refusal at the boundary (a scheduled swap's gate) is no switch
+        s.swaps[0].outcome = swap_outcome::REFUSED;
+        assert_eq!(judge_swap(&s, bad, 4000), SwapSeen::Refused);
     }
 }
