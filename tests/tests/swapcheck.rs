@@ -1,9 +1,10 @@
 //! Swaps that check themselves, in the stack: the shadow gate and the guard of a lockstep run
 //! decide what the in-process simulation decides (same swap records, same trace), twice alike;
-//! in real time `r4 swap` is refused by the gate with its figures and a good candidate passes
-//! it, and `r4 status` says so.
+//! in real time `r4 swap` is refused by the gate with its figures, a good candidate passes it
+//! and is kept, the bad one forced in is rolled back by the guard, and `r4 status` says so.
 
 use std::process::{Command, Stdio};
+use std::sync::Mutex;
 use std::time::Duration;
 
 use r4_system_tests::*;
@@ -33,9 +34,10 @@ fn config_with_bad_instance() -> TempDir {
 }
 
 /// [`config_with_bad_instance`] at 1 kHz with a 900 µs command budget: three controllers that
-/// compute every tick, the generator and the driver share two cores here, and at 10 kHz the
-/// driver would spend the test in its missed-deadline hold (out of which no swap is compared).
-/// The gate and the guard count ticks; what is tested does not depend on the period.
+/// compute every tick, the generator and the driver share two cores here with whatever else
+/// runs, and at 10 kHz the driver would spend the test in its missed-deadline hold (out of
+/// which no swap is compared). The gate and the guard count ticks; what is tested does not
+/// depend on the period.
 fn one_khz_config_with_bad_instance() -> TempDir {
     let dir = config_with_bad_instance();
     at_one_khz(&dir);
@@ -117,6 +119,64 @@ fn in_lockstep_the_gate_and_the_guard_decide_as_in_one_process_and_alike_every_r
     }
 }
 
+/// One real-time stack at a time in this test binary: two would share CPU 1 at the driver's
+/// priority and CPU 0 at the controllers'.
+static REALTIME: Mutex<()> = Mutex::new(());
+
+/// The shipped robot.toml's gate and guard windows, ticks.
+const GATE_WINDOW: u64 = 1000;
+const GUARD_WINDOW: u64 = 2000;
+/// The generator publishes this far ahead (r4-trajgen's default): after a hold its new plan
+/// starts this many ticks later.
+const PLAN_AHEAD: u64 = 1000;
+
+/// A real-time stack at 1 kHz: the three controllers at SCHED_FIFO 70 on CPU 0 (the driver
+/// takes 80 on CPU 1), as a deployment runs the critical path, the generator repeating its
+/// cycles. This machine has two cores and is shared with builds: at normal priority the active
+/// controller is stalled past its deadline many times a second, each hold makes the generator
+/// start its plan a window later, and the robot would hardly move (at rest, even ff-x20 does
+/// no harm: the gate could not tell it from the others).
+struct RtStack {
+    ns: String,
+    driver: Daemon,
+    _others: Vec<Daemon>,
+    _dir: TempDir,
+}
+
+impl RtStack {
+    fn start(tag: &str, driver_args: &[&str]) -> RtStack {
+        let dir = one_khz_config_with_bad_instance();
+        let robot = std::fs::read_to_string(dir.join("robot.toml")).unwrap();
+        for w in [GATE_WINDOW, GUARD_WINDOW] {
+            let line = format!("window_ticks = {w} ");
+            assert!(
+                robot.contains(&line),
+                "robot.toml changed ({line}): update this test"
+            );
+        }
+        let cfg = dir.path.display().to_string();
+        let common = ["--config-dir", cfg.as_str()];
+        let ns = unique_namespace(tag);
+        let mut others: Vec<Daemon> = ["adaptive", "feedforward", "ff-x20"]
+            .iter()
+            .map(|name| {
+                let args = ["--name", name, "--rt-priority", "70", "--cpu", "0"];
+                Daemon::start("r4-controller", &ns, &[&args[..], &common].concat())
+            })
+            .collect();
+        let tg_args = [&["--cycles", "0"][..], &common].concat();
+        others.push(Daemon::start("r4-trajgen", &ns, &tg_args));
+        let args = [&["--mode", "realtime"][..], driver_args, &common].concat();
+        let driver = Daemon::start("r4-driver", &ns, &args);
+        RtStack {
+            ns,
+            driver,
+            _others: others,
+            _dir: dir,
+        }
+    }
+}
+
 fn swap(ns: &str, args: &[&str]) -> (bool, String) {
     let out = Command::new(bin("r4"))
         .arg("swap")
@@ -133,27 +193,29 @@ fn swap(ns: &str, args: &[&str]) -> (bool, String) {
     (out.status.success(), text)
 }
 
-/// Waits until `name` is the active controller and the driver does not hold.
-fn tracking_with(ns: &str, name: &str) -> Value {
-    eventually(Duration::from_secs(30), || {
-        status(ns).filter(|s| {
-            s["driver"]["active_controller"] == name && s["driver"]["fallback"] == "none"
-        })
-    })
-    .unwrap_or_else(|| panic!("{name} never active: {:?}", status(ns)))
+fn tick_of(s: &Value) -> u64 {
+    s["driver"]["tick"].as_u64().unwrap_or(0)
 }
 
-/// Makes `name` the active, tracking controller (swapping it in if the machine had stalled it
-/// out); false if that did not happen within a few seconds.
-fn make_active(ns: &str, name: &str) -> bool {
-    let tracking =
-        |s: &Value| s["driver"]["active_controller"] == name && s["driver"]["fallback"] == "none";
-    if status(ns).is_some_and(|s| tracking(&s)) {
-        return true;
-    }
-    healthy(ns, name);
-    let _ = swap(ns, &[name, "--force"]);
-    eventually(Duration::from_secs(5), || status(ns).filter(tracking)).is_some()
+/// Waits until `name` has been the active controller, not held, for `ticks` ticks since the
+/// last switch (a hold ends with one: the resume), and returns that status. Counted in the
+/// driver's ticks, not in time: a slow machine only makes it wait longer.
+fn active_for(ns: &str, name: &str, ticks: u64) -> Value {
+    eventually(Duration::from_secs(120), || {
+        status(ns).filter(|s| {
+            let d = &s["driver"];
+            d["active_controller"] == name
+                && d["fallback"] == "none"
+                && tick_of(s) >= d["last_swap"]["tick"].as_u64().unwrap_or(0) + ticks
+        })
+    })
+    .unwrap_or_else(|| panic!("{name} never active for {ticks} ticks: {:?}", status(ns)))
+}
+
+/// `name` active and the robot moving on the generator's plan over a whole gate window (the
+/// plan starts PLAN_AHEAD ticks after a hold): what a candidate is compared with.
+fn moving_with(ns: &str, name: &str) -> Value {
+    active_for(ns, name, PLAN_AHEAD + GATE_WINDOW + 200)
 }
 
 /// Waits until standby controller `name` has enough valid commands in a row for a swap.
@@ -172,86 +234,166 @@ fn healthy(ns: &str, name: &str) {
     .unwrap_or_else(|| panic!("{name} never healthy: {:?}", status(ns)));
 }
 
-/// The newest swap record, once it is about `to`.
-fn last_record(ns: &str, to: &str) -> Option<Value> {
-    let s = status(ns)?;
-    let r = s["driver"]["swaps"].as_array()?.last()?.clone();
-    (r["to"] == to).then_some(r)
+/// The driver's record of the swap to `to` decided at tick `at` or later.
+fn record(s: &Value, to: &str, at: u64) -> Option<Value> {
+    let swaps = s["driver"]["swaps"].as_array()?;
+    let r = swaps.iter().rev().find(|r| r["to"] == to)?;
+    (r["tick"].as_u64()? >= at).then(|| r.clone())
 }
 
-/// Real time on this shared 2-core machine: a controller is now and then stalled into the
-/// driver's missed-deadline hold, and a swap out of the hold has no controller's torque to be
-/// compared with (only saturation and rejections count then). So each check is tried until
-/// the swap was decided from a tracking controller, a few times at most.
-#[test]
-#[ignore = "flaky on this 2-core machine: once in four runs a controller of the three fell \
-            silent at start-up and was taken as lost; run with --ignored (issue 17's note)"]
-fn in_real_time_r4_swap_refuses_the_bad_candidate_with_its_figures_and_passes_a_good_one() {
-    let dir = one_khz_config_with_bad_instance();
-    let cfg = dir.path.display().to_string();
-    let common = ["--config-dir", cfg.as_str()];
-    let ns = unique_namespace("swapcheck-rt");
-    let ctl = |name: &str| {
-        Daemon::start(
-            "r4-controller",
-            &ns,
-            &[&["--name", name][..], &common].concat(),
-        )
+/// Swaps to `to` through `r4 swap --json` (forced or not), expecting a switch; returns the
+/// driver's record of it once the guard's window has passed (or the guard rolled it back).
+fn switch_and_watch(ns: &str, to: &str, force: bool) -> Value {
+    let args: &[&str] = if force {
+        &[to, "--force", "--json"]
+    } else {
+        &[to, "--json"]
     };
-    let _c = [ctl("adaptive"), ctl("feedforward"), ctl("ff-x20")];
-    let _tg = Daemon::start(
-        "r4-trajgen",
-        &ns,
-        &[&["--cycles", "0"][..], &common].concat(),
-    );
-    let driver = Daemon::start(
-        "r4-driver",
-        &ns,
-        &[
-            &["--mode", "realtime", "--activate", "adaptive"][..],
-            &common,
-        ]
-        .concat(),
-    );
-    tracking_with(&ns, "adaptive");
-    std::thread::sleep(Duration::from_millis(1500)); // a full gate window of tracking
+    let (ok, text) = swap(ns, args);
+    assert!(ok, "swap to {to}: {text}\n{:?}", status(ns));
+    let v: Value = serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("{e}: {text}"));
+    let at = v["swap"]["tick"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("no swap record: {v}"));
+    eventually(Duration::from_secs(120), || {
+        // one status for both: the record as it stood at that status's tick
+        let s = status(ns)?;
+        let r = record(&s, to, at)?;
+        let watched = tick_of(&s) > at + GUARD_WINDOW + 10;
+        (r["outcome"] == "rolled_back" || watched).then_some(r)
+    })
+    .unwrap_or_else(|| panic!("no record of the swap to {to}: {:?}", status(ns)))
+}
 
-    // The bad candidate: refused, with its figures; nothing changes.
-    let mut refused = None;
-    for _ in 0..5 {
-        if !make_active(&ns, "adaptive") {
-            continue;
-        }
-        healthy(&ns, "ff-x20");
-        let (ok, text) = swap(&ns, &["ff-x20"]);
-        if !ok {
-            refused = Some(text);
-            break;
-        }
-        // switched out of a hold the machine caused: try again (adaptive is put back first)
-    }
-    let text = refused.expect("ff-x20 was never refused by the gate");
+/// Whether a guard's decision came from the machine's timing (the new controller's deadlines)
+/// rather than from what the controller did: such an attempt says nothing and is made again.
+fn timing_decided(r: &Value) -> bool {
+    r["reason"]
+        .as_str()
+        .is_some_and(|w| w.contains("missed deadlines"))
+}
+
+/// Real time, where the issue asks for it: `r4 swap` to the deliberately bad instance is
+/// refused by the shadow gate with its figures, a good candidate passes the gate (with its
+/// figures) and the guard keeps it, and the bad one forced past the gate is rolled back by the
+/// guard, `r4 status` saying "rolled back at tick k: …". Every wait counts the driver's ticks;
+/// an attempt that the machine's timing decided (missed deadlines) is made again, a few times
+/// at most, and any other outcome is a failure.
+#[test]
+fn in_real_time_the_gate_refuses_the_bad_candidate_and_the_guard_rolls_it_back_when_forced() {
+    let _g = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let stack = RtStack::start("swapcheck-rt", &["--activate", "adaptive"]);
+    let ns = stack.ns.as_str();
+
+    // The bad candidate, while the robot moves: refused with its figures; nothing changes.
+    moving_with(ns, "adaptive");
+    healthy(ns, "ff-x20");
+    let (ok, text) = swap(ns, &["ff-x20"]);
+    assert!(!ok, "ff-x20 passed the gate: {text}");
     assert!(
         text.contains("ff-x20") && text.contains("--force skips the gate"),
         "{text}"
     );
-    let st = status(&ns).unwrap();
-    assert_ne!(st["driver"]["active_controller"], "ff-x20", "{st}");
+    let r = status(ns)
+        .and_then(|s| record(&s, "ff-x20", 0))
+        .expect("the refusal is recorded");
+    assert_eq!(r["outcome"], "refused", "{r}");
+    assert!(r["shadow_ticks"].as_u64() > Some(0), "{r}");
+    assert!(r["shadow_max_diff_nm"].as_f64() > Some(30.0), "{r}");
+    let st = status(ns).unwrap();
+    assert_eq!(st["driver"]["active_controller"], "adaptive", "{st}");
     assert!(st["driver"]["swaps_refused"].as_u64() >= Some(1), "{st}");
 
-    // The good one passes the gate (whether the guard then keeps it depends, at 1 kHz on a
-    // shared machine, on tracking this test does not judge: lockstep does, above).
-    assert!(make_active(&ns, "adaptive"), "{:?}", status(&ns));
-    healthy(&ns, "feedforward");
-    let _ = swap(&ns, &["feedforward"]);
-    let r = eventually(Duration::from_secs(5), || last_record(&ns, "feedforward"))
-        .unwrap_or_else(|| panic!("no decision on feedforward: {:?}", status(&ns)));
-    assert_ne!(r["outcome"], "refused", "{r}");
+    // The good one: through the gate with its figures, and kept by the guard.
+    let mut kept = None;
+    for _ in 0..3 {
+        moving_with(ns, "adaptive");
+        healthy(ns, "feedforward");
+        let r = switch_and_watch(ns, "feedforward", false);
+        assert_eq!(r["from"], "adaptive", "{r}");
+        let diff = r["shadow_max_diff_nm"].as_f64().unwrap_or(f64::NAN);
+        assert!(r["shadow_ticks"].as_u64() > Some(0) && diff < 30.0, "{r}");
+        if r["outcome"] == "switched" {
+            kept = Some(r);
+            break;
+        }
+        assert!(
+            timing_decided(&r),
+            "the guard rolled the good one back: {r}"
+        );
+    }
+    kept.expect("the good swap was decided by missed deadlines every time");
+
+    // The bad one forced past the gate: rolled back by the guard to the one it replaced.
+    let mut rolled = None;
+    for _ in 0..3 {
+        moving_with(ns, "feedforward");
+        healthy(ns, "ff-x20");
+        let r = switch_and_watch(ns, "ff-x20", true);
+        assert_eq!(r["from"], "feedforward", "{r}");
+        if r["outcome"] == "rolled_back" && !timing_decided(&r) {
+            rolled = Some(r);
+            break;
+        }
+        if r["outcome"] != "rolled_back" {
+            // kept only if a hold (ff-x20 itself stalled) ended the guard's watch: again
+            let s = status(ns).unwrap();
+            let held_since = s["driver"]["last_swap"]["tick"].as_u64() > r["tick"].as_u64()
+                || s["driver"]["fallback"] != "none";
+            assert!(held_since, "the guard kept ff-x20: {r}\n{s}");
+            let _ = swap(ns, &["feedforward", "--force"]);
+        }
+    }
+    let r = rolled.expect("ff-x20 was rolled back only for missed deadlines");
+    let (at, back) = (
+        r["tick"].as_u64().unwrap(),
+        r["rollback_tick"].as_u64().unwrap(),
+    );
+    assert!(back > at && back <= at + GUARD_WINDOW, "{r}");
+    let reason = r["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("torque rate") || reason.contains("tracking error"),
+        "{r}"
+    );
+    active_for(ns, "feedforward", 10);
     let out = Command::new(bin("r4"))
-        .args(["status", "--namespace", &ns])
+        .args(["status", "--namespace", ns])
         .output()
         .unwrap();
     let human = String::from_utf8_lossy(&out.stdout);
-    assert!(human.contains("last swap: "), "{human}");
-    assert!(driver.stop(), "the driver stopped cleanly");
+    assert!(
+        human.contains(&format!("rolled back at tick {back}: {reason}")),
+        "{human}"
+    );
+    assert!(stack.driver.stop(), "the driver stopped cleanly");
+}
+
+/// A driver in its idle hold needs no command, so its wait for Command(k) ended at the first
+/// sample; iceoryx2 hands samples out publisher by publisher, always from the first with one,
+/// so the driver read one command a tick, always the same controller's, while the others'
+/// queues overflowed unread until the driver took them as silent (and, their late commands
+/// not re-attaching them, as lost for good: `--activate` then never happened). Every
+/// controller must be heard every tick.
+#[test]
+fn in_real_time_an_idle_driver_hears_every_standby_controller() {
+    let _g = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let stack = RtStack::start("swapcheck-idle", &[]);
+    let ns = stack.ns.as_str();
+    // Past the driver's silence window (0.5 s) twice over, counted in its ticks.
+    let s = eventually(Duration::from_secs(60), || {
+        status(ns).filter(|s| tick_of(s) > 1500)
+    })
+    .unwrap_or_else(|| panic!("the driver never reached tick 1500: {:?}", status(ns)));
+    // All three standby, each heard from within the silence window (500 ticks at 1 kHz).
+    let controllers = s["controllers"].as_array().unwrap();
+    assert_eq!(controllers.len(), 3, "{s}");
+    for c in controllers {
+        let behind = tick_of(&s).saturating_sub(c["last_tick"].as_u64().unwrap_or(0));
+        assert!(
+            c["state"] == "standby" && behind < 500,
+            "{c} at tick {}",
+            tick_of(&s)
+        );
+    }
+    assert!(stack.driver.stop(), "the driver stopped cleanly");
 }
