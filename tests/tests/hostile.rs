@@ -641,11 +641,10 @@ fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_t
         .iter()
         .filter_map(|s| s["controller"].as_str())
         .collect();
-    // Five without rollbacks (hold, then the three swaps'). Under this storm the swap guard
-    // may take a swap back (issue 17: on main it still counts the driver's own overruns as
-    // the new controller's misses), and each rollback adds a pair; a segment per hold and per
-    // resume would be some 80.
-    assert!(segs.len() <= 9, "{} segments: {names:?}", segs.len());
+    // Five: the hold's, then the three swaps'. A segment per hold and per resume would be
+    // some 80. (A rollback would add a pair: the swap guard judges only the new controller's
+    // own missed commands, so the driver's overruns under the storm take no swap back.)
+    assert!(segs.len() <= 5, "{} segments: {names:?}", segs.len());
     let main = segs
         .iter()
         .find(|s| s["controller"] == "adaptive")
