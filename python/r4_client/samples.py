@@ -64,6 +64,10 @@ class driver_flags:
     LOCKSTEP = 1 << 1
     #: The driver is blending from an outgoing to the active controller.
     BLENDING = 1 << 2
+    #: ``torque_prev`` was the driver's, not the controllers': the active controller's command
+    #: for the previous tick missed its deadline and the driver repeated the torque before it,
+    #: or it applied its hold.
+    DRIVER_TORQUE_PREV = 1 << 3
 
 
 class command_flags:
@@ -420,6 +424,7 @@ CONSTANTS: Dict[str, object] = {
         "HOLD": driver_flags.HOLD,
         "LOCKSTEP": driver_flags.LOCKSTEP,
         "BLENDING": driver_flags.BLENDING,
+        "DRIVER_TORQUE_PREV": driver_flags.DRIVER_TORQUE_PREV,
     },
     "command_flags": {
         "ACTIVE": command_flags.ACTIVE,

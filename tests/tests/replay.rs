@@ -3,8 +3,16 @@
 //! applied torques, and a copy of the log with the replayed commands that `r4 report` and the
 //! Python MCAP readers open.
 
+use std::time::Duration;
+
 use r4_system_tests::*;
 use serde_json::Value;
+
+/// One test at a time: the real-time one is judged on a machine the others do not load.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 fn replay(log: &std::path::Path, controller: &str, extra: &[&str]) -> Value {
     let f = log.display().to_string();
@@ -37,6 +45,7 @@ fn assert_exactly_zero(d: &Value, ticks: u64, what: &str) {
 /// its commands exactly; the estimates are the law's over time.
 #[test]
 fn a_lockstep_log_replayed_through_its_controller_gives_its_commands_bit_for_bit() {
+    let _serial = serial();
     let ns = unique_namespace("replay");
     let dir = TempDir::new("replay");
     let log = dir.join("run.mcap");
@@ -79,6 +88,7 @@ fn a_lockstep_log_replayed_through_its_controller_gives_its_commands_bit_for_bit
 /// Python readers decode, the replayed commands included.
 #[test]
 fn another_controller_gives_the_differences_and_an_mcap_that_report_and_python_open() {
+    let _serial = serial();
     let ns = unique_namespace("replayff");
     let dir = TempDir::new("replayff");
     let log = dir.join("run.mcap");
@@ -141,6 +151,7 @@ fn another_controller_gives_the_differences_and_an_mcap_that_report_and_python_o
 /// activated at the switch as in the stack (its activation hook sees the same torque).
 #[test]
 fn after_a_swap_each_controller_replays_its_own_commands_bit_for_bit() {
+    let _serial = serial();
     let ns = unique_namespace("replayswap");
     let dir = TempDir::new("replayswap");
     let log = dir.join("swap.mcap");
@@ -194,6 +205,7 @@ fn after_a_swap_each_controller_replays_its_own_commands_bit_for_bit() {
 /// An external controller is a program of its own: refused, before the log is even read.
 #[test]
 fn an_external_controller_is_refused_with_the_reason() {
+    let _serial = serial();
     let out = std::process::Command::new(bin("r4"))
         .args(["replay", "/nonexistent.mcap", "--controller", "python-pd"])
         .output()
@@ -211,6 +223,7 @@ fn an_external_controller_is_refused_with_the_reason() {
 /// configuration, whose scenario has no such change: only the log's event can make them match.
 #[test]
 fn a_logged_gain_change_is_replayed_at_its_tick() {
+    let _serial = serial();
     let cfg = config_copy("replaygain");
     let scenario = cfg.join("scenarios/paper-20g-200g.toml");
     let mut text = std::fs::read_to_string(&scenario).unwrap();
@@ -240,4 +253,83 @@ fn a_logged_gain_change_is_replayed_at_its_tick() {
     assert_eq!(v["gain_changes_refused"], serde_json::json!([]), "{v}");
     assert_exactly_zero(&v["logged_command"], ticks, "adaptive's logged commands");
     assert_exactly_zero(&v["applied"]["active"], ticks, "applied, adaptive active");
+}
+
+/// A real-time log at 1 kHz whose controller is stopped for a few milliseconds five times while
+/// active: the driver repeats the last torque on each missed tick and says so in the next
+/// State (`DRIVER_TORQUE_PREV`). The replay through the controller leaves those ticks out of
+/// the comparison with the applied torque (counted instead), holds a reference where the
+/// logged command says the controller held it, and gives the logged commands bit for bit: a
+/// repeated torque is the driver's, not a difference of the law's.
+#[test]
+fn a_real_time_log_with_missed_deadlines_replays_bit_for_bit_beside_the_repeats() {
+    let _serial = serial();
+    let cfg = config_copy("replayrt");
+    at_one_khz(&cfg);
+    let ns = unique_namespace("replayrt");
+    let log = cfg.join("rt.mcap");
+    let (c, f) = (cfg.path.display().to_string(), log.display().to_string());
+    let args = [
+        "run",
+        "--config-dir",
+        &c,
+        "--namespace",
+        &ns,
+        "--mode",
+        "realtime",
+        "--cycles",
+        "12",
+        "--log",
+        &f,
+        "--json",
+    ];
+    let run = std::process::Command::new(bin("r4"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("start r4 run");
+    // the controller, once active and the plan moving
+    let moving = eventually(Duration::from_secs(60), || {
+        let s = status(&ns)?;
+        let tick = s["driver"]["tick"].as_u64()?;
+        (s["driver"]["active_controller"] == "adaptive" && tick > 1500).then_some(())
+    });
+    assert!(moving.is_some(), "adaptive never became active and moving");
+    let pgrep = std::process::Command::new("pgrep")
+        .args(["-f", &format!("r4-controller --namespace {ns} ")])
+        .output()
+        .expect("pgrep");
+    let pid: i32 = String::from_utf8_lossy(&pgrep.stdout)
+        .split_whitespace()
+        .next()
+        .and_then(|p| p.parse().ok())
+        .expect("the controller's pid");
+    for _ in 0..5 {
+        // 3 ms at 1 kHz: about three missed ticks, fewer than the five that make a hold
+        unsafe { libc::kill(pid, libc::SIGSTOP) };
+        std::thread::sleep(Duration::from_millis(3));
+        unsafe { libc::kill(pid, libc::SIGCONT) };
+        std::thread::sleep(Duration::from_millis(150));
+    }
+    let out = run.wait_with_output().expect("r4 run");
+    assert!(out.status.success(), "r4 run failed");
+    let run: Value = serde_json::from_slice(&out.stdout).expect("r4 run's JSON");
+    let ticks = run["ticks"].as_u64().unwrap();
+    let v = replay(&log, "adaptive", &["--config-dir", &c]);
+    println!("r4 replay of a real-time log: {v}");
+    let repeated = v["driver_torque_active_ticks"].as_u64().unwrap();
+    assert!(
+        repeated >= 5,
+        "the stops made {repeated} repeated ticks while adaptive was active: {v}"
+    );
+    let comparable = v["applied"]["active"]["ticks"].as_u64().unwrap();
+    assert!(comparable > ticks / 2, "{comparable} of {ticks}: {v}");
+    assert_exactly_zero(
+        &v["applied"]["active"],
+        comparable,
+        "applied, adaptive's own",
+    );
+    let sent = v["logged_command"]["ticks"].as_u64().unwrap();
+    assert!(sent > ticks / 2, "{sent} of {ticks}: {v}");
+    assert_exactly_zero(&v["logged_command"], sent, "adaptive's logged commands");
 }

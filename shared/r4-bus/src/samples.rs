@@ -74,6 +74,10 @@ pub mod driver_flags {
     pub const LOCKSTEP: u64 = 1 << 1;
     /// The driver is blending from an outgoing to the active controller.
     pub const BLENDING: u64 = 1 << 2;
+    /// `torque_prev` was the driver's, not the controllers': the active controller's command
+    /// for the previous tick missed its deadline and the driver repeated the torque before it,
+    /// or it applied its hold (no controller active, or one that fell silent).
+    pub const DRIVER_TORQUE_PREV: u64 = 1 << 3;
 }
 
 /// State(k): what the driver measured at t_k, published at the start of tick k.

@@ -122,6 +122,7 @@ fn constants() -> Value {
             "HOLD": driver_flags::HOLD,
             "LOCKSTEP": driver_flags::LOCKSTEP,
             "BLENDING": driver_flags::BLENDING,
+            "DRIVER_TORQUE_PREV": driver_flags::DRIVER_TORQUE_PREV,
         },
         "command_flags": {
             "ACTIVE": command_flags::ACTIVE,

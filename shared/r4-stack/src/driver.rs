@@ -271,6 +271,11 @@ pub struct DriverCore<H: Hardware> {
     consecutive_missed: u64,
     loss_tick: Option<u64>,
     torque_prev: Vector4<f64>,
+    /// `torque_prev` was the driver's (a repeat or its hold), not the controllers'.
+    torque_prev_by_driver: bool,
+    /// Ticks the torque before `torque_prev` was repeated for in a row (misses of the active
+    /// controller): the guard's torque rate spreads the next change over them.
+    repeats: u64,
     /// Missed ticks: the active controller's, and the driver's own overruns.
     missed: u64,
     /// Ticks the active controller's command did not come in time (what the guard counts).
@@ -324,6 +329,8 @@ impl<H: Hardware> DriverCore<H> {
             consecutive_missed: 0,
             loss_tick: None,
             torque_prev: Vector4::zeros(),
+            torque_prev_by_driver: true,
+            repeats: 0,
             missed: 0,
             active_missed: 0,
             blend_fallbacks: 0,
@@ -841,6 +848,9 @@ impl<H: Hardware> DriverCore<H> {
         if self.blend.is_some() {
             flags |= driver_flags::BLENDING;
         }
+        if self.torque_prev_by_driver {
+            flags |= driver_flags::DRIVER_TORQUE_PREV;
+        }
         let (next_active, switch_tick) = match self.pending {
             Some(p) => (self.slots[p.slot].name, p.at_tick),
             None => (Name::NONE, 0),
@@ -961,6 +971,7 @@ impl<H: Hardware> DriverCore<H> {
     pub fn finish_tick(&mut self) -> Result<[f64; 4], PlantError> {
         let k = self.tick;
         let (gamma, gripper, by_controllers) = self.pick_torque(k);
+        let repeated = !by_controllers && !self.holding && self.consecutive_missed > 0;
         let lim = self.o.torque_limit_nm;
         let gamma = gamma.map(|t| t.clamp(-lim, lim));
         self.shadow_tick(k, &gamma, by_controllers);
@@ -976,6 +987,8 @@ impl<H: Hardware> DriverCore<H> {
         }
         let result = self.hw.write(&gamma);
         self.torque_prev = gamma;
+        self.torque_prev_by_driver = !by_controllers;
+        self.repeats = if repeated { self.repeats + 1 } else { 0 };
         self.tick += 1;
         if let Err(e) = &result
             && self.fault.is_none()
@@ -1093,9 +1106,10 @@ impl<H: Hardware> DriverCore<H> {
         }
         let w = self.o.settings.swap_guard;
         let missed = self.active_missed - g.missed_at_switch;
+        // After missed ticks the change since the last fresh torque spans them too.
         let d = gamma - self.torque_prev;
         let joint = d.iamax();
-        let rate = d[joint].abs() / self.o.dt;
+        let rate = d[joint].abs() / (self.o.dt * (self.repeats + 1) as f64);
         let error = self
             .refs
             .get(k)

@@ -238,3 +238,64 @@ fn the_guard_counts_the_new_controllers_missed_deadlines_not_the_drivers_overrun
     assert_eq!(r.outcome, swap_outcome::ROLLED_BACK, "{r:?}");
     assert_eq!(r.reason, swap_reason::DEADLINE_MISSES, "{r:?}");
 }
+
+/// The guard's torque rate after missed ticks: the driver repeated the last torque meanwhile,
+/// so the new controller's next command changes the torque over all those ticks, not one. A
+/// ramp at 0.8 of the bound with two ticks missed in it stays (its next step, 2.4 bounds' worth
+/// in one tick, spans three); the same ramp coming back 3.6 bounds' worth higher after the
+/// misses is rolled back for its torque rate.
+#[test]
+fn the_guard_spreads_a_torque_change_over_the_ticks_the_driver_repeated() {
+    let t = [0.3, -0.3, 0.3, -0.3];
+    let g = robot().driver.swap_guard;
+    assert!(g.max_missed_ticks >= 2, "two misses stay under the bound");
+    let ramp = |after_misses: f64| {
+        let mut d = realtime_driver(30.0);
+        let (a, b) = (
+            r4_bus::Name::new("a").unwrap(),
+            r4_bus::Name::new("b").unwrap(),
+        );
+        d.activate_at_start(a);
+        for _ in 0..1200 {
+            tick_with(&mut d, &["a", "b"], t);
+        }
+        d.request_swap(&b, Some(0), false).unwrap();
+        while d.active_name() != b {
+            tick_with(&mut d, &["a", "b"], t);
+        }
+        let unit = g.max_torque_rate_nm_s * d.options().dt; // the bound's change in one tick
+        // ticks 1, 2: 0.8 each; 3, 4: missed (repeated); 5: `after_misses`; 6: 0.8 more
+        let levels = [0.8, 1.6, 0.0, 0.0, 1.6 + after_misses, 2.4 + after_misses];
+        let mut missed_before = false;
+        for (i, level) in levels.iter().enumerate() {
+            let missed = i == 2 || i == 3;
+            let senders: &[&str] = if missed { &["a"] } else { &["a", "b"] };
+            let s = d.begin_tick();
+            // State(k) tells whose torque tick k − 1 applied
+            let by_driver = s.driver_flags & r4_bus::driver_flags::DRIVER_TORQUE_PREV != 0;
+            assert_eq!(by_driver, missed_before, "tick {}", s.tick);
+            missed_before = missed;
+            let k = s.tick;
+            for name in senders {
+                let torque = if *name == "b" {
+                    t.map(|x| x + level * unit)
+                } else {
+                    t
+                };
+                d.offer(&r4_bus::Command {
+                    tick: k,
+                    torque,
+                    controller: r4_bus::Name::new(name).unwrap(),
+                    ..Default::default()
+                });
+            }
+            d.finish_tick().unwrap();
+        }
+        d.last_swap_record().unwrap()
+    };
+    let r = ramp(2.4);
+    assert_eq!(r.outcome, swap_outcome::SWITCHED, "{r:?}");
+    let r = ramp(3.6);
+    assert_eq!(r.outcome, swap_outcome::ROLLED_BACK, "{r:?}");
+    assert_eq!(r.reason, swap_reason::TORQUE_RATE, "{r:?}");
+}

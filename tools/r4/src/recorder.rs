@@ -26,9 +26,34 @@ pub struct Tick<'a> {
     pub reference: &'a Reference,
     /// The torque applied over [t_k, t_k+1): State(k+1).torque_prev.
     pub applied: &'a [f64; 4],
+    /// Who made `applied`, as State(k+1) tells.
+    pub applied_by: AppliedBy,
     /// The command of the controller active at k.
     pub active: Option<&'a Command>,
     pub truth: Option<&'a Truth>,
+}
+
+/// The maker of the torque applied over a tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AppliedBy {
+    /// The controllers' command (the active one's, or blended with the outgoing one's).
+    Controllers,
+    /// The driver's: a repeat of the torque before (the command missed) or its hold.
+    Driver,
+    /// Not known: State(k+1) is missing, and `applied` is the torque of a later tick.
+    Unknown,
+}
+
+impl AppliedBy {
+    fn of(s: &State, next: &State) -> AppliedBy {
+        if next.tick != s.tick + 1 || next.driver_epoch != s.driver_epoch {
+            AppliedBy::Unknown
+        } else if next.driver_flags & r4_bus::driver_flags::DRIVER_TORQUE_PREV != 0 {
+            AppliedBy::Driver
+        } else {
+            AppliedBy::Controllers
+        }
+    }
 }
 
 /// Ticks from samples of any origin: feed references, commands and truths as they come, and
@@ -91,16 +116,18 @@ impl TickAssembler {
         self.pending.push_back(*s);
         while self.pending.len() >= 2 {
             let s = self.pending.pop_front().unwrap_or_default();
-            let applied = self
-                .pending
-                .front()
-                .map(|n| n.torque_prev)
-                .unwrap_or_default();
-            self.complete(&s, &applied, &mut on_tick);
+            let next = self.pending.front().copied().unwrap_or_default();
+            let by = AppliedBy::of(&s, &next);
+            self.complete(&s, (&next.torque_prev, by), &mut on_tick);
         }
     }
 
-    fn complete(&mut self, s: &State, applied: &[f64; 4], on_tick: &mut impl FnMut(&Tick<'_>)) {
+    fn complete(
+        &mut self,
+        s: &State,
+        (applied, applied_by): (&[f64; 4], AppliedBy),
+        on_tick: &mut impl FnMut(&Tick<'_>),
+    ) {
         let k = s.tick;
         if k != self.next_tick {
             // Only lost samples (or a log that starts late) make this happen; gaps are
@@ -125,6 +152,7 @@ impl TickAssembler {
             state: s,
             reference: &reference,
             applied,
+            applied_by,
             active: active.as_ref(),
             truth: truth.as_ref(),
         });

@@ -21,7 +21,7 @@ use r4_log::writer::{Compression, ExtraTopic, FileNamer, LogWriter, TopicId, Wri
 use r4_stack::{ControllerHost, ReferenceWindow};
 
 use crate::ConfigArgs;
-use crate::recorder::{Tick, TickAssembler};
+use crate::recorder::{AppliedBy, Tick, TickAssembler};
 use crate::report::{self, HOLD, LogSet};
 
 #[derive(Args)]
@@ -91,11 +91,22 @@ impl Diff {
 /// What a replay found out.
 #[derive(Debug, Default)]
 struct Figures {
-    /// Replayed Command(k) − the torque applied over tick k, on every tick replayed.
+    /// Replayed Command(k) − the torque applied over tick k, on every tick replayed whose
+    /// applied torque the log tells (State(k+1) is there).
     applied_all: Diff,
     /// ... on the ticks whose applied torque is NAME's own command as it computed it: NAME
-    /// active, the driver neither holding nor blending, the command within the torque limit.
+    /// active, the driver neither holding nor blending nor repeating a torque after a missed
+    /// deadline, the command within the torque limit.
     applied_active: Diff,
+    /// Ticks whose applied torque was the driver's (a repeat after a miss, or its hold), and
+    /// how many of them while NAME was active (its command missed its deadline).
+    driver_torque: u64,
+    driver_torque_active: u64,
+    /// Ticks whose applied torque the log does not tell (State(k+1) missing).
+    applied_unknown: u64,
+    /// Ticks replayed with the reference held because NAME's logged command says it held it
+    /// (its Reference(k) had not come in time in the logged run).
+    held_as_logged: u64,
     /// Replayed Command(k) − the Command(k) NAME sent in the logged run (active or standby).
     logged_command: Diff,
     /// Ticks whose replayed torque exceeds the limit on some joint, and per joint.
@@ -146,20 +157,28 @@ impl Replay {
         self.epoch = Some(s.driver_epoch);
         *self.fig.active_in_log.entry(active_label(s)).or_insert(0) += 1;
         self.request_gain_changes(s.tick);
-        let reference = self.window.get(s.tick).copied();
+        let logged = self.logged.remove(&s.tick);
+        self.logged.retain(|&k, _| k > s.tick);
+        let mut reference = self.window.get(s.tick).copied();
+        // NAME saw the inputs the log says it saw: a reference it held in the logged run (too
+        // late for it in real time) is held here too
+        if reference.is_some()
+            && logged.is_some_and(|c| c.flags & r4_bus::command_flags::REFERENCE_HELD != 0)
+        {
+            reference = None;
+            self.fig.held_as_logged += 1;
+        }
         self.fig.held_references += reference.is_none() as u64;
         let cmd = self.host.step(s, reference.as_ref());
         self.host
             .tuning_mut()
             .take_changes(|_| self.fig.gain_changes_applied += 1);
-        let logged = self.logged.remove(&s.tick);
-        self.logged.retain(|&k, _| k > s.tick);
         self.fig.ticks += 1;
         let Some(cmd) = cmd else {
             self.fig.no_command += 1;
             return None;
         };
-        self.compare(s, &cmd, t.applied, logged.as_ref());
+        self.compare(s, &cmd, (t.applied, t.applied_by), logged.as_ref());
         self.keep_estimates(&cmd);
         Some(cmd)
     }
@@ -168,7 +187,7 @@ impl Replay {
         &mut self,
         s: &State,
         cmd: &Command,
-        applied: &[f64; N_JOINTS],
+        (applied, by): (&[f64; N_JOINTS], AppliedBy),
         logged: Option<&Command>,
     ) {
         let f = &mut self.fig;
@@ -179,9 +198,23 @@ impl Replay {
         }
         let saturated = over.contains(&true);
         f.saturated_ticks += saturated as u64;
-        f.applied_all.add(s.tick, &cmd.torque, applied);
+        match by {
+            AppliedBy::Unknown => f.applied_unknown += 1,
+            AppliedBy::Driver => {
+                f.driver_torque += 1;
+                f.driver_torque_active += (s.active == self.name) as u64;
+            }
+            AppliedBy::Controllers => {}
+        }
+        if by != AppliedBy::Unknown {
+            f.applied_all.add(s.tick, &cmd.torque, applied);
+        }
         let driver_own = driver_flags::HOLD | driver_flags::BLENDING;
-        if s.active == self.name && s.driver_flags & driver_own == 0 && !saturated {
+        if s.active == self.name
+            && s.driver_flags & driver_own == 0
+            && by == AppliedBy::Controllers
+            && !saturated
+        {
             f.applied_active.add(s.tick, &cmd.torque, applied);
         }
         if let Some(l) = logged {
@@ -529,6 +562,10 @@ fn json(h: &Head<'_>, f: &Figures) -> serde_json::Value {
         "saturated_per_joint": f.saturated,
         "no_command_ticks": f.no_command,
         "held_reference_ticks": f.held_references,
+        "held_as_logged_ticks": f.held_as_logged,
+        "driver_torque_ticks": f.driver_torque,
+        "driver_torque_active_ticks": f.driver_torque_active,
+        "applied_unknown_ticks": f.applied_unknown,
         "driver_restarts": f.driver_restarts,
         "state_gaps": h.state_gaps,
         "gain_changes_applied": f.gain_changes_applied,
@@ -557,7 +594,8 @@ fn print_text(h: &Head<'_>, f: &Figures) {
     println!();
     println!("Replayed torque − logged applied torque [N·m]");
     println!(
-        "  on every tick ({}), and where {} was active, not blending, not saturated ({})",
+        "  on every tick ({}), and where {} was active, not blending, not saturated, not \
+         repeated or held by the driver ({})",
         f.applied_all.ticks, h.name, f.applied_active.ticks
     );
     println!("  joint   RMS all   max all   RMS active  max active  saturated");
@@ -653,8 +691,23 @@ fn notes(h: &Head<'_>, f: &Figures) -> Vec<String> {
     }
     if f.held_references > 0 {
         notes.push(format!(
-            "{} ticks without a logged Reference (held)",
-            f.held_references
+            "{} ticks replayed with the reference held ({} because {} held it in the logged \
+             run)",
+            f.held_references, f.held_as_logged, h.name
+        ));
+    }
+    if f.driver_torque > 0 {
+        notes.push(format!(
+            "{} ticks applied the driver's torque (a repeat after a missed deadline, or its \
+             hold), not a controller's; {} of them while {} was active",
+            f.driver_torque, f.driver_torque_active, h.name
+        ));
+    }
+    if f.applied_unknown > 0 {
+        notes.push(format!(
+            "{} ticks without the next State: their applied torque is not known, they are \
+             left out of the comparison",
+            f.applied_unknown
         ));
     }
     if f.driver_restarts > 0 {
