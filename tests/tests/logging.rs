@@ -18,6 +18,8 @@ fn a_logged_run_is_read_by_the_python_mcap_readers_with_the_runs_ticks_and_rmse(
     let f = file.display().to_string();
     let run = r4_json(&["run", "--namespace", &ns, "--cycles", "1", "--log", &f]);
     assert_eq!(run["log"]["lost_total"], 0, "{run}");
+    // one controller, active all along: every publisher sent every tick (and every status)
+    assert_eq!(run["log"]["skipped_by_publishers"], 0, "{run}");
     let (v, ok) = check_mcap(&file, &ns);
     println!("check_mcap.py: {v}");
     assert!(ok, "the Python readers found problems: {}", v["failures"]);

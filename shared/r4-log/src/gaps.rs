@@ -11,13 +11,21 @@
 //! at least `buffer` samples waiting. A gap seen in such a drain counts as lost (the loss could
 //! also have been a skip, so this errs towards reporting a loss); any other gap is a skip.
 
+/// Distinct steps a periodic stream keeps count of (the rarest makes room for a new one).
+const STEP_KINDS: usize = 8;
+
 /// One stream's gap counter.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct GapTracker {
     last: Option<u64>,
-    /// Ticks between consecutive samples: 1, or learned as the smallest step seen (0: not yet).
+    /// Ticks between consecutive samples: 1, or learned (0: not yet).
     step: u64,
     learn_step: bool,
+    /// The steps seen and how often, for a learned step: the period is the most frequent. A
+    /// lockstep driver also publishes its status while it waits for a slow peer, at any tick;
+    /// taking the smallest step for the period would count every regular status after such a
+    /// one as tens of skipped ones.
+    steps: [(u64, u64); STEP_KINDS],
     pub lost: u64,
     pub skipped: u64,
     pub seen: u64,
@@ -57,8 +65,8 @@ impl GapTracker {
             return;
         }
         let delta = tick - last;
-        if self.learn_step && (self.step == 0 || delta < self.step) {
-            self.step = delta;
+        if self.learn_step {
+            self.learn(delta);
         }
         let step = self.step.max(1);
         let missing = (delta / step).saturating_sub(1);
@@ -70,6 +78,34 @@ impl GapTracker {
             }
         }
         self.last = Some(tick);
+    }
+
+    /// Counts `delta` and makes the most frequent step the period (the larger on a tie: a
+    /// stream that began with a short step claims no samples missing for it).
+    fn learn(&mut self, delta: u64) {
+        let slot = match self.steps.iter().position(|&(d, n)| d == delta && n > 0) {
+            Some(i) => i,
+            None => {
+                // a free slot, or the rarest step's
+                let (i, _) = self
+                    .steps
+                    .iter()
+                    .enumerate()
+                    .min_by_key(|(_, (_, n))| *n)
+                    .unwrap_or((0, &(0, 0)));
+                self.steps[i] = (delta, 0);
+                i
+            }
+        };
+        self.steps[slot].1 += 1;
+        let best = self
+            .steps
+            .iter()
+            .filter(|(_, n)| *n > 0)
+            .max_by(|a, b| a.1.cmp(&b.1).then(a.0.cmp(&b.0)));
+        if let Some(&(d, _)) = best {
+            self.step = d;
+        }
     }
 
     pub fn last(&self) -> Option<u64> {
@@ -105,5 +141,19 @@ mod tests {
             g.see(k, true);
         }
         assert_eq!(g.lost, 1, "301 is missing");
+    }
+
+    /// A lockstep driver's statuses: at tick 0 while it waits for its peers, then every 100
+    /// ticks, and also while it waits for a slow peer, at any tick (here 602 and 603, 704). Those short steps are no period: only 401 and 901
+    /// are missing.
+    #[test]
+    fn short_steps_between_the_regular_ones_are_not_taken_for_the_period() {
+        let mut g = GapTracker::periodic();
+        for k in [
+            0, 1, 101, 201, 301, 501, 601, 602, 603, 701, 704, 801, 1001, 1101,
+        ] {
+            g.see(k, false);
+        }
+        assert_eq!((g.lost, g.skipped), (0, 2), "{g:?}");
     }
 }

@@ -501,7 +501,11 @@ fn print_json(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) -> anyhow::R
         if let (Some(f), Some(l)) = (&a.log, &d.logged) {
             o.insert(
                 "log".into(),
-                serde_json::json!({"file": f.display().to_string(), "lost_total": l.lost_total}),
+                serde_json::json!({
+                    "file": f.display().to_string(),
+                    "lost_total": l.lost_total,
+                    "skipped_by_publishers": l.skipped,
+                }),
             );
         }
     }
