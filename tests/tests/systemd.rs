@@ -334,23 +334,28 @@ fn lintian_finds_no_error_in_the_package() {
         Ok(deb) => deb,
         Err(why) => return skip(TEST, &why),
     };
-    let out = run(Command::new(lintian)
+    let out = run(Command::new(&lintian)
         .args(["--display-info", "--tag-display-limit", "0"])
         .arg(&deb));
     let said = text(&out);
     println!("lintian {}:\n{said}", deb.display());
-    // zenoh (r4-bridge and every --remote client) parses its configuration with
-    // unsafe-libyaml, a pure-Rust translation of libyaml linked in like every Rust crate:
-    // lintian sees libyaml's strings and says "embedded-library"; there is no shared library
-    // to use instead. The one accepted error (a lintian override in the package is to come).
-    let errors: Vec<&str> = said
-        .lines()
-        .filter(|l| l.starts_with("E: ") && !l.contains("embedded-library libyaml"))
-        .collect();
+    let errors: Vec<&str> = said.lines().filter(|l| l.starts_with("E: ")).collect();
     assert!(
-        errors.is_empty(),
+        errors.is_empty() && out.status.success(),
         "lintian found errors ({}):\n{said}",
         out.status
+    );
+    // The package's one override (debian/r4.lintian-overrides): zenoh's pure-Rust libyaml,
+    // linked in like every crate, which lintian takes for an embedded copy of a shared library.
+    // (Shown overrides make lintian's exit status 2: this run is only read.)
+    let shown = text(&run(Command::new(&lintian)
+        .args(["--show-overrides", "--tag-display-limit", "0"])
+        .arg(&deb)));
+    assert!(
+        shown
+            .lines()
+            .any(|l| l.starts_with("O: r4: embedded-library libyaml")),
+        "the override is no longer used: remove it\n{shown}"
     );
     // Depends: what dpkg-shlibdeps found the binaries linked against, versioned.
     let depends = deb_field(&deb, "Depends");
@@ -399,7 +404,8 @@ fn the_package_and_r4_install_install_the_same_files() {
     };
     let mut mapped = Vec::new();
     for f in files_under(&unpacked) {
-        if f.starts_with("usr/share/doc/r4") {
+        // the package's own documentation and its lintian overrides are Debian's alone
+        if f.starts_with("usr/share/doc/r4") || f.starts_with("usr/share/lintian") {
             continue;
         }
         let local = place(&f).unwrap_or_else(|| {

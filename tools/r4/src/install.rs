@@ -50,6 +50,9 @@ const PLACES: &[(&str, &str)] = &[
     ("etc/r4/", "/etc/r4/"),
 ];
 const PACKAGE_BIN_DIR: &str = "usr/bin/";
+/// The package's files for Debian's own tools (lintian's overrides), which a hand installation
+/// has no use for.
+const PACKAGE_ONLY: &[&str] = &["usr/share/lintian/"];
 const PACKAGE_UNIT_DIR: &str = "usr/lib/systemd/system/";
 const PACKAGE_CONFIG_DIR: &str = "etc/r4/";
 
@@ -82,10 +85,17 @@ fn shipped_config() -> impl Iterator<Item = (&'static str, &'static str)> {
 
 /// The package's files outside /etc/r4 and usr/bin: units, the drop-in example, the udev rule.
 fn shipped_system_files() -> impl Iterator<Item = (&'static Asset, &'static str)> {
-    ASSETS.iter().filter_map(|a| match a.what {
+    installed_assets().filter_map(|a| match a.what {
         Source::Text(text) if !a.dest.starts_with(PACKAGE_CONFIG_DIR) => Some((a, text)),
         _ => None,
     })
+}
+
+/// The package's files a hand installation installs too: all but [`PACKAGE_ONLY`].
+fn installed_assets() -> impl Iterator<Item = &'static Asset> {
+    ASSETS
+        .iter()
+        .filter(|a| !PACKAGE_ONLY.iter().any(|p| a.dest.starts_with(p)))
 }
 
 #[derive(Args)]
@@ -640,10 +650,7 @@ fn plan_uninstall(a: &UninstallArgs) -> Vec<Step> {
     // folder, the udev rule; not /etc/r4.
     let bin_dir = t.bin_dir();
     let mut folders = Vec::new();
-    for a in ASSETS
-        .iter()
-        .filter(|a| !a.dest.starts_with(PACKAGE_CONFIG_DIR))
-    {
+    for a in installed_assets().filter(|a| !a.dest.starts_with(PACKAGE_CONFIG_DIR)) {
         let Some((path, folder)) = installed_path(a.dest, &bin_dir) else {
             continue;
         };
@@ -720,7 +727,7 @@ mod tests {
     #[test]
     fn every_file_of_the_package_has_its_place_in_a_hand_installation() {
         let bin = Path::new("/opt/r4/bin");
-        for a in ASSETS {
+        for a in installed_assets() {
             let (to, _) = installed_path(a.dest, bin)
                 .unwrap_or_else(|| panic!("r4 install has no place for {}", a.dest));
             assert!(to.is_absolute(), "{} → {}", a.dest, to.display());
