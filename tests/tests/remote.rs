@@ -4,7 +4,7 @@
 //! Judged by tools we did not write: the Python MCAP reader compares the remote recording with
 //! the local one message for message.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::time::Duration;
 
@@ -112,17 +112,28 @@ fn run_json(out: &Output) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).expect("r4 run --json")
 }
 
-#[test]
-fn a_lockstep_run_recorded_from_the_desk_equals_the_local_recording() {
-    let _serial = one_at_a_time();
-    let dir = TempDir::new("remote-lockstep");
+/// A recording from the desk: a temporary folder, the two namespaces, the stack's namespace,
+/// the cell's bridge (watch only) and a remote logger at the desk, and the files of the local
+/// recording, the remote one and the remote logger's log. In drop order: the daemons go
+/// before the namespaces they run in.
+type Recording = (TempDir, NetPair, String, Daemon, Daemon, [PathBuf; 3]);
+
+fn remote_recording(tag: &str, cell: &str) -> Recording {
+    let dir = TempDir::new(&format!("remote-{tag}"));
     let net = NetPair::new();
-    let ns = unique_namespace("rlk");
-    let cell = "cell-a";
-    let _bridge = bridge(&net, &ns, cell, &[], &dir, None);
+    let ns = unique_namespace(tag);
+    let bridge = bridge(&net, &ns, cell, &[], &dir, None);
     let (local, remote) = (dir.join("local.mcap"), dir.join("remote.mcap"));
     let rlog = dir.join("remote-logger.log");
     let logger = remote_logger(&net, cell, &remote, &rlog);
+    (dir, net, ns, bridge, logger, [local, remote, rlog])
+}
+
+#[test]
+fn a_lockstep_run_recorded_from_the_desk_equals_the_local_recording() {
+    let _serial = one_at_a_time();
+    let cell = "cell-a";
+    let (_dir, net, ns, _bridge, logger, [local, remote, rlog]) = remote_recording("rlk", cell);
     let local_s = local.display().to_string();
     let run = NetPair::command(
         &net.a,
@@ -176,14 +187,8 @@ fn sim_trace(cycles: &str) -> serde_json::Value {
 #[test]
 fn a_link_down_for_two_seconds_leaves_the_stack_alone_and_both_ends_recover() {
     let _serial = one_at_a_time();
-    let dir = TempDir::new("remote-fault");
-    let net = NetPair::new();
-    let ns = unique_namespace("rft");
     let cell = "cell-f";
-    let _bridge = bridge(&net, &ns, cell, &[], &dir, None);
-    let (local, remote) = (dir.join("local.mcap"), dir.join("remote.mcap"));
-    let rlog = dir.join("remote-logger.log");
-    let logger = remote_logger(&net, cell, &remote, &rlog);
+    let (dir, net, ns, _bridge, logger, [local, remote, rlog]) = remote_recording("rft", cell);
     let connect = endpoint(&net.a);
     let monitor_out = dir.join("monitor.out");
     let mut monitor = NetPair::command(
