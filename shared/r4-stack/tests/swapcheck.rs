@@ -139,16 +139,26 @@ fn tick_with(
     senders: &[&str],
     torque: [f64; 4],
 ) {
-    let k = d.begin_tick().tick;
-    for name in senders {
+    let sends: Vec<(&str, [f64; 4])> = senders.iter().map(|n| (*n, torque)).collect();
+    tick_each(d, &sends);
+}
+
+/// One tick: each named controller sends its torque for it. Returns the tick's State.
+fn tick_each(
+    d: &mut r4_stack::driver::DriverCore<r4_plant::SimPlant>,
+    sends: &[(&str, [f64; 4])],
+) -> r4_bus::State {
+    let s = d.begin_tick();
+    for (name, torque) in sends {
         d.offer(&r4_bus::Command {
-            tick: k,
-            torque,
+            tick: s.tick,
+            torque: *torque,
             controller: r4_bus::Name::new(name).unwrap(),
             ..Default::default()
         });
     }
     d.finish_tick().unwrap();
+    s
 }
 
 /// The gate compares a candidate with what a controller applied: the ticks of a hold (and
@@ -269,27 +279,17 @@ fn the_guard_spreads_a_torque_change_over_the_ticks_the_driver_repeated() {
         let mut missed_before = false;
         for (i, level) in levels.iter().enumerate() {
             let missed = i == 2 || i == 3;
-            let senders: &[&str] = if missed { &["a"] } else { &["a", "b"] };
-            let s = d.begin_tick();
+            let b = t.map(|x| x + level * unit);
+            let sends = if missed {
+                &[("a", t)][..]
+            } else {
+                &[("a", t), ("b", b)][..]
+            };
+            let s = tick_each(&mut d, sends);
             // State(k) tells whose torque tick k − 1 applied
             let by_driver = s.driver_flags & r4_bus::driver_flags::DRIVER_TORQUE_PREV != 0;
             assert_eq!(by_driver, missed_before, "tick {}", s.tick);
             missed_before = missed;
-            let k = s.tick;
-            for name in senders {
-                let torque = if *name == "b" {
-                    t.map(|x| x + level * unit)
-                } else {
-                    t
-                };
-                d.offer(&r4_bus::Command {
-                    tick: k,
-                    torque,
-                    controller: r4_bus::Name::new(name).unwrap(),
-                    ..Default::default()
-                });
-            }
-            d.finish_tick().unwrap();
         }
         d.last_swap_record().unwrap()
     };
