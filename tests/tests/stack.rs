@@ -72,7 +72,8 @@ fn realtime_mode_runs_counts_and_stops() {
         "1",
     ]);
     assert_eq!(v["mode"], "realtime");
-    assert_eq!(v["ticks"], 4001);
+    // the plan's 4001 ticks, the generator's window (1000) and 0.25 s for the activation
+    assert_eq!(v["ticks"], 4001 + 1000 + 2500);
     for k in ["missed_ticks", "rejected_commands", "overruns"] {
         assert!(v[k].is_u64(), "{k}: {v}");
     }
@@ -297,4 +298,44 @@ fn the_daemons_loops_allocate_nothing_of_their_own() {
         control.iter().all(|a| a.2 > 5000),
         "the driver and the controller audited most of the run: {control:?}"
     );
+}
+
+/// A real-time run ends after its plan: the generator starts the plan only once the controller
+/// is active, after the references it had published ahead, and `r4 run` gives the driver that
+/// much more time. At 1 kHz the generator's window alone (1000 ticks) is a second, most of a
+/// one-cycle plan: before, only the first move's start was tracked. A hold (five missed ticks
+/// in a row) restarts the plan, so the run is tried up to three times for one whose every move
+/// ran.
+#[test]
+fn a_real_time_run_tracks_every_move_of_its_plan() {
+    let cfg = config_copy("rtplan");
+    at_one_khz(&cfg);
+    let c = cfg.path.display().to_string();
+    let all = serde_json::json!([[0, 1], [0, 2], [0, 3], [0, 4]]);
+    let mut runs = Vec::new();
+    for _ in 0..3 {
+        let ns = unique_namespace("rtplan");
+        let v = r4_json(&[
+            "run",
+            "--config-dir",
+            &c,
+            "--mode",
+            "realtime",
+            "--namespace",
+            &ns,
+            "--cycles",
+            "1",
+        ]);
+        let moves: Vec<serde_json::Value> = v["moves"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| serde_json::json!([m["cycle"], m["move_index"]]))
+            .collect();
+        if serde_json::Value::from(moves.clone()) == all {
+            return;
+        }
+        runs.push(format!("moves {moves:?}, missed {}", v["missed_ticks"]));
+    }
+    panic!("no run tracked its plan's four moves: {runs:?}");
 }

@@ -123,8 +123,9 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
     } else if a.pcap.is_some() || !a.emulator_arg.is_empty() {
         bail!("--pcap and --emulator-arg are for --backend ethercat-emulated");
     }
-    // The run's length and peak acceleration, exactly as the driver and generator will plan.
-    let (ticks, peak_accel) = r4_stack::sim::plan_summary(&spec)?;
+    // The plan's length and peak acceleration, exactly as the driver and generator will plan.
+    let (plan_ticks, peak_accel) = r4_stack::sim::plan_summary(&spec)?;
+    let ticks = run_ticks(plan_ticks, a.mode, spec.robot.dt());
     r4_rt::signals::install()?;
 
     let bus = Bus::open(&a.namespace, "r4-run")?;
@@ -285,6 +286,7 @@ fn start_stack(
     if let Some(c) = spec.cycles {
         args.extend(["--cycles".into(), c.to_string()]);
     }
+    args.extend(["--window".into(), TRAJGEN_WINDOW.to_string()]);
     spawn(daemons, &dir, "r4-trajgen", "r4-trajgen".into(), &args)?;
     let mut args = common;
     args.extend(driver_args(a, spec, ticks, &names));
@@ -306,6 +308,22 @@ fn start_stack(
 }
 
 /// The driver's own arguments: mode, length, the controller to activate, the swaps.
+/// How far ahead of the driver the generator publishes, ticks (`r4-trajgen --window`).
+const TRAJGEN_WINDOW: u64 = 1000;
+
+/// The driver's ticks for a plan of `plan` ticks. In lockstep the controller is active from
+/// tick 0 and the plan starts there. In real time the driver activates the controller only once
+/// it is healthy, and the generator's plan starts after the references it had already
+/// published (its window, holding the robot where it is): the driver runs that much longer,
+/// plus a quarter of a second for the activation, so that the plan ends within the run (at
+/// 1 kHz the window alone is a second, most of a one-cycle plan).
+fn run_ticks(plan: u64, mode: Mode, dt: f64) -> u64 {
+    match mode {
+        Mode::Lockstep => plan,
+        Mode::Realtime => plan + TRAJGEN_WINDOW + (0.25 / dt).round() as u64,
+    }
+}
+
 fn driver_args(
     a: &RunArgs,
     spec: &r4_stack::sim::SimSpec,
