@@ -66,7 +66,7 @@ class driver_flags:
     BLENDING = 1 << 2
     #: ``torque_prev`` was the driver's, not the controllers': the active controller's command
     #: for the previous tick missed its deadline and the driver repeated the torque before it,
-    #: or it applied its hold.
+    #: or it applied its hold or a blend out of it.
     DRIVER_TORQUE_PREV = 1 << 3
 
 

@@ -76,7 +76,8 @@ pub mod driver_flags {
     pub const BLENDING: u64 = 1 << 2;
     /// `torque_prev` was the driver's, not the controllers': the active controller's command
     /// for the previous tick missed its deadline and the driver repeated the torque before it,
-    /// or it applied its hold (no controller active, or one that fell silent).
+    /// or it applied its hold (no controller active, or one that fell silent) or a blend out of
+    /// the hold.
     pub const DRIVER_TORQUE_PREV: u64 = 1 << 3;
 }
 
