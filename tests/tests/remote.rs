@@ -475,24 +475,29 @@ fn tls_config(dir: &TempDir, name: &str, listen: bool) -> String {
     path.display().to_string()
 }
 
-#[test]
-fn over_mutual_tls_a_certificate_named_in_the_allow_list_may_operate_and_others_only_watch() {
-    let _serial = one_at_a_time();
-    let dir = TempDir::new("remote-tls");
-    let config = r4_system_tests::config_copy("remote-tls");
+/// How a credentials test reaches the bridge: its own Zenoh configuration and endpoint, the
+/// allow-list, the configurations of an operator and of a watcher, and an outsider's
+/// arguments that must get nothing.
+struct Credentials<'a> {
+    tag: &'a str,
+    server: String,
+    listen: String,
+    allow: &'a str,
+    operator: String,
+    watcher: String,
+    outsider: Vec<String>,
+}
+
+/// The real-time stack with its bridge listening as `c` says: the watcher's status works and
+/// its swap is refused by Zenoh's access control, the operator's swap is applied, and the
+/// outsider's status gets no answer at all; the stack runs on throughout.
+fn only_the_listed_operate(dir: &TempDir, net: &NetPair, c: Credentials<'_>) {
+    let config = r4_system_tests::config_copy(c.tag);
     r4_system_tests::at_one_khz(&config);
-    let net = NetPair::new();
-    let ns = unique_namespace("rtl");
-    let cell = "cell-t";
-    certificates(&dir, &net.a.ip, &["desk1", "intruder"]);
-    let server = tls_config(&dir, "server", true);
-    let (desk1, intruder) = (
-        tls_config(&dir, "desk1", false),
-        tls_config(&dir, "intruder", false),
-    );
+    let ns = unique_namespace(c.tag);
+    let cell = "cell-c";
     let config_s = config.path.display().to_string();
-    let mut run = standby_stack(&net, &dir, &config_s, &ns);
-    let listen = format!("tls/{}:{PORT}", net.a.ip);
+    let mut run = standby_stack(net, dir, &config_s, &ns);
     let bridge_args = [
         "--namespace",
         &ns,
@@ -501,11 +506,11 @@ fn over_mutual_tls_a_certificate_named_in_the_allow_list_may_operate_and_others_
         "--config-dir",
         &config_s,
         "--zenoh-config",
-        &server,
+        &c.server,
         "--listen",
-        &listen,
+        &c.listen,
         "--allow",
-        "cert:desk1",
+        c.allow,
     ];
     let _bridge = Daemon::spawn(
         "r4-bridge",
@@ -519,34 +524,27 @@ fn over_mutual_tls_a_certificate_named_in_the_allow_list_may_operate_and_others_
             "--remote",
             cell,
             "--connect",
-            &listen,
+            &c.listen,
             "--zenoh-config",
             cfg,
         ]);
-        let out = r4_remote(&net, &a);
+        let out = r4_remote(net, &a);
         let text = String::from_utf8_lossy(&out.stdout).to_string()
             + &String::from_utf8_lossy(&out.stderr);
         (out.status.success(), text)
     };
-    // Any certificate of the CA may watch.
-    let (ok, text) = r4(&intruder, &["status"]);
-    assert!(ok && text.contains("bridge   cell cell-t"), "{text}");
+    // Any authenticated client may watch.
+    let (ok, text) = r4(&c.watcher, &["status"]);
+    assert!(ok && text.contains("bridge   cell cell-c"), "{text}");
     // Only the listed one may operate.
-    let (ok, text) = r4(&intruder, &["swap", "feedforward", "--force"]);
+    let (ok, text) = r4(&c.watcher, &["swap", "feedforward", "--force"]);
     assert!(!ok && text.contains("does not allow this client"), "{text}");
-    let (ok, text) = r4(&desk1, &["swap", "feedforward", "--force"]);
+    let (ok, text) = r4(&c.operator, &["swap", "feedforward", "--force"]);
     assert!(ok && text.contains("→ feedforward"), "{text}");
-    // Without TLS there is no way in at all.
-    let out = r4_remote(
-        &net,
-        &[
-            "status",
-            "--remote",
-            cell,
-            "--connect",
-            &format!("tcp/{}:{PORT}", net.a.ip),
-        ],
-    );
+    // Without the credentials there is no way in at all.
+    let mut outsider: Vec<&str> = vec!["status", "--remote", cell];
+    outsider.extend(c.outsider.iter().map(String::as_str));
+    let out = r4_remote(net, &outsider);
     assert!(
         !out.status.success(),
         "{}",
@@ -558,4 +556,66 @@ fn over_mutual_tls_a_certificate_named_in_the_allow_list_may_operate_and_others_
         read(&dir.join("run.log"))
     );
     run.kill9();
+}
+
+#[test]
+fn over_mutual_tls_a_certificate_named_in_the_allow_list_may_operate_and_others_only_watch() {
+    let _serial = one_at_a_time();
+    let dir = TempDir::new("remote-tls");
+    let net = NetPair::new();
+    let ip = net.a.ip.clone();
+    certificates(&dir, &ip, &["desk1", "intruder"]);
+    let c = Credentials {
+        tag: "rtl",
+        server: tls_config(&dir, "server", true),
+        listen: format!("tls/{ip}:{PORT}"),
+        allow: "cert:desk1",
+        operator: tls_config(&dir, "desk1", false),
+        watcher: tls_config(&dir, "intruder", false),
+        outsider: vec!["--connect".into(), format!("tcp/{ip}:{PORT}")],
+    };
+    only_the_listed_operate(&dir, &net, c);
+}
+
+/// A Zenoh configuration with user/password authentication: a client's credentials, or the
+/// listening side's dictionary of the users it knows.
+fn usrpwd_config(dir: &TempDir, name: &str, body: &str) -> String {
+    let path = dir.join(&format!("{name}.json5"));
+    std::fs::write(
+        &path,
+        format!("{{ transport: {{ auth: {{ usrpwd: {{ {body} }} }} }} }}"),
+    )
+    .unwrap();
+    path.display().to_string()
+}
+
+/// Zenoh's user/password authentication: `--allow user:desk1` operates, another user of the
+/// bridge's dictionary only watches, a wrong password gets nothing.
+#[test]
+fn with_user_and_password_the_user_named_in_the_allow_list_may_operate_and_others_only_watch() {
+    let _serial = one_at_a_time();
+    let dir = TempDir::new("remote-usrpwd");
+    let net = NetPair::new();
+    let ip = net.a.ip.clone();
+    let users = dir.join("users.txt");
+    std::fs::write(&users, "desk1:pw-desk1\nviewer:pw-viewer\n").unwrap();
+    let c = Credentials {
+        tag: "rup",
+        server: usrpwd_config(
+            &dir,
+            "server",
+            &format!("dictionary_file: '{}'", users.display()),
+        ),
+        listen: format!("tcp/{ip}:{PORT}"),
+        allow: "user:desk1",
+        operator: usrpwd_config(&dir, "desk1", "user: 'desk1', password: 'pw-desk1'"),
+        watcher: usrpwd_config(&dir, "viewer", "user: 'viewer', password: 'pw-viewer'"),
+        outsider: vec![
+            "--connect".into(),
+            format!("tcp/{ip}:{PORT}"),
+            "--zenoh-config".into(),
+            usrpwd_config(&dir, "guess", "user: 'desk1', password: 'guess'"),
+        ],
+    };
+    only_the_listed_operate(&dir, &net, c);
 }
