@@ -59,18 +59,25 @@ fn a_daemon_with_a_bad_configuration_says_which_and_exits_non_zero() {
     );
 }
 
-#[test]
-fn realtime_mode_runs_counts_and_stops() {
-    let ns = unique_namespace("rt");
-    let v = r4_json(&[
+/// `r4 run --mode realtime` of one cycle in namespace `ns`, with `extra` arguments.
+fn one_real_time_cycle(ns: &str, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec![
         "run",
         "--mode",
         "realtime",
         "--namespace",
-        &ns,
+        ns,
         "--cycles",
         "1",
-    ]);
+    ];
+    args.extend(extra);
+    r4_json(&args)
+}
+
+#[test]
+fn realtime_mode_runs_counts_and_stops() {
+    let ns = unique_namespace("rt");
+    let v = one_real_time_cycle(&ns, &[]);
     assert_eq!(v["mode"], "realtime");
     // the plan's 4001 ticks, the generator's window (1000) and 0.25 s for the activation
     assert_eq!(v["ticks"], 4001 + 1000 + 2500);
@@ -314,18 +321,7 @@ fn a_real_time_run_tracks_every_move_of_its_plan() {
     let all = serde_json::json!([[0, 1], [0, 2], [0, 3], [0, 4]]);
     let mut runs = Vec::new();
     for _ in 0..3 {
-        let ns = unique_namespace("rtplan");
-        let v = r4_json(&[
-            "run",
-            "--config-dir",
-            &c,
-            "--mode",
-            "realtime",
-            "--namespace",
-            &ns,
-            "--cycles",
-            "1",
-        ]);
+        let v = one_real_time_cycle(&unique_namespace("rtplan"), &["--config-dir", &c]);
         let moves: Vec<serde_json::Value> = v["moves"]
             .as_array()
             .unwrap()
