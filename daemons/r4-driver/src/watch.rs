@@ -70,8 +70,11 @@ fn judge(
     let mut out = Vec::new();
     owners.retain(|name, (id, pid)| {
         let entry = listed.iter().find(|l| l.1 == *id);
+        // iceoryx2 lists a node dead when its owner lock is not held, which a live process's
+        // node can look like for a moment (as r4_bus's cleanup knows): dead means its process
+        // is gone too.
         let died = match entry {
-            Some(&(_, _, _, alive)) => !alive,
+            Some(&(_, _, _, alive)) => !alive && !exists(*pid),
             None => !exists(*pid),
         };
         if died {
@@ -114,9 +117,11 @@ mod tests {
         assert_eq!(died, vec![(a, true)]);
         assert!(judge(&mut owners, &[(a, 2, 200, true)], |pid| pid != 100).is_empty());
         assert_eq!(owners[&a], (2, 200));
-        // listed dead by iceoryx2
+        // listed dead by iceoryx2 while its process still runs: not dead (seen once in CI, as
+        // a second `r4-controller --name adaptive` came and went); dead once the process is gone
+        assert!(judge(&mut owners, &[(a, 2, 200, false)], |_| true).is_empty());
         assert_eq!(
-            judge(&mut owners, &[(a, 2, 200, false)], |_| true),
+            judge(&mut owners, &[(a, 2, 200, false)], |pid| pid != 200),
             vec![(a, true)]
         );
         // missing from one listing while the process exists: kept

@@ -722,7 +722,20 @@ pub fn process_exists(pid: i32) -> bool {
     }
     // SAFETY: signal 0 only checks for existence and permission.
     let rc = unsafe { libc::kill(pid, 0) };
-    rc == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+    let exists = rc == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH);
+    exists && !is_zombie(pid)
+}
+
+/// A process that has ended but was not reaped yet by its parent (state `Z` in
+/// /proc/PID/stat): it runs nothing any more.
+fn is_zombie(pid: i32) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    // "PID (COMM) STATE ...": COMM may hold spaces and parentheses, the state follows the last ')'
+    stat.rsplit_once(')')
+        .and_then(|(_, rest)| rest.split_whitespace().next())
+        .is_some_and(|state| state == "Z")
 }
 
 /// Removes the resources of every dead node; a node another process is cleaning, or already
@@ -1202,5 +1215,33 @@ impl ParamClient {
                 timeout,
             }),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// A child that ended and is not reaped yet is a zombie: it exists for kill(2), but runs
+    /// nothing, so it does not count as a live process (a controller killed by `kill -9`
+    /// whose parent has not reaped it yet is dead to the driver's watch).
+    #[test]
+    fn an_unreaped_child_does_not_exist_and_a_running_one_does() {
+        let mut running = std::process::Command::new("sleep")
+            .arg("5")
+            .spawn()
+            .unwrap();
+        assert!(super::process_exists(running.id() as i32));
+        running.kill().unwrap();
+        let pid = running.id() as i32;
+        let mut zombie = false;
+        for _ in 0..200 {
+            if !super::process_exists(pid) {
+                zombie = true;
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        assert!(zombie, "the killed, unreaped child still counts as running");
+        running.wait().unwrap();
+        assert!(!super::process_exists(pid));
     }
 }
