@@ -431,9 +431,22 @@ struct Logged {
 
 impl Logged {
     fn start(dir: &TempDir, tag: &str, b: &str, ns: &str, args: &[&str]) -> Logged {
+        Logged::start_with(dir, tag, b, ns, args, &[])
+    }
+
+    /// [`Logged::start`] with more environment variables.
+    fn start_with(
+        dir: &TempDir,
+        tag: &str,
+        b: &str,
+        ns: &str,
+        args: &[&str],
+        env: &[(&str, &str)],
+    ) -> Logged {
         let file = dir.join(&format!("{tag}.log"));
         let mut cmd = Command::new(bin(b));
         cmd.args(args)
+            .envs(env.iter().copied())
             .env("R4_NAMESPACE", ns)
             .env("RUST_LOG", "info")
             .stdin(Stdio::null())
@@ -684,32 +697,57 @@ fn active(ns: &str, name: &str) -> bool {
     .is_some()
 }
 
+/// Backtraces taken of a loop's system allocations (`R4_ALLOCATION_TRACE`), read from its log:
+/// each the lines after "… system allocation N after warm-up at" that begin with a space.
+fn allocation_traces(text: &str) -> Vec<String> {
+    let mut traces = Vec::new();
+    let mut lines = text.lines().peekable();
+    while let Some(l) = lines.next() {
+        if l.contains(" after warm-up at") && l.contains("system allocation ") {
+            let mut t = String::new();
+            while let Some(f) = lines.next_if(|f| f.starts_with(' ')) {
+                t.push_str(f);
+                t.push('\n');
+            }
+            traces.push(t);
+        }
+    }
+    traces
+}
+
 /// Peers dying and starting under a running driver: a killed standby controller, a generator
 /// killed and restarted, a killed active controller and a swap out of the hold. The control
 /// loop keeps its ticks; iceoryx2 0.10 allocates inside a port when it updates its
 /// connections to a peer that came or went (paths and connection records), which is the only
-/// heap use allowed, a few per change; the rest of the loop allocates nothing.
+/// heap use allowed; the rest of the loop allocates nothing. Each loop takes a backtrace of
+/// its allocations (`R4_ALLOCATION_TRACE`), and every one must be inside iceoryx2's
+/// connection update.
 #[test]
 fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
+    const TRACED: u64 = 400;
+    let traced = TRACED.to_string();
+    let trace = [("R4_ALLOCATION_TRACE", traced.as_str())];
     let _serial = one_real_time_stack_at_a_time();
     let ns = unique_namespace("peers");
     let dir = TempDir::new("peers");
     let adaptive = Logged::controller(&dir, &ns, "adaptive");
     let ff = Logged::controller(&dir, &ns, "feedforward");
-    let friction = Logged::start(
+    let friction = Logged::start_with(
         &dir,
         "friction",
         "r4-controller",
         &ns,
         &["--name", "adaptive-friction"],
+        &trace,
     );
     let tg = Logged::start(&dir, "trajgen", "r4-trajgen", &ns, &["--cycles", "0"]);
-    let driver = Logged::start(
+    let driver = Logged::start_with(
         &dir,
         "driver",
         "r4-driver",
         &ns,
         &["--mode", "realtime", "--activate", "adaptive"],
+        &trace,
     );
     assert!(active(&ns, "adaptive"), "{}", driver.text());
     eventually(Duration::from_secs(30), || {
@@ -719,7 +757,14 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
     let _ = adaptive.kill9(); // a standby controller dies
     let _ = tg.kill9(); // the generator dies and comes back
     std::thread::sleep(Duration::from_millis(300));
-    let tg = Logged::start(&dir, "trajgen2", "r4-trajgen", &ns, &["--cycles", "0"]);
+    let tg = Logged::start_with(
+        &dir,
+        "trajgen2",
+        "r4-trajgen",
+        &ns,
+        &["--cycles", "0"],
+        &trace,
+    );
     std::thread::sleep(Duration::from_millis(1500));
     let _ = ff.kill9(); // the active controller dies: hold
     std::thread::sleep(Duration::from_millis(500));
@@ -733,11 +778,21 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
     {
         let system = audited(who, text);
         println!("{who}: {system} system allocations");
-        // Up to 8 per change: the driver also subscribes to the generator's references (the
-        // swap guard's tracking error), so a generator coming or going updates one more of
-        // its ports (measured 22 and more for the driver's four changes).
+        let traces = allocation_traces(text);
+        assert_eq!(traces.len() as u64, system.min(TRACED), "{who}:\n{text}");
+        for t in &traces {
+            assert!(
+                t.contains("update_connection"),
+                "{who}: a system allocation outside iceoryx2's connection update:\n{t}"
+            );
+        }
+        // Some 5 to 8 per connection a change makes or breaks (the driver also subscribes to
+        // the generator's references, for the swap guard's tracking error): 22 for the
+        // driver's four changes on an idle machine, 48 once in CI under load (an update that
+        // meets a peer still setting up tries again). The bound catches an allocation per
+        // tick or per sample (some 50 000 turns); the backtraces check where they come from.
         assert!(
-            system <= 4 * 8,
+            system <= 4 * 32,
             "{who}: {system} system allocations for 4 peer changes:\n{text}"
         );
     }

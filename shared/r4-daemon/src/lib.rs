@@ -187,4 +187,7 @@ pub fn report_allocations(what: &str, audit: &r4_rt::alloc_counter::AllocationAu
             "{what}: too short to audit its heap use, or the counting allocator is not installed"
         ),
     }
+    for (i, t) in audit.traces().iter().enumerate() {
+        tracing::info!("{what}: system allocation {} after warm-up at\n{t}", i + 1);
+    }
 }

@@ -17,17 +17,45 @@
 //! allocate (which would recurse) nor fail after thread teardown has begun.
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use std::backtrace::Backtrace;
+use std::cell::{Cell, RefCell};
 
 thread_local! {
     static ALLOCATIONS: Cell<u64> = const { Cell::new(0) };
+    /// Backtraces still to take of this thread's system allocations (see [`TRACE_ENV`]).
+    static TRACE_LEFT: Cell<u32> = const { Cell::new(0) };
+    /// Set while a backtrace is being taken: its own allocations are neither counted nor traced.
+    static IN_TRACE: Cell<bool> = const { Cell::new(false) };
+    static TRACES: RefCell<Vec<Backtrace>> = const { RefCell::new(Vec::new()) };
 }
+
+/// Environment variable: `R4_ALLOCATION_TRACE=N` makes an [`AllocationAudit`] take a backtrace
+/// of the first N system allocations its loop makes after the warm-up and log them with its
+/// summary ([`AllocationAudit::traces`]): where a loop's heap use comes from, for diagnosis
+/// only (each backtrace costs the loop milliseconds).
+pub const TRACE_ENV: &str = "R4_ALLOCATION_TRACE";
 
 #[inline]
 fn count_one() {
     // `try_with` rather than `with`: an allocation during thread teardown must not panic
     // inside the allocator; it is simply not counted.
+    if IN_TRACE.try_with(Cell::get).unwrap_or(true) {
+        return;
+    }
     let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+    if TRACE_LEFT.try_with(Cell::get).unwrap_or(0) > 0 {
+        trace_one();
+    }
+}
+
+#[cold]
+#[inline(never)]
+fn trace_one() {
+    IN_TRACE.set(true);
+    TRACE_LEFT.set(TRACE_LEFT.get() - 1);
+    let bt = Backtrace::force_capture();
+    let _ = TRACES.try_with(|t| t.borrow_mut().push(bt));
+    IN_TRACE.set(false);
 }
 
 /// Allocations (`alloc`, `alloc_zeroed`, `realloc`) made by the calling thread so far.
@@ -137,6 +165,7 @@ pub struct AllocationAudit {
     seen: u64,
     loans: fn() -> u64,
     from: Option<(u64, u64, u64)>,
+    trace: u32,
 }
 
 /// The result of an [`AllocationAudit`].
@@ -154,13 +183,35 @@ pub struct AuditSummary {
 
 impl AllocationAudit {
     /// `loans`: the calling thread's loan count (`r4_bus::loans_on_this_thread`).
+    /// Reads [`TRACE_ENV`] (a count of backtraces to take; 0 or unset: none).
     pub fn new(warmup: u64, loans: fn() -> u64) -> Self {
+        let trace = std::env::var(TRACE_ENV)
+            .ok()
+            .and_then(|v| v.trim().parse().ok())
+            .unwrap_or(0);
         Self {
             warmup,
             seen: 0,
             loans,
             from: None,
+            trace,
         }
+    }
+
+    /// Takes a backtrace of the first `n` system allocations after the warm-up, whatever
+    /// [`TRACE_ENV`] says.
+    pub fn with_trace(mut self, n: u32) -> Self {
+        self.trace = n;
+        self
+    }
+
+    /// The backtraces taken on this thread (see [`TRACE_ENV`]), one text each; call it from
+    /// the loop's thread once the loop is done.
+    pub fn traces(&self) -> Vec<String> {
+        // Tracing ends first: formatting a backtrace allocates while it holds std's backtrace
+        // lock, and a trace taken then would wait for that lock for ever.
+        TRACE_LEFT.set(0);
+        TRACES.with(|t| t.borrow().iter().map(|b| b.to_string()).collect())
     }
 
     #[inline]
@@ -172,12 +223,15 @@ impl AllocationAudit {
                 pool_allocations_on_this_thread(),
                 (self.loans)(),
             ));
+            TRACE_LEFT.set(self.trace);
         }
     }
 
     /// None before the warm-up ended, or when the counting allocator is not installed.
     pub fn summary(&self) -> Option<AuditSummary> {
         let (a0, p0, l0) = self.from?;
+        // The loop is done: what allocates from here on is not its to trace.
+        TRACE_LEFT.set(0);
         // Read before the probe of `installed`, which allocates.
         let s = AuditSummary {
             iterations: self.seen - self.warmup.max(1),

@@ -61,3 +61,24 @@ fn the_tick_loop_path_allocates_nothing() {
     assert_eq!(allocations_on_this_thread() - before, 0);
     assert_eq!(heartbeat.count(), 200);
 }
+
+#[test]
+fn an_audit_traces_where_its_loops_first_allocations_come_from() {
+    std::thread::spawn(|| {
+        let mut audit = r4_rt::alloc_counter::AllocationAudit::new(2, || 0).with_trace(2);
+        let mut kept = Vec::with_capacity(5);
+        for _ in 0..5 {
+            audit.iteration();
+            kept.push(black_box(vec![0u8; 100]));
+        }
+        let s = audit.summary().expect("warmed up");
+        // One allocation a turn from the warm-up's turn on (the 2nd of 5); the backtraces' own
+        // allocations are neither counted nor traced.
+        assert_eq!(s.allocations, 4, "{s:?}");
+        let traces = audit.traces();
+        assert_eq!(traces.len(), 2, "{traces:?}");
+        assert!(traces[0].contains("an_audit_traces_where"), "{}", traces[0]);
+    })
+    .join()
+    .expect("audited thread");
+}
