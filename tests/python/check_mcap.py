@@ -9,9 +9,15 @@ What it checks:
 - CRCs: the whole file is read once with the stream reader and once with the seeking reader,
   both with CRC validation on (chunk CRCs, data and summary section CRCs);
 - every channel decodes with the ros2msg schema by field name (mcap_ros2's DecoderFactory);
-- /{ns}/state has exactly one message per driver tick, ticks consecutive;
+- /{ns}/state has exactly one message per driver tick, ticks consecutive, in each driver run
+  (a State's driver_epoch names its run);
 - every message's log_time and publish_time equal its tick x dt (100 000 ns unless a third
-  argument gives dt in ns);
+  argument gives dt in ns) plus its driver run's offset: 0 for the first run; a later run
+  (a restarted driver, its ticks from 0 again) has one offset for all its States, and begins
+  after the run before it ends. Every other message's offset is one of the runs'; it says
+  which run the message belongs to. Listed as "runs", with each run's References and the
+  ticks it has no Reference for;
+- the logger's metadata records (the last of each name), listed as "metadata";
 - /{ns}/events (live gain changes) decoded by field name, listed as "events";
 - the RMSE of x_d - x over the reference segments 1..=4, recomputed from decoded messages.
   As in r4, tick k counts once State(k+1) is logged (the last State only closes the one
@@ -40,11 +46,14 @@ def main() -> int:
         records = sum(1 for _ in StreamReader(f, skip_magic=False, emit_chunks=False, validate_crcs=True).records)
     out["records"] = records
 
-    # 2. Decode everything by field name.
+    # 2. Decode everything by field name. States and References are keyed by
+    # (log-time offset, tick): the offset tells the driver run.
     states = {}
     refs = {}
     counts = {}
     log_time_bad = 0
+    offsets = {}  # offset -> set of topics seen with it
+    runs = []  # per driver epoch, in file order: [epoch, offset, first_tick, last_tick, states]
     first_fields = {}
     events = []
     text = lambda b: bytes(b).rstrip(b"\0").decode()
@@ -56,19 +65,30 @@ def main() -> int:
             topic = channel.topic
             counts[topic] = counts.get(topic, 0) + 1
             tick = msg.tick
-            if message.log_time != tick * dt_ns or message.publish_time != tick * dt_ns:
+            offset = message.log_time - tick * dt_ns
+            if offset < 0 or message.publish_time != message.log_time:
                 log_time_bad += 1
+            offsets.setdefault(offset, set()).add(topic)
             if topic == f"/{ns}/state":
-                if tick in states:
+                run = next((r for r in runs if r[0] == msg.driver_epoch), None)
+                if run is None:
+                    if runs and offset <= runs[-1][1] + runs[-1][3] * dt_ns - tick * dt_ns:
+                        fail(f"driver run {msg.driver_epoch} (offset {offset} ns) does not begin after the run before it")
+                    run = [msg.driver_epoch, offset, tick, tick, 0]
+                    runs.append(run)
+                elif offset != run[1]:
+                    log_time_bad += 1
+                run[2], run[3], run[4] = min(run[2], tick), max(run[3], tick), run[4] + 1
+                if (offset, tick) in states:
                     fail(f"State tick {tick} appears twice")
-                states[tick] = (msg.x[0], msg.x[1], msg.x[2])
+                states[(offset, tick)] = (msg.x[0], msg.x[1], msg.x[2])
             elif topic == f"/{ns}/events":
                 events.append({"tick": msg.tick, "t": msg.t, "controller": text(msg.controller), "key": text(msg.key),
                                "old": msg.old, "new": msg.new, "ramp_ticks": msg.ramp_ticks, "origin": text(msg.origin)})
             elif topic == f"/{ns}/reference":
-                old = refs.get(tick)
+                old = refs.get((offset, tick))
                 if old is None or msg.plan_epoch >= old[0]:
-                    refs[tick] = (msg.plan_epoch, msg.segment, (msg.x_d[0], msg.x_d[1], msg.x_d[2]))
+                    refs[(offset, tick)] = (msg.plan_epoch, msg.segment, (msg.x_d[0], msg.x_d[1], msg.x_d[2]))
             if topic not in first_fields:
                 # Fields by name, nested ones too: what Foxglove shows.
                 if topic.endswith("/state"):
@@ -83,30 +103,44 @@ def main() -> int:
                     first_fields[topic] = {"tick": msg.tick, "n_controllers": msg.n_controllers, "controllers0_name": bytes(msg.controllers[0].name).rstrip(b"\0").decode()}
                 elif topic.endswith("/logger_status"):
                     first_fields[topic] = {"tick": msg.tick, "lost_total": msg.lost_total}
+        out["metadata"] = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     out["messages"] = counts
     out["events"] = events
     out["fields"] = first_fields
+    out["runs"] = [{"driver_epoch": r[0], "offset_ns": r[1], "first_tick": r[2], "last_tick": r[3], "states": r[4],
+                    "references": sum(1 for (o, _) in refs if o == r[1]),
+                    "ticks_without_reference": sum(1 for k in range(r[2], r[3] + 1) if (r[1], k) not in refs)}
+                   for r in runs]
+    if runs and runs[0][1] != 0:
+        fail(f"the first driver run's log times are shifted by {runs[0][1]} ns")
+    run_offsets = {r[1] for r in runs}
+    strays = {o: sorted(t) for o, t in offsets.items() if o not in run_offsets}
+    log_time_bad += sum(1 for _ in strays)
     out["log_time_mismatches"] = log_time_bad
     if log_time_bad:
-        fail(f"{log_time_bad} messages whose log or publish time is not tick x {dt_ns} ns")
+        fail(f"{log_time_bad} messages (or offsets) whose log or publish time is not tick x {dt_ns} ns plus a driver run's offset: {strays}")
     for suffix in ["state", "reference", "command", "truth", "driver_status"]:
         if f"/{ns}/{suffix}" not in counts:
             fail(f"no message on /{ns}/{suffix}")
 
-    # 3. One State per tick, consecutive.
-    ticks = sorted(states)
+    # 3. One State per tick, consecutive, in each run.
     out["state_messages"] = counts.get(f"/{ns}/state", 0)
-    out["first_tick"] = ticks[0] if ticks else None
-    out["last_tick"] = ticks[-1] if ticks else None
-    consecutive = bool(ticks) and ticks[-1] - ticks[0] + 1 == len(ticks) == out["state_messages"]
+    out["first_tick"] = runs[0][2] if runs else None
+    out["last_tick"] = runs[-1][3] if runs else None
+    consecutive = bool(runs) and all(r[3] - r[2] + 1 == r[4] for r in runs)
+    consecutive = consecutive and sum(r[4] for r in runs) == out["state_messages"]
     out["consecutive"] = consecutive
     if not consecutive:
         fail("State ticks are not one per tick and consecutive")
 
-    # 4. RMSE over the moves, from the decoded messages.
+    # 4. RMSE over the moves, from the decoded messages (each run's last State closes the
+    # tick before it).
     sum_sq = [0.0, 0.0, 0.0]
     n = 0
-    for k in ticks[:-1]:
+    closed = [(r[1], k) for r in runs for k in range(r[2], r[3])]
+    for k in closed:
+        if k not in states:
+            continue
         r = refs.get(k)
         if r is None or not 1 <= r[1] <= 4:
             continue

@@ -220,3 +220,93 @@ fn the_logger_and_the_monitor_attach_and_detach_repeatedly_while_the_stack_runs(
     }
     assert!(drv.is_running());
 }
+
+/// A driver that dies and is started again under a logger that keeps recording (what systemd
+/// does after a crash): the log holds both runs, the second one after the first in log time
+/// (Foxglove would otherwise draw them over each other), each run's States consecutive and its
+/// References in it, as the Python MCAP reader sees them; the logger's metadata lists the runs.
+#[test]
+fn a_driver_restarted_under_the_logger_continues_the_log_after_its_last_run() {
+    const DT_NS: u64 = 100_000;
+    let ns = unique_namespace("rerun");
+    let dir = TempDir::new("rerun");
+    let file = dir.join("rerun.mcap");
+    let f = file.display().to_string();
+    let ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
+    let tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
+    let logger = Daemon::start("r4-logger", &ns, &["--out", &f]);
+    std::thread::sleep(Duration::from_millis(500));
+    let args = ["--mode", "realtime", "--no-rt", "--activate", "adaptive"];
+    let drv = Daemon::start("r4-driver", &ns, &args);
+    eventually(Duration::from_secs(20), || tick(&ns).filter(|&t| t > 5000))
+        .expect("the first driver runs");
+    drv.kill9();
+    std::thread::sleep(Duration::from_millis(300));
+    let drv = Daemon::start("r4-driver", &ns, &args);
+    let second = eventually(Duration::from_secs(20), || {
+        status(&ns)
+            .filter(|s| s["driver"]["tick"].as_u64() > Some(5000))
+            .filter(|s| s["driver"]["active_controller"] == "adaptive")
+    });
+    assert!(second.is_some(), "the second driver never ran adaptive");
+    assert!(
+        drv.stop() && logger.stop(),
+        "driver and logger stop cleanly"
+    );
+    assert!(tg.stop() && ctl.stop());
+
+    let (v, ok) = check_mcap(&file, &ns);
+    println!("check_mcap.py: {}", v["runs"]);
+    assert!(ok, "the Python readers found problems: {}", v["failures"]);
+    let runs = v["runs"].as_array().expect("runs");
+    assert_eq!(runs.len(), 2, "{v}");
+    let n = |r: &serde_json::Value, k: &str| r[k].as_u64().unwrap_or_else(|| panic!("{k}: {r}"));
+    let (first, second) = (&runs[0], &runs[1]);
+    assert_eq!(n(first, "offset_ns"), 0, "the first run keeps tick × Δt");
+    assert!(
+        n(first, "last_tick") > 5000 && n(second, "last_tick") > 5000,
+        "{v}"
+    );
+    // after the first run's last State, and no sooner than the second driver really started
+    assert!(
+        n(second, "offset_ns") + n(second, "first_tick") * DT_NS > n(first, "last_tick") * DT_NS,
+        "{v}"
+    );
+    assert!(
+        n(second, "offset_ns") >= n(second, "driver_epoch") - n(first, "driver_epoch"),
+        "{v}"
+    );
+    // The restarted generator's References (published ahead, often before the logger sees the
+    // new driver's first States) are in the second run: only ticks before the generator's first
+    // reference of a run lack one.
+    for r in runs {
+        assert!(n(r, "ticks_without_reference") < 100, "{r}");
+    }
+    let meta = &v["metadata"]["r4_logger"];
+    assert_eq!(meta["driver_runs"], "2", "{meta}");
+    let run1 = meta["driver_run.1"].as_str().expect("driver_run.1");
+    assert!(
+        run1.contains(&format!("log_time_offset_ns={}", n(second, "offset_ns"))),
+        "{run1}"
+    );
+    let rep = report_json(&[&file]);
+    assert!(rep["ticks"].as_u64() > Some(10_000), "{rep}");
+    // A replay's copy keeps each run's log times, and its replayed commands take their run's.
+    let copy = dir.join("replayed.mcap");
+    let out = r4(&[
+        "replay",
+        &f,
+        "--controller",
+        "feedforward",
+        "--out",
+        &copy.display().to_string(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (c, ok) = check_mcap(&copy, &ns);
+    assert!(ok, "the replay's copy: {}", c["failures"]);
+    assert_eq!(c["runs"], v["runs"], "{c}");
+    assert!(
+        c["messages"][format!("/{ns}/replay/command")].as_u64() > Some(10_000),
+        "{c}"
+    );
+}

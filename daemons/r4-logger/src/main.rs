@@ -32,6 +32,7 @@ use r4_bus::{Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, State
 use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_log::format::{self, Decoded, Sample};
 use r4_log::gaps::GapTracker;
+use r4_log::runs::RunClock;
 use r4_log::writer::{Compression, FileNamer, LogWriter, N_TOPICS, TopicId, WriterOptions};
 use tracing::{info, warn};
 
@@ -107,6 +108,10 @@ const DRAIN_PERIOD: Duration = Duration::from_millis(2);
 const STATUS_PERIOD: Duration = Duration::from_millis(100);
 /// Without a new State for this long (driver stopped or gone), everything held is written.
 const IDLE_RELEASE: Duration = Duration::from_millis(500);
+/// A Reference this many ticks behind the newest one of the current driver run is for a
+/// restarted driver's run not yet begun in the log (see `Logger::for_next_run`): three
+/// generator windows (1000 ticks by default).
+const REFERENCE_JUMP_TICKS: u64 = 3000;
 /// Batches the writer may lag behind (one per drain: about 16 s at 2 ms); beyond that the
 /// drain thread waits for the writer and the subscribers' queues absorb the rest, then
 /// overflow — counted as lost, never blocking a publisher.
@@ -126,6 +131,7 @@ fn main() -> std::process::ExitCode {
 #[derive(Default)]
 struct Batch {
     buf: Vec<u8>,
+    /// (topic, log time in ns, start in `buf`, length)
     msgs: Vec<(TopicId, u64, usize, usize)>,
     /// The latest loss counters, for the closing metadata of the file.
     meta: Option<BTreeMap<String, String>>,
@@ -278,6 +284,10 @@ struct Logger {
     reorder: Reorder,
     latest_state: Option<State>,
     started_tick: Option<u64>,
+    /// The driver runs seen and their log-time offsets.
+    clock: RunClock,
+    /// The newest Reference tick held in the current driver run, and in the next one.
+    newest_reference: [u64; 2],
     last_state_at: Instant,
     losses: Losses,
     epoch: u64,
@@ -288,44 +298,43 @@ struct Logger {
 
 impl Logger {
     fn hold<T: Sample>(&mut self, topic: TopicId, s: &T) {
+        self.hold_in(false, topic, s);
+    }
+
+    /// [`hold`](Self::hold), in the driver run not yet begun with `next_run`.
+    fn hold_in<T: Sample>(&mut self, next_run: bool, topic: TopicId, s: &T) {
         let mut data = Vec::with_capacity(4 + std::mem::size_of::<T>());
         format::encode(s, &mut data);
-        if self.reorder.hold(topic, s.tick(), data) && topic != TopicId::LoggerStatus {
+        if self.reorder.hold_in(next_run, topic, s.tick(), data) && topic != TopicId::LoggerStatus {
             self.losses.late += 1;
         }
+    }
+
+    /// Is Reference `r` (which carries no driver run) for a driver run that has not begun?
+    /// One generator's References come in the order it published them, ahead of the driver
+    /// by at most its window, and a re-plan only overwrites ticks after the robot's; but a
+    /// generator following a restarted driver starts again at that driver's first ticks, often
+    /// before the logger sees its first States. So a Reference far behind the newest of the
+    /// current run ([`REFERENCE_JUMP_TICKS`]) is the next run's. (Runs shorter than that jump
+    /// cannot be told apart: their References stay in the run before.)
+    fn for_next_run(&mut self, r: &Reference) -> bool {
+        let next = r.tick.saturating_add(REFERENCE_JUMP_TICKS) < self.newest_reference[0];
+        let newest = &mut self.newest_reference[usize::from(next)];
+        *newest = (*newest).max(r.tick);
+        next
     }
 
     /// Takes everything queued: the driver's tick log first (a tick's State, Truth and the
     /// Commands that reached the driver come together), then the References (published ahead
     /// of their ticks), so every sample of a tick before the newest State is here.
     fn drain(&mut self) -> anyhow::Result<()> {
-        let (mut states, mut cmds, mut truths) = (Vec::new(), Vec::new(), Vec::new());
-        let n = self.subs.log.drain(|b| {
-            for r in b.records() {
-                states.push(r.state);
-                truths.extend(r.truth().copied());
-            }
-            cmds.extend_from_slice(b.commands());
-        })?;
+        // Message by message: one comes from one driver, so its Commands and Truths are held
+        // in the run of its States, even when the next message is a restarted driver's.
+        let mut log = Vec::new();
+        let n = self.subs.log.drain(|b| log.push(*b))?;
         let full = self.subs.log.may_have_overflowed(n);
-        for s in &states {
-            if let Some(prev) = self.latest_state
-                && prev.driver_epoch != s.driver_epoch
-            {
-                // A new driver run starts afresh: its samples sort after the old run's.
-                info!(tick = s.tick, "a new driver run");
-                self.reorder.new_run();
-                self.losses.state = GapTracker::per_tick();
-                self.losses.truth = GapTracker::per_tick();
-                self.losses.status = GapTracker::periodic();
-            } else if let (Some(prev), Some(r)) = (self.latest_state, &self.remote) {
-                self.gaps.see(r.keys.cell(), prev.tick, s.tick);
-            }
-            self.losses.state.see(s.tick, full);
-            self.started_tick.get_or_insert(s.tick);
-            self.latest_state = Some(*s);
-            self.last_state_at = Instant::now();
-            self.hold(TopicId::State, s);
+        for b in &log {
+            self.tick_log(b, full);
         }
         let mut refs = Vec::new();
         let n = self.subs.reference.drain(|r| refs.push(*r))?;
@@ -336,26 +345,12 @@ impl Logger {
                 .entry(r.plan_epoch)
                 .or_insert_with(GapTracker::per_tick)
                 .see(r.tick, refs_full);
-            self.hold(TopicId::Reference, r);
+            let next_run = self.for_next_run(r);
+            self.hold_in(next_run, TopicId::Reference, r);
         }
         if self.losses.reference.len() > 16 {
             self.losses
                 .fold_old_plans(refs.last().map(|r| r.plan_epoch));
-        }
-        // A remote cell's lost tick-log message shows as a State gap; a controller's own gap
-        // (a tick it did not answer) is skipped by its publisher, as it is locally.
-        let cmds_full = full && self.remote.is_none();
-        for c in &cmds {
-            self.losses
-                .command
-                .entry(c.controller)
-                .or_insert_with(GapTracker::per_tick)
-                .see(c.tick, cmds_full);
-            self.hold(TopicId::Command, c);
-        }
-        for t in &truths {
-            self.losses.truth.see(t.tick, full);
-            self.hold(TopicId::Truth, t);
         }
         let mut statuses = Vec::new();
         let n = self.subs.status.drain(|s| statuses.push(*s))?;
@@ -381,15 +376,61 @@ impl Logger {
         Ok(())
     }
 
+    /// One message of the driver's tick log: its States, then its Commands and Truths.
+    fn tick_log(&mut self, b: &TickLog, full: bool) {
+        for r in b.records() {
+            let s = &r.state;
+            if self.clock.see(s.driver_epoch, s.tick) {
+                // A new driver run starts afresh: its samples sort after the old run's, and
+                // its log times follow them (`r4_log::runs`).
+                let run = self.clock.runs()[self.clock.current()];
+                info!(
+                    tick = s.tick,
+                    log_time_offset_ns = run.offset_ns,
+                    "a new driver run"
+                );
+                self.reorder.new_run();
+                self.newest_reference = [self.newest_reference[1], 0];
+                self.losses.state = GapTracker::per_tick();
+                self.losses.truth = GapTracker::per_tick();
+                self.losses.status = GapTracker::periodic();
+            } else if let (Some(prev), Some(rc)) = (self.latest_state, &self.remote) {
+                self.gaps.see(rc.keys.cell(), prev.tick, s.tick);
+            }
+            self.losses.state.see(s.tick, full);
+            self.started_tick.get_or_insert(s.tick);
+            self.latest_state = Some(*s);
+            self.last_state_at = Instant::now();
+            self.hold(TopicId::State, s);
+        }
+        // A remote cell's lost tick-log message shows as a State gap; a controller's own gap
+        // (a tick it did not answer) is skipped by its publisher, as it is locally.
+        let cmds_full = full && self.remote.is_none();
+        for c in b.commands() {
+            self.losses
+                .command
+                .entry(c.controller)
+                .or_insert_with(GapTracker::per_tick)
+                .see(c.tick, cmds_full);
+            self.hold(TopicId::Command, c);
+        }
+        for t in b.records().iter().filter_map(|r| r.truth()) {
+            self.losses.truth.see(t.tick, full);
+            self.hold(TopicId::Truth, t);
+        }
+    }
+
     /// Moves every sample of a complete tick (with `all`: every sample) into `batch`, in
     /// (run, tick, topic, arrival) order. Without a new State for a while (the driver stopped
     /// or died) everything is complete.
     fn release(&mut self, batch: &mut Batch, all: bool) {
         let all = all || self.last_state_at.elapsed() > IDLE_RELEASE;
-        self.reorder.release(all, |topic, tick, data| {
+        let clock = &self.clock;
+        self.reorder.release(all, |topic, run, tick, data| {
             let start = batch.buf.len();
             batch.buf.extend_from_slice(data);
-            batch.msgs.push((topic, tick, start, data.len()));
+            let time_ns = clock.time_ns(run as usize, tick);
+            batch.msgs.push((topic, time_ns, start, data.len()));
         });
     }
 
@@ -594,6 +635,8 @@ fn run(a: Args) -> anyhow::Result<()> {
     let mut lg = Logger {
         subs,
         reorder: Reorder::default(),
+        clock: RunClock::new(dt_ns),
+        newest_reference: [0; 2],
         latest_state: None,
         started_tick: None,
         last_state_at: Instant::now(),
@@ -739,6 +782,17 @@ fn report_status(
     let mut m = lg
         .losses
         .meta(lg.started_tick, lg.latest_state.map(|s| s.tick), lg.epoch);
+    let runs = lg.clock.runs();
+    m.insert("driver_runs".into(), runs.len().to_string());
+    for (i, r) in runs.iter().enumerate().skip(1) {
+        m.insert(
+            format!("driver_run.{i}"),
+            format!(
+                "driver_epoch={} first_tick={} last_tick={} log_time_offset_ns={}",
+                r.driver_epoch, r.first_tick, r.last_tick, r.offset_ns
+            ),
+        );
+    }
     if let Some(r) = &lg.remote {
         m.insert("remote_cell".into(), r.keys.cell().to_string());
         m.insert("link_drops".into(), r.link.drops.to_string());
@@ -773,8 +827,8 @@ fn write_loop(
             if let Some(m) = batch.meta {
                 w.closing_meta = m;
             }
-            for &(topic, tick, start, len) in &batch.msgs {
-                w.write(topic, tick, &batch.buf[start..start + len])?;
+            for &(topic, time_ns, start, len) in &batch.msgs {
+                w.write_at(topic, time_ns, &batch.buf[start..start + len])?;
             }
             w.maybe_flush()?;
             publish(w);

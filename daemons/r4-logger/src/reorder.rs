@@ -52,13 +52,20 @@ impl Reorder {
 
     /// Holds `data`, a sample of `tick` on `topic`. Returns whether it came late: its tick
     /// was already complete (and perhaps written), so it goes out after later ticks.
+    #[cfg(test)]
     pub fn hold(&mut self, topic: TopicId, tick: u64, data: Vec<u8>) -> bool {
+        self.hold_in(false, topic, tick, data)
+    }
+
+    /// [`hold`](Self::hold) in the current run, or (`next_run`) in the driver run that has
+    /// not begun yet: a sample published for a restarted driver before its first State came.
+    pub fn hold_in(&mut self, next_run: bool, topic: TopicId, tick: u64, data: Vec<u8>) -> bool {
         self.arrival += 1;
         self.held.push(Reverse(Held {
-            key: (self.run, tick, topic, self.arrival),
+            key: (self.run + u64::from(next_run), tick, topic, self.arrival),
             data,
         }));
-        tick < self.complete_below
+        !next_run && tick < self.complete_below
     }
 
     /// A State of `tick` arrived: every tick before it is complete.
@@ -66,9 +73,9 @@ impl Reorder {
         self.complete_below = self.complete_below.max(tick);
     }
 
-    /// Hands every sample of a complete tick (with `all`: every sample) to `out`, in
-    /// (run, tick, topic, arrival) order.
-    pub fn release(&mut self, all: bool, mut out: impl FnMut(TopicId, u64, &[u8])) {
+    /// Hands every sample of a complete tick (with `all`: every sample) to `out` as (topic,
+    /// run, tick, data), in (run, tick, topic, arrival) order; runs count from 0.
+    pub fn release(&mut self, all: bool, mut out: impl FnMut(TopicId, u64, u64, &[u8])) {
         let bound = (self.run, self.complete_below);
         while let Some(Reverse(h)) = self.held.peek() {
             if !all && (h.key.0, h.key.1) >= bound {
@@ -77,7 +84,7 @@ impl Reorder {
             let Some(Reverse(h)) = self.held.pop() else {
                 break;
             };
-            out(h.key.2, h.key.1, &h.data);
+            out(h.key.2, h.key.0, h.key.1, &h.data);
         }
     }
 
@@ -93,7 +100,7 @@ mod tests {
 
     fn drain(r: &mut Reorder, all: bool) -> Vec<(TopicId, u64, u8)> {
         let mut v = Vec::new();
-        r.release(all, |t, k, d| v.push((t, k, d[0])));
+        r.release(all, |t, _, k, d| v.push((t, k, d[0])));
         v
     }
 
@@ -144,6 +151,33 @@ mod tests {
         let out: Vec<u8> = drain(&mut r, false).iter().map(|o| o.2).collect();
         // the old run's ticks first (even 200, whose run is over), then the new run's
         assert_eq!(out, vec![2, 1, 3, 4]);
+    }
+
+    #[test]
+    fn a_sample_of_the_next_run_waits_for_that_run_and_goes_out_in_it() {
+        let mut r = Reorder::default();
+        r.hold(TopicId::State, 500, vec![1]);
+        r.complete_below(501);
+        // the restarted driver's tick 3, before its first State
+        assert!(!r.hold_in(true, TopicId::Reference, 3, vec![2]));
+        r.hold(TopicId::State, 501, vec![3]);
+        r.complete_below(502);
+        let out: Vec<(u64, u64, u8)> = {
+            let mut v = Vec::new();
+            r.release(false, |_, run, k, d| v.push((run, k, d[0])));
+            v
+        };
+        assert_eq!(
+            out,
+            vec![(0, 500, 1), (0, 501, 3)],
+            "the next run's sample waits"
+        );
+        r.new_run();
+        r.hold(TopicId::State, 0, vec![4]);
+        r.complete_below(10);
+        let mut v = Vec::new();
+        r.release(false, |_, run, k, d| v.push((run, k, d[0])));
+        assert_eq!(v, vec![(1, 0, 4), (1, 3, 2)]);
     }
 
     #[test]

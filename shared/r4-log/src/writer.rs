@@ -408,16 +408,28 @@ impl LogWriter {
         self.bytes_closed + self.open.as_ref().map_or(0, |o| o.w_end())
     }
 
-    /// Writes one encoded message (see [`format::encode`]) of `tick`. A State message may
-    /// first start the next file, so a file begins at a tick's first message.
+    /// Writes one encoded message (see [`format::encode`]) of `tick`, at log time tick × Δt.
+    /// A State message may first start the next file, so a file begins at a tick's first
+    /// message.
     pub fn write(&mut self, topic: TopicId, tick: u64, data: &[u8]) -> Result<(), WriteError> {
+        self.write_at(topic, tick.saturating_mul(self.o.dt_ns), data)
+    }
+
+    /// [`write`](Self::write) at log time `time_ns` (a later driver run's tick, shifted: see
+    /// [`crate::runs`]).
+    pub fn write_at(
+        &mut self,
+        topic: TopicId,
+        time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), WriteError> {
         if topic == TopicId::State && self.rotation_due() {
             self.rotate()?;
         }
         let Some(open) = self.open.as_ref() else {
             return Err(WriteError::Closed);
         };
-        self.write_on(open.channels[topic as usize], tick, data)?;
+        self.write_on(open.channels[topic as usize], time_ns, data)?;
         self.written[topic as usize] += 1;
         Ok(())
     }
@@ -425,19 +437,28 @@ impl LogWriter {
     /// Writes one encoded message of `tick` on the `index`th of the extra topics the writer
     /// was created with.
     pub fn write_extra(&mut self, index: usize, tick: u64, data: &[u8]) -> Result<(), WriteError> {
+        self.write_extra_at(index, tick.saturating_mul(self.o.dt_ns), data)
+    }
+
+    /// [`write_extra`](Self::write_extra) at log time `time_ns`.
+    pub fn write_extra_at(
+        &mut self,
+        index: usize,
+        time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), WriteError> {
         let channel = self
             .open
             .as_ref()
             .and_then(|o| o.extra_channels.get(index).copied())
             .ok_or(WriteError::Closed)?;
-        self.write_on(channel, tick, data)
+        self.write_on(channel, time_ns, data)
     }
 
-    fn write_on(&mut self, channel_id: u16, tick: u64, data: &[u8]) -> Result<(), WriteError> {
+    fn write_on(&mut self, channel_id: u16, t: u64, data: &[u8]) -> Result<(), WriteError> {
         let Some(open) = self.open.as_mut() else {
             return Err(WriteError::Closed);
         };
-        let t = tick.saturating_mul(self.o.dt_ns);
         let header = MessageHeader {
             channel_id,
             sequence: self.sequence,

@@ -30,6 +30,7 @@ use r4_bus::{
     Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, Request, Subscriber, TickLog,
 };
 use r4_log::format::{self, Sample};
+use r4_log::runs::RunClock;
 
 use crate::param::Params;
 
@@ -319,11 +320,17 @@ fn channel<T: Sample>(namespace: &str) -> anyhow::Result<Arc<RawChannel>> {
         .with_context(|| format!("cannot make the channel of {}", def.name))
 }
 
-/// Sends `s` on `ch` with its tick's time as the log time (as the MCAP log does).
-fn send<T: Sample>(ch: &RawChannel, s: &T, t: f64, buf: &mut Vec<u8>) {
+/// The current driver run's log-time offset (`r4_log::runs`), ns.
+fn run_shift(clock: &Option<RunClock>) -> u64 {
+    clock.as_ref().map_or(0, |c| c.time_ns(c.current(), 0))
+}
+
+/// Sends `s` on `ch` with its tick's time `t` as the log time, shifted by `shift_ns` in a
+/// restarted driver's run (as the MCAP log does).
+fn send<T: Sample>(ch: &RawChannel, s: &T, t: f64, shift_ns: u64, buf: &mut Vec<u8>) {
     buf.clear();
     format::encode(s, buf);
-    let log_time = Some((t * 1e9).round().max(0.0) as u64);
+    let log_time = Some((t * 1e9).round().max(0.0) as u64 + shift_ns);
     ch.log_with_meta(buf, PartialMetadata { log_time });
 }
 
@@ -357,6 +364,8 @@ fn forward(a: &FoxgloveArgs, server: &foxglove::WebSocketServerHandle) -> anyhow
     };
     // every k-th tick of the driver's rate 1/Δt, Δt = t_k / k as its States say
     let mut every = 0;
+    // a restarted driver's run follows the last one in time, as in the MCAP log
+    let mut clock: Option<RunClock> = None;
     let mut buf = Vec::with_capacity(64 * 1024);
     while !r4_rt::signals::stop_requested() {
         subs.log.drain(|b| {
@@ -365,30 +374,38 @@ fn forward(a: &FoxgloveArgs, server: &foxglove::WebSocketServerHandle) -> anyhow
             {
                 let hz = s.tick as f64 / s.t;
                 every = (hz / a.rate_hz).round().max(1.0) as u64;
+                clock = Some(RunClock::new((1e9 / hz).round() as u64));
             }
+            if let Some(c) = &mut clock {
+                for r in b.records() {
+                    c.see(r.state.driver_epoch, r.state.tick);
+                }
+            }
+            let shift = run_shift(&clock);
             for r in b
                 .records()
                 .iter()
                 .filter(|r| r.state.tick % every.max(1) == 0)
             {
-                send(&ch.state, &r.state, r.state.t, &mut buf);
+                send(&ch.state, &r.state, r.state.t, shift, &mut buf);
             }
             for c in b.commands().iter().filter(|c| c.tick % every.max(1) == 0) {
-                send(&ch.command, c, c.t, &mut buf);
+                send(&ch.command, c, c.t, shift, &mut buf);
             }
         })?;
+        let shift = run_shift(&clock);
         subs.reference.drain(|r| {
             if every > 0 && r.tick % every == 0 {
-                send(&ch.reference, r, r.t, &mut buf);
+                send(&ch.reference, r, r.t, shift, &mut buf);
             }
         })?;
         subs.status
-            .drain(|s| send(&ch.driver_status, s, s.t, &mut buf))?;
+            .drain(|s| send(&ch.driver_status, s, s.t, shift, &mut buf))?;
         subs.logger
-            .drain(|s| send(&ch.logger_status, s, s.t, &mut buf))?;
+            .drain(|s| send(&ch.logger_status, s, s.t, shift, &mut buf))?;
         let mut changed = Vec::new();
         subs.events.drain(|ev| {
-            send(&ch.events, ev, ev.t, &mut buf);
+            send(&ch.events, ev, ev.t, shift, &mut buf);
             changed.push(Parameter::float64(
                 format!("{}.{}", ev.controller, ev.key),
                 ev.new,

@@ -280,6 +280,11 @@ struct Out {
     buf: Vec<u8>,
     /// The first write that failed; nothing more is written after it.
     failed: Option<r4_log::writer::WriteError>,
+    dt_ns: u64,
+    /// (tick, log time) of the last two States copied, newest last: a replayed command of
+    /// tick k (replayed once State(k+1) is read) takes State(k)'s log time, which is tick × Δt
+    /// shifted by its driver run's offset (`r4_log::runs`).
+    states: [(u64, u64); 2],
 }
 
 /// The replayed commands' topic, after the namespace: `/NS/replay/command`.
@@ -340,34 +345,50 @@ impl Out {
             w,
             buf: Vec::new(),
             failed: None,
+            dt_ns,
+            states: [(u64::MAX, 0); 2],
         })
     }
 
-    fn copy(&mut self, m: &Decoded) {
+    /// Copies message `m`, logged at `time_ns`, with its log time.
+    fn copy(&mut self, time_ns: u64, m: &Decoded) {
         match m {
-            Decoded::State(s) => self.write(TopicId::State, s),
-            Decoded::Reference(r) => self.write(TopicId::Reference, r),
-            Decoded::Command(c) => self.write(TopicId::Command, c),
-            Decoded::Truth(t) => self.write(TopicId::Truth, t),
-            Decoded::DriverStatus(s) => self.write(TopicId::DriverStatus, s),
-            Decoded::LoggerStatus(s) => self.write(TopicId::LoggerStatus, s),
-            Decoded::ParamEvent(e) => self.write(TopicId::Event, e),
+            Decoded::State(s) => {
+                self.states = [self.states[1], (s.tick, time_ns)];
+                self.write(TopicId::State, time_ns, s)
+            }
+            Decoded::Reference(r) => self.write(TopicId::Reference, time_ns, r),
+            Decoded::Command(c) => self.write(TopicId::Command, time_ns, c),
+            Decoded::Truth(t) => self.write(TopicId::Truth, time_ns, t),
+            Decoded::DriverStatus(s) => self.write(TopicId::DriverStatus, time_ns, s),
+            Decoded::LoggerStatus(s) => self.write(TopicId::LoggerStatus, time_ns, s),
+            Decoded::ParamEvent(e) => self.write(TopicId::Event, time_ns, e),
         }
     }
 
-    fn write<T: Sample>(&mut self, topic: TopicId, sample: &T) {
+    fn write<T: Sample>(&mut self, topic: TopicId, time_ns: u64, sample: &T) {
         if self.failed.is_none() {
             self.buf.clear();
             format::encode(sample, &mut self.buf);
-            self.failed = self.w.write(topic, sample.tick(), &self.buf).err();
+            self.failed = self.w.write_at(topic, time_ns, &self.buf).err();
         }
     }
 
+    /// A replayed command, at its State's log time.
     fn replayed(&mut self, cmd: &Command) {
         if self.failed.is_none() {
             self.buf.clear();
             format::encode(cmd, &mut self.buf);
-            self.failed = self.w.write_extra(0, cmd.tick, &self.buf).err();
+            let tick_time = cmd.tick.saturating_mul(self.dt_ns);
+            let t = match self.states.iter().find(|(k, _)| *k == cmd.tick) {
+                Some(&(_, t)) => t,
+                // not among the last two States: in the newest State's run
+                None => {
+                    let (k, t) = self.states[1];
+                    t.saturating_sub(k.saturating_mul(self.dt_ns)) + tick_time
+                }
+            };
+            self.failed = self.w.write_extra_at(0, t, &self.buf).err();
         }
     }
 
@@ -459,9 +480,9 @@ fn run(
 ) -> anyhow::Result<(Figures, TickAssembler)> {
     let mut asm = TickAssembler::new();
     for p in &set.parts {
-        read_log(p, |_, _, m| {
+        read_log(p, |time_ns, _, m| {
             if let Some(o) = out.as_deref_mut() {
-                o.copy(m);
+                o.copy(time_ns, m);
             }
             match m {
                 Decoded::State(s) => asm.state(s, |t| {
