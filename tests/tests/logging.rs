@@ -301,7 +301,11 @@ fn a_driver_restarted_under_the_logger_continues_the_log_after_its_last_run() {
         "--out",
         &copy.display().to_string(),
     ]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let (c, ok) = check_mcap(&copy, &ns);
     assert!(ok, "the replay's copy: {}", c["failures"]);
     assert_eq!(c["runs"], v["runs"], "{c}");

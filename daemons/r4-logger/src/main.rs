@@ -32,7 +32,7 @@ use r4_bus::{Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, State
 use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_log::format::{self, Decoded, Sample};
 use r4_log::gaps::GapTracker;
-use r4_log::runs::RunClock;
+use r4_log::runs::{ReferenceRuns, RunClock};
 use r4_log::writer::{Compression, FileNamer, LogWriter, N_TOPICS, TopicId, WriterOptions};
 use tracing::{info, warn};
 
@@ -108,10 +108,6 @@ const DRAIN_PERIOD: Duration = Duration::from_millis(2);
 const STATUS_PERIOD: Duration = Duration::from_millis(100);
 /// Without a new State for this long (driver stopped or gone), everything held is written.
 const IDLE_RELEASE: Duration = Duration::from_millis(500);
-/// A Reference this many ticks behind the newest one of the current driver run is for a
-/// restarted driver's run not yet begun in the log (see `Logger::for_next_run`): three
-/// generator windows (1000 ticks by default).
-const REFERENCE_JUMP_TICKS: u64 = 3000;
 /// Batches the writer may lag behind (one per drain: about 16 s at 2 ms); beyond that the
 /// drain thread waits for the writer and the subscribers' queues absorb the rest, then
 /// overflow — counted as lost, never blocking a publisher.
@@ -286,8 +282,8 @@ struct Logger {
     started_tick: Option<u64>,
     /// The driver runs seen and their log-time offsets.
     clock: RunClock,
-    /// The newest Reference tick held in the current driver run, and in the next one.
-    newest_reference: [u64; 2],
+    /// Which driver run each Reference is held in.
+    reference_runs: ReferenceRuns,
     last_state_at: Instant,
     losses: Losses,
     epoch: u64,
@@ -308,20 +304,6 @@ impl Logger {
         if self.reorder.hold_in(next_run, topic, s.tick(), data) && topic != TopicId::LoggerStatus {
             self.losses.late += 1;
         }
-    }
-
-    /// Is Reference `r` (which carries no driver run) for a driver run that has not begun?
-    /// One generator's References come in the order it published them, ahead of the driver
-    /// by at most its window, and a re-plan only overwrites ticks after the robot's; but a
-    /// generator following a restarted driver starts again at that driver's first ticks, often
-    /// before the logger sees its first States. So a Reference far behind the newest of the
-    /// current run ([`REFERENCE_JUMP_TICKS`]) is the next run's. (Runs shorter than that jump
-    /// cannot be told apart: their References stay in the run before.)
-    fn for_next_run(&mut self, r: &Reference) -> bool {
-        let next = r.tick.saturating_add(REFERENCE_JUMP_TICKS) < self.newest_reference[0];
-        let newest = &mut self.newest_reference[usize::from(next)];
-        *newest = (*newest).max(r.tick);
-        next
     }
 
     /// Takes everything queued: the driver's tick log first (a tick's State, Truth and the
@@ -345,7 +327,8 @@ impl Logger {
                 .entry(r.plan_epoch)
                 .or_insert_with(GapTracker::per_tick)
                 .see(r.tick, refs_full);
-            let next_run = self.for_next_run(r);
+            // a restarted generator's, before its driver's first States: in the run to come
+            let next_run = self.reference_runs.next_run(r.tick);
             self.hold_in(next_run, TopicId::Reference, r);
         }
         if self.losses.reference.len() > 16 {
@@ -390,7 +373,7 @@ impl Logger {
                     "a new driver run"
                 );
                 self.reorder.new_run();
-                self.newest_reference = [self.newest_reference[1], 0];
+                self.reference_runs.new_run();
                 self.losses.state = GapTracker::per_tick();
                 self.losses.truth = GapTracker::per_tick();
                 self.losses.status = GapTracker::periodic();
@@ -636,7 +619,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         subs,
         reorder: Reorder::default(),
         clock: RunClock::new(dt_ns),
-        newest_reference: [0; 2],
+        reference_runs: ReferenceRuns::default(),
         latest_state: None,
         started_tick: None,
         last_state_at: Instant::now(),

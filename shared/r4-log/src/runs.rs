@@ -81,6 +81,39 @@ impl RunClock {
     }
 }
 
+/// A Reference this many ticks behind the newest one of the current driver run is for a
+/// restarted driver's run (see [`ReferenceRuns`]): three generator windows (1000 ticks by
+/// default).
+pub const REFERENCE_JUMP_TICKS: u64 = 3000;
+
+/// Which driver run a Reference belongs to. A Reference carries no driver run. One generator's
+/// References come in the order it published them, ahead of the driver by at most its window,
+/// and a re-plan only overwrites ticks after the robot's; but a generator following a restarted
+/// driver starts again at that driver's first ticks, often before a reader of the tick log sees
+/// its first States. So a Reference far behind the newest of the current run
+/// ([`REFERENCE_JUMP_TICKS`]) is the next run's. (Runs shorter than that jump cannot be told
+/// apart: their References stay in the run before.)
+#[derive(Clone, Copy, Debug, Default)]
+pub struct ReferenceRuns {
+    /// The newest Reference tick of the current run, and of the next one.
+    newest: [u64; 2],
+}
+
+impl ReferenceRuns {
+    /// Is the Reference of `tick` for the driver run that has not begun yet?
+    pub fn next_run(&mut self, tick: u64) -> bool {
+        let next = tick.saturating_add(REFERENCE_JUMP_TICKS) < self.newest[0];
+        let newest = &mut self.newest[usize::from(next)];
+        *newest = (*newest).max(tick);
+        next
+    }
+
+    /// The next run has begun (its first State came).
+    pub fn new_run(&mut self) {
+        self.newest = [self.newest[1], 0];
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -119,5 +152,22 @@ mod tests {
         c.see(1_000 + 5_000_000_000, 50);
         assert!(c.see(10, 0));
         assert_eq!(c.time_ns(2, 0), c.time_ns(1, 50) + DT);
+    }
+
+    #[test]
+    fn a_reference_far_behind_the_newest_is_the_next_runs_until_that_run_begins() {
+        let mut r = ReferenceRuns::default();
+        for k in 0..6000 {
+            assert!(!r.next_run(k));
+        }
+        // a re-plan overwriting ticks just ahead of the robot stays in the run
+        assert!(!r.next_run(5200));
+        // the restarted generator's first References
+        assert!(r.next_run(0));
+        assert!(r.next_run(900));
+        r.new_run();
+        // in the new run now: its ticks go on from where its References were
+        assert!(!r.next_run(901));
+        assert!(!r.next_run(2));
     }
 }

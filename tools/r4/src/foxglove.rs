@@ -30,7 +30,7 @@ use r4_bus::{
     Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, Request, Subscriber, TickLog,
 };
 use r4_log::format::{self, Sample};
-use r4_log::runs::RunClock;
+use r4_log::runs::{ReferenceRuns, RunClock};
 
 use crate::param::Params;
 
@@ -320,6 +320,9 @@ fn channel<T: Sample>(namespace: &str) -> anyhow::Result<Arc<RawChannel>> {
         .with_context(|| format!("cannot make the channel of {}", def.name))
 }
 
+/// References of a restarted driver's run held until its first States come (`forward`).
+const EARLY_REFERENCES: usize = 4096;
+
 /// The current driver run's log-time offset (`r4_log::runs`), ns.
 fn run_shift(clock: &Option<RunClock>) -> u64 {
     clock.as_ref().map_or(0, |c| c.time_ns(c.current(), 0))
@@ -364,8 +367,11 @@ fn forward(a: &FoxgloveArgs, server: &foxglove::WebSocketServerHandle) -> anyhow
     };
     // every k-th tick of the driver's rate 1/Δt, Δt = t_k / k as its States say
     let mut every = 0;
-    // a restarted driver's run follows the last one in time, as in the MCAP log
+    // a restarted driver's run follows the last one in time, as in the MCAP log; a restarted
+    // generator's References wait for their run's first States (at most a window's worth)
     let mut clock: Option<RunClock> = None;
+    let mut reference_runs = ReferenceRuns::default();
+    let mut early: Vec<Reference> = Vec::with_capacity(EARLY_REFERENCES);
     let mut buf = Vec::with_capacity(64 * 1024);
     while !r4_rt::signals::stop_requested() {
         subs.log.drain(|b| {
@@ -376,12 +382,19 @@ fn forward(a: &FoxgloveArgs, server: &foxglove::WebSocketServerHandle) -> anyhow
                 every = (hz / a.rate_hz).round().max(1.0) as u64;
                 clock = Some(RunClock::new((1e9 / hz).round() as u64));
             }
+            let mut new_run = false;
             if let Some(c) = &mut clock {
                 for r in b.records() {
-                    c.see(r.state.driver_epoch, r.state.tick);
+                    new_run |= c.see(r.state.driver_epoch, r.state.tick);
                 }
             }
             let shift = run_shift(&clock);
+            if new_run {
+                reference_runs.new_run();
+                for r in early.drain(..) {
+                    send(&ch.reference, &r, r.t, shift, &mut buf);
+                }
+            }
             for r in b
                 .records()
                 .iter()
@@ -396,7 +409,11 @@ fn forward(a: &FoxgloveArgs, server: &foxglove::WebSocketServerHandle) -> anyhow
         let shift = run_shift(&clock);
         subs.reference.drain(|r| {
             if every > 0 && r.tick % every == 0 {
-                send(&ch.reference, r, r.t, shift, &mut buf);
+                if !reference_runs.next_run(r.tick) {
+                    send(&ch.reference, r, r.t, shift, &mut buf);
+                } else if early.len() < EARLY_REFERENCES {
+                    early.push(*r);
+                }
             }
         })?;
         subs.status
