@@ -71,8 +71,9 @@ fn judge(
     owners.retain(|name, (id, pid)| {
         let entry = listed.iter().find(|l| l.1 == *id);
         // iceoryx2 lists a node dead when its owner lock is not held, which a live process's
-        // node can look like for a moment (as r4_bus's cleanup knows): dead means its process
-        // is gone too.
+        // node can look like for a moment (as r4_bus's cleanup knows; iceoryx2 issue #1880
+        // reports it while another node is being created, which is when CI saw it here): dead
+        // means its process is gone too.
         let died = match entry {
             Some(&(_, _, _, alive)) => !alive && !exists(*pid),
             None => !exists(*pid),
