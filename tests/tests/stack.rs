@@ -310,13 +310,23 @@ fn the_daemons_loops_allocate_nothing_of_their_own() {
 /// A real-time run ends after its plan: the generator starts the plan only once the controller
 /// is active, after the references it had published ahead, and `r4 run` gives the driver that
 /// much more time. At 1 kHz the generator's window alone (1000 ticks) is a second, most of a
-/// one-cycle plan: before, only the first move's start was tracked. A hold (five missed ticks
-/// in a row) restarts the plan, so the run is tried up to three times for one whose every move
-/// ran.
+/// one-cycle plan: before, only the first move's start was tracked. A hold restarts the plan
+/// a window later, which a fixed-length run cannot absorb (CI's loaded machine missed 108 to
+/// 165 ticks a run, five in a row being a hold): this test is about the run's length, so its
+/// driver holds only after 250 missed ticks in a row (a quarter of a second), and the run is
+/// tried up to three times for one whose every move ran.
 #[test]
 fn a_real_time_run_tracks_every_move_of_its_plan() {
     let cfg = config_copy("rtplan");
     at_one_khz(&cfg);
+    let path = cfg.join("robot.toml");
+    let robot = std::fs::read_to_string(&path).unwrap();
+    let patient = robot.replace("missed_ticks_to_hold = 5\n", "missed_ticks_to_hold = 250\n");
+    assert_ne!(
+        patient, robot,
+        "robot.toml's missed_ticks_to_hold line changed"
+    );
+    std::fs::write(&path, patient).unwrap();
     let c = cfg.path.display().to_string();
     let all = serde_json::json!([[0, 1], [0, 2], [0, 3], [0, 4]]);
     let mut runs = Vec::new();
