@@ -28,7 +28,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, anyhow, bail};
 use clap::{Parser, ValueEnum};
 use r4_bus::services::{DEEP_BUFFER, Topic};
-use r4_bus::{Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, State, TickLog};
+use r4_bus::{
+    Bus, Command, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, State, TickLog,
+    TickRecord,
+};
 use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_log::format::{self, Decoded, Sample};
 use r4_log::gaps::GapTracker;
@@ -311,12 +314,19 @@ impl Logger {
     /// of their ticks), so every sample of a tick before the newest State is here.
     fn drain(&mut self) -> anyhow::Result<()> {
         // Message by message: one comes from one driver, so its Commands and Truths are held
-        // in the run of its States, even when the next message is a restarted driver's.
-        let mut log = Vec::new();
-        let n = self.subs.log.drain(|b| log.push(*b))?;
+        // in the run of its States, even when the next message is a restarted driver's. (Only
+        // the valid entries are copied, with where each message ends.)
+        let (mut records, mut cmds, mut ends) = (Vec::new(), Vec::new(), Vec::new());
+        let n = self.subs.log.drain(|b| {
+            records.extend_from_slice(b.records());
+            cmds.extend_from_slice(b.commands());
+            ends.push((records.len(), cmds.len()));
+        })?;
         let full = self.subs.log.may_have_overflowed(n);
-        for b in &log {
-            self.tick_log(b, full);
+        let (mut r0, mut c0) = (0, 0);
+        for &(r1, c1) in &ends {
+            self.tick_log(&records[r0..r1], &cmds[c0..c1], full);
+            (r0, c0) = (r1, c1);
         }
         let mut refs = Vec::new();
         let n = self.subs.reference.drain(|r| refs.push(*r))?;
@@ -360,8 +370,8 @@ impl Logger {
     }
 
     /// One message of the driver's tick log: its States, then its Commands and Truths.
-    fn tick_log(&mut self, b: &TickLog, full: bool) {
-        for r in b.records() {
+    fn tick_log(&mut self, records: &[TickRecord], commands: &[Command], full: bool) {
+        for r in records {
             let s = &r.state;
             if self.clock.see(s.driver_epoch, s.tick) {
                 // A new driver run starts afresh: its samples sort after the old run's, and
@@ -389,7 +399,7 @@ impl Logger {
         // A remote cell's lost tick-log message shows as a State gap; a controller's own gap
         // (a tick it did not answer) is skipped by its publisher, as it is locally.
         let cmds_full = full && self.remote.is_none();
-        for c in b.commands() {
+        for c in commands {
             self.losses
                 .command
                 .entry(c.controller)
@@ -397,7 +407,7 @@ impl Logger {
                 .see(c.tick, cmds_full);
             self.hold(TopicId::Command, c);
         }
-        for t in b.records().iter().filter_map(|r| r.truth()) {
+        for t in records.iter().filter_map(|r| r.truth()) {
             self.losses.truth.see(t.tick, full);
             self.hold(TopicId::Truth, t);
         }
