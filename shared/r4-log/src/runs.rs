@@ -82,8 +82,9 @@ impl RunClock {
 }
 
 /// A Reference this many ticks behind the newest one of the current driver run is for a
-/// restarted driver's run (see [`ReferenceRuns`]): three generator windows (1000 ticks by
-/// default).
+/// restarted driver's run (see [`ReferenceRuns`]): more than a generator ever steps back
+/// within a run, which is its window (1000 ticks by default, `r4-trajgen --window` at most
+/// 2000).
 pub const REFERENCE_JUMP_TICKS: u64 = 3000;
 
 /// Which driver run a Reference belongs to. A Reference carries no driver run. One generator's
