@@ -273,12 +273,24 @@ fn timing_decided(r: &Value) -> bool {
         .is_some_and(|w| w.contains("missed deadlines"))
 }
 
+/// Whether the swap came out of a hold: the machine's timing (missed deadlines) made the
+/// driver hold between the test's check that the robot moved and the swap, so no controller's
+/// torque was there to compare with (a swap out of the hold passes no gate). Such an attempt
+/// is made again, from the controller it should have started from.
+fn out_of_a_hold(ns: &str, r: &Value, back_to: &str) -> bool {
+    let held = r["from"] == "-";
+    if held {
+        let _ = swap(ns, &[back_to, "--force"]);
+    }
+    held
+}
+
 /// Real time, where the issue asks for it: `r4 swap` to the deliberately bad instance is
 /// refused by the shadow gate with its figures, a good candidate passes the gate (with its
 /// figures) and the guard keeps it, and the bad one forced past the gate is rolled back by the
 /// guard, `r4 status` saying "rolled back at tick k: …". Every wait counts the driver's ticks;
-/// an attempt that the machine's timing decided (missed deadlines) is made again, a few times
-/// at most, and any other outcome is a failure.
+/// an attempt that the machine's timing decided (missed deadlines, or a hold before the swap)
+/// is made again, a few times at most, and any other outcome is a failure.
 #[test]
 fn in_real_time_the_gate_refuses_the_bad_candidate_and_the_guard_rolls_it_back_when_forced() {
     let _g = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -310,6 +322,9 @@ fn in_real_time_the_gate_refuses_the_bad_candidate_and_the_guard_rolls_it_back_w
         moving_with(ns, "adaptive");
         healthy(ns, "feedforward");
         let r = switch_and_watch(ns, "feedforward", false);
+        if out_of_a_hold(ns, &r, "adaptive") {
+            continue;
+        }
         assert_eq!(r["from"], "adaptive", "{r}");
         let diff = r["shadow_max_diff_nm"].as_f64().unwrap_or(f64::NAN);
         assert!(r["shadow_ticks"].as_u64() > Some(0) && diff < 30.0, "{r}");
@@ -330,6 +345,9 @@ fn in_real_time_the_gate_refuses_the_bad_candidate_and_the_guard_rolls_it_back_w
         moving_with(ns, "feedforward");
         healthy(ns, "ff-x20");
         let r = switch_and_watch(ns, "ff-x20", true);
+        if out_of_a_hold(ns, &r, "feedforward") {
+            continue;
+        }
         assert_eq!(r["from"], "feedforward", "{r}");
         if r["outcome"] == "rolled_back" && !timing_decided(&r) {
             rolled = Some(r);
