@@ -307,6 +307,19 @@ struct Channels {
     events: Arc<RawChannel>,
 }
 
+impl Channels {
+    fn new(ns: &str) -> anyhow::Result<Channels> {
+        Ok(Channels {
+            state: channel::<r4_bus::State>(ns)?,
+            reference: channel::<Reference>(ns)?,
+            command: channel::<r4_bus::Command>(ns)?,
+            driver_status: channel::<DriverStatus>(ns)?,
+            logger_status: channel::<LoggerStatus>(ns)?,
+            events: channel::<ParamEvent>(ns)?,
+        })
+    }
+}
+
 fn channel<T: Sample>(namespace: &str) -> anyhow::Result<Arc<RawChannel>> {
     let def = T::def();
     ChannelBuilder::new(format::topic::<T>(namespace))
@@ -345,26 +358,26 @@ struct Subs {
     events: Subscriber<ParamEvent>,
 }
 
+impl Subs {
+    fn new(bus: &Bus) -> anyhow::Result<Subs> {
+        Ok(Subs {
+            log: bus
+                .subscriber::<TickLog>(r4_bus::services::DEEP_BUFFER / r4_bus::TICKS_PER_LOG)?,
+            reference: bus.subscriber::<Reference>(r4_bus::services::DEEP_BUFFER)?,
+            status: bus.subscriber::<DriverStatus>(32)?,
+            logger: bus.subscriber::<LoggerStatus>(64)?,
+            events: bus.subscriber::<ParamEvent>(256)?,
+        })
+    }
+}
+
 /// The data thread (this one): every millisecond, what came on the bus goes to the channels,
 /// the per-tick topics decimated.
 fn forward(a: &FoxgloveArgs, server: &foxglove::WebSocketServerHandle) -> anyhow::Result<()> {
     let ns = a.namespace.as_str();
     let bus = Bus::open(ns, &format!("tool-foxglove-{}", std::process::id()))?;
-    let mut subs = Subs {
-        log: bus.subscriber::<TickLog>(r4_bus::services::DEEP_BUFFER / r4_bus::TICKS_PER_LOG)?,
-        reference: bus.subscriber::<Reference>(r4_bus::services::DEEP_BUFFER)?,
-        status: bus.subscriber::<DriverStatus>(32)?,
-        logger: bus.subscriber::<LoggerStatus>(64)?,
-        events: bus.subscriber::<ParamEvent>(256)?,
-    };
-    let ch = Channels {
-        state: channel::<r4_bus::State>(ns)?,
-        reference: channel::<Reference>(ns)?,
-        command: channel::<r4_bus::Command>(ns)?,
-        driver_status: channel::<DriverStatus>(ns)?,
-        logger_status: channel::<LoggerStatus>(ns)?,
-        events: channel::<ParamEvent>(ns)?,
-    };
+    let mut subs = Subs::new(&bus)?;
+    let ch = Channels::new(ns)?;
     // every k-th tick of the driver's rate 1/Δt, Δt = t_k / k as its States say
     let mut every = 0;
     // a restarted driver's run follows the last one in time, as in the MCAP log; a restarted
