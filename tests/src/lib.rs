@@ -688,6 +688,21 @@ pub fn check_gain_changes_recorded(
 
 /// Rewrites `config`'s robot.toml to 1 kHz with a 900 µs command budget, everything else as it
 /// was: real-time tests whose processes would not all keep up with 10 kHz on two shared cores.
+/// Replaces `from` with `to` in `file` of a [`config_copy`]; panics, naming the line, when
+/// `file` has no `from` (the shipped file changed: the test that edits it must follow).
+pub fn edit_config(config: &TempDir, file: &str, from: &str, to: &str) {
+    let path = config.join(file);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let edited = text.replace(from, to);
+    assert_ne!(
+        edited,
+        text,
+        "{file} has no `{}` line any more: update this test",
+        from.trim()
+    );
+    std::fs::write(&path, edited).unwrap();
+}
+
 pub fn at_one_khz(config: &TempDir) {
     let path = config.join("robot.toml");
     let robot = std::fs::read_to_string(&path).unwrap();

@@ -646,14 +646,7 @@ fn a_python_controller_on_another_period_than_the_driver_stops_with_a_clear_erro
     );
     // The controller's robot.toml says 5 kHz, the driver's (the built-in one) 10 kHz.
     let config = config_copy("py-dt");
-    let path = config.join("robot.toml");
-    let robot = std::fs::read_to_string(&path).unwrap();
-    let other = robot.replace("dt_s = 1e-4 ", "dt_s = 2e-4 ");
-    assert_ne!(
-        robot, other,
-        "robot.toml's dt_s line changed: update this test"
-    );
-    std::fs::write(&path, other).unwrap();
+    edit_config(&config, "robot.toml", "dt_s = 1e-4 ", "dt_s = 2e-4 ");
     let mut py = Instance::start(&ns, PYTHON_PD, Some(&config));
     let status = py
         .child

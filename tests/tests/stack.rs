@@ -319,14 +319,12 @@ fn the_daemons_loops_allocate_nothing_of_their_own() {
 fn a_real_time_run_tracks_every_move_of_its_plan() {
     let cfg = config_copy("rtplan");
     at_one_khz(&cfg);
-    let path = cfg.join("robot.toml");
-    let robot = std::fs::read_to_string(&path).unwrap();
-    let patient = robot.replace("missed_ticks_to_hold = 5\n", "missed_ticks_to_hold = 250\n");
-    assert_ne!(
-        patient, robot,
-        "robot.toml's missed_ticks_to_hold line changed"
+    edit_config(
+        &cfg,
+        "robot.toml",
+        "missed_ticks_to_hold = 5\n",
+        "missed_ticks_to_hold = 250\n",
     );
-    std::fs::write(&path, patient).unwrap();
     let c = cfg.path.display().to_string();
     let all = serde_json::json!([[0, 1], [0, 2], [0, 3], [0, 4]]);
     let mut runs = Vec::new();

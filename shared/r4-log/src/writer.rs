@@ -294,7 +294,7 @@ impl LogWriter {
     }
 
     /// Creates the first file, with channels `extra` beside the log's topics (written with
-    /// [`LogWriter::write_extra`]).
+    /// [`LogWriter::write_extra_at`]).
     pub fn create_with(
         o: WriterOptions,
         namer: FileNamer,
@@ -434,13 +434,8 @@ impl LogWriter {
         Ok(())
     }
 
-    /// Writes one encoded message of `tick` on the `index`th of the extra topics the writer
-    /// was created with.
-    pub fn write_extra(&mut self, index: usize, tick: u64, data: &[u8]) -> Result<(), WriteError> {
-        self.write_extra_at(index, tick.saturating_mul(self.o.dt_ns), data)
-    }
-
-    /// [`write_extra`](Self::write_extra) at log time `time_ns`.
+    /// Writes one encoded message at log time `time_ns` on the `index`th of the extra topics
+    /// the writer was created with.
     pub fn write_extra_at(
         &mut self,
         index: usize,
@@ -686,8 +681,11 @@ mod tests {
         w.write(TopicId::State, 0, &buf).expect("state");
         buf.clear();
         format::encode(&Command::default(), &mut buf);
-        w.write_extra(0, 0, &buf).expect("extra");
-        assert!(w.write_extra(1, 0, &buf).is_err(), "no second extra topic");
+        w.write_extra_at(0, 0, &buf).expect("extra");
+        assert!(
+            w.write_extra_at(1, 0, &buf).is_err(),
+            "no second extra topic"
+        );
         w.finish().expect("finish");
         let mut seen = 0;
         let info = crate::read::read_log(&path, |_, _, _| seen += 1).expect("read");
