@@ -3,33 +3,20 @@
 //! end and the stack with the driver's ethercrab master at the near end. Judged by tools we did
 //! not write: Wireshark's dissector (tshark) for the frames, and `r4 sim` for the results.
 //!
-//! Needs root (namespaces, raw sockets): without it each test prints why and returns. CI runs
-//! as root and installs tshark (.ci/run).
+//! Needs root (namespaces, raw sockets) and tshark: without them a test fails, naming what is
+//! missing (README's test command, tools/test.sh, runs as root and installs tshark).
 
 use std::collections::BTreeSet;
 use std::process::{Command, Stdio};
-use std::sync::Mutex;
 use std::time::Duration;
 
 use r4_system_tests::*;
 
-fn is_root() -> bool {
-    // SAFETY: geteuid has no preconditions and cannot fail.
-    unsafe { libc::geteuid() == 0 }
-}
+// One emulated segment at a time (`one_at_a_time`): each run keeps both cores busy.
 
-/// One emulated segment at a time: each run keeps both cores busy.
-fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: Mutex<()> = Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn skip_unless_root(test: &str) -> bool {
-    if !is_root() {
-        println!("SKIPPED {test}: needs root (network namespace, veth pair, raw sockets)");
-        return true;
-    }
-    false
+/// Fails the test unless it runs as root.
+fn needs_root() {
+    need::root("a network namespace, a veth pair, raw sockets");
 }
 
 /// `r4 run --backend ethercat-emulated --mode lockstep` with `extra`, in `namespace`:
@@ -68,15 +55,12 @@ fn json(stdout: &str, stderr: &str) -> serde_json::Value {
 
 /// Lines of `tshark -r FILE -Y FILTER -T fields -e FIELD…`.
 fn tshark(file: &std::path::Path, filter: &str, fields: &[&str]) -> Vec<String> {
-    let mut cmd = Command::new("tshark");
+    let mut cmd = Command::new(need::tool("tshark", "tshark"));
     cmd.arg("-r").arg(file).args(["-Y", filter, "-T", "fields"]);
     for f in fields {
         cmd.args(["-e", f]);
     }
-    let out = cmd
-        .stdin(Stdio::null())
-        .output()
-        .expect("tshark (Debian package tshark; .ci/run installs it)");
+    let out = cmd.stdin(Stdio::null()).output().expect("run tshark");
     assert!(
         out.status.success(),
         "tshark failed: {}",
@@ -95,9 +79,7 @@ fn rel_diff(a: f64, b: f64) -> f64 {
 #[test]
 fn lockstep_runs_on_an_emulated_segment_repeat_bit_for_bit_track_like_r4_sim_and_decode_in_tshark()
 {
-    if skip_unless_root("lockstep_runs_on_an_emulated_segment") {
-        return;
-    }
+    needs_root();
     let _one = one_at_a_time();
     let dir = TempDir::new("ecat-lockstep");
     let pcap = dir.join("run.pcap");
@@ -278,9 +260,7 @@ fn finish(mut child: std::process::Child) -> (bool, String) {
 
 #[test]
 fn a_link_down_mid_motion_faults_within_three_cycles_and_the_living_driver_names_the_slave() {
-    if skip_unless_root("a_link_down_mid_motion") {
-        return;
-    }
+    needs_root();
     let _one = one_at_a_time();
     let ns = unique_namespace("ecatld");
     // Scheduled by physics step: deterministic in lockstep, in the middle of a move.
@@ -315,9 +295,7 @@ fn a_link_down_mid_motion_faults_within_three_cycles_and_the_living_driver_names
 
 #[test]
 fn an_injected_drive_fault_shows_its_error_code_in_the_status() {
-    if skip_unless_root("an_injected_drive_fault") {
-        return;
-    }
+    needs_root();
     let _one = one_at_a_time();
     let ns = unique_namespace("ecatdf");
     let child = start_emulated(&ns, "--at=2000:fault:1:0x2310");
@@ -349,9 +327,7 @@ fn netns_and_links() -> BTreeSet<String> {
 
 #[test]
 fn a_slave_missing_at_start_is_a_clear_error_that_leaves_nothing_behind() {
-    if skip_unless_root("a_slave_missing_at_start") {
-        return;
-    }
+    needs_root();
     let _one = one_at_a_time();
     let before = netns_and_links();
     let ns = unique_namespace("ecatmiss");
@@ -381,9 +357,7 @@ fn a_slave_missing_at_start_is_a_clear_error_that_leaves_nothing_behind() {
 
 #[test]
 fn a_slave_that_never_reaches_op_is_named_with_its_state_and_al_status_code() {
-    if skip_unless_root("a_slave_that_never_reaches_op") {
-        return;
-    }
+    needs_root();
     let _one = one_at_a_time();
     let before = netns_and_links();
     let (ok, _, err) = run_emulated(
@@ -426,7 +400,7 @@ fn driver_alone(args: &[&str]) -> (bool, String) {
 
 #[test]
 fn without_root_the_emulated_backend_says_what_it_needs() {
-    let mut cmd = if is_root() {
+    let mut cmd = if need::is_root() {
         // As nobody: setpriv (util-linux) drops to uid/gid 65534.
         let mut c = Command::new("setpriv");
         c.args(["--reuid=65534", "--regid=65534", "--clear-groups"])
@@ -463,7 +437,7 @@ fn bad_ethercat_configuration_is_refused_with_a_clear_error() {
     // No such interface: the raw socket cannot be bound (as root) or opened (without).
     let (ok, err) = driver_alone(&["--ethercat-interface", "nosuch0"]);
     assert!(!ok);
-    if is_root() {
+    if need::is_root() {
         assert!(
             err.contains("nosuch0") && err.contains("no network interface"),
             "{err}"

@@ -5,8 +5,8 @@
 //! the same files as `r4 install`, and a real systemd booted in a container gets the package
 //! from apt, starts, swaps, restarts and stops the stack, and upgrades, removes and purges it.
 //!
-//! Tests that need root or tools this machine lacks print why and return (a skip), never
-//! fail for it; CI (.ci/run) runs as root and installs the tools.
+//! A test that needs root or a tool this machine lacks fails, naming it (README's test
+//! command, tools/test.sh, runs as root and installs every tool).
 
 use std::io::Write;
 use std::os::unix::fs::PermissionsExt;
@@ -18,23 +18,7 @@ use std::time::{Duration, Instant};
 
 use r4_system_tests::*;
 
-fn is_root() -> bool {
-    // SAFETY: geteuid has no preconditions and cannot fail.
-    unsafe { libc::geteuid() == 0 }
-}
-
-fn skip(test: &str, why: &str) {
-    println!("SKIPPED {test}: {why}");
-}
-
-/// Finds `cmd` on PATH (or in the sbin folders, which a non-login PATH may lack).
-fn which(cmd: &str) -> Option<PathBuf> {
-    let path = std::env::var_os("PATH").unwrap_or_default();
-    std::env::split_paths(&path)
-        .chain(["/usr/sbin", "/sbin"].map(PathBuf::from))
-        .map(|d| d.join(cmd))
-        .find(|p| p.is_file())
-}
+use r4_system_tests::need::{self, which};
 
 fn run(cmd: &mut Command) -> Output {
     cmd.stdin(Stdio::null())
@@ -74,12 +58,7 @@ fn install_into(root: &Path, extra: &[&str]) -> String {
 /// warning, so any output at all is a failure.
 #[test]
 fn systemd_analyze_verify_prints_nothing_for_every_unit() {
-    let Some(analyze) = which("systemd-analyze") else {
-        return skip(
-            "systemd_analyze_verify_prints_nothing_for_every_unit",
-            "systemd-analyze is not installed (Debian package systemd; .ci/run installs it)",
-        );
-    };
+    let analyze = need::tool("systemd-analyze", "systemd");
     let root = TempDir::new("units");
     install_into(&root.path, &[]);
     let units = root.path.join("etc/systemd/system");
@@ -239,14 +218,14 @@ fn cargo_deb() -> Option<PathBuf> {
     })
 }
 
-/// Why the package cannot be built here, if it cannot.
-fn packaging_tools() -> Result<PathBuf, String> {
-    if which("dpkg-deb").is_none() {
-        return Err("dpkg-deb is not installed (Debian package dpkg)".into());
-    }
-    cargo_deb().ok_or_else(|| {
-        "cargo-deb is not installed (.ci/run installs it: cargo install cargo-deb --version 3.8.0 --locked)"
-            .into()
+/// cargo-deb's path; fails the test when cargo-deb or dpkg-deb is not installed.
+fn packaging_tools() -> PathBuf {
+    need::tool("dpkg-deb", "dpkg");
+    cargo_deb().unwrap_or_else(|| {
+        panic!(
+            "this test needs cargo-deb, which is not installed: {} installs it (cargo install cargo-deb --version 3.8.0 --locked)",
+            need::SETUP
+        )
     })
 }
 
@@ -291,9 +270,9 @@ fn build_package(cargo_deb: &Path, deb_version: Option<&str>) -> PathBuf {
 }
 
 /// The package as shipped, built once per test process (several tests read it).
-fn package() -> Result<PathBuf, String> {
-    static DEB: std::sync::OnceLock<Result<PathBuf, String>> = std::sync::OnceLock::new();
-    DEB.get_or_init(|| packaging_tools().map(|cargo_deb| build_package(&cargo_deb, None)))
+fn package() -> PathBuf {
+    static DEB: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DEB.get_or_init(|| build_package(&packaging_tools(), None))
         .clone()
 }
 
@@ -326,14 +305,8 @@ fn files_under(dir: &Path) -> Vec<PathBuf> {
 /// one). Its warnings and notes are printed; the README lists the ones expected.
 #[test]
 fn lintian_finds_no_error_in_the_package() {
-    const TEST: &str = "lintian_finds_no_error_in_the_package";
-    let Some(lintian) = which("lintian") else {
-        return skip(TEST, "lintian is not installed (.ci/run installs it)");
-    };
-    let deb = match package() {
-        Ok(deb) => deb,
-        Err(why) => return skip(TEST, &why),
-    };
+    let lintian = need::tool("lintian", "lintian");
+    let deb = package();
     let out = run(Command::new(&lintian)
         .args(["--display-info", "--tag-display-limit", "0"])
         .arg(&deb));
@@ -378,11 +351,7 @@ fn lintian_finds_no_error_in_the_package() {
 /// a conffile, and nothing else is.
 #[test]
 fn the_package_and_r4_install_install_the_same_files() {
-    const TEST: &str = "the_package_and_r4_install_install_the_same_files";
-    let deb = match package() {
-        Ok(deb) => deb,
-        Err(why) => return skip(TEST, &why),
-    };
+    let deb = package();
     let work = TempDir::new("deb-files");
     let unpacked = work.join("deb");
     let out = run(Command::new("dpkg-deb").arg("-x").arg(&deb).arg(&unpacked));
@@ -671,13 +640,8 @@ impl Drop for TempUser {
 /// message naming the owner, and none of iceoryx2's shared memory files can be opened.
 #[test]
 fn another_user_can_neither_read_the_samples_nor_send_a_swap() {
-    const TEST: &str = "another_user_can_neither_read_the_samples_nor_send_a_swap";
-    if !is_root() {
-        return skip(TEST, "needs root to create a second user");
-    }
-    if which("useradd").is_none() {
-        return skip(TEST, "useradd is not installed");
-    }
+    need::root("creating a second user");
+    need::tool("useradd", "passwd");
     let ns = unique_namespace("access");
     let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
     let _trajgen = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
@@ -809,44 +773,11 @@ fn rootfs() -> PathBuf {
     dir
 }
 
-/// debootstrap and systemd-nspawn, installed from Debian's packages when missing.
-fn container_tools() -> Result<(), String> {
-    let missing = || {
-        ["debootstrap", "systemd-nspawn", "nsenter"]
-            .into_iter()
-            .filter(|c| which(c).is_none())
-            .collect::<Vec<_>>()
-    };
-    if missing().is_empty() {
-        return Ok(());
-    }
-    if let Some(apt) = which("apt-get") {
-        let _ = Command::new(&apt)
-            .args(["-qq", "update"])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status();
-        let _ = Command::new(&apt)
-            .args([
-                "install",
-                "-y",
-                "-qq",
-                "debootstrap",
-                "systemd-container",
-                "util-linux",
-            ])
-            .env("DEBIAN_FRONTEND", "noninteractive")
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .status();
-    }
-    match missing() {
-        m if m.is_empty() => Ok(()),
-        m => Err(format!(
-            "{} not installed and not installable here (Debian packages debootstrap, systemd-container)",
-            m.join(", ")
-        )),
-    }
+/// debootstrap, systemd-nspawn and nsenter; fails the test when one is not installed.
+fn container_tools() {
+    need::tool("debootstrap", "debootstrap");
+    need::tool("systemd-nspawn", "systemd-container");
+    need::tool("nsenter", "util-linux");
 }
 
 /// A container booted with systemd as PID 1; powered off when dropped.
@@ -957,15 +888,26 @@ impl Container {
         )
     }
 
-    /// `r4 swap NAME`, retried while the candidate is not yet healthy (it just started).
+    /// `r4 swap NAME` in the container, with the tests' one retry policy: asked again only
+    /// while the driver refuses for a reason of timing (`refused_by_timing`: the candidate
+    /// just started), each retry printed with its reason.
     fn swap(&self, name: &str) -> String {
-        let mut last = String::new();
-        eventually(Duration::from_secs(60), || {
+        let t0 = Instant::now();
+        loop {
             let out = self.exec(&["r4", "swap", name]);
-            last = text(&out);
-            out.status.success().then(|| last.clone())
-        })
-        .unwrap_or_else(|| panic!("r4 swap {name} never succeeded: {last}"))
+            let said = text(&out);
+            if out.status.success() {
+                return said;
+            }
+            let why = refused_by_timing(&said)
+                .unwrap_or_else(|| panic!("r4 swap {name} in the container refused: {said}"));
+            assert!(
+                t0.elapsed() < READY_TIMEOUT,
+                "r4 swap {name} refused for {READY_TIMEOUT:?}: {said}"
+            );
+            println!("r4 swap {name} in the container: retry, refused because {why}");
+            std::thread::sleep(Duration::from_millis(300));
+        }
     }
 
     fn journal(&self) -> String {
@@ -1006,13 +948,6 @@ impl Drop for RemoveOnDrop {
     }
 }
 
-fn controller<'a>(s: &'a serde_json::Value, name: &str) -> Option<&'a serde_json::Value> {
-    s["controllers"]
-        .as_array()?
-        .iter()
-        .find(|c| c["name"] == name)
-}
-
 fn state_of(s: &serde_json::Value, name: &str) -> String {
     controller(s, name)
         .and_then(|c| c["state"].as_str())
@@ -1048,18 +983,9 @@ fn active(s: &serde_json::Value) -> Option<&str> {
 /// would take the driver as hung; that edit is also the one the upgrade must keep.
 #[test]
 fn systemd_in_a_container_installs_the_package_runs_the_stack_upgrades_and_purges() {
-    const TEST: &str =
-        "systemd_in_a_container_installs_the_package_runs_the_stack_upgrades_and_purges";
-    if !is_root() {
-        return skip(TEST, "needs root (debootstrap, systemd-nspawn)");
-    }
-    if let Err(why) = container_tools() {
-        return skip(TEST, &why);
-    }
-    let (deb, cargo_deb) = match package().and_then(|d| Ok((d, packaging_tools()?))) {
-        Ok(found) => found,
-        Err(why) => return skip(TEST, &why),
-    };
+    need::root("debootstrap, systemd-nspawn");
+    container_tools();
+    let (deb, cargo_deb) = (package(), packaging_tools());
     let t0 = Instant::now();
     let version = deb_field(&deb, "Version");
     let later = format!("{version}+upgrade");

@@ -1,6 +1,7 @@
 //! The emulator against the real, unmodified ethercrab 0.7 MainDevice: `r4-ecat-sim` runs in
 //! its own network namespace at the far end of a veth pair, ethercrab here on the near end.
-//! Root only (namespaces, raw sockets); as another user each test prints a skip line.
+//! Root only (namespaces, raw sockets) and tshark: without them a test fails, naming what is
+//! missing (README's test command, tools/test.sh, runs as root and installs tshark).
 //!
 //! The tests run one at a time (the machine has 2 cores, and ethercrab's PDU timeout is 30 ms).
 
@@ -25,6 +26,7 @@ use r4_config::ConfigSource;
 use r4_ecat_sim::sii::{ORDER_NAME, PRODUCT_CODE, REVISION, VENDOR_ID};
 use r4_model::Vector4;
 use r4_plant::{Hardware, SimPlant};
+use r4_system_tests::need;
 use r4_wire::VirtualWire;
 
 const MAX_SUBDEVICES: usize = 8;
@@ -36,14 +38,10 @@ type Group = SubDeviceGroup<MAX_SUBDEVICES, MAX_PDI, ethercrab::DefaultLock, Op>
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-/// None (after printing why) when the test cannot run here.
-fn serialised() -> Option<MutexGuard<'static, ()>> {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        println!("skip: needs root (network namespaces, veth pairs, raw sockets)");
-        return None;
-    }
-    Some(ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner()))
+/// One emulated segment at a time; fails the test unless it runs as root.
+fn serialised() -> MutexGuard<'static, ()> {
+    need::root("network namespaces, veth pairs, raw sockets");
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// The emulator running in a namespace of its own wire.
@@ -197,13 +195,13 @@ fn all_enabled(tx: &[TxPdo]) -> bool {
 
 /// tshark's output lines for a display filter over a capture.
 fn tshark(pcap: &Path, filter: &str) -> Vec<String> {
-    let out = Command::new("tshark")
+    let out = Command::new(need::tool("tshark", "tshark"))
         .arg("-r")
         .arg(pcap)
         .args(["-Y", filter])
         .stderr(Stdio::null())
         .output()
-        .expect("tshark (apt-get install tshark) to decode the capture");
+        .expect("run tshark to decode the capture");
     assert!(out.status.success(), "tshark -Y {filter} failed");
     String::from_utf8_lossy(&out.stdout)
         .lines()
@@ -300,7 +298,7 @@ fn enable_in_lockstep(md: &'static MainDevice<'static>, g: &Group, r: &mut Repla
 
 #[test]
 fn ethercrab_brings_four_drives_to_op_and_their_torque_moves_the_joints() {
-    let Some(_one) = serialised() else { return };
+    let _one = serialised();
     static STORAGE: Storage = PduStorage::new();
     let mut sim = Sim::start(&[]);
     let md = master(&STORAGE, sim.wire.master_interface());
@@ -327,6 +325,7 @@ fn ethercrab_brings_four_drives_to_op_and_their_torque_moves_the_joints() {
         assert!(next.iter().all(|t| t.torque == torque));
         assert_eq!(wkc, 12);
         tx = next;
+        // Time is the point: a cycle period, as a master paces its process data.
         std::thread::sleep(Duration::from_micros(500));
     }
     // The right way: against the unforced plant the joints moved along the torque.
@@ -377,6 +376,7 @@ fn run_for(
                 *t = n;
             }
         }
+        // Time is the point: a 1 ms cycle period for `d` of wall time.
         std::thread::sleep(Duration::from_millis(1));
     }
     tx
@@ -384,7 +384,7 @@ fn run_for(
 
 #[test]
 fn link_down_on_slave_2_gives_ethercrab_a_short_working_counter() {
-    let Some(_one) = serialised() else { return };
+    let _one = serialised();
     static STORAGE: Storage = PduStorage::new();
     let mut sim = Sim::start(&[]);
     // Slaves 2 and 3 watch their outputs (500 ms), 0 and 1 do not.
@@ -443,7 +443,7 @@ fn link_down_on_slave_2_gives_ethercrab_a_short_working_counter() {
 
 #[test]
 fn with_three_slaves_ethercrab_finds_three() {
-    let Some(_one) = serialised() else { return };
+    let _one = serialised();
     static STORAGE: Storage = PduStorage::new();
     let mut sim = Sim::start(&["--slaves", "3"]);
     let md = master(&STORAGE, sim.wire.master_interface());
@@ -457,7 +457,7 @@ fn with_three_slaves_ethercrab_finds_three() {
 
 #[test]
 fn a_slave_that_never_goes_to_op_is_reported_with_its_al_status_code() {
-    let Some(_one) = serialised() else { return };
+    let _one = serialised();
     static STORAGE: Storage = PduStorage::new();
     let mut sim = Sim::start(&["--never-op", "1"]);
     let md = master(&STORAGE, sim.wire.master_interface());
