@@ -5,6 +5,7 @@
 //! `cargo build --release --workspace` before `cargo test --release --workspace` (the README's
 //! test command does both).
 
+pub mod need;
 pub mod netns;
 
 use std::path::{Path, PathBuf};
@@ -15,12 +16,12 @@ use std::time::{Duration, Instant};
 /// The directory holding r4, r4-driver, ... (target/<profile>).
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
-    // target/<profile>/deps/<test>-<hash>
-    let dir = exe
-        .parent()
-        .and_then(|d| d.parent())
-        .expect("target dir")
-        .to_path_buf();
+    // A test: target/<profile>/deps/<test>-<hash>; a binary of this package (r4-test-setup):
+    // target/<profile>/<name>.
+    let mut dir = exe.parent().expect("target dir").to_path_buf();
+    if dir.file_name().is_some_and(|n| n == "deps") {
+        dir.pop();
+    }
     for b in ["r4", "r4-driver", "r4-trajgen", "r4-controller"] {
         assert!(
             dir.join(b).exists(),
@@ -647,6 +648,13 @@ pub fn exercise_live_gains(
     made
 }
 
+/// Waits until `ns`'s logger has every tick of the changes `made` (the last one's ramp of
+/// [`exercise_live_gains`], 100 ticks, included), and so their events too.
+pub fn wait_changes_logged(ns: &str, made: &[MadeChange]) {
+    let last = made.iter().map(|m| m.3).max().unwrap_or(0);
+    wait_logger_past(ns, last + 101);
+}
+
 /// Every change of `made` in the controller's journal `log` and, read by the independent
 /// Python MCAP reader and by `r4 report`, on `/NS/events` of `mcap` (of a stack whose period
 /// is `dt_ns`).
@@ -714,4 +722,200 @@ pub fn at_one_khz(config: &TempDir) {
         "robot.toml's dt_s or command_budget_us lines changed: update at_one_khz"
     );
     std::fs::write(&path, slow).unwrap();
+}
+
+// ---------------------------------------------------------------------------------------------
+// Waiting on conditions, not clocks
+
+/// How long a wait for a stack's condition may take before the test fails: generous, since a
+/// shared two-core machine can stall any process for seconds; a condition met returns at once.
+pub const READY_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// The newest LoggerStatus of `ns`'s logger, waiting up to `timeout` for one that satisfies
+/// `done` (the logger publishes one about every 100 ms); None when none did.
+pub fn logger_status_where(
+    ns: &str,
+    timeout: Duration,
+    mut done: impl FnMut(&r4_bus::LoggerStatus) -> bool,
+) -> Option<r4_bus::LoggerStatus> {
+    let bus = r4_bus::Bus::open(ns, "test-probe").expect("open the bus as a test probe");
+    let mut sub = bus
+        .subscriber::<r4_bus::LoggerStatus>(16)
+        .expect("subscribe to the logger's status");
+    let mut newest = None;
+    eventually(timeout, || {
+        sub.drain(|s| newest = Some(*s))
+            .expect("read the logger's status");
+        newest.filter(|s| done(s))
+    })
+}
+
+/// Waits until `ns`'s logger has subscribed to every topic (it publishes its status only
+/// then), so a driver started now is recorded from its first State.
+pub fn wait_logger_attached(ns: &str) {
+    assert!(
+        logger_status_where(ns, READY_TIMEOUT, |_| true).is_some(),
+        "the logger of {ns} published no status within {READY_TIMEOUT:?}"
+    );
+}
+
+/// Waits until `ns`'s logger has received every State up to `tick` (and so what the stack
+/// published before it: its queues are drained together).
+pub fn wait_logger_past(ns: &str, tick: u64) -> r4_bus::LoggerStatus {
+    logger_status_where(ns, READY_TIMEOUT, |s| s.tick >= tick).unwrap_or_else(|| {
+        panic!("the logger of {ns} did not reach tick {tick} within {READY_TIMEOUT:?}")
+    })
+}
+
+/// The driver's tick in `ns` (`r4 status`), or None while no driver answers.
+pub fn driver_tick(ns: &str) -> Option<u64> {
+    status(ns)?["driver"]["tick"].as_u64()
+}
+
+/// Waits until `ns`'s driver has run `ticks` more ticks than now, and returns its tick then:
+/// "a while" counted in the stack's own time, so a slow machine only waits longer.
+pub fn wait_ticks(ns: &str, ticks: u64) -> u64 {
+    let from = eventually(READY_TIMEOUT, || driver_tick(ns))
+        .unwrap_or_else(|| panic!("no driver answers in {ns}"));
+    eventually(READY_TIMEOUT, || {
+        driver_tick(ns).filter(|&t| t >= from + ticks)
+    })
+    .unwrap_or_else(|| panic!("the driver of {ns} did not run {ticks} ticks past {from}"))
+}
+
+/// Controller `name`'s entry in a `r4 status --json`.
+pub fn controller<'a>(s: &'a serde_json::Value, name: &str) -> Option<&'a serde_json::Value> {
+    s["controllers"]
+        .as_array()?
+        .iter()
+        .find(|c| c["name"] == name)
+}
+
+/// Waits until controller `name` of `ns` is in standby with at least `valid` valid commands
+/// in a row (what a swap to it needs), and returns that status.
+pub fn wait_standby(ns: &str, name: &str, valid: u64) -> serde_json::Value {
+    eventually(READY_TIMEOUT, || {
+        status(ns).filter(|s| {
+            controller(s, name).is_some_and(|c| {
+                c["state"] == "standby" && c["consecutive_valid"].as_u64() >= Some(valid)
+            })
+        })
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "{name} never in standby with {valid} valid commands: {:?}",
+            status(ns)
+        )
+    })
+}
+
+/// Waits until `name` is `ns`'s active controller, and returns that status; None when it was
+/// not within [`READY_TIMEOUT`].
+pub fn becomes_active(ns: &str, name: &str) -> Option<serde_json::Value> {
+    eventually(READY_TIMEOUT, || {
+        status(ns).filter(|s| s["driver"]["active_controller"] == name)
+    })
+}
+
+/// [`becomes_active`], failing the test when it does not.
+pub fn wait_active(ns: &str, name: &str) -> serde_json::Value {
+    becomes_active(ns, name)
+        .unwrap_or_else(|| panic!("{name} never became active: {:?}", status(ns)))
+}
+
+/// One test at a time within a test binary, for the tests that need the machine's two cores
+/// to themselves (a real-time stack, an emulated segment, a bridge and its desk): cargo runs
+/// test binaries one after the other, so this serialises them across the whole suite.
+pub fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+// ---------------------------------------------------------------------------------------------
+// Swaps
+
+/// What one `r4 swap` answered: whether it switched, its JSON (asked with --json) and its
+/// words (stdout and stderr).
+#[derive(Debug)]
+pub struct SwapAnswer {
+    pub ok: bool,
+    pub json: Option<serde_json::Value>,
+    pub text: String,
+}
+
+impl SwapAnswer {
+    /// The swap's JSON; panics, with the answer, when it did not switch.
+    pub fn switched(&self) -> &serde_json::Value {
+        assert!(self.ok, "the swap did not switch: {}", self.text);
+        self.json.as_ref().expect("r4 swap --json printed its JSON")
+    }
+}
+
+/// `r4 swap ARGS --json --namespace NS`, once.
+pub fn swap_once(ns: &str, args: &[&str]) -> SwapAnswer {
+    let out = Command::new(bin("r4"))
+        .arg("swap")
+        .args(args)
+        .args(["--json", "--namespace", ns])
+        .stdin(Stdio::null())
+        .output()
+        .expect("run r4 swap");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    SwapAnswer {
+        ok: out.status.success(),
+        json: serde_json::from_slice(&out.stdout).ok(),
+        text,
+    }
+}
+
+/// Why the driver's refusal `text` was the machine's timing rather than the request, if it
+/// was: a candidate that had just started, or that a stall on these shared cores kept from
+/// sending, has too few valid commands in a row, none yet, or none in the shadow gate's
+/// window. Those are correct refusals, and the same request a moment later is expected to
+/// pass; any other refusal (already active, a gate's verdict on the commands it did see) is
+/// the answer.
+pub fn refused_by_timing(text: &str) -> Option<&'static str> {
+    if text.contains("not healthy") || text.contains("refused the candidate at the boundary") {
+        Some("the candidate missed a tick (not healthy)")
+    } else if text.contains("unknown controller") {
+        Some("the candidate's commands have not reached the driver yet")
+    } else if text.contains(r4_bus::swap_reason::label(
+        r4_bus::swap_reason::SHADOW_UNSEEN,
+    )) {
+        Some("the candidate sent no standby command in the gate's window (it was stalled)")
+    } else {
+        None
+    }
+}
+
+/// The one swap helper of the tests and its one retry policy: `r4 swap TO EXTRA`, asked again
+/// every 300 ms for up to [`READY_TIMEOUT`] only while the driver refuses for a reason of
+/// timing ([`refused_by_timing`]), each retry printed with its reason. Returns the answer that
+/// ended it: a switch, or a refusal of another kind (already active, the shadow gate, ...)
+/// for the caller to judge.
+pub fn swap(ns: &str, to: &str, extra: &[&str]) -> SwapAnswer {
+    let args = [&[to][..], extra].concat();
+    let t0 = Instant::now();
+    let mut retries = 0;
+    loop {
+        let answer = swap_once(ns, &args);
+        let Some(why) = (!answer.ok)
+            .then(|| refused_by_timing(&answer.text))
+            .flatten()
+        else {
+            return answer;
+        };
+        assert!(
+            t0.elapsed() < READY_TIMEOUT,
+            "r4 swap {to}: refused for {READY_TIMEOUT:?} ({retries} retries); last: {}",
+            answer.text
+        );
+        retries += 1;
+        println!("r4 swap {to}: retry {retries}, refused because {why}");
+        std::thread::sleep(Duration::from_millis(300));
+    }
 }

@@ -115,7 +115,7 @@ fn the_rust_example_s_gains_are_live_parameters_refused_out_of_bounds_and_logged
     let mcap = dir.join("gains.mcap");
     let out = mcap.display().to_string();
     let logger = Daemon::start("r4-logger", &ns, &["--out", &out, common[0], common[1]]);
-    std::thread::sleep(Duration::from_millis(300));
+    wait_logger_attached(&ns);
     let args = ["--mode", "realtime", "--activate", "rust-pd"];
     let drv = Daemon::start("r4-driver", &ns, &[&args[..], &common[..]].concat());
     eventually(Duration::from_secs(60), || {
@@ -125,7 +125,7 @@ fn the_rust_example_s_gains_are_live_parameters_refused_out_of_bounds_and_logged
 
     let keys = ["kp", "kd", "k_ffc", "k_ffj"];
     let made = exercise_live_gains(&ns, "rust-pd", &keys, ("kp", 20000.0));
-    std::thread::sleep(Duration::from_millis(300)); // the ramp ends, the tick log reaches the logger
+    wait_changes_logged(&ns, &made);
     assert!(drv.stop(), "the driver stopped cleanly");
     assert!(example.stop(Duration::from_secs(10)).success());
     assert!(tg.stop() && logger.stop());

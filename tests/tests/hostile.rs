@@ -10,13 +10,9 @@ use std::time::Duration;
 
 use r4_system_tests::*;
 
-/// The tests of this file run one at a time: a real-time stack beside another test's stack (a
-/// lockstep run takes both cores) misses its deadlines for it, and what a test asserts is the
-/// stack's own behaviour.
-fn one_real_time_stack_at_a_time() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|p| p.into_inner())
-}
+// The tests of this file run one at a time (`one_at_a_time`): a real-time stack beside another
+// test's stack (a lockstep run takes both cores) misses its deadlines for it, and what a test
+// asserts is the stack's own behaviour.
 
 /// Runs `r4 ARGS`, which must fail cleanly: a non-zero exit that is not a panic (101) or a
 /// signal, and a message on stderr. Returns stderr.
@@ -48,7 +44,7 @@ fn refused(what: &str, out: &Output) -> String {
 
 #[test]
 fn a_config_folder_that_is_missing_or_incomplete_is_refused_not_replaced_by_the_built_in_one() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     let empty = TempDir::new("cfg-empty");
     let file = empty.join("robot.toml.txt");
     std::fs::write(&file, "not a folder").unwrap();
@@ -86,7 +82,7 @@ fn a_config_folder_that_is_missing_or_incomplete_is_refused_not_replaced_by_the_
 
 #[test]
 fn each_daemon_says_where_every_file_came_from() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     let cfg = config_copy("cfg-origin");
     let d = cfg.path.to_string_lossy().into_owned();
     let mut child = Command::new(bin("r4-controller"))
@@ -146,7 +142,7 @@ fn each_daemon_says_where_every_file_came_from() {
 
 #[test]
 fn ik_refuses_non_finite_points_and_points_outside_the_workspace() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     for p in [
         ["0", "0", "-1e155"],
         ["0", "0", "0.55"],
@@ -166,7 +162,7 @@ fn ik_refuses_non_finite_points_and_points_outside_the_workspace() {
 
 #[test]
 fn a_scenario_starting_outside_the_workspace_is_refused_before_anything_moves() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     let dir = TempDir::new("outside");
     let base = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/scenarios/paper-20g-200g.toml"),
@@ -205,7 +201,7 @@ fn a_scenario_starting_outside_the_workspace_is_refused_before_anything_moves() 
 
 #[test]
 fn sizes_past_their_bounds_are_refused_not_allocated_or_wrapped() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     for args in [
         &["sim", "--cycles", "18446744073709551615"][..],
         &["sim", "--cycles", "100000000"],
@@ -269,7 +265,7 @@ fn regex_free_set(text: &str, key: &str, value: &str) -> String {
 
 #[test]
 fn a_second_driver_generator_or_controller_of_the_same_name_is_refused_at_start() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     let ns = unique_namespace("role");
     let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
     let _tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
@@ -334,7 +330,7 @@ fn processes_naming(ns: &str) -> Vec<String> {
 
 #[test]
 fn kill_9_of_r4_run_leaves_no_child_behind() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     let ns = unique_namespace("orphans");
     let log = TempDir::new("orphans");
     let file = log.join("run.mcap");
@@ -374,7 +370,7 @@ fn kill_9_of_r4_run_leaves_no_child_behind() {
 
 #[test]
 fn a_closed_pipe_ends_r4_quietly() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     let (reader, writer) = std::io::pipe().unwrap();
     drop(reader);
     let out = Command::new(bin("r4"))
@@ -391,7 +387,7 @@ fn a_closed_pipe_ends_r4_quietly() {
 
 #[test]
 fn status_says_when_the_generator_is_gone() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     let ns = unique_namespace("tggone");
     let _ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
     let tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
@@ -505,12 +501,6 @@ fn audited(who: &str, text: &str) -> u64 {
     system
 }
 
-fn driver_tick(ns: &str) -> u64 {
-    status(ns)
-        .and_then(|s| s["driver"]["tick"].as_u64())
-        .unwrap_or(0)
-}
-
 /// A real-time stack whose processes log to files of a temporary folder: the controllers
 /// named, a generator, a logger recording to TAG.mcap from before the driver's first tick, and
 /// the driver with `active` activated; returned past every loop's warm-up.
@@ -536,7 +526,7 @@ impl LoggedStack {
         let mcap = dir.join(&format!("{tag}.mcap"));
         let mcap_arg = mcap.to_string_lossy().into_owned();
         let logger = Logged::start(&dir, "logger", "r4-logger", &ns, &["--out", &mcap_arg]);
-        std::thread::sleep(Duration::from_millis(300));
+        wait_logger_attached(&ns);
         let driver = Logged::start(
             &dir,
             "driver",
@@ -544,10 +534,10 @@ impl LoggedStack {
             &ns,
             &["--mode", "realtime", "--activate", active],
         );
-        assert!(self::active(&ns, active), "{}", driver.text());
+        assert!(becomes_active(&ns, active).is_some(), "{}", driver.text());
         // past every loop's warm-up
         eventually(Duration::from_secs(30), || {
-            (driver_tick(&ns) > 5000).then_some(())
+            (driver_tick(&ns) > Some(5000)).then_some(())
         });
         LoggedStack {
             dir,
@@ -567,7 +557,7 @@ impl LoggedStack {
 /// holds into the segment of their controller.
 #[test]
 fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_ticks() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     // The logger records the whole real-time run. It connects before the loops' audits start:
     // a logger attaching or leaving later is a connection change, the next test's subject.
     let LoggedStack {
@@ -584,7 +574,9 @@ fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_t
     // The storm: 40 stops of the active controller, each long enough for a hold.
     let all = [&adaptive, &ff, &tg, &driver];
     let before: usize = all.iter().map(|l| l.lines()).sum();
-    let tick0 = driver_tick(&ns);
+    let tick0 = driver_tick(&ns).unwrap_or(0);
+    // Time is the point here (fault injection): 15 ms stopped is 150 ticks without a command,
+    // a hold; 40 ms running is long enough to resume.
     for _ in 0..40 {
         adaptive.signal(libc::SIGSTOP);
         std::thread::sleep(Duration::from_millis(15));
@@ -592,12 +584,15 @@ fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_t
         std::thread::sleep(Duration::from_millis(40));
     }
     assert!(
-        active(&ns, "adaptive"),
+        becomes_active(&ns, "adaptive").is_some(),
         "no resume after the storm: {}",
         driver.text()
     );
-    let tick1 = driver_tick(&ns);
-    std::thread::sleep(Duration::from_millis(1500)); // the folded lines of the last second
+    let tick1 = driver_tick(&ns).unwrap_or(0);
+    // Time is the point: the event logs write a kind's folded repeats at most once a second
+    // of wall time (r4_daemon::events::LINE_EVERY, drained every 100 ms), so the lines of the
+    // storm's last second are written up to 1.1 s after it.
+    std::thread::sleep(Duration::from_millis(1500));
     let after: usize = all.iter().map(|l| l.lines()).sum();
     let storm_lines = after - before;
     let per_10k = storm_lines as f64 * 10_000.0 / (tick1 - tick0).max(1) as f64;
@@ -621,7 +616,7 @@ fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_t
     // Swaps back and forth, and status asked all along (each `r4 status` is a new client of
     // the control server).
     for to in ["feedforward", "adaptive", "feedforward"] {
-        swap(&ns, to);
+        swap(&ns, to, &[]).switched();
         for _ in 0..5 {
             r4(&["status", "--namespace", &ns]);
         }
@@ -674,29 +669,6 @@ fn a_stressed_real_time_stack_allocates_nothing_and_logs_a_few_lines_per_10000_t
     assert!(text.lines().count() < 60, "{text}");
 }
 
-/// `r4 swap TO`, asked again while the driver refuses it (a candidate not yet healthy on a
-/// loaded machine is refused, rightly); panics after 20 s of refusals.
-fn swap(ns: &str, to: &str) {
-    let mut last = String::new();
-    let done = eventually(Duration::from_secs(20), || {
-        let out = Command::new(bin("r4"))
-            .args(["swap", to, "--namespace", ns])
-            .stdin(Stdio::null())
-            .output()
-            .unwrap();
-        last = String::from_utf8_lossy(&out.stderr).into_owned();
-        out.status.success().then_some(())
-    });
-    assert!(done.is_some(), "r4 swap {to} refused for 20 s: {last}");
-}
-
-fn active(ns: &str, name: &str) -> bool {
-    eventually(Duration::from_secs(30), || {
-        status(ns).filter(|s| s["driver"]["active_controller"].as_str() == Some(name))
-    })
-    .is_some()
-}
-
 /// Backtraces taken of a loop's system allocations (`R4_ALLOCATION_TRACE`), read from its log:
 /// each the lines after "… system allocation N after warm-up at" that begin with a space.
 fn allocation_traces(text: &str) -> Vec<String> {
@@ -727,7 +699,7 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
     const TRACED: u64 = 400;
     let traced = TRACED.to_string();
     let trace = [("R4_ALLOCATION_TRACE", traced.as_str())];
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     let ns = unique_namespace("peers");
     let dir = TempDir::new("peers");
     let adaptive = Logged::controller(&dir, &ns, "adaptive");
@@ -749,14 +721,24 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
         &["--mode", "realtime", "--activate", "adaptive"],
         &trace,
     );
-    assert!(active(&ns, "adaptive"), "{}", driver.text());
+    assert!(
+        becomes_active(&ns, "adaptive").is_some(),
+        "{}",
+        driver.text()
+    );
     eventually(Duration::from_secs(30), || {
-        (driver_tick(&ns) > 5000).then_some(())
+        (driver_tick(&ns) > Some(5000)).then_some(())
     });
-    swap(&ns, "feedforward");
+    swap(&ns, "feedforward", &[]).switched();
     let _ = adaptive.kill9(); // a standby controller dies
     let _ = tg.kill9(); // the generator dies and comes back
-    std::thread::sleep(Duration::from_millis(300));
+    eventually(READY_TIMEOUT, || {
+        status(&ns).filter(|s| {
+            s["trajgen"]["running"] == false
+                && controller(s, "adaptive").is_none_or(|c| c["state"] == "lost")
+        })
+    })
+    .unwrap_or_else(|| panic!("the driver never saw the two go: {:?}", status(&ns)));
     let tg = Logged::start_with(
         &dir,
         "trajgen2",
@@ -765,11 +747,23 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
         &["--cycles", "0"],
         &trace,
     );
-    std::thread::sleep(Duration::from_millis(1500));
+    eventually(READY_TIMEOUT, || {
+        status(&ns).filter(|s| s["trajgen"]["running"] == true)
+    })
+    .unwrap_or_else(|| panic!("the new generator never came up: {:?}", status(&ns)));
+    wait_ticks(&ns, 5000); // its window published and followed
     let _ = ff.kill9(); // the active controller dies: hold
-    std::thread::sleep(Duration::from_millis(500));
-    swap(&ns, "adaptive-friction");
-    std::thread::sleep(Duration::from_millis(1000));
+    eventually(READY_TIMEOUT, || {
+        status(&ns).filter(|s| s["driver"]["fallback"] != "none")
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "no hold after the active controller died: {:?}",
+            status(&ns)
+        )
+    });
+    swap(&ns, "adaptive-friction", &[]).switched();
+    wait_ticks(&ns, 5000); // the loops audit their iterations after the last change
     let logs = [driver.stop(), friction.stop(), tg.stop()];
     // four peer changes (two controllers gone, a generator gone and a new one)
     for (who, text) in ["driver", "adaptive-friction", "restarted generator"]
@@ -802,7 +796,7 @@ fn peers_dying_and_starting_cost_the_loops_only_iceoryx2s_connection_updates() {
 /// every error at the wrong rate: it refuses to run and says why.
 #[test]
 fn a_controller_with_another_control_period_than_its_driver_refuses_to_run() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     let ns = unique_namespace("dt");
     let cfg = config_copy("dt");
     let robot = std::fs::read_to_string(cfg.join("robot.toml")).unwrap();
@@ -840,14 +834,22 @@ struct SmallDisk {
 }
 
 impl SmallDisk {
-    fn mount(size: &str) -> Option<SmallDisk> {
+    /// Fails the test when the tmpfs cannot be mounted (it needs root).
+    fn mount(size: &str) -> SmallDisk {
+        need::root("mounting a tmpfs");
         let dir = TempDir::new("disk");
-        let ok = Command::new("mount")
+        let out = Command::new(need::tool("mount", "mount"))
             .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
             .arg(&dir.path)
-            .status()
-            .is_ok_and(|s| s.success());
-        ok.then_some(SmallDisk { dir })
+            .output()
+            .expect("run mount");
+        assert!(
+            out.status.success(),
+            "mount -t tmpfs on {} failed: {}",
+            dir.path.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        SmallDisk { dir }
     }
 }
 
@@ -863,11 +865,8 @@ impl Drop for SmallDisk {
 /// u64::MAX and the seeking reader refused the whole file.
 #[test]
 fn a_logger_on_a_full_disk_leaves_a_file_that_a_seeking_reader_reads() {
-    let _serial = one_real_time_stack_at_a_time();
-    let Some(disk) = SmallDisk::mount("1m") else {
-        println!("skipped: cannot mount a tmpfs here (needs root; CI runs as root)");
-        return;
-    };
+    let _serial = one_at_a_time();
+    let disk = SmallDisk::mount("1m");
     let ns = unique_namespace("full");
     let file = disk.dir.join("run.mcap");
     let out = Command::new(bin("r4"))
@@ -918,7 +917,7 @@ print(n)
 /// change nothing, and the controllers' loops allocate nothing for any of it.
 #[test]
 fn live_gain_changes_in_real_time_apply_at_the_next_tick_are_logged_and_allocate_nothing() {
-    let _serial = one_real_time_stack_at_a_time();
+    let _serial = one_at_a_time();
     let mut s = LoggedStack::start("gains", &["feedforward", "adaptive"], "feedforward");
     let (adaptive, ff) = (s.controllers.pop().unwrap(), s.controllers.pop().unwrap());
     let (ns, _dir, mcap) = (s.ns, s.dir, s.mcap);
@@ -976,7 +975,12 @@ fn live_gain_changes_in_real_time_apply_at_the_next_tick_are_logged_and_allocate
         gaps.push(applied - taken);
         assert_eq!(v["new"].as_f64(), Some(value), "{v}");
         made.push((name, key, value, applied, v["old"].as_f64().unwrap()));
-        std::thread::sleep(Duration::from_millis(20));
+        // The next change comes once this one's ramp is over.
+        let ramp_end = applied + ramp.parse::<u64>().unwrap();
+        eventually(READY_TIMEOUT, || {
+            (driver_tick(&ns)? > ramp_end).then_some(())
+        })
+        .unwrap_or_else(|| panic!("the driver never passed tick {ramp_end}"));
     }
     println!("ticks from the take to the first tick with the change: {gaps:?}");
     let next = gaps.iter().filter(|&&g| g == 1).count();

@@ -136,6 +136,8 @@ fn the_logger_and_the_monitor_attach_and_detach_repeatedly_while_the_stack_runs(
         .expect("the stack runs");
     // A baseline with nothing attached, in the same run, to compare the attach phase with.
     let (tick0, missed0) = (tick(&ns).expect("the driver answers"), missed(&ns));
+    // Time is the point: a baseline of five seconds with nothing attached, the rate of missed
+    // deadlines the attach phase is compared with.
     std::thread::sleep(Duration::from_secs(5));
     let (tick1, missed_before) = (tick(&ns).expect("the driver answers"), missed(&ns));
     let mut files = Vec::new();
@@ -147,7 +149,9 @@ fn the_logger_and_the_monitor_attach_and_detach_repeatedly_while_the_stack_runs(
             status(&ns).filter(|s| !s["logger"].is_null())
         });
         assert!(seen.is_some(), "r4 status never showed the logger");
-        std::thread::sleep(Duration::from_millis(700));
+        // It records a few thousand ticks before it is stopped.
+        let from = logger_status_where(&ns, READY_TIMEOUT, |_| true).expect("a logger status");
+        wait_logger_past(&ns, from.tick + 5000);
         assert!(
             logger.stop(),
             "the logger did not finish cleanly on SIGTERM"
@@ -235,13 +239,14 @@ fn a_driver_restarted_under_the_logger_continues_the_log_after_its_last_run() {
     let ctl = Daemon::start("r4-controller", &ns, &["--name", "adaptive"]);
     let tg = Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]);
     let logger = Daemon::start("r4-logger", &ns, &["--out", &f]);
-    std::thread::sleep(Duration::from_millis(500));
+    wait_logger_attached(&ns);
     let args = ["--mode", "realtime", "--no-rt", "--activate", "adaptive"];
     let drv = Daemon::start("r4-driver", &ns, &args);
     eventually(Duration::from_secs(20), || tick(&ns).filter(|&t| t > 5000))
         .expect("the first driver runs");
     drv.kill9();
-    std::thread::sleep(Duration::from_millis(300));
+    eventually(READY_TIMEOUT, || status(&ns).is_none().then_some(()))
+        .expect("the killed driver still answers");
     let drv = Daemon::start("r4-driver", &ns, &args);
     let second = eventually(Duration::from_secs(20), || {
         status(&ns)

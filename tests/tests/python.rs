@@ -12,7 +12,6 @@
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
-use std::sync::Mutex;
 use std::time::Duration;
 
 use r4_system_tests::*;
@@ -21,7 +20,7 @@ use serde_json::Value;
 /// The shipped example instance (config/controllers/python-pd.toml).
 const PYTHON_PD: &str = "python-pd";
 
-static REALTIME: Mutex<()> = Mutex::new(());
+// Its real-time tests run one at a time (`one_at_a_time`): two stacks would share the cores.
 
 fn u(v: &Value) -> u64 {
     v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))
@@ -437,13 +436,6 @@ fn one_khz_config() -> TempDir {
     config
 }
 
-fn python_pd_entry(s: &Value) -> Option<&Value> {
-    s["controllers"]
-        .as_array()?
-        .iter()
-        .find(|c| c["name"] == PYTHON_PD)
-}
-
 /// The States and `me`'s latest command tick from what the tick log holds now.
 fn drain_commands(
     log: &mut r4_bus::Subscriber<r4_bus::TickLog>,
@@ -472,7 +464,7 @@ fn killing_the_active_python_controller_holds_within_5_ticks_and_the_driver_stay
     // could not be made while it is active. What is tested is the driver's rule, which does
     // not depend on the period: the active controller's death means hold within
     // missed_ticks_to_hold (5) ticks, and the driver stays up.
-    let _g = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = one_at_a_time();
     let ns = unique_namespace("py-kill");
     let config = one_khz_config();
     let dir = config.path.display().to_string();
@@ -537,7 +529,7 @@ fn killing_the_active_python_controller_holds_within_5_ticks_and_the_driver_stay
             ticks <= bound,
             "{ticks} ticks from the loss to the hold: {held}"
         );
-        let entry = python_pd_entry(&held).unwrap_or_else(|| panic!("{held}"));
+        let entry = controller(&held, PYTHON_PD).unwrap_or_else(|| panic!("{held}"));
         assert_eq!(entry["state"], "lost", "{entry}");
         // The driver stays up and keeps ticking.
         let t0 = u(&held["driver"]["tick"]);
@@ -567,19 +559,8 @@ fn killing_the_active_python_controller_holds_within_5_ticks_and_the_driver_stay
         }
         // A restarted controller re-attaches in standby and is swapped in again.
         py = start_python();
-        let healthy = eventually(Duration::from_secs(60), || {
-            status(&ns).filter(|s| {
-                python_pd_entry(s)
-                    .is_some_and(|c| c["state"] == "standby" && u(&c["consecutive_valid"]) >= 20)
-            })
-        });
-        assert!(healthy.is_some(), "not healthy again: {:?}", status(&ns));
-        let out = Command::new(bin("r4"))
-            .args(["swap", PYTHON_PD, "--json", "--namespace", &ns])
-            .stdin(Stdio::null())
-            .output()
-            .unwrap();
-        assert!(out.status.success(), "{}", text(&out));
+        wait_standby(&ns, PYTHON_PD, 20);
+        swap(&ns, PYTHON_PD, &[]).switched();
     }
     println!(
         "ticks from the death of the active python-pd to the hold: {kills:?} ({attempts} attempts)"
@@ -726,7 +707,7 @@ fn python_pd_under_systemd_says_ready_once_up_and_stopping_at_sigterm() {
 /// `r4 report`). At 1 kHz (as the kill test, for the same reason).
 #[test]
 fn python_pd_s_gains_are_live_parameters_refused_out_of_bounds_and_logged() {
-    let _g = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = one_at_a_time();
     let ns = unique_namespace("py-gains");
     let config = one_khz_config();
     let pd = config.join("controllers/python-pd.toml");
@@ -740,7 +721,7 @@ fn python_pd_s_gains_are_live_parameters_refused_out_of_bounds_and_logged() {
     let mcap = config.join("gains.mcap");
     let out = mcap.display().to_string();
     let logger = Daemon::start("r4-logger", &ns, &["--out", &out, common[0], common[1]]);
-    std::thread::sleep(Duration::from_millis(300));
+    wait_logger_attached(&ns);
     let args = ["--mode", "realtime", "--activate", PYTHON_PD];
     let drv = Daemon::start("r4-driver", &ns, &[&args[..], &common[..]].concat());
     eventually(Duration::from_secs(60), || {
@@ -750,7 +731,7 @@ fn python_pd_s_gains_are_live_parameters_refused_out_of_bounds_and_logged() {
 
     let keys = ["kp", "kd", "k_ffc", "k_ffj"];
     let made = exercise_live_gains(&ns, PYTHON_PD, &keys, ("kp", 20000.0));
-    std::thread::sleep(Duration::from_millis(300)); // the ramp ends, the tick log reaches the logger
+    wait_changes_logged(&ns, &made);
     assert!(drv.stop(), "the driver stopped cleanly");
     let mut py = py;
     assert!(py.child.stop(Duration::from_secs(10)).success());

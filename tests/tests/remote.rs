@@ -9,16 +9,15 @@ use std::process::Output;
 use std::time::Duration;
 
 use r4_system_tests::netns::{NetPair, Side};
-use r4_system_tests::{Daemon, TempDir, bin, python_with_mcap, unique_namespace};
+use r4_system_tests::{
+    Daemon, READY_TIMEOUT, TempDir, bin, eventually, one_at_a_time, python_with_mcap,
+    unique_namespace,
+};
 
 const PORT: u16 = 7447;
 
-/// One test at a time: each runs a whole stack, a bridge and remote clients, and the fault
-/// test counts the stack's missed deadlines, which three stacks at once on two cores make.
-fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
-    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
-}
+// One test at a time (`one_at_a_time`): each runs a whole stack, a bridge and remote clients,
+// and the fault test counts the stack's missed deadlines, which three stacks at once make.
 
 fn endpoint(side: &Side) -> String {
     format!("tcp/{}:{PORT}", side.ip)
@@ -155,6 +154,8 @@ fn a_lockstep_run_recorded_from_the_desk_equals_the_local_recording() {
     assert_eq!(v["log"]["lost_total"], 0, "{v}");
     // The run is over and the local logger has everything; what the bridge forwarded crosses a
     // veth in well under a millisecond. The remote logger takes what has come on its stop.
+    // Not yet a condition: a remote logger publishes no status to wait on (its LoggerStatus
+    // goes nowhere on the desk), so this waits two seconds for the last messages in flight.
     std::thread::sleep(Duration::from_secs(2));
     assert!(
         logger.stop(),
@@ -238,6 +239,7 @@ fn a_link_down_for_two_seconds_leaves_the_stack_alone_and_both_ends_recover() {
             _ => std::thread::sleep(Duration::from_millis(250)),
         }
     };
+    // Time is the point: the link is down for two seconds.
     net.set_link(false);
     std::thread::sleep(Duration::from_secs(2));
     net.set_link(true);
@@ -252,6 +254,8 @@ fn a_link_down_for_two_seconds_leaves_the_stack_alone_and_both_ends_recover() {
         sim_trace(cycles),
         "the stack was affected: {v}"
     );
+    // Not yet a condition, as above: two seconds for the remote logger and the monitor to take
+    // the last messages in flight after the link came back.
     std::thread::sleep(Duration::from_secs(2));
     let _ = monitor.kill();
     let _ = monitor.wait();
@@ -336,6 +340,11 @@ fn standby_stack(net: &NetPair, dir: &TempDir, config_s: &str, ns: &str) -> Daem
     )
 }
 
+/// Waits until the stack of `ns` runs with feedforward in standby, ready to be swapped in.
+fn stack_up(ns: &str) {
+    r4_system_tests::wait_standby(ns, "feedforward", 100);
+}
+
 /// `r4 swap --remote` from side b, as JSON when it succeeds.
 fn remote_swap(net: &NetPair, cell: &str, to: &str) -> (bool, String) {
     let connect = endpoint(&net.a);
@@ -373,7 +382,7 @@ fn a_remote_swap_is_refused_without_the_allow_list_and_accepted_with_it() {
     let cell = "cell-s";
     let config_s = config.path.display().to_string();
     let mut run = standby_stack(&net, &dir, &config_s, &ns);
-    std::thread::sleep(Duration::from_secs(3));
+    stack_up(&ns);
 
     // No allow-list: refused by the bridge, in words, and logged.
     let b = bridge(&net, &ns, cell, &[], &dir, Some(&config.path));
@@ -498,6 +507,7 @@ fn only_the_listed_operate(dir: &TempDir, net: &NetPair, c: Credentials<'_>) {
     let cell = "cell-c";
     let config_s = config.path.display().to_string();
     let mut run = standby_stack(net, dir, &config_s, &ns);
+    stack_up(&ns);
     let bridge_args = [
         "--namespace",
         &ns,
@@ -517,7 +527,6 @@ fn only_the_listed_operate(dir: &TempDir, net: &NetPair, c: Credentials<'_>) {
         NetPair::command(&net.a, &bin("r4-bridge"), &bridge_args),
         &dir.join("bridge.log"),
     );
-    std::thread::sleep(Duration::from_secs(2));
     let r4 = |cfg: &str, args: &[&str]| {
         let mut a = args.to_vec();
         a.extend([
@@ -533,8 +542,11 @@ fn only_the_listed_operate(dir: &TempDir, net: &NetPair, c: Credentials<'_>) {
             + &String::from_utf8_lossy(&out.stderr);
         (out.status.success(), text)
     };
-    // Any authenticated client may watch.
-    let (ok, text) = r4(&c.watcher, &["status"]);
+    // Any authenticated client may watch (asked until the bridge is reachable).
+    let (ok, text) = eventually(READY_TIMEOUT, || {
+        Some(r4(&c.watcher, &["status"])).filter(|r| r.0)
+    })
+    .unwrap_or_else(|| r4(&c.watcher, &["status"]));
     assert!(ok && text.contains("bridge   cell cell-c"), "{text}");
     // Only the listed one may operate.
     let (ok, text) = r4(&c.watcher, &["swap", "feedforward", "--force"]);

@@ -8,11 +8,8 @@ use std::time::Duration;
 use r4_system_tests::*;
 use serde_json::Value;
 
-/// One test at a time: the real-time one is judged on a machine the others do not load.
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
+// One test at a time (`one_at_a_time`): the real-time one is judged on a machine the others
+// do not load.
 
 fn replay(log: &std::path::Path, controller: &str, extra: &[&str]) -> Value {
     let f = log.display().to_string();
@@ -45,7 +42,7 @@ fn assert_exactly_zero(d: &Value, ticks: u64, what: &str) {
 /// its commands exactly; the estimates are the law's over time.
 #[test]
 fn a_lockstep_log_replayed_through_its_controller_gives_its_commands_bit_for_bit() {
-    let _serial = serial();
+    let _serial = one_at_a_time();
     let ns = unique_namespace("replay");
     let dir = TempDir::new("replay");
     let log = dir.join("run.mcap");
@@ -88,7 +85,7 @@ fn a_lockstep_log_replayed_through_its_controller_gives_its_commands_bit_for_bit
 /// Python readers decode, the replayed commands included.
 #[test]
 fn another_controller_gives_the_differences_and_an_mcap_that_report_and_python_open() {
-    let _serial = serial();
+    let _serial = one_at_a_time();
     let ns = unique_namespace("replayff");
     let dir = TempDir::new("replayff");
     let log = dir.join("run.mcap");
@@ -151,7 +148,7 @@ fn another_controller_gives_the_differences_and_an_mcap_that_report_and_python_o
 /// activated at the switch as in the stack (its activation hook sees the same torque).
 #[test]
 fn after_a_swap_each_controller_replays_its_own_commands_bit_for_bit() {
-    let _serial = serial();
+    let _serial = one_at_a_time();
     let ns = unique_namespace("replayswap");
     let dir = TempDir::new("replayswap");
     let log = dir.join("swap.mcap");
@@ -205,7 +202,7 @@ fn after_a_swap_each_controller_replays_its_own_commands_bit_for_bit() {
 /// An external controller is a program of its own: refused, before the log is even read.
 #[test]
 fn an_external_controller_is_refused_with_the_reason() {
-    let _serial = serial();
+    let _serial = one_at_a_time();
     let out = std::process::Command::new(bin("r4"))
         .args(["replay", "/nonexistent.mcap", "--controller", "python-pd"])
         .output()
@@ -223,7 +220,7 @@ fn an_external_controller_is_refused_with_the_reason() {
 /// configuration, whose scenario has no such change: only the log's event can make them match.
 #[test]
 fn a_logged_gain_change_is_replayed_at_its_tick() {
-    let _serial = serial();
+    let _serial = one_at_a_time();
     let cfg = config_copy("replaygain");
     let scenario = cfg.join("scenarios/paper-20g-200g.toml");
     let mut text = std::fs::read_to_string(&scenario).unwrap();
@@ -263,7 +260,7 @@ fn a_logged_gain_change_is_replayed_at_its_tick() {
 /// repeated torque is the driver's, not a difference of the law's.
 #[test]
 fn a_real_time_log_with_missed_deadlines_replays_bit_for_bit_beside_the_repeats() {
-    let _serial = serial();
+    let _serial = one_at_a_time();
     let cfg = config_copy("replayrt");
     at_one_khz(&cfg);
     let ns = unique_namespace("replayrt");
@@ -304,8 +301,9 @@ fn a_real_time_log_with_missed_deadlines_replays_bit_for_bit_beside_the_repeats(
         .next()
         .and_then(|p| p.parse().ok())
         .expect("the controller's pid");
+    // Time is the point here (fault injection): 3 ms stopped at 1 kHz is about three missed
+    // ticks, fewer than the five that make a hold; 150 ms between them lets it recover.
     for _ in 0..5 {
-        // 3 ms at 1 kHz: about three missed ticks, fewer than the five that make a hold
         unsafe { libc::kill(pid, libc::SIGSTOP) };
         std::thread::sleep(Duration::from_millis(3));
         unsafe { libc::kill(pid, libc::SIGCONT) };

@@ -27,7 +27,7 @@ fn ten_minutes_of_real_time_with_the_logger_attached_lose_no_sample() {
         &ns,
         &["--out", &base.display().to_string(), "--rotate-s", "60"],
     );
-    std::thread::sleep(Duration::from_secs(1));
+    wait_logger_attached(&ns);
     // The driver with robot.toml's real-time settings (SCHED_FIFO, its own CPU, mlockall,
     // DMA latency), as under systemd; where they are refused it warns and goes on.
     let mut drv = Daemon::start(
@@ -38,6 +38,7 @@ fn ten_minutes_of_real_time_with_the_logger_attached_lose_no_sample() {
     let t0 = Instant::now();
     let mut last = None;
     while t0.elapsed() < Duration::from_secs(secs) {
+        // Time is the point: one line of figures every ten seconds of the soak.
         std::thread::sleep(Duration::from_secs(10));
         assert!(
             drv.is_running(),

@@ -166,6 +166,11 @@ fn a_controller_that_starts_after_the_driver_and_the_generator_still_gets_every_
     let ticks = 3000;
     let probe = r4_bus::Bus::open(&ns, "test-probe").unwrap();
     let mut statuses = probe.subscriber::<r4_bus::DriverStatus>(32).unwrap();
+    // An early subscriber tells when the generator has published its whole window (r4-trajgen's
+    // default, 1000 ticks ahead of State(0)).
+    let mut early = probe
+        .subscriber::<r4_bus::Reference>(r4_bus::services::DEEP_BUFFER)
+        .unwrap();
     let _tg = Daemon::start("r4-trajgen", &ns, &[]);
     let mut drv = Daemon::start(
         "r4-driver",
@@ -185,7 +190,12 @@ fn a_controller_that_starts_after_the_driver_and_the_generator_still_gets_every_
         status(&ns).filter(|s| s["driver"]["tick"] == 0)
     })
     .expect("the driver waits at tick 0");
-    std::thread::sleep(Duration::from_millis(300));
+    let mut published = 0;
+    eventually(READY_TIMEOUT, || {
+        published += early.drain(|_| {}).unwrap();
+        (published >= 1000).then_some(())
+    })
+    .unwrap_or_else(|| panic!("the generator published {published} references, not its window"));
     let mut refs = probe
         .subscriber::<r4_bus::Reference>(r4_bus::services::DEEP_BUFFER)
         .unwrap();

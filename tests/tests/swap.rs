@@ -3,50 +3,12 @@
 //! The real-time tests share two cores with everything else on this machine: they run one at a
 //! time (a lock), count what happens, and assert behaviour — never a latency.
 
-use std::process::{Command, Stdio};
-use std::sync::Mutex;
 use std::time::Duration;
 
 use r4_system_tests::*;
 
-static REALTIME: Mutex<()> = Mutex::new(());
-
-fn lock() -> std::sync::MutexGuard<'static, ()> {
-    REALTIME.lock().unwrap_or_else(|e| e.into_inner())
-}
-
 fn u(v: &serde_json::Value) -> u64 {
     v.as_u64().unwrap_or_else(|| panic!("not a count: {v}"))
-}
-
-/// `r4 swap TO`, retried a few times: on this shared VM a stall of either process can make the
-/// driver refuse the candidate at the boundary (it was not healthy at that instant), which is
-/// the correct answer, not a failure of the swap.
-fn swap(ns: &str, to: &str) -> serde_json::Value {
-    let mut last = String::new();
-    for _ in 0..20 {
-        let out = Command::new(bin("r4"))
-            .args(["swap", to, "--json", "--namespace", ns])
-            .stdin(Stdio::null())
-            .output()
-            .unwrap();
-        if out.status.success() {
-            return serde_json::from_slice(&out.stdout).unwrap();
-        }
-        last = String::from_utf8_lossy(&out.stderr).to_string();
-        if last.contains("already active") {
-            return serde_json::json!({"switched": true, "torque_step_nm": 0.0, "already": true});
-        }
-        std::thread::sleep(Duration::from_millis(300));
-    }
-    panic!("r4 swap {to} failed twenty times: {last}");
-}
-
-fn controller<'a>(s: &'a serde_json::Value, name: &str) -> Option<&'a serde_json::Value> {
-    s["controllers"]
-        .as_array()?
-        .iter()
-        .find(|c| c["name"] == name)
 }
 
 /// Driver (real time), trajectory generator (forever) and the named controllers; the first is
@@ -112,7 +74,7 @@ fn lockstep_swap_in_the_middle_of_a_move_is_bumpless() {
 #[test]
 fn realtime_swaps_back_and_forth_ten_times_with_no_tick_lacking_a_valid_command_unless_the_driver_overran()
  {
-    let _g = lock();
+    let _g = one_at_a_time();
     let ns = unique_namespace("swap-rt");
     let _stack = realtime_stack(&ns, &["adaptive", "feedforward"]);
     let s0 = status(&ns).unwrap();
@@ -123,9 +85,8 @@ fn realtime_swaps_back_and_forth_ten_times_with_no_tick_lacking_a_valid_command_
         } else {
             "adaptive"
         };
-        let r = swap(&ns, to);
-        assert_eq!(r["switched"], true);
-        steps.push(r["torque_step_nm"].as_f64().unwrap());
+        let r = swap(&ns, to, &[]);
+        steps.push(r.switched()["torque_step_nm"].as_f64().unwrap());
     }
     let s1 = status(&ns).unwrap();
     let missed = u(&s1["driver"]["missed_ticks"]) - u(&s0["driver"]["missed_ticks"]);
@@ -155,7 +116,7 @@ fn realtime_swaps_back_and_forth_ten_times_with_no_tick_lacking_a_valid_command_
 
 #[test]
 fn killing_the_active_controller_twenty_times_holds_and_recovers() {
-    let _g = lock();
+    let _g = one_at_a_time();
     let ns = unique_namespace("kill-rt");
     let mut stack = realtime_stack(&ns, &["adaptive"]);
     let bound = 5; // robot.toml: driver.missed_ticks_to_hold
@@ -196,8 +157,7 @@ fn killing_the_active_controller_twenty_times_holds_and_recovers() {
                 status(&ns)
             )
         });
-        let r = swap(&ns, "adaptive");
-        assert_eq!(r["switched"], true, "round {round}");
+        swap(&ns, "adaptive", &[]).switched();
     }
     println!("ticks from the controller's death to the hold: {loss_to_hold:?}");
     // No stale resources accumulate: no dead node of this namespace is left.
@@ -216,7 +176,7 @@ fn killing_the_active_controller_twenty_times_holds_and_recovers() {
 
 #[test]
 fn a_dead_trajectory_generator_means_holding_the_last_point_then_resuming_without_a_jump() {
-    let _g = lock();
+    let _g = one_at_a_time();
     let ns = unique_namespace("tg");
     let mut stack = realtime_stack(&ns, &["adaptive"]);
     let probe = r4_bus::Bus::open(&ns, "test-probe").unwrap();
@@ -225,20 +185,29 @@ fn a_dead_trajectory_generator_means_holding_the_last_point_then_resuming_withou
         .unwrap();
     // Every State, from the driver's tick log (the State topic itself keeps 12.8 ms).
     let mut states = probe.subscriber::<r4_bus::TickLog>(1024).unwrap();
-    std::thread::sleep(Duration::from_millis(300));
+    // The probe is connected once a sample of each topic has reached it.
+    let mut last_old = eventually(READY_TIMEOUT, || refs.receive().ok().flatten());
+    assert!(last_old.is_some(), "no reference reached the probe");
+    eventually(READY_TIMEOUT, || states.receive().ok().flatten()).expect("no tick log came");
     let tg = stack.remove(1);
     tg.kill9();
-    // The controller holds the last point; the driver keeps it active (a transient
-    // missed-deadline hold of this shared machine resumes by itself).
-    std::thread::sleep(Duration::from_millis(500));
-    let s = eventually(Duration::from_secs(10), || {
-        status(&ns).filter(|s| s["driver"]["active_controller"] == "adaptive")
-    });
-    assert!(s.is_some(), "{:?}", status(&ns));
-    // Drain what came before the restart; the held point is the last reference published.
-    let mut last_old = None;
+    // The held point is the last reference published.
     refs.drain(|r| last_old = Some(*r)).unwrap();
-    let last_old = last_old.expect("references were published");
+    let last_old = last_old.unwrap();
+    // The controller holds the last point once the driver is past it; the driver keeps it
+    // active (a transient missed-deadline hold of this shared machine resumes by itself).
+    eventually(READY_TIMEOUT, || {
+        status(&ns).filter(|s| {
+            s["driver"]["active_controller"] == "adaptive"
+                && s["driver"]["tick"].as_u64() > Some(last_old.tick)
+        })
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "the driver never ran past the last reference: {:?}",
+            status(&ns)
+        )
+    });
     states.drain(|_| {}).unwrap();
     stack.insert(1, Daemon::start("r4-trajgen", &ns, &["--cycles", "0"]));
     let first_new = eventually(Duration::from_secs(10), || refs.receive().ok().flatten())

@@ -3,8 +3,7 @@
 //! in real time `r4 swap` is refused by the gate with its figures, a good candidate passes it
 //! and is kept, the bad one forced in is rolled back by the guard, and `r4 status` says so.
 
-use std::process::{Command, Stdio};
-use std::sync::Mutex;
+use std::process::Command;
 use std::time::Duration;
 
 use r4_system_tests::*;
@@ -119,9 +118,8 @@ fn in_lockstep_the_gate_and_the_guard_decide_as_in_one_process_and_alike_every_r
     }
 }
 
-/// One real-time stack at a time in this test binary: two would share CPU 1 at the driver's
-/// priority and CPU 0 at the controllers'.
-static REALTIME: Mutex<()> = Mutex::new(());
+// One real-time stack at a time in this test binary (`one_at_a_time`): two would share CPU 1
+// at the driver's priority and CPU 0 at the controllers'.
 
 /// The shipped robot.toml's gate and guard windows, ticks.
 const GATE_WINDOW: u64 = 1000;
@@ -177,22 +175,6 @@ impl RtStack {
     }
 }
 
-fn swap(ns: &str, args: &[&str]) -> (bool, String) {
-    let out = Command::new(bin("r4"))
-        .arg("swap")
-        .args(args)
-        .args(["--namespace", ns])
-        .stdin(Stdio::null())
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    (out.status.success(), text)
-}
-
 fn tick_of(s: &Value) -> u64 {
     s["driver"]["tick"].as_u64().unwrap_or(0)
 }
@@ -218,22 +200,6 @@ fn moving_with(ns: &str, name: &str) -> Value {
     active_for(ns, name, PLAN_AHEAD + GATE_WINDOW + 200)
 }
 
-/// Waits until standby controller `name` has enough valid commands in a row for a swap.
-fn healthy(ns: &str, name: &str) {
-    eventually(Duration::from_secs(30), || {
-        status(ns).filter(|s| {
-            s["controllers"].as_array().is_some_and(|c| {
-                c.iter().any(|c| {
-                    c["name"] == name
-                        && c["state"] == "standby"
-                        && c["consecutive_valid"].as_u64() >= Some(100)
-                })
-            })
-        })
-    })
-    .unwrap_or_else(|| panic!("{name} never healthy: {:?}", status(ns)));
-}
-
 /// The driver's record of the swap to `to` decided at tick `at` or later.
 fn record(s: &Value, to: &str, at: u64) -> Option<Value> {
     let swaps = s["driver"]["swaps"].as_array()?;
@@ -244,14 +210,8 @@ fn record(s: &Value, to: &str, at: u64) -> Option<Value> {
 /// Swaps to `to` through `r4 swap --json` (forced or not), expecting a switch; returns the
 /// driver's record of it once the guard's window has passed (or the guard rolled it back).
 fn switch_and_watch(ns: &str, to: &str, force: bool) -> Value {
-    let args: &[&str] = if force {
-        &[to, "--force", "--json"]
-    } else {
-        &[to, "--json"]
-    };
-    let (ok, text) = swap(ns, args);
-    assert!(ok, "swap to {to}: {text}\n{:?}", status(ns));
-    let v: Value = serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("{e}: {text}"));
+    let extra: &[&str] = if force { &["--force"] } else { &[] };
+    let v = swap(ns, to, extra).switched().clone();
     let at = v["swap"]["tick"]
         .as_u64()
         .unwrap_or_else(|| panic!("no swap record: {v}"));
@@ -280,7 +240,7 @@ fn timing_decided(r: &Value) -> bool {
 fn out_of_a_hold(ns: &str, r: &Value, back_to: &str) -> bool {
     let held = r["from"] == "-";
     if held {
-        let _ = swap(ns, &[back_to, "--force"]);
+        swap(ns, back_to, &["--force"]);
     }
     held
 }
@@ -293,15 +253,16 @@ fn out_of_a_hold(ns: &str, r: &Value, back_to: &str) -> bool {
 /// is made again, a few times at most, and any other outcome is a failure.
 #[test]
 fn in_real_time_the_gate_refuses_the_bad_candidate_and_the_guard_rolls_it_back_when_forced() {
-    let _g = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = one_at_a_time();
     let stack = RtStack::start("swapcheck-rt", &["--activate", "adaptive"]);
     let ns = stack.ns.as_str();
 
     // The bad candidate, while the robot moves: refused with its figures; nothing changes.
     moving_with(ns, "adaptive");
-    healthy(ns, "ff-x20");
-    let (ok, text) = swap(ns, &["ff-x20"]);
-    assert!(!ok, "ff-x20 passed the gate: {text}");
+    wait_standby(ns, "ff-x20", 100);
+    let refused = swap(ns, "ff-x20", &[]);
+    let text = refused.text;
+    assert!(!refused.ok, "ff-x20 passed the gate: {text}");
     assert!(
         text.contains("ff-x20") && text.contains("--force skips the gate"),
         "{text}"
@@ -320,7 +281,7 @@ fn in_real_time_the_gate_refuses_the_bad_candidate_and_the_guard_rolls_it_back_w
     let mut kept = None;
     for _ in 0..3 {
         moving_with(ns, "adaptive");
-        healthy(ns, "feedforward");
+        wait_standby(ns, "feedforward", 100);
         let r = switch_and_watch(ns, "feedforward", false);
         if out_of_a_hold(ns, &r, "adaptive") {
             continue;
@@ -343,7 +304,7 @@ fn in_real_time_the_gate_refuses_the_bad_candidate_and_the_guard_rolls_it_back_w
     let mut rolled = None;
     for _ in 0..3 {
         moving_with(ns, "feedforward");
-        healthy(ns, "ff-x20");
+        wait_standby(ns, "ff-x20", 100);
         let r = switch_and_watch(ns, "ff-x20", true);
         if out_of_a_hold(ns, &r, "feedforward") {
             continue;
@@ -359,7 +320,7 @@ fn in_real_time_the_gate_refuses_the_bad_candidate_and_the_guard_rolls_it_back_w
             let held_since = s["driver"]["last_swap"]["tick"].as_u64() > r["tick"].as_u64()
                 || s["driver"]["fallback"] != "none";
             assert!(held_since, "the guard kept ff-x20: {r}\n{s}");
-            let _ = swap(ns, &["feedforward", "--force"]);
+            swap(ns, "feedforward", &["--force"]);
         }
     }
     let r = rolled.expect("ff-x20 was rolled back only for missed deadlines");
@@ -394,7 +355,7 @@ fn in_real_time_the_gate_refuses_the_bad_candidate_and_the_guard_rolls_it_back_w
 /// controller must be heard every tick.
 #[test]
 fn in_real_time_an_idle_driver_hears_every_standby_controller() {
-    let _g = REALTIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _g = one_at_a_time();
     let stack = RtStack::start("swapcheck-idle", &[]);
     let ns = stack.ns.as_str();
     // Past the driver's silence window (0.5 s) twice over, counted in its ticks.
