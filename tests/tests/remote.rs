@@ -51,10 +51,33 @@ fn bridge(
 }
 
 /// r4-logger --remote on side b; waits until it records (it has reached the bridge).
-fn remote_logger(net: &NetPair, cell: &str, out: &Path, log: &Path) -> Daemon {
+/// The desk's own namespace beside the stack's `ns`, where its remote logger's status goes.
+fn desk(ns: &str) -> String {
+    format!("{ns}-desk")
+}
+
+/// Waits until the remote logger of the stack `ns` has the cell's State `tick` (everything a
+/// run up to it published, then: the tick log carries them together).
+fn remote_logger_past(ns: &str, tick: u64) {
+    r4_system_tests::wait_logger_past(&desk(ns), tick);
+}
+
+/// r4-logger --remote on side b for the stack `ns`; waits until it records (it has reached
+/// the bridge). Its status goes out in [`desk`]`(ns)`.
+fn remote_logger(net: &NetPair, ns: &str, cell: &str, out: &Path, log: &Path) -> Daemon {
     let connect = endpoint(&net.a);
     let out = out.display().to_string();
-    let args = ["--remote", cell, "--connect", &connect, "--out", &out];
+    let desk = desk(ns);
+    let args = [
+        "--remote",
+        cell,
+        "--connect",
+        &connect,
+        "--out",
+        &out,
+        "--namespace",
+        &desk,
+    ];
     let d = Daemon::spawn(
         "r4-logger --remote",
         NetPair::command(&net.b, &bin("r4-logger"), &args),
@@ -124,7 +147,7 @@ fn remote_recording(tag: &str, cell: &str) -> Recording {
     let bridge = bridge(&net, &ns, cell, &[], &dir, None);
     let (local, remote) = (dir.join("local.mcap"), dir.join("remote.mcap"));
     let rlog = dir.join("remote-logger.log");
-    let logger = remote_logger(&net, cell, &remote, &rlog);
+    let logger = remote_logger(&net, &ns, cell, &remote, &rlog);
     (dir, net, ns, bridge, logger, [local, remote, rlog])
 }
 
@@ -152,11 +175,9 @@ fn a_lockstep_run_recorded_from_the_desk_equals_the_local_recording() {
     .unwrap();
     let v = run_json(&run);
     assert_eq!(v["log"]["lost_total"], 0, "{v}");
-    // The run is over and the local logger has everything; what the bridge forwarded crosses a
-    // veth in well under a millisecond. The remote logger takes what has come on its stop.
-    // Not yet a condition: a remote logger publishes no status to wait on (its LoggerStatus
-    // goes nowhere on the desk), so this waits two seconds for the last messages in flight.
-    std::thread::sleep(Duration::from_secs(2));
+    // The run is over and the local logger has everything; the remote one once its status says
+    // it has the last State.
+    remote_logger_past(&ns, v["ticks"].as_u64().unwrap());
     assert!(
         logger.stop(),
         "the remote logger did not exit cleanly:\n{}",
@@ -254,9 +275,18 @@ fn a_link_down_for_two_seconds_leaves_the_stack_alone_and_both_ends_recover() {
         sim_trace(cycles),
         "the stack was affected: {v}"
     );
-    // Not yet a condition, as above: two seconds for the remote logger and the monitor to take
-    // the last messages in flight after the link came back.
-    std::thread::sleep(Duration::from_secs(2));
+    // Both ends recover: the remote logger reaches the run's last State, the monitor says the
+    // link is connected again after it said disconnected.
+    remote_logger_past(&ns, v["ticks"].as_u64().unwrap());
+    let recovered = |text: String| {
+        let mut lines = text
+            .lines()
+            .skip_while(|l| !l.contains("link=disconnected"));
+        lines.any(|l| l.contains("link=connected"))
+    };
+    eventually(READY_TIMEOUT, || {
+        recovered(read(&monitor_out)).then_some(())
+    });
     let _ = monitor.kill();
     let _ = monitor.wait();
     assert!(

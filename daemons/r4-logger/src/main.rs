@@ -99,7 +99,8 @@ struct Args {
     #[arg(long, default_value_t = 1, requires = "bench_from")]
     bench_repeat: u64,
     /// Record a remote cell through its r4-bridge over Zenoh (`--connect ENDPOINT`, or Zenoh's
-    /// discovery); the namespace, Δt and scenario are the cell's.
+    /// discovery); the namespace, Δt and scenario are the cell's, and the logger's own status
+    /// goes out on this machine's bus in `--namespace`.
     #[command(flatten)]
     remote: r4_remote::RemoteArgs,
 }
@@ -549,7 +550,7 @@ fn config(a: &Args) -> anyhow::Result<(u64, String)> {
 /// Where the samples come from, and what is recorded with them.
 struct Source {
     subs: Subs,
-    /// Local: the logger's status goes out on the bus (`r4 run --log`, `r4 status`).
+    /// The logger's status, out on this machine's bus (`r4 run --log`, `r4 status`).
     status_pub: Option<r4_bus::Publisher<LoggerStatus>>,
     remote: Option<RemoteCell>,
     _bus: Option<Bus>,
@@ -563,15 +564,18 @@ struct Source {
 fn source(a: &Args) -> anyhow::Result<Source> {
     if let Some(cell) = &a.remote.remote {
         let r = RemoteCell::open(cell, &a.remote.zenoh)?;
+        // The desk's own bus (`--namespace`): the status of a remote recording is read where
+        // it is made, as a local one's is (`r4 status`, a test waiting for the last State).
+        let bus = Bus::open(&a.common.namespace, r4_bus::services::role::LOGGER)?;
         return Ok(Source {
             subs: r.subscribe()?,
-            status_pub: None,
+            status_pub: Some(bus.publisher::<LoggerStatus>()?),
             namespace: r.namespace.clone(),
             dt_ns: r.dt_ns,
             scenario: r.scenario.clone(),
             file_name: cell.to_string(),
             remote: Some(r),
-            _bus: None,
+            _bus: Some(bus),
         });
     }
     let (dt_ns, scenario) = config(a)?;
