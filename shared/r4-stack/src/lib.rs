@@ -8,6 +8,8 @@
 //! - [`ReferenceWindow`]: the controller side's buffer of references published ahead.
 //! - [`tuning`]: live gain changes of a controller, applied at tick boundaries, ramped.
 //! - [`swapcheck`]: the shadow gate before a swap and the guard (rollback) after it.
+//! - [`supervisor`]: the safety supervisor's judgement of a tick (limits with braking
+//!   distance, latched stops, categories, reset); not yet wired into [`DriverCore`].
 //! - [`sim`]: the whole experiment in one process, the reference the stack is compared with.
 //!
 //! Pure: no IPC, no clock, no threads, no files. Nothing here allocates per tick.
@@ -15,6 +17,7 @@
 pub mod driver;
 pub mod host;
 pub mod sim;
+pub mod supervisor;
 pub mod swapcheck;
 pub mod tuning;
 
