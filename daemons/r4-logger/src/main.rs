@@ -551,9 +551,9 @@ fn config(a: &Args) -> anyhow::Result<(u64, String)> {
 struct Source {
     subs: Subs,
     /// The logger's status, out on this machine's bus (`r4 run --log`, `r4 status`).
-    status_pub: Option<r4_bus::Publisher<LoggerStatus>>,
+    status_pub: r4_bus::Publisher<LoggerStatus>,
     remote: Option<RemoteCell>,
-    _bus: Option<Bus>,
+    _bus: Bus,
     namespace: String,
     dt_ns: u64,
     scenario: String,
@@ -569,13 +569,13 @@ fn source(a: &Args) -> anyhow::Result<Source> {
         let bus = Bus::open(&a.common.namespace, r4_bus::services::role::LOGGER)?;
         return Ok(Source {
             subs: r.subscribe()?,
-            status_pub: Some(bus.publisher::<LoggerStatus>()?),
+            status_pub: bus.publisher::<LoggerStatus>()?,
             namespace: r.namespace.clone(),
             dt_ns: r.dt_ns,
             scenario: r.scenario.clone(),
             file_name: cell.to_string(),
             remote: Some(r),
-            _bus: Some(bus),
+            _bus: bus,
         });
     }
     let (dt_ns, scenario) = config(a)?;
@@ -583,9 +583,9 @@ fn source(a: &Args) -> anyhow::Result<Source> {
     let bus = Bus::open(&a.common.namespace, r4_bus::services::role::LOGGER)?;
     Ok(Source {
         subs: subscribe(&bus)?,
-        status_pub: Some(bus.publisher::<LoggerStatus>()?),
+        status_pub: bus.publisher::<LoggerStatus>()?,
         remote: None,
-        _bus: Some(bus),
+        _bus: bus,
         namespace: a.common.namespace.clone(),
         dt_ns,
         scenario,
@@ -645,19 +645,15 @@ fn run(a: Args) -> anyhow::Result<()> {
     let cell = lg.remote.as_ref().map(|r| r.keys.cell().to_string());
     info!(namespace = %namespace, cell = ?cell, file = %first.display(), compression = ?a.compression, "logger up, recording");
     // The first status says "subscribed": `r4 run --log` starts the driver after it.
-    if let Some(p) = &mut status_pub {
-        p.send(&lg.status(&shared))?;
-    }
+    status_pub.send(&lg.status(&shared))?;
     // Subscribed and writing: systemd may start the driver (the unit orders it before).
     r4_daemon::notify::ready();
-    let result = drain_loop(&mut lg, &shared, status_pub.as_mut(), tx);
+    let result = drain_loop(&mut lg, &shared, &mut status_pub, tx);
     r4_daemon::notify::stopping();
     let final_status = lg.status(&shared);
     let files = joined(writer_thread, &result)?;
     // The status after the file is complete (the last one r4 run or a monitor sees).
-    if let Some(p) = &mut status_pub {
-        let _ = p.send(&lg.status(&shared));
-    }
+    let _ = status_pub.send(&lg.status(&shared));
     let names: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
     info!(
         messages = shared.written.load(Ordering::Relaxed),
@@ -712,7 +708,7 @@ fn subscribe(bus: &Bus) -> anyhow::Result<Subs> {
 fn drain_loop(
     lg: &mut Logger,
     shared: &WriterShared,
-    mut status_pub: Option<&mut r4_bus::Publisher<LoggerStatus>>,
+    status_pub: &mut r4_bus::Publisher<LoggerStatus>,
     tx: mpsc::SyncSender<Batch>,
 ) -> anyhow::Result<()> {
     let mut last_status = Instant::now();
@@ -728,12 +724,7 @@ fn drain_loop(
         let last = stopping || result.is_err();
         let mut batch = Batch::default();
         if last_status.elapsed() >= STATUS_PERIOD || last {
-            batch.meta = Some(report_status(
-                lg,
-                shared,
-                status_pub.as_deref_mut(),
-                statuses_sent,
-            ));
+            batch.meta = Some(report_status(lg, shared, status_pub, statuses_sent));
             last_status = Instant::now();
             statuses_sent += 1;
         }
@@ -758,13 +749,13 @@ fn drain_loop(
 fn report_status(
     lg: &mut Logger,
     shared: &WriterShared,
-    status_pub: Option<&mut r4_bus::Publisher<LoggerStatus>>,
+    status_pub: &mut r4_bus::Publisher<LoggerStatus>,
     statuses_sent: u64,
 ) -> BTreeMap<String, String> {
     let st = lg.status(shared);
     let tick = st.tick;
     lg.hold(TopicId::LoggerStatus, &LoggerStatus { tick, ..st });
-    if let Some(Err(err)) = status_pub.map(|p| p.send(&st)) {
+    if let Err(err) = status_pub.send(&st) {
         warn!("cannot publish the logger status: {err}");
     }
     if statuses_sent.is_multiple_of(10) && r4_daemon::notify::enabled() {
