@@ -75,8 +75,8 @@ struct Args {
     #[arg(long, default_value_t = 100)]
     status_every: u64,
     /// Lockstep: how long to wait for the first commands and references of a run, s.
-    #[arg(long, default_value_t = 30)]
-    startup_timeout_s: u64,
+    #[arg(long, default_value_t = 30.0, value_parser = r4_rt::cli::positive_seconds)]
+    startup_timeout_s: f64,
     /// Skip the real-time settings of robot.toml (SCHED_FIFO, affinity, mlockall, DMA latency).
     #[arg(long)]
     no_rt: bool,
@@ -182,7 +182,7 @@ fn run(a: Args) -> anyhow::Result<()> {
             &mut d,
             a.ticks,
             &robot,
-            Duration::from_secs(a.startup_timeout_s),
+            Duration::from_secs_f64(a.startup_timeout_s),
         ),
         Mode::Realtime => realtime(&mut d, a.ticks, &robot, a.no_rt),
     };

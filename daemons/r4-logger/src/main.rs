@@ -86,10 +86,11 @@ struct Args {
     #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
     rotate_mb: Option<u64>,
     /// Start the next numbered file after N seconds.
-    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
-    rotate_s: Option<u64>,
-    /// End the chunk and flush to disk every N seconds, so a crash loses at most that much.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, value_parser = r4_daemon::cli::positive_seconds)]
+    rotate_s: Option<f64>,
+    /// End the chunk and flush to disk every N seconds, so a crash loses at most that much
+    /// (0: only when a chunk is full).
+    #[arg(long, default_value_t = 1.0, value_parser = r4_daemon::cli::seconds)]
     flush_s: f64,
     /// Measure instead of logging: rewrite the messages of this log with each compression and
     /// print bytes and write time per message (JSON lines).
@@ -531,7 +532,7 @@ fn writer_options(
         compression,
         chunk_size: a.chunk_size,
         rotate_bytes: a.rotate_mb.map(|m| m * 1_000_000),
-        rotate_after: a.rotate_s.map(Duration::from_secs),
+        rotate_after: a.rotate_s.map(Duration::from_secs_f64),
         flush_every: (a.flush_s > 0.0).then(|| Duration::from_secs_f64(a.flush_s)),
         dt_ns,
         namespace: namespace.to_string(),

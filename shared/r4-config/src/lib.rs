@@ -18,9 +18,11 @@ use r4_trajectory::{ApproachSpec, CycleSpec, Plan};
 use serde::Deserialize;
 
 mod ethercat;
+mod read;
 pub use ethercat::{
     Backend, EthercatSection, IfName, MAX_STATE_TIMEOUT_MS, MAX_WATCHDOG_MS, NameError,
 };
+pub use read::{MAX_CONFIG_BYTES, read_config_file};
 
 /// The longest blend a swap may ask for (the bus's definition).
 pub const MAX_BLEND_TICKS: u64 = r4_bus::Request::MAX_BLEND_TICKS;
@@ -522,7 +524,7 @@ impl ConfigSource {
             }
             Ok(_) => {}
         }
-        if !dir.join("robot.toml").is_file() {
+        if dir.join("robot.toml").symlink_metadata().is_err() {
             return refuse(
                 "holds no robot.toml: a config folder is the whole configuration (robot.toml, \
                  controllers/, scenarios/); the built-in files fill no gaps"
@@ -559,11 +561,7 @@ impl ConfigSource {
 
     fn read_file(path: &Path) -> Result<Text, ConfigError> {
         let origin = path.display().to_string();
-        let body = std::fs::read_to_string(path).map_err(|e| ConfigError {
-            file: origin.clone(),
-            key: None,
-            message: format!("cannot be read: {e}"),
-        })?;
+        let body = read_config_file(path)?;
         Ok(Text { origin, body })
     }
 
@@ -587,7 +585,8 @@ impl ConfigSource {
         match &self.dir {
             Some(dir) => {
                 let p = dir.join(kind).join(format!("{name_or_path}.toml"));
-                if p.is_file() {
+                // Anything there (a symlink to a device too) is read, or refused by name.
+                if p.symlink_metadata().is_ok() {
                     return Ok((name_or_path.to_string(), Self::read_file(&p)?));
                 }
             }

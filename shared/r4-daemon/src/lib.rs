@@ -7,6 +7,8 @@
 
 pub mod events;
 pub mod notify;
+/// The one parser of seconds-valued flags (`value_parser = r4_daemon::cli::seconds`).
+pub use r4_rt::cli;
 /// The one-line failure report ([`run`] prints it); for a daemon that reports two errors.
 pub use r4_rt::report;
 

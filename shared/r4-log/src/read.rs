@@ -46,10 +46,18 @@ pub enum ReadError {
 
 /// Opens and maps `path`, checking that it starts as an MCAP file does.
 fn open_mapped(path: &Path) -> Result<memmap2::Mmap, ReadError> {
-    let file = std::fs::File::open(path).map_err(|source| ReadError::Open {
+    let open_error = |source: std::io::Error| ReadError::Open {
         path: path.to_path_buf(),
         source,
-    })?;
+    };
+    // A log is a regular file: a FIFO would hang the open, a device has no length to map.
+    let meta = std::fs::metadata(path).map_err(open_error)?;
+    if !meta.is_file() {
+        return Err(open_error(std::io::Error::other(
+            "it is not a regular file (a log is read only from one)",
+        )));
+    }
+    let file = std::fs::File::open(path).map_err(open_error)?;
     // SAFETY: the mapping is read-only; a log being written by a running logger may grow while
     // mapped, which only means its newest part is not seen (the length is fixed at mapping).
     // Truncating the file while reading would be the writer's misuse, not a memory-safety

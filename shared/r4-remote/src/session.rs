@@ -59,12 +59,23 @@ impl ZenohArgs {
         let Some(path) = &self.zenoh_config else {
             return Ok(None);
         };
-        zenoh::Config::from_file(path)
-            .map(Some)
-            .map_err(|e| RemoteError::ConfigFile {
-                path: path.display().to_string(),
-                why: e.to_string(),
-            })
+        let refuse = |why: String| RemoteError::ConfigFile {
+            path: path.display().to_string(),
+            why,
+        };
+        // The one bounded reader of configuration files: a regular file of at most 1 MiB,
+        // never a device or FIFO (which Zenoh's own reader would read without bound).
+        let text = r4_config::read_config_file(path).map_err(|e| refuse(e.message))?;
+        let json = path
+            .extension()
+            .is_some_and(|x| x == "json" || x == "json5");
+        let parsed = if json {
+            zenoh::Config::from_json5(&text)
+        } else {
+            // YAML: Zenoh parses it from the file, checked just above.
+            zenoh::Config::from_file(path)
+        };
+        parsed.map(Some).map_err(|e| refuse(e.to_string()))
     }
 
     /// The session's configuration: the file (or Zenoh's defaults), in peer mode, with the

@@ -9,6 +9,7 @@
 //! - the control loop's liveness counter ([`Heartbeat`]) for the systemd watchdog feeder;
 //! - the SIGTERM/SIGINT stop flag ([`signals`]) and the one-line failure report at exit
 //!   ([`report::sentence`]);
+//! - the one parser of every seconds-valued command-line flag ([`cli::seconds`]);
 //! - behind the `alloc-counter` feature, a counting allocator for tests (`alloc_counter`).
 //!
 //! It must never:
@@ -23,6 +24,7 @@
 
 #[cfg(feature = "alloc-counter")]
 pub mod alloc_counter;
+pub mod cli;
 pub mod clock;
 pub mod dma;
 pub mod heartbeat;

@@ -41,7 +41,7 @@ pub struct MonitorArgs {
     #[arg(long)]
     pub plain: bool,
     /// Detach after this many seconds (default: on q, Ctrl-C or SIGTERM).
-    #[arg(long)]
+    #[arg(long, value_parser = r4_rt::cli::seconds)]
     pub duration_s: Option<f64>,
     #[command(flatten)]
     pub remote: r4_remote::RemoteArgs,

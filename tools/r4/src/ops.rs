@@ -35,7 +35,7 @@ pub struct SwapArgs {
     #[arg(long)]
     pub json: bool,
     /// Give up waiting for the switch after this long, s.
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, value_parser = r4_rt::cli::positive_seconds)]
     pub timeout_s: f64,
     #[command(flatten)]
     pub remote: r4_remote::RemoteArgs,

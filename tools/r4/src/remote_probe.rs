@@ -19,7 +19,7 @@ pub struct ProbeArgs {
     #[command(flatten)]
     pub remote: RemoteArgs,
     /// How long to measure, s.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = r4_rt::cli::positive_seconds)]
     pub seconds: f64,
 }
 

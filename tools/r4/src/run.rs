@@ -56,8 +56,8 @@ pub struct RunArgs {
     #[arg(long, env = "R4_NAMESPACE", default_value = "r4")]
     pub namespace: String,
     /// Give up when the run has not finished after this long, s.
-    #[arg(long, default_value_t = 600)]
-    pub timeout_s: u64,
+    #[arg(long, default_value_t = 600.0, value_parser = r4_rt::cli::positive_seconds)]
+    pub timeout_s: f64,
     /// Record every topic to this MCAP file: starts r4-logger with the stack, before the driver.
     #[arg(long)]
     pub log: Option<PathBuf>,
@@ -464,7 +464,7 @@ fn check_progress(
         }
         return Ok(Some(None));
     }
-    if t0.elapsed() > Duration::from_secs(a.timeout_s) {
+    if t0.elapsed() > Duration::from_secs_f64(a.timeout_s) {
         return Ok(Some(Some(format!(
             "the run did not finish within {} s (tick {} of {ticks})",
             a.timeout_s,

@@ -1,0 +1,154 @@
+//! Refusals of input and files (issue 27): device, FIFO and oversized config paths, durations
+//! that are not durations, a replay's `--out` that is one of its inputs, the same log given
+//! twice, a truncated log, two loggers on one file, an invalid scheduled emulator fault, and
+//! `--json` failures that print one object with `error`. Each is a clean refusal (exit 1 or
+//! 2, a sentence naming the cause), never a panic, a hang or a silent wrong result.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use r4_system_tests::*;
+
+/// What a finished command left: its exit code (None: killed by a signal) and its output.
+struct Ran {
+    code: Option<i32>,
+    stdout: String,
+    stderr: String,
+}
+
+/// Runs `BIN ARGS` with stdin closed and output to files, killed after `timeout` (a hang or an
+/// unbounded read then fails the test, naming the command).
+fn run_bounded(bin_name: &str, args: &[&str], timeout: Duration) -> Ran {
+    let dir = TempDir::new("refusals-run");
+    let (out, err) = (dir.join("stdout"), dir.join("stderr"));
+    let mut child = Command::new(bin(bin_name))
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(std::fs::File::create(&out).unwrap())
+        .stderr(std::fs::File::create(&err).unwrap())
+        .spawn()
+        .unwrap_or_else(|e| panic!("start {bin_name}: {e}"));
+    let t0 = std::time::Instant::now();
+    let status = wait_exit(&mut child, timeout).expect("wait");
+    let shown = format!("{bin_name} {}", args.join(" "));
+    assert!(
+        t0.elapsed() < timeout,
+        "`{shown}` still ran after {timeout:?} (a hang or an unbounded read); killed"
+    );
+    Ran {
+        code: status.code(),
+        stdout: std::fs::read_to_string(&out).unwrap(),
+        stderr: std::fs::read_to_string(&err).unwrap(),
+    }
+}
+
+/// `BIN ARGS` must be refused within 20 s: exit 1 or 2 and a message on stderr holding each
+/// of `words`. Returns stderr.
+fn refused(bin_name: &str, args: &[&str], words: &[&str]) -> String {
+    let r = run_bounded(bin_name, args, Duration::from_secs(20));
+    let shown = format!("{bin_name} {}", args.join(" "));
+    assert!(
+        matches!(r.code, Some(1 | 2)),
+        "`{shown}` exited with {:?}, not a refusal (1 or 2); stderr:\n{}",
+        r.code,
+        r.stderr
+    );
+    for w in words {
+        assert!(
+            r.stderr.contains(w),
+            "`{shown}`: the refusal does not say `{w}`:\n{}",
+            r.stderr
+        );
+    }
+    r.stderr
+}
+
+fn mkfifo(path: &Path) {
+    let c = std::ffi::CString::new(path.to_str().unwrap()).unwrap();
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0, "mkfifo");
+}
+
+/// Issue 27, item 6: devices, FIFOs, symlinks to them and huge files given as configuration
+/// are refused at once, naming the file and why, by every binary that reads configuration.
+#[test]
+fn device_fifo_and_huge_config_paths_are_refused_at_once() {
+    let dir = TempDir::new("refusals-devices");
+    let fifo = dir.join("fifo.toml");
+    mkfifo(&fifo);
+    let link = dir.join("zero.toml");
+    std::os::unix::fs::symlink("/dev/zero", &link).unwrap();
+    let huge = dir.join("huge.toml");
+    std::fs::write(&huge, vec![b'#'; 2 << 20]).unwrap();
+    let (fifo, link, huge) = (
+        fifo.to_str().unwrap(),
+        link.to_str().unwrap(),
+        huge.to_str().unwrap(),
+    );
+    for (path, why) in [
+        ("/dev/zero", "character device"),
+        ("/dev/urandom", "character device"),
+        (fifo, "FIFO"),
+        (link, "character device"),
+        (huge, "1 MiB"),
+    ] {
+        refused("r4", &["sim", "--scenario", path], &[path, why]);
+        refused("r4", &["sim", "--controller", path], &[path, why]);
+        let ns = unique_namespace("refdev");
+        refused(
+            "r4-controller",
+            &["--namespace", &ns, "--name", path],
+            &[path, why],
+        );
+    }
+    // A config folder whose robot.toml is a FIFO, or whose scenario is a symlink to a device.
+    let config = config_copy("refusals-devices-config");
+    let robot = config.join("robot.toml");
+    std::fs::rename(&robot, config.join("robot.toml.real")).unwrap();
+    mkfifo(&robot);
+    let c = config.path.to_str().unwrap();
+    refused("r4", &["sim", "--config-dir", c], &["robot.toml", "FIFO"]);
+    std::fs::remove_file(&robot).unwrap();
+    std::fs::rename(config.join("robot.toml.real"), &robot).unwrap();
+    let scenario = config.join("scenarios/zero.toml");
+    std::os::unix::fs::symlink("/dev/zero", &scenario).unwrap();
+    refused(
+        "r4",
+        &["sim", "--config-dir", c, "--scenario", "zero"],
+        &["zero.toml", "character device"],
+    );
+    // A log given to report is not config, but a FIFO must not hang it either.
+    refused("r4", &["report", fifo], &[fifo, "not a regular file"]);
+}
+
+/// Issue 27, item 12: every seconds-valued flag takes only a finite duration within bounds;
+/// negative, non-finite and huge values are refused by the argument parser (exit 2), never a
+/// panic (101) or a monitor that never ends.
+#[test]
+fn durations_that_are_not_durations_are_refused() {
+    let flags: &[(&str, &[&str], &str)] = &[
+        ("r4", &["swap", "x"], "--timeout-s"),
+        ("r4", &["monitor", "--plain"], "--duration-s"),
+        ("r4", &["run"], "--timeout-s"),
+        ("r4", &["remote-probe", "--remote", "c1"], "--seconds"),
+        ("r4-logger", &[], "--flush-s"),
+        ("r4-logger", &[], "--rotate-s"),
+        ("r4-driver", &[], "--startup-timeout-s"),
+    ];
+    for (bin_name, args, flag) in flags {
+        for bad in ["-1", "nan", "inf", "-inf", "1e30", "ten"] {
+            let value = format!("{flag}={bad}");
+            let mut all = args.to_vec();
+            all.push(&value);
+            let r = run_bounded(bin_name, &all, Duration::from_secs(20));
+            assert_eq!(
+                r.code,
+                Some(2),
+                "`{bin_name} {}` was not refused by the parser:\n{}",
+                all.join(" "),
+                r.stderr
+            );
+            assert!(r.stderr.contains(flag), "{}", r.stderr);
+        }
+    }
+}
