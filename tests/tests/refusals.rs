@@ -152,3 +152,98 @@ fn durations_that_are_not_durations_are_refused() {
         }
     }
 }
+
+/// A one-cycle lockstep run's log, in `dir`.
+fn lockstep_log(dir: &TempDir) -> std::path::PathBuf {
+    let ns = unique_namespace("reflog");
+    let log = dir.join("run.mcap");
+    let f = log.display().to_string();
+    r4_json(&["run", "--namespace", &ns, "--cycles", "1", "--log", &f]);
+    log
+}
+
+/// Issue 27, items 5 and 10: `r4 replay LOG --out LOG` (directly, through a symlink, through
+/// a hard link) is refused and leaves the log as it was; the same log given twice, to replay
+/// or report, is refused; a failed replay leaves no half file; a log cut at half its length
+/// replays with the same cut-off note as `r4 report` gives, in text and in `--json`.
+#[test]
+fn replay_refuses_to_overwrite_its_input_and_to_count_a_log_twice() {
+    let dir = TempDir::new("refusals-replay");
+    let log = lockstep_log(&dir);
+    let before = std::fs::read(&log).unwrap();
+    let link = dir.join("link.mcap");
+    std::os::unix::fs::symlink(&log, &link).unwrap();
+    let hard = dir.join("hard.mcap");
+    std::fs::hard_link(&log, &hard).unwrap();
+    let f = log.to_str().unwrap();
+    let dotted = format!("{}/./run.mcap", dir.path.display());
+    for out in [f, link.to_str().unwrap(), hard.to_str().unwrap(), &dotted] {
+        let args = ["replay", f, "--controller", "feedforward", "--out", out];
+        refused("r4", &args, &["--out", "overwrite its input"]);
+        assert!(
+            std::fs::read(&log).unwrap() == before,
+            "r4 replay --out {out} changed the log"
+        );
+    }
+    for twice in [f, link.to_str().unwrap(), hard.to_str().unwrap(), &dotted] {
+        let args = ["replay", f, twice, "--controller", "feedforward"];
+        refused("r4", &args, &["same file", "given twice"]);
+        refused("r4", &["report", f, twice], &["same file", "given twice"]);
+    }
+    // A log cut at half its length: replay says so as report does.
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &before[..before.len() / 2]).unwrap();
+    let c = cut.to_str().unwrap();
+    let report = report_json(&[&cut]);
+    let note = report["cut_off"][0].as_str().expect("report notes the cut");
+    let json = run_bounded(
+        "r4",
+        &["replay", c, "--controller", "feedforward", "--json"],
+        Duration::from_secs(60),
+    );
+    assert_eq!(json.code, Some(0), "{}", json.stderr);
+    let v: serde_json::Value = serde_json::from_str(&json.stdout).unwrap();
+    assert_eq!(v["cut_off"][0].as_str(), Some(note), "{v}");
+    let text = run_bounded(
+        "r4",
+        &["replay", c, "--controller", "feedforward"],
+        Duration::from_secs(60),
+    );
+    assert!(
+        text.stdout.contains(&format!("note: {note}")),
+        "{}",
+        text.stdout
+    );
+    // A replay that fails leaves nothing under --out (nor its temporary file).
+    let stub = dir.join("stub.mcap");
+    std::fs::write(&stub, &before[..before.len() / 50]).unwrap();
+    let out = dir.join("copy.mcap");
+    let args = [
+        "replay",
+        stub.to_str().unwrap(),
+        "--controller",
+        "feedforward",
+        "--out",
+    ];
+    let mut args = args.to_vec();
+    args.push(out.to_str().unwrap());
+    refused("r4", &args, &["stub.mcap"]);
+    let left: Vec<_> = std::fs::read_dir(&dir.path)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains("copy"))
+        .collect();
+    assert!(left.is_empty(), "a failed replay left {left:?}");
+    // And one that succeeds writes the copy whole.
+    let ok = ["replay", f, "--controller", "feedforward", "--out"];
+    let mut ok = ok.to_vec();
+    ok.push(out.to_str().unwrap());
+    let r = run_bounded("r4", &ok, Duration::from_secs(60));
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    assert!(
+        report_json(&[&out])["cut_off"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
+}

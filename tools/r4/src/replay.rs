@@ -277,6 +277,9 @@ fn active_label(s: &State) -> String {
 /// replayed commands as one more topic.
 struct Out {
     w: LogWriter,
+    /// Where the copy is written until it is complete (then renamed to `dest`).
+    tmp: TempFile,
+    dest: PathBuf,
     buf: Vec<u8>,
     /// The first write that failed; nothing more is written after it.
     failed: Option<r4_log::writer::WriteError>,
@@ -331,7 +334,8 @@ impl Out {
             schema: format!("{}/msg/ReplayedCommand", format::PACKAGE),
             def: format::command(),
         };
-        let namer = FileNamer::new(path.to_path_buf(), false);
+        let tmp = TempFile::beside(path)?;
+        let namer = FileNamer::new(tmp.path.clone(), false);
         let mut w = LogWriter::create_with(o, namer, vec![extra])?;
         // the logger's closing counts (lost samples) stay true of the copy
         if let Some(m) = scan
@@ -343,6 +347,8 @@ impl Out {
         }
         Ok(Out {
             w,
+            tmp,
+            dest: path.to_path_buf(),
             buf: Vec::new(),
             failed: None,
             dt_ns,
@@ -396,9 +402,66 @@ impl Out {
         if let Some(e) = self.failed {
             bail!("{e}{}", self.w.salvage());
         }
-        let mut files = self.w.finish()?;
-        files.pop().context("the replay's log has no file")
+        self.w.finish()?;
+        self.tmp.rename_to(&self.dest)?;
+        Ok(self.dest)
     }
+}
+
+/// A file being written beside its destination, removed unless renamed into place: a failed
+/// or interrupted replay never leaves half a file under the name asked for.
+struct TempFile {
+    path: PathBuf,
+    kept: bool,
+}
+
+impl TempFile {
+    fn beside(dest: &std::path::Path) -> anyhow::Result<TempFile> {
+        let name = dest
+            .file_name()
+            .with_context(|| format!("--out {}: names no file", dest.display()))?;
+        let tmp = format!(".{}.{}.tmp", name.to_string_lossy(), std::process::id());
+        Ok(TempFile {
+            path: dest.with_file_name(tmp),
+            kept: false,
+        })
+    }
+
+    fn rename_to(mut self, dest: &std::path::Path) -> anyhow::Result<()> {
+        std::fs::rename(&self.path, dest).with_context(|| {
+            format!(
+                "moving {} to {} failed",
+                self.path.display(),
+                dest.display()
+            )
+        })?;
+        self.kept = true;
+        Ok(())
+    }
+}
+
+impl Drop for TempFile {
+    fn drop(&mut self) {
+        if !self.kept {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
+
+/// Refuses an `--out` that is one of the inputs (by path, symlink or hard link), before
+/// anything is opened for writing: the copy would overwrite the log it reads.
+fn refuse_out_among_inputs(out: &std::path::Path, files: &[PathBuf]) -> anyhow::Result<()> {
+    let out_id = report::FileId::of(out)?;
+    for f in files {
+        if report::FileId::of(f)?.same(&out_id) {
+            bail!(
+                "--out {} is the log it would read ({}): the replay would overwrite its input;                  write the copy to another file",
+                out.display(),
+                f.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// The files given, as one log (parts of one logger run).
@@ -510,6 +573,10 @@ fn run(
 }
 
 pub fn main(a: ReplayArgs) -> anyhow::Result<()> {
+    report::refuse_duplicates(&a.files)?;
+    if let Some(out) = &a.out {
+        refuse_out_among_inputs(out, &a.files)?;
+    }
     // the controller first: a law that cannot be replayed is refused before the log is read
     let law = load_law(&a)?;
     let kind = law.kind;
@@ -523,13 +590,13 @@ pub fn main(a: ReplayArgs) -> anyhow::Result<()> {
         None => None,
     };
     let (fig, asm) = run(&set, replay, out.as_mut())?;
-    let written = out.map(Out::finish).transpose()?;
     if fig.ticks == 0 {
         bail!(
             "{} holds no complete tick (a State and the next one): nothing to replay",
             set.label()
         );
     }
+    let written = out.map(Out::finish).transpose()?;
     let head = Head {
         set: &set,
         scan: &scan,
@@ -589,6 +656,7 @@ fn json(h: &Head<'_>, f: &Figures) -> serde_json::Value {
         "applied_unknown_ticks": f.applied_unknown,
         "driver_restarts": f.driver_restarts,
         "state_gaps": h.state_gaps,
+        "cut_off": h.scan.cut_off(),
         "gain_changes_applied": f.gain_changes_applied,
         "gain_changes_refused": refused,
         "estimate_names": h.estimate_names,
@@ -749,5 +817,7 @@ fn notes(h: &Head<'_>, f: &Figures) -> Vec<String> {
     for (c, why) in &f.gain_changes_refused {
         notes.push(format!("gain change refused, {c}: {why}"));
     }
+    // the log's own end, found by the reader as for `r4 report`
+    notes.extend(h.scan.cut_off());
     notes
 }

@@ -6,9 +6,9 @@
 //! changes (a swap, a hold). Rotated files of one logger run (same `logger_epoch`) are joined
 //! in part order. Several logs print side by side in the form of the paper's tables IV and V.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::bail;
+use anyhow::{Context, bail};
 use clap::Args;
 use r4_bus::Name;
 use r4_log::format::{self, Decoded};
@@ -46,11 +46,75 @@ impl LogSet {
     }
 }
 
+/// Which file a path names, whatever way it is spelled: its canonical path (symlinks
+/// followed) and its device and inode (a hard link is the same file under another name).
+#[derive(Clone, Debug)]
+pub struct FileId {
+    canonical: PathBuf,
+    dev_ino: Option<(u64, u64)>,
+}
+
+impl FileId {
+    /// The file `path` names. A path that does not exist yet (an output) is its folder's
+    /// canonical path joined with its name, and has no inode.
+    pub fn of(path: &Path) -> anyhow::Result<FileId> {
+        use std::os::unix::fs::MetadataExt;
+        if let Ok(m) = std::fs::metadata(path) {
+            let canonical = std::fs::canonicalize(path)
+                .with_context(|| format!("{}: the path cannot be resolved", path.display()))?;
+            return Ok(FileId {
+                canonical,
+                dev_ino: Some((m.dev(), m.ino())),
+            });
+        }
+        let name = path
+            .file_name()
+            .with_context(|| format!("{}: names no file", path.display()))?;
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        let dir = std::fs::canonicalize(dir)
+            .with_context(|| format!("{}: its folder cannot be opened", path.display()))?;
+        Ok(FileId {
+            canonical: dir.join(name),
+            dev_ino: None,
+        })
+    }
+
+    /// The same file: the same canonical path, or the same device and inode.
+    pub fn same(&self, other: &FileId) -> bool {
+        self.canonical == other.canonical
+            || (self.dev_ino.is_some() && self.dev_ino == other.dev_ino)
+    }
+}
+
+/// Refuses a file given twice (by another spelling, a symlink or a hard link too): its ticks
+/// would count twice.
+pub fn refuse_duplicates(files: &[PathBuf]) -> anyhow::Result<Vec<FileId>> {
+    let mut ids: Vec<FileId> = Vec::new();
+    for f in files {
+        let id = FileId::of(f)?;
+        if let Some(j) = ids.iter().position(|o| o.same(&id)) {
+            bail!(
+                "{} and {} are the same file ({}), given twice: its ticks would count twice",
+                files[j].display(),
+                f.display(),
+                id.canonical.display()
+            );
+        }
+        ids.push(id);
+    }
+    Ok(ids)
+}
+
 /// Groups files into logs: files of the same logger run (same `logger_epoch` in their `r4_log`
-/// record) become one log, ordered by `part`; order of first appearance otherwise.
+/// record) become one log, ordered by `part`; order of first appearance otherwise. A file
+/// given twice is refused ([`refuse_duplicates`]).
 pub fn group(files: &[PathBuf]) -> anyhow::Result<Vec<LogSet>> {
     /// A logger run's epoch (if the file says) and its (part, file)s.
     type Run = (Option<String>, Vec<(u64, PathBuf)>);
+    refuse_duplicates(files)?;
     let mut sets: Vec<Run> = Vec::new();
     for f in files {
         let meta = header_metadata(f)?;
