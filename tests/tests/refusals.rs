@@ -247,3 +247,42 @@ fn replay_refuses_to_overwrite_its_input_and_to_count_a_log_twice() {
             .is_empty()
     );
 }
+
+/// Issue 27, item 7: a second logger on a file a logger is writing (one file, or the first of
+/// a rotation's numbered files) is refused at its start, naming the file and the first
+/// logger's pid, and the first logger's file is left whole.
+#[test]
+fn a_second_logger_on_the_same_file_is_refused() {
+    let dir = TempDir::new("refusals-logger");
+    for (name, extra, written) in [
+        ("one.mcap", &[][..], "one.mcap"),
+        ("rot.mcap", &["--rotate-s", "3600"][..], "rot-000.mcap"),
+    ] {
+        let out = dir.join(name);
+        let o = out.to_str().unwrap();
+        let file = dir.join(written);
+        let mut args = vec!["--out", o];
+        args.extend_from_slice(extra);
+        let ns = unique_namespace("reflog1");
+        let mut first = Daemon::start("r4-logger", &ns, &args);
+        eventually(Duration::from_secs(20), || file.exists().then_some(()))
+            .unwrap_or_else(|| panic!("the first logger did not create {}", file.display()));
+        let pid = first.pid().to_string();
+        let ns2 = unique_namespace("reflog2");
+        let mut second = vec!["--namespace", &ns2];
+        second.extend_from_slice(&args);
+        refused(
+            "r4-logger",
+            &second,
+            &[written, "another logger", &format!("pid {pid}")],
+        );
+        assert!(first.is_running(), "the first logger stopped");
+        assert!(first.stop(), "the first logger did not finish cleanly");
+        let bytes = std::fs::read(&file).unwrap();
+        assert!(
+            bytes.starts_with(b"\x89MCAP0\r\n") && bytes.ends_with(b"\x89MCAP0\r\n"),
+            "{} is not a whole MCAP file",
+            file.display()
+        );
+    }
+}

@@ -5,13 +5,15 @@
 //!
 //! - [`format`]: the `ros2msg` schema of each sample type, generated from one description per
 //!   type and checked against the Rust layout; CDR encoding and decoding; topic names;
-//! - [`writer`]: MCAP files with rotation, periodic flushes and metadata records;
+//! - [`writer`]: MCAP files with rotation, periodic flushes and metadata records, each file
+//!   locked for its one writer ([`lock`]);
 //! - [`read`]: reading logs back in file (= tick) order, for `r4 report` and `r4 plot`;
 //! - [`gaps`]: lost samples told from ticks the publisher never sent;
 //! - [`runs`]: log times across driver runs (a restarted driver's run follows the last one).
 
 pub mod format;
 pub mod gaps;
+pub mod lock;
 pub mod read;
 pub mod runs;
 pub mod writer;

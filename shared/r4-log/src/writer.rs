@@ -141,6 +141,12 @@ pub enum WriteError {
         dir: PathBuf,
         source: std::io::Error,
     },
+    #[error(
+        "The log file {path} is being written by another logger{}: two writers would damage \
+         it; give this one another file.",
+        pid.map(|p| format!(" (pid {p})")).unwrap_or_default()
+    )]
+    Locked { path: PathBuf, pid: Option<u32> },
     #[error("Cannot create the log file {path}: {source}.")]
     CreateFile {
         path: PathBuf,
@@ -285,6 +291,9 @@ pub struct LogWriter {
     /// The latest counters of what was lost, written into each file's closing metadata.
     pub closing_meta: BTreeMap<String, String>,
     extra: Vec<ExtraTopic>,
+    /// The first file, kept open (and so locked) across rotation: a second writer on the same
+    /// name is refused at its start ([`crate::lock`]).
+    first_file: Option<File>,
 }
 
 impl LogWriter {
@@ -312,6 +321,7 @@ impl LogWriter {
             files: Vec::new(),
             closing_meta: BTreeMap::new(),
             extra,
+            first_file: None,
         };
         w.open_file()?;
         Ok(w)
@@ -325,10 +335,20 @@ impl LogWriter {
                 source,
             })?;
         }
-        let file = File::create(&path).map_err(|source| WriteError::CreateFile {
-            path: path.clone(),
-            source,
+        let file = crate::lock::open_locked(&path).map_err(|e| match e {
+            crate::lock::LockError::Held(pid) => WriteError::Locked {
+                path: path.clone(),
+                pid,
+            },
+            crate::lock::LockError::Open(source) => WriteError::CreateFile {
+                path: path.clone(),
+                source,
+            },
         })?;
+        if self.first_file.is_none() {
+            // the same open file (and lock) as the writer's: held until the writer is dropped
+            self.first_file = file.try_clone().ok();
+        }
         let end = Arc::new(AtomicU64::new(0));
         let sink = Counting {
             inner: BufWriter::with_capacity(1 << 20, file),
