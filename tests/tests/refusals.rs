@@ -286,3 +286,91 @@ fn a_second_logger_on_the_same_file_is_refused() {
         );
     }
 }
+
+/// `r4 ARGS`, which must fail with exactly one JSON object on stdout whose `error` holds
+/// `why`. Returns the error.
+fn json_failure(args: &[&str], why: &str) -> String {
+    let r = run_bounded("r4", args, Duration::from_secs(120));
+    let shown = format!("r4 {}", args.join(" "));
+    assert_eq!(r.code, Some(1), "`{shown}`: {}", r.stderr);
+    let mut objects =
+        serde_json::Deserializer::from_str(&r.stdout).into_iter::<serde_json::Value>();
+    let v = objects
+        .next()
+        .unwrap_or_else(|| panic!("`{shown}` printed no JSON: {:?}", r.stdout))
+        .unwrap_or_else(|e| panic!("`{shown}`: {e}: {:?}", r.stdout));
+    assert!(
+        objects.next().is_none(),
+        "`{shown}` printed more: {:?}",
+        r.stdout
+    );
+    let e = v["error"]
+        .as_str()
+        .unwrap_or_else(|| panic!("`{shown}`: no error: {v}"));
+    assert!(e.contains(why), "`{shown}`: {e}");
+    e.to_string()
+}
+
+fn require_root(what: &str) {
+    // SAFETY: geteuid has no preconditions.
+    assert_eq!(
+        unsafe { libc::geteuid() },
+        0,
+        "{what} needs root (a network namespace and a raw socket): run the tests as root"
+    );
+}
+
+/// Issue 27, item 11, and `--json` failures: a scheduled emulator fault naming a slave the
+/// segment lacks is refused when the emulator starts, as `--fault` is, and `r4 run` fails at
+/// once with that reason as its error; with `--json` every failing command prints one JSON
+/// object with `error`.
+#[test]
+fn an_invalid_scheduled_fault_fails_the_run_at_once_and_json_failures_say_why() {
+    require_root("r4 run --backend ethercat-emulated");
+    let ns = unique_namespace("refat");
+    let t0 = std::time::Instant::now();
+    let e = json_failure(
+        &[
+            "run",
+            "--namespace",
+            &ns,
+            "--cycles",
+            "1",
+            "--backend",
+            "ethercat-emulated",
+            "--emulator-arg=--at=10:link-down:9",
+            "--json",
+        ],
+        "no slave 9",
+    );
+    assert!(e.contains("--at 10:link-down:9"), "{e}");
+    assert!(
+        t0.elapsed() < Duration::from_secs(10),
+        "the refusal took {:?}",
+        t0.elapsed()
+    );
+    // A run whose scenario is no file, a swap with no driver, a replay of a missing log.
+    let ns = unique_namespace("refjson");
+    json_failure(
+        &[
+            "run",
+            "--namespace",
+            &ns,
+            "--scenario",
+            "/dev/zero",
+            "--json",
+        ],
+        "/dev/zero",
+    );
+    json_failure(&["swap", "adaptive", "--namespace", &ns, "--json"], "");
+    json_failure(
+        &[
+            "replay",
+            "/nonexistent/x.mcap",
+            "--controller",
+            "adaptive",
+            "--json",
+        ],
+        "/nonexistent/x.mcap",
+    );
+}

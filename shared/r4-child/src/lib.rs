@@ -77,6 +77,11 @@ impl Child {
         self.inner.stdout.take()
     }
 
+    /// The child's standard error, when it was started with `Stdio::piped()` (once).
+    pub fn take_stderr(&mut self) -> Option<std::process::ChildStderr> {
+        self.inner.stderr.take()
+    }
+
     /// Sends `signal` unless the child has been reaped (its pid may then be another's).
     pub fn signal(&self, signal: libc::c_int) {
         if self.ended.is_none() {

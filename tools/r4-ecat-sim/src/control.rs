@@ -70,6 +70,40 @@ pub fn parse(line: &str) -> anyhow::Result<Request> {
     }
 }
 
+impl Request {
+    /// The slave the request names, if it names one.
+    pub fn slave(&self) -> Option<usize> {
+        match *self {
+            Request::Fault { slave, .. }
+            | Request::LinkDown(slave)
+            | Request::LinkUp(slave)
+            | Request::NeverOp(slave)
+            | Request::AllowOp(slave) => Some(slave),
+            Request::Drop(_) | Request::Status => None,
+        }
+    }
+}
+
+/// A scheduled fault, `--at STEP:COMMAND` (`3000:link-down:2`, `3000:fault:1:0x2310`), checked
+/// against a segment of `slaves` slaves at start, as `--fault` is: a slave the segment does not
+/// have is refused now, not logged when the step comes.
+pub fn parse_at(spec: &str, slaves: usize) -> anyhow::Result<(u64, Request)> {
+    let (step, cmd) = spec
+        .split_once(':')
+        .with_context(|| format!("--at {spec}: expected STEP:COMMAND"))?;
+    let step: u64 = step
+        .parse()
+        .map_err(|_| anyhow!("--at {spec}: STEP `{step}` is not a number"))?;
+    let r = parse(&cmd.replace(':', " ")).with_context(|| format!("--at {spec}"))?;
+    if r == Request::Status {
+        bail!("--at {spec}: `status` is a question, not a fault to schedule");
+    }
+    if let Some(s) = r.slave().filter(|&s| s >= slaves) {
+        bail!("--at {spec}: no slave {s}: the segment has slaves 0..{slaves}",);
+    }
+    Ok((step, r))
+}
+
 /// Carries a request out; the reply is "ok" (with the status for `status`) or the error.
 pub fn apply(seg: &mut Segment, r: Request) -> anyhow::Result<String> {
     match r {
@@ -102,6 +136,37 @@ mod tests {
         assert_eq!(parse("link-up 1").unwrap(), Request::LinkUp(1));
         assert_eq!(parse("never-op 0").unwrap(), Request::NeverOp(0));
         assert_eq!(parse("status").unwrap(), Request::Status);
+    }
+
+    #[test]
+    fn scheduled_faults_are_checked_against_the_segment_at_start() {
+        assert_eq!(
+            parse_at("10:link-down:3", 4).unwrap(),
+            (10, Request::LinkDown(3))
+        );
+        assert_eq!(
+            parse_at("3000:fault:1:0x2310", 4).unwrap(),
+            (
+                3000,
+                Request::Fault {
+                    slave: 1,
+                    code: 0x2310
+                }
+            )
+        );
+        assert_eq!(parse_at("5:drop:2", 4).unwrap(), (5, Request::Drop(2)));
+        for (spec, why) in [
+            ("10:link-down:9", "no slave 9: the segment has slaves 0..4"),
+            ("10:fault:4:0x10", "no slave 4"),
+            ("10:never-op:99", "no slave 99"),
+            ("x:link-down:1", "STEP `x` is not a number"),
+            ("10", "expected STEP:COMMAND"),
+            ("10:status", "not a fault"),
+            ("10:reboot:1", "unknown command"),
+        ] {
+            let e = format!("{:#}", parse_at(spec, 4).unwrap_err());
+            assert!(e.contains(why) && e.contains(spec), "{spec}: {e}");
+        }
     }
 
     #[test]

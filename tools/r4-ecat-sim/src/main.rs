@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, anyhow};
+use anyhow::Context;
 use clap::Parser;
 use r4_ecat_sim::control::Request;
 use r4_ecat_sim::server::{self, Options};
@@ -70,15 +70,7 @@ struct Args {
 fn scheduled(a: &Args) -> anyhow::Result<Vec<(u64, Request)>> {
     let mut out = Vec::new();
     for s in &a.at {
-        let (step, cmd) = s
-            .split_once(':')
-            .with_context(|| format!("--at {s}: expected STEP:COMMAND"))?;
-        let step: u64 = step
-            .parse()
-            .map_err(|_| anyhow!("--at {s}: STEP `{step}` is not a number"))?;
-        let r = r4_ecat_sim::control::parse(&cmd.replace(':', " "))
-            .with_context(|| format!("--at {s}"))?;
-        out.push((step, r));
+        out.push(r4_ecat_sim::control::parse_at(s, a.slaves)?);
     }
     out.sort_by_key(|(step, _)| *step);
     Ok(out)

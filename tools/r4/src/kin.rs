@@ -47,6 +47,16 @@ enum KinCmd {
     Jacobian(Point),
 }
 
+impl KinArgs {
+    /// `--json` was given.
+    pub fn json(&self) -> bool {
+        match self.cmd {
+            KinCmd::Ik(Point { json, .. }) | KinCmd::Jacobian(Point { json, .. }) => json,
+            KinCmd::Fk { json, .. } => json,
+        }
+    }
+}
+
 pub fn main(a: KinArgs) -> anyhow::Result<()> {
     let robot = r4_config::ConfigSource::open(a.config.config_dir)
         .and_then(|s| s.robot())?

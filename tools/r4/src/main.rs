@@ -96,6 +96,7 @@ fn main() -> ExitCode {
     // SAFETY: restoring a signal's default disposition before any thread exists.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let cli = Cli::parse();
+    let json = cli.cmd.json();
     let result = match cli.cmd {
         Cmd::Sim(a) => sim::main(a),
         Cmd::Kin(a) => kin::main(a),
@@ -117,8 +118,38 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("r4: {}", sentence(&e));
+            let why = sentence(&e);
+            eprintln!("r4: {why}");
+            // a script that asked for JSON gets JSON on failure too: one object, `error`
+            if json {
+                println!("{}", serde_json::json!({ "error": why }));
+            }
             ExitCode::FAILURE
+        }
+    }
+}
+
+impl Cmd {
+    /// Whether the command was asked for `--json`: its failure is then printed as one JSON
+    /// object with `error` (a sentence) on stdout, for every command in one place.
+    fn json(&self) -> bool {
+        match self {
+            Cmd::Sim(a) => a.s.json,
+            Cmd::Run(a) => a.s.json,
+            Cmd::Kin(a) => a.json(),
+            Cmd::Status(a) => a.json,
+            Cmd::Swap(a) => a.json,
+            Cmd::Param(a) => a.json(),
+            Cmd::Bench(a) => a.json,
+            Cmd::Report(a) => a.json,
+            Cmd::Replay(a) => a.json,
+            Cmd::Schema(a) => a.json(),
+            Cmd::Foxglove(_)
+            | Cmd::Install(_)
+            | Cmd::Uninstall(_)
+            | Cmd::Plot(_)
+            | Cmd::Monitor(_)
+            | Cmd::RemoteProbe(_) => false,
         }
     }
 }

@@ -29,6 +29,13 @@ pub struct ParamArgs {
     remote: r4_remote::RemoteArgs,
 }
 
+impl ParamArgs {
+    /// `--json` was given.
+    pub fn json(&self) -> bool {
+        self.json
+    }
+}
+
 #[derive(Subcommand)]
 enum ParamCmd {
     /// Every live gain of controller NAME (of every running controller without NAME).

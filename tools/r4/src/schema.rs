@@ -15,6 +15,13 @@ pub struct SchemaArgs {
     namespace: String,
 }
 
+impl SchemaArgs {
+    /// `--json` was given.
+    pub fn json(&self) -> bool {
+        self.json
+    }
+}
+
 pub fn main(a: SchemaArgs) -> anyhow::Result<()> {
     if !a.json {
         bail!("say `r4 schema --json` (the schema is printed as JSON only)");

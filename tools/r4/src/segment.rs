@@ -10,7 +10,7 @@ use std::process::Stdio;
 use std::sync::mpsc;
 use std::time::Duration;
 
-use anyhow::{Context, anyhow, bail};
+use anyhow::{Context, bail};
 use r4_child::ChildGroup;
 use r4_wire::VirtualWire;
 
@@ -67,13 +67,18 @@ pub fn spawn_emulator(
         }
     }
     cmd.args(a.extra);
-    cmd.stdin(Stdio::null()).stdout(Stdio::piped());
+    cmd.stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
     let child = group
         .spawn("r4-ecat-sim", &mut cmd)
         .with_context(|| format!("cannot start r4-ecat-sim ({})", path.display()))?;
     let out = child
         .take_stdout()
         .context("r4-ecat-sim has no standard output")?;
+    let err = child
+        .take_stderr()
+        .context("r4-ecat-sim has no standard error")?;
     let (ready_tx, ready) = mpsc::channel();
     std::thread::spawn(move || {
         // The first line says it serves; the rest (none expected) goes to our stderr.
@@ -85,13 +90,51 @@ pub fn spawn_emulator(
             }
         }
     });
-    ready.recv_timeout(READY_TIMEOUT).map_err(|_| {
-        anyhow!(
-            "r4-ecat-sim did not come up on {} within {} s (its error is above)",
+    // Its stderr goes to ours, but for the last line before it serves: if it exits then,
+    // that line (its error) becomes the run's error, printed once.
+    let (last_tx, last_rx) = mpsc::channel::<String>();
+    let serving = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let serves = serving.clone();
+    std::thread::spawn(move || {
+        let mut held: Option<String> = None;
+        for line in std::io::BufReader::new(err).lines().map_while(Result::ok) {
+            if let Some(h) = held.take() {
+                eprintln!("{h}");
+            }
+            if serves.load(std::sync::atomic::Ordering::Relaxed) {
+                eprintln!("{line}");
+            } else {
+                held = Some(line);
+            }
+        }
+        if let Some(h) = held {
+            // nobody listens once the run is under way: then it is printed here
+            if let Err(mpsc::SendError(h)) = last_tx.send(h) {
+                eprintln!("{h}");
+            }
+        }
+    });
+    match ready.recv_timeout(READY_TIMEOUT) {
+        Ok(()) => {
+            serving.store(true, std::sync::atomic::Ordering::Relaxed);
+            drop(last_rx);
+            Ok(())
+        }
+        Err(mpsc::RecvTimeoutError::Disconnected) => {
+            let status = child.wait_for(Duration::from_secs(5));
+            let why = last_rx
+                .recv_timeout(Duration::from_secs(5))
+                .map(|l| l.trim_start_matches("r4-ecat-sim: ").to_string())
+                .unwrap_or_else(|_| "it said nothing".into());
+            let status = status.map_or("still running".into(), |s| s.to_string());
+            bail!("the EtherCAT emulator r4-ecat-sim exited at start ({status}): {why}")
+        }
+        Err(mpsc::RecvTimeoutError::Timeout) => bail!(
+            "r4-ecat-sim did not come up on {} within {} s",
             wire.sim_interface(),
             READY_TIMEOUT.as_secs()
-        )
-    })
+        ),
+    }
 }
 
 /// Refuses without root, saying why.
