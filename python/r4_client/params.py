@@ -109,6 +109,13 @@ class Gains:
                 raise GainError(
                     f"`tunable.{k}` is not a gain of this program: one of {', '.join(keys)}"
                 )
+        for k in params:
+            # a typo in the file (`kpp = 1.0`) would otherwise leave the gain at its default
+            if k not in keys:
+                raise GainError(
+                    f"`params.{k}` in controllers/{controller}.toml is not a parameter of this "
+                    f"program: its keys are {', '.join(keys)}"
+                )
         self.table = table
         self.controller = controller
         self._name = make_name(controller)

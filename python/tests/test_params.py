@@ -42,6 +42,10 @@ class GainsTest(unittest.TestCase):
             Gains(TABLE, [1.0, 1.0], {}, {"kq": (0.0, 1.0)}, "mine")
         with self.assertRaisesRegex(GainError, "`kp` must be a finite number"):
             Gains(TABLE, [1.0, 1.0], {"kp": "high"}, {}, "mine")
+        with self.assertRaisesRegex(
+            GainError, r"params.kpp.*controllers/mine.toml.*keys are kp, kd"
+        ):
+            Gains(TABLE, [1.0, 1.0], {"kpp": 1.0}, {}, "mine")
         with self.assertRaisesRegex(GainError, "declared twice"):
             Gains([TABLE[0], TABLE[0]], [1.0, 1.0], {}, {}, "mine")
 

@@ -374,3 +374,33 @@ fn an_invalid_scheduled_fault_fails_the_run_at_once_and_json_failures_say_why() 
         "/nonexistent/x.mcap",
     );
 }
+
+/// `--json` of a lockstep run that fails under way (its controller's program exits at once):
+/// one JSON object whose `error` tells the controller's exit once, not twice.
+#[test]
+fn a_lockstep_run_whose_controller_exits_fails_with_one_json_error_said_once() {
+    let config = config_copy("refusals-exits");
+    std::fs::write(
+        config.join("controllers/quits.toml"),
+        "law = \"external\"\ncommand = [\"false\"]\n",
+    )
+    .unwrap();
+    let ns = unique_namespace("refquit");
+    let c = config.path.to_str().unwrap();
+    let e = json_failure(
+        &[
+            "run",
+            "--namespace",
+            &ns,
+            "--config-dir",
+            c,
+            "--controller",
+            "quits",
+            "--cycles",
+            "1",
+            "--json",
+        ],
+        "r4-controller (quits) exited with exit status: 1",
+    );
+    assert_eq!(e.matches("exited with").count(), 1, "{e}");
+}

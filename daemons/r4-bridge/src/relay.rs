@@ -173,7 +173,6 @@ impl Relay {
     }
 
     fn param(&mut self, bus: &Bus, q: &Query) -> Result<Answer, Refusal> {
-        self.allowed()?;
         let name = q
             .key_expr()
             .as_str()
@@ -182,6 +181,10 @@ impl Relay {
             .unwrap_or_default()
             .to_string();
         let req: ParamRequest = payload(q)?;
+        // Watching gains (list, get) changes nothing: only a change needs operate rights.
+        if req.op != r4_bus::param::op::LIST && req.op != r4_bus::param::op::GET {
+            self.allowed()?;
+        }
         let c = match self.params.get_mut(&name) {
             Some(c) => c,
             None => {

@@ -250,7 +250,7 @@ fn open_robot(
                 None => e.interface.to_string(),
             };
             let opts = r4_ethercat::Options {
-                interface,
+                interface: interface.clone(),
                 joints: e.joints(),
                 state_timeout: Duration::from_millis(e.state_timeout_ms),
                 // Lockstep waits for its controller as long as it must: no watchdog there.
@@ -263,8 +263,9 @@ fn open_robot(
                 reset_faults: a.reset_drive_faults,
             };
             let drives = r4_ethercat::Drives::open(opts)?;
+            // the interface in use: --ethercat-interface's when given
             info!(
-                interface = %e.interface,
+                interface = %interface,
                 "EtherCAT: 4 drives in OP, enabled in cyclic synchronous torque mode"
             );
             Ok(Box::new(drives))

@@ -89,10 +89,18 @@ impl LoopEvent for GenEvent {
                 approach_ticks,
                 end_tick,
                 peak_accel,
-            } => format!(
-                "tick {tick}: planned from the robot's position {from:?} (approach {approach_ticks} \
-                 ticks, ends at tick {end_tick}, peak {peak_accel:.1} m/s²)"
-            ),
+            } => {
+                // a plan with no end (cycles until stopped) ends at u64::MAX
+                let end = if end_tick == u64::MAX {
+                    "runs until stopped".to_string()
+                } else {
+                    format!("ends at tick {end_tick}")
+                };
+                format!(
+                    "tick {tick}: planned from the robot's position {from:?} (approach \
+                     {approach_ticks} ticks, {end}, peak {peak_accel:.1} m/s²)"
+                )
+            }
             GenEvent::Continues { last_tick, at } => format!(
                 "continuing after the references of an earlier generator (last tick \
                  {last_tick}, at {at:?})"

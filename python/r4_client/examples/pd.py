@@ -13,7 +13,16 @@ import sys
 
 import numpy as np
 
-from r4_client import BusError, Controller, ControllerError, EnvError, Gain, GainError, Tick
+from r4_client import (
+    BusError,
+    CommandRefused,
+    Controller,
+    ControllerError,
+    EnvError,
+    Gain,
+    GainError,
+    Tick,
+)
 from r4_client.model import Robot, SingularPose
 
 #: The live gains: key, unit, bounds of a change (a file's [tunable] may override them).
@@ -58,5 +67,5 @@ def main() -> None:
 if __name__ == "__main__":
     try:
         main()
-    except (EnvError, BusError, ControllerError, GainError) as e:
+    except (EnvError, BusError, ControllerError, GainError, CommandRefused) as e:
         sys.exit(f"r4_client.examples.pd: {e}")  # a sentence, not a traceback

@@ -35,6 +35,8 @@ pub struct Child {
     ended: Option<ExitStatus>,
     /// Stopped on its own (`ChildGroup::stop_first`): `stop_all` does not report it again.
     stopped_alone: bool,
+    /// Its end is already told (the run's failure): [`ChildGroup::stop_all`] does not repeat it.
+    told: bool,
 }
 
 impl Child {
@@ -61,6 +63,7 @@ impl Child {
             inner,
             ended: None,
             stopped_alone: false,
+            told: false,
         })
     }
 
@@ -179,6 +182,14 @@ impl ChildGroup {
             .find_map(|c| c.try_wait().map(|s| (c.label.clone(), s)))
     }
 
+    /// The end of the child labelled `label` has been told (as the run's failure, say):
+    /// [`ChildGroup::stop_all`] leaves it out of its sentences, so it is said once.
+    pub fn told(&mut self, label: &str) {
+        if let Some(c) = self.children.iter_mut().find(|c| c.label == label) {
+            c.told = true;
+        }
+    }
+
     /// Stops the child labelled `label` alone (SIGTERM, the grace period, SIGKILL), before the
     /// others: one that still needs them to finish (a driver bringing its drives down over a
     /// bus that an emulator serves). A sentence if it did not exit 0; nothing if no such child.
@@ -205,7 +216,7 @@ impl ChildGroup {
         for c in self.children.iter_mut().rev().filter(|c| !c.stopped_alone) {
             let left = deadline.saturating_duration_since(Instant::now());
             match c.wait_for(left) {
-                Some(s) if s.success() => {}
+                Some(s) if s.success() || c.told => {}
                 Some(s) => failures.push(format!("{} exited with {s}", c.label)),
                 None => {
                     c.kill();

@@ -79,6 +79,21 @@ impl UserGains {
                 ));
             }
         }
+        // a typo in the file (`kpp = 1.0`) would otherwise leave the gain at its default
+        for k in opts.params.keys() {
+            if r4_control::index_of(table, k).is_none() {
+                let keys: Vec<&str> = table.iter().map(|g| g.key).collect();
+                return Err(bad(
+                    &format!("params.{k}"),
+                    format!(
+                        "in controllers/{}.toml is not a parameter of this program: its keys \
+                         are {}",
+                        opts.name,
+                        keys.join(", ")
+                    ),
+                ));
+            }
+        }
         let mut values = [0.0; MAX_GAINS];
         for (i, g) in table.iter().enumerate() {
             let v = match opts.params.get(g.key) {
@@ -151,6 +166,15 @@ mod tests {
             Gain::new("kp", "N/m", 0.0, 1.0),
             Gain::new("kp", "N/m", 0.0, 1.0),
         ];
+        let mut o = opts();
+        o.params.insert("kpp".into(), 1.0.into());
+        let e = err(&o, &[1.0, 1.0]);
+        assert!(
+            e.contains("params.kpp")
+                && e.contains("controllers/mine.toml")
+                && e.contains("keys are kp, kd"),
+            "{e}"
+        );
         let e = UserGains::new(&TWICE, &[0.0, 0.0], &opts()).unwrap_err();
         assert!(e.to_string().contains("declared twice"), "{e}");
     }

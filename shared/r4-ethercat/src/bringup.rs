@@ -78,7 +78,7 @@ pub enum BringUpError {
     },
     #[error(
         "drive at slave {slave} (joint {joint}) is in fault, error code {code:#06x}: check the \
-         drive, then start the driver with --reset-drive-faults"
+         drive, then start again with --reset-drive-faults (of r4-driver or r4 run)"
     )]
     DriveInFault { slave: u16, joint: usize, code: u16 },
     #[error(

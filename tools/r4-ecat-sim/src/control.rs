@@ -70,6 +70,22 @@ pub fn parse(line: &str) -> anyhow::Result<Request> {
     }
 }
 
+/// A request as its command line (`fault 1 0x2310`): error codes in hex, as CiA 402 and the
+/// drives' manuals write them.
+impl std::fmt::Display for Request {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match *self {
+            Request::Drop(n) => write!(f, "drop {n}"),
+            Request::Fault { slave, code } => write!(f, "fault {slave} {code:#06x}"),
+            Request::LinkDown(s) => write!(f, "link-down {s}"),
+            Request::LinkUp(s) => write!(f, "link-up {s}"),
+            Request::NeverOp(s) => write!(f, "never-op {s}"),
+            Request::AllowOp(s) => write!(f, "allow-op {s}"),
+            Request::Status => write!(f, "status"),
+        }
+    }
+}
+
 impl Request {
     /// The slave the request names, if it names one.
     pub fn slave(&self) -> Option<usize> {
@@ -155,6 +171,9 @@ mod tests {
             )
         );
         assert_eq!(parse_at("5:drop:2", 4).unwrap(), (5, Request::Drop(2)));
+        let shown = parse_at("1:fault:1:8976", 4).unwrap().1.to_string();
+        assert_eq!(shown, "fault 1 0x2310", "codes in hex");
+        assert_eq!(parse(&shown).unwrap().to_string(), shown);
         for (spec, why) in [
             ("10:link-down:9", "no slave 9: the segment has slaves 0..4"),
             ("10:fault:4:0x10", "no slave 4"),

@@ -189,9 +189,9 @@ impl Server {
             }
             self.scheduled.pop();
             match control::apply(&mut self.seg, r) {
-                Ok(_) => eprintln!("r4-ecat-sim: after step {step}: {r:?}"),
+                Ok(_) => eprintln!("r4-ecat-sim: after step {step}: {r}"),
                 Err(e) => eprintln!(
-                    "r4-ecat-sim: after step {step}: {r:?} refused: {}",
+                    "r4-ecat-sim: after step {step}: {r} refused: {}",
                     r4_rt::report::sentence(e.as_ref())
                 ),
             }

@@ -391,14 +391,19 @@ fn run<S: ParamService>(cmd: ParamCmd, json: bool, mut p: Params<S>) -> anyhow::
                 );
             }
             let mut all = Vec::new();
+            let mut errors = Vec::new();
             for n in &names {
                 match p.list(n) {
                     Ok(g) => all.extend(g),
                     // a listing of every controller goes on past one that serves none
-                    Err(e) if names.len() > 1 => eprintln!("r4: {e}"),
-                    Err(e) => return Err(e),
+                    Err(e) => errors.push(e),
                 }
             }
+            // but not past all of them: that is a failure (operating off, say), not a list
+            if errors.len() == names.len() {
+                return Err(errors.pop().expect("one error per controller"));
+            }
+            errors.iter().for_each(|e| eprintln!("r4: {e}"));
             if json {
                 let v: Vec<_> = all.iter().map(GainInfo::json).collect();
                 println!("{}", serde_json::json!({ "gains": v }));

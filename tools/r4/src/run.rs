@@ -75,6 +75,10 @@ pub struct RunArgs {
     /// `--emulator-arg=--control=PATH` (fault injection); repeatable.
     #[arg(long, allow_hyphen_values = true)]
     pub emulator_arg: Vec<String>,
+    /// EtherCAT: reset drives found in fault at start (passed to the driver; an operator's
+    /// decision, after checking the drives).
+    #[arg(long)]
+    pub reset_drive_faults: bool,
 }
 
 impl RunArgs {
@@ -122,6 +126,9 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
         crate::segment::require_root()?;
     } else if a.pcap.is_some() || !a.emulator_arg.is_empty() {
         bail!("--pcap and --emulator-arg are for --backend ethercat-emulated");
+    }
+    if a.reset_drive_faults && a.backend(&spec) == Backend::Sim {
+        bail!("--reset-drive-faults is for the EtherCAT backends: the simulator has no drives");
     }
     // The plan's length and peak acceleration, exactly as the driver and generator will plan.
     let (plan_ticks, peak_accel) = r4_stack::sim::plan_summary(&spec)?;
@@ -300,6 +307,9 @@ fn start_stack(
             }
         }
     }
+    if a.reset_drive_faults {
+        args.push("--reset-drive-faults".into());
+    }
     if a.mode == Mode::Realtime {
         // Give the controllers and the generator time to subscribe before the clock starts.
         wait_for_nodes(bus, &names, Duration::from_secs(30))?;
@@ -448,10 +458,10 @@ fn check_progress(
         return Ok(Some(Some("interrupted".to_string())));
     }
     rec.pump()?;
-    if let Some(d) = daemons
-        .first_ended()
-        .map(|(label, st)| format!("{label} exited with {st} before the run ended"))
-    {
+    if let Some((label, st)) = daemons.first_ended() {
+        // said here, as the run's failure: not again when the others are stopped
+        daemons.told(&label);
+        let d = format!("{label} exited with {st} before the run ended");
         // The driver exits on its own after the last tick; let the recorder catch up first.
         if !(d.starts_with("r4-driver") && d.contains("exit status: 0")) {
             return Ok(Some(Some(d)));
