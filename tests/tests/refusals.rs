@@ -190,6 +190,12 @@ fn replay_refuses_to_overwrite_its_input_and_to_count_a_log_twice() {
         refused("r4", &args, &["same file", "given twice"]);
         refused("r4", &["report", f, twice], &["same file", "given twice"]);
     }
+    // An --out that is a folder or a device is refused before the replay runs.
+    let d = dir.path.to_str().unwrap();
+    for out in [d, "/dev/null"] {
+        let args = ["replay", f, "--controller", "feedforward", "--out", out];
+        refused("r4", &args, &["--out", "not a regular file"]);
+    }
     // A log cut at half its length: replay says so as report does.
     let cut = dir.join("cut.mcap");
     std::fs::write(&cut, &before[..before.len() / 2]).unwrap();

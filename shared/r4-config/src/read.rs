@@ -12,6 +12,17 @@ use std::path::Path;
 
 use crate::ConfigError;
 
+/// `O_NONBLOCK` of Linux on the architectures r4 runs on (the same value on each), written here
+/// so that this crate binds no OS crate (r4-stack, a pure crate's user, depends on it).
+#[cfg(any(
+    target_arch = "x86_64",
+    target_arch = "aarch64",
+    target_arch = "x86",
+    target_arch = "arm",
+    target_arch = "riscv64"
+))]
+const O_NONBLOCK: i32 = 0o4000;
+
 /// The largest configuration file read: 1 MiB. The shipped files are a few kB each; a larger
 /// file is not a configuration (a log, a device, a mistake) and is refused unread.
 pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
@@ -35,16 +46,14 @@ fn kind(t: std::fs::FileType) -> Option<&'static str> {
     }
 }
 
-fn check(meta: &std::fs::Metadata) -> Result<(), String> {
+/// Why a file of these metadata is not read, if it is not.
+fn refusal(meta: &std::fs::Metadata) -> Option<String> {
     if let Some(k) = kind(meta.file_type()) {
-        return Err(format!(
+        return Some(format!(
             "is {k}: a configuration is read only from a regular file"
         ));
     }
-    if meta.len() > MAX_CONFIG_BYTES {
-        return Err(too_big(meta.len()));
-    }
-    Ok(())
+    (meta.len() > MAX_CONFIG_BYTES).then(|| too_big(meta.len()))
 }
 
 fn too_big(len: u64) -> String {
@@ -62,16 +71,20 @@ pub fn read_config_file(path: &Path) -> Result<String, ConfigError> {
         message,
     };
     let meta = std::fs::metadata(path).map_err(|e| refuse(format!("cannot be read: {e}")))?;
-    check(&meta).map_err(refuse)?;
+    if let Some(why) = refusal(&meta) {
+        return Err(refuse(why));
+    }
     let mut file = std::fs::OpenOptions::new()
         .read(true)
-        .custom_flags(libc::O_NONBLOCK)
+        .custom_flags(O_NONBLOCK)
         .open(path)
         .map_err(|e| refuse(format!("cannot be read: {e}")))?;
     let meta = file
         .metadata()
         .map_err(|e| refuse(format!("cannot be read: {e}")))?;
-    check(&meta).map_err(refuse)?;
+    if let Some(why) = refusal(&meta) {
+        return Err(refuse(why));
+    }
     let mut bytes = Vec::with_capacity(meta.len() as usize);
     (&mut file)
         .take(MAX_CONFIG_BYTES + 1)

@@ -34,7 +34,10 @@ pub fn open_locked(path: &Path) -> Result<File, LockError> {
         }
         return Err(LockError::Open(e));
     }
-    file.set_len(0).map_err(LockError::Open)?;
+    // (a device, `--out /dev/null`, has no length to cut)
+    if file.metadata().is_ok_and(|m| m.is_file()) {
+        file.set_len(0).map_err(LockError::Open)?;
+    }
     Ok(file)
 }
 

@@ -451,6 +451,14 @@ impl Drop for TempFile {
 /// Refuses an `--out` that is one of the inputs (by path, symlink or hard link), before
 /// anything is opened for writing: the copy would overwrite the log it reads.
 fn refuse_out_among_inputs(out: &std::path::Path, files: &[PathBuf]) -> anyhow::Result<()> {
+    if let Ok(m) = std::fs::metadata(out)
+        && !m.is_file()
+    {
+        bail!(
+            "--out {} is not a regular file (a folder, a device or a FIFO): the copy is a file",
+            out.display()
+        );
+    }
     let out_id = report::FileId::of(out)?;
     for f in files {
         if report::FileId::of(f)?.same(&out_id) {

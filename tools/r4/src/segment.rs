@@ -90,8 +90,39 @@ pub fn spawn_emulator(
             }
         }
     });
-    // Its stderr goes to ours, but for the last line before it serves: if it exits then,
-    // that line (its error) becomes the run's error, printed once.
+    let (serving, last_rx) = forward_stderr(err);
+    match ready.recv_timeout(READY_TIMEOUT) {
+        Ok(()) => {
+            serving.store(true, std::sync::atomic::Ordering::Relaxed);
+            drop(last_rx);
+            Ok(())
+        }
+        Err(mpsc::RecvTimeoutError::Disconnected) => {
+            let status = child.wait_for(Duration::from_secs(5));
+            let why = last_rx
+                .recv_timeout(Duration::from_secs(5))
+                .map(|l| l.trim_start_matches("r4-ecat-sim: ").to_string())
+                .unwrap_or_else(|_| "it said nothing".into());
+            let status = status.map_or("still running".into(), |s| s.to_string());
+            bail!("the EtherCAT emulator r4-ecat-sim exited at start ({status}): {why}")
+        }
+        Err(mpsc::RecvTimeoutError::Timeout) => bail!(
+            "r4-ecat-sim did not come up on {} within {} s",
+            wire.sim_interface(),
+            READY_TIMEOUT.as_secs()
+        ),
+    }
+}
+
+/// Forwards the emulator's stderr to ours, but for the last line before it serves (set the
+/// flag once it does): if it exits then, that line (its error) comes through the channel, to
+/// be the run's error, printed once.
+fn forward_stderr(
+    err: std::process::ChildStderr,
+) -> (
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+    mpsc::Receiver<String>,
+) {
     let (last_tx, last_rx) = mpsc::channel::<String>();
     let serving = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let serves = serving.clone();
@@ -114,27 +145,7 @@ pub fn spawn_emulator(
             }
         }
     });
-    match ready.recv_timeout(READY_TIMEOUT) {
-        Ok(()) => {
-            serving.store(true, std::sync::atomic::Ordering::Relaxed);
-            drop(last_rx);
-            Ok(())
-        }
-        Err(mpsc::RecvTimeoutError::Disconnected) => {
-            let status = child.wait_for(Duration::from_secs(5));
-            let why = last_rx
-                .recv_timeout(Duration::from_secs(5))
-                .map(|l| l.trim_start_matches("r4-ecat-sim: ").to_string())
-                .unwrap_or_else(|_| "it said nothing".into());
-            let status = status.map_or("still running".into(), |s| s.to_string());
-            bail!("the EtherCAT emulator r4-ecat-sim exited at start ({status}): {why}")
-        }
-        Err(mpsc::RecvTimeoutError::Timeout) => bail!(
-            "r4-ecat-sim did not come up on {} within {} s",
-            wire.sim_interface(),
-            READY_TIMEOUT.as_secs()
-        ),
-    }
+    (serving, last_rx)
 }
 
 /// Refuses without root, saying why.
