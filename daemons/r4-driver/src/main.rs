@@ -75,8 +75,8 @@ struct Args {
     #[arg(long, default_value_t = 100)]
     status_every: u64,
     /// Lockstep: how long to wait for the first commands and references of a run, s.
-    #[arg(long, default_value_t = 30)]
-    startup_timeout_s: u64,
+    #[arg(long, default_value_t = 30.0, value_parser = r4_rt::cli::positive_seconds)]
+    startup_timeout_s: f64,
     /// Skip the real-time settings of robot.toml (SCHED_FIFO, affinity, mlockall, DMA latency).
     #[arg(long)]
     no_rt: bool,
@@ -182,7 +182,7 @@ fn run(a: Args) -> anyhow::Result<()> {
             &mut d,
             a.ticks,
             &robot,
-            Duration::from_secs(a.startup_timeout_s),
+            Duration::from_secs_f64(a.startup_timeout_s),
         ),
         Mode::Realtime => realtime(&mut d, a.ticks, &robot, a.no_rt),
     };
@@ -250,7 +250,7 @@ fn open_robot(
                 None => e.interface.to_string(),
             };
             let opts = r4_ethercat::Options {
-                interface,
+                interface: interface.clone(),
                 joints: e.joints(),
                 state_timeout: Duration::from_millis(e.state_timeout_ms),
                 // Lockstep waits for its controller as long as it must: no watchdog there.
@@ -263,8 +263,9 @@ fn open_robot(
                 reset_faults: a.reset_drive_faults,
             };
             let drives = r4_ethercat::Drives::open(opts)?;
+            // the interface in use: --ethercat-interface's when given
             info!(
-                interface = %e.interface,
+                interface = %interface,
                 "EtherCAT: 4 drives in OP, enabled in cyclic synchronous torque mode"
             );
             Ok(Box::new(drives))
