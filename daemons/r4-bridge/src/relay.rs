@@ -153,7 +153,13 @@ impl Relay {
             Some(c) => c,
             None => self.control.insert(bus.control_client()?),
         };
-        let resp = c.request(decoded, LOCAL_TIMEOUT)?;
+        // the asker's patience, when it says (its clock is not ours: the local client stamps
+        // the deadline the driver honours from this timeout)
+        let timeout = match req.timeout_ns {
+            0 => LOCAL_TIMEOUT,
+            ns => Duration::from_nanos(ns).min(LOCAL_TIMEOUT),
+        };
+        let resp = c.request(decoded, timeout)?;
         let outcome = match decoded {
             Request::Status => "status".to_string(),
             other => format!(

@@ -6,7 +6,11 @@
 //! wait-free ring (rtrb, allocated at start-up); the loop answers between ticks, as it always
 //! did, through a second ring, and this thread sends the answer. Each request carries a
 //! sequence number, so an answer that comes after its request was given up on is dropped, not
-//! sent to the next client.
+//! sent to the next client, and a deadline (its client's, cut to [`ANSWER_WITHIN`] from when
+//! this thread took it), which the loop honours: a request it takes later is answered
+//! "expired" and not carried out (`DriverCore::answer`), so a swap this thread reported as
+//! busy never happens afterwards. This thread waits [`GRACE`] beyond the deadline for the
+//! loop's answer, so that an answer to a request carried out just in time is not lost.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -21,22 +25,28 @@ use r4_bus::{Bus, DriverStatus};
 const RING: usize = 64;
 /// How often the thread looks for requests.
 const POLL: Duration = Duration::from_millis(1);
-/// How long a request waits for the loop (a lockstep driver answers while it waits, too).
+/// How long a request waits for the loop at most (a lockstep driver answers while it waits,
+/// too); a client with less patience gives its own, shorter deadline.
 const ANSWER_WITHIN: Duration = Duration::from_secs(2);
+/// How long past a request's deadline this thread still waits for the loop's answer: the loop
+/// checks the deadline and answers in the same few microseconds, so this only covers the
+/// thread being descheduled between the two.
+const GRACE: Duration = Duration::from_millis(20);
 
-/// The loop's end: requests to answer, answers to hand back.
+/// The loop's end: requests to answer (with their deadlines), answers to hand back.
 pub struct Relay {
-    requests: rtrb::Consumer<(u64, Request)>,
+    requests: rtrb::Consumer<(u64, u64, Request)>,
     answers: rtrb::Producer<(u64, ControlResponse)>,
 }
 
 impl Relay {
-    /// Answers every waiting request with `handle` (wait-free, allocation-free).
-    pub fn serve(&mut self, mut handle: impl FnMut(Request) -> ControlResponse) {
-        while let Ok((seq, req)) = self.requests.pop() {
+    /// Answers every waiting request with `handle`, given the request and its deadline
+    /// (`CLOCK_MONOTONIC` ns), which `handle` must honour (wait-free, allocation-free).
+    pub fn serve(&mut self, mut handle: impl FnMut(Request, u64) -> ControlResponse) {
+        while let Ok((seq, deadline, req)) = self.requests.pop() {
             // the ring has room for every request in flight: a full one means a dropped
             // answer, which the control thread reports as a timeout
-            let _ = self.answers.push((seq, handle(req)));
+            let _ = self.answers.push((seq, handle(req, deadline)));
         }
     }
 }
@@ -87,7 +97,7 @@ pub fn spawn(namespace: String) -> anyhow::Result<(Relay, ControlThread)> {
                     last_status: DriverStatus::default(),
                 };
                 while !stop.load(Ordering::Relaxed) && !r4_daemon::stop_requested() {
-                    if let Err(e) = server.poll(|req| relay.ask(req)) {
+                    if let Err(e) = server.poll(|req, deadline| relay.ask(req, deadline)) {
                         tracing::warn!("control server: {e}");
                     }
                     std::thread::sleep(POLL);
@@ -114,22 +124,29 @@ pub fn spawn(namespace: String) -> anyhow::Result<(Relay, ControlThread)> {
 
 /// The control thread's end.
 struct Remote {
-    requests: rtrb::Producer<(u64, Request)>,
+    requests: rtrb::Producer<(u64, u64, Request)>,
     answers: rtrb::Consumer<(u64, ControlResponse)>,
     seq: u64,
     last_status: DriverStatus,
 }
 
 impl Remote {
-    /// Hands `req` to the loop and waits for its answer.
-    fn ask(&mut self, req: Request) -> ControlResponse {
+    /// Hands `req` to the loop with its deadline (the client's `deadline_ns`, at most
+    /// [`ANSWER_WITHIN`] from now) and waits for its answer until the deadline (plus
+    /// [`GRACE`]); the loop refuses the request as expired if it takes it later.
+    fn ask(&mut self, req: Request, deadline_ns: u64) -> ControlResponse {
         self.seq += 1;
         let seq = self.seq;
-        if self.requests.push((seq, req)).is_err() {
+        let now = r4_bus::monotonic_ns();
+        let deadline_ns = deadline_ns.min(now.saturating_add(ANSWER_WITHIN.as_nanos() as u64));
+        if self.requests.push((seq, deadline_ns, req)).is_err() {
             return self.busy(req, "too many requests are waiting for the driver's loop");
         }
-        let deadline = Instant::now() + ANSWER_WITHIN;
-        while Instant::now() < deadline {
+        let give_up =
+            Instant::now() + Duration::from_nanos(deadline_ns.saturating_sub(now)) + GRACE;
+        loop {
+            let late = Instant::now() >= give_up;
+            // look once more after giving up: the process may have been stopped meanwhile
             while let Ok((s, answer)) = self.answers.pop() {
                 if s == seq {
                     self.last_status = answer.status;
@@ -137,9 +154,16 @@ impl Remote {
                 }
                 // an answer to a request given up on earlier: its client is gone
             }
+            if late {
+                break;
+            }
             std::thread::sleep(Duration::from_micros(100));
         }
-        self.busy(req, "the driver's loop did not take the request within 2 s")
+        self.busy(
+            req,
+            "the driver's loop did not take the request before its deadline (within 2 s at \
+             most): it will not be carried out",
+        )
     }
 
     fn busy(&self, req: Request, why: &str) -> ControlResponse {

@@ -16,14 +16,11 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::{Parser, ValueEnum};
-use r4_bus::{
-    Bus, Command, ControlResponse, DriverStatus, Event, Flow, Name, Request, State, TickLog,
-    driver_mode, refusal, request_kind,
-};
+use r4_bus::{Bus, Command, DriverStatus, Event, Flow, Name, State, TickLog, driver_mode};
 use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_plant::{Hardware, SimPlant};
 use r4_rt::{LatencyHistogram, Pacer};
-use r4_stack::driver::{DriverCore, SwapRefusal};
+use r4_stack::driver::DriverCore;
 use r4_stack::sim::{driver_options, schedule};
 use tracing::{info, warn};
 
@@ -509,63 +506,9 @@ fn housekeeping(d: &mut Driver, realtime: bool) -> anyhow::Result<()> {
     }
     let st = status(d);
     let core = &mut d.core;
-    d.control.serve(|req| answer(core, &st, req));
+    d.control
+        .serve(|req, deadline| core.answer(req, deadline, r4_rt::clock::now_ns(), &st));
     publish_status(d)
-}
-
-fn answer(core: &mut DriverCore<Robot>, st: &DriverStatus, req: Request) -> ControlResponse {
-    match req {
-        Request::Status => ControlResponse::accepted(request_kind::STATUS, st, "ok"),
-        Request::Swap {
-            name,
-            blend_ticks,
-            force,
-        } => {
-            let blend = (blend_ticks != Request::DEFAULT_BLEND).then_some(blend_ticks);
-            match core.request_swap(&name, blend, force) {
-                Ok(at) => {
-                    let mut r = ControlResponse::accepted(request_kind::SWAP, &core.status(), "");
-                    r.set_message_fmt(format_args!("switching to {name} at tick {at}"));
-                    r.switch_tick = at;
-                    r
-                }
-                Err(why) => {
-                    let code = match why {
-                        SwapRefusal::UnknownController => refusal::UNKNOWN_CONTROLLER,
-                        SwapRefusal::NotHealthy { .. } => refusal::NOT_HEALTHY,
-                        SwapRefusal::AlreadyActive => refusal::ALREADY_ACTIVE,
-                        SwapRefusal::DriverFault => refusal::DRIVER_FAULT,
-                        SwapRefusal::BlendTooLong { .. } => refusal::BAD_REQUEST,
-                        SwapRefusal::ShadowGate { .. } => refusal::SHADOW_GATE,
-                    };
-                    let mut r = ControlResponse::refused(request_kind::SWAP, code, st, "");
-                    r.set_message_fmt(format_args!("{name}: {why}"));
-                    r
-                }
-            }
-        }
-        Request::Hold => {
-            core.request_hold();
-            ControlResponse::accepted(request_kind::HOLD, &core.status(), "holding")
-        }
-        Request::SetPayload { kg } => match core.set_payload(kg) {
-            Ok(()) => {
-                let mut r = ControlResponse::accepted(request_kind::SET_PAYLOAD, st, "");
-                r.set_message_fmt(format_args!("payload {kg} kg"));
-                r
-            }
-            Err(e) => {
-                let mut r = ControlResponse::refused(
-                    request_kind::SET_PAYLOAD,
-                    refusal::BAD_REQUEST,
-                    st,
-                    "",
-                );
-                r.set_message_fmt(format_args!("{e}"));
-                r
-            }
-        },
-    }
 }
 
 fn lockstep(

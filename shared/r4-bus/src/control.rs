@@ -60,6 +60,9 @@ pub mod refusal {
     /// The shadow gate refused the candidate (its standby commands differ from the applied
     /// torque, saturated, or were rejected): `--force` skips the gate.
     pub const SHADOW_GATE: u64 = 8;
+    /// The request's deadline had passed when the driver's loop took it (its client has given
+    /// up): it was not carried out.
+    pub const EXPIRED: u64 = 9;
 
     pub fn label(code: u64) -> &'static str {
         match code {
@@ -72,6 +75,7 @@ pub mod refusal {
             UNSUPPORTED => "unsupported",
             BUSY => "driver busy",
             SHADOW_GATE => "refused by the shadow gate",
+            EXPIRED => "expired before the driver took it",
             _ => "unknown refusal",
         }
     }
@@ -102,13 +106,31 @@ impl Request {
     /// The longest blend a swap may ask for: 3 s at 10 kHz. A blend is a bumpless hand-over,
     /// not a slow motion; anything longer is a mistake (or an overflow) and is refused.
     pub const MAX_BLEND_TICKS: u64 = 30_000;
+
+    /// Whether a swap may ask for a blend of `ticks` (other than [`Request::DEFAULT_BLEND`]):
+    /// the one bound, applied by every surface that takes a swap and by the driver.
+    pub fn check_blend(ticks: u64) -> Result<(), &'static str> {
+        if ticks > Self::MAX_BLEND_TICKS {
+            Err("the blend is too long: at most 30000 ticks (3 s)")
+        } else {
+            Ok(())
+        }
+    }
 }
 
-/// The wire form of a [`Request`].
+/// The wire form of a [`Request`], with when it stops being worth carrying out.
+///
+/// Every request carries a deadline: a client that gave up (timed out) must never see its
+/// request carried out later, e.g. by a driver that was stopped and resumes with the request
+/// still queued. `deadline_ns` is stamped by the local client ([`crate::ipc::ControlClient`])
+/// from its timeout, on `CLOCK_MONOTONIC`, which every process of the machine shares; the
+/// driver's loop answers a request it takes after that instant with [`refusal::EXPIRED`] and
+/// does nothing. `timeout_ns` is the asker's patience, for a relay on another machine (the
+/// bridge), where the asker's clock means nothing: the relay's own client stamps the deadline.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
-#[cfg_attr(feature = "ipc", type_name("r4.ControlRequest.v2"))]
+#[cfg_attr(feature = "ipc", type_name("r4.ControlRequest.v3"))]
 pub struct ControlRequest {
     /// [`request_kind`] code.
     pub kind: u64,
@@ -120,6 +142,11 @@ pub struct ControlRequest {
     pub payload_kg: f64,
     /// Swap: 1 to skip the shadow gate, else 0.
     pub force: u64,
+    /// `CLOCK_MONOTONIC` ns after which the request must not be carried out (0: none stamped
+    /// yet; the control server refuses such a request).
+    pub deadline_ns: u64,
+    /// How long the asker waits for the answer, ns (0: not said).
+    pub timeout_ns: u64,
 }
 
 impl From<Request> for ControlRequest {
@@ -154,18 +181,12 @@ impl ControlRequest {
     pub fn decode(&self) -> Result<Request, &'static str> {
         match self.kind {
             request_kind::SWAP if self.name.is_none() => Err("swap names no controller"),
-            request_kind::SWAP
-                if self.blend_ticks > Request::MAX_BLEND_TICKS
-                    && self.blend_ticks != Request::DEFAULT_BLEND =>
-            {
-                Err("the blend is too long: at most 30000 ticks (3 s)")
-            }
             request_kind::SWAP if self.force > 1 => Err("force is 0 or 1"),
-            request_kind::SWAP => Ok(Request::Swap {
-                name: self.name,
-                blend_ticks: self.blend_ticks,
-                force: self.force == 1,
-            }),
+            request_kind::SWAP if self.blend_ticks != Request::DEFAULT_BLEND => {
+                Request::check_blend(self.blend_ticks)?;
+                self.decode_swap()
+            }
+            request_kind::SWAP => self.decode_swap(),
             request_kind::STATUS => Ok(Request::Status),
             request_kind::HOLD => Ok(Request::Hold),
             request_kind::SET_PAYLOAD
@@ -178,6 +199,14 @@ impl ControlRequest {
             }),
             _ => Err("unknown request kind (is the tool newer than the driver?)"),
         }
+    }
+
+    fn decode_swap(&self) -> Result<Request, &'static str> {
+        Ok(Request::Swap {
+            name: self.name,
+            blend_ticks: self.blend_ticks,
+            force: self.force == 1,
+        })
     }
 }
 
@@ -302,7 +331,7 @@ impl ControlResponse {
 }
 
 // No padding anywhere: each size equals the sum of its fields.
-const _: () = assert!(std::mem::size_of::<ControlRequest>() == 8 * 4 + crate::samples::NAME_LEN);
+const _: () = assert!(std::mem::size_of::<ControlRequest>() == 8 * 6 + crate::samples::NAME_LEN);
 const _: () = assert!(
     std::mem::size_of::<ControlResponse>()
         == 8 * (5 + N_JOINTS) + MESSAGE_LEN + std::mem::size_of::<DriverStatus>()

@@ -1133,17 +1133,31 @@ pub struct ControlServer {
 
 impl ControlServer {
     /// Answers every pending request with `handle`'s response, without blocking; returns how
-    /// many were answered. Requests that do not decode are refused with
-    /// [`refusal::BAD_REQUEST`] without calling `handle`. Call it once per tick or less; it
+    /// many were answered. `handle` gets the request and its deadline
+    /// ([`ControlRequest::deadline_ns`], `CLOCK_MONOTONIC` ns). Requests that do not decode
+    /// are refused with [`refusal::BAD_REQUEST`] and requests whose deadline has passed with
+    /// [`refusal::EXPIRED`], without calling `handle`. Call it once per tick or less; it
     /// allocates nothing of its own (iceoryx2 allocates two small `Rc`s per request answered).
     pub fn poll(
         &mut self,
-        mut handle: impl FnMut(Request) -> ControlResponse,
+        mut handle: impl FnMut(Request, u64) -> ControlResponse,
     ) -> Result<usize, BusError> {
         let last_status = &mut self.last_status;
         self.rpc.poll(|request| match request.decode() {
+            Ok(_) if request.deadline_ns == 0 => ControlResponse::refused(
+                request.kind,
+                refusal::BAD_REQUEST,
+                last_status,
+                "the request carries no deadline (is the tool older than the driver?)",
+            ),
+            Ok(_) if monotonic_ns() > request.deadline_ns => ControlResponse::refused(
+                request.kind,
+                refusal::EXPIRED,
+                last_status,
+                "expired: its client had given up before the driver took it; nothing was done",
+            ),
             Ok(r) => {
-                let resp = handle(r);
+                let resp = handle(r, request.deadline_ns);
                 *last_status = resp.status;
                 resp
             }
@@ -1152,6 +1166,32 @@ impl ControlServer {
             }
         })
     }
+}
+
+/// `CLOCK_MONOTONIC` in ns: the clock of every request's deadline (the same as
+/// `r4_rt::clock::now_ns`, which this crate does not depend on).
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec and CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    (ts.tv_sec as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(ts.tv_nsec as u64)
+}
+
+/// The deadline of a request sent now by a client that waits `timeout`: a little before the
+/// client gives up, so that the answer to a request carried out at its deadline still reaches
+/// the client (a tenth of the timeout, at most 50 ms, is left for the way back).
+pub fn deadline_for(timeout: Duration) -> u64 {
+    let back = (timeout / 10).min(Duration::from_millis(50));
+    let ns = timeout
+        .saturating_sub(back)
+        .as_nanos()
+        .min(u64::MAX as u128) as u64;
+    monotonic_ns().saturating_add(ns).max(1)
 }
 
 /// A client of the control service.
@@ -1163,14 +1203,19 @@ pub struct ControlClient {
 impl ControlClient {
     /// Sends `request` and waits up to `timeout` for the driver's answer. Fails at once with
     /// [`BusError::NoDriver`] when no driver serves the namespace, and with
-    /// [`BusError::NoAnswer`] when the driver does not answer in time.
+    /// [`BusError::NoAnswer`] when the driver does not answer in time. The request carries a
+    /// deadline a little before `timeout` ends ([`deadline_for`]): a driver that takes it later
+    /// (it was stopped, or its loop stalled) refuses it as expired instead of carrying it out.
     pub fn request(
         &mut self,
         request: Request,
         timeout: Duration,
     ) -> Result<ControlResponse, BusError> {
         let service = self.rpc.service.clone();
-        match self.rpc.ask(ControlRequest::from(request), timeout)? {
+        let mut wire = ControlRequest::from(request);
+        wire.timeout_ns = timeout.as_nanos().min(u64::MAX as u128) as u64;
+        wire.deadline_ns = deadline_for(timeout);
+        match self.rpc.ask(wire, timeout)? {
             Asked::Answered(r) => Ok(r),
             Asked::NoServer => Err(BusError::NoDriver {
                 service,

@@ -203,7 +203,8 @@ msg_def!(tick_log, TickLog, "TickLog", {
 });
 
 msg_def!(control_request, ControlRequest, "ControlRequest", {
-    kind: u64, name: Name, blend_ticks: u64, payload_kg: f64, force: u64,
+    kind: u64, name: Name, blend_ticks: u64, payload_kg: f64, force: u64, deadline_ns: u64,
+    timeout_ns: u64,
 });
 
 msg_def!(control_response, ControlResponse, "ControlResponse", {

@@ -37,7 +37,7 @@ pub use error::BusError;
 #[cfg(feature = "ipc")]
 pub use ipc::{
     Bus, ControlClient, ControlServer, Listener, NodeInfo, Notifier, ParamClient, ParamServer,
-    Publisher, RoleClaim, RpcServer, Subscriber, loans_on_this_thread,
+    Publisher, RoleClaim, RpcServer, Subscriber, deadline_for, loans_on_this_thread, monotonic_ns,
 };
 #[cfg(feature = "ipc")]
 pub use services::{Event, Namespace, Qos, Topic};

@@ -24,7 +24,7 @@ fn fake_driver(ns: &str, n: usize) -> std::thread::JoinHandle<Vec<Request>> {
         };
         while seen.len() < n {
             server
-                .poll(|req| {
+                .poll(|req, _deadline| {
                     seen.push(req);
                     match req {
                         Request::Swap { name, .. } if name.as_str() == "adaptive" => {
@@ -146,6 +146,35 @@ fn a_driver_that_does_not_answer_times_out() {
     assert_eq!(
         err.to_string(),
         format!("the driver serving {ns}/control did not answer within 20 ms")
+    );
+}
+
+/// Issue 27, defect 1: a request its client gave up on is never carried out. The server
+/// (a driver stopped by SIGSTOP, say) takes it only after the client timed out: it is refused
+/// as expired without reaching the handler.
+#[test]
+fn a_request_taken_after_its_client_gave_up_is_refused_as_expired() {
+    let ns = unique_ns("late");
+    let driver = Bus::open(&ns, "driver").unwrap();
+    let mut server = driver.control_server().unwrap();
+    let tool = Bus::open(&ns, "r4-tool").unwrap();
+    let mut client = tool.control_client().unwrap();
+    assert!(
+        client
+            .request(Request::Hold, Duration::from_millis(20))
+            .is_err()
+    );
+    let mut handled = 0;
+    let answered = server
+        .poll(|_, _| {
+            handled += 1;
+            ControlResponse::accepted(request_kind::HOLD, &DriverStatus::default(), "holding")
+        })
+        .unwrap();
+    assert_eq!(
+        (answered, handled),
+        (1, 0),
+        "the late request reached the handler"
     );
 }
 

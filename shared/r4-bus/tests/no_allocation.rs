@@ -144,7 +144,7 @@ fn answering_control_requests_allocates_nothing_of_its_own() {
     while answered < 40 {
         let before = allocations();
         let n = server
-            .poll(|_| ControlResponse::accepted(request_kind::STATUS, &status, "ok"))
+            .poll(|_, _| ControlResponse::accepted(request_kind::STATUS, &status, "ok"))
             .unwrap();
         if answered >= 5 {
             allocated_late += allocations() - before; // after the first requests set up the connection

@@ -80,12 +80,17 @@ impl<'s> RemoteControl<'s> {
         }
     }
 
+    /// Asks the remote driver; the request says how long this side waits (`timeout_ns`), and
+    /// the bridge's local request carries a deadline within it, so a request this side gave
+    /// up on is not carried out later.
     pub fn request(&self, req: Request, timeout: Duration) -> Result<ControlResponse, AskError> {
+        let mut wire = ControlRequest::from(req);
+        wire.timeout_ns = timeout.as_nanos().min(u64::MAX as u128) as u64;
         ask(
             self.session,
             &self.keys,
             &self.keys.control(),
-            &ControlRequest::from(req),
+            &wire,
             timeout,
         )
     }

@@ -8,12 +8,14 @@
 //! - [`ReferenceWindow`]: the controller side's buffer of references published ahead.
 //! - [`tuning`]: live gain changes of a controller, applied at tick boundaries, ramped.
 //! - [`swapcheck`]: the shadow gate before a swap and the guard (rollback) after it.
+//! - [`requests`]: the control requests the driver loop answers, each before its deadline.
 //! - [`sim`]: the whole experiment in one process, the reference the stack is compared with.
 //!
 //! Pure: no IPC, no clock, no threads, no files. Nothing here allocates per tick.
 
 pub mod driver;
 pub mod host;
+pub mod requests;
 pub mod sim;
 pub mod swapcheck;
 pub mod tuning;
