@@ -27,7 +27,7 @@ use foxglove::websocket::{
 };
 use foxglove::{ChannelBuilder, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use r4_bus::{
-    Bus, DriverStatus, LoggerStatus, Name, ParamEvent, Reference, Request, Subscriber, TickLog,
+    Bus, DriverStatus, LoggerStatus, ParamEvent, Reference, Request, Subscriber, TickLog,
 };
 use r4_log::format::{self, Sample};
 use r4_log::runs::{ReferenceRuns, RunClock};
@@ -159,7 +159,7 @@ fn services(tx: &Sender<Ask>) -> Vec<Service> {
             "json",
             json_schema(
                 "r4.SwapRequest",
-                r#"{"type":"object","properties":{"name":{"type":"string"},"blend_ticks":{"type":"integer","minimum":0}},"required":["name"]}"#,
+                r#"{"type":"object","properties":{"name":{"type":"string"},"blend_ticks":{"type":"integer","minimum":0,"maximum":30000},"force":{"type":"boolean"}},"required":["name"],"additionalProperties":false}"#,
             ),
         )
         .with_response("json", json_schema("r4.SwapResponse", r#"{"type":"object"}"#));
@@ -287,13 +287,8 @@ fn set(params: &mut Params, wanted: &[Parameter], client: &AnyClient) -> Vec<Par
 /// `r4 swap --json`; a refusal (the shadow gate's with its figures) is the error.
 fn swap(control: &mut r4_bus::ControlClient, body: &[u8]) -> anyhow::Result<Vec<u8>> {
     let req: serde_json::Value = serde_json::from_slice(body).context("the request is not JSON")?;
-    let name = req["name"]
-        .as_str()
-        .context("the request names no controller: {\"name\": \"feedforward\"}")?;
-    let to = Name::new(name).with_context(|| format!("`{name}` is not a valid controller name"))?;
-    let blend = req["blend_ticks"].as_u64();
-    let force = req["force"].as_bool().unwrap_or(false);
-    let done = crate::ops::swap_and_wait(control, to, blend, force, SWAP_TIMEOUT)?;
+    let order = crate::ops::SwapOrder::from_json(&req)?;
+    let done = crate::ops::swap_and_wait(control, order, SWAP_TIMEOUT)?;
     Ok(done.json().to_string().into_bytes())
 }
 

@@ -23,8 +23,9 @@ pub struct StatusArgs {
 pub struct SwapArgs {
     /// The controller instance to activate.
     pub name: String,
-    /// Blend from the outgoing command over this many ticks (default: the driver's).
-    #[arg(long, value_parser = clap::value_parser!(u64).range(..=r4_bus::Request::MAX_BLEND_TICKS))]
+    /// Blend from the outgoing command over this many ticks (default: the driver's; at most
+    /// 30000, checked by `SwapOrder`, as for Foxglove's `/r4/swap`).
+    #[arg(long)]
     pub blend_ticks: Option<u64>,
     /// Skip the shadow gate (the candidate's standby commands against the applied torque); the
     /// guard still watches the switch and rolls it back if a bound is crossed.
@@ -307,18 +308,82 @@ fn show_status(
     Ok(())
 }
 
+/// A swap as an operator asks for it, checked once for every surface that takes one: `r4 swap`'s
+/// arguments ([`SwapOrder::new`]) and Foxglove's `/r4/swap` JSON ([`SwapOrder::from_json`],
+/// which checks the JSON's shape and then calls `new`). The blend's bound is the bus's own
+/// ([`Request::check_blend`], which the driver applies again to what arrives).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SwapOrder {
+    pub name: Name,
+    pub blend_ticks: Option<u64>,
+    pub force: bool,
+}
+
+impl SwapOrder {
+    /// The JSON fields `/r4/swap` takes.
+    pub const FIELDS: [&str; 3] = ["name", "blend_ticks", "force"];
+
+    pub fn new(name: &str, blend_ticks: Option<u64>, force: bool) -> anyhow::Result<SwapOrder> {
+        let name =
+            Name::new(name).with_context(|| format!("`{name}` is not a valid controller name"))?;
+        if let Some(t) = blend_ticks {
+            Request::check_blend(t).map_err(|why| anyhow::anyhow!("blend_ticks {t}: {why}"))?;
+        }
+        Ok(SwapOrder {
+            name,
+            blend_ticks,
+            force,
+        })
+    }
+
+    /// `{"name": "feedforward", "blend_ticks": 200, "force": false}`: `name` is required,
+    /// `blend_ticks` a whole number of ticks, `force` true or false; any other field, or a
+    /// value of another type, is refused with a sentence naming it.
+    pub fn from_json(v: &serde_json::Value) -> anyhow::Result<SwapOrder> {
+        let o = v
+            .as_object()
+            .context("the request is not a JSON object: {\"name\": \"feedforward\"}")?;
+        if let Some(k) = o.keys().find(|k| !Self::FIELDS.contains(&k.as_str())) {
+            bail!(
+                "unknown field `{k}` in the swap request (it takes {})",
+                Self::FIELDS.join(", ")
+            );
+        }
+        let name = o
+            .get("name")
+            .and_then(|n| n.as_str())
+            .context("the request names no controller: {\"name\": \"feedforward\"}")?;
+        let blend_ticks = match o.get("blend_ticks") {
+            None | Some(serde_json::Value::Null) => None,
+            Some(b) => Some(b.as_u64().with_context(|| {
+                format!(
+                    "blend_ticks must be a whole number of ticks from 0 to {}, not {b}",
+                    Request::MAX_BLEND_TICKS
+                )
+            })?),
+        };
+        let force = match o.get("force") {
+            None | Some(serde_json::Value::Null) => false,
+            Some(f) => f
+                .as_bool()
+                .with_context(|| format!("force must be true or false, not {f}"))?,
+        };
+        SwapOrder::new(name, blend_ticks, force)
+    }
+}
+
 pub fn swap(a: SwapArgs) -> anyhow::Result<()> {
-    let name = Name::new(&a.name)
-        .with_context(|| format!("`{}` is not a valid controller name", a.name))?;
+    let order = SwapOrder::new(&a.name, a.blend_ticks, a.force)?;
+    let name = order.name;
     let timeout = Duration::from_secs_f64(a.timeout_s);
     let done = match crate::remote::Remote::of(&a.remote)? {
         Some(mut r) => {
             r.reach(crate::remote::REACH_TIMEOUT)?;
-            swap_and_wait(&mut r.control(), name, a.blend_ticks, a.force, timeout)?
+            swap_and_wait(&mut r.control(), order, timeout)?
         }
         None => {
             let (_bus, mut c) = client(&a.namespace)?;
-            swap_and_wait(&mut c, name, a.blend_ticks, a.force, timeout)?
+            swap_and_wait(&mut c, order, timeout)?
         }
     };
     let st = &done.status;
@@ -409,18 +474,17 @@ pub fn swap_record_json(r: &r4_bus::SwapRecord) -> serde_json::Value {
 /// tick boundary; a refusal, now or at the boundary, is an error that says why.
 pub fn swap_and_wait(
     c: &mut impl Ask,
-    name: Name,
-    blend_ticks: Option<u64>,
-    force: bool,
+    order: SwapOrder,
     timeout: Duration,
 ) -> anyhow::Result<Swapped> {
     let t0 = Instant::now();
+    let name = order.name;
     let r = ask(
         c,
         Request::Swap {
             name,
-            blend_ticks: blend_ticks.unwrap_or(Request::DEFAULT_BLEND),
-            force,
+            blend_ticks: order.blend_ticks.unwrap_or(Request::DEFAULT_BLEND),
+            force: order.force,
         },
     )?;
     if r.ok == 0 {
@@ -487,6 +551,62 @@ fn judge_swap(s: &DriverStatus, name: Name, at: u64) -> SwapSeen {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Issue 27, defect 8: Foxglove's `/r4/swap` switched with the defaults when a field was
+    /// bad; it now refuses what `r4 swap` refuses, through the same checks.
+    #[test]
+    fn a_swap_order_with_a_bad_field_is_refused_naming_it() {
+        let parse = |s: &str| SwapOrder::from_json(&serde_json::from_str(s).unwrap());
+        let ok = parse(r#"{"name":"feedforward","blend_ticks":200,"force":true}"#).unwrap();
+        assert_eq!(ok, SwapOrder::new("feedforward", Some(200), true).unwrap());
+        assert_eq!(
+            parse(r#"{"name":"feedforward"}"#).unwrap().blend_ticks,
+            None
+        );
+        for (body, says) in [
+            (
+                r#"{"name":"feedforward","blend_ticks":-5}"#,
+                "blend_ticks must be",
+            ),
+            (
+                r#"{"name":"feedforward","blend_ticks":"abc"}"#,
+                "blend_ticks must be",
+            ),
+            (
+                r#"{"name":"feedforward","blend_ticks":1e30}"#,
+                "blend_ticks must be",
+            ),
+            (
+                r#"{"name":"feedforward","blend_ticks":2.5}"#,
+                "blend_ticks must be",
+            ),
+            (
+                r#"{"name":"feedforward","blend_ticks":30001}"#,
+                "at most 30000",
+            ),
+            (
+                r#"{"name":"feedforward","force":"yes"}"#,
+                "force must be true or false",
+            ),
+            (
+                r#"{"name":"feedforward","force":1}"#,
+                "force must be true or false",
+            ),
+            (
+                r#"{"name":"feedforward","blend":5}"#,
+                "unknown field `blend`",
+            ),
+            (r#"{"blend_ticks":5}"#, "names no controller"),
+            (r#"{"name":""}"#, "not a valid controller name"),
+            (r#"["feedforward"]"#, "not a JSON object"),
+        ] {
+            let e = parse(body).expect_err(body);
+            assert!(format!("{e:#}").contains(says), "{body}: {e:#}");
+        }
+        // the CLI's arguments go through the same bound
+        let e = SwapOrder::new("feedforward", Some(30_001), false).unwrap_err();
+        assert!(e.to_string().contains("at most 30000"), "{e}");
+    }
 
     fn status(tick: u64, last_swap_tick: u64, to: &str, active: &str, fb: u64) -> DriverStatus {
         DriverStatus {
