@@ -104,10 +104,17 @@ class Gains:
                 raise GainError(f"`{g.key}` is declared twice in the gain table")
             if not (_finite(g.min) and _finite(g.max) and g.min <= g.max):
                 raise GainError(f"`{g.key}` has bounds out of order in the gain table")
-        for k in tunable:
+        for k, (lo, hi) in tunable.items():
             if k not in keys:
                 raise GainError(
                     f"`tunable.{k}` is not a gain of this program: one of {', '.join(keys)}"
+                )
+            # live bounds may only narrow the table's range (as Rust's Gain::check_bounds)
+            g = table[keys.index(k)]
+            if not (_finite(lo) and _finite(hi) and g.min <= lo <= hi <= g.max):
+                raise GainError(
+                    f"`tunable.{k}` = [{lo}, {hi}] must lie within {k}'s valid range "
+                    f"[{g.min}, {g.max}] {g.unit} (live bounds may only narrow it)"
                 )
         self.table = table
         self.controller = controller

@@ -44,6 +44,11 @@ class GainsTest(unittest.TestCase):
             Gains(TABLE, [1.0, 1.0], {"kp": "high"}, {}, "mine")
         with self.assertRaisesRegex(GainError, "declared twice"):
             Gains([TABLE[0], TABLE[0]], [1.0, 1.0], {}, {}, "mine")
+        # issue 27, defect 4: [tunable] may only narrow the table's range
+        with self.assertRaisesRegex(GainError, r"tunable.kp.*valid range \[0.0, 100.0\]"):
+            Gains(TABLE, [1.0, 1.0], {}, {"kp": (-100000.0, 40.0)}, "mine")
+        with self.assertRaisesRegex(GainError, "valid range"):
+            Gains(TABLE, [1.0, 1.0], {}, {"kp": (0.0, 1e300)}, "mine")
 
     def test_a_ramp_moves_linearly_and_a_new_change_starts_from_where_it_is(self):
         g = Gains(TABLE, [0.0, 0.0], {}, {}, "mine")

@@ -2,7 +2,8 @@
 //!
 //! [`crate::Client::serve_gains`] takes the program's table of [`Gain`]s and the values it uses
 //! when the controller file's `[params]` does not give them; the file's `[tunable]` table
-//! (`R4_TUNABLE_JSON`) narrows or widens the bounds. From then on `r4 param` and `r4 foxglove`
+//! (`R4_TUNABLE_JSON`) narrows the bounds within each gain's valid range (the table's
+//! `[min, limit]`: [`Gain::check_bounds`], as for a built-in law), and is refused beyond it. From then on `r4 param` and `r4 foxglove`
 //! change them as they change a built-in law's gains: at a tick boundary, ramped if asked,
 //! refused out of bounds, each change journaled and published on `{ns}/events` (so the MCAP
 //! has it). [`crate::Client::gains`] gives the values to use at each tick.
@@ -70,14 +71,17 @@ impl UserGains {
                 ));
             }
         }
-        for (k, _, _) in opts.tunable.iter() {
-            if r4_control::index_of(table, k).is_none() {
+        for (k, lo, hi) in opts.tunable.iter() {
+            let Some(i) = r4_control::index_of(table, k) else {
                 let keys: Vec<&str> = table.iter().map(|g| g.key).collect();
                 return Err(bad(
                     &format!("tunable.{k}"),
                     format!("is not a gain of this program: one of {}", keys.join(", ")),
                 ));
-            }
+            };
+            table[i]
+                .check_bounds(lo, hi)
+                .map_err(|why| bad(&format!("tunable.{k}"), why))?;
         }
         let mut values = [0.0; MAX_GAINS];
         for (i, g) in table.iter().enumerate() {
@@ -147,6 +151,17 @@ mod tests {
             e.contains("tunable.kq") && e.contains("one of kp, kd"),
             "{e}"
         );
+        // issue 27, defect 4: a [tunable] bound may only narrow the program's own range
+        let mut o = opts();
+        o.tunable.insert("kp", -100_000.0, 40.0).unwrap();
+        let e = err(&o, &[1.0, 1.0]);
+        assert!(
+            e.contains("tunable.kp") && e.contains("valid range [0, 100]"),
+            "{e}"
+        );
+        let mut o = opts();
+        o.tunable.insert("kp", 0.0, 1e300).unwrap();
+        assert!(err(&o, &[1.0, 1.0]).contains("valid range [0, 100]"));
         static TWICE: [Gain; 2] = [
             Gain::new("kp", "N/m", 0.0, 1.0),
             Gain::new("kp", "N/m", 0.0, 1.0),

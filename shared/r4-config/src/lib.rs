@@ -963,18 +963,9 @@ fn validate_bounds(f: &str, key: &str, b: &ParamBounds) -> Result<(), ConfigErro
 
 fn validate_controller(c: &ControllerConfig, f: &str) -> Result<(), ConfigError> {
     match c {
-        ControllerConfig::Feedforward(p) => {
-            non_negative(f, "kp", p.kp)?;
-            non_negative(f, "ki", p.ki)?;
-            non_negative(f, "kd", p.kd)?;
-            non_negative(f, "k_ffc", p.k_ffc)?;
-            non_negative(f, "k_ffj", p.k_ffj)?;
-            positive(f, "integral_limit_m_s", p.integral_limit_m_s)?;
-        }
+        // the gains (kp, kd, ...) are checked against their valid ranges in validate_tunable
+        ControllerConfig::Feedforward(_) => {}
         ControllerConfig::Adaptive(p) | ControllerConfig::AdaptiveFriction(p) => {
-            non_negative(f, "kp", p.kp)?;
-            non_negative(f, "kd", p.kd)?;
-            non_negative(f, "lambda0", p.lambda0)?;
             validate_bounds(f, "m_tot", &p.m_tot)?;
             check(
                 f,
@@ -1069,11 +1060,18 @@ fn validate_gain_event(f: &str, key: &str, e: &ScenarioEvent) -> Result<(), Conf
     )
 }
 
+/// Every gain's value and `[tunable]` bounds against the gain's valid range, the one
+/// definition live tuning applies too ([`r4_control::Gain::check_value`], `check_bounds`).
 fn validate_tunable(f: &str, c: &ControllerConfig) -> Result<(), ConfigError> {
     if let ControllerConfig::External(x) = c {
         return validate_external_tunable(f, x);
     }
     let (gains, values, bounds) = c.gains();
+    for (g, &v) in gains.iter().zip(&values) {
+        if let Err(why) = g.check_value(v) {
+            check(f, g.key, v, false, &why)?;
+        }
+    }
     for (k, lo, hi) in bounds.iter() {
         let key = format!("tunable.{k}");
         let Some(i) = r4_control::index_of(gains, k) else {
@@ -1083,8 +1081,9 @@ fn validate_tunable(f: &str, c: &ControllerConfig) -> Result<(), ConfigError> {
                 message: unknown_gain(c.law(), k, gains),
             });
         };
-        let ok = lo.is_finite() && hi.is_finite() && lo <= hi;
-        check(f, &key, lo, ok, "[min, max] with min ≤ max, both finite")?;
+        if let Err(why) = gains[i].check_bounds(lo, hi) {
+            check(f, &key, lo, false, &why)?;
+        }
         let v = values[i];
         check(
             f,

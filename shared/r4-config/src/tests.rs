@@ -461,6 +461,27 @@ fn live_gains_are_the_file_keys_and_read_and_write_the_law() {
     }
 }
 
+/// Issue 27, defect 4: `[params]` and `[tunable]` obey one definition of each gain's range.
+#[test]
+fn a_gain_in_params_outside_its_valid_range_is_refused() {
+    let dir = write_dir(&[]);
+    let ff = std::fs::read_to_string(dir.join("controllers/feedforward.toml")).unwrap();
+    for (from, to) in [("kp = 8000.0", "kp = 5e6"), ("kd = 40.0", "kd = -1.0")] {
+        std::fs::write(
+            dir.join("controllers/feedforward.toml"),
+            ff.replace(from, to),
+        )
+        .unwrap();
+        let src = ConfigSource::open(Some(dir.clone())).unwrap();
+        let msg = err_of(src.controller("feedforward"));
+        assert!(
+            msg.contains("feedforward.toml") && msg.contains("valid range"),
+            "{to}: {msg}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_tunable_table_narrows_the_bounds_and_is_checked_against_the_law() {
     let dir = write_dir(&[]);
@@ -493,6 +514,12 @@ fn a_tunable_table_narrows_the_bounds_and_is_checked_against_the_law() {
             "kp = [0.0, 100.0]",
             "must be within its live bounds tunable.kp = [0, 100]",
         ),
+        // issue 27, defect 4: live bounds only narrow the gain's valid range
+        (
+            "kp = [-100000.0, 40000.0]",
+            "kp's valid range [0, 4000000] N/m",
+        ),
+        ("kp = [0.0, 1e300]", "kp's valid range [0, 4000000] N/m"),
     ] {
         std::fs::write(
             dir.join("controllers/feedforward.toml"),

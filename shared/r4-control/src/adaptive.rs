@@ -89,16 +89,17 @@ pub struct AdaptiveParams {
     pub tunable: GainBounds,
 }
 
-/// The adaptive law's live-tunable gains (defaults: about five times the shipped values); the
-/// friction law adds its two adaptation gains.
+/// The adaptive law's live-tunable gains (defaults: about five times the shipped values; each
+/// valid up to a hundred times its default maximum); the friction law adds its two adaptation
+/// gains.
 const GAINS_FRICTION: &[Gain] = &[
-    Gain::new("kp", "N/m", 0.0, 40_000.0),
-    Gain::new("kd", "N·s/m", 0.0, 200.0),
-    Gain::new("lambda0", "1/s", 0.0, 250.0),
-    Gain::new("m_tot.gamma", "kg·s²/m²", 0.0, 1.0),
-    Gain::new("i_tot.gamma", "kg·m²·s²", 0.0, 7.5e-4),
-    Gain::new("friction.viscous.gamma", "N·m·s²/rad³", 0.0, 0.1),
-    Gain::new("friction.coulomb.gamma", "N·m/rad", 0.0, 10.0),
+    Gain::new("kp", "N/m", 0.0, 40_000.0).up_to(4e6),
+    Gain::new("kd", "N·s/m", 0.0, 200.0).up_to(2e4),
+    Gain::new("lambda0", "1/s", 0.0, 250.0).up_to(2.5e4),
+    Gain::new("m_tot.gamma", "kg·s²/m²", 0.0, 1.0).up_to(100.0),
+    Gain::new("i_tot.gamma", "kg·m²·s²", 0.0, 7.5e-4).up_to(7.5e-2),
+    Gain::new("friction.viscous.gamma", "N·m·s²/rad³", 0.0, 0.1).up_to(10.0),
+    Gain::new("friction.coulomb.gamma", "N·m/rad", 0.0, 10.0).up_to(1000.0),
 ];
 
 /// The live-tunable gains of the law, with or without the friction extension.

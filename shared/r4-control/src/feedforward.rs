@@ -31,14 +31,15 @@ pub struct FeedforwardParams {
 
 impl FeedforwardParams {
     /// The live-tunable gains and their default bounds (five times the paper's gains, or so:
-    /// room to tune, not to destabilise by a typing error).
+    /// room to tune, not to destabilise by a typing error), each valid up to a hundred times
+    /// its default maximum (studies of far stronger gains, not overflows).
     pub const GAINS: &'static [Gain] = &[
-        Gain::new("kp", "N/m", 0.0, 40_000.0),
-        Gain::new("ki", "N/(m·s)", 0.0, 3_000.0),
-        Gain::new("kd", "N·s/m", 0.0, 200.0),
-        Gain::new("k_ffc", "kg", 0.0, 2.0),
-        Gain::new("k_ffj", "kg·m²", 0.0, 0.06),
-        Gain::new("integral_limit_m_s", "m·s", 1e-4, 0.1),
+        Gain::new("kp", "N/m", 0.0, 40_000.0).up_to(4e6),
+        Gain::new("ki", "N/(m·s)", 0.0, 3_000.0).up_to(3e5),
+        Gain::new("kd", "N·s/m", 0.0, 200.0).up_to(2e4),
+        Gain::new("k_ffc", "kg", 0.0, 2.0).up_to(200.0),
+        Gain::new("k_ffj", "kg·m²", 0.0, 0.06).up_to(6.0),
+        Gain::new("integral_limit_m_s", "m·s", 1e-4, 0.1).up_to(10.0),
     ];
 }
 

@@ -1,8 +1,11 @@
 //! Gains a law lets an operator change while it runs (live parameters).
 //!
 //! Each law declares its tunable gains as a static table of [`Gain`]s: the key as written in
-//! `controllers/NAME.toml`, the unit, and default bounds. A controller file may narrow or widen
-//! the bounds in a `[tunable]` table (`kp = [0.0, 20000.0]`), read into [`GainBounds`]. The law
+//! `controllers/NAME.toml`, the unit, default bounds of a live change, and the gain's valid
+//! range ([`Gain::check_value`], [`Gain::check_bounds`]): the one definition the file loader
+//! applies to `[params]` and to `[tunable]`, and live tuning to every change. A controller
+//! file may set the live bounds in a `[tunable]` table (`kp = [0.0, 20000.0]`, read into
+//! [`GainBounds`]) anywhere within the valid range, never beyond it. The law
 //! reads and writes its gains by index ([`crate::Controller::gain`],
 //! [`crate::Controller::set_gain`]); when and how a change is applied (at a tick boundary,
 //! ramped) is the host's business, not the law's.
@@ -16,19 +19,56 @@ pub struct Gain {
     pub key: &'static str,
     pub unit: &'static str,
     /// Default bounds of a live change, when the controller file's `[tunable]` table does not
-    /// give them.
+    /// give them. `min` is also the least valid value.
     pub min: f64,
     pub max: f64,
+    /// The largest valid value (≥ `max`): `[min, limit]` is the gain's valid range.
+    pub limit: f64,
 }
 
 impl Gain {
+    /// A gain whose valid range is its default live bounds `[min, max]`.
     pub const fn new(key: &'static str, unit: &'static str, min: f64, max: f64) -> Gain {
         Gain {
             key,
             unit,
             min,
             max,
+            limit: max,
         }
+    }
+
+    /// The same gain, valid up to `limit` (a file may give values and live bounds up to it).
+    pub const fn up_to(self, limit: f64) -> Gain {
+        Gain { limit, ..self }
+    }
+
+    /// Whether `v` is a valid value of this gain: finite, within `[min, limit]`.
+    pub fn check_value(&self, v: f64) -> Result<(), String> {
+        if v.is_finite() && (self.min..=self.limit).contains(&v) {
+            Ok(())
+        } else {
+            Err(format!(
+                "must be within {}'s valid range [{}, {}] {}",
+                self.key, self.min, self.limit, self.unit
+            ))
+        }
+    }
+
+    /// Whether `[lo, hi]` may be this gain's live bounds: finite, in order, and within the
+    /// valid range (a `[tunable]` bound may only narrow it).
+    pub fn check_bounds(&self, lo: f64, hi: f64) -> Result<(), String> {
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+            return Err("[min, max] with min ≤ max, both finite".into());
+        }
+        if lo < self.min || hi > self.limit {
+            return Err(format!(
+                "[{lo}, {hi}] must lie within {}'s valid range [{}, {}] {} (live bounds may \
+                 only narrow it)",
+                self.key, self.min, self.limit, self.unit
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -106,9 +146,17 @@ impl GainBounds {
         Ok(())
     }
 
-    /// The bounds of `gain`: the file's, or the law's defaults.
+    /// The bounds of `gain`: the file's, or the law's defaults; never beyond the gain's valid
+    /// range (a file's bounds outside it are refused when loaded; here they are cut to it, so
+    /// that no path can tune past it).
     pub fn of(&self, gain: &Gain) -> (f64, f64) {
-        self.get(gain.key).unwrap_or((gain.min, gain.max))
+        let (lo, hi) = self.get(gain.key).unwrap_or((gain.min, gain.max));
+        let (lo, hi) = (lo.max(gain.min), hi.min(gain.limit));
+        if lo <= hi {
+            (lo, hi)
+        } else {
+            (gain.min, gain.max)
+        }
     }
 }
 
@@ -152,12 +200,7 @@ mod tests {
     #[test]
     fn bounds_from_a_table_override_the_defaults_and_refuse_repeats() {
         let b: GainBounds = serde_json::from_str(r#"{"kp": [0.0, 100.0]}"#).unwrap();
-        let kp = Gain {
-            key: "kp",
-            unit: "N/m",
-            min: 0.0,
-            max: 5.0,
-        };
+        let kp = Gain::new("kp", "N/m", 0.0, 5.0).up_to(1000.0);
         let kd = Gain { key: "kd", ..kp };
         assert_eq!(b.of(&kp), (0.0, 100.0));
         assert_eq!(b.of(&kd), (0.0, 5.0));
@@ -168,5 +211,24 @@ mod tests {
         );
         assert!(b.insert(&"k".repeat(33), 1.0, 2.0).is_err());
         assert_eq!(index_of(&[kp, kd], "kd"), Some(1));
+    }
+
+    /// Issue 27, defect 4: `[tunable]` bounds of `[-100000, 40000]` or `[0, 1e300]` were taken
+    /// as they were; the valid range is the gain's, and live bounds may only narrow it.
+    #[test]
+    fn live_bounds_never_leave_the_valid_range() {
+        let kp = Gain::new("kp", "N/m", 0.0, 40_000.0).up_to(4e6);
+        assert!(kp.check_bounds(0.0, 20_000.0).is_ok());
+        assert!(kp.check_bounds(0.0, 4e6).is_ok());
+        let e = kp.check_bounds(-100_000.0, 40_000.0).unwrap_err();
+        assert!(e.contains("valid range [0, 4000000]"), "{e}");
+        assert!(kp.check_bounds(0.0, 1e300).is_err());
+        assert!(kp.check_bounds(f64::NAN, 1.0).is_err());
+        assert!(kp.check_value(-1.0).is_err() && kp.check_value(1e300).is_err());
+        assert!(kp.check_value(f64::INFINITY).is_err() && kp.check_value(8000.0).is_ok());
+        // bounds that reached the tuner anyway are cut to the valid range
+        let mut b = GainBounds::default();
+        b.insert("kp", -100_000.0, 1e300).unwrap();
+        assert_eq!(b.of(&kp), (0.0, 4e6));
     }
 }
