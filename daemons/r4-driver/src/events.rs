@@ -105,6 +105,7 @@ fn why(reason: u64) -> &'static str {
         fallback::CONTROLLER_DIED => "the active controller died",
         fallback::IDLE_HOLD => "no controller is active (operator hold)",
         fallback::FAULT => "the robot faulted",
+        fallback::REJECTED_COMMANDS => "the active controller's commands were rejected",
         _ => "unknown reason",
     }
 }

@@ -63,6 +63,9 @@ pub mod refusal {
     /// The request's deadline had passed when the driver's loop took it (its client has given
     /// up): it was not carried out.
     pub const EXPIRED: u64 = 9;
+    /// The controller is known but taken as lost (silent, lagging or stopped): it re-attaches
+    /// in standby with its next command.
+    pub const LOST: u64 = 10;
 
     pub fn label(code: u64) -> &'static str {
         match code {
@@ -76,6 +79,7 @@ pub mod refusal {
             BUSY => "driver busy",
             SHADOW_GATE => "refused by the shadow gate",
             EXPIRED => "expired before the driver took it",
+            LOST => "controller lost",
             _ => "unknown refusal",
         }
     }

@@ -60,6 +60,17 @@ impl std::fmt::Debug for Name {
     }
 }
 
+impl Name {
+    /// The name as one side of a switch in a sentence: the empty name is the driver's hold.
+    pub fn or_hold(&self) -> &str {
+        if self.is_none() {
+            "hold"
+        } else {
+            self.as_str()
+        }
+    }
+}
+
 impl std::fmt::Display for Name {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(if self.is_none() { "-" } else { self.as_str() })
@@ -365,9 +376,13 @@ pub mod fallback {
     /// The robot faulted (the simulated plate left its workspace; a drive's fault): holding
     /// until the driver restarts.
     pub const FAULT: u64 = 4;
+    /// The active controller's commands were rejected (not finite) too many ticks in a row:
+    /// holding until an operator swaps.
+    pub const REJECTED_COMMANDS: u64 = 5;
 
     pub fn label(code: u64) -> &'static str {
         match code {
+            REJECTED_COMMANDS => "hold (commands rejected)",
             NONE => "none",
             IDLE_HOLD => "hold (no controller)",
             MISSED_DEADLINES => "hold (missed deadlines)",
@@ -508,23 +523,23 @@ impl SwapRecord {
         match r.outcome {
             o::REFUSED => format!(
                 "last swap: {} → {} refused at tick {}: {}",
-                r.from,
-                r.to,
+                r.from.or_hold(),
+                r.to.or_hold(),
                 r.tick,
                 r.reason_text()
             ),
             o::ROLLED_BACK => format!(
                 "last swap: {} → {} at tick {}, rolled back at tick {}: {}{shadow}",
-                r.from,
-                r.to,
+                r.from.or_hold(),
+                r.to.or_hold(),
                 r.tick,
                 r.rollback_tick,
                 r.reason_text()
             ),
             _ => format!(
                 "last swap: {} → {} at tick {}{}{shadow}",
-                r.from,
-                r.to,
+                r.from.or_hold(),
+                r.to.or_hold(),
                 r.tick,
                 if r.reason == swap_reason::FORCED {
                     " (forced past the shadow gate)"

@@ -106,6 +106,8 @@ fn judge_tick_and_torque(cmd: &Command, tick: u64, torque_limit_nm: f64) -> Offe
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum SwapRefusal {
     UnknownController,
+    /// Known, but taken as lost: it sent nothing for a while (lagging, stopped, or dead).
+    Lost,
     NotHealthy {
         valid: u64,
         needed: u64,
@@ -135,6 +137,10 @@ impl std::fmt::Display for SwapRefusal {
             SwapRefusal::UnknownController => {
                 f.write_str("unknown controller: no commands from it have reached the driver")
             }
+            SwapRefusal::Lost => f.write_str(
+                "lost: its commands stopped reaching the driver in time (lagging, stopped or \
+                 dead); it is back in standby with its next command",
+            ),
             SwapRefusal::NotHealthy { valid, needed } => {
                 write!(
                     f,
@@ -189,6 +195,16 @@ struct Slot {
     expected: bool,
     /// Command received for the current tick.
     cmd: Option<Command>,
+    /// A command for the current tick came and was rejected (not finite): an answer, so a
+    /// lockstep driver does not wait for another; the tick takes the driver's fallback.
+    rejected_now: bool,
+}
+
+impl Slot {
+    /// Has it answered tick k (a command, accepted or rejected), or is it taken as lost?
+    fn answered(&self) -> bool {
+        self.cmd.is_some() || self.rejected_now || self.lost
+    }
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -424,16 +440,12 @@ impl<H: Hardware> DriverCore<H> {
     /// active one, the outgoing one while blending, the candidate of a pending swap, and every
     /// registered one that is not lost.
     pub fn has_needed(&self) -> bool {
-        let ok =
-            |i: Option<usize>| i.is_none_or(|i| self.slots[i].cmd.is_some() || self.slots[i].lost);
+        let ok = |i: Option<usize>| i.is_none_or(|i| self.slots[i].answered());
         ok(self.active)
             && ok(self.blend.and_then(|b| b.from))
             && ok(self.pending.map(|p| p.slot))
             && (self.o.mode != driver_mode::LOCKSTEP
-                || self
-                    .slots
-                    .iter()
-                    .all(|s| !s.expected || s.lost || s.cmd.is_some()))
+                || self.slots.iter().all(|s| !s.expected || s.answered()))
     }
 
     /// Does a lockstep driver wait for this controller's Command(k)?
@@ -591,9 +603,12 @@ impl<H: Hardware> DriverCore<H> {
         if self.fault.is_some() {
             return Err(SwapRefusal::DriverFault);
         }
-        let Some(i) = self.slot_of(name).filter(|&i| !self.slots[i].lost) else {
+        let Some(i) = self.slot_of(name) else {
             return Err(SwapRefusal::UnknownController);
         };
+        if self.slots[i].lost {
+            return Err(SwapRefusal::Lost);
+        }
         if self.active == Some(i) {
             return Err(SwapRefusal::AlreadyActive);
         }
@@ -820,6 +835,7 @@ impl<H: Hardware> DriverCore<H> {
         self.switch_if_due();
         for s in self.slots.iter_mut() {
             s.cmd = None;
+            s.rejected_now = false;
         }
         let q = self.hw.read();
         if self.tick == 0 {
@@ -924,6 +940,7 @@ impl<H: Hardware> DriverCore<H> {
             s.rejected += 1;
             s.last_reject = verdict.reason();
             s.consecutive_valid = 0;
+            s.rejected_now |= cmd.tick == self.tick;
             self.rejected += 1;
             self.shadow.rejected(i, self.tick);
         }
@@ -1044,14 +1061,22 @@ impl<H: Hardware> DriverCore<H> {
                     self.blend_fallbacks += 1;
                 }
                 None => {
-                    // Missed: repeat the last torque (zero-order hold of the actuator set-point)
-                    // for a few ticks, then the damped hold.
-                    self.missed += 1;
-                    self.active_missed += 1;
+                    // Missed, or rejected (counted as a rejection, not a miss): repeat the last
+                    // torque (zero-order hold of the actuator set-point) for a few ticks, then
+                    // the damped hold, with the reason.
+                    let rejected = self.slots[a].rejected_now;
+                    if !rejected {
+                        self.missed += 1;
+                        self.active_missed += 1;
+                    }
                     self.consecutive_missed += 1;
                     self.loss_tick.get_or_insert(k);
                     if self.consecutive_missed >= self.o.settings.missed_ticks_to_hold {
-                        self.enter_hold(fallback::MISSED_DEADLINES);
+                        self.enter_hold(if rejected {
+                            fallback::REJECTED_COMMANDS
+                        } else {
+                            fallback::MISSED_DEADLINES
+                        });
                     }
                 }
             }

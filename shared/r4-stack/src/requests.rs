@@ -86,6 +86,7 @@ impl<H: Hardware> DriverCore<H> {
             Err(why) => {
                 let code = match why {
                     SwapRefusal::UnknownController => refusal::UNKNOWN_CONTROLLER,
+                    SwapRefusal::Lost => refusal::LOST,
                     SwapRefusal::NotHealthy { .. } => refusal::NOT_HEALTHY,
                     SwapRefusal::AlreadyActive => refusal::ALREADY_ACTIVE,
                     SwapRefusal::DriverFault => refusal::DRIVER_FAULT,

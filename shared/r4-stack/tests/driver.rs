@@ -165,6 +165,30 @@ fn swaps_are_refused_with_reasons() {
         .request_swap(&Name::new("b").unwrap(), None, false)
         .unwrap_err();
     assert!(weak.to_string().contains("not healthy"), "{weak}");
+    // issue 27: a known controller taken as lost is said to be lost, not unknown
+    d.controller_died(&Name::new("b").unwrap());
+    let lost = d
+        .request_swap(&Name::new("b").unwrap(), None, false)
+        .unwrap_err();
+    assert_eq!(lost, r4_stack::SwapRefusal::Lost);
+    assert!(lost.to_string().starts_with("lost"), "{lost}");
+}
+
+/// Issue 27: "- → feedforward" meant "from the hold"; sentences say so.
+#[test]
+fn a_switch_out_of_the_hold_is_said_to_come_from_the_hold() {
+    let r = r4_bus::SwapRecord {
+        tick: 100,
+        to: Name::new("feedforward").unwrap(),
+        outcome: r4_bus::swap_outcome::SWITCHED,
+        ..Default::default()
+    };
+    assert!(
+        r.sentence()
+            .starts_with("last swap: hold → feedforward at tick 100"),
+        "{}",
+        r.sentence()
+    );
 }
 
 #[test]
@@ -331,4 +355,52 @@ fn a_lost_standby_controller_re_attaches_with_its_next_command_even_a_late_one()
     d.offer(&cmd("b", k - 2, [0.1; 4]));
     d.finish_tick().unwrap();
     assert_eq!(state_of_b(&d), Some(r4_bus::controller_state::LOST));
+}
+
+/// Issue 27, defect 3: a lockstep driver waited its whole timeout for a command it had
+/// already received and rejected (NaN). A rejected Command(k) is an answer: the tick proceeds
+/// with the fallback (repeat, then the hold, with its own reason), counted as rejected, not as
+/// a missed deadline.
+#[test]
+fn a_rejected_command_answers_the_tick_and_leads_to_the_hold_for_its_reason() {
+    let robot = robot();
+    let sc = scenario("paper-20g-200g", &robot);
+    let plant = SimPlant::new(sc.plant_params(&robot)).unwrap();
+    let o = driver_options(&robot, &sc, r4_bus::driver_mode::LOCKSTEP, 7);
+    let n = o.settings.missed_ticks_to_hold;
+    let mut d = DriverCore::new(plant, o, vec![]);
+    let ctl = Name::new("ctl").unwrap();
+    assert!(d.register(ctl));
+    assert!(d.activate_at_start(ctl));
+    for k in 0..10 {
+        d.begin_tick();
+        d.offer(&cmd("ctl", k, [0.5; 4]));
+        assert!(d.has_needed());
+        d.finish_tick().unwrap();
+    }
+    let mut ticks = 0;
+    while !d.is_holding() {
+        let k = d.begin_tick().tick;
+        assert!(!d.has_needed(), "nothing came yet: wait");
+        assert_eq!(d.offer(&cmd("ctl", k, [f64::NAN; 4])), Offer::NotFinite);
+        assert!(
+            d.has_needed(),
+            "a rejected command is an answer: do not wait for another"
+        );
+        d.finish_tick().unwrap();
+        ticks += 1;
+        assert!(ticks <= n);
+    }
+    let st = d.status();
+    assert_eq!(st.fallback, fallback::REJECTED_COMMANDS);
+    assert_eq!(st.missed_ticks, 0, "a rejection is not a missed deadline");
+    assert_eq!(st.rejected_commands, n);
+    assert_eq!(
+        st.controllers[0].last_reject,
+        r4_bus::reject_reason::NOT_FINITE
+    );
+    // a stale rejected command is no answer for this tick
+    let k = d.begin_tick().tick;
+    d.offer(&cmd("ctl", k - 1, [f64::NAN; 4]));
+    assert!(!d.has_needed());
 }

@@ -387,27 +387,39 @@ pub fn swap(a: SwapArgs) -> anyhow::Result<()> {
         }
     };
     let st = &done.status;
+    let record = done.record();
+    // The guard switched back already: the swap did not hold, and says why.
+    let rolled_back = record.filter(|r| r.outcome == r4_bus::swap_outcome::ROLLED_BACK);
     if a.json {
         println!("{}", done.json());
+    } else if let Some(r) = rolled_back {
+        println!("{}", r.sentence());
     } else {
         println!(
             "switched {} → {name} at tick {}; torque step at the switch {:.4} N·m (largest in tracking so far {:.4} N·m); {:.1} ms from request",
-            st.last_swap_from,
-            st.last_swap_tick,
+            record.map_or(st.last_swap_from, |r| r.from).or_hold(),
+            record.map_or(st.last_swap_tick, |r| r.tick),
             st.last_swap_step_nm,
             st.max_tracking_step_nm,
             done.latency_ms
         );
-        if let Some(r) = done.record() {
+        if let Some(r) = record {
             println!("{}", r.sentence());
         }
         if st.active != name {
             println!(
                 "since then: active {}, fallback {}",
-                st.active,
+                st.active.or_hold(),
                 fallback::label(st.fallback)
             );
         }
+    }
+    if let Some(r) = rolled_back {
+        bail!(
+            "the swap to {name} was rolled back at tick {}: {}",
+            r.rollback_tick,
+            r.reason_text()
+        );
     }
     Ok(())
 }
