@@ -81,7 +81,7 @@ fn a_swap_reported_as_failed_is_never_carried_out_later() {
     signal(driver, libc::SIGSTOP);
     let asked = client.request(swap, Duration::from_millis(500));
     signal(driver, libc::SIGCONT);
-    let err = asked.err().expect("a stopped driver answered");
+    let err = asked.expect_err("a stopped driver answered");
     assert!(err.to_string().contains("did not answer"), "{err}");
     // The control thread takes requests in order: once a status is answered on the same
     // connection after SIGCONT, the queued swap has been answered (expired) too.

@@ -1082,7 +1082,11 @@ fn validate_tunable(f: &str, c: &ControllerConfig) -> Result<(), ConfigError> {
             });
         };
         if let Err(why) = gains[i].check_bounds(lo, hi) {
-            check(f, &key, lo, false, &why)?;
+            return Err(ConfigError {
+                file: f.into(),
+                key: Some(key),
+                message: why,
+            });
         }
         let v = values[i];
         check(

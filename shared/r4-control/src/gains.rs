@@ -63,7 +63,7 @@ impl Gain {
         }
         if lo < self.min || hi > self.limit {
             return Err(format!(
-                "[{lo}, {hi}] must lie within {}'s valid range [{}, {}] {} (live bounds may \
+                "[{lo:?}, {hi:?}] must lie within {}'s valid range [{}, {}] {} (live bounds may \
                  only narrow it)",
                 self.key, self.min, self.limit, self.unit
             ));
