@@ -81,7 +81,7 @@ impl UserGains {
             };
             table[i]
                 .check_bounds(lo, hi)
-                .map_err(|why| bad(&format!("tunable.{k}"), why))?;
+                .map_err(|why| bad(&format!("tunable.{k}"), why.to_string()))?;
         }
         let mut values = [0.0; MAX_GAINS];
         for (i, g) in table.iter().enumerate() {

@@ -1069,7 +1069,7 @@ fn validate_tunable(f: &str, c: &ControllerConfig) -> Result<(), ConfigError> {
     let (gains, values, bounds) = c.gains();
     for (g, &v) in gains.iter().zip(&values) {
         if let Err(why) = g.check_value(v) {
-            check(f, g.key, v, false, &why)?;
+            check(f, g.key, v, false, &why.to_string())?;
         }
     }
     for (k, lo, hi) in bounds.iter() {
@@ -1085,7 +1085,7 @@ fn validate_tunable(f: &str, c: &ControllerConfig) -> Result<(), ConfigError> {
             return Err(ConfigError {
                 file: f.into(),
                 key: Some(key),
-                message: why,
+                message: why.to_string(),
             });
         }
         let v = values[i];

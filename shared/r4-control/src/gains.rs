@@ -44,32 +44,43 @@ impl Gain {
     }
 
     /// Whether `v` is a valid value of this gain: finite, within `[min, limit]`.
-    pub fn check_value(&self, v: f64) -> Result<(), String> {
+    pub fn check_value(&self, v: f64) -> Result<(), GainRangeError> {
         if v.is_finite() && (self.min..=self.limit).contains(&v) {
             Ok(())
         } else {
-            Err(format!(
-                "must be within {}'s valid range [{}, {}] {}",
-                self.key, self.min, self.limit, self.unit
-            ))
+            Err(GainRangeError::Value(*self))
         }
     }
 
     /// Whether `[lo, hi]` may be this gain's live bounds: finite, in order, and within the
     /// valid range (a `[tunable]` bound may only narrow it).
-    pub fn check_bounds(&self, lo: f64, hi: f64) -> Result<(), String> {
+    pub fn check_bounds(&self, lo: f64, hi: f64) -> Result<(), GainRangeError> {
         if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
-            return Err("[min, max] with min ≤ max, both finite".into());
+            return Err(GainRangeError::Disorder);
         }
         if lo < self.min || hi > self.limit {
-            return Err(format!(
-                "[{lo:?}, {hi:?}] must lie within {}'s valid range [{}, {}] {} (live bounds may \
-                 only narrow it)",
-                self.key, self.min, self.limit, self.unit
-            ));
+            return Err(GainRangeError::Wider {
+                gain: *self,
+                lo,
+                hi,
+            });
         }
         Ok(())
     }
+}
+
+/// Why a gain's value or live bounds are refused.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum GainRangeError {
+    #[error("must be within {}'s valid range [{}, {}] {}", .0.key, .0.min, .0.limit, .0.unit)]
+    Value(Gain),
+    #[error("[min, max] with min ≤ max, both finite")]
+    Disorder,
+    #[error(
+        "[{lo:?}, {hi:?}] must lie within {}'s valid range [{}, {}] {} (live bounds may only narrow it)",
+        .gain.key, .gain.min, .gain.limit, .gain.unit
+    )]
+    Wider { gain: Gain, lo: f64, hi: f64 },
 }
 
 /// A law's parameters seen as live-tunable gains, by index into [`Tunable::gains`].
@@ -220,7 +231,10 @@ mod tests {
         let kp = Gain::new("kp", "N/m", 0.0, 40_000.0).up_to(4e6);
         assert!(kp.check_bounds(0.0, 20_000.0).is_ok());
         assert!(kp.check_bounds(0.0, 4e6).is_ok());
-        let e = kp.check_bounds(-100_000.0, 40_000.0).unwrap_err();
+        let e = kp
+            .check_bounds(-100_000.0, 40_000.0)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("valid range [0, 4000000]"), "{e}");
         assert!(kp.check_bounds(0.0, 1e300).is_err());
         assert!(kp.check_bounds(f64::NAN, 1.0).is_err());

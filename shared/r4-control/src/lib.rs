@@ -19,7 +19,8 @@ mod hold;
 pub use adaptive::{Adaptive, AdaptiveParams, FrictionAdaptation, ParamBounds};
 pub use feedforward::{Feedforward, FeedforwardParams};
 pub use gains::{
-    Gain, GainBounds, GainBoundsError, MAX_GAINS, MAX_KEY_LEN, NoGains, Tunable, index_of,
+    Gain, GainBounds, GainBoundsError, GainRangeError, MAX_GAINS, MAX_KEY_LEN, NoGains, Tunable,
+    index_of,
 };
 pub use hold::{Hold, HoldParams};
 
