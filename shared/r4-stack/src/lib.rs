@@ -10,12 +10,14 @@
 //! - [`swapcheck`]: the shadow gate before a swap and the guard (rollback) after it.
 //! - [`supervisor`]: the safety supervisor's judgement of a tick (limits with braking
 //!   distance, latched stops, categories, reset); not yet wired into [`DriverCore`].
+//! - [`requests`]: the control requests the driver loop answers, each before its deadline.
 //! - [`sim`]: the whole experiment in one process, the reference the stack is compared with.
 //!
 //! Pure: no IPC, no clock, no threads, no files. Nothing here allocates per tick.
 
 pub mod driver;
 pub mod host;
+pub mod requests;
 pub mod sim;
 pub mod supervisor;
 pub mod swapcheck;
