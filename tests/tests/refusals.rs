@@ -317,22 +317,13 @@ fn json_failure(args: &[&str], why: &str) -> String {
     e.to_string()
 }
 
-fn require_root(what: &str) {
-    // SAFETY: geteuid has no preconditions.
-    assert_eq!(
-        unsafe { libc::geteuid() },
-        0,
-        "{what} needs root (a network namespace and a raw socket): run the tests as root"
-    );
-}
-
 /// Issue 27, item 11, and `--json` failures: a scheduled emulator fault naming a slave the
 /// segment lacks is refused when the emulator starts, as `--fault` is, and `r4 run` fails at
 /// once with that reason as its error; with `--json` every failing command prints one JSON
 /// object with `error`.
 #[test]
 fn an_invalid_scheduled_fault_fails_the_run_at_once_and_json_failures_say_why() {
-    require_root("r4 run --backend ethercat-emulated");
+    need::root("r4 run --backend ethercat-emulated");
     let ns = unique_namespace("refat");
     let t0 = std::time::Instant::now();
     let e = json_failure(

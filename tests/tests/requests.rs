@@ -6,16 +6,9 @@
 //! time (a lock) and assert behaviour, never a latency.
 
 use std::process::{Command, Output, Stdio};
-use std::sync::Mutex;
 use std::time::Duration;
 
 use r4_system_tests::*;
-
-static REALTIME: Mutex<()> = Mutex::new(());
-
-fn lock() -> std::sync::MutexGuard<'static, ()> {
-    REALTIME.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 fn r4_in(ns: &str, args: &[&str]) -> Output {
     Command::new(bin("r4"))
@@ -43,12 +36,9 @@ fn realtime_stack(ns: &str) -> Vec<Daemon> {
             &["--mode", "realtime", "--activate", "adaptive"],
         ),
     ];
-    eventually(Duration::from_secs(30), || {
+    eventually(READY_TIMEOUT, || {
         status(ns).filter(|s| {
-            s["driver"]["active_controller"] == "adaptive"
-                && s["controllers"]
-                    .as_array()
-                    .is_some_and(|c| c.iter().any(|c| c["name"] == "feedforward"))
+            s["driver"]["active_controller"] == "adaptive" && controller(s, "feedforward").is_some()
         })
     })
     .unwrap_or_else(|| panic!("the stack never came up: {:?}", status(ns)));
@@ -67,7 +57,7 @@ fn swapped_to(s: &serde_json::Value, name: &str) -> bool {
 /// the swap, still queued in the stopped driver, must not happen afterwards.
 #[test]
 fn a_swap_reported_as_failed_is_never_carried_out_later() {
-    let _l = lock();
+    let _l = one_at_a_time();
     let ns = unique_namespace("req-late");
     let stack = realtime_stack(&ns);
     let driver = stack.last().unwrap().pid();
