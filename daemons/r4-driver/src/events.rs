@@ -106,6 +106,7 @@ fn why(reason: u64) -> &'static str {
         fallback::IDLE_HOLD => "no controller is active (operator hold)",
         fallback::FAULT => "the robot faulted",
         fallback::REJECTED_COMMANDS => "the active controller's commands were rejected",
+        fallback::ROLLED_BACK => "the guard rolled back a switch out of the hold",
         _ => "unknown reason",
     }
 }

@@ -379,10 +379,14 @@ pub mod fallback {
     /// The active controller's commands were rejected (not finite) too many ticks in a row:
     /// holding until an operator swaps.
     pub const REJECTED_COMMANDS: u64 = 5;
+    /// A switch out of the hold (forced past the gate) that the guard rolled back: holding
+    /// until an operator swaps again.
+    pub const ROLLED_BACK: u64 = 6;
 
     pub fn label(code: u64) -> &'static str {
         match code {
             REJECTED_COMMANDS => "hold (commands rejected)",
+            ROLLED_BACK => "hold (swap rolled back)",
             NONE => "none",
             IDLE_HOLD => "hold (no controller)",
             MISSED_DEADLINES => "hold (missed deadlines)",

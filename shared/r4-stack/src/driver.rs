@@ -796,20 +796,19 @@ impl<H: Hardware> DriverCore<H> {
                 ..Default::default()
             };
             self.record(r);
-            // Watched when it replaces a controller, which keeps computing in standby to switch
-            // back to; out of the hold (the first activation, a resume) the driver's own
-            // missed-deadline rule and the operator decide.
+            // Watched when it replaces a controller (which keeps computing in standby to switch
+            // back to), and when forced out of the hold, past the gate it could not have passed
+            // there (a trip returns to the hold). The first activation and a resume are the
+            // driver's own missed-deadline rule's and the operator's.
             let w = self.o.settings.swap_guard;
-            self.guard = match from {
-                Some(previous) if w.window_ticks > 0 => Some(Guard {
-                    slot: p.slot,
-                    previous,
-                    blend_ticks: p.blend_ticks,
-                    until: self.tick + w.window_ticks,
-                    missed_at_switch: self.active_missed,
-                }),
-                _ => None,
-            };
+            let watched = from.is_some() || p.gate == Gate::Forced;
+            self.guard = (watched && w.window_ticks > 0).then(|| Guard {
+                slot: p.slot,
+                previous: from,
+                blend_ticks: p.blend_ticks,
+                until: self.tick + w.window_ticks,
+                missed_at_switch: self.active_missed,
+            });
         }
         let slot = &self.slots[p.slot];
         self.status.last_swap_tick = self.tick;
@@ -1121,7 +1120,7 @@ impl<H: Hardware> DriverCore<H> {
 
     /// The guard, at tick k whose torque is `gamma`: the new controller's tracking error,
     /// torque step and missed deadlines against their bounds; the first crossed switches back
-    /// to the previous controller at the next tick.
+    /// to the previous controller (or the hold) at the next tick.
     fn watch(&mut self, k: u64, gamma: &Vector4<f64>) {
         let Some(g) = self.guard else { return };
         if self.active != Some(g.slot) || k >= g.until {
@@ -1139,7 +1138,9 @@ impl<H: Hardware> DriverCore<H> {
             .refs
             .get(k)
             .map(|x_d| (Vector3::from(x_d) - self.x).norm());
-        let tripped = if missed > w.max_missed_ticks {
+        // Out of the hold, missed deadlines are the driver's own rule's (a hold it resumes
+        // from by itself), not a reason to stay in the hold for good.
+        let tripped = if missed > w.max_missed_ticks && g.previous.is_some() {
             let bound = w.max_missed_ticks as f64;
             Some((swap_reason::DEADLINE_MISSES, missed as f64, bound, 0))
         } else if rate > w.max_torque_rate_nm_s {
@@ -1157,7 +1158,8 @@ impl<H: Hardware> DriverCore<H> {
     }
 
     /// The guard tripped at tick k: the previous controller (computing in standby all along)
-    /// takes over again at k + 1, with the same blend; the swap's record says why.
+    /// takes over again at k + 1, with the same blend, or the hold does after a switch out of
+    /// it; the swap's record says why.
     fn roll_back(&mut self, k: u64, g: Guard, reason: u64, figure: f64, bound: f64, joint: u64) {
         self.guard = None;
         self.status.rollbacks += 1;
@@ -1172,12 +1174,17 @@ impl<H: Hardware> DriverCore<H> {
             (r.reason, r.figure, r.bound, r.joint) = (reason, figure, bound, joint);
             r.rollback_tick = k + 1;
         }
-        self.pending = Some(Pending {
-            slot: g.previous,
-            at_tick: k + 1,
-            blend_ticks: g.blend_ticks,
-            gate: Gate::Rollback,
-        });
+        match g.previous {
+            Some(slot) => {
+                self.pending = Some(Pending {
+                    slot,
+                    at_tick: k + 1,
+                    blend_ticks: g.blend_ticks,
+                    gate: Gate::Rollback,
+                });
+            }
+            None => self.enter_hold(fallback::ROLLED_BACK),
+        }
     }
 
     /// Swap decisions and rollbacks so far (cheap: for the loop to see that one happened).

@@ -161,9 +161,10 @@ impl Default for RefPoints {
 /// A controller being watched after it took over.
 #[derive(Clone, Copy, Debug)]
 pub struct Guard {
-    /// The new controller's slot, the previous one's, and the blend to switch back with.
+    /// The new controller's slot, the previous one's (None: the switch came out of the hold,
+    /// and a trip returns to it), and the blend to switch back with.
     pub slot: usize,
-    pub previous: usize,
+    pub previous: Option<usize>,
     pub blend_ticks: u64,
     /// The first tick past the window.
     pub until: u64,

@@ -404,3 +404,99 @@ fn a_rejected_command_answers_the_tick_and_leads_to_the_hold_for_its_reason() {
     d.offer(&cmd("ctl", k - 1, [f64::NAN; 4]));
     assert!(!d.has_needed());
 }
+
+/// Issue 27, defect 2: a swap forced out of the hold is watched by the guard like any other
+/// (`r4 swap --help` promises it): a controller that sends the torque limit on one joint is
+/// rolled back to the hold, at once for its torque step, and the record and the status say so.
+#[test]
+fn a_swap_forced_out_of_the_hold_is_guarded_and_rolled_back_to_the_hold() {
+    let mut d = driver();
+    d.activate_at_start(Name::new("good").unwrap());
+    let (mut k, mut bad_ticks) = (0, 0);
+    let mut step = |d: &mut DriverCore<SimPlant>, good: bool| {
+        d.begin_tick();
+        if good {
+            d.offer(&cmd("good", k, [0.0; 4]));
+        }
+        d.offer(&cmd("huge", k, [1e12, 0.0, 0.0, 0.0]));
+        d.finish_tick().unwrap();
+        k += 1;
+    };
+    for _ in 0..30 {
+        step(&mut d, true);
+    }
+    for _ in 0..10 {
+        step(&mut d, false); // the active controller stalls: the hold
+    }
+    assert_eq!(d.status().fallback, fallback::MISSED_DEADLINES);
+    let at = d
+        .request_swap(&Name::new("huge").unwrap(), Some(0), true)
+        .expect("a forced swap out of the hold is taken");
+    while d.tick() <= at + 5 {
+        step(&mut d, false);
+        if d.active_name() == Name::new("huge").unwrap() {
+            bad_ticks += 1;
+        }
+    }
+    let s = d.status();
+    assert!(d.active_name().is_none(), "huge is still active");
+    assert_eq!(
+        s.fallback,
+        fallback::ROLLED_BACK,
+        "{}",
+        fallback::label(s.fallback)
+    );
+    assert!(bad_ticks <= 1, "huge drove the robot {bad_ticks} ticks");
+    let r = d.last_swap_record().expect("the swap is recorded");
+    assert_eq!(r.outcome, r4_bus::swap_outcome::ROLLED_BACK);
+    assert_eq!(r.reason, r4_bus::swap_reason::TORQUE_RATE);
+    assert!(r.from.is_none() && r.rollback_tick == at + 1, "{r:?}");
+}
+
+/// The same with the default blend, a torque within the limit (so the blend spreads it) and
+/// the robot's reference: the plate drives away from it and the guard's tracking error rolls
+/// the forced switch back to the hold, long before the plate leaves its workspace (no fault).
+#[test]
+fn a_swap_forced_out_of_the_hold_is_rolled_back_on_its_tracking_error() {
+    let mut d = driver();
+    d.activate_at_start(Name::new("good").unwrap());
+    let (mut k, mut x0) = (0, None);
+    let mut step = |d: &mut DriverCore<SimPlant>, good: bool| {
+        let s = d.begin_tick();
+        // the reference, tick by tick: where the robot started
+        let x0 = *x0.get_or_insert(s.x);
+        d.offer_reference(&r4_bus::Reference {
+            tick: k,
+            x_d: x0,
+            ..Default::default()
+        });
+        if good {
+            d.offer(&cmd("good", k, [0.0; 4]));
+        }
+        d.offer(&cmd("open-loop", k, [100.0, 0.0, 0.0, 0.0]));
+        d.finish_tick().unwrap();
+        k += 1;
+    };
+    for _ in 0..30 {
+        step(&mut d, true);
+    }
+    for _ in 0..10 {
+        step(&mut d, false);
+    }
+    let at = d
+        .request_swap(&Name::new("open-loop").unwrap(), None, true)
+        .expect("a forced swap out of the hold is taken");
+    while d.tick() <= at + 2000 && !d.last_swap_record().is_some_and(|r| r.rollback_tick > 0) {
+        step(&mut d, false);
+    }
+    let r = d.last_swap_record().unwrap();
+    assert_eq!(r.outcome, r4_bus::swap_outcome::ROLLED_BACK, "{r:?}");
+    assert_eq!(r.reason, r4_bus::swap_reason::TRACKING_ERROR, "{r:?}");
+    for _ in 0..200 {
+        step(&mut d, false);
+    }
+    let s = d.status();
+    assert_eq!(s.fallback, fallback::ROLLED_BACK);
+    assert!(d.active_name().is_none());
+    // and no tick faulted (`finish_tick` would have failed): the plate stayed in its workspace
+}
