@@ -486,7 +486,7 @@ fn a_swap_forced_out_of_the_hold_is_rolled_back_on_its_tracking_error() {
     let at = d
         .request_swap(&Name::new("open-loop").unwrap(), None, true)
         .expect("a forced swap out of the hold is taken");
-    while d.tick() <= at + 2000 && !d.last_swap_record().is_some_and(|r| r.rollback_tick > 0) {
+    while d.tick() <= at + 2000 && d.last_swap_record().is_none_or(|r| r.rollback_tick == 0) {
         step(&mut d, false);
     }
     let r = d.last_swap_record().unwrap();
