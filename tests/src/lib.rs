@@ -887,6 +887,13 @@ pub fn refused_by_timing(text: &str) -> Option<&'static str> {
         r4_bus::swap_reason::SHADOW_UNSEEN,
     )) {
         Some("the candidate sent no standby command in the gate's window (it was stalled)")
+    } else if text.contains(r4_bus::swap_reason::label(
+        r4_bus::swap_reason::SHADOW_REJECTED,
+    )) {
+        // A stalled controller's commands arrive for past ticks, rejected as stale; a
+        // candidate that sends NaN is refused the same way, and after READY_TIMEOUT of it the
+        // test fails with the refusal.
+        Some("the candidate had commands rejected in the gate's window (stale after a stall)")
     } else {
         None
     }

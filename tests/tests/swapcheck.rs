@@ -211,7 +211,14 @@ fn record(s: &Value, to: &str, at: u64) -> Option<Value> {
 /// driver's record of it once the guard's window has passed (or the guard rolled it back).
 fn switch_and_watch(ns: &str, to: &str, force: bool) -> Value {
     let extra: &[&str] = if force { &["--force"] } else { &[] };
-    let v = swap(ns, to, extra).switched().clone();
+    // A switch the guard rolled back before `r4 swap` read the status is a switch too: it
+    // exits 1 and its one JSON object says "switched" with the rollback as its error.
+    let a = swap(ns, to, extra);
+    let v = a
+        .json
+        .clone()
+        .filter(|v| v["switched"] == true)
+        .unwrap_or_else(|| panic!("swap to {to}: {}\n{:?}", a.text, status(ns)));
     let at = v["swap"]["tick"]
         .as_u64()
         .unwrap_or_else(|| panic!("no swap record: {v}"));

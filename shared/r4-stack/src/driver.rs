@@ -195,15 +195,18 @@ struct Slot {
     expected: bool,
     /// Command received for the current tick.
     cmd: Option<Command>,
-    /// A command for the current tick came and was rejected (not finite): an answer, so a
-    /// lockstep driver does not wait for another; the tick takes the driver's fallback.
+    /// A command for the current tick came and was rejected (not finite): if no valid one
+    /// follows, the tick's fallback is counted as a rejection, not a missed deadline. It is no
+    /// answer for a lockstep driver, which waits on: a valid command for the same tick may
+    /// follow (r4-client's check=False tests send one), and whether it came before the driver
+    /// moved on must not decide a lockstep trace.
     rejected_now: bool,
 }
 
 impl Slot {
-    /// Has it answered tick k (a command, accepted or rejected), or is it taken as lost?
+    /// Has it answered tick k with a valid command, or is it taken as lost?
     fn answered(&self) -> bool {
-        self.cmd.is_some() || self.rejected_now || self.lost
+        self.cmd.is_some() || self.lost
     }
 }
 

@@ -357,12 +357,12 @@ fn a_lost_standby_controller_re_attaches_with_its_next_command_even_a_late_one()
     assert_eq!(state_of_b(&d), Some(r4_bus::controller_state::LOST));
 }
 
-/// Issue 27, defect 3: a lockstep driver waited its whole timeout for a command it had
-/// already received and rejected (NaN). A rejected Command(k) is an answer: the tick proceeds
-/// with the fallback (repeat, then the hold, with its own reason), counted as rejected, not as
-/// a missed deadline.
+/// Issue 27, defect 3 (in part): a tick whose only Command(k) was rejected (NaN) takes the
+/// fallback (repeat, then the hold, with its own reason), counted as rejected, not as a missed
+/// deadline. A lockstep driver still waits on after the rejection (a valid command for the
+/// tick may follow, and when it comes must not decide the trace): the stall of defect 3 stays.
 #[test]
-fn a_rejected_command_answers_the_tick_and_leads_to_the_hold_for_its_reason() {
+fn a_rejected_command_is_counted_as_such_and_leads_to_the_hold_for_its_reason() {
     let robot = robot();
     let sc = scenario("paper-20g-200g", &robot);
     let plant = SimPlant::new(sc.plant_params(&robot)).unwrap();
@@ -384,8 +384,8 @@ fn a_rejected_command_answers_the_tick_and_leads_to_the_hold_for_its_reason() {
         assert!(!d.has_needed(), "nothing came yet: wait");
         assert_eq!(d.offer(&cmd("ctl", k, [f64::NAN; 4])), Offer::NotFinite);
         assert!(
-            d.has_needed(),
-            "a rejected command is an answer: do not wait for another"
+            !d.has_needed(),
+            "a valid command for the tick may still follow: lockstep waits on"
         );
         d.finish_tick().unwrap();
         ticks += 1;

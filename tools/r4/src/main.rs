@@ -85,6 +85,19 @@ enum Cmd {
     RemoteProbe(remote_probe::ProbeArgs),
 }
 
+/// A failure whose JSON object (with `error` and the command's figures) the command printed
+/// itself: main says it on stderr and prints no second object.
+#[derive(Debug)]
+pub struct JsonReported(pub String);
+
+impl std::fmt::Display for JsonReported {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for JsonReported {}
+
 /// An error and its causes on one line, as `r4` prints it at exit and in its JSON reports.
 fn sentence(e: &anyhow::Error) -> String {
     r4_rt::report::sentence(e.as_ref())
@@ -121,7 +134,8 @@ fn main() -> ExitCode {
             let why = sentence(&e);
             eprintln!("r4: {why}");
             // a script that asked for JSON gets JSON on failure too: one object, `error`
-            if json {
+            // (unless the command printed its own, with its figures)
+            if json && e.downcast_ref::<JsonReported>().is_none() {
                 println!("{}", serde_json::json!({ "error": why }));
             }
             ExitCode::FAILURE

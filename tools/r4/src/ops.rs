@@ -390,8 +390,20 @@ pub fn swap(a: SwapArgs) -> anyhow::Result<()> {
     let record = done.record();
     // The guard switched back already: the swap did not hold, and says why.
     let rolled_back = record.filter(|r| r.outcome == r4_bus::swap_outcome::ROLLED_BACK);
+    let rolled_back_why = rolled_back.map(|r| {
+        format!(
+            "the swap to {name} was rolled back at tick {}: {}",
+            r.rollback_tick,
+            r.reason_text()
+        )
+    });
     if a.json {
-        println!("{}", done.json());
+        // one object: the switch's figures, and the error when the guard rolled it back
+        let mut v = done.json();
+        if let (Some(why), Some(o)) = (&rolled_back_why, v.as_object_mut()) {
+            o.insert("error".into(), why.clone().into());
+        }
+        println!("{v}");
     } else if let Some(r) = rolled_back {
         println!("{}", r.sentence());
     } else {
@@ -414,14 +426,11 @@ pub fn swap(a: SwapArgs) -> anyhow::Result<()> {
             );
         }
     }
-    if let Some(r) = rolled_back {
-        bail!(
-            "the swap to {name} was rolled back at tick {}: {}",
-            r.rollback_tick,
-            r.reason_text()
-        );
+    match rolled_back_why {
+        Some(why) if a.json => Err(crate::JsonReported(why).into()),
+        Some(why) => Err(anyhow::anyhow!(why)),
+        None => Ok(()),
     }
-    Ok(())
 }
 
 /// A swap the driver made: its status once switched, the tick it announced, and the time from
