@@ -1,8 +1,8 @@
-//! The stack as systemd services (config/systemd, the Debian package, `r4 install`): the unit
-//! files pass `systemd-analyze verify` without a word, the daemons speak sd_notify (READY, a
-//! watchdog fed only while the control loop advances, STOPPING), another OS user can neither
-//! read the samples nor send a request, lintian finds no error in the package, which installs
-//! the same files as `r4 install`, and a real systemd booted in a container gets the package
+//! The stack as systemd services (config/systemd, the Debian package): the packaged unit files
+//! pass `systemd-analyze verify` without a word, the daemons speak sd_notify (READY, a watchdog
+//! fed only while the control loop advances, STOPPING), another OS user can neither read the
+//! samples nor send a request, lintian finds no error in the package, which ships every file of
+//! config/ as a conffile of /etc/r4, and a real systemd booted in a container gets the package
 //! from apt, starts, swaps, restarts and stops the stack, and upgrades, removes and purges it.
 //!
 //! A test that needs root or a tool this machine lacks fails, naming it (README's test
@@ -34,37 +34,23 @@ fn text(out: &Output) -> String {
     )
 }
 
-/// `r4 install --root ROOT EXTRA...` from the built binaries; panics with its output on failure.
-fn install_into(root: &Path, extra: &[&str]) -> String {
-    let out = run(Command::new(bin("r4"))
-        .arg("install")
-        .arg("--root")
-        .arg(root)
-        .args(extra));
-    assert!(
-        out.status.success(),
-        "r4 install --root {} failed:\n{}",
-        root.display(),
-        text(&out)
-    );
-    text(&out)
-}
-
 // ---------------------------------------------------------------------------------------------
 // Unit files
 
-/// Every installed unit, ExecStart pointed at the binaries installed under a temporary root,
-/// verified by `systemd-analyze verify`: it exits 0 on unknown keys and typos and only prints a
-/// warning, so any output at all is a failure.
+/// Every packaged unit (`dpkg-deb -x` of the package), ExecStart pointed at the packaged
+/// binaries, verified by `systemd-analyze verify`: it exits 0 on unknown keys and typos and
+/// only prints a warning, so any output at all is a failure.
 #[test]
 fn systemd_analyze_verify_prints_nothing_for_every_unit() {
     let analyze = need::tool("systemd-analyze", "systemd");
+    let deb = package();
     let root = TempDir::new("units");
-    install_into(&root.path, &[]);
-    let units = root.path.join("etc/systemd/system");
-    let bin = root.path.join("usr/local/bin");
-    // The units as installed, with /usr/local/bin/ resolved under the temporary root, so that
-    // verify also checks that each ExecStart binary exists and is executable.
+    let out = run(Command::new("dpkg-deb").arg("-x").arg(&deb).arg(&root.path));
+    assert!(out.status.success(), "dpkg-deb -x: {}", text(&out));
+    let units = root.path.join("usr/lib/systemd/system");
+    let bin = root.path.join("usr/bin");
+    // The units as packaged, with /usr/bin/ resolved under the unpacked root, so that verify
+    // also checks that each ExecStart binary is in the package and executable.
     let checked = root.join("verify");
     std::fs::create_dir_all(checked.join("r4-driver.service.d")).unwrap();
     let mut names = Vec::new();
@@ -76,7 +62,7 @@ fn systemd_analyze_verify_prints_nothing_for_every_unit() {
         }
         let body = std::fs::read_to_string(&p).unwrap();
         let body = body.replace(
-            "ExecStart=/usr/local/bin/",
+            "ExecStart=/usr/bin/",
             &format!("ExecStart={}/", bin.display()),
         );
         std::fs::write(checked.join(&name), body).unwrap();
@@ -94,7 +80,7 @@ fn systemd_analyze_verify_prints_nothing_for_every_unit() {
     ] {
         assert!(
             names.iter().any(|n| n == expected),
-            "r4 install did not install {expected}: {names:?}"
+            "the package does not ship {expected}: {names:?}"
         );
     }
     // The shipped CPU drop-in, loaded as a real drop-in of the driver.
@@ -123,84 +109,6 @@ fn systemd_analyze_verify_prints_nothing_for_every_unit() {
         out.status
     );
     println!("systemd-analyze verify: {} units, no output", args.len());
-}
-
-#[test]
-fn install_dry_run_changes_nothing_and_uninstall_removes_what_install_put() {
-    let root = TempDir::new("install");
-    let dry = run(Command::new(bin("r4"))
-        .args(["install", "--dry-run", "--root"])
-        .arg(&root.path));
-    assert!(dry.status.success(), "r4 install --dry-run: {}", text(&dry));
-    assert!(
-        text(&dry).contains("would install"),
-        "the dry run prints its plan: {}",
-        text(&dry)
-    );
-    assert_eq!(
-        std::fs::read_dir(&root.path).unwrap().count(),
-        0,
-        "a dry run wrote files"
-    );
-
-    let said = install_into(&root.path, &["--prefix", "/opt/r4"]);
-    let driver_unit =
-        std::fs::read_to_string(root.path.join("etc/systemd/system/r4-driver.service")).unwrap();
-    assert!(
-        driver_unit.contains("ExecStart=/opt/r4/bin/r4-driver "),
-        "ExecStart follows --prefix:\n{driver_unit}"
-    );
-    assert!(root.path.join("opt/r4/bin/r4-driver").is_file(), "{said}");
-    let wants = root.path.join("etc/systemd/system/r4.target.wants");
-    assert_eq!(
-        std::fs::read_link(wants.join("r4-controller@adaptive.service")).unwrap(),
-        Path::new("/etc/systemd/system/r4-controller@.service")
-    );
-    assert!(
-        root.path.join("etc/r4/robot.toml").is_file()
-            && root
-                .path
-                .join("etc/r4/controllers/feedforward.toml")
-                .is_file()
-    );
-    let env = std::fs::read_to_string(root.path.join("etc/r4/r4.env")).unwrap();
-    assert!(env.contains("R4_DEFAULT_CONTROLLER=adaptive"), "{env}");
-
-    // A second install keeps the site's configuration.
-    std::fs::write(
-        root.path.join("etc/r4/r4.env"),
-        "R4_NAMESPACE=site\nR4_DEFAULT_CONTROLLER=feedforward\n",
-    )
-    .unwrap();
-    let again = install_into(&root.path, &["--prefix", "/opt/r4"]);
-    assert!(
-        again.contains("kept")
-            && std::fs::read_to_string(root.path.join("etc/r4/r4.env"))
-                .unwrap()
-                .contains("site"),
-        "{again}"
-    );
-    assert!(
-        std::fs::symlink_metadata(wants.join("r4-controller@feedforward.service")).is_ok(),
-        "the default controller of r4.env is linked:\n{again}"
-    );
-
-    let out = run(Command::new(bin("r4"))
-        .args(["uninstall", "--prefix", "/opt/r4", "--root"])
-        .arg(&root.path));
-    assert!(out.status.success(), "r4 uninstall: {}", text(&out));
-    assert!(
-        !root
-            .path
-            .join("etc/systemd/system/r4-driver.service")
-            .exists()
-            && !wants.exists()
-    );
-    assert!(!root.path.join("opt/r4/bin/r4-driver").exists());
-    assert!(
-        root.path.join("etc/r4/robot.toml").is_file(),
-        "uninstall keeps the configuration"
-    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -342,68 +250,41 @@ fn lintian_finds_no_error_in_the_package() {
     }
 }
 
-/// The package and `r4 install` install the same files, from the one list of
-/// tools/r4/Cargo.toml: the package's files (`dpkg-deb -x`), each where a hand installation
-/// keeps it (usr/bin → PREFIX/bin, the vendor folders usr/lib/systemd/system and
-/// usr/lib/udev/rules.d → their /etc counterparts), are the files `r4 install --root` writes,
-/// with the same text (units with ExecStart at the installation's bin folder). The
-/// package's own documentation (copyright, changelog) is its alone. Every file of /etc/r4 is
-/// a conffile, and nothing else is.
+/// Every file of config/ is in the package, under /etc/r4 (a new unit or controller file
+/// cannot be left out by mistake), and every file of /etc/r4 is a conffile, and nothing else
+/// is. The units, the drop-in example and the udev rule go to the vendor folders instead.
 #[test]
-fn the_package_and_r4_install_install_the_same_files() {
+fn the_package_ships_config_as_the_conffiles_of_etc_r4() {
     let deb = package();
     let work = TempDir::new("deb-files");
     let unpacked = work.join("deb");
     let out = run(Command::new("dpkg-deb").arg("-x").arg(&deb).arg(&unpacked));
     assert!(out.status.success(), "dpkg-deb -x: {}", text(&out));
-    let root = work.join("root");
-    std::fs::create_dir_all(&root).unwrap();
-    install_into(&root, &[]);
-
-    let place = |p: &Path| -> Option<PathBuf> {
-        let s = p.to_str().unwrap();
-        [
-            ("usr/bin/", "usr/local/bin/"),
-            ("usr/lib/systemd/system/", "etc/systemd/system/"),
-            ("usr/lib/udev/rules.d/", "etc/udev/rules.d/"),
-            ("etc/r4/", "etc/r4/"),
-        ]
-        .iter()
-        .find_map(|(from, to)| Some(Path::new(to).join(s.strip_prefix(from)?)))
-    };
-    let mut mapped = Vec::new();
-    for f in files_under(&unpacked) {
-        // the package's own documentation and its lintian overrides are Debian's alone
-        if f.starts_with("usr/share/doc/r4") || f.starts_with("usr/share/lintian") {
-            continue;
-        }
-        let local = place(&f).unwrap_or_else(|| {
+    let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+    for f in files_under(&config) {
+        let shipped = match f.strip_prefix("systemd") {
+            Ok(rest) if rest.extension().is_some_and(|x| x == "rules") => {
+                Path::new("usr/lib/udev/rules.d").join(rest)
+            }
+            Ok(rest) if rest == Path::new("r4.env") => Path::new("etc/r4").join(rest),
+            Ok(rest) => Path::new("usr/lib/systemd/system").join(rest),
+            Err(_) => Path::new("etc/r4").join(&f),
+        };
+        let packaged = std::fs::read_to_string(unpacked.join(&shipped)).unwrap_or_else(|e| {
             panic!(
-                "the package installs {} where r4 install has no place",
-                f.display()
+                "config/{} is not in the package at /{} ([package.metadata.deb] assets, tools/r4/Cargo.toml): {e}",
+                f.display(),
+                shipped.display()
             )
         });
-        if !f.starts_with("usr/bin") {
-            let packaged = std::fs::read_to_string(unpacked.join(&f)).unwrap();
-            let installed = std::fs::read_to_string(root.join(&local))
-                .unwrap_or_else(|e| panic!("r4 install did not write {}: {e}", local.display()));
-            assert_eq!(
-                packaged.replace("ExecStart=/usr/bin/", "ExecStart=/usr/local/bin/"),
-                installed,
-                "{} differs from r4 install's {}",
-                f.display(),
-                local.display()
-            );
-        }
-        mapped.push(local);
+        assert_eq!(
+            packaged,
+            std::fs::read_to_string(config.join(&f)).unwrap(),
+            "/{} differs from config/{}",
+            shipped.display(),
+            f.display()
+        );
     }
-    mapped.sort();
-    assert_eq!(
-        mapped,
-        files_under(&root),
-        "the package's files (left, where r4 install would put them) and r4 install's (right)"
-    );
-    println!("{} files, the same in both", mapped.len());
 
     let control = work.join("control");
     std::fs::create_dir_all(&control).unwrap();

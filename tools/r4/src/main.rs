@@ -9,7 +9,6 @@ mod bench;
 mod bench_controllers;
 mod bench_ethercat;
 mod foxglove;
-mod install;
 mod kin;
 mod logger_link;
 mod monitor;
@@ -62,11 +61,6 @@ enum Cmd {
     Param(param::ParamArgs),
     /// Serve a running stack to Foxglove (WebSocket): live topics, gains as parameters, swaps.
     Foxglove(foxglove::FoxgloveArgs),
-    /// Install the stack as systemd services without dpkg (the Debian package's files, from its
-    /// list) or into another root (--root): binaries, units, /etc/r4, the user r4.
-    Install(install::InstallArgs),
-    /// Remove what `r4 install` installed (keeps /etc/r4, the logs and the user).
-    Uninstall(install::UninstallArgs),
     /// Measure everything: in-process, transport, stack (lockstep, real time), swaps.
     Bench(bench::BenchArgs),
     /// The metrics of `r4 sim` recomputed from logs, per controller segment, side by side.
@@ -118,8 +112,6 @@ fn main() -> ExitCode {
         Cmd::Swap(a) => ops::swap(a),
         Cmd::Param(a) => param::main(a),
         Cmd::Foxglove(a) => foxglove::main(a),
-        Cmd::Install(a) => install::install(a),
-        Cmd::Uninstall(a) => install::uninstall(a),
         Cmd::Bench(a) => bench::main(a),
         Cmd::Report(a) => report::main(a),
         Cmd::Replay(a) => replay::main(a),
@@ -158,12 +150,7 @@ impl Cmd {
             Cmd::Report(a) => a.json,
             Cmd::Replay(a) => a.json,
             Cmd::Schema(a) => a.json(),
-            Cmd::Foxglove(_)
-            | Cmd::Install(_)
-            | Cmd::Uninstall(_)
-            | Cmd::Plot(_)
-            | Cmd::Monitor(_)
-            | Cmd::RemoteProbe(_) => false,
+            Cmd::Foxglove(_) | Cmd::Plot(_) | Cmd::Monitor(_) | Cmd::RemoteProbe(_) => false,
         }
     }
 }
