@@ -4,7 +4,9 @@
 //! `tracking-error-SCENARIO.png` (x_d − x per axis over time; paper figs. 4 and 6),
 //! `torques-SCENARIO.png` (the four motor torques applied; figs. 5 and 7) and
 //! `m-hat-SCENARIO.png` (the active controller's M̂_tot against K_ffc and the true mass;
-//! figs. 8 and 9) when a log has an estimate. Ticks come from the same assembly as `r4 report`.
+//! figs. 8 and 9) when a log has an estimate. The series are `r4_analysis::plot`'s (ticks from
+//! the same assembly as `r4 report`); the drawing is here, the CLI's alone with `r4 bench`'s
+//! latency figure, so that the library computes and plotters stays out of it.
 //!
 //! Rendering is headless: plotters' bitmap backend with the ab_glyph rasteriser and DejaVu Sans
 //! bundled in the binary (assets/, with its licence), so no system font library is needed.
@@ -16,7 +18,8 @@ use anyhow::{anyhow, bail};
 use clap::Args;
 use plotters::prelude::*;
 
-use crate::report::{HOLD, for_each_tick, group, scan};
+use r4_analysis::logs::group;
+use r4_analysis::plot::{Series, load};
 
 #[derive(Args)]
 pub struct PlotArgs {
@@ -34,67 +37,6 @@ pub struct PlotArgs {
 
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 const FAMILY: &str = "sans-serif";
-
-/// One log's time series (one figure line each).
-struct Series {
-    label: String,
-    t: Vec<f64>,
-    /// Tracking error per axis, mm.
-    e: [Vec<f64>; 3],
-    /// Applied motor torques, N·m.
-    torque: [Vec<f64>; 4],
-    /// M̂_tot of the active controller, kg (ticks where it estimates one).
-    m_hat: Vec<(f64, f64)>,
-    /// True M_tot (simulation), kg.
-    m_true: Vec<(f64, f64)>,
-}
-
-fn load(set: &crate::report::LogSet) -> anyhow::Result<(String, Series)> {
-    let sc = scan(set)?;
-    let mut s = Series {
-        label: String::new(),
-        t: Vec::new(),
-        e: Default::default(),
-        torque: Default::default(),
-        m_hat: Vec::new(),
-        m_true: Vec::new(),
-    };
-    let mut names: Vec<String> = Vec::new();
-    for_each_tick(set, |k| {
-        let t = k.state.tick as f64 * sc.dt;
-        s.t.push(t);
-        for i in 0..3 {
-            s.e[i].push((k.reference.x_d[i] - k.state.x[i]) * 1e3);
-        }
-        for i in 0..4 {
-            s.torque[i].push(k.applied[i]);
-        }
-        if let Some(c) = k.active.filter(|c| c.n_estimates > 0) {
-            s.m_hat.push((t, c.estimates[0]));
-        }
-        if let Some(tr) = k.truth {
-            s.m_true.push((t, tr.m_tot));
-        }
-        let name = if k.state.active.is_none() {
-            HOLD.to_string()
-        } else {
-            k.state.active.as_str().to_string()
-        };
-        if names.last() != Some(&name) {
-            names.push(name);
-        }
-    })?;
-    if s.t.is_empty() {
-        bail!("{} holds no complete tick to plot.", set.label());
-    }
-    names.retain(|n| n != HOLD);
-    s.label = if names.is_empty() {
-        HOLD.to_string()
-    } else {
-        names.join(" → ")
-    };
-    Ok((sc.scenario, s))
-}
 
 /// A colour per controller law, so a law keeps its colour across figures.
 fn colour(label: &str, i: usize) -> RGBColor {
