@@ -98,14 +98,9 @@ pub struct Daemon {
 
 impl Daemon {
     pub fn start(bin_name: &str, namespace: &str, args: &[&str]) -> Daemon {
-        let mut cmd = Command::new(bin(bin_name));
-        cmd.args(args)
-            .env("R4_NAMESPACE", namespace)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null());
-        if std::env::var_os("RUST_LOG").is_none() {
-            cmd.env("RUST_LOG", "warn");
-        }
+        // the launcher's command, as `r4 run` starts its daemons
+        let mut cmd = r4_ops::launch::daemon_command(&bin(bin_name), args);
+        cmd.env("R4_NAMESPACE", namespace);
         let name = format!("{bin_name} {}", args.join(" "));
         let child = r4_child::Child::spawn(name.clone(), &mut cmd)
             .unwrap_or_else(|e| panic!("start {bin_name}: {e}"));

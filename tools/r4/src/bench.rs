@@ -529,12 +529,8 @@ fn start(
     bin: &str,
     args: &[&str],
 ) -> anyhow::Result<()> {
-    let mut cmd = Proc::new(dir.join(bin));
-    cmd.args(args)
-        .env("R4_NAMESPACE", ns)
-        .env("RUST_LOG", "error")
-        .stdin(Stdio::null())
-        .stdout(Stdio::null());
+    let mut cmd = r4_ops::launch::daemon_command(&dir.join(bin), args);
+    cmd.env("R4_NAMESPACE", ns).env("RUST_LOG", "error");
     group
         .spawn(bin, &mut cmd)
         .map(|_| ())

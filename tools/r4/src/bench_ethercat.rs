@@ -18,7 +18,7 @@ use r4_stack::driver::DriverCore;
 use r4_wire::VirtualWire;
 use serde_json::{Value, json};
 
-use crate::segment::{SegmentArgs, require_root, spawn_emulator};
+use r4_ops::emulator::{SegmentArgs, require_root, spawn_emulator};
 
 fn summary(h: &LatencyHistogram) -> Value {
     json!({

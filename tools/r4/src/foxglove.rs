@@ -32,7 +32,7 @@ use r4_bus::{
 use r4_log::format::{self, Sample};
 use r4_log::runs::{ReferenceRuns, RunClock};
 
-use crate::param::Params;
+use r4_ops::params::Params;
 
 #[derive(Args)]
 pub struct FoxgloveArgs {
@@ -116,7 +116,7 @@ pub fn main(a: FoxgloveArgs) -> anyhow::Result<()> {
         .and_then(|(h, p)| Some((h.trim_matches(['[', ']']), p.parse::<u16>().ok()?)))
         .with_context(|| format!("--bind {}: expected HOST:PORT, e.g. 127.0.0.1:8765", a.bind))?;
     r4_rt::signals::install().context("cannot install signal handlers")?;
-    crate::ops::act_as_stack_owner()?;
+    r4_ops::status::act_as_stack_owner()?;
     let (tx, rx) = mpsc::channel();
     let mut server = WebSocketServer::new().name("r4").bind(host, port);
     if !a.read_only {
@@ -199,13 +199,13 @@ fn services(tx: &Sender<Ask>) -> Vec<Service> {
 /// The operations thread: parameters and services, until the command ends.
 fn operations(namespace: &str, rx: Receiver<Ask>, server: &foxglove::WebSocketServerHandle) {
     let opened =
-        Params::open(namespace, ORIGIN).and_then(|p| Ok((p, crate::ops::client(namespace)?)));
+        Params::open(namespace, ORIGIN).and_then(|p| Ok((p, r4_ops::status::client(namespace)?)));
     let (mut params, (_bus, mut control)) = match opened {
         Ok(x) => x,
         Err(e) => {
             eprintln!(
                 "r4 foxglove: parameters and services are off: {}",
-                crate::sentence(&e)
+                r4_rt::report::sentence(&e)
             );
             return;
         }
@@ -225,8 +225,13 @@ fn operations(namespace: &str, rx: Receiver<Ask>, server: &foxglove::WebSocketSe
                 let _ = reply.send(swap(&mut control, &body));
             }
             Ask::Status(reply) => {
-                let r = crate::ops::ask(&mut control, Request::Status)
-                    .map(|r| crate::ops::status_json(&r.status).to_string().into_bytes());
+                let r = r4_ops::swap::Ask::ask(&mut control, Request::Status)
+                    .map(|r| {
+                        r4_ops::status::status_json(&r.status)
+                            .to_string()
+                            .into_bytes()
+                    })
+                    .map_err(anyhow::Error::from);
                 let _ = reply.send(r);
             }
         }
@@ -274,7 +279,7 @@ fn set(params: &mut Params, wanted: &[Parameter], client: &AnyClient) -> Vec<Par
             }
         };
         if let Err(e) = params.set(controller, key, value, 0) {
-            client.send_error(crate::sentence(&e));
+            client.send_error(r4_rt::report::sentence(&e));
         }
         if let Ok(g) = params.get(controller, key) {
             out.push(Parameter::float64(p.name.clone(), g.value));
@@ -287,8 +292,8 @@ fn set(params: &mut Params, wanted: &[Parameter], client: &AnyClient) -> Vec<Par
 /// `r4 swap --json`; a refusal (the shadow gate's with its figures) is the error.
 fn swap(control: &mut r4_bus::ControlClient, body: &[u8]) -> anyhow::Result<Vec<u8>> {
     let req: serde_json::Value = serde_json::from_slice(body).context("the request is not JSON")?;
-    let order = crate::ops::SwapOrder::from_json(&req)?;
-    let done = crate::ops::swap_and_wait(control, order, SWAP_TIMEOUT)?;
+    let order = r4_ops::swap::SwapOrder::from_json(&req)?;
+    let done = r4_ops::swap::swap_and_wait(control, order, SWAP_TIMEOUT)?;
     Ok(done.json().to_string().into_bytes())
 }
 

@@ -10,19 +10,16 @@ mod bench_controllers;
 mod bench_ethercat;
 mod foxglove;
 mod kin;
-mod logger_link;
 mod monitor;
 mod ops;
 mod param;
 mod plot;
-mod recorder;
 mod remote;
 mod remote_probe;
 mod replay;
 mod report;
 mod run;
 mod schema;
-mod segment;
 mod sim;
 
 #[derive(Parser)]

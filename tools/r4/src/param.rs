@@ -3,13 +3,14 @@
 //! `--remote CELL` through the cell's r4-bridge (which forwards the same requests to the same
 //! services, when its allow-list lets this client operate the cell).
 
-use std::collections::BTreeMap;
 use std::time::Duration;
 
-use anyhow::{Context, anyhow, bail};
+use anyhow::bail;
 use clap::{Args, Subcommand};
-use r4_bus::param::{MAX_RAMP_TICKS, op, param_refusal};
-use r4_bus::{Bus, DriverStatus, Name, ParamClient, ParamRequest, ParamResponse, controller_state};
+use r4_bus::param::MAX_RAMP_TICKS;
+use r4_bus::{DriverStatus, ParamRequest, ParamResponse, controller_state};
+use r4_ops::Error;
+use r4_ops::params::{GainInfo, ParamService, Params};
 use r4_remote::Stream;
 
 use crate::remote::Remote;
@@ -55,56 +56,6 @@ enum ParamCmd {
     },
 }
 
-/// A controller answers between two ticks: well within this, unless no driver ticks it.
-const ANSWER_TIMEOUT: Duration = Duration::from_secs(3);
-
-/// Whoever answers the controllers' parameter requests: their services on this machine
-/// ([`Local`]), or a remote cell's bridge ([`RemoteParams`]).
-pub trait ParamService {
-    /// Controller `controller`'s answer to `req`.
-    fn request(&mut self, controller: &str, req: ParamRequest) -> anyhow::Result<ParamResponse>;
-    /// The controllers running, by name.
-    fn controllers(&mut self) -> anyhow::Result<Vec<String>>;
-    /// Where they run, for a sentence: `namespace r4`, `cell c1`.
-    fn place(&self) -> String;
-}
-
-/// The parameter services of the local stack.
-pub struct Local {
-    bus: Bus,
-    clients: BTreeMap<String, ParamClient>,
-}
-
-impl ParamService for Local {
-    fn request(&mut self, controller: &str, req: ParamRequest) -> anyhow::Result<ParamResponse> {
-        if !self.clients.contains_key(controller) {
-            let c = self.bus.param_client(controller)?;
-            self.clients.insert(controller.to_string(), c);
-        }
-        let c = self.clients.get_mut(controller).expect("inserted above");
-        Ok(c.request(req, ANSWER_TIMEOUT)?)
-    }
-
-    /// The live nodes `controller/NAME` of the namespace.
-    fn controllers(&mut self) -> anyhow::Result<Vec<String>> {
-        let prefix = r4_bus::services::role::CONTROLLER_PREFIX;
-        let mut names: Vec<String> = self
-            .bus
-            .nodes_with_prefix(prefix)?
-            .into_iter()
-            .filter(|n| n.alive)
-            .filter_map(|n| n.role.strip_prefix(prefix).map(str::to_string))
-            .collect();
-        names.sort();
-        names.dedup();
-        Ok(names)
-    }
-
-    fn place(&self) -> String {
-        format!("namespace {}", self.bus.namespace())
-    }
-}
-
 /// The parameter services of a remote cell, through its bridge.
 pub struct RemoteParams {
     remote: Remote,
@@ -114,29 +65,30 @@ pub struct RemoteParams {
 const REMOTE_TIMEOUT: Duration = Duration::from_secs(4);
 
 impl ParamService for RemoteParams {
-    fn request(&mut self, controller: &str, req: ParamRequest) -> anyhow::Result<ParamResponse> {
-        Ok(self
-            .remote
+    fn request(&mut self, controller: &str, req: ParamRequest) -> Result<ParamResponse, Error> {
+        self.remote
             .control()
-            .param(controller, &req, REMOTE_TIMEOUT)?)
+            .param(controller, &req, REMOTE_TIMEOUT)
+            .map_err(|e| Error::Answer(Box::new(e)))
     }
 
     /// The controllers the cell's driver knows and has not lost (its status, from the bridge).
-    fn controllers(&mut self) -> anyhow::Result<Vec<String>> {
+    fn controllers(&mut self) -> Result<Vec<String>, Error> {
         let r = &self.remote;
-        let mut driver = Stream::<DriverStatus>::remote(&r.session, &r.keys, 4)?;
+        let answer = |e: r4_remote::RemoteError| Error::Answer(Box::new(e));
+        let mut driver = Stream::<DriverStatus>::remote(&r.session, &r.keys, 4).map_err(answer)?;
         // The driver's status comes 100 times a second.
         let deadline = std::time::Instant::now() + Duration::from_millis(2500);
         let mut st = None;
         while st.is_none() && std::time::Instant::now() < deadline {
-            driver.drain(|s| st = Some(*s))?;
+            driver.drain(|s| st = Some(*s)).map_err(answer)?;
             std::thread::sleep(Duration::from_millis(20));
         }
         let st = st.ok_or_else(|| {
-            anyhow!(
+            Error::Refused(format!(
                 "cell {}: no driver status came in 2.5 s (is the driver running there?)",
                 r.keys.cell()
-            )
+            ))
         })?;
         let n = (st.n_controllers as usize).min(st.controllers.len());
         let mut names: Vec<String> = st.controllers[..n]
@@ -154,206 +106,10 @@ impl ParamService for RemoteParams {
     }
 }
 
-/// The parameter services of a stack, from a tool (`r4 param`, `r4 foxglove`): local unless
-/// told otherwise.
-pub struct Params<S: ParamService = Local> {
-    service: S,
-    origin: Name,
-}
-
-/// One gain as a controller describes it.
-#[derive(Clone, Debug, PartialEq)]
-pub struct GainInfo {
-    pub controller: String,
-    pub key: String,
-    pub unit: String,
-    pub value: f64,
-    pub target: f64,
-    pub min: f64,
-    pub max: f64,
-    pub configured: f64,
-}
-
-impl GainInfo {
-    fn from(controller: &str, r: &ParamResponse) -> GainInfo {
-        GainInfo {
-            controller: controller.to_string(),
-            key: r.key.as_str().to_string(),
-            unit: r.unit.as_str().to_string(),
-            value: r.value,
-            target: r.target,
-            min: r.min,
-            max: r.max,
-            configured: r.configured,
-        }
-    }
-
-    pub fn json(&self) -> serde_json::Value {
-        serde_json::json!({
-            "controller": self.controller, "key": self.key, "unit": self.unit,
-            "value": self.value, "target": self.target, "min": self.min, "max": self.max,
-            "configured": self.configured,
-        })
-    }
-}
-
-/// A change as the controller made it.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Applied {
-    pub old: f64,
-    pub new: f64,
-    pub tick: u64,
-    /// The controller's last tick when it took the request.
-    pub taken_tick: u64,
-    pub ramp_ticks: u64,
-}
-
-impl Params<Local> {
-    /// Opens the bus of `namespace` as a tool; changes are recorded as made by `origin`.
-    pub fn open(namespace: &str, origin: &str) -> anyhow::Result<Params<Local>> {
-        crate::ops::act_as_stack_owner()?;
-        let bus = Bus::open(namespace, &format!("tool-params-{}", std::process::id()))?;
-        let local = Local {
-            bus,
-            clients: BTreeMap::new(),
-        };
-        Params::with(local, origin)
-    }
-}
-
-impl Params<RemoteParams> {
-    /// A remote cell's, once its bridge is reachable.
-    pub fn remote(mut remote: Remote, origin: &str) -> anyhow::Result<Params<RemoteParams>> {
-        remote.reach(crate::remote::REACH_TIMEOUT)?;
-        Params::with(RemoteParams { remote }, origin)
-    }
-}
-
-impl<S: ParamService> Params<S> {
-    /// Changes are recorded as made by `origin`.
-    fn with(service: S, origin: &str) -> anyhow::Result<Params<S>> {
-        Ok(Params {
-            service,
-            origin: Name::new(origin).context("an origin is 1 to 32 bytes")?,
-        })
-    }
-
-    /// The controllers running, by name.
-    pub fn controllers(&mut self) -> anyhow::Result<Vec<String>> {
-        self.service.controllers()
-    }
-
-    /// A refusal as a sentence; an unknown key lists the keys there are.
-    fn refused(&mut self, controller: &str, key: &str, r: &ParamResponse) -> String {
-        let mut s = refusal(controller, key, r);
-        if r.refusal == param_refusal::UNKNOWN_KEY
-            && let Ok(gains) = self.list(controller)
-        {
-            let keys: Vec<&str> = gains.iter().map(|g| g.key.as_str()).collect();
-            s.push_str(&format!(" (its gains: {})", keys.join(", ")));
-        }
-        s
-    }
-
-    fn ask(&mut self, controller: &str, req: ParamRequest) -> anyhow::Result<ParamResponse> {
-        if Name::new(controller).is_none() {
-            bail!("`{controller}` is not a controller name");
-        }
-        self.service.request(controller, req)
-    }
-
-    /// Every gain of `controller`, in the law's order.
-    pub fn list(&mut self, controller: &str) -> anyhow::Result<Vec<GainInfo>> {
-        let mut out = Vec::new();
-        let mut index = 0;
-        loop {
-            let r = self.ask(
-                controller,
-                ParamRequest {
-                    op: op::LIST,
-                    index,
-                    ..Default::default()
-                },
-            )?;
-            if r.ok == 0 {
-                return match r.refusal {
-                    param_refusal::UNKNOWN_KEY if index >= r.count => Ok(out),
-                    _ => Err(anyhow!(refusal(controller, "", &r))),
-                };
-            }
-            out.push(GainInfo::from(controller, &r));
-            index += 1;
-        }
-    }
-
-    pub fn get(&mut self, controller: &str, key: &str) -> anyhow::Result<GainInfo> {
-        let r = self.ask(controller, keyed(op::GET, key)?)?;
-        if r.ok == 0 {
-            bail!(self.refused(controller, key, &r));
-        }
-        Ok(GainInfo::from(controller, &r))
-    }
-
-    /// Changes `controller.key` to `value` at the next tick, ramped over `ramp_ticks`.
-    pub fn set(
-        &mut self,
-        controller: &str,
-        key: &str,
-        value: f64,
-        ramp_ticks: u64,
-    ) -> anyhow::Result<Applied> {
-        let mut req = keyed(op::SET, key)?;
-        req.value = value;
-        req.ramp_ticks = ramp_ticks;
-        req.origin = self.origin;
-        let r = self.ask(controller, req)?;
-        if r.ok == 0 {
-            bail!(self.refused(controller, key, &r));
-        }
-        Ok(Applied {
-            old: r.old,
-            new: r.target,
-            tick: r.applied_tick,
-            taken_tick: r.taken_tick,
-            ramp_ticks: r.ramp_ticks,
-        })
-    }
-}
-
-fn keyed(op: u64, key: &str) -> anyhow::Result<ParamRequest> {
-    Ok(ParamRequest {
-        op,
-        key: Name::new(key)
-            .with_context(|| format!("`{key}` is not a gain key (1 to 32 bytes)"))?,
-        ..Default::default()
-    })
-}
-
-/// A refusal as a sentence: what was refused, why, the bounds when known, and that nothing
-/// changed.
-fn refusal(controller: &str, key: &str, r: &ParamResponse) -> String {
-    let what = if key.is_empty() {
-        format!("controller {controller}")
-    } else {
-        format!("{controller}.{key}")
-    };
-    let mut s = format!(
-        "{what}: refused ({}): {}",
-        param_refusal::label(r.refusal),
-        r.message()
-    );
-    if r.refusal == param_refusal::OUT_OF_BOUNDS && !r.key.is_none() {
-        s.push_str(&format!(
-            " (bounds [{}, {}] {})",
-            r.min,
-            r.max,
-            r.unit.as_str()
-        ));
-    }
-    if r.op == op::SET {
-        s.push_str("; nothing changed");
-    }
-    s
+/// A remote cell's parameter services, once its bridge is reachable.
+fn remote_params(mut remote: Remote, origin: &str) -> anyhow::Result<Params<RemoteParams>> {
+    remote.reach(crate::remote::REACH_TIMEOUT)?;
+    Ok(Params::with(RemoteParams { remote }, origin)?)
 }
 
 fn print_gain(g: &GainInfo) {
@@ -371,7 +127,7 @@ fn print_gain(g: &GainInfo) {
 pub fn main(a: ParamArgs) -> anyhow::Result<()> {
     match Remote::of(&a.remote)? {
         // A change made from afar says so in the controllers' event log.
-        Some(r) => run(a.cmd, a.json, Params::remote(r, "r4 param --remote")?),
+        Some(r) => run(a.cmd, a.json, remote_params(r, "r4 param --remote")?),
         None => run(a.cmd, a.json, Params::open(&a.namespace, "r4 param")?),
     }
 }
@@ -387,7 +143,7 @@ fn run<S: ParamService>(cmd: ParamCmd, json: bool, mut p: Params<S>) -> anyhow::
             if names.is_empty() {
                 bail!(
                     "no controller runs in {} (`r4 status` lists the driver's)",
-                    p.service.place()
+                    p.place()
                 );
             }
             let mut all = Vec::new();
@@ -396,7 +152,7 @@ fn run<S: ParamService>(cmd: ParamCmd, json: bool, mut p: Params<S>) -> anyhow::
                 match p.list(n) {
                     Ok(g) => all.extend(g),
                     // a listing of every controller goes on past one that serves none
-                    Err(e) => errors.push(e),
+                    Err(e) => errors.push(anyhow::Error::from(e)),
                 }
             }
             // but not past all of them: that is a failure (operating off, say), not a list

@@ -141,8 +141,13 @@ pub fn status(
     Ok((st, trajgen, lg.filter(|_| logger_on), b))
 }
 
-impl crate::ops::Ask for RemoteControl<'_> {
-    fn ask(&mut self, req: Request) -> anyhow::Result<ControlResponse> {
-        Ok(self.request(req, crate::ops::ANSWER_TIMEOUT)?)
+/// A cell's driver, answering through its bridge what its control service answers locally.
+pub struct RemoteDriver<'a>(pub RemoteControl<'a>);
+
+impl r4_ops::swap::Ask for RemoteDriver<'_> {
+    fn ask(&mut self, req: Request) -> Result<ControlResponse, r4_ops::Error> {
+        self.0
+            .request(req, r4_ops::swap::ANSWER_TIMEOUT)
+            .map_err(|e| r4_ops::Error::Answer(Box::new(e)))
     }
 }

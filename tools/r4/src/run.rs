@@ -4,19 +4,19 @@
 
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Command as Proc, Stdio};
 use std::time::{Duration, Instant};
 
+use crate::sim::{ScenarioArgs, load_spec, print_table, report_json};
 use anyhow::{Context, bail};
 use clap::{Args, ValueEnum};
 use r4_bus::Bus;
 use r4_child::ChildGroup;
+use r4_ops::emulator::{EmulatedSegment, SegmentArgs};
+use r4_ops::launch::{StackPlan, Usage, bin_dir, sample_usage, start_stack, stop_children};
+use r4_ops::logger::LoggerLink;
+use r4_ops::recorder::Recorder;
+use r4_ops::swap::swap_records;
 use r4_stack::sim::RunRecorder;
-
-use crate::logger_link::LoggerLink;
-use crate::recorder::Recorder;
-use crate::segment::{EmulatedSegment, SegmentArgs};
-use crate::sim::{ScenarioArgs, load_spec, print_table, report_json};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum Mode {
@@ -37,6 +37,14 @@ pub enum Backend {
 }
 
 impl Backend {
+    /// The driver's `--backend`: the emulated segment is the EtherCAT backend on its wire.
+    fn driver_backend(self) -> &'static str {
+        match self {
+            Backend::Sim => "sim",
+            Backend::Ethercat | Backend::EthercatEmulated => "ethercat",
+        }
+    }
+
     fn label(self) -> &'static str {
         match self {
             Backend::Sim => "sim",
@@ -91,39 +99,10 @@ impl RunArgs {
     }
 }
 
-fn bin_dir() -> anyhow::Result<PathBuf> {
-    let exe = std::env::current_exe().context("cannot find the r4 binary")?;
-    exe.parent()
-        .map(Path::to_path_buf)
-        .context("the r4 binary has no directory")
-}
-
-/// Starts a daemon of the stack as a member of `group`: it dies with `r4 run` (a `kill -9` of
-/// this process leaves nothing running), and the group stops it when the run ends.
-fn spawn(
-    group: &mut ChildGroup,
-    dir: &Path,
-    bin: &str,
-    label: String,
-    args: &[String],
-) -> anyhow::Result<()> {
-    let path = dir.join(bin);
-    let mut cmd = Proc::new(&path);
-    cmd.args(args).stdin(Stdio::null()).stdout(Stdio::null());
-    if std::env::var_os("RUST_LOG").is_none() {
-        // The children's progress logs would drown the table; warnings and errors still show.
-        cmd.env("RUST_LOG", "warn");
-    }
-    group
-        .spawn(label.clone(), &mut cmd)
-        .with_context(|| format!("cannot start {label} ({})", path.display()))?;
-    Ok(())
-}
-
 pub fn main(a: RunArgs) -> anyhow::Result<()> {
     let spec = load_spec(&a.s)?;
     if a.backend(&spec) == Backend::EthercatEmulated {
-        crate::segment::require_root()?;
+        r4_ops::emulator::require_root()?;
     } else if a.pcap.is_some() || !a.emulator_arg.is_empty() {
         bail!("--pcap and --emulator-arg are for --backend ethercat-emulated");
     }
@@ -151,7 +130,14 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
     let started = start_segment(&a, &spec, &mut daemons).and_then(|s| {
         segment = s;
         let master = segment.as_ref().map(|s| s.master_interface().to_string());
-        start_stack(&a, &spec, ticks, &bus, &mut daemons, link.as_mut(), master)
+        let plan = stack_plan(&a, &spec, ticks, master);
+        Ok(start_stack(
+            &plan,
+            &bin_dir()?,
+            &bus,
+            &mut daemons,
+            link.as_mut(),
+        )?)
     });
     if let Err(e) = started {
         daemons.stop_all();
@@ -196,38 +182,6 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
     }
 }
 
-/// Stops the stack. On an emulated segment the driver takes its drives down over the bus, so
-/// it stops first. The run's own failure comes first in the error, the children's after it.
-fn stop_children(
-    daemons: &mut ChildGroup,
-    emulated: bool,
-    failure: Option<String>,
-) -> anyhow::Result<()> {
-    // (a driver that ended early is the failure already)
-    let driver_ended = daemons.first_ended().is_some_and(|(l, _)| l == "r4-driver");
-    let mut failures: Vec<String> = match emulated {
-        true => daemons
-            .stop_first("r4-driver")
-            .filter(|_| !driver_ended)
-            .into_iter()
-            .collect(),
-        false => Vec::new(),
-    };
-    failures.extend(daemons.stop_all());
-    if let Some(f) = failure {
-        let others = if failures.is_empty() {
-            String::new()
-        } else {
-            format!("; also: {}", failures.join("; "))
-        };
-        bail!("{f}{others}");
-    }
-    if !failures.is_empty() {
-        bail!(failures.join("; "));
-    }
-    Ok(())
-}
-
 /// For `--backend ethercat-emulated`: the wire and the emulator, before the stack.
 fn start_segment(
     a: &RunArgs,
@@ -244,77 +198,44 @@ fn start_segment(
         extra: &a.emulator_arg,
         realtime_beside_cpu: (a.mode == Mode::Realtime).then_some(spec.robot.driver.realtime.cpu),
     };
-    EmulatedSegment::start(&bin_dir()?, &args, daemons).map(Some)
+    Ok(EmulatedSegment::start(&bin_dir()?, &args, daemons).map(Some)?)
 }
 
-/// Starts the stack as children: the logger (if asked, and subscribed before State(0)), the
-/// controllers, the generator, then the driver (in real time, once the others are on the bus).
-fn start_stack(
+/// The stack `r4 run` starts: the logger (if asked), the controllers, the generator, and the
+/// driver with this run's length, swaps and backend (in real time once the others are up).
+fn stack_plan(
     a: &RunArgs,
     spec: &r4_stack::sim::SimSpec,
     ticks: u64,
-    bus: &Bus,
-    daemons: &mut ChildGroup,
-    link: Option<&mut LoggerLink>,
     ethercat_interface: Option<String>,
-) -> anyhow::Result<()> {
-    let dir = bin_dir()?;
-    let mut common = vec![
-        "--namespace".to_string(),
-        a.namespace.clone(),
-        "--scenario".into(),
-        a.s.scenario.clone(),
-    ];
-    if let Some(d) = &a.s.config.config_dir {
-        common.push("--config-dir".into());
-        common.push(d.display().to_string());
-    }
+) -> StackPlan {
     let names: Vec<String> = spec.controllers.iter().map(|(n, _)| n.clone()).collect();
-    if let (Some(file), Some(l)) = (&a.log, link) {
-        let mut args = common.clone();
-        args.extend(LoggerLink::logger_args(file));
-        spawn(daemons, &dir, "r4-logger", "r4-logger".into(), &args)?;
-        if l.wait_for(Duration::from_secs(30), |_| true)?.is_none() {
-            bail!("the logger did not come up within 30 s");
-        }
-    }
-    for (n, _) in &spec.controllers {
-        let mut args = common.clone();
-        args.extend(["--name".into(), controller_arg(&a.s, n)]);
-        spawn(
-            daemons,
-            &dir,
-            "r4-controller",
-            format!("r4-controller ({n})"),
-            &args,
-        )?;
-    }
-    let mut args = common.clone();
+    let controllers = names
+        .iter()
+        .map(|n| (n.clone(), vec!["--name".into(), controller_arg(&a.s, n)]))
+        .collect();
+    let mut trajgen = Vec::new();
     if let Some(c) = spec.cycles {
-        args.extend(["--cycles".into(), c.to_string()]);
+        trajgen.extend(["--cycles".into(), c.to_string()]);
     }
-    args.extend(["--window".into(), TRAJGEN_WINDOW.to_string()]);
-    spawn(daemons, &dir, "r4-trajgen", "r4-trajgen".into(), &args)?;
-    let mut args = common;
-    args.extend(driver_args(a, spec, ticks, &names));
-    match a.backend(spec) {
-        Backend::Sim => args.extend(["--backend".into(), "sim".into()]),
-        Backend::Ethercat => args.extend(["--backend".into(), "ethercat".into()]),
-        Backend::EthercatEmulated => {
-            args.extend(["--backend".into(), "ethercat".into()]);
-            if let Some(i) = ethercat_interface {
-                args.extend(["--ethercat-interface".into(), i]);
-            }
-        }
+    trajgen.extend(["--window".into(), TRAJGEN_WINDOW.to_string()]);
+    let mut driver = driver_args(a, spec, ticks, &names);
+    driver.extend(["--backend".into(), a.backend(spec).driver_backend().into()]);
+    if let Some(i) = ethercat_interface {
+        driver.extend(["--ethercat-interface".into(), i]);
     }
     if a.reset_drive_faults {
-        args.push("--reset-drive-faults".into());
+        driver.push("--reset-drive-faults".into());
     }
-    if a.mode == Mode::Realtime {
-        // Give the controllers and the generator time to subscribe before the clock starts.
-        wait_for_nodes(bus, &names, Duration::from_secs(30))?;
+    let config_dir = a.s.config.config_dir.as_deref();
+    StackPlan {
+        common: StackPlan::common_args(&a.namespace, &a.s.scenario, config_dir),
+        logger: a.log.as_deref().map(LoggerLink::logger_args),
+        controllers,
+        trajgen,
+        driver,
+        wait_for_nodes: a.mode == Mode::Realtime,
     }
-    spawn(daemons, &dir, "r4-driver", "r4-driver".into(), &args)
 }
 
 /// The driver's own arguments: mode, length, the controller to activate, the swaps.
@@ -525,7 +446,7 @@ fn print_json(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) -> anyhow::R
         o.insert("overruns".into(), st.overruns.into());
         crate::sim::insert_swaps(o, st);
         o.insert("backend".into(), a.backend(spec).label().into());
-        o.insert("ethercat".into(), crate::ops::ethercat_json(st));
+        o.insert("ethercat".into(), r4_ops::status::ethercat_json(st));
         if let (Some(f), Some(l)) = (&a.log, &d.logged) {
             o.insert(
                 "log".into(),
@@ -571,7 +492,7 @@ fn print_text(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) {
             st.bus_faults
         );
     }
-    for r in crate::ops::swap_records(st) {
+    for r in swap_records(st) {
         println!("  {}", r.sentence());
     }
     if a.mode == Mode::Realtime {
@@ -619,7 +540,7 @@ fn check_run(
         );
     }
     let decided = |tick: u64, to: &str| {
-        crate::ops::swap_records(st)
+        swap_records(st)
             .iter()
             .any(|r| r.to.as_str() == to && r.tick == tick)
     };
@@ -653,78 +574,6 @@ fn controller_arg(a: &ScenarioArgs, name: &str) -> String {
         a.controller.clone()
     } else {
         name.to_string()
-    }
-}
-
-fn wait_for_nodes(bus: &Bus, names: &[String], timeout: Duration) -> anyhow::Result<()> {
-    let t0 = Instant::now();
-    loop {
-        let ready = names.iter().all(|n| {
-            bus.is_alive(&r4_bus::services::role::controller(n))
-                .unwrap_or(false)
-        }) && bus
-            .is_alive(r4_bus::services::role::TRAJGEN)
-            .unwrap_or(false);
-        if ready {
-            // Nodes exist before their ports: leave them a moment to subscribe.
-            std::thread::sleep(Duration::from_millis(200));
-            return Ok(());
-        }
-        if t0.elapsed() > timeout {
-            bail!("the controllers and the trajectory generator did not come up in time");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
-/// Peak resident memory and CPU time of a child, as last read from /proc.
-struct Usage {
-    label: String,
-    peak_rss_kb: Option<u64>,
-    cpu_s: Option<f64>,
-}
-
-impl Usage {
-    fn json(&self, wall_s: f64) -> serde_json::Value {
-        serde_json::json!({
-            "name": self.label,
-            "peak_rss_kb": self.peak_rss_kb,
-            "cpu_s": self.cpu_s,
-            "cpu_share": self.cpu_s.map(|c| c / wall_s.max(1e-9)),
-        })
-    }
-}
-
-fn sample_usage(daemons: &mut ChildGroup, usage: &mut Vec<Usage>) {
-    for d in daemons.children().iter() {
-        let pid = d.pid();
-        let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-        let peak_rss_kb: Option<u64> = status
-            .lines()
-            .find_map(|l| l.strip_prefix("VmHWM:"))
-            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok());
-        // Fields 14 and 15 of /proc/PID/stat (after the parenthesised name): utime, stime.
-        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-        let cpu_s = stat.rsplit_once(')').and_then(|(_, rest)| {
-            let f: Vec<&str> = rest.split_whitespace().collect();
-            // SAFETY: sysconf has no preconditions.
-            let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
-            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / hz)
-        });
-        if peak_rss_kb.is_none() {
-            continue; // gone already: keep the last reading
-        }
-        match usage.iter_mut().find(|u| u.label == d.label()) {
-            Some(u) => {
-                u.peak_rss_kb = peak_rss_kb;
-                u.cpu_s = cpu_s;
-            }
-            None => usage.push(Usage {
-                label: d.label().to_string(),
-                peak_rss_kb,
-                cpu_s,
-            }),
-        }
     }
 }
 

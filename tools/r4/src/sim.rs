@@ -89,7 +89,7 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string(&v)?);
     } else {
         print_table(&out.report, &spec);
-        for r in crate::ops::swap_records(&out.status) {
+        for r in r4_ops::swap::swap_records(&out.status) {
             println!("{}", r.sentence());
         }
     }
@@ -99,9 +99,9 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
 /// The driver's swap decisions (`swaps`: switched, refused by the shadow gate, rolled back by
 /// the guard, with their figures) and their counts, as `r4 sim` and `r4 run` give them.
 pub fn insert_swaps(o: &mut serde_json::Map<String, serde_json::Value>, st: &r4_bus::DriverStatus) {
-    let swaps: Vec<_> = crate::ops::swap_records(st)
+    let swaps: Vec<_> = r4_ops::swap::swap_records(st)
         .iter()
-        .map(crate::ops::swap_record_json)
+        .map(r4_ops::swap::swap_record_json)
         .collect();
     o.insert("swaps".into(), swaps.into());
     o.insert("swaps_refused".into(), st.swaps_refused.into());

@@ -1,4 +1,4 @@
-//! `r4 run --backend ethercat-emulated`: a virtual EtherCAT wire (a network namespace with one
+//! The emulated EtherCAT segment (`r4 run --backend ethercat-emulated`): a virtual EtherCAT wire (a network namespace with one
 //! end of a veth pair) and the emulated segment (`r4-ecat-sim`) serving it from inside the
 //! namespace, so the driver's real EtherCAT backend drives the simulated robot through real
 //! frames. Everything made here is removed when the segment is dropped (the emulator, a member
@@ -10,9 +10,10 @@ use std::process::Stdio;
 use std::sync::mpsc;
 use std::time::Duration;
 
-use anyhow::{Context, bail};
 use r4_child::ChildGroup;
 use r4_wire::VirtualWire;
+
+use crate::Error;
 
 /// How long the emulator may take to bind its socket and say so.
 const READY_TIMEOUT: Duration = Duration::from_secs(20);
@@ -44,7 +45,7 @@ pub fn spawn_emulator(
     bin_dir: &Path,
     a: &SegmentArgs,
     group: &mut ChildGroup,
-) -> anyhow::Result<()> {
+) -> Result<(), Error> {
     let path = bin_dir.join("r4-ecat-sim");
     let mut cmd = wire.command(&path);
     cmd.args([
@@ -72,13 +73,15 @@ pub fn spawn_emulator(
         .stderr(Stdio::piped());
     let child = group
         .spawn("r4-ecat-sim", &mut cmd)
-        .with_context(|| format!("cannot start r4-ecat-sim ({})", path.display()))?;
-    let out = child
-        .take_stdout()
-        .context("r4-ecat-sim has no standard output")?;
-    let err = child
-        .take_stderr()
-        .context("r4-ecat-sim has no standard error")?;
+        .map_err(Error::io(format!(
+            "cannot start r4-ecat-sim ({})",
+            path.display()
+        )))?;
+    let (Some(out), Some(err)) = (child.take_stdout(), child.take_stderr()) else {
+        return Err(Error::Refused(
+            "r4-ecat-sim has no standard output or error".into(),
+        ));
+    };
     let (ready_tx, ready) = mpsc::channel();
     std::thread::spawn(move || {
         // The first line says it serves; the rest (none expected) goes to our stderr.
@@ -104,13 +107,15 @@ pub fn spawn_emulator(
                 .map(|l| l.trim_start_matches("r4-ecat-sim: ").to_string())
                 .unwrap_or_else(|_| "it said nothing".into());
             let status = status.map_or("still running".into(), |s| s.to_string());
-            bail!("the EtherCAT emulator r4-ecat-sim exited at start ({status}): {why}")
+            Err(Error::Refused(format!(
+                "the EtherCAT emulator r4-ecat-sim exited at start ({status}): {why}"
+            )))
         }
-        Err(mpsc::RecvTimeoutError::Timeout) => bail!(
+        Err(mpsc::RecvTimeoutError::Timeout) => Err(Error::Refused(format!(
             "r4-ecat-sim did not come up on {} within {} s",
             wire.sim_interface(),
             READY_TIMEOUT.as_secs()
-        ),
+        ))),
     }
 }
 
@@ -149,14 +154,15 @@ fn forward_stderr(
 }
 
 /// Refuses without root, saying why.
-pub fn require_root() -> anyhow::Result<()> {
+pub fn require_root() -> Result<(), Error> {
     // SAFETY: geteuid has no preconditions.
     if unsafe { libc::geteuid() } != 0 {
-        bail!(
+        return Err(Error::Refused(
             "the emulated EtherCAT segment needs root: it creates a network namespace \
-                    and a veth pair (CAP_NET_ADMIN) and the master opens a raw socket on it \
-                    (CAP_NET_RAW); run it with sudo, or use --backend sim"
-        );
+             and a veth pair (CAP_NET_ADMIN) and the master opens a raw socket on it \
+             (CAP_NET_RAW); run it with sudo, or use --backend sim"
+                .into(),
+        ));
     }
     Ok(())
 }
@@ -167,7 +173,7 @@ impl EmulatedSegment {
         bin_dir: &Path,
         a: &SegmentArgs,
         group: &mut ChildGroup,
-    ) -> anyhow::Result<EmulatedSegment> {
+    ) -> Result<EmulatedSegment, Error> {
         require_root()?;
         let wire = VirtualWire::create(&VirtualWire::unique_tag())?;
         spawn_emulator(&wire, bin_dir, a, group)?;

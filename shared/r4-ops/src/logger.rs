@@ -7,6 +7,8 @@ use std::time::{Duration, Instant};
 
 use r4_bus::{Bus, LoggerStatus, Subscriber};
 
+use crate::Error;
+
 /// The role a logger's node has on the bus (`{namespace}/logger`).
 pub const LOGGER_ROLE: &str = r4_bus::services::role::LOGGER;
 
@@ -16,7 +18,7 @@ pub struct LoggerLink {
 }
 
 impl LoggerLink {
-    pub fn new(bus: &Bus) -> anyhow::Result<LoggerLink> {
+    pub fn new(bus: &Bus) -> Result<LoggerLink, Error> {
         Ok(LoggerLink {
             sub: bus.subscriber::<LoggerStatus>(16)?,
             last: None,
@@ -29,7 +31,7 @@ impl LoggerLink {
     }
 
     /// Takes the newest status, if any came.
-    pub fn poll(&mut self) -> anyhow::Result<Option<LoggerStatus>> {
+    pub fn poll(&mut self) -> Result<Option<LoggerStatus>, Error> {
         let last = &mut self.last;
         self.sub.drain(|s| *last = Some(*s))?;
         Ok(self.last)
@@ -40,7 +42,7 @@ impl LoggerLink {
         &mut self,
         timeout: Duration,
         mut done: impl FnMut(&LoggerStatus) -> bool,
-    ) -> anyhow::Result<Option<LoggerStatus>> {
+    ) -> Result<Option<LoggerStatus>, Error> {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(s) = self.poll()?.filter(|s| done(s)) {
@@ -56,13 +58,14 @@ impl LoggerLink {
 
 /// The newest status of the namespace's logger, or `None` when no logger is attached; waits
 /// at most `timeout` (the logger publishes about every 100 ms).
-pub fn logger_status(bus: &Bus, timeout: Duration) -> anyhow::Result<Option<LoggerStatus>> {
+pub fn logger_status(bus: &Bus, timeout: Duration) -> Result<Option<LoggerStatus>, Error> {
     if !bus.is_alive(LOGGER_ROLE)? {
         return Ok(None);
     }
     LoggerLink::new(bus)?.wait_for(timeout, |_| true)
 }
 
+/// `r4 status --json`'s `logger`.
 pub fn status_json(s: &LoggerStatus) -> serde_json::Value {
     serde_json::json!({
         "tick": s.tick,

@@ -1,6 +1,6 @@
-//! `r4 run`'s recorder: the run's samples drained from the bus into the tick assembler of
-//! `r4_analysis::ticks`, the other topics first and the States after, so that no sample of a
-//! tick is missed (they are all published before the next tick's State).
+//! A run recorded from the bus (`r4 run`'s metrics and trace hash): its samples drained into
+//! the tick assembler of `r4_analysis::ticks`, the other topics first and the States after, so
+//! that no sample of a tick is missed (they are all published before the next tick's State).
 
 use std::time::Duration;
 
@@ -8,6 +8,8 @@ use r4_analysis::ticks::TickAssembler;
 use r4_bus::{Bus, DriverStatus, Reference, Subscriber, TickLog, Topic};
 use r4_metrics::Report;
 use r4_stack::sim::RunRecorder;
+
+use crate::Error;
 
 const DEEP: usize = r4_bus::services::DEEP_BUFFER;
 /// Sleep between two drains: the queues (DEEP samples each) absorb far more.
@@ -27,7 +29,7 @@ pub struct Recorder {
 }
 
 impl Recorder {
-    pub fn new(bus: &Bus, rec: RunRecorder) -> anyhow::Result<Recorder> {
+    pub fn new(bus: &Bus, rec: RunRecorder) -> Result<Recorder, Error> {
         Ok(Recorder {
             log: bus.subscriber::<TickLog>(TickLog::QOS.subscriber_max_buffer_size)?,
             refs: bus.subscriber::<Reference>(DEEP)?,
@@ -52,7 +54,7 @@ impl Recorder {
     /// polling controller on a shared core (measured here in real time: state→command p50
     /// 15.9 µs with it, 2.5 µs without) and costs the driver one more notification per tick.
     /// The deep subscriber queues hold what arrives meanwhile.
-    pub fn pump(&mut self) -> anyhow::Result<()> {
+    pub fn pump(&mut self) -> Result<(), Error> {
         std::thread::sleep(PUMP_SLEEP);
         let mut new_states = Vec::new();
         let asm = &mut self.asm;
@@ -86,7 +88,7 @@ impl Recorder {
         &mut self,
         limit: Duration,
         mut done: impl FnMut(&Recorder) -> bool,
-    ) -> anyhow::Result<bool> {
+    ) -> Result<bool, Error> {
         let t0 = std::time::Instant::now();
         while !done(self) {
             if t0.elapsed() >= limit {
