@@ -1,14 +1,17 @@
 //! `r4`: the user's entry point. Thin: it parses arguments and wires the shared crates together.
+//! A subcommand it does not know, `r4 NAME ARGS...`, runs the program `r4-NAME` found beside
+//! this binary (then on PATH) with ARGS, as git and cargo do: `r4 foxglove` is `r4-foxglove`.
 
+use std::ffi::OsString;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, CommandFactory, Parser, Subcommand};
 
 mod bench;
 mod bench_controllers;
 mod bench_ethercat;
-mod foxglove;
+mod external;
 mod kin;
 mod monitor;
 mod ops;
@@ -26,7 +29,10 @@ mod sim;
 #[command(
     name = "r4",
     version,
-    about = "r4: a real-time control stack for the R4 parallel robot"
+    about = "r4: a real-time control stack for the R4 parallel robot",
+    allow_external_subcommands = true,
+    after_help = "Other commands are programs beside r4: `r4 NAME ...` runs r4-NAME ... \
+                  (r4 foxglove: serve a running stack to Foxglove)."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -56,8 +62,6 @@ enum Cmd {
     Swap(ops::SwapArgs),
     /// A running controller's live gains: list, get, set (at a tick boundary, optionally ramped).
     Param(param::ParamArgs),
-    /// Serve a running stack to Foxglove (WebSocket): live topics, gains as parameters, swaps.
-    Foxglove(foxglove::FoxgloveArgs),
     /// Measure everything: in-process, transport, stack (lockstep, real time), swaps.
     Bench(bench::BenchArgs),
     /// The metrics of `r4 sim` recomputed from logs, per controller segment, side by side.
@@ -74,6 +78,9 @@ enum Cmd {
     /// A cell's bridge measured on the control PC: status latency local → remote, ticks lost
     /// on the way, the bridge's CPU share and bandwidth (BENCHMARKS.md "Many cells").
     RemoteProbe(remote_probe::ProbeArgs),
+    /// `r4 NAME ARGS...`: the program r4-NAME.
+    #[command(external_subcommand)]
+    External(Vec<OsString>),
 }
 
 /// A failure whose JSON object (with `error` and the command's figures) the command printed
@@ -108,7 +115,7 @@ fn main() -> ExitCode {
         Cmd::Status(a) => ops::status(a),
         Cmd::Swap(a) => ops::swap(a),
         Cmd::Param(a) => param::main(a),
-        Cmd::Foxglove(a) => foxglove::main(a),
+        Cmd::External(args) => external::run(&args, Cli::command),
         Cmd::Bench(a) => bench::main(a),
         Cmd::Report(a) => report::main(a),
         Cmd::Replay(a) => replay::main(a),
@@ -147,7 +154,7 @@ impl Cmd {
             Cmd::Report(a) => a.json,
             Cmd::Replay(a) => a.json,
             Cmd::Schema(a) => a.json(),
-            Cmd::Foxglove(_) | Cmd::Plot(_) | Cmd::Monitor(_) | Cmd::RemoteProbe(_) => false,
+            Cmd::External(_) | Cmd::Plot(_) | Cmd::Monitor(_) | Cmd::RemoteProbe(_) => false,
         }
     }
 }

@@ -1,4 +1,4 @@
-//! `r4 foxglove`: a running stack in Foxglove, live, over Foxglove's WebSocket protocol (served
+//! `r4-foxglove` (also `r4 foxglove`): a running stack in Foxglove, live, over Foxglove's WebSocket protocol (served
 //! by the `foxglove` crate).
 //!
 //! It attaches as the logger does, without touching the driver's 10 kHz topics: State, Truth
@@ -19,7 +19,7 @@ use std::sync::mpsc::{self, Receiver, Sender};
 use std::time::Duration;
 
 use anyhow::{Context, anyhow, bail};
-use clap::Args;
+use clap::Parser;
 use foxglove::websocket::service::{Service, ServiceSchema};
 use foxglove::websocket::{
     AnyClient, GetParametersResponder, Parameter, ParameterHandler, ParameterValue,
@@ -34,8 +34,13 @@ use r4_log::runs::{ReferenceRuns, RunClock};
 
 use r4_ops::params::Params;
 
-#[derive(Args)]
-pub struct FoxgloveArgs {
+#[derive(Parser)]
+#[command(
+    name = "r4-foxglove",
+    version,
+    about = "Serve a running r4 stack to Foxglove (WebSocket): live topics, gains as parameters, swaps"
+)]
+struct FoxgloveArgs {
     #[arg(long, env = "R4_NAMESPACE", default_value = "r4")]
     namespace: String,
     /// Where to serve the WebSocket protocol, HOST:PORT (Foxglove's default connection is
@@ -103,7 +108,22 @@ impl ParameterHandler for Gains {
     }
 }
 
-pub fn main(a: FoxgloveArgs) -> anyhow::Result<()> {
+fn main() -> std::process::ExitCode {
+    match serve(FoxgloveArgs::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("r4-foxglove: {}", sentence(&e));
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+/// An error and its causes on one line.
+fn sentence(e: &anyhow::Error) -> String {
+    r4_rt::report::sentence(e.as_ref())
+}
+
+fn serve(a: FoxgloveArgs) -> anyhow::Result<()> {
     if !(a.rate_hz > 0.0 && a.rate_hz <= 10_000.0) {
         bail!(
             "--rate-hz {} is out of range: (0, 10000] messages per second",
@@ -129,7 +149,7 @@ pub fn main(a: FoxgloveArgs) -> anyhow::Result<()> {
         .with_context(|| format!("cannot serve the Foxglove protocol on {}", a.bind))?;
     let handle = Arc::new(handle);
     eprintln!(
-        "r4 foxglove: namespace {} on ws://{host}:{}{} (open it in Foxglove: Open connection → Foxglove WebSocket)",
+        "r4-foxglove: namespace {} on ws://{host}:{}{} (open it in Foxglove: Open connection → Foxglove WebSocket)",
         a.namespace,
         handle.port(),
         if a.read_only { ", read-only" } else { "" }
@@ -178,15 +198,15 @@ fn services(tx: &Sender<Ask>) -> Vec<Service> {
             let ask = || -> anyhow::Result<Vec<u8>> {
                 let (reply, answer) = mpsc::channel();
                 tx.lock()
-                    .map_err(|_| anyhow!("r4 foxglove is stopping"))?
+                    .map_err(|_| anyhow!("r4-foxglove is stopping"))?
                     .send(make(req.payload().to_vec(), reply))
-                    .map_err(|_| anyhow!("r4 foxglove is stopping"))?;
+                    .map_err(|_| anyhow!("r4-foxglove is stopping"))?;
                 answer
                     .recv_timeout(OPS_TIMEOUT)
                     .map_err(|_| anyhow!("no answer from the stack within 15 s"))?
             };
             // Foxglove shows the error's text: the whole sentence, with its causes.
-            ask().map_err(|e| crate::sentence(&e))
+            ask().map_err(|e| sentence(&e))
         }
     };
     vec![
@@ -204,7 +224,7 @@ fn operations(namespace: &str, rx: Receiver<Ask>, server: &foxglove::WebSocketSe
         Ok(x) => x,
         Err(e) => {
             eprintln!(
-                "r4 foxglove: parameters and services are off: {}",
+                "r4-foxglove: parameters and services are off: {}",
                 r4_rt::report::sentence(&e)
             );
             return;
