@@ -12,7 +12,7 @@ use anyhow::{Context, bail};
 use clap::Parser;
 use r4_bus::Name;
 use r4_client::{Client, Options, Tick};
-use r4_config::{ControllerConfig, ExternalController};
+use r4_config::laws::ExternalParams;
 use r4_daemon::CommonArgs;
 use r4_daemon::events::EventSender;
 use r4_stack::ControllerHost;
@@ -92,12 +92,13 @@ fn run(a: Args) -> anyhow::Result<()> {
         opts.poll = Duration::from_micros(us);
     }
     apply_rt(&a);
-    let law = match cfg.build(robot.robot(), robot.dt()) {
-        Some(law) => law,
-        None => match &cfg {
-            ControllerConfig::External(x) => return exec_external(opts, x, &origin),
-            _ => unreachable!("only an external controller has no built-in law"),
-        },
+    let law = match (
+        cfg.build(robot.robot(), robot.dt()),
+        cfg.params::<ExternalParams>(),
+    ) {
+        (Some(law), _) => law,
+        (None, Some(x)) => return exec_external(opts, x, &origin),
+        (None, None) => bail!("{origin}: law `{}` is built in no process", cfg.law()),
     };
     let mut client = Client::open(&opts)?;
     let (mut events, _event_log) = r4_daemon::events::spawn::<CtlEvent>("r4-controller")
@@ -157,12 +158,9 @@ fn step(
 /// `r4 run` and a `kill` reach it), with the contract of `r4_client::env` in its environment.
 /// Scheduling and CPU set by `--rt-priority`/`--cpu` carry over; the program claims the
 /// instance name itself.
-fn exec_external(mut opts: Options, x: &ExternalController, origin: &str) -> anyhow::Result<()> {
+fn exec_external(mut opts: Options, x: &ExternalParams, origin: &str) -> anyhow::Result<()> {
     use std::os::unix::process::CommandExt;
-    opts.params = match serde_json::to_value(&x.params) {
-        Ok(serde_json::Value::Object(m)) => m,
-        _ => bail!("{origin}: [params] cannot be handed over as JSON"),
-    };
+    opts.params = x.params.clone();
     opts.tunable = x.tunable;
     info!(
         "controller {}: law external, executing {:?}",

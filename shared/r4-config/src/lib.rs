@@ -9,9 +9,8 @@
 
 use std::path::{Path, PathBuf};
 
-use r4_control::{
-    AdaptiveParams, FeedforwardParams, Gain, GainBounds, HoldParams, ParamBounds, Tunable,
-};
+use r4_control::HoldParams;
+use r4_control::laws::{Law, ParamError};
 use r4_model::{Geometry, MassModel, Robot, Vector3};
 use r4_plant::{Friction, PlantParams};
 use r4_trajectory::{ApproachSpec, CycleSpec, Plan};
@@ -22,6 +21,7 @@ mod read;
 pub use ethercat::{
     Backend, EthercatSection, IfName, MAX_STATE_TIMEOUT_MS, MAX_WATCHDOG_MS, NameError,
 };
+pub use r4_control::laws::{self, DEFAULT_CONTROLLER, GainError, LawConfig as ControllerConfig};
 pub use read::{MAX_CONFIG_BYTES, read_config_file};
 
 /// The longest blend a swap may ask for (the bus's definition).
@@ -29,40 +29,10 @@ pub const MAX_BLEND_TICKS: u64 = r4_bus::Request::MAX_BLEND_TICKS;
 /// The longest ramp a live gain change may ask for (the bus's definition).
 pub const MAX_RAMP_TICKS: u64 = r4_bus::param::MAX_RAMP_TICKS;
 
+/// The files of the repository's `config/` (robot.toml, every controllers/*.toml and
+/// scenarios/*.toml), listed by build.rs: a new file is embedded as it is added.
 mod embedded {
-    pub const ROBOT: &str = include_str!("../../../config/robot.toml");
-    pub const CONTROLLERS: &[(&str, &str)] = &[
-        (
-            "feedforward",
-            include_str!("../../../config/controllers/feedforward.toml"),
-        ),
-        (
-            "adaptive",
-            include_str!("../../../config/controllers/adaptive.toml"),
-        ),
-        (
-            "adaptive-friction",
-            include_str!("../../../config/controllers/adaptive-friction.toml"),
-        ),
-        (
-            "python-pd",
-            include_str!("../../../config/controllers/python-pd.toml"),
-        ),
-    ];
-    pub const SCENARIOS: &[(&str, &str)] = &[
-        (
-            "paper-20g-200g",
-            include_str!("../../../config/scenarios/paper-20g-200g.toml"),
-        ),
-        (
-            "paper-30g-unloaded",
-            include_str!("../../../config/scenarios/paper-30g-unloaded.toml"),
-        ),
-        (
-            "pick-place-alternating",
-            include_str!("../../../config/scenarios/pick-place-alternating.toml"),
-        ),
-    ];
+    include!(concat!(env!("OUT_DIR"), "/embedded.rs"));
 }
 
 /// The shipped configuration embedded in the binaries, as (path relative to a config folder,
@@ -88,8 +58,6 @@ pub const MAX_CYCLES: u64 = 100_000;
 
 /// The scenario run when none is named.
 pub const DEFAULT_SCENARIO: &str = "paper-20g-200g";
-/// The controller run when none is named.
-pub const DEFAULT_CONTROLLER: &str = "adaptive";
 
 /// A configuration error: which file, which key, what is wrong and what is allowed.
 #[derive(Clone, Debug, PartialEq)]
@@ -109,6 +77,17 @@ impl std::fmt::Display for ConfigError {
 }
 
 impl std::error::Error for ConfigError {}
+
+impl ConfigError {
+    /// A law's refusal of a value, in the file it came from.
+    fn of_param(file: &str, e: ParamError) -> ConfigError {
+        ConfigError {
+            file: file.into(),
+            key: Some(e.key),
+            message: e.message,
+        }
+    }
+}
 
 // ----- robot.toml -------------------------------------------------------------------------------
 
@@ -240,120 +219,15 @@ impl RobotConfig {
 
 // ----- controllers/NAME.toml ---------------------------------------------------------------------
 
-/// A controller instance's configuration: its law and the law's parameters.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(tag = "law", rename_all = "kebab-case")]
-pub enum ControllerConfig {
-    Feedforward(FeedforwardParams),
-    Adaptive(AdaptiveParams),
-    AdaptiveFriction(AdaptiveParams),
-    /// A controller written by its user, a program of its own (Rust with `r4-client`, Python
-    /// with the `r4_client` package): `r4-controller --name NAME` executes it.
-    External(ExternalController),
-}
+/// A controller file is TOML: the format the registry's laws are read in.
+#[derive(Clone, Copy, Debug)]
+pub enum Toml {}
 
-/// `law = "external"`: the program to run and the parameters handed to it.
-#[derive(Clone, Debug, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ExternalController {
-    /// The program and its arguments (`["python3", "-m", "r4_client.examples.pd"]`); a
-    /// bare program name is looked up in PATH.
-    pub command: Vec<String>,
-    /// Anything the program wants (gains, file names), handed over as JSON in
-    /// `R4_PARAMS_JSON`.
-    #[serde(default)]
-    pub params: toml::Table,
-    /// Bounds of live changes of the gains the program declares (`key = [min, max]`),
-    /// handed over as `R4_TUNABLE_JSON`; the program refuses a key it does not have.
-    #[serde(default)]
-    pub tunable: GainBounds,
-}
-
-impl ControllerConfig {
-    pub fn law(&self) -> &'static str {
-        match self {
-            ControllerConfig::Feedforward(_) => "feedforward",
-            ControllerConfig::Adaptive(_) => "adaptive",
-            ControllerConfig::AdaptiveFriction(_) => "adaptive-friction",
-            ControllerConfig::External(_) => "external",
-        }
+impl laws::Format for Toml {
+    type Error = toml::de::Error;
+    fn parse<P: serde::de::DeserializeOwned>(text: &str) -> Result<P, toml::de::Error> {
+        toml::from_str(text)
     }
-
-    /// Builds the law for a robot and control period; `None` for an external controller,
-    /// which is a program of its own, not a law of this process.
-    pub fn build(&self, robot: Robot, dt: f64) -> Option<Box<dyn r4_control::Controller>> {
-        Some(match self {
-            ControllerConfig::Feedforward(p) => {
-                Box::new(r4_control::Feedforward::new(robot, *p, dt))
-            }
-            ControllerConfig::Adaptive(p) | ControllerConfig::AdaptiveFriction(p) => {
-                Box::new(r4_control::Adaptive::new(robot, *p, dt))
-            }
-            ControllerConfig::External(_) => return None,
-        })
-    }
-
-    /// The law's live-tunable gains, their values in this file, and the file's bounds (empty
-    /// for an external controller: its program declares its own, if any).
-    pub fn gains(&self) -> (&'static [Gain], Vec<f64>, GainBounds) {
-        match self {
-            ControllerConfig::Feedforward(p) => values(p),
-            ControllerConfig::Adaptive(p) | ControllerConfig::AdaptiveFriction(p) => values(p),
-            ControllerConfig::External(_) => (&[], Vec::new(), GainBounds::default()),
-        }
-    }
-
-    /// Checks a live change of gain `key` to `value` against this file's law and bounds:
-    /// `Ok(index)` or the reason it is refused.
-    pub fn check_gain(&self, key: &str, value: f64) -> Result<usize, GainError> {
-        let (gains, _, bounds) = self.gains();
-        let Some(i) = r4_control::index_of(gains, key) else {
-            return Err(GainError::UnknownKey(unknown_gain(self.law(), key, gains)));
-        };
-        let (min, max) = bounds.of(&gains[i]);
-        if !(value.is_finite() && (min..=max).contains(&value)) {
-            return Err(GainError::OutOfBounds {
-                key: key.to_string(),
-                value,
-                min,
-                max,
-                unit: gains[i].unit,
-            });
-        }
-        Ok(i)
-    }
-}
-
-/// Why a live change of a gain is refused by a controller's file.
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-pub enum GainError {
-    /// The law has no such gain (the sentence lists the ones it has).
-    #[error("{0}")]
-    UnknownKey(String),
-    #[error("{value} is out of bounds for `{key}`: [{min}, {max}] {unit}")]
-    OutOfBounds {
-        key: String,
-        value: f64,
-        min: f64,
-        max: f64,
-        unit: &'static str,
-    },
-}
-
-fn values(p: &dyn Tunable) -> (&'static [Gain], Vec<f64>, GainBounds) {
-    let g = p.gains();
-    (g, (0..g.len()).map(|i| p.gain(i)).collect(), p.bounds())
-}
-
-fn unknown_gain(law: &str, key: &str, gains: &[Gain]) -> String {
-    if gains.is_empty() {
-        return format!("law `{law}` has no live-tunable gains (`{key}`)");
-    }
-    let keys: Vec<&str> = gains.iter().map(|g| g.key).collect();
-    format!(
-        "`{key}` is not a live-tunable gain of law `{law}`: one of {}",
-        keys.join(", ")
-    )
 }
 
 // ----- scenarios/NAME.toml -----------------------------------------------------------------------
@@ -482,9 +356,19 @@ impl Scenario {
 /// scenario is looked up in it alone. The embedded files are used only when no folder is given,
 /// never to fill a gap, so a wrong `R4_CONFIG_DIR` on a control PC is an error and not a silent
 /// run of the repository's defaults. `r4 install` and the Debian package write every file.
-#[derive(Clone, Debug, Default)]
+///
+/// A controller file names its law among [`laws::registry`]'s ([`ConfigSource::with_laws`]
+/// gives another list).
+#[derive(Clone, Debug)]
 pub struct ConfigSource {
     dir: Option<PathBuf>,
+    laws: Vec<Law<Toml>>,
+}
+
+impl Default for ConfigSource {
+    fn default() -> Self {
+        ConfigSource::builtin()
+    }
 }
 
 /// A loaded configuration text and where it came from (for messages).
@@ -496,7 +380,15 @@ struct Text {
 impl ConfigSource {
     /// The configuration embedded in the binaries.
     pub fn builtin() -> ConfigSource {
-        ConfigSource { dir: None }
+        ConfigSource {
+            dir: None,
+            laws: laws::registry(),
+        }
+    }
+
+    /// The same files, their controllers' laws looked up in `laws` instead of the registry.
+    pub fn with_laws(self, laws: Vec<Law<Toml>>) -> ConfigSource {
+        ConfigSource { laws, ..self }
     }
 
     /// `Some(folder)`: that folder, which must exist, be a folder and hold `robot.toml`;
@@ -531,7 +423,10 @@ impl ConfigSource {
                     .into(),
             );
         }
-        Ok(ConfigSource { dir: Some(dir) })
+        Ok(ConfigSource {
+            dir: Some(dir),
+            laws: laws::registry(),
+        })
     }
 
     /// The folder, if this is not the embedded configuration.
@@ -672,8 +567,9 @@ impl ConfigSource {
         name_or_path: &str,
     ) -> Result<(String, ControllerConfig), ConfigError> {
         let (name, text) = self.find("controllers", name_or_path, embedded::CONTROLLERS)?;
-        let c = parse_controller(&text)?;
-        validate_controller(&c, &text.origin)?;
+        let c = parse_controller(&text, &self.laws)?;
+        c.validate()
+            .map_err(|e| ConfigError::of_param(&text.origin, e))?;
         Ok((name, c))
     }
 
@@ -692,18 +588,17 @@ impl ConfigSource {
     }
 }
 
-/// A controller file: `law` first, then the law's parameters as their own struct. Parsed as
-/// the tagged [`ControllerConfig`] in one go, serde's internally tagged enums lose the
-/// positions, and a wrong type would be reported without key or line; so the `law` line is
-/// read alone, blanked (offsets and line numbers stay), and the rest parsed as the
-/// parameters, whose errors name the key and show the line as robot.toml's do.
-fn parse_controller(text: &Text) -> Result<ControllerConfig, ConfigError> {
+/// A controller file: `law` first, then the law's parameters as their own struct. The `law`
+/// line is read alone, blanked (offsets and line numbers stay), and the rest parsed as the
+/// law's parameters, whose errors name the key and show the line as robot.toml's do.
+fn parse_controller(text: &Text, laws: &[Law<Toml>]) -> Result<ControllerConfig, ConfigError> {
     #[derive(Deserialize)]
     struct Law {
         law: Option<toml::Spanned<String>>,
     }
     let law: Law = parse(text)?;
-    let allowed = "feedforward, adaptive, adaptive-friction, external";
+    let allowed: Vec<&str> = laws.iter().map(|l| l.name).collect();
+    let allowed = allowed.join(", ");
     let Some(law) = law.law else {
         return Err(ConfigError {
             file: text.origin.clone(),
@@ -722,49 +617,41 @@ fn parse_controller(text: &Text) -> Result<ControllerConfig, ConfigError> {
         origin: text.origin.clone(),
         body: rest,
     };
-    match law.get_ref().as_str() {
-        "feedforward" => parse(&params).map(ControllerConfig::Feedforward),
-        "adaptive" => parse(&params).map(ControllerConfig::Adaptive),
-        "adaptive-friction" => parse(&params).map(ControllerConfig::AdaptiveFriction),
-        "external" => parse(&params).map(ControllerConfig::External),
-        other => Err(ConfigError {
+    let Some(l) = laws.iter().find(|l| l.name == law.get_ref()) else {
+        return Err(ConfigError {
             file: text.origin.clone(),
             key: Some("law".into()),
-            message: format!("`{other}` is not a law: one of {allowed}"),
-        }),
-    }
+            message: format!("`{}` is not a law: one of {allowed}", law.get_ref()),
+        });
+    };
+    l.parse(&params.body).map_err(|e| toml_error(&params, e))
 }
 
 fn parse<T: for<'de> Deserialize<'de>>(text: &Text) -> Result<T, ConfigError> {
-    toml::from_str(&text.body).map_err(|e| {
-        // toml's message names the key and shows the line; keep it, prefixed with the file.
-        ConfigError {
-            file: text.origin.clone(),
-            key: None,
-            message: e.to_string().trim_end().to_string(),
-        }
-    })
+    toml::from_str(&text.body).map_err(|e| toml_error(text, e))
 }
 
-/// Checks one value: `ok` must hold, else the error names the key and the allowed range.
-fn check(file: &str, key: &str, value: f64, ok: bool, allowed: &str) -> Result<(), ConfigError> {
-    if ok && value.is_finite() {
-        Ok(())
-    } else {
-        Err(ConfigError {
-            file: file.into(),
-            key: Some(key.into()),
-            message: format!("{value} is out of range: {allowed}"),
-        })
+/// toml's message names the key and shows the line; kept, prefixed with the file.
+fn toml_error(text: &Text, e: toml::de::Error) -> ConfigError {
+    ConfigError {
+        file: text.origin.clone(),
+        key: None,
+        message: e.to_string().trim_end().to_string(),
     }
 }
 
+/// Checks one value: `ok` must hold, else the error names the file, the key and the allowed
+/// range (the laws' definition, [`laws::check`]).
+fn check(file: &str, key: &str, value: f64, ok: bool, allowed: &str) -> Result<(), ConfigError> {
+    laws::check(key, value, ok, allowed).map_err(|e| ConfigError::of_param(file, e))
+}
+
 fn positive(file: &str, key: &str, v: f64) -> Result<(), ConfigError> {
-    check(file, key, v, v > 0.0, "must be > 0")
+    laws::positive(key, v).map_err(|e| ConfigError::of_param(file, e))
 }
 
 fn non_negative(file: &str, key: &str, v: f64) -> Result<(), ConfigError> {
-    check(file, key, v, v >= 0.0, "must be ≥ 0")
+    laws::non_negative(key, v).map_err(|e| ConfigError::of_param(file, e))
 }
 
 fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
@@ -935,100 +822,6 @@ fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
     Ok(())
 }
 
-// `!(a <= b)` is also true for NaN: it refuses both at once.
-#[allow(clippy::neg_cmp_op_on_partial_ord)]
-fn validate_bounds(f: &str, key: &str, b: &ParamBounds) -> Result<(), ConfigError> {
-    non_negative(f, &format!("{key}.gamma"), b.gamma)?;
-    positive(f, &format!("{key}.delta"), b.delta)?;
-    if !(b.min < b.max) || !b.min.is_finite() || !b.max.is_finite() {
-        return Err(ConfigError {
-            file: f.into(),
-            key: Some(format!("{key}.min")),
-            message: format!(
-                "bounds [{}, {}] are empty: `min` must be below `max`",
-                b.min, b.max
-            ),
-        });
-    }
-    let (lo, hi) = (b.min - b.delta, b.max + b.delta);
-    check(
-        f,
-        &format!("{key}.initial"),
-        b.initial,
-        (lo..=hi).contains(&b.initial),
-        &format!("must be in [min − delta, max + delta] = [{lo}, {hi}]"),
-    )
-}
-
-fn validate_controller(c: &ControllerConfig, f: &str) -> Result<(), ConfigError> {
-    match c {
-        // the gains (kp, kd, ...) are checked against their valid ranges in validate_tunable
-        ControllerConfig::Feedforward(_) => {}
-        ControllerConfig::Adaptive(p) | ControllerConfig::AdaptiveFriction(p) => {
-            validate_bounds(f, "m_tot", &p.m_tot)?;
-            check(
-                f,
-                "m_tot.min",
-                p.m_tot.min,
-                p.m_tot.min - p.m_tot.delta > 0.0,
-                "min − delta must stay > 0 (a mass)",
-            )?;
-            validate_bounds(f, "i_tot", &p.i_tot)?;
-            check(
-                f,
-                "i_tot.min",
-                p.i_tot.min,
-                p.i_tot.min - p.i_tot.delta > 0.0,
-                "min − delta must stay > 0 (an inertia)",
-            )?;
-            match (c, &p.friction) {
-                (ControllerConfig::AdaptiveFriction(_), None) => {
-                    return Err(ConfigError {
-                        file: f.into(),
-                        key: Some("friction".into()),
-                        message: "law `adaptive-friction` needs a [friction] table".into(),
-                    });
-                }
-                (ControllerConfig::Adaptive(_), Some(_)) => {
-                    return Err(ConfigError {
-                        file: f.into(),
-                        key: Some("friction".into()),
-                        message: "law `adaptive` takes no [friction] table (use law = \"adaptive-friction\")".into(),
-                    });
-                }
-                (_, Some(fr)) => {
-                    positive(f, "friction.smoothing_rad_s", fr.smoothing_rad_s)?;
-                    validate_bounds(f, "friction.viscous", &fr.viscous)?;
-                    validate_bounds(f, "friction.coulomb", &fr.coulomb)?;
-                }
-                _ => {}
-            }
-        }
-        ControllerConfig::External(x) => {
-            let bad = |message: String| ConfigError {
-                file: f.into(),
-                key: Some("command".into()),
-                message,
-            };
-            match x.command.first() {
-                None => {
-                    return Err(bad(
-                        "must name a program: command = [\"PROGRAM\", \"ARG\", ...]".into(),
-                    ));
-                }
-                Some(p) if p.trim().is_empty() => {
-                    return Err(bad("the program (its first entry) is empty".into()));
-                }
-                _ => {}
-            }
-            if let Some(i) = x.command.iter().position(|a| a.contains('\0')) {
-                return Err(bad(format!("entry {i} contains a NUL byte")));
-            }
-        }
-    }
-    validate_tunable(f, c)
-}
-
 fn validate_gain_event(f: &str, key: &str, e: &ScenarioEvent) -> Result<(), ConfigError> {
     let missing = |what: &str| ConfigError {
         file: f.into(),
@@ -1057,70 +850,6 @@ fn validate_gain_event(f: &str, key: &str, e: &ScenarioEvent) -> Result<(), Conf
         r <= MAX_RAMP_TICKS,
         &format!("must be in 0..={MAX_RAMP_TICKS}"),
     )
-}
-
-/// Every gain's value and `[tunable]` bounds against the gain's valid range, the one
-/// definition live tuning applies too ([`r4_control::Gain::check_value`], `check_bounds`).
-fn validate_tunable(f: &str, c: &ControllerConfig) -> Result<(), ConfigError> {
-    if let ControllerConfig::External(x) = c {
-        return validate_external_tunable(f, x);
-    }
-    let (gains, values, bounds) = c.gains();
-    for (g, &v) in gains.iter().zip(&values) {
-        if let Err(why) = g.check_value(v) {
-            check(f, g.key, v, false, &why.to_string())?;
-        }
-    }
-    for (k, lo, hi) in bounds.iter() {
-        let key = format!("tunable.{k}");
-        let Some(i) = r4_control::index_of(gains, k) else {
-            return Err(ConfigError {
-                file: f.into(),
-                key: Some(key),
-                message: unknown_gain(c.law(), k, gains),
-            });
-        };
-        if let Err(why) = gains[i].check_bounds(lo, hi) {
-            return Err(ConfigError {
-                file: f.into(),
-                key: Some(key),
-                message: why.to_string(),
-            });
-        }
-        let v = values[i];
-        check(
-            f,
-            k,
-            v,
-            (lo..=hi).contains(&v),
-            &format!("must be within its live bounds tunable.{k} = [{lo}, {hi}]"),
-        )?;
-    }
-    Ok(())
-}
-
-/// An external program's `[tunable]`: which keys exist is the program's to say (at its start);
-/// here, bounds in order and a `[params]` value of the key within them.
-fn validate_external_tunable(f: &str, x: &ExternalController) -> Result<(), ConfigError> {
-    for (k, lo, hi) in x.tunable.iter() {
-        let key = format!("tunable.{k}");
-        let ok = lo.is_finite() && hi.is_finite() && lo <= hi;
-        check(f, &key, lo, ok, "[min, max] with min ≤ max, both finite")?;
-        if let Some(v) = x
-            .params
-            .get(k)
-            .and_then(|v| v.as_float().or(v.as_integer().map(|i| i as f64)))
-        {
-            check(
-                f,
-                &format!("params.{k}"),
-                v,
-                (lo..=hi).contains(&v),
-                &format!("must be within its live bounds tunable.{k} = [{lo}, {hi}]"),
-            )?;
-        }
-    }
-    Ok(())
 }
 
 fn validate_scenario(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), ConfigError> {

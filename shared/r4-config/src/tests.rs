@@ -33,31 +33,19 @@ fn shipped_configuration_loads() {
     for s in src.scenario_names() {
         src.scenario(&s, &robot).unwrap_or_else(|e| panic!("{e}"));
     }
-    for c in src.controller_names() {
-        src.controller(&c).unwrap_or_else(|e| panic!("{e}"));
+    let names = src.controller_names();
+    assert!(names.iter().any(|n| n == DEFAULT_CONTROLLER), "{names:?}");
+    for c in names {
+        let (_, cfg) = src.controller(&c).unwrap_or_else(|e| panic!("{e}"));
+        assert!(laws::names().contains(&cfg.law()), "{c}: {}", cfg.law());
     }
-    assert_eq!(
-        src.controller("feedforward").unwrap().1.law(),
-        "feedforward"
-    );
-    assert_eq!(
-        src.controller("adaptive-friction").unwrap().1.law(),
-        "adaptive-friction"
-    );
 }
 
 #[test]
 fn unknown_keys_are_refused_with_file_and_key() {
-    let body = embedded::CONTROLLERS[0]
-        .1
-        .replace("kp = 8000.0", "kpp = 8000.0");
-    let dir = write_dir(&[("controllers/ff.toml", &body)]);
-    let msg = err_of(
-        ConfigSource::open(Some(dir.clone()))
-            .unwrap()
-            .controller("ff"),
-    );
-    assert!(msg.contains("ff.toml") && msg.contains("kpp"), "{msg}");
+    let body = SPRING.replace("k = 100.0", "kk = 100.0");
+    let msg = err_of(spring_source(&[("controllers/s.toml", &body)]).controller("s"));
+    assert!(msg.contains("s.toml") && msg.contains("kk"), "{msg}");
 }
 
 #[test]
@@ -94,19 +82,6 @@ fn non_physical_values_are_refused_with_the_range() {
             "{msg}"
         );
     }
-}
-
-#[test]
-fn empty_projection_bounds_are_refused() {
-    let body = embedded::CONTROLLERS[1]
-        .1
-        .replace("min = 0.525", "min = 1.5");
-    let dir = write_dir(&[("controllers/a.toml", &body)]);
-    let msg = err_of(ConfigSource::open(Some(dir)).unwrap().controller("a"));
-    assert!(
-        msg.contains("a.toml") && msg.contains("m_tot.min") && msg.contains("below `max`"),
-        "{msg}"
-    );
 }
 
 #[test]
@@ -147,26 +122,19 @@ fn unreachable_scenarios_are_refused_before_motion() {
 fn unknown_names_list_the_known_ones() {
     let msg = err_of(ConfigSource::builtin().controller("pid"));
     assert!(
-        msg.contains("no controllers named `pid`") && msg.contains("adaptive"),
+        msg.contains("no controllers named `pid`") && msg.contains(DEFAULT_CONTROLLER),
         "{msg}"
     );
 }
 
 #[test]
 fn a_directory_overrides_the_embedded_defaults() {
-    let body = embedded::CONTROLLERS[0]
-        .1
-        .replace("kp = 8000.0", "kp = 1234.0");
-    let dir = write_dir(&[("controllers/feedforward.toml", &body)]);
-    match ConfigSource::open(Some(dir))
-        .unwrap()
-        .controller("feedforward")
-        .unwrap()
-        .1
-    {
-        ControllerConfig::Feedforward(p) => assert_eq!(p.kp, 1234.0),
-        other => panic!("{other:?}"),
-    }
+    let path = format!("controllers/{DEFAULT_CONTROLLER}.toml");
+    let body = SPRING.replace("k = 100.0", "k = 123.0");
+    let (_, c) = spring_source(&[(&path, &body)])
+        .controller(DEFAULT_CONTROLLER)
+        .unwrap();
+    assert_eq!(c.params::<SpringParams>().map(|p| p.k), Some(123.0));
 }
 
 /// Issue 12, defect 1: a config folder that is not there, not a folder, empty, or missing a
@@ -198,9 +166,9 @@ fn a_config_folder_that_is_not_a_complete_config_is_refused() {
     std::fs::write(partial.join("robot.toml"), embedded::ROBOT).unwrap();
     let src = ConfigSource::open(Some(partial.clone())).unwrap();
     let robot = src.robot().unwrap();
-    let msg = err_of(src.controller("adaptive"));
+    let msg = err_of(src.controller(DEFAULT_CONTROLLER));
     assert!(
-        msg.contains("no controllers named `adaptive` in")
+        msg.contains(&format!("no controllers named `{DEFAULT_CONTROLLER}` in"))
             && msg.contains(&partial.join("controllers").display().to_string())
             && msg.contains("known: none"),
         "{msg}"
@@ -218,8 +186,10 @@ fn every_file_says_where_it_came_from() {
         dir.join("robot.toml").display().to_string()
     );
     assert_eq!(
-        src.origin("controllers", "adaptive"),
-        dir.join("controllers/adaptive.toml").display().to_string()
+        src.origin("controllers", DEFAULT_CONTROLLER),
+        dir.join(format!("controllers/{DEFAULT_CONTROLLER}.toml"))
+            .display()
+            .to_string()
     );
     let builtin = ConfigSource::builtin();
     assert_eq!(builtin.origin("robot", ""), "built-in config/robot.toml");
@@ -230,28 +200,24 @@ fn every_file_says_where_it_came_from() {
 }
 
 /// Issue 12: a wrong type in a controller file named neither key nor line (the tagged enum
-/// loses the positions); robot.toml's errors always did.
+/// lost the positions); robot.toml's errors always did.
 #[test]
 fn a_controller_file_with_a_wrong_type_names_the_key_and_the_line() {
-    let ff = include_str!("../../../config/controllers/feedforward.toml");
-    let bad = ff.replace("kp = 8000.0", "kp = \"fast\"");
-    assert_ne!(bad, ff);
-    let dir = write_dir(&[("controllers/bad.toml", &bad)]);
-    let src = ConfigSource::open(Some(dir)).unwrap();
-    let e = err_of(src.controller("bad"));
-    let line = bad.lines().position(|l| l.starts_with("kp =")).unwrap() + 1;
+    let bad = SPRING.replace("k = 100.0", "k = \"fast\"");
+    assert_ne!(bad, SPRING);
+    let e = err_of(spring_source(&[("controllers/bad.toml", &bad)]).controller("bad"));
+    let line = bad.lines().position(|l| l.starts_with("k =")).unwrap() + 1;
     assert!(e.contains("bad.toml"), "{e}");
-    assert!(e.contains("kp"), "{e}");
+    assert!(e.contains("`k`") || e.contains(" k "), "{e}");
     assert!(e.contains(&format!("line {line}")), "{e}");
-    // the shipped files still load through the same path
-    src.controller("adaptive").unwrap();
-    let unknown = ff.replace("law = \"feedforward\"", "law = \"pid\"");
+    // a law the registry does not have: the message lists the ones it has
+    let unknown = SPRING.replace("law = \"spring\"", "law = \"pid\"");
     let dir = write_dir(&[("controllers/pid.toml", &unknown)]);
     let e = err_of(ConfigSource::open(Some(dir)).unwrap().controller("pid"));
-    assert!(
-        e.contains("law") && e.contains("feedforward, adaptive"),
-        "{e}"
-    );
+    let known = laws::names().join(", ");
+    assert!(e.contains("law") && e.contains(&known), "{e}");
+    let e = err_of(spring_source(&[("controllers/pid.toml", &unknown)]).controller("pid"));
+    assert!(e.contains("one of spring") && !e.contains(&known), "{e}");
 }
 
 /// robot.toml with one replacement made (which must match).
@@ -371,165 +337,181 @@ fn interface_names_backends_and_joint_counts_are_checked() {
     );
 }
 
-#[test]
-fn an_external_controller_names_its_program_and_hands_over_its_params() {
-    let src = ConfigSource::open(None).unwrap();
-    let (name, c) = src.controller("python-pd").unwrap();
-    assert_eq!((name.as_str(), c.law()), ("python-pd", "external"));
-    let ControllerConfig::External(x) = &c else {
-        panic!("{c:?}")
-    };
-    assert_eq!(x.command, ["python3", "-m", "r4_client.examples.pd"]);
-    assert_eq!(x.params["kp"].as_float(), Some(8000.0));
-    assert!(c.build(r4_model::Robot::paper(), 1e-4).is_none());
+// ----- a law of these tests alone, added through a registry -------------------------------------
 
-    let bad = |body: &str| {
-        let dir = write_dir(&[("controllers/ext.toml", body)]);
-        err_of(ConfigSource::open(Some(dir)).unwrap().controller("ext"))
-    };
-    let e = bad("law = \"external\"\ncommand = []\n");
-    assert!(
-        e.contains("ext.toml") && e.contains("command") && e.contains("program"),
-        "{e}"
-    );
-    let e = bad("law = \"external\"\ncommand = [\" \"]\n");
-    assert!(e.contains("command") && e.contains("empty"), "{e}");
-    let e = bad("law = \"external\"\n");
-    assert!(e.contains("command"), "{e}");
-    let e = bad("law = \"external\"\ncommand = [\"x\"]\ngains = 3\n");
-    assert!(e.contains("gains") && e.contains("line 3"), "{e}");
+use r4_control::laws::{LawParams, positive};
+use r4_control::{ControlInput, Controller, Gain, GainBounds, Tunable};
+use r4_model::{KinError, Vector4};
 
-    // [tunable]: handed to the program, which declares the keys; here bounds in order and the
-    // file's own value inside them.
-    let ok =
-        "law = \"external\"\ncommand = [\"x\"]\n[params]\nkp = 5.0\n[tunable]\nkp = [0.0, 10.0]\n";
-    let dir = write_dir(&[("controllers/ext.toml", ok)]);
-    let (_, c) = ConfigSource::open(Some(dir))
-        .unwrap()
-        .controller("ext")
-        .unwrap();
-    let ControllerConfig::External(x) = c else {
-        panic!("{c:?}")
-    };
-    assert_eq!(x.tunable.get("kp"), Some((0.0, 10.0)));
-    let e = bad("law = \"external\"\ncommand = [\"x\"]\n[tunable]\nkp = [10.0, 0.0]\n");
-    assert!(
-        e.contains("ext.toml") && e.contains("tunable.kp") && e.contains("min ≤ max"),
-        "{e}"
-    );
-    let e = bad(&ok.replace("kp = 5.0", "kp = 50.0"));
-    assert!(e.contains("params.kp") && e.contains("[0, 10]"), "{e}");
+/// A controller file of the test law.
+const SPRING: &str = "law = \"spring\"\nmax_force_n = 5.0\nk = 100.0\n";
+
+/// A spring to the reference, Γ = Hᵀ f with f = k (x_d − x) cut to ±max_force_n per axis.
+#[derive(Clone, Copy, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SpringParams {
+    k: f64,
+    max_force_n: f64,
+    #[serde(default)]
+    tunable: GainBounds,
 }
 
-/// Every shipped law's live gains: each key is a key of its controller file (so `r4 param`
-/// and the file speak of the same thing), gain(i) reads the file's value, set_gain(i) writes
-/// gain(i), and the file's values sit inside the default bounds.
-#[test]
-fn live_gains_are_the_file_keys_and_read_and_write_the_law() {
-    let src = ConfigSource::builtin();
-    let robot = src.robot().unwrap();
-    for name in ["feedforward", "adaptive", "adaptive-friction"] {
-        let (_, cfg) = src.controller(name).unwrap();
-        let text: toml::Table = toml::from_str(
-            embedded::CONTROLLERS
-                .iter()
-                .find(|(n, _)| *n == name)
-                .unwrap()
-                .1,
-        )
-        .unwrap();
-        let (gains, values, _) = cfg.gains();
-        assert!(!gains.is_empty(), "{name}");
-        let mut law = cfg.build(robot.robot(), robot.dt()).unwrap();
-        for (i, g) in gains.iter().enumerate() {
-            let mut at: &toml::Value = &toml::Value::Table(text.clone());
-            for part in g.key.split('.') {
-                at = at
-                    .get(part)
-                    .unwrap_or_else(|| panic!("{name}: no key {}", g.key));
-            }
-            assert_eq!(at.as_float(), Some(values[i]), "{name}.{}", g.key);
-            assert_eq!(law.gain(i), values[i], "{name}.{}", g.key);
-            assert!(
-                (g.min..=g.max).contains(&values[i]),
-                "{name}.{} out of its bounds",
-                g.key
-            );
-            law.set_gain(i, g.max);
-            assert_eq!(law.gain(i), g.max, "{name}.{}", g.key);
+const SPRING_GAINS: &[Gain] = &[Gain::new("k", "N/m", 0.0, 1000.0).up_to(1e5)];
+
+impl Tunable for SpringParams {
+    fn gains(&self) -> &'static [Gain] {
+        SPRING_GAINS
+    }
+    fn bounds(&self) -> GainBounds {
+        self.tunable
+    }
+    fn gain(&self, i: usize) -> f64 {
+        if i == 0 { self.k } else { f64::NAN }
+    }
+    fn set_gain(&mut self, i: usize, v: f64) {
+        if i == 0 {
+            self.k = v;
         }
     }
 }
 
-/// Issue 27, defect 4: `[params]` and `[tunable]` obey one definition of each gain's range.
+impl LawParams for SpringParams {
+    fn validate(&self) -> Result<(), ParamError> {
+        positive("max_force_n", self.max_force_n)
+    }
+    fn build(&self, robot: Robot, _dt: f64) -> Option<Box<dyn Controller>> {
+        Some(Box::new(Spring { robot, p: *self }))
+    }
+    fn clone_box(&self) -> Box<dyn LawParams> {
+        Box::new(*self)
+    }
+}
+
+struct Spring {
+    robot: Robot,
+    p: SpringParams,
+}
+
+impl Controller for Spring {
+    fn law(&self) -> &'static str {
+        "spring"
+    }
+    fn reset(&mut self) {}
+    fn update(&mut self, input: &ControlInput<'_>) -> Result<Vector4<f64>, KinError> {
+        let (_, h) = r4_control::measured_jacobians(&self.robot, input.state)?;
+        let e = Vector3::from(input.reference.x_d) - Vector3::from(input.state.x);
+        let m = self.p.max_force_n;
+        Ok(h.transpose() * (e * self.p.k).map(|f| f.clamp(-m, m)))
+    }
+    fn tunable(&self) -> Option<&dyn Tunable> {
+        Some(&self.p)
+    }
+    fn tunable_mut(&mut self) -> Option<&mut dyn Tunable> {
+        Some(&mut self.p)
+    }
+}
+
+/// A config folder (the shipped files and `files`) whose controllers name the test law alone.
+fn spring_source(files: &[(&str, &str)]) -> ConfigSource {
+    ConfigSource::open(Some(write_dir(files)))
+        .unwrap()
+        .with_laws(vec![Law::of::<SpringParams>("spring")])
+}
+
+/// A law is its parameters, its checks, its construction and one registry entry: loaded from
+/// a file, refused with file, key and range, built and run, with nothing else edited.
 #[test]
-fn a_gain_in_params_outside_its_valid_range_is_refused() {
-    let dir = write_dir(&[]);
-    let ff = std::fs::read_to_string(dir.join("controllers/feedforward.toml")).unwrap();
-    for (from, to) in [("kp = 8000.0", "kp = 5e6"), ("kd = 40.0", "kd = -1.0")] {
-        std::fs::write(
-            dir.join("controllers/feedforward.toml"),
-            ff.replace(from, to),
-        )
+fn a_law_added_to_a_registry_alone_is_loaded_checked_built_and_run() {
+    let (name, c) = spring_source(&[("controllers/s.toml", SPRING)])
+        .controller("s")
         .unwrap();
-        let src = ConfigSource::open(Some(dir.clone())).unwrap();
-        let msg = err_of(src.controller("feedforward"));
+    assert_eq!((name.as_str(), c.law()), ("s", "spring"));
+    let (gains, values, _) = c.gains();
+    assert_eq!((gains[0].key, values), ("k", vec![100.0]));
+    assert_eq!(c.check_gain("k", 1000.0), Ok(0));
+    assert!(
+        c.check_gain("k", 1000.5).is_err(),
+        "the default live bounds"
+    );
+    assert!(matches!(
+        c.check_gain("kp", 1.0),
+        Err(GainError::UnknownKey(_))
+    ));
+
+    for (from, to, key, range) in [
+        (
+            "max_force_n = 5.0",
+            "max_force_n = 0.0",
+            "max_force_n",
+            "must be > 0",
+        ),
+        (
+            "k = 100.0",
+            "k = -1.0",
+            "k",
+            "k's valid range [0, 100000] N/m",
+        ),
+        (
+            "k = 100.0",
+            "k = 2e5",
+            "k",
+            "k's valid range [0, 100000] N/m",
+        ),
+        (
+            "k = 100.0",
+            "k = 100.0\n[tunable]\nk = [0.0, 50.0]",
+            "k",
+            "within its live bounds tunable.k = [0, 50]",
+        ),
+        (
+            "k = 100.0",
+            "k = 1.0\n[tunable]\nkq = [0.0, 5.0]",
+            "tunable.kq",
+            "law `spring`",
+        ),
+    ] {
+        let body = SPRING.replace(from, to);
+        let msg = err_of(spring_source(&[("controllers/s.toml", &body)]).controller("s"));
         assert!(
-            msg.contains("feedforward.toml") && msg.contains("valid range"),
+            msg.contains("s.toml") && msg.contains(&format!("key `{key}`")) && msg.contains(range),
             "{to}: {msg}"
         );
     }
-    let _ = std::fs::remove_dir_all(&dir);
-}
+    // The shipped registry does not have it: the list is the registry's, nowhere else.
+    let dir = write_dir(&[("controllers/s.toml", SPRING)]);
+    let msg = err_of(ConfigSource::open(Some(dir)).unwrap().controller("s"));
+    assert!(msg.contains("`spring` is not a law"), "{msg}");
 
-#[test]
-fn a_tunable_table_narrows_the_bounds_and_is_checked_against_the_law() {
-    let dir = write_dir(&[]);
-    let ff = std::fs::read_to_string(dir.join("controllers/feedforward.toml")).unwrap();
-    std::fs::write(
-        dir.join("controllers/feedforward.toml"),
-        format!("{ff}\n[tunable]\nkp = [7000.0, 9000.0]\n"),
-    )
-    .unwrap();
-    let src = ConfigSource::open(Some(dir.clone())).unwrap();
-    let (_, cfg) = src.controller("feedforward").unwrap();
-    assert_eq!(cfg.check_gain("kp", 9000.0), Ok(0));
-    assert!(
-        cfg.check_gain("kp", 9001.0)
-            .unwrap_err()
-            .to_string()
-            .contains("[7000, 9000] N/m")
-    );
-    assert!(
-        cfg.check_gain("ki", 2000.0).is_ok(),
-        "ki keeps its default bounds"
-    );
-    for (table, says) in [
-        (
-            "kq = [0.0, 1.0]",
-            "`kq` is not a live-tunable gain of law `feedforward`",
-        ),
-        ("kp = [9000.0, 7000.0]", "min ≤ max"),
-        (
-            "kp = [0.0, 100.0]",
-            "must be within its live bounds tunable.kp = [0, 100]",
-        ),
-        // issue 27, defect 4: live bounds only narrow the gain's valid range
-        (
-            "kp = [-100000.0, 40000.0]",
-            "kp's valid range [0, 4000000] N/m",
-        ),
-        ("kp = [0.0, 1e300]", "kp's valid range [0, 4000000] N/m"),
-    ] {
-        std::fs::write(
-            dir.join("controllers/feedforward.toml"),
-            format!("{ff}\n[tunable]\n{table}\n"),
-        )
-        .unwrap();
-        let src = ConfigSource::open(Some(dir.clone())).unwrap();
-        let msg = err_of(src.controller("feedforward"));
-        assert!(msg.contains(says), "{table}: {msg}");
-        assert!(msg.contains("feedforward.toml"), "{msg}");
+    // Built and run: Γ = Hᵀ k (x_d − x), and a live change of k takes effect at once.
+    let robot = ConfigSource::builtin().robot().unwrap();
+    let mut law = c.build(robot.robot(), robot.dt()).unwrap();
+    let x = Vector3::new(-0.1, 0.1, -0.55);
+    let q = robot.robot().ik(&x).unwrap();
+    let state = r4_bus::State {
+        q: q.into(),
+        x: x.into(),
+        ..Default::default()
+    };
+    let reference = r4_bus::Reference {
+        x_d: [-0.09, 0.1, -0.55],
+        ..Default::default()
+    };
+    let (_, h) = r4_control::measured_jacobians(&robot.robot(), &state).unwrap();
+    let expected = h.transpose() * Vector3::new(1.0, 0.0, 0.0);
+    let input = ControlInput {
+        state: &state,
+        reference: &reference,
+    };
+    for k in [100.0, 100.0, 300.0, 300.0] {
+        law.set_gain(0, k);
+        let torque = law.update(&input).unwrap();
+        let want = expected * (k / 100.0);
+        assert!((torque - want).norm() < 1e-9, "k = {k}: {torque} ≠ {want}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    law.set_gain(0, 1e5);
+    let capped = law.update(&input).unwrap();
+    assert!(
+        (capped - expected * 5.0).norm() < 1e-9,
+        "max_force_n caps f: {capped}"
+    );
 }

@@ -14,9 +14,15 @@
 //! q̇_d,i J_m[i,:]ᵀ and tanh(q̇_d,i/ε) J_m[i,:]ᵀ, so φ for them is that column dotted with s.
 //! Every parameter is projected the same way, so all stay in [a − δ, b + δ].
 
+use crate::laws::{LawParams, ParamError, check, non_negative, positive};
 use crate::{ControlInput, Controller, Gain, GainBounds, Tunable, measured_jacobians};
 use r4_model::{KinError, Robot, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
+
+/// The plain law's name in a controller file.
+pub const NAME: &str = "adaptive";
+/// The name of the law with the friction extension.
+pub const NAME_FRICTION: &str = "adaptive-friction";
 
 /// Gain, bounds and start value of one adapted parameter.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -143,6 +149,122 @@ impl Tunable for AdaptiveParams {
     }
 }
 
+impl AdaptiveParams {
+    /// The checks both laws make: non-empty projection bounds, estimates that stay physical,
+    /// and the friction extension's values when it is there.
+    fn validate_estimates(&self) -> Result<(), ParamError> {
+        self.m_tot.validate("m_tot")?;
+        check(
+            "m_tot.min",
+            self.m_tot.min,
+            self.m_tot.min - self.m_tot.delta > 0.0,
+            "min − delta must stay > 0 (a mass)",
+        )?;
+        self.i_tot.validate("i_tot")?;
+        check(
+            "i_tot.min",
+            self.i_tot.min,
+            self.i_tot.min - self.i_tot.delta > 0.0,
+            "min − delta must stay > 0 (an inertia)",
+        )?;
+        if let Some(fr) = &self.friction {
+            positive("friction.smoothing_rad_s", fr.smoothing_rad_s)?;
+            fr.viscous.validate("friction.viscous")?;
+            fr.coulomb.validate("friction.coulomb")?;
+        }
+        Ok(())
+    }
+}
+
+impl ParamBounds {
+    /// The bounds of the table `key`: a gain ≥ 0, a band > 0, `min` below `max`, and the start
+    /// value within the band.
+    // `!(a <= b)` is also true for NaN: it refuses both at once.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    fn validate(&self, key: &str) -> Result<(), ParamError> {
+        non_negative(&format!("{key}.gamma"), self.gamma)?;
+        positive(&format!("{key}.delta"), self.delta)?;
+        if !(self.min < self.max) || !self.min.is_finite() || !self.max.is_finite() {
+            return Err(ParamError::new(
+                format!("{key}.min"),
+                format!(
+                    "bounds [{}, {}] are empty: `min` must be below `max`",
+                    self.min, self.max
+                ),
+            ));
+        }
+        let (lo, hi) = (self.min - self.delta, self.max + self.delta);
+        check(
+            &format!("{key}.initial"),
+            self.initial,
+            (lo..=hi).contains(&self.initial),
+            &format!("must be in [min − delta, max + delta] = [{lo}, {hi}]"),
+        )
+    }
+}
+
+/// `law = "adaptive"`: no `[friction]` table.
+impl LawParams for AdaptiveParams {
+    fn validate(&self) -> Result<(), ParamError> {
+        self.validate_estimates()?;
+        if self.friction.is_some() {
+            return Err(ParamError::new(
+                "friction",
+                format!("law `{NAME}` takes no [friction] table (use law = \"{NAME_FRICTION}\")"),
+            ));
+        }
+        Ok(())
+    }
+
+    fn build(&self, robot: Robot, dt: f64) -> Option<Box<dyn Controller>> {
+        Some(Box::new(Adaptive::new(robot, *self, dt)))
+    }
+
+    fn clone_box(&self) -> Box<dyn LawParams> {
+        Box::new(*self)
+    }
+}
+
+/// `law = "adaptive-friction"`: the adaptive law's parameters with their `[friction]` table.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct AdaptiveFrictionParams(pub AdaptiveParams);
+
+impl Tunable for AdaptiveFrictionParams {
+    fn gains(&self) -> &'static [Gain] {
+        self.0.gains()
+    }
+    fn bounds(&self) -> GainBounds {
+        self.0.bounds()
+    }
+    fn gain(&self, i: usize) -> f64 {
+        self.0.gain(i)
+    }
+    fn set_gain(&mut self, i: usize, v: f64) {
+        self.0.set_gain(i, v)
+    }
+}
+
+impl LawParams for AdaptiveFrictionParams {
+    fn validate(&self) -> Result<(), ParamError> {
+        if self.0.friction.is_none() {
+            return Err(ParamError::new(
+                "friction",
+                format!("law `{NAME_FRICTION}` needs a [friction] table"),
+            ));
+        }
+        self.0.validate_estimates()
+    }
+
+    fn build(&self, robot: Robot, dt: f64) -> Option<Box<dyn Controller>> {
+        self.0.build(robot, dt)
+    }
+
+    fn clone_box(&self) -> Box<dyn LawParams> {
+        Box::new(*self)
+    }
+}
+
 /// Most estimates: M̂, Î, 4 viscous, 4 Coulomb.
 const MAX_THETA: usize = 10;
 
@@ -205,9 +327,9 @@ impl Adaptive {
 impl Controller for Adaptive {
     fn law(&self) -> &'static str {
         if self.p.friction.is_some() {
-            "adaptive-friction"
+            NAME_FRICTION
         } else {
-            "adaptive"
+            NAME
         }
     }
 

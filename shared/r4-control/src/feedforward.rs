@@ -1,9 +1,13 @@
 //! Dual-space feedforward controller, paper eq. 4:
 //! Γ = Hᵀ f + K_ffj q̈_d,  f = K_p e + K_i ∫e dt + K_d ė + K_ffc ẍ_d,  e = H (q_d − q_m).
 
+use crate::laws::LawParams;
 use crate::{ControlInput, Controller, Gain, GainBounds, Tunable, measured_jacobians};
 use r4_model::{KinError, Robot, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
+
+/// The law's name in a controller file.
+pub const NAME: &str = "feedforward";
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -77,6 +81,17 @@ impl Tunable for FeedforwardParams {
     }
 }
 
+/// Every value is a gain: the gains' valid ranges are the file's checks.
+impl LawParams for FeedforwardParams {
+    fn build(&self, robot: Robot, dt: f64) -> Option<Box<dyn Controller>> {
+        Some(Box::new(Feedforward::new(robot, *self, dt)))
+    }
+
+    fn clone_box(&self) -> Box<dyn LawParams> {
+        Box::new(*self)
+    }
+}
+
 #[derive(Clone, Debug)]
 pub struct Feedforward {
     robot: Robot,
@@ -105,7 +120,7 @@ impl Feedforward {
 
 impl Controller for Feedforward {
     fn law(&self) -> &'static str {
-        "feedforward"
+        NAME
     }
 
     fn reset(&mut self) {

@@ -9,14 +9,18 @@
 //!
 //! Laws: [`Feedforward`] (paper eq. 4), [`Adaptive`] (paper eqs. 6–9, sign and projection
 //! corrected, optionally extended by joint friction terms), and [`Hold`] (the driver's damped
-//! position hold). Pure: no clock, no I/O, no allocation in `update`.
+//! position hold). [`laws::registry`] lists the laws a controller file may name, each with its
+//! parameters, checks and construction. Pure: no clock, no I/O, no allocation in `update`.
 
 mod adaptive;
 mod feedforward;
 mod gains;
 mod hold;
+pub mod laws;
 
-pub use adaptive::{Adaptive, AdaptiveParams, FrictionAdaptation, ParamBounds};
+pub use adaptive::{
+    Adaptive, AdaptiveFrictionParams, AdaptiveParams, FrictionAdaptation, ParamBounds,
+};
 pub use feedforward::{Feedforward, FeedforwardParams};
 pub use gains::{
     Gain, GainBounds, GainBoundsError, GainRangeError, MAX_GAINS, MAX_KEY_LEN, NoGains, Tunable,

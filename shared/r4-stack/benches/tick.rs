@@ -46,10 +46,13 @@ fn pieces(c: &mut Criterion) {
     state.x = reference.x_d;
     state.q = reference.q_d;
     state.tick = k;
-    for name in ["feedforward", "adaptive", "adaptive-friction"] {
-        let (_, cfg) = src.controller(name).unwrap();
-        let mut host =
-            ControllerHost::new(Name::new(name).unwrap(), cfg.build(r, dt).unwrap(), r, dt);
+    // every shipped instance whose law runs in this process
+    for name in src.controller_names() {
+        let (_, cfg) = src.controller(&name).unwrap();
+        let Some(law) = cfg.build(r, dt) else {
+            continue;
+        };
+        let mut host = ControllerHost::new(Name::new(&name).unwrap(), law, r, dt);
         c.bench_function(&format!("controller_{name}"), |b| {
             b.iter(|| host.step(black_box(&state), Some(black_box(&reference))))
         });

@@ -330,11 +330,9 @@ mod tests {
     /// The feedforward law's gains, as feedforward.toml gives them.
     fn law() -> FeedforwardParams {
         let src = r4_config::ConfigSource::builtin();
-        let Ok((_, r4_config::ControllerConfig::Feedforward(p))) = src.controller("feedforward")
-        else {
-            panic!("feedforward.toml is not a feedforward law")
-        };
-        p
+        let (_, c) = src.controller("feedforward").unwrap();
+        *c.params::<FeedforwardParams>()
+            .expect("feedforward.toml is a feedforward law")
     }
 
     fn name(s: &str) -> Name {

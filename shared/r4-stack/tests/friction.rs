@@ -3,21 +3,19 @@
 
 mod common;
 use common::*;
-use r4_config::ControllerConfig;
+use r4_control::AdaptiveFrictionParams;
 use r4_stack::sim::Simulation;
 
 /// Runs adaptive-friction with all friction estimates starting at (viscous, coulomb); returns
 /// the final estimates and the extreme values seen per parameter.
 fn run_from(viscous0: f64, coulomb0: f64, cycles: u64) -> (Vec<f64>, Vec<(f64, f64)>) {
-    let (n, c) = controller("adaptive-friction");
-    let ControllerConfig::AdaptiveFriction(mut p) = c else {
-        unreachable!()
-    };
-    let f = p.friction.as_mut().unwrap();
+    let (n, mut c) = controller("adaptive-friction");
+    let p = c.params_mut::<AdaptiveFrictionParams>().unwrap();
+    let f = p.0.friction.as_mut().unwrap();
     f.viscous.initial = viscous0;
     f.coulomb.initial = coulomb0;
     let mut s = spec(robot(), "paper-20g-200g", &[]);
-    s.controllers = vec![(n, ControllerConfig::AdaptiveFriction(p))];
+    s.controllers = vec![(n, c)];
     s.cycles = Some(cycles);
     let mut sim = Simulation::new(&s).unwrap();
     let mut extremes = vec![(f64::INFINITY, f64::NEG_INFINITY); 10];
@@ -33,12 +31,13 @@ fn run_from(viscous0: f64, coulomb0: f64, cycles: u64) -> (Vec<f64>, Vec<(f64, f
 #[test]
 fn friction_estimates_converge_toward_the_truth_from_below_and_above_within_their_bounds() {
     let truth = robot().plant.friction;
-    let (n, c) = controller("adaptive-friction");
-    let ControllerConfig::AdaptiveFriction(p) = c else {
-        unreachable!()
-    };
-    let f = p.friction.unwrap();
-    let _ = n;
+    let (_, c) = controller("adaptive-friction");
+    let f = c
+        .params::<AdaptiveFrictionParams>()
+        .unwrap()
+        .0
+        .friction
+        .unwrap();
     for (v0, c0) in [(0.0, 0.0), (0.18, 2.8)] {
         let (est, ext) = run_from(v0, c0, 20);
         println!("from ({v0}, {c0}): {est:?}");

@@ -11,16 +11,14 @@ use r4_stack::sim::{SimSpec, run};
 
 /// The feedforward law with every gain ×20 (K_p, K_i, K_d and both feedforward masses).
 fn feedforward_x20() -> (String, ControllerConfig) {
-    let (_, c) = controller("feedforward");
-    let ControllerConfig::Feedforward(mut p) = c else {
-        unreachable!()
-    };
+    let (_, mut c) = controller("feedforward");
+    let p = c.params_mut::<r4_control::FeedforwardParams>().unwrap();
     p.kp *= 20.0;
     p.ki *= 20.0;
     p.kd *= 20.0;
     p.k_ffc *= 20.0;
     p.k_ffj *= 20.0;
-    ("ff-x20".into(), ControllerConfig::Feedforward(p))
+    ("ff-x20".into(), c)
 }
 
 fn swap_spec(to: (String, ControllerConfig), force: bool) -> SimSpec {

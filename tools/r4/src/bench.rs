@@ -122,11 +122,11 @@ impl InProcess {
     fn ticks_per_s(&self, runs: usize) -> anyhow::Result<serde_json::Map<String, Value>> {
         let cycles = if self.quick { 5 } else { 25 };
         let mut per_controller = serde_json::Map::new();
-        for name in ["feedforward", "adaptive", "adaptive-friction"] {
+        for (name, cfg) in self.laws()? {
             let spec = SimSpec {
                 robot: self.robot,
                 scenario: self.scenario.clone(),
-                controllers: vec![self.src.controller(name)?],
+                controllers: vec![(name.clone(), cfg)],
                 swaps: vec![],
                 force_swaps: false,
                 cycles: Some(cycles),
@@ -140,7 +140,7 @@ impl InProcess {
                 }
                 rates.push(sim.ticks() as f64 / t.elapsed().as_secs_f64());
             }
-            per_controller.insert(name.into(), stats(&rates));
+            per_controller.insert(name, stats(&rates));
         }
         Ok(per_controller)
     }
@@ -191,20 +191,33 @@ impl InProcess {
     ) -> anyhow::Result<serde_json::Map<String, Value>> {
         let (dt, r) = (self.robot.dt(), self.robot.robot());
         let mut ctl = serde_json::Map::new();
-        for name in ["feedforward", "adaptive", "adaptive-friction"] {
-            let (_, cfg) = self.src.controller(name)?;
+        for (name, cfg) in self.laws()? {
             let law = cfg
                 .build(r, dt)
                 .with_context(|| format!("controller `{name}` is not a built-in law"))?;
-            let mut host = ControllerHost::new(Name::new(name).unwrap_or(Name::NONE), law, r, dt);
+            let mut host = ControllerHost::new(Name::new(&name).unwrap_or(Name::NONE), law, r, dt);
             ctl.insert(
-                name.into(),
+                name,
                 json!(ns_per(n, || {
                     let _ = std::hint::black_box(host.step(state, Some(reference)));
                 })),
             );
         }
         Ok(ctl)
+    }
+
+    /// The configuration's controller instances whose laws run in this process (a program of
+    /// its own is measured by `r4 bench controllers`).
+    fn laws(&self) -> anyhow::Result<Vec<(String, r4_config::ControllerConfig)>> {
+        let (r, dt) = (self.robot.robot(), self.robot.dt());
+        let mut v = Vec::new();
+        for name in self.src.controller_names() {
+            let (name, cfg) = self.src.controller(&name)?;
+            if cfg.build(r, dt).is_some() {
+                v.push((name, cfg));
+            }
+        }
+        Ok(v)
     }
 }
 
@@ -840,8 +853,10 @@ fn print_table(v: &Value) {
     let m = |x: &Value| format!("{} [{} – {}]", f(&x["median"]), f(&x["min"]), f(&x["max"]));
     println!("machine: {}", v["machine"]);
     println!("in-process simulation (ticks/s, median [min – max]):");
-    for c in ["feedforward", "adaptive", "adaptive-friction"] {
-        println!("  {c:<20} {}", m(&v["inprocess"]["ticks_per_s"][c]));
+    if let Some(per) = v["inprocess"]["ticks_per_s"].as_object() {
+        for (c, rates) in per {
+            println!("  {c:<20} {}", m(rates));
+        }
     }
     let ns = &v["inprocess"]["ns_per_tick"];
     println!(

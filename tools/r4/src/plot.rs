@@ -96,20 +96,26 @@ fn load(set: &crate::report::LogSet) -> anyhow::Result<(String, Series)> {
     Ok((sc.scenario, s))
 }
 
-/// A colour per controller law, so a law keeps its colour across figures.
+/// A colour per controller law (the registry's order), so a law keeps its colour across
+/// figures; other labels take the rest in turn.
 fn colour(label: &str, i: usize) -> RGBColor {
+    const LAWS: [RGBColor; 3] = [
+        RGBColor(31, 119, 180),
+        RGBColor(214, 39, 40),
+        RGBColor(44, 160, 44),
+    ];
+    const OTHERS: [RGBColor; 4] = [
+        RGBColor(148, 103, 189),
+        RGBColor(255, 127, 14),
+        RGBColor(23, 190, 207),
+        RGBColor(140, 86, 75),
+    ];
     let first = label.split(" → ").next().unwrap_or(label);
-    match first {
-        "feedforward" => RGBColor(31, 119, 180),
-        "adaptive" => RGBColor(214, 39, 40),
-        "adaptive-friction" => RGBColor(44, 160, 44),
-        _ => [
-            RGBColor(148, 103, 189),
-            RGBColor(255, 127, 14),
-            RGBColor(23, 190, 207),
-            RGBColor(140, 86, 75),
-        ][i % 4],
-    }
+    r4_config::laws::names()
+        .iter()
+        .position(|n| *n == first)
+        .and_then(|l| LAWS.get(l).copied())
+        .unwrap_or(OTHERS[i % OTHERS.len()])
 }
 
 fn err<E: std::fmt::Debug>(path: &Path) -> impl Fn(E) -> anyhow::Error + '_ {
@@ -310,9 +316,10 @@ fn m_hat_figure(path: &Path, scenario: &str, logs: &[&Series], k_ffc: f64) -> an
 
 fn default_k_ffc() -> anyhow::Result<f64> {
     let (_, c) = r4_config::ConfigSource::builtin().controller("feedforward")?;
-    match c {
-        r4_config::ControllerConfig::Feedforward(p) => Ok(p.k_ffc),
-        _ => bail!("the shipped `feedforward` controller is not a feedforward law: give --k-ffc"),
+    let (gains, values, _) = c.gains();
+    match gains.iter().position(|g| g.key == "k_ffc") {
+        Some(i) => Ok(values[i]),
+        None => bail!("the shipped `feedforward` controller has no gain k_ffc: give --k-ffc"),
     }
 }
 

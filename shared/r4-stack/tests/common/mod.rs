@@ -40,12 +40,8 @@ pub fn spec(robot: RobotConfig, scenario_name: &str, controllers: &[&str]) -> Si
 
 /// The adaptive configuration with θ̂₁(0) changed.
 pub fn adaptive_from(m0: f64) -> (String, ControllerConfig) {
-    let (n, c) = controller("adaptive");
-    match c {
-        ControllerConfig::Adaptive(mut p) => {
-            p.m_tot.initial = m0;
-            (n, ControllerConfig::Adaptive(p))
-        }
-        _ => unreachable!(),
-    }
+    let (n, mut c) = controller("adaptive");
+    let p = c.params_mut::<r4_control::AdaptiveParams>().unwrap();
+    p.m_tot.initial = m0;
+    (n, c)
 }
