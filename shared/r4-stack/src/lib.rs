@@ -12,6 +12,7 @@
 //!   distance, latched stops, categories, reset); not yet wired into [`DriverCore`].
 //! - [`requests`]: the control requests the driver loop answers, each before its deadline.
 //! - [`sim`]: the whole experiment in one process, the reference the stack is compared with.
+//! - [`trajgen`]: the trajectory generator's state machine (holds, re-plans, restarts).
 //!
 //! Pure: no IPC, no clock, no threads, no files. Nothing here allocates per tick.
 
@@ -21,6 +22,7 @@ pub mod requests;
 pub mod sim;
 pub mod supervisor;
 pub mod swapcheck;
+pub mod trajgen;
 pub mod tuning;
 
 pub use driver::{DriverCore, DriverOptions, Offer, SwapRefusal, judge};
