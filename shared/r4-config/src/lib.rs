@@ -654,7 +654,18 @@ fn non_negative(file: &str, key: &str, v: f64) -> Result<(), ConfigError> {
     laws::non_negative(key, v).map_err(|e| ConfigError::of_param(file, e))
 }
 
+/// robot.toml, one table after the other (each function below checks some), every error
+/// naming the key and its range.
 fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
+    validate_model(r, f)?;
+    validate_plant(r, f)?;
+    validate_driver(r, f)?;
+    validate_swap_checks(&r.driver, f)?;
+    validate_hold_and_backend(r, f)
+}
+
+/// `[geometry]`, `[mass]`, `[limits]`.
+fn validate_model(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
     positive(f, "geometry.r_b", r.geometry.r_b)?;
     non_negative(f, "geometry.r_tp", r.geometry.r_tp)?;
     positive(f, "geometry.l", r.geometry.l)?;
@@ -678,6 +689,11 @@ fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
         (0.0..0.5).contains(&m),
         "must be in [0, 0.5)",
     )?;
+    Ok(())
+}
+
+/// `[plant]`: the simulator's unmodelled effects.
+fn validate_plant(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
     non_negative(f, "plant.gravity_mps2", r.plant.gravity_mps2)?;
     non_negative(f, "plant.elbow_mass_kg", r.plant.elbow_mass_kg)?;
     let fr = &r.plant.friction;
@@ -698,6 +714,12 @@ fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
         "plant.friction.coulomb_smoothing_rad_s",
         fr.coulomb_smoothing_rad_s,
     )?;
+    Ok(())
+}
+
+/// `[driver]`'s timings and counts, against the control period.
+fn validate_driver(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
+    let dt = r.limits.dt_s;
     let d = &r.driver;
     non_negative(f, "driver.velocity_filter_hz", d.velocity_filter_hz)?;
     check(
@@ -748,6 +770,11 @@ fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
         "driver.lockstep_timeout_ms",
         d.lockstep_timeout_ms as f64,
     )?;
+    Ok(())
+}
+
+/// `[driver.swap_gate]` and `[driver.swap_guard]`.
+fn validate_swap_checks(d: &DriverSettings, f: &str) -> Result<(), ConfigError> {
     let g = &d.swap_gate;
     check(
         f,
@@ -779,6 +806,12 @@ fn validate_robot(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
         "driver.swap_guard.max_torque_rate_nm_s",
         w.max_torque_rate_nm_s,
     )?;
+    Ok(())
+}
+
+/// `[driver.hold]`, `[driver.realtime]` and the backend's table.
+fn validate_hold_and_backend(r: &RobotConfig, f: &str) -> Result<(), ConfigError> {
+    let (d, dt) = (&r.driver, r.limits.dt_s);
     positive(f, "driver.hold.kp", d.hold.kp)?;
     non_negative(f, "driver.hold.kd", d.hold.kd)?;
     let hl = d.hold.torque_limit_nm;
@@ -852,7 +885,17 @@ fn validate_gain_event(f: &str, key: &str, e: &ScenarioEvent) -> Result<(), Conf
     )
 }
 
+/// A scenario: its values, each event, and a plan every point of which the robot reaches.
 fn validate_scenario(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), ConfigError> {
+    validate_scenario_values(s, f)?;
+    for (i, e) in s.events.iter().enumerate() {
+        validate_event(f, &format!("events[{i}]"), e)?;
+    }
+    validate_reach(s, robot, f)
+}
+
+/// The payloads, `[cycle]` and `[approach]`.
+fn validate_scenario_values(s: &Scenario, f: &str) -> Result<(), ConfigError> {
     non_negative(f, "payload_kg", s.payload_kg)?;
     check(
         f,
@@ -882,47 +925,54 @@ fn validate_scenario(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), C
     positive(f, "approach.max_accel_mps2", s.approach.max_accel_mps2)?;
     non_negative(f, "approach.min_time_s", s.approach.min_time_s)?;
     non_negative(f, "approach.skip_below_m", s.approach.skip_below_m)?;
-    for (i, e) in s.events.iter().enumerate() {
-        let key = format!("events[{i}]");
-        let gain = e.controller.is_some() || e.key.is_some() || e.value.is_some();
-        let n = e.swap_to.is_some() as u8 + e.payload_kg.is_some() as u8 + gain as u8;
-        if n != 1 {
-            return Err(ConfigError {
-                file: f.into(),
-                key: Some(key),
-                message: "an event does exactly one thing: `swap_to`, `payload_kg`, or a gain \
-                          change (`controller`, `key`, `value`)"
-                    .into(),
-            });
-        }
-        if gain {
-            validate_gain_event(f, &key, e)?;
-        } else if e.ramp_ticks.is_some() {
-            return Err(ConfigError {
-                file: f.into(),
-                key: Some(format!("{key}.ramp_ticks")),
-                message: "only a gain change (`controller`, `key`, `value`) is ramped".into(),
-            });
-        }
-        if let Some(b) = e.blend_ticks {
-            check(
-                f,
-                &format!("{key}.blend_ticks"),
-                b as f64,
-                b <= MAX_BLEND_TICKS,
-                &format!("must be in 0..={MAX_BLEND_TICKS}"),
-            )?;
-        }
-        if let Some(p) = e.payload_kg {
-            check(
-                f,
-                &format!("{key}.payload_kg"),
-                p,
-                (0.0..=10.0).contains(&p),
-                "must be in [0, 10] kg",
-            )?;
-        }
+    Ok(())
+}
+
+/// One event (`events[i]`, named `key`): exactly one thing, within its bounds.
+fn validate_event(f: &str, key: &str, e: &ScenarioEvent) -> Result<(), ConfigError> {
+    let gain = e.controller.is_some() || e.key.is_some() || e.value.is_some();
+    let n = e.swap_to.is_some() as u8 + e.payload_kg.is_some() as u8 + gain as u8;
+    if n != 1 {
+        return Err(ConfigError {
+            file: f.into(),
+            key: Some(key.into()),
+            message: "an event does exactly one thing: `swap_to`, `payload_kg`, or a gain \
+                      change (`controller`, `key`, `value`)"
+                .into(),
+        });
     }
+    if gain {
+        validate_gain_event(f, key, e)?;
+    } else if e.ramp_ticks.is_some() {
+        return Err(ConfigError {
+            file: f.into(),
+            key: Some(format!("{key}.ramp_ticks")),
+            message: "only a gain change (`controller`, `key`, `value`) is ramped".into(),
+        });
+    }
+    if let Some(b) = e.blend_ticks {
+        check(
+            f,
+            &format!("{key}.blend_ticks"),
+            b as f64,
+            b <= MAX_BLEND_TICKS,
+            &format!("must be in 0..={MAX_BLEND_TICKS}"),
+        )?;
+    }
+    if let Some(p) = e.payload_kg {
+        check(
+            f,
+            &format!("{key}.payload_kg"),
+            p,
+            (0.0..=10.0).contains(&p),
+            "must be in [0, 10] kg",
+        )?;
+    }
+    Ok(())
+}
+
+/// The start and the plan from it, on this robot: reachable at every tick before any motion.
+fn validate_reach(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), ConfigError> {
     let r = robot.robot();
     let x0 = Vector3::from(s.initial_position);
     r.check_reachable(&x0, robot.limits.reach_margin)

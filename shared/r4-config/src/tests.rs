@@ -419,25 +419,13 @@ fn spring_source(files: &[(&str, &str)]) -> ConfigSource {
 }
 
 /// A law is its parameters, its checks, its construction and one registry entry: loaded from
-/// a file, refused with file, key and range, built and run, with nothing else edited.
+/// a file and refused with file, key and range, with nothing else edited.
 #[test]
-fn a_law_added_to_a_registry_alone_is_loaded_checked_built_and_run() {
+fn a_law_added_to_a_registry_alone_is_loaded_and_checked() {
     let (name, c) = spring_source(&[("controllers/s.toml", SPRING)])
         .controller("s")
         .unwrap();
     assert_eq!((name.as_str(), c.law()), ("s", "spring"));
-    let (gains, values, _) = c.gains();
-    assert_eq!((gains[0].key, values), ("k", vec![100.0]));
-    assert_eq!(c.check_gain("k", 1000.0), Ok(0));
-    assert!(
-        c.check_gain("k", 1000.5).is_err(),
-        "the default live bounds"
-    );
-    assert!(matches!(
-        c.check_gain("kp", 1.0),
-        Err(GainError::UnknownKey(_))
-    ));
-
     for (from, to, key, range) in [
         (
             "max_force_n = 5.0",
@@ -481,8 +469,27 @@ fn a_law_added_to_a_registry_alone_is_loaded_checked_built_and_run() {
     let dir = write_dir(&[("controllers/s.toml", SPRING)]);
     let msg = err_of(ConfigSource::open(Some(dir)).unwrap().controller("s"));
     assert!(msg.contains("`spring` is not a law"), "{msg}");
+}
 
-    // Built and run: Γ = Hᵀ k (x_d − x), and a live change of k takes effect at once.
+/// The same law built from its file and run: Γ = Hᵀ k (x_d − x), and a live change of k
+/// takes effect at once.
+#[test]
+fn a_law_added_to_a_registry_alone_is_built_and_run() {
+    let (_, c) = spring_source(&[("controllers/s.toml", SPRING)])
+        .controller("s")
+        .unwrap();
+    let (gains, values, _) = c.gains();
+    assert_eq!((gains[0].key, values), ("k", vec![100.0]));
+    assert_eq!(c.check_gain("k", 1000.0), Ok(0));
+    assert!(
+        c.check_gain("k", 1000.5).is_err(),
+        "the default live bounds"
+    );
+    assert!(matches!(
+        c.check_gain("kp", 1.0),
+        Err(GainError::UnknownKey(_))
+    ));
+
     let robot = ConfigSource::builtin().robot().unwrap();
     let mut law = c.build(robot.robot(), robot.dt()).unwrap();
     let x = Vector3::new(-0.1, 0.1, -0.55);
