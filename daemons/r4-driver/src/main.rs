@@ -7,6 +7,7 @@
 //! ticks. Two modes, one protocol: `lockstep` waits for the commands it needs (deterministic),
 //! `realtime` wakes at absolute deadlines and counts every miss.
 
+mod backend;
 mod control;
 mod events;
 mod ticklog;
@@ -18,7 +19,7 @@ use anyhow::Context;
 use clap::{Parser, ValueEnum};
 use r4_bus::{Bus, Command, DriverStatus, Event, Flow, Name, State, TickLog, driver_mode};
 use r4_daemon::{CommonArgs, epoch_now, stop_requested};
-use r4_plant::{Hardware, SimPlant};
+use r4_plant::Hardware;
 use r4_rt::{LatencyHistogram, Pacer};
 use r4_stack::driver::DriverCore;
 use r4_stack::sim::{driver_options, schedule};
@@ -32,7 +33,7 @@ enum Mode {
     Realtime,
 }
 
-/// The robot behind the driver, chosen at start: the simulator or EtherCAT drives.
+/// The robot behind the driver, chosen at start (`backend::open`).
 type Robot = Box<dyn Hardware>;
 
 #[derive(Parser)]
@@ -82,15 +83,8 @@ struct Args {
     /// plots them).
     #[arg(long)]
     histograms_out: Option<std::path::PathBuf>,
-    /// The robot to move, instead of robot.toml's `[driver] backend`: sim or ethercat.
-    #[arg(long)]
-    backend: Option<r4_config::Backend>,
-    /// The EtherCAT network interface, instead of robot.toml's `[ethercat] interface`.
-    #[arg(long)]
-    ethercat_interface: Option<String>,
-    /// Reset drives found in fault at start (an operator's decision, after checking them).
-    #[arg(long)]
-    reset_drive_faults: bool,
+    #[command(flatten)]
+    backend: backend::BackendArgs,
 }
 
 // One thread-local increment per allocation, then the system allocator: the control loop's
@@ -199,7 +193,7 @@ fn build_core(
         swaps.push((t, to.clone(), a.blend_ticks));
     }
     let sched = schedule(scenario, &swaps, a.force_swap)?;
-    let plant = open_robot(a, robot, scenario)?;
+    let plant = backend::open(&a.backend, a.mode, robot, scenario)?;
     let mode = match a.mode {
         Mode::Lockstep => driver_mode::LOCKSTEP,
         Mode::Realtime => driver_mode::REALTIME,
@@ -225,55 +219,6 @@ fn build_core(
     }
     Ok(core)
 }
-
-/// The simulated robot, or the EtherCAT drives brought up and enabled.
-fn open_robot(
-    a: &Args,
-    robot: &r4_config::RobotConfig,
-    scenario: &r4_config::Scenario,
-) -> anyhow::Result<Robot> {
-    let backend = a.backend.unwrap_or(robot.driver.backend);
-    match backend {
-        r4_config::Backend::Sim => {
-            let plant = SimPlant::new(scenario.plant_params(robot))?;
-            Ok(Box::new(plant))
-        }
-        r4_config::Backend::Ethercat => {
-            let e = robot.ethercat.context(
-                "backend ethercat: robot.toml has no [ethercat] table (interface and drives)",
-            )?;
-            let interface = match &a.ethercat_interface {
-                Some(i) => r4_config::IfName::new(i)?.to_string(),
-                None => e.interface.to_string(),
-            };
-            let opts = r4_ethercat::Options {
-                interface: interface.clone(),
-                joints: e.joints(),
-                state_timeout: Duration::from_millis(e.state_timeout_ms),
-                // Lockstep waits for its controller as long as it must: no watchdog there.
-                watchdog: (a.mode == Mode::Realtime && e.watchdog_ms > 0)
-                    .then(|| Duration::from_millis(e.watchdog_ms)),
-                cycle_timeout: match a.mode {
-                    Mode::Lockstep => LOCKSTEP_PDU_TIMEOUT,
-                    Mode::Realtime => REALTIME_PDU_TIMEOUT,
-                },
-                reset_faults: a.reset_drive_faults,
-            };
-            let drives = r4_ethercat::Drives::open(opts)?;
-            // the interface in use: --ethercat-interface's when given
-            info!(
-                interface = %interface,
-                "EtherCAT: 4 drives in OP, enabled in cyclic synchronous torque mode"
-            );
-            Ok(Box::new(drives))
-        }
-    }
-}
-
-/// A process-data frame not back within this is lost (chosen: lockstep must not depend on
-/// timing, so it waits long; real time cannot wait past a few ticks).
-const LOCKSTEP_PDU_TIMEOUT: Duration = Duration::from_millis(100);
-const REALTIME_PDU_TIMEOUT: Duration = Duration::from_millis(1);
 
 /// The driver's ports and loop state around `core`.
 fn open_driver(
