@@ -240,7 +240,7 @@ class SwapRecord(_Sample):
 class DriverStatus(_Sample):
     """The driver's counters and its view of the controllers, published at a low rate."""
 
-    TYPE_NAME = "r4.DriverStatus.v3"
+    TYPE_NAME = "r4.DriverStatus.v4"
     _fields_ = [
         ("tick", u64),
         ("t", f64),
@@ -275,6 +275,14 @@ class DriverStatus(_Sample):
         ("fault_slave", u64),
         ("fault_code", u64),
         ("fault_tick", u64),
+        ("safety_state", u64),
+        ("safety_kind", u64),
+        ("safety_joint", u64),
+        ("safety_value", f64),
+        ("safety_limit", f64),
+        ("safety_tick", u64),
+        ("safety_category", u64),
+        ("safety_stops", u64),
         ("n_swaps", u64),
         ("swaps_refused", u64),
         ("rollbacks", u64),

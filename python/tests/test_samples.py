@@ -35,7 +35,7 @@ class LayoutTest(unittest.TestCase):
 
     def test_type_names_carry_a_version(self):
         self.assertEqual(State.type_name(), "r4.State.v1")
-        self.assertEqual(DriverStatus.type_name(), "r4.DriverStatus.v3")
+        self.assertEqual(DriverStatus.type_name(), "r4.DriverStatus.v4")
         self.assertIsNone(samples.ControllerEntry.type_name())
         self.assertIsNone(samples.SwapRecord.type_name())
 

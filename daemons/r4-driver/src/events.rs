@@ -30,6 +30,17 @@ pub enum DriverEvent {
     },
     /// A swap was decided (switched, refused by the shadow gate) or rolled back by the guard.
     Swap(r4_bus::SwapRecord),
+    /// The safety supervisor latched a stop (the cause as DriverStatus carries it).
+    SafetyStop {
+        tick: u64,
+        kind: u64,
+        joint: u64,
+        value: f64,
+        limit: f64,
+        category: u64,
+    },
+    /// A safety stop was cleared (`r4 reset`).
+    SafetyReset { tick: u64 },
 }
 
 impl LoopEvent for DriverEvent {
@@ -42,12 +53,15 @@ impl LoopEvent for DriverEvent {
             DriverEvent::AutoActivate { .. } => "auto-activate",
             DriverEvent::Fault { .. } => "fault",
             DriverEvent::Swap(_) => "swap",
+            DriverEvent::SafetyStop { .. } => "safety-stop",
+            DriverEvent::SafetyReset { .. } => "safety-reset",
         }
     }
 
     fn level(&self) -> Level {
         match self {
             DriverEvent::Resume { .. } | DriverEvent::AutoActivate { .. } => Level::Info,
+            DriverEvent::SafetyStop { .. } => Level::Warn,
             DriverEvent::Swap(r) if r.outcome == r4_bus::swap_outcome::SWITCHED => Level::Info,
             DriverEvent::Died { active: false, .. } => Level::Info,
             _ => Level::Warn,
@@ -95,6 +109,20 @@ impl LoopEvent for DriverEvent {
                 )
             }
             DriverEvent::Swap(r) => r.sentence().replacen("last swap", "swap", 1),
+            DriverEvent::SafetyStop {
+                tick,
+                kind,
+                joint,
+                value,
+                limit,
+                category,
+            } => format!(
+                "tick {tick}: SAFETY STOP (category {category}): {}; latched until `r4 reset`",
+                r4_bus::safety_kind::describe(kind, joint, value, limit)
+            ),
+            DriverEvent::SafetyReset { tick } => {
+                format!("tick {tick}: safety stop reset: holding until a controller is activated")
+            }
         }
     }
 }
@@ -107,6 +135,7 @@ fn why(reason: u64) -> &'static str {
         fallback::FAULT => "the robot faulted",
         fallback::REJECTED_COMMANDS => "the active controller's commands were rejected",
         fallback::ROLLED_BACK => "the guard rolled back a switch out of the hold",
+        fallback::SAFETY_STOP => "the safety supervisor stopped the robot",
         _ => "unknown reason",
     }
 }

@@ -143,6 +143,9 @@ struct Driver {
     /// Swap decisions and rollbacks already told as events.
     told_swaps: u64,
     told_rollbacks: u64,
+    /// Safety stops reported so far, and whether the newest is still latched.
+    told_stops: u64,
+    told_stopped: bool,
 }
 
 /// Ticks of State publication times kept for late commands.
@@ -313,6 +316,8 @@ fn open_driver(
         fault_reported: false,
         told_swaps: 0,
         told_rollbacks: 0,
+        told_stops: 0,
+        told_stopped: false,
     })
 }
 
@@ -427,6 +432,7 @@ fn take_references(d: &mut Driver) -> anyhow::Result<()> {
 /// allocates nothing.
 fn note_transitions(d: &mut Driver) {
     note_swaps(d);
+    note_safety(d);
     use events::DriverEvent as E;
     use r4_bus::fallback;
     let fb = d.core.fallback();
@@ -461,6 +467,31 @@ fn note_transitions(d: &mut Driver) {
             code,
         });
     }
+}
+
+/// A safety stop latched, or cleared, since the last tick, as an event.
+fn note_safety(d: &mut Driver) {
+    use r4_stack::supervisor::SafetyState;
+    let sup = d.core.supervisor();
+    let stopped = sup.state() != SafetyState::Ok;
+    if sup.stops() != d.told_stops
+        && let Some(c) = sup.last_cause()
+    {
+        d.events.send(events::DriverEvent::SafetyStop {
+            tick: c.tick,
+            kind: c.kind.code(),
+            joint: c.joint.map_or(u64::MAX, |j| j as u64),
+            value: c.value,
+            limit: c.limit,
+            category: sup.category().code(),
+        });
+    } else if d.told_stopped && !stopped {
+        d.events.send(events::DriverEvent::SafetyReset {
+            tick: d.core.tick(),
+        });
+    }
+    d.told_stops = sup.stops();
+    d.told_stopped = stopped;
 }
 
 /// A swap the driver decided (switched, refused by the shadow gate) or rolled back since the

@@ -27,9 +27,15 @@ pub mod request_kind {
     pub const HOLD: u64 = 3;
     /// Change the simulated payload (simulated driver only).
     pub const SET_PAYLOAD: u64 = 4;
+    /// The safety supervisor's operator stop (latched until RESET).
+    pub const STOP: u64 = 5;
+    /// Clear a safety stop (refused while its cause persists).
+    pub const RESET: u64 = 6;
 
     pub fn label(code: u64) -> &'static str {
         match code {
+            STOP => "stop",
+            RESET => "reset",
             SWAP => "swap",
             STATUS => "status",
             HOLD => "hold",
@@ -66,9 +72,15 @@ pub mod refusal {
     /// The controller is known but taken as lost (silent, lagging or stopped): it re-attaches
     /// in standby with its next command.
     pub const LOST: u64 = 10;
+    /// The safety supervisor has stopped the robot: nothing is activated until a reset.
+    pub const SAFETY_STOP: u64 = 11;
+    /// A reset refused: the stop's cause persists (the message names it).
+    pub const CAUSE_PERSISTS: u64 = 12;
 
     pub fn label(code: u64) -> &'static str {
         match code {
+            SAFETY_STOP => "safety stop",
+            CAUSE_PERSISTS => "reset refused: the cause persists",
             NONE => "accepted",
             UNKNOWN_CONTROLLER => "unknown controller",
             NOT_HEALTHY => "controller not healthy",
@@ -102,11 +114,19 @@ pub enum Request {
     SetPayload {
         kg: f64,
     },
+    /// An operator's safety stop of IEC 60204-1 category 0, 1 or 2 (None: the configured).
+    Stop {
+        category: Option<u8>,
+    },
+    /// Clear a safety stop.
+    Reset,
 }
 
 impl Request {
     /// `blend_ticks` meaning "use the driver's default".
     pub const DEFAULT_BLEND: u64 = u64::MAX;
+    /// `category` meaning "the configured stop category".
+    pub const CONFIGURED_CATEGORY: u64 = u64::MAX;
     /// The longest blend a swap may ask for: 3 s at 10 kHz. A blend is a bumpless hand-over,
     /// not a slow motion; anything longer is a mistake (or an overflow) and is refused.
     pub const MAX_BLEND_TICKS: u64 = 30_000;
@@ -134,7 +154,7 @@ impl Request {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
-#[cfg_attr(feature = "ipc", type_name("r4.ControlRequest.v3"))]
+#[cfg_attr(feature = "ipc", type_name("r4.ControlRequest.v4"))]
 pub struct ControlRequest {
     /// [`request_kind`] code.
     pub kind: u64,
@@ -151,6 +171,8 @@ pub struct ControlRequest {
     pub deadline_ns: u64,
     /// How long the asker waits for the answer, ns (0: not said).
     pub timeout_ns: u64,
+    /// Stop: the stop category 0, 1 or 2, `u64::MAX` = the configured one.
+    pub category: u64,
 }
 
 impl From<Request> for ControlRequest {
@@ -173,6 +195,11 @@ impl From<Request> for ControlRequest {
                 w.kind = request_kind::SET_PAYLOAD;
                 w.payload_kg = kg;
             }
+            Request::Stop { category } => {
+                w.kind = request_kind::STOP;
+                w.category = category.map_or(Request::CONFIGURED_CATEGORY, u64::from);
+            }
+            Request::Reset => w.kind = request_kind::RESET,
         }
         w
     }
@@ -201,6 +228,14 @@ impl ControlRequest {
             request_kind::SET_PAYLOAD => Ok(Request::SetPayload {
                 kg: self.payload_kg,
             }),
+            request_kind::STOP => match self.category {
+                Request::CONFIGURED_CATEGORY => Ok(Request::Stop { category: None }),
+                c @ 0..=2 => Ok(Request::Stop {
+                    category: Some(c as u8),
+                }),
+                _ => Err("a stop's category is 0, 1 or 2"),
+            },
+            request_kind::RESET => Ok(Request::Reset),
             _ => Err("unknown request kind (is the tool newer than the driver?)"),
         }
     }
@@ -335,7 +370,7 @@ impl ControlResponse {
 }
 
 // No padding anywhere: each size equals the sum of its fields.
-const _: () = assert!(std::mem::size_of::<ControlRequest>() == 8 * 6 + crate::samples::NAME_LEN);
+const _: () = assert!(std::mem::size_of::<ControlRequest>() == 8 * 7 + crate::samples::NAME_LEN);
 const _: () = assert!(
     std::mem::size_of::<ControlResponse>()
         == 8 * (5 + N_JOINTS) + MESSAGE_LEN + std::mem::size_of::<DriverStatus>()

@@ -175,7 +175,9 @@ msg_def!(driver_status, DriverStatus, "DriverStatus", {
     last_swap_tick: u64, last_swap_from: Name, last_swap_to: Name, last_swap_step_nm: f64,
     max_tracking_step_nm: f64, last_loss_to_hold_ticks: u64, backend: u64, bus_slaves: u64,
     bus_cycles: u64, bus_wkc_errors: u64, bus_faults: u64, fault_kind: u64, fault_slave: u64,
-    fault_code: u64, fault_tick: u64, n_swaps: u64, swaps_refused: u64, rollbacks: u64,
+    fault_code: u64, fault_tick: u64, safety_state: u64, safety_kind: u64,
+    safety_joint: u64, safety_value: f64, safety_limit: f64, safety_tick: u64,
+    safety_category: u64, safety_stops: u64, n_swaps: u64, swaps_refused: u64, rollbacks: u64,
     swaps: [SwapRecord; 8], n_controllers: u64,
     controllers: [ControllerEntry; 8],
 });
@@ -204,7 +206,7 @@ msg_def!(tick_log, TickLog, "TickLog", {
 
 msg_def!(control_request, ControlRequest, "ControlRequest", {
     kind: u64, name: Name, blend_ticks: u64, payload_kg: f64, force: u64, deadline_ns: u64,
-    timeout_ns: u64,
+    timeout_ns: u64, category: u64,
 });
 
 msg_def!(control_response, ControlResponse, "ControlResponse", {

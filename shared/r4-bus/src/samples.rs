@@ -382,9 +382,13 @@ pub mod fallback {
     /// A switch out of the hold (forced past the gate) that the guard rolled back: holding
     /// until an operator swaps again.
     pub const ROLLED_BACK: u64 = 6;
+    /// The safety supervisor stopped the robot (see [`DriverStatus::safety_state`]): no
+    /// controller's torque is applied until `r4 reset`.
+    pub const SAFETY_STOP: u64 = 7;
 
     pub fn label(code: u64) -> &'static str {
         match code {
+            SAFETY_STOP => "safety stop",
             REJECTED_COMMANDS => "hold (commands rejected)",
             ROLLED_BACK => "hold (swap rolled back)",
             NONE => "none",
@@ -393,6 +397,128 @@ pub mod fallback {
             CONTROLLER_DIED => "hold (controller died)",
             FAULT => "hold (robot fault)",
             _ => "unknown",
+        }
+    }
+}
+
+/// Codes of [`DriverStatus::safety_state`]: the safety supervisor's latched state.
+pub mod safety_state {
+    pub const OK: u64 = 0;
+    /// A category 1 stop in its controlled phase (the damped hold), torque off after it.
+    pub const STOPPING: u64 = 1;
+    /// Stopped: the damped hold (category 2) or no torque (0, and 1 after its controlled phase).
+    pub const STOPPED: u64 = 2;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            OK => "ok",
+            STOPPING => "stopping",
+            STOPPED => "stopped",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Codes of [`DriverStatus::safety_kind`]: what the safety supervisor stopped for.
+pub mod safety_kind {
+    pub const NONE: u64 = 0;
+    /// A joint's position (plus its braking distance) beyond its limit.
+    pub const JOINT_POSITION: u64 = 1;
+    /// A joint's speed beyond its limit.
+    pub const JOINT_SPEED: u64 = 2;
+    /// The measured plate (plus its braking distance) outside the workspace.
+    pub const WORKSPACE: u64 = 3;
+    /// The tracking error |x_d − x| beyond its bound while a controller's torque was applied.
+    pub const TRACKING: u64 = 4;
+    /// A reference point outside the workspace.
+    pub const REFERENCE: u64 = 5;
+    /// An operator's stop (`r4 stop`, Foxglove, the Python client, Zenoh).
+    pub const OPERATOR: u64 = 6;
+    /// The drives' emergency-stop input.
+    pub const ESTOP: u64 = 7;
+
+    /// The name `r4 status --json` and `r4 run --json` give it.
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            NONE => "none",
+            JOINT_POSITION => "joint_position",
+            JOINT_SPEED => "joint_speed",
+            WORKSPACE => "workspace",
+            TRACKING => "tracking",
+            REFERENCE => "reference",
+            OPERATOR => "operator",
+            ESTOP => "estop",
+            _ => "unknown",
+        }
+    }
+
+    /// One sentence naming a stop's cause (`joint` is `u64::MAX` when none): the one text of a
+    /// stop, for the driver's log, `r4 status`, `r4 run` and the monitor. A `Display` value, so
+    /// the driver's loop can write it into a fixed buffer without allocating.
+    pub fn describe(kind: u64, joint: u64, value: f64, limit: f64) -> Describe {
+        Describe {
+            kind,
+            joint,
+            value,
+            limit,
+        }
+    }
+
+    /// The workspace's coordinates a [`WORKSPACE`] or [`REFERENCE`] stop names in its `joint`.
+    pub const AXIS_RADIUS: u64 = 0;
+    pub const AXIS_HEIGHT: u64 = 2;
+
+    fn axis(code: u64) -> &'static str {
+        if code == AXIS_HEIGHT {
+            "height z"
+        } else {
+            "radius"
+        }
+    }
+
+    /// See [`describe`].
+    #[derive(Clone, Copy, Debug)]
+    pub struct Describe {
+        kind: u64,
+        joint: u64,
+        value: f64,
+        limit: f64,
+    }
+
+    impl std::fmt::Display for Describe {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            let (j, value, limit) = (self.joint.wrapping_add(1), self.value, self.limit);
+            match self.kind {
+                JOINT_POSITION => write!(
+                    f,
+                    "joint {j} would reach {value:.3} rad while braking, beyond its limit \
+                     {limit:.3} rad"
+                ),
+                JOINT_SPEED => write!(
+                    f,
+                    "joint {j} at {value:.2} rad/s, beyond its limit ±{limit:.2} rad/s"
+                ),
+                WORKSPACE => write!(
+                    f,
+                    "the plate's {} would reach {value:.4} m while braking, beyond the \
+                     workspace's {limit:.4} m",
+                    axis(self.joint)
+                ),
+                TRACKING => write!(
+                    f,
+                    "tracking error {:.1} mm, beyond {:.1} mm",
+                    value * 1e3,
+                    limit * 1e3
+                ),
+                REFERENCE => write!(
+                    f,
+                    "a reference point's {} at {value:.4} m, beyond the workspace's {limit:.4} m",
+                    axis(self.joint)
+                ),
+                OPERATOR => f.write_str("stopped by an operator"),
+                ESTOP => f.write_str("the emergency-stop input was pressed"),
+                _ => f.write_str("no stop"),
+            }
         }
     }
 }
@@ -559,7 +685,7 @@ impl SwapRecord {
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 #[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
-#[cfg_attr(feature = "ipc", type_name("r4.DriverStatus.v3"))]
+#[cfg_attr(feature = "ipc", type_name("r4.DriverStatus.v4"))]
 pub struct DriverStatus {
     pub tick: u64,
     pub t: f64,
@@ -610,6 +736,20 @@ pub struct DriverStatus {
     pub fault_code: u64,
     /// The tick whose torque the robot could not take (the fault's first tick).
     pub fault_tick: u64,
+    /// The safety supervisor: [`safety_state`] code, and the latched stop's cause
+    /// ([`safety_kind`] code, the joint (0-based) or for the workspace the coordinate
+    /// ([`safety_kind::AXIS_RADIUS`], [`safety_kind::AXIS_HEIGHT`]) or `u64::MAX`, the figure
+    /// and its limit, the tick it
+    /// was found at, the IEC 60204-1 stop category applied); `safety_stops` counts every stop
+    /// since the driver started. A cleared stop keeps its cause until the next one.
+    pub safety_state: u64,
+    pub safety_kind: u64,
+    pub safety_joint: u64,
+    pub safety_value: f64,
+    pub safety_limit: f64,
+    pub safety_tick: u64,
+    pub safety_category: u64,
+    pub safety_stops: u64,
     /// Swap decisions so far, of which refused by the shadow gate and rolled back by the guard;
     /// `swaps` keeps the newest [`SWAP_RECORDS`], oldest first.
     pub n_swaps: u64,
@@ -740,7 +880,7 @@ const _: () = assert!(std::mem::size_of::<ControllerEntry>() == 8 * 5 + NAME_LEN
 const _: () = assert!(std::mem::size_of::<SwapRecord>() == 8 * 10 + 2 * NAME_LEN);
 const _: () = assert!(
     std::mem::size_of::<DriverStatus>()
-        == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4 + 9 + 3)
+        == 8 * (2 + 1 + 1 + 3 + 9 + 2 + 4 + 9 + 8 + 3)
             + 3 * NAME_LEN
             + SWAP_RECORDS * std::mem::size_of::<SwapRecord>()
             + MAX_CONTROLLERS * (8 * 5 + NAME_LEN)

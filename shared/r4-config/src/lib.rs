@@ -19,10 +19,12 @@ use serde::Deserialize;
 
 mod ethercat;
 mod read;
+mod safety;
 pub use ethercat::{
     Backend, EthercatSection, IfName, MAX_STATE_TIMEOUT_MS, MAX_WATCHDOG_MS, NameError,
 };
 pub use read::{MAX_CONFIG_BYTES, read_config_file};
+pub use safety::{MAX_CONTROLLED_STOP_TICKS, SafetySettings};
 
 /// The longest blend a swap may ask for (the bus's definition).
 pub const MAX_BLEND_TICKS: u64 = r4_bus::Request::MAX_BLEND_TICKS;
@@ -223,6 +225,8 @@ pub struct RobotConfig {
     pub limits: Limits,
     pub plant: PlantSection,
     pub driver: DriverSettings,
+    /// The safety supervisor's limits (docs/safety.md).
+    pub safety: SafetySettings,
     /// The drives, for `[driver] backend = "ethercat"` (may be present with the simulator).
     #[serde(default)]
     pub ethercat: Option<EthercatSection>,
@@ -663,6 +667,7 @@ impl ConfigSource {
         };
         let r: RobotConfig = parse(&text)?;
         validate_robot(&r, &text.origin)?;
+        safety::validate(&r.safety, &text.origin)?;
         Ok(r)
     }
 

@@ -15,6 +15,17 @@ pub trait Hardware: Send {
     /// Applies `torque` (already checked and saturated by the driver) over [t_k, t_k+1).
     /// A simulator integrates the interval here; a real drive only writes the set-points.
     fn write(&mut self, torque: &Vector4<f64>) -> Result<(), PlantError>;
+    /// The safety supervisor's category 0 stop (and a category 1's end): no torque over
+    /// [t_k, t_k+1). A simulator integrates the interval with zero torque; a drive does its
+    /// own reaction (CiA 402 quick stop or disable voltage) instead of taking a set-point.
+    fn torque_off(&mut self) -> Result<(), PlantError> {
+        self.write(&Vector4::zeros())
+    }
+    /// The emergency-stop input (a drive's digital input), sampled with the encoders: pressed
+    /// or not. None wired: never pressed.
+    fn estop_pressed(&self) -> bool {
+        false
+    }
     /// What a simulator knows and a sensor does not (None for a real drive).
     fn truth(&self) -> Option<Truth> {
         None
@@ -49,6 +60,12 @@ impl<H: Hardware + ?Sized> Hardware for Box<H> {
     }
     fn write(&mut self, torque: &Vector4<f64>) -> Result<(), PlantError> {
         (**self).write(torque)
+    }
+    fn torque_off(&mut self) -> Result<(), PlantError> {
+        (**self).torque_off()
+    }
+    fn estop_pressed(&self) -> bool {
+        (**self).estop_pressed()
     }
     fn truth(&self) -> Option<Truth> {
         (**self).truth()

@@ -11,6 +11,7 @@ use r4_control::{ControlInput, Controller, Hold};
 use r4_model::{Robot, Vector3, Vector4};
 use r4_plant::{Hardware, PlantError};
 
+use crate::supervisor::{Action, Kind, Limits, SafetyState, StopCategory, Supervisor, Violation};
 use crate::swapcheck::{Guard, RefPoints, Shadow, Verdict};
 
 /// How many ticks late a standby controller's command may be and still count for its health
@@ -24,6 +25,8 @@ pub struct DriverOptions {
     pub dt: f64,
     pub torque_limit_nm: f64,
     pub settings: DriverSettings,
+    /// The safety supervisor's limits (robot.toml `[safety]`).
+    pub safety: Limits,
     /// Act on the active controller's gripper actions (simulated gripper scenarios).
     pub gripper: bool,
     /// [`driver_mode`] code, reported in State and DriverStatus.
@@ -115,6 +118,8 @@ pub enum SwapRefusal {
     AlreadyActive,
     /// The robot faulted (left its workspace): only a restart clears it.
     DriverFault,
+    /// The safety supervisor stopped the robot: only `r4 reset` clears it.
+    SafetyStop,
     /// The blend asked for is longer than [`r4_bus::Request::MAX_BLEND_TICKS`].
     BlendTooLong {
         ticks: u64,
@@ -149,6 +154,9 @@ impl std::fmt::Display for SwapRefusal {
             }
             SwapRefusal::AlreadyActive => f.write_str("already active"),
             SwapRefusal::DriverFault => f.write_str("the driver is in fault"),
+            SwapRefusal::SafetyStop => f.write_str(
+                "the safety supervisor stopped the robot: `r4 reset` first (r4 status says why)",
+            ),
             SwapRefusal::BlendTooLong { ticks } => write!(
                 f,
                 "a blend of {ticks} ticks is too long: at most {} ticks",
@@ -315,6 +323,12 @@ pub struct DriverCore<H: Hardware> {
     refs: RefPoints,
     /// The controller being watched after a switch.
     guard: Option<Guard>,
+    /// The safety supervisor: every tick, after the command checks, before the write.
+    supervisor: Supervisor,
+    /// The stop's hold: the driver's hold with the stop's damping and the full torque.
+    brake: Hold,
+    /// The hardware's emergency-stop input, as last read.
+    estop: bool,
 }
 
 impl<H: Hardware> DriverCore<H> {
@@ -368,6 +382,16 @@ impl<H: Hardware> DriverCore<H> {
             shadow: Shadow::new(o.settings.swap_gate.window_ticks),
             refs: RefPoints::new(),
             guard: None,
+            supervisor: Supervisor::new(o.safety),
+            brake: Hold::new(
+                o.robot,
+                r4_control::HoldParams {
+                    kd: o.safety.stop_damping_n_s_m,
+                    torque_limit_nm: o.torque_limit_nm,
+                    ..o.settings.hold
+                },
+            ),
+            estop: false,
         }
     }
 
@@ -606,6 +630,9 @@ impl<H: Hardware> DriverCore<H> {
         if self.fault.is_some() {
             return Err(SwapRefusal::DriverFault);
         }
+        if self.supervisor.state() != SafetyState::Ok {
+            return Err(SwapRefusal::SafetyStop);
+        }
         let Some(i) = self.slot_of(name) else {
             return Err(SwapRefusal::UnknownController);
         };
@@ -758,6 +785,9 @@ impl<H: Hardware> DriverCore<H> {
             return;
         }
         self.pending = None;
+        if self.supervisor.state() != SafetyState::Ok {
+            return; // nothing switches in while stopped (the stop dropped it already)
+        }
         if self.slots[p.slot].lost || !self.healthy(p.slot) || self.fault.is_some() {
             if p.gate == Gate::Rollback && self.fault.is_none() {
                 // the previous controller is gone too: the hold takes over
@@ -840,6 +870,10 @@ impl<H: Hardware> DriverCore<H> {
             s.rejected_now = false;
         }
         let q = self.hw.read();
+        self.estop = self.hw.estop_pressed();
+        if self.estop {
+            self.stop_for(Kind::Estop, None);
+        }
         if self.tick == 0 {
             self.q_prev = q;
             if let Some(t) = self.hw.truth() {
@@ -993,6 +1027,7 @@ impl<H: Hardware> DriverCore<H> {
         let repeated = !by_controllers && !self.holding && self.consecutive_missed > 0;
         let lim = self.o.torque_limit_nm;
         let gamma = gamma.map(|t| t.clamp(-lim, lim));
+        let (gamma, by_controllers) = self.supervise(k, gamma, by_controllers);
         self.shadow_tick(k, &gamma, by_controllers);
         self.watch(k, &gamma);
         let step = (gamma - self.torque_prev).amax();
@@ -1004,7 +1039,11 @@ impl<H: Hardware> DriverCore<H> {
         if self.o.gripper && !self.holding {
             self.hw.gripper(gripper);
         }
-        let result = self.hw.write(&gamma);
+        let result = if self.supervisor.action() == Action::TorqueOff {
+            self.hw.torque_off()
+        } else {
+            self.hw.write(&gamma)
+        };
         self.torque_prev = gamma;
         self.torque_prev_by_driver = !by_controllers;
         self.repeats = if repeated { self.repeats + 1 } else { 0 };
@@ -1017,6 +1056,96 @@ impl<H: Hardware> DriverCore<H> {
             self.enter_hold(fallback::FAULT);
         }
         result.map(|_| gamma.into())
+    }
+
+    /// The safety supervisor's turn at tick k, after the command checks and saturation and
+    /// before the write: what it lets through of `gamma` (the controllers' torque, the hold's,
+    /// or none), and whether that is still the controllers'. The reference and the tracking
+    /// error are judged while a controller is active (its Reference(k) is what it followed;
+    /// in lockstep it is always there, so the stop's tick does not depend on timing).
+    fn supervise(
+        &mut self,
+        k: u64,
+        gamma: Vector4<f64>,
+        by_controllers: bool,
+    ) -> (Vector4<f64>, bool) {
+        let followed = self.active.and_then(|_| self.refs.get(k));
+        let was_ok = self.supervisor.state() == SafetyState::Ok;
+        let action = self.supervisor.tick(&self.state, followed.as_ref());
+        if was_ok && self.supervisor.state() != SafetyState::Ok {
+            self.safety_stopped();
+        }
+        match action {
+            Action::Pass => (gamma, by_controllers),
+            Action::Hold => {
+                let input = ControlInput {
+                    state: &self.state,
+                    reference: &Reference::default(),
+                };
+                (
+                    self.brake
+                        .update(&input)
+                        .unwrap_or_else(|_| Vector4::zeros()),
+                    false,
+                )
+            }
+            Action::TorqueOff => (Vector4::zeros(), false),
+        }
+    }
+
+    /// A stop latched: no controller is active from now on, nothing switches in, and the
+    /// driver's hold (or no torque) takes over until `reset_safety`.
+    fn safety_stopped(&mut self) {
+        self.pending = None;
+        self.guard = None;
+        let input = ControlInput {
+            state: &self.state,
+            reference: &Reference::default(),
+        };
+        self.brake.activate(&input, &self.torque_prev);
+        if !self.holding || self.fallback != fallback::FAULT {
+            self.enter_hold(fallback::SAFETY_STOP);
+        }
+        self.resume = None;
+    }
+
+    /// An operator's stop (`r4 stop`), of `category` (the configured one when None); from
+    /// the tick in progress on. While stopped, a more severe category escalates the stop.
+    pub fn request_stop(&mut self, category: Option<StopCategory>) {
+        self.stop_for(Kind::Operator, category);
+    }
+
+    /// The hardware's emergency-stop input was found pressed.
+    fn stop_for(&mut self, kind: Kind, category: Option<StopCategory>) {
+        let was_ok = self.supervisor.state() == SafetyState::Ok;
+        self.supervisor.request_stop(kind, category, self.tick);
+        if was_ok {
+            self.safety_stopped();
+        }
+    }
+
+    /// Clears a safety stop (`r4 reset`), refused with the cause that persists. The driver
+    /// then holds the current pose until a controller is activated again (make before
+    /// break: through the swap's gate and blend, out of the hold).
+    pub fn reset_safety(&mut self) -> Result<(), Violation> {
+        if self.supervisor.state() == SafetyState::Ok {
+            return Ok(());
+        }
+        self.supervisor.reset(&self.state, self.estop)?;
+        if self.fault.is_none() {
+            self.enter_hold(fallback::IDLE_HOLD);
+        }
+        Ok(())
+    }
+
+    /// The safety supervisor's latched state.
+    pub fn safety(&self) -> SafetyState {
+        self.supervisor.state()
+    }
+
+    /// The safety supervisor (its state, the newest stop's cause and category, the count).
+    pub fn supervisor(&self) -> &Supervisor {
+        &self.supervisor
     }
 
     /// The torque of tick k before saturation, the gripper action, and whether the torque is
@@ -1245,7 +1374,25 @@ impl<H: Hardware> DriverCore<H> {
             (s.fault_kind, s.fault_slave, s.fault_code) = f.status_codes();
             s.fault_tick = self.fault_tick;
         }
+        self.safety_status(&mut s);
         s
+    }
+
+    fn safety_status(&self, s: &mut DriverStatus) {
+        s.safety_state = match self.supervisor.state() {
+            SafetyState::Ok => r4_bus::safety_state::OK,
+            SafetyState::Stopping { .. } => r4_bus::safety_state::STOPPING,
+            SafetyState::Stopped { .. } => r4_bus::safety_state::STOPPED,
+        };
+        s.safety_stops = self.supervisor.stops();
+        if let Some(c) = self.supervisor.last_cause() {
+            s.safety_kind = c.kind.code();
+            s.safety_joint = c.joint.map_or(u64::MAX, |j| j as u64);
+            s.safety_value = c.value;
+            s.safety_limit = c.limit;
+            s.safety_tick = c.tick;
+            s.safety_category = self.supervisor.category().code();
+        }
     }
 
     /// Right before the first tick: the hardware arms what must not run during set-up.

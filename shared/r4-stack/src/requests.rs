@@ -14,6 +14,7 @@ use r4_bus::{ControlRequest, DriverStatus};
 use r4_plant::Hardware;
 
 use crate::driver::{DriverCore, SwapRefusal};
+use crate::supervisor::{SafetyState, StopCategory};
 
 impl<H: Hardware> DriverCore<H> {
     /// Answers `req`, taken at `now_ns` with deadline `deadline_ns` (both `CLOCK_MONOTONIC`
@@ -48,6 +49,8 @@ impl<H: Hardware> DriverCore<H> {
                 self.request_hold();
                 ControlResponse::accepted(request_kind::HOLD, &self.status(), "holding")
             }
+            Request::Stop { category } => self.answer_stop(category),
+            Request::Reset => self.answer_reset(st),
             Request::SetPayload { kg } => match self.set_payload(kg) {
                 Ok(()) => {
                     let mut r = ControlResponse::accepted(request_kind::SET_PAYLOAD, st, "");
@@ -65,6 +68,47 @@ impl<H: Hardware> DriverCore<H> {
                     r
                 }
             },
+        }
+    }
+
+    fn answer_stop(&mut self, category: Option<u8>) -> ControlResponse {
+        self.request_stop(category.and_then(|c| StopCategory::from_code(c as u64)));
+        let st = self.status();
+        let mut r = ControlResponse::accepted(request_kind::STOP, &st, "");
+        r.set_message_fmt(format_args!(
+            "stopped (category {}): {}; `r4 reset` clears it",
+            st.safety_category,
+            r4_bus::safety_kind::describe(
+                st.safety_kind,
+                st.safety_joint,
+                st.safety_value,
+                st.safety_limit
+            )
+        ));
+        r
+    }
+
+    fn answer_reset(&mut self, st: &DriverStatus) -> ControlResponse {
+        let was = self.safety();
+        match self.reset_safety() {
+            Ok(()) if was == SafetyState::Ok => {
+                ControlResponse::accepted(request_kind::RESET, st, "not stopped: nothing to reset")
+            }
+            Ok(()) => ControlResponse::accepted(
+                request_kind::RESET,
+                &self.status(),
+                "reset: holding the current pose until a controller is activated (r4 swap NAME)",
+            ),
+            Err(v) => {
+                let code = refusal::CAUSE_PERSISTS;
+                let mut r = ControlResponse::refused(request_kind::RESET, code, st, "");
+                let joint = v.joint.map_or(u64::MAX, |j| j as u64);
+                r.set_message_fmt(format_args!(
+                    "reset refused, the cause persists: {}",
+                    r4_bus::safety_kind::describe(v.kind.code(), joint, v.value, v.limit)
+                ));
+                r
+            }
         }
     }
 
@@ -90,6 +134,7 @@ impl<H: Hardware> DriverCore<H> {
                     SwapRefusal::NotHealthy { .. } => refusal::NOT_HEALTHY,
                     SwapRefusal::AlreadyActive => refusal::ALREADY_ACTIVE,
                     SwapRefusal::DriverFault => refusal::DRIVER_FAULT,
+                    SwapRefusal::SafetyStop => refusal::SAFETY_STOP,
                     SwapRefusal::BlendTooLong { .. } => refusal::BAD_REQUEST,
                     SwapRefusal::ShadowGate { .. } => refusal::SHADOW_GATE,
                 };

@@ -171,6 +171,7 @@ pub fn driver_options(
         dt: robot.dt(),
         torque_limit_nm: robot.limits.torque_nm,
         settings: robot.driver,
+        safety: crate::supervisor::Limits::from_settings(&robot.safety),
         gripper: scenario.uses_gripper(),
         mode,
         epoch,

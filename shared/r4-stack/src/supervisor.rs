@@ -11,15 +11,17 @@
 //! Pure: a function of (state, reference, limits) plus a latched state machine
 //! (`Ok → Stopping → Stopped → Ok on reset`), fixed size, no allocation, no clock. What a stop
 //! does to the torque (category 0, 1, 2) is the driver's; [`Supervisor::action`] says which.
-//! Not yet wired into `DriverCore`: that and `[safety]` in robot.toml are the next step.
+//! `DriverCore` runs it every tick between the command checks and the robot's write
+//! (docs/safety.md); its limits are robot.toml's `[safety]`.
 //!
 //! Every comparison is written `!(value <= limit)`: a NaN figure is then a violation, never
 //! within a limit (hence clippy's `neg_cmp_op_on_partial_ord` allowed in this module).
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use r4_bus::{N_DOF, N_JOINTS, State};
+use r4_bus::{N_DOF, N_JOINTS, State, safety_kind};
+use r4_config::SafetySettings;
 
-/// The limits the supervisor holds the robot to (robot.toml `[safety]`, once wired).
+/// The limits the supervisor holds the robot to (robot.toml `[safety]`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Limits {
     pub joint_min_rad: [f64; N_JOINTS],
@@ -33,6 +35,8 @@ pub struct Limits {
     pub workspace_z_max_m: f64,
     /// The deceleration a stop can count on at the plate, m/s².
     pub plate_decel_m_s2: f64,
+    /// The stop's hold: its damping, N·s/m (it brakes with the motors' full torque).
+    pub stop_damping_n_s_m: f64,
     /// |x_d − x| beyond this stops the robot, always (not only after a swap).
     pub tracking_error_max_m: f64,
     pub stop_category: StopCategory,
@@ -40,8 +44,29 @@ pub struct Limits {
     pub controlled_stop_ticks: u64,
 }
 
+impl Limits {
+    /// The limits of robot.toml's `[safety]` (validated by the loader).
+    pub fn from_settings(s: &SafetySettings) -> Limits {
+        Limits {
+            joint_min_rad: s.joint_min_rad,
+            joint_max_rad: s.joint_max_rad,
+            joint_speed_max_rad_s: s.joint_speed_max_rad_s,
+            joint_decel_rad_s2: s.joint_decel_rad_s2,
+            workspace_radius_m: s.workspace_radius_m,
+            workspace_z_min_m: s.workspace_z_min_m,
+            workspace_z_max_m: s.workspace_z_max_m,
+            plate_decel_m_s2: s.plate_decel_m_s2,
+            stop_damping_n_s_m: s.stop_damping_n_s_m,
+            tracking_error_max_m: s.tracking_error_max_m,
+            stop_category: StopCategory::from_code(s.stop_category as u64)
+                .unwrap_or(StopCategory::Zero),
+            controlled_stop_ticks: s.controlled_stop_ticks,
+        }
+    }
+}
+
 /// IEC 60204-1's stop categories.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum StopCategory {
     /// Torque off at once.
     Zero,
@@ -49,6 +74,22 @@ pub enum StopCategory {
     One,
     /// A controlled stop, torque kept: the damped hold.
     Two,
+}
+
+impl StopCategory {
+    /// 0, 1 or 2 (anything else: None).
+    pub fn from_code(code: u64) -> Option<StopCategory> {
+        match code {
+            0 => Some(StopCategory::Zero),
+            1 => Some(StopCategory::One),
+            2 => Some(StopCategory::Two),
+            _ => None,
+        }
+    }
+
+    pub fn code(self) -> u64 {
+        self as u64
+    }
 }
 
 /// What crossed a limit.
@@ -64,17 +105,22 @@ pub enum Kind {
 }
 
 impl Kind {
+    /// Its [`safety_kind`] code on the bus.
+    pub fn code(self) -> u64 {
+        match self {
+            Kind::JointPosition => safety_kind::JOINT_POSITION,
+            Kind::JointSpeed => safety_kind::JOINT_SPEED,
+            Kind::Workspace => safety_kind::WORKSPACE,
+            Kind::Tracking => safety_kind::TRACKING,
+            Kind::Reference => safety_kind::REFERENCE,
+            Kind::Operator => safety_kind::OPERATOR,
+            Kind::Estop => safety_kind::ESTOP,
+        }
+    }
+
     /// The name `r4 status --json` and `r4 run --json` give it.
     pub fn label(self) -> &'static str {
-        match self {
-            Kind::JointPosition => "joint_position",
-            Kind::JointSpeed => "joint_speed",
-            Kind::Workspace => "workspace",
-            Kind::Tracking => "tracking",
-            Kind::Reference => "reference",
-            Kind::Operator => "operator",
-            Kind::Estop => "estop",
-        }
+        safety_kind::label(self.code())
     }
 }
 
@@ -122,8 +168,10 @@ pub fn stopping_position(q: f64, q_dot: f64, decel: f64) -> f64 {
 impl Limits {
     /// The first limit the measured `state` crosses or will cross while braking, in a fixed
     /// order (joint positions, joint speeds, the workspace), so one state always gives one
-    /// answer.
-    pub fn check_state(&self, state: &State) -> Option<Violation> {
+    /// answer. A joint's speed is judged where it will be at the next tick (extrapolated from
+    /// `q_dot_prev`, the previous tick's): the stop takes effect a tick after the state it
+    /// judges.
+    pub fn check_state(&self, state: &State, q_dot_prev: &[f64; N_JOINTS]) -> Option<Violation> {
         let v = |kind, joint, value, limit| Violation {
             kind,
             joint,
@@ -142,8 +190,14 @@ impl Limits {
         }
         for j in 0..N_JOINTS {
             let max = self.joint_speed_max_rad_s[j];
-            if !(state.q_dot[j].abs() <= max) {
-                return Some(v(Kind::JointSpeed, Some(j), state.q_dot[j], max));
+            let next = 2.0 * state.q_dot[j] - q_dot_prev[j];
+            let worst = if next.abs() > state.q_dot[j].abs() {
+                next
+            } else {
+                state.q_dot[j]
+            };
+            if !(worst.abs() <= max) {
+                return Some(v(Kind::JointSpeed, Some(j), worst, max));
             }
         }
         let stop: [f64; N_DOF] = std::array::from_fn(|i| {
@@ -172,23 +226,26 @@ impl Limits {
         })
     }
 
+    /// The workspace's verdict on `p`: its `joint` names the coordinate (0 the radius, 2 the
+    /// height, as [`safety_kind::AXIS_RADIUS`] and [`safety_kind::AXIS_HEIGHT`]).
     fn outside_workspace(&self, p: &[f64; N_DOF], kind: Kind, tick: u64) -> Option<Violation> {
-        let v = |value, limit| Violation {
+        let v = |axis: u64, value, limit| Violation {
             kind,
-            joint: None,
+            joint: Some(axis as usize),
             value,
             limit,
             tick,
         };
+        let (radius, height) = (safety_kind::AXIS_RADIUS, safety_kind::AXIS_HEIGHT);
         let r = p[0].hypot(p[1]);
         if !(r <= self.workspace_radius_m) {
-            return Some(v(r, self.workspace_radius_m));
+            return Some(v(radius, r, self.workspace_radius_m));
         }
         if !(p[2] >= self.workspace_z_min_m) {
-            return Some(v(p[2], self.workspace_z_min_m));
+            return Some(v(height, p[2], self.workspace_z_min_m));
         }
         if !(p[2] <= self.workspace_z_max_m) {
-            return Some(v(p[2], self.workspace_z_max_m));
+            return Some(v(height, p[2], self.workspace_z_max_m));
         }
         None
     }
@@ -201,6 +258,12 @@ pub struct Supervisor {
     state: SafetyState,
     /// The category of the stop latched (the configured one, or the operator's).
     category: StopCategory,
+    /// The previous tick's joint speeds (the speed check's extrapolation).
+    q_dot_prev: [f64; N_JOINTS],
+    /// Stops latched since start.
+    stops: u64,
+    /// The newest stop's cause (kept after a reset, for the status).
+    last: Option<Violation>,
 }
 
 impl Supervisor {
@@ -209,7 +272,25 @@ impl Supervisor {
             limits,
             state: SafetyState::Ok,
             category: limits.stop_category,
+            q_dot_prev: [0.0; N_JOINTS],
+            stops: 0,
+            last: None,
         }
+    }
+
+    /// The newest stop's cause, latched or since reset.
+    pub fn last_cause(&self) -> Option<Violation> {
+        self.last
+    }
+
+    /// The category of the latched stop (meaningful while not [`SafetyState::Ok`]).
+    pub fn category(&self) -> StopCategory {
+        self.category
+    }
+
+    /// Stops latched since start.
+    pub fn stops(&self) -> u64 {
+        self.stops
     }
 
     pub fn state(&self) -> SafetyState {
@@ -220,21 +301,27 @@ impl Supervisor {
         &self.limits
     }
 
-    /// Judges tick `state.tick` (with the reference the controllers follow, if any) and
-    /// returns what the driver applies. A stop latches: nothing a controller, a swap or a
-    /// parameter does clears it, only [`Supervisor::reset`].
+    /// Judges tick `state.tick` and returns what the driver applies. `x_d` is the reference
+    /// of the tick while a controller's torque is applied (judged against the workspace, and
+    /// the tracking error against its bound); None in the driver's hold, which follows none.
+    /// A stop latches: nothing a controller, a swap or a parameter does clears it, only
+    /// [`Supervisor::reset`].
     pub fn tick(&mut self, state: &State, x_d: Option<&[f64; N_DOF]>) -> Action {
         if self.state == SafetyState::Ok {
-            let found = self.limits.check_state(state).or_else(|| {
-                let x_d = x_d?;
-                let l = &self.limits;
-                l.check_reference(x_d, state.tick)
-                    .or_else(|| l.check_tracking(state, x_d))
-            });
+            let found = self
+                .limits
+                .check_state(state, &self.q_dot_prev)
+                .or_else(|| {
+                    let x_d = x_d?;
+                    let l = &self.limits;
+                    l.check_reference(x_d, state.tick)
+                        .or_else(|| l.check_tracking(state, x_d))
+                });
             if let Some(cause) = found {
                 self.stop(cause, self.limits.stop_category);
             }
         }
+        self.q_dot_prev = state.q_dot;
         if let SafetyState::Stopping { cause, since } = self.state
             && state.tick >= since + self.limits.controlled_stop_ticks
         {
@@ -244,9 +331,23 @@ impl Supervisor {
     }
 
     /// An operator's or an emergency-stop input's stop at `tick`, of `category` (the
-    /// configured one when None).
+    /// configured one when None). An emergency stop is category 0 or 1 (IEC 60204-1 allows
+    /// no other): a configured 2 becomes 1. While stopped, a more severe category escalates
+    /// the latched stop (its cause stays the first one); a milder one changes nothing.
     pub fn request_stop(&mut self, kind: Kind, category: Option<StopCategory>, tick: u64) {
+        let mut category = category.unwrap_or(self.limits.stop_category);
+        if kind == Kind::Estop {
+            category = category.min(StopCategory::One);
+        }
         if self.state != SafetyState::Ok {
+            if category < self.category {
+                self.category = category;
+                if let SafetyState::Stopping { cause, .. } = self.state
+                    && category == StopCategory::Zero
+                {
+                    self.state = SafetyState::Stopped { cause };
+                }
+            }
             return;
         }
         let cause = Violation {
@@ -256,10 +357,12 @@ impl Supervisor {
             limit: 0.0,
             tick,
         };
-        self.stop(cause, category.unwrap_or(self.limits.stop_category));
+        self.stop(cause, category);
     }
 
     fn stop(&mut self, cause: Violation, category: StopCategory) {
+        self.stops += 1;
+        self.last = Some(cause);
         self.category = category;
         self.state = match category {
             StopCategory::One => SafetyState::Stopping {
@@ -280,11 +383,21 @@ impl Supervisor {
         }
     }
 
-    /// Clears a stop, refused with the violation that persists (the measured state still
-    /// beyond a limit). After a reset the driver holds the pose until a controller is
+    /// Clears a stop, refused with the violation that persists: the measured state still
+    /// beyond a limit (judged at rest-or-moving as every tick), or the emergency-stop input
+    /// still pressed. After a reset the driver holds the pose until a controller is
     /// activated again, make before break.
-    pub fn reset(&mut self, state: &State) -> Result<(), Violation> {
-        if let Some(v) = self.limits.check_state(state) {
+    pub fn reset(&mut self, state: &State, estop_pressed: bool) -> Result<(), Violation> {
+        if estop_pressed {
+            return Err(Violation {
+                kind: Kind::Estop,
+                joint: None,
+                value: 1.0,
+                limit: 0.0,
+                tick: state.tick,
+            });
+        }
+        if let Some(v) = self.limits.check_state(state, &state.q_dot) {
             return Err(v);
         }
         self.state = SafetyState::Ok;
@@ -306,6 +419,7 @@ mod tests {
             workspace_z_min_m: -0.75,
             workspace_z_max_m: -0.40,
             plate_decel_m_s2: 200.0,
+            stop_damping_n_s_m: 300.0,
             tracking_error_max_m: 0.02,
             stop_category: StopCategory::Two,
             controlled_stop_ticks: 100,
@@ -329,15 +443,17 @@ mod tests {
         let mut s = at_rest(7);
         s.q[2] = 1.3;
         s.q_dot[2] = 20.0;
-        let v = l.check_state(&s).expect("stopped before the limit");
+        let v = l
+            .check_state(&s, &s.q_dot)
+            .expect("stopped before the limit");
         assert_eq!((v.kind, v.joint, v.tick), (Kind::JointPosition, Some(2), 7));
         assert!((v.value - 1.5).abs() < 1e-12 && v.limit == 1.4, "{v:?}");
         // The same place moving away from the limit is fine.
         s.q_dot[2] = -20.0;
-        assert_eq!(l.check_state(&s), None);
+        assert_eq!(l.check_state(&s, &s.q_dot), None);
         // And toward the lower one it is judged against that one.
         s.q[2] = -0.1;
-        let v = l.check_state(&s).expect("the lower limit");
+        let v = l.check_state(&s, &s.q_dot).expect("the lower limit");
         assert_eq!(v.limit, -0.2, "{v:?}");
     }
 
@@ -348,9 +464,12 @@ mod tests {
         s.q[1] = 0.0;
         s.q_dot[1] = -31.0;
         // −31 rad/s brakes over 0.48 rad: from 0 past −0.2, a position verdict first.
-        assert_eq!(l.check_state(&s).unwrap().kind, Kind::JointPosition);
+        assert_eq!(
+            l.check_state(&s, &s.q_dot).unwrap().kind,
+            Kind::JointPosition
+        );
         s.q[1] = 1.0;
-        let v = l.check_state(&s).unwrap();
+        let v = l.check_state(&s, &s.q_dot).unwrap();
         assert_eq!(
             (v.kind, v.joint, v.value),
             (Kind::JointSpeed, Some(1), -31.0)
@@ -358,7 +477,7 @@ mod tests {
         let mut s = at_rest(1);
         s.x = [0.2, 0.0, -0.55];
         s.x_dot = [10.0, 0.0, 0.0]; // stops 0.25 m further out
-        assert_eq!(l.check_state(&s).unwrap().kind, Kind::Workspace);
+        assert_eq!(l.check_state(&s, &s.q_dot).unwrap().kind, Kind::Workspace);
         let s = at_rest(1);
         assert_eq!(
             l.check_reference(&[0.0, 0.0, -0.3], 1).unwrap().kind,
@@ -370,7 +489,7 @@ mod tests {
         // NaN is never within a limit.
         let mut s = at_rest(1);
         s.q_dot[0] = f64::NAN;
-        assert!(l.check_state(&s).is_some());
+        assert!(l.check_state(&s, &s.q_dot).is_some());
     }
 
     #[test]
@@ -382,10 +501,10 @@ mod tests {
         assert_eq!(sup.tick(&bad, None), Action::Hold, "category 2: the hold");
         // Back within the limits, still stopped: only a reset clears it.
         assert_eq!(sup.tick(&at_rest(2), None), Action::Hold);
-        let refused = sup.reset(&bad).expect_err("the cause persists");
+        let refused = sup.reset(&bad, false).expect_err("the cause persists");
         assert_eq!(refused.kind, Kind::JointPosition);
         assert!(matches!(sup.state(), SafetyState::Stopped { .. }));
-        sup.reset(&at_rest(3)).expect("cleared");
+        sup.reset(&at_rest(3), false).expect("cleared");
         assert_eq!(sup.tick(&at_rest(4), None), Action::Pass);
     }
 

@@ -8,14 +8,28 @@ use r4_stack::driver::{DriverCore, Offer};
 use r4_stack::sim::driver_options;
 
 fn driver() -> DriverCore<SimPlant> {
+    driver_with_safety(|_| {})
+}
+
+/// A driver whose safety limits are changed by `f` (tests of what lies behind the safety
+/// supervisor open them: the simulator's own fault, the swap guard).
+fn driver_with_safety(f: fn(&mut r4_stack::supervisor::Limits)) -> DriverCore<SimPlant> {
     let robot = robot();
     let sc = scenario("paper-20g-200g", &robot);
     let plant = SimPlant::new(sc.plant_params(&robot)).unwrap();
-    DriverCore::new(
-        plant,
-        driver_options(&robot, &sc, r4_bus::driver_mode::REALTIME, 7),
-        vec![],
-    )
+    let mut o = driver_options(&robot, &sc, r4_bus::driver_mode::REALTIME, 7);
+    f(&mut o.safety);
+    DriverCore::new(plant, o, vec![])
+}
+
+/// Safety limits that stop nothing.
+fn no_safety_limits(l: &mut r4_stack::supervisor::Limits) {
+    l.joint_min_rad = [-1e9; 4];
+    l.joint_max_rad = [1e9; 4];
+    l.joint_speed_max_rad_s = [1e9; 4];
+    l.workspace_radius_m = 1e9;
+    (l.workspace_z_min_m, l.workspace_z_max_m) = (-1e9, 1e9);
+    l.tracking_error_max_m = 1e9;
 }
 
 fn cmd(name: &str, tick: u64, torque: [f64; 4]) -> Command {
@@ -281,7 +295,8 @@ fn a_late_incoming_command_during_the_blend_applies_the_outgoing_one_and_is_no_m
 /// controller)"), so `r4 run` can fail where `r4 sim` fails, and no swap moves it again.
 #[test]
 fn a_robot_driven_out_of_its_workspace_faults_and_the_status_says_so() {
-    let mut d = driver();
+    // With the safety supervisor's limits open (it stops such a robot long before: safety.rs).
+    let mut d = driver_with_safety(no_safety_limits);
     assert!(d.activate_at_start(Name::new("ctl").unwrap()));
     let mut faulted_at = None;
     for k in 0..50_000 {
@@ -458,7 +473,8 @@ fn a_swap_forced_out_of_the_hold_is_guarded_and_rolled_back_to_the_hold() {
 /// the forced switch back to the hold, long before the plate leaves its workspace (no fault).
 #[test]
 fn a_swap_forced_out_of_the_hold_is_rolled_back_on_its_tracking_error() {
-    let mut d = driver();
+    // The guard's own bound, 20 mm, before the safety supervisor's (its limits opened here).
+    let mut d = driver_with_safety(no_safety_limits);
     d.activate_at_start(Name::new("good").unwrap());
     let (mut k, mut x0) = (0, None);
     let mut step = |d: &mut DriverCore<SimPlant>, good: bool| {

@@ -22,6 +22,7 @@ mod remote_probe;
 mod replay;
 mod report;
 mod run;
+mod safety;
 mod schema;
 mod segment;
 mod sim;
@@ -58,6 +59,11 @@ enum Cmd {
     Status(ops::StatusArgs),
     /// Activate a standby controller at the next tick boundary (make before break).
     Swap(ops::SwapArgs),
+    /// Stop the robot through the safety supervisor (latched until `r4 reset`).
+    Stop(safety::StopArgs),
+    /// Clear a safety stop (refused while its cause persists); the driver then holds the pose
+    /// until a controller is activated (`r4 swap NAME`).
+    Reset(safety::ResetArgs),
     /// A running controller's live gains: list, get, set (at a tick boundary, optionally ramped).
     Param(param::ParamArgs),
     /// Serve a running stack to Foxglove (WebSocket): live topics, gains as parameters, swaps.
@@ -99,7 +105,7 @@ impl std::fmt::Display for JsonReported {
 impl std::error::Error for JsonReported {}
 
 /// An error and its causes on one line, as `r4` prints it at exit and in its JSON reports.
-fn sentence(e: &anyhow::Error) -> String {
+pub(crate) fn sentence(e: &anyhow::Error) -> String {
     r4_rt::report::sentence(e.as_ref())
 }
 
@@ -116,6 +122,8 @@ fn main() -> ExitCode {
         Cmd::Run(a) => run::main(a),
         Cmd::Status(a) => ops::status(a),
         Cmd::Swap(a) => ops::swap(a),
+        Cmd::Stop(a) => safety::stop(a),
+        Cmd::Reset(a) => safety::reset(a),
         Cmd::Param(a) => param::main(a),
         Cmd::Foxglove(a) => foxglove::main(a),
         Cmd::Install(a) => install::install(a),
@@ -133,12 +141,18 @@ fn main() -> ExitCode {
         Err(e) => {
             let why = sentence(&e);
             eprintln!("r4: {why}");
+            let stopped = e.downcast_ref::<sim::SafetyStopped>();
+            let printed =
+                e.downcast_ref::<JsonReported>().is_some() || stopped.is_some_and(|s| s.1);
             // a script that asked for JSON gets JSON on failure too: one object, `error`
             // (unless the command printed its own, with its figures)
-            if json && e.downcast_ref::<JsonReported>().is_none() {
+            if json && !printed {
                 println!("{}", serde_json::json!({ "error": why }));
             }
-            ExitCode::FAILURE
+            match stopped {
+                Some(_) => ExitCode::from(sim::SafetyStopped::EXIT_CODE),
+                None => ExitCode::FAILURE,
+            }
         }
     }
 }
@@ -153,6 +167,8 @@ impl Cmd {
             Cmd::Kin(a) => a.json(),
             Cmd::Status(a) => a.json,
             Cmd::Swap(a) => a.json,
+            Cmd::Stop(a) => a.json,
+            Cmd::Reset(a) => a.json,
             Cmd::Param(a) => a.json(),
             Cmd::Bench(a) => a.json,
             Cmd::Report(a) => a.json,

@@ -544,6 +544,17 @@ pub fn plain_line(m: &Model) -> String {
                     "fallback={}",
                     fallback::label(d.fallback).replace(' ', "_")
                 ));
+                out.push(format!(
+                    "safety={}",
+                    r4_bus::safety_state::label(d.safety_state)
+                ));
+                if d.safety_state != r4_bus::safety_state::OK {
+                    out.push(format!(
+                        "stop={}@{}",
+                        r4_bus::safety_kind::label(d.safety_kind),
+                        d.safety_tick
+                    ));
+                }
                 let standby: Vec<&str> = controllers(d)
                     .iter()
                     .filter(|c| c.state == controller_state::STANDBY)
@@ -726,6 +737,16 @@ fn draw_header(f: &mut Frame, area: Rect, m: &Model) {
                 };
                 line.push(Span::styled("fallback ", Style::default().fg(Color::Gray)));
                 line.push(Span::styled(fb, style.add_modifier(Modifier::BOLD)));
+                if d.safety_state != r4_bus::safety_state::OK {
+                    let stop = format!(
+                        "  SAFETY {} at tick {}: {}",
+                        r4_bus::safety_state::label(d.safety_state).to_uppercase(),
+                        d.safety_tick,
+                        crate::safety::safety_text(d)
+                    );
+                    let red = Style::default().fg(Color::Red).add_modifier(Modifier::BOLD);
+                    line.push(Span::styled(stop, red));
+                }
             }
         }
     }

@@ -141,6 +141,7 @@ pub fn status_json(s: &DriverStatus) -> serde_json::Value {
             "backend": r4_bus::backend::label(s.backend),
             "ethercat": ethercat_json(s),
             "fault": fault_json(s),
+            "safety": crate::safety::safety_json(s),
         },
         "controllers": ctl,
     })
@@ -203,6 +204,7 @@ pub fn print_status(s: &DriverStatus) {
     if s.fault_kind != r4_bus::fault_kind::NONE {
         println!("FAULT    tick {}: {}", s.fault_tick, fault_text(s));
     }
+    crate::safety::print_safety(s);
     if let Some(r) = swap_records(s).last() {
         println!(
             "         {} ({} refused, {} rolled back so far)",

@@ -178,7 +178,9 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
         .finish(&spec.scenario.name, &names[0], peak_accel)
         .context("nothing recorded")?;
     let st = rec.last_status.unwrap_or_default();
-    check_run(&st, &spec, a.mode)?;
+    // A stop is the run's result (exit 3, its figures printed); any other failure voids them.
+    let verdict = check_run(&st, &spec, a.mode);
+    let stopped = crate::sim::safety_verdict(&st);
     let done = Done {
         report,
         st,
@@ -188,11 +190,20 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
         lost_samples: rec.gaps,
         missing_references: rec.missing_references,
     };
+    let error = match (&verdict, &stopped) {
+        (Err(e), _) => Some(crate::sentence(e)),
+        (Ok(()), Err(s)) => Some(s.0.clone()),
+        (Ok(()), Ok(())) => None,
+    };
     if a.s.json {
-        print_json(&a, &spec, &done)
+        print_json(&a, &spec, &done, error.as_deref())?;
     } else {
         print_text(&a, &spec, &done);
-        Ok(())
+    }
+    match (verdict, stopped) {
+        (Err(e), _) if a.s.json => Err(crate::JsonReported(crate::sentence(&e)).into()),
+        (Err(e), _) => Err(e),
+        (Ok(()), stopped) => stopped.map_err(|s| s.printed(a.s.json).into()),
     }
 }
 
@@ -495,7 +506,13 @@ struct Done {
     missing_references: u64,
 }
 
-fn print_json(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) -> anyhow::Result<()> {
+/// The run's JSON object; `error` says why a run failed or stopped (null when it did not).
+fn print_json(
+    a: &RunArgs,
+    spec: &r4_stack::sim::SimSpec,
+    d: &Done,
+    error: Option<&str>,
+) -> anyhow::Result<()> {
     let (st, w) = (&d.st, &d.watched);
     let mut v = report_json(&d.report, spec);
     if let Some(o) = v.as_object_mut() {
@@ -524,6 +541,10 @@ fn print_json(a: &RunArgs, spec: &r4_stack::sim::SimSpec, d: &Done) -> anyhow::R
         o.insert("latency_ns".into(), serde_json::json!({"p50": st.latency_p50_ns, "p99": st.latency_p99_ns, "p999": st.latency_p999_ns, "max": st.latency_max_ns}));
         o.insert("overruns".into(), st.overruns.into());
         crate::sim::insert_swaps(o, st);
+        crate::sim::insert_safety(o, st);
+        if let Some(e) = error {
+            o.insert("error".into(), e.into());
+        }
         o.insert("backend".into(), a.backend(spec).label().into());
         o.insert("ethercat".into(), crate::ops::ethercat_json(st));
         if let (Some(f), Some(l)) = (&a.log, &d.logged) {

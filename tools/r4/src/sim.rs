@@ -81,10 +81,15 @@ pub fn load_spec(a: &ScenarioArgs) -> anyhow::Result<SimSpec> {
 pub fn main(a: SimArgs) -> anyhow::Result<()> {
     let spec = load_spec(&a.s)?;
     let out = run(&spec)?;
+    let stopped = safety_verdict(&out.status);
     if a.s.json {
         let mut v = report_json(&out.report, &spec);
         if let Some(o) = v.as_object_mut() {
             insert_swaps(o, &out.status);
+            insert_safety(o, &out.status);
+            if let Err(e) = &stopped {
+                o.insert("error".into(), e.0.clone().into());
+            }
         }
         println!("{}", serde_json::to_string(&v)?);
     } else {
@@ -93,7 +98,67 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
             println!("{}", r.sentence());
         }
     }
-    Ok(())
+    stopped.map_err(|e| e.printed(a.s.json).into())
+}
+
+/// A run the safety supervisor stopped: its results are a stop, not a scenario's figures.
+/// `r4` exits with [`SafetyStopped::EXIT_CODE`] for it, after the command printed its report
+/// (and, with `--json`, its JSON with `error`).
+#[derive(Debug)]
+pub struct SafetyStopped(pub String, pub bool);
+
+impl SafetyStopped {
+    pub const EXIT_CODE: u8 = 3;
+
+    /// The same, saying whether the command printed its JSON (main then prints none).
+    pub fn printed(mut self, json: bool) -> SafetyStopped {
+        self.1 = json;
+        self
+    }
+}
+
+impl std::fmt::Display for SafetyStopped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for SafetyStopped {}
+
+/// Err when the safety supervisor stopped the robot during the run (it stays stopped: a run
+/// has nobody to reset it).
+pub fn safety_verdict(st: &r4_bus::DriverStatus) -> Result<(), SafetyStopped> {
+    if st.safety_stops == 0 {
+        return Ok(());
+    }
+    Err(SafetyStopped(
+        format!(
+            "the safety supervisor stopped the robot at tick {} (category {}): {}",
+            st.safety_tick,
+            st.safety_category,
+            crate::safety::safety_text(st)
+        ),
+        false,
+    ))
+}
+
+/// `safety_stops`: the run's safety stop, as `r4 sim` and `r4 run` give it ([] without one;
+/// a run has nobody to reset a stop, so it has at most one).
+pub fn insert_safety(
+    o: &mut serde_json::Map<String, serde_json::Value>,
+    st: &r4_bus::DriverStatus,
+) {
+    let stops: Vec<serde_json::Value> = (st.safety_stops > 0)
+        .then(|| {
+            let s = crate::safety::safety_json(st);
+            serde_json::json!({
+                "tick": s["tick"], "kind": s["kind"], "joint": s["joint"], "value": s["value"],
+                "limit": s["limit"], "category": s["category"], "text": s["text"],
+            })
+        })
+        .into_iter()
+        .collect();
+    o.insert("safety_stops".into(), stops.into());
 }
 
 /// The driver's swap decisions (`swaps`: switched, refused by the shadow gate, rolled back by
