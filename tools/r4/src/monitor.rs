@@ -522,6 +522,20 @@ fn controllers(d: &DriverStatus) -> &[r4_bus::ControllerEntry] {
 }
 
 /// The one-line form (`--plain`): key=value pairs.
+/// The safety supervisor's fields of a `--plain` line: `safety=STATE`, and `stop=KIND@TICK`
+/// while stopped.
+fn plain_safety(d: &DriverStatus) -> Vec<String> {
+    let mut out = vec![format!(
+        "safety={}",
+        r4_bus::safety_state::label(d.safety_state)
+    )];
+    if d.safety_state != r4_bus::safety_state::OK {
+        let kind = r4_bus::safety_kind::label(d.safety_kind);
+        out.push(format!("stop={kind}@{}", d.safety_tick));
+    }
+    out
+}
+
 pub fn plain_line(m: &Model) -> String {
     let mut out = match &m.link {
         None => vec![format!("ns={}", m.namespace)],
@@ -544,17 +558,7 @@ pub fn plain_line(m: &Model) -> String {
                     "fallback={}",
                     fallback::label(d.fallback).replace(' ', "_")
                 ));
-                out.push(format!(
-                    "safety={}",
-                    r4_bus::safety_state::label(d.safety_state)
-                ));
-                if d.safety_state != r4_bus::safety_state::OK {
-                    out.push(format!(
-                        "stop={}@{}",
-                        r4_bus::safety_kind::label(d.safety_kind),
-                        d.safety_tick
-                    ));
-                }
+                out.extend(plain_safety(d));
                 let standby: Vec<&str> = controllers(d)
                     .iter()
                     .filter(|c| c.state == controller_state::STANDBY)

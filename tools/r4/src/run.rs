@@ -178,8 +178,8 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
         .finish(&spec.scenario.name, &names[0], peak_accel)
         .context("nothing recorded")?;
     let st = rec.last_status.unwrap_or_default();
-    // A stop is the run's result (exit 3, its figures printed); any other failure voids them.
     let verdict = check_run(&st, &spec, a.mode);
+    // A stop is the run's result (exit 3, its figures printed); any other failure voids them.
     let stopped = crate::sim::safety_verdict(&st);
     let done = Done {
         report,
@@ -190,15 +190,27 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
         lost_samples: rec.gaps,
         missing_references: rec.missing_references,
     };
+    report_run(&a, &spec, &done, verdict, stopped)
+}
+
+/// Prints the run (its JSON with `error` when it failed or stopped) and returns its verdict:
+/// a failure, a safety stop (exit 3), or success.
+fn report_run(
+    a: &RunArgs,
+    spec: &r4_stack::sim::SimSpec,
+    done: &Done,
+    verdict: anyhow::Result<()>,
+    stopped: Result<(), crate::sim::SafetyStopped>,
+) -> anyhow::Result<()> {
     let error = match (&verdict, &stopped) {
         (Err(e), _) => Some(crate::sentence(e)),
         (Ok(()), Err(s)) => Some(s.0.clone()),
         (Ok(()), Ok(())) => None,
     };
     if a.s.json {
-        print_json(&a, &spec, &done, error.as_deref())?;
+        print_json(a, spec, done, error.as_deref())?;
     } else {
-        print_text(&a, &spec, &done);
+        print_text(a, spec, done);
     }
     match (verdict, stopped) {
         (Err(e), _) if a.s.json => Err(crate::JsonReported(crate::sentence(&e)).into()),
