@@ -15,7 +15,7 @@ class LayoutTest(unittest.TestCase):
         self.assertEqual(ctypes.sizeof(Command), 8 * (2 + 4 + samples.MAX_ESTIMATES + 4) + n)
         self.assertEqual(
             ctypes.sizeof(DriverStatus),
-            8 * (2 + 1 + 1 + 3 + 9 + 2 + 4 + 9 + 3)
+            8 * (2 + 1 + 1 + 3 + 9 + 2 + 4 + 9 + 8 + 3)
             + 3 * n
             + samples.SWAP_RECORDS * ctypes.sizeof(samples.SwapRecord)
             + samples.MAX_CONTROLLERS * (8 * 5 + n),

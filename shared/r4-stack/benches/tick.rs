@@ -56,5 +56,24 @@ fn pieces(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, pieces);
+/// The safety supervisor's judgement of one tick (every check passing: the common case, and
+/// the longest, since a violation returns at its first finding).
+fn supervisor(c: &mut Criterion) {
+    let robot = ConfigSource::builtin().robot().unwrap();
+    let limits = r4_stack::supervisor::Limits::from_settings(&robot.safety);
+    let mut sup = r4_stack::supervisor::Supervisor::new(limits);
+    let state = r4_bus::State {
+        q: [0.47; 4],
+        q_dot: [3.0, -2.0, 1.0, -1.5],
+        x: [0.05, -0.03, -0.54],
+        x_dot: [1.2, -0.8, 0.1],
+        ..Default::default()
+    };
+    let x_d = [0.051, -0.031, -0.54];
+    c.bench_function("safety_supervisor_tick", |b| {
+        b.iter(|| sup.tick(black_box(&state), black_box(Some(&x_d))))
+    });
+}
+
+criterion_group!(benches, pieces, supervisor);
 criterion_main!(benches);

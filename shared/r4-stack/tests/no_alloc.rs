@@ -35,3 +35,48 @@ fn no_heap_allocation_inside_a_tick() {
     assert_eq!(allocs, 0, "{allocs} allocations in {ticks} ticks");
     assert_eq!(sim.driver().status().active.as_str(), "adaptive-friction");
 }
+
+#[test]
+fn no_heap_allocation_when_the_safety_supervisor_stops_resets_and_stops_again() {
+    use r4_bus::{Command, Name, Reference};
+    use r4_stack::driver::DriverCore;
+    use r4_stack::supervisor::StopCategory;
+    let robot = robot();
+    let sc = scenario("paper-20g-200g", &robot);
+    let plant = r4_plant::SimPlant::new(sc.plant_params(&robot)).unwrap();
+    let mut o = r4_stack::sim::driver_options(&robot, &sc, r4_bus::driver_mode::LOCKSTEP, 1);
+    o.safety.stop_category = StopCategory::One;
+    let mut d = DriverCore::new(plant, o, vec![]);
+    let name = Name::new("ctl").unwrap();
+    d.activate_at_start(name);
+    let mut tick = |d: &mut DriverCore<r4_plant::SimPlant>, torque: [f64; 4]| {
+        let s = d.begin_tick();
+        d.offer_reference(&Reference {
+            tick: s.tick,
+            x_d: s.x,
+            ..Default::default()
+        });
+        d.offer(&Command {
+            tick: s.tick,
+            torque,
+            controller: name,
+            ..Default::default()
+        });
+        d.finish_tick().unwrap();
+    };
+    tick(&mut d, [0.0; 4]);
+    let before = allocations_on_this_thread();
+    // A runaway stopped (the braking hold, then torque off), a reset, an operator's stop.
+    for _ in 0..5000 {
+        tick(&mut d, [20.0, 0.0, 0.0, 0.0]);
+    }
+    let stops = d.status().safety_stops;
+    d.reset_safety().unwrap();
+    d.request_stop(Some(StopCategory::Zero));
+    for _ in 0..100 {
+        tick(&mut d, [0.0; 4]);
+    }
+    let allocs = allocations_on_this_thread() - before;
+    assert_eq!((stops, d.status().safety_stops), (1, 2));
+    assert_eq!(allocs, 0, "{allocs} allocations");
+}
