@@ -102,7 +102,12 @@ fn realtime_mode_runs_counts_and_stops() {
 fn bad_commands_are_rejected_or_saturated_counted_and_never_applied_raw() {
     // The peer is the active controller of a lockstep driver: each tick it sends one bad
     // command (NaN, ±inf, a stale tick, a future tick, or ±1e6 N·m) and then a valid one.
+    // The safety supervisor's limits opened: it would stop the flood of saturated torques
+    // (what this test counts) within a few dozen ticks.
     let ns = unique_namespace("bad");
+    let config = config_copy("bad-commands");
+    without_safety_limits(&config);
+    let dir = config.path.display().to_string();
     let _drv = Daemon::start(
         "r4-driver",
         &ns,
@@ -113,6 +118,8 @@ fn bad_commands_are_rejected_or_saturated_counted_and_never_applied_raw() {
             "intruder",
             "--ticks",
             "100000",
+            "--config-dir",
+            &dir,
         ],
     );
     let out = Command::new(bin("r4-test-peer"))
