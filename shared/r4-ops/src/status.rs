@@ -92,6 +92,7 @@ pub fn status_json(s: &DriverStatus) -> serde_json::Value {
             "backend": r4_bus::backend::label(s.backend),
             "ethercat": ethercat_json(s),
             "fault": fault_json(s),
+            "safety": safety_json(s),
         },
         "controllers": ctl,
     })
@@ -128,4 +129,33 @@ pub fn fault_json(s: &DriverStatus) -> serde_json::Value {
 /// One line naming the fault: where on the bus and which code.
 pub fn fault_text(s: &DriverStatus) -> String {
     r4_bus::fault_kind::describe(s.fault_kind, s.fault_slave, s.fault_code)
+}
+
+/// `driver.safety` of `r4 status --json`: the safety supervisor's state and the newest stop's
+/// cause (kept after a reset; null fields before any stop). `joint` is 1-based.
+pub fn safety_json(s: &DriverStatus) -> serde_json::Value {
+    use r4_bus::{safety_kind, safety_state};
+    let stopped = s.safety_stops > 0;
+    let names_joint = matches!(
+        s.safety_kind,
+        safety_kind::JOINT_POSITION | safety_kind::JOINT_SPEED
+    );
+    let joint = (stopped && names_joint && s.safety_joint != u64::MAX).then_some(s.safety_joint + 1);
+    serde_json::json!({
+        "state": safety_state::label(s.safety_state),
+        "stops": s.safety_stops,
+        "kind": stopped.then(|| safety_kind::label(s.safety_kind)),
+        "joint": joint,
+        "value": stopped.then_some(s.safety_value).filter(|v| v.is_finite()),
+        "limit": stopped.then_some(s.safety_limit).filter(|v| v.is_finite()),
+        "tick": stopped.then_some(s.safety_tick),
+        "category": stopped.then_some(s.safety_category),
+        "text": stopped.then(|| safety_text(s)),
+    })
+}
+
+/// The newest safety stop's cause, in one sentence.
+pub fn safety_text(s: &DriverStatus) -> String {
+    r4_bus::safety_kind::describe(s.safety_kind, s.safety_joint, s.safety_value, s.safety_limit)
+        .to_string()
 }

@@ -522,6 +522,20 @@ fn controllers(d: &DriverStatus) -> &[r4_bus::ControllerEntry] {
 }
 
 /// The one-line form (`--plain`): key=value pairs.
+/// The safety supervisor's fields of a `--plain` line: `safety=STATE`, and `stop=KIND@TICK`
+/// while stopped.
+fn plain_safety(d: &DriverStatus) -> Vec<String> {
+    let mut out = vec![format!(
+        "safety={}",
+        r4_bus::safety_state::label(d.safety_state)
+    )];
+    if d.safety_state != r4_bus::safety_state::OK {
+        let kind = r4_bus::safety_kind::label(d.safety_kind);
+        out.push(format!("stop={kind}@{}", d.safety_tick));
+    }
+    out
+}
+
 pub fn plain_line(m: &Model) -> String {
     let mut out = match &m.link {
         None => vec![format!("ns={}", m.namespace)],
@@ -544,6 +558,7 @@ pub fn plain_line(m: &Model) -> String {
                     "fallback={}",
                     fallback::label(d.fallback).replace(' ', "_")
                 ));
+                out.extend(plain_safety(d));
                 let standby: Vec<&str> = controllers(d)
                     .iter()
                     .filter(|c| c.state == controller_state::STANDBY)
@@ -726,6 +741,16 @@ fn draw_header(f: &mut Frame, area: Rect, m: &Model) {
                 };
                 line.push(Span::styled("fallback ", Style::default().fg(Color::Gray)));
                 line.push(Span::styled(fb, style.add_modifier(Modifier::BOLD)));
+                if d.safety_state != r4_bus::safety_state::OK {
+                    let stop = format!(
+                        "  SAFETY {} at tick {}: {}",
+                        r4_bus::safety_state::label(d.safety_state).to_uppercase(),
+                        d.safety_tick,
+                        r4_ops::status::safety_text(d)
+                    );
+                    let red = Style::default().fg(Color::Red).add_modifier(Modifier::BOLD);
+                    line.push(Span::styled(stop, red));
+                }
             }
         }
     }

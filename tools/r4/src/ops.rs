@@ -65,6 +65,7 @@ pub fn print_status(s: &DriverStatus) {
     if s.fault_kind != r4_bus::fault_kind::NONE {
         println!("FAULT    tick {}: {}", s.fault_tick, fault_text(s));
     }
+    crate::safety::print_safety(s);
     if let Some(r) = swap_records(s).last() {
         println!(
             "         {} ({} refused, {} rolled back so far)",
