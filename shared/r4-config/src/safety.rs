@@ -28,6 +28,8 @@ pub struct SafetySettings {
     pub plate_decel_m_s2: f64,
     /// |x_d − x| beyond this stops the robot whenever a controller's torque is applied.
     pub tracking_error_max_m: f64,
+    /// Ticks after a transition (switch, blend, resume) before the tracking error is judged.
+    pub tracking_settle_ticks: u64,
     /// IEC 60204-1 stop category of a limit's stop and of `r4 stop` without `--category`.
     pub stop_category: u8,
     /// The controlled phase of a category 1 stop before the torque goes off, ticks.
@@ -81,6 +83,14 @@ pub(crate) fn validate(s: &SafetySettings, f: &str) -> Result<(), ConfigError> {
     )?;
     positive(f, "safety.plate_decel_m_s2", s.plate_decel_m_s2)?;
     positive(f, "safety.tracking_error_max_m", s.tracking_error_max_m)?;
+    let t = s.tracking_settle_ticks;
+    check(
+        f,
+        "safety.tracking_settle_ticks",
+        t as f64,
+        t <= MAX_CONTROLLED_STOP_TICKS,
+        &format!("must be at most {MAX_CONTROLLED_STOP_TICKS}"),
+    )?;
     let c = s.stop_category;
     check(
         f,

@@ -71,7 +71,7 @@ fn supervisor(c: &mut Criterion) {
     };
     let x_d = [0.051, -0.031, -0.54];
     c.bench_function("safety_supervisor_tick", |b| {
-        b.iter(|| sup.tick(black_box(&state), black_box(Some(&x_d))))
+        b.iter(|| sup.tick(black_box(&state), black_box(Some(&x_d)), true))
     });
 }
 

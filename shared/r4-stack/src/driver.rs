@@ -1060,9 +1060,11 @@ impl<H: Hardware> DriverCore<H> {
 
     /// The safety supervisor's turn at tick k, after the command checks and saturation and
     /// before the write: what it lets through of `gamma` (the controllers' torque, the hold's,
-    /// or none), and whether that is still the controllers'. The reference and the tracking
-    /// error are judged while a controller is active (its Reference(k) is what it followed;
-    /// in lockstep it is always there, so the stop's tick does not depend on timing).
+    /// or none), and whether that is still the controllers'. The reference is judged while a
+    /// controller is active (its Reference(k) is what it followed; in lockstep it is always
+    /// there, so the stop's tick does not depend on timing); the tracking error too, on ticks
+    /// of the controllers' own torque (not a repeat) settled after the last transition (in
+    /// real time the generator's re-plan after a hold reaches the driver late).
     fn supervise(
         &mut self,
         k: u64,
@@ -1070,8 +1072,10 @@ impl<H: Hardware> DriverCore<H> {
         by_controllers: bool,
     ) -> (Vector4<f64>, bool) {
         let followed = self.active.and_then(|_| self.refs.get(k));
+        let settled = self.transition_until + self.o.safety.tracking_settle_ticks;
+        let track = by_controllers && k >= settled;
         let was_ok = self.supervisor.state() == SafetyState::Ok;
-        let action = self.supervisor.tick(&self.state, followed.as_ref());
+        let action = self.supervisor.tick(&self.state, followed.as_ref(), track);
         if was_ok && self.supervisor.state() != SafetyState::Ok {
             self.safety_stopped();
         }

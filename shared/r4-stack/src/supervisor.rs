@@ -39,6 +39,9 @@ pub struct Limits {
     pub stop_damping_n_s_m: f64,
     /// |x_d − x| beyond this stops the robot, always (not only after a swap).
     pub tracking_error_max_m: f64,
+    /// The tracking error is judged from this many ticks after a transition (a switch, a
+    /// blend, a resume out of the hold) on, when the reference and the robot have met again.
+    pub tracking_settle_ticks: u64,
     pub stop_category: StopCategory,
     /// How long a category 1 stop holds before the torque goes off, ticks.
     pub controlled_stop_ticks: u64,
@@ -58,6 +61,7 @@ impl Limits {
             plate_decel_m_s2: s.plate_decel_m_s2,
             stop_damping_n_s_m: s.stop_damping_n_s_m,
             tracking_error_max_m: s.tracking_error_max_m,
+            tracking_settle_ticks: s.tracking_settle_ticks,
             stop_category: StopCategory::from_code(s.stop_category as u64)
                 .unwrap_or(StopCategory::Zero),
             controlled_stop_ticks: s.controlled_stop_ticks,
@@ -302,11 +306,12 @@ impl Supervisor {
     }
 
     /// Judges tick `state.tick` and returns what the driver applies. `x_d` is the reference
-    /// of the tick while a controller's torque is applied (judged against the workspace, and
-    /// the tracking error against its bound); None in the driver's hold, which follows none.
+    /// of the tick while a controller is active (judged against the workspace); None in the
+    /// driver's hold, which follows none. `track`: the tracking error |x_d − x| is judged too
+    /// (the driver says when: a controller's own torque applied, settled after a transition).
     /// A stop latches: nothing a controller, a swap or a parameter does clears it, only
     /// [`Supervisor::reset`].
-    pub fn tick(&mut self, state: &State, x_d: Option<&[f64; N_DOF]>) -> Action {
+    pub fn tick(&mut self, state: &State, x_d: Option<&[f64; N_DOF]>, track: bool) -> Action {
         if self.state == SafetyState::Ok {
             let found = self
                 .limits
@@ -315,7 +320,7 @@ impl Supervisor {
                     let x_d = x_d?;
                     let l = &self.limits;
                     l.check_reference(x_d, state.tick)
-                        .or_else(|| l.check_tracking(state, x_d))
+                        .or_else(|| l.check_tracking(state, x_d).filter(|_| track))
                 });
             if let Some(cause) = found {
                 self.stop(cause, self.limits.stop_category);
@@ -421,6 +426,7 @@ mod tests {
             plate_decel_m_s2: 200.0,
             stop_damping_n_s_m: 300.0,
             tracking_error_max_m: 0.02,
+            tracking_settle_ticks: 0,
             stop_category: StopCategory::Two,
             controlled_stop_ticks: 100,
         }
@@ -495,17 +501,17 @@ mod tests {
     #[test]
     fn a_stop_latches_until_a_reset_that_is_refused_while_the_cause_persists() {
         let mut sup = Supervisor::new(limits());
-        assert_eq!(sup.tick(&at_rest(0), None), Action::Pass);
+        assert_eq!(sup.tick(&at_rest(0), None, false), Action::Pass);
         let mut bad = at_rest(1);
         bad.q[0] = 1.45;
-        assert_eq!(sup.tick(&bad, None), Action::Hold, "category 2: the hold");
+        assert_eq!(sup.tick(&bad, None, false), Action::Hold, "category 2: the hold");
         // Back within the limits, still stopped: only a reset clears it.
-        assert_eq!(sup.tick(&at_rest(2), None), Action::Hold);
+        assert_eq!(sup.tick(&at_rest(2), None, false), Action::Hold);
         let refused = sup.reset(&bad, false).expect_err("the cause persists");
         assert_eq!(refused.kind, Kind::JointPosition);
         assert!(matches!(sup.state(), SafetyState::Stopped { .. }));
         sup.reset(&at_rest(3), false).expect("cleared");
-        assert_eq!(sup.tick(&at_rest(4), None), Action::Pass);
+        assert_eq!(sup.tick(&at_rest(4), None, false), Action::Pass);
     }
 
     #[test]
@@ -514,12 +520,12 @@ mod tests {
         l.stop_category = StopCategory::One;
         let mut sup = Supervisor::new(l);
         sup.request_stop(Kind::Operator, None, 10);
-        assert_eq!(sup.tick(&at_rest(10), None), Action::Hold);
-        assert_eq!(sup.tick(&at_rest(109), None), Action::Hold);
-        assert_eq!(sup.tick(&at_rest(110), None), Action::TorqueOff);
+        assert_eq!(sup.tick(&at_rest(10), None, false), Action::Hold);
+        assert_eq!(sup.tick(&at_rest(109), None, false), Action::Hold);
+        assert_eq!(sup.tick(&at_rest(110), None, false), Action::TorqueOff);
         let mut sup = Supervisor::new(limits());
         sup.request_stop(Kind::Estop, Some(StopCategory::Zero), 5);
-        assert_eq!(sup.tick(&at_rest(5), None), Action::TorqueOff);
+        assert_eq!(sup.tick(&at_rest(5), None, false), Action::TorqueOff);
         match sup.state() {
             SafetyState::Stopped { cause } => {
                 assert_eq!((cause.kind, cause.tick), (Kind::Estop, 5))
@@ -537,7 +543,7 @@ mod tests {
                     let mut s = at_rest(k);
                     s.q_dot[3] = 0.2 * k as f64; // speeding up
                     s.q[3] = 0.47 + 0.0001 * (k * k) as f64;
-                    sup.tick(&s, None)
+                    sup.tick(&s, None, false)
                 })
                 .position(|a| a != Action::Pass)
         };
