@@ -5,8 +5,10 @@ Modules: :mod:`~r4_client.samples` (the bus's sample layouts), :mod:`~r4_client.
 (service names and QoS), :mod:`~r4_client.bus` (the iceoryx2 layer),
 :mod:`~r4_client.controller` (the host loop), :mod:`~r4_client.env` (the contract with
 ``r4-controller``), :mod:`~r4_client.model` (J_m and H), :mod:`~r4_client.systemd`
-(READY=1, STOPPING=1), :mod:`~r4_client.params` (live gains), :mod:`~r4_client.schema_check` (the mirrors against
-``r4 schema --json``) and the example law :mod:`r4_client.examples.pd`.
+(READY=1, STOPPING=1), :mod:`~r4_client.params` (live gains), :mod:`~r4_client.control`
+(stop, reset and status of the driver, as ``r4 stop``/``r4 reset``),
+:mod:`~r4_client.schema_check` (the mirrors against ``r4 schema --json``) and the example law
+:mod:`r4_client.examples.pd`.
 """
 
 from .bus import BusError, RoleTaken

@@ -385,6 +385,48 @@ class Bus:
             raise BusError(f"cannot serve {sname}: {_cause(e)}") from e
         return Server(port, ParamRequest, sname)
 
+    def control_client(self):
+        """A client port of the driver's ``{namespace}/control`` (as Rust
+        ``Bus::control_client``), opened with the control service's limits; the
+        (service name, iceoryx2 client port) pair. :mod:`r4_client.control` asks through it."""
+        from .samples import ControlRequest, ControlResponse
+
+        sname, sn = self._service_name(services.CONTROL_SUFFIX)
+        q = services.CONTROL_QOS
+        try:
+            factory = (
+                self._node.service_builder(sn)
+                .request_response(ControlRequest, ControlResponse)
+                .max_servers(q.max_servers)
+                .max_clients(q.max_clients)
+                .max_nodes(q.max_nodes)
+                .max_active_requests_per_client(q.max_active_requests_per_client)
+                .max_response_buffer_size(q.max_response_buffer_size)
+                .enable_safe_overflow_for_requests(q.safe_overflow)
+                .enable_safe_overflow_for_responses(q.safe_overflow)
+                .open_or_create()
+            )
+        except Exception as e:
+            cause = _cause(e)
+            if "IncompatibleRequestOrResponseType" in cause or "IncompatibleTypes" in cause:
+                raise BusError(
+                    f"cannot open {sname}: the driver uses another layout of ControlRequest or "
+                    f"ControlResponse than this r4_client ({ControlRequest.type_name()}, "
+                    f"{ControlResponse.type_name()}); install the r4_client of the stack's "
+                    "version (python3 -m r4_client.schema_check compares them)"
+                ) from e
+            raise BusError(f"cannot open {sname}: {cause}") from e
+        try:
+            port = factory.client_builder().create()
+        except Exception as e:
+            cause = _cause(e)
+            if "ExceedsMaxSupportedClients" in cause:
+                raise BusError(
+                    f"cannot ask {sname}: {q.max_clients} clients already use it"
+                ) from e
+            raise BusError(f"cannot ask {sname}: {cause}") from e
+        return sname, port
+
     def publisher(self, sample_type: Type[T]) -> Publisher:
         """Publisher of ``sample_type`` on its topic."""
         name, factory = self._pubsub(services.topic(sample_type))

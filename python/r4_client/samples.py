@@ -399,6 +399,43 @@ class ParamResponse(_Sample):
     ]
 
 
+#: Bytes of :attr:`ControlResponse.message` (Rust ``r4_bus::control::MESSAGE_LEN``).
+CONTROL_MESSAGE_LEN = 160
+
+
+class ControlRequest(_Sample):
+    """A request to the driver's control service ``{ns}/control`` (Rust
+    ``r4_bus::ControlRequest``, the wire form of ``Request``): see :mod:`r4_client.control`."""
+
+    TYPE_NAME = "r4.ControlRequest.v4"
+    _fields_ = [
+        ("kind", u64),  # services.request_kind code
+        ("name", Name),  # swap: the controller to activate
+        ("blend_ticks", u64),  # swap: blend length, u64::MAX = the driver's default
+        ("payload_kg", f64),  # set-payload: kg
+        ("force", u64),  # swap: 1 to skip the shadow gate
+        ("deadline_ns", u64),  # CLOCK_MONOTONIC ns after which it must not be carried out
+        ("timeout_ns", u64),  # how long the asker waits, ns
+        ("category", u64),  # stop: 0, 1 or 2, u64::MAX = the configured one
+    ]
+
+
+class ControlResponse(_Sample):
+    """The driver's answer to a :class:`ControlRequest`, with its whole status after it."""
+
+    TYPE_NAME = "r4.ControlResponse.v2"
+    _fields_ = [
+        ("ok", u64),  # 1 when carried out, 0 when refused
+        ("refusal", u64),  # services.refusal code
+        ("kind", u64),  # the request kind this answers
+        ("switch_tick", u64),  # swap: the tick the new controller took over
+        ("torque_step_max_abs", f64),  # swap: max |τ_after − τ_before|, N·m
+        ("torque_step", Joints),  # swap: τ_after − τ_before per joint, N·m
+        ("message", u8 * CONTROL_MESSAGE_LEN),  # a sentence for people (UTF-8, zero padded)
+        ("status", DriverStatus),  # the driver's status right after handling the request
+    ]
+
+
 #: Every mirrored type, by its Rust name.
 MIRRORS: Dict[str, Type[_Sample]] = {
     t.__name__: t
@@ -416,6 +453,8 @@ MIRRORS: Dict[str, Type[_Sample]] = {
         ParamEvent,
         ParamRequest,
         ParamResponse,
+        ControlRequest,
+        ControlResponse,
     )
 }
 

@@ -5,11 +5,12 @@
 
 checks every ctypes mirror of :mod:`r4_client.samples` (size, alignment, iceoryx2 type name,
 each field's name, offset, size, element type and array length), every topic's service suffix
-and QoS, every event, the role spellings and the constants of :mod:`r4_client.services`
-against the JSON that ``r4 schema --json`` prints. It prints one line per difference, naming
-the type and field, and exits 1 on any: a Rust field changed without its Python mirror is
-caught here before iceoryx2 refuses the service at run time (or, worse, a same-size change
-goes through and the numbers are read from the wrong bytes).
+and QoS, every event, the parameter and control services, the role spellings and the
+constants of :mod:`r4_client.services` against the JSON that ``r4 schema --json`` prints. It
+prints one line per difference, naming the type and field, and exits 1 on any: a Rust field
+changed without its Python mirror is caught here before iceoryx2 refuses the service at run
+time (or, worse, a same-size change goes through and the numbers are read from the wrong
+bytes).
 """
 
 import ctypes
@@ -137,6 +138,27 @@ def _compare_params(rust: Optional[Dict[str, Any]], namespace: str, out: List[st
     _compare_tree("params", rust, ours, out)
 
 
+def _compare_control(rust: Optional[Dict[str, Any]], namespace: str, out: List[str]) -> None:
+    """The driver's control service :mod:`r4_client.control` asks: name, types and limits."""
+    if rust is None:
+        out.append("control: in Python, absent from the Rust schema")
+        return
+    q = services.CONTROL_QOS
+    ours = {
+        "suffix": services.CONTROL_SUFFIX,
+        "service": services.service_name(namespace, services.CONTROL_SUFFIX),
+        "request": samples.ControlRequest.__name__,
+        "response": samples.ControlResponse.__name__,
+        "max_servers": q.max_servers,
+        "max_clients": q.max_clients,
+        "max_nodes": q.max_nodes,
+        "max_active_requests_per_client": q.max_active_requests_per_client,
+        "max_response_buffer_size": q.max_response_buffer_size,
+        "safe_overflow": q.safe_overflow,
+    }
+    _compare_tree("control", rust, ours, out)
+
+
 def _compare_tree(what: str, rust: Any, ours: Any, out: List[str]) -> None:
     """Nested objects of plain values: every key on either side, every value equal."""
     if isinstance(rust, dict) and isinstance(ours, dict):
@@ -166,8 +188,7 @@ def differences(schema: Dict[str, Any], notes: Optional[List[str]] = None) -> Li
     _compare_tree("roles", schema.get("roles", {}), services.ROLES, out)
     _compare_tree("constants", schema.get("constants", {}), samples.CONSTANTS, out)
     _compare_params(schema.get("params"), namespace, out)
-    if "control" in schema:
-        notes.append("the control service: not mirrored in Python (not needed by r4_client)")
+    _compare_control(schema.get("control"), namespace, out)
     return out
 
 

@@ -129,6 +129,152 @@ def param_suffix(name: str) -> str:
     return f"{PARAM_SUFFIX_PREFIX}{name}"
 
 
+#: The driver's control service, ``{namespace}/control`` (Rust ``control_qos``): one server
+#: (the driver), up to eight clients (``r4`` tools, scenario runners, Python clients) at once.
+CONTROL_SUFFIX = "control"
+CONTROL_QOS = RpcQos(1, 8, 10, 2, 2, True)
+
+
+class request_kind:
+    """Codes of ``ControlRequest.kind`` (Rust ``r4_bus::control::request_kind``)."""
+
+    SWAP = 1
+    STATUS = 2
+    HOLD = 3
+    SET_PAYLOAD = 4
+    #: The safety supervisor's operator stop (latched until RESET).
+    STOP = 5
+    #: Clear a safety stop (refused while its cause persists).
+    RESET = 6
+
+
+class refusal:
+    """Codes of ``ControlResponse.refusal`` (Rust ``r4_bus::control::refusal``)."""
+
+    NONE = 0
+    UNKNOWN_CONTROLLER = 1
+    NOT_HEALTHY = 2
+    ALREADY_ACTIVE = 3
+    DRIVER_FAULT = 4
+    BAD_REQUEST = 5
+    UNSUPPORTED = 6
+    BUSY = 7
+    SHADOW_GATE = 8
+    EXPIRED = 9
+    LOST = 10
+    SAFETY_STOP = 11
+    CAUSE_PERSISTS = 12
+
+    _LABELS = {
+        NONE: "accepted",
+        UNKNOWN_CONTROLLER: "unknown controller",
+        NOT_HEALTHY: "controller not healthy",
+        ALREADY_ACTIVE: "controller already active",
+        DRIVER_FAULT: "driver in fault",
+        BAD_REQUEST: "bad request",
+        UNSUPPORTED: "unsupported",
+        BUSY: "driver busy",
+        SHADOW_GATE: "refused by the shadow gate",
+        EXPIRED: "expired before the driver took it",
+        LOST: "controller lost",
+        SAFETY_STOP: "safety stop",
+        CAUSE_PERSISTS: "reset refused: the cause persists",
+    }
+
+    @staticmethod
+    def label(code: int) -> str:
+        """The Rust ``refusal::label`` of a code."""
+        return refusal._LABELS.get(code, "unknown refusal")
+
+
+#: ``ControlRequest.blend_ticks`` meaning "the driver's default" (Rust ``DEFAULT_BLEND``).
+DEFAULT_BLEND = 2**64 - 1
+#: ``ControlRequest.category`` meaning "robot.toml's stop_category" (``CONFIGURED_CATEGORY``).
+CONFIGURED_CATEGORY = 2**64 - 1
+#: The IEC 60204-1 stop categories an operator's stop may ask for.
+STOP_CATEGORIES = (0, 1, 2)
+
+
+class safety_state:
+    """Codes of ``DriverStatus.safety_state`` (Rust ``r4_bus::safety_state``)."""
+
+    OK = 0
+    #: A category 1 stop in its controlled phase (the damped hold), torque off after it.
+    STOPPING = 1
+    #: Stopped: the damped hold (category 2) or no torque (0, and 1 after its controlled phase).
+    STOPPED = 2
+
+    _LABELS = {OK: "ok", STOPPING: "stopping", STOPPED: "stopped"}
+
+    @staticmethod
+    def label(code: int) -> str:
+        return safety_state._LABELS.get(code, "unknown")
+
+
+class safety_kind:
+    """Codes of ``DriverStatus.safety_kind``: what the supervisor stopped for (Rust
+    ``r4_bus::safety_kind``)."""
+
+    NONE = 0
+    JOINT_POSITION = 1
+    JOINT_SPEED = 2
+    WORKSPACE = 3
+    TRACKING = 4
+    REFERENCE = 5
+    OPERATOR = 6
+    ESTOP = 7
+    #: The coordinates a WORKSPACE or REFERENCE stop names in ``safety_joint``.
+    AXIS_RADIUS = 0
+    AXIS_HEIGHT = 2
+
+    _LABELS = {
+        NONE: "none",
+        JOINT_POSITION: "joint_position",
+        JOINT_SPEED: "joint_speed",
+        WORKSPACE: "workspace",
+        TRACKING: "tracking",
+        REFERENCE: "reference",
+        OPERATOR: "operator",
+        ESTOP: "estop",
+    }
+
+    @staticmethod
+    def label(code: int) -> str:
+        """The name ``r4 status --json`` gives the code."""
+        return safety_kind._LABELS.get(code, "unknown")
+
+    @staticmethod
+    def describe(kind: int, joint: int, value: float, limit: float) -> str:
+        """One sentence naming a stop's cause, as Rust ``safety_kind::describe`` writes it
+        (``joint`` 0-based, ``2**64 - 1`` when none)."""
+        j = (joint + 1) % 2**64
+        axis = "height z" if joint == safety_kind.AXIS_HEIGHT else "radius"
+        if kind == safety_kind.JOINT_POSITION:
+            return (
+                f"joint {j} would reach {value:.3f} rad while braking, beyond its limit "
+                f"{limit:.3f} rad"
+            )
+        if kind == safety_kind.JOINT_SPEED:
+            return f"joint {j} at {value:.2f} rad/s, beyond its limit ±{limit:.2f} rad/s"
+        if kind == safety_kind.WORKSPACE:
+            return (
+                f"the plate's {axis} would reach {value:.4f} m while braking, beyond the "
+                f"workspace's {limit:.4f} m"
+            )
+        if kind == safety_kind.TRACKING:
+            return f"tracking error {value * 1e3:.1f} mm, beyond {limit * 1e3:.1f} mm"
+        if kind == safety_kind.REFERENCE:
+            return (
+                f"a reference point's {axis} at {value:.4f} m, beyond the workspace's "
+                f"{limit:.4f} m"
+            )
+        if kind == safety_kind.OPERATOR:
+            return "stopped by an operator"
+        if kind == safety_kind.ESTOP:
+            return "the emergency-stop input was pressed"
+        return "no stop"
+
+
 #: Codes of ``ParamRequest.op`` (Rust ``r4_bus::param::op``).
 class param_op:
     LIST = 1

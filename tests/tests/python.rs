@@ -195,6 +195,36 @@ fn python_layouts_equal_r4_schema_and_a_rust_field_changed_without_its_mirror_is
         "{out}"
     );
     assert!(out.contains("Reference.x_ddot_d"), "{out}");
+
+    // The control service's payloads and limits, which r4_client.control asks the driver
+    // with, are compared too: a new ControlRequest version and another client limit are
+    // caught, and no type of the schema goes unmirrored.
+    assert!(!out.contains("not mirrored"), "{out}");
+    let mut v: Value = serde_json::from_slice(&schema).unwrap();
+    let request = v["types"]
+        .as_array_mut()
+        .unwrap()
+        .iter_mut()
+        .find(|t| t["name"] == "ControlRequest")
+        .expect("ControlRequest in r4 schema --json");
+    request["type_name"] = "r4.ControlRequest.v5".into();
+    v["control"]["max_clients"] = 9.into();
+    let control = dir.join("control-v5.json");
+    std::fs::write(&control, serde_json::to_vec(&v).unwrap()).unwrap();
+    let (ok, out) = schema_check(&control);
+    println!("{out}");
+    assert!(!ok, "a new ControlRequest went unnoticed:\n{out}");
+    assert!(
+        out.contains(
+            "ControlRequest: type_name is 'r4.ControlRequest.v5' in Rust, \
+             'r4.ControlRequest.v4' in Python"
+        ),
+        "{out}"
+    );
+    assert!(
+        out.contains("control.max_clients: 9 in Rust, 8 in Python"),
+        "{out}"
+    );
 }
 
 #[test]
