@@ -211,6 +211,11 @@ class safety_state:
         return safety_state._LABELS.get(code, "unknown")
 
 
+def _fixed(v: float, digits: int) -> str:
+    """``v`` with ``digits`` decimals as Rust's ``{:.N}`` writes it (a NaN is "NaN")."""
+    return "NaN" if v != v else f"{v:.{digits}f}"
+
+
 class safety_kind:
     """Codes of ``DriverStatus.safety_kind``: what the supervisor stopped for (Rust
     ``r4_bus::safety_kind``)."""
@@ -249,24 +254,25 @@ class safety_kind:
         (``joint`` 0-based, ``2**64 - 1`` when none)."""
         j = (joint + 1) % 2**64
         axis = "height z" if joint == safety_kind.AXIS_HEIGHT else "radius"
+        v, lim = value, limit
         if kind == safety_kind.JOINT_POSITION:
             return (
-                f"joint {j} would reach {value:.3f} rad while braking, beyond its limit "
-                f"{limit:.3f} rad"
+                f"joint {j} would reach {_fixed(v, 3)} rad while braking, beyond its limit "
+                f"{_fixed(lim, 3)} rad"
             )
         if kind == safety_kind.JOINT_SPEED:
-            return f"joint {j} at {value:.2f} rad/s, beyond its limit ±{limit:.2f} rad/s"
+            return f"joint {j} at {_fixed(v, 2)} rad/s, beyond its limit ±{_fixed(lim, 2)} rad/s"
         if kind == safety_kind.WORKSPACE:
             return (
-                f"the plate's {axis} would reach {value:.4f} m while braking, beyond the "
-                f"workspace's {limit:.4f} m"
+                f"the plate's {axis} would reach {_fixed(v, 4)} m while braking, beyond the "
+                f"workspace's {_fixed(lim, 4)} m"
             )
         if kind == safety_kind.TRACKING:
-            return f"tracking error {value * 1e3:.1f} mm, beyond {limit * 1e3:.1f} mm"
+            return f"tracking error {_fixed(v * 1e3, 1)} mm, beyond {_fixed(lim * 1e3, 1)} mm"
         if kind == safety_kind.REFERENCE:
             return (
-                f"a reference point's {axis} at {value:.4f} m, beyond the workspace's "
-                f"{limit:.4f} m"
+                f"a reference point's {axis} at {_fixed(v, 4)} m, beyond the workspace's "
+                f"{_fixed(lim, 4)} m"
             )
         if kind == safety_kind.OPERATOR:
             return "stopped by an operator"

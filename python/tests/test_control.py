@@ -200,6 +200,11 @@ class DecodeTest(unittest.TestCase):
         self.assertEqual(
             s["text"], "joint 1 would reach 1.262 rad while braking, beyond its limit 1.250 rad"
         )
+        # a NaN is never within a limit; Rust writes it "NaN", and the JSON has no number
+        r.status.safety_kind, r.status.safety_value = services.safety_kind.JOINT_SPEED, float("nan")
+        s = control.decode(kind.STATUS, r).safety
+        self.assertEqual(s["text"], "joint 1 at NaN rad/s, beyond its limit ±1.25 rad/s")
+        self.assertIsNone(s["value"])
         fresh = control.decode(kind.STATUS, response(1, 0, kind.STATUS, "ok")).safety
         self.assertEqual(fresh["state"], "ok")
         self.assertTrue(all(fresh[k] is None for k in fresh if k not in ("state", "stops")))

@@ -2,7 +2,7 @@
 //! driver as `r4 stop` and `r4 reset` do, and `r4 status --json` agrees with what it reports;
 //! a category 3 is refused before anything is sent; a namespace with no driver fails with a
 //! sentence naming it, at once; a stalled driver fails with one after the client's timeout, and
-//! the stop it was asked for is not carried out once the driver resumes (its deadline passed).
+//! the stop asked of it meanwhile is not carried out once it resumes (its deadline passed).
 //!
 //! The Python side is tests/python/r4_stop.py, run with the r4_client virtual environment
 //! (`python_with_r4_client()`): one JSON line per step, the next step when this test writes a
@@ -186,7 +186,7 @@ fn python_stops_and_resets_a_real_time_driver_as_r4_stop_and_r4_reset_do() {
     assert_eq!(seen["stops"], 1, "the refused category 3 reached the driver: {seen}");
 
     // A stalled driver: no answer within 500 ms, an error naming the namespace; resumed, it
-    // does not carry out the stop it took too late.
+    // does not carry out the stop asked of it meanwhile (expired).
     signal(drv.pid(), libc::SIGSTOP);
     py.go_on();
     let stalled = py.next("stalled");
