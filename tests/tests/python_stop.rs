@@ -123,7 +123,10 @@ fn python_stops_and_resets_a_real_time_driver_as_r4_stop_and_r4_reset_do() {
         "{stop}"
     );
     assert_eq!(s["text"], "stopped by an operator", "{stop}");
-    assert!(s["joint"].is_null(), "an operator's stop names no joint: {stop}");
+    assert!(
+        s["joint"].is_null(),
+        "an operator's stop names no joint: {stop}"
+    );
     assert!(
         stop["message"]
             .as_str()
@@ -151,7 +154,10 @@ fn python_stops_and_resets_a_real_time_driver_as_r4_stop_and_r4_reset_do() {
     let reset = py.next("reset");
     assert_eq!(reset["ok"], true, "{reset}");
     assert_eq!(reset["safety"]["state"], "ok", "{reset}");
-    assert_eq!(reset["safety"]["kind"], "operator", "the cause stays: {reset}");
+    assert_eq!(
+        reset["safety"]["kind"], "operator",
+        "the cause stays: {reset}"
+    );
     assert!(
         reset["message"].as_str().unwrap().starts_with("reset"),
         "{reset}"
@@ -177,13 +183,13 @@ fn python_stops_and_resets_a_real_time_driver_as_r4_stop_and_r4_reset_do() {
         why.contains(&format!("is the driver running in namespace {empty}?")),
         "{why}"
     );
-    assert!(
-        nobody["elapsed_s"].as_f64().unwrap() < 1.0,
-        "{nobody}"
-    );
+    assert!(nobody["elapsed_s"].as_f64().unwrap() < 1.0, "{nobody}");
     let seen = safety(&ns);
     assert_eq!(seen["state"], "ok", "{seen}");
-    assert_eq!(seen["stops"], 1, "the refused category 3 reached the driver: {seen}");
+    assert_eq!(
+        seen["stops"], 1,
+        "the refused category 3 reached the driver: {seen}"
+    );
 
     // A stalled driver: no answer within 500 ms, an error naming the namespace; resumed, it
     // does not carry out the stop asked of it meanwhile (expired).
@@ -205,7 +211,10 @@ fn python_stops_and_resets_a_real_time_driver_as_r4_stop_and_r4_reset_do() {
     py.go_on();
     let after = py.next("status");
     assert_eq!(after["ok"], true, "{after}");
-    assert_eq!(after["safety"]["state"], "ok", "the late stop was carried out: {after}");
+    assert_eq!(
+        after["safety"]["state"], "ok",
+        "the late stop was carried out: {after}"
+    );
     assert_eq!(after["safety"]["stops"], 1, "{after}");
     assert_eq!(safety(&ns)["stops"], 1);
     let ended = py.child.wait().expect("r4_stop.py ends");
