@@ -6,7 +6,7 @@
 //
 // Prints one JSON object: the advertised channels and services, per topic the number of
 // messages and the first one decoded by its advertised schema, the answer of /r4/status and
-// /r4/swap, and the parameter round trips (all gains; feedforward.kp set and read back; an out
+// /r4/swap, /r4/stop and /r4/reset, and the parameter round trips (all gains; feedforward.kp set and read back; an out
 // of bounds value, its error status and the value after it). The caller judges the figures.
 
 const { FoxgloveClient } = require("@foxglove/ws-protocol");
@@ -153,6 +153,11 @@ const valueOf = (list, name) => (list.find((p) => p.name === name) || {}).value;
   out.kp_after_bad = valueOf(after, "feedforward.kp");
   // the change made here comes back as an event on /NS/events
   await waitFor("the gain change event", () => (out.first[`/${ns}/events`] ? true : undefined));
+  // the safety supervisor's operator stop and its reset, last (a stop ends the motion)
+  out.stop_bad = await call("/r4/stop", { category: 5 });
+  out.stop = await call("/r4/stop", { category: 2 });
+  out.status_stopped = await call("/r4/status", {});
+  out.reset = await call("/r4/reset", {});
   console.log(JSON.stringify(out));
   client.close();
   process.exit(0);

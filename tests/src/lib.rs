@@ -711,13 +711,25 @@ pub fn edit_config(config: &TempDir, file: &str, from: &str, to: &str) {
 /// own fault): it would stop the robot first.
 pub fn without_safety_limits(config: &TempDir) {
     let wide = [
-        ("joint_min_rad = [-0.25, -0.25, -0.25, -0.25]", "joint_min_rad = [-1e9, -1e9, -1e9, -1e9]"),
-        ("joint_max_rad = [1.25, 1.25, 1.25, 1.25]", "joint_max_rad = [1e9, 1e9, 1e9, 1e9]"),
-        ("joint_speed_max_rad_s = [25.0, 25.0, 25.0, 25.0]", "joint_speed_max_rad_s = [1e9, 1e9, 1e9, 1e9]"),
+        (
+            "joint_min_rad = [-0.25, -0.25, -0.25, -0.25]",
+            "joint_min_rad = [-1e9, -1e9, -1e9, -1e9]",
+        ),
+        (
+            "joint_max_rad = [1.25, 1.25, 1.25, 1.25]",
+            "joint_max_rad = [1e9, 1e9, 1e9, 1e9]",
+        ),
+        (
+            "joint_speed_max_rad_s = [25.0, 25.0, 25.0, 25.0]",
+            "joint_speed_max_rad_s = [1e9, 1e9, 1e9, 1e9]",
+        ),
         ("workspace_radius_m = 0.22 ", "workspace_radius_m = 1e9 "),
         ("workspace_z_min_m = -0.60 ", "workspace_z_min_m = -1e9 "),
         ("workspace_z_max_m = -0.48 ", "workspace_z_max_m = 1e9 "),
-        ("tracking_error_max_m = 0.05 ", "tracking_error_max_m = 1e9 "),
+        (
+            "tracking_error_max_m = 0.05 ",
+            "tracking_error_max_m = 1e9 ",
+        ),
     ];
     for (from, to) in wide {
         edit_config(config, "robot.toml", from, to);

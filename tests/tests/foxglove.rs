@@ -150,6 +150,28 @@ fn foxgloves_own_client_sees_the_live_topics_swaps_and_tunes_a_gain_through_r4_f
         v["swap_unknown"]
     );
 
+    // The safety supervisor's stop and reset: a bad category refused with the reason, a stop
+    // latched with its cause, r4 status agreeing, the reset accepted.
+    assert_eq!(v["stop_bad"]["ok"], false, "{}", v["stop_bad"]);
+    let why = v["stop_bad"]["message"].as_str().unwrap_or_default();
+    assert!(why.contains("0, 1 or 2"), "{why}");
+    assert_eq!(v["stop"]["ok"], true, "{}", v["stop"]);
+    assert_eq!(
+        v["stop"]["body"]["safety"]["kind"], "operator",
+        "{}",
+        v["stop"]
+    );
+    assert_eq!(v["stop"]["body"]["safety"]["category"], 2, "{}", v["stop"]);
+    let stopped = &v["status_stopped"]["body"]["driver"]["safety"];
+    assert_eq!(stopped["state"], "stopped", "{stopped}");
+    assert_eq!(v["reset"]["ok"], true, "{}", v["reset"]);
+    assert_eq!(
+        v["reset"]["body"]["safety"]["state"], "ok",
+        "{}",
+        v["reset"]
+    );
+    assert_eq!(status(&ns).unwrap()["driver"]["safety"]["stops"], 1);
+
     // Parameters: every controller's gains; feedforward.kp set and read back, also by r4 param;
     // out of bounds: an error status, and nothing changed.
     let names: Vec<&str> = v["parameters"]

@@ -7,8 +7,8 @@
 //! (`ros2msg`, CDR bytes = the samples' own bytes), so a layout made for a log works live too;
 //! the per-tick topics are decimated to `--rate-hz`. Every controller's gains are parameters
 //! `NAME.KEY`, read and changed through the controllers' parameter services as `r4 param`
-//! does; `/r4/swap` and `/r4/status` are services. `--read-only` turns parameters and services
-//! off.
+//! does; `/r4/swap`, `/r4/status`, `/r4/stop` and `/r4/reset` (the safety supervisor's
+//! operator stop and its reset) are services. `--read-only` turns parameters and services off.
 //!
 //! Two threads own the bus (iceoryx2 ports stay on the thread that made them): the data thread
 //! forwards samples to the channels, the operations thread answers parameter and service
@@ -72,6 +72,8 @@ enum Ask {
     Set(Vec<Parameter>, AnyClient, SetParametersResponder),
     Swap(Vec<u8>, Reply),
     Status(Reply),
+    Stop(Vec<u8>, Reply),
+    Reset(Reply),
 }
 
 /// The parameter handler: hands every request to the operations thread.
@@ -170,7 +172,7 @@ fn serve(a: FoxgloveArgs) -> anyhow::Result<()> {
     result
 }
 
-/// `/r4/swap` and `/r4/status`, JSON in and out.
+/// `/r4/swap`, `/r4/status`, `/r4/stop` and `/r4/reset`, JSON in and out.
 fn services(tx: &Sender<Ask>) -> Vec<Service> {
     let json_schema =
         |name: &str, body: &str| Schema::new(name, "jsonschema", body.as_bytes().to_vec());
@@ -191,6 +193,25 @@ fn services(tx: &Sender<Ask>) -> Vec<Service> {
         .with_response(
             "json",
             json_schema("r4.StatusResponse", r#"{"type":"object"}"#),
+        );
+    // The safety supervisor's operator stop (docs/safety.md) and its reset.
+    let stop_schema = ServiceSchema::new("r4.Stop")
+        .with_request(
+            "json",
+            json_schema(
+                "r4.StopRequest",
+                r#"{"type":"object","properties":{"category":{"type":"integer","minimum":0,"maximum":2}},"additionalProperties":false}"#,
+            ),
+        )
+        .with_response("json", json_schema("r4.StopResponse", r#"{"type":"object"}"#));
+    let reset_schema = ServiceSchema::new("r4.Reset")
+        .with_request(
+            "json",
+            json_schema("r4.ResetRequest", r#"{"type":"object"}"#),
+        )
+        .with_response(
+            "json",
+            json_schema("r4.ResetResponse", r#"{"type":"object"}"#),
         );
     let call = |tx: Sender<Ask>, make: fn(Vec<u8>, Reply) -> Ask| {
         let tx = std::sync::Mutex::new(tx);
@@ -213,6 +234,9 @@ fn services(tx: &Sender<Ask>) -> Vec<Service> {
         Service::builder("/r4/swap", swap_schema).blocking_handler_fn(call(tx.clone(), Ask::Swap)),
         Service::builder("/r4/status", status_schema)
             .blocking_handler_fn(call(tx.clone(), |_, reply| Ask::Status(reply))),
+        Service::builder("/r4/stop", stop_schema).blocking_handler_fn(call(tx.clone(), Ask::Stop)),
+        Service::builder("/r4/reset", reset_schema)
+            .blocking_handler_fn(call(tx.clone(), |_, reply| Ask::Reset(reply))),
     ]
 }
 
@@ -243,6 +267,13 @@ fn operations(namespace: &str, rx: Receiver<Ask>, server: &foxglove::WebSocketSe
             }
             Ask::Swap(body, reply) => {
                 let _ = reply.send(swap(&mut control, &body));
+            }
+            Ask::Stop(body, reply) => {
+                let r = stop_request(&body).and_then(|req| safety_call(&mut control, req));
+                let _ = reply.send(r);
+            }
+            Ask::Reset(reply) => {
+                let _ = reply.send(safety_call(&mut control, Request::Reset));
             }
             Ask::Status(reply) => {
                 let r = r4_ops::swap::Ask::ask(&mut control, Request::Status)
@@ -315,6 +346,43 @@ fn swap(control: &mut r4_bus::ControlClient, body: &[u8]) -> anyhow::Result<Vec<
     let order = r4_ops::swap::SwapOrder::from_json(&req)?;
     let done = r4_ops::swap::swap_and_wait(control, order, SWAP_TIMEOUT)?;
     Ok(done.json().to_string().into_bytes())
+}
+
+/// `/r4/stop`'s request: `{}` (the configured category) or `{"category": 0|1|2}`.
+fn stop_request(body: &[u8]) -> anyhow::Result<Request> {
+    let req: serde_json::Value = match body {
+        [] => serde_json::json!({}),
+        b => serde_json::from_slice(b).context("the request is not JSON")?,
+    };
+    let Some(o) = req.as_object() else {
+        bail!("a stop is a JSON object: {{}} or {{\"category\": 0, 1 or 2}}");
+    };
+    if let Some(k) = o.keys().find(|k| *k != "category") {
+        bail!("a stop takes only `category`, not `{k}`");
+    }
+    let category = match o.get("category") {
+        None | Some(serde_json::Value::Null) => None,
+        Some(c) => match c.as_u64() {
+            Some(c @ 0..=2) => Some(c as u8),
+            _ => bail!("a stop's category is 0, 1 or 2, not {c}"),
+        },
+    };
+    Ok(Request::Stop { category })
+}
+
+/// A stop or a reset through the driver: `{"ok", "message", "safety"}` as `r4 stop --json`
+/// prints it; a refusal (a reset while the cause persists) is the error, with its sentence.
+fn safety_call(control: &mut r4_bus::ControlClient, req: Request) -> anyhow::Result<Vec<u8>> {
+    let r = r4_ops::swap::Ask::ask(control, req)?;
+    if r.ok != 1 {
+        bail!("{}", r.message());
+    }
+    let v = serde_json::json!({
+        "ok": true,
+        "message": r.message(),
+        "safety": r4_ops::status::safety_json(&r.status),
+    });
+    Ok(v.to_string().into_bytes())
 }
 
 /// The channels, one per topic, with the MCAP log's topic names and schemas.

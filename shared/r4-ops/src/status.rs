@@ -140,7 +140,8 @@ pub fn safety_json(s: &DriverStatus) -> serde_json::Value {
         s.safety_kind,
         safety_kind::JOINT_POSITION | safety_kind::JOINT_SPEED
     );
-    let joint = (stopped && names_joint && s.safety_joint != u64::MAX).then_some(s.safety_joint + 1);
+    let joint =
+        (stopped && names_joint && s.safety_joint != u64::MAX).then_some(s.safety_joint + 1);
     serde_json::json!({
         "state": safety_state::label(s.safety_state),
         "stops": s.safety_stops,
@@ -156,6 +157,11 @@ pub fn safety_json(s: &DriverStatus) -> serde_json::Value {
 
 /// The newest safety stop's cause, in one sentence.
 pub fn safety_text(s: &DriverStatus) -> String {
-    r4_bus::safety_kind::describe(s.safety_kind, s.safety_joint, s.safety_value, s.safety_limit)
-        .to_string()
+    r4_bus::safety_kind::describe(
+        s.safety_kind,
+        s.safety_joint,
+        s.safety_value,
+        s.safety_limit,
+    )
+    .to_string()
 }

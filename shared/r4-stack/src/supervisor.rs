@@ -504,7 +504,11 @@ mod tests {
         assert_eq!(sup.tick(&at_rest(0), None, false), Action::Pass);
         let mut bad = at_rest(1);
         bad.q[0] = 1.45;
-        assert_eq!(sup.tick(&bad, None, false), Action::Hold, "category 2: the hold");
+        assert_eq!(
+            sup.tick(&bad, None, false),
+            Action::Hold,
+            "category 2: the hold"
+        );
         // Back within the limits, still stopped: only a reset clears it.
         assert_eq!(sup.tick(&at_rest(2), None, false), Action::Hold);
         let refused = sup.reset(&bad, false).expect_err("the cause persists");
