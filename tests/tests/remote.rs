@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use r4_system_tests::netns::{NetPair, Side};
 use r4_system_tests::{
-    Daemon, READY_TIMEOUT, TempDir, bin, eventually, one_at_a_time, python_with_mcap,
+    Daemon, READY_TIMEOUT, TempDir, bin, eventually, one_at_a_time, python_with_mcap, status,
     unique_namespace,
 };
 
@@ -376,6 +376,18 @@ fn stack_up(ns: &str) {
 }
 
 /// `r4 swap --remote` from side b, as JSON when it succeeds.
+/// `r4 stop` or `r4 reset` (`what`) over Zenoh to `cell`: (success, stdout and stderr).
+fn remote_safety(net: &NetPair, cell: &str, what: &str) -> (bool, String) {
+    let connect = endpoint(&net.a);
+    let out = r4_remote(net, &[what, "--remote", cell, "--connect", &connect, "--json"]);
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
 fn remote_swap(net: &NetPair, cell: &str, to: &str) -> (bool, String) {
     let connect = endpoint(&net.a);
     let out = r4_remote(
@@ -421,6 +433,9 @@ fn a_remote_swap_is_refused_without_the_allow_list_and_accepted_with_it() {
         !ok && text.contains("remote operation is off on cell cell-s"),
         "{text}"
     );
+    // The safety supervisor's stop goes by the same rule (issue 29).
+    let (ok, text) = remote_safety(&net, cell, "stop");
+    assert!(!ok && text.contains("remote operation is off"), "{text}");
     assert!(b.stop());
     let blog = read(&dir.join("bridge-.log"));
     assert!(
@@ -439,6 +454,8 @@ fn a_remote_swap_is_refused_without_the_allow_list_and_accepted_with_it() {
     );
     let (ok, text) = remote_swap(&net, cell, "feedforward");
     assert!(!ok && text.contains("does not allow this client"), "{text}");
+    let (ok, text) = remote_safety(&net, cell, "stop");
+    assert!(!ok && text.contains("does not allow this client"), "{text}");
     assert!(b.stop());
 
     // The interface this client comes in through: accepted, the driver switched.
@@ -456,8 +473,18 @@ fn a_remote_swap_is_refused_without_the_allow_list_and_accepted_with_it() {
     let v: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).expect(&text);
     assert_eq!(v["switched"], true, "{v}");
     assert_eq!(v["to"], "feedforward", "{v}");
+    // A stop and a reset over Zenoh, allowed as the swap is: latched, then cleared.
+    let (ok, text) = remote_safety(&net, cell, "stop");
+    assert!(ok, "{text}");
+    let v: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).expect(&text);
+    assert_eq!(v["safety"]["kind"], "operator", "{v}");
+    assert_eq!(status(&ns).unwrap()["driver"]["safety"]["state"], "stopped");
+    let (ok, text) = remote_safety(&net, cell, "reset");
+    assert!(ok, "{text}");
+    assert_eq!(status(&ns).unwrap()["driver"]["safety"]["state"], "ok");
     let blog = read(&dir.join(&format!("bridge---allow_{}.log", allow.replace(':', "-"))));
     assert!(blog.contains("remote control request: Swap"), "{blog}");
+    assert!(blog.contains("remote control request: Stop"), "{blog}");
     assert!(
         run.is_running(),
         "the stack ended early:\n{}",

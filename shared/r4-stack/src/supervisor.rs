@@ -192,14 +192,10 @@ impl Limits {
                 return Some(v(Kind::JointPosition, Some(j), stop, self.joint_min_rad[j]));
             }
         }
-        for j in 0..N_JOINTS {
+        for (j, (&q_dot, &prev)) in state.q_dot.iter().zip(q_dot_prev).enumerate() {
             let max = self.joint_speed_max_rad_s[j];
-            let next = 2.0 * state.q_dot[j] - q_dot_prev[j];
-            let worst = if next.abs() > state.q_dot[j].abs() {
-                next
-            } else {
-                state.q_dot[j]
-            };
+            let next = 2.0 * q_dot - prev;
+            let worst = if next.abs() > q_dot.abs() { next } else { q_dot };
             if !(worst.abs() <= max) {
                 return Some(v(Kind::JointSpeed, Some(j), worst, max));
             }

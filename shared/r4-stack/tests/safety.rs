@@ -462,16 +462,16 @@ fn every_shipped_scenario_and_law_runs_clear_of_every_limit() {
     let l = Limits::from_settings(&robot.safety);
     let names = src().scenario_names();
     let laws = src().controller_names();
-    let mut peak = [0.0f64; 5]; // q max, −q min (as q), |q̇|, stopping r, |stopping z − mid|
+    let mut peak = [0.0f64; 4]; // [_, _, |q̇|, the plate's stopping radius]
     let (mut q_min, mut q_max, mut z_lo, mut z_hi) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for sc in &names {
-        for law in laws.iter().filter(|n| {
-            !matches!(
-                src().controller(n).unwrap().1,
-                r4_config::ControllerConfig::External(_)
-            )
-        }) {
-            let s = spec(robot.clone(), sc, &[law]);
+        // the built-in laws (an external one is a program of its own, not run in process)
+        let built_in = |n: &&String| {
+            let c = src().controller(n).unwrap().1;
+            c.build(robot.robot(), robot.dt()).is_some()
+        };
+        for law in laws.iter().filter(built_in) {
+            let s = spec(robot, sc, &[law]);
             let mut sim = r4_stack::sim::Simulation::new(&s).unwrap();
             while !sim.done() {
                 sim.step().unwrap();
