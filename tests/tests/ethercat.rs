@@ -175,12 +175,14 @@ fn lockstep_runs_on_an_emulated_segment_repeat_bit_for_bit_track_like_r4_sim_and
 }
 
 /// The statuswords of the four drives in an LRW answer: ethercrab's image holds the inputs
-/// first, 15 bytes per drive, the statusword in the first two (little-endian).
+/// first, 19 bytes per drive (r4-cia402's `TxPdo::LEN`), the statusword in the first two (little-endian).
 fn statuswords(lrw_data_hex: &str) -> Option<[u16; 4]> {
+    const IN: usize = 19; // r4_cia402::TxPdo::LEN
     let b: Vec<u8> = (0..lrw_data_hex.len() / 2)
         .map(|i| u8::from_str_radix(&lrw_data_hex[2 * i..2 * i + 2], 16).ok())
         .collect::<Option<_>>()?;
-    (b.len() >= 60).then(|| std::array::from_fn(|i| u16::from_le_bytes([b[15 * i], b[15 * i + 1]])))
+    (b.len() >= 4 * IN)
+        .then(|| std::array::from_fn(|i| u16::from_le_bytes([b[IN * i], b[IN * i + 1]])))
 }
 
 /// From the capture: while the robot moved the drives were Operation Enabled, and on stop
@@ -464,4 +466,194 @@ fn bad_ethercat_configuration_is_refused_with_a_clear_error() {
         err.contains("robot.toml") && err.contains("ethercat.joint[0].rated_torque_nm"),
         "{err}"
     );
+}
+
+/// One command to the emulator's control socket `sock` (from a socket of our own in `dir`);
+/// its answer.
+fn emulator_control(dir: &TempDir, sock: &std::path::Path, command: &str) -> String {
+    let me = dir.join("client.sock");
+    let _ = std::fs::remove_file(&me);
+    let s = std::os::unix::net::UnixDatagram::bind(&me).expect("bind a client socket");
+    s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+    s.send_to(command.as_bytes(), sock)
+        .unwrap_or_else(|e| panic!("the emulator's control socket {}: {e}", sock.display()));
+    let mut buf = [0u8; 4096];
+    let n = s
+        .recv(&mut buf)
+        .expect("an answer from the emulator's control socket");
+    String::from_utf8_lossy(&buf[..n]).into_owned()
+}
+
+/// The emulator's status line, once the control socket answers.
+fn emulator_status_where(
+    dir: &TempDir,
+    sock: &std::path::Path,
+    what: &str,
+    ok: impl Fn(&str) -> bool,
+) -> String {
+    eventually(Duration::from_secs(60), || {
+        sock.exists()
+            .then(|| emulator_control(dir, sock, "status"))
+            .filter(|s| ok(s))
+    })
+    .unwrap_or_else(|| {
+        panic!(
+            "the emulator never reported {what}: {}",
+            emulator_control(dir, sock, "status")
+        )
+    })
+}
+
+/// Every drive of a status line (`slave0=OP/SwitchOnDisabled/0x0000/123 …`) in OP and in
+/// power state `state`.
+fn all_drives(status: &str, state: &str) -> bool {
+    (0..4).all(|k| status.contains(&format!("slave{k}=OP/{state}/")))
+}
+
+#[test]
+fn the_emergency_stop_input_quick_stops_the_drives_and_a_reset_waits_for_its_release() {
+    needs_root();
+    let _one = one_at_a_time();
+    let ns = unique_namespace("ecates");
+    let dir = TempDir::new("ecat-estop");
+    let sock = dir.join("control.sock");
+    // Category 0: torque off at once, the drives' quick stop (the shipped 2 would be a 1 for
+    // an emergency stop, the quick stop after the controlled phase).
+    let cfg = config_copy("ecat-estop");
+    edit_config(&cfg, "robot.toml", "stop_category = 2", "stop_category = 0");
+    let mut child = Command::new(bin("r4"))
+        .env("RUST_LOG", "warn")
+        .args([
+            "run",
+            "--backend",
+            "ethercat-emulated",
+            "--mode",
+            "lockstep",
+            "--namespace",
+            &ns,
+            "--cycles",
+            "12",
+            "--json",
+            "--config-dir",
+        ])
+        .arg(&cfg.path)
+        .arg(format!("--emulator-arg=--control={}", sock.display()))
+        .arg("--emulator-arg=--at=2000:estop")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start r4 run");
+    // The driver latches an emergency stop right after the step the button was pressed at.
+    let s = eventually(Duration::from_secs(60), || {
+        status(&ns).filter(|s| s["driver"]["safety"]["state"] == "stopped")
+    })
+    .unwrap_or_else(|| panic!("no safety stop in the status of {ns}"));
+    let safety = &s["driver"]["safety"];
+    assert_eq!(safety["kind"], "estop", "{safety}");
+    assert_eq!(safety["category"], 0, "{safety}");
+    let tick = safety["tick"].as_u64().unwrap();
+    assert!(
+        (2000..=2003).contains(&tick),
+        "pressed after step 2000, stopped at tick {tick}"
+    );
+    assert!(
+        s["driver"]["fault"].is_null(),
+        "the driver's own quick stop is no fault: {}",
+        s["driver"]["fault"]
+    );
+    let text = String::from_utf8_lossy(&r4(&["status", "--namespace", &ns]).stdout).into_owned();
+    assert!(
+        text.contains("emergency") || text.contains("estop"),
+        "{text}"
+    );
+    // The drives: quick stop active, then switch on disabled, the bus still in OP.
+    let st = emulator_status_where(&dir, &sock, "the drives switched on disabled", |s| {
+        all_drives(s, "SwitchOnDisabled")
+    });
+    assert!(st.contains("estop=pressed@0:16"), "{st}");
+    // Stopped drives brake the robot: the physics no longer steps.
+    let steps = |s: &str| -> u64 {
+        s.split_whitespace()
+            .find_map(|w| w.strip_prefix("steps="))
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no steps= in {s}"))
+    };
+    let frozen = steps(&st);
+    assert!(
+        frozen <= tick + 1,
+        "{frozen} steps after a stop at tick {tick}"
+    );
+    // Refused while the button is pressed, with the reason.
+    let reset = || {
+        Command::new(bin("r4"))
+            .args(["reset", "--namespace", &ns, "--json"])
+            .stdin(Stdio::null())
+            .output()
+            .expect("run r4 reset")
+    };
+    let out = reset();
+    let answer: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "r4 reset --json: {e}: {}",
+            String::from_utf8_lossy(&out.stdout)
+        )
+    });
+    assert!(!out.status.success(), "reset while pressed: {answer}");
+    assert_eq!(answer["ok"], false, "{answer}");
+    let why = answer["error"].as_str().unwrap_or_default().to_lowercase();
+    assert!(
+        why.contains("emergency") || why.contains("estop"),
+        "{answer}"
+    );
+    assert_eq!(
+        status(&ns).unwrap()["driver"]["safety"]["state"],
+        "stopped",
+        "still stopped"
+    );
+    // Released: the reset is taken once the driver has read the input closed again.
+    assert_eq!(emulator_control(&dir, &sock, "estop-release"), "ok");
+    let reset = eventually(Duration::from_secs(30), || {
+        let out = reset();
+        out.status.success().then_some(out)
+    });
+    assert!(reset.is_some(), "r4 reset never accepted after the release");
+    let s = eventually(Duration::from_secs(30), || {
+        status(&ns).filter(|s| s["driver"]["safety"]["state"] == "ok")
+    })
+    .expect("safety ok after the reset");
+    assert!(s["driver"]["fault"].is_null(), "{}", s["driver"]["fault"]);
+    assert_eq!(s["driver"]["fallback"], "hold (no controller)");
+    // The drives are enabled again through the power state machine, and the robot moves
+    // (the driver's hold) again.
+    let st = emulator_status_where(&dir, &sock, "the drives enabled again", |s| {
+        all_drives(s, "OperationEnabled") && steps(s) > frozen
+    });
+    assert!(st.contains("estop=released@0:16"), "{st}");
+    // The run's end: exit status 3, its JSON naming the stop.
+    let status = wait_exit(&mut child, Duration::from_secs(300)).expect("r4 run ends");
+    let mut out = String::new();
+    let mut err = String::new();
+    use std::io::Read;
+    child
+        .stdout
+        .take()
+        .unwrap()
+        .read_to_string(&mut out)
+        .unwrap();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert_eq!(status.code(), Some(3), "{err}");
+    let j = json(&out, &err);
+    let stops = j["safety_stops"].as_array().expect("safety_stops");
+    assert_eq!(stops.len(), 1, "{j}");
+    assert_eq!(stops[0]["kind"], "estop", "{j}");
+    assert_eq!(stops[0]["category"], 0, "{j}");
+    assert!(stops[0]["tick"].as_u64().unwrap() >= 2000, "{j}");
+    assert!(j["error"].as_str().is_some_and(|e| !e.is_empty()), "{j}");
+    assert_eq!(j["ethercat"]["faults"], 0, "{j}");
 }

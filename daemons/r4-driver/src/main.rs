@@ -261,6 +261,7 @@ fn open_robot(
                     Mode::Realtime => REALTIME_PDU_TIMEOUT,
                 },
                 reset_faults: a.reset_drive_faults,
+                estop: e.estop_input,
             };
             let drives = r4_ethercat::Drives::open(opts)?;
             // the interface in use: --ethercat-interface's when given

@@ -28,6 +28,9 @@ pub mod obj {
     pub const ERROR_CODE: u16 = 0x603F;
     /// Digital outputs, sub-index 1 = physical outputs (bits 16-31 manufacturer-specific).
     pub const DIGITAL_OUTPUTS: u16 = 0x60FE;
+    /// Digital inputs (u32): bits 0-15 the profile's (0 negative limit switch, 1 positive limit
+    /// switch, 2 home switch, 3 interlock, 4-15 reserved), 16-31 manufacturer-specific.
+    pub const DIGITAL_INPUTS: u16 = 0x60FD;
     /// The RxPDO (master → drive) mapping object.
     pub const RXPDO: u16 = 0x1600;
     /// The TxPDO (drive → master) mapping object.
@@ -258,11 +261,13 @@ pub struct TxPdo {
     pub torque: i16,
     /// 0x603F, 0 without a fault.
     pub error_code: u16,
+    /// 0x60FD, the drive's digital inputs ([`EstopInput`] names the emergency-stop circuit's).
+    pub digital_inputs: u32,
 }
 
 impl TxPdo {
-    pub const LEN: usize = 15;
-    pub const ENTRIES: [PdoEntry; 6] = [
+    pub const LEN: usize = 19;
+    pub const ENTRIES: [PdoEntry; 7] = [
         PdoEntry {
             index: obj::STATUSWORD,
             sub_index: 0,
@@ -293,6 +298,11 @@ impl TxPdo {
             sub_index: 0,
             bits: 16,
         },
+        PdoEntry {
+            index: obj::DIGITAL_INPUTS,
+            sub_index: 0,
+            bits: 32,
+        },
     ];
 
     pub fn pack(&self, out: &mut [u8; Self::LEN]) {
@@ -302,6 +312,7 @@ impl TxPdo {
         out[7..11].copy_from_slice(&self.velocity.to_le_bytes());
         out[11..13].copy_from_slice(&self.torque.to_le_bytes());
         out[13..15].copy_from_slice(&self.error_code.to_le_bytes());
+        out[15..19].copy_from_slice(&self.digital_inputs.to_le_bytes());
     }
 
     pub fn unpack(b: &[u8; Self::LEN]) -> TxPdo {
@@ -312,7 +323,41 @@ impl TxPdo {
             velocity: i32::from_le_bytes([b[7], b[8], b[9], b[10]]),
             torque: i16::from_le_bytes([b[11], b[12]]),
             error_code: u16::from_le_bytes([b[13], b[14]]),
+            digital_inputs: u32::from_le_bytes([b[15], b[16], b[17], b[18]]),
         }
+    }
+}
+
+// ----- the emergency-stop input ------------------------------------------------------------------
+
+/// The emergency-stop circuit as one digital input (0x60FD) of one drive: robot.toml's
+/// `[ethercat] estop_input = { slave = 0, bit = 16 }`.
+///
+/// **Active low**: the bit is set while the circuit is closed (not pressed), and a clear bit is
+/// pressed. Emergency-stop circuits are normally closed so that a broken wire, a pulled
+/// connector or an unpowered input reads as pressed: active high would read them as "all
+/// well". (So does a drive whose inputs have never been read: zero is pressed.)
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstopInput {
+    /// The position on the bus of the drive whose input it is (one of the joints' drives).
+    pub slave: u16,
+    /// The bit of 0x60FD: a manufacturer-specific one, 16..=31 (0-15 are the profile's).
+    pub bit: u8,
+}
+
+impl EstopInput {
+    /// The bits of 0x60FD the emergency-stop input may use.
+    pub const BITS: std::ops::RangeInclusive<u8> = 16..=31;
+
+    /// The input's bit as a mask of 0x60FD.
+    pub fn mask(&self) -> u32 {
+        1u32 << (self.bit & 31)
+    }
+
+    /// Pressed (or the circuit broken) in `digital_inputs` (0x60FD): the bit is clear.
+    pub fn pressed(&self, digital_inputs: u32) -> bool {
+        digital_inputs & self.mask() == 0
     }
 }
 

@@ -140,16 +140,32 @@ fn pdos_pack_little_endian_and_round_trip() {
         velocity: 0x0A0B_0C0D,
         torque: i16::MIN,
         error_code: 0x7305,
+        digital_inputs: 0x0001_0008,
     };
     let mut b = [0u8; TxPdo::LEN];
     tx.pack(&mut b);
     assert_eq!(
         b,
         [
-            0x37, 0x12, 10, 0xFC, 0xFC, 0xFD, 0xFE, 0x0D, 0x0C, 0x0B, 0x0A, 0x00, 0x80, 0x05, 0x73
+            0x37, 0x12, 10, 0xFC, 0xFC, 0xFD, 0xFE, 0x0D, 0x0C, 0x0B, 0x0A, 0x00, 0x80, 0x05, 0x73,
+            0x08, 0x00, 0x01, 0x00
         ]
     );
     assert_eq!(TxPdo::unpack(&b), tx);
+}
+
+#[test]
+fn the_estop_input_is_active_low() {
+    let e = EstopInput { slave: 0, bit: 16 };
+    assert_eq!(e.mask(), 0x0001_0000);
+    // The circuit closed: not pressed, whatever the other inputs say.
+    assert!(!e.pressed(0x0001_0000));
+    assert!(!e.pressed(0xFFFF_FFFF));
+    // Open (pressed, or a broken wire), or never read: pressed.
+    assert!(e.pressed(0));
+    assert!(e.pressed(0xFFFE_FFFF));
+    assert!(EstopInput { slave: 2, bit: 31 }.pressed(0x7FFF_FFFF));
+    assert!(!EstopInput { slave: 2, bit: 31 }.pressed(0x8000_0000));
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! robot.toml's `[driver] backend` and `[ethercat]` table: which hardware the driver opens at
 //! start, and how each joint's motor is wired to its EtherCAT drive.
 
-use r4_cia402::JointDrive;
+use r4_cia402::{EstopInput, JointDrive};
 use serde::{Deserialize, Deserializer};
 
 use crate::ConfigError;
@@ -117,6 +117,10 @@ pub struct EthercatSection {
     /// The four drives, in joint order (the first `[[ethercat.joint]]` is joint 1).
     #[serde(deserialize_with = "four_joints")]
     pub joint: [JointDrive; 4],
+    /// The emergency-stop circuit: a digital input (0x60FD) of one joint's drive, active low
+    /// (normally closed: a clear bit, or a broken wire, is pressed). Absent: none wired.
+    #[serde(default)]
+    pub estop_input: Option<EstopInput>,
 }
 
 /// Bounds of the `[ethercat]` values.
@@ -199,5 +203,79 @@ pub(crate) fn validate(e: &EthercatSection, torque_nm: f64, f: &str) -> Result<(
             ));
         }
     }
+    if let Some(x) = e.estop_input {
+        if !EstopInput::BITS.contains(&x.bit) {
+            return Err(err(
+                "ethercat.estop_input.bit".into(),
+                format!(
+                    "{} is out of range: must be in {}..={} (the manufacturer-specific bits of \
+                     0x60FD; 0-15 are CiA 402's limit switches, home switch and interlock)",
+                    x.bit,
+                    EstopInput::BITS.start(),
+                    EstopInput::BITS.end()
+                ),
+            ));
+        }
+        if !e.joint.iter().any(|j| j.slave_position == x.slave) {
+            let slaves: Vec<String> = e
+                .joint
+                .iter()
+                .map(|j| j.slave_position.to_string())
+                .collect();
+            return Err(err(
+                "ethercat.estop_input.slave".into(),
+                format!(
+                    "{} is out of range: must be one of the joints' drives ({})",
+                    x.slave,
+                    slaves.join(", ")
+                ),
+            ));
+        }
+    }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped() -> (EthercatSection, f64) {
+        let r = crate::ConfigSource::builtin().robot().unwrap();
+        (r.ethercat.unwrap(), r.limits.torque_nm)
+    }
+
+    #[test]
+    fn the_estop_input_is_checked_with_file_key_and_range() {
+        let (mut e, torque) = shipped();
+        assert_eq!(e.estop_input, Some(EstopInput { slave: 0, bit: 16 }));
+        assert_eq!(validate(&e, torque, "robot.toml"), Ok(()));
+        e.estop_input = None;
+        assert_eq!(validate(&e, torque, "robot.toml"), Ok(()), "optional");
+        for (x, key, range) in [
+            (
+                EstopInput { slave: 0, bit: 3 },
+                "ethercat.estop_input.bit",
+                "16..=31",
+            ),
+            (
+                EstopInput { slave: 0, bit: 32 },
+                "ethercat.estop_input.bit",
+                "16..=31",
+            ),
+            (
+                EstopInput { slave: 4, bit: 16 },
+                "ethercat.estop_input.slave",
+                "one of the joints' drives (0, 1, 2, 3)",
+            ),
+        ] {
+            e.estop_input = Some(x);
+            let err = validate(&e, torque, "robot.toml").unwrap_err();
+            let msg = err.to_string();
+            assert_eq!(err.key.as_deref(), Some(key), "{msg}");
+            assert!(
+                msg.contains("robot.toml") && msg.contains(key) && msg.contains(range),
+                "{msg}"
+            );
+        }
+    }
 }

@@ -32,6 +32,11 @@ pub enum BringUpError {
     #[error("one EtherCAT backend per process: its frame storage is already taken")]
     StorageTaken,
     #[error(
+        "the emergency-stop input is on slave {slave}, which is none of the joints' drives \
+         (robot.toml's [ethercat] estop_input.slave)"
+    )]
+    EstopNotOnADrive { slave: u16 },
+    #[error(
         "no EtherCAT slave answered on `{interface}` ({detail}): is the segment connected and powered?"
     )]
     NoAnswer { interface: String, detail: String },
@@ -52,8 +57,8 @@ pub enum BringUpError {
     ExtraSlaves { interface: String, found: usize },
     #[error(
         "slave {slave} ({name}) maps {inputs} input and {outputs} output bytes; a CST drive for \
-         r4 maps {} and {} (statusword, mode, position, velocity, torque, error code / \
-         controlword, mode, target torque, digital outputs)",
+         r4 maps {} and {} (statusword, mode, position, velocity, torque, error code, \
+         digital inputs / controlword, mode, target torque, digital outputs)",
         TxPdo::LEN,
         RxPdo::LEN
     )]

@@ -11,6 +11,12 @@
 //!   fault or a drive that disables itself: [`PlantError::Bus`] names the slave and the code;
 //!   from then on the drives are commanded to quick stop (on a bus that still works), and the
 //!   drives' own watchdog turns their torque off if the bus does not.
+//! - [`Hardware::torque_off`] (the safety supervisor's category 0 stop, and a category 1's
+//!   end) sends quick stop with zero torque: the drives' own quick-stop reaction, then switch
+//!   on disabled, which is no fault while it is the driver's doing. The first
+//!   [`Hardware::write`] after it (after `r4 reset`) takes the drives back to Operation
+//!   Enabled through the power state machine, one step per exchange, torque zero until all
+//!   four are enabled.
 //! - [`Hardware::shutdown`] brings the drives to switch on disabled, then the bus out of OP.
 //!
 //! The frames go out through our own raw socket on the calling thread ([`link`]).
@@ -24,7 +30,9 @@ use std::time::{Duration, Instant};
 
 use ethercrab::subdevice_group::Op;
 use ethercrab::{DefaultLock, MainDevice, SubDeviceGroup};
-use r4_cia402::{Controlword, GRIPPER_OUTPUT, JointDrive, MODE_CST, PowerState, RxPdo, TxPdo};
+use r4_cia402::{
+    Controlword, EstopInput, GRIPPER_OUTPUT, JointDrive, MODE_CST, PowerState, RxPdo, TxPdo,
+};
 use r4_model::Vector4;
 use r4_plant::{BusCounters, BusFault, BusFaultKind, Hardware, PlantError};
 
@@ -37,10 +45,16 @@ pub use bringup::BringUpError;
 
 /// Slaves a bus may hold (ethercrab wants a power of two).
 pub const MAX_SLAVES: usize = 8;
-/// Process-data image: 4 × (9 output + 15 input bytes) = 96, with room.
+/// Process-data image: 4 × (9 output + 19 input bytes) = 112, with room.
 pub const PDI_LEN: usize = 128;
 /// The bound on each step from OP down to INIT at shutdown (chosen).
 pub const LEAVE_OP_STEP_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// After a safety stop, the drives must be back in Operation Enabled within this many
+/// exchanges (ticks) of the first write; otherwise that is a fault naming the drive and its
+/// statusword (chosen: 1 s at 10 kHz, room for a real drive's power stage and brake release;
+/// the emulated drives take 3).
+pub const REENABLE_EXCHANGES: u32 = 10_000;
 
 /// Any one frame of the bring-up (and EEPROM read) must come back within this: on a shared
 /// 2-core machine the master itself was seen 13 ms late, and ethercrab's default EEPROM timeout
@@ -64,6 +78,9 @@ pub struct Options {
     pub cycle_timeout: Duration,
     /// Reset a drive found in fault at start (only when the operator asked for it).
     pub reset_faults: bool,
+    /// The emergency-stop circuit: a digital input (0x60FD) of one of the joints' drives,
+    /// active low; `None`: no emergency-stop input wired.
+    pub estop: Option<EstopInput>,
 }
 
 /// The four drives on the bus, in OP and enabled.
@@ -80,12 +97,26 @@ pub struct Drives {
     counters: BusCounters,
     fault: Option<BusFault>,
     lost_in_row: u32,
+    /// The emergency-stop input and the joint whose drive carries it.
+    estop: Option<(EstopInput, usize)>,
+    /// The driver turned the torque off (quick stop): the drives may have left Operation
+    /// Enabled, and the next write brings them back.
+    torque_off: bool,
+    /// Exchanges spent bringing them back so far.
+    reenabling: u32,
 }
 
 impl Drives {
     /// Brings the bus up and enables the drives; the error names the slave and the state it
     /// stuck in, or what is missing.
     pub fn open(opts: Options) -> Result<Drives, BringUpError> {
+        let estop = match opts.estop {
+            None => None,
+            Some(e) => match opts.joints.iter().position(|j| j.slave_position == e.slave) {
+                Some(i) => Some((e, i)),
+                None => return Err(BringUpError::EstopNotOnADrive { slave: e.slave }),
+            },
+        };
         let (md, group, link, addresses) = bringup::bring_up(&opts)?;
         let mut d = Drives {
             md,
@@ -102,6 +133,9 @@ impl Drives {
             gripping: false,
             fault: None,
             lost_in_row: 0,
+            estop,
+            torque_off: false,
+            reenabling: 0,
         };
         d.enable()?;
         // From here on every exchange is inside a tick: ethercrab's own messages (a frame
@@ -251,6 +285,41 @@ impl Drives {
         verdict::check_drives(&self.inputs, &self.opts.joints)
     }
 
+    /// After a fault: quick stop on a bus that still works; torque zero either way.
+    fn faulted(&mut self) -> PlantError {
+        self.set_outputs([Controlword::QuickStop.bits(); 4], [0; 4]);
+        let _ = self.exchange();
+        self.record(self.fault.expect("called with a fault"))
+    }
+
+    /// One step of the way back to Operation Enabled after a safety stop: `Ok(true)` once
+    /// every drive is enabled in CST (the caller then writes its torque in this tick),
+    /// `Ok(false)` after an exchange with the next controlwords and zero torque.
+    fn reenable_step(&mut self) -> Result<bool, BusFault> {
+        let mut all = true;
+        let mut cw = [Controlword::DisableVoltage.bits(); 4];
+        for (i, tx) in self.inputs.iter().enumerate() {
+            let state = PowerState::from_statusword(tx.statusword)
+                .unwrap_or(PowerState::NotReadyToSwitchOn);
+            all &= state == PowerState::OperationEnabled && tx.mode_display == MODE_CST;
+            cw[i] = r4_cia402::next_controlword(state, false).bits();
+        }
+        if all {
+            self.torque_off = false;
+            self.reenabling = 0;
+            return Ok(true);
+        }
+        if self.reenabling >= REENABLE_EXCHANGES {
+            // Named as a drive that does not enable: the first one still out.
+            return self.check_drives().map(|_| true);
+        }
+        self.reenabling += 1;
+        self.set_outputs(cw, [0; 4]);
+        self.exchange()
+            .and_then(|_| verdict::check_drives_stopped(&self.inputs, &self.opts.joints))
+            .map(|_| false)
+    }
+
     fn record(&mut self, f: BusFault) -> PlantError {
         if self.fault.is_none() {
             self.fault = Some(f);
@@ -291,10 +360,14 @@ impl Hardware for Drives {
     fn write(&mut self, torque: &Vector4<f64>) -> Result<(), PlantError> {
         self.counters.cycles += 1;
         if self.fault.is_some() {
-            // Quick stop on a bus that still works; torque zero either way.
-            self.set_outputs([Controlword::QuickStop.bits(); 4], [0; 4]);
-            let _ = self.exchange();
-            return Err(self.record(self.fault.expect("checked")));
+            return Err(self.faulted());
+        }
+        if self.torque_off {
+            match self.reenable_step() {
+                Ok(true) => {}
+                Ok(false) => return Ok(()),
+                Err(f) => return Err(self.record(f)),
+            }
         }
         let mut pm = [0i16; 4];
         for (i, j) in self.opts.joints.iter().enumerate() {
@@ -307,12 +380,39 @@ impl Hardware for Drives {
         }
     }
 
+    /// Quick stop (controlword 0x0002) with zero target torque, every tick of the stop: each
+    /// drive does its quick-stop reaction (its option code 0x605A: torque off or a ramp), then
+    /// goes to switch on disabled. Neither is a fault here; a drive fault still is.
+    fn torque_off(&mut self) -> Result<(), PlantError> {
+        self.counters.cycles += 1;
+        if self.fault.is_some() {
+            return Err(self.faulted());
+        }
+        self.torque_off = true;
+        self.reenabling = 0;
+        self.set_outputs([Controlword::QuickStop.bits(); 4], [0; 4]);
+        match self
+            .exchange()
+            .and_then(|_| verdict::check_drives_stopped(&self.inputs, &self.opts.joints))
+        {
+            Ok(()) => Ok(()),
+            Err(f) => Err(self.record(f)),
+        }
+    }
+
     fn gripper(&mut self, event: u64) {
         match event {
             r4_bus::gripper::PICK => self.gripping = true,
             r4_bus::gripper::PLACE => self.gripping = false,
             _ => {}
         }
+    }
+
+    /// The emergency-stop input in the inputs of the last exchange that came back: pressed
+    /// when its bit is clear (active low: a broken wire is pressed).
+    fn estop_pressed(&self) -> bool {
+        self.estop
+            .is_some_and(|(e, i)| e.pressed(self.inputs[i].digital_inputs))
     }
 
     fn bus(&self) -> Option<BusCounters> {

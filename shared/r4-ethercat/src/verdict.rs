@@ -101,6 +101,24 @@ pub fn check_drives(inputs: &[TxPdo; 4], joints: &[JointDrive; 4]) -> Result<(),
     Ok(())
 }
 
+/// The drives' report while the driver has their torque off (a safety stop: quick stop, or
+/// the way back to Operation Enabled after `r4 reset`): leaving Operation Enabled is the
+/// driver's own doing then, so only a fault is one.
+pub fn check_drives_stopped(inputs: &[TxPdo; 4], joints: &[JointDrive; 4]) -> Result<(), BusFault> {
+    for (tx, j) in inputs.iter().zip(joints) {
+        if let Some(PowerState::Fault | PowerState::FaultReactionActive) =
+            PowerState::from_statusword(tx.statusword)
+        {
+            return Err(BusFault {
+                slave: j.slave_position,
+                kind: BusFaultKind::DriveFault,
+                code: tx.error_code as u32,
+            });
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -218,5 +236,44 @@ mod tests {
         };
         let f = check_drives(&inputs, &joints).unwrap_err();
         assert_eq!((f.slave, f.kind), (2, BusFaultKind::DriveDisabled));
+    }
+
+    #[test]
+    fn a_stopped_drive_is_a_fault_only_when_it_reports_one() {
+        let joints = [drive(0), drive(1), drive(2), drive(3)];
+        let at = |s: PowerState| TxPdo {
+            statusword: s.statusword_bits(),
+            error_code: 0x2310,
+            ..Default::default()
+        };
+        for s in [
+            PowerState::OperationEnabled,
+            PowerState::QuickStopActive,
+            PowerState::SwitchOnDisabled,
+            PowerState::ReadyToSwitchOn,
+            PowerState::SwitchedOn,
+        ] {
+            let inputs = [at(PowerState::OperationEnabled), at(s), at(s), at(s)];
+            assert_eq!(check_drives_stopped(&inputs, &joints), Ok(()), "{s}");
+            // The same reports while the torque is on: a drive that disabled itself.
+            if s != PowerState::OperationEnabled {
+                let f = check_drives(&inputs, &joints).unwrap_err();
+                assert_eq!((f.slave, f.kind), (1, BusFaultKind::DriveDisabled), "{s}");
+            }
+        }
+        for s in [PowerState::Fault, PowerState::FaultReactionActive] {
+            let inputs = [
+                at(PowerState::QuickStopActive),
+                at(PowerState::SwitchOnDisabled),
+                at(s),
+                at(s),
+            ];
+            let f = check_drives_stopped(&inputs, &joints).unwrap_err();
+            assert_eq!(
+                (f.slave, f.kind, f.code),
+                (2, BusFaultKind::DriveFault, 0x2310),
+                "{s}"
+            );
+        }
     }
 }

@@ -8,7 +8,10 @@
 //! link-up SLAVE       that link works again
 //! never-op SLAVE      SLAVE refuses SAFE-OP → OP (AL status code 0x0019)
 //! allow-op SLAVE      it no longer does
-//! status              counters and each slave's AL and drive state
+//! estop               the emergency stop is pressed: its circuit opens, the drive's input
+//!                     (robot.toml's [ethercat] estop_input) clears
+//! estop-release       it is released: the circuit closes, the input is set again
+//! status              counters, the e-stop, and each slave's AL and drive state
 //! ```
 //!
 //! SLAVE is the position on the bus, 0 = first after the master. The answer goes to the
@@ -26,12 +29,14 @@ pub enum Request {
     LinkUp(usize),
     NeverOp(usize),
     AllowOp(usize),
+    Estop,
+    EstopRelease,
     Status,
 }
 
 /// The usage line of the control commands (for error replies).
 pub const USAGE: &str = "commands: drop N | fault SLAVE CODE | link-down SLAVE | link-up SLAVE \
-                         | never-op SLAVE | allow-op SLAVE | status";
+                         | never-op SLAVE | allow-op SLAVE | estop | estop-release | status";
 
 fn number(what: &str, s: Option<&str>) -> anyhow::Result<u64> {
     let s = s.with_context(|| format!("missing {what}; {USAGE}"))?;
@@ -61,6 +66,8 @@ pub fn parse(line: &str) -> anyhow::Result<Request> {
         "link-up" => Request::LinkUp(slave(&mut w)?),
         "never-op" => Request::NeverOp(slave(&mut w)?),
         "allow-op" => Request::AllowOp(slave(&mut w)?),
+        "estop" => Request::Estop,
+        "estop-release" => Request::EstopRelease,
         "status" => Request::Status,
         other => bail!("unknown command `{other}`; {USAGE}"),
     };
@@ -81,6 +88,8 @@ impl std::fmt::Display for Request {
             Request::LinkUp(s) => write!(f, "link-up {s}"),
             Request::NeverOp(s) => write!(f, "never-op {s}"),
             Request::AllowOp(s) => write!(f, "allow-op {s}"),
+            Request::Estop => write!(f, "estop"),
+            Request::EstopRelease => write!(f, "estop-release"),
             Request::Status => write!(f, "status"),
         }
     }
@@ -95,8 +104,13 @@ impl Request {
             | Request::LinkUp(slave)
             | Request::NeverOp(slave)
             | Request::AllowOp(slave) => Some(slave),
-            Request::Drop(_) | Request::Status => None,
+            Request::Drop(_) | Request::Estop | Request::EstopRelease | Request::Status => None,
         }
+    }
+
+    /// Presses or releases the emergency stop (needs an `estop_input` in robot.toml).
+    pub fn is_estop(&self) -> bool {
+        matches!(self, Request::Estop | Request::EstopRelease)
     }
 }
 
@@ -129,6 +143,8 @@ pub fn apply(seg: &mut Segment, r: Request) -> anyhow::Result<String> {
         Request::LinkUp(s) => seg.set_link(s, true)?,
         Request::NeverOp(s) => seg.never_op(s, true)?,
         Request::AllowOp(s) => seg.never_op(s, false)?,
+        Request::Estop => seg.press_estop(true)?,
+        Request::EstopRelease => seg.press_estop(false)?,
         Request::Status => return Ok(format!("ok {}", seg.status())),
     }
     Ok("ok".into())
@@ -152,6 +168,19 @@ mod tests {
         assert_eq!(parse("link-up 1").unwrap(), Request::LinkUp(1));
         assert_eq!(parse("never-op 0").unwrap(), Request::NeverOp(0));
         assert_eq!(parse("status").unwrap(), Request::Status);
+        assert_eq!(parse("estop").unwrap(), Request::Estop);
+        assert_eq!(parse(" estop-release\n").unwrap(), Request::EstopRelease);
+        for r in [Request::Estop, Request::EstopRelease] {
+            assert_eq!(parse(&r.to_string()).unwrap(), r);
+            assert!(r.is_estop() && r.slave().is_none());
+        }
+        assert!(!Request::Drop(1).is_estop());
+        assert!(
+            parse("estop 1")
+                .unwrap_err()
+                .to_string()
+                .contains("unexpected `1` after `estop`")
+        );
     }
 
     #[test]
@@ -171,6 +200,11 @@ mod tests {
             )
         );
         assert_eq!(parse_at("5:drop:2", 4).unwrap(), (5, Request::Drop(2)));
+        assert_eq!(parse_at("2000:estop", 4).unwrap(), (2000, Request::Estop));
+        assert_eq!(
+            parse_at("2500:estop-release", 4).unwrap(),
+            (2500, Request::EstopRelease)
+        );
         let shown = parse_at("1:fault:1:8976", 4).unwrap().1.to_string();
         assert_eq!(shown, "fault 1 0x2310", "codes in hex");
         assert_eq!(parse(&shown).unwrap().to_string(), shown);
@@ -182,6 +216,8 @@ mod tests {
             ("10", "expected STEP:COMMAND"),
             ("10:status", "not a fault"),
             ("10:reboot:1", "unknown command"),
+            ("10:estop:0", "unexpected `0` after `estop`"),
+            ("e:estop", "STEP `e` is not a number"),
         ] {
             let e = format!("{:#}", parse_at(spec, 4).unwrap_err());
             assert!(e.contains(why) && e.contains(spec), "{spec}: {e}");

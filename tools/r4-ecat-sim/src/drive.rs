@@ -20,6 +20,8 @@ pub struct Drive {
     pub torque_pm: i16,
     /// The last digital outputs 0x60FE:01 received.
     pub digital_outputs: u32,
+    /// The digital inputs 0x60FD (what is wired to them: the emergency-stop circuit).
+    pub digital_inputs: u32,
     /// Encoder reading (0x6064) and velocity (0x606C, counts/s) of the motor.
     position: i32,
     velocity: i32,
@@ -36,6 +38,7 @@ impl Drive {
             mode: 0,
             torque_pm: 0,
             digital_outputs: 0,
+            digital_inputs: 0,
             position: cfg.offset_counts,
             velocity: 0,
         }
@@ -88,8 +91,10 @@ impl Drive {
             (OperationEnabled, Controlword::SwitchOn) => SwitchedOn,      // 5
             (SwitchedOn | OperationEnabled, Controlword::Shutdown) => ReadyToSwitchOn, // 6, 8
             (OperationEnabled, Controlword::QuickStop) => QuickStopActive, // 11
-            // Quick stop option code 0: the drive function is disabled at once, and quick stop
-            // active leaves for switch on disabled (12) with the next outputs.
+            // Quick stop option code 0 (0x605A): the drive function is disabled at once (torque
+            // zero: the motor is braked, see the segment), and quick stop active leaves for
+            // switch on disabled (12) with the next outputs, whatever they command: no
+            // transition 16 back to operation enabled (that is for option codes 5-8).
             (QuickStopActive, _) => SwitchOnDisabled,
             (_, Controlword::DisableVoltage | Controlword::QuickStop) => SwitchOnDisabled, // 7, 9, 10
             (s, _) => s,
@@ -121,6 +126,7 @@ impl Drive {
             velocity: self.velocity,
             torque: self.torque_pm,
             error_code: self.error_code,
+            digital_inputs: self.digital_inputs,
         }
     }
 }
@@ -230,8 +236,21 @@ mod tests {
         let mut d = enabled();
         assert_eq!(d.apply(&rx(Controlword::QuickStop, 100)), 0.0);
         assert_eq!(d.state, QuickStopActive);
-        d.apply(&rx(Controlword::QuickStop, 100));
+        assert_eq!(d.inputs().torque, 0);
+        // Enable operation does not bring it back from quick stop active (no transition 16):
+        // it goes on to switch on disabled.
+        assert_eq!(d.apply(&rx(Controlword::EnableOperation, 100)), 0.0);
         assert_eq!(d.state, SwitchOnDisabled);
+        // Quick stop held: it stays there, torque off.
+        assert_eq!(d.apply(&rx(Controlword::QuickStop, 100)), 0.0);
+        assert_eq!(d.state, SwitchOnDisabled);
+        // The master's sequence enables it again in three cycles (after `r4 reset`).
+        for _ in 0..3 {
+            let cw = r4_cia402::next_controlword(d.state, false);
+            d.apply(&rx(cw, 100));
+        }
+        assert_eq!(d.state, OperationEnabled);
+        assert_eq!(d.inputs().torque, 100);
     }
 
     #[test]

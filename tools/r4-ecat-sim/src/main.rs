@@ -32,7 +32,7 @@ struct Args {
     pcap: Option<PathBuf>,
     /// Unix datagram socket taking one fault command per datagram (answers "ok" or an error):
     /// drop N | fault SLAVE CODE | link-down SLAVE | link-up SLAVE | never-op SLAVE |
-    /// allow-op SLAVE | status.
+    /// allow-op SLAVE | estop | estop-release | status.
     #[arg(long)]
     control: Option<PathBuf>,
     /// Drop (do not answer) the first N frames.
@@ -48,8 +48,10 @@ struct Args {
     #[arg(long, value_name = "SLAVE")]
     never_op: Vec<usize>,
     /// A control command carried out once the physics has stepped STEP times, before the next
-    /// process-data frame, e.g. `--at 3000:link-down:2` or `--at 3000:fault:1:0x2310`
-    /// (words separated by ':'). Deterministic in lockstep. Repeatable.
+    /// process-data frame, e.g. `--at 3000:link-down:2`, `--at 3000:fault:1:0x2310` or
+    /// `--at 2000:estop` (words separated by ':'). Deterministic in lockstep. Repeatable. (The
+    /// physics does not step while the drives are stopped: a release is for the control
+    /// socket.)
     #[arg(long, value_name = "STEP:COMMAND")]
     at: Vec<String>,
     /// Serve at this SCHED_FIFO priority (1-99): drives answer in microseconds, whatever else

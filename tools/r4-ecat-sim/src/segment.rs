@@ -23,7 +23,7 @@ use std::collections::BTreeSet;
 
 use anyhow::{Context, anyhow, bail};
 use r4_bus::gripper;
-use r4_cia402::{GRIPPER_OUTPUT, JointDrive, PowerState, RxPdo, TxPdo};
+use r4_cia402::{EstopInput, GRIPPER_OUTPUT, JointDrive, PowerState, RxPdo, TxPdo};
 use r4_model::Vector4;
 use r4_plant::{Hardware, SimPlant};
 
@@ -76,6 +76,10 @@ pub struct Segment {
     pub stats: Stats,
     /// The first error the plant reported (it stops the plate where it was).
     pub plant_error: Option<String>,
+    /// The emergency-stop circuit wired to a drive's digital input (robot.toml's
+    /// `estop_input`), and whether it is open (pressed).
+    estop: Option<EstopInput>,
+    estop_open: bool,
 }
 
 impl Segment {
@@ -124,6 +128,8 @@ impl Segment {
             stepped: false,
             stats: Stats::default(),
             plant_error: None,
+            estop: None,
+            estop_open: false,
         };
         s.update_links();
         s.read_encoders();
@@ -431,6 +437,40 @@ impl Segment {
         self.drop_next = self.drop_next.saturating_add(n);
     }
 
+    /// Wires the emergency-stop circuit to `input` (none: `None`), closed (not pressed): its
+    /// bit of 0x60FD is set (active low, as the master reads it). A drive the segment lacks
+    /// (`--slaves`) has no input to wire: the master finds the drive missing.
+    pub fn wire_estop(&mut self, input: Option<EstopInput>) {
+        if let Some(old) = self.estop.take()
+            && let Some(s) = self.slaves.get_mut(old.slave as usize)
+        {
+            s.drive.digital_inputs &= !old.mask();
+        }
+        self.estop = input;
+        self.set_estop(false);
+    }
+
+    /// Presses (opens the circuit: the bit clears) or releases the emergency stop.
+    pub fn press_estop(&mut self, pressed: bool) -> anyhow::Result<()> {
+        if self.estop.is_none() {
+            bail!("no emergency-stop input is wired: robot.toml's [ethercat] has no estop_input");
+        }
+        self.set_estop(pressed);
+        Ok(())
+    }
+
+    fn set_estop(&mut self, open: bool) {
+        self.estop_open = open;
+        let Some(e) = self.estop else { return };
+        if let Some(s) = self.slaves.get_mut(e.slave as usize) {
+            if open {
+                s.drive.digital_inputs &= !e.mask();
+            } else {
+                s.drive.digital_inputs |= e.mask();
+            }
+        }
+    }
+
     /// The drive at `slave` faults with 0x603F = `code`.
     pub fn fault(&mut self, slave: usize, code: u16) -> anyhow::Result<()> {
         self.check_slave(slave)?;
@@ -471,6 +511,14 @@ impl Segment {
             self.visible(),
             self.slaves.len()
         );
+        if let Some(e) = self.estop {
+            let state = if self.estop_open {
+                "pressed"
+            } else {
+                "released"
+            };
+            out += &format!(" estop={state}@{}:{}", e.slave, e.bit);
+        }
         for (k, s) in self.slaves.iter().enumerate() {
             let al = s.esc.al_state().name();
             let err = if s.esc.al_error() {

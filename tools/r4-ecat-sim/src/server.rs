@@ -47,6 +47,17 @@ pub fn build_segment(o: &Options) -> anyhow::Result<Segment> {
     let plant = SimPlant::new(scenario.plant_params(&robot))
         .with_context(|| format!("scenario {}", o.scenario))?;
     let mut seg = Segment::new(o.slaves, ethercat.joints(), plant)?;
+    seg.wire_estop(ethercat.estop_input);
+    let presses = o.at_start.iter().chain(o.scheduled.iter().map(|(_, r)| r));
+    if ethercat.estop_input.is_none()
+        && let Some(r) = presses.into_iter().find(|r| r.is_estop())
+    {
+        bail!(
+            "`{r}`: the robot configuration ({}) wires no emergency-stop input ([ethercat] \
+             estop_input)",
+            source.origin("robot", "robot.toml")
+        );
+    }
     for r in &o.at_start {
         control::apply(&mut seg, *r).context("at start")?;
     }

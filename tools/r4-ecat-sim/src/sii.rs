@@ -86,7 +86,7 @@ fn push_category(out: &mut Vec<u8>, kind: u16, mut data: Vec<u8>) {
 fn data_type(e: &PdoEntry) -> u8 {
     match (e.index, e.bits) {
         (obj::CONTROLWORD | obj::STATUSWORD | obj::ERROR_CODE, _) => 0x06,
-        (obj::DIGITAL_OUTPUTS, _) => 0x07,
+        (obj::DIGITAL_OUTPUTS | obj::DIGITAL_INPUTS, _) => 0x07,
         (_, 8) => 0x02,
         (_, 16) => 0x03,
         _ => 0x04,

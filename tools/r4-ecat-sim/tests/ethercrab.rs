@@ -169,7 +169,7 @@ fn cycle(md: &'static MainDevice<'static>, g: &Group, outs: &[RxPdo]) -> (u16, V
     let r = block_on(g.tx_rx(md)).expect("tx_rx");
     let tx = g
         .iter(md)
-        .map(|sd| TxPdo::unpack(sd.inputs_raw()[..].try_into().expect("15 input bytes")))
+        .map(|sd| TxPdo::unpack(sd.inputs_raw()[..].try_into().expect("19 input bytes")))
         .collect();
     (r.working_counter, tx)
 }
@@ -307,7 +307,7 @@ fn ethercrab_brings_four_drives_to_op_and_their_torque_moves_the_joints() {
     check_identities(md, &group);
     let group = block_on(group.into_op(md)).expect("into_op");
     for sd in group.iter(md) {
-        assert_eq!((sd.inputs_raw().len(), sd.outputs_raw().len()), (15, 9));
+        assert_eq!((sd.inputs_raw().len(), sd.outputs_raw().len()), (19, 9));
     }
     let mut replay = Replay::new();
     let mut tx = enable_in_lockstep(md, &group, &mut replay);

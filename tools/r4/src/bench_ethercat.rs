@@ -63,6 +63,7 @@ pub fn measure(dir: &Path, quick: bool) -> anyhow::Result<Value> {
         watchdog: None,
         cycle_timeout: Duration::from_millis(100),
         reset_faults: false,
+        estop: e.estop_input,
     })?;
     let pd = round_trips(&mut drives, n)?;
     let opts = |mode| r4_stack::sim::driver_options(&robot, &scenario, mode, 1);

@@ -18,7 +18,7 @@ fn read(e: &Esc, a: u16, n: usize) -> (bool, Vec<u8>) {
 /// SM0 and SM1 as the SII describes them (what a master writes), activated.
 fn configure_sms(e: &mut Esc) {
     write(e, reg::SM0, &[0x00, 0x10, 9, 0, 0x64, 0, 1, 0]);
-    write(e, reg::SM0 + 8, &[0x00, 0x11, 15, 0, 0x20, 0, 1, 0]);
+    write(e, reg::SM0 + 8, &[0x00, 0x11, 19, 0, 0x20, 0, 1, 0]);
 }
 
 fn request(e: &mut Esc, s: AlState) {
@@ -118,7 +118,7 @@ fn safe_op_needs_the_sync_managers_of_the_sii() {
     assert_eq!(e.al_status_code(), al_code::INVALID_INPUT_CONFIG);
     // Start and length are locked while the SM is activated: disable, then rewrite.
     write(&mut e, reg::SM0 + 8 + 6, &[0]);
-    write(&mut e, reg::SM0 + 8, &[0x00, 0x11, 15, 0, 0x20, 0, 1, 0]);
+    write(&mut e, reg::SM0 + 8, &[0x00, 0x11, 19, 0, 0x20, 0, 1, 0]);
     write(&mut e, reg::AL_CONTROL, &[AlState::SafeOp as u8 | 0x10, 0]);
     assert_eq!((e.al_state(), e.al_error()), (AlState::SafeOp, false));
     request(&mut e, AlState::Op);
@@ -159,19 +159,19 @@ fn process_data_buffers_are_served_by_state_and_direction() {
     configure_sms(&mut e);
     request(&mut e, AlState::PreOp);
     assert!(!write(&mut e, 0x1000, &[1; 9]), "outputs refused in PRE-OP");
-    assert!(!read(&e, 0x1100, 15).0, "inputs refused in PRE-OP");
+    assert!(!read(&e, 0x1100, 19).0, "inputs refused in PRE-OP");
     request(&mut e, AlState::SafeOp);
     assert!(
         !write(&mut e, 0x1000, &[1; 9]),
         "outputs refused in SAFE-OP"
     );
-    assert!(read(&e, 0x1100, 15).0, "inputs served in SAFE-OP");
+    assert!(read(&e, 0x1100, 19).0, "inputs served in SAFE-OP");
     request(&mut e, AlState::Op);
     assert!(write(&mut e, 0x1000, &[1; 9]));
     assert!(e.take_outputs() && !e.take_outputs(), "taken once");
     // Wrong directions and the hidden buffers of the 3-buffer mode are not accessible.
     assert!(!read(&e, 0x1000, 9).0);
-    assert!(!write(&mut e, 0x1100, &[0; 15]));
+    assert!(!write(&mut e, 0x1100, &[0; 19]));
     assert!(!write(&mut e, 0x1009, &[0; 18]));
     // A write that misses the buffer's last byte exchanges nothing.
     assert!(write(&mut e, 0x1000, &[2; 8]));

@@ -605,3 +605,64 @@ fn malformed_and_foreign_frames_are_not_answered() {
     assert_eq!(seg.process(&mut ip, 0), Verdict::Ignore);
     assert_eq!(seg.stats.malformed, 1);
 }
+
+#[test]
+fn the_estop_input_reads_closed_until_pressed_and_quick_stop_brakes() {
+    let mut seg = ready(4);
+    assert!(
+        seg.press_estop(true)
+            .unwrap_err()
+            .to_string()
+            .contains("estop_input"),
+        "nothing wired: refused"
+    );
+    let e = EstopInput { slave: 1, bit: 16 };
+    seg.wire_estop(Some(e));
+    let tx = enable(&mut seg);
+    // Closed: the bit is set on its drive only (active low), and not pressed.
+    let inputs: Vec<u32> = tx.iter().map(|t| t.digital_inputs).collect();
+    assert_eq!(inputs, [0, 1 << 16, 0, 0]);
+    assert!(!e.pressed(tx[1].digital_inputs));
+    assert!(
+        seg.status().contains("estop=released@1:16"),
+        "{}",
+        seg.status()
+    );
+    seg.press_estop(true).unwrap();
+    let (_, tx) = pd(&mut seg, &step_outputs(&tx, 200));
+    assert!(e.pressed(tx[1].digital_inputs));
+    assert!(
+        seg.status().contains("estop=pressed@1:16"),
+        "{}",
+        seg.status()
+    );
+    // The master's quick stop: quick stop active, torque zero, no step; then switch on
+    // disabled.
+    let steps = seg.stats.steps;
+    let quick_stop = |tx: &[TxPdo]| -> Vec<RxPdo> {
+        tx.iter()
+            .map(|_| RxPdo {
+                controlword: Controlword::QuickStop.bits(),
+                mode: MODE_CST,
+                target_torque: 0,
+                digital_outputs: 0,
+            })
+            .collect()
+    };
+    let (_, tx) = pd(&mut seg, &quick_stop(&tx));
+    assert!(
+        tx.iter()
+            .all(|t| state(t) == PowerState::QuickStopActive && t.torque == 0)
+    );
+    let (_, tx) = pd(&mut seg, &quick_stop(&tx));
+    assert!(tx.iter().all(|t| state(t) == PowerState::SwitchOnDisabled));
+    assert_eq!(seg.stats.steps, steps, "stopped drives brake the robot");
+    // Released: the bit is set again, and the sequence enables the drives.
+    seg.press_estop(false).unwrap();
+    let tx = enable(&mut seg);
+    assert!(!e.pressed(tx[1].digital_inputs));
+    let enabled = seg.stats.steps;
+    assert!(enabled > steps, "the physics steps again");
+    let (_, _) = pd(&mut seg, &step_outputs(&tx, 10));
+    assert_eq!(seg.stats.steps, enabled + 1);
+}
