@@ -261,3 +261,66 @@ pub fn echo(interface: &str) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A copy of the shipped configuration folder without its `estop_input` line.
+    fn config_without_estop() -> PathBuf {
+        let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");
+        let dir = std::env::temp_dir().join(format!("r4-ecat-sim-noestop-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let ok = std::process::Command::new("cp")
+            .arg("-r")
+            .arg(&shipped)
+            .arg(&dir)
+            .status()
+            .expect("run cp")
+            .success();
+        assert!(ok, "copy {}", shipped.display());
+        let robot = dir.join("robot.toml");
+        let body = std::fs::read_to_string(&robot).unwrap();
+        let line = "estop_input = { slave = 0, bit = 16 }\n";
+        assert!(
+            body.contains(line),
+            "the shipped robot.toml wires the e-stop"
+        );
+        std::fs::write(&robot, body.replacen(line, "", 1)).unwrap();
+        dir
+    }
+
+    #[test]
+    fn an_estop_is_refused_at_start_when_no_input_is_wired() {
+        let shipped = Options {
+            scenario: r4_config::DEFAULT_SCENARIO.into(),
+            slaves: 4,
+            scheduled: vec![(2000, Request::Estop)],
+            ..Default::default()
+        };
+        let mut seg = build_segment(&shipped).expect("the shipped robot.toml wires the e-stop");
+        assert_eq!(control::apply(&mut seg, Request::Estop).unwrap(), "ok");
+        assert!(
+            seg.status().contains("estop=pressed@0:16"),
+            "{}",
+            seg.status()
+        );
+        let dir = config_without_estop();
+        let bare = Options {
+            config: Some(dir.clone()),
+            ..shipped.clone()
+        };
+        let e = format!("{:#}", build_segment(&bare).err().expect("refused"));
+        assert!(
+            e.contains("`estop`") && e.contains("estop_input") && e.contains("robot.toml"),
+            "{e}"
+        );
+        let fine = Options {
+            scheduled: vec![(10, Request::Drop(1))],
+            ..bare
+        };
+        let seg = build_segment(&fine).expect("no e-stop asked for: fine");
+        assert!(!seg.status().contains("estop="), "{}", seg.status());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
