@@ -531,8 +531,10 @@ fn the_emergency_stop_input_quick_stops_the_drives_and_a_reset_waits_for_its_rel
             "lockstep",
             "--namespace",
             &ns,
+            // Long enough that the presses and resets below (a few CLI calls after the stop)
+            // come well before the run ends: 40 cycles take ~14 s here, the calls < 1 s.
             "--cycles",
-            "12",
+            "40",
             "--json",
             "--config-dir",
         ])
