@@ -65,6 +65,7 @@ fn open_ethercat(a: &BackendArgs, mode: Mode, robot: &RobotConfig) -> anyhow::Re
             Mode::Realtime => REALTIME_PDU_TIMEOUT,
         },
         reset_faults: a.reset_drive_faults,
+        estop: e.estop_input,
     };
     let drives = r4_ethercat::Drives::open(opts)?;
     // the interface in use: --ethercat-interface's when given
