@@ -379,7 +379,10 @@ fn stack_up(ns: &str) {
 /// `r4 stop` or `r4 reset` (`what`) over Zenoh to `cell`: (success, stdout and stderr).
 fn remote_safety(net: &NetPair, cell: &str, what: &str) -> (bool, String) {
     let connect = endpoint(&net.a);
-    let out = r4_remote(net, &[what, "--remote", cell, "--connect", &connect, "--json"]);
+    let out = r4_remote(
+        net,
+        &[what, "--remote", cell, "--connect", &connect, "--json"],
+    );
     let text = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),

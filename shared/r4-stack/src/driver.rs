@@ -329,6 +329,8 @@ pub struct DriverCore<H: Hardware> {
     brake: Hold,
     /// The hardware's emergency-stop input, as last read.
     estop: bool,
+    /// The tick after the last one whose active command followed a held reference.
+    reference_held_until: u64,
 }
 
 impl<H: Hardware> DriverCore<H> {
@@ -392,6 +394,7 @@ impl<H: Hardware> DriverCore<H> {
                 },
             ),
             estop: false,
+            reference_held_until: 0,
         }
     }
 
@@ -1072,8 +1075,18 @@ impl<H: Hardware> DriverCore<H> {
         by_controllers: bool,
     ) -> (Vector4<f64>, bool) {
         let followed = self.active.and_then(|_| self.refs.get(k));
-        let settled = self.transition_until + self.o.safety.tracking_settle_ticks;
-        let track = by_controllers && k >= settled;
+        // A controller that found no Reference(k) in time held its last point (the command
+        // says so): it followed no reference the driver could compare with, and the plan's
+        // next points come as a jump for it; judged again a settling time after.
+        let held = self
+            .active
+            .and_then(|a| self.slots[a].cmd)
+            .is_some_and(|c| c.flags & r4_bus::command_flags::REFERENCE_HELD != 0);
+        if held {
+            self.reference_held_until = k + 1;
+        }
+        let since = self.transition_until.max(self.reference_held_until);
+        let track = by_controllers && k >= since + self.o.safety.tracking_settle_ticks;
         let was_ok = self.supervisor.state() == SafetyState::Ok;
         let action = self.supervisor.tick(&self.state, followed.as_ref(), track);
         if was_ok && self.supervisor.state() != SafetyState::Ok {

@@ -195,7 +195,11 @@ impl Limits {
         for (j, (&q_dot, &prev)) in state.q_dot.iter().zip(q_dot_prev).enumerate() {
             let max = self.joint_speed_max_rad_s[j];
             let next = 2.0 * q_dot - prev;
-            let worst = if next.abs() > q_dot.abs() { next } else { q_dot };
+            let worst = if next.abs() > q_dot.abs() {
+                next
+            } else {
+                q_dot
+            };
             if !(worst.abs() <= max) {
                 return Some(v(Kind::JointSpeed, Some(j), worst, max));
             }

@@ -49,7 +49,7 @@ fn no_heap_allocation_when_the_safety_supervisor_stops_resets_and_stops_again() 
     let mut d = DriverCore::new(plant, o, vec![]);
     let name = Name::new("ctl").unwrap();
     d.activate_at_start(name);
-    let mut tick = |d: &mut DriverCore<r4_plant::SimPlant>, torque: [f64; 4]| {
+    let tick = |d: &mut DriverCore<r4_plant::SimPlant>, torque: [f64; 4]| {
         let s = d.begin_tick();
         d.offer_reference(&Reference {
             tick: s.tick,

@@ -509,3 +509,44 @@ fn every_shipped_scenario_and_law_runs_clear_of_every_limit() {
     assert!(q_min > l.joint_min_rad[0] && q_max < l.joint_max_rad[0]);
     assert!(peak[2] < l.joint_speed_max_rad_s[0] && peak[3] < l.workspace_radius_m);
 }
+
+/// A controller that found no Reference(k) in time held its last point (REFERENCE_HELD): its
+/// tracking error against the plan is not judged then, nor for the settling time after; a
+/// reference beyond the workspace still is.
+#[test]
+fn a_command_on_a_held_reference_is_not_judged_for_tracking_until_it_settles() {
+    let run = |held: bool| {
+        let mut d = driver(StopCategory::Two);
+        d.activate_at_start(Name::new("ctl").unwrap());
+        let settle = d.options().safety.tracking_settle_ticks;
+        let mut x0 = None;
+        for k in 0..(4 * settle) {
+            let s = d.begin_tick();
+            let start = *x0.get_or_insert(s.x);
+            // the plan runs 6 cm ahead from tick `settle` on; the controller stays put
+            let ahead = if k >= settle { 0.06 } else { 0.0 };
+            d.offer_reference(&Reference {
+                tick: k,
+                x_d: [start[0] + ahead, start[1], start[2]],
+                ..Default::default()
+            });
+            let mut c = cmd(k, [0.0; 4]);
+            if held && k < 2 * settle {
+                c.flags |= r4_bus::command_flags::REFERENCE_HELD;
+            }
+            d.offer(&c);
+            d.finish_tick().unwrap();
+        }
+        (d.status(), settle)
+    };
+    let (st, settle) = run(false);
+    assert_eq!(st.safety_kind, safety_kind::TRACKING, "{st:?}");
+    assert_eq!(st.safety_tick, settle, "at once, with fresh references");
+    let (st, _) = run(true);
+    assert_eq!(st.safety_kind, safety_kind::TRACKING, "{st:?}");
+    assert_eq!(
+        st.safety_tick,
+        3 * settle,
+        "a settling time after the last held one"
+    );
+}
