@@ -713,16 +713,21 @@ pub fn without_safety_limits(config: &TempDir) {
     let wide = [
         (
             "joint_min_rad = [-0.25, -0.25, -0.25, -0.25]",
-            "joint_min_rad = [-1e9, -1e9, -1e9, -1e9]",
+            "joint_min_rad = [-3.1, -3.1, -3.1, -3.1]",
         ),
         (
             "joint_max_rad = [1.25, 1.25, 1.25, 1.25]",
-            "joint_max_rad = [1e9, 1e9, 1e9, 1e9]",
+            "joint_max_rad = [3.1, 3.1, 3.1, 3.1]",
         ),
         (
             "joint_speed_max_rad_s = [25.0, 25.0, 25.0, 25.0]",
             "joint_speed_max_rad_s = [1e9, 1e9, 1e9, 1e9]",
         ),
+        (
+            "joint_decel_rad_s2 = [600.0, 600.0, 600.0, 600.0]",
+            "joint_decel_rad_s2 = [1e9, 1e9, 1e9, 1e9]",
+        ),
+        ("plate_decel_m_s2 = 150.0", "plate_decel_m_s2 = 1e9"),
         ("workspace_radius_m = 0.22 ", "workspace_radius_m = 1e9 "),
         ("workspace_z_min_m = -0.60 ", "workspace_z_min_m = -1e9 "),
         ("workspace_z_max_m = -0.48 ", "workspace_z_max_m = 1e9 "),
@@ -908,6 +913,9 @@ pub fn refused_by_timing(text: &str) -> Option<&'static str> {
         Some("the candidate missed a tick (not healthy)")
     } else if text.contains("unknown controller") {
         Some("the candidate's commands have not reached the driver yet")
+    } else if text.contains("lost: its commands stopped reaching the driver") {
+        // a restarted (or stalled) candidate re-attaches in standby with its next command
+        Some("the candidate was taken as lost and has not sent its next command yet")
     } else if text.contains(r4_bus::swap_reason::label(
         r4_bus::swap_reason::SHADOW_UNSEEN,
     )) {

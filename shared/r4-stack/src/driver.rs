@@ -18,6 +18,10 @@ use crate::swapcheck::{Guard, RefPoints, Shadow, Verdict};
 /// (100 ms: a blocked process's wake-up on a loaded shared machine was seen to take tens of ms).
 pub const STANDBY_LATE_TICKS: u64 = 1000;
 
+/// A stop's braking ends, and its hold keeps the pose, once the plate is slower than this
+/// (chosen: 5 mm/s, where the damping's force is under 2 N).
+pub const BRAKED_M_S: f64 = 0.005;
+
 /// Fixed settings of a driver.
 #[derive(Clone, Copy, Debug)]
 pub struct DriverOptions {
@@ -331,6 +335,9 @@ pub struct DriverCore<H: Hardware> {
     estop: bool,
     /// The tick after the last one whose active command followed a held reference.
     reference_held_until: u64,
+    /// A stop's hold is braking (damping only, its pose following the robot) until the plate
+    /// is at rest; then it holds that pose.
+    braking: bool,
 }
 
 impl<H: Hardware> DriverCore<H> {
@@ -395,6 +402,7 @@ impl<H: Hardware> DriverCore<H> {
             ),
             estop: false,
             reference_held_until: 0,
+            braking: false,
         }
     }
 
@@ -1099,6 +1107,12 @@ impl<H: Hardware> DriverCore<H> {
                     state: &self.state,
                     reference: &Reference::default(),
                 };
+                if self.braking {
+                    // Brake by damping alone, the pose where the robot is: a stop does not
+                    // pull the robot back to where it was found. At rest, that pose is held.
+                    self.brake.activate(&input, &self.torque_prev);
+                    self.braking = Vector3::from(self.state.x_dot).norm() > BRAKED_M_S;
+                }
                 (
                     self.brake
                         .update(&input)
@@ -1120,6 +1134,7 @@ impl<H: Hardware> DriverCore<H> {
             reference: &Reference::default(),
         };
         self.brake.activate(&input, &self.torque_prev);
+        self.braking = true;
         if !self.holding || self.fallback != fallback::FAULT {
             self.enter_hold(fallback::SAFETY_STOP);
         }
