@@ -22,16 +22,6 @@ fn driver_with_safety(f: fn(&mut r4_stack::supervisor::Limits)) -> DriverCore<Si
     DriverCore::new(plant, o, vec![])
 }
 
-/// Safety limits that stop nothing.
-fn no_safety_limits(l: &mut r4_stack::supervisor::Limits) {
-    l.joint_min_rad = [-1e9; 4];
-    l.joint_max_rad = [1e9; 4];
-    l.joint_speed_max_rad_s = [1e9; 4];
-    l.workspace_radius_m = 1e9;
-    (l.workspace_z_min_m, l.workspace_z_max_m) = (-1e9, 1e9);
-    l.tracking_error_max_m = 1e9;
-}
-
 fn cmd(name: &str, tick: u64, torque: [f64; 4]) -> Command {
     Command {
         tick,

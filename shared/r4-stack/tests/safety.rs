@@ -45,16 +45,6 @@ fn driver_with(category: StopCategory, change: fn(&mut Limits)) -> DriverCore<Si
     DriverCore::new(plant, o, vec![])
 }
 
-/// Limits that stop nothing: the hostile controllers' effect without a supervisor.
-fn wide_open(l: &mut Limits) {
-    l.joint_min_rad = [-1e9; 4];
-    l.joint_max_rad = [1e9; 4];
-    l.joint_speed_max_rad_s = [1e9; 4];
-    l.workspace_radius_m = 1e9;
-    (l.workspace_z_min_m, l.workspace_z_max_m) = (-1e9, 1e9);
-    l.tracking_error_max_m = 1e9;
-}
-
 fn cmd(tick: u64, torque: [f64; 4]) -> Command {
     Command {
         tick,
@@ -163,7 +153,7 @@ fn stopped_twice_alike(
     // Without a supervisor the same controller does cross the limits (or the simulator's
     // reach): what the test guards against is real.
     let open = run_on(
-        driver_with(StopCategory::Two, wide_open),
+        driver_with(StopCategory::Two, no_safety_limits),
         hostile,
         reference,
         12_000,

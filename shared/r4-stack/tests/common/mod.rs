@@ -45,3 +45,14 @@ pub fn adaptive_from(m0: f64) -> (String, ControllerConfig) {
     p.m_tot.initial = m0;
     (n, c)
 }
+
+/// Safety limits that stop nothing: what lies behind the supervisor (the simulator's own fault,
+/// the swap guard, a hostile controller's effect without a supervisor).
+pub fn no_safety_limits(l: &mut r4_stack::supervisor::Limits) {
+    l.joint_min_rad = [-1e9; 4];
+    l.joint_max_rad = [1e9; 4];
+    l.joint_speed_max_rad_s = [1e9; 4];
+    l.workspace_radius_m = 1e9;
+    (l.workspace_z_min_m, l.workspace_z_max_m) = (-1e9, 1e9);
+    l.tracking_error_max_m = 1e9;
+}
