@@ -1016,8 +1016,8 @@ fn validate_reach(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), Conf
             key: Some(key),
             message: e.to_string(),
         }
-    })?;
-    Ok(())
+    })
+    .and_then(|plan| safety::check_plan(&plan, &robot.safety, f))
 }
 
 #[cfg(test)]

@@ -4,6 +4,7 @@
 use serde::Deserialize;
 
 use crate::{ConfigError, check, positive};
+use r4_trajectory::Plan;
 
 /// The longest controlled phase of a category 1 stop, ticks (10 s at 10 kHz).
 pub const MAX_CONTROLLED_STOP_TICKS: u64 = 100_000;
@@ -107,4 +108,39 @@ pub(crate) fn validate(s: &SafetySettings, f: &str) -> Result<(), ConfigError> {
         (1..=MAX_CONTROLLED_STOP_TICKS).contains(&t),
         &format!("must be in 1..={MAX_CONTROLLED_STOP_TICKS}"),
     )
+}
+
+/// Every reference point of `plan` within the safety supervisor's workspace: a scenario whose
+/// plan leaves it is refused before any motion, naming the tick, the point and the limit (the
+/// driver would stop the robot at that tick).
+pub(crate) fn check_plan(plan: &Plan, s: &SafetySettings, f: &str) -> Result<(), ConfigError> {
+    for k in plan.start_tick()..=plan.end_tick() {
+        let x = plan.reference(k).x_d;
+        let r = x[0].hypot(x[1]);
+        let beyond = if r > s.workspace_radius_m {
+            Some(format!(
+                "its radius {r:.4} m is beyond workspace_radius_m = {}",
+                s.workspace_radius_m
+            ))
+        } else if !(s.workspace_z_min_m..=s.workspace_z_max_m).contains(&x[2]) {
+            Some(format!(
+                "its height {:.4} m is outside [workspace_z_min_m, workspace_z_max_m] = [{}, {}]",
+                x[2], s.workspace_z_min_m, s.workspace_z_max_m
+            ))
+        } else {
+            None
+        };
+        if let Some(why) = beyond {
+            return Err(ConfigError {
+                file: f.into(),
+                key: Some("cycle".into()),
+                message: format!(
+                    "the plan leaves robot.toml's [safety] workspace at tick {k}, point \
+                     ({:.4}, {:.4}, {:.4}) m: {why}",
+                    x[0], x[1], x[2]
+                ),
+            });
+        }
+    }
+    Ok(())
 }

@@ -522,3 +522,24 @@ fn a_law_added_to_a_registry_alone_is_built_and_run() {
         "max_force_n caps f: {capped}"
     );
 }
+
+#[test]
+fn a_scenario_whose_plan_leaves_the_safety_workspace_is_refused_before_motion() {
+    let robot = ConfigSource::builtin().robot().unwrap();
+    // Reachable (the arms reach r = 0.3 m) but beyond [safety] workspace_radius_m = 0.22 m.
+    let body = embedded::SCENARIOS[0]
+        .1
+        .replace("[0.1, 0.1], [-0.1, -0.1]]", "[0.17, 0.17], [-0.1, -0.1]]");
+    let dir = write_dir(&[("scenarios/wide.toml", &body)]);
+    let msg = err_of(
+        ConfigSource::open(Some(dir))
+            .unwrap()
+            .scenario("wide", &robot),
+    );
+    assert!(
+        msg.contains("wide.toml")
+            && msg.contains("[safety] workspace")
+            && msg.contains("workspace_radius_m = 0.22"),
+        "{msg}"
+    );
+}
