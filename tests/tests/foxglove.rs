@@ -86,6 +86,9 @@ fn foxgloves_own_client_sees_the_live_topics_swaps_and_tunes_a_gain_through_r4_f
     })
     .unwrap_or_else(|| panic!("adaptive never became active: {:?}", status(&ns)));
     let (mut fox, url) = serve(&dir, &ns, &[]);
+    // The swap below goes through the driver's gate, which compares the candidate's standby
+    // commands over its last 1000 ticks: a loaded machine may start feedforward late.
+    wait_standby(&ns, "feedforward", 1000);
     let v = node_check(&url, &ns, "feedforward");
 
     // Channels: the MCAP log's topics and schemas, decoded by Foxglove's parsers.

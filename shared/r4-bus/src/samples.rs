@@ -203,6 +203,15 @@ pub struct Command {
     pub gripper: u64,
 }
 
+impl Command {
+    /// Whether its controller found no Reference(k) in time and computed it on its last point
+    /// held ([`command_flags::REFERENCE_HELD`]): it followed no reference the driver can
+    /// compare with.
+    pub fn on_held_reference(&self) -> bool {
+        self.flags & command_flags::REFERENCE_HELD != 0
+    }
+}
+
 /// Simulation truth, published by a simulated driver only: what no real sensor gives.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, PartialEq, Default)]

@@ -969,8 +969,10 @@ impl<H: Hardware> DriverCore<H> {
             // standby controller's commands come so: one taken as lost is back with them.
             self.reattach(i, cmd.tick);
             self.credit(i, cmd.tick);
-            let limit = self.o.torque_limit_nm;
-            self.shadow.standby(i, cmd.tick, &cmd.torque, limit);
+            if !cmd.on_held_reference() {
+                let limit = self.o.torque_limit_nm;
+                self.shadow.standby(i, cmd.tick, &cmd.torque, limit);
+            }
             return Offer::Late;
         } else {
             match judge_tick_and_torque(cmd, self.tick, self.o.torque_limit_nm) {
@@ -1089,7 +1091,7 @@ impl<H: Hardware> DriverCore<H> {
         let held = self
             .active
             .and_then(|a| self.slots[a].cmd)
-            .is_some_and(|c| c.flags & r4_bus::command_flags::REFERENCE_HELD != 0);
+            .is_some_and(|c| c.on_held_reference());
         if held {
             self.reference_held_until = k + 1;
         }
@@ -1266,7 +1268,8 @@ impl<H: Hardware> DriverCore<H> {
     /// The shadow gate's record of tick k: the torque applied when it was the controllers' (a
     /// candidate is compared with what a controller did, not with the driver's hold or a
     /// repeated torque), and each standby controller's command for k (the active one's is what
-    /// was applied, or blended into it; saturation counts either way).
+    /// was applied, or blended into it; saturation counts either way) unless it was computed
+    /// on a held reference: that one followed nothing the applied torque followed.
     fn shadow_tick(&mut self, k: u64, gamma: &Vector4<f64>, by_controllers: bool) {
         if by_controllers {
             let applied: [f64; 4] = (*gamma).into();
@@ -1276,6 +1279,7 @@ impl<H: Hardware> DriverCore<H> {
         for i in 0..MAX_CONTROLLERS {
             if Some(i) != self.active
                 && let Some(c) = self.slots[i].cmd
+                && !c.on_held_reference()
             {
                 self.shadow.standby(i, k, &c.torque, limit);
             }

@@ -506,3 +506,35 @@ fn a_swap_forced_out_of_the_hold_is_rolled_back_on_its_tracking_error() {
     assert!(d.active_name().is_none());
     // and no tick faulted (`finish_tick` would have failed): the plate stayed in its workspace
 }
+
+/// CI, real time on a loaded machine: a standby adaptive law whose generator lagged computed
+/// its commands on held references (REFERENCE_HELD), far from the moving robot, and the gate
+/// refused it as "saturated in standby". Such a command followed no reference the driver can
+/// compare with: the gate judges neither its torque nor its saturation, as the supervisor does
+/// not judge its tracking; the same torques on real references are refused.
+#[test]
+fn the_shadow_gate_does_not_judge_standby_commands_computed_on_held_references() {
+    let run = |flags: u64| {
+        let mut d = driver();
+        d.activate_at_start(Name::new("a").unwrap());
+        for k in 0..1500 {
+            d.begin_tick();
+            d.offer(&cmd("a", k, [0.0; 4]));
+            let b = if k >= 1400 {
+                Command {
+                    flags,
+                    ..cmd("b", k, [200.0, -200.0, 0.0, 0.0])
+                }
+            } else {
+                cmd("b", k, [0.0; 4])
+            };
+            d.offer(&b);
+            d.finish_tick().unwrap();
+        }
+        d.request_swap(&Name::new("b").unwrap(), None, false)
+    };
+    let held = run(r4_bus::command_flags::REFERENCE_HELD);
+    assert!(held.is_ok(), "{held:?}");
+    let real = run(0).unwrap_err();
+    assert!(real.to_string().contains("saturated in standby"), "{real}");
+}
