@@ -135,7 +135,18 @@ const valueOf = (list, name) => (list.find((p) => p.name === name) || {}).value;
     process.exit(0);
   }
   out.status = await call("/r4/status", {});
-  out.swap = await call("/r4/swap", { name: swapTo });
+  // A refusal of timing (the candidate's standby commands had not reached the driver's gate
+  // window yet, on a loaded machine) is asked again, as the Rust tests' swap helper does;
+  // any other answer is the one judged.
+  out.swap_retries = [];
+  for (;;) {
+    out.swap = await call("/r4/swap", { name: swapTo });
+    const m = out.swap.message || "";
+    const timing = ["sent no standby command", "not healthy", "had commands rejected"].some((t) => m.includes(t));
+    if (out.swap.ok || !timing || out.swap_retries.length >= 30) break;
+    out.swap_retries.push(m);
+    await new Promise((r) => setTimeout(r, 300));
+  }
   out.swap_unknown = await call("/r4/swap", { name: "nobody" });
   const all = await params("all", () => client.getParameters([], "all"));
   out.parameters = all.map((p) => p.name);

@@ -133,6 +133,7 @@ fn foxgloves_own_client_sees_the_live_topics_swaps_and_tunes_a_gain_through_r4_f
         "{}",
         v["status"]
     );
+    println!("swap retries (refusals of timing): {}", v["swap_retries"]);
     assert_eq!(v["swap"]["ok"], true, "{}", v["swap"]);
     assert_eq!(v["swap"]["body"]["to"], "feedforward", "{}", v["swap"]);
     let switch_tick = v["swap"]["body"]["switch_tick"].as_u64().unwrap();
