@@ -3,10 +3,13 @@
 For each tick k below BAD_TICKS it first tries a command the driver must reject (even k: a
 NaN torque; odd k: a stale tick, stamped k − 3), which r4_client refuses itself
 (CommandRefused); then it sends that command anyway with ``check=False``, and after it the
-valid torque of the example PD law for tick k. From State(k+1) it reads what the driver applied
-over [t_k, t_k+1) (``torque_prev``) and counts torques that were not finite, or not exactly the
-valid one it sent. At tick BAD_TICKS it prints its counts as one JSON line and goes on with
-valid commands only, until SIGTERM.
+valid torque of the example PD law for tick k. The first command for a tick is the answer:
+after a NaN the valid one is a duplicate, and the driver repeats the torque it applied over the
+tick before (a rejected tick's fallback); after a stale one (no answer for tick k) the valid one
+is applied. From State(k+1) it reads what the driver applied over [t_k, t_k+1)
+(``torque_prev``) and counts torques that were not finite, or not exactly what it expected. At
+tick BAD_TICKS it prints its counts as one JSON line and goes on with valid commands only, until
+SIGTERM.
 
 usage: python r4_hostile.py BAD_TICKS   (the environment of r4_client.env describes the instance)
 """
@@ -37,19 +40,27 @@ def main():
         "nonfinite_applied": 0,
         "applied_mismatch": 0,
     }
+    counts["repeated_after_nan"] = 0
     sent = {}  # tick -> the valid torque published for it
+    applied_over = {}  # tick -> the torque the driver applied over it
     reported = False
     for tick in ctl.ticks():
         k = tick.k
         valid = sent.pop(k - 1, None)
+        applied = list(tick.state.torque_prev)
+        applied_over[k - 1] = applied
+        applied_over.pop(k - 3, None)
         # Tick 0 is the driver's own hold until the first command; compare from tick 1 on.
         if valid is not None and k >= 2:
-            applied = list(tick.state.torque_prev)
+            nan_tick = (k - 1) < bad_ticks and (k - 1) % 2 == 0
+            expected = applied_over.get(k - 2) if nan_tick else valid
             counts["applied_checked"] += 1
             if not all(math.isfinite(v) for v in applied):
                 counts["nonfinite_applied"] += 1
-            elif applied != valid:
+            elif applied != expected:
                 counts["applied_mismatch"] += 1
+            elif nan_tick:
+                counts["repeated_after_nan"] += 1
         torque = law.update(tick, *gains).tolist()
         if k < bad_ticks and tick.newest:
             bad, stamp = ([math.nan, 0.0, 0.0, 0.0], None) if k % 2 == 0 else (torque, k - 3)

@@ -421,8 +421,9 @@ fn python_commands_with_nan_or_stale_ticks_are_refused_by_r4_client_and_rejected
     assert_eq!(u(&v["stale_sent"]), bad_ticks / 2, "{v}");
     // r4_client refused every one of them before the check was turned off.
     assert_eq!(u(&v["refused_locally"]), bad_ticks, "{v}");
-    // What the driver applied over each tick was the valid command, bit for bit: never a NaN,
-    // never the stale one.
+    // What the driver applied over each tick was the valid command, bit for bit, or after a
+    // NaN (the tick's answer, rejected) the torque of the tick before: never a NaN, never the
+    // stale one.
     assert_eq!(
         u(&v["nonfinite_applied"]),
         0,
@@ -434,7 +435,9 @@ fn python_commands_with_nan_or_stale_ticks_are_refused_by_r4_client_and_rejected
         "a bad command was applied: {v}"
     );
     assert!(u(&v["applied_checked"]) >= bad_ticks - 2, "{v}");
-    // The driver rejected and counted each bad command, and only those.
+    assert!(u(&v["repeated_after_nan"]) >= bad_ticks / 2 - 2, "{v}");
+    // The driver rejected and counted each bad command and the valid duplicate after each NaN
+    // (the first command for a tick is its answer), and only those.
     let s = eventually(Duration::from_secs(30), || {
         status(&ns).filter(|s| u(&s["driver"]["tick"]) > bad_ticks + 200)
     })
@@ -446,10 +449,14 @@ fn python_commands_with_nan_or_stale_ticks_are_refused_by_r4_client_and_rejected
         .find(|c| c["name"] == name)
         .unwrap_or_else(|| panic!("{name} unknown to the driver: {s}"));
     println!("driver: {}", s["driver"]);
-    assert_eq!(u(&c["rejected"]), bad_ticks, "{c}");
+    assert_eq!(u(&c["rejected"]), bad_ticks + bad_ticks / 2, "{c}");
     assert_eq!(c["last_reject"], "stale tick", "{c}");
     assert_eq!(c["state"], "active", "{c}");
-    assert_eq!(u(&s["driver"]["rejected_commands"]), bad_ticks, "{s}");
+    assert_eq!(
+        u(&s["driver"]["rejected_commands"]),
+        bad_ticks + bad_ticks / 2,
+        "{s}"
+    );
     assert_eq!(u(&s["driver"]["missed_ticks"]), 0, "{s}");
     assert!(
         py.child.stop(Duration::from_secs(10)).success(),
@@ -460,6 +467,68 @@ fn python_commands_with_nan_or_stale_ticks_are_refused_by_r4_client_and_rejected
 
 /// A copy of the config at 1 kHz with a 900 µs command budget (robot.toml), everything else
 /// as shipped.
+/// Issue 27, defect 3: an instance whose every command is rejected (NaN) stalled a lockstep
+/// run: the driver waited its whole timeout for a command it had already received and
+/// rejected, took the instance as lost, saw it return and waited again (`--timeout-s 60` ended
+/// at tick 9 of 4001). A rejected command is the instance's answer: the run goes on at its
+/// pace, and the swap to it is refused at its tick with the reason in `--json`.
+#[test]
+fn an_instance_sending_only_nan_neither_stalls_a_lockstep_run_nor_is_swapped_in() {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("python/r4_nan.py");
+    let config = config_with_external("py-nan", &["python3", &script.display().to_string()]);
+    let ns = unique_namespace("py-nan");
+    let dir = config.path.display().to_string();
+    // Bounded, as the hang it was is not: a healthy run takes seconds.
+    let out = Command::new(bin("r4"))
+        .args([
+            "run",
+            "--mode",
+            "lockstep",
+            "--namespace",
+            &ns,
+            "--config-dir",
+            &dir,
+            "--controller",
+            "adaptive",
+            "--swap-to",
+            "py-nan",
+            "--swap-at-tick",
+            "3000",
+            "--timeout-s",
+            "120",
+            "--json",
+        ])
+        .env("PATH", path_with_r4_client())
+        .stdin(Stdio::null())
+        .output()
+        .expect("run r4");
+    let v: Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("no JSON ({e}): {}", text(&out)));
+    assert!(out.status.success(), "{}", text(&out));
+    // The swap was decided at its tick and recorded with its reason, not lost in a warning.
+    let swaps = v["swaps"].as_array().unwrap_or_else(|| panic!("{v}"));
+    assert_eq!(swaps.len(), 1, "{v}");
+    let r = &swaps[0];
+    assert_eq!(
+        (r["outcome"].as_str(), r["tick"].as_u64()),
+        (Some("refused"), Some(3000)),
+        "{r}"
+    );
+    let reason = r["reason"].as_str().unwrap_or_default();
+    assert!(
+        reason.starts_with("py-nan not healthy: 0 valid commands in a row"),
+        "{r}"
+    );
+    assert_eq!(v["swaps_refused"], 1, "{v}");
+    assert_eq!(u(&v["ticks"]), 8001, "the run went to its end: {v}");
+    assert_eq!(
+        u(&v["rejected_commands"]),
+        8001,
+        "every NaN answer rejected, one a tick: {v}"
+    );
+    assert_eq!(v["missed_ticks"], 0, "{v}");
+}
+
 fn one_khz_config() -> TempDir {
     let config = config_copy("py-1khz");
     at_one_khz(&config);

@@ -573,6 +573,11 @@ pub mod swap_reason {
     pub const FORCED: u64 = 7;
     /// No standby command of the candidate could be compared within the gate's window.
     pub const SHADOW_UNSEEN: u64 = 8;
+    /// At the switch tick of a scheduled swap the candidate had too few valid commands in a
+    /// row (figure: how many; bound: how many are needed).
+    pub const NOT_HEALTHY: u64 = 9;
+    /// At the switch tick of a scheduled swap the candidate was taken as lost.
+    pub const LOST: u64 = 10;
 
     pub fn label(code: u64) -> &'static str {
         match code {
@@ -585,6 +590,8 @@ pub mod swap_reason {
             DEADLINE_MISSES => "missed deadlines",
             FORCED => "forced past the shadow gate",
             SHADOW_UNSEEN => "sent no standby command to compare",
+            NOT_HEALTHY => "not healthy",
+            LOST => "lost: its commands stopped reaching the driver",
             _ => "unknown",
         }
     }
@@ -643,6 +650,11 @@ impl SwapRecord {
             w::SHADOW_SATURATED | w::SHADOW_REJECTED => {
                 format!("{} {label}: {:.0} commands in the window", r.to, r.figure)
             }
+            w::NOT_HEALTHY => format!(
+                "{} {label}: {:.0} valid commands in a row, {:.0} needed",
+                r.to, r.figure, r.bound
+            ),
+            w::LOST => format!("{} {label}", r.to),
             _ => label.to_string(),
         }
     }

@@ -207,18 +207,19 @@ struct Slot {
     expected: bool,
     /// Command received for the current tick.
     cmd: Option<Command>,
-    /// A command for the current tick came and was rejected (not finite): if no valid one
-    /// follows, the tick's fallback is counted as a rejection, not a missed deadline. It is no
-    /// answer for a lockstep driver, which waits on: a valid command for the same tick may
-    /// follow (r4-client's check=False tests send one), and whether it came before the driver
-    /// moved on must not decide a lockstep trace.
+    /// A command for the current tick came and was rejected (not finite): the controller's
+    /// answer for this tick, as a valid one would be. The tick's fallback is counted as a
+    /// rejection, not a missed deadline, and a lockstep driver goes on (issue 27: it waited its
+    /// whole timeout for a command it had already rejected). A second command for the same
+    /// tick is a duplicate, valid or not: the first one decides, so which of the two came
+    /// before the driver moved on never decides a lockstep trace.
     rejected_now: bool,
 }
 
 impl Slot {
-    /// Has it answered tick k with a valid command, or is it taken as lost?
+    /// Has it answered tick k (a valid command or a rejected one), or is it taken as lost?
     fn answered(&self) -> bool {
-        self.cmd.is_some() || self.lost
+        self.cmd.is_some() || self.rejected_now || self.lost
     }
 }
 
@@ -804,6 +805,13 @@ impl<H: Hardware> DriverCore<H> {
                 // the previous controller is gone too: the hold takes over
                 self.enter_hold(fallback::IDLE_HOLD);
             }
+            if matches!(p.gate, Gate::AtSwitch | Gate::Forced | Gate::Passed(_))
+                && self.fault.is_none()
+            {
+                // A swap someone asked for that cannot happen at its tick is a decision too:
+                // recorded with its reason, as the gate's refusals are.
+                self.refuse_at_switch(p.slot);
+            }
             return;
         }
         let verdict = match p.gate {
@@ -815,6 +823,33 @@ impl<H: Hardware> DriverCore<H> {
             Gate::Forced | Gate::Rollback | Gate::Resume => None,
         };
         self.switch(p, verdict);
+    }
+
+    /// Records why slot `slot`'s swap could not happen at its switch tick: lost, or too few
+    /// valid commands in a row.
+    fn refuse_at_switch(&mut self, slot: usize) {
+        let s = &self.slots[slot];
+        let needed = self.o.settings.min_healthy_ticks;
+        let (reason, figure) = if s.lost {
+            (swap_reason::LOST, 0.0)
+        } else {
+            let valid = if self.recent(slot) {
+                s.consecutive_valid
+            } else {
+                0
+            };
+            (swap_reason::NOT_HEALTHY, valid as f64)
+        };
+        self.record(SwapRecord {
+            tick: self.tick,
+            from: self.active_name(),
+            to: s.name,
+            outcome: swap_outcome::REFUSED,
+            reason,
+            figure,
+            bound: needed as f64,
+            ..Default::default()
+        });
     }
 
     /// Switches to `p`'s controller now (the gate passed, or was skipped): records it and,
@@ -976,7 +1011,11 @@ impl<H: Hardware> DriverCore<H> {
             return Offer::Late;
         } else {
             match judge_tick_and_torque(cmd, self.tick, self.o.torque_limit_nm) {
-                v if v.accepted() && self.slots[i].cmd.is_some() => Offer::Duplicate,
+                v if v.accepted()
+                    && (self.slots[i].cmd.is_some() || self.slots[i].rejected_now) =>
+                {
+                    Offer::Duplicate
+                }
                 v => v,
             }
         };

@@ -38,35 +38,42 @@ fn bad_commands_are_rejected_or_saturated_and_counted() {
     let s = d.begin_tick();
     assert_eq!(s.active.as_str(), "ctl");
     assert_eq!(
-        d.offer(&cmd("ctl", 0, [f64::NAN, 0.0, 0.0, 0.0])),
-        Offer::NotFinite
-    );
-    assert_eq!(
-        d.offer(&cmd("ctl", 0, [0.0, f64::INFINITY, 0.0, 0.0])),
-        Offer::NotFinite
-    );
-    assert_eq!(d.offer(&cmd("ctl", 5, [0.0; 4])), Offer::Future);
-    assert_eq!(
-        d.offer(&Command {
-            controller: Name::NONE,
-            ..cmd("x", 0, [0.0; 4])
-        }),
-        Offer::UnknownController
-    );
-    assert_eq!(
         d.offer(&cmd("ctl", 0, [500.0, -500.0, 1.0, 2.0])),
         Offer::Saturated
     );
     assert_eq!(d.offer(&cmd("ctl", 0, [1.0; 4])), Offer::Duplicate);
     let applied = d.finish_tick().unwrap();
     assert_eq!(applied, [127.0, -127.0, 1.0, 2.0], "saturated, never raw");
+    d.begin_tick();
+    assert_eq!(d.offer(&cmd("ctl", 5, [0.0; 4])), Offer::Future);
+    assert_eq!(
+        d.offer(&Command {
+            controller: Name::NONE,
+            ..cmd("x", 1, [0.0; 4])
+        }),
+        Offer::UnknownController
+    );
+    assert_eq!(
+        d.offer(&cmd("ctl", 1, [f64::NAN, 0.0, 0.0, 0.0])),
+        Offer::NotFinite
+    );
+    assert_eq!(
+        d.offer(&cmd("ctl", 1, [0.0, f64::INFINITY, 0.0, 0.0])),
+        Offer::NotFinite
+    );
+    // the first command for a tick is the answer, rejected or not: a valid one after it is
+    // a duplicate
+    assert_eq!(d.offer(&cmd("ctl", 1, [1.0; 4])), Offer::Duplicate);
+    let repeated = d.finish_tick().unwrap();
+    assert_eq!(repeated, applied, "a rejected tick repeats the last torque");
     let st = d.status();
-    assert_eq!(st.rejected_commands, 5);
+    assert_eq!(st.rejected_commands, 6);
     assert_eq!(st.saturated_commands, 1);
+    assert_eq!(st.missed_ticks, 0, "a rejection is not a missed deadline");
     // A stale command of the active controller is rejected too.
     d.begin_tick();
-    assert_eq!(d.offer(&cmd("ctl", 0, [0.0; 4])), Offer::Stale);
-    assert_eq!(d.status().rejected_commands, 6);
+    assert_eq!(d.offer(&cmd("ctl", 1, [0.0; 4])), Offer::Stale);
+    assert_eq!(d.status().rejected_commands, 7);
 }
 
 #[test]
@@ -367,7 +374,7 @@ fn a_lost_standby_controller_re_attaches_with_its_next_command_even_a_late_one()
 /// deadline. A lockstep driver still waits on after the rejection (a valid command for the
 /// tick may follow, and when it comes must not decide the trace): the stall of defect 3 stays.
 #[test]
-fn a_rejected_command_is_counted_as_such_and_leads_to_the_hold_for_its_reason() {
+fn a_rejected_command_is_an_answer_counted_as_such_and_leads_to_the_hold_for_its_reason() {
     let robot = robot();
     let sc = scenario("paper-20g-200g", &robot);
     let plant = SimPlant::new(sc.plant_params(&robot)).unwrap();
@@ -388,10 +395,11 @@ fn a_rejected_command_is_counted_as_such_and_leads_to_the_hold_for_its_reason() 
         let k = d.begin_tick().tick;
         assert!(!d.has_needed(), "nothing came yet: wait");
         assert_eq!(d.offer(&cmd("ctl", k, [f64::NAN; 4])), Offer::NotFinite);
-        assert!(
-            !d.has_needed(),
-            "a valid command for the tick may still follow: lockstep waits on"
-        );
+        // Issue 27, defect 3: a lockstep driver waited its whole timeout for a command it had
+        // already received and rejected. The first command for a tick is the controller's
+        // answer, valid or not; one after it for the same tick is a duplicate, not applied.
+        assert!(d.has_needed(), "a rejected command is an answer");
+        assert_eq!(d.offer(&cmd("ctl", k, [0.5; 4])), Offer::Duplicate);
         d.finish_tick().unwrap();
         ticks += 1;
         assert!(ticks <= n);
@@ -399,10 +407,19 @@ fn a_rejected_command_is_counted_as_such_and_leads_to_the_hold_for_its_reason() 
     let st = d.status();
     assert_eq!(st.fallback, fallback::REJECTED_COMMANDS);
     assert_eq!(st.missed_ticks, 0, "a rejection is not a missed deadline");
-    assert_eq!(st.rejected_commands, n);
+    assert_eq!(
+        st.rejected_commands,
+        2 * n,
+        "each NaN and the duplicate after it"
+    );
     assert_eq!(
         st.controllers[0].last_reject,
-        r4_bus::reject_reason::NOT_FINITE
+        r4_bus::reject_reason::DUPLICATE
+    );
+    assert_eq!(
+        st.controllers[0].rejected,
+        2 * n,
+        "the NaN rejections are counted"
     );
     // a stale rejected command is no answer for this tick
     let k = d.begin_tick().tick;
