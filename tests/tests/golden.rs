@@ -35,6 +35,9 @@ fn golden(scenario: &str, controller: &str, extra: &[&str]) {
             "{scenario} / {controller} {extra:?}: r4 run differs from r4 sim"
         );
         assert_eq!(run["ticks"], sim["ticks"]);
+        // in lockstep the metrics cover the whole plan
+        assert_eq!(run["plan_ticks"], sim["tracked_ticks"], "{run}");
+        assert_eq!(run["plan_cut_short"], false, "{run}");
         assert_eq!(run["rmse_m"], sim["rmse_m"]);
         assert_eq!(run["m_hat_final_kg"], sim["m_hat_final_kg"]);
         assert_eq!(run["missed_ticks"], 0);

@@ -360,3 +360,71 @@ fn a_real_time_run_tracks_every_move_of_its_plan() {
     }
     panic!("no run tracked its plan's four moves: {runs:?}");
 }
+
+/// Issue 27: a real-time run has a fixed length and each hold pushes its plan back, so its
+/// RMSE may cover part of the plan only ("ticks 11501 (2453 tracked)"), looking better than
+/// lockstep. The run reports `plan_ticks` beside `tracked_ticks`, and `--strict` fails it.
+#[test]
+fn a_real_time_run_cut_short_by_a_hold_says_so_and_fails_with_strict() {
+    let _g = one_at_a_time();
+    let cfg = config_copy("rtcut");
+    at_one_khz(&cfg);
+    let c = cfg.path.display().to_string();
+    let ns = unique_namespace("rtcut");
+    let run = std::process::Command::new(bin("r4"))
+        .args([
+            "run",
+            "--mode",
+            "realtime",
+            "--namespace",
+            &ns,
+            "--cycles",
+            "10",
+        ])
+        .args(["--config-dir", &c, "--strict", "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start r4 run");
+    let moving = eventually(Duration::from_secs(60), || {
+        let s = status(&ns)?;
+        (s["driver"]["active_controller"] == "adaptive" && s["driver"]["tick"].as_u64()? > 1500)
+            .then_some(())
+    });
+    assert!(
+        moving.is_some(),
+        "adaptive never active and moving: {:?}",
+        status(&ns)
+    );
+    let pgrep = std::process::Command::new("pgrep")
+        .args(["-f", &format!("r4-controller --namespace {ns} ")])
+        .output()
+        .expect("pgrep");
+    let pid: i32 = String::from_utf8_lossy(&pgrep.stdout)
+        .split_whitespace()
+        .next()
+        .and_then(|p| p.parse().ok())
+        .expect("the controller's pid");
+    // Stopped until the driver holds, then for longer than the run's slack (the generator's
+    // window and 0.25 s): the resumed plan cannot end within the run.
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    let held = eventually(Duration::from_secs(30), || {
+        status(&ns).filter(|s| s["driver"]["active_controller"].is_null())
+    });
+    wait_ticks(&ns, 1500);
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    assert!(held.is_some(), "the driver never held: {:?}", status(&ns));
+    let out = run.wait_with_output().expect("r4 run");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("no JSON ({e}): {}", String::from_utf8_lossy(&out.stderr)));
+    println!("{}", v["error"]);
+    assert!(!out.status.success(), "--strict: {v}");
+    assert_eq!(v["plan_ticks"], 4000, "ten cycles of four 0.1 s moves at 1 kHz: {v}");
+    assert_eq!(v["plan_cut_short"], true, "{v}");
+    assert!(v["tracked_ticks"].as_u64() < Some(4000), "{v}");
+    let error = v["error"].as_str().unwrap_or_default();
+    assert!(
+        error.contains("the plan was cut short") && error.contains("--strict"),
+        "{v}"
+    );
+}

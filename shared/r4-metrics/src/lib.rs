@@ -262,7 +262,7 @@ impl Metrics {
         }
         self.track_recovery(s);
         self.m_hat_last = s.m_hat;
-        if !(1..=4).contains(&r.segment) {
+        if !is_tracked(r) {
             self.close_move();
             return;
         }
@@ -402,6 +402,12 @@ impl Metrics {
 }
 
 // The tracked part is segments 1..=4; approach and hold must lie outside.
+/// Whether the tracking metrics count tick `r.tick`: the paper's moves (segments 1–4), not the
+/// approach nor the holds.
+pub fn is_tracked(r: &Reference) -> bool {
+    (1..=4).contains(&r.segment)
+}
+
 const _: () = assert!(segment::APPROACH == 0 && segment::HOLD > 4);
 
 #[cfg(test)]

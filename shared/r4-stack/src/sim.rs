@@ -343,9 +343,28 @@ fn check_gain_events(
 
 /// The run's length in ticks and its peak reference acceleration (m/s²), and the swaps
 /// checked against it, without building any law: a controller may be an external program.
-pub fn plan_summary(spec: &SimSpec) -> Result<(u64, f64), SimError> {
+pub fn plan_summary(spec: &SimSpec) -> Result<PlanSummary, SimError> {
     let s = start(spec, &[])?;
-    Ok((s.ticks, s.plan.peak_accel()))
+    let tracked_ticks = (0..s.ticks)
+        .filter(|&k| r4_metrics::is_tracked(&s.plan.reference(k)))
+        .count() as u64;
+    Ok(PlanSummary {
+        ticks: s.ticks,
+        tracked_ticks,
+        peak_accel: s.plan.peak_accel(),
+    })
+}
+
+/// A run's plan as the in-process simulation makes it, before any tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlanSummary {
+    /// Ticks of the lockstep run: the plan and its settling time.
+    pub ticks: u64,
+    /// Of those, the ticks the tracking metrics count (the paper's moves): what a run that
+    /// played the whole plan reports as `tracked_ticks`.
+    pub tracked_ticks: u64,
+    /// The plan's peak reference acceleration, m/s².
+    pub peak_accel: f64,
 }
 
 impl Simulation {

@@ -87,6 +87,10 @@ pub struct RunArgs {
     /// decision, after checking the drives).
     #[arg(long)]
     pub reset_drive_faults: bool,
+    /// Fail when the metrics do not cover the whole plan (real time: each hold pushes the plan
+    /// back, and the run has a fixed length); without it such a run warns.
+    #[arg(long)]
+    pub strict: bool,
 }
 
 impl RunArgs {
@@ -110,8 +114,8 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
         bail!("--reset-drive-faults is for the EtherCAT backends: the simulator has no drives");
     }
     // The plan's length and peak acceleration, exactly as the driver and generator will plan.
-    let (plan_ticks, peak_accel) = r4_stack::sim::plan_summary(&spec)?;
-    let ticks = run_ticks(plan_ticks, a.mode, spec.robot.dt());
+    let plan = r4_stack::sim::plan_summary(&spec)?;
+    let ticks = run_ticks(plan.ticks, a.mode, spec.robot.dt());
     r4_rt::signals::install()?;
 
     let bus = Bus::open(&a.namespace, "r4-run")?;
@@ -161,16 +165,18 @@ pub fn main(a: RunArgs) -> anyhow::Result<()> {
     }
     let names: Vec<String> = spec.controllers.iter().map(|(n, _)| n.clone()).collect();
     let report = rec
-        .finish(&spec.scenario.name, &names[0], peak_accel)
+        .finish(&spec.scenario.name, &names[0], plan.peak_accel)
         .context("nothing recorded")?;
     let st = rec.last_status.unwrap_or_default();
-    let verdict = check_run(&st, &spec, a.mode);
+    let verdict =
+        check_run(&st, &spec, a.mode).and_then(|()| check_coverage(&report, &plan, a.strict));
     // A stop is the run's result (exit 3, its figures printed); any other failure voids them.
     let stopped = crate::sim::safety_verdict(&st);
     let done = Done {
         report,
         st,
         ticks,
+        plan,
         watched,
         logged,
         lost_samples: rec.gaps,
@@ -203,6 +209,30 @@ fn report_run(
         (Err(e), _) => Err(e),
         (Ok(()), stopped) => stopped.map_err(|s| s.printed(a.s.json).into()),
     }
+}
+
+/// Whether the metrics cover the whole plan: a real-time run has a fixed length and each hold
+/// pushes the plan back, so its RMSE may be over part of the plan only (issue 27: 2453 of 8000
+/// ticks on a quiet machine, looking better than lockstep). Said on standard error, and an
+/// error with `--strict`.
+fn check_coverage(
+    report: &r4_metrics::Report,
+    plan: &r4_stack::sim::PlanSummary,
+    strict: bool,
+) -> anyhow::Result<()> {
+    if report.tracked_ticks >= plan.tracked_ticks {
+        return Ok(());
+    }
+    let what = format!(
+        "the plan was cut short: the metrics cover {} of its {} ticks (holds pushed it back \
+         past the run's end)",
+        report.tracked_ticks, plan.tracked_ticks
+    );
+    if strict {
+        bail!("{what}; --strict refuses such a run");
+    }
+    eprintln!("r4: warning: {what}");
+    Ok(())
 }
 
 /// For `--backend ethercat-emulated`: the wire and the emulator, before the stack.
@@ -433,6 +463,7 @@ struct Done {
     report: r4_metrics::Report,
     st: r4_bus::DriverStatus,
     ticks: u64,
+    plan: r4_stack::sim::PlanSummary,
     watched: Watched,
     logged: Option<r4_bus::LoggerStatus>,
     lost_samples: u64,
@@ -451,6 +482,11 @@ fn print_json(
     if let Some(o) = v.as_object_mut() {
         o.insert("mode".into(), format!("{:?}", a.mode).to_lowercase().into());
         o.insert("missed_ticks".into(), st.missed_ticks.into());
+        o.insert("plan_ticks".into(), d.plan.tracked_ticks.into());
+        o.insert(
+            "plan_cut_short".into(),
+            (d.report.tracked_ticks < d.plan.tracked_ticks).into(),
+        );
         o.insert("rejected_commands".into(), st.rejected_commands.into());
         o.insert("saturated_commands".into(), st.saturated_commands.into());
         o.insert("wall_s".into(), w.wall.into());
