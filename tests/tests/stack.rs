@@ -419,7 +419,10 @@ fn a_real_time_run_cut_short_by_a_hold_says_so_and_fails_with_strict() {
         .unwrap_or_else(|e| panic!("no JSON ({e}): {}", String::from_utf8_lossy(&out.stderr)));
     println!("{}", v["error"]);
     assert!(!out.status.success(), "--strict: {v}");
-    assert_eq!(v["plan_ticks"], 4000, "ten cycles of four 0.1 s moves at 1 kHz: {v}");
+    assert_eq!(
+        v["plan_ticks"], 4000,
+        "ten cycles of four 0.1 s moves at 1 kHz: {v}"
+    );
     assert_eq!(v["plan_cut_short"], true, "{v}");
     assert!(v["tracked_ticks"].as_u64() < Some(4000), "{v}");
     let error = v["error"].as_str().unwrap_or_default();

@@ -203,6 +203,8 @@ pub struct TickSample<'a> {
     pub m_hat: Option<f64>,
     /// The true moving mass (simulation only).
     pub m_true: Option<f64>,
+    /// The payload carried (simulation only), kg: a move that carries one is a loaded move.
+    pub payload_kg: Option<f64>,
 }
 
 /// Accumulates a run tick by tick. Allocation-free per tick once built with the number of moves
@@ -217,7 +219,6 @@ pub struct Metrics {
     m_hat_last: Option<f64>,
     last_cycle_sum: f64,
     last_cycle_n: u64,
-    m_empty: Option<f64>,
     recoveries: Vec<Recovery>,
     band_entry: Option<u64>,
     prev_m_true: Option<f64>,
@@ -241,7 +242,6 @@ impl Metrics {
             m_hat_last: None,
             last_cycle_sum: 0.0,
             last_cycle_n: 0,
-            m_empty: None,
             recoveries: Vec::with_capacity(2 * n_moves + 2),
             band_entry: None,
             prev_m_true: None,
@@ -255,11 +255,6 @@ impl Metrics {
         let k = s.state.tick;
         self.trace.record(k, s.applied, &s.state.q);
         let r = s.reference;
-        if let Some(m) = s.m_true
-            && (k == 0 || self.m_empty.is_none_or(|e| m < e))
-        {
-            self.m_empty = Some(m);
-        }
         self.track_recovery(s);
         self.m_hat_last = s.m_hat;
         if !is_tracked(r) {
@@ -271,10 +266,9 @@ impl Metrics {
             r.x_d[1] - s.state.x[1],
             r.x_d[2] - s.state.x[2],
         ];
-        let loaded = match (s.m_true, self.m_empty) {
-            (Some(m), Some(e)) => m > e + 1e-9,
-            _ => false,
-        };
+        // Loaded is carrying a payload (issue 27: measured against the lightest mass seen,
+        // every move of a run that carries 200 g throughout was "empty").
+        let loaded = s.payload_kg.is_some_and(|p| p > 0.0);
         let key = (r.cycle, r.segment);
         if self.current_move.map(|(c, m, _)| (c, m)) != Some(key) {
             self.close_move();
@@ -449,6 +443,7 @@ mod tests {
                 applied: &[0.0, -7.0, 1.0, 0.0],
                 m_hat: None,
                 m_true: None,
+                payload_kg: None,
             });
         }
         let rep = m.finish("s", "c", 1.0);
@@ -501,6 +496,7 @@ mod tests {
                 applied: &[0.0; 4],
                 m_hat: Some(*mh),
                 m_true: Some(m_true),
+                payload_kg: Some(m_true - 0.6),
             });
         }
         let rep = m.finish("s", "c", 1.0);

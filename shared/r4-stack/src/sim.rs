@@ -241,6 +241,7 @@ impl RunRecorder {
             applied,
             m_hat,
             m_true: truth.map(|t| t.m_tot),
+            payload_kg: truth.map(|t| t.payload),
         });
     }
 

@@ -175,3 +175,25 @@ fn in_the_alternating_cell_moves_one_and_three_are_the_loaded_ones() {
         );
     }
 }
+
+/// Issue 27: "`loaded` is false on every move of the 200 g scenario". A move is loaded when it
+/// carries a payload, not when its mass is above the lightest the run saw (a run that carries
+/// 200 g throughout had every move "empty"); the unloaded scenario's moves are all empty.
+#[test]
+fn every_move_of_the_200_g_run_is_loaded_and_none_of_the_unloaded_one() {
+    for (scenario, loaded) in [("paper-20g-200g", true), ("paper-30g-unloaded", false)] {
+        let out = run(&spec(robot(), scenario, &["adaptive"])).unwrap();
+        let r = &out.report;
+        assert_eq!(r.moves.len(), 8, "{scenario}");
+        assert!(
+            r.moves.iter().all(|m| m.loaded == loaded),
+            "{scenario}: {:?}",
+            r.moves
+        );
+        // one class only: no split into loaded and empty figures
+        assert!(
+            r.loaded_moves.is_none() && r.empty_moves.is_none(),
+            "{scenario}"
+        );
+    }
+}
