@@ -18,7 +18,9 @@ What it checks:
   which run the message belongs to. Listed as "runs", with each run's References and the
   ticks it has no Reference for;
 - the logger's metadata records (the last of each name), listed as "metadata";
-- /{ns}/events (live gain changes) decoded by field name, listed as "events";
+- /{ns}/events decoded by field name: the live gain changes (schema ParamEvent) listed as
+  "events", the safety stops and resets (schema SafetyEvent, a channel of its own on the same
+  topic) as "safety_events";
 - the RMSE of x_d - x over the reference segments 1..=4, recomputed from decoded messages.
   As in r4, tick k counts once State(k+1) is logged (the last State only closes the one
   before it), and the Reference of the newest plan wins when two plans cover a tick.
@@ -56,6 +58,8 @@ def main() -> int:
     runs = []  # per driver epoch, in file order: [epoch, offset, first_tick, last_tick, states]
     first_fields = {}
     events = []
+    safety_events = []
+    finite = lambda v: v if math.isfinite(v) else None
     text = lambda b: bytes(b).rstrip(b"\0").decode()
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()], validate_crcs=True)
@@ -82,6 +86,10 @@ def main() -> int:
                 if (offset, tick) in states:
                     fail(f"State tick {tick} appears twice")
                 states[(offset, tick)] = (msg.x[0], msg.x[1], msg.x[2])
+            elif topic == f"/{ns}/events" and schema.name.endswith("/SafetyEvent"):
+                safety_events.append({"tick": msg.tick, "t": msg.t, "event": msg.event, "kind": text(msg.kind_name),
+                                      "joint": msg.joint, "value": finite(msg.value), "limit": finite(msg.limit),
+                                      "category": msg.category, "stops": msg.stops, "text": text(msg.text)})
             elif topic == f"/{ns}/events":
                 events.append({"tick": msg.tick, "t": msg.t, "controller": text(msg.controller), "key": text(msg.key),
                                "old": msg.old, "new": msg.new, "ramp_ticks": msg.ramp_ticks, "origin": text(msg.origin)})
@@ -106,6 +114,7 @@ def main() -> int:
         out["metadata"] = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     out["messages"] = counts
     out["events"] = events
+    out["safety_events"] = safety_events
     out["fields"] = first_fields
     out["runs"] = [{"driver_epoch": r[0], "offset_ns": r[1], "first_tick": r[2], "last_tick": r[3], "states": r[4],
                     "references": sum(1 for (o, _) in refs if o == r[1]),

@@ -130,10 +130,10 @@ fn the_issues_runaway_is_stopped_by_the_supervisor_alike_twice_and_r4_run_exits_
             "--json",
         ];
         let (code, v, stderr) = r4_run(&args);
-        (code, v, stderr, log)
+        (code, v, stderr, log, ns)
     };
-    let (code_a, a, err_a, log_a) = run("safety-a");
-    let (code_b, b, _, _) = run("safety-b");
+    let (code_a, a, err_a, log_a, ns_a) = run("safety-a");
+    let (code_b, b, _, _, _) = run("safety-b");
     println!("safety_stops: {}", a["safety_stops"]);
     assert_eq!(code_a, Some(3), "a stopped run exits 3: {a}\n{err_a}");
     assert_eq!(code_b, Some(3), "{b}");
@@ -166,6 +166,51 @@ fn the_issues_runaway_is_stopped_by_the_supervisor_alike_twice_and_r4_run_exits_
         "the log ends before the stop settled"
     );
     assert_within_limits(&s);
+    // The stop on the log's /NS/events, as Python's MCAP reader decodes it, and in
+    // `r4 report`: the fields and words of `safety_stops`.
+    let events = safety_events(&log_a, &ns_a, 100_000);
+    assert_eq!(events.len(), 1, "{events:?}");
+    assert_event_is(&events[0], "stop", stop);
+    let rep = report_json(&[&log_a]);
+    assert_eq!(rep["safety_stops"], a["safety_stops"], "{rep}");
+    assert_eq!(rep["safety_resets"], serde_json::json!([]), "{rep}");
+    let text = r4(&["report", &log_a.display().to_string()]);
+    let text = String::from_utf8_lossy(&text.stdout).to_string();
+    let line = format!(
+        "tick {tick} ({:.4} s): safety stop (category {}): {}",
+        tick as f64 * 1e-4,
+        stop["category"],
+        stop["text"].as_str().unwrap()
+    );
+    assert!(text.contains(&line), "no `{line}` in:\n{text}");
+}
+
+/// The safety events of `log` (of namespace `ns`, period `dt_ns`), read by Python's MCAP reader
+/// (tests/python/check_mcap.py), which also checks the whole file.
+fn safety_events(log: &Path, ns: &str, dt_ns: u64) -> Vec<Value> {
+    let (checked, ok) = check_mcap_at(log, ns, dt_ns);
+    assert!(ok, "{checked}");
+    checked["safety_events"]
+        .as_array()
+        .expect("safety_events")
+        .clone()
+}
+
+/// A logged safety event is the `event` ("stop", "reset") of the stop `stop` as `r4 run --json`
+/// or `r4 status --json` give it: its tick (for a stop), kind, joint, figures, category, text.
+fn assert_event_is(e: &Value, event: &str, stop: &Value) {
+    let code = if event == "stop" { 1 } else { 2 };
+    assert_eq!(e["event"], code, "{e}");
+    if event == "stop" {
+        assert_eq!(e["tick"], stop["tick"], "{e} vs {stop}");
+    }
+    assert_eq!(e["kind"], stop["kind"], "{e} vs {stop}");
+    // 0 in the message where the JSON has none
+    let joint = stop["joint"].as_u64().unwrap_or(0);
+    assert_eq!(e["joint"].as_u64(), Some(joint), "{e} vs {stop}");
+    for k in ["value", "limit", "category", "text"] {
+        assert_eq!(e[k], stop[k], "{k}: {e} vs {stop}");
+    }
 }
 
 #[test]
@@ -243,6 +288,26 @@ fn r4_stop_on_a_real_time_stack_holds_within_a_millimetre_and_r4_reset_and_a_swa
     );
     assert!(spread < 1e-3, "the plate moved {spread} m while stopped");
     assert_within_limits(&s);
+    // The stop and its reset on /NS/events (1 kHz here), and in `r4 report`.
+    let events = safety_events(&mcap, &ns, 1_000_000);
+    assert_eq!(events.len(), 2, "{events:?}");
+    assert_event_is(&events[0], "stop", &stopped["safety"]);
+    assert_event_is(&events[1], "reset", &stopped["safety"]);
+    let reset_tick = events[1]["tick"].as_u64().unwrap();
+    assert!(
+        (held_until..after).contains(&reset_tick),
+        "reset at tick {reset_tick}, asked after {held_until}"
+    );
+    let rep = report_json(&[&mcap]);
+    assert_eq!(
+        rep["safety_resets"],
+        serde_json::json!([{ "tick": reset_tick }]),
+        "{rep}"
+    );
+    assert_eq!(
+        rep["safety_stops"][0]["text"], stopped["safety"]["text"],
+        "{rep}"
+    );
     // After the reset and the swap the robot moved again.
     let later = s.iter().filter(|s| s.tick > held_until + 200);
     assert!(

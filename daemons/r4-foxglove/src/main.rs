@@ -408,7 +408,7 @@ impl Channels {
     }
 }
 
-fn channel<T: Sample>(namespace: &str) -> anyhow::Result<Arc<RawChannel>> {
+fn channel<T: Sample + r4_bus::Topic>(namespace: &str) -> anyhow::Result<Arc<RawChannel>> {
     let def = T::def();
     ChannelBuilder::new(format::topic::<T>(namespace))
         .message_encoding(format::MESSAGE_ENCODING)

@@ -36,6 +36,7 @@ use r4_daemon::{CommonArgs, epoch_now, stop_requested};
 use r4_log::format::{self, Decoded, Sample};
 use r4_log::gaps::GapTracker;
 use r4_log::runs::{ReferenceRuns, RunClock};
+use r4_log::safety::SafetyWatch;
 use r4_log::writer::{Compression, FileNamer, LogWriter, N_TOPICS, TopicId, WriterOptions};
 use tracing::{info, warn};
 
@@ -113,6 +114,10 @@ const DRAIN_PERIOD: Duration = Duration::from_millis(2);
 const STATUS_PERIOD: Duration = Duration::from_millis(100);
 /// Without a new State for this long (driver stopped or gone), everything held is written.
 const IDLE_RELEASE: Duration = Duration::from_millis(500);
+/// A tick waits for a driver status after it (a safety stop found in it is told by the next
+/// status, 100 ticks later at most) at most this many ticks behind the newest State: beyond,
+/// statuses are not coming (a remote cell's were dropped) and what they tell is written late.
+const STATUS_LAG_TICKS: u64 = 1000;
 /// Batches the writer may lag behind (one per drain: about 16 s at 2 ms); beyond that the
 /// drain thread waits for the writer and the subscribers' queues absorb the rest, then
 /// overflow — counted as lost, never blocking a publisher.
@@ -289,6 +294,11 @@ struct Logger {
     clock: RunClock,
     /// Which driver run each Reference is held in.
     reference_runs: ReferenceRuns,
+    /// Safety stops and resets, from the statuses; the newest status's (driver epoch, tick).
+    safety: SafetyWatch,
+    status_tick: Option<(u64, u64)>,
+    /// Δt, s.
+    dt: f64,
     last_state_at: Instant,
     losses: Losses,
     epoch: u64,
@@ -355,6 +365,10 @@ impl Logger {
         for s in &statuses {
             self.losses.status.see(s.tick, full);
             self.hold(TopicId::DriverStatus, s);
+            if let Some(e) = self.safety.see(s, self.dt) {
+                self.hold(TopicId::SafetyEvent, &e);
+            }
+            self.status_tick = Some((s.driver_epoch, s.tick));
         }
         let mut events = Vec::new();
         self.subs.events.drain(|ev| events.push(*ev))?;
@@ -365,8 +379,14 @@ impl Logger {
             r.watch_link(self.latest_state.map(|s| s.tick));
         }
         if let Some(s) = self.latest_state {
-            // Tick k is complete once State(k+1) is here.
-            self.reorder.complete_below(s.tick);
+            // Tick k is complete once State(k+1) is here, and a status after it (which would
+            // tell a safety stop found in tick k).
+            let told = match self.status_tick {
+                Some((epoch, tick)) if epoch == s.driver_epoch => tick,
+                _ => 0,
+            };
+            let lag = s.tick.saturating_sub(STATUS_LAG_TICKS);
+            self.reorder.complete_below(s.tick.min(told.max(lag)));
         }
         Ok(())
     }
@@ -635,6 +655,9 @@ fn run(a: Args) -> anyhow::Result<()> {
         reorder: Reorder::default(),
         clock: RunClock::new(dt_ns),
         reference_runs: ReferenceRuns::default(),
+        safety: SafetyWatch::default(),
+        status_tick: None,
+        dt: dt_ns as f64 * 1e-9,
         latest_state: None,
         started_tick: None,
         last_state_at: Instant::now(),
@@ -905,6 +928,7 @@ fn reencode(m: &Decoded) -> (TopicId, u64, Vec<u8>) {
         Decoded::DriverStatus(s) => (TopicId::DriverStatus, s.tick),
         Decoded::LoggerStatus(s) => (TopicId::LoggerStatus, s.tick),
         Decoded::ParamEvent(s) => (TopicId::Event, s.tick),
+        Decoded::SafetyEvent(s) => (TopicId::SafetyEvent, s.tick),
     };
     match m {
         Decoded::State(s) => format::encode(s, &mut data),
@@ -914,8 +938,9 @@ fn reencode(m: &Decoded) -> (TopicId, u64, Vec<u8>) {
         Decoded::DriverStatus(s) => format::encode(s, &mut data),
         Decoded::LoggerStatus(s) => format::encode(s, &mut data),
         Decoded::ParamEvent(s) => format::encode(s, &mut data),
+        Decoded::SafetyEvent(s) => format::encode(s, &mut data),
     }
     (topic, tick, data)
 }
 
-const _: () = assert!(N_TOPICS == 7);
+const _: () = assert!(N_TOPICS == 8);

@@ -153,6 +153,8 @@ pub struct Scan {
     pub infos: Vec<LogInfo>,
     /// Live gain changes (`/r4/events`), in log order.
     pub gain_changes: Vec<r4_bus::ParamEvent>,
+    /// Safety stops and resets (`/r4/events`), in log order.
+    pub safety_events: Vec<r4_bus::SafetyEvent>,
 }
 
 impl Scan {
@@ -208,9 +210,11 @@ pub fn scan(set: &LogSet) -> Result<Scan, Error> {
     let mut extent = Extent::default();
     let mut infos = Vec::new();
     let mut gain_changes = Vec::new();
+    let mut safety_events = Vec::new();
     for p in &set.parts {
         infos.push(read_log(p, |_, _, m| match m {
             Decoded::ParamEvent(e) => gain_changes.push(*e),
+            Decoded::SafetyEvent(e) => safety_events.push(*e),
             Decoded::Reference(r) => extent.reference(r),
             _ => {}
         })?);
@@ -243,6 +247,7 @@ pub fn scan(set: &LogSet) -> Result<Scan, Error> {
         peak_accel: extent.peak,
         infos,
         gain_changes,
+        safety_events,
     })
 }
 
@@ -253,7 +258,10 @@ pub fn feed(asm: &mut TickAssembler, m: &Decoded, on_tick: impl FnMut(&Tick<'_>)
         Decoded::Reference(r) => asm.reference(r),
         Decoded::Command(c) => asm.command(c),
         Decoded::Truth(t) => asm.truth(t),
-        Decoded::DriverStatus(_) | Decoded::LoggerStatus(_) | Decoded::ParamEvent(_) => {}
+        Decoded::DriverStatus(_)
+        | Decoded::LoggerStatus(_)
+        | Decoded::ParamEvent(_)
+        | Decoded::SafetyEvent(_) => {}
     }
 }
 

@@ -349,6 +349,7 @@ impl Out {
             Decoded::DriverStatus(s) => self.write(TopicId::DriverStatus, time_ns, s),
             Decoded::LoggerStatus(s) => self.write(TopicId::LoggerStatus, time_ns, s),
             Decoded::ParamEvent(e) => self.write(TopicId::Event, time_ns, e),
+            Decoded::SafetyEvent(e) => self.write(TopicId::SafetyEvent, time_ns, e),
         }
     }
 
@@ -540,7 +541,10 @@ impl Replay {
                 }
             }
             Decoded::Truth(t) => asm.truth(t),
-            Decoded::DriverStatus(_) | Decoded::LoggerStatus(_) | Decoded::ParamEvent(_) => {}
+            Decoded::DriverStatus(_)
+            | Decoded::LoggerStatus(_)
+            | Decoded::ParamEvent(_)
+            | Decoded::SafetyEvent(_) => {}
         }
     }
 }

@@ -7,6 +7,7 @@
 
 use std::path::PathBuf;
 
+use r4_bus::{SafetyEvent, safety_event};
 use r4_metrics::Report;
 use r4_stack::sim::{RunRecorder, with_cycles};
 
@@ -181,7 +182,8 @@ fn segment_json(s: &Segment) -> serde_json::Value {
 }
 
 /// `r4 report --json` of one log: the fields of `r4 sim --json`, what the log lost, its gain
-/// changes and its segments.
+/// changes, its safety stops (as `r4 run --json`'s `safety_stops`) and resets, and its
+/// segments.
 pub fn analysis_json(a: &Analysis) -> serde_json::Value {
     let mut v = report_value(&a.whole, a.swap());
     if let Some(o) = v.as_object_mut() {
@@ -194,6 +196,9 @@ pub fn analysis_json(a: &Analysis) -> serde_json::Value {
         o.insert("cut_off".into(), a.scan.cut_off().into());
         let changes: Vec<_> = a.scan.gain_changes.iter().map(gain_change_json).collect();
         o.insert("gain_changes".into(), changes.into());
+        let (stops, resets) = safety_json(&a.scan.safety_events);
+        o.insert("safety_stops".into(), stops.into());
+        o.insert("safety_resets".into(), resets.into());
         let segs: Vec<_> = a.segments.iter().map(segment_json).collect();
         o.insert("segments".into(), segs.into());
     }
@@ -206,6 +211,45 @@ fn gain_change_json(e: &r4_bus::ParamEvent) -> serde_json::Value {
         "key": e.key.as_str(), "old": e.old, "new": e.new, "ramp_ticks": e.ramp_ticks,
         "origin": e.origin.as_str(),
     })
+}
+
+/// The stops (the fields of `r4 run --json`'s `safety_stops`: `joint` 1-based or null, no
+/// figure a kind lacks) and the resets (`tick`) among a log's safety events.
+fn safety_json(events: &[SafetyEvent]) -> (Vec<serde_json::Value>, Vec<serde_json::Value>) {
+    let finite = |v: f64| v.is_finite().then_some(v);
+    let (stops, resets): (Vec<&SafetyEvent>, Vec<&SafetyEvent>) =
+        events.iter().partition(|e| e.event == safety_event::STOP);
+    let stops = stops
+        .iter()
+        .map(|e| {
+            serde_json::json!({
+                "tick": e.tick, "kind": e.kind_name.as_str(), "joint": (e.joint > 0).then_some(e.joint),
+                "value": finite(e.value), "limit": finite(e.limit), "category": e.category,
+                "text": e.text(),
+            })
+        })
+        .collect();
+    let resets = resets
+        .iter()
+        .filter(|e| e.event == safety_event::RESET)
+        .map(|e| serde_json::json!({ "tick": e.tick }))
+        .collect();
+    (stops, resets)
+}
+
+/// `tick 4321 (0.4321 s): safety stop (category 2): joint 1 at 14.50 rad/s, beyond …`, or
+/// `tick 9100 (0.9100 s): safety stop reset`.
+pub fn safety_event_line(e: &SafetyEvent) -> String {
+    match e.event {
+        safety_event::STOP => format!(
+            "tick {} ({:.4} s): safety stop (category {}): {}",
+            e.tick,
+            e.t,
+            e.category,
+            e.text()
+        ),
+        _ => format!("tick {} ({:.4} s): safety stop reset", e.tick, e.t),
+    }
 }
 
 /// `tick 12000 (1.2000 s): adaptive.kp 8000 → 9000 over 100 ticks, from r4 param`.
@@ -300,6 +344,55 @@ mod tests {
         assert_eq!(v["segments"].as_array().map(Vec::len), Some(2));
         assert_eq!(v["swap_to"], "b");
         assert_eq!(v["state_gaps"], 1);
+    }
+
+    /// A stop and its reset on `/r4/events`: listed with the fields and words of
+    /// `r4 run --json`'s `safety_stops`.
+    #[test]
+    fn a_logs_safety_stops_and_resets_are_reported_in_the_words_of_r4_status() {
+        use r4_bus::{DriverStatus, safety_kind, safety_state};
+        let st = DriverStatus {
+            tick: 300,
+            safety_state: safety_state::STOPPED,
+            safety_kind: safety_kind::JOINT_POSITION,
+            safety_joint: 2,
+            safety_value: 1.2512,
+            safety_limit: 1.25,
+            safety_tick: 4,
+            safety_category: 1,
+            safety_stops: 1,
+            ..Default::default()
+        };
+        let stop = SafetyEvent::of(safety_event::STOP, 4, 1e-4, &st);
+        let reset = SafetyEvent::of(safety_event::RESET, 7, 1e-4, &st);
+        let mut samples = Vec::new();
+        for k in 0..10u64 {
+            samples.push(Sample::State(testlog::state(k, "a")));
+            if k == 4 {
+                samples.push(Sample::Safety(stop));
+            }
+            if k == 7 {
+                samples.push(Sample::Safety(reset));
+            }
+        }
+        let log = testlog::write("report-safety", "paper-20g-200g", &samples);
+        let a = analyse(&log.set()).expect("analyse");
+        let v = analysis_json(&a);
+        let text = "joint 3 would reach 1.251 rad while braking, beyond its limit 1.250 rad";
+        assert_eq!(
+            v["safety_stops"],
+            serde_json::json!([{"tick": 4, "kind": "joint_position", "joint": 3, "value": 1.2512,
+                "limit": 1.25, "category": 1, "text": text}])
+        );
+        assert_eq!(v["safety_resets"], serde_json::json!([{"tick": 7}]));
+        let lines: Vec<String> = a.scan.safety_events.iter().map(safety_event_line).collect();
+        assert_eq!(
+            lines,
+            [
+                format!("tick 4 (0.0004 s): safety stop (category 1): {text}"),
+                "tick 7 (0.0007 s): safety stop reset".to_string()
+            ]
+        );
     }
 
     /// A complete lockstep log of a run gives the in-process simulation's numbers bit for bit,

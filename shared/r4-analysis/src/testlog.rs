@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use r4_bus::{Command, Name, Reference, State, Truth};
+use r4_bus::{Command, Name, Reference, SafetyEvent, State, Truth};
 use r4_config::ConfigSource;
 use r4_log::format;
 use r4_log::writer::{Compression, FileNamer, LogWriter, TopicId, WriterOptions};
@@ -21,6 +21,7 @@ pub enum Sample {
     Reference(Reference),
     Command(Command),
     Truth(Truth),
+    Safety(SafetyEvent),
 }
 
 /// A log file, removed when dropped.
@@ -85,6 +86,7 @@ pub fn write(tag: &str, scenario: &str, samples: &[Sample]) -> TestLog {
             Sample::Reference(r) => (TopicId::Reference, encode(r, &mut buf)),
             Sample::Command(c) => (TopicId::Command, encode(c, &mut buf)),
             Sample::Truth(t) => (TopicId::Truth, encode(t, &mut buf)),
+            Sample::Safety(e) => (TopicId::SafetyEvent, encode(e, &mut buf)),
         };
         w.write(topic, tick, &buf).expect("write");
     }

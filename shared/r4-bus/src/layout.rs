@@ -229,6 +229,11 @@ msg_def!(param_event, crate::param::ParamEvent, "ParamEvent", {
     origin: Name, seq: u64,
 });
 
+msg_def!(safety_event, crate::samples::SafetyEvent, "SafetyEvent", {
+    tick: u64, t: f64, event: u64, kind: u64, kind_name: Name, joint: u64, value: f64,
+    limit: f64, category: u64, stops: u64, driver_epoch: u64, text: [u8; 128],
+});
+
 /// Every structure that crosses the bus, samples first, then the nested-only ones.
 pub fn all() -> Vec<MsgDef> {
     vec![
@@ -284,7 +289,8 @@ mod tests {
 
     #[test]
     fn every_description_covers_its_struct_with_no_gap_and_true_sizes() {
-        for def in all() {
+        // and the one only a log holds
+        for def in all().into_iter().chain([safety_event()]) {
             let mut end = 0;
             for (path, off, size) in flatten(&def) {
                 assert_eq!(off, end, "{}: a gap or overlap before {path}", def.name);

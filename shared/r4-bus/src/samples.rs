@@ -523,6 +523,124 @@ pub mod safety_kind {
     }
 }
 
+/// Codes of [`SafetyEvent::event`].
+pub mod safety_event {
+    /// The supervisor latched a stop.
+    pub const STOP: u64 = 1;
+    /// An operator cleared the stop (`r4 reset`).
+    pub const RESET: u64 = 2;
+
+    pub fn label(code: u64) -> &'static str {
+        match code {
+            STOP => "stop",
+            RESET => "reset",
+            _ => "unknown",
+        }
+    }
+}
+
+/// Bytes of [`SafetyEvent::text`].
+pub const SAFETY_TEXT_LEN: usize = 128;
+
+/// A safety stop or its reset, as a log records it (`/NS/events`, beside the gain changes).
+/// Never on the bus: the logger makes it from the driver's [`DriverStatus`] (its `safety_*`
+/// fields), so the fields are the status's and `r4 status`'s.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SafetyEvent {
+    /// A stop: the tick it was found at; a reset: the tick of the driver's first status
+    /// after it (the driver carries a reset out between ticks and reports it at once). Its
+    /// time t_k, s.
+    pub tick: u64,
+    pub t: f64,
+    /// [`safety_event`] code.
+    pub event: u64,
+    /// A stop's cause: [`safety_kind`] code, and its name (`joint_speed`: readable without
+    /// the code table). A reset keeps the cause of the stop it cleared.
+    pub kind: u64,
+    pub kind_name: Name,
+    /// The joint, 1-based, for a joint's position or speed; 0 otherwise (as `r4 status --json`
+    /// gives it, where it is null).
+    pub joint: u64,
+    /// The figure and its limit (NaN when the kind has none).
+    pub value: f64,
+    pub limit: f64,
+    /// The IEC 60204-1 stop category applied.
+    pub category: u64,
+    /// Stops since the driver started, this one included.
+    pub stops: u64,
+    pub driver_epoch: u64,
+    /// The stop's cause in the words of `r4 status` (UTF-8, zero padded).
+    pub text: [u8; SAFETY_TEXT_LEN],
+}
+
+impl Default for SafetyEvent {
+    fn default() -> Self {
+        SafetyEvent {
+            tick: 0,
+            t: 0.0,
+            event: 0,
+            kind: safety_kind::NONE,
+            kind_name: Name::NONE,
+            joint: 0,
+            value: 0.0,
+            limit: 0.0,
+            category: 0,
+            stops: 0,
+            driver_epoch: 0,
+            text: [0; SAFETY_TEXT_LEN],
+        }
+    }
+}
+
+impl SafetyEvent {
+    /// The event `event` at `tick` (of period `dt`, s) of the newest stop `s` reports.
+    pub fn of(event: u64, tick: u64, dt: f64, s: &DriverStatus) -> SafetyEvent {
+        use safety_kind as k;
+        let names_joint = matches!(s.safety_kind, k::JOINT_POSITION | k::JOINT_SPEED);
+        let mut e = SafetyEvent {
+            tick,
+            t: tick as f64 * dt,
+            event,
+            kind: s.safety_kind,
+            kind_name: Name::new(k::label(s.safety_kind)).unwrap_or(Name::NONE),
+            joint: if names_joint && s.safety_joint != u64::MAX {
+                s.safety_joint + 1
+            } else {
+                0
+            },
+            value: s.safety_value,
+            limit: s.safety_limit,
+            category: s.safety_category,
+            stops: s.safety_stops,
+            driver_epoch: s.driver_epoch,
+            ..Default::default()
+        };
+        let text = k::describe(
+            s.safety_kind,
+            s.safety_joint,
+            s.safety_value,
+            s.safety_limit,
+        );
+        let text = text.to_string();
+        let mut n = text.len().min(SAFETY_TEXT_LEN);
+        while !text.is_char_boundary(n) {
+            n -= 1;
+        }
+        e.text[..n].copy_from_slice(&text.as_bytes()[..n]);
+        e
+    }
+
+    pub fn text(&self) -> &str {
+        let n = self
+            .text
+            .iter()
+            .position(|&c| c == 0)
+            .unwrap_or(SAFETY_TEXT_LEN);
+        std::str::from_utf8(&self.text[..n]).unwrap_or("<invalid utf-8>")
+    }
+}
+
 /// Codes of [`SwapRecord::outcome`].
 pub mod swap_outcome {
     pub const NONE: u64 = 0;
@@ -886,6 +1004,7 @@ const _: () = assert!(
             + MAX_CONTROLLERS * (8 * 5 + NAME_LEN)
 );
 const _: () = assert!(std::mem::size_of::<LoggerStatus>() == 8 * 16);
+const _: () = assert!(std::mem::size_of::<SafetyEvent>() == 8 * 10 + NAME_LEN + SAFETY_TEXT_LEN);
 const _: () = assert!(
     std::mem::size_of::<TickRecord>()
         == std::mem::size_of::<State>() + std::mem::size_of::<Truth>() + 8

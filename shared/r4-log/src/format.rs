@@ -22,7 +22,9 @@ use std::collections::BTreeMap;
 use std::mem::size_of;
 
 use r4_bus::services::Topic;
-use r4_bus::{Command, DriverStatus, LoggerStatus, ParamEvent, Reference, State, Truth};
+use r4_bus::{
+    Command, DriverStatus, LoggerStatus, ParamEvent, Reference, SafetyEvent, State, Truth,
+};
 
 #[cfg(not(target_endian = "little"))]
 compile_error!(
@@ -44,7 +46,7 @@ pub const META_LOGGER: &str = "r4_logger";
 
 pub use r4_bus::layout::{
     Field, Kind, MsgDef, Prim, command, controller_entry, driver_status, logger_status,
-    param_event, reference, state, truth,
+    param_event, reference, safety_event, state, truth,
 };
 
 /// The ROS 2 name of a primitive.
@@ -114,7 +116,7 @@ pub fn schema_text(def: &MsgDef) -> String {
 /// Implementors are `#[repr(C)]`, have no padding, and every bit pattern is a valid value
 /// (only `u64`, `f64` and byte arrays, possibly nested): [`encode`] reads their bytes and
 /// [`decode`] builds them from arbitrary bytes.
-pub unsafe trait Sample: Topic + Default {
+pub unsafe trait Sample: Copy + Default {
     fn def() -> MsgDef;
     /// The tick the sample belongs to (its log time is tick × Δt).
     fn tick(&self) -> u64;
@@ -142,6 +144,7 @@ sample!(Truth, truth);
 sample!(DriverStatus, driver_status);
 sample!(LoggerStatus, logger_status);
 sample!(ParamEvent, param_event);
+sample!(SafetyEvent, safety_event);
 
 /// The MCAP topic of a sample type in a namespace: `/{namespace}/{service suffix}`.
 pub fn topic<T: Topic>(namespace: &str) -> String {
@@ -210,6 +213,8 @@ pub enum Decoded {
     LoggerStatus(LoggerStatus),
     /// A live gain change (`/r4/events`).
     ParamEvent(ParamEvent),
+    /// A safety stop or reset (`/r4/events` too, a channel of its own schema).
+    SafetyEvent(SafetyEvent),
 }
 
 /// Decodes a message by its channel's schema name; `None` for a schema r4 does not know.
@@ -223,6 +228,7 @@ pub fn decode_any(schema: &str, data: &[u8]) -> Option<Result<Decoded, DecodeErr
         "DriverStatus" => decode::<DriverStatus>(data).map(Decoded::DriverStatus),
         "LoggerStatus" => decode::<LoggerStatus>(data).map(Decoded::LoggerStatus),
         "ParamEvent" => decode::<ParamEvent>(data).map(Decoded::ParamEvent),
+        "SafetyEvent" => decode::<SafetyEvent>(data).map(Decoded::SafetyEvent),
         _ => return None,
     })
 }
@@ -237,6 +243,7 @@ pub fn all_defs() -> Vec<MsgDef> {
         driver_status(),
         logger_status(),
         param_event(),
+        safety_event(),
     ]
 }
 

@@ -9,11 +9,13 @@
 //!   locked for its one writer ([`lock`]);
 //! - [`read`]: reading logs back in file (= tick) order, for `r4 report` and `r4 plot`;
 //! - [`gaps`]: lost samples told from ticks the publisher never sent;
-//! - [`runs`]: log times across driver runs (a restarted driver's run follows the last one).
+//! - [`runs`]: log times across driver runs (a restarted driver's run follows the last one);
+//! - [`safety`]: the safety supervisor's stops and resets, told by the driver's statuses.
 
 pub mod format;
 pub mod gaps;
 pub mod lock;
 pub mod read;
 pub mod runs;
+pub mod safety;
 pub mod writer;

@@ -11,7 +11,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use mcap::records::{MessageHeader, Metadata};
-use r4_bus::{Command, DriverStatus, LoggerStatus, ParamEvent, Reference, State, Truth};
+use r4_bus::{
+    Command, DriverStatus, LoggerStatus, ParamEvent, Reference, SafetyEvent, State, Truth,
+};
 
 use crate::format::{self, Sample};
 
@@ -26,9 +28,11 @@ pub enum TopicId {
     LoggerStatus = 5,
     /// Live gain changes, `/r4/events`.
     Event = 6,
+    /// Safety stops and resets, `/r4/events` too, on a channel of their own schema.
+    SafetyEvent = 7,
 }
 
-pub const N_TOPICS: usize = 7;
+pub const N_TOPICS: usize = 8;
 
 impl TopicId {
     pub const ALL: [TopicId; N_TOPICS] = [
@@ -39,6 +43,7 @@ impl TopicId {
         TopicId::DriverStatus,
         TopicId::LoggerStatus,
         TopicId::Event,
+        TopicId::SafetyEvent,
     ];
 
     /// The key used in metadata and JSON (the service suffix).
@@ -52,6 +57,7 @@ impl TopicId {
             TopicId::DriverStatus => DriverStatus::SUFFIX,
             TopicId::LoggerStatus => LoggerStatus::SUFFIX,
             TopicId::Event => ParamEvent::SUFFIX,
+            TopicId::SafetyEvent => "safety_events",
         }
     }
 
@@ -70,6 +76,7 @@ impl TopicId {
                 LoggerStatus::def(),
             ),
             TopicId::Event => (format::topic::<ParamEvent>(namespace), ParamEvent::def()),
+            TopicId::SafetyEvent => (format::topic::<ParamEvent>(namespace), SafetyEvent::def()),
         }
     }
 }

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 use r4_analysis::logs::group;
-use r4_analysis::report::{Analysis, analyse, analysis_json, gain_change_line};
+use r4_analysis::report::{Analysis, analyse, analysis_json, gain_change_line, safety_event_line};
 use r4_metrics::Report;
 
 #[derive(Args)]
@@ -15,8 +15,8 @@ pub struct ReportArgs {
     /// Logs written by r4-logger (or `r4 run --log`); rotated parts of one run are joined.
     #[arg(required = true)]
     pub files: Vec<PathBuf>,
-    /// Print JSON: one object for one log (the fields of `r4 sim --json`, plus `segments`),
-    /// an array for several.
+    /// Print JSON: one object for one log (the fields of `r4 sim --json`, plus `segments`,
+    /// `gain_changes`, `safety_stops` and `safety_resets`), an array for several.
     #[arg(long)]
     pub json: bool,
 }
@@ -159,6 +159,12 @@ pub fn main(a: ReportArgs) -> anyhow::Result<()> {
         println!("\nGain changes in {}:", a.label);
         for e in &a.scan.gain_changes {
             println!("  {}", gain_change_line(e));
+        }
+    }
+    for a in all.iter().filter(|a| !a.scan.safety_events.is_empty()) {
+        println!("\nSafety stops and resets in {}:", a.label);
+        for e in &a.scan.safety_events {
+            println!("  {}", safety_event_line(e));
         }
     }
     Ok(())
