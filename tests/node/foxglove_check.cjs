@@ -2,19 +2,23 @@
 // decodes what it receives with Foxglove's own ROS 2 message parsers (@foxglove/rosmsg,
 // @foxglove/rosmsg2-serialization).
 //
-// Usage: node foxglove_check.cjs ws://HOST:PORT NAMESPACE SWAP_TO|--read-only
+// Usage: node foxglove_check.cjs ws://HOST:PORT NAMESPACE SWAP_TO|--read-only [SUBPROTOCOL]
 //
-// Prints one JSON object: the advertised channels and services, per topic the number of
-// messages and the first one decoded by its advertised schema, the answer of /r4/status and
-// /r4/swap, /r4/stop and /r4/reset, and the parameter round trips (all gains; feedforward.kp set and read back; an out
-// of bounds value, its error status and the value after it). The caller judges the figures.
+// SUBPROTOCOL is the one the socket offers: the client's own (FoxgloveClient.SUPPORTED_SUBPROTOCOL,
+// foxglove.websocket.v1) unless given, e.g. foxglove.sdk.v1 (the name the foxglove SDK uses).
+//
+// Prints one JSON object: the subprotocol the server chose, the advertised channels and services,
+// per topic the number of messages and the first one decoded by its advertised schema, the
+// answer of /NS/status and /NS/swap, /NS/stop and /NS/reset, and the parameter round trips (all
+// gains; feedforward.kp set and read back; an out of bounds value, its error status and the
+// value after it). The caller judges the figures.
 
 const { FoxgloveClient } = require("@foxglove/ws-protocol");
 const WebSocket = require("ws");
 const { parse } = require("@foxglove/rosmsg");
 const { MessageReader } = require("@foxglove/rosmsg2-serialization");
 
-const [url, ns, swapTo] = process.argv.slice(2);
+const [url, ns, swapTo, offered] = process.argv.slice(2);
 const out = { channels: {}, services: [], messages: {}, first: {}, statuses: [] };
 const fail = (why) => {
   out.error = String(why);
@@ -23,10 +27,11 @@ const fail = (why) => {
 };
 setTimeout(() => fail("timed out after 60 s"), 60_000);
 
-// r4's server speaks the SDK's subprotocol (the client's default is the older name).
-const client = new FoxgloveClient({ ws: new WebSocket(url, ["foxglove.sdk.v1"]) });
+const ws = new WebSocket(url, [offered || FoxgloveClient.SUPPORTED_SUBPROTOCOL]);
+const client = new FoxgloveClient({ ws });
 client.on("error", (e) => fail(`client error: ${e && e.message}`));
 client.on("serverInfo", (info) => {
+  out.subprotocol = ws.protocol;
   out.capabilities = info.capabilities;
   check();
 });
@@ -134,9 +139,10 @@ const valueOf = (list, name) => (list.find((p) => p.name === name) || {}).value;
     console.log(JSON.stringify(out));
     process.exit(0);
   }
-  out.status = await call("/r4/status", {});
-  out.swap = await call("/r4/swap", { name: swapTo });
-  out.swap_unknown = await call("/r4/swap", { name: "nobody" });
+  const svc = (s) => `/${ns}/${s}`;
+  out.status = await call(svc("status"), {});
+  out.swap = await call(svc("swap"), { name: swapTo });
+  out.swap_unknown = await call(svc("swap"), { name: "nobody" });
   const all = await params("all", () => client.getParameters([], "all"));
   out.parameters = all.map((p) => p.name);
   out.kp_before = valueOf(all, "feedforward.kp");
@@ -154,10 +160,10 @@ const valueOf = (list, name) => (list.find((p) => p.name === name) || {}).value;
   // the change made here comes back as an event on /NS/events
   await waitFor("the gain change event", () => (out.first[`/${ns}/events`] ? true : undefined));
   // the safety supervisor's operator stop and its reset, last (a stop ends the motion)
-  out.stop_bad = await call("/r4/stop", { category: 5 });
-  out.stop = await call("/r4/stop", { category: 2 });
-  out.status_stopped = await call("/r4/status", {});
-  out.reset = await call("/r4/reset", {});
+  out.stop_bad = await call(svc("stop"), { category: 5 });
+  out.stop = await call(svc("stop"), { category: 2 });
+  out.status_stopped = await call(svc("status"), {});
+  out.reset = await call(svc("reset"), {});
   console.log(JSON.stringify(out));
   client.close();
   process.exit(0);

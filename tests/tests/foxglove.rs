@@ -43,12 +43,14 @@ fn serve(dir: &TempDir, ns: &str, extra: &[&str]) -> (r4_child::Child, String) {
     (child, url)
 }
 
-/// Runs the Node client against `url`; its JSON.
-fn node_check(url: &str, ns: &str, arg: &str) -> Value {
+/// Runs the Node client against `url`, its socket offering `subprotocol` (None: the client's
+/// own default); its JSON.
+fn node_check(url: &str, ns: &str, arg: &str, subprotocol: Option<&str>) -> Value {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("node/foxglove_check.cjs");
     let out = Command::new("node")
         .arg(&script)
         .args([url, ns, arg])
+        .args(subprotocol)
         .env("NODE_PATH", node_modules_with_foxglove())
         .stdin(Stdio::null())
         .output()
@@ -86,7 +88,28 @@ fn foxgloves_own_client_sees_the_live_topics_swaps_and_tunes_a_gain_through_r4_f
     })
     .unwrap_or_else(|| panic!("adaptive never became active: {:?}", status(&ns)));
     let (mut fox, url) = serve(&dir, &ns, &[]);
-    let v = node_check(&url, &ns, "feedforward");
+    // The client as it comes: its own subprotocol, the older name of the SDK's.
+    let v = node_check(&url, &ns, "feedforward", None);
+    assert_eq!(
+        v["subprotocol"], "foxglove.websocket.v1",
+        "{}",
+        v["subprotocol"]
+    );
+    // The services under the stack's namespace, as its topics are (not the default `r4`).
+    let services: Vec<&str> = v["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_str)
+        .collect();
+    let want: Vec<String> = ["swap", "status", "stop", "reset"]
+        .iter()
+        .map(|s| format!("/{ns}/{s}"))
+        .collect();
+    assert!(
+        ns != "r4" && want.iter().all(|w| services.contains(&w.as_str())),
+        "{services:?}"
+    );
 
     // Channels: the MCAP log's topics and schemas, decoded by Foxglove's parsers.
     for s in [
@@ -210,10 +233,18 @@ fn foxgloves_own_client_sees_the_live_topics_swaps_and_tunes_a_gain_through_r4_f
     assert_eq!(ev["new"], 9000.0, "{ev}");
     assert_eq!(ev["origin"], "foxglove", "{ev}");
 
-    // --read-only: channels, no parameters, no services.
+    // --read-only: channels, no parameters, no services; the client speaking the SDK's name of
+    // the protocol this time, subscribing and decoding as before.
     let (mut ro, url) = serve(&dir, &ns, &["--read-only"]);
-    let r = node_check(&url, &ns, "--read-only");
+    let r = node_check(&url, &ns, "--read-only", Some("foxglove.sdk.v1"));
+    assert_eq!(r["subprotocol"], "foxglove.sdk.v1", "{}", r["subprotocol"]);
     assert!(r["channels"][format!("/{ns}/state")].is_object(), "{r}");
+    let state = &r["first"][format!("/{ns}/state")];
+    assert_eq!(
+        state["q"].as_array().map(Vec::len),
+        Some(4),
+        "decoded: {state}"
+    );
     assert_eq!(r["services"], serde_json::json!([]), "{r}");
     let caps: Vec<&str> = r["capabilities"]
         .as_array()

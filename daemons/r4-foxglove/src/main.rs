@@ -7,12 +7,16 @@
 //! (`ros2msg`, CDR bytes = the samples' own bytes), so a layout made for a log works live too;
 //! the per-tick topics are decimated to `--rate-hz`. Every controller's gains are parameters
 //! `NAME.KEY`, read and changed through the controllers' parameter services as `r4 param`
-//! does; `/r4/swap`, `/r4/status`, `/r4/stop` and `/r4/reset` (the safety supervisor's
-//! operator stop and its reset) are services. `--read-only` turns parameters and services off.
+//! does; `/NS/swap`, `/NS/status`, `/NS/stop` and `/NS/reset` (the safety supervisor's
+//! operator stop and its reset), under the stack's namespace NS as the topics are, are
+//! services. `--read-only` turns parameters and services off. Clients speak either name of
+//! the protocol, `foxglove.websocket.v1` or `foxglove.sdk.v1` (front.rs).
 //!
 //! Two threads own the bus (iceoryx2 ports stay on the thread that made them): the data thread
 //! forwards samples to the channels, the operations thread answers parameter and service
 //! requests, which the server's own threads hand to it through a channel.
+
+mod front;
 
 use std::sync::Arc;
 use std::sync::mpsc::{self, Receiver, Sender};
@@ -140,21 +144,29 @@ fn serve(a: FoxgloveArgs) -> anyhow::Result<()> {
     r4_rt::signals::install().context("cannot install signal handlers")?;
     r4_ops::status::act_as_stack_owner()?;
     let (tx, rx) = mpsc::channel();
-    let mut server = WebSocketServer::new().name("r4").bind(host, port);
+    // The crate's server on a loopback port behind our own listener, which lets clients of
+    // either name of the protocol in (front.rs).
+    let listener = std::net::TcpListener::bind((host, port))
+        .with_context(|| format!("cannot serve the Foxglove protocol on {}", a.bind))?;
+    let mut server = WebSocketServer::new().name("r4").bind("127.0.0.1", 0);
     if !a.read_only {
         server = server
             .parameter_handler(Arc::new(Gains(std::sync::Mutex::new(tx.clone()))))
-            .services(services(&tx));
+            .services(services(&tx, &a.namespace));
     }
     let handle = server
         .start_blocking()
-        .with_context(|| format!("cannot serve the Foxglove protocol on {}", a.bind))?;
+        .context("cannot start the Foxglove protocol server on 127.0.0.1")?;
     let handle = Arc::new(handle);
+    let upstream = std::net::SocketAddr::from(([127, 0, 0, 1], handle.port()));
+    let port = listener.local_addr()?.port();
+    front::serve(listener, upstream).context("cannot start the listening thread")?;
     eprintln!(
-        "r4-foxglove: namespace {} on ws://{host}:{}{} (open it in Foxglove: Open connection → Foxglove WebSocket)",
+        "r4-foxglove: namespace {} on ws://{host}:{port}{} (open it in Foxglove: Open connection → Foxglove WebSocket; subprotocols {} and {})",
         a.namespace,
-        handle.port(),
-        if a.read_only { ", read-only" } else { "" }
+        if a.read_only { ", read-only" } else { "" },
+        front::WEBSOCKET_V1,
+        front::SDK_V1,
     );
     let ops = {
         let (ns, handle) = (a.namespace.clone(), handle.clone());
@@ -172,8 +184,9 @@ fn serve(a: FoxgloveArgs) -> anyhow::Result<()> {
     result
 }
 
-/// `/r4/swap`, `/r4/status`, `/r4/stop` and `/r4/reset`, JSON in and out.
-fn services(tx: &Sender<Ask>) -> Vec<Service> {
+/// `/NS/swap`, `/NS/status`, `/NS/stop` and `/NS/reset` of namespace NS, JSON in and out.
+fn services(tx: &Sender<Ask>, namespace: &str) -> Vec<Service> {
+    let name = |s: &str| format!("/{namespace}/{s}");
     let json_schema =
         |name: &str, body: &str| Schema::new(name, "jsonschema", body.as_bytes().to_vec());
     let swap_schema = ServiceSchema::new("r4.Swap")
@@ -231,11 +244,13 @@ fn services(tx: &Sender<Ask>) -> Vec<Service> {
         }
     };
     vec![
-        Service::builder("/r4/swap", swap_schema).blocking_handler_fn(call(tx.clone(), Ask::Swap)),
-        Service::builder("/r4/status", status_schema)
+        Service::builder(name("swap"), swap_schema)
+            .blocking_handler_fn(call(tx.clone(), Ask::Swap)),
+        Service::builder(name("status"), status_schema)
             .blocking_handler_fn(call(tx.clone(), |_, reply| Ask::Status(reply))),
-        Service::builder("/r4/stop", stop_schema).blocking_handler_fn(call(tx.clone(), Ask::Stop)),
-        Service::builder("/r4/reset", reset_schema)
+        Service::builder(name("stop"), stop_schema)
+            .blocking_handler_fn(call(tx.clone(), Ask::Stop)),
+        Service::builder(name("reset"), reset_schema)
             .blocking_handler_fn(call(tx.clone(), |_, reply| Ask::Reset(reply))),
     ]
 }
