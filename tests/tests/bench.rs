@@ -8,7 +8,7 @@ use r4_system_tests::*;
 use serde_json::Value;
 
 /// Every section `r4 bench` reports.
-const SECTIONS: [&str; 11] = [
+const SECTIONS: [&str; 12] = [
     "inprocess",
     "pingpong",
     "stack_lockstep_bare",
@@ -18,6 +18,7 @@ const SECTIONS: [&str; 11] = [
     "swap",
     "ethercat",
     "controllers",
+    "supervisor",
     "goal_realtime",
     "goal_stack_overhead",
 ];
@@ -148,6 +149,11 @@ fn bench_quick_reports_every_figure() {
     );
     positive(&v, "stack_realtime.cyclictest.p99_ns");
     positive(&v, "swap.request_to_switch_ms.median");
+    // The supervisor's cost per tick, its measured loops allocation-free.
+    positive(&v, "supervisor.ns_per_tick.median");
+    positive(&v, "supervisor.goal.ns_per_tick_max");
+    assert_eq!(v["supervisor"]["allocations"], 0, "{}", v["supervisor"]);
+    assert!(v["supervisor"]["goal"]["met"].is_boolean(), "{v}");
     for g in [
         "goal_realtime.jitter_p99_to_cyclictest_p99",
         "goal_realtime.latency_p50_us",

@@ -109,6 +109,54 @@ fn inprocess(quick: bool, runs: usize) -> anyhow::Result<Value> {
     }))
 }
 
+/// The safety supervisor's judgement of one tick with every check passing (the longest path:
+/// a violation returns at its first finding; the pose of the criterion bench
+/// `safety_supervisor_tick`), in ns per tick over `runs` repetitions, and the allocations the
+/// measured loops made (r4-rt's counter, r4's global allocator). The goal: no allocation, and
+/// at most 1 % of the tick period.
+fn supervisor(quick: bool, runs: usize) -> anyhow::Result<Value> {
+    use r4_rt::alloc_counter::{count_allocations, installed};
+    use r4_stack::supervisor::{Limits, SafetyState, Supervisor};
+    if !installed() {
+        bail!("r4's global allocator does not count: the supervisor's allocations cannot be told");
+    }
+    let robot = ConfigSource::builtin().robot()?;
+    let mut sup = Supervisor::new(Limits::from_settings(&robot.safety));
+    let state = r4_bus::State {
+        q: [0.47; 4],
+        q_dot: [3.0, -2.0, 1.0, -1.5],
+        x: [0.05, -0.03, -0.54],
+        x_dot: [1.2, -0.8, 0.1],
+        ..Default::default()
+    };
+    let x_d = [0.051, -0.031, -0.54];
+    let n = if quick { 200_000 } else { 2_000_000 };
+    let (mut per_tick, mut allocations) = (Vec::new(), 0);
+    for _ in 0..runs {
+        let (ns, a) = count_allocations(|| {
+            ns_per(n, || {
+                let a = sup.tick(std::hint::black_box(&state), Some(&x_d), true);
+                std::hint::black_box(a);
+            })
+        });
+        per_tick.push(ns);
+        allocations += a;
+    }
+    if sup.state() != SafetyState::Ok {
+        bail!(
+            "the measured pose tripped the supervisor: the figure would not be of its longest path"
+        );
+    }
+    let goal_ns = robot.dt() * 1e9 * 0.01;
+    let ns = stats(&per_tick);
+    let met = allocations == 0 && median(&ns) <= goal_ns;
+    // every judged tick counted, `ns_per`'s warm-up included
+    Ok(json!({
+        "ns_per_tick": ns, "ticks": n * runs as u64 * 11 / 10, "allocations": allocations,
+        "goal": {"allocations": 0, "ns_per_tick_max": goal_ns, "met": met},
+    }))
+}
+
 /// The in-process figures' configuration: the built-in robot and scenario, and the run length.
 struct InProcess {
     src: ConfigSource,
@@ -731,6 +779,7 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
         "machine": machine, "quick": a.quick, "runs": runs, "elapsed_s": t0.elapsed().as_secs_f64(),
         "inprocess": s.inproc, "pingpong": s.pp, "stack_lockstep_bare": s.bare, "stack_lockstep": s.st, "stack_lockstep_with_logger": s.st_log,
         "stack_realtime": s.rt, "swap": s.sw, "ethercat": s.ecat, "controllers": s.ctl,
+        "supervisor": s.sup,
         "goal_realtime": goal_rt,
         "goal_stack_overhead": goal_overhead,
     });
@@ -753,6 +802,7 @@ struct Sections {
     sw: Value,
     ecat: Value,
     ctl: Value,
+    sup: Value,
 }
 
 impl Sections {
@@ -779,6 +829,7 @@ impl Sections {
         let sw = section(swaps(dir, a.quick));
         let ecat = section(crate::bench_ethercat::measure(dir, a.quick));
         let ctl = section(crate::bench_controllers::measure(dir, a.quick, runs));
+        let sup = section(supervisor(a.quick, runs));
         Ok(Sections {
             inproc,
             pp,
@@ -789,6 +840,7 @@ impl Sections {
             sw,
             ecat,
             ctl,
+            sup,
         })
     }
 
@@ -915,4 +967,13 @@ fn print_table(v: &Value) {
     println!("swap: {}", v["swap"]);
     crate::bench_ethercat::print(&v["ethercat"]);
     crate::bench_controllers::print(&v["controllers"]);
+    let sup = &v["supervisor"];
+    println!(
+        "safety supervisor, every check passing (ns/tick): {}; {} allocations in {} ticks (goal: none, ≤ {} ns: {})",
+        m(&sup["ns_per_tick"]),
+        sup["allocations"],
+        sup["ticks"],
+        f(&sup["goal"]["ns_per_tick_max"]),
+        sup["goal"]["met"]
+    );
 }

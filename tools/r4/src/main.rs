@@ -8,6 +8,10 @@ use std::process::ExitCode;
 
 use clap::{Args, CommandFactory, Parser, Subcommand};
 
+/// Counts allocations per thread, so `r4 bench` can tell that a measured loop made none.
+#[global_allocator]
+static ALLOC: r4_rt::alloc_counter::CountingAlloc = r4_rt::alloc_counter::CountingAlloc::new();
+
 mod bench;
 mod bench_controllers;
 mod bench_ethercat;
