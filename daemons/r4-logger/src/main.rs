@@ -12,8 +12,10 @@
 //! a queue: compression and disk stalls never delay draining.
 //!
 //! Messages are written per tick, in tick order: the drain thread holds each sample until the
-//! State of a later tick has arrived (every sample of tick k reaches it before State(k+1)),
-//! then releases State(k), Reference(k), the Commands of k, Truth(k) together. The Commands are
+//! State of a later tick has arrived (every sample of tick k reaches it before State(k+1)) and
+//! a driver status of a later tick (which tells a safety stop found in tick k: `/NS/events`'
+//! safety stops and resets are made from the statuses, `r4_log::safety`), then releases
+//! State(k), Reference(k), the Commands of k, Truth(k) together. The Commands are
 //! those that reached the driver during tick k, valid or not; one that came after its tick ran
 //! is written late. So a file read in order is read tick by tick, files rotate at tick
 //! boundaries, and log times (tick × Δt, the driver's time, never the receive time) only move
