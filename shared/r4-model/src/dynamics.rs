@@ -5,6 +5,7 @@
 //! forearm's mass between elbow and plate: M_T = M_tot·I₃ at the plate, I_T = I_tot·I₄ at the
 //! motors.
 
+use crate::Cholesky3;
 use nalgebra::{Matrix3, Matrix3x4, Matrix4x3, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -33,7 +34,7 @@ pub fn direct_dynamics(
     let a: Matrix3<f64> = Matrix3::from_diagonal_element(mass.m_tot) + jt * jm * mass.i_tot;
     let rhs = jt * (gamma - jm_dot * x_dot * mass.i_tot) + f_ext;
     // `a` is symmetric positive definite for positive masses.
-    match a.cholesky() {
+    match Cholesky3::new(&a) {
         Some(c) => c.solve(&rhs),
         None => a
             .try_inverse()

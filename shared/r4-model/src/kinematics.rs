@@ -1,6 +1,7 @@
 //! Kinematics of R4 (docs/model.md, "Conventions and frames"): legs at α_i = i·π/2, tangential
 //! motor axes, elbow-out branch.
 
+use crate::Cholesky3;
 use nalgebra::{Matrix3, Matrix3x4, Matrix4x3, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
@@ -182,29 +183,33 @@ impl Robot {
         self.u[i]
     }
 
-    /// Arm direction e_i(q_i) = cos q_i·u_i − sin q_i·z.
+    /// Arm direction e_i(q_i) = cos q_i·u_i − sin q_i·z, from `sc` = q_i.sin_cos() (each
+    /// function below takes it computed once per leg).
     #[inline]
-    fn e(&self, i: usize, q: f64) -> Vector3<f64> {
-        let (s, c) = q.sin_cos();
+    fn e(&self, i: usize, (s, c): (f64, f64)) -> Vector3<f64> {
         Vector3::new(c * self.u[i].x, c * self.u[i].y, -s)
     }
 
     /// w_i = ∂e_i/∂q_i = −sin q_i·u_i − cos q_i·z.
     #[inline]
-    fn w(&self, i: usize, q: f64) -> Vector3<f64> {
-        let (s, c) = q.sin_cos();
+    fn w(&self, i: usize, (s, c): (f64, f64)) -> Vector3<f64> {
         Vector3::new(-s * self.u[i].x, -s * self.u[i].y, -c)
     }
 
     /// Elbow B_i = A_i + l·e_i(q_i).
     pub fn elbow(&self, i: usize, q: f64) -> Vector3<f64> {
-        self.u[i] * self.geometry.r_b + self.e(i, q) * self.geometry.l
+        self.elbow_at(i, q.sin_cos())
+    }
+
+    #[inline]
+    fn elbow_at(&self, i: usize, sc: (f64, f64)) -> Vector3<f64> {
+        self.u[i] * self.geometry.r_b + self.e(i, sc) * self.geometry.l
     }
 
     /// Forearm vector n_i = C_i − B_i for plate position `x`.
     #[inline]
-    fn forearm_vec(&self, i: usize, q: f64, x: &Vector3<f64>) -> Vector3<f64> {
-        x + self.u[i] * self.geometry.r_tp - self.elbow(i, q)
+    fn forearm_vec(&self, i: usize, sc: (f64, f64), x: &Vector3<f64>) -> Vector3<f64> {
+        x + self.u[i] * self.geometry.r_tp - self.elbow_at(i, sc)
     }
 
     /// Leg i's IK equation a·cos q + b·sin q = K at plate position x (docs/model.md,
@@ -308,8 +313,9 @@ impl Robot {
         let g = &self.geometry;
         let mut jm = Matrix4x3::zeros();
         for i in 0..4 {
-            let n = self.forearm_vec(i, q[i], x);
-            let s = g.l * n.dot(&self.w(i, q[i]));
+            let sc = q[i].sin_cos();
+            let n = self.forearm_vec(i, sc, x);
+            let s = g.l * n.dot(&self.w(i, sc));
             if s.abs() < SINGULAR_FRACTION * g.l * g.forearm {
                 return Err(KinError::Singular {
                     x: (*x).into(),
@@ -332,8 +338,9 @@ impl Robot {
         let g = &self.geometry;
         let mut out = Matrix4x3::zeros();
         for i in 0..4 {
-            let n = self.forearm_vec(i, q[i], x);
-            let w = self.w(i, q[i]);
+            let sc = q[i].sin_cos();
+            let n = self.forearm_vec(i, sc, x);
+            let w = self.w(i, sc);
             let s = g.l * n.dot(&w);
             if s.abs() < SINGULAR_FRACTION * g.l * g.forearm {
                 return Err(KinError::Singular {
@@ -343,7 +350,7 @@ impl Robot {
             }
             let q_dot = n.dot(x_dot) / s;
             let n_dot = x_dot - w * (g.l * q_dot);
-            let w_dot = -self.e(i, q[i]) * q_dot;
+            let w_dot = -self.e(i, sc) * q_dot;
             let s_dot = g.l * (n_dot.dot(&w) + n.dot(&w_dot));
             out.set_row(
                 i,
@@ -358,7 +365,7 @@ impl Robot {
         let jtj: Matrix3<f64> = jm.transpose() * jm;
         // jtj is symmetric positive definite wherever jm is defined; Cholesky is cheap and exact
         // enough, with a general inverse as the fallback for badly conditioned poses.
-        match jtj.cholesky() {
+        match Cholesky3::new(&jtj) {
             Some(c) => c.inverse() * jm.transpose(),
             None => jtj.try_inverse().unwrap_or_else(Matrix3::zeros) * jm.transpose(),
         }
@@ -395,7 +402,7 @@ impl Robot {
                 jtj += row * row.transpose();
                 jtf += row * f;
             }
-            let Some(chol) = jtj.cholesky() else {
+            let Some(chol) = Cholesky3::new(&jtj) else {
                 return Err(KinError::FkDiverged { q: (*q).into() });
             };
             let step = chol.solve(&jtf);
@@ -438,8 +445,9 @@ impl Robot {
         }
         let q = self.ik(x)?;
         for i in 0..4 {
-            let n = self.forearm_vec(i, q[i], x);
-            let cos = n.dot(&self.w(i, q[i])) / g.forearm;
+            let sc = q[i].sin_cos();
+            let n = self.forearm_vec(i, sc, x);
+            let cos = n.dot(&self.w(i, sc)) / g.forearm;
             if cos.abs() < margin {
                 return Err(KinError::Singular {
                     x: (*x).into(),

@@ -14,9 +14,11 @@
 //!
 //! Every function allocates nothing: nalgebra fixed-size types throughout.
 
+mod cholesky;
 mod dynamics;
 mod kinematics;
 
+pub use cholesky::Cholesky3;
 pub use dynamics::{MassModel, direct_dynamics, inverse_dynamics};
 pub use kinematics::{Geometry, JointPoint, KinError, Pose, Robot};
 

@@ -5,7 +5,7 @@
 //! Pure: no clock, no threads, no I/O. The simulator advances by exactly Δt per `write`.
 
 use r4_bus::{Truth, gripper};
-use r4_model::{KinError, MassModel, Robot, Vector3, Vector4, direct_dynamics};
+use r4_model::{KinError, MassModel, Pose, Robot, Vector3, Vector4, direct_dynamics};
 use serde::{Deserialize, Serialize};
 
 /// The read/write interface of a robot (simulated or a real drive).
@@ -270,6 +270,9 @@ pub struct SimPlant {
     x: Vector3<f64>,
     x_dot: Vector3<f64>,
     q: Vector4<f64>,
+    /// The legs' geometry at `x`, kept from the end of the last step for the first stage of the
+    /// next (None until the first step).
+    pose: Option<Pose>,
     tick: u64,
     /// Encoder resolution, rad per count (0: ideal).
     quantum: f64,
@@ -292,6 +295,7 @@ impl SimPlant {
             x,
             x_dot: Vector3::zeros(),
             q,
+            pose: None,
             tick: 0,
             quantum,
         })
@@ -324,7 +328,17 @@ impl SimPlant {
         v: &Vector3<f64>,
         gamma: &Vector4<f64>,
     ) -> Result<Vector3<f64>, KinError> {
-        let pose = self.robot.pose(x)?;
+        self.accel_at(&self.robot.pose(x)?, v, gamma)
+    }
+
+    /// [`SimPlant::accel`] at a pose already computed.
+    #[inline]
+    fn accel_at(
+        &self,
+        pose: &Pose,
+        v: &Vector3<f64>,
+        gamma: &Vector4<f64>,
+    ) -> Result<Vector3<f64>, KinError> {
         let jm = pose.jm();
         let jm_dot = pose.jm_dot(v);
         let mass = self.true_mass();
@@ -346,7 +360,10 @@ impl SimPlant {
     fn rk4(&self, gamma: &Vector4<f64>) -> Result<(Vector3<f64>, Vector3<f64>), KinError> {
         let h = self.p.dt;
         let (x0, v0) = (self.x, self.x_dot);
-        let a1 = self.accel(&x0, &v0, gamma)?;
+        let a1 = match &self.pose {
+            Some(pose) => self.accel_at(pose, &v0, gamma)?,
+            None => self.accel(&x0, &v0, gamma)?,
+        };
         let (x2, v2) = (x0 + v0 * (h / 2.0), v0 + a1 * (h / 2.0));
         let a2 = self.accel(&x2, &v2, gamma)?;
         let (x3, v3) = (x0 + v2 * (h / 2.0), v0 + a2 * (h / 2.0));
@@ -372,12 +389,13 @@ impl Hardware for SimPlant {
         let gamma = torque.map(|t| t.clamp(-lim, lim));
         match self
             .rk4(&gamma)
-            .and_then(|(x, v)| Ok((x, v, self.robot.pose(&x)?.q())))
+            .and_then(|(x, v)| Ok((x, v, self.robot.pose(&x)?)))
         {
-            Ok((x, v, q)) => {
+            Ok((x, v, pose)) => {
                 self.x = x;
                 self.x_dot = v;
-                self.q = q;
+                self.q = pose.q();
+                self.pose = Some(pose);
                 self.tick += 1;
                 Ok(())
             }
