@@ -147,12 +147,14 @@ fn logger_cost_per_message_for_each_compression() {
     for line in text.lines() {
         let v: serde_json::Value = serde_json::from_str(line).expect("JSON lines");
         println!(
-            "{:>5}: {:>9} messages, {:6.1} bytes/message on disk ({:.1} of payload), {:6.3} µs/message",
+            "{:>5} (level {}): {:>9} messages, {:6.1} bytes/message on disk ({:.1} of payload), {:6.3} µs/message, {:6.3} µs of CPU",
             v["compression"].as_str().unwrap_or("?"),
+            v["level"],
             v["messages"],
             v["bytes_per_message"].as_f64().unwrap_or(0.0),
             v["payload_bytes_per_message"].as_f64().unwrap_or(0.0),
-            v["write_ns_per_message"].as_f64().unwrap_or(0.0) / 1e3
+            v["write_ns_per_message"].as_f64().unwrap_or(0.0) / 1e3,
+            v["write_cpu_ns_per_message"].as_f64().unwrap_or(0.0) / 1e3
         );
     }
     assert_eq!(text.lines().count(), 3);

@@ -79,6 +79,10 @@ struct Args {
     dir: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t = CompressionArg::Zstd)]
     compression: CompressionArg,
+    /// The compressor's level (zstd 1–22, lz4 0–12; default: the level chosen by measurement,
+    /// BENCHMARKS.md "Logger"). With --bench-from, the levels to measure, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    compression_level: Vec<u32>,
     /// Target uncompressed chunk size, bytes (default 1 MiB: about 0.1 s of a 10 kHz stack).
     #[arg(long, value_parser = clap::value_parser!(u64).range(1024..))]
     chunk_size: Option<u64>,
@@ -304,7 +308,7 @@ impl Logger {
 
     /// [`hold`](Self::hold), in the driver run not yet begun with `next_run`.
     fn hold_in<T: Sample>(&mut self, next_run: bool, topic: TopicId, s: &T) {
-        let mut data = Vec::with_capacity(4 + std::mem::size_of::<T>());
+        let mut data = self.reorder.buffer();
         format::encode(s, &mut data);
         if self.reorder.hold_in(next_run, topic, s.tick(), data) && topic != TopicId::LoggerStatus {
             self.losses.late += 1;
@@ -531,6 +535,7 @@ fn writer_options(
     );
     WriterOptions {
         compression,
+        compression_level: a.compression_level.first().copied(),
         chunk_size: a.chunk_size,
         rotate_bytes: a.rotate_mb.map(|m| m * 1_000_000),
         rotate_after: a.rotate_s.map(Duration::from_secs_f64),
@@ -852,16 +857,25 @@ fn bench(a: &Args, input: &Path) -> anyhow::Result<()> {
         .unwrap_or(100_000);
     let span = msgs.iter().map(|m| m.1).max().unwrap_or(0) + 1;
     let dir = a.dir.clone().unwrap_or_else(std::env::temp_dir);
-    for c in [Compression::Zstd, Compression::Lz4, Compression::None] {
+    let levels = |c: Compression| match (c, a.compression_level.is_empty()) {
+        (Compression::None, _) | (_, true) => vec![c.default_level()],
+        _ => a.compression_level.clone(),
+    };
+    let cases = [Compression::Zstd, Compression::Lz4, Compression::None]
+        .into_iter()
+        .flat_map(|c| levels(c).into_iter().map(move |l| (c, l)));
+    for (c, level) in cases {
         let path = dir.join(format!(
-            "r4-logger-bench-{}-{}.mcap",
+            "r4-logger-bench-{}-{}-{level}.mcap",
             std::process::id(),
             c.label()
         ));
         let mut o = writer_options(a, &a.common.namespace, "bench", dt_ns, c, 0);
+        o.compression_level = Some(level);
         o.rotate_bytes = None;
         o.rotate_after = None;
-        let t0 = Instant::now();
+        let o_chunk = o.chunk_size;
+        let (t0, cpu0) = (Instant::now(), thread_cpu_s());
         let mut w = LogWriter::create(o, FileNamer::new(path.clone(), false))?;
         let mut n = 0u64;
         for rep in 0..a.bench_repeat {
@@ -872,7 +886,7 @@ fn bench(a: &Args, input: &Path) -> anyhow::Result<()> {
             }
         }
         w.finish()?;
-        let wall = t0.elapsed();
+        let (wall, cpu) = (t0.elapsed(), thread_cpu_s() - cpu0);
         let bytes = std::fs::metadata(&path)
             .with_context(|| format!("cannot measure {}", path.display()))?
             .len();
@@ -882,16 +896,31 @@ fn bench(a: &Args, input: &Path) -> anyhow::Result<()> {
             "{}",
             serde_json::json!({
                 "compression": c.label(),
+                "level": level,
+                "chunk_size": o_chunk,
                 "messages": n,
                 "payload_bytes_per_message": payload as f64 / n as f64,
                 "bytes_per_message": bytes as f64 / n as f64,
                 "write_ns_per_message": wall.as_nanos() as f64 / n as f64,
+                // this thread's CPU time: on a loaded machine, wall time also counts the waits
+                "write_cpu_ns_per_message": cpu * 1e9 / n as f64,
                 "file_bytes": bytes,
                 "wall_s": wall.as_secs_f64(),
             })
         );
     }
     Ok(())
+}
+
+/// This thread's CPU time (user + system), s.
+fn thread_cpu_s() -> f64 {
+    // SAFETY: getrusage writes into the zeroed struct it is given; RUSAGE_THREAD is valid.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_THREAD, &mut u) } != 0 {
+        return f64::NAN;
+    }
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(u.ru_utime) + s(u.ru_stime)
 }
 
 /// A decoded message as the writer takes it: its topic, its tick and its CDR bytes.

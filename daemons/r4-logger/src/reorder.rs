@@ -36,6 +36,9 @@ impl Ord for Held {
 #[derive(Default)]
 pub struct Reorder {
     held: BinaryHeap<Reverse<Held>>,
+    /// The buffers of samples already released, emptied, for the next ones to be held
+    /// ([`Reorder::buffer`]): in steady state no sample allocates.
+    spare: Vec<Vec<u8>>,
     arrival: u64,
     /// Driver runs seen (a new driver epoch starts a new run at tick 0).
     run: u64,
@@ -68,6 +71,11 @@ impl Reorder {
         !next_run && tick < self.complete_below
     }
 
+    /// An empty buffer for the next sample to hold, one a released sample left if there is one.
+    pub fn buffer(&mut self) -> Vec<u8> {
+        self.spare.pop().unwrap_or_default()
+    }
+
     /// A State of `tick` arrived: every tick before it is complete.
     pub fn complete_below(&mut self, tick: u64) {
         self.complete_below = self.complete_below.max(tick);
@@ -81,10 +89,12 @@ impl Reorder {
             if !all && (h.key.0, h.key.1) >= bound {
                 break;
             }
-            let Some(Reverse(h)) = self.held.pop() else {
+            let Some(Reverse(mut h)) = self.held.pop() else {
                 break;
             };
             out(h.key.2, h.key.0, h.key.1, &h.data);
+            h.data.clear();
+            self.spare.push(h.data);
         }
     }
 
@@ -178,6 +188,24 @@ mod tests {
         let mut v = Vec::new();
         r.release(false, |_, run, k, d| v.push((run, k, d[0])));
         assert_eq!(v, vec![(1, 0, 4), (1, 3, 2)]);
+    }
+
+    #[test]
+    fn released_samples_leave_their_buffers_for_the_next() {
+        let mut r = Reorder::default();
+        let mut b = r.buffer();
+        b.extend_from_slice(&[7; 200]);
+        let at = b.as_ptr();
+        r.hold(TopicId::State, 0, b);
+        r.complete_below(1);
+        assert_eq!(drain(&mut r, false), vec![(TopicId::State, 0, 7)]);
+        let again = r.buffer();
+        assert!(again.is_empty() && again.capacity() >= 200);
+        assert_eq!(
+            again.as_ptr(),
+            at,
+            "the released sample's buffer, not a new one"
+        );
     }
 
     #[test]

@@ -295,6 +295,7 @@ fn copy_options(set: &LogSet, scan: &Scan, name: &str) -> Result<WriterOptions, 
     meta.insert("replay_controller".into(), name.to_string());
     Ok(WriterOptions {
         compression,
+        compression_level: None,
         chunk_size: None,
         rotate_bytes: None,
         rotate_after: None,

@@ -68,6 +68,7 @@ pub fn write(tag: &str, scenario: &str, samples: &[Sample]) -> TestLog {
     let meta = BTreeMap::from([("scenario".to_string(), scenario.to_string())]);
     let o = WriterOptions {
         compression: Compression::None,
+        compression_level: None,
         chunk_size: None,
         rotate_bytes: None,
         rotate_after: None,

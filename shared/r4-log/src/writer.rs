@@ -105,6 +105,15 @@ impl Compression {
         }
     }
 
+    /// The level r4 compresses at unless told otherwise, chosen by measurement (BENCHMARKS.md,
+    /// "Logger": `r4-logger --bench-from`): 0 is the library's own default.
+    pub fn default_level(self) -> u32 {
+        match self {
+            Compression::Zstd => ZSTD_LEVEL,
+            Compression::Lz4 | Compression::None => 0,
+        }
+    }
+
     pub fn label(self) -> &'static str {
         match self {
             Compression::Zstd => "zstd",
@@ -114,10 +123,17 @@ impl Compression {
     }
 }
 
+/// zstd's level. Level 1 (zstd's "fast" strategy) costs a third less CPU per message than the
+/// library's default 3 ("double fast", over half of the logger's time in a lockstep run's
+/// profile) for files 3 % larger.
+const ZSTD_LEVEL: u32 = 1;
+
 /// How files are written and when they are cut.
 #[derive(Clone, Debug)]
 pub struct WriterOptions {
     pub compression: Compression,
+    /// The compressor's level (`None`: [`Compression::default_level`]).
+    pub compression_level: Option<u32>,
     /// Target uncompressed chunk size, bytes (`None`: the mcap crate's 1 MiB).
     pub chunk_size: Option<u64>,
     /// Start the next numbered file once the current one reaches this size.
@@ -361,6 +377,11 @@ impl LogWriter {
         };
         let mut w = mcap::WriteOptions::new()
             .compression(self.o.compression.mcap())
+            .compression_level(
+                self.o
+                    .compression_level
+                    .unwrap_or(self.o.compression.default_level()),
+            )
             .chunk_size(Some(
                 self.o
                     .chunk_size
@@ -681,6 +702,7 @@ mod tests {
         let path = std::env::temp_dir().join(format!("r4-log-extra-{}.mcap", std::process::id()));
         let o = WriterOptions {
             compression: Compression::None,
+            compression_level: None,
             chunk_size: None,
             rotate_bytes: None,
             rotate_after: None,
