@@ -8,7 +8,7 @@ use r4_system_tests::*;
 use serde_json::Value;
 
 /// Every section `r4 bench` reports.
-const SECTIONS: [&str; 11] = [
+const SECTIONS: [&str; 13] = [
     "inprocess",
     "pingpong",
     "stack_lockstep_bare",
@@ -20,6 +20,8 @@ const SECTIONS: [&str; 11] = [
     "controllers",
     "goal_realtime",
     "goal_stack_overhead",
+    "goal_inprocess",
+    "goal_logger",
 ];
 
 /// The value at a dotted path of `v`, or Null.
@@ -157,6 +159,22 @@ fn bench_quick_reports_every_figure() {
     ] {
         finite(&v, g);
     }
+    // issue 33: the in-process rate and the logger's cost, each judged against its goal
+    for g in [
+        "goal_inprocess.slowest_law_ticks_per_s",
+        "goal_inprocess.ratio_to_goal",
+        "goal_logger.rate_ratio_with_to_without",
+        "goal_logger.us_per_tick",
+        "goal_logger.logger_cpu_us_per_tick",
+    ] {
+        finite(&v, g);
+    }
+    assert!(v["goal_inprocess"]["met"].is_boolean(), "{v}");
+    assert!(v["goal_logger"]["met"].is_boolean(), "{v}");
+    assert!(
+        v["stack_lockstep_with_logger"]["lost_total"].is_u64(),
+        "the logger's losses are reported: {v}"
+    );
     assert!(v["goal_realtime"]["jitter_met"].is_boolean(), "{v}");
     assert!(v["goal_stack_overhead"]["met"].is_boolean(), "{v}");
 

@@ -252,6 +252,8 @@ fn stack(dir: &Path, quick: bool, runs: usize, with_logger: bool) -> anyhow::Res
     let cycles = if quick { "2" } else { "10" };
     let mut rates = Vec::new();
     let mut last = Value::Null;
+    // with the logger: what it lost, summed over the runs, and its own CPU time per tick
+    let (mut lost, mut logger_cpu_us) = (0, Vec::new());
     let tmp = std::env::temp_dir().join(format!("r4-bench-{}.mcap", std::process::id()));
     for i in 0..runs {
         let ns = format!(
@@ -266,12 +268,28 @@ fn stack(dir: &Path, quick: bool, runs: usize, with_logger: bool) -> anyhow::Res
         }
         let v = run_json(&dir.join("r4"), &a)?;
         rates.push(v["steady_ticks_per_s"].as_f64().unwrap_or(f64::NAN));
+        if with_logger {
+            lost += v["log"]["lost_total"]
+                .as_u64()
+                .context("r4 run --log reported no lost_total")?;
+            let cpu_s = v["processes"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .find(|p| p["name"] == "r4-logger")
+                .and_then(|p| p["cpu_s"].as_f64());
+            let ticks = v["ticks"].as_f64();
+            logger_cpu_us.push(cpu_s.zip(ticks).map_or(f64::NAN, |(c, t)| c / t * 1e6));
+        }
         last = v;
     }
     let _ = std::fs::remove_file(&tmp);
-    Ok(
-        json!({"steady_ticks_per_s": stats(&rates), "processes": last["processes"], "missed_ticks": last["missed_ticks"]}),
-    )
+    let mut out = json!({"steady_ticks_per_s": stats(&rates), "processes": last["processes"], "missed_ticks": last["missed_ticks"]});
+    if with_logger {
+        out["lost_total"] = lost.into();
+        out["logger_cpu_us_per_tick"] = stats(&logger_cpu_us);
+    }
+    Ok(out)
 }
 
 /// The stack alone — driver, trajectory generator, controller, no `r4 run` recorder beside
@@ -733,6 +751,8 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
         "stack_realtime": s.rt, "swap": s.sw, "ethercat": s.ecat, "controllers": s.ctl,
         "goal_realtime": goal_rt,
         "goal_stack_overhead": goal_overhead,
+        "goal_inprocess": s.goal_inprocess(),
+        "goal_logger": s.goal_logger(),
     });
     if a.json {
         println!("{v}");
@@ -741,6 +761,11 @@ pub fn main(a: BenchArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// Issue 33's goals: the in-process simulation's rate, and the logger's cost in lockstep.
+const INPROCESS_GOAL_TICKS_PER_S: f64 = 1e6;
+const LOGGER_GOAL_RATE_RATIO: f64 = 0.8;
+const LOGGER_GOAL_US_PER_TICK: f64 = 3.0;
 
 /// The figures of every section of one `r4 bench` run; a failed section holds its error.
 struct Sections {
@@ -804,6 +829,52 @@ impl Sections {
             .fold(f64::INFINITY, f64::min);
         let overhead_s = 1.0 / stack_tps - 1.0 / inproc_tps;
         json!({"measured_on": "stack_lockstep_bare", "overhead_us_per_tick_with_r4_run_recorder": (1.0 / run_tps - 1.0 / inproc_tps) * 1e6, "overhead_us_per_tick": overhead_s * 1e6, "best_round_trip_us": best_rt_s * 1e6, "ratio_to_round_trip": overhead_s / best_rt_s, "met": overhead_s <= 2.0 * best_rt_s})
+    }
+
+    /// The in-process simulation: at least [`INPROCESS_GOAL_TICKS_PER_S`] with every law (the
+    /// slowest law's median is judged).
+    fn goal_inprocess(&self) -> Value {
+        let per_law = self.inproc["ticks_per_s"].as_object();
+        let slowest = per_law
+            .into_iter()
+            .flatten()
+            .map(|(_, v)| median(v))
+            .fold(f64::INFINITY, f64::min);
+        let slowest = slowest.is_finite().then_some(slowest);
+        json!({
+            "slowest_law_ticks_per_s": slowest,
+            "goal_ticks_per_s": INPROCESS_GOAL_TICKS_PER_S,
+            "ratio_to_goal": slowest.map(|t| t / INPROCESS_GOAL_TICKS_PER_S),
+            "met": slowest.map(|t| t >= INPROCESS_GOAL_TICKS_PER_S),
+        })
+    }
+
+    /// The logger: lockstep under `r4 run` with it attached at ≥ [`LOGGER_GOAL_RATE_RATIO`] of
+    /// the rate without it (both measured in this run), ≤ [`LOGGER_GOAL_US_PER_TICK`] µs of
+    /// extra time per tick, and nothing lost.
+    fn goal_logger(&self) -> Value {
+        let with = median(&self.st_log["steady_ticks_per_s"]);
+        let without = median(&self.st["steady_ticks_per_s"]);
+        let finite = |x: f64| x.is_finite().then_some(x);
+        let ratio = finite(with / without);
+        let us = finite((1.0 / with - 1.0 / without) * 1e6);
+        let lost = self.st_log["lost_total"].as_u64();
+        let met = match (ratio, us, lost) {
+            (Some(r), Some(us), Some(lost)) => {
+                Some(r >= LOGGER_GOAL_RATE_RATIO && us <= LOGGER_GOAL_US_PER_TICK && lost == 0)
+            }
+            _ => None,
+        };
+        json!({
+            // the logger process's own CPU time (all its threads) per tick, start-up included
+            "logger_cpu_us_per_tick": self.st_log["logger_cpu_us_per_tick"]["median"],
+            "rate_ratio_with_to_without": ratio,
+            "goal_rate_ratio": LOGGER_GOAL_RATE_RATIO,
+            "us_per_tick": us,
+            "goal_us_per_tick": LOGGER_GOAL_US_PER_TICK,
+            "lost_total": lost,
+            "met": met,
+        })
     }
 
     /// Real time: p99 jitter within 1.1× cyclictest's; state→command p50 within a few µs of the
@@ -915,4 +986,24 @@ fn print_table(v: &Value) {
     println!("swap: {}", v["swap"]);
     crate::bench_ethercat::print(&v["ethercat"]);
     crate::bench_controllers::print(&v["controllers"]);
+    print_issue_33_goals(v);
+}
+
+/// The in-process rate and the logger's cost, each against its goal (issue 33).
+fn print_issue_33_goals(v: &Value) {
+    let g = &v["goal_inprocess"];
+    println!(
+        "in process: slowest law {} ticks/s against the goal {}: ratio {} (met: {})",
+        g["slowest_law_ticks_per_s"], g["goal_ticks_per_s"], g["ratio_to_goal"], g["met"]
+    );
+    let g = &v["goal_logger"];
+    println!(
+        "logger in lockstep: {} µs/tick, with / without {} (goal ≥ {}, ≤ {} µs, nothing lost: {}); lost {}",
+        g["us_per_tick"],
+        g["rate_ratio_with_to_without"],
+        g["goal_rate_ratio"],
+        g["goal_us_per_tick"],
+        g["met"],
+        g["lost_total"]
+    );
 }
