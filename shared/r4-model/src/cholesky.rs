@@ -13,11 +13,11 @@ pub struct Cholesky3 {
     l: [f64; 6],
 }
 
-/// √v for a pivot that is positive, as nalgebra's `try_sqrt` after its zero check (also None
-/// for NaN).
+/// √v for a pivot that is positive: nalgebra's zero check, then its `try_sqrt` (v ≥ 0), so None
+/// for zero (either sign), a negative and NaN.
 #[inline(always)]
 fn pivot(v: f64) -> Option<f64> {
-    (v != 0.0 && v >= 0.0).then(|| v.sqrt())
+    (v > 0.0).then(|| v.sqrt())
 }
 
 impl Cholesky3 {
