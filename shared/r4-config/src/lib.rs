@@ -219,6 +219,22 @@ impl RobotConfig {
     pub fn dt(&self) -> f64 {
         self.limits.dt_s
     }
+
+    /// What every plan is checked against before it moves (`r4_trajectory::check`).
+    pub fn plan_limits(&self) -> r4_trajectory::check::Limits {
+        let s = &self.safety;
+        r4_trajectory::check::Limits {
+            reach_margin: self.limits.reach_margin,
+            workspace_radius_m: s.workspace_radius_m,
+            workspace_z_min_m: s.workspace_z_min_m,
+            workspace_z_max_m: s.workspace_z_max_m,
+            joint_min_rad: s.joint_min_rad,
+            joint_max_rad: s.joint_max_rad,
+            joint_speed_max_rad_s: s.joint_speed_max_rad_s,
+            torque_nm: self.limits.torque_nm,
+            mass: self.mass,
+        }
+    }
 }
 
 // ----- controllers/NAME.toml ---------------------------------------------------------------------
@@ -1010,6 +1026,7 @@ fn validate_reach(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), Conf
             }
             r4_trajectory::PlanError::Unreachable { .. } => "cycle".to_string(),
             r4_trajectory::PlanError::BadTiming(_) => "cycle.move_time_s".to_string(),
+            r4_trajectory::PlanError::BadJob(_) => "cycle".to_string(),
         };
         ConfigError {
             file: f.into(),
@@ -1017,7 +1034,7 @@ fn validate_reach(s: &Scenario, robot: &RobotConfig, f: &str) -> Result<(), Conf
             message: e.to_string(),
         }
     })
-    .and_then(|plan| safety::check_plan(&plan, &robot.safety, f))
+    .and_then(|plan| safety::check_plan(&plan, robot, s.payload_kg, f))
 }
 
 #[cfg(test)]

@@ -3,8 +3,10 @@
 
 use serde::Deserialize;
 
+use crate::RobotConfig;
 use crate::{ConfigError, check, positive};
 use r4_trajectory::Plan;
+use r4_trajectory::check as plan_check;
 
 /// The longest controlled phase of a category 1 stop, ticks (10 s at 10 kHz).
 pub const MAX_CONTROLLED_STOP_TICKS: u64 = 100_000;
@@ -110,37 +112,27 @@ pub(crate) fn validate(s: &SafetySettings, f: &str) -> Result<(), ConfigError> {
     )
 }
 
-/// Every reference point of `plan` within the safety supervisor's workspace: a scenario whose
-/// plan leaves it is refused before any motion, naming the tick, the point and the limit (the
-/// driver would stop the robot at that tick).
-pub(crate) fn check_plan(plan: &Plan, s: &SafetySettings, f: &str) -> Result<(), ConfigError> {
-    for k in plan.start_tick()..=plan.end_tick() {
-        let x = plan.reference(k).x_d;
-        let r = x[0].hypot(x[1]);
-        let beyond = if r > s.workspace_radius_m {
-            Some(format!(
-                "its radius {r:.4} m is beyond workspace_radius_m = {}",
-                s.workspace_radius_m
-            ))
-        } else if !(s.workspace_z_min_m..=s.workspace_z_max_m).contains(&x[2]) {
-            Some(format!(
-                "its height {:.4} m is outside [workspace_z_min_m, workspace_z_max_m] = [{}, {}]",
-                x[2], s.workspace_z_min_m, s.workspace_z_max_m
-            ))
-        } else {
-            None
-        };
-        if let Some(why) = beyond {
-            return Err(ConfigError {
-                file: f.into(),
-                key: Some("cycle".into()),
-                message: format!(
-                    "the plan leaves robot.toml's [safety] workspace at tick {k}, point \
-                     ({:.4}, {:.4}, {:.4}) m: {why}",
-                    x[0], x[1], x[2]
-                ),
-            });
-        }
-    }
-    Ok(())
+/// Every reference point of `plan` within the robot's limits (`r4_trajectory::check`: reach,
+/// the safety supervisor's workspace, joint range and speed, the model's torque with the
+/// scenario's payload): a scenario whose plan leaves them is refused before any motion, naming
+/// the check, the tick, the point and the limit (the driver would stop the robot at that tick).
+pub(crate) fn check_plan(
+    plan: &Plan,
+    robot: &RobotConfig,
+    payload_kg: f64,
+    f: &str,
+) -> Result<(), ConfigError> {
+    let end = plan.checked_end();
+    plan_check::check(
+        plan,
+        plan.start_tick(),
+        end,
+        payload_kg,
+        &robot.plan_limits(),
+    )
+    .map_err(|r| ConfigError {
+        file: f.into(),
+        key: Some("cycle".into()),
+        message: format!("the plan is refused: {r}"),
+    })
 }

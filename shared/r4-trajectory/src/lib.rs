@@ -1,13 +1,24 @@
-//! The pick-and-place plan of the paper (section IV; docs/model.md, "Trajectory"), tick by tick.
+//! The references r4 follows, tick by tick: the pick-and-place plan of the paper (section IV;
+//! docs/model.md, "Trajectory") and the jobs sent from outside.
 //!
-//! A [`Plan`] starts at a tick from the robot's measured position: first an approach move to the
-//! cycle's start point (so the reference never jumps), then `cycles` cycles of four moves of
-//! duration T each, then it holds the final point. [`Plan::reference`] fills a bus
-//! [`Reference`] for any tick, with joint-space references from the model. Pure: no clock.
+//! A [`Plan`] is a sequence of segments from a start tick and a measured position — moves with
+//! the quintic profile and the z arch, dwells, smooth stops — optionally followed by the
+//! paper's cycle of four moves repeated `cycles` times; then it holds the final point. A
+//! scenario's plan ([`Plan::new`]) is its approach move followed by its cycles; a job list's
+//! ([`Plan::from_jobs`], [`job`]) is the segments of its jobs, and a job list written like a
+//! scenario's plan gives the same references bit for bit. [`Plan::reference`] fills a bus
+//! [`Reference`] for any tick, with joint-space references from the model; [`check`] judges a
+//! plan against the robot's limits before anything moves. Pure: no clock.
+
+pub mod check;
+pub mod job;
+mod stop;
 
 use r4_bus::{Reference, gripper, segment};
 use r4_model::{KinError, Robot, Vector3};
 use serde::{Deserialize, Serialize};
+
+pub use job::{Job, Timing};
 
 /// The quintic s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ and its first two derivatives with respect to τ.
 #[inline]
@@ -44,6 +55,14 @@ pub struct CycleSpec {
     pub cycles: u64,
 }
 
+impl CycleSpec {
+    /// Corner i (taken modulo 4) at the working height.
+    pub fn corner(&self, i: usize) -> Vector3<f64> {
+        let c = self.corners_xy[i % 4];
+        Vector3::new(c[0], c[1], self.z)
+    }
+}
+
 /// The slow move from wherever the robot is to the cycle's start point.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -59,70 +78,163 @@ pub struct ApproachSpec {
 /// Why a plan cannot be made.
 #[derive(Clone, Debug, PartialEq)]
 pub enum PlanError {
-    Unreachable { what: String, err: KinError },
+    Unreachable {
+        what: String,
+        err: KinError,
+    },
     BadTiming(String),
+    /// A job that cannot be planned (its values), or a plan that cannot take it.
+    BadJob(String),
 }
 
 impl std::fmt::Display for PlanError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             PlanError::Unreachable { what, err } => write!(f, "{what}: {err}"),
-            PlanError::BadTiming(s) => f.write_str(s),
+            PlanError::BadTiming(s) | PlanError::BadJob(s) => f.write_str(s),
         }
     }
 }
 
 impl std::error::Error for PlanError {}
 
+/// What a segment does between its first tick and the next segment's.
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct Move {
-    from: Vector3<f64>,
-    to: Vector3<f64>,
-    start_tick: u64,
-    ticks: u64,
-    /// Arch height (0 for the approach, which is a straight line).
-    arch: f64,
+enum Shape {
+    /// A quintic move, with the z arch if `arch` ≠ 0.
+    Move {
+        from: Vector3<f64>,
+        to: Vector3<f64>,
+        arch: f64,
+    },
+    /// At rest at a point.
+    Dwell { at: Vector3<f64> },
+    /// From a point, velocity and acceleration to rest ([`stop`]).
+    Stop(stop::Stop),
 }
 
-impl Move {
-    /// Position, velocity, acceleration at tick k (clamped to the move).
+/// A piece of a plan: ticks `start_tick .. start_tick + len`, of a shape that lasts `ticks`
+/// (`len` is shorter when the plan was cut during it).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Segment {
+    start_tick: u64,
+    ticks: u64,
+    len: u64,
+    shape: Shape,
+    /// The Reference's `segment` and `cycle` during it.
+    label: (u64, u64),
+}
+
+impl Segment {
+    fn end_tick(&self) -> u64 {
+        self.start_tick + self.len
+    }
+
+    /// Position, velocity, acceleration at tick k (clamped to the segment).
     fn eval(&self, k: u64, dt: f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
-        let t_move = self.ticks as f64 * dt;
-        let tau = (k.saturating_sub(self.start_tick)) as f64 / self.ticks as f64;
-        let (s, sd, sdd) = quintic(tau);
-        let d = self.to - self.from;
-        let mut x = self.from + d * s;
-        let mut v = d * (sd / t_move);
-        let mut a = d * (sdd / (t_move * t_move));
-        if self.arch != 0.0 {
-            // z rises by h: s(2τ) on the first half, s(2 − 2τ) on the second (chosen;
-            // docs/model.md, "Trajectory").
-            let (zs, zsd, zsdd) = if tau <= 0.5 {
-                let (a0, a1, a2) = quintic(2.0 * tau);
-                (a0, 2.0 * a1, 4.0 * a2)
-            } else {
-                let (a0, a1, a2) = quintic(2.0 - 2.0 * tau);
-                (a0, -2.0 * a1, 4.0 * a2)
-            };
-            x.z += self.arch * zs;
-            v.z += self.arch * zsd / t_move;
-            a.z += self.arch * zsdd / (t_move * t_move);
+        match self.shape {
+            Shape::Move { from, to, arch } => eval_move(
+                from,
+                to,
+                arch,
+                k.saturating_sub(self.start_tick),
+                self.ticks,
+                dt,
+            ),
+            Shape::Dwell { at } => (at, Vector3::zeros(), Vector3::zeros()),
+            Shape::Stop(s) => s.eval(k.saturating_sub(self.start_tick), dt),
         }
-        (x, v, a)
+    }
+
+    /// Where it ends, at rest.
+    fn end_point(&self) -> Vector3<f64> {
+        match self.shape {
+            Shape::Move { to, .. } => to,
+            Shape::Dwell { at } => at,
+            Shape::Stop(s) => s.end_point(),
+        }
     }
 }
 
-/// A whole plan: approach, cycles, final hold.
+/// A move from `from` to `to` of `ticks` ticks, `i` ticks after its start (clamped to it).
+fn eval_move(
+    from: Vector3<f64>,
+    to: Vector3<f64>,
+    arch: f64,
+    i: u64,
+    ticks: u64,
+    dt: f64,
+) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+    let t_move = ticks as f64 * dt;
+    let tau = i as f64 / ticks as f64;
+    let (s, sd, sdd) = quintic(tau);
+    let d = to - from;
+    let mut x = from + d * s;
+    let mut v = d * (sd / t_move);
+    let mut a = d * (sdd / (t_move * t_move));
+    if arch != 0.0 {
+        // z rises by h: s(2τ) on the first half, s(2 − 2τ) on the second (chosen;
+        // docs/model.md, "Trajectory").
+        let (zs, zsd, zsdd) = if tau <= 0.5 {
+            let (a0, a1, a2) = quintic(2.0 * tau);
+            (a0, 2.0 * a1, 4.0 * a2)
+        } else {
+            let (a0, a1, a2) = quintic(2.0 - 2.0 * tau);
+            (a0, -2.0 * a1, 4.0 * a2)
+        };
+        x.z += arch * zs;
+        v.z += arch * zsd / t_move;
+        a.z += arch * zsdd / (t_move * t_move);
+    }
+    (x, v, a)
+}
+
+/// A gripper event of a plan's segments: `code` ([`gripper`]) at `tick`, and the payload a
+/// PICK takes, kg.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GripperEvent {
+    pub tick: u64,
+    pub code: u64,
+    pub payload_kg: f64,
+}
+
+/// The paper's cycle after the segments: four moves of `move_ticks` each, `spec.cycles` times
+/// (0: forever).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Cycles {
+    spec: CycleSpec,
+    move_ticks: u64,
+    start_tick: u64,
+}
+
+/// A whole plan: segments, the cycles, the final hold.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plan {
     robot: Robot,
     dt: f64,
     start_tick: u64,
-    approach: Option<Move>,
-    cycle: CycleSpec,
-    move_ticks: u64,
-    cycles_start_tick: u64,
     epoch: u64,
+    /// Held before the start.
+    start_point: Vector3<f64>,
+    /// Contiguous from `start_tick`, in tick order.
+    segments: Vec<Segment>,
+    /// The gripper events of the segments, in tick order.
+    events: Vec<GripperEvent>,
+    cycles: Option<Cycles>,
+    /// The payload the cycles' PICKs take, kg.
+    cycle_payload_kg: f64,
+    /// Held after the end.
+    end_point: Vector3<f64>,
+    /// Arched moves so far: the next one's label (docs/model.md, "Jobs").
+    arched: u64,
+}
+
+/// Whole ticks of a duration: exact to 1e-6 when it is one, else rounded up; at least 2.
+fn ticks_of(t: f64, dt: f64) -> u64 {
+    let f = t / dt;
+    let r = f.round();
+    let n = if (f - r).abs() <= 1e-6 { r } else { f.ceil() };
+    (n as u64).max(2)
 }
 
 impl Plan {
@@ -142,54 +254,138 @@ impl Plan {
         epoch: u64,
         margin: f64,
     ) -> Result<Plan, PlanError> {
-        if !(dt > 0.0) {
-            return Err(PlanError::BadTiming(format!(
-                "Δt = {dt} s must be positive"
-            )));
-        }
         let ticks_f = cycle.move_time_s / dt;
         let move_ticks = ticks_f.round() as u64;
-        if move_ticks < 2 || (ticks_f - move_ticks as f64).abs() > 1e-6 {
+        if dt > 0.0 && (move_ticks < 2 || (ticks_f - move_ticks as f64).abs() > 1e-6) {
             return Err(PlanError::BadTiming(format!(
                 "move time {} s is not a whole number (≥ 2) of control periods of {dt} s",
                 cycle.move_time_s
             )));
         }
-        let start = Vector3::new(cycle.corners_xy[0][0], cycle.corners_xy[0][1], cycle.z);
-        let d = (start - x0).norm();
-        let approach_move = if d > approach.skip_below_m {
-            let t = approach
-                .min_time_s
-                .max((10.0 / 3f64.sqrt() * d / approach.max_accel_mps2).sqrt());
-            let ticks = ((t / dt).ceil() as u64).max(2);
-            Some(Move {
-                from: x0,
-                to: start,
-                start_tick,
-                ticks,
-                arch: 0.0,
-            })
-        } else {
-            None
+        // The approach is the plan's first job: a straight move, timed by its peak
+        // acceleration, none when the robot is already there.
+        let first = Job::Move {
+            to: cycle.corner(0).into(),
+            timing: Timing::Accel {
+                max_accel_mps2: approach.max_accel_mps2,
+                min_time_s: approach.min_time_s,
+            },
+            arch_m: 0.0,
+            skip_below_m: approach.skip_below_m,
         };
-        let cycles_start_tick = start_tick + approach_move.map_or(0, |m| m.ticks);
-        let plan = Plan {
-            robot,
-            dt,
-            start_tick,
-            approach: approach_move,
-            cycle,
+        let mut plan = Plan::from_jobs(robot, dt, &[first], x0, start_tick, epoch)?;
+        if plan.segments.is_empty() {
+            plan.start_point = cycle.corner(0);
+        }
+        plan.cycles = Some(Cycles {
+            spec: cycle,
             move_ticks,
-            cycles_start_tick,
-            epoch,
-        };
+            start_tick: plan.segments_end(),
+        });
+        plan.end_point = cycle.corner(0);
         plan.check_reachable(margin)?;
         Ok(plan)
     }
 
+    /// Plans the jobs in order from `x0` at tick `start_tick` (no check: see [`check`]).
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    pub fn from_jobs(
+        robot: Robot,
+        dt: f64,
+        jobs: &[Job],
+        x0: Vector3<f64>,
+        start_tick: u64,
+        epoch: u64,
+    ) -> Result<Plan, PlanError> {
+        if !(dt > 0.0) {
+            return Err(PlanError::BadTiming(format!(
+                "Δt = {dt} s must be positive"
+            )));
+        }
+        let mut plan = Plan {
+            robot,
+            dt,
+            start_tick,
+            epoch,
+            start_point: x0,
+            segments: Vec::new(),
+            events: Vec::new(),
+            cycles: None,
+            cycle_payload_kg: 0.0,
+            end_point: x0,
+            arched: 0,
+        };
+        for j in jobs {
+            plan.push(j)?;
+        }
+        Ok(plan)
+    }
+
+    /// The payload each of the cycles' PICKs takes, kg (a scenario's `gripper_payload_kg`).
+    pub fn with_cycle_payload(mut self, kg: f64) -> Plan {
+        self.cycle_payload_kg = kg;
+        self
+    }
+
+    /// Appends a job at the plan's end; returns its first and end ticks. A plan with cycles
+    /// takes no jobs.
+    pub fn push(&mut self, job: &Job) -> Result<(u64, u64), PlanError> {
+        if self.cycles.is_some() {
+            return Err(PlanError::BadJob(
+                "a scenario's plan takes no jobs after its cycles".into(),
+            ));
+        }
+        let first = self.segments_end();
+        job.plan_into(self)?;
+        Ok((first, self.segments_end()))
+    }
+
+    /// The tick the segments end at (the plan's start tick when it has none).
+    fn segments_end(&self) -> u64 {
+        self.segments
+            .last()
+            .map_or(self.start_tick, Segment::end_tick)
+    }
+
+    /// Appends a segment of `ticks` ticks at the end (none when `ticks` is 0).
+    fn add(&mut self, ticks: u64, shape: Shape) {
+        if ticks == 0 {
+            return;
+        }
+        let cycle = self.arched / 4;
+        let label = match shape {
+            Shape::Move { arch, .. } if arch != 0.0 => {
+                self.arched += 1;
+                ((self.arched - 1) % 4 + 1, cycle)
+            }
+            Shape::Move { .. } => (segment::APPROACH, cycle),
+            _ => (segment::HOLD, self.arched.saturating_sub(1) / 4),
+        };
+        let start_tick = self.segments_end();
+        let seg = Segment {
+            start_tick,
+            ticks,
+            len: ticks,
+            shape,
+            label,
+        };
+        self.end_point = seg.end_point();
+        self.segments.push(seg);
+    }
+
+    /// A gripper event at the end of the segments so far.
+    fn add_event(&mut self, code: u64, payload_kg: f64) {
+        let tick = self.segments_end();
+        self.events.retain(|e| e.tick != tick);
+        self.events.push(GripperEvent {
+            tick,
+            code,
+            payload_kg,
+        });
+    }
+
     fn corner(&self, i: usize) -> Vector3<f64> {
-        let c = self.cycle.corners_xy[i % 4];
-        Vector3::new(c[0], c[1], self.cycle.z)
+        self.cycles.map_or(self.end_point, |c| c.spec.corner(i))
     }
 
     fn check_reachable(&self, margin: f64) -> Result<(), PlanError> {
@@ -201,9 +397,8 @@ impl Plan {
                     err,
                 })?;
         }
-        // Every point the reference will visit: one cycle (they repeat) and the approach.
-        let end = self.cycles_start_tick + 4 * self.move_ticks;
-        for k in self.start_tick..=end {
+        // Every point the reference will visit: one cycle (they repeat) and the segments.
+        for k in self.start_tick..=self.checked_end() {
             let (x, _, _) = self.eval(k);
             self.robot
                 .check_reachable(&x, margin)
@@ -215,12 +410,19 @@ impl Plan {
         Ok(())
     }
 
+    /// The last tick a check has to look at: the segments and one cycle (the cycles repeat).
+    pub fn checked_end(&self) -> u64 {
+        match self.cycles {
+            Some(c) => c.start_tick + 4 * c.move_ticks,
+            None => self.end_tick(),
+        }
+    }
+
     /// Last tick of the motion (the final point is reached here); u64::MAX repeats forever.
     pub fn end_tick(&self) -> u64 {
-        if self.cycle.cycles == 0 {
-            u64::MAX
-        } else {
-            self.cycles_start_tick + self.cycle.cycles * 4 * self.move_ticks
+        match self.cycles {
+            Some(c) => self.end_tick_of(c),
+            None => self.segments_end(),
         }
     }
 
@@ -228,75 +430,122 @@ impl Plan {
         self.start_tick
     }
 
-    /// First tick of the first cycle (the approach ends here).
+    pub fn epoch(&self) -> u64 {
+        self.epoch
+    }
+
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    pub fn robot(&self) -> &Robot {
+        &self.robot
+    }
+
+    /// The point held after the end.
+    pub fn end_point(&self) -> Vector3<f64> {
+        self.end_point
+    }
+
+    /// First tick of the first cycle (the segments end here).
     pub fn cycles_start_tick(&self) -> u64 {
-        self.cycles_start_tick
+        self.segments_end()
     }
 
+    /// Ticks of one of the cycles' moves (0 for a plan without cycles).
     pub fn move_ticks(&self) -> u64 {
-        self.move_ticks
+        self.cycles.map_or(0, |c| c.move_ticks)
     }
 
-    /// (segment, cycle, move) at tick k.
-    fn locate(&self, k: u64) -> (u64, u64, Option<Move>) {
-        if k < self.cycles_start_tick {
-            return (segment::APPROACH, 0, self.approach);
+    /// The segment or cycle move at tick k, with its label; None before the start and after
+    /// the end.
+    fn locate(&self, k: u64) -> Option<Segment> {
+        if k < self.start_tick || k >= self.end_tick() {
+            return None;
         }
-        if k >= self.end_tick() {
-            return (segment::HOLD, self.cycle.cycles.saturating_sub(1), None);
+        let seg_end = self.segments_end();
+        if k < seg_end {
+            let i = self.segments.partition_point(|s| s.end_tick() <= k);
+            return self.segments.get(i).copied();
         }
-        let j = (k - self.cycles_start_tick) / self.move_ticks;
-        let cycle = j / 4;
+        let c = self.cycles?;
+        let j = (k - c.start_tick) / c.move_ticks;
         let i = (j % 4) as usize;
-        let m = Move {
-            from: self.corner(i),
-            to: self.corner(i + 1),
-            start_tick: self.cycles_start_tick + j * self.move_ticks,
-            ticks: self.move_ticks,
-            arch: self.cycle.arch_height_m,
-        };
-        (i as u64 + 1, cycle, Some(m))
+        Some(Segment {
+            start_tick: c.start_tick + j * c.move_ticks,
+            ticks: c.move_ticks,
+            len: c.move_ticks,
+            shape: Shape::Move {
+                from: c.spec.corner(i),
+                to: c.spec.corner(i + 1),
+                arch: c.spec.arch_height_m,
+            },
+            label: (i as u64 + 1, j / 4),
+        })
+    }
+
+    /// The label after the end.
+    fn end_label(&self) -> (u64, u64) {
+        match self.cycles {
+            Some(c) => (segment::HOLD, c.spec.cycles.saturating_sub(1)),
+            None => (segment::HOLD, self.segments.last().map_or(0, |s| s.label.1)),
+        }
     }
 
     fn eval(&self, k: u64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
         match self.locate(k) {
-            (_, _, Some(m)) => m.eval(k, self.dt),
+            Some(s) => s.eval(k, self.dt),
             // Before the plan starts and after it ends, hold the nearest end point at rest.
-            _ if k < self.start_tick => (
-                self.approach.map_or(self.corner(0), |m| m.from),
-                Vector3::zeros(),
-                Vector3::zeros(),
-            ),
-            _ => (self.corner(0), Vector3::zeros(), Vector3::zeros()),
+            None if k < self.start_tick => (self.start_point, Vector3::zeros(), Vector3::zeros()),
+            None => (self.end_point, Vector3::zeros(), Vector3::zeros()),
         }
     }
 
-    /// The gripper event at tick k: PICK when a loaded move starts (moves 1 and 3 start at the
-    /// pick points), PLACE when an empty one starts, and PLACE at the end of the plan.
+    /// Position, velocity and acceleration of the reference at tick k.
+    pub fn motion(&self, k: u64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+        self.eval(k)
+    }
+
+    /// The gripper event at tick k and the payload a PICK takes: the segments' own (a
+    /// pick-and-place job's PICK when it leaves its pick point, PLACE when it reaches its
+    /// place point); in the cycles, PICK when a loaded move starts (moves 1 and 3 start at the
+    /// pick points), PLACE when an empty one starts; and PLACE at the end of the plan.
+    pub fn gripper(&self, k: u64) -> (u64, f64) {
+        if k == self.end_tick() && k > self.start_tick {
+            return (gripper::PLACE, 0.0);
+        }
+        let seg_end = self.segments_end();
+        if k < seg_end || self.cycles.is_none() {
+            let i = self.events.partition_point(|e| e.tick < k);
+            return match self.events.get(i) {
+                Some(e) if e.tick == k => (e.code, e.payload_kg),
+                _ => (gripper::NONE, 0.0),
+            };
+        }
+        let Some(c) = self.cycles.filter(|_| k < self.end_tick()) else {
+            return (gripper::NONE, 0.0);
+        };
+        if !(k - c.start_tick).is_multiple_of(c.move_ticks) {
+            return (gripper::NONE, 0.0);
+        }
+        match ((k - c.start_tick) / c.move_ticks) % 4 {
+            0 | 2 => (gripper::PICK, self.cycle_payload_kg),
+            _ => (gripper::PLACE, 0.0),
+        }
+    }
+
+    /// The gripper event at tick k ([`Plan::gripper`]).
     pub fn gripper_event(&self, k: u64) -> u64 {
-        if k < self.cycles_start_tick || self.move_ticks == 0 {
-            return gripper::NONE;
-        }
-        if k == self.end_tick() {
-            return gripper::PLACE;
-        }
-        if k > self.end_tick() || !(k - self.cycles_start_tick).is_multiple_of(self.move_ticks) {
-            return gripper::NONE;
-        }
-        match ((k - self.cycles_start_tick) / self.move_ticks) % 4 {
-            0 | 2 => gripper::PICK,
-            _ => gripper::PLACE,
-        }
+        self.gripper(k).0
     }
 
     /// Reference(k), joint space included.
     pub fn reference(&self, k: u64) -> Reference {
         let (x, v, a) = self.eval(k);
-        let (seg, cycle, _) = self.locate(k);
-        let seg = if k < self.start_tick {
-            segment::HOLD
-        } else {
-            seg
+        let (seg, cycle) = match self.locate(k) {
+            Some(s) => s.label,
+            None if k < self.start_tick => (segment::HOLD, 0),
+            None => self.end_label(),
         };
         let mut r = Reference {
             tick: k,
@@ -315,14 +564,103 @@ impl Plan {
         r
     }
 
-    /// The largest ‖ẍ_d‖ of one cycle (the cycles repeat), m/s², sampled at every tick.
+    /// The largest ‖ẍ_d‖ of the tracked moves (arched, segments 1..=4; of one cycle, since the
+    /// cycles repeat), or of the whole plan when it has none, m/s², sampled at every tick.
     pub fn peak_accel(&self) -> f64 {
+        let (mut tracked, mut all): (f64, f64) = (0.0, 0.0);
+        for k in self.start_tick..self.checked_end() {
+            let Some(s) = self.locate(k) else { continue };
+            let a = s.eval(k, self.dt).2.norm();
+            all = all.max(a);
+            if (1..=4).contains(&s.label.0) {
+                tracked = tracked.max(a);
+            }
+        }
+        if tracked > 0.0 { tracked } else { all }
+    }
+
+    /// Cuts the plan at tick k: everything from k on is dropped, and a smooth stop from the
+    /// reference's motion at k to rest takes its place (decelerating at most `decel_mps2`
+    /// more than its acceleration at k, with no more jerk than the segment it stops;
+    /// docs/model.md, "The smooth stop"). The cycles end too. Returns the stop's end tick.
+    pub fn stop_at(&mut self, k: u64, decel_mps2: f64) -> u64 {
+        let k = k.max(self.start_tick);
+        let (x, v, a) = self.eval(k);
+        let jerk = self.locate(k).map_or(0.0, |s| self.peak_jerk(&s));
+        self.truncate(k);
+        let s = stop::Stop::new(x, v, a, decel_mps2, jerk, self.dt);
+        self.add(s.ticks(), Shape::Stop(s));
+        self.segments_end()
+    }
+
+    /// The largest ‖Δẍ‖/Δt between two ticks of a segment, m/s³.
+    fn peak_jerk(&self, s: &Segment) -> f64 {
+        let mut prev = s.eval(s.start_tick, self.dt).2;
         let mut peak: f64 = 0.0;
-        for k in self.cycles_start_tick..self.cycles_start_tick + 4 * self.move_ticks {
-            let (_, _, a) = self.eval(k);
-            peak = peak.max(a.norm());
+        for k in s.start_tick + 1..=s.start_tick + s.ticks {
+            let a = s.eval(k, self.dt).2;
+            peak = peak.max((a - prev).norm() / self.dt);
+            prev = a;
         }
         peak
+    }
+
+    /// Ends the plan at the end of the segment running at tick k (a stop at the end of the
+    /// current move; at once when none runs); returns the end tick.
+    pub fn finish_current(&mut self, k: u64) -> u64 {
+        let end = match self.locate(k) {
+            Some(s) => s.end_tick(),
+            None => k.clamp(self.start_tick, self.end_tick()),
+        };
+        self.truncate(end);
+        end
+    }
+
+    /// Drops everything from tick k on (the cycles become segments up to k); the plan holds
+    /// its reference at k afterwards.
+    fn truncate(&mut self, k: u64) {
+        let at = self.eval(k).0;
+        if let Some(c) = self.cycles.take() {
+            let mut j = 0;
+            while c.start_tick + j * c.move_ticks < k.min(self.end_tick_of(c)) {
+                let i = (j % 4) as usize;
+                let code = if i % 2 == 0 {
+                    gripper::PICK
+                } else {
+                    gripper::PLACE
+                };
+                let kg = if code == gripper::PICK {
+                    self.cycle_payload_kg
+                } else {
+                    0.0
+                };
+                self.add_event(code, kg);
+                let shape = Shape::Move {
+                    from: c.spec.corner(i),
+                    to: c.spec.corner(i + 1),
+                    arch: c.spec.arch_height_m,
+                };
+                self.add(c.move_ticks, shape);
+                j += 1;
+            }
+        }
+        self.segments.retain(|s| s.start_tick < k);
+        if let Some(last) = self.segments.last_mut()
+            && last.end_tick() > k
+        {
+            // cut short: the shape keeps its timing and ends at k
+            last.len = k - last.start_tick;
+        }
+        self.events.retain(|e| e.tick < k);
+        self.end_point = at;
+    }
+
+    fn end_tick_of(&self, c: Cycles) -> u64 {
+        if c.spec.cycles == 0 {
+            u64::MAX
+        } else {
+            c.start_tick + c.spec.cycles * 4 * c.move_ticks
+        }
     }
 }
 
@@ -545,5 +883,205 @@ mod tests {
         )
         .unwrap_err();
         assert!(matches!(err, PlanError::BadTiming(_)));
+    }
+
+    /// The default scenario's plan as jobs: the approach as a straight move timed by its
+    /// acceleration, then pick-and-place jobs through the corners, then the move back.
+    fn paper_jobs(c: &CycleSpec, a: &ApproachSpec) -> Vec<Job> {
+        let corner = |i: usize| -> [f64; 3] { c.corner(i).into() };
+        let timing = Timing::Time(c.move_time_s);
+        let mut jobs = vec![Job::Move {
+            to: corner(0),
+            timing: Timing::Accel {
+                max_accel_mps2: a.max_accel_mps2,
+                min_time_s: a.min_time_s,
+            },
+            arch_m: 0.0,
+            skip_below_m: a.skip_below_m,
+        }];
+        for _ in 0..c.cycles {
+            for i in [0, 2] {
+                jobs.push(Job::PickPlace {
+                    pick: corner(i),
+                    place: corner(i + 1),
+                    payload_kg: 0.2,
+                    dwell_s: 0.0,
+                    timing,
+                    arch_m: c.arch_height_m,
+                    skip_below_m: a.skip_below_m,
+                });
+            }
+        }
+        jobs.push(Job::Move {
+            to: corner(0),
+            timing,
+            arch_m: c.arch_height_m,
+            skip_below_m: a.skip_below_m,
+        });
+        jobs
+    }
+
+    #[test]
+    fn a_scenario_as_jobs_gives_the_same_references_bit_for_bit() {
+        for x0 in [
+            Vector3::new(-0.1, 0.1, -0.55),
+            Vector3::new(0.05, 0.02, -0.52),
+        ] {
+            let c = paper_cycle(0.1);
+            let scenario = Plan::new(Robot::paper(), 1e-4, c, APPROACH, x0, 7, 3, 0.02)
+                .unwrap()
+                .with_cycle_payload(0.2);
+            let jobs = paper_jobs(&c, &APPROACH);
+            let plan = Plan::from_jobs(Robot::paper(), 1e-4, &jobs, x0, 7, 3).unwrap();
+            assert_eq!(plan.end_tick(), scenario.end_tick());
+            for k in 0..scenario.end_tick() + 50 {
+                assert_eq!(plan.reference(k), scenario.reference(k), "tick {k}");
+                assert_eq!(plan.gripper(k), scenario.gripper(k), "tick {k}");
+            }
+            assert_eq!(plan.peak_accel(), scenario.peak_accel());
+        }
+    }
+
+    #[test]
+    fn jobs_appended_one_by_one_are_the_list_planned_at_once() {
+        let c = paper_cycle(0.1);
+        let jobs = paper_jobs(&c, &APPROACH);
+        let x0 = Vector3::new(0.05, 0.02, -0.52);
+        let whole = Plan::from_jobs(Robot::paper(), 1e-4, &jobs, x0, 0, 1).unwrap();
+        let mut one = Plan::from_jobs(Robot::paper(), 1e-4, &[], x0, 0, 1).unwrap();
+        let mut spans = Vec::new();
+        for j in &jobs {
+            spans.push(one.push(j).unwrap());
+        }
+        assert_eq!(one, whole);
+        // each job starts where the one before ends
+        assert!(spans.windows(2).all(|w| w[0].1 == w[1].0), "{spans:?}");
+    }
+
+    #[test]
+    fn a_pick_and_place_dwells_at_both_ends_and_carries_its_payload_between() {
+        let x0 = Vector3::new(0.0, 0.0, -0.55);
+        let job = Job::PickPlace {
+            pick: [0.05, 0.0, -0.55],
+            place: [-0.05, 0.05, -0.53],
+            payload_kg: 0.3,
+            dwell_s: 0.01,
+            timing: Timing::Time(0.1),
+            arch_m: 0.02,
+            skip_below_m: 1e-5,
+        };
+        let mut plan = Plan::from_jobs(Robot::paper(), 1e-4, &[], x0, 100, 1).unwrap();
+        let (first, end) = plan.push(&job).unwrap();
+        assert_eq!((first, end), (100, 100 + 1000 + 100 + 1000 + 100));
+        assert_eq!(plan.gripper(100 + 1100), (gripper::PICK, 0.3));
+        assert_eq!(plan.gripper(100 + 2100).0, gripper::PLACE);
+        let r = plan.reference(100 + 1050);
+        assert_eq!(r.x_d, [0.05, 0.0, -0.55], "dwelling at the pick point");
+        assert_eq!(r.x_dot_d, [0.0; 3]);
+        assert_eq!(
+            Vector3::from(plan.reference(end).x_d),
+            Vector3::new(-0.05, 0.05, -0.53)
+        );
+        // the arch: 2 cm above the straight line at the middle of the move
+        let mid = plan.reference(100 + 1100 + 500);
+        assert!((mid.x_d[2] - (-0.54 + 0.02)).abs() < 1e-9, "{:?}", mid.x_d);
+    }
+
+    #[test]
+    fn a_move_timed_by_acceleration_peaks_below_it_arch_included() {
+        let x0 = Vector3::new(0.0, 0.0, -0.55);
+        let job = Job::Move {
+            to: [0.1, 0.05, -0.53],
+            timing: Timing::Accel {
+                max_accel_mps2: 20.0,
+                min_time_s: 0.0,
+            },
+            arch_m: 0.025,
+            skip_below_m: 1e-5,
+        };
+        let plan = Plan::from_jobs(Robot::paper(), 1e-4, &[job], x0, 0, 1).unwrap();
+        let peak = plan.peak_accel();
+        assert!(peak <= 20.0 && peak > 10.0, "peak {peak} m/s²");
+    }
+
+    #[test]
+    fn a_smooth_stop_mid_move_keeps_the_acceleration_continuous() {
+        let c = paper_cycle(0.1);
+        let x0 = Vector3::new(-0.1, 0.1, -0.55);
+        let mut plan = Plan::new(Robot::paper(), 1e-4, c, APPROACH, x0, 0, 1, 0.02).unwrap();
+        let s = plan.cycles_start_tick();
+        let k = s + 1300;
+        let before = plan.reference(k - 1);
+        let end = plan.stop_at(k, 150.0);
+        assert!(end > k && end < k + 1000, "stop ends at {end}");
+        assert_eq!(plan.end_tick(), end);
+        // The largest acceleration change per tick during the stop is no larger than the
+        // moves' own.
+        let step = |p: &Plan, a: u64, b: u64| {
+            (a..b)
+                .map(|k| {
+                    let (x, y) = (p.reference(k), p.reference(k + 1));
+                    (Vector3::from(y.x_ddot_d) - Vector3::from(x.x_ddot_d)).norm()
+                })
+                .fold(0.0, f64::max)
+        };
+        let moving = step(&plan, s, k - 1);
+        let stopping = step(&plan, k - 1, end + 10);
+        assert!(stopping <= moving, "{stopping} > {moving} m/s² per tick");
+        let after = plan.reference(k - 1);
+        assert_eq!(
+            (after.x_d, after.x_dot_d, after.x_ddot_d),
+            (before.x_d, before.x_dot_d, before.x_ddot_d),
+            "nothing before the stop changes"
+        );
+        let last = plan.reference(end + 5);
+        assert_eq!((last.x_dot_d, last.x_ddot_d), ([0.0; 3], [0.0; 3]));
+        assert_eq!(last.segment, segment::HOLD);
+    }
+
+    #[test]
+    fn a_stop_at_the_end_of_the_current_move_ends_the_plan_there() {
+        let c = paper_cycle(0.1);
+        let x0 = Vector3::new(-0.1, 0.1, -0.55);
+        let mut plan = Plan::new(Robot::paper(), 1e-4, c, APPROACH, x0, 0, 1, 0.02).unwrap();
+        let s = plan.cycles_start_tick();
+        let end = plan.finish_current(s + 1300);
+        assert_eq!(end, s + 2000);
+        assert_eq!(plan.end_tick(), end);
+        assert_eq!(Vector3::from(plan.reference(end + 1).x_d), c.corner(2));
+        assert_eq!(
+            plan.gripper(s + 1000).0,
+            gripper::PLACE,
+            "the move's own event stays"
+        );
+    }
+
+    #[test]
+    fn a_job_with_values_out_of_range_is_refused_naming_the_key() {
+        for (job, key) in [
+            (Job::Dwell { time_s: -1.0 }, "time_s"),
+            (
+                Job::Move {
+                    to: [f64::NAN, 0.0, -0.55],
+                    timing: Timing::Time(0.1),
+                    arch_m: 0.0,
+                    skip_below_m: 1e-5,
+                },
+                "to",
+            ),
+            (
+                Job::Move {
+                    to: [0.0, 0.0, -0.55],
+                    timing: Timing::Time(0.0),
+                    arch_m: 0.0,
+                    skip_below_m: 1e-5,
+                },
+                "time_s",
+            ),
+        ] {
+            let x0 = Vector3::new(0.0, 0.0, -0.5);
+            let err = Plan::from_jobs(Robot::paper(), 1e-4, &[job], x0, 0, 1).unwrap_err();
+            assert!(err.to_string().starts_with(key), "{err}");
+        }
     }
 }
