@@ -18,6 +18,7 @@
 
 pub mod driver;
 pub mod host;
+pub mod jobs;
 pub mod requests;
 pub mod sim;
 pub mod supervisor;

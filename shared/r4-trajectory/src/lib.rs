@@ -340,6 +340,15 @@ impl Plan {
         Ok((first, self.segments_end()))
     }
 
+    /// Holds the end point at rest until tick k (a plan that ended before k: the next job
+    /// starts at k). A plan with cycles, or one that ends at or after k, is left as it is.
+    pub fn hold_until(&mut self, k: u64) {
+        let end = self.segments_end();
+        if self.cycles.is_none() && k > end {
+            self.add(k - end, Shape::Dwell { at: self.end_point });
+        }
+    }
+
     /// The tick the segments end at (the plan's start tick when it has none).
     fn segments_end(&self) -> u64 {
         self.segments
