@@ -67,6 +67,15 @@ pub struct JobRecord {
     pub final_error_m: Option<f64>,
 }
 
+/// Why a job was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum Refused {
+    #[error("cannot plan it: {0}")]
+    Plan(PlanError),
+    #[error("refused before motion: {0}")]
+    Check(r4_trajectory::check::Refusal),
+}
+
 /// The generator's jobs.
 #[derive(Clone, Debug)]
 pub struct Jobs {
@@ -146,7 +155,7 @@ impl Jobs {
                     record.end_tick = to;
                     record.target = self.plan.end_point().into();
                 }
-                Err(why) => record.reason = why,
+                Err(why) => record.reason = why.to_string(),
             }
         }
         self.keep(record);
@@ -154,12 +163,11 @@ impl Jobs {
     }
 
     /// The plan with `job` appended, and the job's ticks, if it passes every check.
-    fn plan_job(&self, job: &Job, now: u64) -> Result<(Plan, u64, u64), String> {
+    fn plan_job(&self, job: &Job, now: u64) -> Result<(Plan, u64, u64), Refused> {
         let mut plan = self.plan.clone();
         plan.hold_until(now);
-        let (from, to) = plan.push(job).map_err(|e| format!("cannot plan it: {e}"))?;
-        check(&plan, from, to, self.carried_kg, &self.limits)
-            .map_err(|r| format!("refused before motion: {r}"))?;
+        let (from, to) = plan.push(job).map_err(Refused::Plan)?;
+        check(&plan, from, to, self.carried_kg, &self.limits).map_err(Refused::Check)?;
         Ok((plan, from, to))
     }
 

@@ -633,7 +633,7 @@ impl Plan {
             let mut j = 0;
             while c.start_tick + j * c.move_ticks < k.min(self.end_tick_of(c)) {
                 let i = (j % 4) as usize;
-                let code = if i % 2 == 0 {
+                let code = if i.is_multiple_of(2) {
                     gripper::PICK
                 } else {
                     gripper::PLACE
