@@ -80,3 +80,51 @@ fn no_heap_allocation_when_the_safety_supervisor_stops_resets_and_stops_again() 
     assert_eq!((stops, d.status().safety_stops), (1, 2));
     assert_eq!(allocs, 0, "{allocs} allocations");
 }
+
+/// The generator plans inside its real-time loop, on an event (a hold ends, a driver restarts):
+/// a scenario's plan (its approach and its cycles) is made and played without allocating. CI
+/// found 406 allocations in r4-trajgen's loop when plans became a list of segments.
+#[test]
+fn the_generator_plans_and_publishes_without_allocating() {
+    use r4_bus::{Name, State};
+    use r4_stack::trajgen::Generator;
+    let robot = robot();
+    let sc = r4_stack::sim::with_cycles(&scenario("paper-20g-200g", &robot), Some(0));
+    let mut g = Generator::new(0, 1);
+    let state = |tick: u64, active: bool, x: [f64; 3]| State {
+        tick,
+        x,
+        driver_epoch: 1,
+        active: if active {
+            Name::new("a").unwrap()
+        } else {
+            Name::NONE
+        },
+        ..Default::default()
+    };
+    // warm: the first plan and reference (lazy statics of the formatting and maths)
+    g.follow(&state(0, true, sc.initial_position), &robot, &sc, || 1)
+        .unwrap();
+    g.next_due(10, &robot);
+    let before = allocations_on_this_thread();
+    let mut epoch = 1;
+    for round in 0..20u64 {
+        let k = 1000 * (round + 1);
+        // a hold, then a controller again: a new plan from the held point, away from the start
+        let away = [0.02 * (round % 3) as f64, -0.01, -0.54];
+        g.follow(&state(k, false, away), &robot, &sc, || 0).unwrap();
+        let planned = g
+            .follow(&state(k + 1, true, away), &robot, &sc, || {
+                epoch += 1;
+                epoch
+            })
+            .unwrap();
+        assert!(planned.is_some(), "round {round}: no new plan");
+        while g.next_due(k + 900, &robot).is_some() {}
+    }
+    let allocs = allocations_on_this_thread() - before;
+    assert_eq!(
+        allocs, 0,
+        "{allocs} allocations in 20 plans and 18 000 references"
+    );
+}

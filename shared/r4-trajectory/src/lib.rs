@@ -17,6 +17,7 @@ mod stop;
 use r4_bus::{Reference, gripper, segment};
 use r4_model::{KinError, Robot, Vector3};
 use serde::{Deserialize, Serialize};
+use smallvec::SmallVec;
 
 pub use job::{Job, Timing};
 
@@ -207,6 +208,9 @@ struct Cycles {
     start_tick: u64,
 }
 
+/// Segments and gripper events a [`Plan`] holds without allocating.
+pub const INLINE_SEGMENTS: usize = 8;
+
 /// A whole plan: segments, the cycles, the final hold.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Plan {
@@ -216,10 +220,12 @@ pub struct Plan {
     epoch: u64,
     /// Held before the start.
     start_point: Vector3<f64>,
-    /// Contiguous from `start_tick`, in tick order.
-    segments: Vec<Segment>,
+    /// Contiguous from `start_tick`, in tick order. Inline up to [`INLINE_SEGMENTS`]: a
+    /// scenario's plan (its approach) is made on an event in the generator's real-time loop
+    /// and must not allocate.
+    segments: SmallVec<[Segment; INLINE_SEGMENTS]>,
     /// The gripper events of the segments, in tick order.
-    events: Vec<GripperEvent>,
+    events: SmallVec<[GripperEvent; INLINE_SEGMENTS]>,
     cycles: Option<Cycles>,
     /// The payload the cycles' PICKs take, kg.
     cycle_payload_kg: f64,
@@ -308,8 +314,8 @@ impl Plan {
             start_tick,
             epoch,
             start_point: x0,
-            segments: Vec::new(),
-            events: Vec::new(),
+            segments: SmallVec::new(),
+            events: SmallVec::new(),
             cycles: None,
             cycle_payload_kg: 0.0,
             end_point: x0,
