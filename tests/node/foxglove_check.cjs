@@ -19,7 +19,7 @@ const { parse } = require("@foxglove/rosmsg");
 const { MessageReader } = require("@foxglove/rosmsg2-serialization");
 
 const [url, ns, swapTo, offered] = process.argv.slice(2);
-const out = { channels: {}, services: [], messages: {}, first: {}, statuses: [] };
+const out = { channels: {}, services: [], messages: {}, first: {}, statuses: [], safety_events: [] };
 const fail = (why) => {
   out.error = String(why);
   console.log(JSON.stringify(out));
@@ -65,10 +65,13 @@ const text = (bytes) => Buffer.from(bytes.filter((b) => b !== 0)).toString("utf8
 
 client.on("advertise", (channels) => {
   for (const c of channels) {
-    out.channels[c.topic] = { encoding: c.encoding, schemaName: c.schemaName, schemaEncoding: c.schemaEncoding };
+    // the safety stops share /NS/events with the gain changes, under a schema of their own
+    const safety = c.schemaName.endsWith("SafetyEvent");
+    const key = safety ? `${c.topic}#safety` : c.topic;
+    out.channels[key] = { encoding: c.encoding, schemaName: c.schemaName, schemaEncoding: c.schemaEncoding };
     const defs = parse(c.schema, { ros2: true });
     const id = client.subscribe(c.id);
-    readers.set(id, { topic: c.topic, reader: new MessageReader(defs) });
+    readers.set(id, { topic: key, safety, reader: new MessageReader(defs) });
   }
   check();
 });
@@ -77,6 +80,12 @@ client.on("message", ({ subscriptionId, timestamp, data }) => {
   if (!r) return;
   const msg = r.reader.readMessage(new Uint8Array(data.buffer, data.byteOffset, data.byteLength));
   out.messages[r.topic] = (out.messages[r.topic] || 0) + 1;
+  if (r.safety) {
+    const m = plain(msg);
+    m.kind_name = text(m.kind_name);
+    m.text = text(m.text);
+    out.safety_events.push(m);
+  }
   if (!out.first[r.topic]) {
     const m = plain(msg);
     for (const k of ["active", "controller", "key", "origin"]) {
@@ -175,6 +184,8 @@ const valueOf = (list, name) => (list.find((p) => p.name === name) || {}).value;
   out.stop = await call(svc("stop"), { category: 2 });
   out.status_stopped = await call(svc("status"), {});
   out.reset = await call(svc("reset"), {});
+  // both as live events, told by the driver's statuses
+  await waitFor("the stop and reset events", () => (out.safety_events.length >= 2 ? true : undefined));
   console.log(JSON.stringify(out));
   client.close();
   process.exit(0);

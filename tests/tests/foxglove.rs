@@ -198,6 +198,25 @@ fn foxgloves_own_client_sees_the_live_topics_swaps_and_tunes_a_gain_through_r4_f
         v["reset"]
     );
     assert_eq!(status(&ns).unwrap()["driver"]["safety"]["stops"], 1);
+    // Both as live events on /NS/events, in the MCAP log's SafetyEvent schema.
+    let ev = v["safety_events"].as_array().unwrap();
+    let stop_tick = v["stop"]["body"]["safety"]["tick"].as_u64();
+    assert_eq!(
+        (ev[0]["event"].as_u64(), ev[0]["tick"].as_u64()),
+        (Some(r4_bus::safety_event::STOP), stop_tick),
+        "{ev:?}"
+    );
+    assert_eq!(ev[0]["kind_name"], "operator", "{ev:?}");
+    assert_eq!(ev[0]["category"], 2, "{ev:?}");
+    assert!(
+        ev[0]["text"].as_str().unwrap().contains("operator"),
+        "{ev:?}"
+    );
+    assert_eq!(
+        ev[1]["event"].as_u64(),
+        Some(r4_bus::safety_event::RESET),
+        "{ev:?}"
+    );
 
     // Parameters: every controller's gains; feedforward.kp set and read back, also by r4 param;
     // out of bounds: an error status, and nothing changed.

@@ -408,6 +408,9 @@ struct Channels {
     driver_status: Arc<RawChannel>,
     logger_status: Arc<RawChannel>,
     events: Arc<RawChannel>,
+    /// The safety supervisor's stops and resets: on `/NS/events` beside the gain changes, with
+    /// their own schema, as in the MCAP log.
+    safety_events: Arc<RawChannel>,
 }
 
 impl Channels {
@@ -419,13 +422,19 @@ impl Channels {
             driver_status: channel::<DriverStatus>(ns)?,
             logger_status: channel::<LoggerStatus>(ns)?,
             events: channel::<ParamEvent>(ns)?,
+            safety_events: channel_on::<r4_bus::SafetyEvent>(format::topic::<ParamEvent>(ns))?,
         })
     }
 }
 
 fn channel<T: Sample + r4_bus::Topic>(namespace: &str) -> anyhow::Result<Arc<RawChannel>> {
+    channel_on::<T>(format::topic::<T>(namespace))
+}
+
+/// The channel of samples `T` on `topic`, with the MCAP log's schema of `T`.
+fn channel_on<T: Sample>(topic: String) -> anyhow::Result<Arc<RawChannel>> {
     let def = T::def();
-    ChannelBuilder::new(format::topic::<T>(namespace))
+    ChannelBuilder::new(topic)
         .message_encoding(format::MESSAGE_ENCODING)
         .schema(Schema::new(
             format::schema_name(&def),
@@ -483,6 +492,9 @@ fn forward(a: &FoxgloveArgs, server: &foxglove::WebSocketServerHandle) -> anyhow
     let ch = Channels::new(ns)?;
     // every k-th tick of the driver's rate 1/Δt, Δt = t_k / k as its States say
     let mut every = 0;
+    let mut dt = None;
+    // stops and resets as the statuses tell them, the logger's way (r4_log::safety)
+    let mut safety = r4_log::safety::SafetyWatch::default();
     // a restarted driver's run follows the last one in time, as in the MCAP log; a restarted
     // generator's References wait for their run's first States (at most a window's worth)
     let mut clock: Option<RunClock> = None;
@@ -496,6 +508,7 @@ fn forward(a: &FoxgloveArgs, server: &foxglove::WebSocketServerHandle) -> anyhow
             {
                 let hz = s.tick as f64 / s.t;
                 every = (hz / a.rate_hz).round().max(1.0) as u64;
+                dt = Some(1.0 / hz);
                 clock = Some(RunClock::new((1e9 / hz).round() as u64));
             }
             let mut new_run = false;
@@ -532,8 +545,12 @@ fn forward(a: &FoxgloveArgs, server: &foxglove::WebSocketServerHandle) -> anyhow
                 }
             }
         })?;
-        subs.status
-            .drain(|s| send(&ch.driver_status, s, s.t, shift, &mut buf))?;
+        subs.status.drain(|s| {
+            send(&ch.driver_status, s, s.t, shift, &mut buf);
+            if let Some(e) = dt.and_then(|dt| safety.see(s, dt)) {
+                send(&ch.safety_events, &e, e.t, shift, &mut buf);
+            }
+        })?;
         subs.logger
             .drain(|s| send(&ch.logger_status, s, s.t, shift, &mut buf))?;
         let mut changed = Vec::new();
