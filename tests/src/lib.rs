@@ -802,6 +802,20 @@ pub fn driver_tick(ns: &str) -> Option<u64> {
     status(ns)?["driver"]["tick"].as_u64()
 }
 
+/// The pid of the controller process `r4 run` started in namespace `ns` (its first, when it
+/// started several).
+pub fn run_controller_pid(ns: &str) -> i32 {
+    let pgrep = Command::new("pgrep")
+        .args(["-f", &format!("r4-controller --namespace {ns} ")])
+        .output()
+        .expect("pgrep");
+    String::from_utf8_lossy(&pgrep.stdout)
+        .split_whitespace()
+        .next()
+        .and_then(|p| p.parse().ok())
+        .unwrap_or_else(|| panic!("no r4-controller runs in {ns}"))
+}
+
 /// Waits until `ns`'s driver has run `ticks` more ticks than now, and returns its tick then:
 /// "a while" counted in the stack's own time, so a slow machine only waits longer.
 pub fn wait_ticks(ns: &str, ticks: u64) -> u64 {

@@ -292,15 +292,7 @@ fn a_real_time_log_with_missed_deadlines_replays_bit_for_bit_beside_the_repeats(
         (s["driver"]["active_controller"] == "adaptive" && tick > 1500).then_some(())
     });
     assert!(moving.is_some(), "adaptive never became active and moving");
-    let pgrep = std::process::Command::new("pgrep")
-        .args(["-f", &format!("r4-controller --namespace {ns} ")])
-        .output()
-        .expect("pgrep");
-    let pid: i32 = String::from_utf8_lossy(&pgrep.stdout)
-        .split_whitespace()
-        .next()
-        .and_then(|p| p.parse().ok())
-        .expect("the controller's pid");
+    let pid = run_controller_pid(&ns);
     // Time is the point here (fault injection): 3 ms stopped at 1 kHz is about three missed
     // ticks, fewer than the five that make a hold; 150 ms between them lets it recover.
     for _ in 0..5 {

@@ -396,15 +396,7 @@ fn a_real_time_run_cut_short_by_a_hold_says_so_and_fails_with_strict() {
         "adaptive never active and moving: {:?}",
         status(&ns)
     );
-    let pgrep = std::process::Command::new("pgrep")
-        .args(["-f", &format!("r4-controller --namespace {ns} ")])
-        .output()
-        .expect("pgrep");
-    let pid: i32 = String::from_utf8_lossy(&pgrep.stdout)
-        .split_whitespace()
-        .next()
-        .and_then(|p| p.parse().ok())
-        .expect("the controller's pid");
+    let pid = run_controller_pid(&ns);
     // Stopped until the driver holds, then for longer than the run's slack (the generator's
     // window and 0.25 s): the resumed plan cannot end within the run.
     unsafe { libc::kill(pid, libc::SIGSTOP) };
