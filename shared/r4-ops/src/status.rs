@@ -88,7 +88,7 @@ pub fn status_json(s: &DriverStatus) -> serde_json::Value {
             "swaps": swap_records(s).iter().map(swap_record_json).collect::<Vec<_>>(),
             "swaps_refused": s.swaps_refused,
             "rollbacks": s.rollbacks,
-            "last_swap_text": swap_records(s).last().map(r4_bus::SwapRecord::sentence),
+            "last_swap_text": last_swap_text(s),
             "backend": r4_bus::backend::label(s.backend),
             "ethercat": ethercat_json(s),
             "fault": fault_json(s),
@@ -96,6 +96,66 @@ pub fn status_json(s: &DriverStatus) -> serde_json::Value {
         },
         "controllers": ctl,
     })
+}
+
+/// The sentence of the newest switch, the one `last_swap` gives (issue 27: the two disagreed):
+/// the newest swap record's, or, when the driver switched since on its own (a controller
+/// resumed after a hold for missed deadlines, which makes no record), that switch's.
+pub fn last_swap_text(s: &DriverStatus) -> Option<String> {
+    let newest = swap_records(s).last().copied();
+    let recorded = |r: &r4_bus::SwapRecord| r.tick.max(r.rollback_tick) >= s.last_swap_tick;
+    match newest {
+        Some(r) if recorded(&r) => Some(r.sentence()),
+        _ if s.last_swap_to.is_none() => newest.map(|r| r.sentence()),
+        _ => Some(format!(
+            "last swap: {} → {} at tick {} (the driver resumed it after a hold for missed deadlines)",
+            s.last_swap_from.or_hold(),
+            s.last_swap_to,
+            s.last_swap_tick
+        )),
+    }
+}
+
+#[cfg(test)]
+mod last_swap_tests {
+    use super::*;
+    use r4_bus::{Name, SwapRecord, swap_outcome};
+
+    fn status_with(record_tick: u64, last_swap_tick: u64) -> DriverStatus {
+        let mut s = DriverStatus {
+            last_swap_tick,
+            last_swap_to: Name::new("adaptive").unwrap(),
+            n_swaps: 1,
+            ..Default::default()
+        };
+        s.swaps[0] = SwapRecord {
+            tick: record_tick,
+            from: Name::new("feedforward").unwrap(),
+            to: Name::new("adaptive").unwrap(),
+            outcome: swap_outcome::SWITCHED,
+            ..Default::default()
+        };
+        s
+    }
+
+    #[test]
+    fn the_text_tells_the_switch_last_swap_gives() {
+        let swapped = status_with(300, 300);
+        let text = last_swap_text(&swapped).unwrap();
+        assert!(
+            text.starts_with("last swap: feedforward → adaptive at tick 300"),
+            "{text}"
+        );
+        // a hold and the driver's resume since: no record, but the newest switch
+        let resumed = status_with(300, 900);
+        let text = last_swap_text(&resumed).unwrap();
+        assert!(
+            text.starts_with("last swap: hold → adaptive at tick 900"),
+            "{text}"
+        );
+        assert!(text.contains("resumed"), "{text}");
+        assert_eq!(last_swap_text(&DriverStatus::default()), None);
+    }
 }
 
 /// The bus counters, for the EtherCAT backend (null for the simulator).

@@ -6,7 +6,7 @@ use std::time::Duration;
 use clap::Args;
 use r4_bus::{DriverStatus, LoggerStatus, Request, controller_state, driver_mode, fallback};
 use r4_ops::status::{client, fault_text};
-use r4_ops::swap::{SwapOrder, swap_and_wait, swap_records};
+use r4_ops::swap::{SwapOrder, swap_and_wait};
 
 #[derive(Args)]
 pub struct StatusArgs {
@@ -66,12 +66,10 @@ pub fn print_status(s: &DriverStatus) {
         println!("FAULT    tick {}: {}", s.fault_tick, fault_text(s));
     }
     crate::safety::print_safety(s);
-    if let Some(r) = swap_records(s).last() {
+    if let Some(text) = r4_ops::status::last_swap_text(s) {
         println!(
-            "         {} ({} refused, {} rolled back so far)",
-            r.sentence(),
-            s.swaps_refused,
-            s.rollbacks
+            "         {text} ({} refused, {} rolled back so far)",
+            s.swaps_refused, s.rollbacks
         );
     }
     if s.mode == driver_mode::REALTIME {
