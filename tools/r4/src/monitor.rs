@@ -487,8 +487,12 @@ impl Feed {
             return;
         };
         let err = [r.x_d[0] - s.x[0], r.x_d[1] - s.x[1], r.x_d[2] - s.x[2]];
-        self.model.error = Some(err);
-        if (1..=4).contains(&r.segment) {
+        // Only a move's error is a tracking error (issue 27: `err_mm=0.000` while the plan had
+        // not started): before the plan, in the approach and the holds it is "-", as the
+        // run's metrics count it (r4_metrics::is_tracked).
+        let tracked = r4_metrics::is_tracked(r);
+        self.model.error = tracked.then_some(err);
+        if tracked {
             for (sum, e) in self.sum_sq.iter_mut().zip(err) {
                 *sum += e * e;
             }
@@ -598,8 +602,11 @@ pub fn plain_line(m: &Model) -> String {
             mm(r[3])
         ));
     }
-    if let Some(e) = &m.error {
-        out.push(format!("err_mm={},{},{}", mm(e[0]), mm(e[1]), mm(e[2])));
+    match (&m.error, &m.state) {
+        (Some(e), _) => out.push(format!("err_mm={},{},{}", mm(e[0]), mm(e[1]), mm(e[2]))),
+        // the robot is known, but it is not in one of the plan's moves
+        (None, Some(_)) => out.push("err_mm=-".into()),
+        (None, None) => {}
     }
     if let Some(h) = m.m_hat {
         out.push(format!("m_hat_kg={h:.4}"));
@@ -1180,6 +1187,12 @@ mod tests {
             ..Default::default()
         });
         assert_eq!(line, "ns=none driver=waiting logger=none");
+        // outside the plan's moves there is no tracking error to show (issue 27: it said 0.000)
+        let line = plain_line(&Model {
+            error: None,
+            ..synthetic()
+        });
+        assert!(line.contains(" err_mm=- "), "{line}");
         let line = plain_line(&synthetic());
         assert!(
             line.contains("tick=123456")
