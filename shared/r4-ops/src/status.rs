@@ -116,48 +116,6 @@ pub fn last_swap_text(s: &DriverStatus) -> Option<String> {
     }
 }
 
-#[cfg(test)]
-mod last_swap_tests {
-    use super::*;
-    use r4_bus::{Name, SwapRecord, swap_outcome};
-
-    fn status_with(record_tick: u64, last_swap_tick: u64) -> DriverStatus {
-        let mut s = DriverStatus {
-            last_swap_tick,
-            last_swap_to: Name::new("adaptive").unwrap(),
-            n_swaps: 1,
-            ..Default::default()
-        };
-        s.swaps[0] = SwapRecord {
-            tick: record_tick,
-            from: Name::new("feedforward").unwrap(),
-            to: Name::new("adaptive").unwrap(),
-            outcome: swap_outcome::SWITCHED,
-            ..Default::default()
-        };
-        s
-    }
-
-    #[test]
-    fn the_text_tells_the_switch_last_swap_gives() {
-        let swapped = status_with(300, 300);
-        let text = last_swap_text(&swapped).unwrap();
-        assert!(
-            text.starts_with("last swap: feedforward → adaptive at tick 300"),
-            "{text}"
-        );
-        // a hold and the driver's resume since: no record, but the newest switch
-        let resumed = status_with(300, 900);
-        let text = last_swap_text(&resumed).unwrap();
-        assert!(
-            text.starts_with("last swap: hold → adaptive at tick 900"),
-            "{text}"
-        );
-        assert!(text.contains("resumed"), "{text}");
-        assert_eq!(last_swap_text(&DriverStatus::default()), None);
-    }
-}
-
 /// The bus counters, for the EtherCAT backend (null for the simulator).
 pub fn ethercat_json(s: &DriverStatus) -> serde_json::Value {
     if s.backend != r4_bus::backend::ETHERCAT {
@@ -224,4 +182,46 @@ pub fn safety_text(s: &DriverStatus) -> String {
         s.safety_limit,
     )
     .to_string()
+}
+
+#[cfg(test)]
+mod last_swap_tests {
+    use super::*;
+    use r4_bus::{Name, SwapRecord, swap_outcome};
+
+    fn status_with(record_tick: u64, last_swap_tick: u64) -> DriverStatus {
+        let mut s = DriverStatus {
+            last_swap_tick,
+            last_swap_to: Name::new("adaptive").unwrap(),
+            n_swaps: 1,
+            ..Default::default()
+        };
+        s.swaps[0] = SwapRecord {
+            tick: record_tick,
+            from: Name::new("feedforward").unwrap(),
+            to: Name::new("adaptive").unwrap(),
+            outcome: swap_outcome::SWITCHED,
+            ..Default::default()
+        };
+        s
+    }
+
+    #[test]
+    fn the_text_tells_the_switch_last_swap_gives() {
+        let swapped = status_with(300, 300);
+        let text = last_swap_text(&swapped).unwrap();
+        assert!(
+            text.starts_with("last swap: feedforward → adaptive at tick 300"),
+            "{text}"
+        );
+        // a hold and the driver's resume since: no record, but the newest switch
+        let resumed = status_with(300, 900);
+        let text = last_swap_text(&resumed).unwrap();
+        assert!(
+            text.starts_with("last swap: hold → adaptive at tick 900"),
+            "{text}"
+        );
+        assert!(text.contains("resumed"), "{text}");
+        assert_eq!(last_swap_text(&DriverStatus::default()), None);
+    }
 }
